@@ -1,0 +1,38 @@
+"""One error class per concern; all derive from :class:`RoboletheError`."""
+
+from __future__ import annotations
+
+
+class RoboletheError(Exception):
+    """Base class of every error robolethe raises on purpose."""
+
+
+class InvalidIDError(RoboletheError, ValueError):
+    """A memory ID is malformed or names the wrong level."""
+
+
+class SnapshotError(RoboletheError, ValueError):
+    """A committed snapshot is invalid (bad fields, types, shapes, values or time)."""
+
+
+class OutOfOrderError(SnapshotError):
+    """A snapshot is not newer than the newest snapshot already held for its entity."""
+
+
+class PolicyError(RoboletheError, ValueError):
+    """A policy file or preset is invalid or unknown."""
+
+
+class StoreError(RoboletheError):
+    """The long-term memory store cannot be opened, read or written."""
+
+
+class NotAnLTMError(StoreError):
+    """A file is not a robolethe long-term memory."""
+
+
+class UnknownEntityError(RoboletheError, KeyError):
+    """A query names an entity the memory does not hold."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
+        return str(self.args[0]) if self.args else ""
