@@ -13,18 +13,24 @@ from robolethe.errors import (
     UnknownEntityError,
 )
 from robolethe.ids import MemoryID
+from robolethe.memory import Memory
+from robolethe.policy import Policy
 from robolethe.snapshot import Snapshot
+from robolethe.store import open_ltm
 
 __all__ = [
     "InvalidIDError",
+    "Memory",
     "MemoryID",
     "NotAnLTMError",
     "OutOfOrderError",
+    "Policy",
     "PolicyError",
     "RoboletheError",
     "Snapshot",
     "SnapshotError",
     "StoreError",
     "UnknownEntityError",
+    "open_ltm",
 ]
 __version__ = "0.1.0"

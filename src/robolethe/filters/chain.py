@@ -1,0 +1,78 @@
+"""A chain of online filters for one entity: cheapest first, a snapshot must pass all."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+from robolethe.errors import SnapshotError
+from robolethe.filters.base import Decision, OnlineFilter
+from robolethe.snapshot import check_finite
+
+#: The decision recorded when a policy has no online filter for an entity.
+KEEP_ALL = Decision("none", True)
+
+
+@dataclass
+class FilterChain:
+    """Per-entity online filter chain with its state.
+
+    Args:
+        filters: the filters; they run in order of increasing ``cost``, and the first that
+            rejects stops the chain (later, costlier filters are not evaluated).
+    """
+
+    filters: Sequence[OnlineFilter]
+    states: list[Any] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.filters = sorted(self.filters, key=lambda f: f.cost)
+        self.states = [f.new_state() for f in self.filters]
+
+    def validate(self, where: str, fields: dict[str, Any]) -> None:
+        """Check at commit time what the filters will need when the snapshot leaves WM.
+
+        Raises:
+            SnapshotError: a compared field is missing, is a string, or holds NaN/inf.
+        """
+        for f in self.filters:
+            names = f.compared_fields()
+            if names == ():
+                continue
+            if names is None:
+                names = tuple(k for k, v in fields.items() if not isinstance(v, str))
+                if not names:
+                    raise SnapshotError(f"{where}: the {f.mechanism} filter needs an array or "
+                                        "number field to compare, but there is none")
+            for name in names:
+                if name not in fields:
+                    raise SnapshotError(f"{where}: the {f.mechanism} filter compares field "
+                                        f"{name!r}, which this snapshot lacks")
+                if isinstance(fields[name], str):
+                    raise SnapshotError(f"{where}: the {f.mechanism} filter cannot compare "
+                                        f"string field {name!r}")
+                check_finite(fields[name], where, name)
+
+    def decide(self, time_ns: int, fields: dict[str, Any]) -> tuple[bool, list[Decision]]:
+        """Run the chain; update state if kept. Returns (kept, one decision per filter run)."""
+        if not self.filters:
+            return True, [KEEP_ALL]
+        decisions = []
+        for f, state in zip(self.filters, self.states):
+            d = f.evaluate(state, time_ns, fields)
+            decisions.append(d)
+            if not d.kept:
+                return False, decisions
+        for f, state in zip(self.filters, self.states):
+            f.accept(state, time_ns, fields)
+        return True, decisions
+
+    def prime(self, time_ns: int, fields: dict[str, Any]) -> None:
+        """Feed an already-kept snapshot (from a reopened LTM) into every filter's state."""
+        for f, state in zip(self.filters, self.states):
+            f.accept(state, time_ns, fields)
+
+    @property
+    def history_needed(self) -> int:
+        """How many of the newest kept snapshots priming needs (0: times only)."""
+        return max([getattr(f, "n", 1) for f in self.filters], default=0)

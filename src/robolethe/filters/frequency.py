@@ -1,0 +1,54 @@
+"""Frequency-based online forgetting (the paper's δ_wait filter)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from robolethe.filters.base import Decision
+
+
+@dataclass
+class FrequencyState:
+    last_kept_ns: int | None = None
+
+
+@dataclass(frozen=True)
+class FrequencyFilter:
+    """Keep a snapshot only if ``t(x) − t(last kept) ≥ δ_wait``; the first is always kept.
+
+    The paper prints ``δ_wait ≤ t(x_i) − t_now`` with the sides swapped; this is what it means.
+
+    Args:
+        delta_wait_ms: minimum time between two kept snapshots of an entity, milliseconds.
+    """
+
+    delta_wait_ms: float
+
+    mechanism = "frequency"
+    cost = 0
+
+    def __post_init__(self) -> None:
+        if not self.delta_wait_ms >= 0:
+            raise ValueError(f"delta_wait_ms must be >= 0, got {self.delta_wait_ms}")
+
+    @property
+    def delta_wait_ns(self) -> int:
+        return round(self.delta_wait_ms * 1e6)
+
+    def new_state(self) -> FrequencyState:
+        return FrequencyState()
+
+    def compared_fields(self) -> tuple[str, ...]:
+        return ()
+
+    def evaluate(self, state: FrequencyState, time_ns: int, fields: dict[str, Any]) -> Decision:
+        if state.last_kept_ns is None:
+            return Decision(self.mechanism, True, None, self.delta_wait_ms)
+        elapsed_ns = time_ns - state.last_kept_ns
+        # Compare in integer ns so that exactly δ_wait apart is kept, without float rounding.
+        return Decision(self.mechanism, elapsed_ns >= self.delta_wait_ns,
+                        elapsed_ns / 1e6, self.delta_wait_ms)
+
+    def accept(self, state: FrequencyState, time_ns: int, fields: dict[str, Any]) -> None:
+        state.last_kept_ns = time_ns

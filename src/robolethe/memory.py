@@ -1,0 +1,395 @@
+"""`Memory`: working memory, online forgetting and the long-term memory behind one interface.
+
+Commits write, queries read; nothing else crosses the boundary::
+
+    with Memory("robot.ltm", policy="table1-6") as mem:
+        mem.commit("Vision/ImageRGB/head_camera/rgb", t_ns, {"image": rgb})
+        snap = mem.at_or_before("RobotState/Localization/tiago/global_pose", t_ns)
+
+A commit validates the snapshot, puts it into WM and, if WM is over capacity, runs the oldest
+snapshot through the online filters. Kept snapshots are written to the SQLite LTM by a
+background consolidation thread, so a commit never waits on disk (unless the writer falls more
+than ``max_pending`` snapshots behind, when commits wait for it rather than grow RAM without
+bound). ``flush()`` offers everything left in WM and returns once all of it is on disk.
+"""
+
+from __future__ import annotations
+
+import bisect
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import numpy as np
+
+from robolethe.errors import OutOfOrderError, SnapshotError, StoreError, UnknownEntityError
+from robolethe.filters.base import Decision
+from robolethe.ids import IDLike, MemoryID, entity_id
+from robolethe.policy import Policy
+from robolethe.snapshot import Snapshot, normalise_fields, spec_of
+from robolethe.store import LedgerRow, PendingWrite, SQLiteStore
+from robolethe.working import EntityState
+
+_OUT_OF_ORDER = ("raise", "drop")
+
+
+@dataclass
+class _Offer:
+    """One snapshot that left WM: its verdict, on its way to the writer."""
+
+    state: EntityState
+    time_ns: int
+    fields: dict[str, Any] | None  # None: forgotten
+    decisions: list[Decision]
+    nbytes: int
+
+
+class Memory:
+    """An episodic memory: WM + online filters + LTM in one SQLite file.
+
+    Args:
+        path: the LTM file; created if missing, continued if it exists.
+        policy: a preset name, a TOML path or a :class:`Policy`; ``"none"`` keeps everything.
+        capacity: WM capacity per entity, in snapshots.
+        capacities: capacity per part of the hierarchy, e.g. ``{"Vision/ImageRGB": 30}``;
+            the most specific ID prefix wins over ``capacity``.
+        ledger: record every forgetting decision (DESIGN.md §5).
+        background: consolidate in a background thread (``False``: in the committing thread).
+        on_out_of_order: what to do with a snapshot not newer than its entity's newest:
+            ``"raise"`` (default) raises :class:`OutOfOrderError`; ``"drop"`` forgets it and
+            records that in the ledger.
+        max_pending: kept snapshots allowed to wait for the writer before commits block.
+        synchronous: SQLite durability, ``"NORMAL"`` (survives a killed process) or
+            ``"FULL"`` (also a power cut).
+    """
+
+    def __init__(self, path: str | Path, policy: str | Path | Policy = "none",
+                 capacity: int = 100, capacities: Mapping[str, int] | None = None,
+                 ledger: bool = True, background: bool = True,
+                 on_out_of_order: str = "raise", max_pending: int = 1024,
+                 synchronous: str = "NORMAL") -> None:
+        if on_out_of_order not in _OUT_OF_ORDER:
+            raise ValueError(f"on_out_of_order must be one of {_OUT_OF_ORDER}")
+        self.policy = Policy.load(policy)
+        self._capacity = _check_capacity(capacity, "capacity")
+        self._capacities = [(MemoryID.parse(k), _check_capacity(v, k))
+                            for k, v in (capacities or {}).items()]
+        self._ledger = ledger
+        self._on_out_of_order = on_out_of_order
+        self.store = SQLiteStore(path, synchronous=synchronous)
+        self._states: dict[MemoryID, EntityState] = {}
+        self._states_lock = threading.Lock()
+        self._error: BaseException | None = None
+        self._closed = False
+        self._background = background
+        self._queue: queue.Queue[_Offer | None] = queue.Queue(maxsize=max(1, max_pending))
+        self._writer: threading.Thread | None = None
+        #: Seconds spent in the online filters (the "online time added" of Table I).
+        self.filter_seconds = 0.0
+        if background:
+            self._writer = threading.Thread(target=self._write_loop, name="robolethe-consolidate",
+                                            daemon=True)
+            self._writer.start()
+
+    # --- committing ----------------------------------------------------------------------
+
+    def commit(self, entity: IDLike, time_ns: int, fields: Mapping[str, Any]) -> None:
+        """Commit one snapshot of ``entity`` at ``time_ns`` (integer ns) to working memory.
+
+        Arrays are kept by reference until they reach the LTM: do not modify them afterwards.
+
+        Raises:
+            InvalidIDError: ``entity`` is malformed or not an entity ID.
+            SnapshotError: bad fields (type, empty array, changed shape or dtype, NaN/inf in
+                a compared field) or bad time; nothing is stored and WM is unchanged.
+            OutOfOrderError: the time is not newer than the entity's newest (by default).
+            StoreError: background consolidation failed earlier.
+        """
+        self._check_usable()
+        eid = entity_id(entity)
+        if isinstance(time_ns, (bool, np.bool_)) or not isinstance(time_ns, (int, np.integer)):
+            raise SnapshotError(f"{eid}@{time_ns!r}: time must be integer nanoseconds, "
+                                f"got {type(time_ns).__name__}")
+        time_ns = int(time_ns)
+        where = f"snapshot {eid}@{time_ns}"
+        if not 0 <= time_ns < 2**63:
+            raise SnapshotError(f"{where}: time must be in [0, 2^63) ns")
+        values = normalise_fields(fields, where)
+        state = self._state(eid)
+        offers: list[_Offer] = []
+        with state.lock:
+            new_specs = {}
+            for name, value in values.items():
+                spec = spec_of(value)
+                known = state.schema.get(name)
+                if known is None:
+                    new_specs[name] = spec
+                elif known != spec:
+                    raise SnapshotError(f"{where}: field {name!r} is {spec.describe()}, but "
+                                        f"this entity stores it as {known.describe()}")
+            state.chain.validate(where, values)
+            if state.newest_ns is not None and time_ns <= state.newest_ns:
+                if self._on_out_of_order == "raise":
+                    raise OutOfOrderError(f"{where}: not newer than the entity's newest "
+                                          f"snapshot at {state.newest_ns} ns")
+                offers.append(_Offer(state, time_ns, None,
+                                     [Decision("out_of_order", False, float(time_ns),
+                                               float(state.newest_ns))], _nbytes(values)))
+            else:
+                state.schema.update(new_specs)  # type: ignore[arg-type]
+                state.newest_ns = time_ns
+                state.wm.append((time_ns, values))
+                while len(state.wm) > state.capacity:
+                    offers.append(self._offer(state, *state.wm.popleft()))
+        for offer in offers:
+            self._send(offer)
+
+    def _offer(self, state: EntityState, time_ns: int, fields: dict[str, Any]) -> _Offer:
+        """Run a snapshot leaving WM through the filters (entity lock held)."""
+        start = time.perf_counter()
+        kept, decisions = state.chain.decide(time_ns, fields)
+        self.filter_seconds += time.perf_counter() - start
+        if kept:
+            state.pending[time_ns] = fields
+        return _Offer(state, time_ns, fields if kept else None, decisions, _nbytes(fields))
+
+    def _send(self, offer: _Offer) -> None:
+        if self._background:
+            self._queue.put(offer)
+        else:
+            self._write([offer])
+
+    def flush(self) -> None:
+        """Offer every WM snapshot to the filters and wait until all kept ones are stored.
+
+        Raises:
+            StoreError: consolidation failed; the message says how many snapshots are unstored.
+        """
+        self._check_usable()
+        with self._states_lock:
+            states = list(self._states.values())
+        for state in states:
+            with state.lock:
+                offers = [self._offer(state, *state.wm.popleft()) for _ in range(len(state.wm))]
+            for offer in offers:
+                self._send(offer)
+        if self._background:
+            self._queue.join()
+        self._raise_if_failed()
+
+    def close(self) -> None:
+        """Flush, stop the consolidation thread and close the LTM."""
+        if self._closed:
+            return
+        try:
+            if self._error is None:
+                self.flush()
+        finally:
+            self._closed = True
+            if self._writer is not None:
+                self._queue.put(None)
+                self._writer.join()
+            self.store.close()
+        self._raise_if_failed()
+
+    def __enter__(self) -> Memory:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        self.close()
+
+    # --- consolidation -------------------------------------------------------------------
+
+    def _write_loop(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                self._queue.task_done()
+                return
+            batch = [item]
+            raw = item.nbytes
+            # Batch whatever is already waiting: one transaction per batch, not per snapshot.
+            while len(batch) < 512 and raw < 64 << 20:
+                try:
+                    nxt = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    self._queue.put(None)  # handled once this batch is written
+                    self._queue.task_done()
+                    break
+                batch.append(nxt)
+                raw += nxt.nbytes
+            if self._error is None:
+                try:
+                    self._write(batch)
+                except BaseException as err:  # noqa: BLE001 - surfaced by flush/commit
+                    self._error = err
+            for _ in batch:
+                self._queue.task_done()
+
+    def _write(self, batch: list[_Offer]) -> None:
+        kept = [PendingWrite(o.state.id, o.time_ns, o.fields) for o in batch if o.fields is not None]
+        counts: dict[MemoryID, list[int]] = {}
+        rows: list[LedgerRow] = []
+        for o in batch:
+            c = counts.setdefault(o.state.id, [0, 0, 0])
+            c[0] += 1
+            c[1] += o.fields is not None
+            c[2] += o.nbytes
+            if self._ledger:
+                rows.extend(LedgerRow(o.state.id, o.time_ns, d.mechanism, d.score, d.threshold,
+                                      d.kept) for d in o.decisions)
+        self.store.write(kept, rows, {k: (v[0], v[1], v[2]) for k, v in counts.items()})
+        for o in batch:
+            if o.fields is not None:
+                with o.state.lock:
+                    o.state.pending.pop(o.time_ns, None)
+
+    def _check_usable(self) -> None:
+        if self._closed:
+            raise StoreError(f"{self.store.path}: the memory is closed")
+        self._raise_if_failed()
+
+    def _raise_if_failed(self) -> None:
+        if self._error is not None:
+            unstored = sum(len(s.pending) for s in self._states.values())
+            raise StoreError(f"{self.store.path}: consolidation failed, {unstored} kept "
+                             f"snapshots are not stored: {self._error}") from self._error
+
+    # --- entity state --------------------------------------------------------------------
+
+    def _state(self, eid: MemoryID) -> EntityState:
+        state = self._states.get(eid)
+        if state is not None:
+            return state
+        with self._states_lock:
+            state = self._states.get(eid)
+            if state is None:
+                state = self._new_state(eid)
+                self._states[eid] = state
+        return state
+
+    def _new_state(self, eid: MemoryID) -> EntityState:
+        chain = self.policy.chain_for(eid)
+        newest = None
+        schema = {}
+        if self.store.has_entity(eid):
+            schema = self.store.schema(eid)
+            latest = self.store.latest(eid, with_data=False)
+            newest = latest.time_ns if latest is not None else None
+            # Continue a reopened LTM as if the session had never stopped: the filters
+            # compare against what was kept last.
+            if chain.filters and newest is not None:
+                history = list(self.store.iter_backward(eid, with_data=chain.history_needed > 0,
+                                                        page=max(1, chain.history_needed)))
+                for snap in reversed(history[:max(1, chain.history_needed)]):
+                    chain.prime(snap.time_ns, snap.fields or {})
+        return EntityState(eid, self._capacity_for(eid), chain, schema, newest)
+
+    def _capacity_for(self, eid: MemoryID) -> int:
+        best, depth = self._capacity, -1
+        for prefix, cap in self._capacities:
+            d = sum(n is not None for n in prefix.names)
+            if prefix.contains(eid) and d > depth:
+                best, depth = cap, d
+        return best
+
+    # --- queries -------------------------------------------------------------------------
+
+    def entities(self) -> list[MemoryID]:
+        """Entities in WM or LTM, in ID order."""
+        with self._states_lock:
+            known = set(self._states)
+        return sorted(known | set(self.store.entities()))
+
+    def _recent(self, entity: IDLike) -> tuple[MemoryID, list[tuple[int, Any, str]]]:
+        eid = entity_id(entity)
+        state = self._states.get(eid)
+        if state is None:
+            if not self.store.has_entity(eid):
+                raise UnknownEntityError(f"no entity {eid} in this memory")
+            return eid, []
+        with state.lock:
+            return eid, state.recent()
+
+    @staticmethod
+    def _snap(eid: MemoryID, item: tuple[int, Any, str], with_data: bool) -> Snapshot:
+        t, fields, source = item
+        return Snapshot(eid, t, dict(fields) if with_data else None, source=source)
+
+    def _ltm(self, eid: MemoryID) -> bool:
+        return self.store.has_entity(eid)
+
+    def latest(self, entity: IDLike, with_data: bool = True) -> Snapshot | None:
+        """The newest snapshot of ``entity`` (WM or LTM), or ``None`` if it has none."""
+        eid, recent = self._recent(entity)
+        if recent:
+            return self._snap(eid, recent[-1], with_data)
+        return self.store.latest(eid, with_data) if self._ltm(eid) else None
+
+    def at_or_before(self, entity: IDLike, time_ns: int, with_data: bool = True) -> Snapshot | None:
+        """The newest snapshot at or before ``time_ns``."""
+        eid, recent = self._recent(entity)
+        i = bisect.bisect_right([r[0] for r in recent], time_ns)
+        if i > 0:
+            return self._snap(eid, recent[i - 1], with_data)
+        return self.store.at_or_before(eid, time_ns, with_data) if self._ltm(eid) else None
+
+    def at_or_after(self, entity: IDLike, time_ns: int, with_data: bool = True) -> Snapshot | None:
+        """The oldest snapshot at or after ``time_ns``."""
+        eid, recent = self._recent(entity)
+        if self._ltm(eid):
+            got = self.store.at_or_after(eid, time_ns, with_data)
+            if got is not None:
+                return got
+        i = bisect.bisect_left([r[0] for r in recent], time_ns)
+        return self._snap(eid, recent[i], with_data) if i < len(recent) else None
+
+    def nearest(self, entity: IDLike, time_ns: int, with_data: bool = True) -> Snapshot | None:
+        """The snapshot closest in time to ``time_ns`` (the earlier one on a tie)."""
+        before = self.at_or_before(entity, time_ns, with_data=False)
+        after = self.at_or_after(entity, time_ns, with_data=False)
+        if before is None and after is None:
+            return None
+        if after is None or (before is not None and time_ns - before.time_ns <= after.time_ns - time_ns):
+            pick = before
+        else:
+            pick = after
+        assert pick is not None
+        return self.at_or_before(entity, pick.time_ns, with_data) if with_data else pick
+
+    def range(self, entity: IDLike, start_ns: int, end_ns: int,
+              with_data: bool = True) -> list[Snapshot]:
+        """Snapshots with ``start_ns <= t <= end_ns``, ascending in time."""
+        eid, recent = self._recent(entity)
+        out = self.store.range(eid, start_ns, end_ns, with_data) if self._ltm(eid) else []
+        stored = {s.time_ns for s in out}
+        out.extend(self._snap(eid, r, with_data) for r in recent
+                   if start_ns <= r[0] <= end_ns and r[0] not in stored)
+        return out
+
+    def iter_backward(self, entity: IDLike, with_data: bool = True) -> Iterator[Snapshot]:
+        """Lazily yield every snapshot newest first: WM, then LTM page by page."""
+        eid, recent = self._recent(entity)
+        for item in reversed(recent):
+            yield self._snap(eid, item, with_data)
+        if self._ltm(eid):
+            before = recent[0][0] if recent else None
+            yield from self.store.iter_backward(eid, with_data, before_ns=before)
+
+    def __repr__(self) -> str:
+        return f"Memory({str(self.store.path)!r}, policy={self.policy.name!r})"
+
+
+def _nbytes(fields: Mapping[str, Any]) -> int:
+    return sum(v.nbytes if isinstance(v, np.ndarray) else 8 for v in fields.values())
+
+
+def _check_capacity(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"WM capacity for {what} must be an integer >= 0, got {value!r}")
+    return value
