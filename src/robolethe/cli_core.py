@@ -1,5 +1,238 @@
-"""Core CLI commands: info, query, policy, demo."""
+"""Core CLI commands: info, query, policy, ledger, demo."""
 
 from __future__ import annotations
 
-COMMANDS: list = []
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+from robolethe.errors import RoboletheError
+from robolethe.ids import MemoryID
+from robolethe.policy import Policy, preset_names
+from robolethe.snapshot import Snapshot
+from robolethe.store import open_ltm
+
+_TIME = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(ns|us|ms|s|min|h)?\s*$")
+_UNIT_NS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000, "min": 60_000_000_000,
+            "h": 3_600_000_000_000}
+
+
+class TimeParam(click.ParamType):
+    """A time: integer nanoseconds, or a number with a unit (ns, us, ms, s, min, h)."""
+
+    name = "TIME"
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> int:
+        if isinstance(value, int):
+            return value
+        m = _TIME.match(str(value))
+        if not m:
+            self.fail(f"{value!r} is not a time (examples: 1700000000000000000, 12.5s, 300ms)",
+                      param, ctx)
+        number, unit = m.groups()
+        if unit is None:
+            if not number.isdigit():
+                self.fail(f"{value!r}: a time without a unit must be integer nanoseconds",
+                          param, ctx)
+            return int(number)
+        return int(round(float(number) * _UNIT_NS[unit]))
+
+
+TIME = TimeParam()
+
+
+def _fail(err: Exception) -> None:
+    click.echo(f"error: {err}", err=True)
+    sys.exit(2)
+
+
+def _human_bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if abs(n) < 1024 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} GB"
+
+
+@click.command("info")
+@click.argument("ltm", type=click.Path(dir_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
+def info_cmd(ltm: str, as_json: bool) -> None:
+    """Show what an LTM holds: entities, snapshot counts, kept fraction and bytes.
+
+    "offered" counts the snapshots that left working memory for the LTM; "kept" is the share
+    of them still stored (after online filters and any offline forgetting).
+    """
+    try:
+        with open_ltm(ltm) as store:
+            infos = [store.info(e) for e in store.entities()]
+            size = store.file_size()
+    except RoboletheError as err:
+        _fail(err)
+    if as_json:
+        click.echo(json.dumps({"path": ltm, "file_bytes": size,
+                               "entities": [i.to_json() for i in infos]}, indent=2))
+        return
+    click.echo(f"{ltm}: {len(infos)} entities, {_human_bytes(size)} on disk")
+    header = f"{'entity':<48} {'stored':>8} {'offered':>8} {'kept':>7} {'bytes':>10}  fields"
+    click.echo(header)
+    click.echo("-" * len(header))
+    for i in infos:
+        kept = "-" if i.kept_fraction is None else f"{100 * i.kept_fraction:.2f}%"
+        fields = ", ".join(f"{k}: {v.describe()}" for k, v in i.schema.items())
+        click.echo(f"{str(i.id):<48} {i.stored:>8} {i.offered:>8} {kept:>7} "
+                   f"{_human_bytes(i.stored_nbytes):>10}  {fields}")
+
+
+def _describe_value(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        if value.size <= 8:
+            return np.array2string(value, precision=4, separator=", ")
+        return (f"{value.dtype.name}{list(value.shape)} min={value.min():.4g} "
+                f"max={value.max():.4g} mean={value.mean():.4g}")
+    return repr(value)
+
+
+def _snapshot_json(snap: Snapshot) -> dict[str, Any]:
+    out: dict[str, Any] = {"id": str(snap.snapshot_id), "time_ns": snap.time_ns,
+                           "reconstructed": sorted(snap.reconstructed)}
+    if snap.fields is not None:
+        out["fields"] = {k: (v.tolist() if isinstance(v, np.ndarray) and v.size <= 64
+                             else _describe_value(v)) for k, v in snap.fields.items()}
+    return out
+
+
+@click.command("query")
+@click.argument("ltm", type=click.Path(dir_okay=False))
+@click.argument("entity")
+@click.option("--before", "before", type=TIME, help="Newest snapshot at or before TIME.")
+@click.option("--at", "at", type=TIME, help="Snapshot nearest to TIME.")
+@click.option("--range", "range_", type=(TIME, TIME), help="All snapshots from A to B (inclusive).")
+@click.option("--no-data", is_flag=True, help="Times only, without field data.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON lines.")
+@click.option("--limit", type=int, default=50, show_default=True,
+              help="At most this many snapshots for --range.")
+def query_cmd(ltm: str, entity: str, before: int | None, at: int | None,
+              range_: tuple[int, int] | None, no_data: bool, as_json: bool, limit: int) -> None:
+    """Query one entity of an LTM; without an option, its newest snapshot.
+
+    ENTITY is an entity ID such as Vision/ImageRGB/head_camera/rgb. TIME is integer
+    nanoseconds or a number with a unit: 12.5s, 300ms, 2min.
+    """
+    if sum(x is not None for x in (before, at, range_)) > 1:
+        _fail(click.UsageError("use at most one of --before, --at, --range"))
+    try:
+        eid = MemoryID.parse(entity).entity_id()
+        with open_ltm(ltm) as store:
+            if not store.has_entity(eid):
+                raise RoboletheError(f"{ltm} holds no entity {eid}; it holds: "
+                                     + ", ".join(map(str, store.entities())))
+            with_data = not no_data
+            if range_ is not None:
+                snaps = store.range(eid, range_[0], range_[1], with_data=False)
+                total = len(snaps)
+                snaps = snaps[:limit]
+                if with_data:
+                    snaps = [store.at_or_before(eid, s.time_ns) for s in snaps]  # type: ignore[misc]
+            elif before is not None:
+                snaps = [store.at_or_before(eid, before, with_data)]  # type: ignore[list-item]
+                total = 1
+            elif at is not None:
+                b = store.at_or_before(eid, at, False)
+                a = store.at_or_after(eid, at, False)
+                pick = b if a is None or (b is not None and at - b.time_ns <= a.time_ns - at) else a
+                snaps = [store.at_or_before(eid, pick.time_ns, with_data) if pick else None]  # type: ignore[list-item]
+                total = 1
+            else:
+                snaps = [store.latest(eid, with_data)]  # type: ignore[list-item]
+                total = 1
+    except RoboletheError as err:
+        _fail(err)
+    found = [s for s in snaps if s is not None]
+    if not found:
+        click.echo("no snapshot matches", err=True)
+        sys.exit(1)
+    for snap in found:
+        if as_json:
+            click.echo(json.dumps(_snapshot_json(snap)))
+            continue
+        rec = "  (reconstruction)" if snap.is_reconstruction else ""
+        click.echo(f"{snap.snapshot_id}  t={snap.time_ns / 1e9:.3f} s{rec}")
+        for name, value in (snap.fields or {}).items():
+            click.echo(f"    {name}: {_describe_value(value)}")
+    if range_ is not None and total > len(found):
+        click.echo(f"... {total - len(found)} more (raise --limit)", err=True)
+
+
+@click.group("policy")
+def policy_group() -> None:
+    """List and show forgetting policies (presets and TOML files)."""
+
+
+@policy_group.command("list")
+def policy_list_cmd() -> None:
+    """List the shipped presets with a one-line description each."""
+    for name in preset_names():
+        click.echo(f"{name:<11} {Policy.preset(name).description}")
+
+
+@policy_group.command("show")
+@click.argument("name")
+def policy_show_cmd(name: str) -> None:
+    """Show a preset or policy file: what it does per entity, then its TOML."""
+    try:
+        policy = Policy.load(name)
+    except RoboletheError as err:
+        _fail(err)
+    click.echo(f"# {policy.name}: {policy.description}")
+    for line in policy.describe().splitlines():
+        click.echo(f"#   {line}")
+    click.echo(policy.text.rstrip())
+
+
+@click.command("ledger")
+@click.argument("ltm", type=click.Path(dir_okay=False))
+@click.option("--entity", help="Only this entity.")
+@click.option("--at", "at", type=TIME, help="Only decisions about the snapshot at TIME.")
+@click.option("--forgotten", is_flag=True, help="Only decisions that forgot a snapshot.")
+@click.option("--limit", type=int, default=50, show_default=True)
+def ledger_cmd(ltm: str, entity: str | None, at: int | None, forgotten: bool, limit: int) -> None:
+    """Why is it gone? Print forgetting decisions from an LTM's ledger."""
+    shown = 0
+    try:
+        with open_ltm(ltm) as store:
+            for row in store.ledger(MemoryID.parse(entity) if entity else None):
+                if (at is not None and row.time_ns != at) or (forgotten and row.kept):
+                    continue
+                score = "-" if row.score is None else f"{row.score:.6g}"
+                thr = "-" if row.threshold is None else f"{row.threshold:g}"
+                click.echo(f"{row.entity}@{row.time_ns}  {row.mechanism:<12} score={score:<12} "
+                           f"threshold={thr:<8} {'kept' if row.kept else 'FORGOTTEN'}")
+                shown += 1
+                if shown >= limit:
+                    break
+    except RoboletheError as err:
+        _fail(err)
+
+
+@click.command("demo")
+@click.option("-o", "--out", type=click.Path(file_okay=False), default="reports/demo",
+              show_default=True, help="Folder for the LTM, the plot and the report.")
+@click.option("--policy", default="table1-6", show_default=True, help="Preset or TOML file.")
+@click.option("--duration", type=float, default=30.0, show_default=True, help="Seconds of stream.")
+def demo_cmd(out: str, policy: str, duration: float) -> None:
+    """Show online forgetting on a generated camera and joint stream, and why it kept what."""
+    from robolethe.demo import run_demo
+
+    try:
+        run_demo(Path(out), policy, duration)
+    except RoboletheError as err:
+        _fail(err)
+
+
+COMMANDS = [info_cmd, query_cmd, policy_group, ledger_cmd, demo_cmd]
