@@ -121,6 +121,16 @@ class Memory:
         state = self._state(eid)
         offers: list[_Offer] = []
         with state.lock:
+            if state.schema and set(values) != set(state.schema):
+                # A fixed field set keeps every filter comparing like with like.
+                missing = sorted(set(state.schema) - set(values))
+                extra = sorted(set(values) - set(state.schema))
+                raise SnapshotError(
+                    f"{where}: an entity's snapshots all have the same fields; this one "
+                    + (f"lacks field {missing[0]!r}" if missing else "")
+                    + (", and " if missing and extra else "")
+                    + (f"has new field {extra[0]!r}" if extra else "")
+                    + f" (fields: {', '.join(sorted(state.schema))})")
             new_specs = {}
             for name, value in values.items():
                 spec = spec_of(value)

@@ -1,0 +1,117 @@
+from __future__ import annotations
+
+import sqlite3
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from robolethe import Memory, NotAnLTMError, OutOfOrderError, StoreError, open_ltm
+from robolethe.snapshot import spec_of
+from robolethe.store import codec
+
+E = "Vision/ImageRGB/cam/rgb"
+
+dtypes = st.sampled_from([np.uint8, np.int8, np.uint16, ">u2", np.int32, np.int64, np.uint64,
+                          np.float16, np.float32, np.float64, ">f8", np.bool_])
+
+
+@given(hnp.arrays(dtypes, hnp.array_shapes(min_dims=1, max_dims=4, max_side=12)))
+def test_arbitrary_arrays_round_trip_losslessly(arr):
+    spec = spec_of(arr)
+    c, data = codec.encode(spec, arr)
+    back = codec.decode(spec, c, data)
+    assert back.dtype == arr.dtype and back.shape == arr.shape
+    assert back.tobytes() == np.ascontiguousarray(arr).tobytes()  # bit-exact, NaN payloads too
+
+
+@pytest.mark.parametrize("shape,dtype", [((48, 64, 3), np.uint8), ((48, 64), np.uint8),
+                                         ((48, 64, 1), np.uint8), ((48, 64, 4), np.uint8),
+                                         ((48, 64), np.uint16), ((48, 64), ">u2")])
+def test_images_are_png_and_lossless(shape, dtype):
+    arr = np.random.default_rng(0).integers(0, 255, shape).astype(dtype)
+    spec = spec_of(arr)
+    assert spec.is_image
+    c, data = codec.encode(spec, arr)
+    assert c == "png" and data[:4] == b"\x89PNG"
+    np.testing.assert_array_equal(codec.decode(spec, c, data), arr)
+
+
+def test_stored_png_is_a_true_rgb_png():
+    import cv2
+    arr = np.zeros((16, 16, 3), np.uint8)
+    arr[..., 0] = 200  # red
+    _, data = codec.encode(spec_of(arr), arr)
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    assert bgr[0, 0, 2] == 200 and bgr[0, 0, 0] == 0
+
+
+def test_reopen_continues_writing_and_reports_bytes(tmp_path):
+    path = tmp_path / "m.ltm"
+    img = np.random.default_rng(1).integers(0, 255, (32, 32, 3), dtype=np.uint8)
+    with Memory(path, capacity=2) as mem:
+        for i in range(5):
+            mem.commit(E, i, {"image": img, "label": f"frame {i}", "exposure": 0.5, "n": i})
+    with Memory(path, capacity=2) as mem:
+        with pytest.raises(OutOfOrderError):  # order holds across sessions
+            mem.commit(E, 3, {"image": img, "label": "x", "exposure": 0.5, "n": 3})
+        mem.commit(E, 10, {"image": img, "label": "later", "exposure": 0.25, "n": 10})
+    with open_ltm(path) as ltm:
+        info = ltm.info(E)
+        assert info.stored == 6 and info.offered == 6
+        assert info.stored_nbytes > 0
+        snaps = list(ltm.iter_forward(E))
+        assert [s.time_ns for s in snaps] == [0, 1, 2, 3, 4, 10]
+        last = snaps[-1]
+        assert last["label"] == "later" and last["exposure"] == 0.25 and last["n"] == 10
+        np.testing.assert_array_equal(last["image"], img)
+        assert ltm.integrity_check() == []
+
+
+def test_a_file_that_is_not_an_ltm_is_refused_and_untouched(tmp_path):
+    junk = tmp_path / "junk.ltm"
+    junk.write_bytes(b"this is not sqlite" * 100)
+    before = junk.read_bytes()
+    with pytest.raises(NotAnLTMError):
+        Memory(junk)
+    with pytest.raises(NotAnLTMError):
+        open_ltm(junk)
+    assert junk.read_bytes() == before
+
+    other = tmp_path / "other.db"
+    con = sqlite3.connect(other)
+    con.execute("CREATE TABLE t (x)")
+    con.commit()
+    con.close()
+    with pytest.raises(NotAnLTMError, match="not a robolethe LTM"):
+        Memory(other)
+    con = sqlite3.connect(other)
+    assert [r[0] for r in con.execute("SELECT name FROM sqlite_master")] == ["t"]
+    con.close()
+
+
+def test_missing_ltm_and_missing_folder(tmp_path):
+    with pytest.raises(StoreError):
+        open_ltm(tmp_path / "nope.ltm")
+    with pytest.raises(StoreError, match="does not exist"):
+        Memory(tmp_path / "no" / "such" / "dir.ltm")
+
+
+def test_wal_mode_and_delete_reclaims_space(tmp_path):
+    path = tmp_path / "m.ltm"
+    rng = np.random.default_rng(2)
+    with Memory(path) as mem:
+        for i in range(60):
+            mem.commit(E, i, {"image": rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)})
+    with Memory(path) as mem:
+        store = mem.store
+        mode = store._conn().execute("PRAGMA journal_mode").fetchone()[0]
+        assert mode == "wal"
+        store.reclaim()
+        before = store.file_size()
+        assert store.delete(E, range(0, 50)) == 50
+        store.reclaim()
+        assert store.file_size() < before * 0.4
+        assert store.count(E) == 10 and store.info(E).forgotten_offline == 50
