@@ -7,12 +7,10 @@ the filter creates, so one filter instance serves every entity a policy rule mat
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 
-@dataclass(frozen=True)
-class Decision:
+class Decision(NamedTuple):
     """The verdict of one mechanism on one snapshot (one forgetting-ledger row).
 
     Attributes:
@@ -27,6 +25,7 @@ class Decision:
     kept: bool
     score: float | None = None
     threshold: float | None = None
+    # A NamedTuple rather than a dataclass: one is built per snapshot on the hot path.
 
 
 class OnlineFilter(Protocol):

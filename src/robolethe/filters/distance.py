@@ -10,8 +10,7 @@ kept. Fields are compared as one flattened vector in their own scale (images 0�
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Any, Sequence
 
 import cv2
 import numpy as np
@@ -24,6 +23,8 @@ _CV_DTYPES = frozenset(np.dtype(t) for t in
 
 
 def _flat(value: Any) -> np.ndarray:
+    if type(value) is np.ndarray and value.dtype in _CV_DTYPES and value.flags.c_contiguous:
+        return value.reshape(1, -1)  # the common case: a view, no copy
     if isinstance(value, np.ndarray):
         arr = value
         if arr.dtype not in _CV_DTYPES or not arr.dtype.isnative:
@@ -33,41 +34,79 @@ def _flat(value: Any) -> np.ndarray:
     return np.ascontiguousarray(arr).reshape(1, -1)
 
 
-@dataclass
 class Prepared:
-    """A snapshot's compared fields as flat views, with its squared norm once needed."""
+    """A snapshot's compared fields as flat views, with its squared norm once needed.
 
-    parts: tuple[np.ndarray, ...]
-    size: int
-    _sq_norm: float | None = None
+    A plain slotted class: it is built once per frame on the hot path.
+    """
+
+    __slots__ = ("parts", "size", "_sq_norm")
+
+    def __init__(self, parts: tuple[np.ndarray, ...]) -> None:
+        self.parts = parts
+        self.size = parts[0].shape[1] if len(parts) == 1 else sum(p.shape[1] for p in parts)
+        self._sq_norm: float | None = None
 
     @classmethod
-    def of(cls, fields: dict[str, Any], names: Iterable[str]) -> Prepared:
-        parts = tuple(_flat(fields[name]) for name in names)
-        return cls(parts, sum(p.shape[1] for p in parts))
+    def of(cls, fields: dict[str, Any], names: Sequence[str]) -> Prepared:
+        if len(names) == 1:
+            return cls((_flat(fields[names[0]]),))
+        return cls(tuple(_flat(fields[name]) for name in names))
 
     @property
     def sq_norm(self) -> float:
         if self._sq_norm is None:
-            self._sq_norm = sum(cv2.norm(p, cv2.NORM_L2SQR) for p in self.parts)
+            total = 0.0
+            for p in self.parts:
+                total += cv2.norm(p, cv2.NORM_L2SQR)
+            self._sq_norm = total
         return self._sq_norm
+
+
+_NORM = {"mse": cv2.NORM_L2SQR, "mae": cv2.NORM_L1, "cosine": cv2.NORM_L2SQR}
+
+
+def _norm_sum(norm_type: int, x: Prepared, ref: Prepared) -> float:
+    if len(x.parts) == 1:
+        return cv2.norm(x.parts[0], ref.parts[0], norm_type)
+    total = 0.0
+    for a, b in zip(x.parts, ref.parts):
+        total += cv2.norm(a, b, norm_type)
+    return total
+
+
+def _cosine(d2: float, xx: float, yy: float) -> float:
+    """Cosine distance from ‖x − y‖², ‖x‖² and ‖y‖²."""
+    if xx == 0.0 or yy == 0.0:
+        # The angle to a zero vector is undefined: equal if both are zero, else maximal.
+        return 0.0 if xx == yy else 1.0
+    dot = (xx + yy - d2) / 2.0
+    return min(2.0, max(0.0, 1.0 - dot / math.sqrt(xx * yy)))
 
 
 def distance(kind: str, x: Prepared, ref: Prepared) -> float:
     """D(x, ref) for ``kind`` in :data:`DISTANCES`."""
-    if kind == "mse":
-        return sum(cv2.norm(a, b, cv2.NORM_L2SQR) for a, b in zip(x.parts, ref.parts)) / x.size
-    if kind == "mae":
-        return sum(cv2.norm(a, b, cv2.NORM_L1) for a, b in zip(x.parts, ref.parts)) / x.size
-    if kind == "cosine":
-        d2 = sum(cv2.norm(a, b, cv2.NORM_L2SQR) for a, b in zip(x.parts, ref.parts))
-        xx, yy = x.sq_norm, ref.sq_norm
-        if xx == 0.0 or yy == 0.0:
-            # The angle to a zero vector is undefined: equal if both are zero, else maximal.
-            return 0.0 if xx == yy else 1.0
-        dot = (xx + yy - d2) / 2.0
-        return min(2.0, max(0.0, 1.0 - dot / math.sqrt(xx * yy)))
-    raise ValueError(f"unknown distance {kind!r}; choose one of {', '.join(DISTANCES)}")
+    return mean_distance(kind, x, (ref,))
+
+
+def mean_distance(kind: str, x: Prepared, refs: Sequence[Prepared]) -> float:
+    """(1/m)·Σ D(x, ref) over ``refs`` (m ≥ 1): the right side of Eq. 1.
+
+    Written out flat because it runs once per frame: Python overhead, not memory bandwidth,
+    is what limits small frames.
+    """
+    norm_type = _NORM.get(kind)
+    if norm_type is None:
+        raise ValueError(f"unknown distance {kind!r}; choose one of {', '.join(DISTANCES)}")
+    if len(x.parts) == 1:
+        xa = x.parts[0]
+        ds = [cv2.norm(xa, r.parts[0], norm_type) for r in refs]
+    else:
+        ds = [_norm_sum(norm_type, x, r) for r in refs]
+    if kind != "cosine":
+        return sum(ds) / (len(ds) * x.size)
+    xx = x.sq_norm
+    return sum(_cosine(d, xx, r.sq_norm) for d, r in zip(ds, refs)) / len(ds)
 
 
 def reference_distance(kind: str, a: np.ndarray, b: np.ndarray) -> float:

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from robolethe.filters.base import Decision
-from robolethe.filters.distance import DISTANCES, Prepared, distance
+from robolethe.filters.distance import DISTANCES, Prepared, mean_distance
 
 
 @dataclass
@@ -67,11 +67,10 @@ class SimilarityFilter:
 
     def score(self, state: SimilarityState, fields: dict[str, Any]) -> tuple[float | None, Prepared]:
         """Mean dissimilarity to the references (``None`` if there are none) and the prepared x."""
-        x = Prepared.of(fields, self.field_names(fields))
+        x = Prepared.of(fields, self.fields or self.field_names(fields))
         if not state.references:
             return None, x
-        total = sum(distance(self.distance, x, ref) for ref in state.references)
-        return total / len(state.references), x
+        return mean_distance(self.distance, x, state.references), x
 
     def evaluate(self, state: SimilarityState, time_ns: int, fields: dict[str, Any]) -> Decision:
         score, x = self.score(state, fields)

@@ -17,6 +17,7 @@ import json
 import os
 import sqlite3
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
@@ -338,18 +339,7 @@ class SQLiteStore:
         """
         if self.readonly:
             raise StoreError(f"{self.path} is open read-only")
-        encoded = []
-        for snap in snapshots:
-            schema = self._schemas.get(snap.entity, {})
-            blobs = []
-            for name, value in snap.fields.items():
-                spec = schema.get(name)
-                if spec is None:
-                    from robolethe.snapshot import spec_of
-                    spec = spec_of(value)
-                c, data = codec.encode(spec, value)  # type: ignore[arg-type]
-                blobs.append((name, c, data))
-            encoded.append((snap, blobs, sum(codec.stored_size(b[2]) for b in blobs)))
+        encoded = self._encode(snapshots)
         conn = self._conn()
         with self._write_lock:
             schemas_before = {k: v for k, v in self._schemas.items()}
@@ -385,6 +375,29 @@ class SQLiteStore:
                 self._schemas, self._entity_rows = schemas_before, rows_before
                 raise StoreError(f"{self.path}: write failed, nothing of this batch stored: "
                                  f"{err}") from err
+
+    def _encode(self, snapshots: Sequence[PendingWrite]) -> list[tuple[PendingWrite, list, int]]:
+        """Encode every field; images on a thread pool (OpenCV releases the GIL)."""
+        from robolethe.snapshot import spec_of
+
+        jobs = []
+        for snap in snapshots:
+            schema = self._schemas.get(snap.entity, {})
+            jobs.extend((snap, name, schema.get(name) or spec_of(value), value)
+                        for name, value in snap.fields.items())
+        n_images = sum(1 for job in jobs if job[2].is_image)
+        if n_images >= 2:
+            results = list(_encoder_pool().map(lambda j: codec.encode(j[2], j[3]), jobs))
+        else:
+            results = [codec.encode(j[2], j[3]) for j in jobs]
+        by_snap: dict[int, list] = {}
+        for (snap, name, _, _), (c, data) in zip(jobs, results):
+            by_snap.setdefault(id(snap), []).append((name, c, data))
+        out = []
+        for snap in snapshots:
+            blobs = by_snap.get(id(snap), [])
+            out.append((snap, blobs, sum(codec.stored_size(b[2]) for b in blobs)))
+        return out
 
     def register(self, entity: IDLike) -> None:
         """Make an entity known before it has stored snapshots (its schema stays empty)."""
@@ -562,6 +575,19 @@ class SQLiteStore:
         """SQLite's own integrity check; an empty list means healthy."""
         rows = [r[0] for r in self._conn().execute("PRAGMA integrity_check")]
         return [] if rows == ["ok"] else rows
+
+
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _encoder_pool() -> ThreadPoolExecutor:
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
+                                       thread_name_prefix="robolethe-encode")
+        return _POOL
 
 
 def open_ltm(path: str | Path) -> SQLiteStore:
