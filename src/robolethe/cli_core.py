@@ -235,4 +235,45 @@ def demo_cmd(out: str, policy: str, duration: float) -> None:
         _fail(err)
 
 
-COMMANDS = [info_cmd, query_cmd, policy_group, ledger_cmd, demo_cmd]
+@click.command("sleep")
+@click.argument("ltm", type=click.Path(dir_okay=False, exists=True))
+@click.option("--policy", "-p", required=True, help="Preset name or policy TOML file.")
+@click.option("--encoder", type=click.Path(dir_okay=False, exists=True),
+              help="Trained encoder (from `train-encoder`) for policies that encode images; "
+                   "stored in the LTM. Default: the newest encoder already in the LTM.")
+@click.option("--now", "now", type=TIME,
+              help="'Now' for age-mode decay (default: the newest snapshot time in the LTM).")
+@click.option("--no-reclaim", is_flag=True, help="Skip the final VACUUM (faster, file keeps size).")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
+def sleep_cmd(ltm: str, policy: str, encoder: str | None, now: int | None, no_reclaim: bool,
+              as_json: bool, quiet: bool) -> None:
+    """Offline forgetting while the robot is idle: decay, encoding, latent filter.
+
+    Forgotten snapshots are deleted for good (each step per entity in one transaction, with
+    its ledger rows) and the file is vacuumed so it really shrinks. A second sleep judges only
+    what arrived since the last one.
+    """
+    from robolethe.sleep import sleep
+
+    try:
+        report = sleep(ltm, policy, encoder=encoder, now_ns=now, reclaim=not no_reclaim,
+                       progress=not quiet)
+    except RoboletheError as err:
+        _fail(err)
+    if as_json:
+        click.echo(json.dumps(report.to_json(), indent=2))
+        return
+    click.echo(f"{ltm}: policy {report.policy}"
+               + (f", encoder {report.encoder_hash[:12]}" if report.encoder_hash else ""))
+    click.echo(f"{'entity':<48} {'before':>8} {'after':>8} {'decay':>7} {'latent':>7} "
+               f"{'encoded':>8} {'raw dropped':>11}")
+    for e in report.entities:
+        click.echo(f"{str(e.id):<48} {e.before:>8} {e.after:>8} {e.forgotten.get('decay', 0):>7} "
+                   f"{e.forgotten.get('latent', 0):>7} {e.encoded:>8} {e.raw_dropped:>11}")
+    steps = ", ".join(f"{k} {v:.2f} s" for k, v in report.seconds.items() if v)
+    click.echo(f"file {_human_bytes(report.bytes_before)} -> {_human_bytes(report.bytes_after)}; "
+               f"{report.total_seconds:.2f} s ({steps or 'nothing to do'})")
+
+
+COMMANDS = [info_cmd, query_cmd, policy_group, ledger_cmd, sleep_cmd, demo_cmd]

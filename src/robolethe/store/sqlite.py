@@ -6,6 +6,10 @@ Tables:
     snapshots  one row per stored snapshot: entity, time (ns), stored bytes.
     blobs      one row per field of a snapshot: codec and data.
     ledger     the forgetting ledger (DESIGN.md §5): every decision, without the data.
+    encoders   trained Deep Episodic Memory autoencoders (weights, config, content hash).
+    latents    latent vectors of encoded snapshots (float32), with the encoder that made them.
+    sleep_state  per entity and offline step, the newest time already judged.
+    uses       recalls of snapshots (ACT-R base-level activation counts them as uses).
 
 Each thread reads through its own connection; writes are serialised by a lock and happen in
 transactions, so a reader never sees half a batch and a crash never leaves half a batch.
@@ -66,6 +70,31 @@ CREATE TABLE IF NOT EXISTS ledger (
     kept INTEGER NOT NULL
 );
 CREATE INDEX IF NOT EXISTS ledger_entity_t ON ledger (entity, t);
+CREATE TABLE IF NOT EXISTS encoders (
+    id INTEGER PRIMARY KEY,
+    hash TEXT NOT NULL UNIQUE,
+    kind TEXT NOT NULL,
+    config TEXT NOT NULL,
+    weights BLOB NOT NULL
+);
+CREATE TABLE IF NOT EXISTS latents (
+    snapshot INTEGER PRIMARY KEY REFERENCES snapshots(id),
+    field TEXT NOT NULL,
+    encoder INTEGER NOT NULL REFERENCES encoders(id),
+    vec BLOB NOT NULL
+);
+CREATE TABLE IF NOT EXISTS sleep_state (
+    entity INTEGER NOT NULL,
+    step TEXT NOT NULL,
+    judged_until INTEGER NOT NULL,
+    PRIMARY KEY (entity, step)
+);
+CREATE TABLE IF NOT EXISTS uses (
+    entity INTEGER NOT NULL,
+    t INTEGER NOT NULL,
+    used_ns INTEGER NOT NULL
+);
+CREATE INDEX IF NOT EXISTS uses_entity_t ON uses (entity, t);
 """
 
 
@@ -209,6 +238,10 @@ class SQLiteStore:
                                 f"newer than this robolethe understands ({VERSION})")
         if not self.readonly:
             self._configure(conn)
+            with self._transaction(conn):
+                for stmt in _SCHEMA.strip().split(";"):
+                    if stmt.strip():
+                        conn.execute(stmt)
 
     def _configure(self, conn: sqlite3.Connection) -> None:
         conn.execute("PRAGMA journal_mode = WAL")
@@ -409,8 +442,12 @@ class SQLiteStore:
             self._ensure_entity(conn, eid, {})
 
     def delete(self, entity: IDLike, times: Iterable[int],
-               ledger: Iterable[LedgerRow] = ()) -> int:
+               ledger: Iterable[LedgerRow] = (), sleep_mark: tuple[str, int] | None = None) -> int:
         """Forget snapshots for good, with their ledger rows, in one transaction.
+
+        Args:
+            sleep_mark: ``(step, judged_until)`` to record in the same transaction, so a crash
+                never leaves an entity judged but not forgotten, or the reverse.
 
         Returns:
             How many snapshots were deleted.
@@ -425,8 +462,12 @@ class SQLiteStore:
                     conn.execute("CREATE TEMP TABLE IF NOT EXISTS doomed (t INTEGER PRIMARY KEY)")
                     conn.execute("DELETE FROM doomed")
                     conn.executemany("INSERT OR IGNORE INTO doomed VALUES (?)", [(t,) for t in times])
-                    conn.execute("DELETE FROM blobs WHERE snapshot IN (SELECT id FROM snapshots "
-                                 "WHERE entity = ? AND t IN (SELECT t FROM doomed))", (row,))
+                    for table in ("blobs", "latents"):
+                        conn.execute(f"DELETE FROM {table} WHERE snapshot IN (SELECT id FROM "
+                                     "snapshots WHERE entity = ? AND t IN (SELECT t FROM doomed))",
+                                     (row,))
+                    conn.execute("DELETE FROM uses WHERE entity = ? AND t IN (SELECT t FROM doomed)",
+                                 (row,))
                     n = conn.execute("DELETE FROM snapshots WHERE entity = ? AND t IN "
                                      "(SELECT t FROM doomed)", (row,)).rowcount
                     conn.execute("UPDATE entities SET forgotten_offline = forgotten_offline + ? "
@@ -434,6 +475,9 @@ class SQLiteStore:
                     conn.executemany("INSERT INTO ledger VALUES (?, ?, ?, ?, ?, ?)",
                                      [(row, r.time_ns, r.mechanism, r.score, r.threshold,
                                        int(r.kept)) for r in ledger])
+                    if sleep_mark is not None:
+                        conn.execute("INSERT OR REPLACE INTO sleep_state VALUES (?, ?, ?)",
+                                     (row, sleep_mark[0], int(sleep_mark[1])))
             except sqlite3.Error as err:
                 raise StoreError(f"{self.path}: delete failed, nothing deleted: {err}") from err
         return n
@@ -445,6 +489,131 @@ class SQLiteStore:
             conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
             conn.execute("VACUUM")
             conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+
+    # --- offline forgetting support -----------------------------------------------------
+
+    def add_encoder(self, kind: str, content_hash: str, config: dict[str, Any],
+                    weights: bytes) -> int:
+        """Store a trained encoder once (deduplicated by content hash); returns its id."""
+        conn = self._conn()
+        with self._write_lock, self._transaction(conn):
+            row = conn.execute("SELECT id FROM encoders WHERE hash = ?", (content_hash,)).fetchone()
+            if row is not None:
+                return int(row[0])
+            cur = conn.execute("INSERT INTO encoders (hash, kind, config, weights) VALUES (?, ?, ?, ?)",
+                               (content_hash, kind, json.dumps(config, sort_keys=True), weights))
+            return int(cur.lastrowid)  # type: ignore[arg-type]
+
+    def encoders(self) -> list[dict[str, Any]]:
+        """The stored encoders: id, hash, kind, config (without weights)."""
+        rows = self._conn().execute("SELECT id, hash, kind, config FROM encoders ORDER BY id")
+        return [{"id": i, "hash": h, "kind": k, "config": json.loads(c)} for i, h, k, c in rows]
+
+    def encoder_weights(self, encoder_id: int) -> bytes:
+        row = self._conn().execute("SELECT weights FROM encoders WHERE id = ?",
+                                   (encoder_id,)).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: no encoder {encoder_id}")
+        return bytes(row[0])
+
+    def load_encoder(self, encoder_id: int) -> Any:
+        """The stored encoder as a ready model (cached per store)."""
+        cache = self.__dict__.setdefault("_encoder_cache", {})
+        if encoder_id not in cache:
+            from robolethe.encoders.wae import TrainedEncoder
+
+            cache[encoder_id] = TrainedEncoder.from_bytes(self.encoder_weights(encoder_id))
+        return cache[encoder_id]
+
+    def write_latents(self, entity: IDLike, field: str, encoder_id: int,
+                      times: Sequence[int], vectors: np.ndarray) -> None:
+        """Store (or replace) latent vectors of stored snapshots, in one transaction."""
+        eid = entity_id(entity)
+        row = self._row(eid)
+        vecs = np.ascontiguousarray(vectors, dtype=np.float32)
+        conn = self._conn()
+        with self._write_lock, self._transaction(conn):
+            ids = dict(conn.execute("SELECT t, id FROM snapshots WHERE entity = ?", (row,)))
+            conn.executemany("INSERT OR REPLACE INTO latents VALUES (?, ?, ?, ?)",
+                             [(ids[int(t)], field, encoder_id, v.tobytes())
+                              for t, v in zip(times, vecs)])
+            self._update_nbytes(conn, row)
+
+    def latents(self, entity: IDLike) -> tuple[np.ndarray, np.ndarray, int | None]:
+        """``(times, vectors, encoder id)`` of the entity's encoded snapshots, ascending."""
+        eid = entity_id(entity)
+        rows = self._conn().execute(
+            "SELECT s.t, l.vec, l.encoder FROM latents l JOIN snapshots s ON s.id = l.snapshot "
+            "WHERE s.entity = ? ORDER BY s.t", (self._row(eid),)).fetchall()
+        if not rows:
+            return np.zeros(0, np.int64), np.zeros((0, 0), np.float32), None
+        times = np.array([r[0] for r in rows], dtype=np.int64)
+        vecs = np.stack([np.frombuffer(r[1], np.float32) for r in rows])
+        return times, vecs, int(rows[-1][2])
+
+    def drop_raw(self, entity: IDLike, field: str) -> int:
+        """Delete the raw data of ``field`` wherever a latent of it is stored (keep_raw off).
+
+        Returns:
+            How many raw blobs were dropped.
+        """
+        eid = entity_id(entity)
+        row = self._row(eid)
+        conn = self._conn()
+        with self._write_lock, self._transaction(conn):
+            n = conn.execute(
+                "DELETE FROM blobs WHERE field = ? AND snapshot IN (SELECT l.snapshot FROM latents "
+                "l JOIN snapshots s ON s.id = l.snapshot WHERE s.entity = ? AND l.field = ?)",
+                (field, row, field)).rowcount
+            self._update_nbytes(conn, row)
+        return n
+
+    def _update_nbytes(self, conn: sqlite3.Connection, row: int) -> None:
+        conn.execute(
+            "UPDATE snapshots SET nbytes = coalesce((SELECT sum(length(data)) FROM blobs "
+            "WHERE blobs.snapshot = snapshots.id), 0) + coalesce((SELECT length(vec) FROM "
+            "latents WHERE latents.snapshot = snapshots.id), 0) WHERE entity = ?", (row,))
+
+    def sleep_marks(self, entity: IDLike) -> dict[str, int]:
+        """Per offline step, the newest time already judged for this entity."""
+        rows = self._conn().execute("SELECT step, judged_until FROM sleep_state WHERE entity = ?",
+                                    (self._row(entity_id(entity)),))
+        return dict(rows)
+
+    def set_sleep_mark(self, entity: IDLike, step: str, judged_until: int) -> None:
+        conn = self._conn()
+        with self._write_lock, self._transaction(conn):
+            conn.execute("INSERT OR REPLACE INTO sleep_state VALUES (?, ?, ?)",
+                         (self._row(entity_id(entity)), step, int(judged_until)))
+
+    def record_uses(self, uses: Iterable[tuple[MemoryID, int, int]]) -> None:
+        """Record recalls ``(entity, snapshot time, time of use)``, all in ns."""
+        rows = [(self._row(e), t, u) for e, t, u in uses]
+        if not rows:
+            return
+        conn = self._conn()
+        with self._write_lock, self._transaction(conn):
+            conn.executemany("INSERT INTO uses VALUES (?, ?, ?)", rows)
+
+    def uses(self, entity: IDLike) -> dict[int, list[int]]:
+        """Snapshot time → times it was recalled."""
+        out: dict[int, list[int]] = {}
+        for t, u in self._conn().execute("SELECT t, used_ns FROM uses WHERE entity = ? ORDER BY t",
+                                         (self._row(entity_id(entity)),)):
+            out.setdefault(t, []).append(u)
+        return out
+
+    def data_arrays(self, entity: IDLike, field: str,
+                    times: Sequence[int] | None = None) -> Iterator[tuple[int, Any]]:
+        """``(time, raw value)`` of one field, ascending, without building whole snapshots."""
+        eid = entity_id(entity)
+        spec = self._schemas[eid][field]
+        sql = ("SELECT s.t, b.codec, b.data FROM snapshots s JOIN blobs b ON b.snapshot = s.id "
+               "WHERE s.entity = ? AND b.field = ? ORDER BY s.t")
+        wanted = None if times is None else set(int(t) for t in times)
+        for t, c, data in self._conn().execute(sql, (self._row(eid), field)):
+            if wanted is None or t in wanted:
+                yield t, codec.decode(spec, c, data)
 
     # --- reading -------------------------------------------------------------------------
 
@@ -468,7 +637,34 @@ class SQLiteStore:
                     f"SELECT snapshot, field, codec, data FROM blobs WHERE snapshot IN ({marks})",
                     chunk):
                 data[sid][name] = codec.decode(schema[name], c, blob)
-        return [Snapshot(eid, t, data[sid]) for sid, t in rows]
+        rebuilt = self._reconstruct(conn, schema, data)
+        return [Snapshot(eid, t, data[sid], rebuilt.get(sid, frozenset())) for sid, t in rows]
+
+    def _reconstruct(self, conn: sqlite3.Connection, schema: dict[str, FieldSpec],
+                     data: dict[int, dict[str, Any]]) -> dict[int, frozenset[str]]:
+        """Decode latents into the fields whose raw data was dropped (keep_raw off)."""
+        incomplete = [sid for sid, fields in data.items() if len(fields) < len(schema)]
+        if not incomplete:
+            return {}
+        marks = ",".join("?" * len(incomplete))
+        rows = conn.execute(f"SELECT snapshot, field, encoder, vec FROM latents WHERE snapshot "
+                            f"IN ({marks})", incomplete).fetchall()
+        rebuilt: dict[int, frozenset[str]] = {}
+        by_encoder: dict[tuple[int, str], list[tuple[int, np.ndarray]]] = {}
+        for sid, name, enc, vec in rows:
+            if name not in data[sid]:
+                by_encoder.setdefault((enc, name), []).append((sid, np.frombuffer(vec, np.float32)))
+        for (enc, name), items in by_encoder.items():
+            spec = schema[name]
+            model = self.load_encoder(enc)
+            images = model.decode(np.stack([v for _, v in items]), size=spec.shape[:2])
+            for (sid, _), img in zip(items, images):
+                value = img.astype(np.dtype(spec.dtype), copy=False)
+                if len(spec.shape) == 2 or spec.shape[-1] != img.shape[-1]:
+                    value = _match_channels(value, spec.shape)
+                data[sid][name] = value
+                rebuilt[sid] = rebuilt.get(sid, frozenset()) | {name}
+        return rebuilt
 
     def count(self, entity: IDLike) -> int:
         row = self._row(entity_id(entity))
@@ -575,6 +771,17 @@ class SQLiteStore:
         """SQLite's own integrity check; an empty list means healthy."""
         rows = [r[0] for r in self._conn().execute("PRAGMA integrity_check")]
         return [] if rows == ["ok"] else rows
+
+
+def _match_channels(img: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Fit a decoded RGB image to a stored grey (HxW or HxWx1) or RGBA shape."""
+    if len(shape) == 2 or shape[-1] == 1:
+        grey = img.mean(axis=-1).astype(img.dtype)
+        return grey.reshape(shape)
+    if shape[-1] == 4:
+        alpha = np.full(img.shape[:2] + (1,), np.iinfo(img.dtype).max, img.dtype)
+        return np.concatenate([img, alpha], axis=-1)
+    return img
 
 
 _POOL: ThreadPoolExecutor | None = None

@@ -1,0 +1,103 @@
+"""Time-based decay (Eq. 2 of the paper and the lifelong variants), vectorised.
+
+Two modes:
+
+``normalized`` (paper-faithful, DESIGN.md §3): ``a = e^(−Δt)`` with
+``Δt = (t_start − t(x)) / (t_end − t_start)`` over the entity's timeline being judged, so
+``a`` runs from 1 (first snapshot) to e (last); ``a_min = 1.679`` forgets the first
+ln 1.679 = 51.8 % of the span. With ``function = "ebbinghaus"`` the savings curve is applied
+to each snapshot's age at the end of that timeline.
+
+``age`` (for robots that run for days): age relative to ``now``:
+``exponential`` ``a = e^(−age / tau_s)``; ``ebbinghaus`` ``b = 1.84 / ((log10 t)^1.25 + 1.84)``
+with t in minutes (b = 1 for t ≤ 1 min); ``actr`` base-level activation ``ln Σ_j t_j^−d``
+over the snapshot's creation and every recall (t_j in seconds since each use, d = 0.5).
+
+A snapshot is forgotten if its activation is below ``a_min``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+MODES = {"normalized": ("exponential", "ebbinghaus"),
+         "age": ("exponential", "ebbinghaus", "actr")}
+
+
+def ebbinghaus(age_minutes: np.ndarray) -> np.ndarray:
+    """Ebbinghaus' savings ``b = 1.84 / ((log10 t)^1.25 + 1.84)``, t in minutes (1 for t ≤ 1)."""
+    t = np.maximum(np.asarray(age_minutes, dtype=np.float64), 1.0)
+    return 1.84 / (np.log10(t) ** 1.25 + 1.84)
+
+
+@dataclass(frozen=True)
+class DecayFilter:
+    """Offline time-based decay.
+
+    Args:
+        a_min: minimum activation to be kept.
+        mode: ``"normalized"`` or ``"age"``.
+        function: ``"exponential"``, ``"ebbinghaus"`` or (age mode) ``"actr"``.
+        tau_s: time constant of the age-mode exponential, seconds.
+        d: ACT-R decay exponent.
+    """
+
+    a_min: float
+    mode: str = "normalized"
+    function: str = "exponential"
+    tau_s: float | None = None
+    d: float = 0.5
+
+    mechanism = "decay"
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES or self.function not in MODES[self.mode]:
+            raise ValueError(f"decay mode {self.mode!r} with function {self.function!r} is not "
+                             f"one of {MODES}")
+        if self.mode == "age" and self.function == "exponential" and not (self.tau_s or 0) > 0:
+            raise ValueError("age-mode exponential decay needs tau_s > 0 (seconds)")
+        if not self.d > 0:
+            raise ValueError(f"ACT-R decay d must be > 0, got {self.d}")
+
+    def activation(self, times_ns: np.ndarray, now_ns: int | None = None,
+                   uses: Mapping[int, Sequence[int]] | None = None) -> np.ndarray:
+        """Activation of each snapshot time (ascending int64 ns).
+
+        Args:
+            times_ns: the timeline being judged.
+            now_ns: "now" for age mode (default: the newest time of ``times_ns``).
+            uses: snapshot time → recall times, for ACT-R.
+        """
+        t = np.asarray(times_ns, dtype=np.int64)
+        if t.size == 0:
+            return np.zeros(0)
+        if self.mode == "normalized":
+            span = float(t[-1] - t[0])
+            if self.function == "exponential":
+                if span <= 0:
+                    return np.full(t.size, np.e)  # a single instant is the newest part
+                return np.exp((t - t[0]) / span)  # e^(−Δt), Δt = (t_start − t) / span
+            return ebbinghaus((t[-1] - t) / 60e9)
+        now = int(t[-1] if now_ns is None else now_ns)
+        age_s = np.maximum((now - t) / 1e9, 0.0)
+        if self.function == "exponential":
+            return np.exp(-age_s / float(self.tau_s))  # type: ignore[arg-type]
+        if self.function == "ebbinghaus":
+            return ebbinghaus(age_s / 60.0)
+        # ACT-R: each use contributes t_j^−d; ages under 1 ms are clamped to keep it finite.
+        out = np.empty(t.size)
+        uses = uses or {}
+        for i, ti in enumerate(t.tolist()):
+            ages = [max((now - ti) / 1e9, 1e-3)]
+            ages += [max((now - u) / 1e9, 1e-3) for u in uses.get(ti, ()) if u <= now]
+            out[i] = np.log(np.sum(np.power(ages, -self.d)))
+        return out
+
+    def judge(self, times_ns: np.ndarray, now_ns: int | None = None,
+              uses: Mapping[int, Sequence[int]] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(kept mask, activations)`` for the timeline."""
+        a = self.activation(times_ns, now_ns, uses)
+        return a >= self.a_min, a

@@ -1,0 +1,292 @@
+"""The offline pass ("sleep", Fig. 3): decay, then encoding, then the latent filter.
+
+Run on an LTM while the robot is idle::
+
+    report = sleep("robot.ltm", policy="table1-16", encoder="wae.model")
+
+Per entity, in the policy's order:
+
+1. Time-based decay (:mod:`robolethe.filters.decay`) forgets old snapshots.
+2. Encoding: the remaining images are encoded by the Deep Episodic Memory autoencoder and the
+   latent vectors stored beside them (the encoder's weights are stored in the LTM once, by
+   content hash).
+3. The latent filter (Eq. 3) forgets snapshots whose latent is too close to the last kept.
+   Entities without an image encoder use their standardised raw vectors as latents.
+4. ``keep_raw = false`` drops the raw images of kept snapshots; recall decodes the latent.
+
+Forgotten snapshots are deleted for good, one transaction per entity and step, each with its
+ledger rows and a note of how far the step has judged. A second sleep therefore judges only
+what arrived since the first: normalised decay applies once to each sleep's new stretch of
+timeline (as the paper applies it once per episode), the latent filter continues from the
+last kept latent, and nothing already encoded is encoded again. Age-mode decay re-judges
+everything, since ages grow. Finally the file is vacuumed, so its size really shrinks.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from robolethe.errors import PolicyError, RoboletheError
+from robolethe.filters.decay import DecayFilter
+from robolethe.filters.latent import LatentFilter, standardise
+from robolethe.ids import MemoryID
+from robolethe.policy import Policy
+from robolethe.store import LedgerRow, SQLiteStore
+
+ENCODE_BATCH = 256
+
+
+class SleepError(RoboletheError):
+    """The offline pass cannot run (e.g. it needs an encoder and has none)."""
+
+
+@dataclass
+class EntitySleep:
+    """What the offline pass did to one entity."""
+
+    id: MemoryID
+    before: int
+    after: int = 0
+    forgotten: dict[str, int] = field(default_factory=dict)
+    encoded: int = 0
+    raw_dropped: int = 0
+
+
+@dataclass
+class SleepReport:
+    """What the offline pass did, and how long each step took (wall seconds)."""
+
+    path: Path
+    policy: str
+    entities: list[EntitySleep] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+    bytes_before: int = 0
+    bytes_after: int = 0
+    encoder_hash: str | None = None
+
+    @property
+    def total_seconds(self) -> float:
+        return sum(self.seconds.values())
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "path": str(self.path), "policy": self.policy, "encoder": self.encoder_hash,
+            "seconds": self.seconds, "total_seconds": self.total_seconds,
+            "bytes_before": self.bytes_before, "bytes_after": self.bytes_after,
+            "entities": [{"id": str(e.id), "before": e.before, "after": e.after,
+                          "forgotten": e.forgotten, "encoded": e.encoded,
+                          "raw_dropped": e.raw_dropped} for e in self.entities],
+        }
+
+
+def sleep(ltm: str | Path | SQLiteStore, policy: str | Path | Policy, encoder: Any = None,
+          now_ns: int | None = None, reclaim: bool = True, progress: bool = True) -> SleepReport:
+    """Run the offline pass of ``policy`` over an LTM.
+
+    Args:
+        ltm: the LTM file (or an open writable store).
+        policy: preset name, TOML path or :class:`Policy`.
+        encoder: a trained encoder (object or model file) for policies with an encoding step;
+            stored in the LTM. Without one, the newest encoder already stored is used.
+        now_ns: "now" for age-mode decay (default: the newest snapshot time in the LTM).
+        reclaim: vacuum the file afterwards so that it shrinks.
+        progress: show progress bars.
+
+    Raises:
+        SleepError: the policy needs an encoder and none is given or stored.
+    """
+    pol = Policy.load(policy)
+    own = not isinstance(ltm, SQLiteStore)
+    store = SQLiteStore(ltm) if own else ltm
+    try:
+        return _sleep(store, pol, encoder, now_ns, reclaim, progress)
+    finally:
+        if own:
+            store.close()
+
+
+def _sleep(store: SQLiteStore, policy: Policy, encoder: Any, now_ns: int | None,
+           reclaim: bool, progress: bool) -> SleepReport:
+    report = SleepReport(store.path, policy.name, bytes_before=store.file_size())
+    seconds = dict.fromkeys(("decay", "encoding", "latent", "keep_raw", "reclaim"), 0.0)
+    entities = store.entities()
+    if now_ns is None:
+        newest = store.newest_times()
+        now_ns = max(newest.values()) if newest else 0
+    needs_encoder = any("encoding" in policy.rule_for(e).offline for e in entities
+                        if store.count(e))
+    model, encoder_id = None, None
+    if needs_encoder:
+        model, encoder_id = _encoder(store, encoder)
+        report.encoder_hash = model.content_hash
+
+    for eid in tqdm(entities, desc="sleep", unit="entity", disable=not progress):
+        rule = policy.rule_for(eid)
+        info = EntitySleep(eid, store.count(eid))
+        report.entities.append(info)
+        offline = rule.offline
+        if not info.before or not any(k in offline for k in ("decay", "encoding", "latent",
+                                                             "keep_raw")):
+            info.after = info.before
+            continue
+        marks = store.sleep_marks(eid)
+
+        if "decay" in offline:
+            start = time.perf_counter()
+            info.forgotten["decay"] = _decay(store, eid, offline["decay"], marks, now_ns)
+            seconds["decay"] += time.perf_counter() - start
+
+        encoded_field = None
+        if "encoding" in offline and model is not None:
+            start = time.perf_counter()
+            encoded_field, info.encoded = _encode(store, eid, offline["encoding"], model,
+                                                  encoder_id, progress)  # type: ignore[arg-type]
+            seconds["encoding"] += time.perf_counter() - start
+
+        if "latent" in offline:
+            start = time.perf_counter()
+            info.forgotten["latent"] = _latent(store, eid, offline["latent"], marks,
+                                               encoded_field is not None)
+            seconds["latent"] += time.perf_counter() - start
+
+        if offline.get("keep_raw", True) is False and encoded_field is not None:
+            start = time.perf_counter()
+            info.raw_dropped = store.drop_raw(eid, encoded_field)
+            seconds["keep_raw"] += time.perf_counter() - start
+        info.after = store.count(eid)
+
+    if reclaim:
+        start = time.perf_counter()
+        store.reclaim()
+        seconds["reclaim"] = time.perf_counter() - start
+    report.seconds = seconds
+    report.bytes_after = store.file_size()
+    return report
+
+
+def _encoder(store: SQLiteStore, encoder: Any) -> tuple[Any, int]:
+    from robolethe.encoders.wae import TrainedEncoder
+
+    if encoder is None:
+        stored = store.encoders()
+        if not stored:
+            raise SleepError(f"{store.path}: the policy encodes images but no encoder is given "
+                             "and none is stored in the LTM; train one with "
+                             "`robolethe train-encoder EPISODE -o MODEL` and pass --encoder MODEL")
+        encoder_id = stored[-1]["id"]
+        return store.load_encoder(encoder_id), encoder_id
+    model = encoder if isinstance(encoder, TrainedEncoder) else TrainedEncoder.load(encoder)
+    encoder_id = store.add_encoder("wae", model.content_hash, model.config.to_json(),
+                                   model.to_bytes())
+    return model, encoder_id
+
+
+def _decay(store: SQLiteStore, eid: MemoryID, params: dict[str, Any], marks: dict[str, int],
+           now_ns: int) -> int:
+    f = DecayFilter(a_min=float(params["a_min"]), mode=params.get("mode", "normalized"),
+                    function=params.get("function", "exponential"), tau_s=params.get("tau_s"),
+                    d=float(params.get("d", 0.5)))
+    times = store.times(eid)
+    if f.mode == "normalized":
+        # Judge each stretch of timeline once: only what arrived since the last sleep.
+        times = times[times > marks.get("decay", -1)]
+    if times.size == 0:
+        return 0
+    uses = store.uses(eid) if f.function == "actr" else None
+    kept, activation = f.judge(times, now_ns, uses)
+    ledger = [LedgerRow(eid, int(t), "decay", float(a), f.a_min, bool(k))
+              for t, a, k in zip(times, activation, kept)]
+    return store.delete(eid, times[~kept].tolist(), ledger,
+                        sleep_mark=("decay", int(times[-1])))
+
+
+def _encode(store: SQLiteStore, eid: MemoryID, params: dict[str, Any], model: Any,
+            encoder_id: int, progress: bool) -> tuple[str | None, int]:
+    schema = store.schema(eid)
+    fields = params.get("fields") or [n for n, s in schema.items() if s.is_image]
+    if not fields:
+        return None, 0
+    if len(fields) != 1 or fields[0] not in schema or not schema[fields[0]].is_image:
+        raise PolicyError(f"{eid}: offline.encoding.fields must name one image field of "
+                          f"{sorted(schema)}, got {fields}")
+    name = fields[0]
+    done, _, _ = store.latents(eid)
+    todo = np.setdiff1d(store.times(eid), done)
+    if todo.size == 0:
+        return name, 0
+    bar = tqdm(total=int(todo.size), desc=f"encode {eid.entity}", unit="img", leave=False,
+               disable=not progress)
+    batch_t: list[int] = []
+    batch: list[np.ndarray] = []
+
+    def flush() -> None:
+        if batch:
+            z = model.encode(np.stack(batch))
+            store.write_latents(eid, name, encoder_id, batch_t, z)
+            bar.update(len(batch))
+            batch_t.clear()
+            batch.clear()
+
+    for t, img in store.data_arrays(eid, name, todo.tolist()):
+        if img.ndim == 2 or img.shape[-1] == 1:
+            img = np.repeat(img.reshape(img.shape[0], img.shape[1], 1), 3, axis=2)
+        elif img.shape[-1] == 4:
+            img = img[..., :3]
+        if img.dtype != np.uint8:
+            img = (img // 257).astype(np.uint8)  # 16-bit images: the top byte
+        batch_t.append(t)
+        batch.append(img)
+        if len(batch) >= ENCODE_BATCH:
+            flush()
+    flush()
+    bar.close()
+    return name, int(todo.size)
+
+
+def _raw_vectors(store: SQLiteStore, eid: MemoryID) -> tuple[np.ndarray, np.ndarray]:
+    schema = store.schema(eid)
+    numeric = [n for n, s in schema.items() if s.kind in ("array", "int", "float", "bool")]
+    if not numeric:
+        return np.zeros(0, np.int64), np.zeros((0, 0))
+    columns = []
+    times = None
+    for name in numeric:
+        pairs = list(store.data_arrays(eid, name))
+        times = np.array([t for t, _ in pairs], dtype=np.int64)
+        columns.append(np.stack([np.asarray(v, dtype=np.float64).ravel() for _, v in pairs]))
+    return times, np.concatenate(columns, axis=1)  # type: ignore[return-value]
+
+
+def _latent(store: SQLiteStore, eid: MemoryID, params: dict[str, Any], marks: dict[str, int],
+            encoded: bool) -> int:
+    f = LatentFilter(a_min_latent=float(params["a_min_latent"]), n=int(params.get("n", 1)))
+    if params.get("distance", "cosine") != "cosine":
+        raise PolicyError(f"{eid}: the latent filter uses cosine distance (Eq. 3)")
+    if encoded:
+        times, vectors, _ = store.latents(eid)
+    else:
+        if any(spec.is_image for spec in store.schema(eid).values()):
+            raise SleepError(f"{eid}: the latent filter on an image entity needs an encoding "
+                             "step ([rule.offline.encoding]) and an encoder")
+        times, raw = _raw_vectors(store, eid)
+        vectors = standardise(raw) if raw.size else raw
+    if times.size == 0:
+        return 0
+    since = marks.get("latent", -1)
+    new = times > since
+    if not new.any():
+        return 0
+    # Everything judged before and still stored was kept: the filter continues from it.
+    history = vectors[~new][-f.n:] if (~new).any() else None
+    kept, scores = f.judge(vectors[new], history)
+    window = times[new]
+    ledger = [LedgerRow(eid, int(t), "latent", None if np.isnan(s) else float(s),
+                        f.a_min_latent, bool(k)) for t, s, k in zip(window, scores, kept)]
+    return store.delete(eid, window[~kept].tolist(), ledger,
+                        sleep_mark=("latent", int(window[-1])))
