@@ -1,0 +1,185 @@
+"""A pixel-based object detector: it reads RGB pixels only.
+
+Each household object is two-toned (a primary colour over most of it, a secondary band, cap
+or head), and no two objects share a colour pair (the simulator's catalogue). The detector
+knows each object's two colours, as a colour-histogram detector knows its object models,
+and finds an object where a blob of its primary colour touches enough pixels of its
+secondary colour:
+
+1. Classify pixels by colour (HSV): saturated pixels by nearest hue centre, within a
+   tolerance; white and black by value and saturation; everything else is background.
+2. Connected blobs of each primary colour, at least ``min_pixels`` large.
+3. For each blob and each candidate secondary colour, the secondary pixels within
+   ``ring_px`` of the blob. The object is the candidate with the most such pixels, if they
+   are at least ``min_secondary`` of the blob's area (and ``min_secondary_px``).
+
+It never looks at the simulator's segmentation; that only validates it
+(:func:`validate`).
+"""
+
+from __future__ import annotations
+
+import colorsys
+from dataclasses import dataclass
+from typing import Any, Iterable, Mapping, Sequence
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ObjectModel:
+    """What the detector knows of an object: its name and its two colours (RGB 0–255)."""
+
+    name: str
+    primary_rgb: tuple[int, int, int]
+    secondary_rgb: tuple[int, int, int]
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> ObjectModel:
+        return cls(d["name"], tuple(d["primary_rgb"]), tuple(d["secondary_rgb"]))  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class _Colour:
+    kind: str          # "hue", "white" or "black"
+    hue_deg: float = 0.0
+
+
+def _colour_of(rgb: Sequence[int]) -> _Colour:
+    h, s, v = colorsys.rgb_to_hsv(*(c / 255.0 for c in rgb))
+    if s >= 0.4:
+        return _Colour("hue", round(h * 360.0, 1))
+    return _Colour("white" if v >= 0.5 else "black")
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One detected object: its blob's pixel count, bounding box (x, y, w, h), evidence."""
+
+    name: str
+    pixels: int
+    bbox: tuple[int, int, int, int]
+    secondary_pixels: int
+
+
+class ColourPairDetector:
+    """Find two-tone objects by colour.
+
+    Args:
+        models: the objects to know.
+        hue_tolerance_deg: a saturated pixel belongs to the nearest hue centre within this.
+        min_saturation, min_value: what counts as a saturated colour (0–1).
+        white_max_saturation, white_min_value: what counts as white.
+        black_max_value: what counts as black.
+        min_pixels: smallest primary blob.
+        ring_px: how far from the blob secondary pixels may lie.
+        min_secondary: secondary pixels needed, as a share of the blob's area.
+        min_secondary_px: and in pixels.
+    """
+
+    def __init__(self, models: Iterable[ObjectModel], hue_tolerance_deg: float = 13.0,
+                 min_saturation: float = 0.45, min_value: float = 0.18,
+                 white_max_saturation: float = 0.10, white_min_value: float = 0.88,
+                 black_max_value: float = 0.13, min_pixels: int = 10, ring_px: int = 2,
+                 min_secondary: float = 0.04, min_secondary_px: int = 2) -> None:
+        self.models = list(models)
+        if not self.models:
+            raise ValueError("a detector needs at least one object model")
+        names = [m.name for m in self.models]
+        if len(set(names)) != len(names):
+            raise ValueError("object names must be unique")
+        self.params = dict(hue_tolerance_deg=hue_tolerance_deg, min_saturation=min_saturation,
+                           min_value=min_value, white_max_saturation=white_max_saturation,
+                           white_min_value=white_min_value, black_max_value=black_max_value,
+                           min_pixels=min_pixels, ring_px=ring_px, min_secondary=min_secondary,
+                           min_secondary_px=min_secondary_px)
+        colours: list[_Colour] = []
+        self._pairs: list[tuple[int, int, str]] = []
+        for m in self.models:
+            p, s = _colour_of(m.primary_rgb), _colour_of(m.secondary_rgb)
+            if p.kind != "hue":
+                raise ValueError(f"{m.name}: the primary colour must be saturated")
+            for c in (p, s):
+                if c not in colours:
+                    colours.append(c)
+            self._pairs.append((colours.index(p) + 1, colours.index(s) + 1, m.name))
+        if len({(a, b) for a, b, _ in self._pairs}) != len(self._pairs):
+            raise ValueError("two objects share a colour pair; the detector cannot tell them apart")
+        self._colours = colours
+        # A lookup table from OpenCV's full-range hue (0–255) to a hue class (0: none).
+        hue_lut = np.zeros(256, np.uint8)
+        centres = [(i + 1, c.hue_deg) for i, c in enumerate(colours) if c.kind == "hue"]
+        for h in range(256):
+            deg = h * 360.0 / 256.0
+            best, best_d = 0, hue_tolerance_deg
+            for cls, centre in centres:
+                d = abs((deg - centre + 180.0) % 360.0 - 180.0)
+                if d <= best_d:
+                    best, best_d = cls, d
+            hue_lut[h] = best
+        self._hue_lut = hue_lut
+        self._white = next((i + 1 for i, c in enumerate(colours) if c.kind == "white"), 0)
+        self._black = next((i + 1 for i, c in enumerate(colours) if c.kind == "black"), 0)
+        self._by_primary: dict[int, list[tuple[int, str]]] = {}
+        for p, s, name in self._pairs:
+            self._by_primary.setdefault(p, []).append((s, name))
+        self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
+                                                 (2 * ring_px + 1, 2 * ring_px + 1))
+
+    def classify(self, rgb: np.ndarray) -> np.ndarray:
+        """Colour class of every pixel (0: background; else 1 + index into the colours)."""
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"the detector reads uint8 HxWx3 RGB, got {rgb.dtype} {rgb.shape}")
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV_FULL)
+        h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
+        p = self.params
+        saturated = (s >= p["min_saturation"] * 255) & (v >= p["min_value"] * 255)
+        classes = np.where(saturated, self._hue_lut[h], 0).astype(np.uint8)
+        if self._white:
+            classes[(s <= p["white_max_saturation"] * 255) & (v >= p["white_min_value"] * 255)] = self._white
+        if self._black:
+            classes[v <= p["black_max_value"] * 255] = self._black
+        return classes
+
+    def detect(self, rgb: np.ndarray) -> list[Detection]:
+        """Every known object visible in ``rgb``."""
+        classes = self.classify(rgb)
+        p = self.params
+        near: dict[int, np.ndarray] = {}
+        out: list[Detection] = []
+        for primary, candidates in self._by_primary.items():
+            mask = (classes == primary).astype(np.uint8)
+            if int(mask.sum()) < p["min_pixels"]:
+                continue
+            n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+            big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= p["min_pixels"]) + 1
+            if big.size == 0:
+                continue
+            # Grow each blob by ring_px so touching secondary pixels fall inside it.
+            grown = cv2.dilate(labels.astype(np.float32), self._kernel).astype(np.int32)
+            counts = np.zeros((len(candidates), n), np.int64)
+            for k, (secondary, _) in enumerate(candidates):
+                sec = near.get(secondary)
+                if sec is None:
+                    sec = near[secondary] = classes == secondary
+                counts[k] = np.bincount(grown[sec], minlength=n)[:n]
+            for label in big:
+                area = int(stats[label, cv2.CC_STAT_AREA])
+                k = int(np.argmax(counts[:, label]))
+                evidence = int(counts[k, label])
+                if evidence >= max(p["min_secondary_px"], p["min_secondary"] * area):
+                    x, y, w, h = (int(v) for v in stats[label, :4])
+                    out.append(Detection(candidates[k][1], area, (x, y, w, h), evidence))
+        # One object, one answer: keep its strongest blob.
+        best: dict[str, Detection] = {}
+        for d in out:
+            if d.name not in best or d.pixels > best[d.name].pixels:
+                best[d.name] = d
+        return sorted(best.values(), key=lambda d: d.name)
+
+    def names(self, rgb: np.ndarray) -> set[str]:
+        """Names of the objects visible in ``rgb`` (the localization task's detector)."""
+        return {d.name for d in self.detect(rgb)}
+
+    __call__ = names
