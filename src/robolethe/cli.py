@@ -23,6 +23,7 @@ def cli() -> None:
 # --- command modules (one line each) ---
 COMMAND_MODULES = [
     "robolethe.cli_core",
+    "robolethe.encoders.cli",
 ]
 # --- end of command modules ---
 

@@ -1,0 +1,78 @@
+"""``robolethe train-encoder``: train the Deep Episodic Memory autoencoder on raw episodes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from robolethe.encoders.episodes import IMAGE_ENTITY, IMAGE_FIELD, train_on_episodes
+from robolethe.encoders.wae import EncoderError, WAEConfig
+
+_DEFAULTS = WAEConfig()
+
+
+@click.command("train-encoder")
+@click.argument("episodes", nargs=-1, required=True, metavar="EPISODE...")
+@click.option("-o", "--output", "output", required=True, metavar="MODEL",
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="Model file to write (weights, config and content hash).")
+@click.option("--steps", type=click.IntRange(min=0), default=_DEFAULTS.steps, show_default=True,
+              help="Optimiser steps.")
+@click.option("--max-frames", type=click.IntRange(min=2), default=_DEFAULTS.max_frames,
+              show_default=True, help="Frames to train on, sampled evenly over all episodes.")
+@click.option("--seed", type=click.IntRange(min=0), default=_DEFAULTS.seed, show_default=True,
+              help="Seed of weight init, batch order and prior samples.")
+@click.option("--latent-dim", type=click.IntRange(min=1), default=_DEFAULTS.latent_dim,
+              show_default=True, help="Size of the latent vector.")
+@click.option("--image-size", type=int, default=_DEFAULTS.image_size, show_default=True,
+              help="Side the frames are resized to (multiple of 4, at least 8).")
+@click.option("--lambda-mmd", type=click.FloatRange(min=0), default=_DEFAULTS.lambda_mmd,
+              show_default=True, help="Weight of the MMD penalty.")
+@click.option("--batch-size", type=click.IntRange(min=2), default=_DEFAULTS.batch_size,
+              show_default=True, help="Images per step.")
+@click.option("--val-fraction", type=click.FloatRange(0, 0.5), default=0.1, show_default=True,
+              help="Share of sampled frames held out to measure reconstruction PSNR.")
+@click.option("--entity", default=IMAGE_ENTITY, show_default=True,
+              help="Image entity to train on.")
+@click.option("--field", default=IMAGE_FIELD, show_default=True, help="Its image field.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+def train_encoder_cmd(episodes: tuple[str, ...], output: Path, steps: int, max_frames: int,
+                      seed: int, latent_dim: int, image_size: int, lambda_mmd: float,
+                      batch_size: int, val_fraction: float, entity: str, field: str,
+                      quiet: bool) -> None:
+    """Train the image encoder (a Wasserstein autoencoder) on raw episodes.
+
+    EPISODE is an episode folder holding raw.ltm, or an LTM file. Frames of the head camera
+    are sampled evenly over all episodes; some between them are held out, and their
+    reconstruction PSNR is printed at the end. Training is deterministic per seed: the same
+    episodes and options give the same content hash on the same machine.
+
+    \b
+    Example:
+      robolethe train-encoder data/episodes/seed1 data/episodes/seed2 -o wae.model
+    """
+    try:
+        config = WAEConfig(image_size=image_size, latent_dim=latent_dim, lambda_mmd=lambda_mmd,
+                           batch_size=batch_size, steps=steps, max_frames=max_frames, seed=seed)
+        if not output.parent.exists():
+            raise EncoderError(f"output folder {output.parent} does not exist")
+        model = train_on_episodes(episodes, config, val_fraction=val_fraction, entity=entity,
+                                  field=field, progress=not quiet)
+        model.save(output)
+    except EncoderError as err:
+        raise click.ClickException(str(err)) from err
+    info = model.train_info
+    click.echo(f"trained on {info['n_frames']} of {info['frames_available']} frames, "
+               f"{info['steps']} steps in {info['train_time_s']:.1f} s "
+               f"({info['images_per_s'] or 0:.0f} images/s)")
+    if info.get("final_loss") is not None:
+        click.echo(f"final loss {info['final_loss']:.3f} (reconstruction "
+                   f"{info['final_recon']:.3f}, MMD {info['final_mmd']:.5f})")
+    if "val_psnr" in info:
+        click.echo(f"held-out PSNR {info['val_psnr']:.2f} dB on {info['n_val_frames']} frames "
+                   f"at {image_size}×{image_size}")
+    click.echo(f"wrote {output} (content hash {model.content_hash})")
+
+
+COMMANDS = [train_encoder_cmd]

@@ -1,0 +1,850 @@
+"""The Deep Episodic Memory autoencoder: a Wasserstein autoencoder (WAE-MMD).
+
+Offline forgetting (DESIGN §3, step 2) encodes every image snapshot that survived time-based
+decay into a latent vector, filters on latent similarity (Eq. 3), and can decode latents back
+into images when a forgotten-in-raw snapshot is recalled. This module holds that model:
+
+- :class:`ConvEncoder` and :class:`ConvDecoder`, a strided-conv encoder and its mirror image,
+  usable on their own;
+- :func:`train_wae`, which trains both with the WAE-MMD objective of Tolstikhin et al. (2018):
+  reconstruction cost plus ``λ·MMD(q(z), p(z))`` with an inverse multiquadratic (IMQ) kernel
+  and a Gaussian prior ``p(z) = N(0, σ²I)``;
+- :class:`TrainedEncoder`, the trained pair with its :class:`WAEConfig`, a content hash that
+  names it, and a pickle-free byte format that an LTM can store beside its latents (one trained
+  encoder can serve many LTMs).
+
+Training is deterministic per seed on one machine and thread count: the same images and
+config give the same weights and the same :attr:`TrainedEncoder.content_hash`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import struct
+import time
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from robolethe.errors import RoboletheError
+
+__all__ = [
+    "ConvDecoder",
+    "ConvEncoder",
+    "EncoderError",
+    "TrainedEncoder",
+    "WAEConfig",
+    "imq_mmd",
+    "psnr",
+    "resize_batch",
+    "train_wae",
+]
+
+
+class EncoderError(RoboletheError, ValueError):
+    """An encoder config, its input images or latents, or a stored model is invalid."""
+
+
+#: The WAE paper's IMQ kernel scales: ``C = 2·d·σ²·s`` for each ``s``.
+IMQ_SCALES = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
+
+RECON_LOSSES = ("l2sq", "l1")
+
+# Byte format of a stored model: magic, little-endian u64 header length, JSON header, raw
+# tensor bytes. No pickle, so loading a model from an untrusted LTM cannot run code.
+_MAGIC = b"RLTHWAE1"
+_FORMAT = "robolethe-wae"
+_FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class WAEConfig:
+    """Everything that determines a trained WAE (apart from the training images).
+
+    Attributes:
+        image_size: side in pixels of the square images the network sees; frames of any size
+            are resized to it. A multiple of 4, at least 8.
+        latent_dim: size ``d`` of the latent vector.
+        lambda_mmd: weight ``λ`` of the MMD penalty (WAE paper: 10 for MNIST with d = 8,
+            100 for CelebA 64×64 with d = 64).
+        lr: Adam learning rate.
+        beta1: Adam β1 (the WAE paper uses 0.5).
+        beta2: Adam β2.
+        lr_final: learning rate at the last step as a fraction of ``lr`` (cosine decay);
+            1.0 keeps it constant.
+        batch_size: images per step (capped at the number of training frames).
+        steps: optimiser steps.
+        max_frames: most frames trained on; more are subsampled evenly (keeps training to
+            minutes whatever the episode length).
+        seed: seeds weight init, batch order and prior samples.
+        base_channels: channels of the first conv layer; each further layer doubles them.
+        max_channels: cap on the channels of any layer.
+        recon_loss: ``"l2sq"`` (squared L2, summed per image, as in the WAE paper) or
+            ``"l1"`` (absolute error, summed per image).
+        prior_sigma: standard deviation ``σ`` of the Gaussian prior.
+        kernel_scales: the ``s`` of the IMQ kernel scales ``C = 2·d·σ²·s``.
+    """
+
+    image_size: int = 64
+    latent_dim: int = 64
+    lambda_mmd: float = 100.0
+    lr: float = 1e-3
+    beta1: float = 0.5
+    beta2: float = 0.999
+    lr_final: float = 0.1
+    batch_size: int = 100
+    steps: int = 400
+    max_frames: int = 4000
+    seed: int = 0
+    base_channels: int = 32
+    max_channels: int = 256
+    recon_loss: str = "l2sq"
+    prior_sigma: float = 1.0
+    kernel_scales: tuple[float, ...] = IMQ_SCALES
+
+    def __post_init__(self) -> None:
+        # Normalise so that a config read back from JSON (lists, ints for floats) is equal to,
+        # and hashes like, the one that was written.
+        try:
+            object.__setattr__(self, "kernel_scales",
+                               tuple(float(s) for s in self.kernel_scales))
+            for name in ("lambda_mmd", "lr", "beta1", "beta2", "lr_final", "prior_sigma"):
+                value = getattr(self, name)
+                if isinstance(value, (bool, str)):
+                    raise TypeError(f"{name} must be a number, got {value!r}")
+                object.__setattr__(self, name, float(value))
+        except (TypeError, ValueError) as err:
+            raise EncoderError(f"WAEConfig is invalid: {err}") from err
+        self.validate()
+
+    def validate(self) -> None:
+        """Check every field.
+
+        Raises:
+            EncoderError: a field is out of range.
+        """
+        ints = ("image_size", "latent_dim", "batch_size", "steps", "max_frames", "seed",
+                "base_channels", "max_channels")
+        for name in ints:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise EncoderError(f"WAEConfig.{name} must be an int, got {value!r}")
+        if self.image_size < 8 or self.image_size % 4:
+            raise EncoderError(
+                f"WAEConfig.image_size must be a multiple of 4 and at least 8, got {self.image_size}"
+            )
+        checks = [
+            ("latent_dim", self.latent_dim >= 1),
+            ("batch_size", self.batch_size >= 2),  # the unbiased MMD needs two samples
+            ("steps", self.steps >= 0),
+            ("max_frames", self.max_frames >= 2),
+            ("seed", self.seed >= 0),
+            ("base_channels", self.base_channels >= 1),
+            ("max_channels", self.max_channels >= self.base_channels),
+            ("lambda_mmd", self.lambda_mmd >= 0 and math.isfinite(self.lambda_mmd)),
+            ("lr", self.lr > 0 and math.isfinite(self.lr)),
+            ("beta1", 0 <= self.beta1 < 1),
+            ("beta2", 0 <= self.beta2 < 1),
+            ("lr_final", 0 < self.lr_final <= 1),
+            ("prior_sigma", self.prior_sigma > 0 and math.isfinite(self.prior_sigma)),
+            ("kernel_scales", len(self.kernel_scales) > 0
+             and all(s > 0 and math.isfinite(s) for s in self.kernel_scales)),
+        ]
+        for name, ok in checks:
+            if not ok:
+                raise EncoderError(f"WAEConfig.{name} is out of range: {getattr(self, name)!r}")
+        if self.recon_loss not in RECON_LOSSES:
+            raise EncoderError(
+                f"WAEConfig.recon_loss must be one of {RECON_LOSSES}, got {self.recon_loss!r}"
+            )
+
+    @property
+    def depth(self) -> int:
+        """Number of stride-2 conv layers: halve while the feature map stays at least 4 wide."""
+        side, depth = self.image_size, 0
+        while side % 2 == 0 and side // 2 >= 4:
+            side //= 2
+            depth += 1
+        return depth
+
+    @property
+    def channels(self) -> tuple[int, ...]:
+        """Output channels of each encoder conv layer (the decoder mirrors them)."""
+        return tuple(min(self.base_channels * 2**i, self.max_channels) for i in range(self.depth))
+
+    @property
+    def feature_side(self) -> int:
+        """Side of the smallest feature map, between the conv stack and the linear layer."""
+        return self.image_size // 2**self.depth
+
+    def replace(self, **changes: Any) -> WAEConfig:
+        """A copy with some fields changed (validated).
+
+        Raises:
+            EncoderError: an unknown field or a value out of range.
+        """
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise EncoderError(f"unknown WAEConfig field(s): {sorted(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+    def to_json(self) -> dict[str, Any]:
+        """The config as a JSON-compatible dict (lists for tuples)."""
+        d = dataclasses.asdict(self)
+        d["kernel_scales"] = list(self.kernel_scales)
+        return d
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any] | str) -> WAEConfig:
+        """Read a config written by :meth:`to_json` (a dict or its JSON text).
+
+        Fields missing from ``d`` take their defaults.
+
+        Raises:
+            EncoderError: malformed JSON, unknown fields or values out of range.
+        """
+        if isinstance(d, str):
+            try:
+                d = json.loads(d)
+            except json.JSONDecodeError as err:
+                raise EncoderError(f"WAEConfig JSON is malformed: {err}") from err
+        if not isinstance(d, Mapping):
+            raise EncoderError(f"WAEConfig JSON must be an object, got {type(d).__name__}")
+        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise EncoderError(f"unknown WAEConfig field(s): {sorted(unknown)}")
+        try:
+            return cls(**d)
+        except TypeError as err:
+            raise EncoderError(f"WAEConfig JSON is invalid: {err}") from err
+
+
+# --------------------------------------------------------------------------------------------
+# Networks
+
+
+class ConvEncoder(nn.Module):
+    """Image → latent: stride-2 4×4 convs with BatchNorm and ReLU, then one linear layer.
+
+    Input: float tensor ``(N, 3, S, S)`` in [0, 1]. Output: ``(N, latent_dim)``.
+    """
+
+    def __init__(self, config: WAEConfig) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        c_in = 3
+        for c_out in config.channels:
+            # bias is redundant before BatchNorm
+            layers += [nn.Conv2d(c_in, c_out, 4, 2, 1, bias=False), nn.BatchNorm2d(c_out),
+                       nn.ReLU(inplace=True)]
+            c_in = c_out
+        self.features = nn.Sequential(*layers)
+        self.to_latent = nn.Linear(c_in * config.feature_side**2, config.latent_dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.to_latent(torch.flatten(self.features(x), 1))
+
+
+class ConvDecoder(nn.Module):
+    """Latent → image: the mirror of :class:`ConvEncoder`, with a sigmoid output in [0, 1].
+
+    Input: ``(N, latent_dim)``. Output: float tensor ``(N, 3, S, S)``.
+    """
+
+    def __init__(self, config: WAEConfig) -> None:
+        super().__init__()
+        channels = config.channels[::-1]
+        self._side = config.feature_side
+        self._c0 = channels[0]
+        self.from_latent = nn.Linear(config.latent_dim, channels[0] * self._side**2)
+        layers: list[nn.Module] = [nn.BatchNorm2d(channels[0]), nn.ReLU(inplace=True)]
+        for c_in, c_out in zip(channels, channels[1:]):
+            layers += [nn.ConvTranspose2d(c_in, c_out, 4, 2, 1, bias=False),
+                       nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+        layers += [nn.ConvTranspose2d(channels[-1], 3, 4, 2, 1), nn.Sigmoid()]
+        self.features = nn.Sequential(*layers)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        h = self.from_latent(z).view(-1, self._c0, self._side, self._side)
+        return self.features(h)
+
+
+def imq_mmd(z: torch.Tensor, prior: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
+    """Unbiased estimate of MMD² between two samples with a sum of IMQ kernels.
+
+    ``k(x, y) = Σ_C C / (C + ‖x − y‖²)``; within-sample sums leave out the diagonal
+    (the unbiased U-statistic of the WAE paper).
+
+    Args:
+        z: encoded sample ``(n, d)``, n ≥ 2.
+        prior: prior sample ``(n, d)``.
+        scales: the kernel constants ``C``, shape ``(k,)``.
+
+    Returns:
+        A scalar tensor (may be slightly negative: the estimate is unbiased, not clipped).
+    """
+    n = z.shape[0]
+    c = scales.view(-1, 1, 1)
+
+    def sq_dists(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        # Expanded form is one matmul; clamp the tiny negatives it leaves from rounding.
+        d = (a * a).sum(1, keepdim=True) + (b * b).sum(1) - 2.0 * a @ b.T
+        return d.clamp_min(0.0)
+
+    k_zz = (c / (c + sq_dists(z, z))).sum(0)
+    k_pp = (c / (c + sq_dists(prior, prior))).sum(0)
+    k_zp = (c / (c + sq_dists(z, prior))).sum(0)
+    off = 1.0 - torch.eye(n, dtype=z.dtype)
+    return ((k_zz * off).sum() + (k_pp * off).sum()) / (n * (n - 1)) - 2.0 * k_zp.mean()
+
+
+# --------------------------------------------------------------------------------------------
+# Image helpers
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """Use ``n`` intra-op threads inside the block, then restore the caller's setting."""
+    before = torch.get_num_threads()
+    if n != before:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if n != before:
+            torch.set_num_threads(before)
+
+
+def _check_frame(frame: Any, what: str) -> np.ndarray:
+    if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.ndim != 3 \
+            or frame.shape[2] != 3 or min(frame.shape[:2]) < 1:
+        desc = (f"{frame.dtype} array of shape {frame.shape}" if isinstance(frame, np.ndarray)
+                else type(frame).__name__)
+        raise EncoderError(f"{what} must be a uint8 H×W×3 RGB image, got {desc}")
+    return frame
+
+
+def _as_batch(images: Any, what: str = "images") -> np.ndarray | list[np.ndarray]:
+    """Validate images: a uint8 N×H×W×3 array, or a sequence of uint8 H×W×3 frames."""
+    if isinstance(images, np.ndarray):
+        if images.dtype != np.uint8 or images.ndim != 4 or images.shape[3] != 3 \
+                or (images.shape[0] and min(images.shape[1:3]) < 1):
+            raise EncoderError(
+                f"{what} must be a uint8 N×H×W×3 RGB array, got {images.dtype} "
+                f"array of shape {images.shape}"
+            )
+        return images
+    if isinstance(images, (str, bytes)) or not isinstance(images, Iterable):
+        raise EncoderError(f"{what} must be a uint8 N×H×W×3 array or frames, "
+                           f"got {type(images).__name__}")
+    return [_check_frame(f, f"{what}[{i}]") for i, f in enumerate(images)]
+
+
+def resize_batch(frames: np.ndarray | Sequence[np.ndarray], size: int,
+                 out: np.ndarray | None = None) -> np.ndarray:
+    """Resize RGB frames to ``size``×``size`` with area interpolation (the right filter for
+    downscaling: it averages, so small objects are not aliased away).
+
+    Args:
+        frames: uint8 N×H×W×3 array or a sequence of H×W×3 frames (sizes may differ).
+        size: output side in pixels.
+        out: optional preallocated uint8 array ``(N, size, size, 3)`` to fill.
+
+    Returns:
+        uint8 array ``(N, size, size, 3)`` (``out`` if given).
+    """
+    n = len(frames)
+    if out is None:
+        out = np.empty((n, size, size, 3), np.uint8)
+    if isinstance(frames, np.ndarray) and n and frames.shape[1] >= size \
+            and frames.shape[2] >= size and frames.flags.c_contiguous and out.flags.c_contiguous:
+        h, w = frames.shape[1:3]
+        if (h, w) == (size, size):
+            out[...] = frames
+            return out
+        # One call on the frames stacked into a tall image: area cells never straddle two
+        # frames (frame k starts at input row k·h = output row k·size exactly), so this equals
+        # resizing each frame on its own, and cv2 parallelises it; about 1.8× faster.
+        cv2.resize(frames.reshape(n * h, w, 3), (size, n * size),
+                   dst=out.reshape(n * size, size, 3), interpolation=cv2.INTER_AREA)
+        return out
+    for i in range(n):
+        f = frames[i]
+        if f.shape[0] == size and f.shape[1] == size:
+            out[i] = f
+        else:
+            # Upscaling with INTER_AREA degenerates to nearest; linear is the better choice.
+            interp = cv2.INTER_AREA if f.shape[0] >= size and f.shape[1] >= size \
+                else cv2.INTER_LINEAR
+            cv2.resize(np.ascontiguousarray(f), (size, size), dst=out[i], interpolation=interp)
+    return out
+
+
+def _to_tensor(batch: np.ndarray) -> torch.Tensor:
+    """uint8 N×S×S×3 → float N×3×S×S in [0, 1] (channels-last strides, no copy of layout)."""
+    return torch.from_numpy(batch).permute(0, 3, 1, 2).float().div_(255.0)
+
+
+def psnr(a: np.ndarray, b: np.ndarray, data_range: float = 255.0) -> float:
+    """Peak signal-to-noise ratio in dB between two arrays, over all their elements.
+
+    ``10·log10(data_range² / MSE)`` with the MSE taken over every pixel of every image, so a
+    batch gives one figure. Identical arrays give ``inf``.
+
+    Args:
+        a, b: arrays of equal shape (e.g. uint8 N×H×W×3 originals and reconstructions).
+        data_range: the largest possible value difference (255 for uint8 images).
+
+    Returns:
+        PSNR in decibels.
+
+    Raises:
+        EncoderError: the shapes differ or the arrays are empty.
+    """
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or a.size == 0:
+        raise EncoderError(f"psnr needs two non-empty arrays of equal shape, got {a.shape} "
+                           f"and {b.shape}")
+    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+    return math.inf if mse == 0.0 else 10.0 * math.log10(data_range**2 / mse)
+
+
+# --------------------------------------------------------------------------------------------
+# The trained model
+
+
+def _state_items(encoder: nn.Module, decoder: nn.Module) -> list[tuple[str, torch.Tensor]]:
+    items = [(f"encoder.{k}", v) for k, v in encoder.state_dict().items()]
+    items += [(f"decoder.{k}", v) for k, v in decoder.state_dict().items()]
+    return sorted(items, key=lambda kv: kv[0])
+
+
+def _tensor_bytes(t: torch.Tensor) -> np.ndarray:
+    arr = t.detach().cpu().contiguous().numpy()
+    return arr.astype(arr.dtype.newbyteorder("<"), copy=False)  # fixed byte order on disk
+
+
+def _content_hash(config: WAEConfig, items: list[tuple[str, torch.Tensor]]) -> str:
+    h = hashlib.sha256()
+    h.update(_MAGIC)
+    h.update(json.dumps(config.to_json(), sort_keys=True, separators=(",", ":")).encode())
+    for name, t in items:
+        arr = _tensor_bytes(t)
+        # Name, dtype and shape go in too, so two layouts with equal bytes never collide.
+        h.update(f"\0{name}\0{arr.dtype.str}\0{list(arr.shape)}\0".encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+class TrainedEncoder:
+    """A trained WAE: encoder and decoder, their config, training facts and content hash.
+
+    Both networks are kept in eval mode (BatchNorm uses its running statistics), so encoding
+    a frame does not depend on what else is in the batch.
+
+    Attributes:
+        config: the :class:`WAEConfig` it was built and trained with.
+        encoder: the :class:`ConvEncoder` (usable on its own).
+        decoder: the :class:`ConvDecoder` (usable on its own).
+        train_info: facts about training (steps, final loss, train time in s, frames, seed, …);
+            not part of the content hash, since timings differ between runs.
+        num_threads: intra-op threads used by :meth:`encode` and :meth:`decode` (defaults to
+            the cores this process may use).
+    """
+
+    def __init__(self, config: WAEConfig, encoder: ConvEncoder, decoder: ConvDecoder,
+                 train_info: Mapping[str, Any] | None = None,
+                 num_threads: int | None = None) -> None:
+        self.config = config
+        self.encoder = encoder.eval()
+        self.decoder = decoder.eval()
+        self.train_info: dict[str, Any] = dict(train_info or {})
+        self.num_threads = num_threads or _cores()
+        # Weights are treated as frozen from here on; the hash names exactly these bytes.
+        self._hash = _content_hash(config, _state_items(encoder, decoder))
+
+    @classmethod
+    def untrained(cls, config: WAEConfig) -> TrainedEncoder:
+        """The freshly initialised networks training would start from (seeded by
+        ``config.seed``): the baseline a trained model must beat.
+        """
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            enc, dec = ConvEncoder(config), ConvDecoder(config)
+        return cls(config, enc, dec, {"steps": 0, "seed": config.seed})
+
+    @property
+    def content_hash(self) -> str:
+        """Hex SHA-256 over the config and every weight's name, dtype, shape and bytes."""
+        return self._hash
+
+    @property
+    def latent_dim(self) -> int:
+        return self.config.latent_dim
+
+    def __repr__(self) -> str:
+        c = self.config
+        return (f"TrainedEncoder({c.image_size}×{c.image_size} → {c.latent_dim}, "
+                f"hash={self._hash[:12]})")
+
+    # -- inference -------------------------------------------------------------------------
+
+    def encode(self, images: np.ndarray | Sequence[np.ndarray],
+               batch_size: int = 256) -> np.ndarray:
+        """Encode RGB frames into latent vectors.
+
+        Args:
+            images: uint8 N×H×W×3 array (any H, W; resized to ``config.image_size``), or a
+                sequence of uint8 H×W×3 frames.
+            batch_size: frames resized and encoded together (bounds memory, not results).
+
+        Returns:
+            float32 array ``(N, latent_dim)``.
+
+        Raises:
+            EncoderError: the images are not uint8 RGB.
+        """
+        frames = _as_batch(images)
+        n, s = len(frames), self.config.image_size
+        out = np.empty((n, self.latent_dim), np.float32)
+        buf = np.empty((max(1, min(batch_size, n)), s, s, 3), np.uint8)
+        with _torch_threads(self.num_threads), torch.inference_mode():
+            for start in range(0, n, batch_size):
+                chunk = frames[start:start + batch_size]
+                small = resize_batch(chunk, s, out=buf[:len(chunk)])
+                out[start:start + len(chunk)] = self.encoder(_to_tensor(small)).numpy()
+        return out
+
+    def decode(self, z: np.ndarray, size: tuple[int, int] | None = None,
+               batch_size: int = 256) -> np.ndarray:
+        """Decode latent vectors into RGB reconstructions.
+
+        Args:
+            z: array ``(N, latent_dim)`` (any float dtype).
+            size: ``(H, W)`` to resize the reconstructions to; ``None`` keeps
+                ``image_size``×``image_size``.
+            batch_size: latents decoded together.
+
+        Returns:
+            uint8 array ``(N, H, W, 3)``.
+
+        Raises:
+            EncoderError: ``z`` has the wrong shape or non-finite values, or ``size`` is bad.
+        """
+        z = np.asarray(z)
+        if z.ndim != 2 or z.shape[1] != self.latent_dim or z.dtype.kind not in "fiu":
+            raise EncoderError(f"latents must be a numeric (N, {self.latent_dim}) array, got "
+                               f"{z.dtype} array of shape {z.shape}")
+        if not np.isfinite(z).all():
+            raise EncoderError("latents contain NaN or infinity")
+        s = self.config.image_size
+        if size is None:
+            h, w = s, s
+        else:
+            try:
+                h, w = (int(v) for v in size)
+            except (TypeError, ValueError) as err:
+                raise EncoderError(f"size must be (H, W), got {size!r}") from err
+            if h < 1 or w < 1:
+                raise EncoderError(f"size must be positive, got {size!r}")
+        out = np.empty((len(z), h, w, 3), np.uint8)
+        zt = torch.from_numpy(np.ascontiguousarray(z, dtype=np.float32))
+        with _torch_threads(self.num_threads), torch.inference_mode():
+            for start in range(0, len(z), batch_size):
+                x = self.decoder(zt[start:start + batch_size])
+                small = (x.permute(0, 2, 3, 1) * 255.0).round_().to(torch.uint8).numpy()
+                if (h, w) == (s, s):
+                    out[start:start + len(small)] = small
+                else:
+                    interp = cv2.INTER_AREA if h <= s and w <= s else cv2.INTER_LINEAR
+                    for i, img in enumerate(small):
+                        cv2.resize(img, (w, h), dst=out[start + i], interpolation=interp)
+        return out
+
+    def reconstruct(self, images: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
+        """Encode then decode frames, back at their own size.
+
+        Args:
+            images: uint8 N×H×W×3 array (all frames one size).
+
+        Returns:
+            uint8 array of the same shape as ``images``.
+
+        Raises:
+            EncoderError: the images are not a uint8 N×H×W×3 array.
+        """
+        frames = _as_batch(images)
+        if not isinstance(frames, np.ndarray):
+            frames = np.stack(frames) if frames else np.empty((0, 1, 1, 3), np.uint8)
+        return self.decode(self.encode(frames), size=frames.shape[1:3])
+
+    # -- storage ---------------------------------------------------------------------------
+
+    def to_bytes(self) -> bytes:
+        """Serialise config, train info, hash and weights (no pickle).
+
+        Returns:
+            Bytes that :meth:`from_bytes` turns back into an identical model.
+        """
+        tensors, blobs, offset = [], [], 0
+        for name, t in _state_items(self.encoder, self.decoder):
+            arr = _tensor_bytes(t)
+            raw = arr.tobytes()
+            tensors.append({"name": name, "dtype": arr.dtype.str, "shape": list(arr.shape),
+                            "offset": offset, "nbytes": len(raw)})
+            blobs.append(raw)
+            offset += len(raw)
+        header = {
+            "format": _FORMAT,
+            "version": _FORMAT_VERSION,
+            "config": self.config.to_json(),
+            "content_hash": self._hash,
+            "train_info": self.train_info,
+            "tensors": tensors,
+        }
+        head = json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
+        return b"".join([_MAGIC, struct.pack("<Q", len(head)), head, *blobs])
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> TrainedEncoder:
+        """Read a model written by :meth:`to_bytes`, verifying its content hash.
+
+        Raises:
+            EncoderError: not a model, corrupt, or its weights do not match its hash.
+        """
+        data = bytes(data)
+        if len(data) < 16 or data[:8] != _MAGIC:
+            raise EncoderError("not a robolethe WAE model (bad magic)")
+        (head_len,) = struct.unpack("<Q", data[8:16])
+        if 16 + head_len > len(data):
+            raise EncoderError("WAE model is truncated (header)")
+        try:
+            header = json.loads(data[16:16 + head_len])
+            if header["format"] != _FORMAT:
+                raise EncoderError(f"not a robolethe WAE model (format {header['format']!r})")
+            if header["version"] > _FORMAT_VERSION:
+                raise EncoderError(f"WAE model format version {header['version']} is newer "
+                                   f"than this robolethe reads ({_FORMAT_VERSION})")
+            config = WAEConfig.from_json(header["config"])
+            body = memoryview(data)[16 + head_len:]
+            state: dict[str, dict[str, torch.Tensor]] = {"encoder": {}, "decoder": {}}
+            for t in header["tensors"]:
+                start, end = t["offset"], t["offset"] + t["nbytes"]
+                if end > len(body):
+                    raise EncoderError(f"WAE model is truncated (tensor {t['name']})")
+                arr = np.frombuffer(body[start:end], dtype=np.dtype(t["dtype"]))
+                arr = arr.reshape(t["shape"]).astype(arr.dtype.newbyteorder("="))
+                part, _, key = t["name"].partition(".")
+                state[part][key] = torch.from_numpy(arr.copy())
+        except EncoderError:
+            raise
+        except (KeyError, TypeError, ValueError) as err:
+            raise EncoderError(f"WAE model is corrupt: {err}") from err
+        encoder, decoder = ConvEncoder(config), ConvDecoder(config)
+        try:
+            encoder.load_state_dict(state["encoder"], strict=True)
+            decoder.load_state_dict(state["decoder"], strict=True)
+        except RuntimeError as err:
+            raise EncoderError(f"WAE model weights do not fit its config: {err}") from err
+        model = cls(config, encoder, decoder, header.get("train_info"))
+        if model.content_hash != header["content_hash"]:
+            raise EncoderError(
+                f"WAE model content hash mismatch: stored {header['content_hash'][:12]}…, "
+                f"weights give {model.content_hash[:12]}… (corrupt file?)"
+            )
+        return model
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the model file atomically (a crash never leaves half a model).
+
+        Raises:
+            EncoderError: the file cannot be written.
+        """
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        try:
+            tmp.write_bytes(self.to_bytes())
+            os.replace(tmp, path)
+        except OSError as err:
+            tmp.unlink(missing_ok=True)
+            raise EncoderError(f"cannot write WAE model {path}: {err}") from err
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> TrainedEncoder:
+        """Read a model file written by :meth:`save`.
+
+        Raises:
+            EncoderError: the file is missing, unreadable or not a valid model.
+        """
+        try:
+            data = Path(path).read_bytes()
+        except OSError as err:
+            raise EncoderError(f"cannot read WAE model {path}: {err}") from err
+        return cls.from_bytes(data)
+
+
+# --------------------------------------------------------------------------------------------
+# Training
+
+
+def _collect(images: Any, config: WAEConfig) -> np.ndarray:
+    """Validate, subsample evenly to ``max_frames`` and resize training frames."""
+    s = config.image_size
+    if isinstance(images, np.ndarray):
+        frames = _as_batch(images)
+        n = len(frames)
+        if n > config.max_frames:
+            frames = frames[np.linspace(0, n - 1, config.max_frames).round().astype(int)]
+        return resize_batch(frames, s)
+    if isinstance(images, (str, bytes)) or not isinstance(images, Iterable):
+        raise EncoderError(f"images must be a uint8 N×H×W×3 array or an iterable of frames, "
+                           f"got {type(images).__name__}")
+    # A stream has no length to subsample from, so keep every frame (small, resized at once)
+    # and subsample afterwards: still the same even spacing as for an array.
+    small = [resize_batch([_check_frame(f, f"images[{i}]")], s)[0] for i, f in enumerate(images)]
+    if len(small) > config.max_frames:
+        keep = np.linspace(0, len(small) - 1, config.max_frames).round().astype(int)
+        small = [small[i] for i in keep]
+    return np.stack(small) if small else np.empty((0, s, s, 3), np.uint8)
+
+
+@contextlib.contextmanager
+def _deterministic() -> Iterator[None]:
+    """Deterministic kernels inside the block, restoring the caller's setting after."""
+    before = torch.are_deterministic_algorithms_enabled()
+    before_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    torch.use_deterministic_algorithms(True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(before, warn_only=before_warn)
+
+
+def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | None = None,
+              progress: bool = False,
+              val_images: np.ndarray | Sequence[np.ndarray] | None = None) -> TrainedEncoder:
+    """Train a WAE-MMD on RGB frames.
+
+    The loss per batch is ``mean_i c(x_i, G(E(x_i))) + λ·MMD²_IMQ({E(x_i)}, {z_i ~ N(0, σ²I)})``
+    with ``c`` the summed squared (or absolute) pixel error in [0, 1] units, optimised with
+    Adam. Batches are drawn epoch by epoch from a seeded permutation, so the same frames and
+    config give the same weights (on one machine and thread count).
+
+    Args:
+        images: uint8 N×H×W×3 array (any H, W) or an iterable of uint8 H×W×3 frames; more
+            than ``config.max_frames`` frames are subsampled evenly.
+        config: the :class:`WAEConfig`; defaults to ``WAEConfig()``.
+        progress: show a tqdm progress bar with the running loss (on stderr).
+        val_images: optional held-out frames; their reconstruction PSNR (dB) at
+            ``image_size``×``image_size`` is recorded in ``train_info["val_psnr"]``.
+
+    Returns:
+        The :class:`TrainedEncoder`.
+
+    Raises:
+        EncoderError: fewer than two frames, or frames that are not uint8 RGB.
+    """
+    config = config or WAEConfig()
+    data = _collect(images, config)
+    n = len(data)
+    if n < 2:
+        raise EncoderError(f"training a WAE needs at least 2 frames, got {n}")
+    batch = min(config.batch_size, n)
+    t0 = time.perf_counter()
+    history: list[float] = []
+    recon = mmd = float("nan")
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(torch.random.fork_rng(devices=[]))  # leave the caller's RNG alone
+        stack.enter_context(_deterministic())
+        stack.enter_context(_torch_threads(_cores()))
+        torch.manual_seed(config.seed)
+        encoder, decoder = ConvEncoder(config), ConvDecoder(config)
+        encoder.train()
+        decoder.train()
+        params = [*encoder.parameters(), *decoder.parameters()]
+        opt = torch.optim.Adam(params, lr=config.lr, betas=(config.beta1, config.beta2))
+        prior_gen = torch.Generator().manual_seed(config.seed + 1)
+        order_rng = np.random.default_rng(config.seed)
+        scales = torch.tensor([2.0 * config.latent_dim * config.prior_sigma**2 * s
+                               for s in config.kernel_scales])
+        pixels = torch.from_numpy(data)  # uint8; converted per batch to keep memory small
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = stack.enter_context(tqdm(total=config.steps, desc="train WAE", unit="step",
+                                           dynamic_ncols=True))
+        perm, pos = order_rng.permutation(n), 0
+        for step in range(config.steps):
+            if pos + batch > n:
+                perm, pos = order_rng.permutation(n), 0
+            idx = torch.from_numpy(perm[pos:pos + batch])
+            pos += batch
+            # Cosine decay from lr to lr·lr_final: big steps first, fine detail last.
+            frac = step / max(1, config.steps - 1)
+            scale = config.lr_final + (1 - config.lr_final) * 0.5 * (1 + math.cos(math.pi * frac))
+            for g in opt.param_groups:
+                g["lr"] = config.lr * scale
+            x = pixels[idx].permute(0, 3, 1, 2).float().div_(255.0)
+            z = encoder(x)
+            x_hat = decoder(z)
+            diff = x_hat - x
+            per_pixel = diff * diff if config.recon_loss == "l2sq" else diff.abs()
+            recon_t = per_pixel.flatten(1).sum(1).mean()
+            prior = torch.randn(z.shape, generator=prior_gen) * config.prior_sigma
+            mmd_t = imq_mmd(z, prior, scales)
+            loss = recon_t + config.lambda_mmd * mmd_t
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            loss_v, recon, mmd = loss.item(), recon_t.item(), mmd_t.item()
+            if not math.isfinite(loss_v):
+                raise EncoderError(f"WAE training diverged at step {step} (loss {loss_v}); "
+                                   f"try a smaller lr or lambda_mmd")
+            history.append(loss_v)
+            if bar is not None:
+                bar.set_postfix(loss=f"{loss_v:.2f}", recon=f"{recon:.2f}", mmd=f"{mmd:.4f}",
+                                refresh=False)
+                bar.update(1)
+    train_time = time.perf_counter() - t0
+    info: dict[str, Any] = {
+        "steps": config.steps,
+        "final_loss": history[-1] if history else None,
+        "final_recon": recon if history else None,
+        "final_mmd": mmd if history else None,
+        "train_time_s": train_time,
+        "images_per_s": config.steps * batch / train_time if config.steps else None,
+        "n_frames": n,
+        "batch_size": batch,
+        "seed": config.seed,
+        "torch": torch.__version__,
+        "loss_history": history,
+    }
+    model = TrainedEncoder(config, encoder, decoder, info)
+    if val_images is not None:
+        val = _as_batch(val_images, "val_images")
+        if len(val):
+            # At the model's own resolution: what the latent keeps, not upscaling blur.
+            val = resize_batch(val, config.image_size)
+            info["val_psnr"] = psnr(val, model.decode(model.encode(val)))
+            info["n_val_frames"] = len(val)
+        model.train_info = info
+    return model
