@@ -74,3 +74,15 @@ def test_load_by_name_path_and_unknown(tmp_path):
         Policy.load("table1-99")
     with pytest.raises(PolicyError, match="cannot read"):
         Policy.load(tmp_path / "missing.toml")
+
+
+def test_experiment_rows_rebuild_the_presets_exactly():
+    from robolethe.eval.rows import ROWS, policy_for
+
+    ids = ["Vision/ImageRGB/head_camera/rgb", "RobotState/Localization/tiago/global_pose",
+           "Other/A/b/c"]
+    for number, row in ROWS.items():
+        built, preset = policy_for(row), Policy.preset(f"table1-{number}")
+        for eid in ids:
+            a, b = built.rule_for(eid), preset.rule_for(eid)
+            assert a.online == b.online and dict(a.offline) == dict(b.offline), (number, eid)

@@ -151,8 +151,9 @@ def _sleep(store: SQLiteStore, policy: Policy, encoder: Any, now_ns: int | None,
 
         if "latent" in offline:
             start = time.perf_counter()
-            info.forgotten["latent"] = _latent(store, eid, offline["latent"], marks,
-                                               encoded_field is not None)
+            # Latents stored by an earlier sleep count too: the step continues from them.
+            encoded = encoded_field is not None or store.latents(eid)[2] is not None
+            info.forgotten["latent"] = _latent(store, eid, offline["latent"], marks, encoded)
             seconds["latent"] += time.perf_counter() - start
 
         if offline.get("keep_raw", True) is False and encoded_field is not None:
