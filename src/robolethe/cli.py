@@ -24,6 +24,7 @@ def cli() -> None:
 COMMAND_MODULES = [
     "robolethe.cli_core",
     "robolethe.encoders.cli",
+    "robolethe.eval.cli",
 ]
 # --- end of command modules ---
 

@@ -1,0 +1,148 @@
+"""``robolethe experiment`` and ``robolethe detector-check``."""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import click
+
+from robolethe.errors import RoboletheError
+
+REFERENCE = [(Path("data/episodes/ep1"), 1), (Path("data/episodes/ep2"), 2),
+             (Path("data/episodes/ep3"), 3)]
+QUICK = [(Path("data/episodes/quick1"), 1), (Path("data/episodes/quick2"), 2)]
+QUICK_DURATION_S = 60.0
+QUICK_GRIDS = {
+    "frequency": (200.0, 800.0, 3200.0),
+    "mse": (50.0, 200.0, 800.0),
+    "cosine": (0.02, 0.1, 0.3),
+    "decay": (1.3, 1.679, 2.1),
+    "latent": (0.05, 0.1, 0.3),
+}
+
+
+def ensure_episodes(dirs: Sequence[tuple[Path, int]], duration_s: float, objects: int = 40,
+                    log: Any = click.echo) -> list[Path]:
+    """Render the episodes that are missing (a rerun reuses what is there)."""
+    from robolethe.sim import simulate
+
+    out = []
+    for directory, seed in dirs:
+        if not (directory / "raw.ltm").exists() or not (directory / "episode.json").exists():
+            log(f"rendering {directory} ({duration_s:g} s, seed {seed}) ...")
+            simulate(duration_s, seed, objects, directory, progress=True)
+        out.append(directory)
+    return out
+
+
+def ensure_encoder(episodes: Sequence[Path], path: Path, steps: int | None,
+                   log: Any = click.echo) -> tuple[Any, dict[str, Any]]:
+    """Train the Deep Episodic Memory autoencoder once on the episodes' frames (reused)."""
+    from robolethe.encoders.episodes import train_on_episodes
+    from robolethe.encoders.wae import TrainedEncoder, WAEConfig
+
+    if path.exists():
+        model = TrainedEncoder.load(path)
+        log(f"reusing encoder {path} ({model.content_hash[:12]})")
+        return model, dict(model.train_info)
+    config = WAEConfig() if steps is None else WAEConfig(steps=steps)
+    log(f"training the encoder on up to {config.max_frames} frames ({config.steps} steps) ...")
+    model = train_on_episodes(list(episodes), config, progress=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model.save(path)
+    return model, dict(model.train_info)
+
+
+@click.command("experiment")
+@click.argument("episodes", nargs=-1, type=click.Path(file_okay=False))
+@click.option("-o", "--out", type=click.Path(file_okay=False), default="reports/experiment",
+              show_default=True, help="Where report.md, results.json and the plots go.")
+@click.option("--quick", is_flag=True,
+              help=f"Two {QUICK_DURATION_S:g} s episodes and coarse grids (minutes, not hours).")
+@click.option("--rows", default="1-16", show_default=True,
+              help="Table I rows to run, e.g. 1-5 or 2,6,16.")
+@click.option("--tolerance", type=float, default=0.5, show_default=True,
+              help="Metres within which an answer counts as correct.")
+@click.option("--encoder", "encoder_path", type=click.Path(dir_okay=False),
+              help="Trained encoder to use (default: OUT/encoder.model, trained if missing).")
+@click.option("--encoder-steps", type=int, help="Training steps if the encoder is trained here.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
+def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
+                   tolerance: float, encoder_path: str | None, encoder_steps: int | None,
+                   quiet: bool) -> None:
+    """Reproduce Table I and Fig. 4 on simulated episodes: where was each object last seen?
+
+    EPISODES are episode folders written by `robolethe simulate`. Without any, the three
+    512 s reference episodes (data/episodes/ep1..ep3, seeds 1-3) are used, rendered first if
+    missing. Writes OUT/report.md, OUT/results.json and PNG plots; a rerun reuses rendered
+    episodes and the trained encoder.
+    """
+    from robolethe.eval.experiment import (Config, Runner, detector_for_episode, load_episode,
+                                           run_experiment)
+    from robolethe.eval.report import write_report
+
+    try:
+        selected = _parse_rows(rows)
+        if episodes:
+            dirs = [Path(e) for e in episodes]
+            for d in dirs:
+                if not (d / "raw.ltm").exists():
+                    raise RoboletheError(f"{d} is not an episode folder (no raw.ltm); "
+                                         "make one with `robolethe simulate`")
+        elif quick:
+            dirs = ensure_episodes(QUICK, QUICK_DURATION_S)
+        else:
+            dirs = ensure_episodes(REFERENCE, 512.0)
+        out_dir = Path(out)
+        start = time.perf_counter()
+        model, train_info = ensure_encoder(
+            dirs, Path(encoder_path) if encoder_path else out_dir / "encoder.model",
+            encoder_steps if encoder_steps is not None else (150 if quick else None))
+        eps = [load_episode(d) for d in dirs]
+        config = Config(rows=selected)
+        if quick:
+            config.grids = dict(QUICK_GRIDS)
+            config.width = 2
+        runner = Runner(out_dir, model, detector_for_episode, tolerance_m=tolerance,
+                        progress=not quiet)
+        results = run_experiment(eps, runner, config, log=click.echo)
+        extra = {"machine": f"{platform.processor() or platform.machine()}, "
+                            f"{_cores()} cores, Python {platform.python_version()}",
+                 "encoder": model.content_hash, "encoder_train_info": train_info,
+                 "experiment_wall_s": round(time.perf_counter() - start, 1),
+                 "mode": "quick" if quick else "full"}
+        report = write_report(results, out_dir, extra)
+    except RoboletheError as err:
+        click.echo(f"error: {err}", err=True)
+        sys.exit(2)
+    click.echo(f"\nreport: {report}")
+
+
+def _cores() -> int:
+    import os
+
+    return os.cpu_count() or 1
+
+
+def _parse_rows(text: str) -> tuple[int, ...]:
+    rows: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if "-" in part:
+            a, b = part.split("-", 1)
+            rows.extend(range(int(a), int(b) + 1))
+        elif part:
+            rows.append(int(part))
+    if not rows or any(r < 1 or r > 16 for r in rows):
+        raise RoboletheError(f"--rows {text!r}: give Table I rows between 1 and 16")
+    return tuple(sorted(set(rows)))
+
+
+COMMANDS = [experiment_cmd]
+
+__all__ = ["COMMANDS", "ensure_encoder", "ensure_episodes", "json"]
