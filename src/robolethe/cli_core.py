@@ -276,4 +276,31 @@ def sleep_cmd(ltm: str, policy: str, encoder: str | None, now: int | None, no_re
                f"{report.total_seconds:.2f} s ({steps or 'nothing to do'})")
 
 
-COMMANDS = [info_cmd, query_cmd, policy_group, ledger_cmd, sleep_cmd, demo_cmd]
+@click.command("check")
+@click.argument("ltm", type=click.Path(dir_okay=False))
+@click.option("--deep", is_flag=True, help="Also decode every stored blob (slower).")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+def check_cmd(ltm: str, deep: bool, as_json: bool) -> None:
+    """Check an LTM's integrity and consistency; changes nothing.
+
+    Exit code 0: healthy; 1: problems found (listed); 2: not an LTM or cannot be opened.
+    """
+    from robolethe.store.check import check_ltm
+
+    try:
+        report = check_ltm(ltm, deep=deep)
+    except RoboletheError as err:
+        _fail(err)
+    if as_json:
+        click.echo(json.dumps(report.to_json(), indent=2))
+    else:
+        for item in report.checked:
+            click.echo(f"checked: {item}")
+        click.echo(", ".join(f"{k} {v}" for k, v in report.stats.items()))
+        for problem in report.problems:
+            click.echo(f"PROBLEM: {problem}")
+        click.echo(f"{ltm}: {'healthy' if report.ok else f'{len(report.problems)} problem(s)'}")
+    sys.exit(0 if report.ok else 1)
+
+
+COMMANDS = [info_cmd, query_cmd, policy_group, ledger_cmd, sleep_cmd, check_cmd, demo_cmd]

@@ -98,6 +98,17 @@ CREATE INDEX IF NOT EXISTS uses_entity_t ON uses (entity, t);
 """
 
 
+_TABLES = [stmt.split("EXISTS", 1)[1].split("(", 1)[0].strip()
+           for stmt in _SCHEMA.split(";") if "CREATE TABLE" in stmt]
+
+
+def _attach_missing(conn: sqlite3.Connection, tables: list[str]) -> None:
+    conn.execute("ATTACH DATABASE ':memory:' AS compat")
+    for stmt in _SCHEMA.split(";"):
+        if "CREATE TABLE" in stmt and stmt.split("EXISTS", 1)[1].split("(", 1)[0].strip() in tables:
+            conn.execute(stmt.replace("IF NOT EXISTS ", "IF NOT EXISTS compat."))
+
+
 @dataclass(frozen=True)
 class LedgerRow:
     """One forgetting decision: which mechanism judged which snapshot, and how."""
@@ -188,6 +199,7 @@ class SQLiteStore:
         self._all_connections: list[sqlite3.Connection] = []
         self._conn_lock = threading.Lock()
         self._closed = False
+        self._missing_tables: list[str] = []
         exists = self.path.exists() and self.path.stat().st_size > 0
         if readonly and not exists:
             raise StoreError(f"{self.path}: no such LTM")
@@ -215,6 +227,8 @@ class SQLiteStore:
                     conn = sqlite3.connect(self.path, check_same_thread=False,
                                            isolation_level=None)
                 conn.execute("PRAGMA busy_timeout = 10000")
+                if self.readonly and self._missing_tables:
+                    _attach_missing(conn, self._missing_tables)
             except sqlite3.Error as err:
                 raise StoreError(f"{self.path}: cannot open: {err}") from err
             self._local.conn = conn
@@ -232,6 +246,11 @@ class SQLiteStore:
         if row is None or row[0] != FORMAT:
             self.close()
             raise NotAnLTMError(f"{self.path} is an SQLite file but not a robolethe LTM")
+        present = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        self._missing_tables = [t for t in _TABLES if t not in present]
+        if self.readonly and self._missing_tables:
+            # An LTM from before a table existed: read it as if that table were empty.
+            _attach_missing(conn, self._missing_tables)
         if version is None or int(version[0]) > VERSION:
             self.close()
             raise NotAnLTMError(f"{self.path}: LTM format version {version and version[0]} is "

@@ -1,0 +1,137 @@
+"""``robolethe check``: is this LTM whole and consistent?
+
+Checks, cheapest first:
+
+1. It opens as an LTM (format marker, version) and SQLite's ``integrity_check`` passes.
+2. Every field row belongs to a stored snapshot, every stored snapshot has every field of its
+   entity's schema (as raw data or as a latent to decode), and every latent's encoder exists.
+3. Counters add up: ``stored = kept online − forgotten offline`` and ``kept ≤ offered``.
+4. The ledger agrees with the data: no snapshot the ledger says was forgotten is stored,
+   and every stored snapshot the offline pass has judged (up to its mark) has a verdict.
+5. ``deep``: every stored blob decodes (PNG, zlib) to its schema's dtype and shape.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from robolethe.errors import RoboletheError
+from robolethe.store import codec
+from robolethe.store.sqlite import SQLiteStore
+
+
+@dataclass
+class CheckReport:
+    path: Path
+    problems: list[str] = field(default_factory=list)
+    checked: list[str] = field(default_factory=list)
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def to_json(self) -> dict[str, Any]:
+        return {"path": str(self.path), "ok": self.ok, "problems": self.problems,
+                "checked": self.checked, "stats": self.stats}
+
+
+def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckReport:
+    """Check an LTM; never modifies it.
+
+    Args:
+        deep: also decode every stored blob.
+        limit: report at most this many problems of one kind.
+
+    Raises:
+        NotAnLTMError / StoreError: the file cannot be opened as an LTM at all.
+    """
+    report = CheckReport(Path(path))
+    with SQLiteStore(path, readonly=True) as store:
+        conn = store._conn()
+        bad = store.integrity_check()
+        report.checked.append("sqlite integrity")
+        if bad:
+            report.problems += [f"sqlite: {b}" for b in bad[:limit]]
+            return report  # the rest would read a damaged file
+
+        def rows(sql: str, *params: Any) -> list[tuple]:
+            return conn.execute(sql, params).fetchall()
+
+        names = dict(rows("SELECT id, name FROM entities"))
+        report.stats["entities"] = len(names)
+        report.stats["snapshots"] = rows("SELECT count(*) FROM snapshots")[0][0]
+
+        orphans = rows("SELECT snapshot, field FROM blobs WHERE snapshot NOT IN "
+                       "(SELECT id FROM snapshots) LIMIT ?", limit)
+        report.problems += [f"field {f!r} of missing snapshot row {s}" for s, f in orphans]
+        orphans = rows("SELECT snapshot FROM latents WHERE snapshot NOT IN "
+                       "(SELECT id FROM snapshots) LIMIT ?", limit)
+        report.problems += [f"latent of missing snapshot row {s}" for (s,) in orphans]
+        lost = rows("SELECT l.snapshot, l.encoder FROM latents l WHERE l.encoder NOT IN "
+                    "(SELECT id FROM encoders) LIMIT ?", limit)
+        report.problems += [f"latent of snapshot row {s} needs missing encoder {e}" for s, e in lost]
+        report.checked.append("rows belong together")
+
+        for row, name in names.items():
+            schema = store.schema(name)
+            if not schema:
+                continue
+            n_fields = len(schema)
+            incomplete = rows(
+                "SELECT s.t, (SELECT count(*) FROM blobs b WHERE b.snapshot = s.id) + "
+                "(SELECT count(*) FROM latents l WHERE l.snapshot = s.id AND l.field NOT IN "
+                "(SELECT field FROM blobs b2 WHERE b2.snapshot = s.id)) AS n FROM snapshots s "
+                "WHERE s.entity = ? AND n != ? LIMIT ?", row, n_fields, limit)
+            report.problems += [f"{name}@{t}: has {n} of its {n_fields} fields" for t, n in incomplete]
+        report.checked.append("every snapshot has all its fields")
+
+        for row, name in names.items():
+            offered, kept, forgotten = rows("SELECT offered, kept_online, forgotten_offline FROM "
+                                            "entities WHERE id = ?", row)[0]
+            stored = rows("SELECT count(*) FROM snapshots WHERE entity = ?", row)[0][0]
+            if kept > offered:
+                report.problems.append(f"{name}: kept {kept} > offered {offered}")
+            if stored != kept - forgotten:
+                report.problems.append(f"{name}: stores {stored} snapshots but counters say "
+                                       f"{kept} kept online − {forgotten} forgotten offline")
+        report.checked.append("counters")
+
+        ghosts = rows(
+            "SELECT l.entity, l.t, l.mechanism FROM ledger l JOIN snapshots s ON s.entity = "
+            "l.entity AND s.t = l.t WHERE l.kept = 0 AND l.mechanism != 'out_of_order' LIMIT ?",
+            limit)
+        report.problems += [f"{names.get(e, e)}@{t}: the ledger says {m} forgot it, but it is "
+                            "stored" for e, t, m in ghosts]
+        for row, step, until in rows("SELECT entity, step, judged_until FROM sleep_state"):
+            unjudged = rows(
+                "SELECT s.t FROM snapshots s WHERE s.entity = ? AND s.t <= ? AND NOT EXISTS "
+                "(SELECT 1 FROM ledger l WHERE l.entity = s.entity AND l.t = s.t AND "
+                "l.mechanism = ?) LIMIT ?", row, until, step, limit)
+            # Every snapshot stored at the time of a sleep is older than its mark, and the
+            # step records a verdict for each one it judges, kept or not.
+            report.problems += [f"{names.get(row, row)}@{t}: judged by no {step} decision "
+                                f"although {step} ran up to {until}" for (t,) in unjudged]
+        report.checked.append("ledger agrees with the data")
+
+        if deep:
+            n = 0
+            for row, name in names.items():
+                schema = store.schema(name)
+                for t, fname, c, data in conn.execute(
+                        "SELECT s.t, b.field, b.codec, b.data FROM blobs b JOIN snapshots s ON "
+                        "s.id = b.snapshot WHERE s.entity = ?", (row,)):
+                    n += 1
+                    try:
+                        value = codec.decode(schema[fname], c, data)
+                        shape = getattr(value, "shape", ())
+                        if schema[fname].kind == "array" and tuple(shape) != schema[fname].shape:
+                            raise RoboletheError(f"shape {shape} != {schema[fname].shape}")
+                    except (RoboletheError, KeyError, ValueError, sqlite3.Error, Exception) as err:  # noqa: BLE001
+                        report.problems.append(f"{name}@{t} field {fname!r}: {err}")
+            report.stats["blobs_decoded"] = n
+            report.checked.append("every blob decodes")
+    return report
