@@ -1,0 +1,64 @@
+from __future__ import annotations
+
+import random
+import threading
+
+import numpy as np
+
+from robolethe import Memory
+from robolethe.reliability import crash_trial
+
+
+def test_killed_consolidation_keeps_every_acknowledged_snapshot(tmp_path):
+    rng = random.Random(7)
+    for _ in range(3):
+        result = crash_trial("consolidate", tmp_path, rng, max_delay_s=1.5)
+        assert result.ok, result.problems
+        assert not result.finished
+
+
+def test_killed_sleep_leaves_no_entity_half_forgotten(tmp_path):
+    rng = random.Random(8)
+    for _ in range(3):
+        result = crash_trial("sleep", tmp_path, rng, max_delay_s=3.0)
+        assert result.ok, result.problems
+
+
+def test_concurrent_commits_and_queries_stay_consistent(tmp_path):
+    entities = [f"RobotState/Proprioception/robot/j{i}" for i in range(4)]
+    errors: list[BaseException] = []
+    n = 400
+    with Memory(tmp_path / "m.ltm", policy="table1-6", capacity=8) as mem:
+        def produce(eid: str) -> None:
+            try:
+                for i in range(n):
+                    mem.commit(eid, i * 10_000_000, {"q": np.full(3, float(i // 20))})
+            except BaseException as err:  # noqa: BLE001
+                errors.append(err)
+
+        def query() -> None:
+            try:
+                for _ in range(300):
+                    for eid in entities:
+                        if eid not in map(str, mem.entities()):
+                            continue
+                        times = [s.time_ns for s in mem.iter_backward(eid, with_data=False)]
+                        assert times == sorted(times, reverse=True) and len(set(times)) == len(times)
+                        latest = mem.latest(eid, with_data=False)
+                        assert latest is None or latest.time_ns >= (times[0] if times else 0)
+                        got = mem.range(eid, 0, 10**12, with_data=True)
+                        assert all(s["q"].shape == (3,) for s in got)
+            except BaseException as err:  # noqa: BLE001
+                errors.append(err)
+
+        threads = [threading.Thread(target=produce, args=(e,)) for e in entities]
+        threads += [threading.Thread(target=query) for _ in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors, errors
+        mem.flush()
+        for eid in entities:
+            info = mem.store.info(eid)
+            assert info.offered == n and 0 < info.stored < n
