@@ -62,3 +62,30 @@ def test_concurrent_commits_and_queries_stay_consistent(tmp_path):
         for eid in entities:
             info = mem.store.info(eid)
             assert info.offered == n and 0 < info.stored < n
+
+
+def test_full_disk_is_a_clear_error_and_the_ltm_stays_intact(tmp_path):
+    import pytest
+
+    from robolethe import StoreError, open_ltm
+    from robolethe.store.check import check_ltm
+
+    path = tmp_path / "m.ltm"
+    rng = np.random.default_rng(0)
+    image = "Vision/ImageRGB/cam/rgb"
+    mem = Memory(path, capacity=0, max_bytes=2_000_000)
+    mem.commit(image, 0, {"image": rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)})
+    mem.flush()
+    with pytest.raises(StoreError, match="full") as err:
+        for i in range(1, 400):
+            mem.commit(image, i, {"image": rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)})
+        mem.flush()
+    assert "not stored" in str(err.value)
+    # What did not fit is still answered from RAM ...
+    assert mem.latest(image, with_data=False).time_ns > 0
+    # ... and closing says again that it is lost, rather than dropping it silently.
+    with pytest.raises(StoreError, match="not stored"):
+        mem.close()
+    assert check_ltm(path, deep=True).ok
+    with open_ltm(path) as ltm:
+        assert 0 in ltm.times(image).tolist()

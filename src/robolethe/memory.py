@@ -64,13 +64,16 @@ class Memory:
         max_pending: kept snapshots allowed to wait for the writer before commits block.
         synchronous: SQLite durability, ``"NORMAL"`` (survives a killed process) or
             ``"FULL"`` (also a power cut).
+        max_bytes: cap on the LTM file's size. Reaching it (like a full disk) stops
+            consolidation with a :class:`StoreError` from the next ``commit``/``flush``; what
+            was stored stays intact, and the unstored snapshots stay queryable in RAM.
     """
 
     def __init__(self, path: str | Path, policy: str | Path | Policy = "none",
                  capacity: int = 100, capacities: Mapping[str, int] | None = None,
                  ledger: bool = True, background: bool = True,
                  on_out_of_order: str = "raise", max_pending: int = 1024,
-                 synchronous: str = "NORMAL") -> None:
+                 synchronous: str = "NORMAL", max_bytes: int | None = None) -> None:
         if on_out_of_order not in _OUT_OF_ORDER:
             raise ValueError(f"on_out_of_order must be one of {_OUT_OF_ORDER}")
         self.policy = Policy.load(policy)
@@ -79,7 +82,7 @@ class Memory:
                             for k, v in (capacities or {}).items()]
         self._ledger = ledger
         self._on_out_of_order = on_out_of_order
-        self.store = SQLiteStore(path, synchronous=synchronous)
+        self.store = SQLiteStore(path, synchronous=synchronous, max_bytes=max_bytes)
         self._states: dict[MemoryID, EntityState] = {}
         self._states_lock = threading.Lock()
         self._error: BaseException | None = None

@@ -179,6 +179,8 @@ class SQLiteStore:
         readonly: open for queries only; the file must exist.
         synchronous: SQLite's ``synchronous`` setting: ``"NORMAL"`` survives a killed process
             (every committed transaction is kept); ``"FULL"`` also survives a power cut.
+        max_bytes: cap on the database file's size; a write that would exceed it fails with
+            :class:`StoreError` and changes nothing (as a full disk does).
 
     Raises:
         NotAnLTMError: the file exists but is not a robolethe LTM (it is left untouched).
@@ -186,7 +188,7 @@ class SQLiteStore:
     """
 
     def __init__(self, path: str | Path, readonly: bool = False,
-                 synchronous: str = "NORMAL") -> None:
+                 synchronous: str = "NORMAL", max_bytes: int | None = None) -> None:
         self.path = Path(path)
         self.readonly = readonly
         if synchronous.upper() not in ("OFF", "NORMAL", "FULL", "EXTRA"):
@@ -200,6 +202,7 @@ class SQLiteStore:
         self._conn_lock = threading.Lock()
         self._closed = False
         self._missing_tables: list[str] = []
+        self._max_bytes = max_bytes
         exists = self.path.exists() and self.path.stat().st_size > 0
         if readonly and not exists:
             raise StoreError(f"{self.path}: no such LTM")
@@ -229,6 +232,9 @@ class SQLiteStore:
                 conn.execute("PRAGMA busy_timeout = 10000")
                 if self.readonly and self._missing_tables:
                     _attach_missing(conn, self._missing_tables)
+                if self._max_bytes is not None and not self.readonly:
+                    page = conn.execute("PRAGMA page_size").fetchone()[0]
+                    conn.execute(f"PRAGMA max_page_count = {max(1, self._max_bytes // page)}")
             except sqlite3.Error as err:
                 raise StoreError(f"{self.path}: cannot open: {err}") from err
             self._local.conn = conn
@@ -290,7 +296,9 @@ class SQLiteStore:
         def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
             if exc_type is None:
                 self.conn.execute("COMMIT")
-            else:
+            elif self.conn.in_transaction:
+                # SQLite rolls some failures (a full disk) back by itself; then there is
+                # nothing left to roll back, and the original error is what matters.
                 self.conn.execute("ROLLBACK")
 
     def _transaction(self, conn: sqlite3.Connection) -> SQLiteStore._Txn:
