@@ -25,6 +25,7 @@ COMMAND_MODULES = [
     "robolethe.cli_core",
     "robolethe.encoders.cli",
     "robolethe.eval.cli",
+    "robolethe.io.cli",
 ]
 # --- end of command modules ---
 

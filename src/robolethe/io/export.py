@@ -1,0 +1,370 @@
+"""Export: the snapshots an LTM kept, as a bag that standard ROS tools and Foxglove open.
+
+Each entity becomes one topic of a standard message type. Entities that came from a bag go
+back to their topic and type (ingest recorded them, see :mod:`robolethe.io.meta`); others
+are typed by their fields:
+
+======================================  ==============================================
+fields                                  message, topic ``/<provider>/<entity>``
+======================================  ==============================================
+``image`` (uint8 HxWx3, HxW; uint16 or  sensor_msgs/Image (rgb8, mono8, 16UC1, 32FC1),
+float32 HxW)                            frame = provider name
+``positions`` [+ ``velocities``,        sensor_msgs/JointState; names from the
+``efforts``]                            episode's ``episode.json`` (``joint_names``) or
+                                        ingest, else ``joint_0`` …
+``pose`` [x, y, yaw]                    geometry_msgs/PoseStamped in ``map``, and TF
+                                        ``map`` → ``base_footprint`` (the robot in
+                                        Foxglove's 3D panel)
+``position`` + ``orientation``          geometry_msgs/PoseStamped (with ``linear`` and
+                                        ``angular``: nav_msgs/Odometry)
+======================================  ==============================================
+
+Snapshots whose image was decoded from a latent (``keep_raw = false`` in the policy) are
+written to ``<topic>/reconstructed``, never mixed with recorded frames. The bag also carries
+the topic map that ingests it back into the same entities and fields, as a std_msgs/String
+on ``/robolethe/map``.
+
+An episode folder (``raw.ltm`` + ``episode.json``, as the simulator writes them) exports
+the same way; this is how an episode is opened in Foxglove or ``ros2 bag``.
+"""
+
+from __future__ import annotations
+
+import base64
+import heapq
+import json
+import os
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from rosbags.interfaces import Connection
+from tqdm import tqdm
+
+from robolethe.errors import RoboletheError
+from robolethe.ids import MemoryID
+from robolethe.io import convert as C
+from robolethe.io import types as T
+from robolethe.io.errors import BagError
+from robolethe.io.meta import read_topic_meta
+from robolethe.io.topicmap import EMBEDDED_MAP_TOPIC, FramePair, TopicMap, TopicRule
+from robolethe.io.writer import BagWriter
+from robolethe.snapshot import FieldSpec, Snapshot
+from robolethe.store import SQLiteStore, open_ltm
+
+#: File names inside an episode folder.
+EPISODE_LTM = "raw.ltm"
+EPISODE_JSON = "episode.json"
+
+#: The TF child frame of an exported planar global pose.
+BASE_FRAME = "base_footprint"
+
+
+@dataclass
+class ExportReport:
+    """What an export wrote.
+
+    Attributes:
+        out: the bag written.
+        topics: topic → (entity, message type, messages written).
+        reconstructed: messages written to ``…/reconstructed`` topics.
+        skipped: entity → why it was not exported.
+        messages: messages written in all; ``bytes``: their serialized bytes.
+        seconds: wall time.
+    """
+
+    out: Path
+    topics: dict[str, tuple[str, str, int]] = field(default_factory=dict)
+    reconstructed: int = 0
+    skipped: dict[str, str] = field(default_factory=dict)
+    messages: int = 0
+    bytes: int = 0
+    seconds: float = 0.0
+
+    def summary(self) -> str:
+        lines = [f"{self.out}: {self.messages} messages ({self.bytes / 1e6:.1f} MB) in "
+                 f"{self.seconds:.1f} s"]
+        for topic, (entity, msgtype, n) in sorted(self.topics.items()):
+            lines.append(f"  {topic} [{msgtype}] ← {entity}: {n}")
+        if self.reconstructed:
+            lines.append(f"  ({self.reconstructed} reconstructed images on …/reconstructed)")
+        for entity, why in sorted(self.skipped.items()):
+            lines.append(f"  {entity}: not exported: {why}")
+        return "\n".join(lines)
+
+
+@dataclass
+class _Plan:
+    """How one entity is written."""
+
+    entity: MemoryID
+    topic: str
+    msgtype: str
+    build: Callable[[Any, Snapshot], Any]  # (typestore, snapshot) -> message
+    rule: TopicRule | FramePair | None
+    raw: dict[str, Any] | None = None
+    extra: list[tuple[str, str, Callable[[Any, Snapshot], Any]]] = field(default_factory=list)
+
+
+def resolve_source(source: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]]:
+    """The LTM of an export source and the episode's ``episode.json`` (empty for an LTM).
+
+    Raises:
+        BagError: nothing there, or a folder that is not an episode.
+    """
+    path = Path(source)
+    if path.is_dir():
+        ltm = path / EPISODE_LTM
+        if not ltm.is_file():
+            raise BagError(f"{path}: a folder, but not an episode (it has no {EPISODE_LTM})")
+        info: dict[str, Any] = {}
+        meta = path / EPISODE_JSON
+        if meta.is_file():
+            try:
+                loaded = json.loads(meta.read_text(encoding="utf-8"))
+            except (OSError, ValueError) as err:
+                raise BagError(f"{meta}: not readable JSON: {err}") from err
+            info = loaded if isinstance(loaded, dict) else {}
+        return ltm, info
+    if not path.exists():
+        raise BagError(f"{path}: no such LTM or episode folder")
+    return path, {}
+
+
+def episode_joint_names(info: dict[str, Any]) -> list[str] | None:
+    """Joint names from an episode's ``episode.json`` (``joint_names``, top level or one down)."""
+    candidates = [info.get("joint_names")] + [v.get("joint_names") for v in info.values()
+                                              if isinstance(v, dict)]
+    for names in candidates:
+        if isinstance(names, list) and names and all(isinstance(n, str) for n in names):
+            return names
+    return None
+
+
+def export(source: str | os.PathLike[str], out: str | os.PathLike[str], *,
+           entities: Sequence[str] | None = None, joint_names: Sequence[str] | None = None,
+           tf: bool = True, storage: str = "mcap", overwrite: bool = False,
+           progress: bool = False) -> ExportReport:
+    """Write every stored snapshot of an LTM (or episode folder) as a bag.
+
+    Args:
+        source: an LTM file, or an episode folder holding ``raw.ltm`` and ``episode.json``.
+        out: the bag: ``.mcap`` (one ROS 2 MCAP file), ``.bag`` (ROS 1), ``.db3``, or a folder
+            name (ROS 2 bag folder, ``storage`` MCAP or SQLite3).
+        entities: export only these entities (ID text or prefixes such as ``Vision``).
+        joint_names: joint names for JointState when neither ingest nor the episode has them.
+        tf: also publish planar global poses as TF ``map`` → ``base_footprint``.
+        storage: storage of a ROS 2 bag folder.
+        overwrite: replace an existing ``out``.
+        progress: show a progress bar.
+
+    Returns:
+        What was written.
+
+    Raises:
+        BagError: the source or output is unusable; no output is left behind then.
+    """
+    ltm_path, info = resolve_source(source)
+    names = list(joint_names) if joint_names is not None else episode_joint_names(info)
+    report = ExportReport(Path(out))
+    start = time.perf_counter()
+    try:
+        store = open_ltm(ltm_path)
+    except RoboletheError as err:
+        raise BagError(f"cannot export {source}: {err}") from err
+    with store:
+        topic_meta = read_topic_meta(ltm_path)
+        wanted = [MemoryID.parse(e) for e in entities] if entities else None
+        plans: list[_Plan] = []
+        used_topics: set[str] = {EMBEDDED_MAP_TOPIC}
+        for eid in store.entities():
+            if wanted is not None and not any(w.contains(eid) for w in wanted):
+                continue
+            if store.count(eid) == 0:
+                report.skipped[str(eid)] = "no stored snapshot"
+                continue
+            try:
+                plan = _plan(eid, store.schema(eid), topic_meta.get(str(eid)), names, tf,
+                             used_topics)
+            except _NoPlan as why:
+                report.skipped[str(eid)] = str(why)
+                continue
+            plans.append(plan)
+        if not plans:
+            raise BagError(f"{source}: nothing to export"
+                           + (f" ({'; '.join(f'{k}: {v}' for k, v in report.skipped.items())})"
+                              if report.skipped else ""))
+        total = sum(store.count(p.entity) for p in plans)
+        first = min(store.info(p.entity).first_ns or 0 for p in plans)
+        with BagWriter(out, storage=storage, overwrite=overwrite) as writer:
+            _write(writer, store, plans, first, total, report, progress)
+            report.messages, report.bytes = writer.messages, writer.bytes
+    report.seconds = time.perf_counter() - start
+    return report
+
+
+class _NoPlan(Exception):
+    """This entity has no standard message type."""
+
+
+def _topic_of(eid: MemoryID, used: set[str]) -> str:
+    topic = f"/{eid.provider_segment}/{eid.entity}"
+    if topic in used:
+        topic = "/" + str(eid)
+    used.add(topic)
+    return topic
+
+
+def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | None,
+          joint_names: list[str] | None, tf: bool, used: set[str]) -> _Plan:
+    """Decide topic, type and message builder of one entity."""
+    meta = meta or {}
+    msgtype = meta.get("msgtype")
+    if meta.get("raw"):
+        topic = meta.get("topic") or _topic_of(eid, used)
+        used.add(topic)
+        return _Plan(eid, topic, msgtype, lambda s, snap: None,
+                     TopicRule(topic, eid, msgtype), raw=meta)
+    if msgtype == T.TF_MESSAGE:
+        parent, child = meta["parent"], meta["child"]
+        return _Plan(eid, "/tf", T.TF_MESSAGE,
+                     lambda s, snap: C.tf_msg(s, snap.time_ns, parent, child, snap.fields),
+                     FramePair(parent, child, eid, meta.get("layout"), ("/tf",)))
+    topic = meta.get("topic")
+    if topic in used:
+        topic = None
+    topic = topic or _topic_of(eid, used)
+    used.add(topic)
+    frame = meta.get("frame_id")
+    layout = "planar" if "pose" in schema else "full"
+    has_image = "image" in schema and (schema["image"].is_image or (
+        schema["image"].kind == "array" and schema["image"].dtype == "<f4"
+        and len(schema["image"].shape) == 2))
+    if has_image and (msgtype in (None, T.IMAGE, T.COMPRESSED_IMAGE)):
+        frame = frame if frame is not None else (eid.provider_segment or "")
+        if msgtype == T.COMPRESSED_IMAGE:
+            return _Plan(eid, topic, T.COMPRESSED_IMAGE,
+                         lambda s, snap: _compressed_msg(s, snap.time_ns, frame, snap["image"]),
+                         TopicRule(topic, eid, T.COMPRESSED_IMAGE))
+        encoding = meta.get("encoding")
+        return _Plan(eid, topic, T.IMAGE,
+                     lambda s, snap: C.image_msg(s, snap.time_ns, frame, snap["image"], encoding),
+                     TopicRule(topic, eid, T.IMAGE))
+    if "positions" in schema and (msgtype in (None, T.JOINT_STATE)):
+        n = schema["positions"].shape[0] if schema["positions"].shape else 1
+        names = meta.get("joint_names") or joint_names
+        if names is None or len(names) != n:
+            names = [f"joint_{i}" for i in range(n)]
+        joints = list(names)
+        return _Plan(eid, topic, T.JOINT_STATE,
+                     lambda s, snap: C.joint_state_msg(s, snap.time_ns, joints, snap.fields),
+                     TopicRule(topic, eid, T.JOINT_STATE))
+    has_pose = ("pose" in schema and schema["pose"].shape == (3,)) or (
+        "position" in schema and "orientation" in schema
+        and schema["position"].shape == (3,) and schema["orientation"].shape == (4,))
+    if has_pose:
+        odom = msgtype == T.ODOMETRY or (msgtype is None and (
+            "twist" in schema or ("linear" in schema and "angular" in schema)))
+        frame = frame if frame is not None else ("odom" if odom else "map")
+        if odom:
+            child = meta.get("child_frame_id") or BASE_FRAME
+            return _Plan(eid, topic, T.ODOMETRY,
+                         lambda s, snap: C.odometry_msg(s, snap.time_ns, frame, child,
+                                                        snap.fields),
+                         TopicRule(topic, eid, T.ODOMETRY, layout=layout))
+        msg_t = T.POSE_COV_STAMPED if msgtype == T.POSE_COV_STAMPED else T.POSE_STAMPED
+        build = (_pose_cov_msg if msg_t == T.POSE_COV_STAMPED else C.pose_stamped_msg)
+        plan = _Plan(eid, topic, msg_t, lambda s, snap: build(s, snap.time_ns, frame, snap.fields),
+                     TopicRule(topic, eid, msg_t, layout=layout))
+        if tf and msgtype is None and layout == "planar" and "/tf" not in used:
+            used.add("/tf")
+            plan.extra.append(("/tf", T.TF_MESSAGE, lambda s, snap: C.tf_msg(
+                s, snap.time_ns, frame, BASE_FRAME, snap.fields)))
+        return plan
+    fields = ", ".join(f"{k}: {v.describe()}" for k, v in schema.items())
+    raise _NoPlan(f"no standard message type fits its fields ({fields})")
+
+
+def _pose_cov_msg(store: Any, time_ns: int, frame: str, fields: dict[str, Any]) -> Any:
+    stamped = C.pose_stamped_msg(store, time_ns, frame, fields)
+    types = store.types
+    return types[T.POSE_COV_STAMPED](
+        header=stamped.header,
+        pose=types["geometry_msgs/msg/PoseWithCovariance"](pose=stamped.pose,
+                                                            covariance=np.zeros(36)))
+
+
+def _compressed_msg(store: Any, time_ns: int, frame: str, image: np.ndarray) -> Any:
+    """A lossless PNG CompressedImage of a stored image."""
+    px = image[:, :, ::-1] if image.ndim == 3 else image
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(px))
+    if not ok:  # pragma: no cover - OpenCV encodes every uint8/uint16 image as PNG
+        raise BagError(f"cannot encode a {image.dtype} {image.shape} image as PNG")
+    return store.types[T.COMPRESSED_IMAGE](header=C.header(store, time_ns, frame),
+                                           format="png", data=png.reshape(-1))
+
+
+def _snapshots(store: SQLiteStore, plan: _Plan) -> Iterator[tuple[int, int, _Plan, Snapshot]]:
+    for i, snap in enumerate(store.iter_forward(plan.entity, with_data=True, page=32)):
+        yield snap.time_ns, i, plan, snap
+
+
+def _write(writer: BagWriter, store: SQLiteStore, plans: list[_Plan], first_ns: int,
+           total: int, report: ExportReport, progress: bool) -> None:
+    conns: dict[tuple[str, str], Connection] = {}
+
+    def conn_for(topic: str, msgtype: str, raw: dict[str, Any] | None = None) -> Connection:
+        key = (topic, msgtype)
+        if key not in conns:
+            if raw is not None:
+                if writer.ros1:
+                    raise BagError(f"{topic}: raw {msgtype} messages are CDR; export them to a "
+                                   "ROS 2 bag (.mcap or a folder), not .bag")
+                conns[key] = writer._writer.add_connection(  # noqa: SLF001 - raw definition
+                    topic, msgtype, msgdef=raw["msgdef"], rihs01=raw["rihs01"])
+            else:
+                conns[key] = writer.add_topic(topic, msgtype)
+        return conns[key]
+
+    tmap = TopicMap(topics=tuple(r for p in plans if isinstance(p.rule, TopicRule)
+                                 for r in _with_reconstructed(p.rule)),
+                    frames=tuple(p.rule for p in plans if isinstance(p.rule, FramePair)),
+                    defaults=False, time="header", origin="embedded")
+    map_conn = writer.add_topic(EMBEDDED_MAP_TOPIC, T.STRING, latching=True)
+    writer.write_msg(map_conn, first_ns, C.string_msg(writer.typestore, tmap.to_toml()))
+    streams = [_snapshots(store, p) for p in plans]
+    with tqdm(total=total, unit="msg", unit_scale=True, disable=not progress,
+              desc=writer.path.name, leave=False) as bar:
+        for time_ns, _, plan, snap in heapq.merge(*streams, key=lambda x: (x[0], x[1])):
+            bar.update()
+            if plan.raw is not None:
+                conn = conn_for(plan.topic, plan.msgtype, plan.raw)
+                writer.write(conn, time_ns, base64.b64decode(snap["raw"]))
+            else:
+                topic = plan.topic
+                if snap.reconstructed:
+                    topic = plan.topic.rstrip("/") + "/reconstructed"
+                    report.reconstructed += 1
+                conn = conn_for(topic, plan.msgtype)
+                writer.write_msg(conn, time_ns, plan.build(writer.typestore, snap))
+                for extra_topic, extra_type, build in plan.extra:
+                    writer.write_msg(conn_for(extra_topic, extra_type), time_ns,
+                                     build(writer.typestore, snap))
+                    _count(report, extra_topic, plan.entity, extra_type)
+            _count(report, topic if plan.raw is None else plan.topic, plan.entity, plan.msgtype)
+
+
+def _with_reconstructed(rule: TopicRule) -> list[TopicRule]:
+    """A topic's rule and the rule of its ``…/reconstructed`` twin (same entity)."""
+    twin = TopicRule(rule.topic.rstrip("/") + "/reconstructed", rule.entity, rule.msgtype,
+                     rule.time, rule.layout, rule.joints)
+    return [rule, twin] if rule.msgtype in (T.IMAGE, T.COMPRESSED_IMAGE) else [rule]
+
+
+def _count(report: ExportReport, topic: str, entity: MemoryID, msgtype: str) -> None:
+    e, t, n = report.topics.get(topic, (str(entity), msgtype, 0))
+    report.topics[topic] = (e, t, n + 1)

@@ -1,0 +1,212 @@
+"""Ingest: put bags through a forgetting policy into an LTM.
+
+Every mapped message becomes a snapshot committed to a :class:`~robolethe.Memory` with the
+policy, exactly as a live robot would commit it, so the online filters, the ledger and the
+LTM are the same as on the robot. The LTM is written under a temporary name and renamed
+when every bag has been read: a truncated bag leaves no half-filled LTM behind (with
+``append``, the existing LTM is copied first and replaced only on success).
+"""
+
+from __future__ import annotations
+
+import os
+import sqlite3
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from robolethe.errors import OutOfOrderError, SnapshotError
+from robolethe.io.atomic import atomic_output
+from robolethe.io.convert import FrameTracker, Skip
+from robolethe.io.errors import BagError
+from robolethe.io.meta import write_topic_meta
+from robolethe.io.reader import BagReader
+from robolethe.io.stream import SnapshotStream, TopicStats, resolve_map
+from robolethe.io.topicmap import TopicMap
+from robolethe.memory import Memory
+from robolethe.policy import Policy
+
+
+@dataclass
+class IngestReport:
+    """What an ingest did.
+
+    Attributes:
+        ltm: the LTM written.
+        bags: the bags read, in order.
+        maps: per bag, where its topic map came from.
+        messages: messages read (of the topics ingested).
+        bytes: their serialized bytes.
+        seconds: wall time of the whole ingest, closing the LTM included.
+        topics: per topic, what happened to it (every topic of every bag).
+        out_of_order: per entity, snapshots dropped for not being newer than its newest.
+        kept: per entity, snapshots the policy kept; ``offered``: snapshots it judged.
+    """
+
+    ltm: Path
+    bags: list[str] = field(default_factory=list)
+    maps: list[str] = field(default_factory=list)
+    messages: int = 0
+    bytes: int = 0
+    seconds: float = 0.0
+    topics: dict[str, TopicStats] = field(default_factory=dict)
+    out_of_order: dict[str, int] = field(default_factory=dict)
+    kept: dict[str, int] = field(default_factory=dict)
+    offered: dict[str, int] = field(default_factory=dict)
+
+    def summary(self) -> str:
+        """A few lines for people: per topic, where it went and what was kept."""
+        rate = self.messages / self.seconds if self.seconds > 0 else 0.0
+        lines = [f"{self.ltm}: {self.messages} messages ({self.bytes / 1e6:.1f} MB) from "
+                 f"{len(self.bags)} bag(s) in {self.seconds:.1f} s ({rate:.0f} msg/s)"]
+        for topic, st in sorted(self.topics.items()):
+            if st.note:
+                lines.append(f"  {topic} [{st.msgtype}]: not ingested: {st.note}")
+                continue
+            entities = [e for e in st.entity.split(", ") if e]
+            kept = ", ".join(f"{e}: kept {self.kept.get(e, 0)} of {self.offered.get(e, 0)}"
+                             for e in entities) or "no snapshot"
+            lines.append(f"  {topic} [{st.msgtype}] → {kept}")
+            for why, n in st.skipped.most_common():
+                lines.append(f"    skipped {n}: {why}")
+        for entity, n in sorted(self.out_of_order.items()):
+            lines.append(f"  {entity}: dropped {n} snapshots not newer than the entity's newest")
+        return "\n".join(lines)
+
+
+def ingest(bags: Sequence[str | os.PathLike[str]], ltm: str | os.PathLike[str],
+           policy: str | Path | Policy = "none", topic_map: TopicMap | str | Path | None = None,
+           *, unknown: str | None = None, on_out_of_order: str = "drop", append: bool = False,
+           overwrite: bool = False, ledger: bool = True, capacity: int = 0,
+           progress: bool = False) -> IngestReport:
+    """Read bags, map their topics to entities, and commit every message through ``policy``.
+
+    Args:
+        bags: bag paths (ROS 1 .bag, ROS 2 folders, .mcap, .db3), read one after the other;
+            give split recordings in time order.
+        ltm: the LTM to write.
+        policy: a preset name, a policy TOML path or a :class:`Policy`.
+        topic_map: a :class:`TopicMap`, a map TOML path, ``"default"``, or ``None`` for the
+            map embedded in each bag by robolethe's export, else the default map.
+        unknown: override the map's handling of unsupported types: ``"skip"`` or ``"raw"``.
+        on_out_of_order: ``"drop"`` (count and ledger them) or ``"raise"`` for snapshots not
+            newer than their entity's newest.
+        append: add to an existing LTM (it is replaced only when ingest succeeds).
+        overwrite: replace an existing LTM.
+        ledger: record every forgetting decision.
+        capacity: working-memory capacity per entity; decisions do not depend on it, and 0
+            keeps RAM flat.
+        progress: show a progress bar per bag.
+
+    Returns:
+        What was read, kept and skipped.
+
+    Raises:
+        BagError: a bag is missing, truncated or corrupt, the map is invalid, or the LTM
+            exists (without ``append``/``overwrite``); nothing is written then.
+        OutOfOrderError: with ``on_out_of_order="raise"``.
+    """
+    target = Path(ltm)
+    policy = Policy.load(policy)
+    if not bags:
+        raise BagError("no bag given")
+    readers = [BagReader(b) for b in bags]  # checks every path before any work
+    if target.exists() and not (append or overwrite):
+        raise BagError(f"{target} exists; pass append to add to it, or overwrite to replace it")
+    report = IngestReport(target)
+    start = time.perf_counter()
+    with atomic_output(target, overwrite=True) as tmp:
+        if append and target.exists():
+            _copy_ltm(target, tmp)
+        metas: dict[str, dict[str, Any]] = {}
+        with Memory(tmp, policy=policy, capacity=capacity, ledger=ledger,
+                    on_out_of_order=on_out_of_order) as mem:
+            tracker: FrameTracker | None = None
+            newest: dict[str, int] = {}
+            for bag in readers:
+                with bag:
+                    tmap = resolve_map(bag, topic_map)
+                    if unknown is not None:
+                        tmap = tmap.with_unknown(unknown)
+                    if tracker is None or tracker.pairs != list(tmap.frames):
+                        tracker = FrameTracker(tmap.frames, tmap.layout)
+                    stream = SnapshotStream(bag, tmap, tracker)
+                    report.bags.append(bag.name)
+                    report.maps.append(tmap.origin)
+                    _ingest_bag(mem, stream, report, newest, on_out_of_order, progress)
+                    for entity, meta in stream.entity_meta().items():
+                        metas.setdefault(entity, meta)
+            mem.flush()
+            for eid in mem.store.entities():
+                info = mem.store.info(eid)
+                report.kept[str(eid)] = info.kept_online
+                report.offered[str(eid)] = info.offered
+        # Last writer to the file: checkpoints the WAL, so the rename carries everything.
+        write_topic_meta(tmp, metas)
+    report.seconds = time.perf_counter() - start
+    return report
+
+
+def _ingest_bag(mem: Memory, stream: SnapshotStream, report: IngestReport,
+                newest: dict[str, int], on_out_of_order: str, progress: bool) -> None:
+    bag = stream.bag
+    total = sum(max(0, c.msgcount) for c in stream.selected)
+    with tqdm(total=total or None, unit="msg", unit_scale=True, disable=not progress,
+              desc=Path(bag.paths[0]).name, leave=False) as bar:
+        for conn, receive_ns, data in bag.messages(stream.selected):
+            report.messages += 1
+            report.bytes += len(data)
+            bar.update()
+            try:
+                items = stream.convert(conn, receive_ns, data)
+            except Skip:
+                continue
+            for item in items:
+                key = str(item.entity)
+                if key in newest and item.time_ns <= newest[key]:
+                    report.out_of_order[key] = report.out_of_order.get(key, 0) + 1
+                try:
+                    mem.commit(item.entity, item.time_ns, item.fields)
+                except OutOfOrderError as err:
+                    raise OutOfOrderError(f"{bag.name}, topic {conn.topic}: {err} (pass "
+                                          "on_out_of_order='drop' to drop such messages)") from err
+                except SnapshotError as err:
+                    # The memory rejected it before storing anything: count it and go on.
+                    stream.stats[conn.topic].skipped[_reason(err)] += 1
+                    stream.stats[conn.topic].snapshots -= 1
+                    continue
+                newest[key] = max(newest.get(key, item.time_ns), item.time_ns)
+    for topic, st in stream.stats.items():
+        known = report.topics.get(topic)
+        if known is None:
+            report.topics[topic] = st
+        else:
+            known.messages += st.messages
+            known.snapshots += st.snapshots
+            known.skipped.update(st.skipped)
+            known.entity = known.entity or st.entity
+            known.note = known.note if st.note else ""
+
+
+def _reason(err: SnapshotError) -> str:
+    """A snapshot error without its snapshot time, so equal reasons count together."""
+    text = str(err)
+    return text.split(": ", 1)[1] if ": " in text else text
+
+
+def _copy_ltm(source: Path, dest: Path) -> None:
+    """Copy an LTM consistently (SQLite's backup, WAL included) for append."""
+    try:
+        src = sqlite3.connect(f"file:{source}?mode=ro", uri=True)
+        dst = sqlite3.connect(dest)
+        try:
+            src.backup(dst)
+        finally:
+            dst.close()
+            src.close()
+    except sqlite3.Error as err:
+        raise BagError(f"cannot copy {source} to append to it: {err}") from err

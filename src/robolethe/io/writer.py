@@ -1,0 +1,197 @@
+"""One writer for every bag format robolethe produces, all-or-nothing.
+
+The format follows the output name:
+
+==============  ===========================================================================
+``OUT.bag``     ROS 1 bag (v2.0)
+``OUT.mcap``    one ROS 2 MCAP file (what ``ros2 bag record -s mcap`` writes inside its
+                folder; Foxglove and ``ros2 bag`` open the file on its own)
+``OUT.db3``     one ROS 2 SQLite3 file
+``OUT`` (other) a ROS 2 bag folder with ``metadata.yaml``; storage MCAP unless told otherwise
+==============  ===========================================================================
+
+Everything is written under a temporary name beside ``OUT`` (see :mod:`robolethe.io.atomic`)
+and renamed when the writer closes without error.
+"""
+
+from __future__ import annotations
+
+import os
+from contextlib import AbstractContextManager
+from pathlib import Path
+from typing import Any
+
+from rosbags.interfaces import Connection, ConnectionExtRosbag1, ConnectionExtRosbag2
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Writer2
+
+from robolethe.io import types as T
+from robolethe.io.atomic import atomic_output
+from robolethe.io.errors import BagError
+
+FORMATS = ("ros1", "mcap", "db3", "ros2")
+STORAGES = ("mcap", "sqlite3")
+
+
+def format_of(path: str | os.PathLike[str]) -> str:
+    """The output format an output name asks for: ``ros1``, ``mcap``, ``db3`` or ``ros2``."""
+    suffix = Path(path).suffix.lower()
+    return {".bag": "ros1", ".mcap": "mcap", ".db3": "db3"}.get(suffix, "ros2")
+
+
+class BagWriter(AbstractContextManager["BagWriter"]):
+    """Writes one bag; use as a context manager.
+
+    Args:
+        path: the output (its suffix picks the format, see the module docstring).
+        storage: storage of a ROS 2 bag folder: ``"mcap"`` or ``"sqlite3"``.
+        overwrite: replace an existing output once the new one is complete.
+
+    Raises:
+        BagError: the output exists (without ``overwrite``) or cannot be created.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], storage: str = "mcap",
+                 overwrite: bool = False) -> None:
+        if storage not in STORAGES:
+            raise BagError(f"unknown ROS 2 storage {storage!r} (known: {', '.join(STORAGES)})")
+        self.path = Path(path)
+        self.format = format_of(self.path)
+        self.storage = {"mcap": "mcap", "db3": "sqlite3"}.get(self.format, storage)
+        self.overwrite = overwrite
+        self.ros1 = self.format == "ros1"
+        self.typestore = T.ros1_typestore() if self.ros1 else T.ros2_typestore()
+        self.messages = 0
+        self.bytes = 0
+        self._atomic: AbstractContextManager[Path] | None = None
+        self._tmp: Path | None = None
+        self._inner: Path | None = None
+        self._writer: Any = None
+        self._by_topic: dict[tuple[str, str, str], Connection] = {}
+
+    # --- lifecycle -----------------------------------------------------------------------
+
+    def __enter__(self) -> BagWriter:
+        self._atomic = atomic_output(self.path, overwrite=self.overwrite)
+        self._tmp = self._atomic.__enter__()
+        try:
+            if self.ros1:
+                self._writer = Writer1(self._tmp)
+            else:
+                plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3
+                # A single-file output is the storage file of a bag folder written beside it.
+                target = self._tmp if self.format == "ros2" else self._tmp.parent / "bag"
+                self._inner = None if self.format == "ros2" else target
+                self._writer = Writer2(target, version=9, storage_plugin=plugin)
+            self._writer.open()
+        except Exception as err:
+            self._atomic.__exit__(type(err), err, err.__traceback__)
+            raise BagError(f"cannot create bag {self.path}: {err}") from err
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        assert self._atomic is not None and self._tmp is not None
+        try:
+            if exc_type is None:
+                try:
+                    self._writer.close()
+                    if self._inner is not None:
+                        suffix = ".mcap" if self.storage == "mcap" else ".db3"
+                        os.replace(self._inner / f"bag{suffix}", self._tmp)
+                except Exception as err:
+                    exc_type, exc, tb = type(err), err, err.__traceback__
+                    raise BagError(f"cannot finish bag {self.path}: {err}") from err
+            else:
+                try:
+                    self._writer.abort() if hasattr(self._writer, "abort") else None
+                except Exception:  # noqa: BLE001 - the first error is the one to report
+                    pass
+        finally:
+            self._atomic.__exit__(exc_type, exc, tb)
+
+    # --- connections ---------------------------------------------------------------------
+
+    def add_topic(self, topic: str, msgtype: str, latching: bool = False) -> Connection:
+        """A connection for a standard message type (defined by this format's typestore).
+
+        Args:
+            topic: topic name.
+            msgtype: ``pkg/msg/Type``.
+            latching: mark the topic as latched (ROS 1) / transient-local (ROS 2), for
+                once-only messages such as the embedded map.
+        """
+        if self.ros1:
+            return self._writer.add_connection(topic, msgtype, typestore=self.typestore,
+                                               latching=1 if latching else None)
+        qos = [_latched_qos()] if latching else []
+        return self._writer.add_connection(topic, msgtype, typestore=self.typestore,
+                                           offered_qos_profiles=qos)
+
+    def add_like(self, conn: Connection, typestore: Any) -> Connection:
+        """A connection copying an input connection (definition, hash, QoS, caller id).
+
+        Args:
+            conn: the input bag's connection.
+            typestore: the input reader's typestore, to define types the bag left undefined.
+
+        Raises:
+            BagError: the input is ROS 1 and the output ROS 2 (or back; the bytes would
+                change), or a type has no definition anywhere.
+        """
+        is_ros1 = isinstance(conn.ext, ConnectionExtRosbag1)
+        if is_ros1 != self.ros1:
+            raise BagError(f"{self.path}: cannot pass {'ROS 1' if is_ros1 else 'ROS 2'} messages "
+                           f"through unchanged into a {'ROS 1' if self.ros1 else 'ROS 2'} bag; "
+                           "give the output the input's kind (.bag for ROS 1)")
+        key = (conn.topic, conn.msgtype, repr(conn.ext))
+        known = self._by_topic.get(key)
+        if known is not None:
+            return known
+        msgdef, digest = conn.msgdef.data, conn.digest
+        if self.ros1:
+            assert isinstance(conn.ext, ConnectionExtRosbag1)
+            out = self._writer.add_connection(conn.topic, conn.msgtype, msgdef=msgdef,
+                                              md5sum=digest, callerid=conn.ext.callerid,
+                                              latching=conn.ext.latching)
+        else:
+            assert isinstance(conn.ext, ConnectionExtRosbag2)
+            if not msgdef or not digest:
+                try:
+                    gen, _ = typestore.generate_msgdef(conn.msgtype, ros_version=2)
+                    msgdef = msgdef or gen
+                    digest = digest or typestore.hash_rihs01(conn.msgtype)
+                except Exception as err:
+                    raise BagError(f"topic {conn.topic}: the bag has no definition of "
+                                   f"{conn.msgtype}, and robolethe knows none") from err
+            out = self._writer.add_connection(
+                conn.topic, conn.msgtype, msgdef=msgdef, rihs01=digest,
+                serialization_format=conn.ext.serialization_format,
+                offered_qos_profiles=conn.ext.offered_qos_profiles)
+        self._by_topic[key] = out
+        return out
+
+    # --- writing -------------------------------------------------------------------------
+
+    def write(self, conn: Connection, time_ns: int, data: bytes | memoryview) -> None:
+        """Write serialized bytes as they are (receive time ``time_ns``, ns)."""
+        self._writer.write(conn, int(time_ns), data)
+        self.messages += 1
+        self.bytes += len(data)
+
+    def write_msg(self, conn: Connection, time_ns: int, msg: Any) -> None:
+        """Serialize a message object for this format and write it."""
+        if self.ros1:
+            data = self.typestore.serialize_ros1(msg, conn.msgtype)
+        else:
+            data = self.typestore.serialize_cdr(msg, conn.msgtype)
+        self.write(conn, time_ns, data)
+
+
+def _latched_qos() -> Any:
+    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                    QosReliability, QosTime)
+
+    zero = QosTime(0, 0)
+    return Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
+               zero, zero, QosLiveliness.AUTOMATIC, zero, False)
