@@ -87,7 +87,7 @@ def test_ledger_explains_forgetting(tmp_path):
 
 
 def test_demo_runs(tmp_path):
-    out = CliRunner().invoke(cli, ["demo", "-o", str(tmp_path), "--duration", "4"])
+    out = CliRunner().invoke(cli, ["demo", "--synthetic", "-o", str(tmp_path), "--duration", "4"])
     assert out.exit_code == 0, out.output
     assert "why snapshots were forgotten" in out.output
     assert (tmp_path / "online_forgetting.png").stat().st_size > 1000

@@ -222,15 +222,30 @@ def ledger_cmd(ltm: str, entity: str | None, at: int | None, forgotten: bool, li
 
 @click.command("demo")
 @click.option("-o", "--out", type=click.Path(file_okay=False), default="reports/demo",
-              show_default=True, help="Folder for the LTM, the plot and the report.")
-@click.option("--policy", default="table1-6", show_default=True, help="Preset or TOML file.")
-@click.option("--duration", type=float, default=30.0, show_default=True, help="Seconds of stream.")
-def demo_cmd(out: str, policy: str, duration: float) -> None:
-    """Show online forgetting on a generated camera and joint stream, and why it kept what."""
-    from robolethe.demo import run_demo
+              show_default=True, help="Folder for the episode, the memory and the report.")
+@click.option("--policy", default="table1-16", show_default=True, help="Preset or TOML file.")
+@click.option("--duration", type=float, default=None,
+              help="Seconds of episode (default 40; 30 with --synthetic).")
+@click.option("--synthetic", is_flag=True,
+              help="Only show online forgetting on a generated stream (seconds, no simulator).")
+def demo_cmd(out: str, policy: str, duration: float | None, synthetic: bool) -> None:
+    """The main job in small: a simulated episode, forgetting, and the localization score.
 
+    Renders a short household episode (reused on reruns), trains a small Deep Episodic
+    Memory autoencoder, records the episode through the policy, sleeps, then asks where each
+    object was last seen and scores the answers against the episode without forgetting.
+    Writes OUT/report.md and a plot.
+    """
     try:
-        run_demo(Path(out), policy, duration)
+        if synthetic:
+            from robolethe.demo import run_demo
+
+            run_demo(Path(out), policy if policy != "table1-16" else "table1-6",
+                     30.0 if duration is None else duration)
+        else:
+            from robolethe.eval.demo import run_main_demo
+
+            run_main_demo(Path(out), policy, 40.0 if duration is None else duration)
     except RoboletheError as err:
         _fail(err)
 
