@@ -82,7 +82,8 @@ class BagReader(AbstractContextManager["BagReader"]):
         try:
             reader.open()
         except Exception as err:  # rosbags raises many kinds on a damaged file
-            raise BagError(f"cannot open bag {self.name}: {_why(err)}") from err
+            raise BagError(f"cannot open bag {self.name}: it is truncated, corrupt or not a bag "
+                           f"({_why(err)})") from err
         self._reader = reader
         return self
 

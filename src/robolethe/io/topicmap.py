@@ -171,7 +171,7 @@ class TopicMap:
     layout: str = "full"
     max_skew_s: float | None = None
     exclude: tuple[str, ...] = DEFAULT_EXCLUDE
-    origin: str = "default map"
+    origin: str = field(default="default map", compare=False)
     text: str = field(default="", compare=False)
 
     @classmethod
