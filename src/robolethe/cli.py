@@ -26,6 +26,7 @@ COMMAND_MODULES = [
     "robolethe.encoders.cli",
     "robolethe.eval.cli",
     "robolethe.io.cli",
+    "robolethe.server.cli",
 ]
 # --- end of command modules ---
 

@@ -1,0 +1,363 @@
+"""The wire format: protobuf messages built at import time, with bulk arrays outside protobuf.
+
+The schema (``memory.proto`` beside this file, rendered from :data:`SCHEMA` by
+:func:`render_proto`) is plain proto3, so a client in any language can talk to a memory
+server with generated code. In Python we build the message classes from :data:`SCHEMA` at
+import time instead of committing ``protoc`` output: generated code is tied to the protobuf
+release that generated it, a runtime schema works with every supported release.
+
+Bulk data. Every message that carries arrays has ``repeated bytes blobs = 1``; an
+:class:`Array` value names its dtype, shape and the index of its blob. Protobuf would copy each
+blob twice on the way out (``tobytes()``, then serialisation) and once on the way in, so this
+module writes and reads the ``blobs`` entries itself: :func:`encode` joins the array memory
+straight into the message (one copy, the least a Python gRPC call allows) and :func:`decode`
+returns each blob as an offset into the received message, which becomes a NumPy array with
+:func:`numpy.frombuffer` without a copy. Because the blobs go first, as field 1, the bytes are a
+valid protobuf message either way: generated code elsewhere reads and writes them as usual.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterable, Mapping, NamedTuple, Sequence
+
+import numpy as np
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import DecodeError, Message
+
+from robolethe.errors import SnapshotError
+from robolethe.ids import MemoryID
+from robolethe.snapshot import ARRAY_KINDS, Snapshot
+
+PACKAGE = "robolethe.v1"
+SERVICE = "Memory"
+PROTO_FILE = "robolethe/v1/memory.proto"
+
+#: Messages: name → fields ``(name, type, number[, oneof])``; ``type`` is a scalar type, a
+#: message name, or either prefixed with ``"repeated "``.
+SCHEMA: dict[str, list[tuple[Any, ...]]] = {
+    "Empty": [],
+    "Array": [("blob", "uint32", 1), ("dtype", "string", 2), ("shape", "repeated int64", 3)],
+    "Value": [("int_value", "int64", 1, "kind"), ("float_value", "double", 2, "kind"),
+              ("bool_value", "bool", 3, "kind"), ("str_value", "string", 4, "kind"),
+              ("array", "Array", 5, "kind")],
+    "Field": [("name", "string", 1), ("value", "Value", 2)],
+    "Snapshot": [("entity", "string", 1), ("time_ns", "int64", 2), ("has_data", "bool", 3),
+                 ("fields", "repeated Field", 4), ("reconstructed", "repeated string", 5),
+                 ("source", "string", 6)],
+    "CommitRequest": [("blobs", "repeated bytes", 1), ("entity", "string", 2),
+                      ("time_ns", "int64", 3), ("fields", "repeated Field", 4)],
+    "SnapshotsReply": [("blobs", "repeated bytes", 1), ("snapshots", "repeated Snapshot", 2)],
+    "InfoReply": [("name", "string", 1), ("policy", "string", 2), ("ltm", "string", 3),
+                  ("version", "string", 4), ("pid", "int64", 5)],
+    "EntitiesReply": [("entities", "repeated string", 1)],
+    "FindRequest": [("entity", "string", 1), ("time_ns", "int64", 2), ("with_data", "bool", 3)],
+    "RangeRequest": [("entity", "string", 1), ("start_ns", "int64", 2), ("end_ns", "int64", 3),
+                     ("with_data", "bool", 4)],
+    "EntityRequest": [("entity", "string", 1), ("with_data", "bool", 2)],
+}
+
+#: The service: method → (request, reply, reply is a stream).
+METHODS: dict[str, tuple[str, str, bool]] = {
+    "Info": ("Empty", "InfoReply", False),
+    "Commit": ("CommitRequest", "Empty", False),
+    "Flush": ("Empty", "Empty", False),
+    "Entities": ("Empty", "EntitiesReply", False),
+    "Latest": ("FindRequest", "SnapshotsReply", False),
+    "AtOrBefore": ("FindRequest", "SnapshotsReply", False),
+    "AtOrAfter": ("FindRequest", "SnapshotsReply", False),
+    "Nearest": ("FindRequest", "SnapshotsReply", False),
+    "Range": ("RangeRequest", "SnapshotsReply", True),
+    "IterBackward": ("EntityRequest", "SnapshotsReply", True),
+    "Subscribe": ("EntityRequest", "SnapshotsReply", True),
+}
+
+_F = descriptor_pb2.FieldDescriptorProto
+_SCALARS = {"string": _F.TYPE_STRING, "bytes": _F.TYPE_BYTES, "int64": _F.TYPE_INT64,
+            "uint32": _F.TYPE_UINT32, "double": _F.TYPE_DOUBLE, "bool": _F.TYPE_BOOL}
+_BLOBS_FIELD = 1
+_BLOB_TAG = bytes([(_BLOBS_FIELD << 3) | 2])  # field 1, wire type 2 (length-delimited)
+
+
+def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
+    fdp = descriptor_pb2.FileDescriptorProto(name=PROTO_FILE, package=PACKAGE, syntax="proto3")
+    for msg_name, fields in SCHEMA.items():
+        msg = fdp.message_type.add(name=msg_name)
+        oneofs: list[str] = []
+        for name, kind, number, *oneof in fields:
+            repeated = kind.startswith("repeated ")
+            base = kind.removeprefix("repeated ")
+            f = msg.field.add(name=name, number=number,
+                              label=_F.LABEL_REPEATED if repeated else _F.LABEL_OPTIONAL)
+            if base in _SCALARS:
+                f.type = _SCALARS[base]
+            else:
+                f.type = _F.TYPE_MESSAGE
+                f.type_name = f".{PACKAGE}.{base}"
+            if oneof:
+                if oneof[0] not in oneofs:
+                    oneofs.append(oneof[0])
+                    msg.oneof_decl.add(name=oneof[0])
+                f.oneof_index = oneofs.index(oneof[0])
+    service = fdp.service.add(name=SERVICE)
+    for method, (request, reply, stream) in METHODS.items():
+        service.method.add(name=method, input_type=f".{PACKAGE}.{request}",
+                           output_type=f".{PACKAGE}.{reply}", server_streaming=stream)
+    return fdp
+
+
+# A private pool: our names cannot clash with another library's in the default pool.
+_POOL = descriptor_pool.DescriptorPool()
+_POOL.Add(_file_descriptor())
+#: Message classes by name.
+MESSAGES: dict[str, type[Message]] = {
+    name: message_factory.GetMessageClass(_POOL.FindMessageTypeByName(f"{PACKAGE}.{name}"))
+    for name in SCHEMA
+}
+
+
+def method_path(method: str) -> str:
+    """The gRPC path of a method, e.g. ``/robolethe.v1.Memory/Commit``."""
+    return f"/{PACKAGE}.{SERVICE}/{method}"
+
+
+def render_proto() -> str:
+    """The schema as a ``.proto`` file, for generating clients in other languages."""
+    lines = [
+        "// robolethe memory server protocol. Rendered by robolethe.server.wire.render_proto();",
+        "// do not edit by hand. Arrays: Array.blob indexes the message's `blobs`, which hold",
+        "// the raw array bytes in C order; dtype is a NumPy dtype string such as \"|u1\" or \"<f8\".",
+        "// Requests carry `authorization: Bearer <token>` metadata; a failed call names the",
+        "// robolethe error class in the `robolethe-error` trailing metadata.",
+        'syntax = "proto3";',
+        "",
+        f"package {PACKAGE};",
+        "",
+    ]
+    for msg_name, fields in SCHEMA.items():
+        if not fields:
+            lines += [f"message {msg_name} {{}}", ""]
+            continue
+        lines.append(f"message {msg_name} {{")
+        open_oneof = None
+        for name, kind, number, *oneof in fields:
+            group = oneof[0] if oneof else None
+            if group != open_oneof:
+                if open_oneof is not None:
+                    lines.append("  }")
+                if group is not None:
+                    lines.append(f"  oneof {group} {{")
+                open_oneof = group
+            indent = "    " if group else "  "
+            lines.append(f"{indent}{kind} {name} = {number};")
+        if open_oneof is not None:
+            lines.append("  }")
+        lines += ["}", ""]
+    lines.append(f"service {SERVICE} {{")
+    for method, (request, reply, stream) in METHODS.items():
+        lines.append(f"  rpc {method}({request}) returns ({'stream ' if stream else ''}{reply});")
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+# --- framing of the bulk blobs --------------------------------------------------------------
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while n > 0x7F:
+        out.append((n & 0x7F) | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
+def _read_varint(data: memoryview, pos: int) -> tuple[int, int]:
+    shift = result = 0
+    while True:
+        if pos >= len(data) or shift > 63:
+            raise DecodeError("truncated or overlong varint")
+        byte = data[pos]
+        pos += 1
+        result |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return result, pos
+        shift += 7
+
+
+class Blob(NamedTuple):
+    """Where one blob's bytes lie: ``length`` bytes from ``offset`` in ``buffer``."""
+
+    buffer: Any
+    offset: int
+    length: int
+
+
+def encode(message: Message, blobs: Sequence[np.ndarray] = ()) -> bytes:
+    """Serialise ``message`` with ``blobs`` as its field-1 ``blobs``, copying each array once.
+
+    Args:
+        message: a message whose ``blobs`` field is empty (or absent).
+        blobs: C-contiguous arrays, in the order the message's :class:`Array` values index.
+
+    Returns:
+        The message bytes.
+    """
+    parts: list[Any] = []
+    for array in blobs:
+        flat = array.reshape(-1).view(np.uint8)  # a byte view of the same memory
+        parts += (_BLOB_TAG, _varint(flat.nbytes), flat)
+    parts.append(message.SerializeToString())
+    return b"".join(parts)
+
+
+def decode(name: str, data: bytes) -> tuple[Message, list[Blob]]:
+    """Parse a message, returning its blobs as places in ``data`` rather than copies.
+
+    Args:
+        name: the message type, a key of :data:`MESSAGES`.
+        data: the received bytes.
+
+    Returns:
+        The message (its ``blobs`` field cleared) and its blobs in order.
+
+    Raises:
+        SnapshotError: the bytes are not a valid message of that type.
+    """
+    cls = MESSAGES[name]
+    view = memoryview(data)
+    blobs: list[Blob] = []
+    pos = 0
+    has_blobs = "blobs" in cls.DESCRIPTOR.fields_by_name
+    try:
+        # Our encoder (and any protobuf serialiser, which writes fields in number order) puts
+        # the blobs first; anything after the first other field goes through protobuf.
+        while has_blobs and pos < len(view) and view[pos] == _BLOB_TAG[0]:
+            length, start = _read_varint(view, pos + 1)
+            if start + length > len(view):
+                raise DecodeError("blob runs past the end of the message")
+            blobs.append(Blob(data, start, length))
+            pos = start + length
+        message = cls.FromString(view[pos:])
+    except (DecodeError, IndexError, ValueError) as err:
+        raise SnapshotError(f"malformed {name} message: {err}") from err
+    if has_blobs and len(message.blobs):  # type: ignore[attr-defined]
+        blobs.extend(Blob(b, 0, len(b)) for b in message.blobs)  # type: ignore[attr-defined]
+        del message.blobs[:]  # type: ignore[attr-defined]
+    return message, blobs
+
+
+# --- field values -------------------------------------------------------------------------
+
+
+def put_fields(target: Any, fields: Mapping[str, Any], blobs: list[np.ndarray]) -> None:
+    """Add ``fields`` (already validated values) to a repeated ``Field`` message field.
+
+    Arrays are appended to ``blobs`` (made C-contiguous, which copies only if they were not).
+
+    Raises:
+        SnapshotError: a string is not valid Unicode text (protobuf strings are UTF-8).
+    """
+    for name, value in fields.items():
+        entry = target.add(name=name)
+        v = entry.value
+        if isinstance(value, np.ndarray):
+            array = np.ascontiguousarray(value)
+            v.array.blob = len(blobs)
+            v.array.dtype = array.dtype.str
+            v.array.shape.extend(array.shape)
+            blobs.append(array)
+        elif isinstance(value, (bool, np.bool_)):
+            v.bool_value = bool(value)
+        elif isinstance(value, (int, np.integer)):
+            v.int_value = int(value)
+        elif isinstance(value, (float, np.floating)):
+            v.float_value = float(value)
+        else:
+            try:
+                v.str_value = value
+            except ValueError as err:
+                raise SnapshotError(f"field {name!r}: string is not valid Unicode: {err}") from err
+
+
+def get_fields(fields: Sequence[Any], blobs: Sequence[Blob], where: str) -> dict[str, Any]:
+    """Values of repeated ``Field`` messages; arrays are read-only views of the message bytes.
+
+    Args:
+        fields: the ``Field`` messages.
+        blobs: the message's blobs, as returned by :func:`decode`.
+        where: names the snapshot in error messages.
+
+    Returns:
+        Field name → value.
+
+    Raises:
+        SnapshotError: a field has no value, a bad dtype, or a shape that does not match its
+            blob (so a malformed request never reaches the memory).
+    """
+    out: dict[str, Any] = {}
+    for entry in fields:
+        v = entry.value
+        kind = v.WhichOneof("kind")
+        if kind is None:
+            raise SnapshotError(f"{where}: field {entry.name!r} has no value")
+        if kind != "array":
+            out[entry.name] = getattr(v, kind)
+            continue
+        a = v.array
+        try:
+            dtype = np.dtype(a.dtype)
+        except TypeError as err:
+            raise SnapshotError(f"{where}: field {entry.name!r} has bad dtype {a.dtype!r}") from err
+        if dtype.kind not in ARRAY_KINDS or dtype.fields is not None or dtype.subdtype:
+            raise SnapshotError(f"{where}: field {entry.name!r} has unsupported dtype {dtype}")
+        if a.blob >= len(blobs):
+            raise SnapshotError(f"{where}: field {entry.name!r} names missing blob {a.blob}")
+        shape = tuple(a.shape)
+        count = int(np.prod(shape, dtype=object)) if shape else 1
+        blob = blobs[a.blob]
+        if any(n < 0 for n in shape) or count * dtype.itemsize != blob.length:
+            raise SnapshotError(f"{where}: field {entry.name!r} shape {list(shape)} of {dtype} "
+                                f"does not match its {blob.length} bytes")
+        array = np.frombuffer(blob.buffer, dtype=dtype, count=count,
+                              offset=blob.offset).reshape(shape)
+        if not array.flags.aligned:
+            # Only small arrays of wide types land unaligned; some kernels need alignment.
+            array = array.copy()
+            array.flags.writeable = False
+        out[entry.name] = array
+    if len(out) != len(fields):  # type: ignore[arg-type]
+        raise SnapshotError(f"{where}: a field name is given twice")
+    return out
+
+
+def put_snapshot(reply: Any, snap: Snapshot, blobs: list[np.ndarray]) -> None:
+    """Append ``snap`` to a ``SnapshotsReply``'s snapshots (arrays to ``blobs``)."""
+    msg = reply.snapshots.add(entity=str(snap.id), time_ns=snap.time_ns,
+                              has_data=snap.fields is not None, source=snap.source)
+    msg.reconstructed.extend(sorted(snap.reconstructed))
+    if snap.fields is not None:
+        put_fields(msg.fields, snap.fields, blobs)
+
+
+def get_snapshots(data: bytes) -> list[Snapshot]:
+    """The snapshots of an encoded ``SnapshotsReply``.
+
+    Raises:
+        SnapshotError: the reply is malformed.
+    """
+    reply, blobs = decode("SnapshotsReply", data)
+    out = []
+    for msg in reply.snapshots:  # type: ignore[attr-defined]
+        eid = MemoryID.parse(msg.entity)
+        fields = get_fields(msg.fields, blobs, f"{eid}@{msg.time_ns}") if msg.has_data else None
+        out.append(Snapshot(eid, msg.time_ns, fields, frozenset(msg.reconstructed), msg.source))
+    return out
+
+
+def snapshots_reply(snaps: Iterable[Snapshot]) -> bytes:
+    """Encode snapshots as one ``SnapshotsReply``."""
+    reply = MESSAGES["SnapshotsReply"]()
+    blobs: list[np.ndarray] = []
+    for snap in snaps:
+        put_snapshot(reply, snap, blobs)
+    return encode(reply, blobs)
