@@ -129,18 +129,27 @@ def test_exported_mcap_opens_in_standard_readers_with_standard_schemas(episode_b
         assert schema.encoding == "ros2msg"
         assert schema.data.decode() == T.ros2_typestore().generate_msgdef(name,
                                                                           ros_version=2)[0]
-    # rosbags' AnyReader decodes the messages, joint names from episode.json included
+    # Foxglove's own decoder (mcap_ros2, independent of rosbags) reads every message from
+    # the embedded schemas alone; joint names come from episode.json.
+    from mcap_ros2.decoder import DecoderFactory
+
+    seen: dict[str, Any] = {}
+    with episode_bag.open("rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, channel, message, msg in reader.iter_decoded_messages():
+            seen.setdefault(channel.topic, (message.log_time, msg))
+    assert list(seen["/tiago/joints"][1].name) == JOINT_NAMES
+    t, img = seen["/head_camera/rgb"]
+    assert (img.encoding, img.height, img.width, img.step) == ("rgb8", 24, 32, 96)
+    assert t == T0 == img.header.stamp.sec * 10**9 + img.header.stamp.nanosec
+    tf = seen["/tf"][1].transforms[0]
+    assert (tf.header.frame_id, tf.child_frame_id) == ("map", "base_footprint")
+    # and rosbags' AnyReader, the reader ROS users script with
     from rosbags.highlevel import AnyReader
 
-    with AnyReader([episode_bag]) as reader:
-        conns = [c for c in reader.connections if c.topic in ("/tiago/joints", "/head_camera/rgb")]
-        seen = {}
-        for conn, t, raw in reader.messages(connections=conns):
-            seen.setdefault(conn.topic, reader.deserialize(raw, conn.msgtype))
-    assert list(seen["/tiago/joints"].name) == JOINT_NAMES
-    img = seen["/head_camera/rgb"]
-    assert (img.encoding, img.height, img.width, img.step) == ("rgb8", 24, 32, 96)
-    assert C.stamp_ns(img) == T0
+    with AnyReader([episode_bag]) as any_reader:
+        assert {c.topic for c in any_reader.connections} == set(channels)
+        assert any_reader.message_count == sum(counts.values())
 
 
 def test_ros1_bag_and_ros2_folder_round_trip(episode: Path, tmp_path: Path) -> None:

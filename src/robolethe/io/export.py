@@ -8,7 +8,8 @@ are typed by their fields:
 fields                                  message, topic ``/<provider>/<entity>``
 ======================================  ==============================================
 ``image`` (uint8 HxWx3, HxW; uint16 or  sensor_msgs/Image (rgb8, mono8, 16UC1, 32FC1),
-float32 HxW)                            frame = provider name
+float32 HxW)                            frame = the episode's camera link, else the
+                                        provider name
 ``positions`` [+ ``velocities``,        sensor_msgs/JointState; names from the
 ``efforts``]                            episode's ``episode.json`` (``joint_names``) or
                                         ingest, else ``joint_0`` …
@@ -145,6 +146,13 @@ def episode_joint_names(info: dict[str, Any]) -> list[str] | None:
     return None
 
 
+def episode_camera_frame(info: dict[str, Any]) -> str | None:
+    """The camera's TF frame from an episode's ``episode.json`` (``camera.link``), if any."""
+    camera = info.get("camera")
+    link = camera.get("link") if isinstance(camera, dict) else None
+    return link if isinstance(link, str) and link else None
+
+
 def export(source: str | os.PathLike[str], out: str | os.PathLike[str], *,
            entities: Sequence[str] | None = None, joint_names: Sequence[str] | None = None,
            tf: bool = True, storage: str = "mcap", overwrite: bool = False,
@@ -170,6 +178,7 @@ def export(source: str | os.PathLike[str], out: str | os.PathLike[str], *,
     """
     ltm_path, info = resolve_source(source)
     names = list(joint_names) if joint_names is not None else episode_joint_names(info)
+    camera_frame = episode_camera_frame(info)
     report = ExportReport(Path(out))
     start = time.perf_counter()
     try:
@@ -189,7 +198,7 @@ def export(source: str | os.PathLike[str], out: str | os.PathLike[str], *,
                 continue
             try:
                 plan = _plan(eid, store.schema(eid), topic_meta.get(str(eid)), names, tf,
-                             used_topics)
+                             used_topics, camera_frame)
             except _NoPlan as why:
                 report.skipped[str(eid)] = str(why)
                 continue
@@ -220,7 +229,8 @@ def _topic_of(eid: MemoryID, used: set[str]) -> str:
 
 
 def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | None,
-          joint_names: list[str] | None, tf: bool, used: set[str]) -> _Plan:
+          joint_names: list[str] | None, tf: bool, used: set[str],
+          camera_frame: str | None = None) -> _Plan:
     """Decide topic, type and message builder of one entity."""
     meta = meta or {}
     msgtype = meta.get("msgtype")
@@ -245,7 +255,7 @@ def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | No
         schema["image"].kind == "array" and schema["image"].dtype == "<f4"
         and len(schema["image"].shape) == 2))
     if has_image and (msgtype in (None, T.IMAGE, T.COMPRESSED_IMAGE)):
-        frame = frame if frame is not None else (eid.provider_segment or "")
+        frame = frame if frame is not None else (camera_frame or eid.provider_segment or "")
         if msgtype == T.COMPRESSED_IMAGE:
             return _Plan(eid, topic, T.COMPRESSED_IMAGE,
                          lambda s, snap: _compressed_msg(s, snap.time_ns, frame, snap["image"]),
