@@ -281,6 +281,28 @@ def test_every_supported_type_ingests_from_ros1_and_ros2(tmp_path: Path, name: s
     assert all(st.skipped == {} for st in report.topics.values())
 
 
+def test_ingested_bag_exports_to_its_topics_and_ingests_back_the_same(tmp_path: Path) -> None:
+    bag = make_sensor_bag(tmp_path / "s.mcap", n=6)
+    ingest([bag], tmp_path / "a.ltm")
+    report = export(tmp_path / "a.ltm", tmp_path / "a.mcap")
+    assert {t: m for t, (_, m, _) in report.topics.items()} == {
+        "/xtion/rgb/image_raw": T.IMAGE, "/xtion/ir/image": T.IMAGE,
+        "/xtion/depth/image_raw": T.IMAGE, "/wrist/image/compressed": T.COMPRESSED_IMAGE,
+        "/joint_states": T.JOINT_STATE, "/amcl_pose": T.POSE_COV_STAMPED,
+        "/mobile_base/odom": T.ODOMETRY, "/tf": T.TF_MESSAGE}
+    with BagReader(tmp_path / "a.mcap") as b:
+        for conn, _, data in b.messages():
+            if conn.topic == "/xtion/rgb/image_raw":
+                assert b.deserialize(data, conn).encoding == "bgr8"  # as recorded
+            if conn.topic == "/joint_states":
+                assert list(b.deserialize(data, conn).name) == ["a", "b", "c"]
+    ingest([tmp_path / "a.mcap"], tmp_path / "b.ltm")
+    with open_ltm(tmp_path / "a.ltm") as store:
+        entities = [str(e) for e in store.entities()]
+    assert len(entities) == 8
+    assert_same_snapshots(tmp_path / "a.ltm", tmp_path / "b.ltm", entities)
+
+
 def test_unknown_types_stored_raw_export_byte_identical(tmp_path: Path) -> None:
     bag = make_sensor_bag(tmp_path / "s.mcap", n=5)
     ingest([bag], tmp_path / "s.ltm", unknown="raw")

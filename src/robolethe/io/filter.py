@@ -145,6 +145,11 @@ def filter_bag(source: str | os.PathLike[str], out: str | os.PathLike[str],
         raise ValueError("on_out_of_order must be 'drop' or 'raise'")
     policy = Policy.load(policy)
     out = Path(out)
+    if not overwrite:
+        for path in (out, ledger_path(out)) if ledger else (out,):
+            if path.exists():
+                raise BagError(f"{path} exists already; choose another output, or "
+                               "overwrite it (--overwrite)")
     start = time.perf_counter()
     bag = BagReader(source)
     with bag:

@@ -116,7 +116,7 @@ def ingest(bags: Sequence[str | os.PathLike[str]], ltm: str | os.PathLike[str],
         raise BagError("no bag given")
     readers = [BagReader(b) for b in bags]  # checks every path before any work
     if target.exists() and not (append or overwrite):
-        raise BagError(f"{target} exists; pass append to add to it, or overwrite to replace it")
+        raise BagError(f"{target} exists; add to it (--append) or replace it (--overwrite)")
     report = IngestReport(target)
     start = time.perf_counter()
     with atomic_output(target, overwrite=True) as tmp:

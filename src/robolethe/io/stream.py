@@ -17,7 +17,6 @@ from rosbags.interfaces import Connection
 from robolethe.ids import MemoryID
 from robolethe.io import types as T
 from robolethe.io.convert import FrameTracker, Skip, TopicDecoder, choose_time
-from robolethe.io.errors import MapError
 from robolethe.io.reader import BagReader
 from robolethe.io.topicmap import EMBEDDED_MAP_TOPIC, TopicMap
 
@@ -154,7 +153,7 @@ class SnapshotStream:
             if decoder is None:
                 msg = self.bag.deserialize(data, conn)
                 items = [Item(pair.entity,
-                              choose_time(pair_time(self.map), stamp, receive_ns,
+                              choose_time(self.map.time, stamp, receive_ns,
                                           self.max_skew_ns), fields)
                          for pair, stamp, fields in self.tracker.update(msg, conn.topic)]
                 stats.snapshots += len(items)
@@ -189,9 +188,3 @@ class SnapshotStream:
                     "child": pair.child, "layout": pair.layout or self.map.layout})
         return out
 
-
-def pair_time(topic_map: TopicMap) -> str:
-    """The time setting frame pairs use (the map's)."""
-    if topic_map.time not in ("auto", "header", "receive"):  # pragma: no cover
-        raise MapError(f"bad time setting {topic_map.time!r}")
-    return topic_map.time
