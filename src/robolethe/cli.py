@@ -27,6 +27,7 @@ COMMAND_MODULES = [
     "robolethe.eval.cli",
     "robolethe.io.cli",
     "robolethe.server.cli",
+    "robolethe.sim.cli",
 ]
 # --- end of command modules ---
 

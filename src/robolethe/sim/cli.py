@@ -1,0 +1,117 @@
+"""CLI commands of the household simulator: ``simulate`` and ``preview``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from robolethe.errors import RoboletheError
+
+
+def _fail(err: Exception) -> None:
+    click.echo(f"error: {err}", err=True)
+    sys.exit(2)
+
+
+class ResolutionParam(click.ParamType):
+    """An image size written WIDTHxHEIGHT, e.g. 320x240."""
+
+    name = "WxH"
+
+    def convert(self, value: object, param: click.Parameter | None,
+                ctx: click.Context | None) -> tuple[int, int]:
+        if isinstance(value, tuple):
+            return value  # type: ignore[return-value]
+        text = str(value).lower().replace("×", "x")
+        try:
+            width, height = (int(v) for v in text.split("x"))
+        except ValueError:
+            self.fail(f"{value!r} is not a resolution; write WIDTHxHEIGHT, e.g. 320x240",
+                      param, ctx)
+        return width, height
+
+
+@click.command("simulate")
+@click.option("--duration", "-d", type=float, default=512.0, show_default=True,
+              help="Episode length in seconds (the paper's episodes last 512 s).")
+@click.option("--seed", "-s", type=click.IntRange(min=0), default=1, show_default=True,
+              help="Seed of every random choice: object placement and tasks.")
+@click.option("--objects", "-n", "n_objects", type=click.IntRange(1, 40), default=40,
+              show_default=True,
+              help="Household objects in the room (23: the paper's real-robot variant).")
+@click.option("--output", "-o", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="Episode directory to write (must be empty unless --force).")
+@click.option("--resolution", "-r", type=ResolutionParam(), default="320x240",
+              show_default=True, help="Head-camera image size.")
+@click.option("--workers", "-j", type=click.IntRange(1, 64), default=2, show_default=True,
+              help="Render processes (1: render in this process).")
+@click.option("--force", is_flag=True, help="Replace an episode already in the directory.")
+@click.option("--preview/--no-preview", default=True, show_default=True,
+              help="Also write contact_sheet.png (sampled frames with their times).")
+@click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
+def simulate_cmd(duration: float, seed: int, n_objects: int, out_dir: str,
+                 resolution: tuple[int, int], workers: int, force: bool, preview: bool,
+                 quiet: bool) -> None:
+    """Generate a raw household episode: TIAGo doing chores in a 40-object room.
+
+    The robot looks over the furniture, fetches objects and puts them elsewhere, hands
+    objects to a person, watches scenes and idles at its dock. Its head camera (RGB,
+    30 Hz) and state (global pose and joint positions, 100 Hz) are recorded into an LTM with
+    policy "none"; the simulator's ground truth (object poses, per-frame visibility) is
+    written beside it, never into the memory. The same seed gives the same episode.
+
+    \b
+    Output directory:
+      raw.ltm            the memory: Vision/ImageRGB/head_camera/rgb,
+                         RobotState/Localization/tiago/global_pose,
+                         RobotState/Proprioception/tiago/joints
+      ground_truth.npz   object poses and visible pixels per frame
+      episode.json       seed, rates, objects, camera, joint names, task list, timings
+      contact_sheet.png  what the robot saw (with --preview)
+
+    \b
+    Example (a reference episode; about 10 minutes on 2 cores):
+      robolethe simulate --duration 512 --seed 1 --objects 40 -o data/episodes/ep1
+    """
+    from robolethe.sim.episode import simulate
+
+    try:
+        out = simulate(duration, seed, n_objects, Path(out_dir), resolution=resolution,
+                       progress=not quiet, workers=workers, force=force,
+                       contact_sheet=preview)
+    except RoboletheError as err:
+        _fail(err)
+    import json
+
+    meta = json.loads((out / "episode.json").read_text())
+    size = sum(p.stat().st_size for p in out.iterdir() if p.is_file())
+    click.echo(f"wrote {out}: {meta['counts']['Vision/ImageRGB/head_camera/rgb']} frames, "
+               f"{len(meta['tasks'])} tasks, {size / 1e6:.1f} MB, "
+               f"{meta['generation']['wall_time_s']:.1f} s")
+
+
+@click.command("preview")
+@click.argument("episode", type=click.Path(file_okay=False, exists=True))
+@click.option("--frames", "-n", type=click.IntRange(1, 400), default=24, show_default=True,
+              help="How many evenly spaced frames to show.")
+@click.option("--columns", "-c", type=click.IntRange(1, 40), default=6, show_default=True,
+              help="Frames per row.")
+@click.option("--output", "-o", "out", type=click.Path(dir_okay=False), default=None,
+              help="PNG to write [default: EPISODE/contact_sheet.png].")
+def preview_cmd(episode: str, frames: int, columns: int, out: str | None) -> None:
+    """Write a contact sheet of an episode: sampled head-camera frames with their times.
+
+    Each frame is labelled with its time and the task the robot was doing.
+    """
+    from robolethe.sim.preview import write_contact_sheet
+
+    try:
+        path = write_contact_sheet(episode, frames, columns, out)
+    except RoboletheError as err:
+        _fail(err)
+    click.echo(f"wrote {path}")
+
+
+COMMANDS = [simulate_cmd, preview_cmd]

@@ -1,0 +1,442 @@
+"""Generate, load and replay raw household episodes.
+
+An episode directory holds::
+
+    raw.ltm             the LTM recorded with policy "none": Vision and RobotState memories
+    ground_truth.npz    object poses and per-frame visibility from the simulator (never in
+                        the memory)
+    episode.json        seed, duration, objects, rates, joint names, camera intrinsics, the
+                        task list, generator version and generation time
+    contact_sheet.png   sampled head-camera frames with their times
+
+Generation runs in three passes: plan the tasks (random choices from the seed), sample the
+kinematics at the state and frame times, then render the frames in worker processes while
+the main process commits state and frames to the memory in time order.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import multiprocessing
+import os
+import tempfile
+import time
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+
+from robolethe.sim.errors import SimError
+from robolethe.sim.kinematics import (
+    FRAME_HZ,
+    HELD_BY_PERSON,
+    HELD_BY_ROBOT,
+    MOVING,
+    NS,
+    RESTING,
+    STATE_HZ,
+    Kinematics,
+    run_kinematics,
+)
+from robolethe.sim.render import Camera, FrameRenderer, init_worker, pack_frames, render_chunk
+from robolethe.sim.robot import JOINT_NAMES, Person, Tiago
+from robolethe.sim.scene import build_scene, object_catalogue, room_layout
+from robolethe.sim.tasks import Plan, TaskRequest, plan_episode
+
+GENERATOR_VERSION = "1.0"
+
+VISION_ID = "Vision/ImageRGB/head_camera/rgb"
+POSE_ID = "RobotState/Localization/tiago/global_pose"
+JOINTS_ID = "RobotState/Proprioception/tiago/joints"
+
+RAW_LTM = "raw.ltm"
+GROUND_TRUTH = "ground_truth.npz"
+EPISODE_JSON = "episode.json"
+CONTACT_SHEET = "contact_sheet.png"
+
+#: 320×240 is the default: at 2 m a cup is about 13 px wide, enough for a colour detector,
+#: and TinyRenderer draws it in about 30 ms on one core (a 512 s episode in ~5 min on 2).
+DEFAULT_RESOLUTION = (320, 240)
+MAX_OBJECTS = 40
+#: Frames per task sent to a render worker (amortises the inter-process copy).
+CHUNK = 24
+
+
+def _check_inputs(duration_s: float, seed: int, n_objects: int,
+                  resolution: tuple[int, int], workers: int) -> None:
+    if not (isinstance(duration_s, (int, float)) and 0 < duration_s <= 24 * 3600):
+        raise SimError(f"duration must be in (0, 86400] seconds, got {duration_s!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise SimError(f"seed must be a non-negative integer, got {seed!r}")
+    if isinstance(n_objects, bool) or not isinstance(n_objects, (int, np.integer)) or \
+            not 1 <= n_objects <= MAX_OBJECTS:
+        raise SimError(f"objects must be in 1..{MAX_OBJECTS}, got {n_objects!r}")
+    width, height = resolution
+    if not (16 <= width <= 1920 and 16 <= height <= 1440):
+        raise SimError(f"resolution must be between 16×16 and 1920×1440, got {width}×{height}")
+    if not 1 <= workers <= 64:
+        raise SimError(f"workers must be in 1..64, got {workers}")
+
+
+def _prepare_out_dir(out_dir: Path, force: bool) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise SimError(f"{out_dir} exists and is not a directory")
+    if out_dir.is_dir() and any(out_dir.iterdir()):
+        if not force:
+            raise SimError(f"{out_dir} is not empty; choose another directory or pass "
+                           "force=True (--force) to replace the episode in it")
+        for name in (RAW_LTM, RAW_LTM + "-wal", RAW_LTM + "-shm", GROUND_TRUTH, EPISODE_JSON,
+                     CONTACT_SHEET):
+            (out_dir / name).unlink(missing_ok=True)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+
+def _progress_bar(enabled: bool, total: float, desc: str, unit: str) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True)
+
+
+def simulate(duration_s: float, seed: int, n_objects: int = MAX_OBJECTS,
+             out_dir: str | Path = "episode", resolution: tuple[int, int] = DEFAULT_RESOLUTION,
+             progress: bool = True, workers: int = 2, *, force: bool = False,
+             script: Sequence[TaskRequest] = (), contact_sheet: bool = True) -> Path:
+    """Generate a raw household episode.
+
+    Args:
+        duration_s: episode length in seconds (the paper's episodes: 512).
+        seed: all random choices (object placement, tasks) derive from it.
+        n_objects: how many of the 40 household objects are in the room (23: the paper's
+            real-robot variant).
+        out_dir: the episode directory (created; must be empty unless ``force``).
+        resolution: head-camera image (width, height) in pixels.
+        progress: show progress bars.
+        workers: render processes (1: render in this process).
+        force: replace an episode already in ``out_dir``.
+        script: tasks to do first (e.g. ``[TaskRequest("fetch")]``); random tasks follow.
+        contact_sheet: also write ``contact_sheet.png``.
+
+    Returns:
+        The episode directory.
+
+    Raises:
+        SimError: bad arguments, a non-empty ``out_dir`` without ``force``, missing models.
+    """
+    from robolethe.memory import Memory
+
+    resolution = (int(resolution[0]), int(resolution[1]))
+    _check_inputs(duration_s, seed, n_objects, resolution, workers)
+    out = Path(out_dir)
+    _prepare_out_dir(out, force)
+    started = time.perf_counter()
+    timings: dict[str, float] = {}
+    width, height = resolution
+    specs = object_catalogue(n_objects)
+    names = [s.name for s in specs]
+    layout = room_layout()
+    with ExitStack() as stack:
+        work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="robolethe-sim-")))
+        from robolethe.sim.assets import prepare_models
+
+        models = prepare_models(work)
+        # Start the render workers before this process opens its own pybullet client, so
+        # that forked workers inherit none; they build their scenes while we plan.
+        pool = _start_pool(models, n_objects, width, height, workers, stack)
+        import pybullet as pb
+
+        scene = build_scene(models, layout, specs)
+        stack.callback(pb.disconnect, physicsClientId=scene.client)
+        tiago = Tiago(pb, scene.client, scene.robot)
+        person = Person(pb, scene.client, scene.person)
+
+        t0 = time.perf_counter()
+        with _progress_bar(progress, float(duration_s), "planning tasks", "s") as bar:
+            def planned(t: float) -> None:
+                bar.n = round(min(t, duration_s), 1)
+                bar.refresh()
+            plan = plan_episode(tiago, person, layout, specs, seed, float(duration_s), script,
+                                planned)
+        timings["plan_s"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        n_frames = int(np.ceil(duration_s * FRAME_HZ - 1e-9))
+        with _progress_bar(progress, n_frames, "kinematics", "frame") as bar:
+            def sampled(done: int) -> None:
+                bar.update(done - bar.n)
+            kin = run_kinematics(plan, tiago, person, names, sampled)
+        timings["kinematics_s"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        rows = pack_frames(kin.frame_pose, kin.frame_joints, kin.person_arm,
+                           kin.object_poses, kin.view_matrices)
+        pixels = np.zeros((n_frames, n_objects), dtype=np.int32)
+        boxes = np.full((n_frames, n_objects, 4), -1, dtype=np.int16)
+        frames = _render_frames(rows, models, n_objects, width, height, pool, stack)
+        with Memory(out / RAW_LTM, policy="none", ledger=False) as memory, \
+                _progress_bar(progress, n_frames, "rendering + recording", "frame") as bar:
+            state_i = 0
+            n_states = len(kin.state_times_ns)
+            for f, (rgb, px, bb) in enumerate(frames):
+                t_frame = int(kin.frame_times_ns[f])
+                # Robot state first, up to and including the frame's time: the same order a
+                # live robot's memory would see, and the order replay reproduces.
+                while state_i < n_states and kin.state_times_ns[state_i] <= t_frame:
+                    _commit_state(memory, kin, state_i)
+                    state_i += 1
+                memory.commit(VISION_ID, t_frame, {"image": rgb})
+                pixels[f], boxes[f] = px, bb
+                bar.update(1)
+            while state_i < n_states:
+                _commit_state(memory, kin, state_i)
+                state_i += 1
+        timings["render_and_record_s"] = time.perf_counter() - t0
+
+    _save_ground_truth(out / GROUND_TRUTH, names, kin, pixels, boxes, plan,
+                       Camera.for_resolution(width, height))
+    timings["total_s"] = time.perf_counter() - started
+    meta = _episode_json(duration_s, seed, specs, plan, kin, resolution, workers, timings,
+                         out, layout)
+    (out / EPISODE_JSON).write_text(json.dumps(meta, indent=2) + "\n")
+    if contact_sheet:
+        from robolethe.sim.preview import write_contact_sheet
+
+        write_contact_sheet(out)
+    return out
+
+
+def _commit_state(memory: Any, kin: Kinematics, i: int) -> None:
+    t = int(kin.state_times_ns[i])
+    memory.commit(POSE_ID, t, {"pose": kin.global_pose[i].copy()})
+    memory.commit(JOINTS_ID, t, {"positions": kin.joints[i].copy()})
+
+
+def _start_pool(models: Any, n_objects: int, width: int, height: int, workers: int,
+                stack: ExitStack) -> Any:
+    """A pool of render workers (None for ``workers == 1``)."""
+    if workers == 1:
+        return None
+    # "fork" where the platform has it: no re-import of the caller's __main__ (a script
+    # without a main guard would otherwise recurse) and a fast start. Elsewhere "spawn".
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    pool = multiprocessing.get_context(method).Pool(
+        workers, initializer=init_worker,
+        initargs=(str(models.tiago), str(models.person), n_objects, width, height))
+    stack.callback(pool.terminate)
+    return pool
+
+
+def _render_frames(rows: np.ndarray, models: Any, n_objects: int, width: int, height: int,
+                   pool: Any, stack: ExitStack
+                   ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Frames in order, drawn by the pool's workers (or here when there is no pool)."""
+    if pool is None:
+        renderer = FrameRenderer(models, n_objects, width, height)
+        stack.callback(renderer.close)
+        for row in rows:
+            yield renderer.render(row)
+        return
+    chunks = [rows[i:i + CHUNK] for i in range(0, len(rows), CHUNK)]
+    for rgb, px, bb in pool.imap(render_chunk, chunks):
+        for k in range(len(rgb)):
+            yield rgb[k], px[k], bb[k]
+    pool.close()
+    pool.join()
+
+
+def _events(plan: Plan, names: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    codes = {"rest": RESTING, "robot": HELD_BY_ROBOT, "person": HELD_BY_PERSON, "move": MOVING}
+    events = sorted((phase.start, k, codes[phase.kind]) for k, name in enumerate(names)
+                    for phase in plan.phases[name][1:])
+    times = np.array([round(t * NS) for t, _, _ in events], dtype=np.int64)
+    objects = np.array([k for _, k, _ in events], dtype=np.int32)
+    kinds = np.array([c for _, _, c in events], dtype=np.int8)
+    return times, objects, kinds
+
+
+def _save_ground_truth(path: Path, names: list[str], kin: Kinematics, pixels: np.ndarray,
+                       boxes: np.ndarray, plan: Plan, camera: Camera) -> None:
+    event_t, event_obj, event_kind = _events(plan, names)
+    intrinsics = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]])
+    np.savez_compressed(
+        path,
+        object_names=np.array(names),
+        frame_times_ns=kin.frame_times_ns,
+        object_poses=kin.object_poses,
+        holder=kin.holder,
+        visible_pixels=pixels,
+        bbox=boxes,
+        camera_poses=kin.camera_poses,
+        robot_pose=kin.frame_pose,
+        intrinsics=intrinsics,
+        event_times_ns=event_t,
+        event_object=event_obj,
+        event_holder=event_kind,
+    )
+
+
+def _episode_json(duration_s: float, seed: int, specs: list[Any], plan: Plan, kin: Kinematics,
+                  resolution: tuple[int, int], workers: int, timings: dict[str, float],
+                  out: Path, layout: Any) -> dict[str, Any]:
+    import platform
+
+    import robolethe
+
+    width, height = resolution
+    camera = Camera.for_resolution(width, height)
+    objects = []
+    for spec in specs:
+        surface, pose = plan.initial[spec.name]
+        entry = spec.to_json()
+        entry["initial_surface"] = surface
+        entry["initial_place"] = layout.surfaces[surface].place
+        entry["initial_pose"] = [round(float(v), 6) for v in pose]
+        objects.append(entry)
+    places = {name: {"kind": p.kind,
+                     "stations": [[s.x, s.y, round(s.yaw, 6)] for s in p.stations],
+                     "surfaces": list(p.surfaces)} for name, p in layout.places.items()}
+    hs = plan.handover_station
+    places["handover"]["stations"] = [[float(hs.x), float(hs.y), round(float(hs.yaw), 6)]]
+    return {
+        "generator": "robolethe.sim", "generator_version": GENERATOR_VERSION,
+        "robolethe_version": robolethe.__version__,
+        "seed": int(seed), "duration_s": float(duration_s), "n_objects": len(specs),
+        "time_origin": "episode start (t = 0 ns); times are simulated, not wall clock",
+        "resolution": [width, height],
+        "rates_hz": {VISION_ID: FRAME_HZ, POSE_ID: STATE_HZ, JOINTS_ID: STATE_HZ},
+        "entities": {
+            VISION_ID: {"image": f"uint8[{height}, {width}, 3] RGB"},
+            POSE_ID: {"pose": "float64[3] x, y (m), yaw (rad) in the room frame"},
+            JOINTS_ID: {"positions": f"float64[{len(JOINT_NAMES)}] in joint_names order"},
+        },
+        "counts": {VISION_ID: int(len(kin.frame_times_ns)),
+                   POSE_ID: int(len(kin.state_times_ns)),
+                   JOINTS_ID: int(len(kin.state_times_ns))},
+        "robot": "TIAGo (PAL Robotics), URDF from example-robot-data",
+        "joint_names": list(JOINT_NAMES),
+        "camera": {"link": "xtion_rgb_optical_frame", **camera.to_json()},
+        "objects": objects,
+        "places": places,
+        "room": {"x_m": [-4.0, 4.0], "y_m": [-3.0, 3.0]},
+        "tasks": [t.to_json() for t in plan.tasks],
+        "ground_truth": {
+            "file": GROUND_TRUTH,
+            "holder_codes": {"resting": RESTING, "robot": HELD_BY_ROBOT,
+                             "person": HELD_BY_PERSON, "moving": MOVING},
+            "note": "poses of each object's bottom centre [x, y, z, qx, qy, qz, qw] at every "
+                    "frame; visible_pixels from the renderer's segmentation mask",
+        },
+        "generation": {
+            "wall_time_s": round(timings["total_s"], 2),
+            **{k: round(v, 2) for k, v in timings.items() if k != "total_s"},
+            "workers": workers, "cpu_count": os.cpu_count(),
+            "python": platform.python_version(), "platform": platform.platform(),
+            "renderer": "pybullet TinyRenderer (CPU)",
+        },
+        "raw_ltm_bytes": (out / RAW_LTM).stat().st_size,
+    }
+
+
+# --- reading episodes ---------------------------------------------------------------------
+
+
+def load_episode_meta(episode_dir: str | Path) -> dict[str, Any]:
+    """The episode's ``episode.json``.
+
+    Raises:
+        SimError: if the directory holds no episode.
+    """
+    path = Path(episode_dir) / EPISODE_JSON
+    if not path.is_file():
+        raise SimError(f"{episode_dir} holds no episode (no {EPISODE_JSON}); generate one "
+                       "with `robolethe simulate`")
+    return json.loads(path.read_text())
+
+
+def load_ground_truth(episode_dir: str | Path) -> dict[str, np.ndarray]:
+    """The episode's ground truth, as arrays.
+
+    Keys: ``object_names`` [N], ``frame_times_ns`` [F], ``object_poses`` [F, N, 7],
+    ``holder`` [F, N] (0 resting, 1 robot, 2 person, 3 moving), ``visible_pixels`` [F, N],
+    ``bbox`` [F, N, 4] (x0, y0, x1, y1; -1 if not visible), ``camera_poses`` [F, 7],
+    ``robot_pose`` [F, 3], ``intrinsics`` [3, 3], ``event_times_ns`` / ``event_object`` /
+    ``event_holder`` [E] (each change of an object's holder).
+
+    Raises:
+        SimError: if the file is missing.
+    """
+    path = Path(episode_dir) / GROUND_TRUTH
+    if not path.is_file():
+        raise SimError(f"{episode_dir} has no {GROUND_TRUTH}")
+    with np.load(path, allow_pickle=False) as data:
+        return {key: data[key] for key in data.files}
+
+
+def iter_episode(episode_dir: str | Path, with_data: bool = True
+                 ) -> Iterator[tuple[str, Any]]:
+    """Every snapshot of a raw episode, in time order across entities.
+
+    Snapshots at the same time come in entity-ID order (robot state before the frame).
+
+    Args:
+        episode_dir: the episode directory.
+        with_data: load the fields (``False``: times only, much faster).
+
+    Yields:
+        (entity ID text, :class:`~robolethe.Snapshot`).
+
+    Raises:
+        SimError: if the directory holds no raw LTM.
+    """
+    from robolethe.store import open_ltm
+
+    path = Path(episode_dir) / RAW_LTM
+    if not path.is_file():
+        raise SimError(f"{episode_dir} has no {RAW_LTM}")
+    with open_ltm(path) as ltm:
+        ids = sorted(str(e) for e in ltm.entities())
+        streams = [_tagged(ltm.iter_forward(eid, with_data), order, eid)
+                   for order, eid in enumerate(ids)]
+        for _, _, eid, snap in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
+            yield eid, snap
+
+
+def _tagged(snaps: Iterator[Any], order: int, eid: str) -> Iterator[tuple[int, int, str, Any]]:
+    for snap in snaps:
+        yield snap.time_ns, order, eid, snap
+
+
+def episode_size(episode_dir: str | Path) -> int:
+    """Snapshots in the raw episode (all entities)."""
+    from robolethe.store import open_ltm
+
+    with open_ltm(Path(episode_dir) / RAW_LTM) as ltm:
+        return sum(ltm.count(e) for e in ltm.entities())
+
+
+def replay(episode_dir: str | Path, memory: Any, progress: bool = True) -> int:
+    """Commit a raw episode, in time order, into ``memory`` (any policy).
+
+    This is how the experiments run many policies over the same episode: each gets a fresh
+    :class:`~robolethe.Memory` and the same stream of snapshots.
+
+    Args:
+        episode_dir: the episode directory.
+        memory: a :class:`~robolethe.Memory` (or anything with ``commit(id, time_ns, fields)``).
+        progress: show a progress bar.
+
+    Returns:
+        The number of snapshots committed.
+    """
+    total = episode_size(episode_dir)
+    count = 0
+    with _progress_bar(progress, total, "replay", "snap") as bar:
+        for eid, snap in iter_episode(episode_dir, with_data=True):
+            memory.commit(eid, snap.time_ns, snap.fields)
+            count += 1
+            if count % 500 == 0:
+                bar.update(500)
+        bar.update(count % 500)
+    return count
+

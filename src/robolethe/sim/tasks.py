@@ -1,0 +1,754 @@
+"""Scripted household tasks → a motion plan (robot and person keyframes, object phases).
+
+The planner plays a household robot's day in fast-forward: it looks over the furniture,
+fetches objects and puts them elsewhere, hands objects to a person, watches scenes and
+idles at its dock. Every choice is drawn from the episode's seeded generator, and every
+motion is computed with the same kinematic model the renderer uses, so an episode is a pure
+function of (seed, duration, objects, script).
+
+Motions are keyframes joined by minimum-jerk interpolation (smooth starts and stops, like a
+real controller's trajectories). Objects are either resting, held (attached to TIAGo's
+grasping frame or the person's palm with a fixed offset), or moving along a short arc (the
+person putting something down).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from robolethe.sim.navigation import NavGrid
+from robolethe.sim.robot import (
+    ARM,
+    ARM_TUCKED,
+    HAND,
+    HAND_CLOSED,
+    HAND_OPEN,
+    JOINT_NAMES,
+    PERSON_ARM,
+    Frame,
+    J,
+    Person,
+    Tiago,
+    grasp_rotation,
+    matrix_from_quaternion,
+)
+from robolethe.sim.scene import (
+    Layout,
+    ObjectSpec,
+    Place,
+    Station,
+    Surface,
+    free_spot,
+    initial_placement,
+    placed_on,
+    upright_pose,
+)
+
+#: Task kinds, as recorded in the episode's task list.
+TASK_KINDS = ("idle", "look_over", "observe", "fetch", "hand_over", "patrol")
+#: The mix of tasks after the initial tour: fetching dominates, as in the paper's episodes.
+TASK_BAG = ("fetch", "fetch", "fetch", "hand_over", "observe", "observe", "idle", "look_over",
+            "patrol")
+
+MAX_SPEED = 0.6         # m/s, peak of the minimum-jerk profile (TIAGo: up to 1 m/s)
+MAX_TURN = 0.9          # rad/s, peak
+#: Peak over mean speed of a minimum-jerk move: T = 1.875 · distance / peak speed.
+MINJERK_PEAK = 1.875
+#: Where a grasped object sits in TIAGo's base frame: ahead and to the right, where the arm
+#: (mounted on the right of the torso) reaches best.
+REACH_LATERAL = -0.18
+REACH_FORWARD = (0.62, 0.55, 0.70, 0.48, 0.76)
+TORSO_CHOICES = (0.30, 0.15, 0.35, 0.05, 0.0)
+PITCH_CHOICES = (0.0, 0.35, 0.7)
+#: IK accepted when the hand is this close to its target (metres, radians).
+IK_POS_TOL = 0.004
+IK_ROT_TOL = 0.03
+HEAD_TILT_DRIVE = -0.35
+CARRY_TARGET = np.array([0.42, -0.20, 0.92])     # base frame, hand while carrying
+HANDOVER_FORWARD = 0.60
+
+
+@dataclass
+class Keyframes:
+    """A trajectory as keyframes; values between are minimum-jerk interpolated.
+
+    Attributes:
+        times: seconds, non-decreasing.
+        values: one array per keyframe, all the same shape.
+    """
+
+    times: list[float] = field(default_factory=list)
+    values: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, t: float, value: np.ndarray) -> None:
+        if self.times and t < self.times[-1] - 1e-9:
+            raise ValueError(f"keyframe at {t} s before {self.times[-1]} s")
+        self.times.append(float(t))
+        self.values.append(np.asarray(value, dtype=np.float64).copy())
+
+    def sample(self, t: np.ndarray) -> np.ndarray:
+        """Values at times ``t`` (seconds); before the first / after the last: held."""
+        times = np.asarray(self.times)
+        values = np.stack(self.values)
+        t = np.asarray(t, dtype=np.float64)
+        i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 1)
+        j = np.minimum(i + 1, len(times) - 1)
+        span = times[j] - times[i]
+        tau = np.divide(t - times[i], span, out=np.zeros_like(t), where=span > 0)
+        tau = np.clip(tau, 0.0, 1.0)
+        s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+        shape = (-1,) + (1,) * (values.ndim - 1)
+        return values[i] + s.reshape(shape) * (values[j] - values[i])
+
+
+@dataclass
+class ObjectPhase:
+    """What an object does from ``start`` (seconds) until its next phase.
+
+    Attributes:
+        start: seconds.
+        kind: ``rest`` (pose fixed), ``robot`` (held in TIAGo's hand), ``person`` (held by
+            the person) or ``move`` (an arc from ``pose`` to ``to_pose`` until ``end``).
+        pose: [x, y, z, qx, qy, qz, qw] for ``rest`` and the start of ``move``.
+        offset: object frame in the holder's frame, for ``robot`` and ``person``.
+        to_pose: end pose of ``move``.
+        end: end time of ``move``.
+    """
+
+    start: float
+    kind: str
+    pose: np.ndarray | None = None
+    offset: Frame | None = None
+    to_pose: np.ndarray | None = None
+    end: float | None = None
+
+
+@dataclass
+class TaskRecord:
+    """One task as it appears in ``episode.json``."""
+
+    kind: str
+    start_s: float
+    end_s: float
+    place: str | None = None
+    object: str | None = None
+    from_place: str | None = None
+    to_place: str | None = None
+    note: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        out = {"kind": self.kind, "start_s": round(self.start_s, 3), "end_s": round(self.end_s, 3)}
+        for key in ("place", "object", "from_place", "to_place"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
+        if self.note:
+            out["note"] = self.note
+        return out
+
+
+@dataclass
+class Plan:
+    """Everything the kinematics pass needs to reproduce the episode.
+
+    Attributes:
+        duration: seconds.
+        robot: keyframes of [x, y, yaw(unwrapped), q...] (3 + len(JOINT_NAMES)); the wheel
+            entries are filled in later from the base motion.
+        person: keyframes of the person's right arm (shoulder, elbow).
+        phases: per object name, its phases in time order.
+        tasks: the task list.
+        initial: per object name, (surface, initial pose).
+        handover_station: where TIAGo stands for hand-overs.
+    """
+
+    duration: float
+    robot: Keyframes
+    person: Keyframes
+    phases: dict[str, list[ObjectPhase]]
+    tasks: list[TaskRecord]
+    initial: dict[str, tuple[str, np.ndarray]]
+    handover_station: Station
+
+
+@dataclass(frozen=True)
+class TaskRequest:
+    """A scripted task; unset fields are drawn at random.
+
+    Attributes:
+        kind: one of :data:`TASK_KINDS`.
+        place: where (``look_over``, ``observe``, ``patrol``; for ``fetch``, the destination).
+        object: which object (``fetch``, ``hand_over``).
+        seconds: how long to observe or idle.
+    """
+
+    kind: str
+    place: str | None = None
+    object: str | None = None
+    seconds: float | None = None
+
+
+class EpisodeOver(Exception):
+    """Raised inside the planner once the episode's duration is filled."""
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+class Planner:
+    """Builds a :class:`Plan` task by task.
+
+    Args:
+        tiago: kinematic model (in the planning process's pybullet client).
+        person: the person's kinematic model.
+        layout: the room.
+        specs: the objects.
+        rng: the episode's generator.
+        duration: seconds to fill.
+    """
+
+    def __init__(self, tiago: Tiago, person: Person, layout: Layout, specs: list[ObjectSpec],
+                 rng: np.random.Generator, duration: float) -> None:
+        self.tiago, self.person, self.layout, self.specs = tiago, person, layout, specs
+        self.spec = {s.name: s for s in specs}
+        self.rng, self.duration = rng, duration
+        self.nav = NavGrid(layout)
+        self.initial = initial_placement(specs, layout, rng)
+        # Where each object is, for planning: surface name (or holder) and pose.
+        self.where: dict[str, tuple[str, np.ndarray]] = {k: (s, p.copy()) for k, (s, p)
+                                                         in self.initial.items()}
+        self.phases = {s.name: [ObjectPhase(0.0, "rest", pose=self.initial[s.name][1])]
+                       for s in specs}
+        self.robot = Keyframes()
+        self.person_kf = Keyframes()
+        self.tasks: list[TaskRecord] = []
+        self.t = 0.0
+        dock = layout.places["dock"].stations[0]
+        self.base = dock.pose()
+        self.q = np.zeros(len(JOINT_NAMES))
+        self.q[ARM] = ARM_TUCKED
+        self.q[J["torso_lift_joint"]] = 0.15
+        self.q[J["head_2_joint"]] = -0.25
+        self.robot.add(0.0, self._state())
+        self.person_arm = np.array(PERSON_ARM["rest"])
+        self.person_kf.add(0.0, self.person_arm)
+        self.person_holds: str | None = None
+        self.handover_station, self._handover_target = self._handover_geometry()
+        self._seen_places: set[str] = set()
+        self._bag: list[str] = []
+
+    # --- low-level motion -----------------------------------------------------------------
+
+    def _state(self) -> np.ndarray:
+        return np.concatenate([self.base, self.q])
+
+    def _advance(self, seconds: float) -> None:
+        self.t = round(self.t + max(seconds, 0.0), 4)
+        self.robot.add(self.t, self._state())
+        if self.t >= self.duration:
+            raise EpisodeOver
+
+    def move(self, seconds: float, base: np.ndarray | None = None,
+             q: np.ndarray | None = None) -> None:
+        """Move smoothly to ``base`` / ``q`` over ``seconds``."""
+        if base is not None:
+            self.base = np.asarray(base, dtype=np.float64).copy()
+        if q is not None:
+            self.q = np.clip(q, self.tiago.lower, self.tiago.upper)
+        self._advance(seconds)
+
+    def hold(self, seconds: float) -> None:
+        """Stay still (the camera keeps seeing the same scene)."""
+        self._advance(seconds)
+
+    def joint_time(self, q: np.ndarray, minimum: float = 0.6) -> float:
+        """Duration of a joint move peaking at 1 rad/s (torso: 0.07 m/s, its limit)."""
+        speed = np.full(len(JOINT_NAMES), 1.0)
+        speed[J["torso_lift_joint"]] = 0.07
+        delta = np.abs(q - self.q)
+        delta[:2] = 0.0
+        return max(minimum, float((MINJERK_PEAK * delta / speed).max()))
+
+    def move_joints(self, q: np.ndarray, minimum: float = 0.6) -> None:
+        self.move(self.joint_time(q, minimum), q=q)
+
+    def look_at(self, target: np.ndarray, minimum: float = 0.6,
+                base: np.ndarray | None = None, q: np.ndarray | None = None) -> np.ndarray:
+        """Turn the head towards a world point (with the given base/joints), moving there."""
+        base = self.base if base is None else base
+        q = self.q if q is None else q
+        aimed = self.tiago.aim_head(base, q, np.asarray(target, dtype=np.float64))
+        return aimed
+
+    def drive(self, goal: np.ndarray) -> None:
+        """Drive the base to ``goal`` [x, y, yaw]: turn, go straight, per path segment."""
+        q = self.q.copy()
+        q[J["head_1_joint"]], q[J["head_2_joint"]] = 0.0, HEAD_TILT_DRIVE
+        if np.abs(q - self.q).max() > 1e-3:
+            self.move_joints(q, minimum=0.5)
+        path = self.nav.plan(self.base[:2], goal[:2])
+        for a, b in zip(path[:-1], path[1:]):
+            dist = float(np.linalg.norm(b - a))
+            if dist < 1e-3:
+                continue
+            heading = math.atan2(b[1] - a[1], b[0] - a[0])
+            self._turn_to(heading)
+            base = np.array([b[0], b[1], self.base[2]])
+            self.move(MINJERK_PEAK * dist / MAX_SPEED, base=base)
+        self._turn_to(float(goal[2]))
+
+    def _turn_to(self, yaw: float) -> None:
+        delta = _wrap(yaw - self.base[2])
+        if abs(delta) < 1e-3:
+            return
+        base = self.base.copy()
+        base[2] += delta       # unwrapped, so interpolation turns the short way
+        self.move(max(0.4, MINJERK_PEAK * abs(delta) / MAX_TURN), base=base)
+
+    # --- geometry -------------------------------------------------------------------------
+
+    def _base_frame(self, base: np.ndarray) -> Frame:
+        c, s = math.cos(base[2]), math.sin(base[2])
+        return Frame(np.array([base[0], base[1], 0.0]),
+                     np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]))
+
+    def _surface_stations(self, surface: Surface) -> tuple[Station, ...]:
+        return self.layout.places[surface.place].stations
+
+    def _grasp_point(self, name: str, pose: np.ndarray) -> np.ndarray:
+        spec = self.spec[name]
+        return pose[:3] + np.array([0.0, 0.0, min(0.6 * spec.height, 0.12)])
+
+    def _reach_solution(self, point: np.ndarray, yaws: Iterable[float],
+                        ) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """A base pose and joints that put TIAGo's hand at ``point`` for a side grasp.
+
+        Tries base positions that place the point ahead-right of the robot, then torso
+        heights and hand pitches, until the arm's IK converges. Returns (base, q, pitch).
+        """
+        for yaw in yaws:
+            c, s = math.cos(yaw), math.sin(yaw)
+            for forward in REACH_FORWARD:
+                bx = point[0] - (c * forward - s * REACH_LATERAL)
+                by = point[1] - (s * forward + c * REACH_LATERAL)
+                if self.nav.clearance_at(np.array([bx, by])) < 0.28:
+                    continue
+                base = np.array([bx, by, self.base[2] + _wrap(yaw - self.base[2])])
+                for torso in TORSO_CHOICES:
+                    for pitch in PITCH_CHOICES:
+                        q = self.q.copy()
+                        q[J["torso_lift_joint"]] = torso
+                        q[ARM] = ARM_TUCKED
+                        target = Frame(point, grasp_rotation(yaw, pitch))
+                        q1, pe, re = self.tiago.solve_arm(base, q, target)
+                        if pe > IK_POS_TOL or re > IK_ROT_TOL:
+                            continue
+                        pre = Frame(point - 0.12 * target.rot[:, 0] + np.array([0, 0, 0.04]),
+                                    target.rot)
+                        _, pe2, re2 = self.tiago.solve_arm(base, q1, pre, rest=q1[ARM])
+                        if pe2 > 2 * IK_POS_TOL or re2 > 2 * IK_ROT_TOL:
+                            continue
+                        return base, q1, pitch
+        return None
+
+    def _station_yaws(self, surface: Surface) -> list[float]:
+        return [st.yaw for st in self._surface_stations(surface)]
+
+    def _arm_to(self, base: np.ndarray, q: np.ndarray, target: Frame) -> np.ndarray:
+        solved, _, _ = self.tiago.solve_arm(base, q, target, rest=q[ARM])
+        return solved
+
+    def _handover_geometry(self) -> tuple[Station, np.ndarray]:
+        """Where the robot stands and holds an object out so the person's palm meets it."""
+        self.person.set_arm(np.array(PERSON_ARM["reach"]))
+        palm = self.person.palm_frame().pos
+        px, py, pyaw = self.layout.person_xy_yaw
+        yaw = _wrap(pyaw + math.pi)
+        # The object hangs between the two hands: 6 cm in front of the palm, a bit lower.
+        point = palm + np.array([math.cos(pyaw), math.sin(pyaw), 0.0]) * 0.06
+        point[2] -= 0.03
+        c, s = math.cos(yaw), math.sin(yaw)
+        bx = point[0] - (c * HANDOVER_FORWARD - s * REACH_LATERAL)
+        by = point[1] - (s * HANDOVER_FORWARD + c * REACH_LATERAL)
+        self.person.set_arm(np.array(PERSON_ARM["rest"]))
+        return Station(round(bx, 3), round(by, 3), yaw), point
+
+    # --- object bookkeeping -----------------------------------------------------------------
+
+    def _attach_robot(self, name: str) -> None:
+        self.tiago.set_state(self.base, self.q)
+        hand = self.tiago.grasp_frame()
+        pose = self.where[name][1]
+        obj = Frame(pose[:3], matrix_from_quaternion(pose[3:]))
+        self.phases[name].append(ObjectPhase(self.t, "robot", offset=hand.inverse().compose(obj)))
+        self.where[name] = ("robot", pose)
+
+    def _object_in_hand(self, name: str) -> np.ndarray:
+        self.tiago.set_state(self.base, self.q)
+        frame = self.tiago.grasp_frame().compose(self.phases[name][-1].offset)  # type: ignore[arg-type]
+        return frame.pose7()
+
+    def _release(self, name: str, surface: Surface) -> None:
+        pose = self._object_in_hand(name)
+        # Set it down upright on the surface (the IK leaves at most millimetres to close).
+        rest = upright_pose(np.array([pose[0], pose[1], surface.z]), _yaw_of(pose))
+        self.phases[name].append(ObjectPhase(self.t, "rest", pose=rest))
+        self.where[name] = (surface.name, rest)
+
+    def _reachable_objects(self) -> list[str]:
+        return [name for name, (where, _) in self.where.items() if where in self.layout.surfaces]
+
+    # --- tasks ------------------------------------------------------------------------------
+
+    def _record(self, kind: str, start: float, **kw: Any) -> TaskRecord:
+        rec = TaskRecord(kind, start, start, **kw)
+        self.tasks.append(rec)
+        return rec
+
+    def run(self, requests: Iterable[TaskRequest], progress: Callable[[float], None] | None = None
+            ) -> None:
+        """Plan the requested tasks, then random ones until the duration is filled."""
+        try:
+            for request in requests:
+                self._do(request)
+                if progress:
+                    progress(self.t)
+            while True:
+                self._do(self._random_request())
+                if progress:
+                    progress(self.t)
+        except EpisodeOver:
+            pass
+        finally:
+            if self.tasks:
+                self.tasks[-1].end_s = min(self.t, self.duration)
+                if self.t > self.duration:
+                    self.tasks[-1].note = (self.tasks[-1].note + " truncated at the episode's end").strip()
+            self.t = min(self.t, self.duration)
+
+    def _random_request(self) -> TaskRequest:
+        """The next task: a start-up pause, a tour of every place (so that every object is
+        seen early on), then tasks drawn from a shuffled bag, refilled when empty, so that
+        every kind occurs in an episode of a few minutes."""
+        if not self.tasks:
+            return TaskRequest("idle", seconds=float(self.rng.uniform(4.0, 8.0)))
+        unseen = [p for p in self._look_places() if p not in self._seen_places]
+        if unseen:
+            return TaskRequest("look_over", place=unseen[int(self.rng.integers(len(unseen)))])
+        if not self._bag:
+            self._bag = [TASK_BAG[i] for i in self.rng.permutation(len(TASK_BAG))]
+        return TaskRequest(self._bag.pop())
+
+    def _look_places(self) -> list[str]:
+        return [n for n, p in self.layout.places.items() if p.surfaces]
+
+    def _do(self, request: TaskRequest) -> None:
+        start = self.t
+        kind = request.kind
+        if kind == "idle":
+            rec = self._record("idle", start, place="dock")
+            try:
+                self._idle(request.seconds)
+            finally:
+                rec.end_s = self.t
+        elif kind in ("look_over", "observe", "patrol"):
+            place = request.place or self._look_places()[
+                int(self.rng.integers(len(self._look_places())))]
+            rec = self._record(kind, start, place=place)
+            try:
+                if kind == "look_over":
+                    self._look_over(place)
+                    self._seen_places.add(place)
+                elif kind == "observe":
+                    self._observe(place, request.seconds)
+                else:
+                    self._patrol(place)
+            finally:
+                rec.end_s = self.t
+        elif kind in ("fetch", "hand_over"):
+            self._fetch(request, hand_over=kind == "hand_over")
+        else:
+            raise ValueError(f"unknown task kind {kind!r}; expected one of {TASK_KINDS}")
+
+    def _drive_to_station(self, station: Station) -> None:
+        self.drive(station.pose())
+
+    def _pick_station(self, place: Place) -> Station:
+        return place.stations[int(self.rng.integers(len(place.stations)))]
+
+    def _idle(self, seconds: float | None) -> None:
+        dock = self.layout.places["dock"].stations[0]
+        self._drive_to_station(dock)
+        q = self.q.copy()
+        q[J["head_1_joint"]], q[J["head_2_joint"]] = 0.0, -0.2
+        q[J["torso_lift_joint"]] = 0.05
+        self.move_joints(q, minimum=1.0)
+        self.hold(seconds if seconds is not None else float(self.rng.uniform(15.0, 35.0)))
+
+    def _surface_views(self, surface: Surface, station: Station) -> list[np.ndarray]:
+        """Points along a surface, left to right as seen from the station."""
+        x0, x1, y0, y1 = surface.rect
+        c, s = math.cos(station.yaw), math.sin(station.yaw)
+        lateral = np.array([-s, c])
+        centre = surface.centre[:2]
+        extent = abs(lateral[0]) * (x1 - x0) / 2 + abs(lateral[1]) * (y1 - y0) / 2
+        offsets = [0.0] if extent < 0.35 else [0.6 * extent, 0.0, -0.6 * extent]
+        return [np.array([*(centre + o * lateral), surface.z + 0.08]) for o in offsets]
+
+    def _look_over(self, place_name: str) -> None:
+        place = self.layout.places[place_name]
+        station = self._pick_station(place)
+        self._drive_to_station(station)
+        q = self.q.copy()
+        q[J["torso_lift_joint"]] = 0.30
+        for surface_name in place.surfaces:
+            for point in self._surface_views(self.layout.surfaces[surface_name], station):
+                q = self.look_at(point, q=q)
+                self.move_joints(q, minimum=0.9)
+                self.hold(float(self.rng.uniform(1.2, 2.5)))
+
+    def _observe(self, place_name: str, seconds: float | None) -> None:
+        place = self.layout.places[place_name]
+        station = self._pick_station(place)
+        self._drive_to_station(station)
+        surface = self.layout.surfaces[place.surfaces[int(self.rng.integers(len(place.surfaces)))]]
+        q = self.q.copy()
+        q[J["torso_lift_joint"]] = 0.25
+        q = self.look_at(surface.centre + np.array([0, 0, 0.08]), q=q)
+        self.move_joints(q, minimum=1.0)
+        self.hold(seconds if seconds is not None else float(self.rng.uniform(10.0, 25.0)))
+
+    def _patrol(self, place_name: str) -> None:
+        station = self._pick_station(self.layout.places[place_name])
+        self._drive_to_station(station)
+        q = self.q.copy()
+        for pan in (-0.9, 0.9, 0.0):
+            q[J["head_1_joint"]], q[J["head_2_joint"]] = pan, -0.15
+            self.move(2.5, q=q)
+            self.hold(0.8)
+
+    def _choose_object(self, name: str | None) -> tuple[str, tuple[np.ndarray, np.ndarray, float]] | None:
+        """An object the arm can reach, with its pick solution."""
+        if name is not None:
+            candidates = [name]
+        else:
+            candidates = self._reachable_objects()
+            order = self.rng.permutation(len(candidates))
+            candidates = [candidates[i] for i in order]
+        for candidate in candidates[:12]:
+            where, pose = self.where[candidate]
+            if where not in self.layout.surfaces:
+                continue
+            surface = self.layout.surfaces[where]
+            solution = self._reach_solution(self._grasp_point(candidate, pose),
+                                            self._station_yaws(surface))
+            if solution is not None:
+                return candidate, solution
+        return None
+
+    def _choose_drop(self, name: str, exclude_place: str, place_name: str | None
+                     ) -> tuple[Surface, np.ndarray, tuple[np.ndarray, np.ndarray, float]] | None:
+        """A free, reachable spot on another place's surface, with its place solution."""
+        surfaces = [s for s in self.layout.surfaces.values()
+                    if s.place != exclude_place and (place_name is None or s.place == place_name)]
+        order = self.rng.permutation(len(surfaces))
+        for index in order:
+            surface = surfaces[int(index)]
+            occupied = placed_on(self.where, surface.name, self.specs)
+            for _ in range(4):
+                spot = free_spot(surface, self.spec[name].radius, occupied, self.rng)
+                if spot is None:
+                    continue
+                pose = upright_pose(spot, 0.0)
+                solution = self._reach_solution(self._grasp_point(name, pose),
+                                                self._station_yaws(surface))
+                if solution is not None:
+                    return surface, spot, solution
+        return None
+
+    def _fetch(self, request: TaskRequest, hand_over: bool) -> None:
+        start = self.t
+        choice = self._choose_object(request.object)
+        if choice is None:
+            # Nothing reachable (rare): look around instead, so time still passes sensibly.
+            self._do(TaskRequest("look_over"))
+            return
+        name, (base, q_grasp, pitch) = choice
+        from_surface = self.where[name][0]
+        from_place = self.layout.surfaces[from_surface].place
+        drop = None
+        if not hand_over:
+            drop = self._choose_drop(name, from_place, request.place)
+            if drop is None:
+                hand_over = True
+        rec = self._record("hand_over" if hand_over else "fetch", start, object=name,
+                           from_place=from_place,
+                           to_place="handover" if hand_over else drop[0].place)  # type: ignore[index]
+        try:
+            self._pick(name, base, q_grasp)
+            if hand_over:
+                self._hand_over(name)
+            else:
+                assert drop is not None
+                self._place(name, *drop)
+        finally:
+            rec.end_s = self.t
+
+    def _pick(self, name: str, base: np.ndarray, q_grasp: np.ndarray) -> None:
+        pose = self.where[name][1]
+        self.drive(base)
+        grasp = self._grasp_point(name, pose)
+        q = self.q.copy()
+        q[J["torso_lift_joint"]] = q_grasp[J["torso_lift_joint"]]
+        q = self.look_at(grasp, q=q)
+        self.move_joints(q, minimum=1.0)
+        self.hold(float(self.rng.uniform(0.8, 1.5)))
+        q_final = q.copy()
+        q_final[ARM] = q_grasp[ARM]
+        self.tiago.set_state(self.base, q_final)
+        hand = self.tiago.grasp_frame()
+        pre = Frame(hand.pos - 0.12 * hand.rot[:, 0] + np.array([0, 0, 0.04]), hand.rot)
+        q_pre = self._arm_to(self.base, q_final, pre)
+        self.move(2.5, q=q_pre)
+        self.move(1.2, q=q_final)
+        q_closed = q_final.copy()
+        q_closed[HAND] = HAND_CLOSED
+        self.move(0.8, q=q_closed)
+        self._attach_robot(name)
+        lift = Frame(hand.pos + np.array([0, 0, 0.06]), hand.rot)
+        self.move(1.0, q=self._arm_to(self.base, q_closed, lift))
+        self._to_carry()
+
+    def _to_carry(self) -> None:
+        frame = self._base_frame(self.base)
+        target = Frame(frame.pos + frame.rot @ CARRY_TARGET,
+                       grasp_rotation(float(self.base[2]), 0.0))
+        q = self._arm_to(self.base, self.q, target)
+        self.move_joints(q, minimum=1.8)
+
+    def _place(self, name: str, surface: Surface, spot: np.ndarray,
+               solution: tuple[np.ndarray, np.ndarray, float]) -> None:
+        base, q_place, _ = solution
+        self.drive(base)
+        point = self._grasp_point(name, upright_pose(spot, 0.0))
+        q = self.q.copy()
+        q[J["torso_lift_joint"]] = q_place[J["torso_lift_joint"]]
+        q = self.look_at(point, q=q)
+        self.move_joints(q, minimum=1.0)
+        q_final = q.copy()
+        q_final[ARM] = q_place[ARM]
+        q_final[HAND] = HAND_CLOSED
+        self.tiago.set_state(self.base, q_final)
+        hand = self.tiago.grasp_frame()
+        above = Frame(hand.pos + np.array([0, 0, 0.06]), hand.rot)
+        self.move(2.2, q=self._arm_to(self.base, q_final, above))
+        self.move(1.2, q=q_final)
+        self._release(name, surface)
+        q_open = q_final.copy()
+        q_open[HAND] = HAND_OPEN
+        self.move(0.8, q=q_open)
+        back = Frame(hand.pos - 0.12 * hand.rot[:, 0] + np.array([0, 0, 0.04]), hand.rot)
+        self.move(1.0, q=self._arm_to(self.base, q_open, back))
+        q_tuck = self.q.copy()
+        q_tuck[ARM] = ARM_TUCKED
+        self.move_joints(q_tuck, minimum=2.0)
+        self.hold(float(self.rng.uniform(0.8, 2.0)))
+
+    def _person_move(self, arm: str, start: float, seconds: float) -> None:
+        """Person's arm to a named pose between ``start`` and ``start + seconds``."""
+        target = np.array(PERSON_ARM[arm])
+        self.person_kf.add(max(start, self.person_kf.times[-1]), self.person_arm)
+        self.person_kf.add(max(start, self.person_kf.times[-1]) + seconds, target)
+        self.person_arm = target
+
+    def _person_palm(self, arm: str) -> Frame:
+        self.person.set_arm(np.array(PERSON_ARM[arm]))
+        return self.person.palm_frame()
+
+    def _hand_over(self, name: str) -> None:
+        station = self.handover_station
+        self.drive(station.pose())
+        point = self._handover_target
+        if self.person_holds is not None:
+            self._person_puts_down(self.t)
+        q = self.q.copy()
+        q[J["torso_lift_joint"]] = 0.25
+        q = self.look_at(point, q=q)
+        q = self._arm_to(self.base, q, Frame(point, grasp_rotation(float(self.base[2]), 0.0)))
+        self._person_move("reach", self.t + 0.5, 2.0)
+        self.move(max(2.5, self.joint_time(q)), q=q)
+        self.hold(float(self.rng.uniform(2.0, 6.0)))
+        # The person takes it: the object leaves TIAGo's hand for the person's palm.
+        held = self._object_in_hand(name)
+        palm = self._person_palm("reach")
+        obj = Frame(held[:3], matrix_from_quaternion(held[3:]))
+        self.phases[name].append(ObjectPhase(self.t, "person", offset=palm.inverse().compose(obj)))
+        self.where[name] = ("person", held)
+        self.person_holds = name
+        q_open = self.q.copy()
+        q_open[HAND] = HAND_OPEN
+        self.move(0.8, q=q_open)
+        self._person_move("hold", self.t, 1.5)
+        q_tuck = self.q.copy()
+        q_tuck[ARM] = ARM_TUCKED
+        self.move_joints(q_tuck, minimum=2.0)
+        self.hold(float(self.rng.uniform(1.0, 3.0)))
+
+    def _person_puts_down(self, start: float) -> None:
+        """The person puts what they hold on the side table beside them (2 s)."""
+        name = self.person_holds
+        assert name is not None
+        surface = self.layout.surfaces["side_table"]
+        spot = free_spot(surface, self.spec[name].radius, placed_on(self.where, surface.name,
+                                                                    self.specs), self.rng)
+        if spot is None:  # table full: keep holding it
+            return
+        palm = self._person_palm("hold")
+        offset = self.phases[name][-1].offset
+        assert offset is not None
+        from_pose = palm.compose(offset).pose7()
+        to_pose = upright_pose(spot, float(self.rng.uniform(-math.pi, math.pi)))
+        self.phases[name].append(ObjectPhase(start, "move", pose=from_pose, to_pose=to_pose,
+                                             end=start + 2.0))
+        self.phases[name].append(ObjectPhase(start + 2.0, "rest", pose=to_pose))
+        self._person_move("rest", start, 2.0)
+        self.where[name] = (surface.name, to_pose)
+        self.person_holds = None
+
+    def plan(self) -> Plan:
+        return Plan(duration=self.duration, robot=self.robot, person=self.person_kf,
+                    phases=self.phases, tasks=self.tasks, initial=self.initial,
+                    handover_station=self.handover_station)
+
+
+def _yaw_of(pose: np.ndarray) -> float:
+    rot = matrix_from_quaternion(pose[3:])
+    return math.atan2(rot[1, 0], rot[0, 0])
+
+
+def plan_episode(tiago: Tiago, person: Person, layout: Layout, specs: list[ObjectSpec],
+                 seed: int, duration: float, script: Iterable[TaskRequest] = (),
+                 progress: Callable[[float], None] | None = None) -> Plan:
+    """Plan an episode.
+
+    Args:
+        tiago: kinematic model in a built scene.
+        person: the person's model in the same scene.
+        layout: the room.
+        specs: the objects.
+        seed: the episode's seed; all random choices derive from it.
+        duration: seconds.
+        script: tasks to do first, in order; random tasks fill the rest.
+        progress: called with the planned time after each task.
+
+    Returns:
+        The plan.
+    """
+    rng = np.random.default_rng(seed)
+    planner = Planner(tiago, person, layout, specs, rng, duration)
+    planner.run(script, progress)
+    return planner.plan()
