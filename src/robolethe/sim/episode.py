@@ -161,14 +161,15 @@ def simulate(duration_s: float, seed: int, n_objects: int = MAX_OBJECTS,
         timings["plan_s"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        n_frames = int(np.ceil(duration_s * FRAME_HZ - 1e-9))
-        with _progress_bar(progress, n_frames, "kinematics", "frame") as bar:
+        with _progress_bar(progress, int(np.ceil(duration_s * FRAME_HZ)), "kinematics",
+                           "frame") as bar:
             def sampled(done: int) -> None:
                 bar.update(done - bar.n)
             kin = run_kinematics(plan, tiago, person, names, sampled)
         timings["kinematics_s"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
+        n_frames = len(kin.frame_times_ns)
         rows = pack_frames(kin.frame_pose, kin.frame_joints, kin.person_arm,
                            kin.object_poses, kin.view_matrices)
         pixels = np.zeros((n_frames, n_objects), dtype=np.int32)

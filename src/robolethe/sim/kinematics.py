@@ -13,16 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from robolethe.sim.robot import (
-    JOINT_NAMES,
-    WHEEL_RADIUS,
-    WHEEL_SEPARATION,
-    Frame,
-    J,
-    Person,
-    Tiago,
-    matrix_from_quaternion,
-)
+from robolethe.sim.robot import WHEEL_RADIUS, WHEEL_SEPARATION, Frame, J, Person, Tiago
 from robolethe.sim.tasks import ObjectPhase, Plan
 
 STATE_HZ = 100
@@ -204,12 +195,3 @@ def _move_pose(phase: ObjectPhase, t: float) -> np.ndarray:
     pos[2] += 0.08 * math.sin(math.pi * s)
     return np.concatenate([pos, _slerp(phase.pose[3:], phase.to_pose[3:], s)])
 
-
-def joint_names() -> list[str]:
-    """Names of the recorded joints, in the order of the ``positions`` field."""
-    return list(JOINT_NAMES)
-
-
-def object_frame(pose7: np.ndarray) -> Frame:
-    """Frame of a pose [x, y, z, qx, qy, qz, qw]."""
-    return Frame(pose7[:3], matrix_from_quaternion(pose7[3:]))

@@ -276,13 +276,13 @@ class Planner:
     def move_joints(self, q: np.ndarray, minimum: float = 0.6) -> None:
         self.move(self.joint_time(q, minimum), q=q)
 
-    def look_at(self, target: np.ndarray, minimum: float = 0.6,
-                base: np.ndarray | None = None, q: np.ndarray | None = None) -> np.ndarray:
-        """Turn the head towards a world point (with the given base/joints), moving there."""
-        base = self.base if base is None else base
+    def look_at(self, target: np.ndarray, q: np.ndarray | None = None) -> np.ndarray:
+        """Joints ``q`` (default: the current ones) with the head aimed at a world point.
+
+        Only computes; the caller moves there (often together with the torso).
+        """
         q = self.q if q is None else q
-        aimed = self.tiago.aim_head(base, q, np.asarray(target, dtype=np.float64))
-        return aimed
+        return self.tiago.aim_head(self.base, q, np.asarray(target, dtype=np.float64))
 
     def drive(self, goal: np.ndarray) -> None:
         """Drive the base to ``goal`` [x, y, yaw]: turn, go straight, per path segment."""
