@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -37,7 +38,7 @@ EPISODE_FRAMES = int(EPISODE_S * FRAME_HZ)  # 15,360
 OFFLINE_BUDGET_S = 0.10 * EPISODE_S  # 51.2 s
 
 
-def best_rate(fn: Callable[[], Any], n: int, repeats: int = 3) -> float:
+def best_rate(fn: Callable[[], Any], n: int, repeats: int = 5) -> float:
     """Items per second of the fastest of ``repeats`` runs (least disturbed by neighbours)."""
     best = float("inf")
     for _ in range(repeats):
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=6000,
                         help="frames of the sequence: training frames plus held-out ones")
     parser.add_argument("--episode", help="episode folder or LTM file to take frames from")
-    parser.add_argument("--encode-frames", type=int, default=3072,
+    parser.add_argument("--encode-frames", type=int, default=1536,
                         help="frames per encoding-speed run")
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
@@ -85,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     train, val = seq[~held_out], seq[held_out]
     print(f"robolethe WAE benchmark: {source}, {len(train)} train / {len(val)} held-out frames "
           f"{seq.shape[2]}×{seq.shape[1]}, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} threads")
+          f"{torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f} "
+          f"(others' load slows every figure; rates are the best of {5} runs)")
     print(f"config: {cfg.image_size}×{cfg.image_size} → d={cfg.latent_dim}, channels "
           f"{list(cfg.channels)}, λ={cfg.lambda_mmd:g}, batch {cfg.batch_size}, "
           f"{cfg.steps} steps, max {cfg.max_frames} frames")
@@ -141,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         other_small = resize_batch(other, cfg.image_size)
         figures["psnr_unseen_room"] = psnr(other_small, model.reconstruct(other_small))
         print(f"PSNR on a room never trained on: {figures['psnr_unseen_room']:.2f} dB")
-    print(f"model: {figures['model_bytes'] / 1e6:.2f} MB, hash {model.content_hash[:16]}…")
+    print(f"model: {figures['model_bytes'] / 1e6:.2f} MB, hash {model.content_hash[:16]}…; "
+          f"load average now {os.getloadavg()[0]:.1f}")
     if args.json:
         args.json.write_text(json.dumps(figures, indent=2))
     return 0
