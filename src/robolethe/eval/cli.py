@@ -143,6 +143,35 @@ def _parse_rows(text: str) -> tuple[int, ...]:
     return tuple(sorted(set(rows)))
 
 
-COMMANDS = [experiment_cmd]
 
-__all__ = ["COMMANDS", "ensure_encoder", "ensure_episodes", "json"]
+@click.command("detector-check")
+@click.argument("episode", type=click.Path(file_okay=False, exists=True))
+@click.option("--every", type=int, default=1, show_default=True, help="Check every N-th frame.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def detector_check_cmd(episode: str, every: int, as_json: bool) -> None:
+    """Validate the pixel detector against the simulator's segmentation.
+
+    Prints precision (detections of objects that are not visible at all count as false) and
+    recall by the object's visible size in the image.
+    """
+    from robolethe.eval.validate import validate_detector
+
+    try:
+        v = validate_detector(Path(episode), every=every).to_json()
+    except RoboletheError as err:
+        click.echo(f"error: {err}", err=True)
+        sys.exit(2)
+    if as_json:
+        click.echo(json.dumps(v, indent=2))
+        return
+    click.echo(f"{episode}: {v['frames']} frames, {v['detections']} detections, precision "
+               f"{100 * (v['precision'] or 0):.2f} % ({v['false_positives']} false)")
+    click.echo(f"{'visible pixels':>15} {'visible':>8} {'found':>8} {'recall':>8}")
+    for size, row in v["recall_by_size"].items():
+        recall = "-" if row["recall"] is None else f"{100 * row['recall']:.1f} %"
+        click.echo(f"{size:>15} {row['visible']:>8} {row['hit']:>8} {recall:>8}")
+    for key, n in v["top_confusions"].items():
+        click.echo(f"  false: {key} ({n}×)")
+
+
+COMMANDS = [experiment_cmd, detector_check_cmd]

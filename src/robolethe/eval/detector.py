@@ -70,7 +70,10 @@ class ColourPairDetector:
         models: the objects to know.
         hue_tolerance_deg: a saturated pixel belongs to the nearest hue centre within this.
         min_saturation, min_value: what counts as a saturated colour (0–1).
-        white_max_saturation, white_min_value: what counts as white.
+        white_max_saturation, white_min_value: what counts as white. Shading turns a white
+            part grey, so white is told from the room's greys by saturation, not brightness:
+            a white surface stays neutral (S ≈ 0) under white light, while walls, floor and
+            furniture are tinted (S ≥ 0.025).
         black_max_value: what counts as black.
         min_pixels: smallest primary blob.
         ring_px: how far from the blob secondary pixels may lie.
@@ -80,9 +83,9 @@ class ColourPairDetector:
 
     def __init__(self, models: Iterable[ObjectModel], hue_tolerance_deg: float = 13.0,
                  min_saturation: float = 0.45, min_value: float = 0.18,
-                 white_max_saturation: float = 0.10, white_min_value: float = 0.88,
-                 black_max_value: float = 0.13, min_pixels: int = 10, ring_px: int = 2,
-                 min_secondary: float = 0.04, min_secondary_px: int = 2) -> None:
+                 white_max_saturation: float = 0.012, white_min_value: float = 0.45,
+                 black_max_value: float = 0.13, min_pixels: int = 4, ring_px: int = 2,
+                 min_secondary: float = 0.04, min_secondary_px: int = 1) -> None:
         self.models = list(models)
         if not self.models:
             raise ValueError("a detector needs at least one object model")
