@@ -142,8 +142,6 @@ class Registry:
         path = self._path(entry.name)
         with self._locked():
             for other in self.entries(prune=True):
-                if other.pid == entry.pid and other.host == entry.host:
-                    continue
                 if other.name == entry.name:
                     raise RegistryError(f"memory {entry.name!r} is already served at "
                                         f"{other.address} (pid {other.pid} on {other.host})")
