@@ -13,6 +13,10 @@ from robolethe.policy import Policy
 
 #: Robot state is compared in its own units where a row uses online similarity (README).
 STATE_D_MIN = 0.003
+#: ... and has its own latent threshold: its "latent" is the standardised raw vector, where
+#: the camera's 0.1 would forget ~99.6 % of the poses (errors up to 1.5 m); 0.0005 keeps the
+#: pose within about 0.3 m of the truth at any time on the simulated episodes.
+STATE_A_MIN_LATENT = 0.0005
 
 #: The mechanisms, their parameter and the paper's sweep grid, least aggressive first.
 GRIDS: dict[str, tuple[float, ...]] = {
@@ -128,8 +132,9 @@ def policy_for(row: Row, params: Mapping[str, float] | None = None, name: str | 
         if with_encoding and modality == "Vision":
             lines += ["[rule.offline.encoding]", 'encoder = "wae"', 'fields = ["image"]']
         if "latent" in p and modality:
+            a_latent = p["latent"] if modality == "Vision" else STATE_A_MIN_LATENT
             lines += ["[rule.offline.latent]", 'distance = "cosine"',
-                      f"a_min_latent = {_fmt(p['latent'])}", "n = 1"]
+                      f"a_min_latent = {_fmt(a_latent)}", "n = 1"]
         return lines
 
     blocks = [rule("*", None)]
