@@ -202,9 +202,11 @@ class TopicDecoder:
     max_skew_ns: int | None = None
     entity: MemoryID | None = None
     meta: dict[str, Any] = field(default_factory=dict)
-    _names: list[str] | None = None
-    _index: np.ndarray | None = None
-    _joint_fields: tuple[str, ...] = ()
+    # JointState state: the last message's names, their index into the entity's joint
+    # order, and which of positions/velocities/efforts the entity has.
+    _names: list[str] | None = field(default=None, init=False, repr=False)
+    _index: np.ndarray | None = field(default=None, init=False, repr=False)
+    _joint_fields: tuple[str, ...] = field(default=(), init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.entity = self.route.entity

@@ -241,6 +241,7 @@ def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | No
                      TopicRule(topic, eid, msgtype), raw=meta)
     if msgtype == T.TF_MESSAGE:
         parent, child = meta["parent"], meta["child"]
+        used.add("/tf")  # no second TF source from a planar pose
         return _Plan(eid, "/tf", T.TF_MESSAGE,
                      lambda s, snap: C.tf_msg(s, snap.time_ns, parent, child, snap.fields),
                      FramePair(parent, child, eid, meta.get("layout"), ("/tf",)))
@@ -331,11 +332,7 @@ def _write(writer: BagWriter, store: SQLiteStore, plans: list[_Plan], first_ns: 
         key = (topic, msgtype)
         if key not in conns:
             if raw is not None:
-                if writer.ros1:
-                    raise BagError(f"{topic}: raw {msgtype} messages are CDR; export them to a "
-                                   "ROS 2 bag (.mcap or a folder), not .bag")
-                conns[key] = writer._writer.add_connection(  # noqa: SLF001 - raw definition
-                    topic, msgtype, msgdef=raw["msgdef"], rihs01=raw["rihs01"])
+                conns[key] = writer.add_defined(topic, msgtype, raw["msgdef"], raw["rihs01"])
             else:
                 conns[key] = writer.add_topic(topic, msgtype)
         return conns[key]

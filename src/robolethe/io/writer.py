@@ -104,7 +104,7 @@ class BagWriter(AbstractContextManager["BagWriter"]):
                     raise BagError(f"cannot finish bag {self.path}: {err}") from err
             else:
                 try:
-                    self._writer.abort() if hasattr(self._writer, "abort") else None
+                    self._writer.abort()
                 except Exception:  # noqa: BLE001 - the first error is the one to report
                     pass
         finally:
@@ -127,6 +127,17 @@ class BagWriter(AbstractContextManager["BagWriter"]):
         qos = [_latched_qos()] if latching else []
         return self._writer.add_connection(topic, msgtype, typestore=self.typestore,
                                            offered_qos_profiles=qos)
+
+    def add_defined(self, topic: str, msgtype: str, msgdef: str, rihs01: str) -> Connection:
+        """A ROS 2 connection for a type given by its ``ros2msg`` text and RIHS01 hash.
+
+        Raises:
+            BagError: the output is a ROS 1 bag (the bytes are CDR).
+        """
+        if self.ros1:
+            raise BagError(f"{topic}: {msgtype} messages are stored as CDR; write them to a "
+                           "ROS 2 bag (.mcap, .db3 or a folder), not .bag")
+        return self._writer.add_connection(topic, msgtype, msgdef=msgdef, rihs01=rihs01)
 
     def add_like(self, conn: Connection, typestore: Any) -> Connection:
         """A connection copying an input connection (definition, hash, QoS, caller id).
