@@ -9,7 +9,7 @@ Run: ``.venv/bin/python benchmarks/bench_bags.py`` (or ``make bench BENCH=bags``
    ``none`` (every image PNG-compressed into the LTM) and ``table1-6`` (frequency + MSE),
    and ``filter`` with ``table1-6``. Each is also given as a multiple of the read floor, the
    number that survives a noisy shared machine.
-3. Peak memory of ``filter`` in a child process, on a small bag and on a bag several times
+3. Peak memory of ``filter`` in a child process, on a small bag and on bags (MCAP and ROS 1)
    larger than the address space the child is allowed (``RLIMIT_AS``): the filter must
    finish under the limit, and its peak RSS must not grow with the bag.
 """
@@ -50,14 +50,16 @@ def make_bag(path: Path, seconds: float, pool_s: float = 10.0) -> Path:
         joints = w.add_topic("/joint_states", T.JOINT_STATE)
         # Serialize each pooled message once; a repeat only needs a new header stamp, so the
         # bytes are copied and the stamp patched (CDR: 4-byte encapsulation, then sec, nanosec).
+        # ROS 1 has the stamp at the same offsets (after a 4-byte seq).
+        serialize = w.typestore.serialize_ros1 if w.ros1 else w.typestore.serialize_cdr
         blobs = []
         for entity, t, fields in pool:
             if entity == IMAGE_ID:
                 msg = C.image_msg(w.typestore, 0, "head_camera", fields["image"])
-                blobs.append((cam, t, bytearray(w.typestore.serialize_cdr(msg, T.IMAGE))))
+                blobs.append((cam, t, bytearray(serialize(msg, T.IMAGE))))
             else:
                 msg = C.joint_state_msg(w.typestore, 0, JOINT_NAMES, fields)
-                blobs.append((joints, t, bytearray(w.typestore.serialize_cdr(msg, T.JOINT_STATE))))
+                blobs.append((joints, t, bytearray(serialize(msg, T.JOINT_STATE))))
         rounds = int(np.ceil(seconds / cfg.duration_s))
         for r in range(rounds):
             for conn, t, blob in blobs:
@@ -149,17 +151,20 @@ def main() -> None:
     small_seconds = big_seconds / 8
     print(f"\nmemory: filter table1-6 in a child process limited to RLIMIT_AS = "
           f"{args.budget_mb} MiB", flush=True)
-    for label, secs in (("small", small_seconds), ("large", big_seconds)):
-        path = make_bag(work / f"mem-{label}.mcap", secs)
+    for label, secs, suffix in (("small MCAP", small_seconds, ".mcap"),
+                                ("large MCAP", big_seconds, ".mcap"),
+                                ("large ROS 1", big_seconds, ".bag")):
+        path = make_bag(work / f"mem{suffix}", secs)
+        out = work / f"mem-out{suffix}"
         bsize = path.stat().st_size
-        got = filter_in_child(path, work / f"mem-{label}-out.mcap", budget)
-        print(f"  {label}: bag {bsize / 2**20:7.0f} MiB ({bsize / budget:.2f}× budget), "
+        got = filter_in_child(path, out, budget)
+        print(f"  {label:11}: bag {bsize / 2**20:6.0f} MiB ({bsize / budget:.2f}× budget), "
               f"peak RSS {got['hwm_kb'] / 1024:6.0f} MiB ({got['hwm_kb'] * 1024 / bsize:.3f}× "
               f"bag), peak VM {got['peak_vm_kb'] / 1024:.0f} MiB, "
               f"{got['read'] / got['seconds']:.0f} msg/s, "
               f"{bsize / 1e6 / got['seconds']:.0f} MB/s", flush=True)
-        path.unlink()
-        (work / f"mem-{label}-out.mcap").unlink()
+        for done in (path, out, out.with_name(out.name + ".ledger.csv")):
+            done.unlink()
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -61,8 +61,10 @@ class IngestReport:
     def summary(self) -> str:
         """A few lines for people: per topic, where it went and what was kept."""
         rate = self.messages / self.seconds if self.seconds > 0 else 0.0
+        mbs = self.bytes / 1e6 / self.seconds if self.seconds > 0 else 0.0
         lines = [f"{self.ltm}: {self.messages} messages ({self.bytes / 1e6:.1f} MB) from "
-                 f"{len(self.bags)} bag(s) in {self.seconds:.1f} s ({rate:.0f} msg/s)"]
+                 f"{len(self.bags)} bag(s) in {self.seconds:.1f} s ({rate:.0f} msg/s, "
+                 f"{mbs:.1f} MB/s)"]
         for topic, st in sorted(self.topics.items()):
             if st.note:
                 lines.append(f"  {topic} [{st.msgtype}]: not ingested: {st.note}")
