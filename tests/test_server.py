@@ -398,7 +398,8 @@ def test_kill_restart_and_graceful_stop(tmp_path, registry):
         assert Registry(registry).entries() == []  # the dead server's entry is recognised
 
         proc = _start_process(ltm, registry, token_file)
-        client.reconnect(wait=30)  # or simply the next call, once the server is up
+        Registry(registry).resolve("Vision", wait=30)  # the new server is up (new port)
+        # No reconnect() needed: the next call looks the name up again.
         assert [s.time_ns for s in client.range(JOINTS, 0, 100)] == list(range(20))
         with pytest.raises(OutOfOrderError):
             client.commit(JOINTS, 5, {"q": np.zeros(3)})  # the LTM continues

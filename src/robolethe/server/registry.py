@@ -141,7 +141,7 @@ class Registry:
         """
         path = self._path(entry.name)
         with self._locked():
-            for other in self.entries(prune=True):
+            for other in self._scan(prune=True):
                 if other.name == entry.name:
                     raise RegistryError(f"memory {entry.name!r} is already served at "
                                         f"{other.address} (pid {other.pid} on {other.host})")
@@ -168,10 +168,24 @@ class Registry:
         """All registered servers, by name.
 
         Args:
-            prune: drop (and delete) entries whose process is known to be dead.
+            prune: drop (and delete) entries whose process is known to be dead; skipped
+                when the folder is not writable.
         """
         if not self.folder.is_dir():
             return []
+        if not prune:
+            return self._scan(prune=False)
+        try:
+            with self._locked():
+                return self._scan(prune=True)
+        except RegistryError:
+            return self._scan(prune=False)
+
+    def _scan(self, prune: bool) -> list[Entry]:
+        """Read every entry; with ``prune`` (registry lock held) delete the dead ones.
+
+        Under the lock no server can replace an entry between reading it and deleting it.
+        """
         out = []
         for path in sorted(self.folder.glob("*.json")):
             entry = self._read(path)
