@@ -36,9 +36,10 @@ EPISODE_S = 512.0
 FRAME_HZ = 30
 EPISODE_FRAMES = int(EPISODE_S * FRAME_HZ)  # 15,360
 OFFLINE_BUDGET_S = 0.10 * EPISODE_S  # 51.2 s
+REPEATS = 5  # rates are the best of this many runs: the least disturbed by neighbours
 
 
-def best_rate(fn: Callable[[], Any], n: int, repeats: int = 5) -> float:
+def best_rate(fn: Callable[[], Any], n: int, repeats: int = REPEATS) -> float:
     """Items per second of the fastest of ``repeats`` runs (least disturbed by neighbours)."""
     best = float("inf")
     for _ in range(repeats):
@@ -87,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"robolethe WAE benchmark: {source}, {len(train)} train / {len(val)} held-out frames "
           f"{seq.shape[2]}×{seq.shape[1]}, torch {torch.__version__}, "
           f"{torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f} "
-          f"(others' load slows every figure; rates are the best of {5} runs)")
+          f"(others' load slows every figure; rates are the best of {REPEATS} runs)")
     print(f"config: {cfg.image_size}×{cfg.image_size} → d={cfg.latent_dim}, channels "
           f"{list(cfg.channels)}, λ={cfg.lambda_mmd:g}, batch {cfg.batch_size}, "
           f"{cfg.steps} steps, max {cfg.max_frames} frames")

@@ -227,6 +227,8 @@ def test_bad_images_are_refused(trained: TrainedEncoder, frames: np.ndarray) -> 
         trained.encode(frames[:2, :, :, :1])  # one channel
     with pytest.raises(EncoderError, match="uint8"):
         trained.encode([frames[0], np.zeros((4, 4), np.uint8)])
+    with pytest.raises(EncoderError, match="batch_size"):
+        trained.encode(frames[:2], batch_size=0)
     with pytest.raises(EncoderError, match="at least 2 frames"):
         train_wae(frames[:1], TINY)
     with pytest.raises(EncoderError):

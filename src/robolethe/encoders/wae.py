@@ -402,6 +402,11 @@ def resize_batch(frames: np.ndarray | Sequence[np.ndarray], size: int,
     return out
 
 
+def _check_batch_size(batch_size: int) -> None:
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise EncoderError(f"batch_size must be a positive int, got {batch_size!r}")
+
+
 def _to_tensor(batch: np.ndarray) -> torch.Tensor:
     """uint8 N×S×S×3 → float N×3×S×S in [0, 1] (channels-last strides, no copy of layout)."""
     return torch.from_numpy(batch).permute(0, 3, 1, 2).float().div_(255.0)
@@ -524,8 +529,9 @@ class TrainedEncoder:
             float32 array ``(N, latent_dim)``.
 
         Raises:
-            EncoderError: the images are not uint8 RGB.
+            EncoderError: the images are not uint8 RGB, or a bad ``batch_size``.
         """
+        _check_batch_size(batch_size)
         frames = _as_batch(images)
         n, s = len(frames), self.config.image_size
         out = np.empty((n, self.latent_dim), np.float32)
@@ -553,6 +559,7 @@ class TrainedEncoder:
         Raises:
             EncoderError: ``z`` has the wrong shape or non-finite values, or ``size`` is bad.
         """
+        _check_batch_size(batch_size)
         z = np.asarray(z)
         if z.ndim != 2 or z.shape[1] != self.latent_dim or z.dtype.kind not in "fiu":
             raise EncoderError(f"latents must be a numeric (N, {self.latent_dim}) array, got "
