@@ -127,6 +127,11 @@ def test_remote_answers_as_in_process(tmp_path, registry):
             assert local.store.count(IMG) < 40  # the policy did forget
             snap = remote.latest(IMG)
             assert not snap["image"].flags.writeable  # a view of the received bytes
+            remote.commit(IMG, 10**12, {"image": _image(0), "seq": 0, "exposure": 0.0,
+                                        "ok": True, "label": ""})
+            held = server.memory.latest(IMG)
+            assert held.source == "wm" and not held["image"].flags.owndata  # no copy on commit
+            assert not held["image"].flags.writeable
     finally:
         server.stop(grace=0)
 

@@ -352,7 +352,7 @@ class RemoteMemory:
 
     def nearest(self, entity: IDLike, time_ns: int, with_data: bool = True) -> Snapshot | None:
         """The snapshot closest in time to ``time_ns`` (the earlier one on a tie)."""
-        if isinstance(time_ns, float) and not time_ns.is_integer():
+        if isinstance(time_ns, float) and math.isfinite(time_ns) and time_ns % 1:
             # Between two integer times the answer depends on the fraction: decide here,
             # exactly as the local memory does.
             before = self.at_or_before(entity, time_ns, with_data=False)

@@ -135,6 +135,9 @@ class MemoryServer:
         self.address = format_address(shown, port)
         server.start()
         self._server = server
+        if not is_loopback(self.host):
+            log.warning("memory %s listens on %s beyond this machine: the token travels in "
+                        "clear text, so use it on a trusted network only", self.name, self.host)
         if self.registry is not None:
             entry = Entry.for_this_process(self.name, self.address,
                                            str(Path(self.memory.store.path).resolve()),
