@@ -15,6 +15,7 @@ from robolethe.errors import (
 from robolethe.ids import MemoryID
 from robolethe.memory import Memory
 from robolethe.policy import Policy
+from robolethe.server import connect
 from robolethe.snapshot import Snapshot
 from robolethe.store import open_ltm
 
@@ -31,6 +32,7 @@ __all__ = [
     "SnapshotError",
     "StoreError",
     "UnknownEntityError",
+    "connect",
     "open_ltm",
 ]
 __version__ = "0.1.0"
