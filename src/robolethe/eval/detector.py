@@ -11,7 +11,9 @@ secondary colour:
 2. Connected blobs of each primary colour, at least ``min_pixels`` large.
 3. For each blob and each candidate secondary colour, the secondary pixels within
    ``ring_px`` of the blob. The object is the candidate with the most such pixels, if they
-   are at least ``min_secondary`` of the blob's area (and ``min_secondary_px``).
+   are at least ``min_secondary`` of the blob's area (and ``min_secondary_px``), if the
+   touching secondary regions are not much larger than the blob (a secondary part is the
+   smaller part), and if the blob is not explained away as another, larger object's band.
 
 It never looks at the simulator's segmentation; that only validates it
 (:func:`validate`).
@@ -79,13 +81,18 @@ class ColourPairDetector:
         ring_px: how far from the blob secondary pixels may lie.
         min_secondary: secondary pixels needed, as a share of the blob's area.
         min_secondary_px: and in pixels.
+        max_secondary_ratio: the touching secondary-coloured regions may be at most this
+            many times the blob's area (a secondary part is the smaller part).
+        explain_away: ignore a blob that touches a larger blob of an object whose secondary
+            has the blob's colour (it is most likely that object's band or cap).
     """
 
     def __init__(self, models: Iterable[ObjectModel], hue_tolerance_deg: float = 13.0,
                  min_saturation: float = 0.45, min_value: float = 0.18,
                  white_max_saturation: float = 0.012, white_min_value: float = 0.45,
                  black_max_value: float = 0.13, min_pixels: int = 4, ring_px: int = 2,
-                 min_secondary: float = 0.04, min_secondary_px: int = 1) -> None:
+                 min_secondary: float = 0.04, min_secondary_px: int = 1,
+                 max_secondary_ratio: float = 3.0, explain_away: bool = True) -> None:
         self.models = list(models)
         if not self.models:
             raise ValueError("a detector needs at least one object model")
@@ -96,7 +103,8 @@ class ColourPairDetector:
                            min_value=min_value, white_max_saturation=white_max_saturation,
                            white_min_value=white_min_value, black_max_value=black_max_value,
                            min_pixels=min_pixels, ring_px=ring_px, min_secondary=min_secondary,
-                           min_secondary_px=min_secondary_px)
+                           min_secondary_px=min_secondary_px,
+                           max_secondary_ratio=max_secondary_ratio, explain_away=explain_away)
         colours: list[_Colour] = []
         self._pairs: list[tuple[int, int, str]] = []
         for m in self.models:
@@ -125,8 +133,12 @@ class ColourPairDetector:
         self._white = next((i + 1 for i, c in enumerate(colours) if c.kind == "white"), 0)
         self._black = next((i + 1 for i, c in enumerate(colours) if c.kind == "black"), 0)
         self._by_primary: dict[int, list[tuple[int, str]]] = {}
+        #: colour → the primaries of objects whose secondary has that colour
+        self._primaries_of: dict[int, list[int]] = {}
         for p, s, name in self._pairs:
             self._by_primary.setdefault(p, []).append((s, name))
+            if p not in self._primaries_of.setdefault(s, []):
+                self._primaries_of[s].append(p)
         self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
                                                  (2 * ring_px + 1, 2 * ring_px + 1))
 
@@ -149,37 +161,71 @@ class ColourPairDetector:
         """Every known object visible in ``rgb``."""
         classes = self.classify(rgb)
         p = self.params
-        near: dict[int, np.ndarray] = {}
+        comps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+        def components(cls: int) -> tuple[np.ndarray, np.ndarray]:
+            if cls not in comps:
+                _, labels, stats, _ = cv2.connectedComponentsWithStats(
+                    (classes == cls).astype(np.uint8), connectivity=8)
+                comps[cls] = (labels, stats[:, cv2.CC_STAT_AREA])
+            return comps[cls]
+
+        primaries_of = self._primaries_of
         out: list[Detection] = []
         for primary, candidates in self._by_primary.items():
-            mask = (classes == primary).astype(np.uint8)
-            if int(mask.sum()) < p["min_pixels"]:
-                continue
-            n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-            big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= p["min_pixels"]) + 1
+            labels, areas = components(primary)
+            big = np.flatnonzero(areas[1:] >= p["min_pixels"]) + 1
             if big.size == 0:
                 continue
-            # Grow each blob by ring_px so touching secondary pixels fall inside it.
+            n = len(areas)
+            # Grow each blob by ring_px so touching pixels of other colours fall inside it.
             grown = cv2.dilate(labels.astype(np.float32), self._kernel).astype(np.int32)
-            counts = np.zeros((len(candidates), n), np.int64)
-            for k, (secondary, _) in enumerate(candidates):
-                sec = near.get(secondary)
-                if sec is None:
-                    sec = near[secondary] = classes == secondary
-                counts[k] = np.bincount(grown[sec], minlength=n)[:n]
+            touching: dict[int, np.ndarray] = {}
+
+            def touch(cls: int) -> np.ndarray:
+                """Per blob: pixels of class ``cls`` in its ring; and which of cls's blobs."""
+                if cls not in touching:
+                    touching[cls] = np.bincount(grown[classes == cls], minlength=n)[:n]
+                return touching[cls]
+
+            counts = np.stack([touch(sec) for sec, _ in candidates])
             for label in big:
-                area = int(stats[label, cv2.CC_STAT_AREA])
+                area = int(areas[label])
                 k = int(np.argmax(counts[:, label]))
                 evidence = int(counts[k, label])
-                if evidence >= max(p["min_secondary_px"], p["min_secondary"] * area):
-                    x, y, w, h = (int(v) for v in stats[label, :4])
-                    out.append(Detection(candidates[k][1], area, (x, y, w, h), evidence))
+                if evidence < max(p["min_secondary_px"], p["min_secondary"] * area):
+                    continue
+                ring = grown == label
+                sec_cls = candidates[k][0]
+                sec_labels, sec_areas = components(sec_cls)
+                # A secondary part is smaller than the object's primary part; a large region
+                # of that colour next to the blob is another object or the room.
+                sec_area = int(sec_areas[np.unique(sec_labels[ring & (classes == sec_cls)])].sum())
+                if sec_area > p["max_secondary_ratio"] * area:
+                    continue
+                # Explained away: a blob of this colour that touches a larger blob of an object
+                # whose secondary is this colour is most likely that object's band or cap.
+                if p["explain_away"] and self._explained(classes, ring, primary, area,
+                                                         primaries_of, components):
+                    continue
+                x, y, w, h = (int(v) for v in np.asarray(cv2.boundingRect(ring.astype(np.uint8))))
+                out.append(Detection(candidates[k][1], area, (x, y, w, h), evidence))
         # One object, one answer: keep its strongest blob.
         best: dict[str, Detection] = {}
         for d in out:
             if d.name not in best or d.pixels > best[d.name].pixels:
                 best[d.name] = d
         return sorted(best.values(), key=lambda d: d.name)
+
+    def _explained(self, classes: np.ndarray, ring: np.ndarray, colour: int, area: int,
+                   primaries_of: dict[int, list[int]], components: Any) -> bool:
+        for other in primaries_of.get(colour, ()):
+            labels, areas = components(other)
+            touched = np.unique(labels[ring & (classes == other)])
+            touched = touched[touched > 0]
+            if touched.size and int(areas[touched].max()) > area:
+                return True
+        return False
 
     def names(self, rgb: np.ndarray) -> set[str]:
         """Names of the objects visible in ``rgb`` (the localization task's detector)."""
