@@ -29,7 +29,7 @@ from robolethe.store import open_ltm  # noqa: E402
 
 
 def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float = 40.0,
-                  seed: int = 1, encoder_steps: int = 200) -> Path:
+                  seed: int = 1, encoder_steps: int = 120) -> Path:
     """Run the demo into ``out``; returns the report's path. Reuses episode and encoder."""
     from robolethe.encoders.episodes import train_on_episodes
     from robolethe.encoders.wae import TrainedEncoder, WAEConfig
@@ -57,7 +57,7 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
         model = TrainedEncoder.load(encoder_path)
     else:
         click.echo(f"2/5 training the Deep Episodic Memory autoencoder ({encoder_steps} steps) ...")
-        model = train_on_episodes([episode_dir], WAEConfig(steps=encoder_steps, max_frames=1500),
+        model = train_on_episodes([episode_dir], WAEConfig(steps=encoder_steps, max_frames=1200),
                                   progress=True)
         model.save(encoder_path)
     train_s = time.perf_counter() - t0
@@ -87,6 +87,11 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
         reference = last_seen(raw, detector, names)
     with open_ltm(ltm) as store:
         answers = last_seen(store, detector, names)
+        # Why is the frame of each last sighting gone? Ask the ledger.
+        why = {}
+        for row in store.ledger(VISION_ID):
+            if not row.kept:
+                why[row.time_ns] = row.mechanism
         kept = {str(e): store.count(e) for e in store.entities()}
         kept_bytes = {str(e): store.info(e).stored_nbytes for e in store.entities()}
         kept_times = {str(e): store.times(e) for e in store.entities()}
@@ -116,17 +121,32 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
               f"**Localization: {result.correct} correct, {result.incorrect} incorrect, "
               f"{result.not_found} not found** of the {result.total} objects the robot saw "
               f"(tolerance 0.5 m; {len(result.unseen_in_reference)} never in view).", "",
-              "| object | last seen (no forgetting) | last seen (kept memory) | error | verdict |",
-              "|---|---|---|---|---|"]
+              "| object | last seen (no forgetting) | last seen (kept memory) | error | verdict | "
+              "why that frame is gone |",
+              "|---|---|---|---|---|---|"]
     for name in names:
         ref, got = reference.get(name), answers.get(name)
         if ref is None:
             continue
         g = "-" if got is None else f"{got.time_ns / 1e9:.2f} s at ({got.position[0]:.2f}, {got.position[1]:.2f})"
         err = result.errors_m.get(name)
+        gone = why.get(ref.time_ns, "-") if got is None or got.time_ns != ref.time_ns else "-"
         lines.append(f"| {name} | {ref.time_ns / 1e9:.2f} s at ({ref.position[0]:.2f}, "
                      f"{ref.position[1]:.2f}) | {g} | {'-' if err is None else f'{err:.2f} m'} | "
-                     f"{result.per_object[name]} |")
+                     f"{result.per_object[name]} | {gone} |")
+    reasons: dict[str, int] = {}
+    for name in names:
+        ref = reference.get(name)
+        if ref is not None and result.per_object.get(name) != "correct":
+            key = why.get(ref.time_ns, "kept, but not found again")
+            reasons[key] = reasons.get(key, 0) + 1
+    if reasons:
+        lines += ["", "Objects not answered correctly, by what forgot the frame of their last "
+                  "sighting: " + ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())) +
+                  ". Normalised decay (a_min = 1.679) forgets the older 51.8 % of the episode: "
+                  "an object the robot saw only then is gone for good. That is the paper's "
+                  "mechanism taken at its word; `robolethe experiment` measures which settings "
+                  "keep every answer."]
     lines += ["", "![what was kept](kept_timeline.png)", "",
               f"Times on this machine: simulate {sim_s:.0f} s, train encoder {train_s:.0f} s, "
               f"record {record_s:.1f} s, sleep {report.total_seconds:.1f} s."]
