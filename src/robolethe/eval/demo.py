@@ -89,9 +89,12 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
         answers = last_seen(store, detector, names)
         # Why is the frame of each last sighting gone? Ask the ledger.
         why = {}
+        decay_cut = None
         for row in store.ledger(VISION_ID):
             if not row.kept:
                 why[row.time_ns] = row.mechanism
+                if row.mechanism == "decay":
+                    decay_cut = row.time_ns if decay_cut is None else max(decay_cut, row.time_ns)
         kept = {str(e): store.count(e) for e in store.entities()}
         kept_bytes = {str(e): store.info(e).stored_nbytes for e in store.entities()}
         kept_times = {str(e): store.times(e) for e in store.entities()}
@@ -134,19 +137,22 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
         lines.append(f"| {name} | {ref.time_ns / 1e9:.2f} s at ({ref.position[0]:.2f}, "
                      f"{ref.position[1]:.2f}) | {g} | {'-' if err is None else f'{err:.2f} m'} | "
                      f"{result.per_object[name]} | {gone} |")
-    reasons: dict[str, int] = {}
-    for name in names:
-        ref = reference.get(name)
-        if ref is not None and result.per_object.get(name) != "correct":
-            key = why.get(ref.time_ns, "kept, but not found again")
-            reasons[key] = reasons.get(key, 0) + 1
-    if reasons:
-        lines += ["", "Objects not answered correctly, by what forgot the frame of their last "
-                  "sighting: " + ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())) +
-                  ". Normalised decay (a_min = 1.679) forgets the older 51.8 % of the episode: "
-                  "an object the robot saw only then is gone for good. That is the paper's "
-                  "mechanism taken at its word; `robolethe experiment` measures which settings "
-                  "keep every answer."]
+    missed = [n for n in names if reference.get(n) is not None
+              and result.per_object.get(n) != "correct"]
+    if missed:
+        early = [n for n in missed if decay_cut is not None and reference[n].time_ns <= decay_cut]
+        last_frame = {}
+        for n in missed:
+            key = why.get(reference[n].time_ns, "kept")
+            last_frame[key] = last_frame.get(key, 0) + 1
+        lines += ["", f"Why {len(missed)} objects were not answered correctly: {len(early)} were "
+                  "last seen (without forgetting) in the older part of the episode that "
+                  "normalised decay forgets (a_min = 1.679: the first 51.8 %), so every frame "
+                  "showing them is gone for good — the paper's mechanism taken at its word. "
+                  "The frame of each one's last sighting was forgotten by: "
+                  + ", ".join(f"{k} {v}" for k, v in sorted(last_frame.items()))
+                  + " (`robolethe ledger`). `robolethe experiment` measures which settings keep "
+                  "every answer."]
     lines += ["", "![what was kept](kept_timeline.png)", "",
               f"Times on this machine: simulate {sim_s:.0f} s, train encoder {train_s:.0f} s, "
               f"record {record_s:.1f} s, sleep {report.total_seconds:.1f} s."]
