@@ -110,13 +110,16 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
             config.width = 2
         runner = Runner(out_dir, model, detector_for_episode, tolerance_m=tolerance,
                         progress=not quiet)
-        results = run_experiment(eps, runner, config, log=click.echo)
-        extra = {"machine": f"{platform.processor() or platform.machine()}, "
-                            f"{_cores()} cores, Python {platform.python_version()}",
-                 "encoder": model.content_hash, "encoder_train_info": train_info,
-                 "experiment_wall_s": round(time.perf_counter() - start, 1),
-                 "mode": "quick" if quick else "full"}
-        report = write_report(results, out_dir, extra)
+        def extra() -> dict[str, Any]:
+            return {"machine": f"{platform.processor() or platform.machine()}, "
+                               f"{_cores()} cores, Python {platform.python_version()}",
+                    "encoder": model.content_hash, "encoder_train_info": train_info,
+                    "experiment_wall_s": round(time.perf_counter() - start, 1),
+                    "mode": "quick" if quick else "full"}
+
+        results = run_experiment(eps, runner, config, log=click.echo,
+                                 on_episode=lambda partial: write_report(partial, out_dir, extra()))
+        report = write_report(results, out_dir, extra())
     except RoboletheError as err:
         click.echo(f"error: {err}", err=True)
         sys.exit(2)

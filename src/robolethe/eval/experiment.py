@@ -313,8 +313,13 @@ class Config:
 
 
 def run_experiment(episodes: Sequence[Episode], runner: Runner, config: Config,
-                   log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run every row on every episode; return everything measured (``results.json``)."""
+                   log: Callable[[str], None] = print,
+                   on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run every row on every episode; return everything measured (``results.json``).
+
+    ``on_episode`` receives the results so far after each episode (a long run keeps its
+    partial results if interrupted).
+    """
     sweep: list[Measurement] = []
     finals: list[Measurement] = []
     uniform: list[Measurement] = []
@@ -360,7 +365,16 @@ def run_experiment(episodes: Sequence[Episode], runner: Runner, config: Config,
                 + ("" if best is not None else "  (no setting reached 100 %)"))
             bar.update()
         runner.cleanup(ep)
+        if on_episode is not None:
+            on_episode(_results(episodes[:episodes.index(ep) + 1], runner, config, finals,
+                                uniform, paper, sweep))
     bar.close()
+    return _results(episodes, runner, config, finals, uniform, paper, sweep)
+
+
+def _results(episodes: Sequence[Episode], runner: Runner, config: Config,
+             finals: list[Measurement], uniform: list[Measurement], paper: list[Measurement],
+             sweep: list[Measurement]) -> dict[str, Any]:
     return {
         "episodes": [{"name": e.name, "dir": str(e.dir), "duration_s": e.duration_s,
                       "raw_counts": {str(k): v for k, v in e.raw_counts.items()},
