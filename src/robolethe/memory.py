@@ -90,11 +90,10 @@ class Memory:
         self._background = background
         self._queue: queue.Queue[_Offer | None] = queue.Queue(maxsize=max(1, max_pending))
         self._writer: threading.Thread | None = None
-        #: CPU seconds the online filters took (the "online time added" of Table I). CPU time
-        #: of the committing thread, so waiting for the GIL or for other processes on a busy
-        #: machine does not count; ``filter_wall_seconds`` is the wall-clock time.
+        #: Wall seconds spent in the online filters (the "online time added" of Table I).
+        #: Wall time, as the paper measured: reading a thread's CPU clock is a system call
+        #: that costs more than a filter on some machines (50 µs in our sandbox).
         self.filter_seconds = 0.0
-        self.filter_wall_seconds = 0.0
         if background:
             self._writer = threading.Thread(target=self._write_loop, name="robolethe-consolidate",
                                             daemon=True)
@@ -165,10 +164,9 @@ class Memory:
 
     def _offer(self, state: EntityState, time_ns: int, fields: dict[str, Any]) -> _Offer:
         """Run a snapshot leaving WM through the filters (entity lock held)."""
-        wall, cpu = time.perf_counter(), time.thread_time()
+        start = time.perf_counter()
         kept, decisions = state.chain.decide(time_ns, fields)
-        self.filter_seconds += time.thread_time() - cpu
-        self.filter_wall_seconds += time.perf_counter() - wall
+        self.filter_seconds += time.perf_counter() - start
         if kept:
             state.pending[time_ns] = fields
         return _Offer(state, time_ns, fields if kept else None, decisions, _nbytes(fields))
