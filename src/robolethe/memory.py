@@ -84,6 +84,7 @@ class Memory:
         self._on_out_of_order = on_out_of_order
         self.store = SQLiteStore(path, synchronous=synchronous, max_bytes=max_bytes)
         self._states: dict[MemoryID, EntityState] = {}
+        self._ids: dict[str, MemoryID] = {}
         self._states_lock = threading.Lock()
         self._error: BaseException | None = None
         self._closed = False
@@ -114,7 +115,12 @@ class Memory:
             StoreError: background consolidation failed earlier.
         """
         self._check_usable()
-        eid = entity_id(entity)
+        # Robots commit to a handful of entities thousands of times: parse each text once.
+        eid = self._ids.get(entity) if isinstance(entity, str) else None
+        if eid is None:
+            eid = entity_id(entity)
+            if isinstance(entity, str) and len(self._ids) < 100_000:
+                self._ids[entity] = eid
         if isinstance(time_ns, (bool, np.bool_)) or not isinstance(time_ns, (int, np.integer)):
             raise SnapshotError(f"{eid}@{time_ns!r}: time must be integer nanoseconds, "
                                 f"got {type(time_ns).__name__}")
