@@ -71,10 +71,14 @@ def ensure_encoder(episodes: Sequence[Path], path: Path, steps: int | None,
 @click.option("--encoder", "encoder_path", type=click.Path(dir_okay=False),
               help="Trained encoder to use (default: OUT/encoder.model, trained if missing).")
 @click.option("--encoder-steps", type=int, help="Training steps if the encoder is trained here.")
+@click.option("--end-to-end/--staged", default=None,
+              help="Rerun each row's chosen setting end to end (replay + one sleep with vacuum) "
+                   "for its reported figures, or report the staged sweep run. Default: "
+                   "end to end with --quick, staged otherwise (saves an hour on 512 s episodes).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
                    tolerance: float, encoder_path: str | None, encoder_steps: int | None,
-                   quiet: bool) -> None:
+                   end_to_end: bool | None, quiet: bool) -> None:
     """Reproduce Table I and Fig. 4 on simulated episodes: where was each object last seen?
 
     EPISODES are episode folders written by `robolethe simulate`. Without any, the three
@@ -104,10 +108,9 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
             dirs, Path(encoder_path) if encoder_path else out_dir / "encoder.model",
             encoder_steps if encoder_steps is not None else (150 if quick else None))
         eps = [load_episode(d) for d in dirs]
-        config = Config(rows=selected)
+        config = Config(rows=selected, end_to_end=quick if end_to_end is None else end_to_end)
         if quick:
             config.grids = dict(QUICK_GRIDS)
-            config.width = 2
         runner = Runner(out_dir, model, detector_for_episode, tolerance_m=tolerance,
                         progress=not quiet)
         def extra() -> dict[str, Any]:
@@ -115,7 +118,10 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
                                f"{_cores()} cores, Python {platform.python_version()}",
                     "encoder": model.content_hash, "encoder_train_info": train_info,
                     "experiment_wall_s": round(time.perf_counter() - start, 1),
-                    "mode": "quick" if quick else "full"}
+                    "mode": "quick" if quick else "full",
+                    "figures_from": "end-to-end rerun" if config.end_to_end else
+                                    "the staged sweep run (online replay, then sleep stages; "
+                                    "times summed, no vacuum)"}
 
         results = run_experiment(eps, runner, config, log=click.echo,
                                  on_episode=lambda partial: write_report(partial, out_dir, extra()))

@@ -4,13 +4,12 @@ For every episode:
 
 1. The reference: the localization task on the raw episode (policy ``none``).
 2. Single mechanisms (rows 1–5): the whole grid of :data:`~robolethe.eval.rows.GRIDS`.
-3. Combinations (rows 6–16): every mechanism takes its single-mechanism best and the two
-   next less aggressive grid values (3^k settings; a combination rarely tolerates more than
-   each part alone), plus the paper's parameters.
+3. Combinations (rows 6–16): every mechanism takes its single-mechanism best and the next
+   less aggressive grid value (2^k settings; a combination rarely tolerates more than each
+   part alone), plus the paper's parameters.
 4. Per row, the most aggressive setting (smallest kept share of snapshots) that still finds
-   every object correctly; then that setting runs once more end to end, exactly as a user
-   would (replay through the online filters, then one ``sleep``), and those are the figures
-   reported, with their measured online and offline seconds.
+   every object correctly; optionally that setting runs once more end to end, exactly as a
+   user would (replay through the online filters, then one ``sleep`` with vacuum).
 5. A uniform-subsampling baseline at each row's kept share: evenly spaced snapshots of the
    raw episode, per entity.
 
@@ -308,8 +307,11 @@ class Config:
     """What the experiment sweeps."""
 
     grids: dict[str, tuple[float, ...]] = field(default_factory=lambda: dict(GRIDS))
-    width: int = 3
+    width: int = 2
     rows: tuple[int, ...] = tuple(ROWS)
+    #: rerun each row's chosen setting end to end (one replay + one sleep, with vacuum);
+    #: otherwise the chosen setting's staged run is reported (same stages, times summed)
+    end_to_end: bool = True
 
 
 def run_experiment(episodes: Sequence[Episode], runner: Runner, config: Config,
@@ -355,7 +357,11 @@ def run_experiment(episodes: Sequence[Episode], runner: Runner, config: Config,
             if len(row.mechanisms) == 1:
                 solo_best[row.mechanisms[0]] = None if best is None else best.params[row.mechanisms[0]]
             chosen = best.params if best is not None else dict(row.params)
-            final = runner.run_end_to_end(ep, row, chosen)
+            if config.end_to_end:
+                final = runner.run_end_to_end(ep, row, chosen)
+            else:
+                final = next(m for m in results if m.params == chosen)
+                final = Measurement(**{**final.__dict__})
             final.stage = "final" if best is not None else "final-not-100"
             finals.append(final)
             uniform.append(runner.uniform_baseline(ep, final))

@@ -84,10 +84,10 @@ def write_report(results: dict[str, Any], out: Path, extra: dict[str, Any] | Non
         "Kept = stored snapshots over recorded snapshots (both memories), as the paper counts "
         "size; bytes = stored bytes over the raw episode's stored bytes (PNG images). "
         "Each row's setting is the most aggressive one that finds every object correctly "
-        f"(within {results['tolerance_m']} m of the no-forgetting answer) on each episode; "
-        "its figures come from one more end-to-end run (replay through the online filters, "
-        "then `sleep`). Online s = time in the online filters; offline s = `sleep` wall "
-        "time including vacuum. Uniform = evenly spaced snapshots at the same kept share.", "",
+        f"(within {results['tolerance_m']} m of the no-forgetting answer) on each episode "
+        "(`figures_from` above says which run gives its figures). Online s = wall time in "
+        "the online filters; offline s = `sleep` wall time. Uniform = evenly spaced "
+        "snapshots at the same kept share.", "",
         "| row | mechanisms | setting(s) | 100 %? | correct | kept best | kept avg | vision avg "
         "| bytes avg | online s (share) | offline s | uniform correct | paper best | paper avg "
         "| paper online s | paper offline s |",

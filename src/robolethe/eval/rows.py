@@ -20,11 +20,11 @@ STATE_A_MIN_LATENT = 0.0005
 
 #: The mechanisms, their parameter and the paper's sweep grid, least aggressive first.
 GRIDS: dict[str, tuple[float, ...]] = {
-    "frequency": (100.0, 200.0, 400.0, 800.0, 1600.0, 3200.0),          # δ_wait, ms
-    "mse": (25.0, 50.0, 100.0, 200.0, 400.0, 800.0, 1600.0),            # d_min
-    "cosine": (0.01, 0.02, 0.05, 0.1, 0.2, 0.3),                        # d_min
-    "decay": (1.3, 1.5, 1.679, 1.9, 2.1, 2.3, 2.5),                     # a_min
-    "latent": (0.02, 0.05, 0.1, 0.2, 0.3, 0.4),                         # a_min,latent
+    "frequency": (200.0, 400.0, 800.0, 1600.0, 3200.0),                 # δ_wait, ms
+    "mse": (50.0, 100.0, 200.0, 400.0, 800.0, 1600.0),                  # d_min
+    "cosine": (0.01, 0.02, 0.05, 0.1, 0.2),                             # d_min
+    "decay": (1.5, 1.679, 1.9, 2.1, 2.3),                               # a_min (forget 41-83 %)
+    "latent": (0.05, 0.1, 0.2, 0.3),                                    # a_min,latent
 }
 ONLINE = ("frequency", "mse", "cosine")
 OFFLINE = ("decay", "latent")
