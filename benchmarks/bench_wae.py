@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episode", help="episode folder or LTM file to take frames from")
     parser.add_argument("--encode-frames", type=int, default=1536,
                         help="frames per encoding-speed run")
+    parser.add_argument("--threads", type=int, help="torch threads (default: all cores)")
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
 
@@ -87,13 +88,13 @@ def main(argv: list[str] | None = None) -> int:
     train, val = seq[~held_out], seq[held_out]
     print(f"robolethe WAE benchmark: {source}, {len(train)} train / {len(val)} held-out frames "
           f"{seq.shape[2]}×{seq.shape[1]}, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f} "
+          f"{args.threads or torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f} "
           f"(others' load slows every figure; rates are the best of {REPEATS} runs)")
     print(f"config: {cfg.image_size}×{cfg.image_size} → d={cfg.latent_dim}, channels "
           f"{list(cfg.channels)}, λ={cfg.lambda_mmd:g}, batch {cfg.batch_size}, "
           f"{cfg.steps} steps, max {cfg.max_frames} frames")
 
-    model = train_wae(train, cfg, progress=sys.stderr.isatty())
+    model = train_wae(train, cfg, progress=sys.stderr.isatty(), num_threads=args.threads)
     info = model.train_info
     print(f"training: {info['images_per_s']:.0f} images/s, {info['train_time_s']:.1f} s for "
           f"{cfg.steps} steps on {info['n_frames']} frames (final loss {info['final_loss']:.2f})")
@@ -116,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
           f"({100 * episode_s / EPISODE_S:.2f} % of the episode)")
 
     untrained = TrainedEncoder.untrained(cfg)
+    untrained.num_threads = model.num_threads
     val_small = resize_batch(val, cfg.image_size)
     figures: dict[str, Any] = {
         "source": source,

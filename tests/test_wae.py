@@ -41,7 +41,9 @@ def split(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def trained(split: tuple[np.ndarray, np.ndarray]) -> TrainedEncoder:
-    return train_wae(split[0], TINY)
+    # One thread: a model this small gains nothing from two, and one thread does not stall
+    # when other processes share the cores.
+    return train_wae(split[0], TINY, num_threads=1)
 
 
 def small(images: np.ndarray, size: int = 16) -> np.ndarray:
@@ -99,6 +101,17 @@ def test_same_images_and_seed_give_same_hash(split: tuple[np.ndarray, np.ndarray
     assert a.content_hash == b.content_hash
     assert np.array_equal(a.encode(split[1]), b.encode(split[1]))
     assert c.content_hash != a.content_hash
+
+
+def test_thread_count_is_recorded_and_reproducible(
+        split: tuple[np.ndarray, np.ndarray]) -> None:
+    cfg = TINY.replace(steps=5)
+    a = train_wae(split[0][:200], cfg, num_threads=1)
+    b = train_wae(split[0][:200], cfg, num_threads=1)
+    assert a.train_info["threads"] == 1
+    assert a.content_hash == b.content_hash
+    with pytest.raises(EncoderError, match="num_threads"):
+        train_wae(split[0][:200], cfg, num_threads=0)
 
 
 def test_training_leaves_caller_state_alone(split: tuple[np.ndarray, np.ndarray]) -> None:

@@ -36,17 +36,20 @@ _DEFAULTS = WAEConfig()
 @click.option("--entity", default=IMAGE_ENTITY, show_default=True,
               help="Image entity to train on.")
 @click.option("--field", default=IMAGE_FIELD, show_default=True, help="Its image field.")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="Training threads [default: all cores]. The content hash is reproducible "
+                   "for a given thread count.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 def train_encoder_cmd(episodes: tuple[str, ...], output: Path, steps: int, max_frames: int,
                       seed: int, latent_dim: int, image_size: int, lambda_mmd: float,
                       batch_size: int, val_fraction: float, entity: str, field: str,
-                      quiet: bool) -> None:
+                      threads: int | None, quiet: bool) -> None:
     """Train the image encoder (a Wasserstein autoencoder) on raw episodes.
 
     EPISODE is an episode folder holding raw.ltm, or an LTM file. Frames of the head camera
     are sampled evenly over all episodes; some between them are held out, and their
     reconstruction PSNR is printed at the end. Training is deterministic per seed: the same
-    episodes and options give the same content hash on the same machine.
+    episodes and options give the same content hash on the same machine and thread count.
 
     \b
     Example:
@@ -58,14 +61,14 @@ def train_encoder_cmd(episodes: tuple[str, ...], output: Path, steps: int, max_f
         if not output.parent.exists():
             raise EncoderError(f"output folder {output.parent} does not exist")
         model = train_on_episodes(episodes, config, val_fraction=val_fraction, entity=entity,
-                                  field=field, progress=not quiet)
+                                  field=field, progress=not quiet, num_threads=threads)
         model.save(output)
     except EncoderError as err:
         raise click.ClickException(str(err)) from err
     info = model.train_info
     click.echo(f"trained on {info['n_frames']} of {info['frames_available']} frames, "
                f"{info['steps']} steps in {info['train_time_s']:.1f} s "
-               f"({info['images_per_s'] or 0:.0f} images/s)")
+               f"({info['images_per_s'] or 0:.0f} images/s, {info['threads']} threads)")
     if info.get("final_loss") is not None:
         click.echo(f"final loss {info['final_loss']:.3f} (reconstruction "
                    f"{info['final_recon']:.3f}, MMD {info['final_mmd']:.5f})")

@@ -195,7 +195,8 @@ def split_holdout(n: int, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
 
 def train_on_episodes(episodes: Sequence[str | os.PathLike[str]], config: WAEConfig,
                       val_fraction: float = 0.1, entity: str = IMAGE_ENTITY,
-                      field: str = IMAGE_FIELD, progress: bool = False) -> TrainedEncoder:
+                      field: str = IMAGE_FIELD, progress: bool = False,
+                      num_threads: int | None = None) -> TrainedEncoder:
     """Train a WAE on frames sampled from episodes (what ``robolethe train-encoder`` runs).
 
     ``config.max_frames`` frames are trained on; ``val_fraction`` more are held out between
@@ -208,6 +209,8 @@ def train_on_episodes(episodes: Sequence[str | os.PathLike[str]], config: WAECon
         entity: the image entity.
         field: its image field.
         progress: show progress bars.
+        num_threads: training threads (default: all cores this process may use); the
+            content hash is reproducible for a given thread count.
 
     Returns:
         The trained :class:`TrainedEncoder`; ``train_info`` also records the episodes,
@@ -222,7 +225,8 @@ def train_on_episodes(episodes: Sequence[str | os.PathLike[str]], config: WAECon
     frames = sample_episode_frames(episodes, wanted, config.image_size, entity, field, progress)
     train_idx, val_idx = split_holdout(len(frames.images), val_fraction)
     model = train_wae(frames.images[train_idx], config, progress=progress,
-                      val_images=frames.images[val_idx] if len(val_idx) else None)
+                      val_images=frames.images[val_idx] if len(val_idx) else None,
+                      num_threads=num_threads)
     model.train_info.update({
         "episodes": [str(episode_ltm(p)) for p in episodes],
         "entity": entity,

@@ -751,13 +751,15 @@ def _deterministic() -> Iterator[None]:
 
 def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | None = None,
               progress: bool = False,
-              val_images: np.ndarray | Sequence[np.ndarray] | None = None) -> TrainedEncoder:
+              val_images: np.ndarray | Sequence[np.ndarray] | None = None,
+              num_threads: int | None = None) -> TrainedEncoder:
     """Train a WAE-MMD on RGB frames.
 
     The loss per batch is ``mean_i c(x_i, G(E(x_i))) + λ·MMD²_IMQ({E(x_i)}, {z_i ~ N(0, σ²I)})``
     with ``c`` the summed squared (or absolute) pixel error in [0, 1] units, optimised with
     Adam. Batches are drawn epoch by epoch from a seeded permutation, so the same frames and
-    config give the same weights (on one machine and thread count).
+    config give the same weights and content hash on the same CPU with the same thread count
+    (threads split the gradient sums differently, so 1 and 2 threads give different bits).
 
     Args:
         images: uint8 N×H×W×3 array (any H, W) or an iterable of uint8 H×W×3 frames; more
@@ -766,6 +768,8 @@ def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | Non
         progress: show a tqdm progress bar with the running loss (on stderr).
         val_images: optional held-out frames; their reconstruction PSNR (dB) at
             ``image_size``×``image_size`` is recorded in ``train_info["val_psnr"]``.
+        num_threads: intra-op threads for training; default: the cores this process may
+            use. Recorded in ``train_info["threads"]``.
 
     Returns:
         The :class:`TrainedEncoder`.
@@ -774,6 +778,9 @@ def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | Non
         EncoderError: fewer than two frames, or frames that are not uint8 RGB.
     """
     config = config or WAEConfig()
+    threads = _cores() if num_threads is None else num_threads
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise EncoderError(f"num_threads must be a positive int, got {num_threads!r}")
     data = _collect(images, config)
     n = len(data)
     if n < 2:
@@ -785,7 +792,7 @@ def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | Non
     with contextlib.ExitStack() as stack:
         stack.enter_context(torch.random.fork_rng(devices=[]))  # leave the caller's RNG alone
         stack.enter_context(_deterministic())
-        stack.enter_context(_torch_threads(_cores()))
+        stack.enter_context(_torch_threads(threads))
         torch.manual_seed(config.seed)
         encoder, decoder = ConvEncoder(config), ConvDecoder(config)
         encoder.train()
@@ -846,10 +853,11 @@ def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | Non
         "n_frames": n,
         "batch_size": batch,
         "seed": config.seed,
+        "threads": threads,
         "torch": torch.__version__,
         "loss_history": history,
     }
-    model = TrainedEncoder(config, encoder, decoder, info)
+    model = TrainedEncoder(config, encoder, decoder, info, num_threads=threads)
     if val_images is not None:
         val = _as_batch(val_images, "val_images")
         if len(val):
