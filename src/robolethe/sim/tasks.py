@@ -68,7 +68,10 @@ PITCH_CHOICES = (0.0, 0.35, 0.7)
 IK_POS_TOL = 0.004
 IK_ROT_TOL = 0.03
 HEAD_TILT_DRIVE = -0.35
-CARRY_TARGET = np.array([0.42, -0.20, 0.92])     # base frame, hand while carrying
+#: Where the hand may hold an object while driving (base frame), nearest the body first.
+CARRY_TARGETS = tuple(np.array(p) for p in ((0.50, -0.20, 0.75), (0.55, -0.20, 0.85),
+                                            (0.55, -0.20, 0.70), (0.60, -0.18, 0.95),
+                                            (0.62, -0.18, 0.80)))
 HANDOVER_FORWARD = 0.60
 
 
@@ -239,6 +242,7 @@ class Planner:
         self.person_holds: str | None = None
         self.handover_station, self._handover_target = self._handover_geometry()
         self._seen_places: set[str] = set()
+        self._held_pitch = 0.0
         self._bag: list[str] = []
 
     # --- low-level motion -----------------------------------------------------------------
@@ -324,22 +328,27 @@ class Planner:
         return pose[:3] + np.array([0.0, 0.0, min(0.6 * spec.height, 0.12)])
 
     def _reach_solution(self, point: np.ndarray, yaws: Iterable[float],
+                        pitches: Iterable[float] = PITCH_CHOICES,
                         ) -> tuple[np.ndarray, np.ndarray, float] | None:
         """A base pose and joints that put TIAGo's hand at ``point`` for a side grasp.
 
-        Tries base positions that place the point ahead-right of the robot, then torso
-        heights and hand pitches, until the arm's IK converges. Returns (base, q, pitch).
+        Tries hand pitches (a level hand first), base positions that place the point
+        ahead-right of the robot, and torso heights, until the arm's IK converges.
+
+        Returns:
+            (base, q, pitch), or None if the point is out of reach.
         """
-        for yaw in yaws:
-            c, s = math.cos(yaw), math.sin(yaw)
-            for forward in REACH_FORWARD:
-                bx = point[0] - (c * forward - s * REACH_LATERAL)
-                by = point[1] - (s * forward + c * REACH_LATERAL)
-                if self.nav.clearance_at(np.array([bx, by])) < 0.28:
-                    continue
-                base = np.array([bx, by, self.base[2] + _wrap(yaw - self.base[2])])
-                for torso in TORSO_CHOICES:
-                    for pitch in PITCH_CHOICES:
+        yaws = list(yaws)
+        for pitch in pitches:
+            for yaw in yaws:
+                c, s = math.cos(yaw), math.sin(yaw)
+                for forward in REACH_FORWARD:
+                    bx = point[0] - (c * forward - s * REACH_LATERAL)
+                    by = point[1] - (s * forward + c * REACH_LATERAL)
+                    if self.nav.clearance_at(np.array([bx, by])) < 0.28:
+                        continue
+                    base = np.array([bx, by, self.base[2] + _wrap(yaw - self.base[2])])
+                    for torso in TORSO_CHOICES:
                         q = self.q.copy()
                         q[J["torso_lift_joint"]] = torso
                         q[ARM] = ARM_TUCKED
@@ -550,24 +559,30 @@ class Planner:
                 return candidate, solution
         return None
 
-    def _choose_drop(self, name: str, exclude_place: str, place_name: str | None
+    def _choose_drop(self, name: str, exclude_place: str, place_name: str | None,
+                     pitch: float
                      ) -> tuple[Surface, np.ndarray, tuple[np.ndarray, np.ndarray, float]] | None:
-        """A free, reachable spot on another place's surface, with its place solution."""
+        """A free, reachable spot on another place's surface, with its place solution.
+
+        The hand should have the pitch it grasped with, so that the object comes down as
+        upright as it was picked up; other pitches only if no spot allows that.
+        """
         surfaces = [s for s in self.layout.surfaces.values()
                     if s.place != exclude_place and (place_name is None or s.place == place_name)]
         order = self.rng.permutation(len(surfaces))
-        for index in order:
-            surface = surfaces[int(index)]
-            occupied = placed_on(self.where, surface.name, self.specs)
-            for _ in range(4):
-                spot = free_spot(surface, self.spec[name].radius, occupied, self.rng)
-                if spot is None:
-                    continue
-                pose = upright_pose(spot, 0.0)
-                solution = self._reach_solution(self._grasp_point(name, pose),
-                                                self._station_yaws(surface))
-                if solution is not None:
-                    return surface, spot, solution
+        for pitches in ((pitch,), PITCH_CHOICES):
+            for index in order:
+                surface = surfaces[int(index)]
+                occupied = placed_on(self.where, surface.name, self.specs)
+                for _ in range(4):
+                    spot = free_spot(surface, self.spec[name].radius, occupied, self.rng)
+                    if spot is None:
+                        continue
+                    pose = upright_pose(spot, 0.0)
+                    solution = self._reach_solution(self._grasp_point(name, pose),
+                                                    self._station_yaws(surface), pitches)
+                    if solution is not None:
+                        return surface, spot, solution
         return None
 
     def _fetch(self, request: TaskRequest, hand_over: bool) -> None:
@@ -582,12 +597,13 @@ class Planner:
         from_place = self.layout.surfaces[from_surface].place
         drop = None
         if not hand_over:
-            drop = self._choose_drop(name, from_place, request.place)
+            drop = self._choose_drop(name, from_place, request.place, pitch)
             if drop is None:
                 hand_over = True
         rec = self._record("hand_over" if hand_over else "fetch", start, object=name,
                            from_place=from_place,
                            to_place="handover" if hand_over else drop[0].place)  # type: ignore[index]
+        self._held_pitch = pitch
         try:
             self._pick(name, base, q_grasp)
             if hand_over:
@@ -624,11 +640,16 @@ class Planner:
         self._to_carry()
 
     def _to_carry(self) -> None:
+        """Bring the hand in towards the body for driving, keeping the grasp's pitch (so
+        the object stays as upright as it was); stay in the lift pose if none is reachable."""
         frame = self._base_frame(self.base)
-        target = Frame(frame.pos + frame.rot @ CARRY_TARGET,
-                       grasp_rotation(float(self.base[2]), 0.0))
-        q = self._arm_to(self.base, self.q, target)
-        self.move_joints(q, minimum=1.8)
+        rot = grasp_rotation(float(self.base[2]), self._held_pitch)
+        for local in CARRY_TARGETS:
+            q, pos_err, rot_err = self.tiago.solve_arm(
+                self.base, self.q, Frame(frame.pos + frame.rot @ local, rot), rest=self.q[ARM])
+            if pos_err < IK_POS_TOL and rot_err < IK_ROT_TOL:
+                self.move_joints(q, minimum=1.8)
+                return
 
     def _place(self, name: str, surface: Surface, spot: np.ndarray,
                solution: tuple[np.ndarray, np.ndarray, float]) -> None:
@@ -678,7 +699,15 @@ class Planner:
         q = self.q.copy()
         q[J["torso_lift_joint"]] = 0.25
         q = self.look_at(point, q=q)
-        q = self._arm_to(self.base, q, Frame(point, grasp_rotation(float(self.base[2]), 0.0)))
+        # Hold the object out with the grasp's pitch if the arm can (it then arrives as
+        # upright as it was picked up), else level.
+        for pitch in (self._held_pitch, *PITCH_CHOICES):
+            q_out, pos_err, rot_err = self.tiago.solve_arm(
+                self.base, q, Frame(point, grasp_rotation(float(self.base[2]), pitch)),
+                rest=q[ARM])
+            if pos_err < IK_POS_TOL and rot_err < IK_ROT_TOL:
+                break
+        q = q_out
         self._person_move("reach", self.t + 0.5, 2.0)
         self.move(max(2.5, self.joint_time(q)), q=q)
         self.hold(float(self.rng.uniform(2.0, 6.0)))
