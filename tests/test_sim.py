@@ -238,6 +238,11 @@ def test_bad_input_is_refused_clearly(tmp_path: Path) -> None:
         args.update(kwargs)
         with pytest.raises(SimError):
             simulate(**args, progress=False)  # type: ignore[arg-type]
+    for request in (TaskRequest("dance"), TaskRequest("observe", place="moon"),
+                    TaskRequest("fetch", object="unicorn")):
+        with pytest.raises(SimError, match="dance|moon|unicorn"):
+            simulate(0.1, 1, 40, tmp_path / "s", resolution=(32, 24), progress=False,
+                     workers=1, script=[request], force=True)
     (tmp_path / "full").mkdir()
     (tmp_path / "full" / "something").write_text("x")
     with pytest.raises(SimError, match="not empty"):

@@ -19,12 +19,17 @@ that calls it builds byte-identical models.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import hashlib
 import importlib.metadata
+import os
 import struct
+import sys
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -52,6 +57,49 @@ PERSON_COLOURS = {
 PERSON_SKIN = (0.72, 0.64, 0.58, 1.0)
 #: Person links that show skin rather than clothes.
 PERSON_SKIN_LINKS = ("head", "neck", "hand")
+
+
+@contextlib.contextmanager
+def _c_output_silenced() -> Iterator[None]:
+    """Send what C code writes on stdout and stderr to /dev/null meanwhile."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+        # C's stdio may buffer what it printed; flush it into /dev/null before restoring.
+        ctypes.CDLL(None).fflush(None)
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
+
+
+def load_pybullet() -> Any:
+    """Import pybullet without the build-date banner it prints on stdout (it would
+    clutter the CLI's output).
+
+    Returns:
+        The ``pybullet`` module.
+    """
+    if "pybullet" not in sys.modules:
+        with _c_output_silenced():
+            import pybullet  # noqa: F401
+    return sys.modules["pybullet"]
+
+
+def connect_headless() -> int:
+    """A new headless (DIRECT) pybullet client.
+
+    Returns:
+        The physics client ID.
+    """
+    pb = load_pybullet()
+    return int(pb.connect(pb.DIRECT))
 
 
 @dataclass(frozen=True)

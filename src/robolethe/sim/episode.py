@@ -138,13 +138,13 @@ def simulate(duration_s: float, seed: int, n_objects: int = MAX_OBJECTS,
     layout = room_layout()
     with ExitStack() as stack:
         work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="robolethe-sim-")))
-        from robolethe.sim.assets import prepare_models
+        from robolethe.sim.assets import load_pybullet, prepare_models
 
         models = prepare_models(work)
         # Start the render workers before this process opens its own pybullet client, so
         # that forked workers inherit none; they build their scenes while we plan.
         pool = _start_pool(models, n_objects, width, height, workers, stack)
-        import pybullet as pb
+        pb = load_pybullet()
 
         scene = build_scene(models, layout, specs)
         stack.callback(pb.disconnect, physicsClientId=scene.client)

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from robolethe.sim.assets import Models
+from robolethe.sim.assets import Models, load_pybullet
 from robolethe.sim.robot import JOINT_NAMES, Person, Tiago
 from robolethe.sim.scene import SceneHandles, build_scene, object_catalogue, room_layout
 
@@ -78,7 +78,7 @@ class FrameRenderer:
     """
 
     def __init__(self, models: Models, n_objects: int, width: int, height: int) -> None:
-        import pybullet as pb
+        pb = load_pybullet()
 
         self.pb = pb
         self.specs = object_catalogue(n_objects)

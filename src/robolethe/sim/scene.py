@@ -18,7 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from robolethe.sim.assets import PERSON_SKIN, PERSON_SKIN_LINKS, Models
+from robolethe.sim.assets import (
+    PERSON_SKIN,
+    PERSON_SKIN_LINKS,
+    Models,
+    connect_headless,
+    load_pybullet,
+)
 
 RGBA = tuple[float, float, float, float]
 
@@ -530,9 +536,9 @@ def build_scene(models: Models, layout: Layout, specs: list[ObjectSpec]) -> Scen
     Returns:
         The handles; objects start hidden below the floor until posed.
     """
-    import pybullet as pb
+    pb = load_pybullet()
 
-    client = pb.connect(pb.DIRECT)
+    client = connect_headless()
     static = []
     for block in layout.blocks:
         shape = pb.createVisualShape(pb.GEOM_BOX, halfExtents=list(block.half),

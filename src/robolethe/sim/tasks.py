@@ -20,6 +20,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from robolethe.sim.errors import SimError
 from robolethe.sim.navigation import NavGrid
 from robolethe.sim.robot import (
     ARM,
@@ -777,7 +778,26 @@ def plan_episode(tiago: Tiago, person: Person, layout: Layout, specs: list[Objec
     Returns:
         The plan.
     """
+    script = list(script)
+    _check_script(script, layout, specs)
     rng = np.random.default_rng(seed)
     planner = Planner(tiago, person, layout, specs, rng, duration)
     planner.run(script, progress)
     return planner.plan()
+
+
+def _check_script(script: list[TaskRequest], layout: Layout, specs: list[ObjectSpec]) -> None:
+    """Refuse scripted tasks the planner cannot do, naming what is wrong."""
+    objects = {s.name for s in specs}
+    surfaced = sorted(n for n, p in layout.places.items() if p.surfaces)
+    for request in script:
+        if request.kind not in TASK_KINDS:
+            raise SimError(f"unknown task kind {request.kind!r}; expected one of "
+                           f"{', '.join(TASK_KINDS)}")
+        if request.place is not None and request.place not in surfaced:
+            raise SimError(f"task {request.kind}: unknown place {request.place!r}; expected "
+                           f"one of {', '.join(surfaced)}")
+        if request.object is not None and request.object not in objects:
+            raise SimError(f"task {request.kind}: no object {request.object!r} in this room")
+        if request.seconds is not None and not request.seconds > 0:
+            raise SimError(f"task {request.kind}: seconds must be positive")
