@@ -75,10 +75,12 @@ def ensure_encoder(episodes: Sequence[Path], path: Path, steps: int | None,
               help="Rerun each row's chosen setting end to end (replay + one sleep with vacuum) "
                    "for its reported figures, or report the staged sweep run. Default: "
                    "end to end with --quick, staged otherwise (saves an hour on 512 s episodes).")
+@click.option("--jobs", "-j", type=click.IntRange(1, 16), default=1, show_default=True,
+              help="Episodes run in parallel processes (each holds one episode, ~4 GB, in RAM).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
                    tolerance: float, encoder_path: str | None, encoder_steps: int | None,
-                   end_to_end: bool | None, quiet: bool) -> None:
+                   end_to_end: bool | None, jobs: int, quiet: bool) -> None:
     """Reproduce Table I and Fig. 4 on simulated episodes: where was each object last seen?
 
     EPISODES are episode folders written by `robolethe simulate`. Without any, the three
@@ -107,8 +109,23 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
         model, train_info = ensure_encoder(
             dirs, Path(encoder_path) if encoder_path else out_dir / "encoder.model",
             encoder_steps if encoder_steps is not None else (150 if quick else None))
-        eps = [load_episode(d) for d in dirs]
         config = Config(rows=selected, end_to_end=quick if end_to_end is None else end_to_end)
+        if jobs > 1 and len(dirs) > 1:
+            encoder_file = Path(encoder_path) if encoder_path else out_dir / "encoder.model"
+            results = _run_parallel(dirs, out_dir, encoder_file, jobs, rows, tolerance,
+                                    config.end_to_end, quick)
+            report = write_report(results, out_dir, {
+                "machine": f"{platform.processor() or platform.machine()}, {_cores()} cores, "
+                           f"Python {platform.python_version()}",
+                "encoder": model.content_hash, "encoder_train_info": train_info,
+                "experiment_wall_s": round(time.perf_counter() - start, 1),
+                "mode": ("quick" if quick else "full") + f", {jobs} parallel jobs",
+                "figures_from": "end-to-end rerun" if config.end_to_end else
+                                "the staged sweep run (online replay, then sleep stages; "
+                                "times summed, no vacuum)"})
+            click.echo(f"\nreport: {report}")
+            return
+        eps = [load_episode(d) for d in dirs]
         if quick:
             config.grids = dict(QUICK_GRIDS)
         runner = Runner(out_dir, model, detector_for_episode, tolerance_m=tolerance,
@@ -130,6 +147,50 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
         click.echo(f"error: {err}", err=True)
         sys.exit(2)
     click.echo(f"\nreport: {report}")
+
+
+def _run_parallel(dirs: Sequence[Path], out_dir: Path, encoder: Path, jobs: int, rows: str,
+                  tolerance: float, end_to_end: bool, quick: bool) -> dict[str, Any]:
+    """One ``robolethe experiment`` process per episode (at most ``jobs`` at once); merged."""
+    import subprocess
+
+    parts = out_dir / "parts"
+    pending = list(dirs)
+    running: list[tuple[subprocess.Popen[bytes], Path]] = []
+    failed = []
+    while pending or running:
+        while pending and len(running) < jobs:
+            d = pending.pop(0)
+            part = parts / d.name
+            part.mkdir(parents=True, exist_ok=True)
+            cmd = [sys.executable, "-m", "robolethe.cli", "experiment", str(d), "-o", str(part),
+                   "--encoder", str(encoder), "--rows", rows, "--tolerance", str(tolerance),
+                   "--end-to-end" if end_to_end else "--staged", "-q"] + (["--quick"] if quick else [])
+            log = open(part / "run.log", "wb")
+            click.echo(f"started {d.name} (log: {part / 'run.log'})")
+            running.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), part))
+        time.sleep(2)
+        for proc, part in list(running):
+            if proc.poll() is not None:
+                running.remove((proc, part))
+                click.echo(f"finished {part.name} (exit {proc.returncode})")
+                if proc.returncode != 0:
+                    failed.append(part.name)
+    merged: dict[str, Any] = {}
+    for d in dirs:
+        path = parts / d.name / "results.json"
+        if not path.exists():
+            continue
+        part_results = json.loads(path.read_text())
+        for key, value in part_results.items():
+            if isinstance(value, list):
+                merged.setdefault(key, []).extend(value)
+            elif key not in merged:
+                merged[key] = value
+    if failed:
+        raise RoboletheError(f"episodes failed: {', '.join(failed)} (see their run.log); "
+                             f"the others are merged in {out_dir}")
+    return merged
 
 
 def _cores() -> int:

@@ -120,7 +120,8 @@ class Runner:
     """Runs settings on episodes, sharing each stage's result between settings."""
 
     def __init__(self, out: Path, encoder: Any, detector_for: Callable[[Episode], Any],
-                 tolerance_m: float = 0.5, capacity: int = 100, progress: bool = True) -> None:
+                 tolerance_m: float = 0.5, capacity: int = 100, progress: bool = True,
+                 cache_detections: bool = True) -> None:
         self.work = out / "work"
         self.work.mkdir(parents=True, exist_ok=True)
         self.encoder = encoder
@@ -128,6 +129,7 @@ class Runner:
         self.tolerance_m = tolerance_m
         self.capacity = capacity
         self.progress = progress
+        self.cache_detections = cache_detections
         self._online: dict[tuple[str, str], tuple[Path, float]] = {}
         self._staged: dict[tuple[str, ...], tuple[Path, float]] = {}
         self._detectors: dict[str, Any] = {}
@@ -143,7 +145,7 @@ class Runner:
         if not ep.reference:
             with open_ltm(ep.raw_ltm) as ltm:
                 ep.reference = last_seen(ltm, self.detector(ep), [m.name for m in ep.models],
-                                         cache=ep.cache)
+                                         cache=ep.cache if self.cache_detections else None)
         return ep.reference
 
     def online(self, ep: Episode, policy: Policy) -> tuple[Path, float]:
@@ -181,7 +183,7 @@ class Runner:
             kept_bytes = {str(e): ltm.info(e).stored_nbytes for e in ep.raw_counts
                           if ltm.has_entity(e)}
             answers = last_seen(ltm, self.detector(ep), [m.name for m in ep.models],
-                                cache=ep.cache)
+                                cache=ep.cache if self.cache_detections else None)
         return Measurement(ep.name, row, dict(params), kept, kept_bytes,
                            _shares(kept, {str(k): v for k, v in ep.raw_counts.items()}),
                            _shares(kept_bytes, {str(k): v for k, v in ep.raw_bytes.items()}),
@@ -292,8 +294,9 @@ def candidates(mechanism: str, best: float | None, grid: Sequence[float], width:
     """The best value and the next less aggressive ones (or the least aggressive if none)."""
     if best is None:
         return list(grid[:max(1, width - 1)])
-    i = list(grid).index(best)
-    return list(grid[max(0, i - width + 1):i + 1])
+    values = sorted(set(grid) | {best})  # the best may be the paper's value, off the grid
+    i = values.index(best)
+    return values[max(0, i - width + 1):i + 1]
 
 
 def most_aggressive(results: Iterable[Measurement]) -> Measurement | None:
