@@ -176,6 +176,16 @@ def _run_parallel(dirs: Sequence[Path], out_dir: Path, encoder: Path, jobs: int,
                 click.echo(f"finished {part.name} (exit {proc.returncode})")
                 if proc.returncode != 0:
                     failed.append(part.name)
+    merged = merge_parts(dirs, out_dir)
+    if failed:
+        raise RoboletheError(f"episodes failed: {', '.join(failed)} (see their run.log); "
+                             f"the others are merged in {out_dir}")
+    return merged
+
+
+def merge_parts(dirs: Sequence[Path], out_dir: Path) -> dict[str, Any]:
+    """Merge the per-episode results in ``OUT/parts/<episode>/results.json``."""
+    parts = out_dir / "parts"
     merged: dict[str, Any] = {}
     for d in dirs:
         path = parts / d.name / "results.json"
@@ -187,9 +197,6 @@ def _run_parallel(dirs: Sequence[Path], out_dir: Path, encoder: Path, jobs: int,
                 merged.setdefault(key, []).extend(value)
             elif key not in merged:
                 merged[key] = value
-    if failed:
-        raise RoboletheError(f"episodes failed: {', '.join(failed)} (see their run.log); "
-                             f"the others are merged in {out_dir}")
     return merged
 
 
