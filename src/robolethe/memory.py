@@ -29,7 +29,7 @@ from robolethe.errors import OutOfOrderError, SnapshotError, StoreError, Unknown
 from robolethe.filters.base import Decision
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.policy import Policy
-from robolethe.snapshot import Snapshot, normalise_fields, spec_of
+from robolethe.snapshot import Snapshot, check_time, normalise_fields, spec_of
 from robolethe.store import LedgerRow, PendingWrite, SQLiteStore
 from robolethe.working import EntityState
 
@@ -121,13 +121,7 @@ class Memory:
             eid = entity_id(entity)
             if isinstance(entity, str) and len(self._ids) < 100_000:
                 self._ids[entity] = eid
-        if isinstance(time_ns, (bool, np.bool_)) or not isinstance(time_ns, (int, np.integer)):
-            raise SnapshotError(f"{eid}@{time_ns!r}: time must be integer nanoseconds, "
-                                f"got {type(time_ns).__name__}")
-        time_ns = int(time_ns)
-        where = f"snapshot {eid}@{time_ns}"
-        if not 0 <= time_ns < 2**63:
-            raise SnapshotError(f"{where}: time must be in [0, 2^63) ns")
+        time_ns, where = check_time(eid, time_ns)
         values = normalise_fields(fields, where)
         state = self._state(eid)
         offers: list[_Offer] = []

@@ -118,6 +118,22 @@ def normalise_fields(fields: Any, where: str) -> dict[str, Any]:
     return out
 
 
+def check_time(entity: Any, time_ns: Any) -> tuple[int, str]:
+    """Validate a snapshot time (integer ns in [0, 2^63)); returns it and the snapshot's name.
+
+    Raises:
+        SnapshotError: not an integer, or out of range.
+    """
+    if isinstance(time_ns, (bool, np.bool_)) or not isinstance(time_ns, (int, np.integer)):
+        raise SnapshotError(f"{entity}@{time_ns!r}: time must be integer nanoseconds, "
+                            f"got {type(time_ns).__name__}")
+    time_ns = int(time_ns)
+    where = f"snapshot {entity}@{time_ns}"
+    if not 0 <= time_ns < 2**63:
+        raise SnapshotError(f"{where}: time must be in [0, 2^63) ns")
+    return time_ns, where
+
+
 def check_finite(value: Any, where: str, name: str) -> None:
     """Raise :class:`SnapshotError` if a compared field holds NaN or inf."""
     if isinstance(value, np.ndarray):

@@ -21,7 +21,7 @@ from tqdm import tqdm  # noqa: E402
 
 from robolethe.eval.detector import ColourPairDetector  # noqa: E402
 from robolethe.eval.experiment import load_episode  # noqa: E402
-from robolethe.eval.localization import POSE_ID, VISION_ID, last_seen, score  # noqa: E402
+from robolethe.eval.localization import VISION_ID, last_seen, score  # noqa: E402
 from robolethe.memory import Memory  # noqa: E402
 from robolethe.policy import Policy  # noqa: E402
 from robolethe.sleep import sleep  # noqa: E402

@@ -27,7 +27,6 @@ import hashlib
 import itertools
 import json
 import shutil
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence

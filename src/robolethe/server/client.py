@@ -35,7 +35,6 @@ from typing import Any, Callable, Iterator, Mapping
 import grpc
 import numpy as np
 
-from robolethe.errors import SnapshotError
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.server import wire
 from robolethe.server.auth import call_metadata, load_token
@@ -47,7 +46,7 @@ from robolethe.server.errors import (
 )
 from robolethe.server.memory_server import MAX_MESSAGE_BYTES
 from robolethe.server.registry import Registry
-from robolethe.snapshot import Snapshot, normalise_fields
+from robolethe.snapshot import Snapshot, check_time, normalise_fields
 
 _INT64_MAX = 2**63 - 1
 _INT64_MIN = -(2**63)
@@ -303,13 +302,7 @@ class RemoteMemory:
             AuthenticationError: the token is refused; nothing was committed.
         """
         eid = entity_id(entity)
-        if isinstance(time_ns, (bool, np.bool_)) or not isinstance(time_ns, (int, np.integer)):
-            raise SnapshotError(f"{eid}@{time_ns!r}: time must be integer nanoseconds, "
-                                f"got {type(time_ns).__name__}")
-        time_ns = int(time_ns)
-        where = f"snapshot {eid}@{time_ns}"
-        if not 0 <= time_ns < 2**63:
-            raise SnapshotError(f"{where}: time must be in [0, 2^63) ns")
+        time_ns, where = check_time(eid, time_ns)
         values = normalise_fields(fields, where)
         request = wire.MESSAGES["CommitRequest"](entity=str(eid), time_ns=time_ns)
         blobs: list[np.ndarray] = []
