@@ -1,7 +1,8 @@
 """Benchmark of the Deep Episodic Memory autoencoder (WAE-MMD) on this machine's CPU.
 
 Reports, in one run:
-- training throughput (images/s) with the default config at 64×64;
+- training throughput (images/s) with the default config at 64×64, over the whole run and
+  in the best of five short bursts (closest to an idle machine when others share it);
 - encoding throughput for 320×240 head-camera frames, resize included, and the time to
   encode one reference episode (512 s × 30 Hz = 15,360 frames) as a share of the offline
   budget (10 % of the episode, 51.2 s; DESIGN §9);
@@ -13,7 +14,12 @@ ego-centric scenes (:mod:`robolethe.encoders.synthetic`).
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_wae.py [--steps N] [--episode DIR_OR_LTM] [--json OUT]
+    .venv/bin/python benchmarks/bench_wae.py [--steps N] [--episode DIR_OR_LTM] [--threads N]
+                                             [--json OUT]
+
+On a machine that other processes load, two torch threads stall on each other (every
+parallel region waits for the slower, descheduled thread); ``--threads 1`` then measures
+faster. The robot's idle-time machine is not shared, so the default uses every core.
 """
 
 from __future__ import annotations
@@ -99,6 +105,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"training: {info['images_per_s']:.0f} images/s, {info['train_time_s']:.1f} s for "
           f"{cfg.steps} steps on {info['n_frames']} frames (final loss {info['final_loss']:.2f})")
 
+    # Short bursts as well: on a shared machine the best burst is the closest to an idle one.
+    burst_frames = resize_batch(train[:500], cfg.image_size)
+    burst_steps = 5
+    burst_rate = best_rate(
+        lambda: train_wae(burst_frames, cfg.replace(steps=burst_steps), num_threads=args.threads),
+        burst_steps * min(cfg.batch_size, len(burst_frames)))
+    print(f"training, best {burst_steps}-step burst: {burst_rate:.0f} images/s")
+
     # Encoding speed on full-size frames: this is the offline pass's cost per snapshot.
     n_enc = min(args.encode_frames, len(seq))
     enc_in = np.ascontiguousarray(np.resize(seq, (n_enc, *seq.shape[1:])))
@@ -124,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         "config": cfg.to_json(),
         "train_images_per_s": info["images_per_s"],
         "train_time_s": info["train_time_s"],
+        "train_burst_images_per_s": burst_rate,
         "encode_images_per_s": encode_rate,
         "encode_resize_images_per_s": resize_rate,
         "encode_network_images_per_s": net_rate,
