@@ -20,13 +20,13 @@ STATE_A_MIN_LATENT = 0.0005
 
 #: The mechanisms, their parameter and the paper's sweep grid, least aggressive first.
 GRIDS: dict[str, tuple[float, ...]] = {
-    "frequency": (200.0, 400.0, 800.0, 1600.0, 3200.0),                 # δ_wait, ms
-    "mse": (50.0, 100.0, 200.0, 400.0, 800.0, 1600.0),                  # d_min
+    "frequency": (50.0, 100.0, 200.0, 400.0, 800.0, 1600.0, 3200.0),    # δ_wait, ms
+    "mse": (25.0, 50.0, 100.0, 200.0, 400.0, 800.0, 1600.0),            # d_min
     # Rendered rooms are all-positive vectors with a strong common part, so two different
     # views are only ~0.001-0.05 apart in cosine distance: the grid reaches far below 0.1.
     "cosine": (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1),     # d_min
     "decay": (1.1, 1.2, 1.3, 1.5, 1.679, 1.9, 2.1),                     # a_min (forget 10-74 %)
-    "latent": (0.01, 0.02, 0.05, 0.1, 0.2, 0.3),                        # a_min,latent
+    "latent": (0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3),          # a_min,latent
 }
 ONLINE = ("frequency", "mse", "cosine")
 OFFLINE = ("decay", "latent")
