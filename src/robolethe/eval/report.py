@@ -116,8 +116,11 @@ def write_report(results: dict[str, Any], out: Path, extra: dict[str, Any] | Non
 def plot_fig4(results: dict[str, Any], path: Path) -> list[tuple[float, int, int, int, float]]:
     """Correct / incorrect / not found against MSE d_min (row 2's sweep, summed over episodes)."""
     by_d: dict[float, list[int | float]] = defaultdict(lambda: [0, 0, 0, 0.0, 0])
+    seen: set[tuple[str, float]] = set()
     for m in results["sweep"]:
-        if m["row"] == 2:
+        # The paper's own setting is in the sweep too when it lies on the grid: count it once.
+        if m["row"] == 2 and (m["episode"], m["params"]["mse"]) not in seen:
+            seen.add((m["episode"], m["params"]["mse"]))
             acc = by_d[m["params"]["mse"]]
             acc[0] += m["score"]["correct"]
             acc[1] += m["score"]["incorrect"]
