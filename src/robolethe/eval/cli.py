@@ -35,7 +35,8 @@ def ensure_episodes(dirs: Sequence[tuple[Path, int]], duration_s: float, objects
     for directory, seed in dirs:
         if not (directory / "raw.ltm").exists() or not (directory / "episode.json").exists():
             log(f"rendering {directory} ({duration_s:g} s, seed {seed}) ...")
-            simulate(duration_s, seed, objects, directory, progress=True)
+            # An incomplete folder (an interrupted render) is replaced, never half-used.
+            simulate(duration_s, seed, objects, directory, progress=True, force=True)
         out.append(directory)
     return out
 
