@@ -15,7 +15,7 @@ from tqdm import tqdm  # noqa: E402
 
 from robolethe.memory import Memory  # noqa: E402
 from robolethe.policy import Policy  # noqa: E402
-from robolethe.store import open_ltm  # noqa: E402
+from robolethe.store import open_ltm, remove_ltm  # noqa: E402
 from robolethe.synthetic import IMAGE_ID, StreamConfig, generate  # noqa: E402
 
 
@@ -24,8 +24,7 @@ def run_demo(out: Path, policy_name: str, duration_s: float) -> None:
     policy = Policy.load(policy_name)
     out.mkdir(parents=True, exist_ok=True)
     ltm = out / "demo.ltm"
-    for suffix in ("", "-wal", "-shm"):
-        Path(str(ltm) + suffix).unlink(missing_ok=True)
+    remove_ltm(ltm)
     cfg = StreamConfig(duration_s=duration_s)
     n_total = int(duration_s * cfg.camera_hz) + int(duration_s * cfg.joints_hz) + 2
     click.echo(f"policy {policy.name}: {policy.description}")

@@ -30,7 +30,7 @@ import numpy as np
 
 from robolethe.memory import Memory
 from robolethe.store.check import check_ltm
-from robolethe.store.sqlite import SQLiteStore, open_ltm
+from robolethe.store.sqlite import SQLiteStore, open_ltm, remove_ltm
 
 IMAGE = "Vision/ImageRGB/head_camera/rgb"
 JOINTS = "RobotState/Proprioception/robot/joints"
@@ -123,8 +123,7 @@ def crash_trial(mode: str, workdir: Path, rng: random.Random, max_delay_s: float
     """One kill: start a worker, SIGKILL it after a random delay, check the LTM."""
     workdir.mkdir(parents=True, exist_ok=True)
     ltm = workdir / f"{mode}.ltm"
-    for suffix in ("", "-wal", "-shm"):
-        Path(str(ltm) + suffix).unlink(missing_ok=True)
+    remove_ltm(ltm)
     if mode == "consolidate":
         cmd = _worker_cmd("consolidate", str(ltm), str(rng.randrange(1 << 30)))
     elif mode == "sleep":

@@ -20,9 +20,8 @@ import numpy as np  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from robolethe.eval.detector import ColourPairDetector  # noqa: E402
-from robolethe.eval.experiment import load_episode  # noqa: E402
+from robolethe.eval.experiment import load_episode, replay_stream  # noqa: E402
 from robolethe.eval.localization import VISION_ID, last_seen, score  # noqa: E402
-from robolethe.memory import Memory  # noqa: E402
 from robolethe.policy import Policy  # noqa: E402
 from robolethe.sleep import sleep  # noqa: E402
 from robolethe.store import open_ltm  # noqa: E402
@@ -64,14 +63,9 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
 
     click.echo(f"3/5 recording the episode through policy {policy.name} ...")
     ltm = out / "memory.ltm"
-    for suffix in ("", "-wal", "-shm"):
-        Path(str(ltm) + suffix).unlink(missing_ok=True)
     stream = list(iter_episode(episode_dir, with_data=True))
     t0 = time.perf_counter()
-    with Memory(ltm, policy=policy, capacity=100) as mem:
-        for eid, snap in tqdm(stream, desc="record", unit="snap", leave=False):
-            mem.commit(eid, snap.time_ns, snap.fields)  # type: ignore[arg-type]
-        online_s = mem.filter_seconds
+    online_s = replay_stream(tqdm(stream, desc="record", unit="snap", leave=False), ltm, policy)
     record_s = time.perf_counter() - t0
     del stream
     with open_ltm(ltm) as store:

@@ -42,7 +42,7 @@ from robolethe.memory import Memory
 from robolethe.policy import Policy
 from robolethe.sleep import sleep
 from robolethe.snapshot import Snapshot
-from robolethe.store import SQLiteStore, open_ltm
+from robolethe.store import SQLiteStore, open_ltm, remove_ltm
 
 Params = dict[str, float]
 
@@ -156,12 +156,7 @@ class Runner:
             _load_stream(ep)
             path = self.work / ep.name / f"online-{key[1]}.ltm"
             path.parent.mkdir(parents=True, exist_ok=True)
-            _remove(path)
-            with Memory(path, policy=policy, capacity=self.capacity) as mem:
-                for eid, snap in ep.stream:
-                    mem.commit(eid, snap.time_ns, snap.fields)  # type: ignore[arg-type]
-                seconds = mem.filter_seconds
-            self._online[key] = (path, seconds)
+            self._online[key] = (path, replay_stream(ep.stream, path, policy, self.capacity))
         return self._online[key]
 
     def offline(self, ep: Episode, source: Path, policy: Policy, tag: str) -> tuple[Path, float]:
@@ -169,7 +164,7 @@ class Runner:
         key = (ep.name, str(source), _signature(policy))
         if key not in self._staged:
             path = self.work / ep.name / f"{tag}-{_signature(policy)}-{source.stem}.ltm"
-            _remove(path)
+            remove_ltm(path)
             _copy_ltm(source, path)
             report = sleep(path, policy, encoder=self.encoder, reclaim=False, progress=False)
             self._staged[key] = (path, report.total_seconds)
@@ -216,13 +211,10 @@ class Runner:
         _load_stream(ep)
         policy = policy_for(row, params)
         path = self.work / ep.name / f"final-row{row.number}.ltm"
-        _remove(path)
         if policy.has_online:
-            with Memory(path, policy=policy, capacity=self.capacity) as mem:
-                for eid, snap in ep.stream:
-                    mem.commit(eid, snap.time_ns, snap.fields)  # type: ignore[arg-type]
-                online_s = mem.filter_seconds
+            online_s = replay_stream(ep.stream, path, policy, self.capacity)
         else:
+            remove_ltm(path)
             _copy_ltm(ep.raw_ltm, path)
             online_s = 0.0
         offline_s = 0.0
@@ -230,13 +222,13 @@ class Runner:
             report = sleep(path, policy, encoder=self.encoder, reclaim=True, progress=False)
             offline_s = report.total_seconds
         m = self.measure(ep, path, row.number, params, online_s, offline_s, stage="final")
-        _remove(path)
+        remove_ltm(path)
         return m
 
     def uniform_baseline(self, ep: Episode, like: Measurement) -> Measurement:
         """Evenly spaced snapshots of the raw episode at ``like``'s kept share, per entity."""
         path = self.work / ep.name / "uniform.ltm"
-        _remove(path)
+        remove_ltm(path)
         _copy_ltm(ep.raw_ltm, path)
         with SQLiteStore(path) as store:
             for eid, n_raw in ep.raw_counts.items():
@@ -247,7 +239,7 @@ class Runner:
                 doomed = np.setdiff1d(np.arange(n_raw), keep)
                 store.delete(eid, times[doomed].tolist())
         m = self.measure(ep, path, like.row, like.params, 0.0, 0.0, stage="uniform")
-        _remove(path)
+        remove_ltm(path)
         return m
 
     def cleanup(self, ep: Episode) -> None:
@@ -274,9 +266,14 @@ def _shares(kept: dict[str, int], raw: dict[str, int]) -> dict[str, float]:
     return out
 
 
-def _remove(path: Path) -> None:
-    for suffix in ("", "-wal", "-shm"):
-        Path(str(path) + suffix).unlink(missing_ok=True)
+def replay_stream(stream: Iterable[tuple[str, Snapshot]], path: Path, policy: Policy,
+                  capacity: int = 100) -> float:
+    """Commit a loaded episode into a fresh LTM through ``policy``; returns filter seconds."""
+    remove_ltm(path)
+    with Memory(path, policy=policy, capacity=capacity) as mem:
+        for eid, snap in stream:
+            mem.commit(eid, snap.time_ns, snap.fields)  # type: ignore[arg-type]
+        return mem.filter_seconds
 
 
 def _copy_ltm(src: Path, dst: Path) -> None:

@@ -824,6 +824,12 @@ def _encoder_pool() -> ThreadPoolExecutor:
         return _POOL
 
 
+def remove_ltm(path: str | Path) -> None:
+    """Delete an LTM file with its write-ahead log and shared-memory files, if present."""
+    for suffix in ("", "-wal", "-shm"):
+        Path(str(path) + suffix).unlink(missing_ok=True)
+
+
 def open_ltm(path: str | Path) -> SQLiteStore:
     """Open an existing LTM read-only (for queries, replay, training)."""
     if not os.path.exists(path):
