@@ -38,6 +38,7 @@ import torch
 from torch import nn
 
 from robolethe.errors import RoboletheError
+from robolethe.machine import usable_cores
 
 __all__ = [
     "ConvDecoder",
@@ -317,13 +318,6 @@ def imq_mmd(z: torch.Tensor, prior: torch.Tensor, scales: torch.Tensor) -> torch
 # Image helpers
 
 
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
 @contextlib.contextmanager
 def _torch_threads(n: int) -> Iterator[None]:
     """Use ``n`` intra-op threads inside the block, then restore the caller's setting."""
@@ -486,7 +480,7 @@ class TrainedEncoder:
         self.encoder = encoder.eval()
         self.decoder = decoder.eval()
         self.train_info: dict[str, Any] = dict(train_info or {})
-        self.num_threads = num_threads or _cores()
+        self.num_threads = num_threads or usable_cores()
         # Weights are treated as frozen from here on; the hash names exactly these bytes.
         self._hash = _content_hash(config, _state_items(encoder, decoder))
 
@@ -778,7 +772,7 @@ def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | Non
         EncoderError: fewer than two frames, or frames that are not uint8 RGB.
     """
     config = config or WAEConfig()
-    threads = _cores() if num_threads is None else num_threads
+    threads = usable_cores() if num_threads is None else num_threads
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise EncoderError(f"num_threads must be a positive int, got {num_threads!r}")
     data = _collect(images, config)

@@ -31,6 +31,7 @@ from typing import Any, Sequence
 import cv2
 import numpy as np
 
+from robolethe.geometry import quaternion_of_yaw
 from robolethe.io import types as T
 from robolethe.io.topicmap import FramePair, Route, default_entity
 from robolethe.ids import MemoryID
@@ -67,11 +68,6 @@ def choose_time(source: str, stamp: int, receive_ns: int, max_skew_ns: int | Non
 def yaw_of(qx: float, qy: float, qz: float, qw: float) -> float:
     """Rotation about z of a unit quaternion (ROS order x, y, z, w), in rad."""
     return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-
-
-def quaternion_of_yaw(yaw: float) -> tuple[float, float, float, float]:
-    """The unit quaternion (x, y, z, w) of a rotation by ``yaw`` rad about z."""
-    return 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)
 
 
 def pose_fields(position: Sequence[float], orientation: Sequence[float], layout: str

@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from robolethe.geometry import wrap_angle
 from robolethe.sim.robot import WHEEL_RADIUS, WHEEL_SEPARATION, Frame, J, Person, Tiago
 from robolethe.sim.tasks import ObjectPhase, Plan
 
@@ -59,11 +60,6 @@ class Kinematics:
     holder: np.ndarray
     camera_poses: np.ndarray
     view_matrices: np.ndarray
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angles into (-π, π]."""
-    return np.pi - np.mod(np.pi - a, 2 * np.pi)
 
 
 def wheel_angles(base: np.ndarray) -> np.ndarray:

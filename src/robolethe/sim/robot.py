@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from robolethe.geometry import quaternion_of_yaw
 from robolethe.sim.assets import finger_coupling
 
 ARM_JOINTS = tuple(f"arm_{i}_joint" for i in range(1, 8))
@@ -53,11 +54,6 @@ PERSON_HAND_LINK = "right_hand"
 #: From the person's wrist frame to the middle of the palm, in that frame (the model is y-up:
 #: the hand hangs along -y).
 PERSON_PALM = np.array([0.0, -0.08, 0.0])
-
-
-def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    """Quaternion (x, y, z, w) of a rotation by ``yaw`` about +z."""
-    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
 
 
 def rotation_vector(rot: np.ndarray) -> np.ndarray:
@@ -171,7 +167,7 @@ class Tiago:
         """Pose the robot: base [x, y, yaw] and joints ``q`` in :data:`JOINT_NAMES` order."""
         pb, c = self.pb, self.client
         pb.resetBasePositionAndOrientation(self.body, [float(base[0]), float(base[1]), 0.0],
-                                           yaw_quaternion(float(base[2])), physicsClientId=c)
+                                           quaternion_of_yaw(float(base[2])), physicsClientId=c)
         for joint, value in zip(self._recorded, q):
             pb.resetJointState(self.body, joint, float(value), physicsClientId=c)
         for (joint, actuated, factor), upper in zip(self._coupled, self._coupled_upper):

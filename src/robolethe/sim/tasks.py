@@ -20,6 +20,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
+from robolethe.geometry import wrap_angle
 from robolethe.sim.errors import SimError
 from robolethe.sim.navigation import NavGrid
 from robolethe.sim.robot import (
@@ -199,10 +200,6 @@ class EpisodeOver(Exception):
     """Raised inside the planner once the episode's duration is filled."""
 
 
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
-
-
 class Planner:
     """Builds a :class:`Plan` task by task.
 
@@ -307,7 +304,7 @@ class Planner:
         self._turn_to(float(goal[2]))
 
     def _turn_to(self, yaw: float) -> None:
-        delta = _wrap(yaw - self.base[2])
+        delta = wrap_angle(yaw - self.base[2])
         if abs(delta) < 1e-3:
             return
         base = self.base.copy()
@@ -348,7 +345,7 @@ class Planner:
                     by = point[1] - (s * forward + c * REACH_LATERAL)
                     if self.nav.clearance_at(np.array([bx, by])) < 0.28:
                         continue
-                    base = np.array([bx, by, self.base[2] + _wrap(yaw - self.base[2])])
+                    base = np.array([bx, by, self.base[2] + wrap_angle(yaw - self.base[2])])
                     for torso in TORSO_CHOICES:
                         q = self.q.copy()
                         q[J["torso_lift_joint"]] = torso
@@ -377,7 +374,7 @@ class Planner:
         self.person.set_arm(np.array(PERSON_ARM["reach"]))
         palm = self.person.palm_frame().pos
         px, py, pyaw = self.layout.person_xy_yaw
-        yaw = _wrap(pyaw + math.pi)
+        yaw = wrap_angle(pyaw + math.pi)
         # The object hangs between the two hands: 6 cm in front of the palm, a bit lower.
         point = palm + np.array([math.cos(pyaw), math.sin(pyaw), 0.0]) * 0.06
         point[2] -= 0.03
