@@ -4,11 +4,24 @@ import sqlite3
 
 from click.testing import CliRunner
 
-from robolethe import Memory
+from robolethe import Memory, RoboletheError
 from robolethe.cli import cli
 from robolethe.sleep import sleep
 from robolethe.store.check import check_ltm
 from robolethe.synthetic import StreamConfig, generate
+
+
+def _check_cli(*args: str, code: int) -> str:
+    """Run ``robolethe check``; it must exit with ``code`` on its own, not by an exception.
+
+    CliRunner catches every exception and turns it into exit code 1 with no traceback in the
+    output, so the exit code alone cannot tell "problems found" from a crash.
+    """
+    out = CliRunner().invoke(cli, ["check", *args])
+    if out.exception is not None and not isinstance(out.exception, SystemExit):
+        raise AssertionError(f"`check` crashed: {out.exception!r}") from out.exception
+    assert out.exit_code == code, out.output
+    return out.output
 
 
 def _ltm(tmp_path):
@@ -26,8 +39,7 @@ def test_healthy_after_consolidation_and_sleep(tmp_path):
     report = check_ltm(path, deep=True)
     assert report.ok, report.problems
     assert report.stats["snapshots"] > 0
-    out = CliRunner().invoke(cli, ["check", str(path)])
-    assert out.exit_code == 0 and "healthy" in out.output
+    assert "healthy" in _check_cli(str(path), code=0)
 
 
 def test_damage_is_found_and_reported(tmp_path):
@@ -48,15 +60,15 @@ def test_damage_is_found_and_reported(tmp_path):
     assert "counters say" in problems
     assert "forgot it, but it is stored" in problems
     assert "judged by no decay decision" in problems
-    out = CliRunner().invoke(cli, ["check", str(path)])
-    assert out.exit_code == 1 and "PROBLEM" in out.output
+    output = _check_cli(str(path), code=1)
+    assert "PROBLEM: " in output and "has 0 of its 1 fields" in output
+    assert output.rstrip().endswith(f"{len(check_ltm(path).problems)} problem(s)")
 
 
 def test_not_an_ltm_exit_code(tmp_path):
     junk = tmp_path / "junk.ltm"
     junk.write_bytes(b"\x00" * 100)
-    out = CliRunner().invoke(cli, ["check", str(junk)])
-    assert out.exit_code == 2 and "not a robolethe LTM" in out.output
+    assert "not a robolethe LTM" in _check_cli(str(junk), code=2)
 
 
 def test_truncated_file_is_reported_not_crashed(tmp_path):
@@ -65,5 +77,15 @@ def test_truncated_file_is_reported_not_crashed(tmp_path):
         mem.store.reclaim()
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
-    out = CliRunner().invoke(cli, ["check", str(path)])
-    assert out.exit_code in (1, 2) and "Traceback" not in out.output
+    # Either verdict will do ("problems found" or "cannot be opened"), as long as the CLI
+    # gives the library's verdict; a crash will not.
+    try:
+        report = check_ltm(path)
+    except RoboletheError:
+        code = 2
+    else:
+        assert not report.ok
+        code = 1
+    output = _check_cli(str(path), code=code)
+    assert "Traceback" not in output
+    assert ("PROBLEM: " in output) if code == 1 else ("error: " in output)
