@@ -3,29 +3,54 @@
 A raw episode is an LTM recorded with policy ``none`` (head-camera RGB at 30 Hz, global pose
 and joint positions at 100 Hz) plus the simulator's ground truth beside it (DESIGN.md §8).
 
-    >>> from robolethe.sim import simulate, replay
-    >>> from robolethe import Memory
+    >>> from pathlib import Path
+    >>> from robolethe import Policy
+    >>> from robolethe.sim import iter_episode, simulate
+    >>> from robolethe.eval.experiment import replay_stream
     >>> ep = simulate(512, seed=1, n_objects=40, out_dir="data/episodes/ep1")
-    >>> with Memory("ep1-table1-2.ltm", policy="table1-2") as memory:
-    ...     replay(ep, memory)
+    >>> replay_stream(iter_episode(ep), Path("ep1-table1-2.ltm"), Policy.load("table1-2"))
+
+The simulator (pybullet, the scene, the planner) is imported on first use of a name below,
+so that importing a part of this package (``robolethe.sim.cli``, ``robolethe.sim.layout``)
+stays cheap.
 """
 
 from __future__ import annotations
 
-from robolethe.sim.episode import (
-    DEFAULT_RESOLUTION,
-    JOINTS_ID,
-    POSE_ID,
-    VISION_ID,
-    iter_episode,
-    load_episode_meta,
-    load_ground_truth,
-    replay,
-    simulate,
-)
-from robolethe.sim.errors import SimError
-from robolethe.sim.preview import write_contact_sheet
-from robolethe.sim.tasks import TaskRequest
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from robolethe.sim.episode import (
+        DEFAULT_RESOLUTION,
+        JOINTS_ID,
+        POSE_ID,
+        VISION_ID,
+        iter_episode,
+        load_episode_meta,
+        load_ground_truth,
+        replay,
+        simulate,
+    )
+    from robolethe.sim.errors import SimError
+    from robolethe.sim.preview import write_contact_sheet
+    from robolethe.sim.tasks import TaskRequest
+
+#: Each public name and the module that defines it.
+_HOMES = {
+    "DEFAULT_RESOLUTION": "robolethe.sim.episode",
+    "JOINTS_ID": "robolethe.sim.episode",
+    "POSE_ID": "robolethe.sim.episode",
+    "VISION_ID": "robolethe.sim.episode",
+    "iter_episode": "robolethe.sim.episode",
+    "load_episode_meta": "robolethe.sim.episode",
+    "load_ground_truth": "robolethe.sim.episode",
+    "replay": "robolethe.sim.episode",  # deprecated, see its docstring
+    "simulate": "robolethe.sim.episode",
+    "SimError": "robolethe.sim.errors",
+    "write_contact_sheet": "robolethe.sim.preview",
+    "TaskRequest": "robolethe.sim.tasks",
+}
 
 __all__ = [
     "DEFAULT_RESOLUTION",
@@ -37,7 +62,13 @@ __all__ = [
     "iter_episode",
     "load_episode_meta",
     "load_ground_truth",
-    "replay",
     "simulate",
     "write_contact_sheet",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(home), name)

@@ -1,4 +1,4 @@
-"""Generate, load and replay raw household episodes.
+"""Generate and load raw household episodes.
 
 An episode directory holds::
 
@@ -22,6 +22,7 @@ import multiprocessing
 import os
 import tempfile
 import time
+import warnings
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -40,6 +41,7 @@ from robolethe.sim.kinematics import (
     Kinematics,
     run_kinematics,
 )
+from robolethe.sim.layout import CONTACT_SHEET, EPISODE_JSON, GROUND_TRUTH, RAW_LTM
 from robolethe.sim.render import Camera, FrameRenderer, init_worker, pack_frames, render_chunk
 from robolethe.sim.robot import JOINT_NAMES, Person, Tiago
 from robolethe.sim.scene import build_scene, object_catalogue, room_layout
@@ -51,10 +53,6 @@ VISION_ID = "Vision/ImageRGB/head_camera/rgb"
 POSE_ID = "RobotState/Localization/tiago/global_pose"
 JOINTS_ID = "RobotState/Proprioception/tiago/joints"
 
-RAW_LTM = "raw.ltm"
-GROUND_TRUTH = "ground_truth.npz"
-EPISODE_JSON = "episode.json"
-CONTACT_SHEET = "contact_sheet.png"
 
 #: 320×240 is the default: at 2 m a cup is about 13 px wide, enough for a colour detector,
 #: and TinyRenderer draws it in about 30 ms on one core (a 512 s episode in ~5 min on 2).
@@ -408,36 +406,17 @@ def _tagged(snaps: Iterator[Any], order: int, eid: str) -> Iterator[tuple[int, i
         yield snap.time_ns, order, eid, snap
 
 
-def episode_size(episode_dir: str | Path) -> int:
-    """Snapshots in the raw episode (all entities)."""
-    from robolethe.store import open_ltm
-
-    with open_ltm(Path(episode_dir) / RAW_LTM) as ltm:
-        return sum(ltm.count(e) for e in ltm.entities())
-
-
 def replay(episode_dir: str | Path, memory: Any, progress: bool = True) -> int:
-    """Commit a raw episode, in time order, into ``memory`` (any policy).
+    """Deprecated: replay with :func:`robolethe.eval.experiment.replay_stream`.
 
-    This is how the experiments run many policies over the same episode: each gets a fresh
-    :class:`~robolethe.Memory` and the same stream of snapshots.
-
-    Args:
-        episode_dir: the episode directory.
-        memory: a :class:`~robolethe.Memory` (or anything with ``commit(id, time_ns, fields)``).
-        progress: show a progress bar.
-
-    Returns:
-        The number of snapshots committed.
+    ``replay_stream(iter_episode(episode_dir), ltm_path, policy)`` is the one replay. This
+    stays only while ``tests/test_sim.py`` imports it; delete it when that test moves over.
     """
-    total = episode_size(episode_dir)
+    warnings.warn("robolethe.sim.replay is deprecated: use "
+                  "robolethe.eval.experiment.replay_stream(iter_episode(folder), path, policy)",
+                  DeprecationWarning, stacklevel=2)
     count = 0
-    with _progress_bar(progress, total, "replay", "snap") as bar:
-        for eid, snap in iter_episode(episode_dir, with_data=True):
-            memory.commit(eid, snap.time_ns, snap.fields)
-            count += 1
-            if count % 500 == 0:
-                bar.update(500)
-        bar.update(count % 500)
+    for eid, snap in iter_episode(episode_dir, with_data=True):
+        memory.commit(eid, snap.time_ns, snap.fields)
+        count += 1
     return count
-
