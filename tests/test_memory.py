@@ -1,16 +1,24 @@
 from __future__ import annotations
 
 import bisect
-import math
+import itertools
 import threading
+import time
 
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from robolethe import (InvalidIDError, Memory, OutOfOrderError, Policy, SnapshotError,
-                       UnknownEntityError, open_ltm)
+from robolethe import (
+    InvalidIDError,
+    Memory,
+    OutOfOrderError,
+    Policy,
+    SnapshotError,
+    UnknownEntityError,
+    open_ltm,
+)
 
 IMG = "Vision/ImageRGB/cam/rgb"
 JOINTS = "RobotState/Proprioception/robot/joints"
@@ -87,33 +95,53 @@ def test_reopened_memory_continues_the_filters(tmp_path):
 def test_commits_from_several_threads(tmp_path):
     path = tmp_path / "m.ltm"
     n = 300
+    joints_done = threading.Event()
+    start = threading.Barrier(3)  # all three at once: the reader starts before the entity exists
     with Memory(path, capacity=5) as mem:
         def camera():
+            start.wait()
             for i in range(n):
                 mem.commit(IMG, i * 33, {"image": np.full((8, 8, 3), i % 256, np.uint8)})
 
         def joints():
-            for i in range(n * 3):
-                mem.commit(JOINTS, i * 10, {"q": np.array([i, 0.0])})
-
-        def reader(errors):
             try:
-                for _ in range(200):
-                    s = mem.latest(JOINTS, with_data=False) if mem.store.has_entity(JOINTS) else None
-                    assert s is None or s.time_ns % 10 == 0
-            except UnknownEntityError:
-                pass
-            except Exception as err:  # noqa: BLE001
+                start.wait()
+                for i in range(n * 3):
+                    mem.commit(JOINTS, i * 10, {"q": np.array([i, 0.0])})
+            finally:
+                joints_done.set()
+
+        def reader(errors, reads):
+            # Reads while the joints are committed; the entity may not exist yet at first.
+            deadline = time.monotonic() + 120
+            try:
+                start.wait()
+                while not joints_done.is_set() or not reads:
+                    assert time.monotonic() < deadline, "no snapshot could be read"
+                    try:
+                        s = mem.latest(JOINTS)
+                    except UnknownEntityError:
+                        s = None
+                    if s is None:
+                        time.sleep(0)
+                        continue
+                    # a whole snapshot, never an older one than already seen
+                    assert s.time_ns % 10 == 0 and s["q"][0] * 10 == s.time_ns
+                    assert not reads or s.time_ns >= reads[-1]
+                    reads.append(s.time_ns)
+            except Exception as err:  # noqa: BLE001 - reported below
                 errors.append(err)
 
         errors: list[Exception] = []
+        reads: list[int] = []
         threads = [threading.Thread(target=camera), threading.Thread(target=joints),
-                   threading.Thread(target=reader, args=(errors,))]
+                   threading.Thread(target=reader, args=(errors, reads))]
         for t in threads:
             t.start()
         for t in threads:
             t.join()
-        assert not errors
+        assert not errors, errors
+        assert reads, "the reader read nothing"
     with open_ltm(path) as ltm:
         assert ltm.times(IMG).tolist() == [i * 33 for i in range(n)]
         assert ltm.times(JOINTS).tolist() == [i * 10 for i in range(n * 3)]
@@ -146,7 +174,8 @@ def _stored(path):
     (JOINTS, 5, {"other": 1.0}, SnapshotError, "lacks field 'q'"),
     (JOINTS, 5, {"q": np.zeros(2), "extra": 1.0}, SnapshotError, "new field 'extra'"),
 ])
-def test_bad_input_is_refused_and_nothing_is_harmed(tmp_path, entity, time_ns, fields, error, match):
+def test_bad_input_is_refused_and_nothing_is_harmed(tmp_path, entity, time_ns, fields, error,
+                                                    match):
     path = tmp_path / "m.ltm"
     with Memory(path, policy=SIM_POLICY, capacity=1, background=False) as mem:
         mem.commit(IMG, 1, {"image": np.zeros((8, 8, 3), np.uint8)})
@@ -183,36 +212,66 @@ def test_unknown_entity_query(tmp_path):
 
 # --- queries agree with a brute-force reference over WM + LTM -------------------------
 
+def _sim_policy_verdicts(levels: list[int]) -> list[bool]:
+    """SIM_POLICY's verdict on each snapshot in commit order, from Eq. 1 written out.
+
+    Keep x if the mean MSE to the last n = 2 kept snapshots is at least d_min = 4 (the first
+    is always kept); snapshot i is ``q = [3·level, 3·level]``.
+    """
+    kept: list[np.ndarray] = []
+    verdicts = []
+    for level in levels:
+        x = np.full(2, 3.0 * level)
+        keep = not kept or np.mean([np.mean((x - r) ** 2) for r in kept]) >= 4.0
+        if keep:
+            kept = [*kept, x][-2:]
+        verdicts.append(bool(keep))
+    return verdicts
+
+
+def _check_queries(mem, ref: list[int], q_of: dict[int, float], q: int, a: int, b: int,
+                   nearest: bool = True) -> None:
+    """Every query on ``mem`` answers as a brute-force search of the timeline ``ref``."""
+    assert [s.time_ns for s in mem.iter_backward(JOINTS, with_data=False)] == ref[::-1]
+    assert mem.latest(JOINTS).time_ns == ref[-1]
+    i = bisect.bisect_right(ref, q)
+    got = mem.at_or_before(JOINTS, q, with_data=False)
+    assert (got.time_ns if got else None) == (ref[i - 1] if i else None)
+    i = bisect.bisect_left(ref, q)
+    got = mem.at_or_after(JOINTS, q, with_data=False)
+    assert (got.time_ns if got else None) == (ref[i] if i < len(ref) else None)
+    if nearest:
+        assert mem.nearest(JOINTS, q).time_ns == min(ref, key=lambda x: (abs(x - q), x))
+    got = mem.range(JOINTS, a, b)
+    assert [s.time_ns for s in got] == [x for x in ref if a <= x <= b]
+    for s in got:
+        np.testing.assert_array_equal(s["q"], np.full(2, q_of[s.time_ns]))
+
+
 @given(st.lists(st.tuples(st.integers(1, 50), st.integers(0, 3)), min_size=1, max_size=40),
        st.integers(0, 6), st.integers(-5, 1300), st.integers(0, 1300), st.integers(0, 400))
 def test_queries_match_brute_force(tmp_path_factory, steps, capacity, q, a, span):
     path = tmp_path_factory.mktemp("q") / "m.ltm"
-    times, t = [], 0
+    times = list(itertools.accumulate(gap for gap, _ in steps))
+    q_of = {t: 3.0 * level for t, (_, level) in zip(times, steps, strict=True)}
+    # The reference comes from the committed stream alone: the newest `capacity` snapshots
+    # are in WM; every older one left WM in commit order and the policy judged it.
+    verdicts = _sim_policy_verdicts([level for _, level in steps])
+    left_wm = max(0, len(times) - capacity)
+    in_session = [t for t, keep in zip(times[:left_wm], verdicts, strict=False) if keep]
+    in_session += times[left_wm:]
+    b = a + span
     with Memory(path, policy=SIM_POLICY, capacity=capacity) as mem:
-        for gap, level in steps:
-            t += gap
-            mem.commit(JOINTS, t, {"q": np.full(2, float(level * 3))})
-            times.append(t)
-        # Reference: what the LTM kept plus everything still in WM (computed independently).
-        mem.store  # noqa: B018
-        kept_wm = times[-capacity:] if capacity else []
-        state = mem._states[mem.entities()[0]]
-        with state.lock:
-            pending = list(state.pending)
-        stored = mem.store.times(JOINTS).tolist() if mem.store.has_entity(JOINTS) else []
-        ref = sorted(set(stored) | set(pending) | set(kept_wm))
-        assert [s.time_ns for s in mem.iter_backward(JOINTS, with_data=False)] == ref[::-1]
-        assert mem.latest(JOINTS).time_ns == ref[-1]
-        i = bisect.bisect_right(ref, q)
-        got = mem.at_or_before(JOINTS, q, with_data=False)
-        assert (got.time_ns if got else None) == (ref[i - 1] if i else None)
-        near = mem.nearest(JOINTS, q)
-        best = min(ref, key=lambda x: (abs(x - q), x))
-        assert near.time_ns == best
-        b = a + span
-        assert [s.time_ns for s in mem.range(JOINTS, a, b)] == [x for x in ref if a <= x <= b]
-        for s in mem.range(JOINTS, a, b):
-            assert s["q"].shape == (2,)
-    # After close everything is in the LTM and queries see the same timeline there.
+        for t in times:
+            mem.commit(JOINTS, t, {"q": np.full(2, q_of[t])})
+        _check_queries(mem, in_session, q_of, q, a, b)
+    # After close the policy has judged the rest of WM too, everything is in the LTM, and
+    # queries see that timeline there: through the LTM reader and a reopened Memory.
+    final = [t for t, keep in zip(times, verdicts, strict=True) if keep]
     with open_ltm(path) as ltm:
-        assert all(not math.isnan(x) for x in ltm.times(JOINTS))
+        assert ltm.times(JOINTS).tolist() == final
+        assert [(r.time_ns, r.kept) for r in ltm.ledger(JOINTS)] == list(
+            zip(times, verdicts, strict=True))
+        _check_queries(ltm, final, q_of, q, a, b, nearest=False)
+    with Memory(path, policy=SIM_POLICY, capacity=capacity) as mem:
+        _check_queries(mem, final, q_of, q, a, b)
