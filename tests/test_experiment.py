@@ -6,8 +6,13 @@ import json
 
 import pytest
 
-from robolethe.eval.experiment import (Config, Runner, detector_for_episode, load_episode,
-                                       run_experiment)
+from robolethe.eval.experiment import (
+    Config,
+    Runner,
+    detector_for_episode,
+    load_episode,
+    run_experiment,
+)
 from robolethe.eval.report import write_report
 from robolethe.eval.rows import ROWS
 
@@ -30,7 +35,8 @@ def test_cached_detections_give_the_same_answers(episode, tmp_path):
                         cache_detections=cached)
         results[cached] = [runner.run(ep, ROWS[r], p).score.to_json()
                            for r, p in ((1, {"frequency": 400.0}), (2, {"mse": 100.0}),
-                                        (4, {"decay": 1.679}), (6, {"frequency": 200.0, "mse": 50.0}))]
+                                        (4, {"decay": 1.679}),
+                                        (6, {"frequency": 200.0, "mse": 50.0}))]
         if cached:
             assert len(ep.cache) > 0
     assert results[True] == results[False]
@@ -43,12 +49,30 @@ def test_experiment_runs_rows_and_writes_the_report(episode, tmp_path):
                            "decay": (1.5, 2.1), "latent": (0.1,)},
                     rows=(1, 2, 4, 6), end_to_end=True)
     results = run_experiment([ep], runner, config, log=lambda _: None)
-    assert {m["row"] for m in results["final"]} == {1, 2, 4, 6}
-    assert all(m["stage"] in ("final", "final-not-100") for m in results["final"])
+    assert [m["row"] for m in results["final"]] == [1, 2, 4, 6]
     for m in results["final"]:
-        if m["stage"] == "final":
+        swept = [s for s in results["sweep"] if s["row"] == m["row"]]
+        all_correct = [s for s in swept if s["score"]["correct"] == s["score"]["total"] > 0]
+        # "final": the sweep found a setting that localises every object, and the row reports
+        # the most aggressive one; otherwise the paper's setting, marked as not 100 %.
+        if all_correct:
+            assert m["stage"] == "final"
+            best = min(all_correct, key=lambda s: (s["share"]["total"],
+                                                   s["share"].get("Vision", 0)))
+            assert m["params"] == best["params"]
             assert m["score"]["correct"] == m["score"]["total"] > 0
-            assert 0 < m["share"]["total"] <= 1
+        else:
+            assert m["stage"] == "final-not-100"
+            assert m["params"] == dict(ROWS[m["row"]].params)
+            assert m["score"]["correct"] < m["score"]["total"]
+        # The end-to-end rerun reproduces the staged run of the same setting.
+        staged = next(s for s in swept if s["params"] == m["params"])
+        assert (m["kept"], m["score"]) == (staged["kept"], staged["score"])
+        assert 0 < m["share"]["total"] <= 1
+    # Not vacuous: on this episode a 200 ms frequency filter alone, and with MSE, still finds
+    # every object the reference does.
+    stages = {m["row"]: m["stage"] for m in results["final"]}
+    assert stages[1] == stages[6] == "final", stages
     assert len(results["uniform"]) == 4
     report = write_report(results, tmp_path / "out")
     text = report.read_text()
