@@ -7,8 +7,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from robolethe import (InvalidIDError, Memory, MemoryID, OutOfOrderError, Policy, PolicyError,
-                       SnapshotError)
+from robolethe import (
+    InvalidIDError,
+    Memory,
+    MemoryID,
+    OutOfOrderError,
+    Policy,
+    PolicyError,
+    SnapshotError,
+    open_ltm,
+)
 from robolethe.store.check import check_ltm
 
 EXPECTED = (InvalidIDError, SnapshotError, OutOfOrderError)
@@ -55,8 +63,9 @@ def _to_toml(value, key="v"):
 
 @given(st.lists(toml_values, max_size=3), st.text(max_size=30))
 def test_policy_toml_never_crashes(rules, junk):
-    text = 'name = "fuzz"\n' + "".join(f"[[rule]]\n" + "".join(
-        f"{k} = {_to_toml(v)}\n" for k, v in (r.items() if isinstance(r, dict) else {"x": r}.items()))
+    text = 'name = "fuzz"\n' + "".join("[[rule]]\n" + "".join(
+        f"{k} = {_to_toml(v)}\n"
+        for k, v in (r.items() if isinstance(r, dict) else {"x": r}.items()))
         for r in rules)
     for candidate in (text, junk, text + junk):
         try:
@@ -92,11 +101,18 @@ plausible_commit = st.tuples(
 def test_commit_api_never_crashes_or_damages(tmp_path_factory, commits):
     path = tmp_path_factory.mktemp("fuzz") / "m.ltm"
     policy = Policy.from_toml('name = "f"\n[[rule]]\n[rule.online.similarity]\nd_min = 1.0\n')
+    accepted: dict[str, int] = {}
     with Memory(path, policy=policy, capacity=2) as mem:
         for entity, time_ns, fields in commits:
             try:
                 mem.commit(entity, time_ns, fields)
             except EXPECTED as err:
                 assert str(err)
+            else:
+                accepted[entity] = accepted.get(entity, 0) + 1
     report = check_ltm(path, deep=True)
     assert report.ok, report.problems
+    # Nothing accepted is lost on the way: the policy judged each accepted commit once, and
+    # no refused one left a trace.
+    with open_ltm(path) as ltm:
+        assert {str(e): ltm.info(e).offered for e in ltm.entities()} == accepted

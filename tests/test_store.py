@@ -105,10 +105,13 @@ def test_wal_mode_and_delete_reclaims_space(tmp_path):
     with Memory(path) as mem:
         for i in range(60):
             mem.commit(E, i, {"image": rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)})
+    con = sqlite3.connect(path)  # the journal mode is a property of the file
+    try:
+        assert con.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    finally:
+        con.close()
     with Memory(path) as mem:
         store = mem.store
-        mode = store._conn().execute("PRAGMA journal_mode").fetchone()[0]
-        assert mode == "wal"
         store.reclaim()
         before = store.file_size()
         assert store.delete(E, range(0, 50)) == 50
