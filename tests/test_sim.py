@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from robolethe import Memory
+from robolethe import Memory, open_ltm
 from robolethe.cli import cli
 from robolethe.sim import (
     JOINTS_ID,
@@ -27,7 +27,6 @@ from robolethe.sim import (
 )
 from robolethe.sim.kinematics import HELD_BY_ROBOT, run_kinematics
 from robolethe.sim.robot import JOINT_NAMES, Frame, matrix_from_quaternion
-from robolethe.store import open_ltm
 
 DURATION = 8.0
 RESOLUTION = (160, 120)
@@ -204,14 +203,19 @@ def test_replay_yields_exactly_the_recorded_snapshots_in_time_order(episode: Pat
         for eid, snaps in recorded.items():
             again = list(ltm.iter_forward(eid))
             assert [s.time_ns for s in again] == [t for t, _ in snaps]
-            for s, (_, fields) in zip(again[:: 25], snaps[:: 25]):
+            for s, (_, fields) in zip(again[:: 25], snaps[:: 25], strict=True):
                 for name, value in fields.items():
                     np.testing.assert_array_equal(s[name], value)
 
 
 def test_ground_truth_stays_outside_the_memory(episode: Path) -> None:
+    # The memory holds what the robot senses, nothing more: object poses, visibility and
+    # boxes live in ground_truth.npz only.
     with open_ltm(episode / "raw.ltm") as ltm:
-        assert all(not str(e).startswith("GroundTruth") for e in ltm.entities())
+        fields = {str(e): set(ltm.schema(e)) for e in ltm.entities()}
+    assert fields == {"Vision/ImageRGB/head_camera/rgb": {"image"},
+                      "RobotState/Localization/tiago/global_pose": {"pose"},
+                      "RobotState/Proprioception/tiago/joints": {"positions"}}
     assert (episode / "ground_truth.npz").is_file()
     assert (episode / "contact_sheet.png").stat().st_size > 1000
 
