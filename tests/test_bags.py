@@ -26,7 +26,7 @@ from robolethe.io import types as T
 from robolethe.io.atomic import TEMP_PREFIX
 from robolethe.io.filter import ledger_path
 from robolethe.snapshot import Snapshot
-from robolethe.store import SQLiteStore
+from robolethe.store import SQLiteReader
 
 IMG = "Vision/ImageRGB/head_camera/rgb"
 POSE = "RobotState/Localization/tiago/global_pose"
@@ -165,15 +165,15 @@ def test_ros1_bag_and_ros2_folder_round_trip(episode: Path, tmp_path: Path) -> N
 
 def test_reconstructed_images_go_to_their_own_topic(episode: Path, tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    real = SQLiteStore.iter_forward
+    real = SQLiteReader.iter_forward
 
-    def marked(self: SQLiteStore, entity: Any, *args: Any, **kwargs: Any) -> Any:
+    def marked(self: SQLiteReader, entity: Any, *args: Any, **kwargs: Any) -> Any:
         for i, snap in enumerate(real(self, entity, *args, **kwargs)):
             if str(snap.id) == IMG and i % 2:
                 snap.reconstructed = frozenset({"image"})
             yield snap
 
-    monkeypatch.setattr(SQLiteStore, "iter_forward", marked)
+    monkeypatch.setattr(SQLiteReader, "iter_forward", marked)
     report = export(episode, tmp_path / "r.mcap")
     assert report.reconstructed == 12
     assert report.topics["/head_camera/rgb/reconstructed"][2] == 12

@@ -287,17 +287,14 @@ def test_psnr() -> None:
 
 def write_episode(folder: Path, frames: np.ndarray, entity: str = "Vision/ImageRGB/head_camera/rgb",
                   field: str = "image") -> Path:
-    from robolethe.ids import MemoryID
-    from robolethe.store import PendingWrite, SQLiteStore
+    """An episode folder with a raw.ltm that keeps every frame, at 30 Hz."""
+    from robolethe import Memory
 
     folder.mkdir(parents=True)
-    eid = MemoryID.parse(entity)
-    store = SQLiteStore(folder / "raw.ltm")
-    try:
-        step = 33_333_333  # 30 Hz in ns
-        store.write([PendingWrite(eid, 10**18 + i * step, {field: f}) for i, f in enumerate(frames)])
-    finally:
-        store.close()
+    step = 33_333_333  # 30 Hz in ns
+    with Memory(folder / "raw.ltm", policy="none", ledger=False) as mem:
+        for i, f in enumerate(frames):
+            mem.commit(entity, 10**18 + i * step, {field: f})
     return folder
 
 
@@ -329,18 +326,22 @@ def test_cli_reports_bad_input(tmp_path: Path, frames: np.ndarray) -> None:
 
     runner = CliRunner()
     out = str(tmp_path / "m.model")
-    missing = runner.invoke(cli, ["train-encoder", str(tmp_path / "nope"), "-o", out])
-    assert missing.exit_code != 0 and "does not exist" in missing.output
+
+    def refused(*args: str) -> str:
+        """Run train-encoder; it must refuse with an error message, not crash."""
+        result = runner.invoke(cli, ["train-encoder", *args, "-o", out])
+        # CliRunner turns a crash into exit code 1 too: only a SystemExit is a refusal.
+        assert isinstance(result.exception, SystemExit), repr(result.exception)
+        assert result.exit_code != 0
+        return result.output
+
+    assert "does not exist" in refused(str(tmp_path / "nope"))
     (tmp_path / "empty").mkdir()
-    no_ltm = runner.invoke(cli, ["train-encoder", str(tmp_path / "empty"), "-o", out])
-    assert no_ltm.exit_code != 0 and "raw.ltm" in no_ltm.output
+    assert "raw.ltm" in refused(str(tmp_path / "empty"))
     other = write_episode(tmp_path / "other", frames[:3], entity="Vision/ImageRGB/hand/rgb")
-    no_images = runner.invoke(cli, ["train-encoder", str(other), "-o", out])
-    assert no_images.exit_code != 0 and "no image entity" in no_images.output
-    bad_size = runner.invoke(cli, ["train-encoder", str(other), "-o", out, "--image-size", "30"])
-    assert bad_size.exit_code != 0 and "image_size" in bad_size.output
+    assert "no image entity" in refused(str(other))
+    assert "image_size" in refused(str(other), "--image-size", "30")
     not_ltm = tmp_path / "junk.ltm"
     not_ltm.write_bytes(b"junk" * 100)
-    junk = runner.invoke(cli, ["train-encoder", str(not_ltm), "-o", out])
-    assert junk.exit_code != 0 and "Error" in junk.output
+    assert "Error" in refused(str(not_ltm))
     assert not (tmp_path / "m.model").exists()

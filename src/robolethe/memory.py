@@ -30,7 +30,8 @@ from robolethe.filters.base import Decision
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.policy import Policy
 from robolethe.snapshot import Snapshot, check_time, normalise_fields, spec_of
-from robolethe.store import LedgerRow, PendingWrite, SQLiteStore
+from robolethe.store import LedgerRow, PendingWrite, SQLiteWriter
+from robolethe.timeline import nearest_of
 from robolethe.working import EntityState
 
 _OUT_OF_ORDER = ("raise", "drop")
@@ -82,7 +83,11 @@ class Memory:
                             for k, v in (capacities or {}).items()]
         self._ledger = ledger
         self._on_out_of_order = on_out_of_order
-        self.store = SQLiteStore(path, synchronous=synchronous, max_bytes=max_bytes)
+        from robolethe.encoders import load_decoder  # cheap: torch loads on the first recall
+
+        #: The LTM's writer; this memory holds the file's writer lock until :meth:`close`.
+        self.store = SQLiteWriter(path, synchronous=synchronous, max_bytes=max_bytes,
+                                  decoder=load_decoder)
         self._states: dict[MemoryID, EntityState] = {}
         self._ids: dict[str, MemoryID] = {}
         self._states_lock = threading.Lock()
@@ -366,16 +371,7 @@ class Memory:
 
     def nearest(self, entity: IDLike, time_ns: int, with_data: bool = True) -> Snapshot | None:
         """The snapshot closest in time to ``time_ns`` (the earlier one on a tie)."""
-        before = self.at_or_before(entity, time_ns, with_data=False)
-        after = self.at_or_after(entity, time_ns, with_data=False)
-        if before is None and after is None:
-            return None
-        if after is None or (before is not None and time_ns - before.time_ns <= after.time_ns - time_ns):
-            pick = before
-        else:
-            pick = after
-        assert pick is not None
-        return self.at_or_before(entity, pick.time_ns, with_data) if with_data else pick
+        return nearest_of(self, entity, time_ns, with_data)
 
     def range(self, entity: IDLike, start_ns: int, end_ns: int,
               with_data: bool = True) -> list[Snapshot]:

@@ -1,14 +1,27 @@
-"""Image encoders for offline forgetting: the Deep Episodic Memory autoencoder (a WAE-MMD)."""
+"""Image encoders for offline forgetting: the Deep Episodic Memory autoencoder (a WAE-MMD).
 
-from robolethe.encoders.wae import (
-    ConvDecoder,
-    ConvEncoder,
-    EncoderError,
-    TrainedEncoder,
-    WAEConfig,
-    psnr,
-    train_wae,
-)
+PyTorch is imported only when an encoder is used (``robolethe.encoders.wae``): importing this
+package, or opening an LTM with :func:`load_decoder` as its decoder, stays instant.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+from robolethe.errors import StoreError
+
+if TYPE_CHECKING:
+    from robolethe.encoders.wae import (
+        ConvDecoder,
+        ConvEncoder,
+        EncoderError,
+        TrainedEncoder,
+        WAEConfig,
+        psnr,
+        train_wae,
+    )
+    from robolethe.store.base import Decoder
 
 __all__ = [
     "ConvDecoder",
@@ -16,6 +29,30 @@ __all__ = [
     "EncoderError",
     "TrainedEncoder",
     "WAEConfig",
+    "load_decoder",
     "psnr",
     "train_wae",
 ]
+
+#: Encoder kinds the LTM may name, and the class that loads their weights.
+KINDS = {"wae": "robolethe.encoders.wae"}
+
+
+def load_decoder(kind: str, weights: bytes) -> Decoder:
+    """The decoder of a stored encoder (the store's :data:`~robolethe.store.base.DecoderFactory`).
+
+    Raises:
+        StoreError: the LTM names an encoder kind this robolethe does not know.
+    """
+    if kind not in KINDS:
+        raise StoreError(f"the LTM stores an encoder of kind {kind!r}; this robolethe knows "
+                         f"{', '.join(sorted(KINDS))}")
+    wae = importlib.import_module(KINDS[kind])
+    decoder: Decoder = wae.TrainedEncoder.from_bytes(weights)
+    return decoder
+
+
+def __getattr__(name: str) -> Any:
+    if name in __all__:
+        return getattr(importlib.import_module("robolethe.encoders.wae"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

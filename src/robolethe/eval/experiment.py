@@ -42,7 +42,8 @@ from robolethe.memory import Memory
 from robolethe.policy import Policy
 from robolethe.sleep import sleep
 from robolethe.snapshot import Snapshot
-from robolethe.store import SQLiteStore, open_ltm, remove_ltm
+from robolethe import open_ltm
+from robolethe.store import SQLiteWriter, copy_ltm, remove_ltm
 
 Params = dict[str, float]
 
@@ -230,7 +231,7 @@ class Runner:
         path = self.work / ep.name / "uniform.ltm"
         remove_ltm(path)
         _copy_ltm(ep.raw_ltm, path)
-        with SQLiteStore(path) as store:
+        with SQLiteWriter(path, create=False) as store:
             for eid, n_raw in ep.raw_counts.items():
                 n_keep = like.kept.get(str(eid), 0)
                 times = store.times(eid)
@@ -277,10 +278,7 @@ def replay_stream(stream: Iterable[tuple[str, Snapshot]], path: Path, policy: Po
 
 
 def _copy_ltm(src: Path, dst: Path) -> None:
-    # Checkpoint first so the copy holds everything (the WAL is not copied).
-    with SQLiteStore(src, readonly=False) as store:
-        store._conn().execute("PRAGMA wal_checkpoint(TRUNCATE)")
-    shutil.copyfile(src, dst)
+    copy_ltm(src, dst)
 
 
 # --- the search ------------------------------------------------------------------------------

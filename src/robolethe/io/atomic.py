@@ -7,6 +7,7 @@ user (or a script waiting for it) expects.
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import tempfile
@@ -16,8 +17,11 @@ from pathlib import Path
 
 from robolethe.io.errors import BagError
 
-#: Prefix of the temporary folders; a crash (kill -9) can leave one behind, safe to delete.
+#: Prefix of the temporary folders: ``.robolethe-partial-<pid>-<random>``. A crash (kill -9)
+#: can leave one behind; the next run in that folder removes those of dead processes.
 TEMP_PREFIX = ".robolethe-partial-"
+
+log = logging.getLogger("robolethe")
 
 
 @contextmanager
@@ -45,7 +49,16 @@ def atomic_output(target: str | os.PathLike[str], overwrite: bool = False) -> It
     parent = target.parent if str(target.parent) else Path(".")
     if not parent.is_dir():
         raise BagError(f"cannot write {target}: folder {parent} does not exist")
-    tmpdir = Path(tempfile.mkdtemp(prefix=TEMP_PREFIX, dir=parent))
+    wal = Path(str(target) + "-wal")
+    if wal.exists() and wal.stat().st_size > 0:
+        # Replacing the main file would leave this log to be replayed onto the new one.
+        raise BagError(f"cannot replace {target}: an SQLite write-ahead log ({wal.name}) lies "
+                       "beside it (a writer has it open, or was killed)")
+    clean_leftovers(parent)
+    try:
+        tmpdir = Path(tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-", dir=parent))
+    except OSError as err:
+        raise BagError(f"cannot write {target}: {err.strerror or err}") from err
     try:
         tmp = tmpdir / target.name
         yield tmp
@@ -57,3 +70,41 @@ def atomic_output(target: str | os.PathLike[str], overwrite: bool = False) -> It
         os.replace(tmp, target)
     finally:
         shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def clean_leftovers(folder: Path) -> list[Path]:
+    """Remove the temporary folders that killed runs left in ``folder``; returns them.
+
+    A folder whose process still runs is left alone; one of an unknown process (an older
+    name without a pid) is reported, not removed.
+    """
+    removed: list[Path] = []
+    try:
+        entries = [p for p in folder.iterdir() if p.name.startswith(TEMP_PREFIX) and p.is_dir()]
+    except OSError:
+        return removed
+    for path in entries:
+        pid_text = path.name[len(TEMP_PREFIX):].split("-", 1)[0]
+        if not pid_text.isdigit():
+            log.warning("%s is left from an interrupted robolethe run; it is safe to delete", path)
+            continue
+        if _alive(int(pid_text)):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        if not path.exists():
+            removed.append(path)
+            log.warning("removed %s, left by an interrupted robolethe run (pid %s)", path,
+                        pid_text)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

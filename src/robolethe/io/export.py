@@ -55,7 +55,8 @@ from robolethe.io.meta import read_topic_meta
 from robolethe.io.topicmap import EMBEDDED_MAP_TOPIC, FramePair, TopicMap, TopicRule
 from robolethe.io.writer import BagWriter
 from robolethe.snapshot import FieldSpec, Snapshot
-from robolethe.store import SQLiteStore, open_ltm
+from robolethe import open_ltm
+from robolethe.store import SQLiteReader
 
 #: File names inside an episode folder.
 EPISODE_LTM = "raw.ltm"
@@ -319,12 +320,12 @@ def _compressed_msg(store: Any, time_ns: int, frame: str, image: np.ndarray) -> 
                                            format="png", data=png.reshape(-1))
 
 
-def _snapshots(store: SQLiteStore, plan: _Plan) -> Iterator[tuple[int, int, _Plan, Snapshot]]:
+def _snapshots(store: SQLiteReader, plan: _Plan) -> Iterator[tuple[int, int, _Plan, Snapshot]]:
     for i, snap in enumerate(store.iter_forward(plan.entity, with_data=True, page=32)):
         yield snap.time_ns, i, plan, snap
 
 
-def _write(writer: BagWriter, store: SQLiteStore, plans: list[_Plan], first_ns: int,
+def _write(writer: BagWriter, store: SQLiteReader, plans: list[_Plan], first_ns: int,
            total: int, report: ExportReport, progress: bool) -> None:
     conns: dict[tuple[str, str], Connection] = {}
 

@@ -5,12 +5,15 @@ policy, exactly as a live robot would commit it, so the online filters, the ledg
 LTM are the same as on the robot. The LTM is written under a temporary name and renamed
 when every bag has been read: a truncated bag leaves no half-filled LTM behind (with
 ``append``, the existing LTM is copied first and replaced only on success).
+
+The target's writer lock is held from start to end: a live :class:`~robolethe.Memory` on it
+makes ingest fail before any work, and a write-ahead log a killed writer left beside it is
+folded into the file first, so nothing it holds is lost or replayed onto the new file.
 """
 
 from __future__ import annotations
 
 import os
-import sqlite3
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -29,6 +32,7 @@ from robolethe.io.stream import SnapshotStream, TopicStats, resolve_map
 from robolethe.io.topicmap import TopicMap
 from robolethe.memory import Memory
 from robolethe.policy import Policy
+from robolethe.store import copy_ltm, exclusive, open_ltm
 
 
 @dataclass
@@ -45,6 +49,8 @@ class IngestReport:
         topics: per topic, what happened to it (every topic of every bag).
         out_of_order: per entity, snapshots dropped for not being newer than its newest.
         kept: per entity, snapshots the policy kept; ``offered``: snapshots it judged.
+        stored: per entity, snapshots the written LTM holds (read back from the file; with
+            ``append`` this includes what it held before).
     """
 
     ltm: Path
@@ -57,6 +63,7 @@ class IngestReport:
     out_of_order: dict[str, int] = field(default_factory=dict)
     kept: dict[str, int] = field(default_factory=dict)
     offered: dict[str, int] = field(default_factory=dict)
+    stored: dict[str, int] = field(default_factory=dict)
 
     def summary(self) -> str:
         """A few lines for people: per topic, where it went and what was kept."""
@@ -77,6 +84,8 @@ class IngestReport:
                 lines.append(f"    skipped {n}: {why}")
         for entity, n in sorted(self.out_of_order.items()):
             lines.append(f"  {entity}: dropped {n} snapshots not newer than the entity's newest")
+        lines.append(f"  the LTM now holds {sum(self.stored.values())} snapshots of "
+                     f"{len(self.stored)} entities")
         return "\n".join(lines)
 
 
@@ -121,9 +130,24 @@ def ingest(bags: Sequence[str | os.PathLike[str]], ltm: str | os.PathLike[str],
         raise BagError(f"{target} exists; add to it (--append) or replace it (--overwrite)")
     report = IngestReport(target)
     start = time.perf_counter()
+    with exclusive(target):
+        _ingest(readers, target, policy, topic_map, report, unknown=unknown,
+                on_out_of_order=on_out_of_order, append=append, ledger=ledger,
+                capacity=capacity, progress=progress)
+    # Report what the file really holds, not what we meant to write.
+    with open_ltm(target) as ltm:
+        report.stored = {str(e): ltm.count(e) for e in ltm.entities()}
+    report.seconds = time.perf_counter() - start
+    return report
+
+
+def _ingest(readers: list[BagReader], target: Path, policy: Policy,
+            topic_map: TopicMap | str | Path | None, report: IngestReport, *,
+            unknown: str | None, on_out_of_order: str, append: bool, ledger: bool,
+            capacity: int, progress: bool) -> None:
     with atomic_output(target, overwrite=True) as tmp:
         if append and target.exists():
-            _copy_ltm(target, tmp)
+            copy_ltm(target, tmp)
         metas: dict[str, dict[str, Any]] = {}
         with Memory(tmp, policy=policy, capacity=capacity, ledger=ledger,
                     on_out_of_order=on_out_of_order) as mem:
@@ -149,8 +173,6 @@ def ingest(bags: Sequence[str | os.PathLike[str]], ltm: str | os.PathLike[str],
                 report.offered[str(eid)] = info.offered
         # Last writer to the file: checkpoints the WAL, so the rename carries everything.
         write_topic_meta(tmp, metas)
-    report.seconds = time.perf_counter() - start
-    return report
 
 
 def _ingest_bag(mem: Memory, stream: SnapshotStream, report: IngestReport,
@@ -198,17 +220,3 @@ def _reason(err: SnapshotError) -> str:
     """A snapshot error without its snapshot time, so equal reasons count together."""
     text = str(err)
     return text.split(": ", 1)[1] if ": " in text else text
-
-
-def _copy_ltm(source: Path, dest: Path) -> None:
-    """Copy an LTM consistently (SQLite's backup, WAL included) for append."""
-    try:
-        src = sqlite3.connect(f"file:{source}?mode=ro", uri=True)
-        dst = sqlite3.connect(dest)
-        try:
-            src.backup(dst)
-        finally:
-            dst.close()
-            src.close()
-    except sqlite3.Error as err:
-        raise BagError(f"cannot copy {source} to append to it: {err}") from err

@@ -49,16 +49,23 @@ def write_topic_meta(ltm: str | Path, entities: dict[str, dict[str, Any]]) -> No
     Raises:
         BagError: the LTM cannot be written.
     """
+    from robolethe.store.lock import WriterLock
+
     merged = read_topic_meta(ltm)
     merged.update(entities)
     try:
-        conn = sqlite3.connect(Path(ltm), isolation_level=None)
-        try:
-            conn.execute("BEGIN IMMEDIATE")
-            conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)",
-                         (META_KEY, json.dumps(merged, sort_keys=True)))
-            conn.execute("COMMIT")
-        finally:
-            conn.close()
+        with WriterLock(ltm):
+            _write_meta(Path(ltm), json.dumps(merged, sort_keys=True))
     except sqlite3.Error as err:
         raise BagError(f"{ltm}: cannot record topic metadata: {err}") from err
+
+
+def _write_meta(ltm: Path, text: str) -> None:
+    conn = sqlite3.connect(ltm, isolation_level=None)
+    try:
+        conn.execute("BEGIN IMMEDIATE")
+        conn.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (META_KEY, text))
+        conn.execute("COMMIT")
+    finally:
+        conn.close()
+

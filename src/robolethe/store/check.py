@@ -20,7 +20,7 @@ from typing import Any
 
 from robolethe.errors import RoboletheError
 from robolethe.store import codec
-from robolethe.store.sqlite import SQLiteStore
+from robolethe.store.reader import SQLiteReader
 
 
 @dataclass
@@ -50,7 +50,7 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
         NotAnLTMError / StoreError: the file cannot be opened as an LTM at all.
     """
     report = CheckReport(Path(path))
-    with SQLiteStore(path, readonly=True) as store:
+    with SQLiteReader(path) as store:
         conn = store._conn()
         bad = store.integrity_check()
         report.checked.append("sqlite integrity")

@@ -12,13 +12,13 @@ from __future__ import annotations
 import zlib
 from typing import Any
 
-import cv2
 import numpy as np
 
 from robolethe.errors import StoreError
 from robolethe.snapshot import FieldSpec
 
-_PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
+# OpenCV is imported on the first image, not with the store: `robolethe info` never needs it.
+_PNG_PARAMS: list[int] = []
 #: Raw arrays at least this large are zlib-compressed (small joint vectors are not worth it).
 _ZLIB_MIN_BYTES = 4096
 
@@ -29,6 +29,11 @@ def encode(spec: FieldSpec, value: Any) -> tuple[str, Any]:
         return spec.kind, int(value) if spec.kind == "bool" else value
     arr = np.ascontiguousarray(value)
     if spec.is_image:
+        import cv2
+
+        if not _PNG_PARAMS:
+            _PNG_PARAMS[:] = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER,
+                              cv2.IMWRITE_PNG_FILTER_UP]
         img = arr
         if img.dtype.byteorder == ">":
             img = img.astype(img.dtype.newbyteorder("="))
@@ -51,9 +56,14 @@ def decode(spec: FieldSpec, codec: str, data: Any) -> Any:
     """Inverse of :func:`encode`."""
     if codec == "bool":
         return bool(data)
-    if codec in ("int", "float", "str"):
+    if codec == "float":
+        # SQLite stores a NaN REAL as NULL; a float field is never NULL otherwise.
+        return float("nan") if data is None else data
+    if codec in ("int", "str"):
         return data
     if codec == "png":
+        import cv2
+
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise StoreError("stored PNG is damaged")

@@ -1,0 +1,103 @@
+"""What every LTM backend speaks: its records and the decoder it is given.
+
+Dependency-free on purpose (NumPy and the data model only): the reader, the writer, the
+check and every caller share these types, and none of them reaches into another layer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from robolethe.ids import MemoryID
+from robolethe.snapshot import FieldSpec
+
+
+@dataclass(frozen=True)
+class LedgerRow:
+    """One forgetting decision: which mechanism judged which snapshot, and how."""
+
+    entity: MemoryID
+    time_ns: int
+    mechanism: str
+    score: float | None
+    threshold: float | None
+    kept: bool
+
+
+@dataclass(frozen=True)
+class EntityInfo:
+    """What the LTM holds of one entity.
+
+    Attributes:
+        offered: snapshots that left working memory for the LTM (kept or not).
+        kept_online: of those, the ones the online filters kept.
+        forgotten_offline: stored snapshots later deleted by the offline pass.
+        stored: snapshots in the LTM now.
+        stored_nbytes: bytes of their stored (compressed) data.
+        offered_nbytes: uncompressed bytes of everything offered.
+        first_ns, last_ns: the oldest and newest stored time (ns), ``None`` if none.
+    """
+
+    id: MemoryID
+    schema: dict[str, FieldSpec]
+    offered: int
+    kept_online: int
+    forgotten_offline: int
+    stored: int
+    stored_nbytes: int
+    offered_nbytes: int
+    first_ns: int | None
+    last_ns: int | None
+
+    @property
+    def kept_fraction(self) -> float | None:
+        """Stored snapshots over offered ones (``None`` if nothing was offered)."""
+        return self.stored / self.offered if self.offered else None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "id": str(self.id),
+            "fields": {k: v.describe() for k, v in self.schema.items()},
+            "offered": self.offered, "kept_online": self.kept_online,
+            "forgotten_offline": self.forgotten_offline, "stored": self.stored,
+            "kept_fraction": self.kept_fraction, "stored_bytes": self.stored_nbytes,
+            "offered_bytes_uncompressed": self.offered_nbytes,
+            "first_ns": self.first_ns, "last_ns": self.last_ns,
+        }
+
+
+@dataclass(frozen=True)
+class EncoderRecord:
+    """A trained encoder stored in the LTM (its weights are read separately)."""
+
+    id: int
+    hash: str
+    kind: str
+    config: dict[str, Any]
+
+
+@dataclass
+class PendingWrite:
+    """A snapshot the online filters kept, on its way to disk."""
+
+    entity: MemoryID
+    time_ns: int
+    fields: dict[str, Any]
+
+
+class Decoder(Protocol):
+    """Turns latent vectors back into images (the Deep Episodic Memory's decoder half)."""
+
+    def decode(self, latents: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+        """``(N, d)`` float32 latents → ``(N, H, W, 3)`` uint8 RGB images of ``size`` (H, W)."""
+        ...
+
+
+#: Builds a decoder from a stored encoder's kind and weights. The store is given one (it never
+#: imports the encoders itself); :func:`robolethe.open_ltm` and :class:`robolethe.Memory` pass
+#: :func:`robolethe.encoders.load_decoder`.
+DecoderFactory = Callable[[str, bytes], Decoder]

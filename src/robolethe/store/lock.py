@@ -1,0 +1,118 @@
+"""One writer per LTM: an OS file lock held for the writer's whole lifetime.
+
+SQLite's WAL mode lets any number of readers work beside one writer, but it does not stop a
+second *program* from writing: two writers interleaving their own consolidation, or a tool
+that replaces the file while a writer still has it open (and leaves the live ``-wal`` beside
+a new main file), corrupt it. So every robolethe writer first takes an exclusive
+``flock(2)`` on ``<ltm>-lock``, a small file beside the LTM holding the holder's pid.
+
+- The lock is released by the kernel when the holder exits or is killed, so a crash never
+  leaves a stale lock. A clean release deletes the ``-lock`` file; one a killed writer left
+  is harmless and reused.
+- It is per open file: a second writer in the same process is refused as well.
+- Readers (:func:`~robolethe.store.open_ltm`) take no lock and stay concurrent.
+- Limits: ``flock`` is advisory (a program that ignores it, e.g. the ``sqlite3`` shell, is
+  not stopped), and on NFS it is emulated with byte-range locks whose reliability depends on
+  the server; keep live LTMs on a local file system.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from pathlib import Path
+
+from robolethe.errors import StoreError
+
+SUFFIX = "-lock"
+
+
+def lock_path(ltm: str | os.PathLike[str]) -> Path:
+    """The lock file of an LTM path."""
+    return Path(str(ltm) + SUFFIX)
+
+
+class WriterLock:
+    """An exclusive, non-blocking writer lock on one LTM path.
+
+    Raises (from :meth:`acquire`):
+        StoreError: another writer holds the LTM (naming its pid where known), or the lock
+            file cannot be created.
+    """
+
+    def __init__(self, ltm: str | os.PathLike[str]) -> None:
+        self.ltm = Path(ltm)
+        self.path = lock_path(ltm)
+        self._fd: int | None = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def acquire(self) -> WriterLock:
+        if self._fd is not None:
+            return self
+        while True:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            except OSError as err:
+                raise StoreError(f"{self.ltm}: cannot create the writer lock {self.path}: "
+                                 f"{err.strerror or err}") from err
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _read_pid(fd)
+                os.close(fd)
+                who = f"process {holder}" if holder else "another process"
+                if holder == os.getpid():
+                    who = "this process (another Memory or writer object)"
+                raise StoreError(f"{self.ltm} is open for writing by {who}; an LTM has one "
+                                 "writer at a time (readers may open it with open_ltm)") from None
+            except OSError as err:
+                os.close(fd)
+                raise StoreError(f"{self.ltm}: cannot lock {self.path}: "
+                                 f"{err.strerror or err}") from err
+            # The holder may have released and deleted the lock file between our open and our
+            # flock: then we hold a lock on a file nobody else will look at; try again on
+            # the current one.
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        fd, self._fd = self._fd, None
+        try:
+            # Delete the file while still holding it: anyone who opened it meanwhile sees,
+            # once they get the lock, that it is no longer the file at this path.
+            if os.stat(self.path).st_ino == os.fstat(fd).st_ino:
+                os.unlink(self.path)
+        except OSError:
+            pass
+        try:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+
+    def __enter__(self) -> WriterLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _read_pid(fd: int) -> int | None:
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+    except OSError:
+        return None
+    return int(text) if text.isdigit() else None

@@ -1,0 +1,515 @@
+"""Writing an LTM: the one writer of a file, holding its lock from open to close.
+
+:class:`SQLiteWriter` is a :class:`~robolethe.store.reader.SQLiteReader` plus the write path
+(consolidated snapshots with their ledger rows and counters, PNG encoding on a thread pool)
+and the offline pass's bookkeeping (deletions, encoders, latents, sleep marks, uses).
+:class:`~robolethe.Memory` and :func:`~robolethe.sleep.sleep` write through it.
+
+Writes are serialised by a lock and happen in transactions, so a reader never sees half a
+batch and a crash never leaves half a batch. Opening takes the file's writer lock
+(:mod:`.lock`): a second writer, in this process or another, gets a clear
+:class:`~robolethe.errors.StoreError`; readers stay concurrent. A write-ahead log left by a
+killed writer is recovered by SQLite when the writer opens the file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sqlite3
+import threading
+from collections.abc import Iterable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from robolethe.errors import NotAnLTMError, SnapshotError, StoreError
+from robolethe.ids import IDLike, MemoryID, entity_id
+from robolethe.snapshot import FieldSpec, spec_of
+from robolethe.store import codec, schema
+from robolethe.store.base import DecoderFactory, LedgerRow, PendingWrite
+from robolethe.store.lock import WriterLock
+from robolethe.store.reader import SQLiteReader
+
+_SYNCHRONOUS = ("OFF", "NORMAL", "FULL", "EXTRA")
+
+
+class SQLiteWriter(SQLiteReader):
+    """The writer of an LTM file.
+
+    Args:
+        path: the file; created (with its schema) if missing (or empty, with ``create``).
+        synchronous: SQLite's ``synchronous`` setting: ``"NORMAL"`` survives a killed process
+            (every committed transaction is kept); ``"FULL"`` also survives a power cut.
+        max_bytes: cap on the database file's size; a write that would exceed it fails with
+            :class:`StoreError` and changes nothing (as a full disk does). A file already
+            larger than the cap is refused at open.
+        create: make a new LTM if ``path`` is missing or an empty file; ``False`` requires an
+            existing LTM (as ``sleep`` does: it must never turn another file into an LTM).
+        decoder: as for :class:`SQLiteReader`.
+
+    Raises:
+        NotAnLTMError: the file exists but is not a robolethe LTM (it is left untouched).
+        StoreError: another writer holds the file, or it cannot be opened or created.
+    """
+
+    _readonly = False
+
+    def __init__(self, path: str | os.PathLike[str], synchronous: str = "NORMAL",
+                 max_bytes: int | None = None, create: bool = True,
+                 decoder: DecoderFactory | None = None) -> None:
+        super().__init__(path, decoder=decoder)
+        if synchronous.upper() not in _SYNCHRONOUS:
+            raise StoreError(f"unknown synchronous mode {synchronous!r} "
+                             f"(one of {', '.join(_SYNCHRONOUS)})")
+        if max_bytes is not None and (isinstance(max_bytes, bool) or max_bytes < 1):
+            raise StoreError(f"max_bytes must be a positive number of bytes, got {max_bytes!r}")
+        self._synchronous = synchronous.upper()
+        self._max_bytes = max_bytes
+        self._write_lock = threading.RLock()
+        if self.path.is_dir():
+            raise StoreError(f"{self.path} is a folder, not an LTM file")
+        if not self.path.exists() and not self.path.parent.exists():
+            raise StoreError(f"{self.path}: folder {self.path.parent} does not exist")
+        self._lock = WriterLock(self.path).acquire()
+        try:
+            exists = _has_content(self.path)
+            if not exists and not create:
+                what = "an empty file" if self.path.exists() else "missing"
+                raise StoreError(f"{self.path} is {what}, not an LTM")
+            if exists and max_bytes is not None and self.file_size() > max_bytes:
+                raise StoreError(f"{self.path} holds {self.file_size()} bytes already, more "
+                                 f"than max_bytes = {max_bytes}")
+            conn = self._conn()
+            if exists:
+                self._check_format(conn)
+                self._migrate(conn)
+            else:
+                self._create(conn)
+            self._load_entities(conn)
+        except BaseException:
+            self.close()
+            raise
+
+    # --- connections, creation, migration ------------------------------------------------
+
+    def _connect(self) -> sqlite3.Connection:
+        conn = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        if self._max_bytes is not None:
+            page = conn.execute("PRAGMA page_size").fetchone()[0]
+            conn.execute(f"PRAGMA max_page_count = {max(1, self._max_bytes // page)}")
+        return conn
+
+    def _configure(self, conn: sqlite3.Connection) -> None:
+        conn.execute("PRAGMA journal_mode = WAL")
+        conn.execute(f"PRAGMA synchronous = {self._synchronous}")
+
+    def _migrate(self, conn: sqlite3.Connection) -> None:
+        try:
+            self._configure(conn)
+            with self._transaction(conn):
+                for stmt in schema.statements():
+                    conn.execute(stmt)
+        except sqlite3.Error as err:
+            raise StoreError(f"{self.path}: cannot open for writing: {err}") from err
+        self._missing_tables = []
+
+    def _create(self, conn: sqlite3.Connection) -> None:
+        try:
+            self._configure(conn)
+            conn.execute("PRAGMA auto_vacuum = INCREMENTAL")
+            with self._transaction(conn):
+                for stmt in schema.statements():
+                    conn.execute(stmt)
+                conn.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
+                                 [("format", schema.FORMAT), ("version", str(schema.VERSION))])
+        except sqlite3.Error as err:
+            raise StoreError(f"{self.path}: cannot create LTM: {err}") from err
+
+    class _Txn:
+        def __init__(self, conn: sqlite3.Connection) -> None:
+            self.conn = conn
+
+        def __enter__(self) -> sqlite3.Connection:
+            self.conn.execute("BEGIN IMMEDIATE")
+            return self.conn
+
+        def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                     tb: TracebackType | None) -> None:
+            if exc_type is None:
+                self.conn.execute("COMMIT")
+            elif self.conn.in_transaction:
+                # SQLite rolls some failures (a full disk) back by itself; then there is
+                # nothing left to roll back, and the original error is what matters.
+                self.conn.execute("ROLLBACK")
+
+    def _transaction(self, conn: sqlite3.Connection) -> SQLiteWriter._Txn:
+        return SQLiteWriter._Txn(conn)
+
+    def close(self) -> None:
+        """Close every connection, then give up the writer lock."""
+        super().close()
+        lock = getattr(self, "_lock", None)
+        if lock is not None:
+            lock.release()
+
+    def __enter__(self) -> SQLiteWriter:
+        return self
+
+    # --- entities ------------------------------------------------------------------------
+
+    def _ensure_entity(self, conn: sqlite3.Connection, eid: MemoryID,
+                       fields: dict[str, Any]) -> int:
+        """Row id of ``eid``, registering it and any new field names (inside a transaction)."""
+        known = self._schemas.get(eid)
+        new = {k: spec_of(v) for k, v in fields.items() if known is None or k not in known}
+        if known is not None and not new:
+            return self._entity_rows[eid]
+        merged: dict[str, FieldSpec] = {**(known or {}), **new}
+        text = json.dumps({k: v.to_json() for k, v in merged.items()}, sort_keys=True)
+        # The schema goes in before the row id: readers look the row up first.
+        self._schemas[eid] = merged
+        if known is None:
+            cur = conn.execute("INSERT INTO entities (name, schema) VALUES (?, ?)", (str(eid), text))
+            assert cur.lastrowid is not None
+            self._entity_rows[eid] = int(cur.lastrowid)
+        else:
+            conn.execute("UPDATE entities SET schema = ? WHERE id = ?", (text, self._entity_rows[eid]))
+        return self._entity_rows[eid]
+
+    def register(self, entity: IDLike) -> None:
+        """Make an entity known before it has stored snapshots (its schema stays empty)."""
+        eid = entity_id(entity)
+        if eid in self._entity_rows:
+            return
+        conn = self._conn()
+        with self._write_lock, self._transaction(conn):
+            self._ensure_entity(conn, eid, {})
+
+    # --- writing -------------------------------------------------------------------------
+
+    def write(self, snapshots: Sequence[PendingWrite] = (),
+              ledger: Iterable[LedgerRow] = (),
+              offered: dict[MemoryID, tuple[int, int, int]] | None = None) -> None:
+        """Store kept snapshots, ledger rows and offered/kept counters in one transaction.
+
+        Args:
+            snapshots: kept snapshots (validated by the caller; times new per entity).
+            ledger: decisions to record.
+            offered: per entity ``(offered, kept, offered uncompressed bytes)`` increments.
+
+        Raises:
+            SnapshotError: a snapshot time is already stored for its entity.
+            StoreError: the transaction failed; nothing of it was written.
+        """
+        encoded = self._encode(snapshots)
+        conn = self._conn()
+        with self._write_lock:
+            schemas_before = dict(self._schemas)
+            rows_before = dict(self._entity_rows)
+            try:
+                with self._transaction(conn):
+                    for snap, blobs, nbytes in encoded:
+                        row = self._ensure_entity(conn, snap.entity, snap.fields)
+                        try:
+                            cur = conn.execute(
+                                "INSERT INTO snapshots (entity, t, nbytes) VALUES (?, ?, ?)",
+                                (row, snap.time_ns, nbytes))
+                        except sqlite3.IntegrityError as err:
+                            raise SnapshotError(f"{snap.entity}@{snap.time_ns}: a snapshot at "
+                                                "this time is already stored") from err
+                        sid = cur.lastrowid
+                        conn.executemany("INSERT INTO blobs VALUES (?, ?, ?, ?)",
+                                         [(sid, n, c, d) for n, c, d in blobs])
+                    for eid, (n_off, n_kept, n_bytes) in (offered or {}).items():
+                        row = self._entity_rows.get(eid)
+                        if row is None:
+                            # An entity whose every snapshot was forgotten still exists.
+                            row = self._ensure_entity(conn, eid, {})
+                        conn.execute(
+                            "UPDATE entities SET offered = offered + ?, kept_online = "
+                            "kept_online + ?, offered_nbytes = offered_nbytes + ? WHERE id = ?",
+                            (n_off, n_kept, n_bytes, row))
+                    rows = [(self._entity_rows[r.entity], r.time_ns, r.mechanism, r.score,
+                             r.threshold, int(r.kept)) for r in ledger
+                            if r.entity in self._entity_rows]
+                    if rows:
+                        conn.executemany("INSERT INTO ledger VALUES (?, ?, ?, ?, ?, ?)", rows)
+            except SnapshotError:
+                self._schemas, self._entity_rows = schemas_before, rows_before
+                raise
+            except sqlite3.Error as err:
+                self._schemas, self._entity_rows = schemas_before, rows_before
+                raise StoreError(f"{self.path}: write failed, nothing of this batch stored: "
+                                 f"{err}") from err
+
+    def _encode(self, snapshots: Sequence[PendingWrite]
+                ) -> list[tuple[PendingWrite, list[tuple[str, str, Any]], int]]:
+        """Encode every field; images on a thread pool (OpenCV releases the GIL)."""
+        jobs: list[tuple[PendingWrite, str, FieldSpec, Any]] = []
+        for snap in snapshots:
+            known = self._schemas.get(snap.entity, {})
+            jobs.extend((snap, name, known.get(name) or spec_of(value), value)
+                        for name, value in snap.fields.items())
+        n_images = sum(1 for job in jobs if job[2].is_image)
+        if n_images >= 2:
+            results = list(_encoder_pool().map(lambda j: codec.encode(j[2], j[3]), jobs))
+        else:
+            results = [codec.encode(j[2], j[3]) for j in jobs]
+        by_snap: dict[int, list[tuple[str, str, Any]]] = {}
+        for (snap, name, _, _), (c, data) in zip(jobs, results, strict=True):
+            by_snap.setdefault(id(snap), []).append((name, c, data))
+        out = []
+        for snap in snapshots:
+            blobs = by_snap.get(id(snap), [])
+            out.append((snap, blobs, sum(codec.stored_size(b[2]) for b in blobs)))
+        return out
+
+    # --- offline forgetting --------------------------------------------------------------
+
+    def delete(self, entity: IDLike, times: Iterable[int],
+               ledger: Iterable[LedgerRow] = (), sleep_mark: tuple[str, int] | None = None) -> int:
+        """Forget snapshots for good, with their ledger rows, in one transaction.
+
+        Args:
+            sleep_mark: ``(step, judged_until)`` to record in the same transaction, so a crash
+                never leaves an entity judged but not forgotten, or the reverse.
+
+        Returns:
+            How many snapshots were deleted.
+        """
+        eid = entity_id(entity)
+        row = self._row(eid)
+        doomed = [int(t) for t in times]
+        conn = self._conn()
+        with self._write_lock:
+            try:
+                with self._transaction(conn):
+                    conn.execute("CREATE TEMP TABLE IF NOT EXISTS doomed (t INTEGER PRIMARY KEY)")
+                    conn.execute("DELETE FROM doomed")
+                    conn.executemany("INSERT OR IGNORE INTO doomed VALUES (?)",
+                                     [(t,) for t in doomed])
+                    for table in ("blobs", "latents"):
+                        conn.execute(f"DELETE FROM {table} WHERE snapshot IN (SELECT id FROM "
+                                     "snapshots WHERE entity = ? AND t IN (SELECT t FROM doomed))",
+                                     (row,))
+                    conn.execute("DELETE FROM uses WHERE entity = ? AND t IN (SELECT t FROM doomed)",
+                                 (row,))
+                    n: int = conn.execute("DELETE FROM snapshots WHERE entity = ? AND t IN "
+                                          "(SELECT t FROM doomed)", (row,)).rowcount
+                    conn.execute("UPDATE entities SET forgotten_offline = forgotten_offline + ? "
+                                 "WHERE id = ?", (n, row))
+                    conn.executemany("INSERT INTO ledger VALUES (?, ?, ?, ?, ?, ?)",
+                                     [(row, r.time_ns, r.mechanism, r.score, r.threshold,
+                                       int(r.kept)) for r in ledger])
+                    if sleep_mark is not None:
+                        conn.execute("INSERT OR REPLACE INTO sleep_state VALUES (?, ?, ?)",
+                                     (row, sleep_mark[0], int(sleep_mark[1])))
+            except sqlite3.Error as err:
+                raise StoreError(f"{self.path}: delete failed, nothing deleted: {err}") from err
+        return n
+
+    def reclaim(self) -> None:
+        """Give the space of deleted data back to the file system (the file shrinks).
+
+        Raises:
+            StoreError: VACUUM failed (a full disk, say); what was deleted stays deleted,
+                only the space is not given back.
+        """
+        conn = self._conn()
+        with self._write_lock:
+            try:
+                conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+                conn.execute("VACUUM")
+                conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            except sqlite3.Error as err:
+                raise StoreError(f"{self.path}: the forgetting is committed, but the space "
+                                 f"could not be reclaimed (VACUUM failed: {err})") from err
+
+    def checkpoint(self) -> None:
+        """Move the write-ahead log into the main file and empty it."""
+        with self._write_lock:
+            try:
+                self._conn().execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            except sqlite3.Error as err:
+                raise StoreError(f"{self.path}: checkpoint failed: {err}") from err
+
+    def add_encoder(self, kind: str, content_hash: str, config: dict[str, Any],
+                    weights: bytes) -> int:
+        """Store a trained encoder once (deduplicated by content hash); returns its id."""
+        conn = self._conn()
+        with self._write_lock, self._transaction(conn):
+            row = conn.execute("SELECT id FROM encoders WHERE hash = ?", (content_hash,)).fetchone()
+            if row is not None:
+                return int(row[0])
+            cur = conn.execute("INSERT INTO encoders (hash, kind, config, weights) VALUES (?, ?, ?, ?)",
+                               (content_hash, kind, json.dumps(config, sort_keys=True), weights))
+            assert cur.lastrowid is not None
+            return int(cur.lastrowid)
+
+    def write_latents(self, entity: IDLike, field: str, encoder_id: int,
+                      times: Sequence[int], vectors: np.ndarray) -> None:
+        """Store (or replace) latent vectors of stored snapshots, in one transaction."""
+        eid = entity_id(entity)
+        row = self._row(eid)
+        vecs = np.ascontiguousarray(vectors, dtype=np.float32)
+        conn = self._conn()
+        with self._write_lock, self._transaction(conn):
+            ids = dict(conn.execute("SELECT t, id FROM snapshots WHERE entity = ?", (row,)))
+            conn.executemany("INSERT OR REPLACE INTO latents VALUES (?, ?, ?, ?)",
+                             [(ids[int(t)], field, encoder_id, v.tobytes())
+                              for t, v in zip(times, vecs, strict=True)])
+            self._update_nbytes(conn, row)
+
+    def drop_raw(self, entity: IDLike, field: str) -> int:
+        """Delete the raw data of ``field`` wherever a latent of it is stored (keep_raw off).
+
+        Returns:
+            How many raw blobs were dropped.
+        """
+        eid = entity_id(entity)
+        row = self._row(eid)
+        conn = self._conn()
+        with self._write_lock, self._transaction(conn):
+            n: int = conn.execute(
+                "DELETE FROM blobs WHERE field = ? AND snapshot IN (SELECT l.snapshot FROM latents "
+                "l JOIN snapshots s ON s.id = l.snapshot WHERE s.entity = ? AND l.field = ?)",
+                (field, row, field)).rowcount
+            self._update_nbytes(conn, row)
+        return n
+
+    def _update_nbytes(self, conn: sqlite3.Connection, row: int) -> None:
+        conn.execute(
+            "UPDATE snapshots SET nbytes = coalesce((SELECT sum(length(data)) FROM blobs "
+            "WHERE blobs.snapshot = snapshots.id), 0) + coalesce((SELECT length(vec) FROM "
+            "latents WHERE latents.snapshot = snapshots.id), 0) WHERE entity = ?", (row,))
+
+    def set_sleep_mark(self, entity: IDLike, step: str, judged_until: int) -> None:
+        """Record that ``step`` has judged the entity up to ``judged_until`` (ns)."""
+        conn = self._conn()
+        with self._write_lock, self._transaction(conn):
+            conn.execute("INSERT OR REPLACE INTO sleep_state VALUES (?, ?, ?)",
+                         (self._row(entity_id(entity)), step, int(judged_until)))
+
+    def record_uses(self, uses: Iterable[tuple[MemoryID, int, int]]) -> None:
+        """Record recalls ``(entity, snapshot time, time of use)``, all in ns."""
+        rows = [(self._row(e), t, u) for e, t, u in uses]
+        if not rows:
+            return
+        conn = self._conn()
+        with self._write_lock, self._transaction(conn):
+            conn.executemany("INSERT INTO uses VALUES (?, ?, ?)", rows)
+
+
+def _has_content(path: Path) -> bool:
+    """The file holds data, in its main file or in a write-ahead log beside it."""
+    wal = Path(str(path) + "-wal")
+    return ((path.exists() and path.stat().st_size > 0)
+            or (wal.exists() and wal.stat().st_size > 0))
+
+
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _encoder_pool() -> ThreadPoolExecutor:
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
+                                       thread_name_prefix="robolethe-encode")
+        return _POOL
+
+
+def open_writer(path: str | os.PathLike[str], **kwargs: Any) -> SQLiteWriter:
+    """Open (or create) an LTM for writing; see :class:`SQLiteWriter` for the options."""
+    return SQLiteWriter(path, **kwargs)
+
+
+@contextmanager
+def exclusive(path: str | os.PathLike[str]) -> Iterator[None]:
+    """Hold an LTM path's writer lock while a tool copies, replaces or removes the file.
+
+    On entry a write-ahead log that a killed writer left beside the file is recovered and
+    folded into the main file, so the main file alone holds everything: copying it loses
+    nothing, and replacing it leaves no ``-wal`` to be replayed onto the new file.
+
+    Raises:
+        StoreError: a writer holds the LTM, or its log cannot be folded in.
+        NotAnLTMError: the path holds a file that is not an LTM (it is left untouched).
+    """
+    with WriterLock(path):
+        _fold_wal(Path(path))
+        yield
+
+
+def settle(path: str | os.PathLike[str]) -> None:
+    """Fold a leftover write-ahead log into the LTM's main file (see :func:`exclusive`)."""
+    with exclusive(path):
+        pass
+
+
+def _fold_wal(path: Path) -> None:
+    if not _has_content(path):
+        return
+    try:
+        conn = sqlite3.connect(path, isolation_level=None)
+    except sqlite3.Error as err:
+        raise StoreError(f"{path}: cannot open: {err}") from err
+    try:
+        try:
+            row = conn.execute("SELECT value FROM meta WHERE key = 'format'").fetchone()
+        except sqlite3.DatabaseError as err:
+            raise NotAnLTMError(f"{path} is not a robolethe LTM ({err})") from err
+        if row is None or row[0] != schema.FORMAT:
+            raise NotAnLTMError(f"{path} is an SQLite file but not a robolethe LTM")
+        busy, _, _ = conn.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
+        if busy:
+            raise StoreError(f"{path}: its write-ahead log cannot be folded in: a reader "
+                             "or writer is busy with it; try again")
+    except sqlite3.Error as err:
+        raise StoreError(f"{path}: cannot recover its write-ahead log: {err}") from err
+    finally:
+        conn.close()
+    wal = Path(str(path) + "-wal")
+    if wal.exists() and wal.stat().st_size > 0:
+        raise StoreError(f"{path}: a write-ahead log remains beside it after recovery")
+
+
+def copy_ltm(source: str | os.PathLike[str], dest: str | os.PathLike[str]) -> None:
+    """Copy an LTM consistently (SQLite's online backup: committed data, WAL included) to a
+    new file ``dest``, which must not exist."""
+    src_path, dst_path = Path(source), Path(dest)
+    if not src_path.exists():
+        raise StoreError(f"{src_path}: no such LTM")
+    if dst_path.exists():
+        raise StoreError(f"{dst_path} exists; copy_ltm writes a new file")
+    with WriterLock(dst_path):
+        try:
+            src = sqlite3.connect(f"file:{src_path}?mode=ro", uri=True)
+            dst = sqlite3.connect(dst_path)
+            try:
+                src.backup(dst)
+            finally:
+                dst.close()
+                src.close()
+        except sqlite3.Error as err:
+            raise StoreError(f"cannot copy {src_path} to {dst_path}: {err}") from err
+
+
+def remove_ltm(path: str | os.PathLike[str]) -> None:
+    """Delete an LTM file with its write-ahead log and shared-memory files.
+
+    Raises:
+        StoreError: a writer holds the LTM (it is left as it is).
+    """
+    with WriterLock(path):
+        for suffix in ("", "-wal", "-shm"):
+            Path(str(path) + suffix).unlink(missing_ok=True)
+
+
+__all__ = ["SQLiteWriter", "copy_ltm", "exclusive", "open_writer", "remove_ltm", "settle"]
