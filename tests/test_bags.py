@@ -19,8 +19,16 @@ from click.testing import CliRunner
 
 from robolethe import Memory, open_ltm
 from robolethe.cli import cli
-from robolethe.io import (BagError, BagReader, BagWriter, MapError, TopicMap, export,
-                          filter_bag, ingest)
+from robolethe.io import (
+    BagError,
+    BagReader,
+    BagWriter,
+    MapError,
+    TopicMap,
+    export,
+    filter_bag,
+    ingest,
+)
 from robolethe.io import convert as C
 from robolethe.io import types as T
 from robolethe.io.atomic import TEMP_PREFIX
@@ -79,7 +87,7 @@ def assert_same_snapshots(a: Path, b: Path, entities: list[str]) -> None:
     for entity in entities:
         sa, sb = snapshots(a, entity), snapshots(b, entity)
         assert [s.time_ns for s in sa] == [s.time_ns for s in sb], entity
-        for x, y in zip(sa, sb):
+        for x, y in zip(sa, sb, strict=True):
             assert set(x.fields) == set(y.fields)
             for name, value in x.fields.items():
                 other = y.fields[name]
@@ -510,11 +518,14 @@ def test_cli_ingest_export_filter(episode: Path, tmp_path: Path) -> None:
                                  "--topics", "/head_camera/rgb,/tiago/joints"])
     assert result.exit_code == 0, result.output
     assert ledger_path(tmp_path / "f.mcap").is_file()
-    result = runner.invoke(cli, ["ingest", str(bag), "-o", "x.ltm", "--dry-run", "--map",
+    dry = tmp_path / "x.ltm"
+    result = runner.invoke(cli, ["ingest", str(bag), "-o", str(dry), "--dry-run", "--map",
                                  "default"])
     assert result.exit_code == 0 and "RobotState/Localization/tiago/global_pose" in result.output
+    assert not dry.exists()  # a dry run writes nothing
     result = runner.invoke(cli, ["ingest", str(tmp_path / "nope.bag"), "-o",
                                  str(tmp_path / "n.ltm")])
     assert result.exit_code == 2 and "error: " in result.output and "no such bag" in result.output
+    assert not (tmp_path / "n.ltm").exists()
     for command in ("ingest", "export", "filter"):
         assert runner.invoke(cli, [command, "--help"]).exit_code == 0
