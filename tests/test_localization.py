@@ -5,8 +5,15 @@ import numpy as np
 
 from robolethe import Memory
 from robolethe.eval.detector import ColourPairDetector, ObjectModel
-from robolethe.eval.localization import (POSE_ID, VISION_ID, DetectionCache, SearchStats, Sighting,
-                                         last_seen, score)
+from robolethe.eval.localization import (
+    POSE_ID,
+    VISION_ID,
+    DetectionCache,
+    SearchStats,
+    Sighting,
+    last_seen,
+    score,
+)
 
 MODELS = [ObjectModel("red_cup", (230, 23, 23), (23, 23, 230)),
           ObjectModel("red_box", (230, 23, 23), (242, 242, 242)),
@@ -27,7 +34,8 @@ def test_detector_tells_colour_pairs_apart():
     det = ColourPairDetector(MODELS)
     assert det.names(_scene([("red_cup", 20, 40)])) == {"red_cup"}
     assert det.names(_scene([("red_box", 20, 40)])) == {"red_box"}
-    assert det.names(_scene([("red_cup", 20, 40), ("blue_toy", 100, 60)])) == {"red_cup", "blue_toy"}
+    both = _scene([("red_cup", 20, 40), ("blue_toy", 100, 60)])
+    assert det.names(both) == {"red_cup", "blue_toy"}
     assert det.names(_scene([])) == set()
     # A lone patch of one colour is no object.
     img = _scene([])

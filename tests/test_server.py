@@ -17,12 +17,27 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from robolethe import (InvalidIDError, Memory, MemoryID, OutOfOrderError, SnapshotError,
-                       UnknownEntityError, open_ltm)
-from robolethe.server import (AuthenticationError, MemoryServer, Registry, RegistryError,
-                              ServerError, ServerUnavailableError, SubscriptionOverflowError,
-                              UnknownMemoryError, connect)
-from robolethe.server import wire
+from robolethe import (
+    InvalidIDError,
+    Memory,
+    MemoryID,
+    OutOfOrderError,
+    SnapshotError,
+    UnknownEntityError,
+    open_ltm,
+)
+from robolethe.server import (
+    AuthenticationError,
+    MemoryServer,
+    Registry,
+    RegistryError,
+    ServerError,
+    ServerUnavailableError,
+    SubscriptionOverflowError,
+    UnknownMemoryError,
+    connect,
+    wire,
+)
 from robolethe.server.cli import names_cmd
 from robolethe.server.errors import ERROR_KEY
 from robolethe.server.registry import Entry
@@ -102,12 +117,12 @@ def _compare(local, remote) -> None:
                 got, want = remote.range(e, start, end, with_data), local.range(e, start, end,
                                                                                 with_data)
                 assert len(got) == len(want)
-                for g, w in zip(got, want):
+                for g, w in zip(got, want, strict=True):
                     _same(w, g)
             got, want = list(remote.iter_backward(e, with_data)), list(local.iter_backward(
                 e, with_data))
             assert len(got) == len(want) > 0
-            for g, w in zip(got, want):
+            for g, w in zip(got, want, strict=True):
                 _same(w, g)
 
 
@@ -299,7 +314,7 @@ def test_proto_file_is_the_runtime_schema():
 
 
 def _produce(kind: str, registry: str, count: int, rate_hz: float) -> None:
-    """A producer process: ``count`` snapshots at ``rate_hz`` into the Vision or RobotState memory."""
+    """A producer process: ``count`` snapshots at ``rate_hz`` into Vision or RobotState."""
     name = "Vision" if kind == "image" else "RobotState"
     mem = connect(name, registry=registry, token=TOKEN, wait=30)
     start = time.monotonic()
