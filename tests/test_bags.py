@@ -298,12 +298,15 @@ def test_ingested_bag_exports_to_its_topics_and_ingests_back_the_same(tmp_path: 
         "/xtion/depth/image_raw": T.IMAGE, "/wrist/image/compressed": T.COMPRESSED_IMAGE,
         "/joint_states": T.JOINT_STATE, "/amcl_pose": T.POSE_COV_STAMPED,
         "/mobile_base/odom": T.ODOMETRY, "/tf": T.TF_MESSAGE}
+    checked = {"/xtion/rgb/image_raw": 0, "/joint_states": 0}
     with BagReader(tmp_path / "a.mcap") as b:
         for conn, _, data in b.messages():
             if conn.topic == "/xtion/rgb/image_raw":
                 assert b.deserialize(data, conn).encoding == "bgr8"  # as recorded
             if conn.topic == "/joint_states":
                 assert list(b.deserialize(data, conn).name) == ["a", "b", "c"]
+            checked[conn.topic] = checked.get(conn.topic, 0) + 1
+    assert checked["/xtion/rgb/image_raw"] == checked["/joint_states"] == 6
     ingest([tmp_path / "a.mcap"], tmp_path / "b.ltm")
     with open_ltm(tmp_path / "a.ltm") as store:
         entities = [str(e) for e in store.entities()]
