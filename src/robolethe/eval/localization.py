@@ -11,22 +11,14 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Mapping, Protocol
+from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
+from robolethe.timeline import Timeline
+
 VISION_ID = "Vision/ImageRGB/head_camera/rgb"
 POSE_ID = "RobotState/Localization/tiago/global_pose"
-
-
-class Timeline(Protocol):
-    """What the task needs of a memory: a :class:`~robolethe.Memory` or an LTM store."""
-
-    def iter_backward(self, entity: Any, with_data: bool = True) -> Any: ...
-
-    def at_or_before(self, entity: Any, time_ns: int, with_data: bool = True) -> Any: ...
-
-    def at_or_after(self, entity: Any, time_ns: int, with_data: bool = True) -> Any: ...
 
 
 Detect = Callable[[np.ndarray], Iterable[str]]
