@@ -314,3 +314,54 @@ def test_leftovers_of_a_killed_run_are_removed(tmp_path: Path, small_bag: Path) 
     assert done.returncode == 0, done.stderr
     assert not stale.exists()
     assert "interrupted" in done.stderr
+
+
+# --- one bad snapshot must not poison a memory ------------------------------------------------
+
+def test_unstorable_text_is_refused_at_commit(tmp_path: Path) -> None:
+    from robolethe import SnapshotError
+
+    with Memory(tmp_path / "a.ltm", capacity=0) as mem:
+        with pytest.raises(SnapshotError, match="not storable text"):
+            mem.commit("Speech/Text/mic/words", 1, {"s": "bad\udc80"})
+        mem.commit("Speech/Text/mic/words", 2, {"s": "good"})
+    with open_ltm(tmp_path / "a.ltm") as ltm:
+        assert ltm.count("Speech/Text/mic/words") == 1
+
+
+def test_oversized_field_is_refused_at_commit(tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    from robolethe import SnapshotError, snapshot
+
+    monkeypatch.setattr(snapshot, "MAX_FIELD_BYTES", 1000)
+    with Memory(tmp_path / "a.ltm", capacity=0) as mem:
+        with pytest.raises(SnapshotError, match="more than a snapshot field may"):
+            mem.commit(E, 1, {"q": np.zeros(1000)})
+        mem.commit(E, 2, {"q": np.zeros(3)})
+
+
+def test_a_snapshot_the_store_refuses_does_not_block_the_others(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from robolethe.store import codec
+
+    real = codec.encode
+
+    def picky(spec: object, value: object) -> object:
+        if isinstance(value, np.ndarray) and value.size == 3 and float(value[0]) == 13.0:
+            raise ValueError("cannot encode this one")
+        return real(spec, value)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(codec, "encode", picky)
+    path = tmp_path / "a.ltm"
+    mem = Memory(path, capacity=0)
+    for i in range(30):
+        mem.commit(E, 1_000 + i, {"q": np.full(3, float(i))})
+    with pytest.raises(StoreError, match=r"1 kept snapshot\(s\) could not be stored") as err:
+        mem.flush()
+    assert f"{E}@1013" in str(err.value)
+    for i in range(30, 40):  # the memory goes on working
+        mem.commit(E, 1_000 + i, {"q": np.full(3, float(i))})
+    mem.close()
+    with open_ltm(path) as ltm:
+        assert ltm.count(E) == 39
+        assert 1013 not in ltm.times(E).tolist()

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import bisect
 import queue
+import sqlite3
 import threading
 import time
 from dataclasses import dataclass
@@ -92,6 +93,9 @@ class Memory:
         self._ids: dict[str, MemoryID] = {}
         self._states_lock = threading.Lock()
         self._error: BaseException | None = None
+        # Snapshots the store refused one by one (the rest of their batch is stored); the next
+        # flush() reports them.
+        self._failed: list[tuple[MemoryID, int, BaseException]] = []
         self._closed = False
         self._background = background
         self._queue: queue.Queue[_Offer | None] = queue.Queue(maxsize=max(1, max_pending))
@@ -180,7 +184,8 @@ class Memory:
         if self._background:
             self._queue.put(offer)
         else:
-            self._write([offer])
+            self._consolidate([offer])
+            self._raise_if_failed()
 
     def flush(self) -> None:
         """Offer every WM snapshot to the filters and wait until all kept ones are stored.
@@ -199,6 +204,7 @@ class Memory:
         if self._background:
             self._queue.join()
         self._raise_if_failed()
+        self._raise_refused()
 
     def close(self) -> None:
         """Flush, stop the consolidation thread and close the LTM."""
@@ -243,13 +249,40 @@ class Memory:
                     break
                 batch.append(nxt)
                 raw += nxt.nbytes
-            if self._error is None:
-                try:
-                    self._write(batch)
-                except BaseException as err:  # noqa: BLE001 - surfaced by flush/commit
-                    self._error = err
+            self._consolidate(batch)
             for _ in batch:
                 self._queue.task_done()
+
+    def _consolidate(self, batch: list[_Offer]) -> None:
+        """Write a batch; if it fails for one snapshot's sake, write the others one by one.
+
+        Errors of the file itself (a full disk, ``max_bytes``, I/O) stop consolidation for
+        good; an error of one snapshot is kept for the next :meth:`flush` to report.
+        """
+        if self._error is not None:
+            return
+        try:
+            self._write(batch)
+            return
+        except BaseException as err:  # noqa: BLE001 - surfaced by flush/commit
+            if _fatal(err) or len(batch) == 1:
+                self._refuse_or_stop(batch[0], err)
+                return
+        for offer in batch:
+            if self._error is not None:
+                return
+            try:
+                self._write([offer])
+            except BaseException as err:  # noqa: BLE001
+                self._refuse_or_stop(offer, err)
+
+    def _refuse_or_stop(self, offer: _Offer, err: BaseException) -> None:
+        if _fatal(err):
+            self._error = err
+            return
+        self._failed.append((offer.state.id, offer.time_ns, err))
+        with offer.state.lock:
+            offer.state.pending.pop(offer.time_ns, None)
 
     def _write(self, batch: list[_Offer]) -> None:
         kept = [PendingWrite(o.state.id, o.time_ns, o.fields) for o in batch if o.fields is not None]
@@ -273,6 +306,15 @@ class Memory:
         if self._closed:
             raise StoreError(f"{self.store.path}: the memory is closed")
         self._raise_if_failed()
+
+    def _raise_refused(self) -> None:
+        if not self._failed:
+            return
+        failed, self._failed = self._failed, []
+        shown = "; ".join(f"{e}@{t}: {err}" for e, t, err in failed[:3])
+        more = f" (and {len(failed) - 3} more)" if len(failed) > 3 else ""
+        raise StoreError(f"{self.store.path}: {len(failed)} kept snapshot(s) could not be "
+                         f"stored and are lost, the others are stored: {shown}{more}")
 
     def _raise_if_failed(self) -> None:
         if self._error is not None:
@@ -394,6 +436,12 @@ class Memory:
 
     def __repr__(self) -> str:
         return f"Memory({str(self.store.path)!r}, policy={self.policy.name!r})"
+
+
+def _fatal(err: BaseException) -> bool:
+    """An error of the LTM file (a full disk, ``max_bytes``, I/O: every later write would fail
+    too), as opposed to an error of one snapshot."""
+    return isinstance(err, StoreError) and isinstance(err.__cause__, sqlite3.OperationalError)
 
 
 def _nbytes(fields: Mapping[str, Any]) -> int:

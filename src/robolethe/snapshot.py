@@ -77,6 +77,12 @@ def spec_of(value: Any) -> FieldSpec | None:
     return None
 
 
+#: The largest field a snapshot may hold, in bytes (array data or UTF-8 text). SQLite stores
+#: at most 10^9 bytes in one value; a field this size still fits after PNG or zlib, whose
+#: output can be slightly larger than incompressible input.
+MAX_FIELD_BYTES = 512 * 1024 * 1024
+
+
 def normalise_fields(fields: Any, where: str) -> dict[str, Any]:
     """Validate committed fields; return a dict of storable values.
 
@@ -106,6 +112,19 @@ def normalise_fields(fields: Any, where: str) -> dict[str, Any]:
         if spec.kind == "array":
             if value.size == 0:
                 raise SnapshotError(f"{where}: field {name!r} is an empty array {value.shape}")
+            if value.nbytes > MAX_FIELD_BYTES:
+                raise SnapshotError(f"{where}: field {name!r} holds {value.nbytes} bytes, more "
+                                    f"than a snapshot field may ({MAX_FIELD_BYTES} bytes)")
+        elif spec.kind == "str":
+            try:
+                size = len(value.encode("utf-8"))
+            except UnicodeEncodeError as err:
+                raise SnapshotError(f"{where}: field {name!r} is not storable text: "
+                                    f"{err.reason} at position {err.start}") from None
+            if size > MAX_FIELD_BYTES:
+                raise SnapshotError(f"{where}: field {name!r} holds {size} bytes of text, more "
+                                    f"than a snapshot field may ({MAX_FIELD_BYTES} bytes)")
+            value = str(value)
         elif spec.kind == "bool":
             value = bool(value)
         elif spec.kind == "int":
