@@ -98,3 +98,20 @@ def test_bad_similarity_parameters(kwargs):
 def test_bad_frequency_parameter():
     with pytest.raises(ValueError):
         FrequencyFilter(delta_wait_ms=-5)
+
+
+def test_one_zero_vector_rule_for_every_cosine_distance():
+    from robolethe.filters.distance import cosine_distance
+    from robolethe.filters.latent import LatentFilter
+
+    assert cosine_distance(0.0, 0.0, 0.0) == 0.0  # zero to zero: the same
+    assert cosine_distance(0.0, 0.0, 4.0) == 1.0 == cosine_distance(0.0, 4.0, 0.0)
+    assert cosine_distance(-4.0, 4.0, 4.0) == 2.0  # opposite
+    zero, one = np.zeros(3), np.array([0.0, 3.0, 4.0])
+    for a, b, want in ((zero, zero, 0.0), (zero, one, 1.0), (one, zero, 1.0), (one, one, 0.0)):
+        assert reference_distance("cosine", a, b) == pytest.approx(want, abs=1e-12)
+        assert distance("cosine", Prepared.of({"v": a}, ["v"]),
+                        Prepared.of({"v": b}, ["v"])) == pytest.approx(want, abs=1e-12)
+    kept, scores = LatentFilter(a_min_latent=0.5).judge(np.stack([zero, zero, one, zero]))
+    assert kept.tolist() == [True, False, True, True]
+    assert np.isnan(scores[0]) and scores[1:].tolist() == [0.0, 1.0, 1.0]

@@ -1,8 +1,13 @@
-"""Forgetting mechanisms: online filters (frequency, similarity) and offline ones."""
+"""Forgetting mechanisms: online filters (frequency, similarity) and offline ones (decay,
+encoding, latent)."""
 
 from robolethe.filters.base import Decision, OnlineFilter
 from robolethe.filters.chain import FilterChain
+from robolethe.filters.decay import DecayFilter
+from robolethe.filters.encoding import EncodingStep
 from robolethe.filters.frequency import FrequencyFilter
+from robolethe.filters.latent import LatentFilter
 from robolethe.filters.similarity import SimilarityFilter
 
-__all__ = ["Decision", "FilterChain", "FrequencyFilter", "OnlineFilter", "SimilarityFilter"]
+__all__ = ["Decision", "DecayFilter", "EncodingStep", "FilterChain", "FrequencyFilter",
+           "LatentFilter", "OnlineFilter", "SimilarityFilter"]

@@ -23,8 +23,11 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-MODES = {"normalized": ("exponential", "ebbinghaus"),
-         "age": ("exponential", "ebbinghaus", "actr")}
+from robolethe.filters.base import check_number
+
+#: Decay mode → the activation functions it offers (the one table of them).
+MODES: dict[str, tuple[str, ...]] = {"normalized": ("exponential", "ebbinghaus"),
+                                     "age": ("exponential", "ebbinghaus", "actr")}
 
 
 def ebbinghaus(age_minutes: np.ndarray) -> np.ndarray:
@@ -38,11 +41,17 @@ class DecayFilter:
     """Offline time-based decay.
 
     Args:
-        a_min: minimum activation to be kept.
-        mode: ``"normalized"`` or ``"age"``.
+        a_min: minimum activation to be kept (finite; unitless, on the scale of the chosen
+            function: 1 to e for normalized exponential, 0 to 1 for Ebbinghaus, any real for
+            ACT-R).
+        mode: ``"normalized"`` or ``"age"`` (see :data:`MODES`).
         function: ``"exponential"``, ``"ebbinghaus"`` or (age mode) ``"actr"``.
-        tau_s: time constant of the age-mode exponential, seconds.
-        d: ACT-R decay exponent.
+        tau_s: time constant of the age-mode exponential, seconds (> 0); required there,
+            unused elsewhere.
+        d: ACT-R decay exponent (> 0, unitless).
+
+    Raises:
+        ValueError: naming the parameter, for any value out of type or range.
     """
 
     a_min: float
@@ -54,13 +63,18 @@ class DecayFilter:
     mechanism = "decay"
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES or self.function not in MODES[self.mode]:
-            raise ValueError(f"decay mode {self.mode!r} with function {self.function!r} is not "
-                             f"one of {MODES}")
-        if self.mode == "age" and self.function == "exponential" and not (self.tau_s or 0) > 0:
-            raise ValueError("age-mode exponential decay needs tau_s > 0 (seconds)")
-        if not self.d > 0:
-            raise ValueError(f"ACT-R decay d must be > 0, got {self.d}")
+        if not isinstance(self.mode, str) or self.mode not in MODES:
+            raise ValueError(f"`mode` must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if not isinstance(self.function, str) or self.function not in MODES[self.mode]:
+            raise ValueError(f"`function` {self.function!r} does not exist in {self.mode} mode; "
+                             f"choose one of {', '.join(MODES[self.mode])}")
+        object.__setattr__(self, "a_min", check_number(self.a_min, "a_min"))
+        if self.tau_s is not None:
+            object.__setattr__(self, "tau_s", check_number(self.tau_s, "tau_s", minimum=0,
+                                                           exclusive=True))
+        elif self.mode == "age" and self.function == "exponential":
+            raise ValueError("age-mode exponential decay needs `tau_s` > 0 (seconds)")
+        object.__setattr__(self, "d", check_number(self.d, "d", minimum=0, exclusive=True))
 
     def activation(self, times_ns: np.ndarray, now_ns: int | None = None,
                    uses: Mapping[int, Sequence[int]] | None = None) -> np.ndarray:

@@ -75,13 +75,21 @@ def _norm_sum(norm_type: int, x: Prepared, ref: Prepared) -> float:
     return total
 
 
-def _cosine(d2: float, xx: float, yy: float) -> float:
-    """Cosine distance from ‖x − y‖², ‖x‖² and ‖y‖²."""
+def cosine_distance(dot: float, xx: float, yy: float) -> float:
+    """Cosine distance ``1 − x·y / (‖x‖·‖y‖)`` from ``x·y``, ``‖x‖²`` and ``‖y‖²`` (unclipped).
+
+    This is the one definition of the zero-vector rule, used by every cosine distance in
+    :mod:`robolethe.filters`: the angle to a zero vector is undefined, so a zero vector is at
+    distance 0 from another zero vector and at distance 1 from anything else.
+    """
     if xx == 0.0 or yy == 0.0:
-        # The angle to a zero vector is undefined: equal if both are zero, else maximal.
         return 0.0 if xx == yy else 1.0
-    dot = (xx + yy - d2) / 2.0
-    return min(2.0, max(0.0, 1.0 - dot / math.sqrt(xx * yy)))
+    return 1.0 - dot / math.sqrt(xx * yy)
+
+
+def _cosine(d2: float, xx: float, yy: float) -> float:
+    """Cosine distance from ‖x − y‖², ‖x‖² and ‖y‖², clipped to [0, 2] against rounding."""
+    return min(2.0, max(0.0, cosine_distance((xx + yy - d2) / 2.0, xx, yy)))
 
 
 def distance(kind: str, x: Prepared, ref: Prepared) -> float:
@@ -118,8 +126,5 @@ def reference_distance(kind: str, a: np.ndarray, b: np.ndarray) -> float:
     if kind == "mae":
         return float(np.mean(np.abs(x - y)))
     if kind == "cosine":
-        nx, ny = np.linalg.norm(x), np.linalg.norm(y)
-        if nx == 0.0 or ny == 0.0:
-            return 0.0 if nx == ny else 1.0
-        return float(1.0 - np.dot(x, y) / (nx * ny))
+        return cosine_distance(float(np.dot(x, y)), float(np.dot(x, x)), float(np.dot(y, y)))
     raise ValueError(f"unknown distance {kind!r}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from robolethe.filters.base import Decision
+from robolethe.filters.base import Decision, check_number
 
 
 @dataclass
@@ -20,7 +20,11 @@ class FrequencyFilter:
     The paper prints ``δ_wait ≤ t(x_i) − t_now`` with the sides swapped; this is what it means.
 
     Args:
-        delta_wait_ms: minimum time between two kept snapshots of an entity, milliseconds.
+        delta_wait_ms: minimum time between two kept snapshots of an entity, milliseconds
+            (finite, >= 0).
+
+    Raises:
+        ValueError: naming the parameter, if it is not a finite number >= 0.
     """
 
     delta_wait_ms: float
@@ -29,8 +33,8 @@ class FrequencyFilter:
     cost = 0
 
     def __post_init__(self) -> None:
-        if not self.delta_wait_ms >= 0:
-            raise ValueError(f"delta_wait_ms must be >= 0, got {self.delta_wait_ms}")
+        object.__setattr__(self, "delta_wait_ms",
+                           check_number(self.delta_wait_ms, "delta_wait_ms", minimum=0))
 
     @property
     def delta_wait_ns(self) -> int:

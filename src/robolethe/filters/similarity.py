@@ -6,7 +6,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from robolethe.filters.base import Decision
+from robolethe.filters.base import Decision, check_count, check_names, check_number
 from robolethe.filters.distance import DISTANCES, Prepared, mean_distance
 
 
@@ -26,11 +26,15 @@ class SimilarityFilter:
     The first snapshot of an entity is always kept.
 
     Args:
-        d_min: minimum mean dissimilarity to the references for x to be kept.
-        n: how many of the last kept snapshots to compare against.
+        d_min: minimum mean dissimilarity to the references for x to be kept (finite, >= 0;
+            in the fields' own units: squared for MSE, e.g. 8-bit intensity² for images).
+        n: how many of the last kept snapshots to compare against (integer >= 1).
         distance: ``"mse"``, ``"mae"`` or ``"cosine"`` (cosine distance = 1 − cos).
         fields: names of the compared fields, flattened to one vector; ``None`` compares
             every array and number field.
+
+    Raises:
+        ValueError: naming the parameter, for any value out of type or range.
     """
 
     d_min: float
@@ -42,17 +46,12 @@ class SimilarityFilter:
     cost = 10
 
     def __post_init__(self) -> None:
-        if self.distance not in DISTANCES:
-            raise ValueError(f"unknown distance {self.distance!r}; "
+        if not isinstance(self.distance, str) or self.distance not in DISTANCES:
+            raise ValueError(f"unknown distance {self.distance!r} for `distance`; "
                              f"choose one of {', '.join(DISTANCES)}")
-        if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
-            raise ValueError(f"n must be an integer >= 1, got {self.n!r}")
-        if not (self.d_min >= 0 and self.d_min != float("inf")):
-            raise ValueError(f"d_min must be a finite number >= 0, got {self.d_min}")
-        if self.fields is not None:
-            object.__setattr__(self, "fields", tuple(self.fields))
-            if not self.fields:
-                raise ValueError("fields must name at least one field, or be None for all")
+        object.__setattr__(self, "d_min", check_number(self.d_min, "d_min", minimum=0))
+        object.__setattr__(self, "n", check_count(self.n, "n"))
+        object.__setattr__(self, "fields", check_names(self.fields, "fields"))
 
     def new_state(self) -> SimilarityState:
         return SimilarityState(deque(maxlen=self.n))
