@@ -103,7 +103,7 @@ a_min_latent = 0.001
         kept_img = ltm.count(IMAGE_ID)
         assert 0 < kept_img < n_img
         assert 0 < ltm.count(JOINTS_ID) < n_joint
-        assert ltm.encoders()[0]["hash"] == enc.content_hash
+        assert ltm.encoders()[0].hash == enc.content_hash
         snap = ltm.latest(IMAGE_ID)
         # Raw image gone, recall decodes the latent and says so.
         assert snap.is_reconstruction and snap.reconstructed == {"image"}

@@ -17,36 +17,108 @@ steps (run by ``robolethe sleep``)::
     d_min = 50.0
     n = 2
     fields = ["image"]
+    [rule.offline.decay]
+    a_min = 1.679
+    [rule.offline.encoding]
+    encoder = "wae"
+    [rule.offline.latent]
+    a_min_latent = 0.1
+
+Each table's keys are the parameters of its mechanism's class (e.g. ``[rule.offline.decay]``
+→ :class:`~robolethe.filters.decay.DecayFilter`), which holds their defaults and ranges; a
+policy is parsed into those objects when it loads, so a bad value (NaN, a string, a negative
+count) is refused then, naming the file, the rule and the key.
 
 Presets ship in ``robolethe/policies/`` (``none`` and ``table1-1`` … ``table1-16``).
 """
 
 from __future__ import annotations
 
+import inspect
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TypeVar
 
 from robolethe.errors import InvalidIDError, PolicyError
-from robolethe.filters import FilterChain, FrequencyFilter, SimilarityFilter
+from robolethe.filters import (
+    DecayFilter,
+    EncodingStep,
+    FilterChain,
+    FrequencyFilter,
+    LatentFilter,
+    SimilarityFilter,
+)
 from robolethe.filters.base import OnlineFilter
 from robolethe.ids import IDLike, MemoryID, entity_id
 
-_ONLINE_KEYS = {
-    "frequency": {"delta_wait_ms"},
-    "similarity": {"distance", "d_min", "n", "fields"},
+#: Online filters by policy key; each class's constructor parameters are its TOML keys.
+_ONLINE: dict[str, Callable[..., OnlineFilter]] = {
+    "frequency": FrequencyFilter,
+    "similarity": SimilarityFilter,
 }
-#: Offline steps and their parameters; the offline pass (``sleep``) interprets them.
-_OFFLINE_KEYS = {
-    "decay": {"mode", "function", "a_min", "tau_s", "d"},
-    "encoding": {"encoder", "fields"},
-    "latent": {"distance", "a_min_latent", "n"},
-}
-_OFFLINE_FLAGS = {"keep_raw"}
-_DECAY_MODES = {"normalized": {"exponential", "ebbinghaus"},
-                "age": {"exponential", "ebbinghaus", "actr"}}
+#: Offline steps by policy key, in the order ``sleep`` runs them (see :class:`OfflineSteps`).
+_OFFLINE_STEPS = ("decay", "encoding", "latent")
+_OFFLINE_FLAGS = ("keep_raw",)
+
+_T = TypeVar("_T")
+
+
+@dataclass(frozen=True)
+class OfflineSteps:
+    """A rule's offline steps, run by ``robolethe sleep`` in this order; ``None``: skipped.
+
+    Args:
+        decay: time-based decay (Eq. 2 and the lifelong variants).
+        encoding: encode images into latents.
+        latent: the latent filter (Eq. 3).
+        keep_raw: keep raw images once encoded (``False``: drop them; recall decodes the
+            latent instead).
+    """
+
+    decay: DecayFilter | None = None
+    encoding: EncodingStep | None = None
+    latent: LatentFilter | None = None
+    keep_raw: bool = True
+
+    def __post_init__(self) -> None:
+        for name, kind in (("decay", DecayFilter), ("encoding", EncodingStep),
+                           ("latent", LatentFilter)):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, kind):
+                raise ValueError(f"`{name}` must be a {kind.__name__} or None, got {value!r}")
+        if not isinstance(self.keep_raw, bool):
+            raise ValueError(f"`keep_raw` must be true or false, got {self.keep_raw!r}")
+
+    @property
+    def has_steps(self) -> bool:
+        """Whether any step is set (``keep_raw`` alone does nothing: it needs encoding)."""
+        return self.decay is not None or self.encoding is not None or self.latent is not None
+
+    def describe(self) -> list[str]:
+        """Each step and its parameters, in words."""
+        parts = []
+        if self.decay is not None:
+            d = self.decay
+            text = f"offline decay {d.mode} {d.function} a_min={d.a_min:g}"
+            if d.tau_s is not None:
+                text += f" tau={d.tau_s:g} s"
+            if d.function == "actr":
+                text += f" d={d.d:g}"
+            parts.append(text)
+        if self.encoding is not None:
+            e = self.encoding
+            target = ",".join(e.fields) if e.fields else "the image field"
+            parts.append(f"offline encoding {e.encoder} on {target}")
+        if self.latent is not None:
+            lat = self.latent
+            parts.append(f"offline latent {lat.distance} a_min_latent={lat.a_min_latent:g} "
+                         f"n={lat.n}")
+        if not self.keep_raw:
+            parts.append("keep_raw=false (recall decodes latents)")
+        return parts
 
 
 @dataclass(frozen=True)
@@ -55,7 +127,7 @@ class Rule:
 
     match: MemoryID | None
     online: tuple[OnlineFilter, ...] = ()
-    offline: Mapping[str, Any] = field(default_factory=dict)
+    offline: OfflineSteps = field(default_factory=OfflineSteps)
 
     def specificity(self) -> int:
         return 0 if self.match is None else 1 + sum(n is not None for n in self.match.names[1:])
@@ -90,7 +162,7 @@ class Policy:
 
     @property
     def has_offline(self) -> bool:
-        return any(any(k in r.offline for k in _OFFLINE_KEYS) for r in self.rules)
+        return any(r.offline.has_steps for r in self.rules)
 
     # --- loading -------------------------------------------------------------------------
 
@@ -159,18 +231,13 @@ class Policy:
                 elif isinstance(f, SimilarityFilter):
                     fields = ",".join(f.fields) if f.fields else "all fields"
                     parts.append(f"similarity {f.distance} d_min={f.d_min:g} n={f.n} on {fields}")
-            for step in ("decay", "encoding", "latent"):
-                if step in r.offline:
-                    params = " ".join(f"{k}={v}" for k, v in r.offline[step].items())
-                    parts.append(f"offline {step} {params}".rstrip())
-            if "keep_raw" in r.offline:
-                parts.append(f"keep_raw={r.offline['keep_raw']}")
+            parts += r.offline.describe()
             target = "*" if r.match is None else str(r.match)
             lines.append(f"{target}: {'; '.join(parts) if parts else 'keep everything'}")
         return "\n".join(lines)
 
 
-def _parse_rule(doc: Any, where: str) -> Rule:
+def _parse_rule(doc: object, where: str) -> Rule:
     if not isinstance(doc, dict):
         raise PolicyError(f"{where}: a rule must be a table")
     unknown = set(doc) - {"match", "online", "offline"}
@@ -188,70 +255,54 @@ def _parse_rule(doc: Any, where: str) -> Rule:
         raise PolicyError(f"{where}: `online` must be a table")
     online: list[OnlineFilter] = []
     for kind, params in online_doc.items():
-        if kind not in _ONLINE_KEYS:
+        if kind not in _ONLINE:
             raise PolicyError(f"{where}: unknown online filter {kind!r} "
-                              f"(known: {', '.join(_ONLINE_KEYS)})")
-        _check_keys(params, _ONLINE_KEYS[kind], f"{where}, online.{kind}")
-        try:
-            if kind == "frequency":
-                online.append(FrequencyFilter(_number(params, "delta_wait_ms", where)))
-            else:
-                fields = params.get("fields")
-                if fields is not None and (not isinstance(fields, list)
-                                           or not all(isinstance(x, str) for x in fields)):
-                    raise PolicyError(f"{where}: online.similarity.fields must be a list of names")
-                online.append(SimilarityFilter(
-                    d_min=_number(params, "d_min", where),
-                    n=params.get("n", 1),
-                    distance=params.get("distance", "mse"),
-                    fields=tuple(fields) if fields is not None else None,
-                ))
-        except (ValueError, TypeError) as err:
-            if isinstance(err, PolicyError):
-                raise
-            raise PolicyError(f"{where}, online.{kind}: {err}") from err
+                              f"(known: {', '.join(_ONLINE)})")
+        online.append(_build(_ONLINE[kind], params, f"{where}, online.{kind}"))
     offline_doc = doc.get("offline", {})
     if not isinstance(offline_doc, dict):
         raise PolicyError(f"{where}: `offline` must be a table")
-    for step, params in offline_doc.items():
-        if step in _OFFLINE_FLAGS:
-            if not isinstance(params, bool):
-                raise PolicyError(f"{where}: offline.{step} must be true or false")
-            continue
-        if step not in _OFFLINE_KEYS:
-            raise PolicyError(f"{where}: unknown offline step {step!r} "
-                              f"(known: {', '.join([*_OFFLINE_KEYS, *_OFFLINE_FLAGS])})")
-        _check_keys(params, _OFFLINE_KEYS[step], f"{where}, offline.{step}")
-    if "decay" in offline_doc:
-        decay = offline_doc["decay"]
-        mode = decay.get("mode", "normalized")
-        function = decay.get("function", "exponential")
-        if mode not in _DECAY_MODES or function not in _DECAY_MODES[mode]:
-            raise PolicyError(f"{where}: offline.decay mode={mode!r} function={function!r} is "
-                              "not one of normalized:{exponential,ebbinghaus}, "
-                              "age:{exponential,ebbinghaus,actr}")
-        _number(decay, "a_min", where)
-    if "latent" in offline_doc:
-        _number(offline_doc["latent"], "a_min_latent", where)
-    return Rule(match, tuple(online), offline_doc)
+    unknown_steps = [k for k in offline_doc if k not in (*_OFFLINE_STEPS, *_OFFLINE_FLAGS)]
+    if unknown_steps:
+        raise PolicyError(f"{where}: unknown offline step {unknown_steps[0]!r} "
+                          f"(known: {', '.join([*_OFFLINE_STEPS, *_OFFLINE_FLAGS])})")
+    keep_raw = offline_doc.get("keep_raw", True)
+    if not isinstance(keep_raw, bool):
+        raise PolicyError(f"{where}, offline: `keep_raw` must be true or false, "
+                          f"got {keep_raw!r}")
+
+    def step(cls: Callable[..., _T], key: str) -> _T | None:
+        if key not in offline_doc:
+            return None
+        return _build(cls, offline_doc[key], f"{where}, offline.{key}")
+
+    offline = OfflineSteps(decay=step(DecayFilter, "decay"),
+                           encoding=step(EncodingStep, "encoding"),
+                           latent=step(LatentFilter, "latent"), keep_raw=keep_raw)
+    return Rule(match, tuple(online), offline)
 
 
-def _check_keys(params: Any, allowed: set[str], where: str) -> None:
+def _build(cls: Callable[..., _T], params: object, where: str) -> _T:
+    """``cls(**params)`` for a policy table: its keys are ``cls``'s parameter names.
+
+    Raises:
+        PolicyError: naming ``where`` and the key, for a non-table, an unknown or missing key,
+            or a value the constructor refuses.
+    """
     if not isinstance(params, dict):
         raise PolicyError(f"{where}: must be a table")
-    unknown = set(params) - allowed
+    signature = inspect.signature(cls).parameters
+    unknown = set(params) - set(signature)
     if unknown:
         raise PolicyError(f"{where}: unknown keys {sorted(unknown)} "
-                          f"(allowed: {', '.join(sorted(allowed))})")
-
-
-def _number(params: Mapping[str, Any], key: str, where: str) -> float:
-    if key not in params:
-        raise PolicyError(f"{where}: missing `{key}`")
-    value = params[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise PolicyError(f"{where}: `{key}` must be a number, got {value!r}")
-    return float(value)
+                          f"(allowed: {', '.join(signature)})")
+    for name, parameter in signature.items():
+        if parameter.default is inspect.Parameter.empty and name not in params:
+            raise PolicyError(f"{where}: missing `{name}`")
+    try:
+        return cls(**params)
+    except (ValueError, TypeError) as err:
+        raise PolicyError(f"{where}: {err}") from err
 
 
 def preset_names() -> list[str]:

@@ -34,10 +34,11 @@ from tqdm import tqdm
 
 from robolethe.errors import PolicyError, RoboletheError
 from robolethe.filters.decay import DecayFilter
+from robolethe.filters.encoding import EncodingStep
 from robolethe.filters.latent import LatentFilter, standardise
 from robolethe.ids import MemoryID
 from robolethe.policy import Policy
-from robolethe.store import LedgerRow, SQLiteStore
+from robolethe.store import LedgerRow, SQLiteWriter
 
 ENCODE_BATCH = 256
 
@@ -85,7 +86,7 @@ class SleepReport:
         }
 
 
-def sleep(ltm: str | Path | SQLiteStore, policy: str | Path | Policy, encoder: Any = None,
+def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, encoder: Any = None,
           now_ns: int | None = None, reclaim: bool = True, progress: bool = True) -> SleepReport:
     """Run the offline pass of ``policy`` over an LTM.
 
@@ -102,8 +103,8 @@ def sleep(ltm: str | Path | SQLiteStore, policy: str | Path | Policy, encoder: A
         SleepError: the policy needs an encoder and none is given or stored.
     """
     pol = Policy.load(policy)
-    own = not isinstance(ltm, SQLiteStore)
-    store = SQLiteStore(ltm) if own else ltm
+    own = not isinstance(ltm, SQLiteWriter)
+    store = SQLiteWriter(ltm, create=False) if own else ltm
     try:
         return _sleep(store, pol, encoder, now_ns, reclaim, progress)
     finally:
@@ -111,7 +112,7 @@ def sleep(ltm: str | Path | SQLiteStore, policy: str | Path | Policy, encoder: A
             store.close()
 
 
-def _sleep(store: SQLiteStore, policy: Policy, encoder: Any, now_ns: int | None,
+def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None,
            reclaim: bool, progress: bool) -> SleepReport:
     report = SleepReport(store.path, policy.name, bytes_before=store.file_size())
     seconds = dict.fromkeys(("decay", "encoding", "latent", "keep_raw", "reclaim"), 0.0)
@@ -119,7 +120,7 @@ def _sleep(store: SQLiteStore, policy: Policy, encoder: Any, now_ns: int | None,
     if now_ns is None:
         newest = store.newest_times()
         now_ns = max(newest.values()) if newest else 0
-    needs_encoder = any("encoding" in policy.rule_for(e).offline for e in entities
+    needs_encoder = any(policy.rule_for(e).offline.encoding is not None for e in entities
                         if store.count(e))
     model, encoder_id = None, None
     if needs_encoder:
@@ -131,32 +132,31 @@ def _sleep(store: SQLiteStore, policy: Policy, encoder: Any, now_ns: int | None,
         info = EntitySleep(eid, store.count(eid))
         report.entities.append(info)
         offline = rule.offline
-        if not info.before or not any(k in offline for k in ("decay", "encoding", "latent",
-                                                             "keep_raw")):
+        if not info.before or not offline.has_steps:
             info.after = info.before
             continue
         marks = store.sleep_marks(eid)
 
-        if "decay" in offline:
+        if offline.decay is not None:
             start = time.perf_counter()
-            info.forgotten["decay"] = _decay(store, eid, offline["decay"], marks, now_ns)
+            info.forgotten["decay"] = _decay(store, eid, offline.decay, marks, now_ns)
             seconds["decay"] += time.perf_counter() - start
 
         encoded_field = None
-        if "encoding" in offline and model is not None:
+        if offline.encoding is not None and model is not None:
             start = time.perf_counter()
-            encoded_field, info.encoded = _encode(store, eid, offline["encoding"], model,
+            encoded_field, info.encoded = _encode(store, eid, offline.encoding, model,
                                                   encoder_id, progress)  # type: ignore[arg-type]
             seconds["encoding"] += time.perf_counter() - start
 
-        if "latent" in offline:
+        if offline.latent is not None:
             start = time.perf_counter()
             # Latents stored by an earlier sleep count too: the step continues from them.
             encoded = encoded_field is not None or store.latents(eid)[2] is not None
-            info.forgotten["latent"] = _latent(store, eid, offline["latent"], marks, encoded)
+            info.forgotten["latent"] = _latent(store, eid, offline.latent, marks, encoded)
             seconds["latent"] += time.perf_counter() - start
 
-        if offline.get("keep_raw", True) is False and encoded_field is not None:
+        if not offline.keep_raw and encoded_field is not None:
             start = time.perf_counter()
             info.raw_dropped = store.drop_raw(eid, encoded_field)
             seconds["keep_raw"] += time.perf_counter() - start
@@ -171,7 +171,7 @@ def _sleep(store: SQLiteStore, policy: Policy, encoder: Any, now_ns: int | None,
     return report
 
 
-def _encoder(store: SQLiteStore, encoder: Any) -> tuple[Any, int]:
+def _encoder(store: SQLiteWriter, encoder: Any) -> tuple[Any, int]:
     from robolethe.encoders.wae import TrainedEncoder
 
     if encoder is None:
@@ -180,19 +180,16 @@ def _encoder(store: SQLiteStore, encoder: Any) -> tuple[Any, int]:
             raise SleepError(f"{store.path}: the policy encodes images but no encoder is given "
                              "and none is stored in the LTM; train one with "
                              "`robolethe train-encoder EPISODE -o MODEL` and pass --encoder MODEL")
-        encoder_id = stored[-1]["id"]
-        return store.load_encoder(encoder_id), encoder_id
+        encoder_id = stored[-1].id
+        return TrainedEncoder.from_bytes(store.encoder_weights(encoder_id)), encoder_id
     model = encoder if isinstance(encoder, TrainedEncoder) else TrainedEncoder.load(encoder)
     encoder_id = store.add_encoder("wae", model.content_hash, model.config.to_json(),
                                    model.to_bytes())
     return model, encoder_id
 
 
-def _decay(store: SQLiteStore, eid: MemoryID, params: dict[str, Any], marks: dict[str, int],
+def _decay(store: SQLiteWriter, eid: MemoryID, f: DecayFilter, marks: dict[str, int],
            now_ns: int) -> int:
-    f = DecayFilter(a_min=float(params["a_min"]), mode=params.get("mode", "normalized"),
-                    function=params.get("function", "exponential"), tau_s=params.get("tau_s"),
-                    d=float(params.get("d", 0.5)))
     times = store.times(eid)
     if f.mode == "normalized":
         # Judge each stretch of timeline once: only what arrived since the last sleep.
@@ -207,10 +204,10 @@ def _decay(store: SQLiteStore, eid: MemoryID, params: dict[str, Any], marks: dic
                         sleep_mark=("decay", int(times[-1])))
 
 
-def _encode(store: SQLiteStore, eid: MemoryID, params: dict[str, Any], model: Any,
+def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, model: Any,
             encoder_id: int, progress: bool) -> tuple[str | None, int]:
     schema = store.schema(eid)
-    fields = params.get("fields") or [n for n, s in schema.items() if s.is_image]
+    fields = list(step.fields) if step.fields else [n for n, s in schema.items() if s.is_image]
     if not fields:
         return None, 0
     if len(fields) != 1 or fields[0] not in schema or not schema[fields[0]].is_image:
@@ -250,7 +247,7 @@ def _encode(store: SQLiteStore, eid: MemoryID, params: dict[str, Any], model: An
     return name, int(todo.size)
 
 
-def _raw_vectors(store: SQLiteStore, eid: MemoryID) -> tuple[np.ndarray, np.ndarray]:
+def _raw_vectors(store: SQLiteWriter, eid: MemoryID) -> tuple[np.ndarray, np.ndarray]:
     schema = store.schema(eid)
     numeric = [n for n, s in schema.items() if s.kind in ("array", "int", "float", "bool")]
     if not numeric:
@@ -264,11 +261,8 @@ def _raw_vectors(store: SQLiteStore, eid: MemoryID) -> tuple[np.ndarray, np.ndar
     return times, np.concatenate(columns, axis=1)  # type: ignore[return-value]
 
 
-def _latent(store: SQLiteStore, eid: MemoryID, params: dict[str, Any], marks: dict[str, int],
+def _latent(store: SQLiteWriter, eid: MemoryID, f: LatentFilter, marks: dict[str, int],
             encoded: bool) -> int:
-    f = LatentFilter(a_min_latent=float(params["a_min_latent"]), n=int(params.get("n", 1)))
-    if params.get("distance", "cosine") != "cosine":
-        raise PolicyError(f"{eid}: the latent filter uses cosine distance (Eq. 3)")
     if encoded:
         times, vectors, _ = store.latents(eid)
     else:
