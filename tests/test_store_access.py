@@ -365,3 +365,34 @@ def test_a_snapshot_the_store_refuses_does_not_block_the_others(
     with open_ltm(path) as ltm:
         assert ltm.count(E) == 39
         assert 1013 not in ltm.times(E).tolist()
+
+
+# --- outputs that would destroy inputs ------------------------------------------------------
+
+def _one_error_line(done: subprocess.CompletedProcess[str], *words: str) -> None:
+    assert done.returncode == 2, (done.returncode, done.stderr)
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:"), done.stderr
+    assert "Traceback" not in done.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def test_export_onto_its_own_ltm_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "g.ltm"
+    _fill(path)
+    before = path.read_bytes()
+    _one_error_line(_cli("export", str(path), "-o", str(path), "--overwrite"), "input")
+    assert path.read_bytes() == before
+    with open_ltm(path) as ltm:
+        assert ltm.count(E) == 20
+
+
+def test_filter_and_ingest_onto_their_own_bag_are_refused(small_bag: Path,
+                                                          tmp_path: Path) -> None:
+    before = small_bag.read_bytes()
+    _one_error_line(_cli("filter", str(small_bag), str(small_bag), "--policy", "table1-1",
+                         "--overwrite"), "input")
+    _one_error_line(_cli("ingest", str(small_bag), "-o", str(small_bag), "--overwrite"),
+                    "input")
+    assert small_bag.read_bytes() == before

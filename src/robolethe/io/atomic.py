@@ -11,7 +11,7 @@ import logging
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -108,3 +108,19 @@ def _alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def refuse_overlap(output: str | os.PathLike[str],
+                   inputs: Iterable[str | os.PathLike[str]]) -> None:
+    """Refuse an output that is one of the inputs, or a folder holding one: replacing it at
+    the end would destroy what is being read.
+
+    Raises:
+        BagError: naming both paths.
+    """
+    out = Path(output).resolve()
+    for item in inputs:
+        src = Path(item).resolve()
+        if src == out or out in src.parents:
+            raise BagError(f"the output {output} would replace the input {item}; "
+                           "write the output elsewhere")

@@ -50,17 +50,15 @@ from robolethe.errors import RoboletheError
 from robolethe.ids import MemoryID
 from robolethe.io import convert as C
 from robolethe.io import types as T
+from robolethe.io.atomic import refuse_overlap
 from robolethe.io.errors import BagError
 from robolethe.io.meta import read_topic_meta
 from robolethe.io.topicmap import EMBEDDED_MAP_TOPIC, FramePair, TopicMap, TopicRule
 from robolethe.io.writer import BagWriter
+from robolethe.sim.layout import EPISODE_JSON, RAW_LTM
 from robolethe.snapshot import FieldSpec, Snapshot
 from robolethe import open_ltm
 from robolethe.store import SQLiteReader
-
-#: File names inside an episode folder.
-EPISODE_LTM = "raw.ltm"
-EPISODE_JSON = "episode.json"
 
 #: The TF child frame of an exported planar global pose.
 BASE_FRAME = "base_footprint"
@@ -120,9 +118,9 @@ def resolve_source(source: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]
     """
     path = Path(source)
     if path.is_dir():
-        ltm = path / EPISODE_LTM
+        ltm = path / RAW_LTM
         if not ltm.is_file():
-            raise BagError(f"{path}: a folder, but not an episode (it has no {EPISODE_LTM})")
+            raise BagError(f"{path}: a folder, but not an episode (it has no {RAW_LTM})")
         info: dict[str, Any] = {}
         meta = path / EPISODE_JSON
         if meta.is_file():
@@ -177,6 +175,7 @@ def export(source: str | os.PathLike[str], out: str | os.PathLike[str], *,
     Raises:
         BagError: the source or output is unusable; no output is left behind then.
     """
+    refuse_overlap(out, [source])
     ltm_path, info = resolve_source(source)
     names = list(joint_names) if joint_names is not None else episode_joint_names(info)
     camera_frame = episode_camera_frame(info)

@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from robolethe.errors import SnapshotError
 from robolethe.filters import FilterChain
-from robolethe.io.atomic import atomic_output
+from robolethe.io.atomic import atomic_output, refuse_overlap
 from robolethe.io.convert import Skip
 from robolethe.io.errors import BagError
 from robolethe.io.reader import BagReader
@@ -145,6 +145,9 @@ def filter_bag(source: str | os.PathLike[str], out: str | os.PathLike[str],
         raise ValueError("on_out_of_order must be 'drop' or 'raise'")
     policy = Policy.load(policy)
     out = Path(out)
+    refuse_overlap(out, [source])
+    if ledger:
+        refuse_overlap(ledger_path(out), [source])
     if not overwrite:
         for path in (out, ledger_path(out)) if ledger else (out,):
             if path.exists():

@@ -23,7 +23,7 @@ from typing import Any
 from tqdm import tqdm
 
 from robolethe.errors import OutOfOrderError, SnapshotError
-from robolethe.io.atomic import atomic_output
+from robolethe.io.atomic import atomic_output, refuse_overlap
 from robolethe.io.convert import FrameTracker, Skip
 from robolethe.io.errors import BagError
 from robolethe.io.meta import write_topic_meta
@@ -125,6 +125,7 @@ def ingest(bags: Sequence[str | os.PathLike[str]], ltm: str | os.PathLike[str],
     policy = Policy.load(policy)
     if not bags:
         raise BagError("no bag given")
+    refuse_overlap(target, bags)
     readers = [BagReader(b) for b in bags]  # checks every path before any work
     if target.exists() and not (append or overwrite):
         raise BagError(f"{target} exists; add to it (--append) or replace it (--overwrite)")
