@@ -343,5 +343,5 @@ def test_cli_reports_bad_input(tmp_path: Path, frames: np.ndarray) -> None:
     assert "image_size" in refused(str(other), "--image-size", "30")
     not_ltm = tmp_path / "junk.ltm"
     not_ltm.write_bytes(b"junk" * 100)
-    assert "Error" in refused(str(not_ltm))
+    assert "not a robolethe LTM" in refused(str(not_ltm))
     assert not (tmp_path / "m.model").exists()
