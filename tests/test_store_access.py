@@ -396,3 +396,27 @@ def test_filter_and_ingest_onto_their_own_bag_are_refused(small_bag: Path,
     _one_error_line(_cli("ingest", str(small_bag), "-o", str(small_bag), "--overwrite"),
                     "input")
     assert small_bag.read_bytes() == before
+
+
+@pytest.mark.parametrize("damage", [
+    "UPDATE entities SET schema = '{not json'",
+    "UPDATE entities SET name = 'not an id!'",
+    "UPDATE meta SET value = 'x1' WHERE key = 'version'",
+    "DELETE FROM meta WHERE key = 'version'",
+])
+def test_a_damaged_ltm_is_named_damaged_not_a_traceback(tmp_path: Path, damage: str) -> None:
+    import sqlite3
+
+    path = tmp_path / "d.ltm"
+    _fill(path)
+    conn = sqlite3.connect(path)
+    conn.execute(damage)
+    conn.commit()
+    conn.close()
+    before = path.read_bytes()
+    for args in (["info", str(path)], ["query", str(path), E], ["export", str(path), "-o",
+                                                               str(tmp_path / "o.mcap")]):
+        done = _cli(*args)
+        _one_error_line(done)
+        assert "damaged" in done.stderr or "not a robolethe LTM" in done.stderr, done.stderr
+    assert path.read_bytes() == before
