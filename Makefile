@@ -22,9 +22,10 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 # Rules and strictness are set in pyproject.toml ([tool.ruff], [tool.mypy]).
+# mypy runs even when ruff finds something, so one run lists every finding.
 lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks
-	$(VENV)/bin/mypy src
+	$(VENV)/bin/ruff check src tests benchmarks; ruff_status=$$?; \
+	$(VENV)/bin/mypy src && exit $$ruff_status
 
 bench: $(STAMP)
 	$(PY) benchmarks/run.py $(BENCH)
