@@ -14,8 +14,9 @@ import os
 import secrets
 import stat
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import grpc
 

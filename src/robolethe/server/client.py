@@ -14,7 +14,10 @@ The same input raises the same exception class as the local memory (validation t
 server runs here, the rest is mapped back from the server's answer). On top of those, calls
 raise :class:`ServerUnavailableError` when the server cannot be reached or went away,
 :class:`AuthenticationError` for a missing or wrong token and :class:`RemoteError` for a
-server bug. After a :class:`ServerUnavailableError` the next call reconnects by itself,
+server bug. A name is looked up only in entries this user may trust (see "Trust" in
+:mod:`robolethe.server.registry`): an entry owned by another user, or in a folder others may
+write, raises :class:`~robolethe.server.errors.UntrustedRegistryError` before the token is
+sent anywhere. After a :class:`ServerUnavailableError` the next call reconnects by itself,
 looking the name up again (a restarted server may listen on another port); calls are never
 retried behind your back. :meth:`RemoteMemory.reconnect` waits until the server is back.
 
@@ -29,8 +32,9 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any
 
 import grpc
 import numpy as np
@@ -84,6 +88,9 @@ def connect(name: str, *, address: str | None = None,
 
     Raises:
         UnknownMemoryError: ``name`` is not registered.
+        UntrustedRegistryError: the registry folder, or the entry for ``name``, may have
+            been written by another user; nothing was sent.
+        RegistryError: the entry for ``name`` cannot be read or is malformed.
         ServerUnavailableError: the server does not answer within ``wait``.
         AuthenticationError: the server refused the token.
     """
@@ -94,7 +101,9 @@ def connect(name: str, *, address: str | None = None,
 
 
 class Subscription:
-    """An iterator over the snapshots an entity receives from now on (see :meth:`RemoteMemory.subscribe`).
+    """An iterator over the snapshots an entity receives from now on.
+
+    Made by :meth:`RemoteMemory.subscribe`.
 
     Iteration raises :class:`ServerUnavailableError` when the server stops or dies and
     :class:`SubscriptionOverflowError` when this subscriber fell too far behind.
@@ -180,6 +189,8 @@ class RemoteMemory:
     def _open(self, handshake_timeout: float) -> dict[str, Any]:
         """Resolve the address, open a channel and check name and token (lock held)."""
         if self._fixed_address is None:
+            # resolve() checks the entry's owner and mode (and the folder's) before the
+            # token goes to the address it names.
             self.address = self._registry.resolve(self.name).address
         channel = grpc.insecure_channel(self.address, options=_CHANNEL_OPTIONS)
         calls: dict[str, Any] = {}
@@ -245,8 +256,9 @@ class RemoteMemory:
     def _unary(self, method: str, request: bytes, timeout: float | None = -1.0) -> bytes:
         call = self._call(method)
         try:
-            return call(request, timeout=self._timeout if timeout == -1.0 else timeout,
-                        metadata=self._metadata)
+            reply: bytes = call(request, timeout=self._timeout if timeout == -1.0 else timeout,
+                                metadata=self._metadata)
+            return reply
         except grpc.RpcError as err:
             error = from_rpc_error(err, self._where)
             if isinstance(error, ServerUnavailableError):

@@ -9,6 +9,8 @@ wrong has its own classes below, all under :class:`ServerError`.
 
 from __future__ import annotations
 
+from typing import Any
+
 import grpc
 
 from robolethe import errors as core_errors
@@ -51,6 +53,14 @@ class UnknownMemoryError(ServerError, LookupError):
 
 class RegistryError(ServerError):
     """The name registry cannot be read or written, or a name is already served."""
+
+
+class UntrustedRegistryError(RegistryError):
+    """The registry folder, or one entry in it, could have been written by another user.
+
+    A client sends its token to the address an entry names, so such a folder or entry is not
+    used: see "Trust" in :mod:`robolethe.server.registry` for the rules and the fixes.
+    """
 
 
 class SubscriptionOverflowError(ServerError):
@@ -125,7 +135,8 @@ def from_rpc_error(err: grpc.RpcError, where: str) -> RoboletheError:
     code = err.code() if hasattr(err, "code") else grpc.StatusCode.UNKNOWN
     details = (err.details() if hasattr(err, "details") else None) or str(err)
     name = ""
-    trailing = err.trailing_metadata() if hasattr(err, "trailing_metadata") else None
+    # (key, value) pairs at run time; the stubs type them as an opaque _Metadatum.
+    trailing: Any = err.trailing_metadata() if hasattr(err, "trailing_metadata") else None
     for key, value in trailing or ():
         if key == ERROR_KEY:
             name = value if isinstance(value, str) else value.decode()
