@@ -58,7 +58,7 @@ class Memory:
         capacity: WM capacity per entity, in snapshots.
         capacities: capacity per part of the hierarchy, e.g. ``{"Vision/ImageRGB": 30}``;
             the most specific ID prefix wins over ``capacity``.
-        ledger: record every forgetting decision (DESIGN.md §5).
+        ledger: record every forgetting decision (docs/ARCHITECTURE.md §Storage).
         background: consolidate in a background thread (``False``: in the committing thread).
         on_out_of_order: what to do with a snapshot not newer than its entity's newest:
             ``"raise"`` (default) raises :class:`OutOfOrderError`; ``"drop"`` forgets it and

@@ -1,6 +1,6 @@
 """The Deep Episodic Memory autoencoder: a Wasserstein autoencoder (WAE-MMD).
 
-Offline forgetting (DESIGN §3, step 2) encodes every image snapshot that survived time-based
+Offline forgetting (docs/ARCHITECTURE.md §Equations) encodes each image that survived time-based
 decay into a latent vector, filters on latent similarity (Eq. 3), and can decode latents back
 into images when a forgotten-in-raw snapshot is recalled. This module holds that model:
 

@@ -2,7 +2,7 @@
 
 Two modes:
 
-``normalized`` (paper-faithful, DESIGN.md §3): ``a = e^(−Δt)`` with
+``normalized`` (paper-faithful, docs/ARCHITECTURE.md §Equations): ``a = e^(−Δt)`` with
 ``Δt = (t_start − t(x)) / (t_end − t_start)`` over the entity's timeline being judged, so
 ``a`` runs from 1 (first snapshot) to e (last); ``a_min = 1.679`` forgets the first
 ln 1.679 = 51.8 % of the span. With ``function = "ebbinghaus"`` the savings curve is applied

@@ -1,7 +1,7 @@
 """Dissimilarity measures D for the similarity filters: MSE, MAE and cosine distance.
 
 All three read each array once with OpenCV's SIMD ``cv2.norm`` on flat views, so a 320×240
-RGB frame against two references costs about as much as copying those bytes (DESIGN.md §9);
+RGB frame against two references costs about one copy of them (docs/ARCHITECTURE.md §Yardsticks);
 a naive float conversion costs 20–40× more. Cosine distance reuses squared norms:
 ``x·y = (‖x‖² + ‖y‖² − ‖x − y‖²) / 2``, and a reference's ‖y‖² is computed once, when it is
 kept. Fields are compared as one flattened vector in their own scale (images 0–255).

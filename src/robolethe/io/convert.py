@@ -1,6 +1,6 @@
 """ROS messages ↔ snapshot fields: one decoder per topic, and message builders for export.
 
-Field layouts (an entity's fields never change, DESIGN.md §1):
+Field layouts (an entity's fields never change, docs/ARCHITECTURE.md §Data model):
 
 =======================  =====================================================================
 message                  fields
