@@ -4,7 +4,7 @@ Run: ``.venv/bin/python benchmarks/bench_core.py`` (or ``make bench``). Every ra
 two things timed in this one run, so a noisy shared machine shifts both alike.
 
 1. Per-frame cost of MSE, MAE and cosine similarity at n = 2 for 160×120, 320×240 and
-   640×480 RGB, against the floor of DESIGN.md §9: a plain copy of the new frame and its n
+   640×480 RGB, vs the floor (docs/ARCHITECTURE.md §Yardsticks): a copy of the new frame and its n
    references. Target: under 2× the floor. A naive NumPy float64 MSE is printed for scale.
 2. Consolidation into SQLite: images per second at 320×240 (target ≥ 300/s) and joint
    vectors per second, from commit to "flushed and on disk".

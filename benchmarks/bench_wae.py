@@ -5,7 +5,7 @@ Reports, in one run:
   in the best of five short bursts (closest to an idle machine when others share it);
 - encoding throughput for 320×240 head-camera frames, resize included, and the time to
   encode one reference episode (512 s × 30 Hz = 15,360 frames) as a share of the offline
-  budget (10 % of the episode, 51.2 s; DESIGN §9);
+  budget (10 % of the episode, 51.2 s; docs/ARCHITECTURE.md §Yardsticks);
 - reconstruction PSNR on frames not trained on (between training frames in time, and from
   another room), against the untrained model.
 

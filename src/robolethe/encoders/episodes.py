@@ -1,7 +1,7 @@
 """Training frames from recorded episodes: find their LTMs, sample images evenly, hold out some.
 
 An episode is a folder holding ``raw.ltm`` (the LTM recorded with policy ``none``) or an LTM
-file itself. Training uses a sample of the frames, never every one (DESIGN §3: a WAE trains
+file itself. Training uses a sample of the frames (docs/ARCHITECTURE.md §Equations: a WAE trains
 at a few hundred images/s on two cores), spread evenly over the time of all episodes so that
 every part of every episode is represented.
 """
