@@ -3,7 +3,7 @@
 Run: ``.venv/bin/python benchmarks/bench_bags.py`` (or ``make bench BENCH=bags``).
 
 1. A generated MCAP bag (ROS 2): head-camera RGB 320×240 rgb8 at 30 Hz and JointState
-   (7 joints) at 100 Hz, from :mod:`robolethe.synthetic` (still phases and pans).
+   (7 joints) at 100 Hz, from :mod:`robolethe.testing.synthetic` (still phases and pans).
 2. Throughput in messages/s and MB/s (serialized bytes read) of: a plain streaming read of
    every message (the floor: rosbags reading and nothing else), ``ingest`` with policy
    ``none`` (every image PNG-compressed into the LTM) and ``table1-6`` (frequency + MSE),
@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT / "src"))
 from robolethe.io import BagReader, BagWriter, filter_bag, ingest  # noqa: E402
 from robolethe.io import convert as C  # noqa: E402
 from robolethe.io import types as T  # noqa: E402
-from robolethe.synthetic import IMAGE_ID, StreamConfig, generate  # noqa: E402
+from robolethe.testing.synthetic import IMAGE_ID, StreamConfig, generate  # noqa: E402
 
 JOINT_NAMES = [f"joint_{i}" for i in range(7)]
 

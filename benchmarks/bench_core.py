@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from robolethe import Memory  # noqa: E402
 from robolethe.filters import FilterChain, SimilarityFilter  # noqa: E402
-from robolethe.synthetic import StreamConfig, generate  # noqa: E402
+from robolethe.testing.synthetic import StreamConfig, generate  # noqa: E402
 
 
 def _best_of(fn, repeats: int = 7, number: int = 200) -> float:
@@ -89,7 +89,8 @@ def bench_consolidation(tmp: Path) -> list[tuple]:
     start = time.perf_counter()
     with Memory(path, policy="none", capacity=0, ledger=False) as mem:
         for i in range(n):
-            mem.commit("RobotState/Proprioception/robot/joints", i * 10_000_000, {"positions": q[i]})
+            mem.commit("RobotState/Proprioception/robot/joints", i * 10_000_000,
+                       {"positions": q[i]})
     dt = time.perf_counter() - start
     rows.append(("20-joint float64 vectors", n / dt, 100, os.path.getsize(path) / n / 1024))
     return rows

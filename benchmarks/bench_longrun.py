@@ -19,7 +19,7 @@ import psutil
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from robolethe import Memory  # noqa: E402
-from robolethe.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate  # noqa: E402
+from robolethe.testing.synthetic import IMAGE_ID, StreamConfig, generate  # noqa: E402
 
 
 def main() -> None:
@@ -58,7 +58,8 @@ def main() -> None:
     rss_warm = max(r[2] for r in rows[1:6])
     rss_max = max(r[2] for r in rows)
     print(f"\n{done} commits ({minutes:g} min of stream) in {wall:.0f} s: "
-          f"{minutes * 60 / wall:.1f}× real time; filters {filters:.1f} s; LTM {size / 2**20:.0f} MiB")
+          f"{minutes * 60 / wall:.1f}× real time; filters {filters:.1f} s; "
+          f"LTM {size / 2**20:.0f} MiB")
     print(f"throughput end/start: {rate1 / rate0:.2f}  ({rate0:.0f} -> {rate1:.0f} commits/s)")
     print(f"RSS max/after-warm-up: {rss_max / rss_warm:.2f}  ({rss_warm:.0f} -> {rss_max:.0f} MiB)")
 

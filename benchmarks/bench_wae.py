@@ -10,7 +10,7 @@ Reports, in one run:
   another room), against the untrained model.
 
 Frames come from an episode LTM (``--episode``) when given, else from synthetic
-ego-centric scenes (:mod:`robolethe.encoders.synthetic`).
+ego-centric scenes (:mod:`robolethe.testing.synthetic`).
 
 Usage::
 
@@ -29,14 +29,15 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
 
-from robolethe.encoders.synthetic import synthetic_frames
 from robolethe.encoders.wae import TrainedEncoder, WAEConfig, psnr, resize_batch, train_wae
+from robolethe.testing.synthetic import synthetic_frames
 
 EPISODE_S = 512.0
 FRAME_HZ = 30
@@ -94,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     train, val = seq[~held_out], seq[held_out]
     print(f"robolethe WAE benchmark: {source}, {len(train)} train / {len(val)} held-out frames "
           f"{seq.shape[2]}×{seq.shape[1]}, torch {torch.__version__}, "
-          f"{args.threads or torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f} "
+          f"{args.threads or torch.get_num_threads()} threads, "
+          f"load average {os.getloadavg()[0]:.1f} "
           f"(others' load slows every figure; rates are the best of {REPEATS} runs)")
     print(f"config: {cfg.image_size}×{cfg.image_size} → d={cfg.latent_dim}, channels "
           f"{list(cfg.channels)}, λ={cfg.lambda_mmd:g}, batch {cfg.batch_size}, "
@@ -154,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
         "model_bytes": len(model.to_bytes()),
     }
     print(f"PSNR at {cfg.image_size}×{cfg.image_size}: held-out {figures['psnr_heldout']:.2f} dB "
-          f"(train {figures['psnr_train']:.2f}, untrained {figures['psnr_heldout_untrained']:.2f}); "
+          f"(train {figures['psnr_train']:.2f}, "
+          f"untrained {figures['psnr_heldout_untrained']:.2f}); "
           f"held-out decoded back to {seq.shape[2]}×{seq.shape[1]}: "
           f"{figures['psnr_heldout_full_size']:.2f} dB")
     if other is not None:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from robolethe.reliability import crash_trial  # noqa: E402
+from robolethe.testing.crash import crash_trial  # noqa: E402
 
 
 def main() -> None:

@@ -6,7 +6,7 @@ import threading
 import numpy as np
 
 from robolethe import Memory
-from robolethe.reliability import crash_trial
+from robolethe.testing.crash import crash_trial
 
 
 def test_killed_consolidation_keeps_every_acknowledged_snapshot(tmp_path):
@@ -43,7 +43,8 @@ def test_concurrent_commits_and_queries_stay_consistent(tmp_path):
                         if eid not in map(str, mem.entities()):
                             continue
                         times = [s.time_ns for s in mem.iter_backward(eid, with_data=False)]
-                        assert times == sorted(times, reverse=True) and len(set(times)) == len(times)
+                        assert times == sorted(times, reverse=True)
+                        assert len(set(times)) == len(times)
                         latest = mem.latest(eid, with_data=False)
                         assert latest is None or latest.time_ns >= (times[0] if times else 0)
                         got = mem.range(eid, 0, 10**12, with_data=True)

@@ -10,7 +10,6 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from robolethe.encoders.synthetic import synthetic_frames
 from robolethe.encoders.wae import (
     EncoderError,
     TrainedEncoder,
@@ -20,6 +19,7 @@ from robolethe.encoders.wae import (
     resize_batch,
     train_wae,
 )
+from robolethe.testing.synthetic import synthetic_frames
 
 # Tiny model: 16×16 images, 8-d latent, narrow convs: trains in seconds on two cores.
 TINY = WAEConfig(image_size=16, latent_dim=8, lambda_mmd=10.0, batch_size=64, steps=300,

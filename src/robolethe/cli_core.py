@@ -1,9 +1,8 @@
-"""Core CLI commands: info, query, policy, ledger, demo."""
+"""Core CLI commands: info, query, policy, ledger, sleep, check, demo."""
 
 from __future__ import annotations
 
 import json
-import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -11,52 +10,10 @@ from typing import Any
 import click
 import numpy as np
 
+from robolethe import MemoryID, Policy, Snapshot, open_ltm
+from robolethe.cli_util import TIME, fail, human_bytes
 from robolethe.errors import RoboletheError
-from robolethe.ids import MemoryID
-from robolethe.policy import Policy, preset_names
-from robolethe.snapshot import Snapshot
-from robolethe.store import open_ltm
-
-_TIME = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(ns|us|ms|s|min|h)?\s*$")
-_UNIT_NS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000, "min": 60_000_000_000,
-            "h": 3_600_000_000_000}
-
-
-class TimeParam(click.ParamType):
-    """A time: integer nanoseconds, or a number with a unit (ns, us, ms, s, min, h)."""
-
-    name = "TIME"
-
-    def convert(self, value: Any, param: Any, ctx: Any) -> int:
-        if isinstance(value, int):
-            return value
-        m = _TIME.match(str(value))
-        if not m:
-            self.fail(f"{value!r} is not a time (examples: 1700000000000000000, 12.5s, 300ms)",
-                      param, ctx)
-        number, unit = m.groups()
-        if unit is None:
-            if not number.isdigit():
-                self.fail(f"{value!r}: a time without a unit must be integer nanoseconds",
-                          param, ctx)
-            return int(number)
-        return int(round(float(number) * _UNIT_NS[unit]))
-
-
-TIME = TimeParam()
-
-
-def _fail(err: Exception) -> None:
-    click.echo(f"error: {err}", err=True)
-    sys.exit(2)
-
-
-def _human_bytes(n: float) -> str:
-    for unit in ("B", "KB", "MB", "GB"):
-        if abs(n) < 1024 or unit == "GB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024
-    return f"{n:.1f} GB"
+from robolethe.policy import preset_names
 
 
 @click.command("info")
@@ -73,12 +30,12 @@ def info_cmd(ltm: str, as_json: bool) -> None:
             infos = [store.info(e) for e in store.entities()]
             size = store.file_size()
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
     if as_json:
         click.echo(json.dumps({"path": ltm, "file_bytes": size,
                                "entities": [i.to_json() for i in infos]}, indent=2))
         return
-    click.echo(f"{ltm}: {len(infos)} entities, {_human_bytes(size)} on disk")
+    click.echo(f"{ltm}: {len(infos)} entities, {human_bytes(size)} on disk")
     header = f"{'entity':<48} {'stored':>8} {'offered':>8} {'kept':>7} {'bytes':>10}  fields"
     click.echo(header)
     click.echo("-" * len(header))
@@ -86,7 +43,7 @@ def info_cmd(ltm: str, as_json: bool) -> None:
         kept = "-" if i.kept_fraction is None else f"{100 * i.kept_fraction:.2f}%"
         fields = ", ".join(f"{k}: {v.describe()}" for k, v in i.schema.items())
         click.echo(f"{str(i.id):<48} {i.stored:>8} {i.offered:>8} {kept:>7} "
-                   f"{_human_bytes(i.stored_nbytes):>10}  {fields}")
+                   f"{human_bytes(i.stored_nbytes):>10}  {fields}")
 
 
 def _describe_value(value: Any) -> str:
@@ -125,7 +82,7 @@ def query_cmd(ltm: str, entity: str, before: int | None, at: int | None,
     nanoseconds or a number with a unit: 12.5s, 300ms, 2min.
     """
     if sum(x is not None for x in (before, at, range_)) > 1:
-        _fail(click.UsageError("use at most one of --before, --at, --range"))
+        fail("use at most one of --before, --at, --range")
     try:
         eid = MemoryID.parse(entity).entity_id()
         with open_ltm(ltm) as store:
@@ -152,7 +109,7 @@ def query_cmd(ltm: str, entity: str, before: int | None, at: int | None,
                 snaps = [store.latest(eid, with_data)]  # type: ignore[list-item]
                 total = 1
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
     found = [s for s in snaps if s is not None]
     if not found:
         click.echo("no snapshot matches", err=True)
@@ -188,7 +145,7 @@ def policy_show_cmd(name: str) -> None:
     try:
         policy = Policy.load(name)
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
     click.echo(f"# {policy.name}: {policy.description}")
     for line in policy.describe().splitlines():
         click.echo(f"#   {line}")
@@ -217,7 +174,7 @@ def ledger_cmd(ltm: str, entity: str | None, at: int | None, forgotten: bool, li
                 if shown >= limit:
                     break
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
 
 
 @click.command("demo")
@@ -238,16 +195,16 @@ def demo_cmd(out: str, policy: str, duration: float | None, synthetic: bool) -> 
     """
     try:
         if synthetic:
-            from robolethe.demo import run_demo
+            from robolethe.demo.online import run_online_demo
 
-            run_demo(Path(out), policy if policy != "table1-16" else "table1-6",
-                     30.0 if duration is None else duration)
+            run_online_demo(Path(out), policy if policy != "table1-16" else "table1-6",
+                            30.0 if duration is None else duration)
         else:
-            from robolethe.eval.demo import run_main_demo
+            from robolethe.demo.household import run_household_demo
 
-            run_main_demo(Path(out), policy, 40.0 if duration is None else duration)
+            run_household_demo(Path(out), policy, 40.0 if duration is None else duration)
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
 
 
 @click.command("sleep")
@@ -275,7 +232,7 @@ def sleep_cmd(ltm: str, policy: str, encoder: str | None, now: int | None, no_re
         report = sleep(ltm, policy, encoder=encoder, now_ns=now, reclaim=not no_reclaim,
                        progress=not quiet)
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
     if as_json:
         click.echo(json.dumps(report.to_json(), indent=2))
         return
@@ -287,7 +244,7 @@ def sleep_cmd(ltm: str, policy: str, encoder: str | None, now: int | None, no_re
         click.echo(f"{str(e.id):<48} {e.before:>8} {e.after:>8} {e.forgotten.get('decay', 0):>7} "
                    f"{e.forgotten.get('latent', 0):>7} {e.encoded:>8} {e.raw_dropped:>11}")
     steps = ", ".join(f"{k} {v:.2f} s" for k, v in report.seconds.items() if v)
-    click.echo(f"file {_human_bytes(report.bytes_before)} -> {_human_bytes(report.bytes_after)}; "
+    click.echo(f"file {human_bytes(report.bytes_before)} -> {human_bytes(report.bytes_after)}; "
                f"{report.total_seconds:.2f} s ({steps or 'nothing to do'})")
 
 
@@ -305,7 +262,7 @@ def check_cmd(ltm: str, deep: bool, as_json: bool) -> None:
     try:
         report = check_ltm(ltm, deep=deep)
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
     if as_json:
         click.echo(json.dumps(report.to_json(), indent=2))
     else:

@@ -9,27 +9,30 @@ scored against the same episode with no forgetting.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 import click
-import matplotlib
+import numpy as np
+from tqdm import tqdm
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from tqdm import tqdm  # noqa: E402
+from robolethe import Policy, open_ltm
+from robolethe.eval.detector import ColourPairDetector
+from robolethe.eval.experiment import Episode, load_episode, replay_stream
+from robolethe.eval.localization import VISION_ID, Sighting, last_seen, score
+from robolethe.sim.layout import is_episode
+from robolethe.sleep import sleep
 
-from robolethe.eval.detector import ColourPairDetector  # noqa: E402
-from robolethe.eval.experiment import load_episode, replay_stream  # noqa: E402
-from robolethe.eval.localization import VISION_ID, last_seen, score  # noqa: E402
-from robolethe.policy import Policy  # noqa: E402
-from robolethe.sleep import sleep  # noqa: E402
-from robolethe.store import open_ltm  # noqa: E402
+__all__ = ["run_household_demo"]
 
 
-def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float = 40.0,
-                  seed: int = 1, encoder_steps: int = 120) -> Path:
-    """Run the demo into ``out``; returns the report's path. Reuses episode and encoder."""
+def run_household_demo(out: Path, policy_name: str = "table1-16", duration_s: float = 40.0,
+                       seed: int = 1, encoder_steps: int = 120) -> Path:
+    """Run the demo into ``out``; returns the report's path. Reuses episode and encoder.
+
+    Raises:
+        RoboletheError: the policy is unknown, or simulating or sleeping failed.
+    """
     from robolethe.encoders.episodes import train_on_episodes
     from robolethe.encoders.wae import TrainedEncoder, WAEConfig
     from robolethe.sim import iter_episode, simulate
@@ -37,7 +40,7 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
     out.mkdir(parents=True, exist_ok=True)
     policy = Policy.load(policy_name)
     episode_dir = out / "episode"
-    meta_ok = (episode_dir / "raw.ltm").exists() and (episode_dir / "episode.json").exists()
+    meta_ok = is_episode(episode_dir)
     if meta_ok and abs(load_episode(episode_dir).duration_s - duration_s) > 1e-6:
         meta_ok = False
     t0 = time.perf_counter()
@@ -82,8 +85,8 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
     with open_ltm(ltm) as store:
         answers = last_seen(store, detector, names)
         # Why is the frame of each last sighting gone? Ask the ledger.
-        why = {}
-        decay_cut = None
+        why: dict[int, str] = {}
+        decay_cut: int | None = None
         for row in store.ledger(VISION_ID):
             if not row.kept:
                 why[row.time_ns] = row.mechanism
@@ -98,7 +101,8 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
              f"{policy.description}", "",
              f"Episode: {ep.duration_s:g} s simulated household (seed {seed}), "
              f"{len(ep.models)} objects; head camera 30 Hz, robot state 100 Hz.", "",
-             "| entity | recorded | after online | after sleep | kept | bytes recorded | bytes kept |",
+             "| entity | recorded | after online | after sleep | kept | bytes recorded "
+             "| bytes kept |",
              "|---|---|---|---|---|---|---|"]
     total_raw = total_kept = 0
     for eid, n_raw in sorted((str(k), v) for k, v in ep.raw_counts.items()):
@@ -125,19 +129,19 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
         ref, got = reference.get(name), answers.get(name)
         if ref is None:
             continue
-        g = "-" if got is None else f"{got.time_ns / 1e9:.2f} s at ({got.position[0]:.2f}, {got.position[1]:.2f})"
         err = result.errors_m.get(name)
         gone = why.get(ref.time_ns, "-") if got is None or got.time_ns != ref.time_ns else "-"
-        lines.append(f"| {name} | {ref.time_ns / 1e9:.2f} s at ({ref.position[0]:.2f}, "
-                     f"{ref.position[1]:.2f}) | {g} | {'-' if err is None else f'{err:.2f} m'} | "
-                     f"{result.per_object[name]} | {gone} |")
+        lines.append(f"| {name} | {_where(ref)} | {'-' if got is None else _where(got)} | "
+                     f"{'-' if err is None else f'{err:.2f} m'} | {result.per_object[name]} | "
+                     f"{gone} |")
     missed = [n for n in names if reference.get(n) is not None
               and result.per_object.get(n) != "correct"]
     if missed:
-        early = [n for n in missed if decay_cut is not None and reference[n].time_ns <= decay_cut]
-        last_frame = {}
-        for n in missed:
-            key = why.get(reference[n].time_ns, "kept")
+        last_sighting = {n: s.time_ns for n in missed if (s := reference[n]) is not None}
+        early = [n for n, t in last_sighting.items() if decay_cut is not None and t <= decay_cut]
+        last_frame: dict[str, int] = {}
+        for t in last_sighting.values():
+            key = why.get(t, "kept")
             last_frame[key] = last_frame.get(key, 0) + 1
         lines += ["", f"Why {len(missed)} objects were not answered correctly: {len(early)} were "
                   "last seen (without forgetting) in the older part of the episode that "
@@ -150,7 +154,7 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
     lines += ["", "![what was kept](kept_timeline.png)", "",
               f"Times on this machine: simulate {sim_s:.0f} s, train encoder {train_s:.0f} s, "
               f"record {record_s:.1f} s, sleep {report.total_seconds:.1f} s."]
-    _plot_kept(kept_times, ep, reference, answers, out / "kept_timeline.png")
+    _plot_kept(kept_times, ep, reference, out / "kept_timeline.png")
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
 
@@ -163,13 +167,23 @@ def run_main_demo(out: Path, policy_name: str = "table1-16", duration_s: float =
     return path
 
 
-def _plot_kept(kept_times: dict[str, np.ndarray], ep, reference, answers, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(10, 3.2))
+def _where(sighting: Sighting) -> str:
+    where = sighting.position
+    at = "" if where is None else f" at ({where[0]:.2f}, {where[1]:.2f})"
+    return f"{sighting.time_ns / 1e9:.2f} s{at}"
+
+
+def _plot_kept(kept_times: Mapping[str, np.ndarray], ep: Episode,
+               reference: Mapping[str, Sighting | None], path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 3.2))
+    ax = fig.subplots()
     entities = sorted(kept_times)
     for i, eid in enumerate(entities):
         t = kept_times[eid] / 1e9
         ax.scatter(t, np.full(t.size, i), marker="|", s=120, color="tab:blue")
-    for name, ref in reference.items():
+    for ref in reference.values():
         if ref is not None:
             ax.axvline(ref.time_ns / 1e9, color="lightgrey", lw=0.6, zorder=0)
     ax.set_yticks(range(len(entities)), [e.split("/")[-1] for e in entities])
@@ -178,4 +192,3 @@ def _plot_kept(kept_times: dict[str, np.ndarray], ep, reference, answers, path: 
     ax.set_title("kept snapshots per entity")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -11,7 +11,7 @@ opens, :func:`~robolethe.store.check.check_ltm` passes (integrity, counters, and
 agreeing with the data, so that no entity is left half-forgotten by an offline step), and
 every acknowledged snapshot is there.
 
-Run ``python -m robolethe.reliability worker ...`` for the worker side; the trials are in
+Run ``python -m robolethe.testing.crash worker ...`` for the worker side; the trials are in
 :func:`crash_trial`, the 50-kill stress in ``benchmarks/stress_crash.py``.
 """
 
@@ -26,14 +26,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from robolethe.memory import Memory
+from robolethe.store import copy_ltm, open_ltm, remove_ltm
 from robolethe.store.check import check_ltm
-from robolethe.store.sqlite import SQLiteStore, open_ltm, remove_ltm
-
-IMAGE = "Vision/ImageRGB/head_camera/rgb"
-JOINTS = "RobotState/Proprioception/robot/joints"
+from robolethe.testing.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate, stream_times
 
 SLEEP_POLICY = """
 name = "crash-sleep"
@@ -58,27 +54,30 @@ a_min_latent = 0.001
 """
 
 
-def _frame(i: int, rng: np.random.Generator) -> np.ndarray:
-    img = np.full((48, 64, 3), (i * 3) % 256, np.uint8)
-    img[:, (i % 64):] = rng.integers(0, 256, 3, dtype=np.uint8)
-    return img
+def consolidation_stream(seed: int) -> StreamConfig:
+    """What a consolidation worker commits: small frames and joints, longer than any trial."""
+    return StreamConfig(duration_s=1000.0, width=64, height=48, camera_hz=100 / 3, seed=seed)
 
 
-def consolidate_worker(ltm: Path, seed: int, n: int = 100_000, flush_every: int = 40) -> None:
-    """Commit a stream and print ``ACK <t>`` after each flush: everything up to t is stored."""
-    rng = np.random.default_rng(seed)
+def consolidate_worker(ltm: Path, seed: int, flush_every: int = 40) -> None:
+    """Commit a stream and print ``ACK <t>`` after each flush: everything up to t is stored.
+
+    Flushes after every ``flush_every`` joint states; frames come before the joint state
+    at the same time, so every frame up to t is flushed too.
+    """
+    joints = 0
     with Memory(ltm, policy="none", capacity=10) as mem:
-        for i in range(n):
-            t = i * 10_000_000
-            mem.commit(JOINTS, t, {"positions": rng.normal(size=7)})
-            if i % 3 == 0:
-                mem.commit(IMAGE, t, {"image": _frame(i, rng)})
-            if i % flush_every == flush_every - 1:
-                mem.flush()
-                print(f"ACK {t}", flush=True)
+        for eid, t, fields in generate(consolidation_stream(seed)):
+            mem.commit(eid, t, fields)
+            if eid == JOINTS_ID:
+                joints += 1
+                if joints % flush_every == 0:
+                    mem.flush()
+                    print(f"ACK {t}", flush=True)
 
 
 def sleep_worker(ltm: Path, encoder: Path) -> None:
+    """Sleep ``ltm`` with :data:`SLEEP_POLICY`, printing ``START`` and ``DONE``."""
     from robolethe.policy import Policy
     from robolethe.sleep import sleep
 
@@ -89,6 +88,8 @@ def sleep_worker(ltm: Path, encoder: Path) -> None:
 
 @dataclass
 class TrialResult:
+    """How one kill went: when, what was acknowledged, what the check found."""
+
     mode: str
     killed_after_s: float
     acknowledged_ns: int | None
@@ -101,21 +102,18 @@ class TrialResult:
 
 
 def _worker_cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "robolethe.reliability", "worker", *args]
+    return [sys.executable, "-m", "robolethe.testing.crash", "worker", *args]
 
 
 def prepare_sleep_input(path: Path, encoder_path: Path, seconds: float = 20.0) -> None:
     """An LTM and a tiny encoder for sleep trials (deterministic)."""
     from robolethe.encoders.wae import TrainedEncoder, WAEConfig
 
-    rng = np.random.default_rng(0)
     with Memory(path, policy="none", ledger=False) as mem:
-        for i in range(int(seconds * 100)):
-            t = i * 10_000_000
-            mem.commit(JOINTS, t, {"positions": np.sin(np.arange(7) + i / 50) + rng.normal(0, 0.01, 7)})
-            if i % 3 == 0:
-                mem.commit(IMAGE, t, {"image": _frame(i // 20, rng)})
-    TrainedEncoder.untrained(WAEConfig(image_size=32, latent_dim=8, base_channels=8)).save(encoder_path)
+        for eid, t, fields in generate(StreamConfig(duration_s=seconds, width=64, height=48)):
+            mem.commit(eid, t, fields)
+    config = WAEConfig(image_size=32, latent_dim=8, base_channels=8)
+    TrainedEncoder.untrained(config).save(encoder_path)
 
 
 def crash_trial(mode: str, workdir: Path, rng: random.Random, max_delay_s: float = 3.0
@@ -124,20 +122,20 @@ def crash_trial(mode: str, workdir: Path, rng: random.Random, max_delay_s: float
     workdir.mkdir(parents=True, exist_ok=True)
     ltm = workdir / f"{mode}.ltm"
     remove_ltm(ltm)
+    seed = rng.randrange(1 << 30)
     if mode == "consolidate":
-        cmd = _worker_cmd("consolidate", str(ltm), str(rng.randrange(1 << 30)))
+        cmd = _worker_cmd("consolidate", str(ltm), str(seed))
     elif mode == "sleep":
         source, encoder = workdir / "sleep-input.ltm", workdir / "sleep-encoder.model"
         if not source.exists() or not encoder.exists():
             prepare_sleep_input(source, encoder)
-        with SQLiteStore(source) as store:
-            store._conn().execute("PRAGMA wal_checkpoint(TRUNCATE)")
-        ltm.write_bytes(source.read_bytes())
+        copy_ltm(source, ltm)
         cmd = _worker_cmd("sleep", str(ltm), str(encoder))
     else:
         raise ValueError(f"unknown mode {mode!r}")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
     assert proc.stdout is not None
     # Wait until the worker has really started (imports take a while), then a random delay.
     first = proc.stdout.readline()
@@ -166,23 +164,27 @@ def crash_trial(mode: str, workdir: Path, rng: random.Random, max_delay_s: float
         report = check_ltm(ltm, deep=True)
         result.problems += report.problems
         if mode == "consolidate" and acked is not None:
-            with open_ltm(ltm) as store:
-                times = set(store.times(JOINTS).tolist())
-                expected = set(range(0, acked + 1, 10_000_000))
-                missing = expected - times
-                if missing:
-                    result.problems.append(f"{len(missing)} acknowledged joint snapshots lost "
-                                           f"(e.g. t={min(missing)})")
-                img_times = set(store.times(IMAGE).tolist()) if store.has_entity(IMAGE) else set()
-                img_missing = {t for t in range(0, acked + 1, 30_000_000)} - img_times
-                if img_missing:
-                    result.problems.append(f"{len(img_missing)} acknowledged images lost")
+            result.problems += _lost(ltm, consolidation_stream(seed), acked)
     except Exception as err:  # noqa: BLE001 - any failure to open is the finding
         result.problems.append(f"cannot check the LTM after the kill: {err!r}")
     return result
 
 
+def _lost(ltm: Path, stream: StreamConfig, acked_ns: int) -> list[str]:
+    """Acknowledged snapshots of ``stream`` (time at most ``acked_ns``) missing from ``ltm``."""
+    problems: list[str] = []
+    with open_ltm(ltm) as store:
+        for eid, times in zip((IMAGE_ID, JOINTS_ID), stream_times(stream), strict=True):
+            stored = set(store.times(eid).tolist()) if store.has_entity(eid) else set()
+            missing = set(times[times <= acked_ns].tolist()) - stored
+            if missing:
+                problems.append(f"{len(missing)} acknowledged snapshots of {eid} lost "
+                                f"(e.g. t={min(missing)})")
+    return problems
+
+
 def main(argv: list[str]) -> None:
+    """The worker side: ``worker consolidate LTM SEED`` or ``worker sleep LTM ENCODER``."""
     if len(argv) >= 2 and argv[0] == "worker":
         if argv[1] == "consolidate":
             print("READY", flush=True)
@@ -191,7 +193,7 @@ def main(argv: list[str]) -> None:
         if argv[1] == "sleep":
             sleep_worker(Path(argv[2]), Path(argv[3]))
             return
-    sys.exit("usage: python -m robolethe.reliability worker consolidate LTM SEED | "
+    sys.exit("usage: python -m robolethe.testing.crash worker consolidate LTM SEED | "
              "worker sleep LTM ENCODER")
 
 
