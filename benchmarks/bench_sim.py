@@ -75,15 +75,17 @@ def episode_run(duration: float, seed: int, out: Path | None) -> Path:
 
 
 def report(episodes: list[Path]) -> None:
+    from robolethe.sim.layout import EPISODE_JSON, GROUND_TRUTH, RAW_LTM
+
     print(f"{'episode':<24} {'seed':>4} {'dur s':>6} {'frames':>6} {'wall s':>7} "
           f"{'render+rec s':>12} {'ms/frame':>8} {'raw.ltm MB':>10} {'gt MB':>6} "
           f"{'KB/frame':>8}")
     for ep in episodes:
-        meta = json.loads((ep / "episode.json").read_text())
+        meta = json.loads((ep / EPISODE_JSON).read_text())
         gen = meta["generation"]
         frames = meta["counts"]["Vision/ImageRGB/head_camera/rgb"]
-        ltm = (ep / "raw.ltm").stat().st_size
-        gt = (ep / "ground_truth.npz").stat().st_size
+        ltm = (ep / RAW_LTM).stat().st_size
+        gt = (ep / GROUND_TRUTH).stat().st_size
         print(f"{str(ep):<24} {meta['seed']:>4} {meta['duration_s']:>6.0f} {frames:>6} "
               f"{gen['wall_time_s']:>7.1f} {gen['render_and_record_s']:>12.1f} "
               f"{1e3 * gen['render_and_record_s'] / frames:>8.1f} {ltm / 1e6:>10.1f} "

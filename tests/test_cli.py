@@ -1,12 +1,16 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from robolethe import Memory
 from robolethe.cli import cli
+from robolethe.cli_util import human_bytes
 
 IMG = "Vision/ImageRGB/cam/rgb"
 
@@ -91,3 +95,70 @@ def test_demo_runs(tmp_path):
     assert out.exit_code == 0, out.output
     assert "why snapshots were forgotten" in out.output
     assert (tmp_path / "online_forgetting.png").stat().st_size > 1000
+
+
+def test_every_command_module_ends_an_error_with_one_line_and_exit_2(tmp_path, monkeypatch):
+    monkeypatch.delenv("ROBOLETHE_TOKEN", raising=False)
+    runner = CliRunner()
+    calls = {
+        "cli_core": ["info", str(tmp_path / "missing.ltm")],
+        "encoders": ["train-encoder", str(tmp_path / "no-episode"), "-o", str(tmp_path / "m")],
+        "eval": ["experiment", "--rows", "0"],
+        "io": ["ingest", str(tmp_path / "missing.bag"), "-o", str(tmp_path / "x.ltm")],
+        "server": ["serve", "--memory", "Vision", "--ltm", str(tmp_path / "v.ltm")],
+        "sim": ["simulate", "--duration", "0", "-o", str(tmp_path / "ep")],
+    }
+    for module, args in calls.items():
+        out = runner.invoke(cli, args)
+        assert out.exit_code == 2, (module, out.output)
+        assert out.output.strip().splitlines()[-1].startswith("error: "), (module, out.output)
+        assert "Traceback" not in out.output, module
+
+
+def test_option_defaults_spelled_out_in_light_cli_modules_match_the_library():
+    from robolethe.encoders import cli as encoders_cli
+    from robolethe.encoders.episodes import IMAGE_ENTITY, IMAGE_FIELD
+    from robolethe.encoders.wae import WAEConfig
+    from robolethe.server import auth, memory_server
+    from robolethe.server import cli as server_cli
+
+    config = WAEConfig()
+    assert encoders_cli.WAE_DEFAULTS == {k: getattr(config, k) for k in encoders_cli.WAE_DEFAULTS}
+    assert (encoders_cli.IMAGE_ENTITY, encoders_cli.IMAGE_FIELD) == (IMAGE_ENTITY, IMAGE_FIELD)
+    assert server_cli.DEFAULT_HOST == memory_server.DEFAULT_HOST
+    assert server_cli.TOKEN_ENV == auth.TOKEN_ENV
+
+
+def test_human_bytes():
+    assert [human_bytes(n) for n in (512, 3.5 * 1024, 2 * 1024**2, 5 * 1024**4)] == [
+        "512 B", "3.5 KB", "2.0 MB", "5120.0 GB"]
+
+
+# Startup time is measured in benchmarks/bench_startup.py; here only what gets imported.
+_LIGHT_COMMANDS = {"help": ["--help"], "policy list": ["policy", "list"], "info": ["info"]}
+_CV2_AT_IMPORT = pytest.mark.xfail(
+    reason="robolethe.filters.distance imports cv2 at module level (robolethe -> memory -> "
+           "filters)", strict=False)
+
+
+@pytest.fixture(scope="module")
+def loaded_by_light_commands(tmp_path_factory) -> dict[str, set[str]]:
+    ltm = _ltm(tmp_path_factory.mktemp("startup"))
+    loaded = {}
+    for name, args in _LIGHT_COMMANDS.items():
+        argv = [*args, str(ltm)] if name == "info" else args
+        script = ("import sys\nfrom robolethe.cli import cli\n"
+                  f"try:\n    cli({argv!r})\nexcept SystemExit as e:\n    assert not e.code\n"
+                  "print(' '.join(sorted({m.split('.')[0] for m in sys.modules})))")
+        out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                             check=True)
+        loaded[name] = set(out.stdout.splitlines()[-1].split())
+    return loaded
+
+
+@pytest.mark.parametrize("command", list(_LIGHT_COMMANDS))
+@pytest.mark.parametrize("heavy", ["torch", "pybullet", "grpc", "rosbags", "matplotlib",
+                                   pytest.param("cv2", marks=_CV2_AT_IMPORT)])
+def test_light_commands_do_not_import_heavy_dependencies(loaded_by_light_commands, command,
+                                                         heavy):
+    assert heavy not in loaded_by_light_commands[command]

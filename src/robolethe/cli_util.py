@@ -32,7 +32,8 @@ def fail(err: Exception | str) -> NoReturn:
     sys.exit(ERROR_EXIT)
 
 
-class TimeParam(click.ParamType):
+# click's ParamType is generic only in newer releases (pyproject allows click 8.1).
+class TimeParam(click.ParamType):  # type: ignore[type-arg]
     """A time: integer nanoseconds, or a number with a unit (ns, us, ms, s, min, h)."""
 
     name = "TIME"

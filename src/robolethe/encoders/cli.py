@@ -1,4 +1,10 @@
-"""``robolethe train-encoder``: train the Deep Episodic Memory autoencoder on raw episodes."""
+"""``robolethe train-encoder``: train the Deep Episodic Memory autoencoder on raw episodes.
+
+PyTorch is imported inside the command, so ``robolethe --help`` does not load it. The
+defaults the options show are spelled out here for the same reason; ``tests/test_cli.py``
+checks that they are :class:`~robolethe.encoders.wae.WAEConfig`'s and
+:mod:`robolethe.encoders.episodes`'.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +12,17 @@ from pathlib import Path
 
 import click
 
-from robolethe.encoders.episodes import IMAGE_ENTITY, IMAGE_FIELD, train_on_episodes
-from robolethe.encoders.wae import EncoderError, WAEConfig
+from robolethe.cli_util import fail
+from robolethe.errors import RoboletheError
 
-_DEFAULTS = WAEConfig()
+#: The :class:`~robolethe.encoders.wae.WAEConfig` defaults of the options below.
+WAE_DEFAULTS: dict[str, int | float] = {
+    "steps": 400, "max_frames": 4000, "seed": 0, "latent_dim": 64, "image_size": 64,
+    "lambda_mmd": 100.0, "batch_size": 100,
+}
+#: :data:`robolethe.encoders.episodes.IMAGE_ENTITY` and ``IMAGE_FIELD``.
+IMAGE_ENTITY = "Vision/ImageRGB/head_camera/rgb"
+IMAGE_FIELD = "image"
 
 
 @click.command("train-encoder")
@@ -17,19 +30,21 @@ _DEFAULTS = WAEConfig()
 @click.option("-o", "--output", "output", required=True, metavar="MODEL",
               type=click.Path(dir_okay=False, path_type=Path),
               help="Model file to write (weights, config and content hash).")
-@click.option("--steps", type=click.IntRange(min=0), default=_DEFAULTS.steps, show_default=True,
+@click.option("--steps", type=click.IntRange(min=0), default=WAE_DEFAULTS["steps"],
+              show_default=True,
               help="Optimiser steps.")
-@click.option("--max-frames", type=click.IntRange(min=2), default=_DEFAULTS.max_frames,
+@click.option("--max-frames", type=click.IntRange(min=2), default=WAE_DEFAULTS["max_frames"],
               show_default=True, help="Frames to train on, sampled evenly over all episodes.")
-@click.option("--seed", type=click.IntRange(min=0), default=_DEFAULTS.seed, show_default=True,
+@click.option("--seed", type=click.IntRange(min=0), default=WAE_DEFAULTS["seed"],
+              show_default=True,
               help="Seed of weight init, batch order and prior samples.")
-@click.option("--latent-dim", type=click.IntRange(min=1), default=_DEFAULTS.latent_dim,
+@click.option("--latent-dim", type=click.IntRange(min=1), default=WAE_DEFAULTS["latent_dim"],
               show_default=True, help="Size of the latent vector.")
-@click.option("--image-size", type=int, default=_DEFAULTS.image_size, show_default=True,
+@click.option("--image-size", type=int, default=WAE_DEFAULTS["image_size"], show_default=True,
               help="Side the frames are resized to (multiple of 4, at least 8).")
-@click.option("--lambda-mmd", type=click.FloatRange(min=0), default=_DEFAULTS.lambda_mmd,
+@click.option("--lambda-mmd", type=click.FloatRange(min=0), default=WAE_DEFAULTS["lambda_mmd"],
               show_default=True, help="Weight of the MMD penalty.")
-@click.option("--batch-size", type=click.IntRange(min=2), default=_DEFAULTS.batch_size,
+@click.option("--batch-size", type=click.IntRange(min=2), default=WAE_DEFAULTS["batch_size"],
               show_default=True, help="Images per step.")
 @click.option("--val-fraction", type=click.FloatRange(0, 0.5), default=0.1, show_default=True,
               help="Share of sampled frames held out to measure reconstruction PSNR.")
@@ -55,6 +70,9 @@ def train_encoder_cmd(episodes: tuple[str, ...], output: Path, steps: int, max_f
     Example:
       robolethe train-encoder data/episodes/seed1 data/episodes/seed2 -o wae.model
     """
+    from robolethe.encoders.episodes import train_on_episodes
+    from robolethe.encoders.wae import EncoderError, WAEConfig
+
     try:
         config = WAEConfig(image_size=image_size, latent_dim=latent_dim, lambda_mmd=lambda_mmd,
                            batch_size=batch_size, steps=steps, max_frames=max_frames, seed=seed)
@@ -63,8 +81,8 @@ def train_encoder_cmd(episodes: tuple[str, ...], output: Path, steps: int, max_f
         model = train_on_episodes(episodes, config, val_fraction=val_fraction, entity=entity,
                                   field=field, progress=not quiet, num_threads=threads)
         model.save(output)
-    except EncoderError as err:
-        raise click.ClickException(str(err)) from err
+    except RoboletheError as err:  # EncoderError, and the store's errors on a bad LTM
+        fail(err)
     info = model.train_info
     click.echo(f"trained on {info['n_frames']} of {info['frames_available']} frames, "
                f"{info['steps']} steps in {info['train_time_s']:.1f} s "

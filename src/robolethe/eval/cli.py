@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import json
-import platform
 import sys
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import click
 
+from robolethe.cli_util import fail
 from robolethe.errors import RoboletheError
+from robolethe.machine import describe
+from robolethe.sim.layout import RAW_LTM, is_episode
 
 REFERENCE = [(Path("data/episodes/ep1"), 1), (Path("data/episodes/ep2"), 2),
              (Path("data/episodes/ep3"), 3)]
@@ -27,13 +30,13 @@ QUICK_GRIDS = {
 
 
 def ensure_episodes(dirs: Sequence[tuple[Path, int]], duration_s: float, objects: int = 40,
-                    log: Any = click.echo) -> list[Path]:
+                    log: Callable[[str], Any] = click.echo) -> list[Path]:
     """Render the episodes that are missing (a rerun reuses what is there)."""
     from robolethe.sim import simulate
 
     out = []
     for directory, seed in dirs:
-        if not (directory / "raw.ltm").exists() or not (directory / "episode.json").exists():
+        if not is_episode(directory):
             log(f"rendering {directory} ({duration_s:g} s, seed {seed}) ...")
             # An incomplete folder (an interrupted render) is replaced, never half-used.
             simulate(duration_s, seed, objects, directory, progress=True, force=True)
@@ -42,7 +45,7 @@ def ensure_episodes(dirs: Sequence[tuple[Path, int]], duration_s: float, objects
 
 
 def ensure_encoder(episodes: Sequence[Path], path: Path, steps: int | None,
-                   log: Any = click.echo) -> tuple[Any, dict[str, Any]]:
+                   log: Callable[[str], Any] = click.echo) -> tuple[Any, dict[str, Any]]:
     """Train the Deep Episodic Memory autoencoder once on the episodes' frames (reused)."""
     from robolethe.encoders.episodes import train_on_episodes
     from robolethe.encoders.wae import TrainedEncoder, WAEConfig
@@ -89,8 +92,13 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
     missing. Writes OUT/report.md, OUT/results.json and PNG plots; a rerun reuses rendered
     episodes and the trained encoder.
     """
-    from robolethe.eval.experiment import (Config, Runner, detector_for_episode, load_episode,
-                                           run_experiment)
+    from robolethe.eval.experiment import (
+        Config,
+        Runner,
+        detector_for_episode,
+        load_episode,
+        run_experiment,
+    )
     from robolethe.eval.report import write_report
 
     try:
@@ -98,8 +106,8 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
         if episodes:
             dirs = [Path(e) for e in episodes]
             for d in dirs:
-                if not (d / "raw.ltm").exists():
-                    raise RoboletheError(f"{d} is not an episode folder (no raw.ltm); "
+                if not (d / RAW_LTM).exists():
+                    raise RoboletheError(f"{d} is not an episode folder (no {RAW_LTM}); "
                                          "make one with `robolethe simulate`")
         elif quick:
             dirs = ensure_episodes(QUICK, QUICK_DURATION_S)
@@ -107,46 +115,41 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
             dirs = ensure_episodes(REFERENCE, 512.0)
         out_dir = Path(out)
         start = time.perf_counter()
+        encoder_file = Path(encoder_path) if encoder_path else out_dir / "encoder.model"
         model, train_info = ensure_encoder(
-            dirs, Path(encoder_path) if encoder_path else out_dir / "encoder.model",
+            dirs, encoder_file,
             encoder_steps if encoder_steps is not None else (150 if quick else None))
         config = Config(rows=selected, end_to_end=quick if end_to_end is None else end_to_end)
-        if jobs > 1 and len(dirs) > 1:
-            encoder_file = Path(encoder_path) if encoder_path else out_dir / "encoder.model"
-            results = _run_parallel(dirs, out_dir, encoder_file, jobs, rows, tolerance,
-                                    config.end_to_end, quick)
-            report = write_report(results, out_dir, {
-                "machine": f"{platform.processor() or platform.machine()}, {_cores()} cores, "
-                           f"Python {platform.python_version()}",
-                "encoder": model.content_hash, "encoder_train_info": train_info,
-                "experiment_wall_s": round(time.perf_counter() - start, 1),
-                "mode": ("quick" if quick else "full") + f", {jobs} parallel jobs",
-                "figures_from": "end-to-end rerun" if config.end_to_end else
-                                "the staged sweep run (online replay, then sleep stages; "
-                                "times summed, no vacuum)"})
-            click.echo(f"\nreport: {report}")
-            return
-        eps = [load_episode(d) for d in dirs]
-        if quick:
-            config.grids = dict(QUICK_GRIDS)
-        runner = Runner(out_dir, model, detector_for_episode, tolerance_m=tolerance,
-                        progress=not quiet)
+        parallel = jobs > 1 and len(dirs) > 1
+        mode = ("quick" if quick else "full") + (f", {jobs} parallel jobs" if parallel else "")
+
         def extra() -> dict[str, Any]:
-            return {"machine": f"{platform.processor() or platform.machine()}, "
-                               f"{_cores()} cores, Python {platform.python_version()}",
+            """The report's header: what ran where, and which run its figures come from."""
+            return {"machine": describe(),
                     "encoder": model.content_hash, "encoder_train_info": train_info,
                     "experiment_wall_s": round(time.perf_counter() - start, 1),
-                    "mode": "quick" if quick else "full",
+                    "mode": mode,
                     "figures_from": "end-to-end rerun" if config.end_to_end else
                                     "the staged sweep run (online replay, then sleep stages; "
                                     "times summed, no vacuum)"}
 
-        results = run_experiment(eps, runner, config, log=click.echo,
-                                 on_episode=lambda partial: write_report(partial, out_dir, extra()))
+        if parallel:
+            results = _run_parallel(dirs, out_dir, encoder_file, jobs, rows, tolerance,
+                                    config.end_to_end, quick)
+        else:
+            eps = [load_episode(d) for d in dirs]
+            if quick:
+                config.grids = dict(QUICK_GRIDS)
+            runner = Runner(out_dir, model, detector_for_episode, tolerance_m=tolerance,
+                            progress=not quiet)
+            def write_partial(partial: dict[str, Any]) -> None:
+                write_report(partial, out_dir, extra())
+
+            results = run_experiment(eps, runner, config, log=click.echo,
+                                     on_episode=write_partial)
         report = write_report(results, out_dir, extra())
     except RoboletheError as err:
-        click.echo(f"error: {err}", err=True)
-        sys.exit(2)
+        fail(err)
     click.echo(f"\nreport: {report}")
 
 
@@ -166,7 +169,8 @@ def _run_parallel(dirs: Sequence[Path], out_dir: Path, encoder: Path, jobs: int,
             part.mkdir(parents=True, exist_ok=True)
             cmd = [sys.executable, "-m", "robolethe.cli", "experiment", str(d), "-o", str(part),
                    "--encoder", str(encoder), "--rows", rows, "--tolerance", str(tolerance),
-                   "--end-to-end" if end_to_end else "--staged", "-q"] + (["--quick"] if quick else [])
+                   "--end-to-end" if end_to_end else "--staged", "-q",
+                   *(["--quick"] if quick else [])]
             log = open(part / "run.log", "wb")
             click.echo(f"started {d.name} (log: {part / 'run.log'})")
             running.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), part))
@@ -201,12 +205,6 @@ def merge_parts(dirs: Sequence[Path], out_dir: Path) -> dict[str, Any]:
     return merged
 
 
-def _cores() -> int:
-    import os
-
-    return os.cpu_count() or 1
-
-
 def _parse_rows(text: str) -> tuple[int, ...]:
     rows: list[int] = []
     for part in text.split(","):
@@ -219,7 +217,6 @@ def _parse_rows(text: str) -> tuple[int, ...]:
     if not rows or any(r < 1 or r > 16 for r in rows):
         raise RoboletheError(f"--rows {text!r}: give Table I rows between 1 and 16")
     return tuple(sorted(set(rows)))
-
 
 
 @click.command("detector-check")
@@ -237,8 +234,7 @@ def detector_check_cmd(episode: str, every: int, as_json: bool) -> None:
     try:
         v = validate_detector(Path(episode), every=every).to_json()
     except RoboletheError as err:
-        click.echo(f"error: {err}", err=True)
-        sys.exit(2)
+        fail(err)
     if as_json:
         click.echo(json.dumps(v, indent=2))
         return

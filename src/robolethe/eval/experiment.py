@@ -40,6 +40,7 @@ from robolethe.eval.rows import GRIDS, OFFLINE, ONLINE, ROWS, Row, policy_for
 from robolethe.ids import MemoryID
 from robolethe.memory import Memory
 from robolethe.policy import Policy
+from robolethe.sim.layout import EPISODE_JSON, RAW_LTM
 from robolethe.sleep import sleep
 from robolethe.snapshot import Snapshot
 from robolethe import open_ltm
@@ -64,7 +65,7 @@ class Episode:
 
     @property
     def raw_ltm(self) -> Path:
-        return self.dir / "raw.ltm"
+        return self.dir / RAW_LTM
 
 
 @dataclass
@@ -93,9 +94,9 @@ class Measurement:
 
 def load_episode(directory: Path) -> Episode:
     """Read an episode directory written by ``robolethe simulate``."""
-    meta = json.loads((directory / "episode.json").read_text())
+    meta = json.loads((directory / EPISODE_JSON).read_text())
     models = [ObjectModel.from_json(o) for o in meta["objects"]]
-    with open_ltm(directory / "raw.ltm") as ltm:
+    with open_ltm(directory / RAW_LTM) as ltm:
         infos = {e: ltm.info(e) for e in ltm.entities()}
     return Episode(directory.name, directory, float(meta["duration_s"]), models,
                    {e: i.stored for e, i in infos.items()},

@@ -7,13 +7,10 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from robolethe.eval.rows import ROWS  # noqa: E402
+from robolethe.eval.rows import ROWS
 
 _NAMES = {"frequency": "δ_wait", "mse": "d_min", "cosine": "d_min", "decay": "a_min",
           "latent": "a_min,lat"}
@@ -104,7 +101,8 @@ def write_report(results: dict[str, Any], out: Path, extra: dict[str, Any] | Non
             f"{r['paper_offline_s']:g} |")
     lines += ["", "![kept share](kept_share.png)", "",
               "## Fig. 4: online MSE similarity (n = 2) against d_min", "",
-              "| d_min | correct | incorrect | not found | kept (vision) |", "|---|---|---|---|---|"]
+              "| d_min | correct | incorrect | not found | kept (vision) |",
+              "|---|---|---|---|---|"]
     for d, c, i, nf, k in fig4:
         lines.append(f"| {d:g} | {c} | {i} | {nf} | {_pct(k)} |")
     lines += ["", "![Fig. 4](fig4_mse_dmin.png)", ""]
@@ -127,9 +125,12 @@ def plot_fig4(results: dict[str, Any], path: Path) -> list[tuple[float, int, int
             acc[2] += m["score"]["not_found"]
             acc[3] += m["share"].get("Vision", 0.0)
             acc[4] += 1
-    rows = [(d, int(v[0]), int(v[1]), int(v[2]), v[3] / max(1, v[4])) for d, v in sorted(by_d.items())]
+    rows = [(d, int(v[0]), int(v[1]), int(v[2]), v[3] / max(1, v[4]))
+            for d, v in sorted(by_d.items())]
     if rows:
-        fig, ax = plt.subplots(figsize=(7, 4))
+        # The object API draws without pyplot's global state or an interactive backend.
+        fig = Figure(figsize=(7, 4))
+        ax = fig.subplots()
         d = [r[0] for r in rows]
         for k, label, colour in ((1, "correct", "tab:green"), (2, "incorrect", "tab:orange"),
                                  (3, "not found", "tab:red")):
@@ -144,14 +145,15 @@ def plot_fig4(results: dict[str, Any], path: Path) -> list[tuple[float, int, int
         ax.legend(loc="center left")
         fig.tight_layout()
         fig.savefig(path, dpi=120)
-        plt.close(fig)
     return rows
 
 
 def plot_kept(rows: list[dict[str, Any]], path: Path) -> None:
+    """Bar chart: kept share per Table I row, robolethe beside the paper."""
     if not rows:
         return
-    fig, ax = plt.subplots(figsize=(10, 4))
+    fig = Figure(figsize=(10, 4))
+    ax = fig.subplots()
     x = np.arange(len(rows))
     ax.bar(x - 0.2, [100 * r["kept_avg"] for r in rows], 0.4, label="robolethe (avg)",
            color=["tab:blue" if r["all_100"] else "lightgrey" for r in rows])
@@ -164,4 +166,3 @@ def plot_kept(rows: list[dict[str, Any]], path: Path) -> None:
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)

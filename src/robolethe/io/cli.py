@@ -1,28 +1,26 @@
-"""Bag commands: ``ingest``, ``export``, ``filter``."""
+"""Bag commands: ``ingest``, ``export``, ``filter``.
+
+rosbags and the converters are imported inside the commands, so ``robolethe --help`` does not
+load them.
+"""
 
 from __future__ import annotations
 
 import json
 import sys
-from typing import Any, NoReturn
+from typing import TYPE_CHECKING, Any
 
 import click
 
+from robolethe.cli_util import fail
 from robolethe.errors import RoboletheError
 from robolethe.io.errors import BagError
-from robolethe.io.export import export
-from robolethe.io.filter import filter_bag
-from robolethe.io.ingest import ingest
-from robolethe.io.reader import BagReader
-from robolethe.io.stream import SnapshotStream, resolve_map
+
+if TYPE_CHECKING:
+    from robolethe.io.ingest import IngestReport
 
 _MAP_HELP = ("Topic map TOML (topics → entities), or 'default'. Without it: the map robolethe "
              "embedded in the bag when it wrote it, else the default map.")
-
-
-def _fail(err: Exception) -> NoReturn:
-    click.echo(f"error: {err}", err=True)
-    sys.exit(2)
 
 
 def _progress(flag: bool | None) -> bool:
@@ -35,6 +33,9 @@ def _split(values: tuple[str, ...]) -> list[str]:
 
 def _routes(bag_path: str, topic_map: str | None, unknown: str | None) -> str:
     """The map a bag would be read with, and where each of its topics goes."""
+    from robolethe.io.reader import BagReader
+    from robolethe.io.stream import SnapshotStream, resolve_map
+
     with BagReader(bag_path) as bag:
         tmap = resolve_map(bag, topic_map)
         if unknown is not None:
@@ -90,6 +91,8 @@ def ingest_cmd(bags: tuple[str, ...], ltm: str, policy: str, topic_map: str | No
       robolethe ingest rosbag2_2026_12_01/ -o run.ltm --map topics.toml
       robolethe ingest run.mcap -o x.ltm --dry-run > topics.toml   # a map to edit
     """
+    from robolethe.io.ingest import ingest
+
     try:
         if dry_run:
             click.echo(_routes(bags[0], topic_map, unknown))
@@ -98,14 +101,14 @@ def ingest_cmd(bags: tuple[str, ...], ltm: str, policy: str, topic_map: str | No
                         on_out_of_order=on_out_of_order, append=append, overwrite=overwrite,
                         ledger=not no_ledger, progress=_progress(progress))
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
     if as_json:
         click.echo(json.dumps(_ingest_json(report), indent=2))
     else:
         click.echo(report.summary())
 
 
-def _ingest_json(report: Any) -> dict[str, Any]:
+def _ingest_json(report: IngestReport) -> dict[str, Any]:
     return {"ltm": str(report.ltm), "bags": report.bags, "maps": report.maps,
             "messages": report.messages, "bytes": report.bytes, "seconds": report.seconds,
             "kept": report.kept, "offered": report.offered,
@@ -147,12 +150,14 @@ def export_cmd(source: str, out: str, entities: tuple[str, ...], joint_names: st
       robolethe export data/episodes/ep1 -o ep1.mcap
       robolethe export run.ltm -o kept.bag --entity Vision
     """
+    from robolethe.io.export import export
+
     names = [n.strip() for n in joint_names.split(",")] if joint_names else None
     try:
         report = export(source, out, entities=list(entities) or None, joint_names=names, tf=tf,
                         storage=storage, overwrite=overwrite, progress=_progress(progress))
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
     click.echo(report.summary())
 
 
@@ -194,13 +199,15 @@ def filter_cmd(source: str, out: str, policy: str, topics: tuple[str, ...],
       robolethe filter run.mcap run.small.mcap --policy table1-6
       robolethe filter run.bag small.bag -p table1-2 --topics /xtion/rgb/image_raw
     """
+    from robolethe.io.filter import filter_bag
+
     try:
         report = filter_bag(source, out, policy, topics=_split(topics) or None,
                             topic_map=topic_map, unknown=unknown,
                             on_out_of_order=on_out_of_order, ledger=not no_ledger,
                             storage=storage, overwrite=overwrite, progress=_progress(progress))
     except (RoboletheError, BagError) as err:
-        _fail(err)
+        fail(err)
     click.echo(report.summary())
 
 

@@ -1,24 +1,26 @@
-"""CLI: ``robolethe serve`` (one memory as a server) and ``robolethe names`` (the registry)."""
+"""CLI: ``robolethe serve`` (one memory as a server) and ``robolethe names`` (the registry).
+
+gRPC and the server are imported inside the commands, so ``robolethe --help`` does not load
+them. The two defaults the options show are spelled out here for the same reason;
+``tests/test_cli.py`` checks that they match the server's.
+"""
 
 from __future__ import annotations
 
 import json
 import logging
-import sys
 from pathlib import Path
 
 import click
 
+from robolethe import Memory
+from robolethe.cli_util import fail
 from robolethe.errors import RoboletheError
-from robolethe.memory import Memory
-from robolethe.server.auth import TOKEN_ENV, check_server_token, load_token
-from robolethe.server.memory_server import DEFAULT_HOST, MemoryServer
-from robolethe.server.registry import Registry, default_registry
 
-
-def _fail(err: Exception) -> None:
-    click.echo(f"error: {err}", err=True)
-    sys.exit(2)
+#: :data:`robolethe.server.memory_server.DEFAULT_HOST`.
+DEFAULT_HOST = "127.0.0.1"
+#: :data:`robolethe.server.auth.TOKEN_ENV`.
+TOKEN_ENV = "ROBOLETHE_TOKEN"
 
 
 @click.command("serve")
@@ -62,15 +64,19 @@ def serve_cmd(name: str, ltm: str, policy: str, capacity: int, host: str, port: 
     and flushes working memory through the policy into the LTM. Started again on the same
     file, it continues that LTM.
     """
+    from robolethe.server.auth import check_server_token, load_token
+    from robolethe.server.memory_server import MemoryServer
+    from robolethe.server.registry import Registry
+
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     try:
         token = check_server_token(load_token(token_file=token_file))
         if not Path(ltm).parent.exists():
-            raise click.UsageError(f"folder {Path(ltm).parent} does not exist")
+            fail(f"folder {Path(ltm).parent} does not exist")
         memory = Memory(ltm, policy=policy, capacity=capacity)
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
     try:
         server = MemoryServer(name, memory, token, host=host, port=port,
                               registry=Registry(registry), allow_remote=allow_remote,
@@ -78,7 +84,7 @@ def serve_cmd(name: str, ltm: str, policy: str, capacity: int, host: str, port: 
         address = server.start()
     except RoboletheError as err:
         memory.close()
-        _fail(err)
+        fail(err)
     click.echo(f"serving memory {name} ({ltm}, policy {memory.policy.name}) at {address}; "
                f"registry {server.registry.folder if server.registry else '-'}", err=True)
     server.serve_forever(grace=grace)
@@ -92,11 +98,13 @@ def serve_cmd(name: str, ltm: str, policy: str, capacity: int, host: str, port: 
 @click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
 def names_cmd(registry: str | None, as_json: bool) -> None:
     """List the memory servers in the name registry (entries of dead servers are removed)."""
+    from robolethe.server.registry import Registry
+
     reg = Registry(registry)
     try:
         entries = reg.entries(prune=True)
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
     if as_json:
         click.echo(json.dumps([e.__dict__ for e in entries], indent=2))
         return
@@ -112,4 +120,4 @@ def names_cmd(registry: str | None, as_json: bool) -> None:
 
 COMMANDS = [serve_cmd, names_cmd]
 
-__all__ = ["COMMANDS", "default_registry", "names_cmd", "serve_cmd"]
+__all__ = ["COMMANDS", "names_cmd", "serve_cmd"]

@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-import sys
+import json
 from pathlib import Path
 
 import click
 
+from robolethe.cli_util import fail
 from robolethe.errors import RoboletheError
+from robolethe.sim.layout import EPISODE_JSON
 
 
-def _fail(err: Exception) -> None:
-    click.echo(f"error: {err}", err=True)
-    sys.exit(2)
-
-
-class ResolutionParam(click.ParamType):
+class ResolutionParam(click.ParamType):  # type: ignore[type-arg]  # generic in newer click
     """An image size written WIDTHxHEIGHT, e.g. 320x240."""
 
     name = "WxH"
@@ -23,7 +20,8 @@ class ResolutionParam(click.ParamType):
     def convert(self, value: object, param: click.Parameter | None,
                 ctx: click.Context | None) -> tuple[int, int]:
         if isinstance(value, tuple):
-            return value  # type: ignore[return-value]
+            width, height = value
+            return int(width), int(height)
         text = str(value).lower().replace("×", "x")
         try:
             width, height = (int(v) for v in text.split("x"))
@@ -82,10 +80,8 @@ def simulate_cmd(duration: float, seed: int, n_objects: int, out_dir: str,
                        progress=not quiet, workers=workers, force=force,
                        contact_sheet=preview)
     except RoboletheError as err:
-        _fail(err)
-    import json
-
-    meta = json.loads((out / "episode.json").read_text())
+        fail(err)
+    meta = json.loads((out / EPISODE_JSON).read_text())
     size = sum(p.stat().st_size for p in out.iterdir() if p.is_file())
     click.echo(f"wrote {out}: {meta['counts']['Vision/ImageRGB/head_camera/rgb']} frames, "
                f"{len(meta['tasks'])} tasks, {size / 1e6:.1f} MB, "
@@ -110,7 +106,7 @@ def preview_cmd(episode: str, frames: int, columns: int, out: str | None) -> Non
     try:
         path = write_contact_sheet(episode, frames, columns, out)
     except RoboletheError as err:
-        _fail(err)
+        fail(err)
     click.echo(f"wrote {path}")
 
 
