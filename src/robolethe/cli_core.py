@@ -1,19 +1,23 @@
-"""Core CLI commands: info, query, policy, ledger, sleep, check, demo."""
+"""Core CLI commands: info, query, policy, ledger, sleep, check, demo.
+
+Each command imports the parts of the library it drives, so that building ``robolethe
+--help`` needs none of them (nor NumPy).
+"""
 
 from __future__ import annotations
 
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
-import numpy as np
 
-from robolethe import MemoryID, Policy, Snapshot, open_ltm
 from robolethe.cli_util import TIME, fail, human_bytes
 from robolethe.errors import RoboletheError
-from robolethe.policy import preset_names
+
+if TYPE_CHECKING:
+    from robolethe.snapshot import Snapshot
 
 
 @click.command("info")
@@ -25,6 +29,8 @@ def info_cmd(ltm: str, as_json: bool) -> None:
     "offered" counts the snapshots that left working memory for the LTM; "kept" is the share
     of them still stored (after online filters and any offline forgetting).
     """
+    from robolethe import open_ltm
+
     try:
         with open_ltm(ltm) as store:
             infos = [store.info(e) for e in store.entities()]
@@ -47,6 +53,8 @@ def info_cmd(ltm: str, as_json: bool) -> None:
 
 
 def _describe_value(value: Any) -> str:
+    import numpy as np
+
     if isinstance(value, np.ndarray):
         if value.size <= 8:
             return np.array2string(value, precision=4, separator=", ")
@@ -56,6 +64,8 @@ def _describe_value(value: Any) -> str:
 
 
 def _snapshot_json(snap: Snapshot) -> dict[str, Any]:
+    import numpy as np
+
     out: dict[str, Any] = {"id": str(snap.snapshot_id), "time_ns": snap.time_ns,
                            "reconstructed": sorted(snap.reconstructed)}
     if snap.fields is not None:
@@ -81,6 +91,8 @@ def query_cmd(ltm: str, entity: str, before: int | None, at: int | None,
     ENTITY is an entity ID such as Vision/ImageRGB/head_camera/rgb. TIME is integer
     nanoseconds or a number with a unit: 12.5s, 300ms, 2min.
     """
+    from robolethe import MemoryID, open_ltm
+
     if sum(x is not None for x in (before, at, range_)) > 1:
         fail("use at most one of --before, --at, --range")
     try:
@@ -134,6 +146,8 @@ def policy_group() -> None:
 @policy_group.command("list")
 def policy_list_cmd() -> None:
     """List the shipped presets with a one-line description each."""
+    from robolethe.policy import Policy, preset_names
+
     for name in preset_names():
         click.echo(f"{name:<11} {Policy.preset(name).description}")
 
@@ -142,6 +156,8 @@ def policy_list_cmd() -> None:
 @click.argument("name")
 def policy_show_cmd(name: str) -> None:
     """Show a preset or policy file: what it does per entity, then its TOML."""
+    from robolethe.policy import Policy
+
     try:
         policy = Policy.load(name)
     except RoboletheError as err:
@@ -160,6 +176,8 @@ def policy_show_cmd(name: str) -> None:
 @click.option("--limit", type=int, default=50, show_default=True)
 def ledger_cmd(ltm: str, entity: str | None, at: int | None, forgotten: bool, limit: int) -> None:
     """Why is it gone? Print forgetting decisions from an LTM's ledger."""
+    from robolethe import MemoryID, open_ltm
+
     shown = 0
     try:
         with open_ltm(ltm) as store:

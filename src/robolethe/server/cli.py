@@ -13,7 +13,6 @@ from pathlib import Path
 
 import click
 
-from robolethe import Memory
 from robolethe.cli_util import fail
 from robolethe.errors import RoboletheError
 
@@ -64,6 +63,7 @@ def serve_cmd(name: str, ltm: str, policy: str, capacity: int, host: str, port: 
     and flushes working memory through the policy into the LTM. Started again on the same
     file, it continues that LTM.
     """
+    from robolethe import Memory
     from robolethe.server.auth import check_server_token, load_token
     from robolethe.server.memory_server import MemoryServer
     from robolethe.server.registry import Registry
