@@ -18,6 +18,7 @@ import numpy as np
 
 from robolethe.encoders.wae import EncoderError, TrainedEncoder, WAEConfig, resize_batch, train_wae
 from robolethe.errors import RoboletheError
+from robolethe.sim.layout import RAW_LTM
 
 __all__ = [
     "IMAGE_ENTITY",
@@ -32,9 +33,6 @@ __all__ = [
 #: The head camera's RGB entity, and the field holding the image.
 IMAGE_ENTITY = "Vision/ImageRGB/head_camera/rgb"
 IMAGE_FIELD = "image"
-
-#: File name of the raw LTM inside an episode folder.
-RAW_LTM = "raw.ltm"
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,6 @@ if TYPE_CHECKING:
         iter_episode,
         load_episode_meta,
         load_ground_truth,
-        replay,
         simulate,
     )
     from robolethe.sim.errors import SimError
