@@ -136,9 +136,6 @@ def test_human_bytes():
 
 # Startup time is measured in benchmarks/bench_startup.py; here only what gets imported.
 _LIGHT_COMMANDS = {"help": ["--help"], "policy list": ["policy", "list"], "info": ["info"]}
-_CV2_AT_IMPORT = pytest.mark.xfail(
-    reason="robolethe.filters.distance imports cv2 at module level (robolethe -> memory -> "
-           "filters)", strict=False)
 
 
 @pytest.fixture(scope="module")
@@ -156,9 +153,13 @@ def loaded_by_light_commands(tmp_path_factory) -> dict[str, set[str]]:
     return loaded
 
 
-@pytest.mark.parametrize("command", list(_LIGHT_COMMANDS))
-@pytest.mark.parametrize("heavy", ["torch", "pybullet", "grpc", "rosbags", "matplotlib",
-                                   pytest.param("cv2", marks=_CV2_AT_IMPORT)])
+_HEAVY = ["torch", "pybullet", "grpc", "rosbags", "matplotlib", "cv2", "numpy"]
+
+
+# `info` reads the LTM through the store, which needs NumPy; nothing else may load.
+@pytest.mark.parametrize(("command", "heavy"),
+                         [(c, h) for c in _LIGHT_COMMANDS for h in _HEAVY
+                          if (c, h) != ("info", "numpy")])
 def test_light_commands_do_not_import_heavy_dependencies(loaded_by_light_commands, command,
                                                          heavy):
     assert heavy not in loaded_by_light_commands[command]

@@ -12,7 +12,8 @@ from robolethe.filters import (
     LatentFilter,
     SimilarityFilter,
 )
-from robolethe.policy import OfflineSteps, preset_names
+from robolethe.policies import preset_names
+from robolethe.policy import OfflineSteps
 
 
 def test_every_table1_row_and_none_ship_as_presets():

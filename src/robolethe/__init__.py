@@ -1,7 +1,13 @@
-"""robolethe: an episodic long-term memory for robots that forgets on purpose."""
+"""robolethe: an episodic long-term memory for robots that forgets on purpose.
+
+The public names below resolve on first use, so ``import robolethe`` (and ``robolethe
+--help``) costs nothing until a name is used: NumPy, OpenCV, PyTorch and gRPC load with the
+part of the library that needs them.
+"""
 
 from __future__ import annotations
 
+import importlib
 import os
 from typing import TYPE_CHECKING, Any
 
@@ -15,16 +21,15 @@ from robolethe.errors import (
     StoreError,
     UnknownEntityError,
 )
-from robolethe.ids import MemoryID
-from robolethe.memory import Memory
-from robolethe.policy import Policy
-from robolethe.snapshot import Snapshot
-from robolethe.store import SQLiteReader
-from robolethe.store import open_ltm as _open_store
-from robolethe.timeline import Timeline
 
 if TYPE_CHECKING:
+    from robolethe.ids import MemoryID
+    from robolethe.memory import Memory
+    from robolethe.policy import Policy
     from robolethe.server import connect
+    from robolethe.snapshot import Snapshot
+    from robolethe.store import SQLiteReader
+    from robolethe.timeline import Timeline
 
 __all__ = [
     "InvalidIDError",
@@ -45,6 +50,16 @@ __all__ = [
 ]
 __version__ = "0.1.0"
 
+#: Where each lazily resolved public name lives.
+_HOMES = {
+    "Memory": "robolethe.memory",
+    "MemoryID": "robolethe.ids",
+    "Policy": "robolethe.policy",
+    "Snapshot": "robolethe.snapshot",
+    "Timeline": "robolethe.timeline",
+    "connect": "robolethe.server",
+}
+
 
 def open_ltm(path: str | os.PathLike[str]) -> SQLiteReader:
     """Open an existing LTM read-only; images kept only as latents are recalled (decoded).
@@ -53,14 +68,19 @@ def open_ltm(path: str | os.PathLike[str]) -> SQLiteReader:
         StoreError: no such file; NotAnLTMError: the file is not an LTM.
     """
     from robolethe.encoders import load_decoder
+    from robolethe.store import open_ltm as open_store
 
-    return _open_store(path, decoder=load_decoder)
+    return open_store(path, decoder=load_decoder)
 
 
 def __getattr__(name: str) -> Any:
-    # The network client pulls in gRPC: import it on first use of `robolethe.connect`.
-    if name == "connect":
-        from robolethe.server import connect
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(home), name)
+    globals()[name] = value  # resolve once
+    return value
 
-        return connect
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -146,10 +146,10 @@ def policy_group() -> None:
 @policy_group.command("list")
 def policy_list_cmd() -> None:
     """List the shipped presets with a one-line description each."""
-    from robolethe.policy import Policy, preset_names
+    from robolethe.policies import preset_description, preset_names
 
     for name in preset_names():
-        click.echo(f"{name:<11} {Policy.preset(name).description}")
+        click.echo(f"{name:<11} {preset_description(name)}")
 
 
 @policy_group.command("show")

@@ -38,7 +38,6 @@ import inspect
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import TypeVar
 
@@ -53,6 +52,7 @@ from robolethe.filters import (
 )
 from robolethe.filters.base import OnlineFilter
 from robolethe.ids import IDLike, MemoryID, entity_id
+from robolethe.policies import preset_names, preset_text
 
 #: Online filters by policy key; each class's constructor parameters are its TOML keys.
 _ONLINE: dict[str, Callable[..., OnlineFilter]] = {
@@ -188,7 +188,7 @@ class Policy:
     def preset(cls, name: str) -> Policy:
         if name not in preset_names():
             raise PolicyError(f"unknown preset {name!r}; presets: {', '.join(preset_names())}")
-        text = (resources.files("robolethe") / "policies" / f"{name}.toml").read_text("utf-8")
+        text = preset_text(name)
         return cls.from_toml(text, origin=f"preset {name}")
 
     @classmethod
@@ -303,18 +303,3 @@ def _build(cls: Callable[..., _T], params: object, where: str) -> _T:
         return cls(**params)
     except (ValueError, TypeError) as err:
         raise PolicyError(f"{where}: {err}") from err
-
-
-def preset_names() -> list[str]:
-    """Names of the shipped presets, ``none`` first, Table I rows in order."""
-    folder = resources.files("robolethe") / "policies"
-    names = [p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml")]
-
-    def order(name: str) -> tuple[int, int, str]:
-        if name == "none":
-            return (0, 0, name)
-        if name.startswith("table1-") and name[7:].isdigit():
-            return (1, int(name[7:]), name)
-        return (2, 0, name)
-
-    return sorted(names, key=order)

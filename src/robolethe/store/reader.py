@@ -332,6 +332,14 @@ class SQLiteReader:
         cur = self._conn().execute("SELECT t FROM snapshots WHERE entity = ? ORDER BY t", (row,))
         return np.fromiter((t for (t,) in cur), dtype=np.int64)
 
+    def sizes(self, entity: IDLike) -> tuple[np.ndarray, np.ndarray]:
+        """``(times, stored bytes)`` of every stored snapshot of the entity, ascending (int64)."""
+        row = self._row(entity_id(entity))
+        rows = self._conn().execute("SELECT t, nbytes FROM snapshots WHERE entity = ? ORDER BY t",
+                                    (row,)).fetchall()
+        arr = np.array(rows, dtype=np.int64).reshape(-1, 2)
+        return arr[:, 0].copy(), arr[:, 1].copy()
+
     def latest(self, entity: IDLike, with_data: bool = True) -> Snapshot | None:
         """The newest stored snapshot, or ``None``."""
         got = self._snapshots(entity_id(entity), "", (), "DESC", 1, with_data)
