@@ -81,7 +81,7 @@ class MemoryID:
         path, sep, time_text = text.partition("@")
         time_ns: int | None = None
         if sep:
-            if not time_text.isdigit():
+            if not (time_text.isascii() and time_text.isdigit()):
                 raise InvalidIDError(f"invalid snapshot time {time_text!r} in ID {text!r}")
             time_ns = int(time_text)
         parts = path.split("/")
