@@ -180,6 +180,8 @@ class Policy:
                 source = path.read_text(encoding="utf-8")
             except OSError as err:
                 raise PolicyError(f"cannot read policy file {path}: {err}") from err
+            except UnicodeDecodeError as err:
+                raise PolicyError(f"policy file {path} is not UTF-8 text: {err}") from err
             return cls.from_toml(source, origin=str(path))
         raise PolicyError(f"unknown policy {text!r}: not a preset "
                           f"({', '.join(preset_names())}) and not a .toml file")

@@ -197,6 +197,8 @@ class TopicMap:
             text = path.read_text(encoding="utf-8")
         except OSError as err:
             raise MapError(f"cannot read topic map {path}: {err}") from err
+        except UnicodeDecodeError as err:
+            raise MapError(f"topic map {path} is not UTF-8 text: {err}") from err
         return cls.from_toml(text, origin=str(path))
 
     @classmethod
