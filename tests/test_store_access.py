@@ -420,3 +420,25 @@ def test_a_damaged_ltm_is_named_damaged_not_a_traceback(tmp_path: Path, damage: 
         _one_error_line(done)
         assert "damaged" in done.stderr or "not a robolethe LTM" in done.stderr, done.stderr
     assert path.read_bytes() == before
+
+
+def test_recalled_16_bit_images_come_back_in_16_bit_range(tmp_path: Path) -> None:
+    path = tmp_path / "depth.ltm"
+    depth = "Vision/Depth/cam/depth"
+    with Memory(path, capacity=0) as mem:
+        mem.commit(depth, 1, {"image": np.full((8, 8), 40_000, np.uint16)})
+    with SQLiteWriter(path) as w:
+        enc = w.add_encoder("fake", "h", {}, b"w")
+        w.write_latents(depth, "image", enc, [1], np.ones((1, 4), np.float32))
+        w.drop_raw(depth, "image")
+
+    class Grey:
+        def decode(self, latents: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+            return np.full((len(latents), *size, 3), 156, np.uint8)  # 156 * 257 = 40092
+
+    with open_bare(path, decoder=lambda kind, weights: Grey()) as ltm:
+        snap = ltm.latest(depth)
+        assert snap is not None and snap.fields is not None
+        img = snap.fields["image"]
+        assert img.dtype == np.uint16 and img.shape == (8, 8)
+        assert int(img.min()) == 156 * 257

@@ -20,9 +20,10 @@ import queue
 import sqlite3
 import threading
 import time
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -148,6 +149,8 @@ class Memory:
             new_specs = {}
             for name, value in values.items():
                 spec = spec_of(value)
+                if spec is None:  # normalise_fields refuses these; keep the types honest
+                    raise SnapshotError(f"{where}: field {name!r} is not storable")
                 known = state.schema.get(name)
                 if known is None:
                     new_specs[name] = spec
@@ -163,7 +166,7 @@ class Memory:
                                      [Decision("out_of_order", False, float(time_ns),
                                                float(state.newest_ns))], _nbytes(values)))
             else:
-                state.schema.update(new_specs)  # type: ignore[arg-type]
+                state.schema.update(new_specs)
                 state.newest_ns = time_ns
                 state.wm.append((time_ns, values))
                 while len(state.wm) > state.capacity:
@@ -269,12 +272,15 @@ class Memory:
                 self._refuse_or_stop(batch[0], err)
                 return
         for offer in batch:
-            if self._error is not None:
+            if self._stopped():
                 return
             try:
                 self._write([offer])
             except BaseException as err:  # noqa: BLE001
                 self._refuse_or_stop(offer, err)
+
+    def _stopped(self) -> bool:
+        return self._error is not None
 
     def _refuse_or_stop(self, offer: _Offer, err: BaseException) -> None:
         if _fatal(err):
@@ -285,7 +291,8 @@ class Memory:
             offer.state.pending.pop(offer.time_ns, None)
 
     def _write(self, batch: list[_Offer]) -> None:
-        kept = [PendingWrite(o.state.id, o.time_ns, o.fields) for o in batch if o.fields is not None]
+        kept = [PendingWrite(o.state.id, o.time_ns, o.fields) for o in batch
+                if o.fields is not None]
         counts: dict[MemoryID, list[int]] = {}
         rows: list[LedgerRow] = []
         for o in batch:

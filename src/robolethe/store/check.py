@@ -58,7 +58,7 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
             report.problems += [f"sqlite: {b}" for b in bad[:limit]]
             return report  # the rest would read a damaged file
 
-        def rows(sql: str, *params: Any) -> list[tuple]:
+        def rows(sql: str, *params: Any) -> list[tuple[Any, ...]]:
             return conn.execute(sql, params).fetchall()
 
         names = dict(rows("SELECT id, name FROM entities"))
@@ -73,7 +73,8 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
         report.problems += [f"latent of missing snapshot row {s}" for (s,) in orphans]
         lost = rows("SELECT l.snapshot, l.encoder FROM latents l WHERE l.encoder NOT IN "
                     "(SELECT id FROM encoders) LIMIT ?", limit)
-        report.problems += [f"latent of snapshot row {s} needs missing encoder {e}" for s, e in lost]
+        report.problems += [f"latent of snapshot row {s} needs missing encoder {e}"
+                            for s, e in lost]
         report.checked.append("rows belong together")
 
         for row, name in names.items():
@@ -86,7 +87,8 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
                 "(SELECT count(*) FROM latents l WHERE l.snapshot = s.id AND l.field NOT IN "
                 "(SELECT field FROM blobs b2 WHERE b2.snapshot = s.id)) AS n FROM snapshots s "
                 "WHERE s.entity = ? AND n != ? LIMIT ?", row, n_fields, limit)
-            report.problems += [f"{name}@{t}: has {n} of its {n_fields} fields" for t, n in incomplete]
+            report.problems += [f"{name}@{t}: has {n} of its {n_fields} fields"
+                                for t, n in incomplete]
         report.checked.append("every snapshot has all its fields")
 
         for row, name in names.items():

@@ -297,6 +297,8 @@ class SQLiteReader:
                                                     size=(spec.shape[0], spec.shape[1]))
             for (sid, _), img in zip(items, images, strict=True):
                 value = img.astype(np.dtype(spec.dtype), copy=False)
+                if value.dtype.itemsize == 2:
+                    value = value * np.uint16(257)  # decoders give 0-255; a uint16 field 0-65535
                 if len(spec.shape) == 2 or spec.shape[-1] != img.shape[-1]:
                     value = _match_channels(value, spec.shape)
                 data[sid][name] = value
@@ -443,7 +445,7 @@ class SQLiteReader:
 def _match_channels(img: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     """Fit a decoded RGB image to a stored grey (HxW or HxWx1) or RGBA shape."""
     if len(shape) == 2 or shape[-1] == 1:
-        grey = img.mean(axis=-1).astype(img.dtype)
+        grey: np.ndarray = img.mean(axis=-1).astype(img.dtype)
         return grey.reshape(shape)
     if shape[-1] == 4:
         alpha = np.full(img.shape[:2] + (1,), np.iinfo(img.dtype).max, img.dtype)

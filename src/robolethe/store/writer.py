@@ -166,7 +166,7 @@ class SQLiteWriter(SQLiteReader):
                        fields: dict[str, Any]) -> int:
         """Row id of ``eid``, registering it and any new field names (inside a transaction)."""
         known = self._schemas.get(eid)
-        new = {k: spec_of(v) for k, v in fields.items() if known is None or k not in known}
+        new = {k: _spec(v) for k, v in fields.items() if known is None or k not in known}
         if known is not None and not new:
             return self._entity_rows[eid]
         merged: dict[str, FieldSpec] = {**(known or {}), **new}
@@ -174,11 +174,13 @@ class SQLiteWriter(SQLiteReader):
         # The schema goes in before the row id: readers look the row up first.
         self._schemas[eid] = merged
         if known is None:
-            cur = conn.execute("INSERT INTO entities (name, schema) VALUES (?, ?)", (str(eid), text))
+            cur = conn.execute("INSERT INTO entities (name, schema) VALUES (?, ?)",
+                               (str(eid), text))
             assert cur.lastrowid is not None
             self._entity_rows[eid] = int(cur.lastrowid)
         else:
-            conn.execute("UPDATE entities SET schema = ? WHERE id = ?", (text, self._entity_rows[eid]))
+            conn.execute("UPDATE entities SET schema = ? WHERE id = ?",
+                         (text, self._entity_rows[eid]))
         return self._entity_rows[eid]
 
     def register(self, entity: IDLike) -> None:
@@ -222,14 +224,14 @@ class SQLiteWriter(SQLiteReader):
                         except sqlite3.IntegrityError as err:
                             raise SnapshotError(f"{snap.entity}@{snap.time_ns}: a snapshot at "
                                                 "this time is already stored") from err
-                        sid = cur.lastrowid
+                        sid: int | None = cur.lastrowid
                         conn.executemany("INSERT INTO blobs VALUES (?, ?, ?, ?)",
                                          [(sid, n, c, d) for n, c, d in blobs])
                     for eid, (n_off, n_kept, n_bytes) in (offered or {}).items():
-                        row = self._entity_rows.get(eid)
-                        if row is None:
-                            # An entity whose every snapshot was forgotten still exists.
-                            row = self._ensure_entity(conn, eid, {})
+                        known_row = self._entity_rows.get(eid)
+                        # An entity whose every snapshot was forgotten still exists.
+                        row = (known_row if known_row is not None
+                               else self._ensure_entity(conn, eid, {}))
                         conn.execute(
                             "UPDATE entities SET offered = offered + ?, kept_online = "
                             "kept_online + ?, offered_nbytes = offered_nbytes + ? WHERE id = ?",
@@ -253,7 +255,7 @@ class SQLiteWriter(SQLiteReader):
         jobs: list[tuple[PendingWrite, str, FieldSpec, Any]] = []
         for snap in snapshots:
             known = self._schemas.get(snap.entity, {})
-            jobs.extend((snap, name, known.get(name) or spec_of(value), value)
+            jobs.extend((snap, name, known.get(name) or _spec(value), value)
                         for name, value in snap.fields.items())
         n_images = sum(1 for job in jobs if job[2].is_image)
         if n_images >= 2:
@@ -297,8 +299,8 @@ class SQLiteWriter(SQLiteReader):
                         conn.execute(f"DELETE FROM {table} WHERE snapshot IN (SELECT id FROM "
                                      "snapshots WHERE entity = ? AND t IN (SELECT t FROM doomed))",
                                      (row,))
-                    conn.execute("DELETE FROM uses WHERE entity = ? AND t IN (SELECT t FROM doomed)",
-                                 (row,))
+                    conn.execute("DELETE FROM uses WHERE entity = ? AND t IN "
+                                 "(SELECT t FROM doomed)", (row,))
                     n: int = conn.execute("DELETE FROM snapshots WHERE entity = ? AND t IN "
                                           "(SELECT t FROM doomed)", (row,)).rowcount
                     conn.execute("UPDATE entities SET forgotten_offline = forgotten_offline + ? "
@@ -346,7 +348,8 @@ class SQLiteWriter(SQLiteReader):
             row = conn.execute("SELECT id FROM encoders WHERE hash = ?", (content_hash,)).fetchone()
             if row is not None:
                 return int(row[0])
-            cur = conn.execute("INSERT INTO encoders (hash, kind, config, weights) VALUES (?, ?, ?, ?)",
+            cur = conn.execute("INSERT INTO encoders (hash, kind, config, weights) "
+                               "VALUES (?, ?, ?, ?)",
                                (content_hash, kind, json.dumps(config, sort_keys=True), weights))
             assert cur.lastrowid is not None
             return int(cur.lastrowid)
@@ -403,6 +406,13 @@ class SQLiteWriter(SQLiteReader):
         conn = self._conn()
         with self._write_lock, self._transaction(conn):
             conn.executemany("INSERT INTO uses VALUES (?, ?, ?)", rows)
+
+
+def _spec(value: Any) -> FieldSpec:
+    spec = spec_of(value)
+    if spec is None:  # Memory validates fields before they get here
+        raise SnapshotError(f"a value of type {type(value).__name__} cannot be stored")
+    return spec
 
 
 def _has_content(path: Path) -> bool:
