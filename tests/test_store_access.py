@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -442,3 +443,36 @@ def test_recalled_16_bit_images_come_back_in_16_bit_range(tmp_path: Path) -> Non
         img = snap.fields["image"]
         assert img.dtype == np.uint16 and img.shape == (8, 8)
         assert int(img.min()) == 156 * 257
+
+
+def test_two_servers_on_one_ltm_with_different_registries(tmp_path: Path) -> None:
+    path = tmp_path / "vision.ltm"
+    token = tmp_path / "token"
+    token.write_text("s3cret-token-for-tests\n")
+    token.chmod(0o600)
+    regs = [tmp_path / "reg1", tmp_path / "reg2"]
+    for r in regs:
+        r.mkdir(mode=0o700)
+
+    def serve(registry: Path) -> subprocess.Popen[str]:
+        return subprocess.Popen(
+            [sys.executable, "-m", "robolethe.cli", "serve", "--memory", "Vision", "--ltm",
+             str(path), "--registry", str(registry), "--token-file", str(token)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    first = serve(regs[0])
+    try:
+        deadline = time.monotonic() + 60
+        while not list(regs[0].glob("*.json")):
+            assert first.poll() is None, first.stderr.read() if first.stderr else ""
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        second = serve(regs[1])
+        _, err = second.communicate(timeout=60)
+        assert second.returncode == 2, err
+        assert "open for writing" in err and f"process {first.pid}" in err
+        assert "Traceback" not in err
+        assert not list(regs[1].glob("*.json"))
+    finally:
+        first.terminate()
+        first.wait(30)
