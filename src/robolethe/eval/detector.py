@@ -22,8 +22,9 @@ It never looks at the simulator's segmentation; that only validates it
 from __future__ import annotations
 
 import colorsys
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import cv2
 import numpy as np

@@ -27,15 +27,17 @@ import hashlib
 import itertools
 import json
 import shutil
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
+from robolethe import open_ltm
 from robolethe.eval.detector import ColourPairDetector, ObjectModel
-from robolethe.eval.localization import (DetectionCache, Score, Sighting, last_seen, score)
+from robolethe.eval.localization import DetectionCache, Score, Sighting, last_seen, score
 from robolethe.eval.rows import GRIDS, OFFLINE, ONLINE, ROWS, Row, policy_for
 from robolethe.ids import MemoryID
 from robolethe.memory import Memory
@@ -43,7 +45,6 @@ from robolethe.policy import Policy
 from robolethe.sim.layout import EPISODE_JSON, RAW_LTM
 from robolethe.sleep import sleep
 from robolethe.snapshot import Snapshot
-from robolethe import open_ltm
 from robolethe.store import SQLiteWriter, copy_ltm, remove_ltm
 
 Params = dict[str, float]

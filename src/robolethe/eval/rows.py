@@ -6,8 +6,8 @@ exactly the shipped preset ``table1-N`` (a test checks this).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 from robolethe.policy import Policy
 

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
+from robolethe import open_ltm
 from robolethe.eval.detector import ColourPairDetector
 from robolethe.eval.localization import VISION_ID
-from robolethe import open_ltm
 
 #: Size bins (visible pixels of the object in the frame).
 BINS = (1, 10, 30, 100, 300, 1000, 10**9)

@@ -18,8 +18,8 @@ A snapshot is forgotten if its activation is below ``a_min``.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Mapping, Sequence
 
 import numpy as np
 

@@ -10,7 +10,8 @@ kept. Fields are compared as one flattened vector in their own scale (images 0â€
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import cv2
 import numpy as np
