@@ -25,10 +25,13 @@ class FilterChain:
 
     filters: Sequence[OnlineFilter]
     states: list[Any] = field(init=False)
+    # (filter, its state), built once: the per-snapshot loops iterate it without a zip.
+    _pairs: list[tuple[OnlineFilter, Any]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.filters = sorted(self.filters, key=lambda f: f.cost)
         self.states = [f.new_state() for f in self.filters]
+        self._pairs = list(zip(self.filters, self.states, strict=True))
 
     def validate(self, where: str, fields: dict[str, Any]) -> None:
         """Check at commit time what the filters will need when the snapshot leaves WM.
@@ -59,18 +62,18 @@ class FilterChain:
         if not self.filters:
             return True, [KEEP_ALL]
         decisions = []
-        for f, state in zip(self.filters, self.states):
+        for f, state in self._pairs:
             d = f.evaluate(state, time_ns, fields)
             decisions.append(d)
             if not d.kept:
                 return False, decisions
-        for f, state in zip(self.filters, self.states):
+        for f, state in self._pairs:
             f.accept(state, time_ns, fields)
         return True, decisions
 
     def prime(self, time_ns: int, fields: dict[str, Any]) -> None:
         """Feed an already-kept snapshot (from a reopened LTM) into every filter's state."""
-        for f, state in zip(self.filters, self.states):
+        for f, state in self._pairs:
             f.accept(state, time_ns, fields)
 
     @property

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -93,12 +94,15 @@ class DecayFilter:
             if self.function == "exponential":
                 if span <= 0:
                     return np.full(t.size, np.e)  # a single instant is the newest part
-                return np.exp((t - t[0]) / span)  # e^(−Δt), Δt = (t_start − t) / span
+                rel: np.ndarray = np.exp((t - t[0]) / span)  # e^(−Δt), Δt = (t_start − t) / span
+                return rel
             return ebbinghaus((t[-1] - t) / 60e9)
         now = int(t[-1] if now_ns is None else now_ns)
         age_s = np.maximum((now - t) / 1e9, 0.0)
         if self.function == "exponential":
-            return np.exp(-age_s / float(self.tau_s))  # type: ignore[arg-type]
+            # __post_init__ requires tau_s here (age-mode exponential).
+            act: np.ndarray = np.exp(-age_s / float(cast(float, self.tau_s)))
+            return act
         if self.function == "ebbinghaus":
             return ebbinghaus(age_s / 60.0)
         # ACT-R: each use contributes t_j^−d; ages under 1 ms are clamped to keep it finite.

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from itertools import repeat
+from operator import attrgetter
 from typing import Any
 
 import cv2
@@ -45,7 +47,7 @@ class Prepared:
 
     def __init__(self, parts: tuple[np.ndarray, ...]) -> None:
         self.parts = parts
-        self.size = parts[0].shape[1] if len(parts) == 1 else sum(p.shape[1] for p in parts)
+        self.size: int = parts[0].shape[1] if len(parts) == 1 else sum(p.shape[1] for p in parts)
         self._sq_norm: float | None = None
 
     @classmethod
@@ -65,15 +67,14 @@ class Prepared:
 
 
 _NORM = {"mse": cv2.NORM_L2SQR, "mae": cv2.NORM_L1, "cosine": cv2.NORM_L2SQR}
+_SQ_NORM = attrgetter("sq_norm")
 
 
 def _norm_sum(norm_type: int, x: Prepared, ref: Prepared) -> float:
     if len(x.parts) == 1:
         return cv2.norm(x.parts[0], ref.parts[0], norm_type)
-    total = 0.0
-    for a, b in zip(x.parts, ref.parts):
-        total += cv2.norm(a, b, norm_type)
-    return total
+    # Pairs up to the shorter of the two, as zip would; summed left to right from 0.0.
+    return sum(map(cv2.norm, x.parts, ref.parts, repeat(norm_type)), 0.0)
 
 
 def cosine_distance(dot: float, xx: float, yy: float) -> float:
@@ -115,7 +116,8 @@ def mean_distance(kind: str, x: Prepared, refs: Sequence[Prepared]) -> float:
     if kind != "cosine":
         return sum(ds) / (len(ds) * x.size)
     xx = x.sq_norm
-    return sum(_cosine(d, xx, r.sq_norm) for d, r in zip(ds, refs)) / len(ds)
+    # ds holds one distance per reference, in order.
+    return sum(map(_cosine, ds, repeat(xx), map(_SQ_NORM, refs))) / len(ds)
 
 
 def reference_distance(kind: str, a: np.ndarray, b: np.ndarray) -> float:

@@ -15,7 +15,8 @@ def standardise(vectors: np.ndarray) -> np.ndarray:
     entities without an image encoder."""
     v = np.asarray(vectors, dtype=np.float64)
     std = v.std(axis=0)
-    return (v - v.mean(axis=0)) / np.where(std > 0, std, 1.0)
+    out: np.ndarray = (v - v.mean(axis=0)) / np.where(std > 0, std, 1.0)
+    return out
 
 
 @dataclass(frozen=True)

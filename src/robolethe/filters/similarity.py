@@ -64,7 +64,8 @@ class SimilarityFilter:
             return self.fields
         return tuple(k for k, v in fields.items() if not isinstance(v, str))
 
-    def score(self, state: SimilarityState, fields: dict[str, Any]) -> tuple[float | None, Prepared]:
+    def score(self, state: SimilarityState,
+              fields: dict[str, Any]) -> tuple[float | None, Prepared]:
         """Mean dissimilarity to the references (``None`` if there are none) and the prepared x."""
         x = Prepared.of(fields, self.fields or self.field_names(fields))
         if not state.references:
