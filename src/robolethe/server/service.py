@@ -20,7 +20,8 @@ import logging
 import os
 import queue
 import threading
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import grpc
 import numpy as np
@@ -139,7 +140,9 @@ def _abort(context: grpc.ServicerContext, error: BaseException) -> None:
     context.abort(status_of(error), str(error))
 
 
-def _unary(fn: Callable[[Any, bytes], bytes]) -> Callable[[Any, bytes, grpc.ServicerContext], bytes]:
+def _unary(
+    fn: Callable[[Any, bytes], bytes],
+) -> Callable[[Any, bytes, grpc.ServicerContext], bytes]:
     def handler(self: Any, request: bytes, context: grpc.ServicerContext) -> bytes:
         try:
             return fn(self, request)
@@ -188,7 +191,7 @@ class MemoryService:
 
     def generic_handler(self) -> grpc.GenericRpcHandler:
         """The service's methods for :meth:`grpc.Server.add_generic_rpc_handlers`."""
-        methods = {}
+        methods: dict[str, grpc.RpcMethodHandler[Any, Any]] = {}
         for method, (_request, _reply, stream) in wire.METHODS.items():
             fn = getattr(self, _snake(method))
             make = grpc.unary_stream_rpc_method_handler if stream else \
@@ -288,7 +291,7 @@ class MemoryService:
         msg, _ = wire.decode("EntityRequest", request)
         snaps = self.memory.iter_backward(msg.entity, with_data=msg.with_data)  # type: ignore[attr-defined]
         # A small first batch: a backward search often stops after the first few snapshots.
-        first = [s for _, s in zip(range(8), snaps)]
+        first = [s for _, s in zip(range(8), snaps, strict=False)]
         if first:
             yield wire.snapshots_reply(first)
             yield from self._batches(snaps)

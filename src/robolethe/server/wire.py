@@ -18,7 +18,8 @@ valid protobuf message either way: generated code elsewhere reads and writes the
 
 from __future__ import annotations
 
-from typing import Any, Iterable, Mapping, NamedTuple, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
@@ -107,10 +108,12 @@ def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
 
 # A private pool: our names cannot clash with another library's in the default pool.
 _POOL = descriptor_pool.DescriptorPool()
-_POOL.Add(_file_descriptor())
+# types-protobuf leaves DescriptorPool's methods unannotated.
+_POOL.Add(_file_descriptor())  # type: ignore[no-untyped-call]
 #: Message classes by name.
 MESSAGES: dict[str, type[Message]] = {
-    name: message_factory.GetMessageClass(_POOL.FindMessageTypeByName(f"{PACKAGE}.{name}"))
+    name: message_factory.GetMessageClass(
+        _POOL.FindMessageTypeByName(f"{PACKAGE}.{name}"))  # type: ignore[no-untyped-call]
     for name in SCHEMA
 }
 
@@ -125,7 +128,8 @@ def render_proto() -> str:
     lines = [
         "// robolethe memory server protocol. Rendered by robolethe.server.wire.render_proto();",
         "// do not edit by hand. Arrays: Array.blob indexes the message's `blobs`, which hold",
-        "// the raw array bytes in C order; dtype is a NumPy dtype string such as \"|u1\" or \"<f8\".",
+        "// the raw array bytes in C order; dtype is a NumPy dtype string such as "
+        "\"|u1\" or \"<f8\".",
         "// Requests carry `authorization: Bearer <token>` metadata; a failed call names the",
         "// robolethe error class in the `robolethe-error` trailing metadata.",
         'syntax = "proto3";',
@@ -237,7 +241,9 @@ def decode(name: str, data: bytes) -> tuple[Message, list[Blob]]:
                 raise DecodeError("blob runs past the end of the message")
             blobs.append(Blob(data, start, length))
             pos = start + length
-        message = cls.FromString(view[pos:])
+        # protobuf parses any bytes-like object; types-protobuf says bytes only. The view
+        # avoids copying the (possibly large) tail.
+        message = cls.FromString(view[pos:])  # type: ignore[arg-type]
     except (DecodeError, IndexError, ValueError) as err:
         raise SnapshotError(f"malformed {name} message: {err}") from err
     if has_blobs and len(message.blobs):  # type: ignore[attr-defined]
@@ -325,7 +331,7 @@ def get_fields(fields: Sequence[Any], blobs: Sequence[Blob], where: str) -> dict
             array = array.copy()
             array.flags.writeable = False
         out[entry.name] = array
-    if len(out) != len(fields):  # type: ignore[arg-type]
+    if len(out) != len(fields):
         raise SnapshotError(f"{where}: a field name is given twice")
     return out
 
