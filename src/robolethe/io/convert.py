@@ -25,16 +25,17 @@ from __future__ import annotations
 
 import base64
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
 
 from robolethe.geometry import quaternion_of_yaw
+from robolethe.ids import MemoryID
 from robolethe.io import types as T
 from robolethe.io.topicmap import FramePair, Route, default_entity
-from robolethe.ids import MemoryID
 
 
 class Skip(Exception):

@@ -39,13 +39,14 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
 from rosbags.interfaces import Connection
 from tqdm import tqdm
 
+from robolethe import open_ltm
 from robolethe.errors import RoboletheError
 from robolethe.ids import MemoryID
 from robolethe.io import convert as C
@@ -57,7 +58,6 @@ from robolethe.io.topicmap import EMBEDDED_MAP_TOPIC, FramePair, TopicMap, Topic
 from robolethe.io.writer import BagWriter
 from robolethe.sim.layout import EPISODE_JSON, RAW_LTM
 from robolethe.snapshot import FieldSpec, Snapshot
-from robolethe import open_ltm
 from robolethe.store import SQLiteReader
 
 #: The TF child frame of an exported planar global pose.
@@ -228,6 +228,12 @@ def _topic_of(eid: MemoryID, used: set[str]) -> str:
     return topic
 
 
+def _data(snap: Snapshot) -> dict[str, Any]:
+    """The fields of a snapshot read with its data (export reads ``with_data=True``)."""
+    assert snap.fields is not None, f"{snap.snapshot_id} was read without data"
+    return snap.fields
+
+
 def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | None,
           joint_names: list[str] | None, tf: bool, used: set[str],
           camera_frame: str | None = None) -> _Plan:
@@ -237,13 +243,15 @@ def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | No
     if meta.get("raw"):
         topic = meta.get("topic") or _topic_of(eid, used)
         used.add(topic)
-        return _Plan(eid, topic, msgtype, lambda s, snap: None,
-                     TopicRule(topic, eid, msgtype), raw=meta)
+        # Ingest records the type of every topic (io.stream); the JSON is untyped.
+        raw_type = cast(str, msgtype)
+        return _Plan(eid, topic, raw_type, lambda s, snap: None,
+                     TopicRule(topic, eid, raw_type), raw=meta)
     if msgtype == T.TF_MESSAGE:
         parent, child = meta["parent"], meta["child"]
         used.add("/tf")  # no second TF source from a planar pose
         return _Plan(eid, "/tf", T.TF_MESSAGE,
-                     lambda s, snap: C.tf_msg(s, snap.time_ns, parent, child, snap.fields),
+                     lambda s, snap: C.tf_msg(s, snap.time_ns, parent, child, _data(snap)),
                      FramePair(parent, child, eid, meta.get("layout"), ("/tf",)))
     topic = meta.get("topic")
     if topic in used:
@@ -256,14 +264,17 @@ def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | No
         schema["image"].kind == "array" and schema["image"].dtype == "<f4"
         and len(schema["image"].shape) == 2))
     if has_image and (msgtype in (None, T.IMAGE, T.COMPRESSED_IMAGE)):
-        frame = frame if frame is not None else (camera_frame or eid.provider_segment or "")
+        image_frame: str = (frame if frame is not None
+                            else (camera_frame or eid.provider_segment or ""))
         if msgtype == T.COMPRESSED_IMAGE:
             return _Plan(eid, topic, T.COMPRESSED_IMAGE,
-                         lambda s, snap: _compressed_msg(s, snap.time_ns, frame, snap["image"]),
+                         lambda s, snap: _compressed_msg(s, snap.time_ns, image_frame,
+                                                         snap["image"]),
                          TopicRule(topic, eid, T.COMPRESSED_IMAGE))
         encoding = meta.get("encoding")
         return _Plan(eid, topic, T.IMAGE,
-                     lambda s, snap: C.image_msg(s, snap.time_ns, frame, snap["image"], encoding),
+                     lambda s, snap: C.image_msg(s, snap.time_ns, image_frame, snap["image"],
+                                                 encoding),
                      TopicRule(topic, eid, T.IMAGE))
     if "positions" in schema and (msgtype in (None, T.JOINT_STATE)):
         n = schema["positions"].shape[0] if schema["positions"].shape else 1
@@ -272,7 +283,7 @@ def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | No
             names = [f"joint_{i}" for i in range(n)]
         joints = list(names)
         return _Plan(eid, topic, T.JOINT_STATE,
-                     lambda s, snap: C.joint_state_msg(s, snap.time_ns, joints, snap.fields),
+                     lambda s, snap: C.joint_state_msg(s, snap.time_ns, joints, _data(snap)),
                      TopicRule(topic, eid, T.JOINT_STATE))
     has_pose = ("pose" in schema and schema["pose"].shape == (3,)) or (
         "position" in schema and "orientation" in schema
@@ -285,16 +296,16 @@ def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | No
             child = meta.get("child_frame_id") or BASE_FRAME
             return _Plan(eid, topic, T.ODOMETRY,
                          lambda s, snap: C.odometry_msg(s, snap.time_ns, frame, child,
-                                                        snap.fields),
+                                                        _data(snap)),
                          TopicRule(topic, eid, T.ODOMETRY, layout=layout))
         msg_t = T.POSE_COV_STAMPED if msgtype == T.POSE_COV_STAMPED else T.POSE_STAMPED
         build = (_pose_cov_msg if msg_t == T.POSE_COV_STAMPED else C.pose_stamped_msg)
-        plan = _Plan(eid, topic, msg_t, lambda s, snap: build(s, snap.time_ns, frame, snap.fields),
+        plan = _Plan(eid, topic, msg_t, lambda s, snap: build(s, snap.time_ns, frame, _data(snap)),
                      TopicRule(topic, eid, msg_t, layout=layout))
         if tf and msgtype is None and layout == "planar" and "/tf" not in used:
             used.add("/tf")
             plan.extra.append(("/tf", T.TF_MESSAGE, lambda s, snap: C.tf_msg(
-                s, snap.time_ns, frame, BASE_FRAME, snap.fields)))
+                s, snap.time_ns, frame, BASE_FRAME, _data(snap))))
         return plan
     fields = ", ".join(f"{k}: {v.describe()}" for k, v in schema.items())
     raise _NoPlan(f"no standard message type fits its fields ({fields})")

@@ -136,8 +136,8 @@ def ingest(bags: Sequence[str | os.PathLike[str]], ltm: str | os.PathLike[str],
                 on_out_of_order=on_out_of_order, append=append, ledger=ledger,
                 capacity=capacity, progress=progress)
     # Report what the file really holds, not what we meant to write.
-    with open_ltm(target) as ltm:
-        report.stored = {str(e): ltm.count(e) for e in ltm.entities()}
+    with open_ltm(target) as store:
+        report.stored = {str(e): store.count(e) for e in store.entities()}
     report.seconds = time.perf_counter() - start
     return report
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, NamedTuple
 
 from rosbags.interfaces import Connection
@@ -52,7 +53,7 @@ class TopicStats:
     note: str = ""
 
 
-def resolve_map(bag: BagReader, topic_map: TopicMap | str | None) -> TopicMap:
+def resolve_map(bag: BagReader, topic_map: TopicMap | str | Path | None) -> TopicMap:
     """The map for a bag: the one given, else the one robolethe embedded in it, else default.
 
     Raises:

@@ -51,7 +51,7 @@ import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 from robolethe.errors import InvalidIDError
 from robolethe.ids import MemoryID, entity_id
@@ -300,7 +300,7 @@ class TopicMap:
         if not supported and self.unknown != "raw":
             return None
         entity = rule.entity
-        if entity is None and not (msgtype in (T.IMAGE, T.COMPRESSED_IMAGE)):
+        if entity is None and msgtype not in (T.IMAGE, T.COMPRESSED_IMAGE):
             entity = default_entity(topic, msgtype)
         return Route(topic, msgtype, entity, rule.time or self.time, rule.layout or self.layout,
                      rule.joints, raw=not supported)
@@ -351,13 +351,20 @@ def _q(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
+@overload
+def _choice(doc: dict[str, Any], key: str, allowed: tuple[str, ...], default: str,
+            where: str) -> str: ...
+@overload
+def _choice(doc: dict[str, Any], key: str, allowed: tuple[str, ...], default: None,
+            where: str) -> str | None: ...
 def _choice(doc: dict[str, Any], key: str, allowed: tuple[str, ...], default: str | None,
-            where: str) -> str:
+            where: str) -> str | None:
     value = doc.get(key, default)
     if value is None:
-        return None  # type: ignore[return-value]
+        return None
     if value not in allowed:
         raise MapError(f"{where}: `{key}` must be one of {', '.join(allowed)}, got {value!r}")
+    assert isinstance(value, str)  # it equals one of the allowed strings
     return value
 
 

@@ -7,7 +7,7 @@ ROS 1 output uses ROS Noetic's definitions.
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
@@ -36,13 +36,13 @@ def normalize_type(msgtype: str) -> str:
     return msgtype
 
 
-@lru_cache(maxsize=None)
+@cache
 def ros2_typestore() -> Typestore:
     """The ROS 2 (Jazzy) typestore used to write bags and to read bags lacking definitions."""
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-@lru_cache(maxsize=None)
+@cache
 def ros1_typestore() -> Typestore:
     """The ROS 1 (Noetic) typestore, with ``tf2_msgs/msg/TFMessage`` added."""
     store = get_typestore(Stores.ROS1_NOETIC)

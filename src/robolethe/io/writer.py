@@ -67,7 +67,7 @@ class BagWriter(AbstractContextManager["BagWriter"]):
         self._atomic: AbstractContextManager[Path] | None = None
         self._tmp: Path | None = None
         self._inner: Path | None = None
-        self._writer: Any = None
+        self._writer: Writer1 | Writer2 | None = None
         self._by_topic: dict[tuple[str, str, str], Connection] = {}
 
     # --- lifecycle -----------------------------------------------------------------------
@@ -95,7 +95,7 @@ class BagWriter(AbstractContextManager["BagWriter"]):
         try:
             if exc_type is None:
                 try:
-                    self._writer.close()
+                    self._open_writer().close()
                     if self._inner is not None:
                         suffix = ".mcap" if self.storage == "mcap" else ".db3"
                         os.replace(self._inner / f"bag{suffix}", self._tmp)
@@ -104,11 +104,24 @@ class BagWriter(AbstractContextManager["BagWriter"]):
                     raise BagError(f"cannot finish bag {self.path}: {err}") from err
             else:
                 try:
-                    self._writer.abort()
+                    self._open_writer().abort()
                 except Exception:  # noqa: BLE001 - the first error is the one to report
                     pass
         finally:
             self._atomic.__exit__(exc_type, exc, tb)
+
+    def _open_writer(self) -> Writer1 | Writer2:
+        """The rosbags writer, between :meth:`__enter__` and :meth:`__exit__`."""
+        assert self._writer is not None, "BagWriter is not open"
+        return self._writer
+
+    def _ros1_writer(self) -> Writer1:
+        assert isinstance(self._writer, Writer1), "BagWriter is not an open ROS 1 bag"
+        return self._writer
+
+    def _ros2_writer(self) -> Writer2:
+        assert isinstance(self._writer, Writer2), "BagWriter is not an open ROS 2 bag"
+        return self._writer
 
     # --- connections ---------------------------------------------------------------------
 
@@ -122,11 +135,11 @@ class BagWriter(AbstractContextManager["BagWriter"]):
                 once-only messages such as the embedded map.
         """
         if self.ros1:
-            return self._writer.add_connection(topic, msgtype, typestore=self.typestore,
-                                               latching=1 if latching else None)
+            return self._ros1_writer().add_connection(topic, msgtype, typestore=self.typestore,
+                                                      latching=1 if latching else None)
         qos = [_latched_qos()] if latching else []
-        return self._writer.add_connection(topic, msgtype, typestore=self.typestore,
-                                           offered_qos_profiles=qos)
+        return self._ros2_writer().add_connection(topic, msgtype, typestore=self.typestore,
+                                                  offered_qos_profiles=qos)
 
     def add_defined(self, topic: str, msgtype: str, msgdef: str, rihs01: str) -> Connection:
         """A ROS 2 connection for a type given by its ``ros2msg`` text and RIHS01 hash.
@@ -137,7 +150,7 @@ class BagWriter(AbstractContextManager["BagWriter"]):
         if self.ros1:
             raise BagError(f"{topic}: {msgtype} messages are stored as CDR; write them to a "
                            "ROS 2 bag (.mcap, .db3 or a folder), not .bag")
-        return self._writer.add_connection(topic, msgtype, msgdef=msgdef, rihs01=rihs01)
+        return self._ros2_writer().add_connection(topic, msgtype, msgdef=msgdef, rihs01=rihs01)
 
     def add_like(self, conn: Connection, typestore: Any) -> Connection:
         """A connection copying an input connection (definition, hash, QoS, caller id).
@@ -162,9 +175,9 @@ class BagWriter(AbstractContextManager["BagWriter"]):
         msgdef, digest = conn.msgdef.data, conn.digest
         if self.ros1:
             assert isinstance(conn.ext, ConnectionExtRosbag1)
-            out = self._writer.add_connection(conn.topic, conn.msgtype, msgdef=msgdef,
-                                              md5sum=digest, callerid=conn.ext.callerid,
-                                              latching=conn.ext.latching)
+            out = self._ros1_writer().add_connection(conn.topic, conn.msgtype, msgdef=msgdef,
+                                                     md5sum=digest, callerid=conn.ext.callerid,
+                                                     latching=conn.ext.latching)
         else:
             assert isinstance(conn.ext, ConnectionExtRosbag2)
             if not msgdef or not digest:
@@ -175,7 +188,7 @@ class BagWriter(AbstractContextManager["BagWriter"]):
                 except Exception as err:
                     raise BagError(f"topic {conn.topic}: the bag has no definition of "
                                    f"{conn.msgtype}, and robolethe knows none") from err
-            out = self._writer.add_connection(
+            out = self._ros2_writer().add_connection(
                 conn.topic, conn.msgtype, msgdef=msgdef, rihs01=digest,
                 serialization_format=conn.ext.serialization_format,
                 offered_qos_profiles=conn.ext.offered_qos_profiles)
@@ -186,7 +199,7 @@ class BagWriter(AbstractContextManager["BagWriter"]):
 
     def write(self, conn: Connection, time_ns: int, data: bytes | memoryview) -> None:
         """Write serialized bytes as they are (receive time ``time_ns``, ns)."""
-        self._writer.write(conn, int(time_ns), data)
+        self._open_writer().write(conn, int(time_ns), data)
         self.messages += 1
         self.bytes += len(data)
 
@@ -200,8 +213,14 @@ class BagWriter(AbstractContextManager["BagWriter"]):
 
 
 def _latched_qos() -> Any:
-    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                    QosReliability, QosTime)
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
 
     zero = QosTime(0, 0)
     return Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
