@@ -48,12 +48,13 @@ def bench_filters() -> list[tuple]:
         new, refs = frames[0], frames[1:]
         copies = [np.empty_like(new) for _ in range(3)]
 
-        def floor() -> None:
+        def floor(copies: list[np.ndarray] = copies, new: np.ndarray = new,
+                  refs: list[np.ndarray] = refs) -> None:
             np.copyto(copies[0], new)
             np.copyto(copies[1], refs[0])
             np.copyto(copies[2], refs[1])
 
-        def naive() -> float:
+        def naive(new: np.ndarray = new, refs: list[np.ndarray] = refs) -> float:
             x = new.astype(np.float64)
             return sum(float(np.mean((x - r.astype(np.float64)) ** 2)) for r in refs) / 2
 
@@ -65,7 +66,7 @@ def bench_filters() -> list[tuple]:
             for r in refs:
                 chain.prime(0, {"image": r})
             fields = {"image": new}
-            t = _best_of(lambda: chain.decide(1, fields))
+            t = _best_of(lambda chain=chain, fields=fields: chain.decide(1, fields))
             rows.append((f"{w}x{h}", kind, t * 1e6, t_floor * 1e6, t / t_floor, t_naive / t_floor))
     return rows
 
