@@ -8,7 +8,7 @@ from robolethe import Memory, RoboletheError
 from robolethe.cli import cli
 from robolethe.sleep import sleep
 from robolethe.store.check import check_ltm
-from robolethe.synthetic import StreamConfig, generate
+from robolethe.testing.synthetic import StreamConfig, generate
 
 
 def _check_cli(*args: str, code: int) -> str:

@@ -26,7 +26,7 @@ def test_frequency_kept_times_are_delta_wait_apart(times_ms, delta_wait):
             assert last is not None and t - last < delta_wait * 1_000_000
             assert decisions[0].mechanism == "frequency"
     assert kept[0] == times[0]
-    assert all(b - a >= delta_wait * 1_000_000 for a, b in zip(kept, kept[1:]))
+    assert all(b - a >= delta_wait * 1_000_000 for a, b in zip(kept, kept[1:], strict=False))
 
 
 arrays = hnp.arrays(np.uint8, (4, 5, 3), elements=st.integers(0, 255))
@@ -88,7 +88,8 @@ def test_similarity_compares_only_the_named_fields():
     assert not ok
 
 
-@pytest.mark.parametrize("kwargs", [dict(d_min=-1), dict(d_min=1, n=0), dict(d_min=1, distance="l7"),
+@pytest.mark.parametrize("kwargs", [dict(d_min=-1), dict(d_min=1, n=0),
+                                    dict(d_min=1, distance="l7"),
                                     dict(d_min=float("nan")), dict(d_min=1, fields=())])
 def test_bad_similarity_parameters(kwargs):
     with pytest.raises(ValueError):

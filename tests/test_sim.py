@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from robolethe import Memory, open_ltm
+from robolethe import Policy, open_ltm
 from robolethe.cli import cli
+from robolethe.eval.experiment import replay_stream
 from robolethe.sim import (
     JOINTS_ID,
     POSE_ID,
@@ -22,7 +23,6 @@ from robolethe.sim import (
     iter_episode,
     load_episode_meta,
     load_ground_truth,
-    replay,
     simulate,
 )
 from robolethe.sim.kinematics import HELD_BY_ROBOT, run_kinematics
@@ -197,9 +197,10 @@ def test_replay_yields_exactly_the_recorded_snapshots_in_time_order(episode: Pat
         by_entity.setdefault(eid, []).append((snap.time_ns, snap.fields))
     for eid, snaps in recorded.items():
         assert [t for t, _ in by_entity[eid]] == [t for t, _ in snaps]
-    with Memory(tmp_path / "replayed.ltm", policy="none", ledger=False) as memory:
-        assert replay(episode, memory, progress=False) == len(stream)
+    seconds = replay_stream(iter_episode(episode), tmp_path / "replayed.ltm", Policy.load("none"))
+    assert seconds >= 0
     with open_ltm(tmp_path / "replayed.ltm") as ltm:
+        assert sum(ltm.count(e) for e in ltm.entities()) == len(stream)
         for eid, snaps in recorded.items():
             again = list(ltm.iter_forward(eid))
             assert [s.time_ns for s in again] == [t for t, _ in snaps]

@@ -8,7 +8,7 @@ from robolethe.encoders.wae import TrainedEncoder, WAEConfig
 from robolethe.filters.decay import DecayFilter, ebbinghaus
 from robolethe.filters.latent import LatentFilter
 from robolethe.sleep import SleepError, sleep
-from robolethe.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate
+from robolethe.testing.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate
 
 POSE = "RobotState/Localization/robot/pose"
 
@@ -43,7 +43,8 @@ def test_decay_functions():
         [1.0, 1.84 / (np.log10(20) ** 1.25 + 1.84), 1.84 / (np.log10(1440) ** 1.25 + 1.84)])
     age = DecayFilter(a_min=0.5, mode="age", function="exponential", tau_s=10.0)
     kept, a = age.judge(np.array([0, 5 * 10**9, 10 * 10**9]), now_ns=10 * 10**9)
-    assert a == pytest.approx([np.exp(-1), np.exp(-0.5), 1.0]) and kept.tolist() == [False, True, True]
+    assert a == pytest.approx([np.exp(-1), np.exp(-0.5), 1.0])
+    assert kept.tolist() == [False, True, True]
     actr = DecayFilter(a_min=0.0, mode="age", function="actr")
     now = 100 * 10**9
     base = actr.activation(np.array([0]), now_ns=now)
@@ -63,7 +64,8 @@ def test_every_kept_latent_satisfies_eq3_and_every_forgotten_fails():
         refs: list[np.ndarray] = []
         for i, v in enumerate(z):
             if refs:
-                d = np.mean([1 - v @ r / (np.linalg.norm(v) * np.linalg.norm(r)) for r in refs[-n:]])
+                d = np.mean([1 - v @ r / (np.linalg.norm(v) * np.linalg.norm(r))
+                             for r in refs[-n:]])
                 assert scores[i] == pytest.approx(d, abs=1e-9)
                 assert kept[i] == (0.05 <= d)
             else:
