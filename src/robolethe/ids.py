@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Union
 
 from robolethe.errors import InvalidIDError
 
@@ -47,7 +46,7 @@ class MemoryID:
     def __post_init__(self) -> None:
         names = (self.memory, self.core_segment, self.provider_segment, self.entity)
         seen_missing = False
-        for level, name in zip(LEVELS, names):
+        for level, name in zip(LEVELS, names, strict=False):  # LEVELS[4] is the snapshot
             if name is None:
                 if level == "memory":
                     raise InvalidIDError("a MemoryID needs at least a memory name")
@@ -89,8 +88,9 @@ class MemoryID:
             raise InvalidIDError(
                 f"invalid ID {text!r}: expected Memory[/Core[/Provider[/entity]]][@time_ns]"
             )
+        below: list[str | None] = [*parts[1:], None, None, None]  # absent levels are None
         try:
-            return cls(*parts, time_ns=time_ns)  # type: ignore[arg-type]
+            return cls(parts[0], below[0], below[1], below[2], time_ns=time_ns)
         except InvalidIDError as err:
             raise InvalidIDError(f"invalid ID {text!r}: {err}") from err
 
@@ -99,7 +99,8 @@ class MemoryID:
         """The level this ID names: one of :data:`LEVELS`."""
         if self.time_ns is not None:
             return "snapshot"
-        for level, name in zip(reversed(LEVELS[:4]), reversed(self.names)):
+        level: str  # mypy reads reversed() of a fixed-length tuple as Any
+        for level, name in zip(reversed(LEVELS[:4]), reversed(self.names), strict=True):
             if name is not None:
                 return level
         raise AssertionError("unreachable")
@@ -130,7 +131,7 @@ class MemoryID:
 
     def contains(self, other: MemoryID) -> bool:
         """Whether ``other`` lies at or below this ID in the hierarchy."""
-        for mine, theirs in zip(self.names, other.names):
+        for mine, theirs in zip(self.names, other.names, strict=True):
             if mine is None:
                 break
             if mine != theirs:
@@ -142,7 +143,7 @@ class MemoryID:
         return text if self.time_ns is None else f"{text}@{self.time_ns}"
 
 
-IDLike = Union[MemoryID, str]
+IDLike = MemoryID | str
 
 
 def entity_id(value: IDLike) -> MemoryID:

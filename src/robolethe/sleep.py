@@ -103,13 +103,13 @@ def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, encoder: 
         SleepError: the policy needs an encoder and none is given or stored.
     """
     pol = Policy.load(policy)
-    own = not isinstance(ltm, SQLiteWriter)
-    store = SQLiteWriter(ltm, create=False) if own else ltm
+    if isinstance(ltm, SQLiteWriter):
+        return _sleep(ltm, pol, encoder, now_ns, reclaim, progress)
+    store = SQLiteWriter(ltm, create=False)
     try:
         return _sleep(store, pol, encoder, now_ns, reclaim, progress)
     finally:
-        if own:
-            store.close()
+        store.close()
 
 
 def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None,
@@ -199,7 +199,7 @@ def _decay(store: SQLiteWriter, eid: MemoryID, f: DecayFilter, marks: dict[str, 
     uses = store.uses(eid) if f.function == "actr" else None
     kept, activation = f.judge(times, now_ns, uses)
     ledger = [LedgerRow(eid, int(t), "decay", float(a), f.a_min, bool(k))
-              for t, a, k in zip(times, activation, kept)]
+              for t, a, k in zip(times, activation, kept, strict=True)]
     return store.delete(eid, times[~kept].tolist(), ledger,
                         sleep_mark=("decay", int(times[-1])))
 
@@ -282,6 +282,7 @@ def _latent(store: SQLiteWriter, eid: MemoryID, f: LatentFilter, marks: dict[str
     kept, scores = f.judge(vectors[new], history)
     window = times[new]
     ledger = [LedgerRow(eid, int(t), "latent", None if np.isnan(s) else float(s),
-                        f.a_min_latent, bool(k)) for t, s, k in zip(window, scores, kept)]
+                        f.a_min_latent, bool(k))
+              for t, s, k in zip(window, scores, kept, strict=True)]
     return store.delete(eid, window[~kept].tolist(), ledger,
                         sleep_mark=("latent", int(window[-1])))
