@@ -40,7 +40,7 @@ class ObjectModel:
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> ObjectModel:
-        return cls(d["name"], tuple(d["primary_rgb"]), tuple(d["secondary_rgb"]))  # type: ignore[arg-type]
+        return cls(d["name"], tuple(d["primary_rgb"]), tuple(d["secondary_rgb"]))
 
 
 @dataclass(frozen=True)
@@ -136,10 +136,10 @@ class ColourPairDetector:
         self._by_primary: dict[int, list[tuple[int, str]]] = {}
         #: colour → the primaries of objects whose secondary has that colour
         self._primaries_of: dict[int, list[int]] = {}
-        for p, s, name in self._pairs:
-            self._by_primary.setdefault(p, []).append((s, name))
-            if p not in self._primaries_of.setdefault(s, []):
-                self._primaries_of[s].append(p)
+        for prim, sec, name in self._pairs:
+            self._by_primary.setdefault(prim, []).append((sec, name))
+            if prim not in self._primaries_of.setdefault(sec, []):
+                self._primaries_of[sec].append(prim)
         self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE,
                                                  (2 * ring_px + 1, 2 * ring_px + 1))
 
@@ -153,7 +153,8 @@ class ColourPairDetector:
         saturated = (s >= p["min_saturation"] * 255) & (v >= p["min_value"] * 255)
         classes = np.where(saturated, self._hue_lut[h], 0).astype(np.uint8)
         if self._white:
-            classes[(s <= p["white_max_saturation"] * 255) & (v >= p["white_min_value"] * 255)] = self._white
+            white = (s <= p["white_max_saturation"] * 255) & (v >= p["white_min_value"] * 255)
+            classes[white] = self._white
         if self._black:
             classes[v <= p["black_max_value"] * 255] = self._black
         return classes
@@ -181,15 +182,12 @@ class ColourPairDetector:
             n = len(areas)
             # Grow each blob by ring_px so touching pixels of other colours fall inside it.
             grown = cv2.dilate(labels.astype(np.float32), self._kernel).astype(np.int32)
+            # Per blob: pixels of each candidate secondary class in its ring.
             touching: dict[int, np.ndarray] = {}
-
-            def touch(cls: int) -> np.ndarray:
-                """Per blob: pixels of class ``cls`` in its ring; and which of cls's blobs."""
-                if cls not in touching:
-                    touching[cls] = np.bincount(grown[classes == cls], minlength=n)[:n]
-                return touching[cls]
-
-            counts = np.stack([touch(sec) for sec, _ in candidates])
+            for sec, _ in candidates:
+                if sec not in touching:
+                    touching[sec] = np.bincount(grown[classes == sec], minlength=n)[:n]
+            counts = np.stack([touching[sec] for sec, _ in candidates])
             for label in big:
                 area = int(areas[label])
                 k = int(np.argmax(counts[:, label]))
