@@ -167,6 +167,7 @@ class Runner:
         key = (ep.name, str(source), _signature(policy))
         if key not in self._staged:
             path = self.work / ep.name / f"{tag}-{_signature(policy)}-{source.stem}.ltm"
+            path.parent.mkdir(parents=True, exist_ok=True)  # a row without online filters
             remove_ltm(path)
             _copy_ltm(source, path)
             report = sleep(path, policy, encoder=self.encoder, reclaim=False, progress=False)
@@ -214,6 +215,7 @@ class Runner:
         _load_stream(ep)
         policy = policy_for(row, params)
         path = self.work / ep.name / f"final-row{row.number}.ltm"
+        path.parent.mkdir(parents=True, exist_ok=True)
         if policy.has_online:
             online_s = replay_stream(ep.stream, path, policy, self.capacity)
         else:
@@ -231,6 +233,7 @@ class Runner:
     def uniform_baseline(self, ep: Episode, like: Measurement) -> Measurement:
         """Evenly spaced snapshots of the raw episode at ``like``'s kept share, per entity."""
         path = self.work / ep.name / "uniform.ltm"
+        path.parent.mkdir(parents=True, exist_ok=True)
         remove_ltm(path)
         _copy_ltm(ep.raw_ltm, path)
         with SQLiteWriter(path, create=False) as store:
@@ -341,7 +344,9 @@ def run_experiment(episodes: Sequence[Episode], runner: Runner, config: Config,
             else:
                 per_mech = [candidates(m, solo_best.get(m), config.grids[m], config.width)
                             for m in row.mechanisms]
-                settings = [dict(zip(row.mechanisms, combo)) for combo in itertools.product(*per_mech)]
+                # one value per mechanism in each combination
+                settings = [dict(zip(row.mechanisms, combo, strict=True))
+                            for combo in itertools.product(*per_mech)]
             settings.append(dict(row.params))  # the paper's own parameters
             results = []
             for params in tqdm(settings, desc=f"{ep.name} row {number}", leave=False,
@@ -354,7 +359,8 @@ def run_experiment(episodes: Sequence[Episode], runner: Runner, config: Config,
             sweep.extend(results)
             best = most_aggressive(results)
             if len(row.mechanisms) == 1:
-                solo_best[row.mechanisms[0]] = None if best is None else best.params[row.mechanisms[0]]
+                solo = row.mechanisms[0]
+                solo_best[solo] = None if best is None else best.params[solo]
             chosen = best.params if best is not None else dict(row.params)
             if config.end_to_end:
                 final = runner.run_end_to_end(ep, row, chosen)
@@ -364,8 +370,9 @@ def run_experiment(episodes: Sequence[Episode], runner: Runner, config: Config,
             final.stage = "final" if best is not None else "final-not-100"
             finals.append(final)
             uniform.append(runner.uniform_baseline(ep, final))
+            vision = 100 * final.share.get("Vision", 0)
             log(f"  row {number:>2} {row.label():<28} {_fmt_params(chosen):<40} kept "
-                f"{100 * final.share['total']:6.2f} % (vision {100 * final.share.get('Vision', 0):6.2f} %)"
+                f"{100 * final.share['total']:6.2f} % (vision {vision:6.2f} %)"
                 f" correct {final.score.correct}/{final.score.total}"
                 + ("" if best is not None else "  (no setting reached 100 %)"))
             bar.update()

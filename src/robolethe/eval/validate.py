@@ -35,7 +35,8 @@ class Validation:
         rows = {}
         for name, c in self.by_bin.items():
             rows[name] = {**c, "recall": c["hit"] / c["visible"] if c["visible"] else None}
-        precision = (self.detections - self.false_positives) / self.detections if self.detections else None
+        precision = ((self.detections - self.false_positives) / self.detections
+                     if self.detections else None)
         return {"frames": self.frames, "precision": precision, "detections": self.detections,
                 "false_positives": self.false_positives, "recall_by_size": rows,
                 "top_confusions": dict(sorted(self.confusions.items(), key=lambda kv: -kv[1])[:10])}
@@ -57,7 +58,8 @@ def validate_detector(episode_dir: Path, detector: ColourPairDetector | None = N
     names = [str(n) for n in gt["object_names"]]
     index = {int(t): i for i, t in enumerate(gt["frame_times_ns"])}
     v = Validation()
-    labels = [f"{lo}-{hi - 1}" if hi < 10**9 else f"{lo}+" for lo, hi in zip(BINS, BINS[1:])]
+    labels = [f"{lo}-{hi - 1}" if hi < 10**9 else f"{lo}+"
+              for lo, hi in zip(BINS, BINS[1:], strict=False)]  # consecutive bin edges
     v.by_bin = {label: {"visible": 0, "hit": 0} for label in labels}
     with open_ltm(ep.raw_ltm) as ltm:
         for k, snap in enumerate(ltm.iter_forward(VISION_ID)):
@@ -81,7 +83,8 @@ def validate_detector(episode_dir: Path, detector: ColourPairDetector | None = N
                     v.false_positives += 1
                     # Which visible object was it most likely mistaken for? (same primary)
                     primary = name.split("_")[0]
-                    seen = [n for j, n in enumerate(names) if pixels[j] >= 1 and n.startswith(primary)]
+                    seen = [n for j, n in enumerate(names)
+                            if pixels[j] >= 1 and n.startswith(primary)]
                     key = f"{name} <- {seen[0] if seen else 'background'}"
                     v.confusions[key] = v.confusions.get(key, 0) + 1
     return v
