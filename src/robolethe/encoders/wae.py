@@ -143,7 +143,8 @@ class WAEConfig:
                 raise EncoderError(f"WAEConfig.{name} must be an int, got {value!r}")
         if self.image_size < 8 or self.image_size % 4:
             raise EncoderError(
-                f"WAEConfig.image_size must be a multiple of 4 and at least 8, got {self.image_size}"
+                "WAEConfig.image_size must be a multiple of 4 and at least 8, "
+                f"got {self.image_size}"
             )
         checks = [
             ("latent_dim", self.latent_dim >= 1),
@@ -187,7 +188,8 @@ class WAEConfig:
     @property
     def feature_side(self) -> int:
         """Side of the smallest feature map, between the conv stack and the linear layer."""
-        return self.image_size // 2**self.depth
+        side: int = self.image_size // 2**self.depth  # int ** int is typed Any (may be float)
+        return side
 
     def replace(self, **changes: Any) -> WAEConfig:
         """A copy with some fields changed (validated).
@@ -254,10 +256,12 @@ class ConvEncoder(nn.Module):
         self.to_latent = nn.Linear(c_in * config.feature_side**2, config.latent_dim)
         # oneDNN's CPU convolutions run faster channels-last (about 8 % here), and frames
         # arrive as N×H×W×3 anyway; init happened above, so weights are the same either way.
-        self.to(memory_format=torch.channels_last)
+        # Module.to accepts memory_format (documented), but its typed overloads omit it.
+        self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.to_latent(torch.flatten(self.features(x), 1))
+        z: torch.Tensor = self.to_latent(torch.flatten(self.features(x), 1))
+        return z
 
 
 class ConvDecoder(nn.Module):
@@ -273,16 +277,18 @@ class ConvDecoder(nn.Module):
         self._c0 = channels[0]
         self.from_latent = nn.Linear(config.latent_dim, channels[0] * self._side**2)
         layers: list[nn.Module] = [nn.BatchNorm2d(channels[0]), nn.ReLU(inplace=True)]
-        for c_in, c_out in zip(channels, channels[1:]):
+        for c_in, c_out in zip(channels, channels[1:], strict=False):  # consecutive pairs
             layers += [nn.ConvTranspose2d(c_in, c_out, 4, 2, 1, bias=False),
                        nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
         layers += [nn.ConvTranspose2d(channels[-1], 3, 4, 2, 1), nn.Sigmoid()]
         self.features = nn.Sequential(*layers)
-        self.to(memory_format=torch.channels_last)  # as in ConvEncoder
+        # as in ConvEncoder; Module.to's typed overloads omit its documented memory_format
+        self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         h = self.from_latent(z).view(-1, self._c0, self._side, self._side)
-        return self.features(h.contiguous(memory_format=torch.channels_last))
+        x: torch.Tensor = self.features(h.contiguous(memory_format=torch.channels_last))
+        return x
 
 
 def imq_mmd(z: torch.Tensor, prior: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
