@@ -27,9 +27,10 @@ import os
 import struct
 import sys
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -183,7 +184,8 @@ def cluster_decimate(triangles: np.ndarray, cell: float) -> tuple[np.ndarray, np
     np.add.at(sums, cluster, corners)
     vertices = sums / counts[:, None]
     faces = cluster.reshape(-1, 3)
-    keep = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    keep = ((faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2])
+            & (faces[:, 0] != faces[:, 2]))
     faces = faces[keep]
     # The same triangle with either winding is a duplicate; keep the first.
     _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
@@ -230,8 +232,9 @@ def _simplify_urdf(source: Path, robots: Path, out_dir: Path, stem: str,
             root.remove(element)
     for material in root.iter("material"):
         colour = material.find("color")
-        if colour is not None and material.get("name") in recolour:
-            colour.set("rgba", " ".join(f"{v:g}" for v in recolour[material.get("name")]))
+        name = material.get("name")
+        if colour is not None and name is not None and name in recolour:
+            colour.set("rgba", " ".join(f"{v:g}" for v in recolour[name]))
     for link in root.findall("link"):
         if link.find("inertial") is None:
             # pybullet warns on stdout for every link without one; the mass is never used.

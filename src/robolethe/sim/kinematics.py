@@ -8,8 +8,8 @@ draw what they are given, so their output cannot depend on which worker drew whi
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -87,8 +87,9 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
     if dot < 0:
         q1, dot = -q1, -dot
     if dot > 0.9995:
-        q = q0 + s * (q1 - q0)
-        return q / np.linalg.norm(q)
+        q: np.ndarray = q0 + s * (q1 - q0)
+        unit: np.ndarray = q / np.linalg.norm(q)
+        return unit
     theta = math.acos(dot)
     q = (math.sin((1 - s) * theta) * q0 + math.sin(s * theta) * q1) / math.sin(theta)
     return q / np.linalg.norm(q)

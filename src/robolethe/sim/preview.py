@@ -43,7 +43,7 @@ def contact_sheet(images: list[np.ndarray], labels: list[str], columns: int = 6,
     top = 22 if title else 0
     sheet = np.full((top + rows * (h + LABEL_PX), columns * w, 3), BACKGROUND, dtype=np.uint8)
     scale = 0.36 if w >= 240 else 0.3
-    for k, (image, label) in enumerate(zip(images, labels)):
+    for k, (image, label) in enumerate(zip(images, labels, strict=False)):
         r, c = divmod(k, columns)
         y = top + r * (h + LABEL_PX)
         sheet[y:y + h, c * w:(c + 1) * w] = image
@@ -73,7 +73,8 @@ def write_contact_sheet(episode_dir: str | Path, n_frames: int = 24, columns: in
     """
     import cv2
 
-    from robolethe.sim.episode import CONTACT_SHEET, RAW_LTM, VISION_ID, load_episode_meta
+    from robolethe.sim.episode import VISION_ID, load_episode_meta
+    from robolethe.sim.layout import CONTACT_SHEET, RAW_LTM
     from robolethe.store import open_ltm
 
     if n_frames < 1 or columns < 1:
@@ -89,6 +90,8 @@ def write_contact_sheet(episode_dir: str | Path, n_frames: int = 24, columns: in
                           .astype(int))
         for i in picks:
             snap = ltm.at_or_after(VISION_ID, int(times[i]))
+            if snap is None:  # a time the LTM itself listed a moment ago
+                raise SimError(f"{episode_dir}: frame at {int(times[i])} ns vanished")
             images.append(snap["image"])
             t_s = snap.time_ns / 1e9
             labels.append(f"{t_s:6.1f}s {_task_at(meta.get('tasks', []), t_s)}")

@@ -112,10 +112,14 @@ class FrameRenderer:
         pb, c = self.pb, self.scene.client
         n = len(self.specs)
         i = 0
-        base = row[i:i + N_BASE]; i += N_BASE
-        joints = row[i:i + N_JOINTS]; i += N_JOINTS
-        person = row[i:i + N_PERSON]; i += N_PERSON
-        objects = row[i:i + 7 * n].reshape(n, 7); i += 7 * n
+        base = row[i:i + N_BASE]
+        i += N_BASE
+        joints = row[i:i + N_JOINTS]
+        i += N_JOINTS
+        person = row[i:i + N_PERSON]
+        i += N_PERSON
+        objects = row[i:i + 7 * n].reshape(n, 7)
+        i += 7 * n
         view = row[i:i + N_VIEW]
         self.tiago.set_state(base, joints)
         self.person.set_arm(person)

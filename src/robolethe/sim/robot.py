@@ -168,14 +168,15 @@ class Tiago:
         pb, c = self.pb, self.client
         pb.resetBasePositionAndOrientation(self.body, [float(base[0]), float(base[1]), 0.0],
                                            quaternion_of_yaw(float(base[2])), physicsClientId=c)
-        for joint, value in zip(self._recorded, q):
+        for joint, value in zip(self._recorded, q, strict=False):
             pb.resetJointState(self.body, joint, float(value), physicsClientId=c)
-        for (joint, actuated, factor), upper in zip(self._coupled, self._coupled_upper):
+        for (joint, actuated, factor), upper in zip(self._coupled, self._coupled_upper,
+                                                    strict=False):
             value = min(max(q[actuated] * factor, 0.0), upper)
             pb.resetJointState(self.body, joint, value, physicsClientId=c)
 
     def set_arm(self, q_arm: np.ndarray) -> None:
-        for name, value in zip(ARM_JOINTS, q_arm):
+        for name, value in zip(ARM_JOINTS, q_arm, strict=False):
             self.pb.resetJointState(self.body, self.joint_index[name], float(value),
                                     physicsClientId=self.client)
 
@@ -301,7 +302,7 @@ class Person:
 
     def set_arm(self, arm: np.ndarray) -> None:
         """Right shoulder and elbow flexion, radians."""
-        for joint, value in zip(self.joints, arm):
+        for joint, value in zip(self.joints, arm, strict=False):
             self.pb.resetJointState(self.body, joint, float(value), physicsClientId=self.client)
 
     def palm_frame(self) -> Frame:

@@ -372,7 +372,7 @@ def object_catalogue(n_objects: int = 40) -> list[ObjectSpec]:
     """
     if not 1 <= n_objects <= 40:
         raise ValueError(f"n_objects must be in 1..40, got {n_objects}")
-    secondaries = [1, 2, 3, "white", "black"]
+    secondaries: list[int | str] = [1, 2, 3, "white", "black"]
     specs: list[ObjectSpec] = []
     for slot, sec in enumerate(secondaries):
         for i, (hue_name, hue) in enumerate(HUES):
@@ -411,7 +411,8 @@ def initial_placement(specs: list[ObjectSpec], layout: Layout,
             surface = surfaces[int(rng.choice(len(surfaces), p=weights))]
             spot = free_spot(surface, spec.radius, placed_on(placed, surface.name, specs), rng)
             if spot is not None:
-                placed[spec.name] = (surface.name, upright_pose(spot, rng.uniform(-math.pi, math.pi)))
+                yaw = rng.uniform(-math.pi, math.pi)
+                placed[spec.name] = (surface.name, upright_pose(spot, yaw))
                 break
         else:  # pragma: no cover - the room has room for far more than 40 objects
             raise RuntimeError(f"no free spot for {spec.name}")
@@ -430,7 +431,8 @@ def free_spot(surface: Surface, radius: float, occupied: list[tuple[np.ndarray, 
     """A random position on ``surface`` at least 2 cm clear of ``occupied``, or None."""
     x0, x1, y0, y1 = surface.rect
     for _ in range(tries):
-        xy = np.array([rng.uniform(x0 + radius, x1 - radius), rng.uniform(y0 + radius, y1 - radius)])
+        xy = np.array([rng.uniform(x0 + radius, x1 - radius),
+                       rng.uniform(y0 + radius, y1 - radius)])
         if all(np.hypot(*(xy - other)) >= radius + r + 0.02 for other, r in occupied):
             return np.array([xy[0], xy[1], surface.z])
     return None
@@ -472,7 +474,7 @@ def _cap_mesh(radius: float, z0: float, z1: float, segments: int = 20,
     ring_r = np.sqrt(np.clip(radius ** 2 - heights ** 2, 0.0, None))
     vertices = np.concatenate([
         np.stack([r * np.cos(theta), r * np.sin(theta), np.full(segments, z)], axis=1)
-        for r, z in zip(ring_r, heights)])
+        for r, z in zip(ring_r, heights, strict=False)])
     j = np.arange(segments)
     jn = (j + 1) % segments
     faces = []
@@ -492,14 +494,16 @@ def _cap_mesh(radius: float, z0: float, z1: float, segments: int = 20,
 def _visual(pb: Any, client: int, part: Part, rgba: RGBA,
             frame: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> int:
     kw = dict(rgbaColor=rgba, visualFramePosition=list(frame), physicsClientId=client)
+    # pybullet is untyped: its shape ids are ints.
     if part.shape == "box":
-        return pb.createVisualShape(pb.GEOM_BOX, halfExtents=list(part.dims), **kw)
+        return int(pb.createVisualShape(pb.GEOM_BOX, halfExtents=list(part.dims), **kw))
     if part.shape == "cylinder":
-        return pb.createVisualShape(pb.GEOM_CYLINDER, radius=part.dims[0], length=part.dims[1],
-                                    **kw)
+        return int(pb.createVisualShape(pb.GEOM_CYLINDER, radius=part.dims[0],
+                                        length=part.dims[1], **kw))
     if part.shape == "cap":
-        vertices, indices = _cap_mesh(*part.dims)
-        return pb.createVisualShape(pb.GEOM_MESH, vertices=vertices, indices=indices, **kw)
+        radius, z0, z1 = part.dims[:3]
+        vertices, indices = _cap_mesh(radius, z0, z1)
+        return int(pb.createVisualShape(pb.GEOM_MESH, vertices=vertices, indices=indices, **kw))
     raise ValueError(f"unknown part shape {part.shape!r}")
 
 
@@ -514,7 +518,7 @@ def _object_body(pb: Any, client: int, spec: ObjectSpec) -> int:
     base = _visual(pb, client, first, colour(first), first.offset)
     links = [_visual(pb, client, part, colour(part)) for part in rest]
     n = len(links)
-    return pb.createMultiBody(
+    return int(pb.createMultiBody(
         baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=base,
         basePosition=[0, 0, -10],
         linkMasses=[0] * n, linkCollisionShapeIndices=[-1] * n, linkVisualShapeIndices=links,
@@ -522,7 +526,7 @@ def _object_body(pb: Any, client: int, spec: ObjectSpec) -> int:
         linkOrientations=[[0, 0, 0, 1]] * n, linkInertialFramePositions=[[0, 0, 0]] * n,
         linkInertialFrameOrientations=[[0, 0, 0, 1]] * n, linkParentIndices=[0] * n,
         linkJointTypes=[pb.JOINT_FIXED] * n, linkJointAxis=[[0, 0, 1]] * n,
-        physicsClientId=client)
+        physicsClientId=client))
 
 
 def build_scene(models: Models, layout: Layout, specs: list[ObjectSpec]) -> SceneHandles:
