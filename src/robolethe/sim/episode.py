@@ -5,8 +5,9 @@ An episode directory holds::
     raw.ltm             the LTM recorded with policy "none": Vision and RobotState memories
     ground_truth.npz    object poses and per-frame visibility from the simulator (never in
                         the memory)
-    episode.json        seed, duration, objects, rates, joint names, camera intrinsics, the
-                        task list, generator version and generation time
+    episode.json        seed, duration, profile, objects, rates, joint names, camera
+                        intrinsics, the task list, objects moved by others (relocations),
+                        generator version and generation time
     contact_sheet.png   sampled head-camera frames with their times
 
 Generation runs in three passes: plan the tasks (random choices from the seed), sample the
@@ -23,9 +24,10 @@ import os
 import tempfile
 import time
 import warnings
+from collections.abc import Iterator, Sequence
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -45,7 +47,7 @@ from robolethe.sim.layout import CONTACT_SHEET, EPISODE_JSON, GROUND_TRUTH, RAW_
 from robolethe.sim.render import Camera, FrameRenderer, init_worker, pack_frames, render_chunk
 from robolethe.sim.robot import JOINT_NAMES, Person, Tiago
 from robolethe.sim.scene import build_scene, object_catalogue, room_layout
-from robolethe.sim.tasks import Plan, TaskRequest, plan_episode
+from robolethe.sim.tasks import Plan, TaskRequest, check_profile, plan_episode
 
 GENERATOR_VERSION = "1.0"
 
@@ -63,7 +65,8 @@ CHUNK = 24
 
 
 def _check_inputs(duration_s: float, seed: int, n_objects: int,
-                  resolution: tuple[int, int], workers: int) -> None:
+                  resolution: tuple[int, int], workers: int, profile: str) -> None:
+    check_profile(profile)
     if not (isinstance(duration_s, (int, float)) and 0 < duration_s <= 24 * 3600):
         raise SimError(f"duration must be in (0, 86400] seconds, got {duration_s!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -100,7 +103,8 @@ def _progress_bar(enabled: bool, total: float, desc: str, unit: str) -> Any:
 def simulate(duration_s: float, seed: int, n_objects: int = MAX_OBJECTS,
              out_dir: str | Path = "episode", resolution: tuple[int, int] = DEFAULT_RESOLUTION,
              progress: bool = True, workers: int = 2, *, force: bool = False,
-             script: Sequence[TaskRequest] = (), contact_sheet: bool = True) -> Path:
+             script: Sequence[TaskRequest] = (), contact_sheet: bool = True,
+             profile: str = "household") -> Path:
     """Generate a raw household episode.
 
     Args:
@@ -115,17 +119,24 @@ def simulate(duration_s: float, seed: int, n_objects: int = MAX_OBJECTS,
         force: replace an episode already in ``out_dir``.
         script: tasks to do first (e.g. ``[TaskRequest("fetch")]``); random tasks follow.
         contact_sheet: also write ``contact_sheet.png``.
+        profile: the task mix after the script, one of
+            :data:`~robolethe.sim.tasks.PROFILES`. ``household`` (the default, the paper's
+            episodes): long looks, fetches, observation, idling. ``glimpses``: brief looks
+            (head flicks and sweeps at places seen before, the head lowered in between) and
+            objects moved often by others, so that an object's last sighting is often a few
+            frames long. The same seed places the objects the same way in both.
 
     Returns:
         The episode directory.
 
     Raises:
-        SimError: bad arguments, a non-empty ``out_dir`` without ``force``, missing models.
+        SimError: bad arguments (an unknown ``profile`` among them), a non-empty
+            ``out_dir`` without ``force``, missing models.
     """
     from robolethe.memory import Memory
 
     resolution = (int(resolution[0]), int(resolution[1]))
-    _check_inputs(duration_s, seed, n_objects, resolution, workers)
+    _check_inputs(duration_s, seed, n_objects, resolution, workers, profile)
     out = Path(out_dir)
     _prepare_out_dir(out, force)
     started = time.perf_counter()
@@ -155,7 +166,7 @@ def simulate(duration_s: float, seed: int, n_objects: int = MAX_OBJECTS,
                 bar.n = round(min(t, duration_s), 1)
                 bar.refresh()
             plan = plan_episode(tiago, person, layout, specs, seed, float(duration_s), script,
-                                planned)
+                                planned, profile=profile)
         timings["plan_s"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -301,6 +312,7 @@ def _episode_json(duration_s: float, seed: int, specs: list[Any], plan: Plan, ki
         "generator": "robolethe.sim", "generator_version": GENERATOR_VERSION,
         "robolethe_version": robolethe.__version__,
         "seed": int(seed), "duration_s": float(duration_s), "n_objects": len(specs),
+        "profile": plan.profile,
         "time_origin": "episode start (t = 0 ns); times are simulated, not wall clock",
         "resolution": [width, height],
         "rates_hz": {VISION_ID: FRAME_HZ, POSE_ID: STATE_HZ, JOINTS_ID: STATE_HZ},
@@ -319,6 +331,7 @@ def _episode_json(duration_s: float, seed: int, specs: list[Any], plan: Plan, ki
         "places": places,
         "room": {"x_m": [-4.0, 4.0], "y_m": [-3.0, 3.0]},
         "tasks": [t.to_json() for t in plan.tasks],
+        "relocations": [r.to_json() for r in plan.relocations],
         "ground_truth": {
             "file": GROUND_TRUTH,
             "holder_codes": {"resting": RESTING, "robot": HELD_BY_ROBOT,
@@ -350,7 +363,8 @@ def load_episode_meta(episode_dir: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise SimError(f"{episode_dir} holds no episode (no {EPISODE_JSON}); generate one "
                        "with `robolethe simulate`")
-    return json.loads(path.read_text())
+    meta: dict[str, Any] = json.loads(path.read_text())
+    return meta
 
 
 def load_ground_truth(episode_dir: str | Path) -> dict[str, np.ndarray]:
