@@ -24,6 +24,25 @@ steps (run by ``robolethe sleep``)::
     [rule.offline.latent]
     a_min_latent = 0.1
 
+A ``[budget]`` table caps the whole memory and a ``[rule.budget]`` table the entities its
+rule matches (:mod:`robolethe.budget` has the keys and units)::
+
+    [budget]
+    bytes = "20 GB"
+    [[rule]]
+    match = "Vision"
+    [rule.budget]
+    bytes = "15 GiB"
+    floor = "200 MB"
+
+An entity's budget is that of the most specific matching rule that has one
+(:meth:`Policy.budget_for`); the top-level budget (:attr:`Policy.budget`) holds for the whole
+memory on top of it. An online rate (``bytes_per_hour``, ``snapshots_per_hour``) is a target
+for the adaptive similarity threshold only (``d_min = "auto"``): a rule or top-level budget
+with a rate that no ``d_min = "auto"`` filter follows is refused at load, since nothing
+online would honour it (a fixed ``d_min`` ignores rates; the frequency filter is a fixed
+ceiling, not a rate).
+
 Each table's keys are the parameters of its mechanism's class (e.g. ``[rule.offline.decay]``
 → :class:`~robolethe.filters.decay.DecayFilter`), which holds their defaults and ranges; a
 policy is parsed into those objects when it loads, so a bad value (NaN, a string, a negative
@@ -41,6 +60,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TypeVar
 
+from robolethe.budget import Budget
 from robolethe.errors import InvalidIDError, PolicyError
 from robolethe.filters import (
     DecayFilter,
@@ -123,11 +143,16 @@ class OfflineSteps:
 
 @dataclass(frozen=True)
 class Rule:
-    """The mechanisms for the entities under ``match`` (``None`` matches every entity)."""
+    """The mechanisms for the entities under ``match`` (``None`` matches every entity).
+
+    ``budget`` (from ``[rule.budget]``) is shared by the entities the rule matches; ``None``:
+    the rule sets no budget of its own.
+    """
 
     match: MemoryID | None
     online: tuple[OnlineFilter, ...] = ()
     offline: OfflineSteps = field(default_factory=OfflineSteps)
+    budget: Budget | None = None
 
     def specificity(self) -> int:
         return 0 if self.match is None else 1 + sum(n is not None for n in self.match.names[1:])
@@ -135,12 +160,16 @@ class Rule:
 
 @dataclass(frozen=True)
 class Policy:
-    """A named set of rules. Build with :meth:`load`, :meth:`from_toml` or :meth:`preset`."""
+    """A named set of rules. Build with :meth:`load`, :meth:`from_toml` or :meth:`preset`.
+
+    ``budget`` (from the top-level ``[budget]``) caps the whole memory; ``None``: no cap.
+    """
 
     name: str
     description: str = ""
     rules: tuple[Rule, ...] = ()
     text: str = ""
+    budget: Budget | None = None
 
     def rule_for(self, entity: IDLike) -> Rule:
         """The most specific rule matching ``entity`` (an empty rule if none matches)."""
@@ -151,6 +180,20 @@ class Policy:
                 if best is None or rule.specificity() > best.specificity():
                     best = rule
         return best if best is not None else Rule(None)
+
+    def budget_for(self, entity: IDLike) -> Budget | None:
+        """The budget of the most specific rule matching ``entity`` that has one.
+
+        ``None`` if no matching rule has a budget; the top-level :attr:`budget` is not
+        returned here (it caps the whole memory, not one rule's entities).
+        """
+        eid = entity_id(entity)
+        best: Rule | None = None
+        for rule in self.rules:
+            if rule.budget is not None and (rule.match is None or rule.match.contains(eid)):
+                if best is None or rule.specificity() > best.specificity():
+                    best = rule
+        return best.budget if best is not None else None
 
     def chain_for(self, entity: IDLike) -> FilterChain:
         """A fresh online filter chain (with fresh per-entity state) for ``entity``."""
@@ -163,6 +206,11 @@ class Policy:
     @property
     def has_offline(self) -> bool:
         return any(r.offline.has_steps for r in self.rules)
+
+    @property
+    def has_budget(self) -> bool:
+        """Whether the policy has a budget anywhere (top level or any rule)."""
+        return self.budget is not None or any(r.budget is not None for r in self.rules)
 
     # --- loading -------------------------------------------------------------------------
 
@@ -204,7 +252,7 @@ class Policy:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as err:
             raise PolicyError(f"{origin}: not valid TOML: {err}") from err
-        unknown = set(doc) - {"name", "description", "rule", "paper_row"}
+        unknown = set(doc) - {"name", "description", "rule", "paper_row", "budget"}
         if unknown:
             raise PolicyError(f"{origin}: unknown top-level keys {sorted(unknown)}")
         name = doc.get("name")
@@ -220,11 +268,16 @@ class Policy:
             if key in seen:
                 raise PolicyError(f"{origin}: two rules match {key!r}")
             seen.add(key)
-        return cls(name, str(doc.get("description", "")), rules, text)
+        budget = (Budget.from_table(doc["budget"], f"{origin}, budget") if "budget" in doc
+                  else None)
+        _check_rates(budget, rules, origin)
+        return cls(name, str(doc.get("description", "")), rules, text, budget)
 
     def describe(self) -> str:
-        """One line per rule: what it does, in words."""
+        """One line per rule: what it does, in words (a first line for a top-level budget)."""
         lines = []
+        if self.budget is not None:
+            lines.append(f"whole memory: budget {self.budget.describe()}")
         for r in self.rules or (Rule(None),):
             parts = []
             for f in r.online:
@@ -234,6 +287,8 @@ class Policy:
                     fields = ",".join(f.fields) if f.fields else "all fields"
                     parts.append(f"similarity {f.distance} d_min={f.d_min:g} n={f.n} on {fields}")
             parts += r.offline.describe()
+            if r.budget is not None:
+                parts.append(f"budget shared by the entities it matches: {r.budget.describe()}")
             target = "*" if r.match is None else str(r.match)
             lines.append(f"{target}: {'; '.join(parts) if parts else 'keep everything'}")
         return "\n".join(lines)
@@ -242,7 +297,7 @@ class Policy:
 def _parse_rule(doc: object, where: str) -> Rule:
     if not isinstance(doc, dict):
         raise PolicyError(f"{where}: a rule must be a table")
-    unknown = set(doc) - {"match", "online", "offline"}
+    unknown = set(doc) - {"match", "online", "offline", "budget"}
     if unknown:
         raise PolicyError(f"{where}: unknown keys {sorted(unknown)}")
     match_text = doc.get("match", "*")
@@ -281,7 +336,30 @@ def _parse_rule(doc: object, where: str) -> Rule:
     offline = OfflineSteps(decay=step(DecayFilter, "decay"),
                            encoding=step(EncodingStep, "encoding"),
                            latent=step(LatentFilter, "latent"), keep_raw=keep_raw)
-    return Rule(match, tuple(online), offline)
+    budget = Budget.from_table(doc["budget"], f"{where}, budget") if "budget" in doc else None
+    return Rule(match, tuple(online), offline, budget)
+
+
+def _check_rates(top: Budget | None, rules: tuple[Rule, ...], origin: str) -> None:
+    """Refuse an online rate that no filter follows.
+
+    Raises:
+        PolicyError: naming the budget and its rate key.
+    """
+    for i, r in enumerate(rules):
+        if r.budget is not None and r.budget.has_rate:
+            raise PolicyError(f"{origin}, rule {i + 1}, budget: `{_rate_key(r.budget)}` is an "
+                              "online rate, which only an adaptive similarity filter follows "
+                              "(`d_min = \"auto\"` in [rule.online.similarity]); this rule has "
+                              "none, and a fixed d_min or the frequency filter ignores rates")
+    if top is not None and top.has_rate:
+        raise PolicyError(f"{origin}, budget: `{_rate_key(top)}` is an online rate, which only "
+                          "an adaptive similarity filter follows (`d_min = \"auto\"` in "
+                          "[rule.online.similarity]); no rule has one")
+
+
+def _rate_key(budget: Budget) -> str:
+    return "bytes_per_hour" if budget.bytes_per_hour is not None else "snapshots_per_hour"
 
 
 def _build(cls: Callable[..., _T], params: object, where: str) -> _T:

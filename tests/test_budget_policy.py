@@ -1,0 +1,138 @@
+"""Budgets in policies: ``[budget]`` and ``[rule.budget]`` parsed, checked and explained."""
+
+from __future__ import annotations
+
+import pytest
+
+from robolethe import Policy, PolicyError
+from robolethe.budget import Budget
+
+HEAD = "Vision/ImageRGB/head_camera/rgb"
+HAND = "Vision/ImageRGB/hand_camera/rgb"
+
+
+def _policy(top: str = "", vision: str = "", head: str = "") -> str:
+    text = "name = 'b'\n"
+    if top:
+        text += f"[budget]\n{top}\n"
+    text += "[[rule]]\nmatch = '*'\n"
+    text += "[[rule]]\nmatch = 'Vision'\n"
+    if vision:
+        text += f"[rule.budget]\n{vision}\n"
+    text += "[[rule]]\nmatch = 'Vision/ImageRGB/head_camera'\n"
+    if head:
+        text += f"[rule.budget]\n{head}\n"
+    return text
+
+
+def test_budgets_parse_into_typed_budgets_at_the_top_and_per_rule():
+    p = Policy.from_toml(_policy(top='bytes = "20 GB"\nprotect_recent = "10 min"',
+                                 vision='bytes = "15 GiB"\nfloor = "200 MB"'))
+    assert p.budget == Budget(bytes=20 * 1000**3, protect_recent_s=600.0)
+    vision = p.rule_for("Vision/ImageRGB/x/y")
+    assert vision.budget == Budget(bytes=15 * 1024**3, floor_bytes=200 * 1000**2)
+    assert p.rule_for("Other/A/b/c").budget is None
+    assert p.has_budget
+
+
+def test_shares_are_allowed_at_the_top_and_in_rules():
+    p = Policy.from_toml(_policy(top='bytes = "1%"', vision='bytes = "0.5 %"\nfloor = 0.1'))
+    assert p.budget == Budget(bytes_share=0.01)
+    assert p.budget_for(HEAD) == Budget(bytes_share=0.005, floor_share=0.1)
+
+
+def test_a_policy_without_budgets_has_none():
+    p = Policy.from_toml(_policy())
+    assert p.budget is None and not p.has_budget and p.budget_for(HEAD) is None
+    assert not Policy.preset("table1-6").has_budget
+    only_rule = Policy.from_toml(_policy(vision='bytes = "1 GB"'))
+    assert only_rule.budget is None and only_rule.has_budget
+
+
+def test_the_most_specific_rule_with_a_budget_wins():
+    p = Policy.from_toml(_policy(top='bytes = "20 GB"', vision='bytes = "10 GB"',
+                                 head='bytes = "2 GB"'))
+    assert p.budget_for(HEAD) == Budget(bytes=2 * 1000**3)
+    assert p.budget_for(HAND) == Budget(bytes=10 * 1000**3)
+    # The top-level budget caps the whole memory; it is not any rule's.
+    assert p.budget_for("Other/A/b/c") is None
+
+
+def test_a_more_specific_rule_without_a_budget_falls_back_to_the_next_that_has_one():
+    p = Policy.from_toml(_policy(vision='bytes = "10 GB"'))
+    assert p.rule_for(HEAD).budget is None  # its filters come from the head rule ...
+    assert p.budget_for(HEAD) == Budget(bytes=10 * 1000**3)  # ... its budget from Vision
+
+
+def test_a_catch_all_rule_budget_covers_every_entity():
+    text = "name = 'b'\n[[rule]]\nmatch = '*'\n[rule.budget]\nbytes = 1000\n"
+    p = Policy.from_toml(text)
+    assert p.budget_for("Any/Thing/at/all") == Budget(bytes=1000)
+
+
+@pytest.mark.parametrize("where,body,key,message", [
+    ("top", 'bytes = "20 GBB"', "`bytes`", "unknown size unit 'GBB'"),
+    ("vision", 'bytes = "20 gigs"', "`bytes`", "unknown size unit 'gigs'"),
+    ("vision", 'protect_recent = "5 mins"', "`protect_recent`", "unknown time unit 'mins'"),
+    ("vision", 'bytes_per_hour = "50 MBs"', "`bytes_per_hour`", "unknown size unit 'MBs'"),
+    ("top", "bytes = -5", "`bytes`", "not negative"),
+    ("vision", 'floor = "-1 MB"', "`floor`", "must be a size"),
+    ("vision", "protect_recent = -3", "`protect_recent`", "not negative"),
+    ("vision", "snapshots_per_hour = -10", "", "snapshots_per_hour must be > 0"),
+    ("vision", "snapshots_per_hour = 'many'", "`snapshots_per_hour`", "must be a number"),
+    ("top", 'bytes = "150%"', "`bytes`", "percentage in (0, 100]"),
+    ("vision", "bytes = nan", "`bytes`", "must be finite"),
+    ("vision", "bytes = true", "`bytes`", "must be a size"),
+    ("vision", 'bytes = 0', "", "at least 1 byte"),
+])
+def test_bad_values_are_refused_naming_the_rule_and_the_key(where, body, key, message):
+    text = _policy(top=body) if where == "top" else _policy(vision=body)
+    with pytest.raises(PolicyError) as err:
+        Policy.from_toml(text, origin="p.toml")
+    prefix = "p.toml, budget" if where == "top" else "p.toml, rule 2, budget"
+    assert str(err.value).startswith(prefix)
+    assert key in str(err.value) and message in str(err.value)
+
+
+def test_a_floor_above_the_budget_is_refused():
+    with pytest.raises(PolicyError, match=r"p.toml, rule 2, budget: the floor .* is above the "
+                                          r"budget"):
+        Policy.from_toml(_policy(vision='bytes = "1 GB"\nfloor = "2 GB"'), origin="p.toml")
+
+
+@pytest.mark.parametrize("where", ["top", "vision"])
+def test_unknown_budget_keys_are_refused_naming_the_key(where):
+    body = 'byte = "1 GB"'
+    text = _policy(top=body) if where == "top" else _policy(vision=body)
+    with pytest.raises(PolicyError, match=r"budget: unknown keys \['byte'\] \(allowed: bytes,"):
+        Policy.from_toml(text)
+
+
+def test_a_budget_that_is_not_a_table_is_refused():
+    with pytest.raises(PolicyError, match="budget: `budget` must be a table"):
+        Policy.from_toml("name = 'b'\nbudget = '20 GB'\n")
+    with pytest.raises(PolicyError, match="rule 1, budget: `budget` must be a table"):
+        Policy.from_toml("name = 'b'\n[[rule]]\nmatch = '*'\nbudget = 5\n")
+
+
+@pytest.mark.parametrize("where", ["top", "vision"])
+@pytest.mark.parametrize("rate", ['bytes_per_hour = "50 MB"', "snapshots_per_hour = 600"])
+def test_a_rate_no_adaptive_filter_follows_is_refused(where, rate):
+    text = _policy(top=rate) if where == "top" else _policy(vision=rate)
+    key = rate.split(" ")[0]
+    with pytest.raises(PolicyError, match=rf"`{key}` is an online rate, which only an adaptive "
+                                          r"similarity filter follows \(`d_min = \"auto\"`"):
+        Policy.from_toml(text)
+
+
+def test_describe_explains_budgets_in_words():
+    p = Policy.from_toml(_policy(top='bytes = "20 GB"\nprotect_recent = "10 min"',
+                                 vision='bytes = "1%"\nfloor = 0.1'))
+    lines = p.describe().splitlines()
+    assert lines[0] == "whole memory: budget at most 20 GB stored; the newest 600 s never forgotten"
+    assert lines[1] == "*: keep everything"
+    assert lines[2] == ("Vision: budget shared by the entities it matches: at most 0.01 of the "
+                        "raw data's bytes stored (1 %); no entity below 10% of the budget")
+    assert lines[3] == "Vision/ImageRGB/head_camera: keep everything"
+    # Without budgets the text is what it always was.
+    assert Policy.from_toml(_policy()).describe().splitlines()[0] == "*: keep everything"
