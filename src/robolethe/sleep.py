@@ -1,4 +1,4 @@
-"""The offline pass ("sleep", Fig. 3): decay, then encoding, then the latent filter.
+"""The offline pass ("sleep", Fig. 3): decay, encoding, the latent filter, then the budget.
 
 Run on an LTM while the robot is idle::
 
@@ -14,6 +14,15 @@ Per entity, in the policy's order:
    Entities without an image encoder use their standardised raw vectors as latents.
 4. ``keep_raw = false`` drops the raw images of kept snapshots; recall decodes the latent.
 
+Then, across entities, if the policy has budgets (:mod:`robolethe.budget`):
+
+5. Budgeted eviction (:mod:`robolethe.evict`): the least valuable snapshots per byte
+   (:mod:`robolethe.filters.value`) are forgotten until the whole memory and every rule's
+   entities fit their budgets, never the newest ``protect_recent`` nor below a floor. It
+   comes after ``keep_raw`` so that it counts the bytes that really stay, and it re-judges
+   every stored snapshot each sleep (budgets bind the whole memory, not a new stretch).
+   An absolute budget smaller than one snapshot is refused before any step runs.
+
 Forgotten snapshots are deleted for good, one transaction per entity and step, each with its
 ledger rows and a note of how far the step has judged. A second sleep therefore judges only
 what arrived since the first: normalised decay applies once to each sleep's new stretch of
@@ -25,6 +34,7 @@ everything, since ages grow. Finally the file is vacuumed, so its size really sh
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +42,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from robolethe import evict
 from robolethe.errors import PolicyError, RoboletheError
 from robolethe.filters.decay import DecayFilter
 from robolethe.filters.encoding import EncodingStep
@@ -70,6 +81,10 @@ class SleepReport:
     bytes_before: int = 0
     bytes_after: int = 0
     encoder_hash: str | None = None
+    #: The budget step's outcome per budget (empty without budgets).
+    budget: list[evict.BudgetOutcome] = field(default_factory=list)
+    #: The largest value the budget step evicted (its ledger rows' threshold).
+    budget_cutoff: float | None = None
 
     @property
     def total_seconds(self) -> float:
@@ -83,6 +98,8 @@ class SleepReport:
             "entities": [{"id": str(e.id), "before": e.before, "after": e.after,
                           "forgotten": e.forgotten, "encoded": e.encoded,
                           "raw_dropped": e.raw_dropped} for e in self.entities],
+            "budget": {"cutoff_value": self.budget_cutoff,
+                       "budgets": [b.to_json() for b in self.budget]},
         }
 
 
@@ -101,6 +118,12 @@ def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, encoder: 
 
     Raises:
         SleepError: the policy needs an encoder and none is given or stored.
+        robolethe.evict.BudgetError: an absolute budget is smaller than the smallest
+            snapshot it covers (nothing is forgotten).
+
+    Warns:
+        robolethe.evict.BudgetWarning: a budget is not met (what is left is protected or
+            at a floor), covers no entity, or is a share too small for one snapshot yet.
     """
     pol = Policy.load(policy)
     if isinstance(ltm, SQLiteWriter):
@@ -115,8 +138,13 @@ def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, encoder: 
 def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None,
            reclaim: bool, progress: bool) -> SleepReport:
     report = SleepReport(store.path, policy.name, bytes_before=store.file_size())
-    seconds = dict.fromkeys(("decay", "encoding", "latent", "keep_raw", "reclaim"), 0.0)
+    seconds = dict.fromkeys(("decay", "encoding", "latent", "keep_raw", "budget", "reclaim"),
+                            0.0)
     entities = store.entities()
+    if policy.has_budget:
+        with warnings.catch_warnings():  # only the refusal matters here; the step warns
+            warnings.simplefilter("ignore", evict.BudgetWarning)
+            evict.budgets(store, policy)  # an impossible budget fails before any step
     if now_ns is None:
         newest = store.newest_times()
         now_ns = max(newest.values()) if newest else 0
@@ -161,6 +189,17 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
             info.raw_dropped = store.drop_raw(eid, encoded_field)
             seconds["keep_raw"] += time.perf_counter() - start
         info.after = store.count(eid)
+
+    if policy.has_budget:
+        start = time.perf_counter()
+        done = evict.evict_to_budget(store, policy, progress=progress)
+        report.budget, report.budget_cutoff = done.budgets, done.cutoff_value
+        for info in report.entities:
+            n = done.evicted.get(info.id, 0)
+            if n:
+                info.forgotten["budget"] = n
+                info.after -= n
+        seconds["budget"] = time.perf_counter() - start
 
     if reclaim:
         start = time.perf_counter()
@@ -247,20 +286,6 @@ def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, model: Any,
     return name, int(todo.size)
 
 
-def _raw_vectors(store: SQLiteWriter, eid: MemoryID) -> tuple[np.ndarray, np.ndarray]:
-    schema = store.schema(eid)
-    numeric = [n for n, s in schema.items() if s.kind in ("array", "int", "float", "bool")]
-    if not numeric:
-        return np.zeros(0, np.int64), np.zeros((0, 0))
-    columns = []
-    times = None
-    for name in numeric:
-        pairs = list(store.data_arrays(eid, name))
-        times = np.array([t for t, _ in pairs], dtype=np.int64)
-        columns.append(np.stack([np.asarray(v, dtype=np.float64).ravel() for _, v in pairs]))
-    return times, np.concatenate(columns, axis=1)  # type: ignore[return-value]
-
-
 def _latent(store: SQLiteWriter, eid: MemoryID, f: LatentFilter, marks: dict[str, int],
             encoded: bool) -> int:
     if encoded:
@@ -269,7 +294,7 @@ def _latent(store: SQLiteWriter, eid: MemoryID, f: LatentFilter, marks: dict[str
         if any(spec.is_image for spec in store.schema(eid).values()):
             raise SleepError(f"{eid}: the latent filter on an image entity needs an encoding "
                              "step ([rule.offline.encoding]) and an encoder")
-        times, raw = _raw_vectors(store, eid)
+        times, raw = evict.raw_vectors(store, eid)
         vectors = standardise(raw) if raw.size else raw
     if times.size == 0:
         return 0

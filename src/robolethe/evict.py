@@ -1,0 +1,544 @@
+"""Budgeted forgetting, offline: evict the least valuable snapshots until the memory fits.
+
+The last forgetting step of :func:`robolethe.sleep.sleep` (after decay, encoding, the latent
+filter and ``keep_raw``, so it measures the bytes that will really stay; before the file is
+vacuumed). A policy's budgets (:mod:`robolethe.budget`) are promises about stored bytes:
+
+- the top-level ``[budget]`` covers every entity of the LTM;
+- a ``[rule.budget]`` covers the entities whose most specific rule *with a budget* is that
+  rule (:meth:`~robolethe.policy.Policy.budget_for`), together.
+
+A snapshot under both must satisfy both: the pass evicts while any budget covering a
+candidate is over its target. "Stored bytes" are the snapshots' stored (compressed) data,
+latents included (:meth:`~robolethe.store.SQLiteReader.sizes`); the file also holds the
+ledger and SQLite's own pages.
+
+Targets. ``bytes``: that many. ``bytes = "1%"`` (a share): that share of the raw data's bytes,
+estimated per entity as ``offered snapshots × mean stored bytes per stored snapshot`` (what
+the memory would hold had it kept everything it was offered, compressed as it compresses
+what it kept; an entity with nothing stored counts its uncompressed offered bytes). The
+estimate is in the sleep report (``raw_bytes_estimate``).
+
+Hard constraints. A snapshot within ``protect_recent`` of its entity's newest (the newest
+itself always) is never evicted; no eviction takes an entity below its ``floor`` (bytes, or
+a share of the budget's target). Several budgets over one entity: the longest protection and
+the highest floor hold.
+
+Order. Each candidate's value (:mod:`robolethe.filters.value`: redundancy × age weight × use
+weight, redundancy normalised per entity) is divided by the bytes its eviction saves,
+counted in units of its entity's mean snapshot (at the pass start): the lowest value per
+byte goes first. Within an entity that prefers, at equal value, the snapshot that frees
+more (a badly compressing frame; later, one not yet demoted); across entities it is one
+bar of value for all, so every entity keeps what is more novel than the cut-off, relative
+to its own change. Not plain value per byte: that makes one camera frame worth a hundred
+joint states, and on the generated stream at 1 % a global budget then kept 1 frame and 449
+joint states (relative units: 5 frames and 71 joint states, the views that differ). Ties go
+to the older snapshot. A heap keyed that way with lazy deletion: after an eviction only the
+two neighbours' values change; they are pushed again and their stale entries skipped.
+O(n log n) for n candidates.
+
+The pass stops as soon as every budget is met, so it never frees more than the last
+snapshot's bytes beyond what a budget needs (less, where another budget binds). A budget it
+cannot meet (everything left is protected or at a floor) is reported (``met: false``) and
+warned about (:class:`BudgetWarning`); an absolute budget smaller than the smallest snapshot
+it covers is a :class:`BudgetError` before anything is forgotten (it could only be met by
+an empty memory); a share that young a memory cannot reach (less than one snapshot) and a
+rule budget that covers no entity are warnings and evict nothing.
+
+Transactions. The pass plans every eviction first (in memory), then writes them entity by
+entity, each entity's evictions with their ledger rows in one transaction (one per
+:class:`Eviction` step): a kill leaves every entity either untouched or done, and the next
+sleep plans again from what is stored. Ledger rows: mechanism ``budget``, score = the
+snapshot's value when it was evicted, threshold = the pass's cut-off (the largest value it
+evicted). Kept snapshots get no row (every sleep re-judges every stored snapshot, so a row
+each would grow the ledger by the whole memory per sleep); the report has each budget's
+cut-off, and no sleep mark is set (nothing relies on one).
+
+Steps. An :class:`Eviction` step says what evicting a candidate saves and then does it.
+:class:`Delete` (forget it) is the only one now; a later ``Demote`` (lower its stored
+fidelity: drop the raw image but keep the latent, a coarser PNG ...) goes before it in
+``steps``: a popped candidate gets the first step it has not had; a step that keeps the
+snapshot (``removes = False``) lowers its bytes and pushes it again, keyed by its value over
+what the next step would save.
+"""
+
+from __future__ import annotations
+
+import heapq
+import time
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from tqdm import tqdm
+
+from robolethe.budget import Budget, format_size
+from robolethe.errors import RoboletheError
+from robolethe.filters.value import EntityValues, raw_feature, thumbnail
+from robolethe.ids import MemoryID
+from robolethe.policy import Policy
+from robolethe.store import LedgerRow, SQLiteWriter
+from robolethe.store.reader import SQLiteReader
+
+MECHANISM = "budget"
+#: The name of the top-level budget in reports.
+WHOLE = "whole memory"
+
+
+class BudgetError(RoboletheError):
+    """A budget cannot be honoured without emptying the memory (smaller than one snapshot)."""
+
+
+class BudgetWarning(UserWarning):
+    """A budget is not met (protected snapshots and floors hold more), or covers nothing."""
+
+
+@dataclass
+class Candidate:
+    """A stored snapshot the pass may evict.
+
+    Attributes:
+        entity, time_ns: which snapshot.
+        nbytes: its stored bytes now (lower after a demotion).
+        value: its value when last computed (:mod:`robolethe.filters.value`).
+        stage: how many eviction steps it has had.
+    """
+
+    entity: MemoryID
+    time_ns: int
+    nbytes: int
+    value: float
+    stage: int = 0
+
+
+class Eviction(Protocol):
+    """One way to make a stored snapshot cost fewer bytes (or none).
+
+    ``evict`` plans (it must not touch the store); ``commit`` applies what was planned for one
+    entity in one transaction, with the ledger rows.
+    """
+
+    #: The ledger's mechanism for snapshots this step affects.
+    mechanism: str
+    #: ``True``: the snapshot is gone (its neighbours' values change); ``False``: it stays,
+    #: smaller, and may get the next step later.
+    removes: bool
+
+    def evict(self, candidate: Candidate) -> int:
+        """The bytes this step saves on ``candidate`` (0: it does not apply to it)."""
+        ...
+
+    def commit(self, store: SQLiteWriter, entity: MemoryID, chosen: Sequence[Candidate],
+               ledger: Sequence[LedgerRow]) -> int:
+        """Apply the step to ``chosen`` snapshots of ``entity``, with ``ledger``, in one
+        transaction; returns how many snapshots it affected."""
+        ...
+
+
+class Delete:
+    """Forget the snapshot for good (:meth:`SQLiteWriter.delete`): saves all its bytes."""
+
+    mechanism = MECHANISM
+    removes = True
+
+    def evict(self, candidate: Candidate) -> int:
+        return candidate.nbytes
+
+    def commit(self, store: SQLiteWriter, entity: MemoryID, chosen: Sequence[Candidate],
+               ledger: Sequence[LedgerRow]) -> int:
+        return store.delete(entity, sorted(c.time_ns for c in chosen), ledger)
+
+
+@dataclass
+class BudgetOutcome:
+    """One budget's part in a sleep (a row of the report's ``budget`` section).
+
+    Attributes:
+        name: ``"whole memory"`` or the rule's match (``"*"`` for a catch-all rule).
+        budget: the budget as parsed.
+        entities: the entities it covers (stored in the LTM).
+        target_bytes: the bytes it allows now (``None``: it sets no byte budget).
+        raw_bytes_estimate: for a share, the raw data's bytes it is a share of.
+        bytes_before, bytes_after: stored bytes of its entities before and after the step.
+        evicted, bytes_evicted: what the step forgot of its entities.
+        cutoff_value: the largest value it evicted (``None``: nothing).
+        protected_bytes: bytes within ``protect_recent`` (never evicted) when the step began.
+        met: ``bytes_after <= target_bytes``.
+        warning: why not, or why it did nothing.
+    """
+
+    name: str
+    budget: Budget
+    entities: list[MemoryID] = field(default_factory=list)
+    target_bytes: int | None = None
+    raw_bytes_estimate: int | None = None
+    bytes_before: int = 0
+    bytes_after: int = 0
+    evicted: int = 0
+    bytes_evicted: int = 0
+    cutoff_value: float | None = None
+    protected_bytes: int = 0
+    met: bool = True
+    warning: str | None = None
+
+    @property
+    def active(self) -> bool:
+        """Whether this budget drives evictions in this pass."""
+        return self.target_bytes is not None and self.warning is None and bool(self.entities)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"budget": self.name, "describe": self.budget.describe(),
+                "entities": len(self.entities), "target_bytes": self.target_bytes,
+                "share": self.budget.bytes_share, "raw_bytes_estimate": self.raw_bytes_estimate,
+                "bytes_before": self.bytes_before, "bytes_after": self.bytes_after,
+                "evicted": self.evicted, "bytes_evicted": self.bytes_evicted,
+                "cutoff_value": self.cutoff_value, "protected_bytes": self.protected_bytes,
+                "met": self.met, "warning": self.warning}
+
+
+@dataclass
+class BudgetPass:
+    """What one eviction pass did."""
+
+    budgets: list[BudgetOutcome] = field(default_factory=list)
+    evicted: dict[MemoryID, int] = field(default_factory=dict)
+    cutoff_value: float | None = None
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"cutoff_value": self.cutoff_value,
+                "evicted": sum(self.evicted.values()),
+                "seconds": self.seconds,
+                "budgets": [b.to_json() for b in self.budgets]}
+
+
+# --- budgets and their targets ------------------------------------------------------------
+
+
+def budgets(store: SQLiteReader, policy: Policy) -> list[BudgetOutcome]:
+    """The policy's budgets over this LTM: which entities each covers, its target now and
+    its stored bytes. Warns (:class:`BudgetWarning`) of a rule budget that covers no entity
+    and of a share smaller than one snapshot.
+
+    Raises:
+        BudgetError: an absolute budget is smaller than the smallest snapshot it covers.
+    """
+    entities = store.entities()
+    out: list[BudgetOutcome] = []
+    if policy.budget is not None:
+        out.append(BudgetOutcome(WHOLE, policy.budget, list(entities)))
+    for rule in policy.rules:
+        if rule.budget is None:
+            continue
+        name = "*" if rule.match is None else str(rule.match)
+        covered = [e for e in entities if policy.budget_for(e) is rule.budget]
+        out.append(BudgetOutcome(name, rule.budget, covered))
+    stats: dict[MemoryID, tuple[int, int, int]] = {}  # stored bytes, smallest, raw estimate
+    for group in out:
+        smallest = None
+        raw = 0
+        for e in group.entities:
+            if e not in stats:
+                info = store.info(e)
+                _, sizes = store.sizes(e)
+                if info.stored:
+                    est = int(round(info.offered * info.stored_nbytes / info.stored))
+                else:
+                    est = info.offered_nbytes
+                stats[e] = (int(sizes.sum()), int(sizes.min()) if sizes.size else -1, est)
+            nbytes, least, est = stats[e]
+            group.bytes_before += nbytes
+            raw += est
+            if least >= 0:
+                smallest = least if smallest is None else min(smallest, least)
+        group.bytes_after = group.bytes_before
+        b = group.budget
+        if b.bytes is not None:
+            group.target_bytes = b.bytes
+        elif b.bytes_share is not None:
+            group.raw_bytes_estimate = raw
+            group.target_bytes = int(b.bytes_share * raw)
+        if group.target_bytes is None:
+            continue
+        if not group.entities:
+            group.warning = (f"budget of {group.name!r} ({b.describe()}) covers no entity of "
+                             f"{store.path}: nothing to evict")
+            warnings.warn(group.warning, BudgetWarning, stacklevel=2)
+        elif smallest is not None and group.target_bytes < smallest:
+            what = (f"budget of {group.name!r} ({b.describe()}) is "
+                    f"{format_size(group.target_bytes)}, smaller than the smallest snapshot it "
+                    f"covers ({format_size(smallest)}): only an empty memory would meet it")
+            if b.bytes is not None:
+                raise BudgetError(f"{store.path}: {what}; nothing was forgotten")
+            group.warning = (f"{what}; the raw data ({format_size(raw)}) is too little for "
+                             "the share yet, nothing evicted")
+            group.met = False
+            warnings.warn(group.warning, BudgetWarning, stacklevel=2)
+        group.met = group.met and group.bytes_before <= group.target_bytes
+    return out
+
+
+# --- the pass -------------------------------------------------------------------------------
+
+
+class _Entity:
+    """One entity's timeline during the pass: a doubly linked list over its stored snapshots."""
+
+    def __init__(self, eid: MemoryID, times: np.ndarray, nbytes: np.ndarray,
+                 groups: list[int]) -> None:
+        self.eid = eid
+        self.times = times
+        self.nbytes = nbytes.astype(np.int64)
+        self.groups = groups
+        n = len(times)
+        self.prev = np.arange(-1, n - 1)
+        self.next = np.arange(1, n + 1)
+        self.next[-1:] = -1
+        self.alive = np.ones(n, bool)
+        self.stage = np.zeros(n, np.int64)
+        self.version = np.zeros(n, np.int64)
+        self.candidate = np.zeros(n, bool)
+        self.bytes = int(self.nbytes.sum())
+        #: Bytes of the entity's mean snapshot at the pass start: savings are counted in it.
+        self.unit = float(self.bytes) / n if n else 1.0
+        self.floor = 0
+        self.values: EntityValues | None = None
+        self.d_next: list[float | None] = []  # distance to the next kept snapshot
+        self.chosen: list[list[tuple[Candidate, float]]] = []  # per step
+
+    def before(self, i: int) -> float | None:
+        p = int(self.prev[i])
+        return self.d_next[p] if p >= 0 else None
+
+    def value(self, i: int) -> float:
+        assert self.values is not None
+        return self.values.value(i, self.before(i), self.d_next[i])
+
+
+def evict_to_budget(store: SQLiteWriter, policy: Policy,
+                    steps: Sequence[Eviction] = (Delete(),),
+                    progress: bool = False) -> BudgetPass:
+    """Evict the least valuable snapshots (per byte saved) until every budget of ``policy``
+    is met, honouring ``protect_recent`` and floors (see the module's docstring).
+
+    Raises:
+        BudgetError: an absolute budget is smaller than the smallest snapshot it covers.
+    """
+    result = BudgetPass()
+    start = time.perf_counter()
+    groups = budgets(store, policy)
+    result.budgets = groups
+    over = [g for g in groups if g.active and g.bytes_before > g.target_bytes]  # type: ignore[operator]
+    if not over:
+        result.seconds = {"plan": time.perf_counter() - start}
+        return result
+
+    # Every entity under a budget that is over gets candidates; the protection and floor of
+    # each entity come from every budget covering it.
+    index = {id(g): k for k, g in enumerate(groups)}
+    cover: dict[MemoryID, list[int]] = {}
+    for g in groups:
+        for e in g.entities:
+            cover.setdefault(e, []).append(index[id(g)])
+    wanted = sorted({e for g in over for e in g.entities})
+    ents: list[_Entity] = []
+    for eid in tqdm(wanted, desc="budget", unit="entity", disable=not progress, leave=False):
+        times, nbytes = store.sizes(eid)
+        if times.size == 0:
+            continue
+        ent = _Entity(eid, times, nbytes, cover[eid])
+        protect_s = max(groups[k].budget.protect_recent_s for k in ent.groups)
+        protect_ns = int(round(protect_s * 1e9))
+        ent.floor = max(groups[k].budget.floor_for(groups[k].target_bytes) for k in ent.groups)
+        protected = times >= times[-1] - protect_ns
+        for k in ent.groups:
+            groups[k].protected_bytes += int(nbytes[protected].sum())
+        ent.candidate = ~protected & (ent.nbytes > 0)
+        if ent.candidate.any():
+            ent.values = _values(store, eid, times)
+            d = ent.values.consecutive()
+            ent.d_next = [*d.tolist(), None]
+        ent.chosen = [[] for _ in steps]
+        ents.append(ent)
+    loaded = time.perf_counter()
+
+    bytes_now = [g.bytes_before for g in groups]
+    targets = [g.target_bytes if g.active else None for g in groups]
+    cutoff: float | None = None
+    group_cut: list[float | None] = [None] * len(groups)
+
+    def is_over(k: int) -> bool:
+        t = targets[k]
+        return t is not None and bytes_now[k] > t
+
+    # Rule budgets first (disjoint; what they evict is forced), then the whole memory's over
+    # what is left: evicting for both at once would take joint states for the whole memory
+    # that the camera's own budget was about to free anyway.
+    rules = {k for k, g in enumerate(groups) if g.name != WHOLE}
+    for phase in (rules, set(range(len(groups))) - rules):
+        n_over = sum(is_over(k) for k in phase)
+        heap: list[tuple[float, int, int, int, int]] = []
+        for k, ent in enumerate(ents):
+            if any(gk in phase and is_over(gk) for gk in ent.groups):
+                for i in np.flatnonzero(ent.candidate & ent.alive
+                                        & (ent.stage < len(steps))).tolist():
+                    _push(heap, ent, k, i, steps)
+        heapq.heapify(heap)
+        while n_over and heap:
+            _, _, k, i, ver = heapq.heappop(heap)
+            ent = ents[k]
+            if ver != ent.version[i] or not ent.alive[i]:
+                continue  # stale: its value changed since
+            binding = [gk for gk in ent.groups if gk in phase and is_over(gk)]
+            if not binding:
+                continue  # its budgets are met; bytes only fall, so they stay met
+            stage = int(ent.stage[i])
+            step = steps[stage]
+            value = ent.value(i)
+            cand = Candidate(ent.eid, int(ent.times[i]), int(ent.nbytes[i]), value, stage)
+            saving = step.evict(cand)
+            if saving <= 0 or ent.bytes - saving < ent.floor:
+                continue  # the floor only gets closer
+            ent.chosen[stage].append((cand, value))
+            ent.bytes -= saving
+            for gk in ent.groups:
+                bytes_now[gk] -= saving
+                groups[gk].bytes_evicted += saving
+                if step.removes:
+                    groups[gk].evicted += 1
+                cut = group_cut[gk]
+                group_cut[gk] = value if cut is None else max(cut, value)
+            n_over -= sum(not is_over(gk) for gk in binding)
+            cutoff = value if cutoff is None else max(cutoff, value)
+            if step.removes:
+                _remove(ent, i)
+                for j in (int(ent.prev[i]), int(ent.next[i])):
+                    if j >= 0 and ent.candidate[j]:
+                        ent.version[j] += 1
+                        _push(heap, ent, k, j, steps)
+            else:
+                ent.nbytes[i] -= saving
+                ent.stage[i] += 1
+                ent.version[i] += 1
+                if ent.stage[i] < len(steps):
+                    _push(heap, ent, k, i, steps)
+    planned = time.perf_counter()
+
+    # Write: per entity, per step, one transaction with its ledger rows.
+    for ent in ents:
+        total = 0
+        for step, chosen in zip(steps, ent.chosen, strict=True):
+            if not chosen:
+                continue
+            rows = [LedgerRow(ent.eid, c.time_ns, step.mechanism, v, cutoff, False)
+                    for c, v in sorted(chosen, key=lambda cv: cv[0].time_ns)]
+            n = step.commit(store, ent.eid, [c for c, _ in chosen], rows)
+            if step.removes:
+                total += n
+        if total:
+            result.evicted[ent.eid] = total
+    result.cutoff_value = cutoff
+    for k, g in enumerate(groups):
+        g.bytes_after = bytes_now[k]
+        g.cutoff_value = group_cut[k]
+        if g.target_bytes is not None and g.warning is None:
+            g.met = g.bytes_after <= g.target_bytes
+            if not g.met and g.entities:
+                g.warning = (f"budget of {g.name!r} ({g.budget.describe()}) not met: "
+                             f"{format_size(g.bytes_after)} stored, target "
+                             f"{format_size(g.target_bytes)}; what is left is protected "
+                             f"({format_size(g.protected_bytes)} within protect_recent "
+                             f"{_protect_text(g.budget)}) or held by floors")
+                warnings.warn(g.warning, BudgetWarning, stacklevel=2)
+    result.seconds = {"load": loaded - start, "plan": planned - loaded,
+                      "write": time.perf_counter() - planned}
+    return result
+
+
+def _protect_text(b: Budget) -> str:
+    return f"{b.protect_recent_s:g} s" if b.protect_recent_s else "0 s (the newest)"
+
+
+def _push(heap: list[tuple[float, int, int, int, int]], ent: _Entity, k: int, i: int,
+          steps: Sequence[Eviction]) -> None:
+    """Push candidate ``i`` of entity ``k``, keyed by value per byte its next step saves."""
+    stage = int(ent.stage[i])
+    value = ent.value(i)
+    saving = steps[stage].evict(Candidate(ent.eid, int(ent.times[i]), int(ent.nbytes[i]),
+                                          value, stage))
+    if saving <= 0:
+        return
+    heapq.heappush(heap, (value * ent.unit / saving, int(ent.times[i]), k, i,
+                          int(ent.version[i])))
+
+
+def _remove(ent: _Entity, i: int) -> None:
+    """Unlink snapshot ``i``; its neighbours become each other's."""
+    assert ent.values is not None
+    p, n = int(ent.prev[i]), int(ent.next[i])
+    ent.alive[i] = False
+    if p >= 0:
+        ent.next[p] = n
+        ent.d_next[p] = ent.values.distance(p, n) if n >= 0 else None
+    if n >= 0:
+        ent.prev[n] = p
+
+
+# --- features -----------------------------------------------------------------------------
+
+
+def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray) -> EntityValues:
+    """The entity's value terms: latents (cosine) where every stored snapshot has one,
+    otherwise thumbnails of its images, otherwise its standardised raw vector (MSE)."""
+    uses = store.uses(eid)
+    lt, lv, _ = store.latents(eid)
+    if lt.size == times.size and np.array_equal(lt, times):
+        return EntityValues(times, lv, "cosine", uses)
+    schema = store.schema(eid)
+    images = [n for n, s in schema.items() if s.is_image]
+    row = {int(t): i for i, t in enumerate(times.tolist())}
+    if images:
+        parts: list[np.ndarray] = []
+        for name in images:
+            block: np.ndarray | None = None
+            for t, img in store.data_arrays(eid, name):
+                thumb = thumbnail(img)
+                if block is None:
+                    block = np.full((times.size, thumb.size), np.nan, np.float32)
+                block[row[int(t)]] = thumb
+            if block is not None:
+                parts.append(block)
+        if parts:
+            # A row left NaN (its raw image dropped, kept as a latent only, while other
+            # snapshots are not encoded) is rated as typical by EntityValues.
+            return EntityValues(times, np.concatenate(parts, axis=1), "mse", uses)
+        return EntityValues(times, np.zeros((times.size, 0), np.float32), "mse", uses)
+    vt, vectors = raw_vectors(store, eid)
+    feats = np.zeros((times.size, 0), np.float32)
+    if vectors.size:
+        got = raw_feature(vectors)
+        feats = np.full((times.size, got.shape[1]), np.nan, np.float32)
+        for t, v in zip(vt.tolist(), got, strict=True):
+            feats[row[int(t)]] = v
+    return EntityValues(times, feats, "mse", uses)
+
+
+def raw_vectors(store: SQLiteReader, eid: MemoryID) -> tuple[np.ndarray, np.ndarray]:
+    """``(times, vectors)``: every numeric field of the entity's stored snapshots flattened
+    into one float64 row per snapshot (no numeric field: empty)."""
+    schema = store.schema(eid)
+    numeric = [n for n, s in schema.items() if s.kind in ("array", "int", "float", "bool")]
+    if not numeric:
+        return np.zeros(0, np.int64), np.zeros((0, 0))
+    columns = []
+    times = np.zeros(0, np.int64)
+    for name in numeric:
+        pairs = list(store.data_arrays(eid, name))
+        times = np.array([t for t, _ in pairs], dtype=np.int64)
+        columns.append(np.stack([np.asarray(v, dtype=np.float64).ravel() for _, v in pairs])
+                       if pairs else np.zeros((0, 0)))
+    if not times.size:
+        return times, np.zeros((0, 0))
+    return times, np.concatenate(columns, axis=1)

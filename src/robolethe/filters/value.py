@@ -1,0 +1,205 @@
+"""The value of a stored snapshot, for budgeted forgetting (:mod:`robolethe.evict`).
+
+Per entity, over its stored timeline, with ``x⁻`` and ``x⁺`` the nearest snapshots before
+and after ``x`` that are still kept::
+
+    value(x)      = redundancy(x) · age_weight(x) · use_weight(x)
+
+    redundancy(x) = ε + min(D(x⁻, x), D(x, x⁺)) / m        (one side only at either end)
+    age_weight(x) = e^((t(x) − t_first) / (t_last − t_first))      in [1, e]
+    use_weight(x) = 1 + (number of recorded recalls of x)
+
+- ``D`` is the cosine distance of the latent vectors (Eq. 3's D_C) where the entity's
+  snapshots are all encoded; otherwise the mean squared difference of a cheap feature of the
+  raw data: for an image entity, each image field as a 16×12 grey thumbnail scaled to [0, 1]
+  (OpenCV, area interpolation; computed once per snapshot and sleep); for any other entity,
+  its numeric fields as one vector, standardised per dimension over the entity's timeline
+  (:func:`robolethe.filters.latent.standardise`), at most :data:`MAX_DIMS` evenly spaced
+  dimensions of it.
+- ``min``: a snapshot is redundant as soon as *one* neighbour repeats it; the mean of the
+  two would rate the last frame of a run of duplicates as half as novel as the next scene.
+- ``m`` normalises: the entity's mean distance between consecutive stored snapshots when
+  the pass begins (1 where every distance is 0), so ``(redundancy − ε) = n × the share of
+  the entity's total change that x's nearer gap holds``: 1 is "as much change as this
+  entity's average snapshot", whatever its distance or modality, and values of entities
+  under one budget compare. ``m`` is fixed for the pass: values after evictions keep its
+  scale. Not the median: a robot rests about as often as it moves, so the median falls on
+  the sensor-noise floor and motion rates 10³–10⁴ times "typical", by a factor that depends
+  on each sensor's noise (measured on the generated stream: joints up to 8000× their
+  median, the camera up to 400×), which makes entities incomparable.
+- ``ε`` = :data:`EPSILON`: exact duplicates (distance 0) still order by age and use.
+- ``age_weight`` is the paper's normalised exponential decay (Eq. 2 as in
+  :class:`~robolethe.filters.decay.DecayFilter`, ``mode = "normalized"``) over the entity's
+  stored span: the oldest weigh 1, the newest e (a single instant weighs e).
+- ``use_weight`` is the frequency half of ACT-R's base-level activation: each recorded recall
+  (:meth:`~robolethe.store.SQLiteWriter.record_uses`) adds one. Recency is the age weight's.
+
+The greedy eviction orders snapshots by value per byte saved, in units of the entity's mean
+snapshot (see :mod:`robolethe.evict`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import cv2
+import numpy as np
+
+from robolethe.filters.decay import DecayFilter
+from robolethe.filters.distance import cosine_distance
+from robolethe.filters.latent import standardise
+
+#: Added to every normalised redundancy, so that exact duplicates still rank by age and use.
+EPSILON = 1e-3
+#: Thumbnail size (width, height) for images without latents.
+THUMBNAIL = (16, 12)
+#: Raw vectors longer than this are sampled at evenly spaced dimensions (a cheap feature).
+MAX_DIMS = 1024
+
+_AGE = DecayFilter(a_min=0.0)  # normalised exponential, e^(−Δt) in [1, e]
+
+
+def thumbnail(image: np.ndarray) -> np.ndarray:
+    """A 16×12 grey thumbnail of ``image`` (H×W, H×W×1, ×3 RGB or ×4), float32 in [0, 1],
+    flattened."""
+    img = np.asarray(image)
+    scale = 1.0
+    if img.dtype == np.uint8:
+        scale = 255.0
+    elif img.dtype == np.uint16:
+        scale = 65535.0
+    if img.ndim == 3 and img.shape[-1] == 1:
+        img = img[..., 0]
+    work = img if img.dtype in (np.uint8, np.uint16, np.float32) else img.astype(np.float32)
+    if work.ndim == 3:
+        work = cv2.cvtColor(np.ascontiguousarray(work[..., :3]), cv2.COLOR_RGB2GRAY)
+    small = cv2.resize(np.ascontiguousarray(work), THUMBNAIL, interpolation=cv2.INTER_AREA)
+    out: np.ndarray = small.astype(np.float32).ravel() / np.float32(scale)
+    return out
+
+
+def raw_feature(vectors: np.ndarray) -> np.ndarray:
+    """The standardised raw vectors (rows) of a non-image entity, at most :data:`MAX_DIMS`
+    evenly spaced dimensions, float32."""
+    v = np.asarray(vectors, dtype=np.float64)
+    if v.ndim != 2:
+        v = v.reshape(len(v), -1)
+    if v.shape[1] > MAX_DIMS:
+        v = v[:, np.linspace(0, v.shape[1] - 1, MAX_DIMS).round().astype(np.int64)]
+    out: np.ndarray = standardise(v).astype(np.float32)
+    return out
+
+
+def age_weights(times_ns: np.ndarray) -> np.ndarray:
+    """``e^((t − t_first) / (t_last − t_first))`` per stored time (ascending), in [1, e]."""
+    return _AGE.activation(np.asarray(times_ns, dtype=np.int64))
+
+
+def use_weights(times_ns: np.ndarray, uses: Mapping[int, Sequence[int]]) -> np.ndarray:
+    """``1 + number of recorded recalls`` per stored time."""
+    return np.array([1.0 + len(uses.get(int(t), ())) for t in times_ns], dtype=np.float64)
+
+
+class EntityValues:
+    """The value terms of one entity's stored snapshots, for one eviction pass.
+
+    Args:
+        times_ns: stored times, ascending.
+        features: one row per time: latent vectors (``metric = "cosine"``) or cheap features
+            (``"mse"``).
+        metric: ``"cosine"`` or ``"mse"``.
+        uses: snapshot time → recall times (:meth:`~robolethe.store.SQLiteReader.uses`).
+    """
+
+    def __init__(self, times_ns: np.ndarray, features: np.ndarray, metric: str,
+                 uses: Mapping[int, Sequence[int]] | None = None) -> None:
+        if metric not in ("cosine", "mse"):
+            raise ValueError(f"metric must be 'cosine' or 'mse', got {metric!r}")
+        self.times = np.asarray(times_ns, dtype=np.int64)
+        feats = np.asarray(features, dtype=np.float32).reshape(len(self.times), -1)
+        self.metric = metric
+        # A row with NaN has no usable feature (say, its raw image was dropped): it is rated
+        # at the mean distance m from its neighbours.
+        self.known: np.ndarray = np.asarray(~np.isnan(feats).any(axis=1))
+        if not self.known.all():
+            feats = np.where(self.known[:, None], feats, np.float32(0.0))
+        if metric == "cosine":
+            norms = np.linalg.norm(feats.astype(np.float64), axis=1)
+            nonzero = norms > 0
+            self._sq: np.ndarray = nonzero.astype(np.float64)  # ‖unit‖²: 1, or 0 for a zero row
+            feats = np.divide(feats, norms[:, None].astype(np.float32),
+                              out=np.zeros_like(feats), where=nonzero[:, None])
+        self.features = feats
+        self.age = age_weights(self.times)
+        self.use = use_weights(self.times, uses or {})
+        self.scale = 1.0
+        d = self._pairs()
+        self.scale = _scale(d[np.isfinite(d)])
+
+    def __len__(self) -> int:
+        return int(self.times.size)
+
+    def consecutive(self) -> np.ndarray:
+        """``D(x_i, x_{i+1})`` for every pair of consecutive stored snapshots."""
+        d = self._pairs()
+        d[~np.isfinite(d)] = self.scale
+        return d
+
+    def _pairs(self) -> np.ndarray:
+        """Consecutive distances, NaN where a row is unknown."""
+        d = self._raw_pairs()
+        if not self.known.all():
+            d[~(self.known[1:] & self.known[:-1])] = np.nan
+        return d
+
+    def _raw_pairs(self) -> np.ndarray:
+        f = self.features
+        if len(f) < 2:
+            return np.zeros(0)
+        if self.metric == "mse":
+            diff = f[1:].astype(np.float64) - f[:-1]
+            out: np.ndarray = np.mean(diff * diff, axis=1) if f.shape[1] else np.zeros(len(diff))
+            return out
+        dots = np.einsum("ij,ij->i", f[1:].astype(np.float64), f[:-1].astype(np.float64))
+        return np.array([min(2.0, max(0.0, cosine_distance(d, a, b)))
+                         for d, a, b in zip(dots.tolist(), self._sq[1:].tolist(),
+                                            self._sq[:-1].tolist(), strict=True)])
+
+    def distance(self, i: int, j: int) -> float:
+        """``D(x_i, x_j)`` (``m`` where either has no usable feature)."""
+        if not (self.known[i] and self.known[j]):
+            return self.scale
+        a, b = self.features[i], self.features[j]
+        if self.metric == "mse":
+            if not a.size:
+                return 0.0
+            d = a.astype(np.float64) - b
+            return float(np.dot(d, d) / d.size)
+        dot = float(np.dot(a.astype(np.float64), b.astype(np.float64)))
+        return min(2.0, max(0.0, cosine_distance(dot, float(self._sq[i]), float(self._sq[j]))))
+
+    def value(self, i: int, before: float | None, after: float | None) -> float:
+        """``value(x_i)`` from its distances to the kept neighbours before and after (``None``
+        where it has none on that side; with neither, it is the only one left: ``inf``)."""
+        near = [d for d in (before, after) if d is not None]
+        if not near:
+            return float("inf")
+        redundancy = EPSILON + min(near) / self.scale
+        return float(redundancy * self.age[i] * self.use[i])
+
+    def terms(self, i: int, before: float | None, after: float | None) -> dict[str, Any]:
+        """The factors of ``value(x_i)``, for explanations and tests."""
+        near = [d for d in (before, after) if d is not None]
+        return {"redundancy": EPSILON + min(near) / self.scale if near else float("inf"),
+                "age_weight": float(self.age[i]), "use_weight": float(self.use[i]),
+                "value": self.value(i, before, after)}
+
+
+def _scale(distances: np.ndarray) -> float:
+    """The normaliser ``m``: the mean consecutive distance (1 where there is none, or all 0)."""
+    if distances.size:
+        mean = float(np.mean(distances))
+        if mean > 0:
+            return mean
+    return 1.0

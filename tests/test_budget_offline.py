@@ -1,0 +1,383 @@
+"""Budgeted forgetting offline: ``sleep`` evicts the least valuable snapshots until the memory
+fits its budgets (robolethe.evict, robolethe.filters.value)."""
+
+from __future__ import annotations
+
+import shutil
+import warnings
+
+import numpy as np
+import pytest
+
+from robolethe import Memory, Policy, open_ltm
+from robolethe.evict import BudgetError, BudgetWarning, Delete
+from robolethe.filters.value import EPSILON, EntityValues, age_weights, thumbnail
+from robolethe.sleep import sleep
+from robolethe.store import SQLiteWriter
+from robolethe.store.check import check_ltm
+from robolethe.testing.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate
+
+POSE = "RobotState/Localization/robot/pose"
+ARM = "RobotState/Proprioception/robot/arm"
+CAM = "Vision/ImageRGB/head_camera/rgb"
+MS = 1_000_000
+
+
+@pytest.fixture(autouse=True)
+def _budget_warnings_are_errors():
+    """A BudgetWarning a test does not expect fails it."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", BudgetWarning)
+        yield
+
+
+@pytest.fixture(scope="module")
+def stream_ltm(tmp_path_factory):
+    """Ten seconds of the generated camera (64×48) and joints, everything kept."""
+    path = tmp_path_factory.mktemp("stream") / "stream.ltm"
+    with Memory(path, ledger=False) as mem:
+        for e, t, f in generate(StreamConfig(duration_s=10, width=64, height=48, seed=4)):
+            mem.commit(e, t, f)
+    return path
+
+
+@pytest.fixture
+def ltm(stream_ltm, tmp_path):
+    path = tmp_path / "m.ltm"
+    shutil.copy(stream_ltm, path)
+    return path
+
+
+def _policy(top: str = "", rules: str = "") -> Policy:
+    text = 'name = "budget"\n'
+    if top:
+        text += f"[budget]\n{top}\n"
+    text += '[[rule]]\nmatch = "*"\n' + rules
+    return Policy.from_toml(text)
+
+
+def _stored(path, entity=None) -> int:
+    with open_ltm(path) as ltm:
+        ents = ltm.entities() if entity is None else [entity]
+        return sum(ltm.info(e).stored_nbytes for e in ents)
+
+
+def _sizes(path, entity):
+    with open_ltm(path) as ltm:
+        return ltm.sizes(entity)
+
+
+def _budget_rows(path, entity=None):
+    with open_ltm(path) as ltm:
+        return [r for r in ltm.ledger(entity) if r.mechanism == "budget"]
+
+
+def _vectors_ltm(path, entity, vectors, dt_ms=100):
+    with Memory(path, ledger=False) as mem:
+        for i, v in enumerate(vectors):
+            mem.commit(entity, i * dt_ms * MS, {"v": np.asarray(v, dtype=np.float64)})
+
+
+# --- the budget is met, and no more than met ----------------------------------------------
+
+
+def test_a_global_budget_is_met_without_over_evicting(ltm):
+    before = _stored(ltm)
+    budget = before // 5
+    report = sleep(ltm, _policy(f"bytes = {budget}"), progress=False)
+    after = _stored(ltm)
+    with open_ltm(ltm) as m:
+        largest = max(int(m.sizes(e)[1].max()) for e in m.entities())
+    assert budget - largest <= after <= budget
+    [b] = report.budget
+    assert (b.name, b.target_bytes, b.bytes_before, b.bytes_after) == (
+        "whole memory", budget, before, after)
+    assert b.met and b.evicted == sum(e.forgotten.get("budget", 0) for e in report.entities)
+    assert b.raw_bytes_estimate is None  # an absolute budget estimates nothing
+    assert report.to_json()["budget"]["budgets"][0]["target_bytes"] == budget
+    assert report.seconds["budget"] > 0
+    assert check_ltm(ltm).ok, check_ltm(ltm).problems
+
+
+def test_every_eviction_is_a_ledger_row_with_its_value_and_the_cut_off(ltm):
+    report = sleep(ltm, _policy(f"bytes = {_stored(ltm) // 4}"), progress=False)
+    rows = _budget_rows(ltm)
+    assert len(rows) == report.budget[0].evicted > 0
+    assert all(not r.kept and r.score is not None and r.score >= 0 for r in rows)
+    assert {r.threshold for r in rows} == {report.budget_cutoff}
+    assert max(r.score for r in rows) == pytest.approx(report.budget_cutoff)
+    with open_ltm(ltm) as m:
+        for r in rows:  # evicted for good
+            assert m.at_or_after(r.entity, r.time_ns, with_data=False).time_ns != r.time_ns
+    assert check_ltm(ltm).ok
+
+
+def test_rule_budgets_and_the_global_budget_both_hold(ltm):
+    total = _stored(ltm)
+    cam = _stored(ltm, IMAGE_ID)
+    vision = cam // 10
+    # The global budget binds the joints too: it is below what the capped camera plus all
+    # joints would hold.
+    top = vision + (total - cam) // 2
+    policy = _policy(f"bytes = {top}",
+                     f'[[rule]]\nmatch = "Vision"\n[rule.budget]\nbytes = {vision}\n')
+    report = sleep(ltm, policy, progress=False)
+    whole, rule = report.budget
+    assert rule.name == "Vision" and [str(e) for e in rule.entities] == [IMAGE_ID]
+    largest_img = int(_sizes(ltm, IMAGE_ID)[1].max())
+    assert _stored(ltm, IMAGE_ID) <= vision
+    assert _stored(ltm) <= top
+    assert whole.met and rule.met
+    # The global budget is what binds at the end: within one snapshot of its target.
+    assert top - largest_img <= _stored(ltm)
+    assert report.entities[0].forgotten.get("budget", 0) > 0  # joints paid too
+    assert check_ltm(ltm).ok
+
+
+def test_a_share_of_the_raw_bytes_is_estimated_and_reported(ltm):
+    with open_ltm(ltm) as m:
+        estimate = sum(round(m.info(e).offered * m.info(e).stored_nbytes / m.info(e).stored)
+                       for e in m.entities())
+    report = sleep(ltm, _policy('bytes = "10%"'), progress=False)
+    [b] = report.budget
+    assert b.raw_bytes_estimate == estimate
+    assert b.target_bytes == int(0.1 * estimate)
+    assert _stored(ltm) <= b.target_bytes
+    assert report.to_json()["budget"]["budgets"][0]["raw_bytes_estimate"] == estimate
+
+
+def test_a_second_sleep_with_the_same_budget_evicts_nothing(ltm):
+    policy = _policy(f"bytes = {_stored(ltm) // 3}")
+    sleep(ltm, policy, progress=False)
+    after = _stored(ltm)
+    rows = len(_budget_rows(ltm))
+    again = sleep(ltm, policy, progress=False)
+    assert again.budget[0].evicted == 0 and again.budget_cutoff is None
+    assert _stored(ltm) == after and len(_budget_rows(ltm)) == rows
+    assert all("budget" not in e.forgotten for e in again.entities)
+
+
+# --- hard constraints ---------------------------------------------------------------------
+
+
+def test_protect_recent_is_never_touched(ltm):
+    with open_ltm(ltm) as m:
+        newest = {e: int(m.times(e)[-1]) for e in m.entities()}
+        recent = {e: m.times(e)[m.times(e) >= newest[e] - 3_000 * MS].tolist()
+                  for e in m.entities()}
+    with pytest.warns(BudgetWarning, match="not met"):
+        report = sleep(ltm, _policy('bytes = 1000\nprotect_recent = "3 s"'), progress=False)
+    with open_ltm(ltm) as m:
+        for e, times in recent.items():
+            kept = set(m.times(e).tolist())
+            assert set(times) <= kept
+            assert kept == set(times)  # the budget took everything else
+    [b] = report.budget
+    assert not b.met and "protect_recent" in b.warning
+    assert b.protected_bytes == b.bytes_after > 1000
+    assert check_ltm(ltm).ok
+
+
+def test_the_newest_snapshot_of_each_entity_is_always_kept(ltm):
+    with pytest.warns(BudgetWarning, match="not met"):
+        sleep(ltm, _policy("bytes = 2000"), progress=False)
+    with open_ltm(ltm) as m:
+        assert [m.count(e) for e in m.entities()] == [1, 1]
+
+
+def test_floors_are_respected(tmp_path):
+    path = tmp_path / "m.ltm"
+    rng = np.random.default_rng(0)
+    _vectors_ltm(path, POSE, rng.normal(size=(200, 3)))
+    # The arm is very redundant (identical states): without a floor it would go first.
+    with Memory(path, ledger=False) as mem:
+        for i in range(200):
+            mem.commit(ARM, i * 100 * MS, {"v": np.zeros(3)})
+    per = int(_sizes(path, ARM)[1][0])
+    floor = 60 * per  # each entity of the rule keeps at least this
+    total = _stored(path)
+    policy = _policy(rules=f'[[rule]]\nmatch = "RobotState"\n[rule.budget]\n'
+                           f'bytes = {total // 2}\nfloor = {floor}\n')
+    sleep(path, policy, progress=False)
+    assert _stored(path) <= total // 2
+    assert _stored(path, ARM) == floor  # evicted first, down to the floor and no further
+    assert _stored(path, POSE) >= floor
+    with open_ltm(path) as m:
+        assert m.count(ARM) == 60 and m.count(POSE) < 200  # the pose paid the rest
+
+
+# --- the least valuable go first ----------------------------------------------------------
+
+
+def test_a_run_of_identical_states_is_evicted_before_distinct_ones(tmp_path):
+    path = tmp_path / "m.ltm"
+    rng = np.random.default_rng(1)
+    distinct = rng.normal(size=(30, 4)) * 3
+    run = np.repeat(distinct[10:11], 20, axis=0)  # the 11th state held for 20 samples
+    vectors = np.concatenate([distinct[:11], run, distinct[11:]])
+    _vectors_ltm(path, POSE, vectors)
+    sizes = _sizes(path, POSE)[1]
+    n = len(vectors)
+    sleep(path, _policy(f"bytes = {sizes.sum() - sizes[10:30].sum()}"), progress=False)
+    with open_ltm(path) as m:
+        kept = (m.times(POSE) // (100 * MS)).tolist()
+    # The run of 21 equal states (10 … 30) lost 20, the oldest first; every distinct state
+    # stays.
+    assert kept == [*range(10), *range(30, n)]
+
+
+def test_identical_frames_are_evicted_before_distinct_ones(tmp_path):
+    path = tmp_path / "m.ltm"
+    rng = np.random.default_rng(2)
+    scenes = [rng.integers(0, 256, (24, 32, 3), dtype=np.uint8) for _ in range(12)]
+    frames = [*scenes[:6], *([scenes[6]] * 15), *scenes[7:]]
+    with Memory(path, ledger=False) as mem:
+        for i, f in enumerate(frames):
+            mem.commit(CAM, i * 33 * MS, {"image": f})
+    times, sizes = _sizes(path, CAM)
+    # The run is frames 6 … 20; 14 of them must go: the oldest, as they are equal.
+    repeat = set(times[6:20].tolist())
+    budget = int(sizes.sum() - sizes[6:20].sum())
+    report = sleep(path, _policy(f"bytes = {budget}"), progress=False)
+    with open_ltm(path) as m:
+        kept = set(m.times(CAM).tolist())
+    assert kept == set(times.tolist()) - repeat
+    assert report.budget[0].evicted == 14
+    # Identical frames had no redundancy but ε: their values are tiny.
+    assert report.budget_cutoff < 10 * EPSILON
+
+
+def test_recalled_snapshots_survive_over_equal_unrecalled_ones(tmp_path):
+    path = tmp_path / "m.ltm"
+    rng = np.random.default_rng(3)
+    states = rng.normal(size=(20, 3)) * 2
+    _vectors_ltm(path, POSE, np.repeat(states, 2, axis=0))  # each state twice: pairs
+    times, sizes = _sizes(path, POSE)
+    # In each pair, recall the *older* one (it has the lower age weight).
+    recalled = times[0::2][:-1]
+    with SQLiteWriter(path, create=False) as store:
+        store.record_uses([(store.entities()[0], int(t), int(times[-1])) for t in recalled])
+    per = int(sizes.max())
+    sleep(path, _policy(f"bytes = {len(times) // 2 * per + per // 2}"), progress=False)
+    with open_ltm(path) as m:
+        kept = set(m.times(POSE).tolist())
+    assert set(recalled.tolist()) <= kept
+    assert not kept & set(times[1::2][:-1].tolist())  # their unrecalled twins went
+
+
+def test_value_is_redundancy_times_age_times_use():
+    times = np.array([0, 10, 20, 30, 40]) * MS
+    feats = np.array([[0.0], [0.0], [1.0], [3.0], [3.0]])
+    v = EntityValues(times, feats, "mse", uses={20 * MS: [50 * MS, 60 * MS]})
+    d = v.consecutive()
+    assert d.tolist() == [0.0, 1.0, 4.0, 0.0]
+    m = d.mean()
+    assert v.scale == m
+    age = age_weights(times)
+    assert age[0] == 1.0 and age[-1] == pytest.approx(np.e)
+    # x_2 sits between distances 1 (before) and 4 (after): the smaller counts; used twice.
+    assert v.value(2, 1.0, 4.0) == pytest.approx((EPSILON + 1 / m) * age[2] * 3)
+    assert v.value(0, None, 0.0) == pytest.approx(EPSILON * 1.0)
+    assert v.value(4, None, None) == float("inf")  # the last one left
+    assert v.terms(2, 1.0, 4.0)["use_weight"] == 3.0
+    cos = EntityValues(times[:3], np.array([[1.0, 0], [1.0, 0], [0, 1.0]]), "cosine")
+    assert cos.consecutive() == pytest.approx([0.0, 1.0])
+    assert cos.distance(0, 2) == pytest.approx(1.0)
+
+
+def test_thumbnails_are_small_grey_and_normalised():
+    img = np.zeros((120, 160, 3), np.uint8)
+    img[:, 80:] = 255
+    t = thumbnail(img)
+    assert t.shape == (16 * 12,) and t.dtype == np.float32
+    assert t.min() == 0.0 and t.max() == pytest.approx(1.0)
+    grey16 = np.full((48, 64), 65535, np.uint16)
+    assert thumbnail(grey16) == pytest.approx(np.ones(192))
+
+
+# --- encoded entities, keep_raw off -------------------------------------------------------
+
+
+def test_with_latents_and_keep_raw_off_the_budget_counts_what_stays(tmp_path):
+    from robolethe.encoders.wae import TrainedEncoder, WAEConfig
+
+    path = tmp_path / "m.ltm"
+    with Memory(path, ledger=False) as mem:
+        for e, t, f in generate(StreamConfig(duration_s=4, width=64, height=48, seed=5)):
+            if e == IMAGE_ID:
+                mem.commit(e, t, f)
+    enc = TrainedEncoder.untrained(WAEConfig(image_size=32, latent_dim=16, base_channels=8))
+    budget = 6000
+    policy = _policy(f"bytes = {budget}",
+                     '[[rule]]\nmatch = "Vision"\n[rule.offline]\nkeep_raw = false\n'
+                     '[rule.offline.encoding]\nencoder = "wae"\n')
+    report = sleep(path, policy, encoder=enc, progress=False)
+    times, sizes = _sizes(path, IMAGE_ID)
+    assert budget - sizes.max() <= sizes.sum() <= budget  # latents only: 64 bytes each
+    assert report.entities[0].raw_dropped > 0 and report.budget[0].evicted > 0
+    assert check_ltm(path).ok
+
+
+# --- what cannot be met is said -----------------------------------------------------------
+
+
+def test_a_budget_smaller_than_one_snapshot_is_refused_before_anything_is_forgotten(ltm):
+    with open_ltm(ltm) as m:
+        counts = {e: m.count(e) for e in m.entities()}
+    policy = _policy("bytes = 10", "[rule.offline.decay]\na_min = 2.0\n")
+    with pytest.raises(BudgetError, match="smaller than the smallest snapshot"):
+        sleep(ltm, policy, progress=False)
+    with open_ltm(ltm) as m:  # not even the decay ran
+        assert {e: m.count(e) for e in m.entities()} == counts
+
+
+def test_a_share_smaller_than_one_snapshot_warns_and_evicts_nothing(tmp_path):
+    path = tmp_path / "m.ltm"
+    _vectors_ltm(path, POSE, np.arange(20.0)[:, None])
+    with pytest.warns(BudgetWarning, match="too little for the share"):
+        report = sleep(path, _policy('bytes = "1%"'), progress=False)
+    assert not report.budget[0].met and report.budget[0].evicted == 0
+    with open_ltm(path) as m:
+        assert m.count(POSE) == 20
+
+
+def test_a_rule_budget_for_an_entity_that_never_appears_warns(ltm):
+    policy = _policy(rules='[[rule]]\nmatch = "Vision/Depth"\n[rule.budget]\nbytes = "1 MB"\n')
+    with pytest.warns(BudgetWarning, match="covers no entity"):
+        report = sleep(ltm, policy, progress=False)
+    [b] = report.budget
+    assert b.entities == [] and b.evicted == 0
+    with open_ltm(ltm) as m:
+        assert m.count(IMAGE_ID) == 300 and m.count(JOINTS_ID) == 1000
+
+
+# --- transactions -------------------------------------------------------------------------
+
+
+def test_a_failure_mid_pass_leaves_each_entity_whole(ltm, monkeypatch):
+    calls = []
+    real = Delete.commit
+
+    def dies_on_the_second(self, store, entity, chosen, ledger):
+        calls.append(entity)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # as a kill between two entities' transactions
+        return real(self, store, entity, chosen, ledger)
+
+    with open_ltm(ltm) as m:
+        before = {e: m.count(e) for e in m.entities()}
+    policy = _policy(f"bytes = {_stored(ltm) // 5}")
+    monkeypatch.setattr(Delete, "commit", dies_on_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        sleep(ltm, policy, progress=False)
+    monkeypatch.undo()
+    first, second = calls
+    with open_ltm(ltm) as m:
+        assert m.count(second) == before[second]  # untouched
+        assert m.count(first) < before[first]  # done, with its rows
+        assert len([r for r in m.ledger(first) if r.mechanism == "budget"]) == (
+            before[first] - m.count(first))
+    assert check_ltm(ltm).ok
+    report = sleep(ltm, policy, progress=False)  # the next sleep finishes the job
+    assert report.budget[0].met and _stored(ltm) <= policy.budget.bytes
+    assert check_ltm(ltm).ok
