@@ -1,0 +1,322 @@
+"""Accuracy–storage curves and the held-out protocol (eval.curves, eval.curves_report)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+
+from robolethe import Memory
+from robolethe.eval import curves as C
+from robolethe.eval import queries as Q
+from robolethe.eval.curves_report import markdown, write_curves_report
+from robolethe.eval.detector import ObjectModel
+from robolethe.eval.localization import POSE_ID, VISION_ID
+from robolethe.eval.rows import ROWS, policy_for
+
+S = 1_000_000_000
+JOINTS = "RobotState/Proprioception/robot/joints"
+MODELS = [ObjectModel("cup", (230, 23, 23), (23, 23, 230)),
+          ObjectModel("box", (23, 200, 23), (242, 242, 242)),
+          ObjectModel("toy", (23, 23, 230), (230, 230, 23))]
+
+
+def write_episode(folder: Path, seed: int = 0, duration_s: float = 8.0) -> Path:
+    """A tiny raw episode (as tests/test_queries.py makes them): 10 Hz camera, 20 Hz pose,
+    10 Hz joints; each object in view during its own windows, shifted by the seed."""
+    folder.mkdir(parents=True)
+    rng = np.random.default_rng(seed)
+    d = 0.4 * seed
+    windows = {0: [(0.0, 2.0), (5.0 + d, 5.6 + d)], 1: [(1.0, 3.5)],
+               2: [(3.0 + d, 4.0 + d), (6.5, 8.0)]}
+    with Memory(folder / "raw.ltm", ledger=False) as mem:
+        for i in range(round(duration_s * 20)):
+            t = i * S // 20
+            ts = t / S
+            mem.commit(POSE_ID, t, {"pose": np.array([0.5 * ts, 1.0 + 0.1 * seed, 0.0])})
+            if i % 2 == 0:
+                mem.commit(JOINTS, t, {"q": np.array([np.sin(ts), np.cos(ts), 0.1 * ts])})
+                img = np.full((48, 64, 3), (140, 130, 120), np.uint8)
+                img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+                for k, ws in windows.items():
+                    if any(a <= ts < b for a, b in ws):
+                        m, x = MODELS[k], 4 + 20 * k + int(ts) % 3
+                        cv2.rectangle(img, (x, 22), (x + 10, 36), m.primary_rgb, -1)
+                        cv2.rectangle(img, (x, 18), (x + 10, 21), m.secondary_rgb, -1)
+                mem.commit(VISION_ID, t, {"image": img})
+    return folder
+
+
+@pytest.fixture(scope="module")
+def episodes(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    root = tmp_path_factory.mktemp("curves")
+    return [write_episode(root / f"ep{seed}", seed) for seed in (0, 1)]
+
+
+@pytest.fixture(scope="module")
+def detector() -> Q.FrameDetector:
+    return Q.FrameDetector.colour_pairs(MODELS)
+
+
+def _same(a: Q.Lifetimes, b: Q.Lifetimes) -> bool:
+    return set(a.entities) == set(b.entities) and all(
+        np.array_equal(a.entities[e].stored, b.entities[e].stored)
+        and np.array_equal(a.entities[e].died, b.entities[e].died) for e in a.entities)
+
+
+# --- settings and lifetimes ------------------------------------------------------------------
+
+
+def test_row_settings_sweep_the_grid_and_walk_the_diagonal() -> None:
+    one = C.row_settings(1, {"frequency": (100.0, 400.0)})
+    assert [s.params for s in one] == [{"frequency": 100.0}, {"frequency": 200.0},
+                                       {"frequency": 400.0}]
+    assert [s.paper for s in one] == [False, True, False]  # the paper's value is added
+    grids = {"frequency": (50.0, 200.0, 800.0), "mse": (50.0, 100.0, 200.0),
+             "decay": (1.3, 1.679), "latent": (0.1,)}
+    diag = C.row_settings(16, grids, steps=(-1, 0, 1, 2))
+    assert [s.params for s in diag] == [
+        {"frequency": 50.0, "mse": 50.0, "decay": 1.3, "latent": 0.1},
+        {"frequency": 200.0, "mse": 100.0, "decay": 1.679, "latent": 0.1},
+        {"frequency": 800.0, "mse": 200.0, "decay": 1.679, "latent": 0.1},  # clipped
+    ]  # step 2 clips to step 1's values: dropped
+    assert [s.paper for s in diag] == [False, True, False]
+    assert all(s.needs_encoder() for s in diag) and not one[0].needs_encoder()
+    every = C.default_settings(shares=(0.01, 0.1), rows=(1, 16), grids=grids)
+    assert {s.family for s in every} == {"uniform", "reservoir", "table1-1", "table1-16"}
+    assert len({s.key for s in every}) == len(every)
+    assert C.Setting.from_json(json.loads(json.dumps(diag[0].to_json()))) == diag[0]
+
+
+@pytest.mark.parametrize(("number", "params"), [
+    (7, {"frequency": 200.0, "decay": 1.679}),
+    (12, {"mse": 100.0, "decay": 1.5}),
+    # δ_wait 3.2 s: the last stored snapshot (6.4 s) is before the sleep at 7.5 s, which the
+    # replay of only the stored snapshots would miss: the full policy replays instead.
+    (7, {"frequency": 3200.0, "decay": 1.3}),
+])
+def test_staged_rows_equal_the_full_replay(episodes: list[Path], detector: Q.FrameDetector,
+                                           number: int, params: dict[str, float]) -> None:
+    raw = Q.load_raw(episodes[0])
+    from robolethe.sim import iter_episode
+
+    stream = list(iter_episode(episodes[0]))
+    cache: dict[str, Any] = {}
+    staged, key = C.row_lifetimes(raw, stream, number, params, sleep_every_s=2.5,
+                                  online_cache=cache, detector=detector)
+    full = Q.policy_lifetimes(raw, policy_for(ROWS[number], params), stream=stream,
+                              sleep_every_s=2.5)
+    assert _same(staged, full) and staged.final_nbytes == full.final_nbytes
+    assert staged.online_s > 0 and staged.sleeps_ns == full.sleeps_ns
+    if params.get("frequency") == 3200.0:
+        assert key is None  # replayed in full
+        return
+    assert any(life.died.min() < Q.NEVER for life in staged.entities.values())
+    # Another decay on the same online filters reuses the online stage.
+    again, key2 = C.row_lifetimes(raw, stream, number, {**params, "decay": 2.1},
+                                  sleep_every_s=2.5, online_cache=cache, detector=detector)
+    assert key2 == key and cache[key].uses == 2
+    assert _same(again, Q.policy_lifetimes(raw, policy_for(ROWS[number],
+                                                           {**params, "decay": 2.1}),
+                                           stream=stream, sleep_every_s=2.5))
+
+
+def test_the_caching_encoder_encodes_each_frame_once() -> None:
+    from robolethe.encoders.wae import TrainedEncoder, WAEConfig
+
+    base = TrainedEncoder.untrained(WAEConfig(image_size=16, latent_dim=8, base_channels=8))
+    model = C.caching_encoder(base)
+    assert isinstance(model, TrainedEncoder) and model.content_hash == base.content_hash
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 255, (5, 24, 32, 3), dtype=np.uint8)
+    first = model.encode(frames[:3])
+    both = model.encode(np.concatenate([frames[1:3], frames[1:2], frames[3:]]))
+    assert model.encoded == 5 and model.reused == 3
+    assert np.allclose(first, base.encode(frames[:3]), atol=1e-5)
+    assert np.allclose(both[3:], base.encode(frames[3:]), atol=1e-5)
+    assert np.array_equal(both[0], first[1]) and np.array_equal(both[2], first[1])
+
+
+# --- the held-out protocol -------------------------------------------------------------------
+
+
+def _pt(episode: str, key: str, share: float, end: float, where: float | None = None,
+        family: str = "f") -> dict[str, Any]:
+    metrics = {k: None for k in C.METRICS}
+    metrics.update(end=end, where=end if where is None else where)
+    return {"episode": episode, "family": family, "key": key, "kind": "row", "row": None,
+            "params": {"x": share}, "paper": False, "share_bytes": share,
+            "share_snapshots": share, "metrics": metrics, "end": {"queries": 1, "correct": 1},
+            "uniform_same_bytes": {"share_bytes": share, "share_snapshots": share,
+                                   "metrics": {**metrics, "end": 0.5, "where": 0.5}},
+            "wall": {"lifetimes_s": 0.0, "evaluate_s": 0.0, "uniform_s": 0.0}}
+
+
+class _Sealed(dict[str, Any]):
+    """A point whose values (all but its episode and family) must not be read."""
+
+    def __getitem__(self, key: str) -> Any:
+        if key not in ("episode", "family"):
+            raise AssertionError(f"read {key!r} of a test episode's point")
+        return super().__getitem__(key)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        return self[key]
+
+
+def test_the_held_out_choice_never_looks_at_test_episodes() -> None:
+    train = [_pt(e, k, s, a) for e, k, s, a in (
+        ("tr1", "a", 0.5, 1.0), ("tr1", "b", 0.3, 1.0), ("tr1", "c", 0.1, 0.9),
+        ("tr2", "a", 0.5, 1.0), ("tr2", "b", 0.3, 1.0), ("tr2", "c", 0.1, 1.0))]
+    # On the test episode the more aggressive c would pass and the chosen b fails.
+    test = [_pt("te", k, s, a) for k, s, a in (("a", 0.5, 1.0), ("b", 0.3, 0.8),
+                                               ("c", 0.1, 1.0))]
+    assert C.choose(train, "f", ["tr1", "tr2"]) == "b"
+    assert C.choose(train + test, "f", ["tr1", "tr2"]) == "b"
+    sealed = train + [_Sealed(p) for p in test]
+    assert C.choose(sealed, "f", ["tr1", "tr2"]) == "b"
+    # ... and the oracle on the test episode would have chosen c.
+    assert C.choose(train + test, "f", ["te"]) == "c"
+    (end, where) = C.held_out(train + test, ["tr1", "tr2"], ["te"],
+                              targets={"end": 1.0, "where": 0.9})
+    assert where["setting"] == "c"  # c's 0.9 on tr1 reaches 0.9
+    assert end["setting"] == "b" and [r["passes"] for r in end["test"]] == [False]
+    assert end["test"][0]["uniform_same_bytes"]["value"] == 0.5
+    assert [r["episode"] for r in end["train"]] == ["tr1", "tr2"]
+    # A setting missing on one training episode is no candidate; none passing: None.
+    assert C.choose(train[:-1], "f", ["tr1", "tr2"]) == "b"
+    assert C.choose(train, "f", ["tr1", "tr2"], target=1.01) is None
+    assert C.choose(train, "f", []) is None
+
+
+def test_leave_one_out_chooses_on_the_other_episodes() -> None:
+    # Each episode tolerates a different most aggressive setting: a ≥ b ≥ c in kept share.
+    ok = {"e1": {"a", "b", "c"}, "e2": {"a", "b"}, "e3": {"a"}}
+    shares = {"a": 0.5, "b": 0.3, "c": 0.1}
+    points = [_pt(e, k, shares[k], 1.0 if k in ok[e] else 0.0, family="table1-1")
+              for e in ok for k in shares]
+    points += [_pt("te", k, shares[k], 1.0, family="table1-1") for k in shares]
+    (t_where, t_end) = C.table1(points, ["e1", "e2", "e3"], ["te"])
+    assert t_end["row"] == 1 and t_end["criterion"] == "end"
+    oracle = {o["episode"]: o["setting"] for o in t_end["oracle"]}
+    assert oracle == {"e1": "c", "e2": "b", "e3": "a", "te": "c"}
+    loo = {r["episode"]: (r["setting"], r["chosen_on"], r["passes"]) for r in t_end["loo"]}
+    assert loo == {"e1": ("a", ["e2", "e3"], True), "e2": ("a", ["e1", "e3"], True),
+                   "e3": ("b", ["e1", "e2"], False)}
+    assert t_end["held_out_setting"] == "a" and t_end["held_out"][0]["passes"]
+    # One training episode: no LOO choice.
+    (_, single) = C.table1(points, ["e1"], ["te"])
+    assert [r["setting"] for r in single["loo"]] == [None]
+
+
+# --- end to end on tiny episodes -------------------------------------------------------------
+
+
+def _settings() -> list[C.Setting]:
+    return (C.share_settings("uniform", (0.02, 0.1, 0.5, 1.0))
+            + C.share_settings("reservoir", (0.02, 0.1, 0.5), seed=1)
+            + C.row_settings(1, {"frequency": (400.0, 1600.0)})
+            + C.row_settings(7, {"frequency": (200.0, 800.0), "decay": (1.3, 1.679)},
+                             steps=(0, 1))
+            + C.row_settings(5, {"latent": (0.1,)})
+            + C.policy_settings(["table1-6"]))
+
+
+@pytest.fixture(scope="module")
+def curves(episodes: list[Path], detector: Q.FrameDetector) -> dict[str, Any]:
+    parts = [C.run_episode(ep, _settings(), detector=detector, every_s=1.0,
+                           sleep_every_s=2.5) for ep in episodes]
+    return C.combine(parts, train=["ep0"], test=["ep1"])
+
+
+def test_curves_hold_every_method(curves: dict[str, Any], tmp_path: Path) -> None:
+    settings = _settings()
+    latent = {s.key for s in settings if s.family == "table1-5"}
+    assert {s["key"] for s in curves["skipped"]} == latent  # no encoder given
+    assert all("encoder" in s["reason"] for s in curves["skipped"])
+    ran = [s for s in settings if s.key not in latent]
+    for ep in ("ep0", "ep1"):
+        keys = [p["key"] for p in curves["points"] if p["episode"] == ep]
+        assert keys == [s.key for s in ran]
+    families = {s.family for s in ran}
+    assert families == {"uniform", "reservoir", "table1-1", "table1-7", "policy:table1-6"}
+    for metric in C.AUC_METRICS:
+        assert set(curves["auc_mean"][metric]) == families
+    by_key = {(p["episode"], p["key"]): p for p in curves["points"]}
+    full = by_key[("ep0", "uniform share=1")]
+    assert full["share_bytes"] == 1.0 and full["metrics"]["where"] == 1.0
+    assert full["uniform_same_bytes"] is None
+    paper7 = by_key[("ep0", "table1-7 frequency=200 decay=1.679")]
+    assert paper7["paper"] and paper7["uniform_same_bytes"]["share_bytes"] == pytest.approx(
+        paper7["share_bytes"], abs=0.02)
+    assert paper7["offline_s"] > 0 and 0 < paper7["share_bytes"] < 1
+
+    path = write_curves_report(curves, tmp_path, {"note": "tiny"})
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert {p["key"] for p in data["points"]} == {s.key for s in ran}
+    assert {p["family"] for p in data["points"]} == families
+    assert data["extra"] == {"note": "tiny"}
+    assert (tmp_path / "curves.png").stat().st_size > 10_000
+    assert (tmp_path / "curves-ep0.png").is_file() and (tmp_path / "curves-ep1.png").is_file()
+    text = path.read_text()
+    assert text == markdown(data)
+    for family in families:
+        assert f"| {family} |" in text
+    assert "table1-5" in text and "encoder" in text  # listed as skipped
+
+
+def test_auc_relative_to_uniform_is_one_for_uniform(curves: dict[str, Any]) -> None:
+    for ep, per_metric in curves["auc"].items():
+        for metric, per in per_metric.items():
+            u = per["uniform"]
+            if metric == "pose_p95_m" and not u["area"]:
+                assert u["relative"] is None and u["difference"] == 0.0
+            else:
+                assert u["relative"] == 1.0, (ep, metric)
+            assert u["difference"] == 0.0
+    assert curves["auc_mean"]["where"]["uniform"]["relative"] == 1.0
+    assert curves["auc_mean"]["where"]["uniform"]["episodes"] == ["ep1"]
+    # A method's relative area is its area over uniform's on the same range.
+    r = curves["auc"]["ep1"]["where"]["reservoir"]
+    assert r["relative"] == pytest.approx(r["area"] / r["uniform_area"])
+
+
+def test_the_held_out_tables_come_from_the_training_episode(curves: dict[str, Any]) -> None:
+    for h in curves["held_out"]:
+        if h["setting"] is None:
+            continue
+        assert [r["episode"] for r in h["train"]] == ["ep0"]
+        assert all(r["passes"] for r in h["train"])
+        assert [r["episode"] for r in h["test"]] == ["ep1"]
+        assert h["setting"] == C.choose(curves["points"], h["family"], ["ep0"],
+                                        h["criterion"], h["target"])
+    rows = {(t["row"], t["criterion"]) for t in curves["table1"]}
+    assert rows == {(1, "where"), (1, "end"), (7, "where"), (7, "end")}
+
+
+def test_combine_refuses_bad_splits(curves: dict[str, Any]) -> None:
+    part = {"episode": {"name": "x"}, "points": [], "skipped": [], "auc": {}, "timings": {}}
+    with pytest.raises(ValueError, match="both"):
+        C.combine([part, {**part, "episode": {"name": "y"}}], train=["x"], test=["x"])
+    with pytest.raises(ValueError, match="no results"):
+        C.combine([part], train=["x"], test=["z"])
+    with pytest.raises(ValueError, match="same episode"):
+        C.combine([part, part])
+
+
+def _sealed_points(points: Iterable[Mapping[str, Any]], sealed: str) -> list[Any]:
+    return [_Sealed(p) if p["episode"] == sealed else p for p in points]
+
+
+def test_held_out_reads_test_points_only_to_report(curves: dict[str, Any]) -> None:
+    # Sealing the test episode's points breaks only the report of the choice, never the
+    # choice: choose() on the training episode with sealed test points gives the same keys.
+    sealed = _sealed_points(curves["points"], "ep1")
+    for h in curves["held_out"]:
+        assert C.choose(sealed, h["family"], ["ep0"], h["criterion"], h["target"]) \
+            == h["setting"]
