@@ -381,3 +381,43 @@ def test_a_failure_mid_pass_leaves_each_entity_whole(ltm, monkeypatch):
     report = sleep(ltm, policy, progress=False)  # the next sleep finishes the job
     assert report.budget[0].met and _stored(ltm) <= policy.budget.bytes
     assert check_ltm(ltm).ok
+
+
+# --- the step interface: a demotion goes before the deletion ------------------------------
+
+
+def test_a_demotion_step_goes_before_deletion(tmp_path):
+    from robolethe.evict import evict_to_budget
+
+    class HalveOnce:
+        """A stand-in demotion: saves 90 % of a snapshot's bytes, keeps it (records only)."""
+
+        mechanism = "budget_demote"
+        removes = False
+
+        def __init__(self):
+            self.done: list[int] = []
+
+        def evict(self, candidate):
+            return candidate.nbytes * 9 // 10
+
+        def commit(self, store, entity, chosen, ledger):
+            self.done += [c.time_ns for c in chosen]
+            assert all(r.mechanism == "budget_demote" and not r.kept for r in ledger)
+            return len(chosen)
+
+    path = tmp_path / "m.ltm"
+    rng = np.random.default_rng(5)
+    _vectors_ltm(path, POSE, rng.normal(size=(100, 4)))
+    total = _stored(path)
+    demote = HalveOnce()
+    with SQLiteWriter(path, create=False) as store:
+        done = evict_to_budget(store, _policy(f"bytes = {total // 20}"),
+                               steps=(demote, Delete()))
+    deleted = [r.time_ns for r in _budget_rows(path)]
+    # Deleting a demoted snapshot saves a tenth of what demoting another does: every
+    # snapshot (but the newest, protected) is demoted first, then the least valuable go.
+    assert len(demote.done) == 99
+    assert 0 < len(deleted) < 99 and set(deleted) <= set(demote.done)
+    [b] = done.budgets
+    assert b.met and b.bytes_after <= total // 20

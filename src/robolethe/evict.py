@@ -8,10 +8,14 @@ vacuumed). A policy's budgets (:mod:`robolethe.budget`) are promises about store
 - a ``[rule.budget]`` covers the entities whose most specific rule *with a budget* is that
   rule (:meth:`~robolethe.policy.Policy.budget_for`), together.
 
-A snapshot under both must satisfy both: the pass evicts while any budget covering a
-candidate is over its target. "Stored bytes" are the snapshots' stored (compressed) data,
-latents included (:meth:`~robolethe.store.SQLiteReader.sizes`); the file also holds the
-ledger and SQLite's own pages.
+A snapshot under both must satisfy both. The pass first meets each rule budget (the rules'
+entities are disjoint; what they must evict is forced), then the whole memory's over what
+is left, which may take more from any entity. Evicting for both at once would over-evict:
+joint states taken for the whole memory that the camera's own budget was about to free.
+
+"Stored bytes" are the snapshots' stored (compressed) data, latents included
+(:meth:`~robolethe.store.SQLiteReader.sizes`); the file also holds the ledger and SQLite's
+own pages.
 
 Targets. ``bytes``: that many. ``bytes = "1%"`` (a share): that share of the raw data's bytes,
 estimated per entity as ``offered snapshots × mean stored bytes per stored snapshot`` (what
@@ -217,13 +221,18 @@ class BudgetPass:
 # --- budgets and their targets ------------------------------------------------------------
 
 
-def budgets(store: SQLiteReader, policy: Policy) -> list[BudgetOutcome]:
+def budgets(store: SQLiteReader, policy: Policy, strict: bool = True) -> list[BudgetOutcome]:
     """The policy's budgets over this LTM: which entities each covers, its target now and
     its stored bytes. Warns (:class:`BudgetWarning`) of a rule budget that covers no entity
     and of a share smaller than one snapshot.
 
+    Args:
+        strict: refuse an absolute budget smaller than one snapshot (``False``: warn, and
+            that budget evicts nothing).
+
     Raises:
-        BudgetError: an absolute budget is smaller than the smallest snapshot it covers.
+        BudgetError: (``strict``) an absolute budget is smaller than the smallest snapshot it
+            covers.
     """
     entities = store.entities()
     out: list[BudgetOutcome] = []
@@ -270,9 +279,10 @@ def budgets(store: SQLiteReader, policy: Policy) -> list[BudgetOutcome]:
             what = (f"budget of {group.name!r} ({b.describe()}) is "
                     f"{format_size(group.target_bytes)}, smaller than the smallest snapshot it "
                     f"covers ({format_size(smallest)}): only an empty memory would meet it")
-            if b.bytes is not None:
+            if b.bytes is not None and strict:
                 raise BudgetError(f"{store.path}: {what}; nothing was forgotten")
-            group.warning = (f"{what}; the raw data ({format_size(raw)}) is too little for "
+            group.warning = (f"{what}; nothing evicted" if b.bytes is not None else
+                             f"{what}; the raw data ({format_size(raw)}) is too little for "
                              "the share yet, nothing evicted")
             group.met = False
             warnings.warn(group.warning, BudgetWarning, stacklevel=2)
@@ -319,18 +329,25 @@ class _Entity:
 
 def evict_to_budget(store: SQLiteWriter, policy: Policy,
                     steps: Sequence[Eviction] = (Delete(),),
-                    progress: bool = False) -> BudgetPass:
+                    progress: bool = False, strict: bool = True) -> BudgetPass:
     """Evict the least valuable snapshots (per byte saved) until every budget of ``policy``
     is met, honouring ``protect_recent`` and floors (see the module's docstring).
 
+    Args:
+        steps: what evicting means, tried in order per snapshot (the last must remove it).
+        progress: show a progress bar while the entities' features load.
+        strict: as for :func:`budgets`.
+
     Raises:
-        BudgetError: an absolute budget is smaller than the smallest snapshot it covers.
+        BudgetError: (``strict``) an absolute budget is smaller than the smallest snapshot it
+            covers; nothing is evicted.
     """
     result = BudgetPass()
     start = time.perf_counter()
-    groups = budgets(store, policy)
+    groups = budgets(store, policy, strict)
     result.budgets = groups
-    over = [g for g in groups if g.active and g.bytes_before > g.target_bytes]  # type: ignore[operator]
+    over = [g for g in groups if g.active and g.target_bytes is not None
+            and g.bytes_before > g.target_bytes]
     if not over:
         result.seconds = {"plan": time.perf_counter() - start}
         return result

@@ -192,7 +192,9 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
 
     if policy.has_budget:
         start = time.perf_counter()
-        done = evict.evict_to_budget(store, policy, progress=progress)
+        # Checked before the first step; what decay or the latent filter left cannot make
+        # a budget smaller than one snapshot worth failing a half-done sleep for (it warns).
+        done = evict.evict_to_budget(store, policy, progress=progress, strict=False)
         report.budget, report.budget_cutoff = done.budgets, done.cutoff_value
         for info in report.entities:
             n = done.evicted.get(info.id, 0)
