@@ -97,9 +97,11 @@ def plot_curves(results: Mapping[str, Any], path: Path,
     palette = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
                "tab:pink", "tab:olive", "tab:cyan", "gold", "navy", "teal"]
     colours: dict[str, str] = {"uniform": "black", "reservoir": "grey"}
-    for f in families:
+    for f in lines:
         if f not in colours:
             colours[f] = palette[(len(colours) - 2) % len(palette)]
+    for f in families:
+        colours.setdefault(f, "white")  # rows drawn only at their paper setting
     for r, metric in enumerate(PLOTTED):
         for c, xkey in enumerate(("share_bytes", "share_snapshots")):
             ax = axes[r][c]
@@ -124,11 +126,12 @@ def plot_curves(results: Mapping[str, Any], path: Path,
             ax.set_xlabel("kept bytes (share of raw)" if c == 0
                           else "kept snapshots (share of raw)")
             ax.set_ylabel(_SHORT[metric] + (" (m)" if metric.endswith("_m") else ""))
-            if r == 0 and c == 1:
-                ax.legend(fontsize=7, ncol=2, loc="lower right")
+    handles, labels = axes[0][0].get_legend_handles_labels()
     fig.suptitle(title or f"accuracy against storage, mean over {', '.join(eps)} "
-                 "(★: the paper's Table I settings, with their row)", fontsize=10)
-    fig.tight_layout()
+                 "(★: the paper's Table I settings, with their row)", fontsize=10, y=0.995)
+    fig.legend(handles, labels, loc="upper center", ncol=min(8, max(1, len(labels))),
+               fontsize=8, bbox_to_anchor=(0.5, 0.978))
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     fig.savefig(path, dpi=110)
 
 
@@ -148,18 +151,21 @@ def _auc_lines(results: Mapping[str, Any]) -> list[str]:
         "the two largest; one point: its value), and the number below is that area over "
         "uniform's area on the same range (`queries.storage_auc`, method against uniform "
         "alone, so each method is compared on its own range). 1 = as good as keeping "
-        "evenly spaced snapshots of the same bytes; above 1 better. For pose p95 (an error "
-        "in metres) below 1 is better. Means over " + ", ".join(eps) +
-        " (per episode in results.json).", "",
-        "| method | settings | " + " | ".join(_SHORT[m] for m in AUC_METRICS) +
-        " | byte range (first episode) |",
+        "evenly spaced snapshots of the same bytes; above 1 better. Pose p95 is an error "
+        "(uniform's can be 0 m, so a ratio is undefined): its column is the difference of "
+        "the areas, method minus uniform, in metres (below 0 better). Means over " +
+        ", ".join(eps) + " (per episode in results.json).", "",
+        "| method | settings | " + " | ".join(
+            _SHORT[m] + (" Δ (m)" if not METRICS[m].higher_is_better else "")
+            for m in AUC_METRICS) + " | byte range (first episode) |",
         "|---|---|" + "---|" * len(AUC_METRICS) + "---|"]
     first = eps[0] if eps else None
     for family in families:
         cells = []
         for m in AUC_METRICS:
-            rel = mean[m].get(family, {}).get("relative")
-            cells.append(_num(rel, ".3f"))
+            got = mean[m].get(family, {})
+            cells.append(_num(got.get("relative"), ".3f") if METRICS[m].higher_is_better
+                         else _num(got.get("difference"), "+.3f"))
         rng = "–"
         if first is not None:
             a = results["auc"].get(first, {}).get("where", {}).get(family, {})
@@ -186,7 +192,7 @@ def _curve_table(results: Mapping[str, Any]) -> list[str]:
     for p in pts.values():
         m, u = p["metrics"], p["uniform"]
         ucells = " | ".join(_value(k, u[k]) for k in ("where", "end", "scene_f1",
-                                                       "pose_p95_m")) if u else "| | |"
+                                                       "pose_p95_m")) if u else "– | – | – | –"
         lines.append(
             f"| {p['key']} | {'★' if p['paper'] else ''} | {_pct(p['share_bytes'], 3)} | "
             f"{_pct(p['share_snapshots'], 3)} | {_pct(p['mean_alive_share_bytes'], 3)} | "
@@ -204,8 +210,8 @@ def _held_out_lines(results: Mapping[str, Any]) -> list[str]:
              "reaches the target on every training episode. Reported on the test episodes "
              f"({', '.join(test) or 'none'}): its value, kept bytes, and uniform subsampling "
              "at the same bytes on that episode.", "",
-             "| method | criterion | chosen setting | train (min) | " +
-             " | ".join(f"{e}: kept bytes, value (uniform)" for e in test) + " |",
+             "| method | criterion | chosen setting | train (min) |" +
+             "".join(f" {e}: kept bytes, value (uniform) |" for e in test),
              "|---|---|---|---|" + "---|" * len(test)]
     for h in results["held_out"]:
         crit = f"{_SHORT[h['criterion']]} ≥ {_pct(h['target'], 0)}"
@@ -254,6 +260,8 @@ def _table1_lines(results: Mapping[str, Any]) -> list[str]:
         held = t["held_out"]
         u_pass = sum(bool(r["uniform_same_bytes"] and r["uniform_same_bytes"]["passes"])
                      for r in held)
+        can_loo = any(r["chosen_on"] for r in t["loo"])
+        loo_passes = f"{sum(r['passes'] for r in loo)}/{len(t['loo'])}" if can_loo else "n/a"
         setting = "–" if t["held_out_setting"] is None else \
             t["held_out_setting"].removeprefix(f"table1-{t['row']}").strip()
         lines.append(
@@ -261,7 +269,7 @@ def _table1_lines(results: Mapping[str, Any]) -> list[str]:
             f"{_pct(_mean(o['share_snapshots'] for o in o_found))} | "
             f"{len(o_found)}/{len(oracle_train)} | "
             f"{_pct(_mean(r['share_snapshots'] for r in loo)) if loo else 'n/a'} | "
-            f"{sum(r['passes'] for r in loo)}/{len(t['loo'])} | {setting} | "
+            f"{loo_passes} | {setting} | "
             f"{_pct(_mean(r['share_snapshots'] for r in held)) if held else '–'} | "
             f"{sum(r['passes'] for r in held)}/{len(held)} | {u_pass}/{len(held)} |")
     return lines
