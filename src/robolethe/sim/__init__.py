@@ -44,7 +44,6 @@ _HOMES = {
     "iter_episode": "robolethe.sim.episode",
     "load_episode_meta": "robolethe.sim.episode",
     "load_ground_truth": "robolethe.sim.episode",
-    "replay": "robolethe.sim.episode",  # deprecated, see its docstring
     "simulate": "robolethe.sim.episode",
     "SimError": "robolethe.sim.errors",
     "write_contact_sheet": "robolethe.sim.preview",

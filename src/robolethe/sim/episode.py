@@ -23,7 +23,6 @@ import multiprocessing
 import os
 import tempfile
 import time
-import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import ExitStack
 from pathlib import Path
@@ -418,19 +417,3 @@ def iter_episode(episode_dir: str | Path, with_data: bool = True
 def _tagged(snaps: Iterator[Any], order: int, eid: str) -> Iterator[tuple[int, int, str, Any]]:
     for snap in snaps:
         yield snap.time_ns, order, eid, snap
-
-
-def replay(episode_dir: str | Path, memory: Any, progress: bool = True) -> int:
-    """Deprecated: replay with :func:`robolethe.eval.experiment.replay_stream`.
-
-    ``replay_stream(iter_episode(episode_dir), ltm_path, policy)`` is the one replay. This
-    stays only while ``tests/test_sim.py`` imports it; delete it when that test moves over.
-    """
-    warnings.warn("robolethe.sim.replay is deprecated: use "
-                  "robolethe.eval.experiment.replay_stream(iter_episode(folder), path, policy)",
-                  DeprecationWarning, stacklevel=2)
-    count = 0
-    for eid, snap in iter_episode(episode_dir, with_data=True):
-        memory.commit(eid, snap.time_ns, snap.fields)
-        count += 1
-    return count
