@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 
 class Decision(NamedTuple):
@@ -47,10 +47,27 @@ class OnlineFilter(Protocol):
         """Fields the filter reads (``None``: all array and number fields; ``()``: none)."""
 
     def evaluate(self, state: Any, time_ns: int, fields: dict[str, Any]) -> Decision:
-        """Judge a snapshot without changing ``state``."""
+        """Judge a snapshot without changing what ``state`` compares against.
+
+        A filter may record what it was offered (the adaptive threshold learns from every
+        snapshot it judges); what the snapshot changes if kept waits for :meth:`accept`.
+        """
 
     def accept(self, state: Any, time_ns: int, fields: dict[str, Any]) -> None:
         """Update ``state`` after the whole chain kept the snapshot."""
+
+
+@runtime_checkable
+class SizeFeedback(Protocol):
+    """A filter that learns what kept snapshots cost on disk (a byte rate is converted to
+    snapshots with it); ``Memory``'s consolidation thread reports the sizes it stored."""
+
+    @property
+    def wants_sizes(self) -> bool:
+        """Whether this filter, as configured, uses the reports."""
+
+    def observe_stored(self, state: Any, snapshots: int, stored_bytes: int) -> None:
+        """``snapshots`` kept snapshots took ``stored_bytes`` on disk in all."""
 
 
 # --- parameter checks shared by every mechanism's constructor ------------------------------

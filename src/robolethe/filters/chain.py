@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from robolethe.errors import SnapshotError
-from robolethe.filters.base import Decision, OnlineFilter
+from robolethe.filters.base import Decision, OnlineFilter, SizeFeedback
 from robolethe.snapshot import check_finite
 
 #: The decision recorded when a policy has no online filter for an entity.
@@ -27,11 +27,15 @@ class FilterChain:
     states: list[Any] = field(init=False)
     # (filter, its state), built once: the per-snapshot loops iterate it without a zip.
     _pairs: list[tuple[OnlineFilter, Any]] = field(init=False, repr=False, compare=False)
+    # The filters that learn from stored sizes (SizeFeedback), with their states.
+    _sized: list[tuple[SizeFeedback, Any]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.filters = sorted(self.filters, key=lambda f: f.cost)
         self.states = [f.new_state() for f in self.filters]
         self._pairs = list(zip(self.filters, self.states, strict=True))
+        self._sized = [(f, s) for f, s in self._pairs
+                       if isinstance(f, SizeFeedback) and f.wants_sizes]
 
     def validate(self, where: str, fields: dict[str, Any]) -> None:
         """Check at commit time what the filters will need when the snapshot leaves WM.
@@ -75,6 +79,17 @@ class FilterChain:
         """Feed an already-kept snapshot (from a reopened LTM) into every filter's state."""
         for f, state in self._pairs:
             f.accept(state, time_ns, fields)
+
+    @property
+    def wants_sizes(self) -> bool:
+        """Whether a filter needs the stored sizes of kept snapshots (:meth:`observe_stored`)."""
+        return bool(self._sized)
+
+    def observe_stored(self, snapshots: int, stored_bytes: int) -> None:
+        """Report that ``snapshots`` kept snapshots took ``stored_bytes`` on disk in all
+        (call with the entity's lock held, as for :meth:`decide`)."""
+        for f, state in self._sized:
+            f.observe_stored(state, snapshots, stored_bytes)
 
     @property
     def history_needed(self) -> int:
