@@ -37,11 +37,28 @@ rule matches (:mod:`robolethe.budget` has the keys and units)::
 
 An entity's budget is that of the most specific matching rule that has one
 (:meth:`Policy.budget_for`); the top-level budget (:attr:`Policy.budget`) holds for the whole
-memory on top of it. An online rate (``bytes_per_hour``, ``snapshots_per_hour``) is a target
-for the adaptive similarity threshold only (``d_min = "auto"``): a rule or top-level budget
-with a rate that no ``d_min = "auto"`` filter follows is refused at load, since nothing
-online would honour it (a fixed ``d_min`` ignores rates; the frequency filter is a fixed
-ceiling, not a rate).
+memory on top of it. Sizes (``bytes``) are shared by the entities a rule matches.
+
+Online rates (``bytes_per_hour``, ``snapshots_per_hour``, per hour of data time) hold per
+entity and are followed only by the adaptive similarity threshold,
+``[rule.online.similarity] d_min = "auto"`` (:mod:`robolethe.filters.adaptive`): it follows
+the most specific budget with a rate or a share (``bytes = "1%"``: keep that share of what is
+offered) among its rule's, the less specific rules' and the top level's, and is refused at
+load if there is none. A rule budget with a rate is refused unless that rule has a
+``d_min = "auto"`` filter, and a top-level rate unless some such filter follows it: nothing
+else online would honour a rate (a fixed ``d_min`` ignores it; a frequency filter, where
+configured, stays a hard ceiling on top of the adaptive threshold)::
+
+    [[rule]]
+    match = "Vision"
+    [rule.online.frequency]
+    delta_wait_ms = 100           # never more than 10 Hz, whatever the budget allows
+    [rule.online.similarity]
+    d_min = "auto"                # θ_t follows the rate below
+    n = 2
+    fields = ["image"]
+    [rule.budget]
+    bytes_per_hour = "50 MB"
 
 Each table's keys are the parameters of its mechanism's class (e.g. ``[rule.offline.decay]``
 → :class:`~robolethe.filters.decay.DecayFilter`), which holds their defaults and ranges; a
@@ -58,9 +75,9 @@ import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
-from robolethe.budget import Budget
+from robolethe.budget import Budget, format_size
 from robolethe.errors import InvalidIDError, PolicyError
 from robolethe.filters import (
     DecayFilter,
@@ -70,6 +87,7 @@ from robolethe.filters import (
     LatentFilter,
     SimilarityFilter,
 )
+from robolethe.filters.adaptive import AdaptiveSimilarityFilter
 from robolethe.filters.base import OnlineFilter
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.policies import preset_names, preset_text
@@ -155,7 +173,7 @@ class Rule:
     budget: Budget | None = None
 
     def specificity(self) -> int:
-        return 0 if self.match is None else 1 + sum(n is not None for n in self.match.names[1:])
+        return _specificity(self.match)
 
 
 @dataclass(frozen=True)
@@ -261,16 +279,40 @@ class Policy:
         rules_doc = doc.get("rule", [])
         if not isinstance(rules_doc, list):
             raise PolicyError(f"{origin}: `rule` must be an array of tables ([[rule]])")
-        rules = tuple(_parse_rule(r, f"{origin}, rule {i + 1}") for i, r in enumerate(rules_doc))
+        budget = (Budget.from_table(doc["budget"], f"{origin}, budget") if "budget" in doc
+                  else None)
+        wheres = [f"{origin}, rule {i + 1}" for i in range(len(rules_doc))]
+        heads = [_parse_head(r, where) for r, where in zip(rules_doc, wheres, strict=True)]
         seen: set[str] = set()
-        for r in rules:
-            key = str(r.match) if r.match is not None else "*"
+        for match, _ in heads:
+            key = str(match) if match is not None else "*"
             if key in seen:
                 raise PolicyError(f"{origin}: two rules match {key!r}")
             seen.add(key)
-        budget = (Budget.from_table(doc["budget"], f"{origin}, budget") if "budget" in doc
-                  else None)
-        _check_rates(budget, rules, origin)
+        # Budgets with an online target, for d_min = "auto": the rules' then the top level's.
+        targets = [(_specificity(match), match, b, where)
+                   for (match, b), where in zip(heads, wheres, strict=True)
+                   if b is not None and _has_target(b)]
+        if budget is not None and _has_target(budget):
+            targets.append((-1, None, budget, f"{origin}, budget"))
+        followed: set[str] = set()
+
+        def target_for(match: MemoryID | None) -> tuple[Budget, str] | None:
+            """The most specific budget with an online target over every entity of
+            ``match`` (its rule's, a less specific rule's, or the top level's)."""
+            best: tuple[int, Budget, str] | None = None
+            for rank, other, b, where in targets:
+                covers = other is None or (match is not None and other.contains(match))
+                if covers and (best is None or rank > best[0]):
+                    best = (rank, b, where)
+            if best is None:
+                return None
+            followed.add(best[2])
+            return best[1], best[2]
+
+        rules = tuple(_parse_rule(r, where, head, target_for)
+                      for r, where, head in zip(rules_doc, wheres, heads, strict=True))
+        _check_rates(budget, rules, origin, followed)
         return cls(name, str(doc.get("description", "")), rules, text, budget)
 
     def describe(self) -> str:
@@ -286,15 +328,48 @@ class Policy:
                 elif isinstance(f, SimilarityFilter):
                     fields = ",".join(f.fields) if f.fields else "all fields"
                     parts.append(f"similarity {f.distance} d_min={f.d_min:g} n={f.n} on {fields}")
+                elif isinstance(f, AdaptiveSimilarityFilter):
+                    parts.append(_describe_auto(f))
             parts += r.offline.describe()
             if r.budget is not None:
-                parts.append(f"budget shared by the entities it matches: {r.budget.describe()}")
+                b = r.budget
+                scope = [text for text, has in (
+                    ("sizes for its entities together", b.bytes is not None
+                     or b.bytes_share is not None),
+                    ("rates per entity", b.has_rate)) if has]
+                parts.append(f"budget {b.describe()}"
+                             + (f" ({', '.join(scope)})" if scope else ""))
             target = "*" if r.match is None else str(r.match)
             lines.append(f"{target}: {'; '.join(parts) if parts else 'keep everything'}")
         return "\n".join(lines)
 
 
-def _parse_rule(doc: object, where: str) -> Rule:
+def _describe_auto(f: AdaptiveSimilarityFilter) -> str:
+    fields = ",".join(f.fields) if f.fields else "all fields"
+    goals = []
+    if f.snapshots_per_hour is not None:
+        goals.append(f"{f.snapshots_per_hour:g} snapshots")
+    if f.bytes_per_hour is not None:
+        goals.append(format_size(f.bytes_per_hour))
+    goal = " and ".join(goals) + " per hour per entity" if goals else ""
+    if f.keep_share is not None:
+        goal += (", at most " if goal else "") + f"{f.keep_share:.3g} of the snapshots offered"
+    return (f"similarity {f.distance} d_min=auto n={f.n} on {fields} (θ keeps {goal}; "
+            f"the quantile of {f.window_s:g} s of novelties, surplus repaid over "
+            f"{f.horizon_s:g} s)")
+
+
+def _specificity(match: MemoryID | None) -> int:
+    return 0 if match is None else 1 + sum(n is not None for n in match.names[1:])
+
+
+def _has_target(budget: Budget) -> bool:
+    """Whether ``budget`` gives the adaptive similarity threshold something to follow."""
+    return budget.has_rate or budget.bytes_share is not None
+
+
+def _parse_head(doc: object, where: str) -> tuple[MemoryID | None, Budget | None]:
+    """A rule's match and budget (what other rules' ``d_min = "auto"`` may need)."""
     if not isinstance(doc, dict):
         raise PolicyError(f"{where}: a rule must be a table")
     unknown = set(doc) - {"match", "online", "offline", "budget"}
@@ -307,6 +382,14 @@ def _parse_rule(doc: object, where: str) -> Rule:
         raise PolicyError(f"{where}: bad match {match_text!r}: {err}") from err
     if match is not None and match.time_ns is not None:
         raise PolicyError(f"{where}: match {match_text!r} must not carry a time")
+    budget = Budget.from_table(doc["budget"], f"{where}, budget") if "budget" in doc else None
+    return match, budget
+
+
+def _parse_rule(doc: dict[str, Any], where: str,
+                head: tuple[MemoryID | None, Budget | None],
+                target_for: Callable[[MemoryID | None], tuple[Budget, str] | None]) -> Rule:
+    match, budget = head
     online_doc = doc.get("online", {})
     if not isinstance(online_doc, dict):
         raise PolicyError(f"{where}: `online` must be a table")
@@ -315,7 +398,11 @@ def _parse_rule(doc: object, where: str) -> Rule:
         if kind not in _ONLINE:
             raise PolicyError(f"{where}: unknown online filter {kind!r} "
                               f"(known: {', '.join(_ONLINE)})")
-        online.append(_build(_ONLINE[kind], params, f"{where}, online.{kind}"))
+        if kind == "similarity":
+            online.append(_similarity(params, f"{where}, online.{kind}",
+                                      lambda: target_for(match)))
+        else:
+            online.append(_build(_ONLINE[kind], params, f"{where}, online.{kind}"))
     offline_doc = doc.get("offline", {})
     if not isinstance(offline_doc, dict):
         raise PolicyError(f"{where}: `offline` must be a table")
@@ -336,26 +423,66 @@ def _parse_rule(doc: object, where: str) -> Rule:
     offline = OfflineSteps(decay=step(DecayFilter, "decay"),
                            encoding=step(EncodingStep, "encoding"),
                            latent=step(LatentFilter, "latent"), keep_raw=keep_raw)
-    budget = Budget.from_table(doc["budget"], f"{where}, budget") if "budget" in doc else None
     return Rule(match, tuple(online), offline, budget)
 
 
-def _check_rates(top: Budget | None, rules: tuple[Rule, ...], origin: str) -> None:
-    """Refuse an online rate that no filter follows.
+#: Keys of ``[rule.online.similarity]`` with ``d_min = "auto"`` (the targets come from budgets).
+_AUTO_KEYS = ("d_min", "n", "distance", "fields", "window_s", "horizon_s")
+
+
+def _similarity(params: object, where: str,
+                target: Callable[[], tuple[Budget, str] | None]) -> OnlineFilter:
+    """A fixed-threshold :class:`SimilarityFilter`, or for ``d_min = "auto"`` an
+    :class:`AdaptiveSimilarityFilter` following the budget ``target()`` finds.
+
+    Raises:
+        PolicyError: naming ``where`` and the key, for a bad table or no budget to follow.
+    """
+    d_min = params.get("d_min") if isinstance(params, dict) else None
+    if d_min != "auto":
+        if isinstance(d_min, str):
+            raise PolicyError(f"{where}: `d_min` must be a number or \"auto\", got {d_min!r}")
+        return _build(SimilarityFilter, params, where)
+    assert isinstance(params, dict)
+    unknown = set(params) - set(_AUTO_KEYS)
+    if unknown:
+        raise PolicyError(f"{where}: unknown keys {sorted(unknown)} with d_min = \"auto\" "
+                          f"(allowed: {', '.join(_AUTO_KEYS)}; the targets come from budgets)")
+    found = target()
+    if found is None:
+        raise PolicyError(f"{where}: d_min = \"auto\" needs a budget to follow: "
+                          "`snapshots_per_hour`, `bytes_per_hour` or `bytes` as a share "
+                          "(\"1%\") in this rule's [rule.budget], a less specific rule's, or "
+                          "the top-level [budget]")
+    budget, _ = found
+    kw = {k: v for k, v in params.items() if k != "d_min"}
+    kw.update(snapshots_per_hour=budget.snapshots_per_hour,
+              bytes_per_hour=budget.bytes_per_hour, keep_share=budget.bytes_share)
+    try:
+        return AdaptiveSimilarityFilter(**kw)
+    except (ValueError, TypeError) as err:
+        raise PolicyError(f"{where}: {err}") from err
+
+
+def _check_rates(top: Budget | None, rules: tuple[Rule, ...], origin: str,
+                 followed: set[str]) -> None:
+    """Refuse an online rate that no filter follows: a rule's own rate needs a
+    ``d_min = "auto"`` filter in that rule; the top level's, one anywhere that follows it.
 
     Raises:
         PolicyError: naming the budget and its rate key.
     """
     for i, r in enumerate(rules):
-        if r.budget is not None and r.budget.has_rate:
+        if r.budget is not None and r.budget.has_rate and not any(
+                isinstance(f, AdaptiveSimilarityFilter) for f in r.online):
             raise PolicyError(f"{origin}, rule {i + 1}, budget: `{_rate_key(r.budget)}` is an "
                               "online rate, which only an adaptive similarity filter follows "
                               "(`d_min = \"auto\"` in [rule.online.similarity]); this rule has "
                               "none, and a fixed d_min or the frequency filter ignores rates")
-    if top is not None and top.has_rate:
+    if top is not None and top.has_rate and f"{origin}, budget" not in followed:
         raise PolicyError(f"{origin}, budget: `{_rate_key(top)}` is an online rate, which only "
                           "an adaptive similarity filter follows (`d_min = \"auto\"` in "
-                          "[rule.online.similarity]); no rule has one")
+                          "[rule.online.similarity]); no rule has one that follows it")
 
 
 def _rate_key(budget: Budget) -> str:
