@@ -37,6 +37,8 @@ from robolethe.timeline import nearest_of
 from robolethe.working import EntityState
 
 _OUT_OF_ORDER = ("raise", "drop")
+#: Seconds between two reports of stored sizes to an entity's filters (see _report_sizes).
+_SIZE_REPORT_S = 1.0
 
 
 @dataclass
@@ -308,6 +310,29 @@ class Memory:
             if o.fields is not None:
                 with o.state.lock:
                     o.state.pending.pop(o.time_ns, None)
+        self._report_sizes(batch)
+
+    def _report_sizes(self, batch: list[_Offer]) -> None:
+        """Tell filters that follow a byte rate what the snapshots they kept cost on disk.
+
+        The store's totals are one query over the entity's rows (0.5 µs a row), so an entity
+        is asked at most every :data:`_SIZE_REPORT_S`, and at most 1 % of the writer's time
+        goes to it; the size of a kept frame changes slowly.
+        """
+        now = time.monotonic()
+        for state in {id(o.state): o.state for o in batch if o.fields is not None}.values():
+            if not state.chain.wants_sizes or (
+                    state.stored_at is not None and now < state.stored_at):
+                continue
+            info = self.store.info(state.id)
+            done = time.monotonic()
+            n_before, bytes_before = state.stored
+            state.stored = (info.stored, info.stored_nbytes)
+            state.stored_at = done + max(_SIZE_REPORT_S, 100 * (done - now))
+            added, added_bytes = info.stored - n_before, info.stored_nbytes - bytes_before
+            if added > 0 and added_bytes > 0:
+                with state.lock:
+                    state.chain.observe_stored(added, added_bytes)
 
     def _check_usable(self) -> None:
         if self._closed:
@@ -357,7 +382,11 @@ class Memory:
                                                         page=max(1, chain.history_needed)))
                 for snap in reversed(history[:max(1, chain.history_needed)]):
                     chain.prime(snap.time_ns, snap.fields or {})
-        return EntityState(eid, self._capacity_for(eid), chain, schema, newest)
+        state = EntityState(eid, self._capacity_for(eid), chain, schema, newest)
+        if chain.wants_sizes and newest is not None:
+            info = self.store.info(eid)  # sizes are reported for what this session adds
+            state.stored = (info.stored, info.stored_nbytes)
+        return state
 
     def _capacity_for(self, eid: MemoryID) -> int:
         best, depth = self._capacity, -1
