@@ -131,8 +131,8 @@ def test_describe_explains_budgets_in_words():
     lines = p.describe().splitlines()
     assert lines[0] == "whole memory: budget at most 20 GB stored; the newest 600 s never forgotten"
     assert lines[1] == "*: keep everything"
-    assert lines[2] == ("Vision: budget shared by the entities it matches: at most 0.01 of the "
-                        "raw data's bytes stored (1 %); no entity below 10% of the budget")
+    assert lines[2] == ("Vision: budget at most 0.01 of the raw data's bytes stored (1 %); no "
+                        "entity below 10% of the budget (sizes for its entities together)")
     assert lines[3] == "Vision/ImageRGB/head_camera: keep everything"
     # Without budgets the text is what it always was.
     assert Policy.from_toml(_policy()).describe().splitlines()[0] == "*: keep everything"
