@@ -2,12 +2,33 @@
 
 from __future__ import annotations
 
+import errno
 import importlib
+from typing import Any
 
 import click
 
+from robolethe.cli_util import fail
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+
+class RoboletheGroup(click.Group):
+    """The command group; ends a command that the system refuses (a file that cannot be
+    written, a full disk, too little memory) with one ``error:`` line and exit status 2,
+    like every error a command reports itself, instead of a traceback."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except OSError as err:
+            if err.errno == errno.EPIPE:  # stdout closed early (`| head`): click handles it
+                raise
+            fail(err)
+        except MemoryError as err:
+            fail(f"not enough memory{': ' + str(err) if str(err) else ''}; "
+                 "ask for less (smaller sizes or fewer frames)")
+
+
+@click.group(cls=RoboletheGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="robolethe")
 def cli() -> None:
     """robolethe: an episodic long-term memory for robots that forgets on purpose.
