@@ -13,11 +13,30 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from robolethe.cli_util import TIME, fail, human_bytes
+from robolethe.cli_util import TIME, TIME_MAX_NS, FiniteFloat, OutputPath, fail, human_bytes
 from robolethe.errors import RoboletheError
 
 if TYPE_CHECKING:
+    from robolethe.ids import MemoryID
     from robolethe.snapshot import Snapshot
+
+#: The longest episode the demos run (the simulator's limit too): a day.
+DEMO_MAX_DURATION_S = 24 * 3600.0
+
+
+def _parse_id(text: str, what: str) -> MemoryID:
+    """A memory ID from the command line; a snapshot time must fit the store (below 2**63).
+
+    Raises:
+        InvalidIDError: malformed, or its time is too large.
+    """
+    from robolethe.errors import InvalidIDError
+    from robolethe.ids import MemoryID
+
+    mid = MemoryID.parse(text)
+    if mid.time_ns is not None and mid.time_ns > TIME_MAX_NS:
+        raise InvalidIDError(f"{what} {text!r}: a snapshot time must be below 2**63 ns")
+    return mid
 
 
 @click.command("info")
@@ -82,21 +101,33 @@ def _snapshot_json(snap: Snapshot) -> dict[str, Any]:
 @click.option("--range", "range_", type=(TIME, TIME), help="All snapshots from A to B (inclusive).")
 @click.option("--no-data", is_flag=True, help="Times only, without field data.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON lines.")
-@click.option("--limit", type=int, default=50, show_default=True,
+@click.option("--limit", type=click.IntRange(min=1), default=50, show_default=True,
               help="At most this many snapshots for --range.")
 def query_cmd(ltm: str, entity: str, before: int | None, at: int | None,
               range_: tuple[int, int] | None, no_data: bool, as_json: bool, limit: int) -> None:
     """Query one entity of an LTM; without an option, its newest snapshot.
 
-    ENTITY is an entity ID such as Vision/ImageRGB/head_camera/rgb. TIME is integer
-    nanoseconds or a number with a unit: 12.5s, 300ms, 2min.
+    ENTITY is an entity ID such as Vision/ImageRGB/head_camera/rgb, or a snapshot ID
+    ENTITY@TIME_NS (as query and ledger print them), which is the same as --at TIME_NS. TIME
+    is integer nanoseconds or a number with a unit: 12.5s, 300ms, 2min.
     """
-    from robolethe import MemoryID, open_ltm
+    from robolethe import open_ltm
 
+    try:
+        mid = _parse_id(entity, "ENTITY")
+    except RoboletheError as err:
+        fail(err)
+    if mid.time_ns is not None:
+        if before is not None or at is not None or range_ is not None:
+            fail(f"{entity} names a snapshot time (@{mid.time_ns}); give the entity alone "
+                 "with --before, --at or --range, or the snapshot ID alone")
+        at = mid.time_ns
     if sum(x is not None for x in (before, at, range_)) > 1:
         fail("use at most one of --before, --at, --range")
+    if range_ is not None and range_[0] > range_[1]:
+        fail(f"--range {range_[0]} {range_[1]}: the start is after the end")
     try:
-        eid = MemoryID.parse(entity).entity_id()
+        eid = mid.entity_id()
         with open_ltm(ltm) as store:
             if not store.has_entity(eid):
                 raise RoboletheError(f"{ltm} holds no entity {eid}; it holds: "
@@ -173,15 +204,30 @@ def policy_show_cmd(name: str) -> None:
 @click.option("--entity", help="Only this entity.")
 @click.option("--at", "at", type=TIME, help="Only decisions about the snapshot at TIME.")
 @click.option("--forgotten", is_flag=True, help="Only decisions that forgot a snapshot.")
-@click.option("--limit", type=int, default=50, show_default=True)
+@click.option("--limit", type=click.IntRange(min=1), default=50, show_default=True,
+              help="At most this many decisions.")
 def ledger_cmd(ltm: str, entity: str | None, at: int | None, forgotten: bool, limit: int) -> None:
-    """Why is it gone? Print forgetting decisions from an LTM's ledger."""
-    from robolethe import MemoryID, open_ltm
+    """Why is it gone? Print forgetting decisions from an LTM's ledger.
 
+    --entity also takes a snapshot ID ENTITY@TIME_NS, the same as --entity ENTITY --at
+    TIME_NS.
+    """
+    from robolethe import open_ltm
+
+    mid = None
+    try:
+        if entity is not None:
+            mid = _parse_id(entity, "--entity")
+    except RoboletheError as err:
+        fail(err)
+    if mid is not None and mid.time_ns is not None:
+        if at is not None and at != mid.time_ns:
+            fail(f"--entity {entity} names the time {mid.time_ns}, --at another")
+        at, mid = mid.time_ns, mid.entity_id()
     shown = 0
     try:
         with open_ltm(ltm) as store:
-            for row in store.ledger(MemoryID.parse(entity) if entity else None):
+            for row in store.ledger(mid):
                 if (at is not None and row.time_ns != at) or (forgotten and row.kept):
                     continue
                 score = "-" if row.score is None else f"{row.score:.6g}"
@@ -196,11 +242,12 @@ def ledger_cmd(ltm: str, entity: str | None, at: int | None, forgotten: bool, li
 
 
 @click.command("demo")
-@click.option("-o", "--out", type=click.Path(file_okay=False), default="reports/demo",
+@click.option("-o", "--out", type=OutputPath(file_okay=False, suffix_room=64),
+              default="reports/demo",
               show_default=True, help="Folder for the episode, the memory and the report.")
 @click.option("--policy", default="table1-16", show_default=True, help="Preset or TOML file.")
-@click.option("--duration", type=float, default=None,
-              help="Seconds of episode (default 40; 30 with --synthetic).")
+@click.option("--duration", type=FiniteFloat(0, DEMO_MAX_DURATION_S, min_open=True),
+              default=None, help="Seconds of episode (default 40; 30 with --synthetic).")
 @click.option("--synthetic", is_flag=True,
               help="Only show online forgetting on a generated stream (seconds, no simulator).")
 def demo_cmd(out: str, policy: str, duration: float | None, synthetic: bool) -> None:
@@ -211,12 +258,16 @@ def demo_cmd(out: str, policy: str, duration: float | None, synthetic: bool) -> 
     object was last seen and scores the answers against the episode without forgetting.
     Writes OUT/report.md and a plot.
     """
+    from robolethe.policy import Policy
+
+    if synthetic and policy == "table1-16":
+        policy = "table1-6"  # the synthetic stream has no episode to sleep on
     try:
+        Policy.load(policy)  # a bad policy fails now, not after the episode is rendered
         if synthetic:
             from robolethe.demo.online import run_online_demo
 
-            run_online_demo(Path(out), policy if policy != "table1-16" else "table1-6",
-                            30.0 if duration is None else duration)
+            run_online_demo(Path(out), policy, 30.0 if duration is None else duration)
         else:
             from robolethe.demo.household import run_household_demo
 
