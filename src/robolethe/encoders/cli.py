@@ -12,7 +12,7 @@ from pathlib import Path
 
 import click
 
-from robolethe.cli_util import fail
+from robolethe.cli_util import FiniteFloat, OutputPath, fail
 from robolethe.errors import RoboletheError
 
 #: The :class:`~robolethe.encoders.wae.WAEConfig` defaults of the options below.
@@ -23,61 +23,74 @@ WAE_DEFAULTS: dict[str, int | float] = {
 #: :data:`robolethe.encoders.episodes.IMAGE_ENTITY` and ``IMAGE_FIELD``.
 IMAGE_ENTITY = "Vision/ImageRGB/head_camera/rgb"
 IMAGE_FIELD = "image"
+#: The largest --image-size: far above the cameras' frames, and a network that still fits.
+MAX_IMAGE_SIZE = 1024
 
 
 @click.command("train-encoder")
 @click.argument("episodes", nargs=-1, required=True, metavar="EPISODE...")
 @click.option("-o", "--output", "output", required=True, metavar="MODEL",
-              type=click.Path(dir_okay=False, path_type=Path),
+              type=OutputPath(dir_okay=False, path_type=Path, suffix_room=4),
               help="Model file to write (weights, config and content hash).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing MODEL.")
 @click.option("--steps", type=click.IntRange(min=0), default=WAE_DEFAULTS["steps"],
               show_default=True,
               help="Optimiser steps.")
 @click.option("--max-frames", type=click.IntRange(min=2), default=WAE_DEFAULTS["max_frames"],
               show_default=True, help="Frames to train on, sampled evenly over all episodes.")
-@click.option("--seed", type=click.IntRange(min=0), default=WAE_DEFAULTS["seed"],
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=WAE_DEFAULTS["seed"],
               show_default=True,
               help="Seed of weight init, batch order and prior samples.")
-@click.option("--latent-dim", type=click.IntRange(min=1), default=WAE_DEFAULTS["latent_dim"],
+@click.option("--latent-dim", type=click.IntRange(1, 4096), default=WAE_DEFAULTS["latent_dim"],
               show_default=True, help="Size of the latent vector.")
-@click.option("--image-size", type=int, default=WAE_DEFAULTS["image_size"], show_default=True,
-              help="Side the frames are resized to (multiple of 4, at least 8).")
-@click.option("--lambda-mmd", type=click.FloatRange(min=0), default=WAE_DEFAULTS["lambda_mmd"],
+@click.option("--image-size", type=click.IntRange(8, MAX_IMAGE_SIZE),
+              default=WAE_DEFAULTS["image_size"], show_default=True,
+              help=f"Side the frames are resized to (a multiple of 4, 8 to {MAX_IMAGE_SIZE}).")
+@click.option("--lambda-mmd", type=FiniteFloat(min=0), default=WAE_DEFAULTS["lambda_mmd"],
               show_default=True, help="Weight of the MMD penalty.")
 @click.option("--batch-size", type=click.IntRange(min=2), default=WAE_DEFAULTS["batch_size"],
               show_default=True, help="Images per step.")
-@click.option("--val-fraction", type=click.FloatRange(0, 0.5), default=0.1, show_default=True,
+@click.option("--val-fraction", type=FiniteFloat(0, 0.5), default=0.1, show_default=True,
               help="Share of sampled frames held out to measure reconstruction PSNR.")
 @click.option("--entity", default=IMAGE_ENTITY, show_default=True,
               help="Image entity to train on.")
 @click.option("--field", default=IMAGE_FIELD, show_default=True, help="Its image field.")
-@click.option("--threads", type=click.IntRange(min=1), default=None,
+@click.option("--threads", type=click.IntRange(1, 1024), default=None,
               help="Training threads [default: all cores]. The content hash is reproducible "
                    "for a given thread count.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
-def train_encoder_cmd(episodes: tuple[str, ...], output: Path, steps: int, max_frames: int,
-                      seed: int, latent_dim: int, image_size: int, lambda_mmd: float,
-                      batch_size: int, val_fraction: float, entity: str, field: str,
-                      threads: int | None, quiet: bool) -> None:
+def train_encoder_cmd(episodes: tuple[str, ...], output: Path, overwrite: bool, steps: int,
+                      max_frames: int, seed: int, latent_dim: int, image_size: int,
+                      lambda_mmd: float, batch_size: int, val_fraction: float, entity: str,
+                      field: str, threads: int | None, quiet: bool) -> None:
     """Train the image encoder (a Wasserstein autoencoder) on raw episodes.
 
     EPISODE is an episode folder holding raw.ltm, or an LTM file. Frames of the head camera
     are sampled evenly over all episodes; some between them are held out, and their
     reconstruction PSNR is printed at the end. Training is deterministic per seed: the same
     episodes and options give the same content hash on the same machine and thread count.
+    MODEL must not exist (unless --overwrite) and must not be one of the episodes.
 
     \b
     Example:
       robolethe train-encoder data/episodes/seed1 data/episodes/seed2 -o wae.model
     """
-    from robolethe.encoders.episodes import train_on_episodes
+    from robolethe.encoders.episodes import episode_ltm, train_on_episodes
     from robolethe.encoders.wae import EncoderError, WAEConfig
+    from robolethe.io.atomic import refuse_overlap
 
     try:
         config = WAEConfig(image_size=image_size, latent_dim=latent_dim, lambda_mmd=lambda_mmd,
                            batch_size=batch_size, steps=steps, max_frames=max_frames, seed=seed)
-        if not output.parent.exists():
+        ltms = [episode_ltm(e) for e in episodes]
+        # Neither the input LTMs nor their SQLite logs may be replaced by the model.
+        refuse_overlap(output, [*episodes, *ltms,
+                                *(f"{p}{s}" for p in ltms for s in ("-wal", "-shm"))])
+        if not output.parent.is_dir():
             raise EncoderError(f"output folder {output.parent} does not exist")
+        if output.exists() and not overwrite:
+            raise EncoderError(f"{output} exists already; choose another name, remove it or "
+                               "pass --overwrite")
         model = train_on_episodes(episodes, config, val_fraction=val_fraction, entity=entity,
                                   field=field, progress=not quiet, num_threads=threads)
         model.save(output)

@@ -120,6 +120,7 @@ def sample_episode_frames(episodes: Sequence[str | os.PathLike[str]], n: int, im
     picks = np.unique(np.linspace(0, available - 1, take).round().astype(np.int64))
     starts = np.concatenate([[0], np.cumsum(counts)])
     ep_of = np.searchsorted(starts, picks, side="right") - 1
+    _check_memory(len(picks), image_size)
     images = np.empty((len(picks), image_size, image_size, 3), np.uint8)
     chosen_t = np.empty(len(picks), np.int64)
     bar = None
@@ -158,6 +159,22 @@ def sample_episode_frames(episodes: Sequence[str | os.PathLike[str]], n: int, im
         if bar is not None:
             bar.close()
     return EpisodeFrames(images, ep_of.astype(np.int64), chosen_t, available)
+
+
+def _check_memory(n: int, image_size: int) -> None:
+    """Refuse a frame array larger than the memory available now (before allocating it).
+
+    Raises:
+        EncoderError: ``n`` frames of ``image_size``² RGB do not fit.
+    """
+    import psutil
+
+    need = n * image_size * image_size * 3
+    free = psutil.virtual_memory().available
+    if need > free:
+        raise EncoderError(f"{n} frames at {image_size}×{image_size} need {need / 2**30:.1f} GiB "
+                           f"of memory, {free / 2**30:.1f} GiB are available: use a smaller "
+                           "image size or fewer frames")
 
 
 def split_holdout(n: int, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
