@@ -11,10 +11,15 @@ from typing import Any
 
 import click
 
-from robolethe.cli_util import fail
+from robolethe.cli_util import FiniteFloat, OutputPath, fail
 from robolethe.errors import RoboletheError
 from robolethe.machine import describe
-from robolethe.sim.layout import RAW_LTM, is_episode
+from robolethe.sim.layout import EPISODE_JSON, GROUND_TRUTH, RAW_LTM, is_episode
+
+#: Table I has rows 1 to 16.
+N_ROWS = 16
+#: What ``detector-check`` reads from an episode's ground truth.
+_GROUND_TRUTH_KEYS = ("object_names", "frame_times_ns", "visible_pixels")
 
 REFERENCE = [(Path("data/episodes/ep1"), 1), (Path("data/episodes/ep2"), 2),
              (Path("data/episodes/ep3"), 3)]
@@ -62,19 +67,62 @@ def ensure_encoder(episodes: Sequence[Path], path: Path, steps: int | None,
     return model, dict(model.train_info)
 
 
+def check_episode(directory: Path, ground_truth: bool = False) -> None:
+    """Refuse a folder that is not a whole episode ``robolethe simulate`` wrote.
+
+    Reads only ``episode.json``, the raw LTM's header and (with ``ground_truth``) the
+    names in ``ground_truth.npz``, so that a bad folder fails before any long work.
+
+    Raises:
+        RoboletheError: naming the folder and what is missing or malformed.
+    """
+    import zipfile
+
+    from robolethe.eval.experiment import load_episode
+
+    hint = "make one with `robolethe simulate`"
+    if not (directory / RAW_LTM).is_file():
+        raise RoboletheError(f"{directory} is not an episode folder (no {RAW_LTM}); {hint}")
+    if not (directory / EPISODE_JSON).is_file():
+        raise RoboletheError(f"{directory} is not a finished episode (no {EPISODE_JSON}); "
+                             f"{hint}")
+    try:
+        load_episode(directory)
+    except RoboletheError as err:
+        raise RoboletheError(f"{directory} is not a usable episode: {err}") from err
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        # UnicodeDecodeError and json's errors are ValueErrors; a missing key a KeyError
+        raise RoboletheError(f"{directory}: {EPISODE_JSON} is not one `robolethe simulate` "
+                             f"writes ({type(err).__name__}: {err})") from err
+    if ground_truth:
+        import numpy as np
+
+        path = directory / GROUND_TRUTH
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                missing = [k for k in _GROUND_TRUTH_KEYS if k not in data.files]
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            raise RoboletheError(f"{directory}: cannot read {GROUND_TRUTH} "
+                                 f"({type(err).__name__}: {err})") from err
+        if missing:
+            raise RoboletheError(f"{directory}: {GROUND_TRUTH} lacks {', '.join(missing)}")
+
+
 @click.command("experiment")
 @click.argument("episodes", nargs=-1, type=click.Path(file_okay=False))
-@click.option("-o", "--out", type=click.Path(file_okay=False), default="reports/experiment",
+@click.option("-o", "--out", type=OutputPath(file_okay=False, suffix_room=96),
+              default="reports/experiment",
               show_default=True, help="Where report.md, results.json and the plots go.")
 @click.option("--quick", is_flag=True,
               help=f"Two {QUICK_DURATION_S:g} s episodes and coarse grids (minutes, not hours).")
 @click.option("--rows", default="1-16", show_default=True,
               help="Table I rows to run, e.g. 1-5 or 2,6,16.")
-@click.option("--tolerance", type=float, default=0.5, show_default=True,
-              help="Metres within which an answer counts as correct.")
-@click.option("--encoder", "encoder_path", type=click.Path(dir_okay=False),
+@click.option("--tolerance", type=FiniteFloat(min=0, min_open=True), default=0.5,
+              show_default=True, help="Metres within which an answer counts as correct.")
+@click.option("--encoder", "encoder_path", type=OutputPath(dir_okay=False, suffix_room=4),
               help="Trained encoder to use (default: OUT/encoder.model, trained if missing).")
-@click.option("--encoder-steps", type=int, help="Training steps if the encoder is trained here.")
+@click.option("--encoder-steps", type=click.IntRange(min=0),
+              help="Training steps if the encoder is trained here.")
 @click.option("--end-to-end/--staged", default=None,
               help="Rerun each row's chosen setting end to end (replay + one sleep with vacuum) "
                    "for its reported figures, or report the staged sweep run. Default: "
@@ -106,9 +154,11 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
         if episodes:
             dirs = [Path(e) for e in episodes]
             for d in dirs:
-                if not (d / RAW_LTM).exists():
-                    raise RoboletheError(f"{d} is not an episode folder (no {RAW_LTM}); "
-                                         "make one with `robolethe simulate`")
+                check_episode(d)
+            names = [d.name for d in dirs]
+            if len(set(names)) < len(names):
+                raise RoboletheError("two episodes have the same folder name; each one's "
+                                     "results are kept under its name")
         elif quick:
             dirs = ensure_episodes(QUICK, QUICK_DURATION_S)
         else:
@@ -206,22 +256,34 @@ def merge_parts(dirs: Sequence[Path], out_dir: Path) -> dict[str, Any]:
 
 
 def _parse_rows(text: str) -> tuple[int, ...]:
-    rows: list[int] = []
+    """Table I rows from ``1-5``, ``2,6,16`` or ``1-3,9``.
+
+    Raises:
+        RoboletheError: not rows, a row outside 1..16, or a range that ends before it starts.
+    """
+    problem = f"--rows {text!r}: give Table I rows between 1 and {N_ROWS}, e.g. 1-5 or 2,6,16"
+    rows: set[int] = set()
     for part in text.split(","):
         part = part.strip()
-        if "-" in part:
-            a, b = part.split("-", 1)
-            rows.extend(range(int(a), int(b) + 1))
-        elif part:
-            rows.append(int(part))
-    if not rows or any(r < 1 or r > 16 for r in rows):
-        raise RoboletheError(f"--rows {text!r}: give Table I rows between 1 and 16")
-    return tuple(sorted(set(rows)))
+        if not part:
+            continue
+        first, dash, last = part.partition("-")
+        ends = [first.strip(), last.strip()] if dash else [first]
+        if not all(e.isascii() and e.isdigit() and len(e) <= 2 for e in ends):
+            raise RoboletheError(problem)
+        a, b = int(ends[0]), int(ends[-1])
+        if not 1 <= a <= b <= N_ROWS:
+            raise RoboletheError(problem)
+        rows.update(range(a, b + 1))
+    if not rows:
+        raise RoboletheError(problem)
+    return tuple(sorted(rows))
 
 
 @click.command("detector-check")
 @click.argument("episode", type=click.Path(file_okay=False, exists=True))
-@click.option("--every", type=int, default=1, show_default=True, help="Check every N-th frame.")
+@click.option("--every", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Check every N-th frame.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def detector_check_cmd(episode: str, every: int, as_json: bool) -> None:
     """Validate the pixel detector against the simulator's segmentation.
@@ -232,6 +294,7 @@ def detector_check_cmd(episode: str, every: int, as_json: bool) -> None:
     from robolethe.eval.validate import validate_detector
 
     try:
+        check_episode(Path(episode), ground_truth=True)
         v = validate_detector(Path(episode), every=every).to_json()
     except RoboletheError as err:
         fail(err)
