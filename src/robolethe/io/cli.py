@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from robolethe.cli_util import fail
+from robolethe.cli_util import OutputPath, fail
 from robolethe.errors import RoboletheError
 from robolethe.io.errors import BagError
 
@@ -51,8 +51,8 @@ def _routes(bag_path: str, topic_map: str | None, unknown: str | None) -> str:
 
 @click.command("ingest")
 @click.argument("bags", nargs=-1, required=True, type=click.Path())
-@click.option("-o", "--output", "ltm", required=True, type=click.Path(dir_okay=False),
-              help="The LTM to write.")
+@click.option("-o", "--output", "ltm", required=True,
+              type=OutputPath(dir_okay=False, suffix_room=8), help="The LTM to write.")
 @click.option("--policy", "-p", default="none", show_default=True,
               help="Forgetting policy: a preset (table1-1 … table1-16, none) or a TOML file.")
 @click.option("--map", "topic_map", help=_MAP_HELP)
@@ -120,7 +120,7 @@ def _ingest_json(report: IngestReport) -> dict[str, Any]:
 
 @click.command("export")
 @click.argument("source", type=click.Path())
-@click.option("-o", "--output", "out", required=True, type=click.Path(),
+@click.option("-o", "--output", "out", required=True, type=OutputPath(suffix_room=12),
               help="The bag: NAME.mcap (one ROS 2 MCAP file), NAME.bag (ROS 1), NAME.db3, or a "
                    "folder name (ROS 2 bag folder).")
 @click.option("--entity", "entities", multiple=True,
@@ -163,7 +163,7 @@ def export_cmd(source: str, out: str, entities: tuple[str, ...], joint_names: st
 
 @click.command("filter")
 @click.argument("source", metavar="IN", type=click.Path())
-@click.argument("out", metavar="OUT", type=click.Path())
+@click.argument("out", metavar="OUT", type=OutputPath(suffix_room=16))
 @click.option("--policy", "-p", required=True,
               help="Forgetting policy: a preset (table1-1 … table1-16) or a TOML file.")
 @click.option("--topics", "topics", multiple=True,
