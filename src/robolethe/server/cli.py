@@ -13,7 +13,7 @@ from pathlib import Path
 
 import click
 
-from robolethe.cli_util import fail
+from robolethe.cli_util import FiniteFloat, OutputPath, fail
 from robolethe.errors import RoboletheError
 
 #: :data:`robolethe.server.memory_server.DEFAULT_HOST`.
@@ -25,7 +25,7 @@ TOKEN_ENV = "ROBOLETHE_TOKEN"
 @click.command("serve")
 @click.option("--memory", "name", required=True, metavar="NAME",
               help="The memory's name, which clients connect to (e.g. Vision).")
-@click.option("--ltm", required=True, type=click.Path(dir_okay=False),
+@click.option("--ltm", required=True, type=OutputPath(dir_okay=False, suffix_room=8),
               help="The LTM file; created if missing, continued if it exists.")
 @click.option("--policy", default="none", show_default=True,
               help="Forgetting policy: a preset (robolethe policy list) or a TOML file.")
@@ -43,7 +43,7 @@ TOKEN_ENV = "ROBOLETHE_TOKEN"
 @click.option("--registry", type=click.Path(file_okay=False),
               help="Name registry folder (default: $ROBOLETHE_REGISTRY or the user's runtime "
                    "folder).")
-@click.option("--grace", default=5.0, show_default=True, type=click.FloatRange(min=0),
+@click.option("--grace", default=5.0, show_default=True, type=FiniteFloat(min=0),
               help="Seconds running calls may take to finish on shutdown.")
 @click.option("--workers", default=16, show_default=True, type=click.IntRange(min=2),
               help="Threads serving calls (each open subscription holds one).")
@@ -64,6 +64,7 @@ def serve_cmd(name: str, ltm: str, policy: str, capacity: int, host: str, port: 
     file, it continues that LTM.
     """
     from robolethe import Memory
+    from robolethe.policy import Policy
     from robolethe.server.auth import check_server_token, load_token
     from robolethe.server.memory_server import MemoryServer
     from robolethe.server.registry import Registry
@@ -71,10 +72,13 @@ def serve_cmd(name: str, ltm: str, policy: str, capacity: int, host: str, port: 
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     try:
+        loaded = Policy.load(policy)  # every cheap check before the LTM is opened
         token = check_server_token(load_token(token_file=token_file))
-        if not Path(ltm).parent.exists():
+        if not Path(ltm).parent.is_dir():
             fail(f"folder {Path(ltm).parent} does not exist")
-        memory = Memory(ltm, policy=policy, capacity=capacity)
+        memory = Memory(ltm, policy=loaded, capacity=capacity)
+    except UnicodeDecodeError:
+        fail(f"token file {token_file or '$ROBOLETHE_TOKEN_FILE'} is not UTF-8 text")
     except RoboletheError as err:
         fail(err)
     try:
@@ -100,8 +104,8 @@ def names_cmd(registry: str | None, as_json: bool) -> None:
     """List the memory servers in the name registry (entries of dead servers are removed)."""
     from robolethe.server.registry import Registry
 
-    reg = Registry(registry)
     try:
+        reg = Registry(registry)
         entries = reg.entries(prune=True)
     except RoboletheError as err:
         fail(err)
