@@ -7,9 +7,12 @@ from pathlib import Path
 
 import click
 
-from robolethe.cli_util import fail
+from robolethe.cli_util import OutputPath, fail
 from robolethe.errors import RoboletheError
-from robolethe.sim.layout import EPISODE_JSON
+from robolethe.sim.layout import EPISODE_JSON, RAW_LTM
+
+#: What ``preview`` reads from ``episode.json`` for the sheet's title.
+_PREVIEW_KEYS = ("seed", "duration_s", "n_objects", "resolution")
 
 
 class ResolutionParam(click.ParamType):  # type: ignore[type-arg]  # generic in newer click
@@ -39,7 +42,8 @@ class ResolutionParam(click.ParamType):  # type: ignore[type-arg]  # generic in 
 @click.option("--objects", "-n", "n_objects", type=click.IntRange(1, 40), default=40,
               show_default=True,
               help="Household objects in the room (23: the paper's real-robot variant).")
-@click.option("--output", "-o", "out_dir", type=click.Path(file_okay=False), required=True,
+@click.option("--output", "-o", "out_dir", type=OutputPath(file_okay=False, suffix_room=32),
+              required=True,
               help="Episode directory to write (must be empty unless --force).")
 @click.option("--resolution", "-r", type=ResolutionParam(), default="320x240",
               show_default=True, help="Head-camera image size.")
@@ -94,7 +98,8 @@ def simulate_cmd(duration: float, seed: int, n_objects: int, out_dir: str,
               help="How many evenly spaced frames to show.")
 @click.option("--columns", "-c", type=click.IntRange(1, 40), default=6, show_default=True,
               help="Frames per row.")
-@click.option("--output", "-o", "out", type=click.Path(dir_okay=False), default=None,
+@click.option("--output", "-o", "out", type=OutputPath(dir_okay=False, suffix_room=0),
+              default=None,
               help="PNG to write [default: EPISODE/contact_sheet.png].")
 def preview_cmd(episode: str, frames: int, columns: int, out: str | None) -> None:
     """Write a contact sheet of an episode: sampled head-camera frames with their times.
@@ -104,10 +109,38 @@ def preview_cmd(episode: str, frames: int, columns: int, out: str | None) -> Non
     from robolethe.sim.preview import write_contact_sheet
 
     try:
+        _check_episode_meta(Path(episode))
         path = write_contact_sheet(episode, frames, columns, out)
     except RoboletheError as err:
         fail(err)
     click.echo(f"wrote {path}")
+
+
+def _check_episode_meta(episode: Path) -> None:
+    """Refuse a folder whose ``episode.json`` and raw LTM are not the simulator's.
+
+    Raises:
+        RoboletheError: naming the folder and what is missing or malformed.
+    """
+    hint = "generate one with `robolethe simulate`"
+    path = episode / EPISODE_JSON
+    if not (episode / RAW_LTM).is_file() or not path.is_file():
+        raise RoboletheError(f"{episode} holds no episode (no {RAW_LTM} or {EPISODE_JSON}); "
+                             f"{hint}")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:  # UnicodeDecodeError and JSONDecodeError included
+        raise RoboletheError(f"cannot read {path}: {err}") from err
+    missing = [k for k in _PREVIEW_KEYS if not isinstance(meta, dict) or k not in meta]
+    if not missing:
+        if not (isinstance(meta["resolution"], list) and len(meta["resolution"]) == 2):
+            missing = ["a [width, height] resolution"]
+        elif isinstance(meta["duration_s"], bool) or \
+                not isinstance(meta["duration_s"], (int, float)):
+            missing = ["a duration_s in seconds"]
+    if missing:
+        raise RoboletheError(f"{path} is not the simulator's (it lacks {', '.join(missing)}); "
+                             f"{hint}")
 
 
 COMMANDS = [simulate_cmd, preview_cmd]
