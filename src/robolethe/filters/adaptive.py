@@ -8,19 +8,24 @@ The novelty of a snapshot x is the right side of Eq. 1, unchanged
 and x is kept when ``s(x) ≥ θ_t``. The cut-off is the output of a controller that makes the
 kept rate follow the budget (``d_min = "auto"``; docs/ARCHITECTURE.md §Budgets)::
 
-    R      = min(snapshots_per_hour, bytes_per_hour / b̂) / 3600    target, snapshots per s
-    ρ̂      = offered snapshots per second over the last window_s of data
-    r*     = R / ρ̂                   (or keep_share; the smaller one where both are set)
-    S      = kept − Σ target          surplus so far, in snapshots; at least −R·H (−r*·ρ̂·H)
-    r_eff  = clip(r* − S / (ρ̂ · H), 0, 1)                  slow integral correction, H = horizon_s
-    θ_t    = the (1 − r_eff) quantile of the novelties offered over the last window_s
+    R    = min(snapshots_per_hour, bytes_per_hour / b̂) / 3600   target, snapshots per second
+    ρ̂    = offered snapshots per second over the last window_s of data
+    r*   = R / ρ̂                (or keep_share; the smaller one where both are set)
+    S    = kept − Σ target       surplus so far, in snapshots, never below −r*·ρ̂·H
+    θ_t  = Q_{1−r*}(novelties offered over the last window_s) · exp(clip(S / (r*·ρ̂·H), ±4))
 
-The quantile alone would keep ``r*`` of a stationary stream if the novelties did not depend on
-θ; they do (a higher cut-off keeps older references, so later frames look more novel), and the
-integral term removes that bias: a surplus of S snapshots is paid back over the next H
-seconds, so the kept total over any long stretch is R·T up to a bounded number of snapshots.
-The deficit that counts is bounded by one horizon's target, so a long pause (or frames the
-frequency ceiling refused) cannot bank budget for a burst later.
+with H = ``horizon_s``; θ_t = 0 (keep) while r* ≥ 1 or fewer than two novelties are known.
+
+The quantile Q is the fast, feed-forward part: it tracks the distribution of novelties, so a
+new room (novelties shift up) is kept densely until its novelties fill the window, and a dull
+stretch sparsely. Alone it would keep ``r*`` of a stationary stream only if the novelties did
+not depend on θ; they do (a higher cut-off keeps older references, so later frames look more
+novel), and it cannot rise above the window's largest novelty. The integral term removes
+both: it scales θ_t by ``e`` per horizon's target of surplus (a multiplicative step, so it
+works in the novelty's own units whatever they are), which pays a surplus back within about
+H seconds and makes the kept total over any long stretch R·T up to a bounded number of
+snapshots. The deficit that counts is bounded by one horizon's target, so a long pause (or
+frames the frequency ceiling refused) cannot bank budget for a burst later.
 
 ``b̂``, the stored bytes of a kept snapshot, starts at its uncompressed size (so the filter
 errs towards keeping less) and follows the sizes the writer reports through
@@ -41,7 +46,7 @@ import numpy as np
 from robolethe.filters.base import Decision, check_count, check_number
 from robolethe.filters.similarity import SimilarityFilter, SimilarityState
 
-#: Most novelties the window holds (a 30 Hz camera fills 1800 in 60 s); older ones drop out.
+#: Most novelties the window holds (a 100 Hz stream fills 3000 in 30 s); older ones drop out.
 WINDOW_CAPACITY = 4096
 #: Bound on the integral term's exponent: θ_t moves at most e⁴ away from the quantile.
 _MAX_CORRECTION = 4.0
@@ -51,7 +56,7 @@ _TINY = 1e-12
 _SIZE_WEIGHT = 0.02
 
 
-@dataclass
+@dataclass(slots=True)
 class AdaptiveState:
     """Per-entity state: Eq. 1's references, the window of novelties and the controller's.
 
@@ -106,7 +111,8 @@ class AdaptiveSimilarityFilter:
         keep_share: target share (0–1] of the offered snapshots to keep.
         window_s: seconds of data time whose novelties set the quantile (and ρ̂).
         horizon_s: seconds over which a surplus or deficit is paid back (H).
-        every: recompute θ every this many decisions (also the warm-up: θ = 0 before).
+        every: recompute θ every this many decisions (at every one until the window holds
+            this many).
 
     Raises:
         ValueError: naming the parameter, for any value out of type or range, or no target.
@@ -162,7 +168,8 @@ class AdaptiveSimilarityFilter:
 
     def evaluate(self, state: AdaptiveState, time_ns: int, fields: dict[str, Any]) -> Decision:
         """Judge x against θ_t; record its novelty and the target it accrues."""
-        score = self._eq1.evaluate(state.similarity, time_ns, fields).score
+        score, x = self._eq1.score(state.similarity, fields)
+        state.similarity.candidate = (time_ns, x)  # as the fixed filter: reused if kept
         last, state.last_ns = state.last_ns, time_ns
         state.evaluated_ns = time_ns
         state.offered += 1
@@ -232,11 +239,9 @@ class AdaptiveSimilarityFilter:
 
     def _update(self, state: AdaptiveState, time_ns: int) -> None:
         """Recompute θ_t from the window's novelties, r* and S."""
-        times = state.times_ns[:state.size]
-        recent = times >= time_ns - round(self.window_s * 1e9)
-        values = state.novelties[:state.size][recent]
+        values, oldest_ns = self._window(state, time_ns - round(self.window_s * 1e9))
         count = len(values)
-        span_s = (time_ns - int(times[recent].min())) * 1e-9 if count else 0.0
+        span_s = (time_ns - oldest_ns) * 1e-9
         if count < 2 or span_s <= 0:
             state.theta = 0.0  # nothing to learn from yet (or since a pause): keep
             return
@@ -257,6 +262,28 @@ class AdaptiveSimilarityFilter:
         theta = float(np.partition(values, rank)[rank]) * math.exp(correction)
         # A cut-off of 0 would keep exact repeats; they are never worth a byte of budget.
         state.theta = theta if theta > _TINY else _TINY
+
+
+    @staticmethod
+    def _window(state: AdaptiveState, cutoff_ns: int) -> tuple[np.ndarray, int]:
+        """The novelties offered at or after ``cutoff_ns``, oldest first, and the oldest's
+        time; older ones leave the ring for good (times only grow, so each half of the ring
+        is sorted and a binary search finds the cut)."""
+        times, novelties, head, size = state.times_ns, state.novelties, state.head, state.size
+        if size <= head:  # one stretch: [head - size, head)
+            start = head - size
+            cut = start + int(np.searchsorted(times[start:head], cutoff_ns))
+            values = novelties[cut:head]
+        else:  # wrapped: [capacity - (size - head), capacity) then [0, head)
+            start = WINDOW_CAPACITY - (size - head)
+            cut = start + int(np.searchsorted(times[start:], cutoff_ns))
+            if cut < WINDOW_CAPACITY:
+                values = np.concatenate((novelties[cut:], novelties[:head]))
+            else:
+                cut = int(np.searchsorted(times[:head], cutoff_ns))
+                values = novelties[cut:head]
+        state.size = len(values)
+        return values, int(times[cut]) if state.size else cutoff_ns
 
 
 def _nbytes(fields: dict[str, Any]) -> int:
