@@ -200,3 +200,32 @@ def test_auto_without_a_budget_to_follow_is_refused_at_load(budget):
     with pytest.raises(PolicyError, match=r"a.toml, rule 1, online.similarity: d_min = \"auto\" "
                                           r"needs a budget to follow: `snapshots_per_hour`"):
         Policy.from_toml(text, origin="a.toml")
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.integers(1, 50), min_size=1, max_size=400), st.integers(1, 300),
+       st.integers(1, 40))
+def test_the_window_holds_the_newest_novelties_in_time_order(gaps, window, every):
+    import robolethe.filters.adaptive as adaptive
+
+    capacity = 64
+    old = adaptive.WINDOW_CAPACITY
+    adaptive.WINDOW_CAPACITY = capacity  # a small ring, so that it wraps often
+    try:
+        f = AdaptiveSimilarityFilter(snapshots_per_hour=3600, window_s=window, every=every)
+        chain = FilterChain([f])
+        times = np.cumsum(gaps) * NS
+        offered: list[tuple[int, float]] = []
+        for i, t in enumerate(times.tolist()):
+            _, (d,) = chain.decide(t, {"x": np.array([float(i % 7), 1.0])})
+            if d.score is not None:
+                offered.append((t, d.score))
+        state = chain.states[0]
+        cutoff = int(times[-1]) - window * NS
+        values, oldest = f._window(state, cutoff)
+        expected = [s for t, s in offered[-capacity:] if t >= cutoff]
+        assert values.tolist() == expected
+        if expected:
+            assert oldest == next(t for t, _ in offered[-capacity:] if t >= cutoff)
+    finally:
+        adaptive.WINDOW_CAPACITY = old

@@ -6,6 +6,7 @@ import pytest
 
 from robolethe import Policy, PolicyError
 from robolethe.budget import Budget
+from robolethe.filters import AdaptiveSimilarityFilter
 
 HEAD = "Vision/ImageRGB/head_camera/rgb"
 HAND = "Vision/ImageRGB/hand_camera/rgb"
@@ -136,3 +137,80 @@ def test_describe_explains_budgets_in_words():
     assert lines[3] == "Vision/ImageRGB/head_camera: keep everything"
     # Without budgets the text is what it always was.
     assert Policy.from_toml(_policy()).describe().splitlines()[0] == "*: keep everything"
+
+
+# --- d_min = "auto": which budget the adaptive threshold follows --------------------------
+
+AUTO = "[rule.online.similarity]\nd_min = 'auto'\nn = 2\nfields = ['image']\n"
+
+
+def _auto(top: str = "", vision: str = "", head: str = "", head_auto: bool = True) -> str:
+    text = "name = 'a'\n" + (f"[budget]\n{top}\n" if top else "")
+    text += "[[rule]]\nmatch = 'Vision'\n" + AUTO + (f"[rule.budget]\n{vision}\n" if vision else "")
+    text += "[[rule]]\nmatch = 'Vision/ImageRGB/head_camera'\n" + (AUTO if head_auto else "")
+    text += f"[rule.budget]\n{head}\n" if head else ""
+    return text
+
+
+def test_auto_builds_an_adaptive_filter_with_the_rules_targets():
+    p = Policy.from_toml(_auto(vision='bytes_per_hour = "50 MB"\nsnapshots_per_hour = 600'))
+    (f,) = p.rule_for(HAND).online
+    assert f == AdaptiveSimilarityFilter(n=2, fields=("image",), snapshots_per_hour=600.0,
+                                         bytes_per_hour=50e6)
+    assert f.mechanism == "similarity" and f.wants_sizes
+
+
+def test_auto_follows_the_most_specific_budget_with_a_target():
+    p = Policy.from_toml(_auto(top='bytes = "2%"', vision="snapshots_per_hour = 600",
+                               head='bytes = "1 GB"'))
+    # The head rule's budget has no rate: its filter follows Vision's, not the top level's.
+    (head,) = p.rule_for(HEAD).online
+    assert isinstance(head, AdaptiveSimilarityFilter) and head.snapshots_per_hour == 600
+    assert head.keep_share is None
+    # A top-level rate that every rule's own rate shadows is followed by nothing: refused.
+    with pytest.raises(PolicyError, match=r"a.toml, budget: `snapshots_per_hour` is an online "
+                                          r"rate.*no rule has one that follows it"):
+        Policy.from_toml(_auto(top="snapshots_per_hour = 100",
+                               vision="snapshots_per_hour = 600"), origin="a.toml")
+    shares = Policy.from_toml(_auto(top='bytes = "2%"', vision='bytes = "1 GB"'))
+    (vision,) = shares.rule_for(HAND).online
+    assert isinstance(vision, AdaptiveSimilarityFilter) and vision.keep_share == 0.02
+    assert vision.snapshots_per_hour is None and not vision.wants_sizes
+
+
+def test_a_top_level_rate_is_fine_when_an_auto_filter_follows_it():
+    p = Policy.from_toml(_auto(top="snapshots_per_hour = 100"))
+    assert p.budget is not None and p.budget.snapshots_per_hour == 100
+
+
+def test_a_rule_rate_needs_an_auto_filter_in_that_rule():
+    with pytest.raises(PolicyError, match=r"p.toml, rule 2, budget: `snapshots_per_hour` is an "
+                                          r"online rate"):
+        Policy.from_toml(_auto(vision="snapshots_per_hour = 600",
+                               head="snapshots_per_hour = 60", head_auto=False), origin="p.toml")
+
+
+@pytest.mark.parametrize("body,message", [
+    ("d_min = 'automatic'", r"`d_min` must be a number or \"auto\", got 'automatic'"),
+    ("d_min = 'auto'\nsnapshots_per_hour = 5",
+     r"unknown keys \['snapshots_per_hour'\] with d_min = \"auto\""),
+    ("d_min = 'auto'\nwindow_s = 0", r"`window_s` must be a finite number > 0, got 0"),
+    ("d_min = 'auto'\nn = 0", r"`n` must be an integer >= 1"),
+    ("d_min = 'auto'\nhorizon_s = nan", r"`horizon_s` must be a finite number"),
+])
+def test_bad_auto_tables_are_refused_naming_the_key(body, message):
+    text = ("name = 'a'\n[[rule]]\nmatch = 'Vision'\n[rule.online.similarity]\n" + body
+            + "\n[rule.budget]\nsnapshots_per_hour = 60\n")
+    with pytest.raises(PolicyError, match=r"p.toml, rule 1, online.similarity: " + message):
+        Policy.from_toml(text, origin="p.toml")
+
+
+def test_describe_explains_the_adaptive_threshold():
+    p = Policy.from_toml("name = 'a'\n[[rule]]\nmatch = 'Vision'\n"
+                         "[rule.online.frequency]\ndelta_wait_ms = 100\n" + AUTO
+                         + "[rule.budget]\nbytes = '15 GiB'\nbytes_per_hour = '50 MB'\n")
+    assert p.describe() == (
+        "Vision: frequency δ_wait=100 ms; similarity mse d_min=auto n=2 on image (θ keeps "
+        "50 MB per hour per entity; the quantile of 30 s of novelties, surplus repaid over "
+        "30 s); budget at most 16.1 GB stored; online at most 50 MB per hour of data (sizes "
+        "for its entities together, rates per entity)")
