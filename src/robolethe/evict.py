@@ -80,7 +80,7 @@ from tqdm import tqdm
 
 from robolethe.budget import Budget, format_size
 from robolethe.errors import RoboletheError
-from robolethe.filters.value import EntityValues, raw_feature, thumbnail
+from robolethe.filters.value import EPSILON, EntityValues, raw_feature, thumbnail
 from robolethe.ids import MemoryID
 from robolethe.policy import Policy
 from robolethe.store import LedgerRow, SQLiteWriter
@@ -294,37 +294,54 @@ def budgets(store: SQLiteReader, policy: Policy, strict: bool = True) -> list[Bu
 
 
 class _Entity:
-    """One entity's timeline during the pass: a doubly linked list over its stored snapshots."""
+    """One entity's timeline during the pass: a doubly linked list over its stored snapshots
+    (plain lists: the loop below touches them one element at a time)."""
 
     def __init__(self, eid: MemoryID, times: np.ndarray, nbytes: np.ndarray,
                  groups: list[int]) -> None:
         self.eid = eid
-        self.times = times
-        self.nbytes = nbytes.astype(np.int64)
+        self.times: list[int] = [int(t) for t in times.tolist()]
+        self.nbytes: list[int] = [int(b) for b in nbytes.tolist()]
         self.groups = groups
-        n = len(times)
-        self.prev = np.arange(-1, n - 1)
-        self.next = np.arange(1, n + 1)
-        self.next[-1:] = -1
-        self.alive = np.ones(n, bool)
-        self.stage = np.zeros(n, np.int64)
-        self.version = np.zeros(n, np.int64)
-        self.candidate = np.zeros(n, bool)
-        self.bytes = int(self.nbytes.sum())
+        n = len(self.times)
+        self.prev = list(range(-1, n - 1))
+        self.next = [*range(1, n), -1]
+        self.alive = [True] * n
+        self.stage = [0] * n
+        self.version = [0] * n
+        self.candidate = [False] * n
+        self.saving = [0] * n  # what the candidate's next step would save
+        self.bytes = sum(self.nbytes)
         #: Bytes of the entity's mean snapshot at the pass start: savings are counted in it.
-        self.unit = float(self.bytes) / n if n else 1.0
+        self.unit = self.bytes / n if n else 1.0
         self.floor = 0
         self.values: EntityValues | None = None
+        self.weight: list[float] = []  # age weight × use weight
+        self.scale = 1.0
         self.d_next: list[float | None] = []  # distance to the next kept snapshot
         self.chosen: list[list[tuple[Candidate, float]]] = []  # per step
 
-    def before(self, i: int) -> float | None:
-        p = int(self.prev[i])
-        return self.d_next[p] if p >= 0 else None
+    def load(self, values: EntityValues) -> None:
+        self.values = values
+        self.weight = (values.age * values.use).tolist()
+        self.scale = values.scale
+        self.d_next = [*values.consecutive().tolist(), None]
 
     def value(self, i: int) -> float:
-        assert self.values is not None
-        return self.values.value(i, self.before(i), self.d_next[i])
+        """:meth:`EntityValues.value` of snapshot ``i`` between its kept neighbours."""
+        p = self.prev[i]
+        before = self.d_next[p] if p >= 0 else None
+        after = self.d_next[i]
+        if before is None:
+            if after is None:
+                return float("inf")
+            near = after
+        else:
+            near = before if after is None or before <= after else after
+        return (EPSILON + near / self.scale) * self.weight[i]
+
+    def candidate_of(self, i: int, value: float) -> Candidate:
+        return Candidate(self.eid, self.times[i], self.nbytes[i], value, self.stage[i])
 
 
 def evict_to_budget(store: SQLiteWriter, policy: Policy,
@@ -372,11 +389,10 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
         protected = times >= times[-1] - protect_ns
         for k in ent.groups:
             groups[k].protected_bytes += int(nbytes[protected].sum())
-        ent.candidate = ~protected & (ent.nbytes > 0)
-        if ent.candidate.any():
-            ent.values = _values(store, eid, times)
-            d = ent.values.consecutive()
-            ent.d_next = [*d.tolist(), None]
+        candidate = ~protected & (nbytes > 0)
+        ent.candidate = candidate.tolist()
+        if candidate.any():
+            ent.load(_values(store, eid, times))
         ent.chosen = [[] for _ in steps]
         ents.append(ent)
     loaded = time.perf_counter()
@@ -385,10 +401,31 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
     targets = [g.target_bytes if g.active else None for g in groups]
     cutoff: float | None = None
     group_cut: list[float | None] = [None] * len(groups)
+    n_steps = len(steps)
 
     def is_over(k: int) -> bool:
         t = targets[k]
         return t is not None and bytes_now[k] > t
+
+    def push(heap: list[tuple[float, int, int, int, int]], k: int, i: int) -> None:
+        """Push candidate ``i`` of entity ``k`` keyed by its value per byte saved (in units
+        of the entity's mean snapshot); ties: the older first."""
+        ent = ents[k]
+        saving = ent.saving[i]
+        if saving > 0:
+            heapq.heappush(heap, (ent.value(i) * ent.unit / saving, ent.times[i], k, i,
+                                  ent.version[i]))
+
+    def stage_in(ent: _Entity, i: int) -> None:
+        """Ask the candidate's next step what it would save (once per step, not per push)."""
+        stage = ent.stage[i]
+        ent.saving[i] = (steps[stage].evict(ent.candidate_of(i, ent.value(i)))
+                         if stage < n_steps else 0)
+
+    for ent in ents:
+        for i in range(len(ent.times)):
+            if ent.candidate[i]:
+                stage_in(ent, i)
 
     # Rule budgets first (disjoint; what they evict is forced), then the whole memory's over
     # what is left: evicting for both at once would take joint states for the whole memory
@@ -399,9 +436,10 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
         heap: list[tuple[float, int, int, int, int]] = []
         for k, ent in enumerate(ents):
             if any(gk in phase and is_over(gk) for gk in ent.groups):
-                for i in np.flatnonzero(ent.candidate & ent.alive
-                                        & (ent.stage < len(steps))).tolist():
-                    _push(heap, ent, k, i, steps)
+                for i in range(len(ent.times)):
+                    if ent.candidate[i] and ent.alive[i] and ent.saving[i] > 0:
+                        heap.append((ent.value(i) * ent.unit / ent.saving[i], ent.times[i], k,
+                                     i, ent.version[i]))
         heapq.heapify(heap)
         while n_over and heap:
             _, _, k, i, ver = heapq.heappop(heap)
@@ -411,14 +449,13 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
             binding = [gk for gk in ent.groups if gk in phase and is_over(gk)]
             if not binding:
                 continue  # its budgets are met; bytes only fall, so they stay met
-            stage = int(ent.stage[i])
+            saving = ent.saving[i]
+            if ent.bytes - saving < ent.floor:
+                continue  # the floor only gets closer
+            stage = ent.stage[i]
             step = steps[stage]
             value = ent.value(i)
-            cand = Candidate(ent.eid, int(ent.times[i]), int(ent.nbytes[i]), value, stage)
-            saving = step.evict(cand)
-            if saving <= 0 or ent.bytes - saving < ent.floor:
-                continue  # the floor only gets closer
-            ent.chosen[stage].append((cand, value))
+            ent.chosen[stage].append((ent.candidate_of(i, value), value))
             ent.bytes -= saving
             for gk in ent.groups:
                 bytes_now[gk] -= saving
@@ -431,16 +468,16 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
             cutoff = value if cutoff is None else max(cutoff, value)
             if step.removes:
                 _remove(ent, i)
-                for j in (int(ent.prev[i]), int(ent.next[i])):
+                for j in (ent.prev[i], ent.next[i]):
                     if j >= 0 and ent.candidate[j]:
                         ent.version[j] += 1
-                        _push(heap, ent, k, j, steps)
+                        push(heap, k, j)
             else:
                 ent.nbytes[i] -= saving
                 ent.stage[i] += 1
                 ent.version[i] += 1
-                if ent.stage[i] < len(steps):
-                    _push(heap, ent, k, i, steps)
+                stage_in(ent, i)
+                push(heap, k, i)
     planned = time.perf_counter()
 
     # Write: per entity, per step, one transaction with its ledger rows.
@@ -478,23 +515,10 @@ def _protect_text(b: Budget) -> str:
     return f"{b.protect_recent_s:g} s" if b.protect_recent_s else "0 s (the newest)"
 
 
-def _push(heap: list[tuple[float, int, int, int, int]], ent: _Entity, k: int, i: int,
-          steps: Sequence[Eviction]) -> None:
-    """Push candidate ``i`` of entity ``k``, keyed by value per byte its next step saves."""
-    stage = int(ent.stage[i])
-    value = ent.value(i)
-    saving = steps[stage].evict(Candidate(ent.eid, int(ent.times[i]), int(ent.nbytes[i]),
-                                          value, stage))
-    if saving <= 0:
-        return
-    heapq.heappush(heap, (value * ent.unit / saving, int(ent.times[i]), k, i,
-                          int(ent.version[i])))
-
-
 def _remove(ent: _Entity, i: int) -> None:
     """Unlink snapshot ``i``; its neighbours become each other's."""
     assert ent.values is not None
-    p, n = int(ent.prev[i]), int(ent.next[i])
+    p, n = ent.prev[i], ent.next[i]
     ent.alive[i] = False
     if p >= 0:
         ent.next[p] = n

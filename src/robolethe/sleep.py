@@ -85,6 +85,8 @@ class SleepReport:
     budget: list[evict.BudgetOutcome] = field(default_factory=list)
     #: The largest value the budget step evicted (its ledger rows' threshold).
     budget_cutoff: float | None = None
+    #: The budget step's seconds: loading values, planning, writing.
+    budget_seconds: dict[str, float] = field(default_factory=dict)
 
     @property
     def total_seconds(self) -> float:
@@ -98,7 +100,7 @@ class SleepReport:
             "entities": [{"id": str(e.id), "before": e.before, "after": e.after,
                           "forgotten": e.forgotten, "encoded": e.encoded,
                           "raw_dropped": e.raw_dropped} for e in self.entities],
-            "budget": {"cutoff_value": self.budget_cutoff,
+            "budget": {"cutoff_value": self.budget_cutoff, "seconds": self.budget_seconds,
                        "budgets": [b.to_json() for b in self.budget]},
         }
 
@@ -196,6 +198,7 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
         # a budget smaller than one snapshot worth failing a half-done sleep for (it warns).
         done = evict.evict_to_budget(store, policy, progress=progress, strict=False)
         report.budget, report.budget_cutoff = done.budgets, done.cutoff_value
+        report.budget_seconds = done.seconds
         for info in report.entities:
             n = done.evicted.get(info.id, 0)
             if n:

@@ -186,7 +186,7 @@ class EntityValues:
         if not near:
             return float("inf")
         redundancy = EPSILON + min(near) / self.scale
-        return float(redundancy * self.age[i] * self.use[i])
+        return float(redundancy * (self.age[i] * self.use[i]))
 
     def terms(self, i: int, before: float | None, after: float | None) -> dict[str, Any]:
         """The factors of ``value(x_i)``, for explanations and tests."""
