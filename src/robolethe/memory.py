@@ -37,10 +37,6 @@ from robolethe.timeline import nearest_of
 from robolethe.working import EntityState
 
 _OUT_OF_ORDER = ("raise", "drop")
-#: Seconds between two reports of stored sizes to an entity's filters (see _report_sizes).
-_SIZE_REPORT_S = 1.0
-
-
 @dataclass
 class _Offer:
     """One snapshot that left WM: its verdict, on its way to the writer."""
@@ -305,34 +301,25 @@ class Memory:
             if self._ledger:
                 rows.extend(LedgerRow(o.state.id, o.time_ns, d.mechanism, d.score, d.threshold,
                                       d.kept) for d in o.decisions)
-        self.store.write(kept, rows, {k: (v[0], v[1], v[2]) for k, v in counts.items()})
+        sizes = self.store.write(kept, rows, {k: (v[0], v[1], v[2]) for k, v in counts.items()})
         for o in batch:
             if o.fields is not None:
                 with o.state.lock:
                     o.state.pending.pop(o.time_ns, None)
-        self._report_sizes(batch)
+        self._report_sizes(kept, sizes)
 
-    def _report_sizes(self, batch: list[_Offer]) -> None:
-        """Tell filters that follow a byte rate what the snapshots they kept cost on disk.
-
-        The store's totals are one query over the entity's rows (0.5 µs a row), so an entity
-        is asked at most every :data:`_SIZE_REPORT_S`, and at most 1 % of the writer's time
-        goes to it; the size of a kept frame changes slowly.
-        """
-        now = time.monotonic()
-        for state in {id(o.state): o.state for o in batch if o.fields is not None}.values():
-            if not state.chain.wants_sizes or (
-                    state.stored_at is not None and now < state.stored_at):
-                continue
-            info = self.store.info(state.id)
-            done = time.monotonic()
-            n_before, bytes_before = state.stored
-            state.stored = (info.stored, info.stored_nbytes)
-            state.stored_at = done + max(_SIZE_REPORT_S, 100 * (done - now))
-            added, added_bytes = info.stored - n_before, info.stored_nbytes - bytes_before
-            if added > 0 and added_bytes > 0:
+    def _report_sizes(self, kept: list[PendingWrite], sizes: list[int]) -> None:
+        """Tell filters that follow a byte rate what the snapshots they kept cost on disk."""
+        per_entity: dict[MemoryID, list[int]] = {}
+        for snap, size in zip(kept, sizes, strict=True):
+            total = per_entity.setdefault(snap.entity, [0, 0])
+            total[0] += 1
+            total[1] += size
+        for eid, (n, nbytes) in per_entity.items():
+            state = self._states.get(eid)
+            if state is not None and state.chain.wants_sizes and nbytes > 0:
                 with state.lock:
-                    state.chain.observe_stored(added, added_bytes)
+                    state.chain.observe_stored(n, nbytes)
 
     def _check_usable(self) -> None:
         if self._closed:
@@ -384,8 +371,8 @@ class Memory:
                     chain.prime(snap.time_ns, snap.fields or {})
         state = EntityState(eid, self._capacity_for(eid), chain, schema, newest)
         if chain.wants_sizes and newest is not None:
-            info = self.store.info(eid)  # sizes are reported for what this session adds
-            state.stored = (info.stored, info.stored_nbytes)
+            info = self.store.info(eid)  # a reopened LTM: start from what its snapshots cost
+            chain.observe_stored(info.stored, info.stored_nbytes)
         return state
 
     def _capacity_for(self, eid: MemoryID) -> int:

@@ -31,10 +31,6 @@ class EntityState:
         wm: ``(time_ns, fields)`` oldest first.
         pending: kept snapshots not yet on disk, time → fields, oldest first.
         newest_ns: the newest time committed or stored (commits must be newer).
-        stored: ``(snapshots, bytes)`` of the entity in the LTM when its sizes were last
-            reported to the filters (only for a chain that wants them).
-        stored_at: when they are due to be reported next (``time.monotonic()``; ``None``:
-            at the first chance).
     """
 
     id: MemoryID
@@ -45,8 +41,6 @@ class EntityState:
     wm: deque[tuple[int, dict[str, Any]]] = field(default_factory=deque)
     pending: dict[int, dict[str, Any]] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
-    stored: tuple[int, int] = (0, 0)
-    stored_at: float | None = None
 
     def recent(self) -> list[tuple[int, dict[str, Any], str]]:
         """Pending then WM snapshots, ascending in time, tagged with their source.

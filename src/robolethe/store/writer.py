@@ -196,13 +196,16 @@ class SQLiteWriter(SQLiteReader):
 
     def write(self, snapshots: Sequence[PendingWrite] = (),
               ledger: Iterable[LedgerRow] = (),
-              offered: dict[MemoryID, tuple[int, int, int]] | None = None) -> None:
+              offered: dict[MemoryID, tuple[int, int, int]] | None = None) -> list[int]:
         """Store kept snapshots, ledger rows and offered/kept counters in one transaction.
 
         Args:
             snapshots: kept snapshots (validated by the caller; times new per entity).
             ledger: decisions to record.
             offered: per entity ``(offered, kept, offered uncompressed bytes)`` increments.
+
+        Returns:
+            The stored bytes of each snapshot, in the order given.
 
         Raises:
             SnapshotError: a snapshot time is already stored for its entity.
@@ -248,6 +251,7 @@ class SQLiteWriter(SQLiteReader):
                 self._schemas, self._entity_rows = schemas_before, rows_before
                 raise StoreError(f"{self.path}: write failed, nothing of this batch stored: "
                                  f"{err}") from err
+        return [nbytes for _, _, nbytes in encoded]
 
     def _encode(self, snapshots: Sequence[PendingWrite]
                 ) -> list[tuple[PendingWrite, list[tuple[str, str, Any]], int]]:
