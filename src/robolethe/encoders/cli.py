@@ -75,22 +75,27 @@ def train_encoder_cmd(episodes: tuple[str, ...], output: Path, overwrite: bool, 
     Example:
       robolethe train-encoder data/episodes/seed1 data/episodes/seed2 -o wae.model
     """
-    from robolethe.encoders.episodes import episode_ltm, train_on_episodes
-    from robolethe.encoders.wae import EncoderError, WAEConfig
     from robolethe.io.atomic import refuse_overlap
+    from robolethe.sim.layout import RAW_LTM
+
+    # Checked before PyTorch loads: the model may replace neither an input LTM (a file, or an
+    # episode folder's raw.ltm) nor its SQLite log, and an existing model only on request.
+    reads = [Path(e) for e in episodes] + [Path(e) / RAW_LTM for e in episodes]
+    try:
+        refuse_overlap(output, [*reads, *(f"{p}{s}" for p in reads for s in ("-wal", "-shm"))])
+    except RoboletheError as err:
+        fail(err)
+    if not output.parent.is_dir():
+        fail(f"output folder {output.parent} does not exist")
+    if output.exists() and not overwrite:
+        fail(f"{output} exists already; choose another name, remove it or pass --overwrite")
+
+    from robolethe.encoders.episodes import train_on_episodes
+    from robolethe.encoders.wae import WAEConfig
 
     try:
         config = WAEConfig(image_size=image_size, latent_dim=latent_dim, lambda_mmd=lambda_mmd,
                            batch_size=batch_size, steps=steps, max_frames=max_frames, seed=seed)
-        ltms = [episode_ltm(e) for e in episodes]
-        # Neither the input LTMs nor their SQLite logs may be replaced by the model.
-        refuse_overlap(output, [*episodes, *ltms,
-                                *(f"{p}{s}" for p in ltms for s in ("-wal", "-shm"))])
-        if not output.parent.is_dir():
-            raise EncoderError(f"output folder {output.parent} does not exist")
-        if output.exists() and not overwrite:
-            raise EncoderError(f"{output} exists already; choose another name, remove it or "
-                               "pass --overwrite")
         model = train_on_episodes(episodes, config, val_fraction=val_fraction, entity=entity,
                                   field=field, progress=not quiet, num_threads=threads)
         model.save(output)
