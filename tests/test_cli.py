@@ -15,6 +15,13 @@ from robolethe.cli_util import human_bytes
 IMG = "Vision/ImageRGB/cam/rgb"
 
 
+def _ok(result):
+    """The output of a command that must succeed: exit status 0, nothing raised."""
+    assert result.exit_code == 0 and result.exception is None, (result.output,
+                                                                result.exc_info)
+    return result.stdout
+
+
 def _ltm(tmp_path):
     path = tmp_path / "m.ltm"
     with Memory(path, policy="table1-1") as mem:
@@ -35,9 +42,9 @@ def test_help_everywhere():
 def test_info_text_and_json(tmp_path):
     path = _ltm(tmp_path)
     runner = CliRunner()
-    out = runner.invoke(cli, ["info", str(path)])
-    assert out.exit_code == 0 and IMG in out.output and "50.00%" in out.output
-    data = json.loads(runner.invoke(cli, ["info", str(path), "--json"]).output)
+    out = _ok(runner.invoke(cli, ["info", str(path)]))
+    assert IMG in out and "50.00%" in out
+    data = json.loads(_ok(runner.invoke(cli, ["info", str(path), "--json"])))
     (ent,) = data["entities"]
     assert ent["stored"] == 15 and ent["offered"] == 30 and ent["kept_fraction"] == 0.5
     assert ent["stored_bytes"] > 0
@@ -48,16 +55,15 @@ def test_query_modes(tmp_path):
     runner = CliRunner()
 
     def times(*args):
-        out = runner.invoke(cli, ["query", str(path), IMG, "--json", "--no-data", *args])
-        assert out.exit_code == 0, out.output
-        return [json.loads(line)["time_ns"] for line in out.output.splitlines()]
+        out = _ok(runner.invoke(cli, ["query", str(path), IMG, "--json", "--no-data", *args]))
+        return [json.loads(line)["time_ns"] for line in out.splitlines()]
 
     assert times() == [2_800_000_000]
     assert times("--before", "1.05s") == [1_000_000_000]
     assert times("--at", "1.15s") == [1_200_000_000]
     assert times("--range", "0", "600ms") == [0, 200_000_000, 400_000_000, 600_000_000]
-    out = runner.invoke(cli, ["query", str(path), IMG, "--before", "0.2s"])
-    assert "image: uint8[16, 16, 3]" in out.output
+    out = _ok(runner.invoke(cli, ["query", str(path), IMG, "--before", "0.2s"]))
+    assert "image: uint8[16, 16, 3]" in out
 
 
 def test_cli_errors_are_clear(tmp_path):
@@ -77,23 +83,22 @@ def test_cli_errors_are_clear(tmp_path):
 
 def test_policy_list_and_show():
     runner = CliRunner()
-    out = runner.invoke(cli, ["policy", "list"])
-    assert out.output.count("table1-") == 16 and out.output.startswith("none")
-    out = runner.invoke(cli, ["policy", "show", "table1-2"])
-    assert "d_min = 100.0" in out.output and "similarity mse d_min=100 n=2" in out.output
+    out = _ok(runner.invoke(cli, ["policy", "list"]))
+    assert out.count("table1-") == 16 and out.startswith("none")
+    out = _ok(runner.invoke(cli, ["policy", "show", "table1-2"]))
+    assert "d_min = 100.0" in out and "similarity mse d_min=100 n=2" in out
 
 
 def test_ledger_explains_forgetting(tmp_path):
     path = _ltm(tmp_path)
-    out = CliRunner().invoke(cli, ["ledger", str(path), "--forgotten", "--at", "100ms"])
-    assert out.exit_code == 0
-    assert "frequency" in out.output and "FORGOTTEN" in out.output and "score=100" in out.output
+    out = _ok(CliRunner().invoke(cli, ["ledger", str(path), "--forgotten", "--at", "100ms"]))
+    assert "frequency" in out and "FORGOTTEN" in out and "score=100" in out
 
 
 def test_demo_runs(tmp_path):
-    out = CliRunner().invoke(cli, ["demo", "--synthetic", "-o", str(tmp_path), "--duration", "4"])
-    assert out.exit_code == 0, out.output
-    assert "why snapshots were forgotten" in out.output
+    out = _ok(CliRunner().invoke(cli, ["demo", "--synthetic", "-o", str(tmp_path),
+                                       "--duration", "4"]))
+    assert "why snapshots were forgotten" in out
     assert (tmp_path / "online_forgetting.png").stat().st_size > 1000
 
 
