@@ -294,6 +294,7 @@ def template(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (root / GOOD_POLICY).write_text('name = "fuzz"\n[[rule]]\n[rule.online.frequency]\n'
                                     "delta_wait_ms = 200\n")
     (root / SHORT_TOKEN).write_text("short\n")
+    (root / SHORT_TOKEN).chmod(0o600)  # too short, but not also "readable by other users"
     (root / FOLDER).mkdir()
     junk_episode = root / JUNK_EPISODE
     junk_episode.mkdir()
