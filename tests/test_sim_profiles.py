@@ -10,6 +10,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import click
 import numpy as np
 import pytest
 
@@ -297,3 +298,12 @@ def test_a_glimpses_episode_records_its_profile(tmp_path: Path) -> None:
     found = episode_last_sightings(out)
     assert len(found) == 12
     assert all(s.frames * (NS // 30) / NS == pytest.approx(s.seconds, abs=1e-3) for s in found)
+
+
+def test_cli_profile_choices_match_the_planner() -> None:
+    from robolethe.sim.cli import simulate_cmd
+    from robolethe.sim.tasks import PROFILES
+
+    option = next(p for p in simulate_cmd.params if p.name == "profile")
+    assert isinstance(option.type, click.Choice)
+    assert tuple(option.type.choices) == tuple(PROFILES)

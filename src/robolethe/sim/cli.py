@@ -42,6 +42,12 @@ class ResolutionParam(click.ParamType):  # type: ignore[type-arg]  # generic in 
 @click.option("--objects", "-n", "n_objects", type=click.IntRange(1, 40), default=40,
               show_default=True,
               help="Household objects in the room (23: the paper's real-robot variant).")
+# Written out, not imported from sim.tasks (that loads NumPy and the robot model):
+# tests/test_sim_profiles.py checks the two lists agree.
+@click.option("--profile", type=click.Choice(["household", "glimpses"]), default="household",
+              show_default=True,
+              help="Task mix: household (the paper's episodes) or glimpses (brief head flicks "
+                   "and sweeps, objects moved often: last sightings last a few frames).")
 @click.option("--output", "-o", "out_dir", type=OutputPath(file_okay=False, suffix_room=32),
               required=True,
               help="Episode directory to write (must be empty unless --force).")
@@ -53,7 +59,7 @@ class ResolutionParam(click.ParamType):  # type: ignore[type-arg]  # generic in 
 @click.option("--preview/--no-preview", default=True, show_default=True,
               help="Also write contact_sheet.png (sampled frames with their times).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
-def simulate_cmd(duration: float, seed: int, n_objects: int, out_dir: str,
+def simulate_cmd(duration: float, seed: int, n_objects: int, profile: str, out_dir: str,
                  resolution: tuple[int, int], workers: int, force: bool, preview: bool,
                  quiet: bool) -> None:
     """Generate a raw household episode: TIAGo doing chores in a 40-object room.
@@ -82,7 +88,7 @@ def simulate_cmd(duration: float, seed: int, n_objects: int, out_dir: str,
     try:
         out = simulate(duration, seed, n_objects, Path(out_dir), resolution=resolution,
                        progress=not quiet, workers=workers, force=force,
-                       contact_sheet=preview)
+                       contact_sheet=preview, profile=profile)
     except RoboletheError as err:
         fail(err)
     meta = json.loads((out / EPISODE_JSON).read_text())
