@@ -124,7 +124,6 @@ def _plot(rows: list[dict[str, float]], out: Path) -> None:
     ax.plot(xs, ys, color="tab:blue", label="stored bytes (awake, then after each sleep)")
     ax.plot([r["hour"] for r in rows], [r["target"] / 1e6 for r in rows], "o--",
             color="tab:red", label="budget: 1 % of the raw bytes")
-    ax.set_yscale("log")
     ax.set_xlabel("robot time (h)")
     ax.set_ylabel("MB")
     ax.set_title("Lifelong memory under a 1 % budget (sleep every hour)")

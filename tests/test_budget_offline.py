@@ -134,16 +134,31 @@ def test_rule_budgets_and_the_global_budget_both_hold(ltm):
     assert check_ltm(ltm).ok
 
 
+def _estimate(path) -> int:
+    """offered × mean stored bytes per stored snapshot, summed over the entities."""
+    with open_ltm(path) as m:
+        return sum(round(m.info(e).offered * m.info(e).stored_nbytes / m.info(e).stored)
+                   for e in m.entities())
+
+
 def test_a_share_of_the_raw_bytes_is_estimated_and_reported(ltm):
-    with open_ltm(ltm) as m:
-        estimate = sum(round(m.info(e).offered * m.info(e).stored_nbytes / m.info(e).stored)
-                       for e in m.entities())
-    report = sleep(ltm, _policy('bytes = "10%"'), progress=False)
+    first = _estimate(ltm)
+    policy = _policy('bytes = "10%"')
+    report = sleep(ltm, policy, progress=False)
     [b] = report.budget
-    assert b.raw_bytes_estimate == estimate
-    assert b.target_bytes == int(0.1 * estimate)
-    assert _stored(ltm) <= b.target_bytes
-    assert report.to_json()["budget"]["budgets"][0]["raw_bytes_estimate"] == estimate
+    assert b.raw_bytes_first == first
+    # The pass re-estimates over what it kept until the target stands still: that is the
+    # estimate the next sleep makes, so it evicts nothing more.
+    assert b.raw_bytes_estimate == _estimate(ltm)
+    assert b.target_bytes == int(0.1 * b.raw_bytes_estimate)
+    largest = int(_sizes(ltm, IMAGE_ID)[1].max())
+    assert b.target_bytes - largest <= _stored(ltm) <= b.target_bytes
+    json_b = report.to_json()["budget"]["budgets"][0]
+    assert (json_b["raw_bytes_first"], json_b["raw_bytes_estimate"]) == (
+        first, b.raw_bytes_estimate)
+    again = sleep(ltm, policy, progress=False)
+    assert again.budget[0].evicted == 0
+    assert again.budget[0].target_bytes == b.target_bytes
 
 
 def test_a_second_sleep_with_the_same_budget_evicts_nothing(ltm):

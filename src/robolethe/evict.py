@@ -21,7 +21,10 @@ Targets. ``bytes``: that many. ``bytes = "1%"`` (a share): that share of the raw
 estimated per entity as ``offered snapshots × mean stored bytes per stored snapshot`` (what
 the memory would hold had it kept everything it was offered, compressed as it compresses
 what it kept; an entity with nothing stored counts its uncompressed offered bytes). The
-estimate is in the sleep report (``raw_bytes_estimate``).
+mean moves as snapshots go (bigger ones go first at equal value), so the pass re-estimates
+over what it kept and goes on until the target stands still (a round or two): the next
+sleep, with nothing new, finds the same target and evicts nothing. Both estimates are in
+the sleep report (``raw_bytes_first``, ``raw_bytes_estimate``).
 
 Hard constraints. A snapshot within ``protect_recent`` of its entity's newest (the newest
 itself always) is never evicted; no eviction takes an entity below its ``floor`` (bytes, or
@@ -89,6 +92,8 @@ from robolethe.store.reader import SQLiteReader
 MECHANISM = "budget"
 #: The name of the top-level budget in reports.
 WHOLE = "whole memory"
+#: At most this many rounds of evicting and re-estimating a share's raw bytes.
+MAX_ROUNDS = 20
 
 
 class BudgetError(RoboletheError):
@@ -164,7 +169,9 @@ class BudgetOutcome:
         budget: the budget as parsed.
         entities: the entities it covers (stored in the LTM).
         target_bytes: the bytes it allows now (``None``: it sets no byte budget).
-        raw_bytes_estimate: for a share, the raw data's bytes it is a share of.
+        raw_bytes_estimate: for a share, the raw data's bytes it is a share of, estimated
+            over what the step kept (the target's base, and what the next sleep will see).
+        raw_bytes_first: ... estimated over what was stored when the step began.
         bytes_before, bytes_after: stored bytes of its entities before and after the step.
         evicted, bytes_evicted: what the step forgot of its entities.
         cutoff_value: the largest value it evicted (``None``: nothing).
@@ -178,6 +185,7 @@ class BudgetOutcome:
     entities: list[MemoryID] = field(default_factory=list)
     target_bytes: int | None = None
     raw_bytes_estimate: int | None = None
+    raw_bytes_first: int | None = None
     bytes_before: int = 0
     bytes_after: int = 0
     evicted: int = 0
@@ -186,6 +194,9 @@ class BudgetOutcome:
     protected_bytes: int = 0
     met: bool = True
     warning: str | None = None
+    #: Per entity: snapshots and uncompressed bytes offered, and its raw bytes' estimate
+    #: when the step began (for a share's estimate).
+    offered: dict[MemoryID, tuple[int, int, int]] = field(default_factory=dict, repr=False)
 
     @property
     def active(self) -> bool:
@@ -196,6 +207,7 @@ class BudgetOutcome:
         return {"budget": self.name, "describe": self.budget.describe(),
                 "entities": len(self.entities), "target_bytes": self.target_bytes,
                 "share": self.budget.bytes_share, "raw_bytes_estimate": self.raw_bytes_estimate,
+                "raw_bytes_first": self.raw_bytes_first,
                 "bytes_before": self.bytes_before, "bytes_after": self.bytes_after,
                 "evicted": self.evicted, "bytes_evicted": self.bytes_evicted,
                 "cutoff_value": self.cutoff_value, "protected_bytes": self.protected_bytes,
@@ -219,6 +231,12 @@ class BudgetPass:
 
 
 # --- budgets and their targets ------------------------------------------------------------
+
+
+def raw_estimate(offered: int, stored: int, stored_bytes: int, offered_nbytes: int) -> int:
+    """An entity's raw data's bytes: ``offered × mean stored bytes per stored snapshot``
+    (rounded); with nothing stored, its uncompressed offered bytes."""
+    return int(round(offered * stored_bytes / stored)) if stored else offered_nbytes
 
 
 def budgets(store: SQLiteReader, policy: Policy, strict: bool = True) -> list[BudgetOutcome]:
@@ -245,6 +263,7 @@ def budgets(store: SQLiteReader, policy: Policy, strict: bool = True) -> list[Bu
         covered = [e for e in entities if policy.budget_for(e) is rule.budget]
         out.append(BudgetOutcome(name, rule.budget, covered))
     stats: dict[MemoryID, tuple[int, int, int]] = {}  # stored bytes, smallest, raw estimate
+    offered: dict[MemoryID, tuple[int, int, int]] = {}
     for group in out:
         smallest = None
         raw = 0
@@ -252,13 +271,13 @@ def budgets(store: SQLiteReader, policy: Policy, strict: bool = True) -> list[Bu
             if e not in stats:
                 info = store.info(e)
                 _, sizes = store.sizes(e)
-                if info.stored:
-                    est = int(round(info.offered * info.stored_nbytes / info.stored))
-                else:
-                    est = info.offered_nbytes
+                est = raw_estimate(info.offered, int(sizes.size), int(sizes.sum()),
+                                   info.offered_nbytes)
                 stats[e] = (int(sizes.sum()), int(sizes.min()) if sizes.size else -1, est)
+                offered[e] = (info.offered, info.offered_nbytes, est)
             nbytes, least, est = stats[e]
             group.bytes_before += nbytes
+            group.offered[e] = offered[e]
             raw += est
             if least >= 0:
                 smallest = least if smallest is None else min(smallest, least)
@@ -267,7 +286,7 @@ def budgets(store: SQLiteReader, policy: Policy, strict: bool = True) -> list[Bu
         if b.bytes is not None:
             group.target_bytes = b.bytes
         elif b.bytes_share is not None:
-            group.raw_bytes_estimate = raw
+            group.raw_bytes_estimate = group.raw_bytes_first = raw
             group.target_bytes = int(b.bytes_share * raw)
         if group.target_bytes is None:
             continue
@@ -312,6 +331,7 @@ class _Entity:
         self.candidate = [False] * n
         self.saving = [0] * n  # what the candidate's next step would save
         self.bytes = sum(self.nbytes)
+        self.count = n  # snapshots still kept
         #: Bytes of the entity's mean snapshot at the pass start: savings are counted in it.
         self.unit = self.bytes / n if n else 1.0
         self.floor = 0
@@ -427,11 +447,9 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
             if ent.candidate[i]:
                 stage_in(ent, i)
 
-    # Rule budgets first (disjoint; what they evict is forced), then the whole memory's over
-    # what is left: evicting for both at once would take joint states for the whole memory
-    # that the camera's own budget was about to free anyway.
-    rules = {k for k, g in enumerate(groups) if g.name != WHOLE}
-    for phase in (rules, set(range(len(groups))) - rules):
+    def run(phase: set[int]) -> None:
+        """Evict for the budgets in ``phase`` until they are met (or nothing is left)."""
+        nonlocal cutoff
         n_over = sum(is_over(k) for k in phase)
         heap: list[tuple[float, int, int, int, int]] = []
         for k, ent in enumerate(ents):
@@ -478,6 +496,40 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
                 ent.version[i] += 1
                 stage_in(ent, i)
                 push(heap, k, i)
+
+    by_id = {ent.eid: ent for ent in ents}
+
+    def refresh() -> bool:
+        """Lower each share's target to its estimate over what is kept now; whether any
+        fell. The estimate follows the kept snapshots' mean bytes, so a pass that stopped
+        at the first estimate would leave the next sleep a lower target with nothing new."""
+        changed = False
+        for k, g in enumerate(groups):
+            t, share = targets[k], g.budget.bytes_share
+            if t is None or share is None:
+                continue
+            raw = 0
+            for e in g.entities:
+                n_off, n_bytes, first = g.offered[e]
+                ent = by_id.get(e)
+                raw += first if ent is None else raw_estimate(n_off, ent.count, ent.bytes, n_bytes)
+            new = int(share * raw)
+            if new < t:
+                targets[k] = g.target_bytes = new
+                g.raw_bytes_estimate = raw
+                changed = True
+        return changed
+
+    # Rule budgets first (disjoint; what they evict is forced), then the whole memory's over
+    # what is left: evicting for both at once would take joint states for the whole memory
+    # that the camera's own budget was about to free anyway. Rounds until the shares'
+    # estimates stand still (one or two).
+    rules = {k for k, g in enumerate(groups) if g.name != WHOLE}
+    for _ in range(MAX_ROUNDS):
+        run(rules)
+        run(set(range(len(groups))) - rules)
+        if not refresh():
+            break
     planned = time.perf_counter()
 
     # Write: per entity, per step, one transaction with its ledger rows.
@@ -520,6 +572,7 @@ def _remove(ent: _Entity, i: int) -> None:
     assert ent.values is not None
     p, n = ent.prev[i], ent.next[i]
     ent.alive[i] = False
+    ent.count -= 1
     if p >= 0:
         ent.next[p] = n
         ent.d_next[p] = ent.values.distance(p, n) if n >= 0 else None
