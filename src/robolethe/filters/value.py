@@ -19,14 +19,14 @@ and after ``x`` that are still kept::
 - ``min``: a snapshot is redundant as soon as *one* neighbour repeats it; the mean of the
   two would rate the last frame of a run of duplicates as half as novel as the next scene.
 - ``m`` normalises: the entity's mean distance between consecutive stored snapshots when
-  the pass begins (1 where every distance is 0), so ``(redundancy − ε) = n × the share of
-  the entity's total change that x's nearer gap holds``: 1 is "as much change as this
-  entity's average snapshot", whatever its distance or modality, and values of entities
-  under one budget compare. ``m`` is fixed for the pass: values after evictions keep its
-  scale. Not the median: a robot rests about as often as it moves, so the median falls on
-  the sensor-noise floor and motion rates 10³–10⁴ times "typical", by a factor that depends
-  on each sensor's noise (measured on the generated stream: joints up to 8000× their
-  median, the camera up to 400×), which makes entities incomparable.
+  the pass begins (1 where every distance is 0), so ``redundancy − ε`` is x's nearer gap
+  over the entity's mean gap: 1 is "as much change as this entity's average snapshot",
+  whatever its distance or modality, and values of entities under one budget compare.
+  ``m`` is fixed for the pass: values after evictions keep its scale. Not the median: a
+  robot rests about as often as it moves, so the median falls on the sensor-noise floor and
+  motion rates 10³–10⁴ times "typical", by a factor that depends on each sensor's noise
+  (measured on the generated stream: joints up to 8000× their median, the camera up to
+  400×), which makes entities incomparable.
 - ``ε`` = :data:`EPSILON`: exact duplicates (distance 0) still order by age and use.
 - ``age_weight`` is the paper's normalised exponential decay (Eq. 2 as in
   :class:`~robolethe.filters.decay.DecayFilter`, ``mode = "normalized"``) over the entity's
