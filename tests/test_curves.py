@@ -320,3 +320,29 @@ def test_held_out_reads_test_points_only_to_report(curves: dict[str, Any]) -> No
     for h in curves["held_out"]:
         assert C.choose(sealed, h["family"], ["ep0"], h["criterion"], h["target"]) \
             == h["setting"]
+
+
+def test_run_curves_writes_and_reuses_episode_parts(episodes: list[Path],
+                                                    tmp_path: Path) -> None:
+    for ep in episodes:  # the default detector reads the objects from episode.json
+        (ep / "episode.json").write_text(json.dumps({"objects": [
+            {"name": m.name, "primary_rgb": list(m.primary_rgb),
+             "secondary_rgb": list(m.secondary_rgb)} for m in MODELS]}))
+    settings = C.share_settings("uniform", (0.1, 1.0)) + C.row_settings(
+        1, {"frequency": (800.0,)})
+    logged: list[str] = []
+    first = C.run_curves(episodes, settings, train=["ep0"], test=["ep1"], every_s=1.0,
+                         parts_dir=tmp_path / "parts", log=logged.append)
+    assert sorted(p.name for p in (tmp_path / "parts").iterdir()) == ["ep0.json", "ep1.json"]
+    assert not any("reusing" in line for line in logged)
+    again = C.run_curves(episodes, settings, train=["ep0"], test=["ep1"], every_s=1.0,
+                         parts_dir=tmp_path / "parts", log=logged.append)
+    assert sum("reusing" in line for line in logged) == 2
+    assert again["points"] == first["points"] and again["held_out"] == first["held_out"]
+    # Other options are another run: the parts are not reused.
+    other = C.run_curves(episodes, settings, every_s=2.0, parts_dir=tmp_path / "parts")
+    assert other["train"] == ["ep0", "ep1"] and other["test"] == []
+    assert {p["episode"] for p in other["points"]} == {"ep0", "ep1"}
+    assert all(p["where"]["per_query"] != q["where"]["per_query"]
+               for p, q in zip(other["points"], first["points"], strict=True)
+               if p["key"] == "uniform share=0.1")

@@ -526,7 +526,7 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
         ``skipped``, ``auc`` (metric → family → area, per :func:`_auc`) and ``timings``.
         :func:`combine` merges the parts of several episodes.
     """
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     folder = Path(episode)
     timings: dict[str, Any] = {}
     start = time.perf_counter()
@@ -561,7 +561,7 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
     points: list[dict[str, Any]] = []
     by_family: dict[str, list[Q.QueryResult]] = {}
     for s in runnable:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         online_key = None
         if s.kind == "uniform":
             life = Q.uniform_lifetimes(raw, s.params["share"], method=s.key)
@@ -577,7 +577,7 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
                                       sleep_every_s=sleep_every_s, encoder=model,
                                       capacity=capacity, detector=det)
             life.method = s.key
-        life_s = time.perf_counter() - start
+        life_s, life_cpu = time.perf_counter() - start, time.process_time() - cpu
         start = time.perf_counter()
         result = Q.evaluate(life, raw, detections, every_s=every_s, tolerance_m=tolerance_m,
                             episode=name)
@@ -591,7 +591,8 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
                                  every_s=every_s, tolerance_m=tolerance_m, episode=name)
             uniform_s = time.perf_counter() - start
         first_use = online_key is not None and online[online_key].uses == 1
-        wall = {"lifetimes_s": life_s, "evaluate_s": eval_s, "uniform_s": uniform_s,
+        wall = {"lifetimes_s": life_s, "lifetimes_cpu_s": life_cpu, "evaluate_s": eval_s,
+                "uniform_s": uniform_s,
                 "online_stage": online_key,
                 "online_stage_s": online[online_key].wall_s if online_key else 0.0,
                 "online_stage_shared": online_key is not None and not first_use}
@@ -610,6 +611,8 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
         timings["encoder_frames_encoded"] = model.encoded
         timings["encoder_frames_reused"] = model.reused
     timings["total_s"] = time.perf_counter() - t_start
+    timings["total_cpu_s"] = time.process_time() - cpu_start
+    timings["load_average"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     return {
         "episode": {"name": name, "dir": str(folder),
                     "duration_s": (raw.end_ns - raw.start_ns) / _NS_PER_S,
