@@ -311,4 +311,79 @@ def detector_check_cmd(episode: str, every: int, as_json: bool) -> None:
         click.echo(f"  false: {key} ({n}×)")
 
 
-COMMANDS = [experiment_cmd, detector_check_cmd]
+@click.command("evaluate")
+@click.argument("episode", type=click.Path())
+@click.option("--policy", "-p", required=True, help="Preset name or policy TOML file.")
+@click.option("--encoder", "encoder_path", type=click.Path(dir_okay=False, exists=True),
+              help="Trained encoder (from `train-encoder`), for a policy that encodes images "
+                   "at its sleeps.")
+@click.option("--every", type=FiniteFloat(min=0.1, max=86400.0), default=2.0,
+              show_default=True, help="Seconds of episode between query times (0.1 to 86400).")
+@click.option("--sleep-every", type=FiniteFloat(min=1.0, max=86400.0), default=60.0,
+              show_default=True,
+              help="Seconds of episode between sleeps, if the policy has offline steps "
+                   "(1 to 86400); it also sleeps at the end.")
+@click.option("--tolerance", type=FiniteFloat(min=0, min_open=True), default=0.5,
+              show_default=True, help="Metres within which a where-last-seen answer is correct.")
+@click.option("--reservoir-draws", type=click.IntRange(1, 50), default=5, show_default=True,
+              help="Seeds of reservoir sampling (it is random).")
+@click.option("-o", "--out", type=OutputPath(file_okay=False, suffix_room=32),
+              help="Where report.md, results.json and the plots go "
+                   "[default: reports/evaluate/EPISODE-POLICY].")
+@click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
+def evaluate_cmd(episode: str, policy: str, encoder_path: str | None, every: float,
+                 sleep_every: float, tolerance: float, reservoir_draws: int, out: str | None,
+                 quiet: bool) -> None:
+    """Judge one policy on one recorded episode, against uniform and reservoir sampling.
+
+    Records EPISODE (a folder written by `robolethe simulate`) through the policy's online
+    filters, sleeps every --sleep-every seconds of data if the policy has offline steps,
+    then asks the memory, every --every seconds of episode time, where it last saw each
+    object, what it saw at that time and where it was. Uniform subsampling and
+    entity-balanced reservoir sampling keep the same stored bytes per entity and are asked
+    the same queries. Prints a summary; writes OUT/report.md, OUT/results.json and plots
+    (timeline.png: kept and forgotten snapshots with the failed queries; accuracy.png;
+    where_errors.png).
+
+    Only simulator episodes carry the object models the detector needs and the raw
+    recording the answers are scored against; an LTM recorded elsewhere is refused.
+    """
+    from robolethe.cli_util import output_name_problem
+    from robolethe.eval.evaluate import check_recording, default_out, needs_encoder
+    from robolethe.policy import Policy
+
+    start = time.perf_counter()
+    try:
+        folder = check_recording(episode)
+        pol = Policy.load(policy)
+        if needs_encoder(pol) and encoder_path is None:
+            raise RoboletheError(f"policy {pol.name} encodes images at its sleeps: give a "
+                                 "trained encoder with --encoder MODEL (`robolethe "
+                                 "train-encoder` makes one)")
+        out_dir = Path(out) if out is not None else default_out(folder, pol.name)
+        problem = output_name_problem(out_dir, 32, folder=True)
+        if problem:
+            raise RoboletheError(problem)
+        if out_dir.exists() and not out_dir.is_dir():
+            raise RoboletheError(f"{out_dir} exists and is not a folder")
+
+        from robolethe.eval.evaluate import run_evaluation
+        from robolethe.eval.evaluate_report import stdout_summary, write_report
+
+        if encoder_path is not None and not needs_encoder(pol):
+            click.echo(f"note: {pol.name} encodes nothing; --encoder is not used")
+        ev = run_evaluation(folder, pol, encoder=encoder_path if needs_encoder(pol) else None,
+                            every_s=every, sleep_every_s=sleep_every, tolerance_m=tolerance,
+                            reservoir_draws=reservoir_draws, progress=not quiet,
+                            log=click.echo)
+        ev.policy_source = policy
+        report = write_report(ev, out_dir, time.perf_counter() - start)
+    except RoboletheError as err:
+        fail(err)
+    click.echo("")
+    for line in stdout_summary(ev):
+        click.echo(line)
+    click.echo(f"\nreport: {report} ({time.perf_counter() - start:.1f} s)")
+
+
+COMMANDS = [experiment_cmd, detector_check_cmd, evaluate_cmd]
