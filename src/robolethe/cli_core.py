@@ -179,8 +179,10 @@ def policy_list_cmd() -> None:
     """List the shipped presets with a one-line description each."""
     from robolethe.policies import preset_description, preset_names
 
-    for name in preset_names():
-        click.echo(f"{name:<11} {preset_description(name)}")
+    names = preset_names()
+    width = max(11, *map(len, names))
+    for name in names:
+        click.echo(f"{name:<{width}} {preset_description(name)}")
 
 
 @policy_group.command("show")
@@ -196,7 +198,37 @@ def policy_show_cmd(name: str) -> None:
     click.echo(f"# {policy.name}: {policy.description}")
     for line in policy.describe().splitlines():
         click.echo(f"#   {line}")
+    for line in _budget_words(policy):
+        click.echo(f"#   {line}")
     click.echo(policy.text.rstrip())
+
+
+#: How ``sleep`` meets a budget, in words (``policy show`` of a policy with budgets).
+_SLEEP_WORDS = (
+    "sleep: evicts the least valuable snapshots (redundancy with kept neighbours, weighted by "
+    "age and use, per byte saved) until every byte budget is met; never the newest of an "
+    "entity, its protect_recent stretch or below a floor")
+_SHARE_WORDS = (
+    "a share is of the raw bytes: what policy none would store, estimated as offered "
+    "snapshots × mean stored bytes per stored snapshot")
+_AUTO_WORDS = (
+    "d_min=auto: Eq. 1's threshold moves so the kept share (or rate) online follows the "
+    "budget; sleep then makes the bytes exact")
+
+
+def _budget_words(policy: Any) -> list[str]:
+    """What a policy's budgets do, in words (nothing for a policy without budgets)."""
+    from robolethe.filters.adaptive import AdaptiveSimilarityFilter
+
+    if not policy.has_budget:
+        return []
+    budgets = [policy.budget, *(r.budget for r in policy.rules)]
+    lines = [_SLEEP_WORDS]
+    if any(b is not None and b.bytes_share is not None for b in budgets):
+        lines.append(_SHARE_WORDS)
+    if any(isinstance(f, AdaptiveSimilarityFilter) for r in policy.rules for f in r.online):
+        lines.append(_AUTO_WORDS)
+    return lines
 
 
 @click.command("ledger")

@@ -1,0 +1,92 @@
+"""The budget presets ``budget-1pct`` and ``budget-0.1pct``: they load, are listed after the
+paper's rows, and a generated stream recorded through one and slept lands at its share of the
+raw bytes (what policy ``none`` stores for the same stream)."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+from click.testing import CliRunner
+
+from robolethe import Memory, Policy, open_ltm
+from robolethe.cli import cli
+from robolethe.filters.adaptive import AdaptiveSimilarityFilter
+from robolethe.policies import preset_description, preset_names
+from robolethe.sleep import sleep
+from robolethe.testing.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate
+
+PRESETS = {"budget-1pct": 0.01, "budget-0.1pct": 0.001}
+#: Two minutes of the generated stream (the adaptive threshold's window is 30 s).
+STREAM = StreamConfig(duration_s=120, width=64, height=48, seed=3)
+
+
+def _stored_bytes(path) -> tuple[int, int]:
+    """Stored bytes of the whole memory and of its largest snapshot."""
+    with open_ltm(path) as ltm:
+        total = largest = 0
+        for e in ltm.entities():
+            _, sizes = ltm.sizes(e)
+            total += int(sizes.sum())
+            largest = max(largest, int(sizes.max()) if sizes.size else 0)
+    return total, largest
+
+
+def _record(path, policy: str) -> None:
+    with Memory(path, policy=policy) as mem:
+        for e, t, f in generate(STREAM):
+            mem.commit(e, t, f)
+
+
+@pytest.fixture(scope="module")
+def raw_bytes(tmp_path_factory) -> int:
+    path = tmp_path_factory.mktemp("raw") / "none.ltm"
+    _record(path, "none")
+    return _stored_bytes(path)[0]
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_budget_presets_load_with_a_share_and_adaptive_online_filters(name):
+    policy = Policy.preset(name)
+    assert policy.budget is not None and policy.budget.bytes_share == PRESETS[name]
+    for entity in (IMAGE_ID, JOINTS_ID):
+        (online,) = policy.rule_for(entity).online
+        assert isinstance(online, AdaptiveSimilarityFilter)
+        assert online.keep_share == PRESETS[name]
+    assert preset_description(name).startswith("Budget: at most")
+
+
+def test_presets_are_listed_none_then_table_rows_then_budgets():
+    names = preset_names()
+    assert names[0] == "none"
+    assert names[1:17] == [f"table1-{i}" for i in range(1, 17)]
+    assert names[17:] == ["budget-1pct", "budget-0.1pct"]
+    out = CliRunner().invoke(cli, ["policy", "list"]).output.splitlines()
+    assert [line.split()[0] for line in out] == names
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_policy_show_explains_a_budget_preset_in_words(name):
+    result = CliRunner().invoke(cli, ["policy", "show", name])
+    assert result.exit_code == 0, result.output
+    head = [line for line in result.output.splitlines() if line.startswith("#   ")]
+    text = "\n".join(head)
+    assert f"({PRESETS[name] * 100:g} %)" in text
+    assert "d_min=auto" in text and "sleep" in text
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_a_recorded_and_slept_stream_lands_at_the_presets_share(name, raw_bytes, tmp_path):
+    path = tmp_path / "m.ltm"
+    _record(path, name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no budget warning: the budget is met
+        report = sleep(path, name, progress=False)
+    stored, largest = _stored_bytes(path)
+    ratio = stored / raw_bytes
+    print(f"{name}: {stored} of {raw_bytes} raw bytes = {100 * ratio:.4f} %")
+    share = PRESETS[name]
+    assert stored <= share * raw_bytes * 1.02  # the eviction's raw estimate is within 2 %
+    # Near the share: within 10 %, or within one snapshot where one is more than that.
+    assert stored >= share * raw_bytes - max(0.1 * share * raw_bytes, largest)
+    assert report.budget and all(b.met for b in report.budget)
