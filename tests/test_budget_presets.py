@@ -90,3 +90,65 @@ def test_a_recorded_and_slept_stream_lands_at_the_presets_share(name, raw_bytes,
     # Near the share: within 10 %, or within one snapshot where one is more than that.
     assert stored >= share * raw_bytes - max(0.1 * share * raw_bytes, largest)
     assert report.budget and all(b.met for b in report.budget)
+
+
+# --- robolethe info --policy ----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def short_budget_ltm(tmp_path_factory):
+    path = tmp_path_factory.mktemp("info") / "b.ltm"
+    with Memory(path, policy="budget-1pct") as mem:
+        for e, t, f in generate(StreamConfig(duration_s=40, width=32, height=24, seed=1)):
+            mem.commit(e, t, f)
+    return path
+
+
+def test_info_without_a_policy_shows_no_budget_view(short_budget_ltm):
+    import json
+
+    result = CliRunner().invoke(cli, ["info", str(short_budget_ltm), "--json"])
+    assert result.exit_code == 0, result.output
+    assert set(json.loads(result.output)) == {"path", "file_bytes", "entities"}
+    assert "budgets" not in CliRunner().invoke(cli, ["info", str(short_budget_ltm)]).output
+
+
+def test_info_with_a_policy_shows_each_budget_its_use_and_the_thresholds(short_budget_ltm):
+    import json
+
+    result = CliRunner().invoke(cli, ["info", str(short_budget_ltm), "--policy", "budget-1pct",
+                                      "--json"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(result.output)
+    (whole,) = doc["budgets"]
+    assert whole["budget"] == "whole memory" and whole["share"] == 0.01
+    stored = sum(e["stored_bytes"] for e in doc["entities"])
+    assert whole["stored_bytes"] == stored
+    assert whole["target_bytes"] == int(0.01 * whole["raw_bytes_estimate"])
+    assert whole["used"] == pytest.approx(stored / whole["target_bytes"])
+    with open_ltm(short_budget_ltm) as ltm:
+        for th in doc["thresholds"]:
+            rows = [r for r in ltm.ledger(th["entity"]) if r.mechanism == "similarity"]
+            assert th["threshold"] == rows[-1].threshold and th["time_ns"] == rows[-1].time_ns
+    assert {th["entity"] for th in doc["thresholds"]} == {IMAGE_ID, JOINTS_ID}
+    text = CliRunner().invoke(cli, ["info", str(short_budget_ltm), "-p", "budget-1pct"]).output
+    assert "whole memory" in text and "% used" in text and "θ=" in text
+
+
+def test_info_shows_a_rule_budget_and_its_rates(short_budget_ltm, tmp_path):
+    import json
+
+    policy = tmp_path / "p.toml"
+    policy.write_text('name = "r"\n[[rule]]\nmatch = "Vision"\n[rule.online.similarity]\n'
+                      'd_min = "auto"\nfields = ["image"]\n[rule.budget]\nbytes = "1 MB"\n'
+                      'snapshots_per_hour = 3600\n')
+    result = CliRunner().invoke(cli, ["info", str(short_budget_ltm), "-p", str(policy),
+                                      "--json"])
+    assert result.exit_code == 0, result.output
+    (vision,) = json.loads(result.output)["budgets"]
+    assert vision["budget"] == "Vision" and vision["entities"] == [IMAGE_ID]
+    assert vision["target_bytes"] == 1_000_000
+    assert vision["rates"]["per_entity"][IMAGE_ID]["snapshots_per_hour"] > 0
+    assert [th["entity"] for th in json.loads(result.output)["thresholds"]] == [IMAGE_ID]
+    bad = CliRunner().invoke(cli, ["info", str(short_budget_ltm), "-p", "nope"])
+    assert bad.exit_code == 2 and "error:" in bad.output

@@ -41,24 +41,39 @@ def _parse_id(text: str, what: str) -> MemoryID:
 
 @click.command("info")
 @click.argument("ltm", type=click.Path(dir_okay=False))
+@click.option("--policy", "-p", "policy_name",
+              help="Also show this policy's budgets over the LTM: each budget, its use and the "
+                   "adaptive thresholds in force.")
 @click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
-def info_cmd(ltm: str, as_json: bool) -> None:
+def info_cmd(ltm: str, policy_name: str | None, as_json: bool) -> None:
     """Show what an LTM holds: entities, snapshot counts, kept fraction and bytes.
 
     "offered" counts the snapshots that left working memory for the LTM; "kept" is the share
     of them still stored (after online filters and any offline forgetting).
+
+    With --policy: each budget that applies (the whole memory's, and each rule's over its
+    entities), its use (stored bytes against the budget; for a share, against the raw bytes
+    estimated as offered snapshots × mean stored bytes per stored snapshot), and for each
+    entity with an adaptive similarity filter (d_min = "auto") the threshold in force: the
+    newest similarity decision's threshold in the ledger.
     """
     from robolethe import open_ltm
 
+    budget_view: dict[str, Any] | None = None
     try:
         with open_ltm(ltm) as store:
             infos = [store.info(e) for e in store.entities()]
             size = store.file_size()
+            if policy_name is not None:
+                budget_view = _budget_view(store, policy_name)
     except RoboletheError as err:
         fail(err)
     if as_json:
-        click.echo(json.dumps({"path": ltm, "file_bytes": size,
-                               "entities": [i.to_json() for i in infos]}, indent=2))
+        doc: dict[str, Any] = {"path": ltm, "file_bytes": size,
+                               "entities": [i.to_json() for i in infos]}
+        if budget_view is not None:
+            doc.update(budget_view)
+        click.echo(json.dumps(doc, indent=2))
         return
     click.echo(f"{ltm}: {len(infos)} entities, {human_bytes(size)} on disk")
     header = f"{'entity':<48} {'stored':>8} {'offered':>8} {'kept':>7} {'bytes':>10}  fields"
@@ -69,6 +84,105 @@ def info_cmd(ltm: str, as_json: bool) -> None:
         fields = ", ".join(f"{k}: {v.describe()}" for k, v in i.schema.items())
         click.echo(f"{str(i.id):<48} {i.stored:>8} {i.offered:>8} {kept:>7} "
                    f"{human_bytes(i.stored_nbytes):>10}  {fields}")
+    if budget_view is not None:
+        _echo_budget_view(budget_view)
+
+
+def _budget_view(store: Any, policy_name: str) -> dict[str, Any]:
+    """The ``--policy`` part of ``info``: budgets, their use, adaptive thresholds (JSON-able).
+
+    Raises:
+        RoboletheError: the policy does not load.
+    """
+    import warnings
+
+    from robolethe.evict import budgets
+    from robolethe.filters.adaptive import AdaptiveSimilarityFilter
+    from robolethe.policy import Policy
+
+    policy = Policy.load(policy_name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # each outcome carries its warning's text
+        outcomes = budgets(store, policy, strict=False)
+    rows = []
+    for o in outcomes:
+        b = o.budget
+        row: dict[str, Any] = {
+            "budget": o.name, "describe": b.describe(),
+            "entities": [str(e) for e in o.entities], "stored_bytes": o.bytes_before,
+            "target_bytes": o.target_bytes, "share": b.bytes_share,
+            "raw_bytes_estimate": o.raw_bytes_estimate,
+            "used": (o.bytes_before / o.target_bytes if o.target_bytes else None),
+            "stored_share_of_raw": (o.bytes_before / o.raw_bytes_estimate
+                                    if o.raw_bytes_estimate else None),
+            "warning": o.warning}
+        if b.has_rate:
+            row["rates"] = {"bytes_per_hour": b.bytes_per_hour,
+                            "snapshots_per_hour": b.snapshots_per_hour,
+                            "per_entity": {str(e): _stored_rate(store, e) for e in o.entities}}
+        rows.append(row)
+    thresholds = []
+    for e in store.entities():
+        online = policy.rule_for(e).online
+        if not any(isinstance(f, AdaptiveSimilarityFilter) for f in online):
+            continue
+        found = _newest_threshold(store, e)
+        thresholds.append({"entity": str(e), "threshold": found[1] if found else None,
+                           "time_ns": found[0] if found else None})
+    return {"policy": policy.name, "budgets": rows, "thresholds": thresholds}
+
+
+def _stored_rate(store: Any, entity: Any) -> dict[str, float | None]:
+    """Stored snapshots and bytes per hour of the entity's stored span (``None``: < 2)."""
+    times, sizes = store.sizes(entity)
+    span_h = (int(times[-1]) - int(times[0])) / 3.6e12 if times.size > 1 else 0.0
+    if span_h <= 0:
+        return {"snapshots_per_hour": None, "bytes_per_hour": None}
+    return {"snapshots_per_hour": times.size / span_h, "bytes_per_hour": int(sizes.sum()) / span_h}
+
+
+def _newest_threshold(store: Any, entity: Any) -> tuple[int, float | None] | None:
+    """(time, threshold) of the entity's newest "similarity" ledger row; ``None``: none.
+
+    One indexed query (ledger_entity_t), walked from the newest end: the public
+    :meth:`ledger` iterates from the oldest row, the whole ledger of a long life.
+    """
+    row = store._conn().execute(  # noqa: SLF001 (no public "newest row of a mechanism")
+        "SELECT t, threshold FROM ledger WHERE entity = ? AND mechanism = 'similarity' "
+        "ORDER BY t DESC, rowid DESC LIMIT 1", (store._row(entity),)).fetchone()  # noqa: SLF001
+    return None if row is None else (int(row[0]), None if row[1] is None else float(row[1]))
+
+
+def _echo_budget_view(view: dict[str, Any]) -> None:
+    click.echo("")
+    click.echo(f"budgets of policy {view['policy']}:" if view["budgets"]
+               else f"policy {view['policy']} sets no budget")
+    for row in view["budgets"]:
+        n = len(row["entities"])
+        click.echo(f"  {row['budget']} ({n} {'entity' if n == 1 else 'entities'}): "
+                   f"{row['describe']}")
+        use = f"    stored {human_bytes(row['stored_bytes'])}"
+        if row["target_bytes"] is not None:
+            use += f" of {human_bytes(row['target_bytes'])} ({100 * row['used']:.1f} % used)"
+        if row["raw_bytes_estimate"] is not None:
+            share = row["stored_share_of_raw"]
+            use += (f"; raw bytes estimated {human_bytes(row['raw_bytes_estimate'])} "
+                    f"(offered × mean stored per snapshot), stored = "
+                    + ("-" if share is None else f"{100 * share:.3g} %") + " of it")
+        click.echo(use)
+        for entity, rate in row.get("rates", {}).get("per_entity", {}).items():
+            if rate["snapshots_per_hour"] is not None:
+                click.echo(f"    {entity}: stored {rate['snapshots_per_hour']:.4g} snapshots, "
+                           f"{human_bytes(rate['bytes_per_hour'])} per hour of data")
+        if row["warning"]:
+            click.echo(f"    warning: {row['warning']}")
+    if view["thresholds"]:
+        click.echo("adaptive similarity thresholds in force (newest ledger row):")
+        for th in view["thresholds"]:
+            value = ("- (no similarity decision in the ledger)" if th["time_ns"] is None
+                     else f"θ={th['threshold']:.6g} at t={th['time_ns'] / 1e9:.3f} s"
+                     if th["threshold"] is not None else "-")
+            click.echo(f"  {th['entity']}: {value}")
 
 
 def _describe_value(value: Any) -> str:
