@@ -1,4 +1,4 @@
-"""Core CLI commands: info, query, policy, ledger, sleep, check, demo.
+"""Core CLI commands: info, query, policy, ledger, sleep, check, demo, tune.
 
 Each command imports the parts of the library it drives, so that building ``robolethe
 --help`` needs none of them (nor NumPy).
@@ -490,4 +490,81 @@ def check_cmd(ltm: str, deep: bool, as_json: bool) -> None:
     sys.exit(0 if report.ok else 1)
 
 
-COMMANDS = [info_cmd, query_cmd, policy_group, ledger_cmd, sleep_cmd, check_cmd, demo_cmd]
+@click.command("tune")
+@click.argument("recordings", nargs=-1, required=True, type=click.Path())
+@click.option("--budget", "-b", required=True,
+              help='Stored bytes for the recordings together ("2 GB", "500 MiB") or a share '
+                   'of their raw bytes ("1%").')
+@click.option("-o", "--output", required=True, type=OutputPath(dir_okay=False, suffix_room=8),
+              help="The policy TOML to write.")
+@click.option("--name", default="tuned", show_default=True, help="The policy's name.")
+@click.option("--n", "n", type=click.IntRange(1, 64), default=2, show_default=True,
+              help="Eq. 1's reference count: compare against the last N kept snapshots.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing OUTPUT.")
+@click.option("--json", "as_json", is_flag=True, help="Print the prediction as JSON.")
+def tune_cmd(recordings: tuple[str, ...], budget: str, output: str, name: str, n: int,
+             overwrite: bool, as_json: bool) -> None:
+    """Derive a static policy that meets a storage budget from past recordings.
+
+    RECORDING is an LTM recorded with policy none, or a simulator episode folder holding
+    raw.ltm. Each entity is given the same share of its raw bytes; its Eq. 1 threshold
+    (d_min of the similarity filter) is the quantile of its novelties, replayed through the
+    filter a few times, that keeps that share. Prints the kept share and bytes predicted per
+    entity and writes a commented TOML to edit and use (robolethe record/ingest --policy).
+    """
+    import os
+    import tempfile
+    import warnings
+
+    from robolethe.policy import Policy
+    from robolethe.tune import TuneWarning, tune, write_policy
+
+    out = Path(output)
+    if out.exists() and not overwrite:
+        fail(f"{output} exists; give --overwrite to replace it")
+    if out.exists() and not out.is_file():
+        fail(f"{output} is not a file")
+    if not name.strip() or any(not c.isprintable() for c in name):
+        fail(f"--name {name!r}: give a printable, non-empty name")
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", TuneWarning)
+            result = tune(recordings, budget, n=n)
+        text = write_policy(result, name)
+        Policy.from_toml(text, origin=output)  # what is written loads
+    except RoboletheError as err:
+        fail(err)
+    for w in caught:
+        click.echo(f"warning: {w.message}", err=True)
+    folder = out.parent if str(out.parent) else Path(".")
+    if not folder.is_dir():
+        fail(f"{output}: the folder {folder} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=".tune-", suffix=".toml", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    if as_json:
+        click.echo(json.dumps({**result.to_json(), "output": output}, indent=2))
+        return
+    click.echo(f"budget {budget} = {human_bytes(result.budget_bytes)} of "
+               f"{human_bytes(result.raw_bytes)} raw ({len(result.recordings)} recording(s))")
+    header = (f"{'entity':<48} {'d_min':>11} {'kept':>12} {'share':>8} {'bytes':>10} "
+              f"{'of budget':>9}")
+    click.echo(header)
+    click.echo("-" * len(header))
+    for e in result.entities:
+        d_min = "-" if e.d_min is None else f"{e.d_min:.5g}"
+        of = 100 * e.kept_bytes / e.budget_bytes if e.budget_bytes else 0.0
+        click.echo(f"{str(e.entity):<48} {d_min:>11} {f'{e.kept}/{e.snapshots}':>12} "
+                   f"{100 * e.kept_share:>7.3g}% {human_bytes(e.kept_bytes):>10} {of:>8.1f}%")
+    click.echo(f"predicted {human_bytes(result.kept_bytes)} "
+               f"({100 * result.kept_bytes / result.budget_bytes:.1f} % of the budget); "
+               f"wrote {output}")
+
+
+COMMANDS = [info_cmd, query_cmd, policy_group, ledger_cmd, sleep_cmd, check_cmd, demo_cmd,
+            tune_cmd]

@@ -193,6 +193,11 @@ def tune(recordings: Sequence[str | Path], budget: str, n: int = 2, distance: st
         if not total_raw:
             raise RoboletheError(f"{', '.join(map(str, paths))}: no stored snapshot to tune on")
         budget_bytes = float(size) if size is not None else float(share or 0.0) * total_raw
+        smallest = min(int(s.min()) for parts in per_entity.values() for _, _, s in parts)
+        if budget_bytes < smallest:
+            raise RoboletheError(f"--budget {budget} ({format_size(budget_bytes)}) is smaller "
+                                 f"than the smallest snapshot ({format_size(smallest)}): only "
+                                 "an empty memory would meet it")
         result = TuneResult(budget, budget_bytes, share, [str(p) for p in paths], total_raw)
         for e in sorted(per_entity, key=str):
             entity_budget = budget_bytes * raw[e] / total_raw
