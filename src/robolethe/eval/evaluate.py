@@ -297,6 +297,14 @@ class Evaluation:
         return byte_shares(self.result)
 
     @property
+    def size_bias(self) -> float:
+        """The policy's stored bytes at the end over its kept snapshots at the raw mean bytes
+        per snapshot: above 1 it keeps larger snapshots than the average (the estimated
+        byte shares over time understate it), below 1 smaller ones (latents, say)."""
+        est = sum(self.raw.mean_nbytes(e) * n for e, n in self.result.kept_snapshots.items())
+        return sum(self.result.kept_bytes.values()) / est if est else math.nan
+
+    @property
     def methods(self) -> dict[str, Q.QueryResult]:
         """The policy, uniform and the first reservoir draw, by role."""
         return {"policy": self.result, "uniform": self.uniform, "reservoir": self.reservoirs[0]}
@@ -357,6 +365,7 @@ class Evaluation:
             "results": {"policy": self.result.to_json(), "uniform": self.uniform.to_json(),
                         "reservoir": [r.to_json() for r in self.reservoirs]},
             "comparison": [m.to_json() for m in self.measures()],
+            "policy_size_bias": self.size_bias,
             "paired_where": {"uniform": self.paired(self.uniform),
                              "reservoir": [self.paired(r) for r in self.reservoirs]},
             "failures": [f.to_json(start) for f in self.failures],
@@ -554,10 +563,16 @@ def verdict_lines(ev: Evaluation) -> list[str]:
                  else "one draw")
         lines.append(f"{what}: {_word(vu)} uniform, {_word(vr)} reservoir ({draws})")
     held = float(np.mean([r.mean_alive_share_bytes for r in ev.reservoirs]))
+    bias = ev.size_bias
+    note = (f"; the policy's kept snapshots are {bias:.2f}× the raw mean size, so its figure "
+            "is understated" if bias > 1.05 else
+            f"; the policy's kept snapshots are {bias:.2f}× the raw mean size, so its figure "
+            "is overstated" if bias < 0.95 else "")
     lines.append(f"storage: the same bytes at the end; averaged over the query times the "
                  f"memories held {100 * ev.result.mean_alive_share_bytes:.1f} % (policy), "
                  f"{100 * ev.uniform.mean_alive_share_bytes:.1f} % (uniform) and "
-                 f"{100 * held:.1f} % (reservoir) of the bytes recorded by then")
+                 f"{100 * held:.1f} % (reservoir) of the bytes recorded by then (estimated "
+                 f"at the raw mean bytes per snapshot{note})")
     return lines
 
 

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from robolethe.eval import queries as Q
 from robolethe.eval.evaluate import (
     Evaluation,
+    Failure,
     episode_seconds,
     short_entity,
     summary_rows,
@@ -38,6 +39,9 @@ __all__ = ["FILES", "markdown", "plot_accuracy", "plot_errors", "plot_timeline",
 #: What :func:`write_report` writes into its folder.
 FILES: Final[tuple[str, ...]] = ("report.md", "results.json", "timeline.png", "accuracy.png",
                                  "where_errors.png")
+
+#: Query times drawn as lines on the timeline (more would grey it out).
+_QUERY_LINES: Final[int] = 80
 
 #: Failed queries listed in report.md (all are in results.json).
 _LISTED_FAILURES: Final[int] = 40
@@ -64,6 +68,20 @@ def _bytes(n: float) -> str:
 # --- plots -----------------------------------------------------------------------------------
 
 
+def _runs(failures: Sequence[Failure], queries: NDArray[np.int64]) -> list[list[Failure]]:
+    """Failures of one object with one answer frame at successive query times, grouped."""
+    index = {int(t): i for i, t in enumerate(queries.tolist())}
+    runs: dict[tuple[str, int, str], list[list[Failure]]] = {}
+    for f in sorted(failures, key=lambda f: (f.obj, f.time_ns)):
+        key = (f.obj, f.reference_ns, f.outcome)
+        groups = runs.setdefault(key, [])
+        if groups and index[f.time_ns] == index[groups[-1][-1].time_ns] + 1:
+            groups[-1].append(f)
+        else:
+            groups.append([f])
+    return [g for groups in runs.values() for g in groups]
+
+
 def plot_timeline(ev: Evaluation, path: Path) -> None:
     """Kept / deleted at a sleep / never stored, per entity and per object's sightings, with
     the sleeps and the failed where-last-seen queries."""
@@ -82,8 +100,12 @@ def plot_timeline(ev: Evaluation, path: Path) -> None:
     top, bottom = axes[0], axes[1]
     duration = (raw.end_ns - raw.start_ns) / 1e9
 
-    def ticks(ax: Any, t_s: np.ndarray, y: float, colour: str, half: float, lw: float) -> None:
+    def ticks(ax: Any, t_s: NDArray[np.float64], y: float, colour: str, half: float,
+              n: int) -> None:
+        """One line per snapshot; thinner than a pixel where the row holds more snapshots
+        than the axis has pixels, so that the colour's density is the kept share's."""
         if t_s.size:
+            lw = min(0.9, max(0.3, 1.5 * 0.65 * 1250 / max(1, n)))
             ax.vlines(t_s, y - half, y + half, colors=colour, linewidth=lw, rasterized=True)
 
     for i, eid in enumerate(entities):
@@ -91,9 +113,11 @@ def plot_timeline(ev: Evaluation, path: Path) -> None:
         t = episode_seconds(raw, lt.times)
         kept, deleted = lt.kept, lt.stored & (lt.died != Q.NEVER)
         y = n_e - 1 - i
-        ticks(top, t[~lt.stored], y, _NEVER, 0.36, 0.5)
-        ticks(top, t[deleted], y, _DELETED, 0.36, 0.7)
-        ticks(top, t[kept], y, _KEPT, 0.36, 0.8)
+        if (~lt.stored).any():  # the background: grey where nothing was stored
+            top.broken_barh([(float(t[0]), float(t[-1] - t[0]) or 1e-3)], (y - 0.36, 0.72),
+                            color=_NEVER, lw=0)
+        ticks(top, t[deleted], y, _DELETED, 0.36, t.size)
+        ticks(top, t[kept], y, _KEPT, 0.36, t.size)
         n = lt.times.size
         top.text(1.005, y, f"kept {int(kept.sum())}/{n} ({_pct(kept.sum() / n if n else 0, 1)})",
                  transform=top.get_yaxis_transform(), va="center", fontsize=7)
@@ -112,21 +136,29 @@ def plot_timeline(ev: Evaluation, path: Path) -> None:
     for j, k in enumerate(seen):
         hit = ev.detections.found[:, k]
         y = n_o - 1 - j
-        ticks(bottom, ft[hit & ~vision.stored], y, _NEVER, 0.3, 0.6)
-        ticks(bottom, ft[hit & deleted_v], y, _DELETED, 0.3, 0.8)
-        ticks(bottom, ft[hit & vision.kept], y, _KEPT, 0.3, 1.0)
-    # The failed queries: a marker at the query time, a line back to the raw answer.
+        ticks(bottom, ft[hit & ~vision.stored], y, _NEVER, 0.3, ft.size)
+        ticks(bottom, ft[hit & deleted_v], y, _DELETED, 0.3, ft.size)
+        ticks(bottom, ft[hit & vision.kept], y, _KEPT, 0.3, ft.size)
+    # The failed queries: a marker at the query time, a line back to the raw answer; a run
+    # of failures at successive query times with the same answer frame is one bar.
+    queries = ev.result.query_times_ns
     for outcome, marker, colour in (("not found", "x", "#d62728"),
                                     ("incorrect", "v", "#9467bd")):
         fs = [f for f in ev.failures if f.outcome == outcome]
         if not fs:
             continue
-        q = episode_seconds(raw, [f.time_ns for f in fs])
-        ref = episode_seconds(raw, [f.reference_ns for f in fs])
-        rows = np.array([row_of[f.obj] for f in fs], float) + 0.34
-        bottom.hlines(rows, ref, q, colors=colour, linewidth=0.7, alpha=0.55)
-        bottom.plot(ref, rows, ls="", marker="o", ms=3.2, mfc="white", mec=colour, mew=0.8)
-        bottom.plot(q, rows, ls="", marker=marker, ms=5.5, color=colour, mew=1.3)
+        for run in _runs(fs, queries):
+            first, last = run[0], run[-1]
+            y_run = row_of[first.obj] + 0.34
+            t0, t1, ref = episode_seconds(raw, [first.time_ns, last.time_ns,
+                                                first.reference_ns])
+            bottom.hlines([y_run], [ref], [t0], colors=colour, linewidth=0.7, alpha=0.6)
+            bottom.plot([ref], [y_run], ls="", marker="o", ms=3.2, mfc="white", mec=colour,
+                        mew=0.8)
+            if len(run) > 1:
+                bottom.hlines([y_run], [t0], [t1], colors=colour, linewidth=3.2, alpha=0.45)
+            bottom.plot([t0, t1] if len(run) > 1 else [t0], [y_run] * min(2, len(run)), ls="",
+                        marker=marker, ms=5.0, color=colour, mew=1.2)
         got = [f for f in fs if f.answer_ns is not None]
         if got:
             bottom.plot(episode_seconds(raw, [f.answer_ns or 0 for f in got]),
@@ -141,8 +173,10 @@ def plot_timeline(ev: Evaluation, path: Path) -> None:
             ax.axvline(float(t_sleep), color="#2ca02c", ls="--", lw=0.9)
         ax.grid(True, axis="x", alpha=0.25)
         ax.set_xlim(-0.01 * duration, 1.01 * duration)
-    for t_q in episode_seconds(raw, ev.result.query_times_ns):
-        bottom.axvline(float(t_q), color="black", lw=0.3, alpha=0.25)
+    show_queries = queries.size <= _QUERY_LINES
+    if show_queries:
+        for t_q in episode_seconds(raw, queries):
+            bottom.axvline(float(t_q), color="black", lw=0.3, alpha=0.25)
     any_deleted = any(bool((lt.stored & (lt.died != Q.NEVER)).any())
                       for lt in life.entities.values())
     outcomes = {f.outcome for f in ev.failures}
@@ -152,10 +186,13 @@ def plot_timeline(ev: Evaluation, path: Path) -> None:
               Line2D([], [], color=_NEVER, lw=2, label="never stored (online filters)"),
               *([Line2D([], [], color="#2ca02c", ls="--", lw=1, label="sleep")]
                 if life.sleeps_ns else []),
-              Line2D([], [], color="black", lw=0.6, alpha=0.4, label="query time"),
-              *([Line2D([], [], color="#d62728", marker="x", ls="", label="where: not found")]
+              *([Line2D([], [], color="black", lw=0.6, alpha=0.4, label="query time")]
+                if show_queries else []),
+              *([Line2D([], [], color="#d62728", marker="x", ls="-", lw=3, alpha=0.6,
+                        label="where: not found")]
                 if "not found" in outcomes else []),
-              *([Line2D([], [], color="#9467bd", marker="v", ls="", label="where: too far")]
+              *([Line2D([], [], color="#9467bd", marker="v", ls="-", lw=3, alpha=0.6,
+                        label="where: too far")]
                 if "incorrect" in outcomes else []),
               *([Line2D([], [], color="grey", marker="o", mfc="white", ls="-", lw=0.7,
                         label="← raw memory's answer frame")] if outcomes else []),
@@ -202,22 +239,32 @@ def plot_accuracy(ev: Evaluation, path: Path) -> None:
                 lw=2, label=f"{ev.policy.name}: {_pct(ev.result.where.accuracy, 1)}")
     share_ax.plot(t, 100 * ev.uniform.alive_share_bytes, "--", color=_COLOURS["uniform"])
     share_ax.plot(t, 100 * ev.result.alive_share_bytes, "-", color=_COLOURS["policy"], lw=2)
+    if t.size:  # the exact share at the end (the curves use the raw mean size per snapshot)
+        share_ax.plot([float(t[-1])], [100 * ev.result.share_bytes], ls="", marker="*", ms=10,
+                      color=_COLOURS["policy"], mec="black", mew=0.5,
+                      label=f"exact at the end: {_pct(ev.result.share_bytes)}")
+        share_ax.legend(fontsize=7, loc="upper right")
     asked = ev.result.where.per_query[:, 0]
-    stride = max(1, math.ceil(t.size / 30))
-    for i in range(0, t.size, stride):
-        acc_ax.text(float(t[i]), 1.06, str(int(asked[i])), ha="center", va="center",
-                    fontsize=7, color="grey")
     with np.errstate(all="ignore"):
         lowest = np.nanmin(np.concatenate([accuracy(ev.result), accuracy(ev.uniform),
                                            res.ravel(), [1.0]]))
     bottom = max(0.0, math.floor((float(lowest) - 0.05) * 10) / 10)
-    acc_ax.set_ylim(bottom - 0.01, 1.09)
+    span = 1.0 - bottom
+    stride = max(1, math.ceil(t.size / 30))
+    for i in range(0, t.size, stride):
+        acc_ax.text(float(t[i]), 1.0 + 0.06 * span, str(int(asked[i])), ha="center",
+                    va="center", fontsize=7, color="grey")
+    acc_ax.set_ylim(bottom - 0.02 * span, 1.0 + 0.1 * span)
+    step = 0.1 if 1 - bottom > 0.35 else 0.05 if 1 - bottom > 0.12 else 0.02
+    marks = np.arange(1.0, bottom - 1e-9, -step)[::-1]
+    acc_ax.set_yticks(marks, [f"{100 * m:.0f} %" for m in marks])
     acc_ax.set_ylabel("where-last-seen accuracy")
     acc_ax.set_title(f"{ev.policy.name} on {ev.episode} against uniform and reservoir "
                      f"sampling at the same bytes per entity (grey: objects asked at each time)",
                      fontsize=10)
-    acc_ax.legend(fontsize=8, loc="lower left")
-    share_ax.set_ylabel("bytes held\n(% of raw so far)", fontsize=8)
+    acc_ax.legend(fontsize=8, loc="best")
+    share_ax.set_ylabel("bytes held (% of raw\nso far, at raw mean\nsize per snapshot)",
+                        fontsize=7)
     share_ax.set_xlabel("query time (s of episode)")
     for ax in (acc_ax, share_ax):
         ax.grid(True, alpha=0.25)
@@ -235,6 +282,7 @@ def plot_errors(ev: Evaluation, path: Path) -> None:
     fig = Figure(figsize=(8, 4.6))
     ax = fig.subplots()
     tol = ev.result.tolerance_m
+    lowest = 1.0
     for name, r, style in (("reservoir (seed 0)", ev.reservoirs[0], ":"),
                            ("uniform", ev.uniform, "--"), (ev.policy.name, ev.result, "-")):
         e = np.sort(r.where.errors_m)
@@ -243,6 +291,7 @@ def plot_errors(ev: Evaluation, path: Path) -> None:
             continue
         colour = _COLOURS["policy" if r is ev.result else
                           "uniform" if r is ev.uniform else "reservoir"]
+        lowest = min(lowest, float((e <= 0).sum()) / n)
         x = np.concatenate([[0.0], e, [max(10.0, float(e[-1]) if e.size else 0.0)]])
         y = np.concatenate([[0.0], np.arange(1, e.size + 1) / n, [e.size / n]])
         ax.step(x, y, where="post", ls=style, color=colour, lw=2 if r is ev.result else 1.4,
@@ -251,13 +300,14 @@ def plot_errors(ev: Evaluation, path: Path) -> None:
     ax.axvline(tol, color="#d62728", lw=0.8, ls="-.", label=f"tolerance {tol:g} m")
     ax.set_xscale("symlog", linthresh=0.1)
     ax.set_xlim(0, None)
-    ax.set_ylim(0, 1.02)
+    bottom = max(0.0, math.floor((lowest - 0.05) * 10) / 10)
+    ax.set_ylim(bottom, 1.0 + 0.03 * (1.0 - bottom))
     ax.set_xlabel("error of the answer against the raw memory's (m; linear below 0.1 m)")
-    ax.set_ylabel("share of where-last-seen queries")
+    ax.set_ylabel("share of where-last-seen queries\nanswered within the distance")
     ax.set_title(f"where-last-seen errors on {ev.episode} ({ev.result.where.queries} queries)",
                  fontsize=10)
     ax.grid(True, which="both", alpha=0.25)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="lower right", framealpha=0.9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -493,7 +543,8 @@ def markdown(ev: Evaluation, data: dict[str, Any], wall_s: float | None = None) 
               "**Timeline** — per entity, every raw snapshot the policy kept (blue), deleted "
               "at a sleep (orange) or never stored (grey), with the sleeps (green); per "
               "object, its raw sightings in the same colours, and each where-last-seen query "
-              "the policy failed: a red × (not found) or purple ▽ (too far) at the query time, "
+              "the policy failed: a red × (not found) or purple ▽ (too far) at the query "
+              "time (a bar from the first to the last of a run of successive query times), "
               "a line back to the frame the raw memory answered from (○), and the frame the policy "
               "answered from (●, on the ○ when only the pose was wrong).", "",
               "![timeline](timeline.png)", "",
