@@ -97,7 +97,7 @@ def test_row_settings_sweep_the_grid_and_walk_the_diagonal() -> None:
     (7, {"frequency": 200.0, "decay": 1.679}),
     (12, {"mse": 100.0, "decay": 1.5}),
     # δ_wait 3.2 s: the last stored snapshot (6.4 s) is before the sleep at 7.5 s, which the
-    # replay of only the stored snapshots would miss: the full policy replays instead.
+    # replay of only the stored snapshots still makes (it sleeps up to the episode's end).
     (7, {"frequency": 3200.0, "decay": 1.3}),
 ])
 def test_staged_rows_equal_the_full_replay(episodes: list[Path], detector: Q.FrameDetector,
@@ -113,8 +113,11 @@ def test_staged_rows_equal_the_full_replay(episodes: list[Path], detector: Q.Fra
                               sleep_every_s=2.5)
     assert _same(staged, full) and staged.final_nbytes == full.final_nbytes
     assert staged.online_s > 0 and staged.sleeps_ns == full.sleeps_ns
+    assert key is not None  # the online stage is shared, never replayed in full
     if params.get("frequency") == 3200.0:
-        assert key is None  # replayed in full
+        assert staged.sleeps_ns[-2] > max(int(life.times[life.stored][-1])
+                                          for life in staged.entities.values()
+                                          if life.stored.any())
         return
     assert any(life.died.min() < Q.NEVER for life in staged.entities.values())
     # Another decay on the same online filters reuses the online stage.

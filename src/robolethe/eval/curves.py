@@ -354,17 +354,6 @@ class _OnlineStage:
     uses: int = 0
 
 
-def _tail_sleep_missed(raw: Q.RawEpisode, last_ns: int | None, sleep_every_s: float) -> bool:
-    """Whether a periodic sleep lies at or after the online stage's last stored snapshot and
-    before the end: a replay of only what was stored would not reach it (it sleeps when the
-    next snapshot arrives), the full replay would."""
-    if last_ns is None:
-        return True
-    step = round(sleep_every_s * _NS_PER_S)
-    k = max(1, -(-(last_ns - raw.start_ns) // step))
-    return raw.start_ns + k * step < raw.end_ns
-
-
 def row_lifetimes(raw: Q.RawEpisode, stream: Stream, number: int, params: Mapping[str, float],
                   *, sleep_every_s: float = 60.0, encoder: Any = None, capacity: int = 100,
                   detector: Q.FrameDetector | None = None,
@@ -377,9 +366,8 @@ def row_lifetimes(raw: Q.RawEpisode, stream: Stream, number: int, params: Mappin
        the snapshots alone, not on flushes or sleeps.
     2. The offline steps (``policy_for(row, params, only=OFFLINE)``) run on the stream of
        what stage 1 stored, through :func:`~robolethe.eval.queries.policy_lifetimes`, which
-       sleeps every ``sleep_every_s`` as the full replay does. A sleep at or after the last
-       stored snapshot and before the end would be missed by that shorter replay; then the
-       full policy replays instead (rare: robot state keeps a snapshot per ``δ_wait``).
+       sleeps every ``sleep_every_s`` as the full replay does (also after the last stored
+       snapshot, up to the episode's end).
 
     The result equals ``policy_lifetimes(raw, policy_for(row, params))`` (a test checks it);
     ``online_s`` is stage 1's filter time, ``offline_s`` the sleeps'.
@@ -415,15 +403,6 @@ def row_lifetimes(raw: Q.RawEpisode, stream: Stream, number: int, params: Mappin
                                on.online_s, 0.0), key
         kept = {e: set(life.times[life.stored].tolist()) for e, life in on.entities.items()}
         sub = [(e, s) for e, s in stream if s.time_ns in kept[e]]
-        last = max((int(life.times[life.stored][-1]) for life in on.entities.values()
-                    if life.stored.any()), default=None)
-        if _tail_sleep_missed(raw, last, sleep_every_s):
-            full = Q.policy_lifetimes(raw, policy_for(row, p), stream=stream,
-                                      sleep_every_s=sleep_every_s, encoder=encoder,
-                                      capacity=capacity, detector=detector)
-            return Q.Lifetimes(name, common, full.entities, full.final_nbytes, True,
-                               full.online_s, full.offline_s, full.sleeps_ns,
-                               full.rebuilt), None
     off = Q.policy_lifetimes(raw, policy_for(row, p, only=OFFLINE), stream=sub,
                              sleep_every_s=sleep_every_s, encoder=encoder, capacity=capacity,
                              detector=detector)

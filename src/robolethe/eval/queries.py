@@ -438,6 +438,11 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
                     offline_s += sleep_at(next_ns)
                     next_ns += step_ns
                 mem.commit(eid, snap.time_ns, snap.fields or {})
+            # A stream that ends early (only what an online stage kept) still sleeps at every
+            # periodic time of the episode.
+            while offline and next_ns < raw.end_ns:
+                offline_s += sleep_at(next_ns)
+                next_ns += step_ns
             if offline:
                 offline_s += sleep_at(raw.end_ns)
             mem.flush()
