@@ -16,6 +16,7 @@ bound). ``flush()`` offers everything left in WM and returns once all of it is o
 from __future__ import annotations
 
 import bisect
+import itertools
 import queue
 import sqlite3
 import threading
@@ -365,9 +366,11 @@ class Memory:
             # Continue a reopened LTM as if the session had never stopped: the filters
             # compare against what was kept last.
             if chain.filters and newest is not None:
-                history = list(self.store.iter_backward(eid, with_data=chain.history_needed > 0,
-                                                        page=max(1, chain.history_needed)))
-                for snap in reversed(history[:max(1, chain.history_needed)]):
+                need = max(1, chain.history_needed)
+                history = list(itertools.islice(
+                    self.store.iter_backward(eid, with_data=chain.history_needed > 0, page=need),
+                    need))
+                for snap in reversed(history):
                     chain.prime(snap.time_ns, snap.fields or {})
         state = EntityState(eid, self._capacity_for(eid), chain, schema, newest)
         if chain.wants_sizes and newest is not None:
