@@ -108,10 +108,25 @@ def test_bad_recordings_and_an_existing_output_are_refused(raw, tmp_path):
         tune([tmp_path], "1%")
     with pytest.raises(RoboletheError, match="no such recording"):
         tune([tmp_path / "missing.ltm"], "1%")
-    with pytest.raises(RoboletheError, match="ingest"):
-        tune([tmp_path / "x.bag"], "1%")
+    with pytest.raises(RoboletheError):
+        tune([tmp_path / "x.bag"], "1%")  # a missing bag: ingest's error
     out = tmp_path / "p.toml"
     out.write_text("mine")
     result = CliRunner().invoke(cli, ["tune", str(raw), "-b", "1%", "-o", str(out)])
     assert result.exit_code == 2 and "--overwrite" in result.output
     assert out.read_text() == "mine"
+
+
+def test_a_bag_is_read_with_policy_none_and_tuned_like_its_ltm(raw, tmp_path):
+    pytest.importorskip("rosbags")
+    from robolethe.io import export
+
+    bag = tmp_path / "run.mcap"
+    export(raw, bag)
+    from_bag = tune([bag], "1%")
+    from_ltm = tune([raw], "1%")
+    assert from_bag.recordings == [str(bag)]
+    by_entity = {str(e.entity): e for e in from_bag.entities}
+    image = by_entity[IMAGE_ID]
+    (same,) = [e for e in from_ltm.entities if str(e.entity) == IMAGE_ID]
+    assert image.snapshots == same.snapshots and image.d_min == pytest.approx(same.d_min)

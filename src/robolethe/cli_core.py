@@ -506,11 +506,13 @@ def tune_cmd(recordings: tuple[str, ...], budget: str, output: str, name: str, n
              overwrite: bool, as_json: bool) -> None:
     """Derive a static policy that meets a storage budget from past recordings.
 
-    RECORDING is an LTM recorded with policy none, or a simulator episode folder holding
-    raw.ltm. Each entity is given the same share of its raw bytes; its Eq. 1 threshold
-    (d_min of the similarity filter) is the quantile of its novelties, replayed through the
-    filter a few times, that keeps that share. Prints the kept share and bytes predicted per
-    entity and writes a commented TOML to edit and use (robolethe record/ingest --policy).
+    RECORDING is an LTM recorded with policy none, a simulator episode folder holding
+    raw.ltm, or a ROS bag (.bag, .mcap, .db3 or a ROS 2 bag folder; read with policy none
+    and the default topic map, as robolethe ingest does). Each entity is given the same share
+    of its raw bytes; its Eq. 1 threshold (d_min of the similarity filter) is the quantile
+    of its novelties, replayed through the filter a few times, that keeps that share. Prints
+    the kept share and bytes predicted per entity and writes a commented TOML to edit and
+    use (--policy FILE).
     """
     import os
     import tempfile

@@ -2,8 +2,9 @@
 
 The online budget (``d_min = "auto"``, :mod:`robolethe.filters.adaptive`) moves Eq. 1's
 threshold while the robot runs; ``tune`` instead fixes it, per entity, from recordings of the
-robot's past (LTMs recorded with policy ``none``, or simulator episode folders holding
-``raw.ltm``), so that a user gets a plain policy with numbers to read and edit::
+robot's past (LTMs recorded with policy ``none``, simulator episode folders holding
+``raw.ltm``, or ROS bags, read with policy ``none`` and the default topic map), so that a
+user gets a plain policy with numbers to read and edit::
 
     robolethe tune ep1/ ep2/raw.ltm --budget 1% -o policy.toml
 
@@ -53,6 +54,8 @@ __all__ = ["EntityTune", "TuneResult", "TuneWarning", "tune", "write_policy"]
 #: Compared fields of one recording's snapshots are held in memory up to this many bytes in
 #: all; above it, every replay reads them from the recordings again.
 CACHE_BYTES = 1 << 30
+#: File names read as bags (ingested with policy none before tuning).
+BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 #: Replays per entity at most (quantile steps, then bisection).
 MAX_PASSES = 24
 #: Quantile steps before bisecting.
@@ -132,14 +135,20 @@ def _ltm_path(recording: str | Path) -> Path:
     if path.is_dir():
         raw = path / "raw.ltm"
         if not raw.is_file():
-            raise RoboletheError(f"{path}: a folder must be a simulator episode holding raw.ltm")
+            raise RoboletheError(f"{path}: a folder must be a simulator episode holding raw.ltm "
+                                 "or a ROS 2 bag (metadata.yaml)")
         return raw
-    if path.suffix in (".bag", ".mcap", ".db3"):
-        raise RoboletheError(f"{path}: tune reads LTMs and episode folders; ingest a bag first "
-                             "(robolethe ingest BAG -o raw.ltm, with policy none)")
     if not path.is_file():
         raise RoboletheError(f"{path}: no such recording (an LTM or an episode folder)")
     return path
+
+
+def _is_bag(recording: str | Path) -> bool:
+    """A ROS 1 .bag, a .mcap or .db3 file, or a ROS 2 bag folder (metadata.yaml, no raw.ltm)."""
+    path = Path(recording)
+    if path.is_dir():
+        return (path / "metadata.yaml").is_file() and not (path / "raw.ltm").exists()
+    return path.suffix in BAG_SUFFIXES
 
 
 def parse_budget(text: str) -> tuple[int | None, float | None]:
@@ -172,6 +181,25 @@ def tune(recordings: Sequence[str | Path], budget: str, n: int = 2, distance: st
     if not recordings:
         raise RoboletheError("give at least one recording (an LTM or an episode folder)")
     size, share = parse_budget(budget)
+    if any(_is_bag(r) for r in recordings):
+        import tempfile
+
+        from robolethe.io.ingest import ingest
+
+        with tempfile.TemporaryDirectory(prefix="robolethe-tune-") as folder:
+            converted: list[str | Path] = []
+            for i, r in enumerate(recordings):
+                if _is_bag(r):
+                    target = Path(folder) / f"bag{i}.ltm"
+                    if progress is not None:
+                        progress(f"reading {r} (policy none)")
+                    ingest([r], target, policy="none", ledger=False)
+                    converted.append(target)
+                else:
+                    converted.append(r)
+            result = tune(converted, budget, n=n, distance=distance, progress=progress)
+        result.recordings = [str(r) for r in recordings]
+        return result
     paths = [_ltm_path(r) for r in recordings]
     stores = []
     try:
