@@ -482,6 +482,7 @@ def run_evaluation(episode: str | os.PathLike[str], policy: str | os.PathLike[st
     start = time.perf_counter()
     say(f"detecting objects in {raw.times[raw.vision_id].size} frames of {folder / RAW_LTM} "
         "(cached in the episode folder) ...")
+    cached = (folder / "cache" / f"detections-{detector.digest}.npz").is_file()
     detections = Q.detect_frames(raw, detector, progress=progress)
     timings["detect_s"] = time.perf_counter() - start
 
@@ -510,7 +511,7 @@ def run_evaluation(episode: str | os.PathLike[str], policy: str | os.PathLike[st
     timings["total_s"] = time.perf_counter() - t0
     settings = {"every_s": every_s, "sleep_every_s": sleep_every_s if pol.has_offline else None,
                 "tolerance_m": tolerance_m, "capacity": capacity,
-                "reservoir_draws": reservoir_draws,
+                "reservoir_draws": reservoir_draws, "detections_cache_found": cached,
                 "baseline_bytes": "the policy's stored-byte share, entity by entity"}
     facts = {k: meta[k] for k in ("seed", "profile", "n_objects", "generator_version")
              if k in meta}

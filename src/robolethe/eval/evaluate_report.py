@@ -404,7 +404,8 @@ def markdown(ev: Evaluation, data: dict[str, Any], wall_s: float | None = None) 
               *[f"  - {d}" for d in data["policy"]["describe"]],
               f"- **Recording**: the raw episode was replayed in time order through the policy's "
               f"online filters into a fresh memory (working memory {settings['capacity']} "
-              "snapshots per entity)"
+              "snapshots per entity; the queries read the long-term memory only, not the "
+              "newest snapshots still waiting in working memory)"
               + (f", slept every {settings['sleep_every_s']:g} s of episode time and at its end "
                  f"({len(sleeps)} sleeps, at {', '.join(f'{s:g}' for s in sleeps)} s)"
                  if pol.has_offline else "; the policy has no offline steps, so it never slept")
@@ -431,6 +432,8 @@ def markdown(ev: Evaluation, data: dict[str, Any], wall_s: float | None = None) 
               "policy on recordings not used to tune it.",
               f"- **Machine**: {describe()}; wall seconds: "
               + ", ".join(f"{k.removesuffix('_s')} {v:.1f}"
+                          + (" (cached)" if k == "detect_s"
+                             and settings.get("detections_cache_found") else "")
                           for k, v in data["timings_s"].items()
                           if k not in ("total_s", "command_until_report_s"))
               + f" (total {data['timings_s']['total_s']:.1f} s"
