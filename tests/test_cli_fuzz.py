@@ -358,7 +358,10 @@ def run_fuzzed(template: Path, path: tuple[str, ...], argv: list[str],
     assert result.exit_code in allowed, shown
     if result.exit_code == 2:
         # split at newlines only: str.splitlines also splits at \x1c-\x1e, \x85, \u2028
-        lines = [line for line in stderr_of(result).split("\n") if line.strip()]
+        # and a line is what a terminal shows of it: the text after its last carriage return
+        # (a progress bar rewrites its line with \r and may leave no newline behind)
+        lines = [line.rsplit("\r", 1)[-1] for line in stderr_of(result).split("\n")]
+        lines = [line for line in lines if line.strip()]
         if isinstance(COMMANDS.get(tuple(argv)), click.Group) or not argv:
             assert lines and lines[0].startswith("Usage:"), shown  # a group alone: its help
         else:

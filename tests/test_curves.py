@@ -349,3 +349,31 @@ def test_run_curves_writes_and_reuses_episode_parts(episodes: list[Path],
     assert all(p["where"]["per_query"] != q["where"]["per_query"]
                for p, q in zip(other["points"], first["points"], strict=True)
                if p["key"] == "uniform share=0.1")
+
+
+@pytest.mark.slow
+def test_experiment_curves_through_the_cli(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from robolethe.sim import simulate
+
+    episodes = [simulate(6.0, seed, 6, tmp_path / f"sim{seed}", resolution=(64, 48),
+                         progress=False, workers=1) for seed in (1, 2)]
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, "-m", "robolethe.cli", "experiment", "--curves", "--train",
+         str(episodes[0]), "--test", str(episodes[1]), "--rows", "1,2", "--quick",
+         "--every", "2", "--sleep-every", "4", "--encoder-steps", "5", "-o", str(out), "-q"],
+        capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr
+    results = json.loads((out / "results.json").read_text())
+    assert (out / "curves.png").stat().st_size > 0 and (out / "curves.md").exists()
+    text = json.dumps(results)
+    for family in ("uniform", "reservoir", "table1-1", "table1-2"):
+        assert family in text
+    bad = subprocess.run([sys.executable, "-m", "robolethe.cli", "experiment", "--train",
+                          str(episodes[0]), "-o", str(tmp_path / "x")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.startswith("error:"), bad.stderr

@@ -424,3 +424,12 @@ def test_storage_auc_by_hand() -> None:
     with pytest.raises(ValueError, match="overlap"):
         Q.storage_auc({"uniform": families["uniform"][:1],
                        "far": [_result("far", 0.5, 1.0)]})
+
+
+def test_a_method_that_stores_no_frame_answers_nothing() -> None:
+    assert Q._last_true(np.zeros((3, 0), bool), axis=1).tolist() == [-1, -1, -1]
+    life = Q.EntityLifetime(np.array([1, 2, 3], np.int64), np.zeros(3, bool),
+                            np.full(3, Q.NEVER, np.int64))
+    queries = np.array([1, 5], np.int64)
+    assert Q._newest_alive(life, queries).tolist() == [-1, -1]
+    assert Q._last_sightings(life, np.ones((3, 2), bool), None, queries).tolist() == [[-1, -1]] * 2

@@ -25,6 +25,14 @@ REFERENCE = [(Path("data/episodes/ep1"), 1), (Path("data/episodes/ep2"), 2),
              (Path("data/episodes/ep3"), 3)]
 QUICK = [(Path("data/episodes/quick1"), 1), (Path("data/episodes/quick2"), 2)]
 QUICK_DURATION_S = 60.0
+#: Coarse grids for --curves --quick (cosine values that keep something on rendered views).
+CURVE_QUICK_GRIDS = {
+    "frequency": (200.0, 800.0, 3200.0),
+    "mse": (50.0, 200.0, 800.0),
+    "cosine": (0.002, 0.01, 0.05),
+    "decay": (1.3, 1.679, 2.1),
+    "latent": (0.05, 0.1, 0.3),
+}
 QUICK_GRIDS = {
     "frequency": (200.0, 800.0, 3200.0),
     "mse": (50.0, 200.0, 800.0),
@@ -129,16 +137,41 @@ def check_episode(directory: Path, ground_truth: bool = False) -> None:
                    "end to end with --quick, staged otherwise (saves an hour on 512 s episodes).")
 @click.option("--jobs", "-j", type=click.IntRange(1, 16), default=1, show_default=True,
               help="Episodes run in parallel processes (each holds one episode, ~4 GB, in RAM).")
+@click.option("--curves", is_flag=True,
+              help="Accuracy-storage curves and the held-out protocol: every method over its "
+                   "grid (uniform, reservoir, Table I rows, --policy extras), asked where it "
+                   "last saw each object every --every seconds; writes curves.png, curves.md, "
+                   "results.json.")
+@click.option("--train", "train_eps", multiple=True, type=click.Path(file_okay=False),
+              help="Training episode (repeatable; --curves): parameters are chosen on these "
+                   "only. Default: EPISODES, else the reference episodes.")
+@click.option("--test", "test_eps", multiple=True, type=click.Path(file_okay=False),
+              help="Test episode (repeatable; --curves): the chosen parameters are reported "
+                   "here, beside uniform at the same bytes.")
+@click.option("--every", type=FiniteFloat(min=0, min_open=True), default=10.0,
+              show_default=True, help="Seconds between query times (--curves).")
+@click.option("--sleep-every", type=FiniteFloat(min=0, min_open=True), default=60.0,
+              show_default=True,
+              help="Episode seconds between sleeps of policies with offline steps (--curves).")
+@click.option("--policy", "policies", multiple=True,
+              help="Extra policy (preset or TOML, e.g. budget-1pct) measured as its own method "
+                   "(repeatable; --curves).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
                    tolerance: float, encoder_path: str | None, encoder_steps: int | None,
-                   end_to_end: bool | None, jobs: int, quiet: bool) -> None:
+                   end_to_end: bool | None, jobs: int, curves: bool,
+                   train_eps: tuple[str, ...], test_eps: tuple[str, ...], every: float,
+                   sleep_every: float, policies: tuple[str, ...], quiet: bool) -> None:
     """Reproduce Table I and Fig. 4 on simulated episodes: where was each object last seen?
 
     EPISODES are episode folders written by `robolethe simulate`. Without any, the three
     512 s reference episodes (data/episodes/ep1..ep3, seeds 1-3) are used, rendered first if
     missing. Writes OUT/report.md, OUT/results.json and PNG plots; a rerun reuses rendered
     episodes and the trained encoder.
+
+    With --curves: queries over time instead of one question per object at the end, every
+    method against uniform subsampling at the same bytes, parameters chosen on --train
+    episodes and reported on --test episodes (the encoder is trained on --train only).
     """
     from robolethe.eval.experiment import (
         Config,
@@ -149,9 +182,18 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
     )
     from robolethe.eval.report import write_report
 
+    if (train_eps or test_eps or policies) and not curves:
+        fail(RoboletheError("--train, --test and --policy belong to --curves"))
     try:
         selected = _parse_rows(rows)
-        if episodes:
+        if curves:
+            for name in policies:
+                from robolethe.policy import Policy
+
+                Policy.load(name)  # a bad policy fails before hours of work
+        if curves and (train_eps or test_eps):
+            dirs = [Path(e) for e in (*train_eps, *episodes)]
+        elif episodes:
             dirs = [Path(e) for e in episodes]
             for d in dirs:
                 check_episode(d)
@@ -166,6 +208,13 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
         out_dir = Path(out)
         start = time.perf_counter()
         encoder_file = Path(encoder_path) if encoder_path else out_dir / "encoder.model"
+        if curves:
+            report = _curves(dirs, [Path(e) for e in test_eps], out_dir, encoder_file,
+                             encoder_steps if encoder_steps is not None else
+                             (150 if quick else None), selected, policies, quick, jobs,
+                             every, sleep_every, tolerance, quiet, start)
+            click.echo(f"\nreport: {report}")
+            return
         model, train_info = ensure_encoder(
             dirs, encoder_file,
             encoder_steps if encoder_steps is not None else (150 if quick else None))
@@ -201,6 +250,38 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
     except RoboletheError as err:
         fail(err)
     click.echo(f"\nreport: {report}")
+
+
+def _curves(train: list[Path], test: list[Path], out_dir: Path, encoder_file: Path,
+            encoder_steps: int | None, rows: Sequence[int], policies: Sequence[str],
+            quick: bool, jobs: int, every: float, sleep_every: float, tolerance: float,
+            quiet: bool, start: float) -> Path:
+    """``experiment --curves``: see :mod:`robolethe.eval.curves`."""
+    from robolethe.eval.curves import COMBO_STEPS, default_settings, run_curves
+    from robolethe.eval.curves_report import write_curves_report
+    from robolethe.eval.rows import GRIDS
+
+    for d in test:
+        check_episode(d)
+    names = [d.name for d in (*train, *test)]
+    if len(set(names)) < len(names):
+        raise RoboletheError("an episode is given twice (or two share a folder name)")
+    model, _ = ensure_encoder(train, encoder_file, encoder_steps)  # training episodes only
+    try:
+        settings = default_settings(rows=rows, policies=policies,
+                                    grids=CURVE_QUICK_GRIDS if quick else GRIDS,
+                                    steps=(-1, 0, 1) if quick else COMBO_STEPS)
+    except ValueError as err:
+        raise RoboletheError(str(err)) from err
+    results = run_curves([*train, *test], settings, train=[d.name for d in train],
+                         test=[d.name for d in test], encoder=encoder_file, jobs=jobs,
+                         parts_dir=out_dir / "parts", every_s=every, sleep_every_s=sleep_every,
+                         tolerance_m=tolerance, progress=not quiet, log=click.echo)
+    return write_curves_report(results, out_dir, {
+        "machine": describe(), "encoder": model.content_hash,
+        "curves_wall_s": round(time.perf_counter() - start, 1),
+        "train": [str(d) for d in train], "test": [str(d) for d in test],
+        "every_s": every, "sleep_every_s": sleep_every})
 
 
 def _run_parallel(dirs: Sequence[Path], out_dir: Path, encoder: Path, jobs: int, rows: str,

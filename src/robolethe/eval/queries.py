@@ -693,6 +693,9 @@ def _blocks(n_rows: int, row_bytes: int) -> Iterable[slice]:
 def _last_true(hit: Mask, axis: int) -> NDArray[np.intp]:
     """Index of the last ``True`` along ``axis`` (−1 where none)."""
     n = hit.shape[axis]
+    if n == 0:
+        shape = hit.shape[:axis] + hit.shape[axis + 1:]
+        return np.full(shape, -1, np.intp)
     last = n - 1 - np.argmax(np.flip(hit, axis=axis), axis=axis)
     return np.where(hit.any(axis=axis), last, -1)
 
@@ -724,6 +727,8 @@ def _newest_alive(life: EntityLifetime, queries: Times) -> NDArray[np.intp]:
     idx = np.flatnonzero(life.stored)
     t, died = life.times[idx], life.died[idx]
     out = np.full(queries.size, -1, np.intp)
+    if idx.size == 0:  # the method stored nothing of this entity
+        return out
     for rows in _blocks(queries.size, idx.size):
         q = queries[rows, None]
         last = _last_true((t[None] <= q) & (q < died[None]), axis=1)
@@ -739,6 +744,8 @@ def _last_sightings(vision: EntityLifetime, found: Mask, rebuilt: Rebuilt | None
     t, died = vision.times[idx], vision.died[idx]
     n_obj = found.shape[1]
     out = np.full((queries.size, n_obj), -1, np.intp)
+    if idx.size == 0:  # no frame stored: nothing was seen
+        return out
     for rows in _blocks(queries.size, idx.size * max(1, n_obj)):
         q = queries[rows]
         alive = (t[None] <= q[:, None]) & (q[:, None] < died[None])
