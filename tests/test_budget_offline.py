@@ -436,3 +436,23 @@ def test_a_demotion_step_goes_before_deletion(tmp_path):
     assert 0 < len(deleted) < 99 and set(deleted) <= set(demote.done)
     [b] = done.budgets
     assert b.met and b.bytes_after <= total // 20
+
+
+def test_sleep_prints_what_each_budget_did(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from robolethe import Memory
+    from robolethe.testing.synthetic import StreamConfig, generate
+
+    ltm = tmp_path / "b.ltm"
+    with Memory(ltm, policy="table1-1") as mem:
+        for entity, t, fields in generate(StreamConfig(duration_s=20, width=32, height=24)):
+            mem.commit(entity, t, fields)
+    policy = tmp_path / "b.toml"
+    policy.write_text('name = "tiny"\n[budget]\nbytes = "20 kB"\n')
+    done = subprocess.run([sys.executable, "-m", "robolethe.cli", "sleep", str(ltm),
+                           "--policy", str(policy)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    line = next(x for x in done.stdout.splitlines() if x.startswith("budget whole memory"))
+    assert "of 20 kB" in line and "evicted" in line

@@ -458,6 +458,15 @@ def sleep_cmd(ltm: str, policy: str, encoder: str | None, now: int | None, no_re
     for e in report.entities:
         click.echo(f"{str(e.id):<48} {e.before:>8} {e.after:>8} {e.forgotten.get('decay', 0):>7} "
                    f"{e.forgotten.get('latent', 0):>7} {e.encoded:>8} {e.raw_dropped:>11}")
+    if report.budget:
+        from robolethe.budget import format_size  # budgets speak decimal units, as policies
+
+    for b in report.budget:
+        target = "no byte target" if b.target_bytes is None else format_size(b.target_bytes)
+        click.echo(f"budget {b.name}: stored {format_size(b.bytes_before)} -> "
+                   f"{format_size(b.bytes_after)} of {target}; evicted {b.evicted} snapshots "
+                   f"({format_size(b.bytes_evicted)})"
+                   + ("" if b.warning is None else f"; {b.warning}"))
     steps = ", ".join(f"{k} {v:.2f} s" for k, v in report.seconds.items() if v)
     click.echo(f"file {human_bytes(report.bytes_before)} -> {human_bytes(report.bytes_after)}; "
                f"{report.total_seconds:.2f} s ({steps or 'nothing to do'})")
