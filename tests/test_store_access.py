@@ -476,3 +476,28 @@ def test_two_servers_on_one_ltm_with_different_registries(tmp_path: Path) -> Non
     finally:
         first.terminate()
         first.wait(30)
+
+
+def test_an_image_whose_step_is_too_short_is_skipped_not_a_traceback(tmp_path: Path) -> None:
+    from robolethe.io import BagWriter
+    from robolethe.io import convert as C
+    from robolethe.io import types as T
+
+    bag = tmp_path / "short_step.mcap"
+    with BagWriter(bag) as w:
+        conn = w.add_topic("/head_camera/rgb", T.IMAGE)
+        for i in range(3):
+            msg = C.image_msg(w.typestore, 1_000 + i, "cam", np.zeros((4, 6, 3), np.uint8))
+            if i == 1:
+                msg.step = 6  # smaller than width × 3 bytes per pixel
+                msg.data = np.zeros(4 * 6, np.uint8)
+            w.write(conn, 1_000 + i, w.typestore.serialize_cdr(msg, T.IMAGE))
+    before = bag.read_bytes()
+    for args in (["ingest", str(bag), "-o", str(tmp_path / "x.ltm")],
+                 ["filter", str(bag), str(tmp_path / "f.mcap"), "--policy", "table1-1"]):
+        done = _cli(*args)
+        assert done.returncode == 0, done.stderr
+        assert "Traceback" not in done.stderr
+    assert bag.read_bytes() == before
+    with open_ltm(tmp_path / "x.ltm") as ltm:
+        assert sum(ltm.count(e) for e in ltm.entities()) == 2

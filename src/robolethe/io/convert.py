@@ -114,6 +114,10 @@ def decode_image(msg: Any) -> np.ndarray:
         raise Skip("empty image")
     if data.size < h * step:
         raise Skip(f"image data has {data.size} bytes, expected {h}×{step}")
+    per_pixel = (_COLOUR[enc][0] if enc in _COLOUR else 1 if enc in _MONO8
+                 else 2 if enc in _MONO16 else 4 if enc == "32FC1" else None)
+    if per_pixel is not None and step < w * per_pixel:
+        raise Skip(f"image step {step} is smaller than width {w} × {per_pixel} bytes per pixel")
     rows = data[:h * step].reshape(h, step)
     if enc in _COLOUR:
         channels, bgr = _COLOUR[enc]
