@@ -437,3 +437,19 @@ def test_kill_restart_and_graceful_stop(tmp_path, registry):
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
+
+
+def test_an_id_with_non_ascii_digits_is_invalid_argument(served):
+    server, _ = served
+    metadata = (("authorization", f"Bearer {TOKEN}"),)
+    with grpc.insecure_channel(server.address) as channel:
+        latest = channel.unary_unary(wire.method_path("Latest"))
+        commit = channel.unary_unary(wire.method_path("Commit"))
+        bad_find = wire.MESSAGES["FindRequest"](entity=f"{JOINTS}@١٢٣", time_ns=0)
+        bad_commit = wire.MESSAGES["CommitRequest"](entity=f"{JOINTS}@١٢٣", time_ns=1)
+        wire.put_fields(bad_commit.fields, {"q": np.zeros(3)}, [])
+        for call, request in ((latest, bad_find.SerializeToString()),
+                              (commit, wire.encode(bad_commit))):
+            with pytest.raises(grpc.RpcError) as info:
+                call(request, metadata=metadata, timeout=5)
+            assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
