@@ -91,8 +91,9 @@ def test_a_new_room_keeps_more_right_after_the_change_and_the_hour_stays_in_budg
                            frames)
     per_10s = per_hour / 360
     right_after = _count(kept, 1800, 1810)
-    assert right_after >= 2 * per_10s
-    assert right_after >= 2 * _count(kept, 1770, 1800) / 3  # the 10 s before it, on average
+    # At least 1.5× the target rate (min_gap = 0.25 caps a burst at 4× it).
+    assert right_after >= 1.5 * per_10s
+    assert right_after >= 1.5 * _count(kept, 1770, 1800) / 3  # the 10 s before, on average
     assert len(kept) == pytest.approx(per_hour, rel=0.10)
     # Each half hour on its own stays within budget too: the surplus is paid back.
     assert _count(kept, 0, 1800) == pytest.approx(per_hour / 2, rel=0.10)

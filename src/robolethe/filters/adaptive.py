@@ -16,6 +16,19 @@ kept rate follow the budget (``d_min = "auto"``; docs/ARCHITECTURE.md §Budgets)
 
 with H = ``horizon_s``; θ_t = 0 (keep) while r* ≥ 1 or fewer than two novelties are known.
 
+Time coverage. The score compared with θ_t (and kept in the window) is the novelty times a
+time-gap factor, and a snapshot too soon after the last kept one is never kept::
+
+    Δt_u = 1 / (r*·ρ̂)            the spacing uniform sampling would have at the target
+    v(x) = s(x) · (Δt / Δt_u)^γ   Δt: time since the newest kept snapshot (γ = gap_exponent)
+    keep iff v(x) ≥ θ_t and Δt ≥ min_gap · Δt_u     (the decided score is 0 when too soon)
+
+so a long hole makes even a "similar" view worth keeping, and a burst (a rest, where every
+novelty is ~0 and θ_t falls to its floor, then motion) is capped at 1/min_gap × the target
+rate instead of spending a minute's budget in a second and starving the entity afterwards
+(measured: the pose kept 75 states in 1 s of a 60 s episode and none after). Defaults γ = 1,
+min_gap = 0.25, chosen on the training episodes c40, c40b, ev60 (budget-1pct, `evaluate`).
+
 The quantile Q is the fast, feed-forward part: it tracks the distribution of novelties, so a
 new room (novelties shift up) is kept densely until its novelties fill the window, and a dull
 stretch sparsely. Alone it would keep ``r*`` of a stationary stream only if the novelties did
@@ -52,6 +65,10 @@ WINDOW_CAPACITY = 4096
 _MAX_CORRECTION = 4.0
 #: The smallest cut-off while a target holds.
 _TINY = 1e-12
+#: Default γ of the time-gap factor (Δt / Δt_u)^γ (chosen on the training episodes).
+GAP_EXPONENT = 1.0
+#: Default share of Δt_u under which nothing is kept (a burst ceiling; training episodes).
+MIN_GAP = 0.25
 #: Weight of the newest size report in b̂ (an exponential mean over reports, per snapshot).
 _SIZE_WEIGHT = 0.02
 
@@ -75,6 +92,8 @@ class AdaptiveState:
         rate: R with the current b̂ (``None``: a share only).
         floor: the most negative S may get (−one horizon's target).
         offered, kept: counts since the state was made.
+        last_kept_ns: time of the newest kept snapshot (the gap factor's Δt starts there).
+        spacing_s: Δt_u, the spacing of uniform sampling at the target (0: no target yet).
     """
 
     similarity: SimilarityState
@@ -94,6 +113,8 @@ class AdaptiveState:
     floor: float = 0.0
     offered: int = 0
     kept: int = 0
+    last_kept_ns: int | None = None
+    spacing_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -113,6 +134,10 @@ class AdaptiveSimilarityFilter:
         horizon_s: seconds over which a surplus or deficit is paid back (H).
         every: recompute θ every this many decisions (at every one until the window holds
             this many).
+        gap_exponent: γ ≥ 0 of the time-gap factor ``(Δt / Δt_u)^γ`` that multiplies the
+            novelty (module docstring); 0 is Eq. 1's novelty alone.
+        min_gap: in [0, 1): nothing is kept less than ``min_gap · Δt_u`` after the last kept
+            snapshot (a ceiling on bursts at 1 / min_gap times the target rate; 0: none).
 
     Raises:
         ValueError: naming the parameter, for any value out of type or range, or no target.
@@ -127,6 +152,8 @@ class AdaptiveSimilarityFilter:
     window_s: float = 30.0
     horizon_s: float = 30.0
     every: int = 16
+    gap_exponent: float = GAP_EXPONENT
+    min_gap: float = MIN_GAP
     _eq1: SimilarityFilter = field(init=False, repr=False, compare=False)
 
     mechanism = "similarity"
@@ -157,6 +184,12 @@ class AdaptiveSimilarityFilter:
         object.__setattr__(self, "horizon_s",
                            check_number(self.horizon_s, "horizon_s", minimum=0, exclusive=True))
         object.__setattr__(self, "every", check_count(self.every, "every"))
+        object.__setattr__(self, "gap_exponent",
+                           check_number(self.gap_exponent, "gap_exponent", minimum=0))
+        gap = check_number(self.min_gap, "min_gap", minimum=0)
+        if gap >= 1:
+            raise ValueError(f"`min_gap` must be in [0, 1), got {self.min_gap!r}")
+        object.__setattr__(self, "min_gap", gap)
 
     # --- the OnlineFilter protocol -------------------------------------------------------
 
@@ -186,6 +219,14 @@ class AdaptiveSimilarityFilter:
         state.surplus = surplus if surplus > state.floor else state.floor
         if score is None:  # nothing to compare with yet: always kept
             return Decision(self.mechanism, True, None, state.theta)
+        if self.gap_exponent > 0 and state.spacing_s > 0 and state.last_kept_ns is not None:
+            gap = (time_ns - state.last_kept_ns) * 1e-9 / state.spacing_s
+            score = score * (gap ** self.gap_exponent if gap > 0 else 0.0)
+        if self.min_gap > 0 and state.spacing_s > 0 and state.last_kept_ns is not None \
+                and (time_ns - state.last_kept_ns) * 1e-9 < self.min_gap * state.spacing_s:
+            too_soon = True
+        else:
+            too_soon = False
         i = state.head
         state.novelties[i] = score
         state.times_ns[i] = time_ns
@@ -197,12 +238,16 @@ class AdaptiveSimilarityFilter:
             state.since_update = 0
             self._update(state, time_ns)
         theta = state.theta
+        if too_soon:  # the gate is a factor 0 of the decided score (not of the window's)
+            score = 0.0
         return Decision(self.mechanism, score >= theta, score, theta)
 
     def accept(self, state: AdaptiveState, time_ns: int, fields: dict[str, Any]) -> None:
         if state.evaluated_ns == time_ns:  # not a reference primed from a reopened LTM
             state.kept += 1
             state.surplus += 1.0
+        if state.last_kept_ns is None or time_ns > state.last_kept_ns:
+            state.last_kept_ns = time_ns
         self._eq1.accept(state.similarity, time_ns, fields)
 
     # --- feedback from the writer --------------------------------------------------------
@@ -251,7 +296,9 @@ class AdaptiveSimilarityFilter:
             share = min(share, self.keep_share)
         if share >= 1.0:
             state.theta, state.floor = 0.0, -offered_rate * self.horizon_s
+            state.spacing_s = 0.0
             return
+        state.spacing_s = 1.0 / (share * offered_rate)
         due = share * offered_rate * self.horizon_s  # the target of one horizon, snapshots
         # Unused budget of more than one horizon is not banked (a pause, a frequency ceiling).
         state.floor = -due
