@@ -223,7 +223,11 @@ class Policy:
 
     @property
     def has_offline(self) -> bool:
-        return any(r.offline.has_steps for r in self.rules)
+        """Whether ``sleep`` has work: an offline step, or a byte budget to evict to."""
+        budgets = [self.budget, *(r.budget for r in self.rules)]
+        return (any(r.offline.has_steps for r in self.rules)
+                or any(b is not None and (b.bytes is not None or b.bytes_share is not None)
+                       for b in budgets))
 
     @property
     def has_budget(self) -> bool:
@@ -427,7 +431,8 @@ def _parse_rule(doc: dict[str, Any], where: str,
 
 
 #: Keys of ``[rule.online.similarity]`` with ``d_min = "auto"`` (the targets come from budgets).
-_AUTO_KEYS = ("d_min", "n", "distance", "fields", "window_s", "horizon_s")
+_AUTO_KEYS = ("d_min", "n", "distance", "fields", "window_s", "horizon_s", "gap_exponent",
+              "min_gap")
 
 
 def _similarity(params: object, where: str,
