@@ -501,3 +501,10 @@ def test_an_image_whose_step_is_too_short_is_skipped_not_a_traceback(tmp_path: P
     assert bag.read_bytes() == before
     with open_ltm(tmp_path / "x.ltm") as ltm:
         assert sum(ltm.count(e) for e in ltm.entities()) == 2
+
+
+def test_a_missing_folder_is_named(tmp_path: Path) -> None:
+    with pytest.raises(StoreError, match="folder .* does not exist"):
+        Memory(tmp_path / "nope" / "x.ltm")
+    with pytest.raises(StoreError, match="folder .* does not exist"):
+        settle(tmp_path / "nope" / "x.ltm")

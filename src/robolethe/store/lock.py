@@ -52,6 +52,9 @@ class WriterLock:
     def acquire(self) -> WriterLock:
         if self._fd is not None:
             return self
+        folder = self.path.parent
+        if not folder.is_dir():
+            raise StoreError(f"{self.ltm}: folder {folder} does not exist")
         while True:
             try:
                 fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
