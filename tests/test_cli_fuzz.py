@@ -320,16 +320,6 @@ def _under(name: str, given: set[str]) -> bool:
     return any(g and Path(g).parts == parts[:len(Path(g).parts)] for g in given)
 
 
-@contextlib.contextmanager
-def _cwd(folder: str) -> Iterator[None]:
-    old = os.getcwd()
-    os.chdir(folder)
-    try:
-        yield
-    finally:
-        os.chdir(old)
-
-
 def stderr_of(result: Any) -> str:
     """What the command wrote to stderr (click 8.1 mixes it into the output)."""
     try:
@@ -343,7 +333,7 @@ def run_fuzzed(template: Path, path: tuple[str, ...], argv: list[str],
     runner = CliRunner()
     env = {"ROBOLETHE_TOKEN": None, "ROBOLETHE_TOKEN_FILE": None,
            "ROBOLETHE_REGISTRY": "registry", "COLUMNS": "100"}
-    with tempfile.TemporaryDirectory(prefix="robolethe-fuzz-") as folder, _cwd(folder):
+    with tempfile.TemporaryDirectory(prefix="robolethe-fuzz-") as folder, contextlib.chdir(folder):
         root = Path(folder)
         for item in template.iterdir():
             (shutil.copytree if item.is_dir() else shutil.copy2)(item, root / item.name)

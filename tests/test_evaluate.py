@@ -8,11 +8,9 @@ query, sleeps of an offline policy, and the refusals (not an episode, bad --ever
 
 from __future__ import annotations
 
+import contextlib
 import json
-import os
 import shutil
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -61,16 +59,6 @@ def evaluate(episode: Path, out: Path, policy: str, *extra: str) -> dict[str, An
     assert f"report: {out / 'report.md'}" in result.stdout
     data: dict[str, Any] = json.loads((out / "results.json").read_text())
     return data
-
-
-@contextmanager
-def _cwd(folder: Path) -> Iterator[None]:
-    old = os.getcwd()
-    os.chdir(folder)
-    try:
-        yield
-    finally:
-        os.chdir(old)
 
 
 def test_the_report_compares_the_policy_with_both_baselines_at_its_bytes(
@@ -149,7 +137,7 @@ def test_none_answers_every_query_correctly(episode: Path, tmp_path: Path) -> No
 
 def test_default_output_folder_and_the_sleeps_of_an_offline_policy(
         episode: Path, tmp_path: Path) -> None:
-    with _cwd(tmp_path):
+    with contextlib.chdir(tmp_path):
         result = invoke("evaluate", episode, "--policy", "table1-4", "--every", EVERY,
                         "--sleep-every", "1", "--reservoir-draws", "2", "-q")
     assert result.exit_code == 0, result.output

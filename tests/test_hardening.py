@@ -11,10 +11,8 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import os
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -52,16 +50,6 @@ def assert_error(proc: subprocess.CompletedProcess[str], *needles: str,
     for needle in needles:
         assert needle in lines[-1], shown
     return lines[-1]
-
-
-@contextlib.contextmanager
-def _cwd(folder: Path) -> Iterator[None]:
-    old = os.getcwd()
-    os.chdir(folder)
-    try:
-        yield
-    finally:
-        os.chdir(old)
 
 
 def digest(*paths: Path) -> dict[str, str]:
@@ -288,7 +276,7 @@ def test_experiment_one_row_alone_on_a_fresh_output_folder(tmp_path: Path) -> No
                                   "1-", "-3"])
 def test_experiment_bad_rows(tmp_path: Path, rows: str) -> None:
     """Refused before the reference episodes would be rendered into ./data/episodes."""
-    with _cwd(tmp_path):
+    with contextlib.chdir(tmp_path):
         assert_error(invoke("experiment", "--rows", rows, "-o", tmp_path / "out"),
                      "--rows", "between 1 and 16")
     assert list(tmp_path.iterdir()) == []  # no reference episode rendered, no output made

@@ -229,6 +229,14 @@ class Policy:
                 or any(b is not None and (b.bytes is not None or b.bytes_share is not None)
                        for b in budgets))
 
+    def signature(self) -> str:
+        """A short digest of the policy's text without its ``name`` line: two policies with
+        the same rules have the same signature (the experiments share work between them)."""
+        import hashlib
+
+        text = "\n".join(line for line in self.text.splitlines() if not line.startswith("name"))
+        return hashlib.sha1(text.encode()).hexdigest()[:16]
+
     @property
     def has_budget(self) -> bool:
         """Whether the policy has a budget anywhere (top level or any rule)."""

@@ -339,11 +339,6 @@ def caching_encoder(model: Any) -> Any:
     return CachingEncoder(base)
 
 
-def _signature(policy: Policy) -> str:
-    text = "\n".join(line for line in policy.text.splitlines() if not line.startswith("name"))
-    return hashlib.sha1(text.encode()).hexdigest()[:16]
-
-
 Stream = Sequence[tuple[str, Any]]
 
 
@@ -389,7 +384,7 @@ def row_lifetimes(raw: Q.RawEpisode, stream: Stream, number: int, params: Mappin
     key = None
     if row.online:
         on_policy = policy_for(row, p, only=ONLINE)
-        key = _signature(on_policy)
+        key = on_policy.signature()
         if key not in cache:
             start = time.perf_counter()
             life = Q.policy_lifetimes(raw, on_policy, stream=stream, capacity=capacity,

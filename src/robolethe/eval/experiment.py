@@ -23,7 +23,6 @@ recorded ones); latents are never cached.
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import json
 import shutil
@@ -113,11 +112,6 @@ def _load_stream(ep: Episode) -> None:
     ep.stream = [(str(eid), snap) for eid, snap in iter_episode(ep.dir, with_data=True)]
 
 
-def _signature(policy: Policy) -> str:
-    text = "\n".join(line for line in policy.text.splitlines() if not line.startswith("name"))
-    return hashlib.sha1(text.encode()).hexdigest()[:16]
-
-
 class Runner:
     """Runs settings on episodes, sharing each stage's result between settings."""
 
@@ -154,7 +148,7 @@ class Runner:
         """Replay the episode through the policy's online filters: (LTM, filter seconds)."""
         if not policy.has_online:
             return ep.raw_ltm, 0.0
-        key = (ep.name, _signature(policy))
+        key = (ep.name, policy.signature())
         if key not in self._online:
             _load_stream(ep)
             path = self.work / ep.name / f"online-{key[1]}.ltm"
@@ -164,9 +158,9 @@ class Runner:
 
     def offline(self, ep: Episode, source: Path, policy: Policy, tag: str) -> tuple[Path, float]:
         """Run ``policy``'s offline steps on a copy of ``source``: (LTM, sleep seconds)."""
-        key = (ep.name, str(source), _signature(policy))
+        key = (ep.name, str(source), policy.signature())
         if key not in self._staged:
-            path = self.work / ep.name / f"{tag}-{_signature(policy)}-{source.stem}.ltm"
+            path = self.work / ep.name / f"{tag}-{policy.signature()}-{source.stem}.ltm"
             path.parent.mkdir(parents=True, exist_ok=True)  # a row without online filters
             remove_ltm(path)
             _copy_ltm(source, path)
