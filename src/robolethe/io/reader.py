@@ -17,6 +17,7 @@ from typing import Any
 
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection, ConnectionExtRosbag1
+from rosbags.typesys import Stores, get_typestore
 
 from robolethe.io import types as T
 from robolethe.io.errors import BagError
@@ -76,6 +77,7 @@ class BagReader(AbstractContextManager["BagReader"]):
         self.name = ", ".join(str(p) for p in self.paths)
         self.size_bytes = sum(bag_size(p) for p in self.paths)
         self._reader: AnyReader | None = None
+        self._ros2_types: Any = None
 
     def __enter__(self) -> BagReader:
         reader = AnyReader(self.paths, default_typestore=T.ros2_typestore())
@@ -164,15 +166,42 @@ class BagReader(AbstractContextManager["BagReader"]):
                            f"not decode: {_why(err)}") from err
 
     def to_cdr(self, data: bytes, conn: Connection) -> bytes:
-        """A message's bytes in ROS 2 CDR (ROS 1 bytes are converted)."""
+        """A message's bytes in ROS 2 CDR (ROS 1 bytes are converted).
+
+        Raises:
+            BagError: the ROS 1 bytes do not convert (they do not fit the bag's definition).
+        """
         if isinstance(conn.ext, ConnectionExtRosbag1):
-            return bytes(self.typestore.ros1_to_cdr(data, conn.msgtype))
+            try:
+                return bytes(self.ros2_typestore.ros1_to_cdr(data, conn.msgtype))
+            except Exception as err:
+                raise BagError(f"bag {self.name}, topic {conn.topic}: a {conn.msgtype} message "
+                               f"does not convert to CDR: {_why(err)}") from err
         return bytes(data)
+
+    @property
+    def ros2_typestore(self) -> Any:
+        """The types of this bag as ROS 2 defines them (for ROS 1 → CDR and ROS 2 schemas).
+
+        A ROS 1 bag's own typestore has ROS 1 definitions (``std_msgs/Header`` with ``seq``);
+        rosbags' ROS 1 → CDR conversion expects the ROS 2 ones, which it maps onto the ROS 1
+        bytes (it skips ``seq`` itself). So standard types come from ROS 2 Jazzy and only
+        types Jazzy lacks (custom messages) from the bag.
+        """
+        if not self.is_ros1:
+            return self.typestore
+        if self._ros2_types is None:
+            store = get_typestore(Stores.ROS2_JAZZY)  # a new one: registering changes it
+            own = self.typestore.fielddefs
+            store.register({name: own[name] for name in own if name not in store.fielddefs})
+            self._ros2_types = store
+        return self._ros2_types
 
     def ros2_definition(self, msgtype: str) -> tuple[str, str]:
         """The ROS 2 ``ros2msg`` text and RIHS01 hash of a type this bag defines."""
-        msgdef, _ = self.typestore.generate_msgdef(msgtype, ros_version=2)
-        return msgdef, self.typestore.hash_rihs01(msgtype)
+        store = self.ros2_typestore
+        msgdef, _ = store.generate_msgdef(msgtype, ros_version=2)
+        return msgdef, store.hash_rihs01(msgtype)
 
     def embedded_map(self) -> str | None:
         """The topic map robolethe embedded when it wrote this bag, if any."""
