@@ -48,6 +48,18 @@ class FieldSpec:
             len(s) == 3 and min(s[:2]) >= 8 and s[2] in (1, 3, 4)
         )
 
+    @property
+    def is_pixels(self) -> bool:
+        """An array that can hold an image's pixels, of any size (even below PNG's 8-pixel
+        sides): uint8/uint16 HxW, HxWx1, HxWx3 or HxWx4, or float32 HxW (depth in metres).
+        """
+        if self.kind != "array" or not self.shape or min(self.shape) < 1:
+            return False
+        s = self.shape
+        if self.dtype in ("|u1", "<u2", ">u2"):
+            return len(s) == 2 or (len(s) == 3 and s[2] in (1, 3, 4))
+        return self.dtype in ("<f4", ">f4") and len(s) == 2
+
     def to_json(self) -> dict[str, Any]:
         return {"kind": self.kind, "dtype": self.dtype, "shape": list(self.shape)}
 

@@ -260,9 +260,12 @@ def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | No
     used.add(topic)
     frame = meta.get("frame_id")
     layout = "planar" if "pose" in schema else "full"
+    # What was ingested as an image exports as one whatever its size (is_image, PNG storage,
+    # needs 8-pixel sides); without the bag's type, a pixel array PNG would store, or depth.
     has_image = "image" in schema and (schema["image"].is_image or (
         schema["image"].kind == "array" and schema["image"].dtype == "<f4"
-        and len(schema["image"].shape) == 2))
+        and len(schema["image"].shape) == 2) or (
+        msgtype in (T.IMAGE, T.COMPRESSED_IMAGE) and schema["image"].is_pixels))
     if has_image and (msgtype in (None, T.IMAGE, T.COMPRESSED_IMAGE)):
         image_frame: str = (frame if frame is not None
                             else (camera_frame or eid.provider_segment or ""))
