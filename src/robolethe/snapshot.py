@@ -185,6 +185,10 @@ class Snapshot:
         fields: field name → value, or ``None`` when queried without data.
         reconstructed: names of fields whose data was decoded from a latent (not raw).
         source: where the snapshot was found: ``"wm"``, ``"pending"`` or ``"ltm"``.
+        tiers: the fidelity of fields not returned as recorded: field → ``"lossy"`` (a
+            lossy image codec's version) or ``"latent"`` (decoded from a latent, as in
+            ``reconstructed``); a field not named is the recorded value (see
+            :meth:`fidelity`).
     """
 
     id: MemoryID
@@ -192,6 +196,13 @@ class Snapshot:
     fields: dict[str, Any] | None = None
     reconstructed: frozenset[str] = field(default_factory=frozenset)
     source: str = "ltm"
+    tiers: Mapping[str, str] = field(default_factory=dict)
+
+    def fidelity(self, name: str) -> str:
+        """``"raw"``, ``"lossy"`` or ``"latent"``: how close field ``name`` is to the recording."""
+        if name in self.reconstructed:
+            return "latent"
+        return self.tiers.get(name, "raw")
 
     @property
     def snapshot_id(self) -> MemoryID:
