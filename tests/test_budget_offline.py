@@ -237,9 +237,12 @@ def test_a_run_of_identical_states_is_evicted_before_distinct_ones(tmp_path):
     sleep(path, _policy(f"bytes = {sizes.sum() - sizes[10:30].sum()}"), progress=False)
     with open_ltm(path) as m:
         kept = (m.times(POSE) // (100 * MS)).tolist()
-    # The run of 21 equal states (10 … 30) lost 20, the oldest first; every distinct state
-    # stays.
-    assert kept == [*range(10), *range(30, n)]
+    # The run of 21 equal states (10 … 30) lost 20; every distinct state stays. Which one of
+    # the run stays is the gap weight's choice: the one that leaves the smallest holes in
+    # time (near the run's middle), not its oldest or newest.
+    run_kept = [t for t in kept if 10 <= t <= 30]
+    assert len(run_kept) == 1 and 10 < run_kept[0] < 30
+    assert [t for t in kept if not 10 <= t <= 30] == [*range(10), *range(31, n)]
 
 
 def test_identical_frames_are_evicted_before_distinct_ones(tmp_path):
@@ -251,16 +254,19 @@ def test_identical_frames_are_evicted_before_distinct_ones(tmp_path):
         for i, f in enumerate(frames):
             mem.commit(CAM, i * 33 * MS, {"image": f})
     times, sizes = _sizes(path, CAM)
-    # The run is frames 6 … 20; 14 of them must go: the oldest, as they are equal.
-    repeat = set(times[6:20].tolist())
+    # The run is frames 6 … 20; 14 of them must go (equal frames: which one stays is the gap
+    # weight's choice), every distinct scene stays.
+    run = set(times[6:21].tolist())
     budget = int(sizes.sum() - sizes[6:20].sum())
     report = sleep(path, _policy(f"bytes = {budget}"), progress=False)
     with open_ltm(path) as m:
         kept = set(m.times(CAM).tolist())
-    assert kept == set(times.tolist()) - repeat
+    assert len(kept & run) == 1
+    assert kept - run == set(times.tolist()) - run
     assert report.budget[0].evicted == 14
-    # Identical frames had no redundancy but ε: their values are tiny.
-    assert report.budget_cutoff < 10 * EPSILON
+    # Identical frames had no redundancy but ε: their values are tiny (times the gap weight:
+    # the hole of the 15-frame run, in units of the mean spacing).
+    assert report.budget_cutoff < 15 * 10 * EPSILON
 
 
 def test_recalled_snapshots_survive_over_equal_unrecalled_ones(tmp_path):

@@ -88,7 +88,11 @@ def test_row_settings_sweep_the_grid_and_walk_the_diagonal() -> None:
     assert [s.paper for s in diag] == [False, True, False]
     assert all(s.needs_encoder() for s in diag) and not one[0].needs_encoder()
     every = C.default_settings(shares=(0.01, 0.1), rows=(1, 16), grids=grids)
-    assert {s.family for s in every} == {"uniform", "reservoir", "table1-1", "table1-16"}
+    assert {s.family for s in every} == {"uniform", "reservoir", "table1-1", "table1-16",
+                                         "budget fill=1", "budget fill=4"}
+    assert {s.family for s in C.default_settings(shares=(0.01,), rows=(1,), grids=grids,
+                                                 budget_fills=())} == {
+        "uniform", "reservoir", "table1-1"}
     assert len({s.key for s in every}) == len(every)
     assert C.Setting.from_json(json.loads(json.dumps(diag[0].to_json()))) == diag[0]
 
@@ -227,6 +231,7 @@ def _settings() -> list[C.Setting]:
             + C.row_settings(7, {"frequency": (200.0, 800.0), "decay": (1.3, 1.679)},
                              steps=(0, 1))
             + C.row_settings(5, {"latent": (0.1,)})
+            + C.budget_settings((0.2,), (1.0, 3.0))
             + C.policy_settings(["table1-6"]))
 
 
@@ -247,7 +252,8 @@ def test_curves_hold_every_method(curves: dict[str, Any], tmp_path: Path) -> Non
         keys = [p["key"] for p in curves["points"] if p["episode"] == ep]
         assert keys == [s.key for s in ran]
     families = {s.family for s in ran}
-    assert families == {"uniform", "reservoir", "table1-1", "table1-7", "policy:table1-6"}
+    assert families == {"uniform", "reservoir", "table1-1", "table1-7", "policy:table1-6",
+                        "budget fill=1", "budget fill=3"}
     for metric in C.AUC_METRICS:
         assert set(curves["auc_mean"][metric]) == families
     by_key = {(p["episode"], p["key"]): p for p in curves["points"]}
@@ -271,6 +277,37 @@ def test_curves_hold_every_method(curves: dict[str, Any], tmp_path: Path) -> Non
     for family in families:
         assert f"| {family} |" in text
     assert "table1-5" in text and "encoder" in text  # listed as skipped
+
+
+def test_budget_settings_hold_their_cap_after_every_sleep(curves: dict[str, Any],
+                                                          episodes: list[Path]) -> None:
+    raw = Q.load_raw(episodes[1])
+    for fill in (1.0, 3.0):
+        p = next(p for p in curves["points"]
+                 if p["episode"] == "ep1" and p["family"] == f"budget fill={fill:g}")
+        assert p["kind"] == "budget" and p["params"] == {"share": 0.2, "fill": fill}
+        # The cap is 20 % of the raw bytes; at the end (after the last sleep) it holds.
+        assert 0 < p["share_bytes"] <= 0.2 + 1e-9
+        assert p["peak_over_end"] >= 1.0
+        assert p["uniform_same_bytes"]["share_bytes"] == pytest.approx(p["share_bytes"],
+                                                                       abs=0.02)
+    fill3 = next(p for p in curves["points"]
+                 if p["episode"] == "ep1" and p["family"] == "budget fill=3")
+    # Keeping 3 × the budget online and evicting at the sleeps overshoots the cap between
+    # two sleeps (reported, not hidden).
+    assert fill3["peak_over_end"] > 1.05
+    assert raw.total_nbytes > 0
+    pol = C.fill_policy(1000, 0.05, name="b")
+    assert pol.budget is not None and pol.budget.bytes == 1000 and pol.has_offline
+    with pytest.raises(ValueError, match="online share"):
+        C.fill_policy(1000, 0.0)
+    with pytest.raises(ValueError, match="budget needs"):
+        C.Setting("budget fill=0.5", "x", "budget", {"share": 0.1, "fill": 0.5})
+    text = markdown(curves)
+    assert "## Budgets on the report episodes" in text and "budget fill=3" in text
+    assert "where-last-seen rel. reservoir" in text
+    rel = curves["auc"]["ep1"]["where"]["budget fill=3"]
+    assert "relative_reservoir" in rel
 
 
 def test_auc_relative_to_uniform_is_one_for_uniform(curves: dict[str, Any]) -> None:

@@ -83,7 +83,13 @@ from tqdm import tqdm
 
 from robolethe.budget import Budget, format_size
 from robolethe.errors import RoboletheError
-from robolethe.filters.value import EPSILON, EntityValues, raw_feature, thumbnail
+from robolethe.filters.value import (
+    EPSILON,
+    GAP_EXPONENT,
+    EntityValues,
+    raw_feature,
+    thumbnail,
+)
 from robolethe.ids import MemoryID
 from robolethe.policy import Policy
 from robolethe.store import LedgerRow, SQLiteWriter
@@ -338,6 +344,7 @@ class _Entity:
         self.values: EntityValues | None = None
         self.weight: list[float] = []  # age weight × use weight
         self.scale = 1.0
+        self.spacing = 1.0  # Δ̄ of the gap weight, ns
         self.d_next: list[float | None] = []  # distance to the next kept snapshot
         self.chosen: list[list[tuple[Candidate, float]]] = []  # per step
 
@@ -345,11 +352,12 @@ class _Entity:
         self.values = values
         self.weight = (values.age * values.use).tolist()
         self.scale = values.scale
+        self.spacing = values.spacing_ns
         self.d_next = [*values.consecutive().tolist(), None]
 
     def value(self, i: int) -> float:
         """:meth:`EntityValues.value` of snapshot ``i`` between its kept neighbours."""
-        p = self.prev[i]
+        p, n = self.prev[i], self.next[i]
         before = self.d_next[p] if p >= 0 else None
         after = self.d_next[i]
         if before is None:
@@ -358,7 +366,12 @@ class _Entity:
             near = after
         else:
             near = before if after is None or before <= after else after
-        return (EPSILON + near / self.scale) * self.weight[i]
+        # The hole evicting it opens (twice the one side at either end), over Δ̄, to the γ.
+        t = self.times
+        hole = (t[n] - t[p]) if p >= 0 and n >= 0 else 2 * abs(t[n if n >= 0 else p] - t[i])
+        gap = hole / self.spacing
+        gap = gap if GAP_EXPONENT == 1.0 else gap ** GAP_EXPONENT
+        return (EPSILON + near / self.scale) * gap * self.weight[i]
 
     def candidate_of(self, i: int, value: float) -> Candidate:
         return Candidate(self.eid, self.times[i], self.nbytes[i], value, self.stage[i])

@@ -15,7 +15,16 @@ of :mod:`robolethe.eval.queries` and chooses parameters on training episodes onl
   mechanism takes the grid value ``k`` steps from the paper's (``k`` in :data:`COMBO_STEPS`,
   ``k = 0`` is the paper's setting, positive is more aggressive);
 * ``policy:NAME``: any extra policy (preset name or TOML; the budget presets plug in here),
-  one point each, or a named family of them (:func:`policy_settings`).
+  one point each, or a named family of them (:func:`policy_settings`);
+* ``budget fill=C``: budgeted forgetting as a robot owner runs it (:func:`budget_settings`,
+  :func:`fill_policy`): the memory may hold ``share`` of the episode's raw bytes (an
+  absolute cap, as "this robot may use 20 GB"); the online stage keeps ``C · share`` of what
+  it is offered (adaptive similarity), and a sleep every :data:`BUDGET_SLEEP_S` seconds
+  evicts the least valuable snapshots down to the cap. ``C = 1`` is a pure rate (the memory
+  grows as uniform's does); ``C > 1`` fills the cap early and then forgets by value, as a
+  reservoir fills and then forgets at random. Between two sleeps the memory may exceed its
+  cap by up to ``C · share`` of that interval's raw bytes; each point reports the peak it
+  reached (``peak_over_end``).
 
 **One episode** (:func:`run_episode`, the unit a process pool parallelises) is read once:
 the raw times and poses (:func:`~robolethe.eval.queries.load_raw`), the detector's matrix
@@ -62,6 +71,9 @@ from robolethe.policy import Policy
 
 __all__ = [
     "AUC_METRICS",
+    "BUDGET_FILLS",
+    "BUDGET_SHARES",
+    "BUDGET_SLEEP_S",
     "COMBO_STEPS",
     "CURVE_ROWS",
     "DEFAULT_SHARES",
@@ -69,10 +81,12 @@ __all__ = [
     "TARGETS",
     "Metric",
     "Setting",
+    "budget_settings",
     "caching_encoder",
     "choose",
     "combine",
     "default_settings",
+    "fill_policy",
     "held_out",
     "metrics_of",
     "policy_settings",
@@ -98,6 +112,12 @@ CURVE_ROWS: Final[tuple[int, ...]] = (1, 2, 3, 4, 5, 16)
 TARGETS: Final[dict[str, float]] = {"where": 0.99, "end": 1.0}
 #: The kept-share measure "most aggressive" minimises (the paper counts snapshots).
 SIZE: Final[str] = "share_snapshots"
+#: Byte budgets of the budget families (shares of the episode's raw bytes): 0.25 % to 20 %.
+BUDGET_SHARES: Final[tuple[float, ...]] = (0.0025, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
+#: Fill factors C of the budget families: online keeps C × the budget's share.
+BUDGET_FILLS: Final[tuple[float, ...]] = (1.0, 4.0)
+#: Episode seconds between the trimming sleeps of a budget setting.
+BUDGET_SLEEP_S: Final[float] = 10.0
 
 
 # --- metrics ---------------------------------------------------------------------------------
@@ -170,8 +190,9 @@ class Setting:
         family: the curve it belongs to (``uniform``, ``reservoir``, ``table1-N``,
             ``policy:NAME``).
         key: unique over all settings (a point's name in the results).
-        kind: ``uniform``, ``reservoir``, ``row`` or ``policy``.
-        params: ``{"share": s}`` for uniform and reservoir; mechanism → value for a row.
+        kind: ``uniform``, ``reservoir``, ``row``, ``policy`` or ``budget``.
+        params: ``{"share": s}`` for uniform and reservoir; mechanism → value for a row;
+            ``{"share": s, "fill": C}`` for a budget (:func:`fill_policy`).
         row: the Table I row (kind ``row``).
         policy: preset name or TOML path (kind ``policy``).
         paper: the paper's Table I setting of its row.
@@ -188,8 +209,11 @@ class Setting:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.kind not in ("uniform", "reservoir", "row", "policy"):
+        if self.kind not in ("uniform", "reservoir", "row", "policy", "budget"):
             raise ValueError(f"{self.key}: unknown kind {self.kind!r}")
+        if self.kind == "budget" and not (0 < self.params.get("share", -1) <= 1
+                                          and self.params.get("fill", 0) >= 1):
+            raise ValueError(f"{self.key}: a budget needs a share in (0, 1] and a fill >= 1")
         if self.kind == "row" and self.row not in ROWS:
             raise ValueError(f"{self.key}: a row setting needs a Table I row, got {self.row!r}")
         if self.kind == "policy" and not self.policy:
@@ -225,6 +249,49 @@ def share_settings(kind: str, shares: Iterable[float] = DEFAULT_SHARES, seed: in
     for s in sorted({float(x) for x in shares}):
         out.append(Setting(fam, f"{fam} share={s:.4g}", kind, {"share": s}, seed=seed))
     return out
+
+
+def budget_settings(shares: Iterable[float] = BUDGET_SHARES,
+                    fills: Iterable[float] = BUDGET_FILLS) -> list[Setting]:
+    """Budgeted forgetting at each byte budget, one family per fill factor
+    (:func:`fill_policy`)."""
+    out = []
+    for c in sorted({float(x) for x in fills}):
+        fam = f"budget fill={c:g}"
+        for s in sorted({float(x) for x in shares}):
+            out.append(Setting(fam, f"{fam} share={s:.4g}", "budget", {"share": s, "fill": c}))
+    return out
+
+
+def fill_policy(cap_bytes: int, online_share: float, name: str = "budget") -> Policy:
+    """A budget policy: at most ``cap_bytes`` stored, the online stage keeping
+    ``online_share`` of each entity's snapshots by novelty (Eq. 1 with ``d_min = "auto"``:
+    MSE against the last two kept, on the image for vision and on the state vector for robot
+    state), sleep evicting by value down to the cap.
+
+    The share is given to the online stage as each rule's ``bytes = "x%"`` budget (its
+    eviction target, a share of the raw data, never binds below the cap).
+    """
+    if cap_bytes < 1 or not 0 < online_share <= 1:
+        raise ValueError(f"need a cap >= 1 byte and an online share in (0, 1], got "
+                         f"{cap_bytes!r}, {online_share!r}")
+    pct = f"{100 * online_share:.6g}%"
+    rules = []
+    for match, fields in (("Vision", '\nfields = ["image"]'), ("RobotState", "")):
+        rules.append(f"""
+[[rule]]
+match = "{match}"
+[rule.budget]
+bytes = "{pct}"
+[rule.online.similarity]
+d_min = "auto"
+distance = "mse"
+n = 2{fields}
+""")
+    text = (f'name = "{name}"\n'
+            f'description = "at most {cap_bytes} bytes; online keeps {pct} by novelty"\n'
+            f"[budget]\nbytes = {int(cap_bytes)}\n" + "".join(rules))
+    return Policy.from_toml(text, origin=name)
 
 
 def _params_text(params: Mapping[str, float]) -> str:
@@ -279,13 +346,19 @@ def default_settings(*, shares: Iterable[float] = DEFAULT_SHARES,
                      grids: Mapping[str, Sequence[float]] = GRIDS,
                      steps: Sequence[int] = COMBO_STEPS,
                      policies: Iterable[str | os.PathLike[str]] = (),
-                     reservoir_seed: int = 0) -> list[Setting]:
-    """Uniform, reservoir, the Table I rows ``rows`` and the extra ``policies``."""
+                     reservoir_seed: int = 0,
+                     budget_shares: Iterable[float] = BUDGET_SHARES,
+                     budget_fills: Iterable[float] = BUDGET_FILLS) -> list[Setting]:
+    """Uniform, reservoir, the Table I rows ``rows``, the budget families (none if
+    ``budget_shares`` or ``budget_fills`` is empty) and the extra ``policies``."""
     shares = tuple(shares)
     out = share_settings("uniform", shares) + share_settings("reservoir", shares,
                                                                reservoir_seed)
     for number in sorted(set(rows)):
         out += row_settings(number, grids, steps)
+    budget_shares, budget_fills = tuple(budget_shares), tuple(budget_fills)
+    if budget_shares and budget_fills:
+        out += budget_settings(budget_shares, budget_fills)
     out += policy_settings(policies)
     keys = [s.key for s in out]
     if len(set(keys)) != len(keys):
@@ -433,6 +506,7 @@ def _point(setting: Setting, result: Q.QueryResult, wall: Mapping[str, Any],
         "policy": setting.policy, "paper": setting.paper,
         "share_bytes": result.share_bytes, "share_snapshots": result.share_snapshots,
         "mean_alive_share_bytes": _finite(result.mean_alive_share_bytes),
+        "peak_over_end": _finite(result.peak_over_end),
         "bytes_exact": result.bytes_exact,
         "share_snapshots_per_entity": data["share_snapshots_per_entity"],
         "share_bytes_per_entity": data["share_bytes_per_entity"],
@@ -471,6 +545,16 @@ def _auc(by_family: Mapping[str, Sequence[Q.QueryResult]]) -> dict[str, dict[str
             # (method minus uniform, in the metric's units) is always defined.
             per[family] = {**area.to_json(), "relative": _finite(area.relative),
                            "uniform_area": base.area, "difference": area.area - base.area}
+            reservoir = by_family.get("reservoir")
+            if reservoir is not None and family not in ("uniform", "reservoir"):
+                # The same against reservoir sampling, on the overlap of those two curves.
+                try:
+                    vs = Q.storage_auc({"reservoir": reservoir, family: results},
+                                       baseline="reservoir", metric=metric)
+                except ValueError:
+                    continue
+                per[family]["relative_reservoir"] = _finite(vs[family].relative)
+                per[family]["difference_reservoir"] = vs[family].area - vs["reservoir"].area
         out[key] = per
     return out
 
@@ -523,7 +607,7 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
         s.needs_encoder() for s in runnable) else None
 
     stream: list[tuple[str, Any]] = []
-    if any(s.kind in ("row", "policy") for s in runnable):
+    if any(s.kind in ("row", "policy", "budget") for s in runnable):
         from robolethe.sim import iter_episode
 
         start = time.perf_counter()
@@ -546,6 +630,13 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
                 raw, stream, s.row or 0, s.params, sleep_every_s=sleep_every_s,
                 encoder=model, capacity=capacity, detector=det, online_cache=online,
                 method=s.key)
+        elif s.kind == "budget":
+            share, fill = s.params["share"], s.params["fill"]
+            pol = fill_policy(max(1, round(share * raw.total_nbytes)), min(1.0, fill * share),
+                              name=s.key)
+            life = Q.policy_lifetimes(raw, pol, stream=stream, sleep_every_s=BUDGET_SLEEP_S,
+                                      encoder=model, capacity=capacity, detector=det)
+            life.method = s.key
         else:
             life = Q.policy_lifetimes(raw, s.policy or "", stream=stream,
                                       sleep_every_s=sleep_every_s, encoder=model,
@@ -849,9 +940,13 @@ def combine(parts: Sequence[Mapping[str, Any]], train: Sequence[str] | None = No
                     if e in auc}
             diff = {e: auc[e][metric].get(family, {}).get("difference") for e in report_eps
                     if e in auc}
+            res = {e: auc[e][metric].get(family, {}).get("relative_reservoir")
+                   for e in report_eps if e in auc}
             per_family[family] = {"relative": _mean(rel.values()), "area": _mean(area.values()),
                                   "difference": _mean(diff.values()), "per_episode": rel,
-                                  "difference_per_episode": diff, "episodes": report_eps}
+                                  "difference_per_episode": diff, "episodes": report_eps,
+                                  "relative_reservoir": _mean(res.values()),
+                                  "relative_reservoir_per_episode": res}
         auc_mean[metric] = per_family
     return {
         "kind": "robolethe-curves", "version": 1,

@@ -157,8 +157,9 @@ def _auc_lines(results: Mapping[str, Any]) -> list[str]:
         ", ".join(eps) + " (per episode in results.json).", "",
         "| method | settings | " + " | ".join(
             _SHORT[m] + (" Δ (m)" if not METRICS[m].higher_is_better else "")
-            for m in AUC_METRICS) + " | byte range (first episode) |",
-        "|---|---|" + "---|" * len(AUC_METRICS) + "---|"]
+            for m in AUC_METRICS) + " | where-last-seen rel. reservoir | "
+        "byte range (first episode) |",
+        "|---|---|" + "---|" * len(AUC_METRICS) + "---|---|"]
     first = eps[0] if eps else None
     for family in families:
         cells = []
@@ -173,8 +174,73 @@ def _auc_lines(results: Mapping[str, Any]) -> list[str]:
                 rng = f"{_pct(a['lo_share'])} – {_pct(a['hi_share'])}"
             elif "error" in a:
                 rng = "no overlap"
+        cells.append(_num(mean["where"].get(family, {}).get("relative_reservoir"), ".3f"))
         lines.append(f"| {family} | {counts.get(family, 0)} | " + " | ".join(cells) +
                      f" | {rng} |")
+    return lines
+
+
+def _interp_share(points: Sequence[Mapping[str, Any]], share: float, metric: str
+                  ) -> float | None:
+    """A family's metric at ``share``, linear in log10(share) between its points (None
+    outside their range)."""
+    pts = sorted((p["share_bytes"], p["metrics"].get(metric)) for p in points
+                 if p["share_bytes"] and p["metrics"].get(metric) is not None)
+    if not pts or not pts[0][0] <= share <= pts[-1][0]:
+        return None
+    x = np.log10([a for a, _ in pts])
+    return float(np.interp(math.log10(share), x, [b for _, b in pts]))
+
+
+def budget_choice(results: Mapping[str, Any]) -> str | None:
+    """The budget family (fill factor) with the best mean where-last-seen area relative to
+    uniform over the *training* episodes (None without budget families or training
+    episodes)."""
+    fams = [f for f in dict.fromkeys(p["family"] for p in results["points"])
+            if f.startswith("budget ")]
+    best: tuple[float, str] | None = None
+    for f in fams:
+        rel = _mean(results["auc"].get(e, {}).get("where", {}).get(f, {}).get("relative")
+                    for e in results["train"])
+        if rel is not None and (best is None or rel > best[0]):
+            best = (rel, f)
+    return None if best is None else best[1]
+
+
+def _budget_lines(results: Mapping[str, Any]) -> list[str]:
+    chosen = budget_choice(results)
+    fams = [f for f in dict.fromkeys(p["family"] for p in results["points"])
+            if f.startswith("budget ")]
+    if not fams:
+        return []
+    eps = report_episodes(results)
+    lines = ["## Budgets on the report episodes", "",
+             "Budgeted forgetting at each byte budget (a cap: the share of the episode's raw "
+             "bytes the memory may hold), against uniform subsampling at the bytes it kept "
+             "(every n-th snapshot of each entity) and reservoir sampling at those bytes "
+             "(interpolated on its curve). The fill factor C was chosen on the training "
+             f"episodes ({', '.join(results['train']) or 'none'}) by the area under the "
+             f"where-last-seen curve: **{chosen or 'none'}**. Peak = the most the memory held "
+             "between two sleeps over what it holds at the end.", "",
+             "| episode | method | budget | kept bytes | peak | where | uniform | reservoir | "
+             "end task | uniform | reservoir | scene F1 | uniform | reservoir |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for e in eps:
+        res = [p for p in results["points"] if p["episode"] == e and p["family"] == "reservoir"]
+        for f in fams:
+            for p in sorted((p for p in results["points"]
+                             if p["episode"] == e and p["family"] == f),
+                            key=lambda p: p["params"].get("share", 0)):
+                u = (p.get("uniform_same_bytes") or {}).get("metrics") or {}
+                cells = []
+                for m in ("where", "end", "scene_f1"):
+                    cells += [_value(m, p["metrics"].get(m)), _value(m, u.get(m)),
+                              _value(m, _interp_share(res, p["share_bytes"], m))]
+                mark = " (chosen)" if f == chosen else ""
+                lines.append(f"| {e} | {f}{mark} | {_pct(p['params'].get('share'))} | "
+                             f"{_pct(p['share_bytes'], 3)} | "
+                             f"{_num(p.get('peak_over_end'), '.2f')}× | " +
+                             " | ".join(cells) + " |")
     return lines
 
 
@@ -316,6 +382,8 @@ def markdown(results: Mapping[str, Any], figure: str = "curves.png") -> str:
         lines.append(f"- {key}: {value}")
     lines += ["", f"![curves]({figure})", ""]
     lines += _auc_lines(results) + [""]
+    budget = _budget_lines(results)
+    lines += budget + ([""] if budget else [])
     lines += _held_out_lines(results) + [""]
     lines += _table1_lines(results) + [""]
     lines += _curve_table(results) + [""]

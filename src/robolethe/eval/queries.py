@@ -82,6 +82,7 @@ __all__ = [
     "detect_frames",
     "evaluate",
     "load_raw",
+    "peak_alive_nbytes",
     "policy_lifetimes",
     "query_times",
     "reservoir_lifetimes",
@@ -901,6 +902,10 @@ class QueryResult:
             by then, both estimated with the raw mean bytes per snapshot of each entity. The
             kept shares above are the end's; this is the storage the queries were answered
             from (a reservoir is full from early on; uniform and online filters grow).
+        peak_over_end: the most bytes the memory ever held (at any instant, between sleeps
+            included) over what it holds at the end, both estimated the same way
+            (:func:`peak_alive_nbytes`): 1 for a memory that only grows; above 1 where a
+            budget was overshot between two sleeps.
     """
 
     episode: str
@@ -921,6 +926,7 @@ class QueryResult:
     query_times_ns: Times = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
     alive_share_bytes: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0),
                                                    repr=False)
+    peak_over_end: float = float("nan")
 
     @property
     def mean_alive_share_bytes(self) -> float:
@@ -954,6 +960,7 @@ class QueryResult:
                 "query_times_s": [round(int(t) / _NS_PER_S, 6) for t in self.query_times_ns],
                 "alive_share_bytes": [round(float(v), 6) for v in self.alive_share_bytes],
                 "mean_alive_share_bytes": self.mean_alive_share_bytes,
+                "peak_over_end": self.peak_over_end,
                 "where_last_seen": self.where.to_json(), "scene_at_t": self.scene.to_json(),
                 "pose_at_t": self.pose.to_json(),
                 "online_s": self.online_s, "offline_s": self.offline_s}
@@ -1053,12 +1060,37 @@ def evaluate(lifetimes: Lifetimes, raw: RawEpisode, detections: FrameDetections,
                             where=raw_bytes > 0)
 
     kept = {e: int(lt.kept.sum()) for e, lt in lifetimes.entities.items()}
+    end_bytes = sum(raw.mean_nbytes(e) * n for e, n in kept.items())
+    peak = peak_alive_nbytes(lifetimes, raw)
     name = episode if episode is not None else (raw.path.name if raw.path else "")
     return QueryResult(name, lifetimes.method, dict(lifetimes.params), every_s, tolerance_m,
                        kept, {e: int(t.size) for e, t in raw.times.items()},
                        {e: int(lifetimes.final_nbytes.get(e, 0)) for e in raw.times},
                        dict(raw.nbytes), lifetimes.bytes_exact, where, scene, pose_stats,
-                       lifetimes.online_s, lifetimes.offline_s, queries, alive_share)
+                       lifetimes.online_s, lifetimes.offline_s, queries, alive_share,
+                       peak / end_bytes if end_bytes > 0 else float("nan"))
+
+
+def peak_alive_nbytes(lifetimes: Lifetimes, raw: RawEpisode) -> float:
+    """The most bytes the memory held at any instant, estimated at each entity's raw mean
+    bytes per snapshot (as ``alive_share_bytes``): exact over the events, a snapshot counting
+    from its time until it dies (a death at ``t`` counts before a birth at ``t``)."""
+    times: list[NDArray[np.int64]] = []
+    deltas: list[NDArray[np.float64]] = []
+    for eid, life in lifetimes.entities.items():
+        mean = raw.mean_nbytes(eid)
+        born = life.times[life.stored]
+        died = life.died[life.stored]
+        died = died[died != NEVER]
+        times += [born, died]
+        deltas += [np.full(born.size, mean), np.full(died.size, -mean)]
+    if not times:
+        return 0.0
+    t = np.concatenate(times)
+    d = np.concatenate(deltas)
+    order = np.lexsort((d, t))  # at equal times the deaths (negative) first
+    level = np.cumsum(d[order])
+    return float(level.max()) if level.size else 0.0
 
 
 # --- accuracy against storage ----------------------------------------------------------------

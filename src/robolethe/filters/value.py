@@ -3,9 +3,10 @@
 Per entity, over its stored timeline, with ``x⁻`` and ``x⁺`` the nearest snapshots before
 and after ``x`` that are still kept::
 
-    value(x)      = redundancy(x) · age_weight(x) · use_weight(x)
+    value(x)      = redundancy(x) · gap_weight(x) · age_weight(x) · use_weight(x)
 
     redundancy(x) = ε + min(D(x⁻, x), D(x, x⁺)) / m        (one side only at either end)
+    gap_weight(x) = ((t(x⁺) − t(x⁻)) / Δ̄)^γ                 (twice the one side at an end)
     age_weight(x) = e^((t(x) − t_first) / (t_last − t_first))      in [1, e]
     use_weight(x) = 1 + (number of recorded recalls of x)
 
@@ -28,6 +29,13 @@ and after ``x`` that are still kept::
   (measured on the generated stream: joints up to 8000× their median, the camera up to
   400×), which makes entities incomparable.
 - ``ε`` = :data:`EPSILON`: exact duplicates (distance 0) still order by age and use.
+- ``gap_weight``: the hole in time that evicting x opens, over the entity's mean spacing
+  ``Δ̄`` of stored snapshots when the pass begins, to the power γ = :data:`GAP_EXPONENT`
+  (as the online budget filter's time-gap factor, :mod:`robolethe.filters.adaptive`). Without
+  it the pass thins the quiet stretches to nothing and keeps the transitions (where every
+  frame differs from the next): measured on the training episodes c40, c40b, ev60, a capacity
+  budget at 5 % then answered fewer where-last-seen queries than the same budget spent
+  online at a fixed rate.
 - ``age_weight`` is the paper's normalised exponential decay (Eq. 2 as in
   :class:`~robolethe.filters.decay.DecayFilter`, ``mode = "normalized"``) over the entity's
   stored span: the oldest weigh 1, the newest e (a single instant weighs e).
@@ -52,6 +60,8 @@ from robolethe.filters.latent import standardise
 
 #: Added to every normalised redundancy, so that exact duplicates still rank by age and use.
 EPSILON = 1e-3
+#: γ of the gap weight ((t⁺ − t⁻) / Δ̄)^γ (0: Eq. 1-like redundancy alone).
+GAP_EXPONENT = 1.0
 #: Thumbnail size (width, height) for images without latents.
 THUMBNAIL = (16, 12)
 #: Raw vectors longer than this are sampled at evenly spaced dimensions (a cheap feature).
@@ -133,6 +143,10 @@ class EntityValues:
         self.features = feats
         self.age = age_weights(self.times)
         self.use = use_weights(self.times, uses or {})
+        n = int(self.times.size)
+        span = int(self.times[-1] - self.times[0]) if n > 1 else 0
+        #: Δ̄: mean spacing of the stored snapshots, ns (1 where there is no span).
+        self.spacing_ns = span / (n - 1) if span > 0 else 1.0
         self.scale = 1.0
         d = self._pairs()
         self.scale = _scale(d[np.isfinite(d)])
@@ -179,21 +193,30 @@ class EntityValues:
         dot = float(np.dot(a.astype(np.float64), b.astype(np.float64)))
         return min(2.0, max(0.0, cosine_distance(dot, float(self._sq[i]), float(self._sq[j]))))
 
-    def value(self, i: int, before: float | None, after: float | None) -> float:
+    def gap_weight(self, hole_ns: float) -> float:
+        """``(hole / Δ̄)^γ`` for the hole in time an eviction would open."""
+        return float((max(hole_ns, 0.0) / self.spacing_ns) ** GAP_EXPONENT)
+
+    def value(self, i: int, before: float | None, after: float | None,
+              hole_ns: float | None = None) -> float:
         """``value(x_i)`` from its distances to the kept neighbours before and after (``None``
-        where it has none on that side; with neither, it is the only one left: ``inf``)."""
+        where it has none on that side; with neither, it is the only one left: ``inf``) and
+        the hole its eviction opens (``None``: a gap weight of 1)."""
         near = [d for d in (before, after) if d is not None]
         if not near:
             return float("inf")
         redundancy = EPSILON + min(near) / self.scale
-        return float(redundancy * (self.age[i] * self.use[i]))
+        gap = 1.0 if hole_ns is None else self.gap_weight(hole_ns)
+        return float(redundancy * gap * (self.age[i] * self.use[i]))
 
-    def terms(self, i: int, before: float | None, after: float | None) -> dict[str, Any]:
+    def terms(self, i: int, before: float | None, after: float | None,
+              hole_ns: float | None = None) -> dict[str, Any]:
         """The factors of ``value(x_i)``, for explanations and tests."""
         near = [d for d in (before, after) if d is not None]
         return {"redundancy": EPSILON + min(near) / self.scale if near else float("inf"),
+                "gap_weight": 1.0 if hole_ns is None else self.gap_weight(hole_ns),
                 "age_weight": float(self.age[i]), "use_weight": float(self.use[i]),
-                "value": self.value(i, before, after)}
+                "value": self.value(i, before, after, hole_ns)}
 
 
 def _scale(distances: np.ndarray) -> float:
