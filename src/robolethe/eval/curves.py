@@ -114,8 +114,12 @@ TARGETS: Final[dict[str, float]] = {"where": 0.99, "end": 1.0}
 SIZE: Final[str] = "share_snapshots"
 #: Byte budgets of the budget families (shares of the episode's raw bytes): 0.25 % to 20 %.
 BUDGET_SHARES: Final[tuple[float, ...]] = (0.0025, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
-#: Fill factors C of the budget families: online keeps C × the budget's share.
-BUDGET_FILLS: Final[tuple[float, ...]] = (1.0, 4.0)
+#: Fill factors C of the budget families: online keeps C × the budget's share; the report
+#: picks one on the training episodes. Measured on the short episodes c40, c40b, ev60 at
+#: 0.5 %, 1 % and 5 % (mean where-last-seen over time): C = 1: 35 / 57 / 95 %, 2: 46 / 67 /
+#: 96 %, 4: 50 / 78 / 98 %, 8: 69 / 80 / 97 % (on 40–60 s episodes, C = 8 holds up to twice
+#: its cap before a sleep, so these favour it); pass others to :func:`budget_settings`.
+BUDGET_FILLS: Final[tuple[float, ...]] = (4.0, 8.0)
 #: Episode seconds between the trimming sleeps of a budget setting.
 BUDGET_SLEEP_S: Final[float] = 10.0
 
