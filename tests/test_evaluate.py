@@ -203,3 +203,21 @@ def test_a_policy_that_encodes_needs_an_encoder(episode: Path, tmp_path: Path) -
                     "--encoder")
     _assert_refused(invoke("evaluate", episode, "--policy", "nope", "-o", out), "nope")
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_the_household_demo_puts_a_budget_beside_uniform_and_the_paper(tmp_path):
+    """`make demo` in small: a 4 s episode, the budget and a paper row without an encoder."""
+    from robolethe.demo.household import DEMO_BUDGET, run_household_demo
+
+    report = run_household_demo(tmp_path / "demo", "table1-6", duration_s=4.0)
+    text = report.read_text()
+    assert f"budget-{100 * DEMO_BUDGET:g}pct" in text and "table1-6" in text
+    assert "uniform subsampling at its bytes" in text and "reservoir sampling" in text
+    for sub in ("budget", "table1-6"):
+        assert (tmp_path / "demo" / sub / "report.md").is_file()
+        assert (tmp_path / "demo" / sub / "timeline.png").stat().st_size > 5_000
+    data = json.loads((tmp_path / "demo" / "budget" / "results.json").read_text())
+    # The budget holds: at most its share of the raw bytes at the end (after the last sleep).
+    assert data["results"]["policy"]["share_bytes"] <= DEMO_BUDGET + 1e-9
+    assert data["results"]["policy"]["peak_over_end"] >= 1.0

@@ -397,12 +397,16 @@ def ledger_cmd(ltm: str, entity: str | None, at: int | None, forgotten: bool, li
 @click.option("--synthetic", is_flag=True,
               help="Only show online forgetting on a generated stream (seconds, no simulator).")
 def demo_cmd(out: str, policy: str, duration: float | None, synthetic: bool) -> None:
-    """The main job in small: a simulated episode, forgetting, and the localization score.
+    """The main job in small: a simulated episode, forgetting on a budget, and the score.
 
-    Renders a short household episode (reused on reruns), trains a small Deep Episodic
-    Memory autoencoder, records the episode through the policy, sleeps, then asks where each
-    object was last seen and scores the answers against the episode without forgetting.
-    Writes OUT/report.md and a plot.
+    Renders a short household episode (reused on reruns) and records it twice: through a
+    budget (the memory may hold 2 % of the recording's bytes; it forgets by value at a sleep
+    every 10 s) and through the paper's row --policy (default table1-16; a small Deep
+    Episodic Memory autoencoder is trained for its latent filter). Every 2 s of the episode
+    the robot is asked where it last saw each object, from what its memory holds then;
+    uniform subsampling and reservoir sampling at the same bytes are asked the same.
+    Writes OUT/report.md (the comparison, in words), OUT/budget/ and OUT/POLICY/ (the
+    evaluation reports with plots).
     """
     from robolethe.policy import Policy
 

@@ -1,29 +1,45 @@
-"""``make demo``: the main job in small.
+"""``make demo``: the main job in small, and the point of robolethe.
 
-A short simulated household episode goes through policy ``table1-16`` (online frequency and
-MSE similarity while recording, then ``sleep``: decay, Deep Episodic Memory encoding and the
-latent filter), and the robot answers "where did I last see each object?" from what it kept,
-scored against the same episode with no forgetting.
+A short simulated household episode is recorded twice:
+
+1. through a **budget**: the memory may hold :data:`DEMO_BUDGET` of what the raw recording
+   takes (an absolute cap, as "this robot may use 20 GB"); the online stage keeps
+   :data:`DEMO_FILL` × that share by novelty (Eq. 1 with a budget-following threshold) and a
+   sleep every :data:`DEMO_SLEEP_S` seconds forgets the least valuable snapshots until the
+   memory fits (:func:`robolethe.eval.curves.fill_policy`);
+2. through the paper's Table I row (``table1-16`` by default: online frequency and MSE
+   similarity, then one sleep with normalised decay, Deep Episodic Memory encoding and the
+   latent filter).
+
+Every 2 s of the episode the robot is asked "where did I last see each object?", answered
+from what the memory holds at that moment, and scored against the same episode without
+forgetting; uniform subsampling (every n-th snapshot) and reservoir sampling at the same
+bytes are asked the same questions (:func:`robolethe.eval.evaluate.run_evaluation`). The
+report puts the three side by side and explains what the paper's row forgets.
 """
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Mapping
 from pathlib import Path
 
 import click
-import numpy as np
-from tqdm import tqdm
 
-from robolethe import Policy, open_ltm
-from robolethe.eval.detector import ColourPairDetector
-from robolethe.eval.experiment import Episode, load_episode, replay_stream
-from robolethe.eval.localization import VISION_ID, Sighting, last_seen, score
+from robolethe import Policy
+from robolethe.eval.evaluate import Evaluation
 from robolethe.sim.layout import is_episode
-from robolethe.sleep import sleep
 
-__all__ = ["run_household_demo"]
+__all__ = ["DEMO_BUDGET", "DEMO_FILL", "DEMO_SLEEP_S", "run_household_demo"]
+
+#: The demo's budget: the share of the raw recording's bytes the memory may hold.
+DEMO_BUDGET = 0.02
+#: Online, the budget policy keeps this many times the budget's share (then evicts by value).
+DEMO_FILL = 4.0
+#: Episode seconds between the budget policy's sleeps.
+DEMO_SLEEP_S = 10.0
+#: Seconds between query times.
+DEMO_EVERY_S = 2.0
 
 
 def run_household_demo(out: Path, policy_name: str = "table1-16", duration_s: float = 40.0,
@@ -35,160 +51,156 @@ def run_household_demo(out: Path, policy_name: str = "table1-16", duration_s: fl
     """
     from robolethe.encoders.episodes import train_on_episodes
     from robolethe.encoders.wae import TrainedEncoder, WAEConfig
-    from robolethe.sim import iter_episode, simulate
+    from robolethe.eval.curves import fill_policy
+    from robolethe.eval.evaluate import needs_encoder, run_evaluation
+    from robolethe.eval.evaluate_report import write_report
+    from robolethe.eval.experiment import load_episode
+    from robolethe.eval.queries import load_raw
+    from robolethe.sim import simulate
 
     out.mkdir(parents=True, exist_ok=True)
-    policy = Policy.load(policy_name)
+    paper = Policy.load(policy_name)
     episode_dir = out / "episode"
     meta_ok = is_episode(episode_dir)
     if meta_ok and abs(load_episode(episode_dir).duration_s - duration_s) > 1e-6:
         meta_ok = False
     t0 = time.perf_counter()
     if not meta_ok:
-        click.echo(f"1/5 simulating a {duration_s:g} s household episode (seed {seed}) ...")
+        click.echo(f"1/4 simulating a {duration_s:g} s household episode (seed {seed}) ...")
         simulate(duration_s, seed, 40, episode_dir, progress=True, force=True)
     else:
-        click.echo(f"1/5 reusing the episode in {episode_dir}")
+        click.echo(f"1/4 reusing the episode in {episode_dir}")
     sim_s = time.perf_counter() - t0
-    ep = load_episode(episode_dir)
 
-    encoder_path = out / "encoder.model"
+    raw = load_raw(episode_dir)
+    cap = max(1, round(DEMO_BUDGET * raw.total_nbytes))
+    budget = fill_policy(cap, min(1.0, DEMO_FILL * DEMO_BUDGET),
+                         name=f"budget-{100 * DEMO_BUDGET:g}pct")
+    click.echo(f"2/4 recording through a budget of {cap / 1e6:.2f} MB "
+               f"({100 * DEMO_BUDGET:g} % of the {raw.total_nbytes / 1e6:.1f} MB recording), "
+               "asking where each object was last seen every "
+               f"{DEMO_EVERY_S:g} s ...")
     t0 = time.perf_counter()
-    if encoder_path.exists():
-        click.echo(f"2/5 reusing the encoder {encoder_path}")
-        model = TrainedEncoder.load(encoder_path)
+    ev_budget = run_evaluation(episode_dir, budget, every_s=DEMO_EVERY_S,
+                               sleep_every_s=DEMO_SLEEP_S, progress=True)
+    write_report(ev_budget, out / "budget")
+    budget_s = time.perf_counter() - t0
+
+    model = None
+    train_s = 0.0
+    if needs_encoder(paper):
+        encoder_path = out / "encoder.model"
+        t0 = time.perf_counter()
+        if encoder_path.exists():
+            click.echo(f"3/4 reusing the encoder {encoder_path}")
+            model = TrainedEncoder.load(encoder_path)
+        else:
+            click.echo(f"3/4 training the Deep Episodic Memory autoencoder ({encoder_steps} "
+                       "steps) for the paper's latent filter ...")
+            model = train_on_episodes([episode_dir],
+                                      WAEConfig(steps=encoder_steps, max_frames=1200),
+                                      progress=True)
+            model.save(encoder_path)
+        train_s = time.perf_counter() - t0
     else:
-        click.echo(f"2/5 training the Deep Episodic Memory autoencoder ({encoder_steps} steps) ...")
-        model = train_on_episodes([episode_dir], WAEConfig(steps=encoder_steps, max_frames=1200),
-                                  progress=True)
-        model.save(encoder_path)
-    train_s = time.perf_counter() - t0
-
-    click.echo(f"3/5 recording the episode through policy {policy.name} ...")
-    ltm = out / "memory.ltm"
-    stream = list(iter_episode(episode_dir, with_data=True))
+        click.echo(f"3/4 {paper.name} needs no encoder")
+    click.echo(f"4/4 recording through the paper's {paper.name}, asking the same questions ...")
     t0 = time.perf_counter()
-    online_s = replay_stream(tqdm(stream, desc="record", unit="snap", leave=False), ltm, policy)
-    record_s = time.perf_counter() - t0
-    del stream
-    with open_ltm(ltm) as store:
-        after_online = {str(e): store.count(e) for e in store.entities()}
+    ev_paper = run_evaluation(episode_dir, paper, encoder=model, every_s=DEMO_EVERY_S,
+                              progress=True)
+    write_report(ev_paper, out / paper.name)
+    paper_s = time.perf_counter() - t0
 
-    click.echo("4/5 sleeping: decay, encoding, latent filter ...")
-    report = sleep(ltm, policy, encoder=model, progress=True)
-
-    click.echo("5/5 where did I last see each object?")
-    detector = ColourPairDetector(ep.models)
-    names = [m.name for m in ep.models]
-    with open_ltm(ep.raw_ltm) as raw:
-        reference = last_seen(raw, detector, names)
-    with open_ltm(ltm) as store:
-        answers = last_seen(store, detector, names)
-        # Why is the frame of each last sighting gone? Ask the ledger.
-        why: dict[int, str] = {}
-        decay_cut: int | None = None
-        for row in store.ledger(VISION_ID):
-            if not row.kept:
-                why[row.time_ns] = row.mechanism
-                if row.mechanism == "decay":
-                    decay_cut = row.time_ns if decay_cut is None else max(decay_cut, row.time_ns)
-        kept = {str(e): store.count(e) for e in store.entities()}
-        kept_bytes = {str(e): store.info(e).stored_nbytes for e in store.entities()}
-        kept_times = {str(e): store.times(e) for e in store.entities()}
-    result = score(answers, reference)
-
-    lines = [f"# robolethe demo: policy {policy.name}", "",
-             f"{policy.description}", "",
-             f"Episode: {ep.duration_s:g} s simulated household (seed {seed}), "
-             f"{len(ep.models)} objects; head camera 30 Hz, robot state 100 Hz.", "",
-             "| entity | recorded | after online | after sleep | kept | bytes recorded "
-             "| bytes kept |",
-             "|---|---|---|---|---|---|---|"]
-    total_raw = total_kept = 0
-    for eid, n_raw in sorted((str(k), v) for k, v in ep.raw_counts.items()):
-        k = kept.get(eid, 0)
-        total_raw += n_raw
-        total_kept += k
-        raw_b = ep.raw_bytes[next(e for e in ep.raw_bytes if str(e) == eid)]
-        lines.append(f"| {eid} | {n_raw} | {after_online.get(eid, 0)} | {k} | "
-                     f"{100 * k / n_raw:.2f} % | {raw_b / 1e6:.2f} MB | "
-                     f"{kept_bytes.get(eid, 0) / 1e6:.3f} MB |")
-    lines += [f"| **total** | {total_raw} | {sum(after_online.values())} | {total_kept} | "
-              f"**{100 * total_kept / total_raw:.2f} %** | | |", "",
-              f"Online filters: {online_s:.2f} s ({100 * online_s / ep.duration_s:.2f} % of the "
-              f"episode); sleep: {report.total_seconds:.1f} s "
-              f"({100 * report.total_seconds / ep.duration_s:.1f} % of the episode); file "
-              f"{report.bytes_before / 1e6:.1f} MB -> {report.bytes_after / 1e6:.1f} MB.", "",
-              f"**Localization: {result.correct} correct, {result.incorrect} incorrect, "
-              f"{result.not_found} not found** of the {result.total} objects the robot saw "
-              f"(tolerance 0.5 m; {len(result.unseen_in_reference)} never in view).", "",
-              "| object | last seen (no forgetting) | last seen (kept memory) | error | verdict | "
-              "why that frame is gone |",
-              "|---|---|---|---|---|---|"]
-    for name in names:
-        ref, got = reference.get(name), answers.get(name)
-        if ref is None:
-            continue
-        err = result.errors_m.get(name)
-        gone = why.get(ref.time_ns, "-") if got is None or got.time_ns != ref.time_ns else "-"
-        lines.append(f"| {name} | {_where(ref)} | {'-' if got is None else _where(got)} | "
-                     f"{'-' if err is None else f'{err:.2f} m'} | {result.per_object[name]} | "
-                     f"{gone} |")
-    missed = [n for n in names if reference.get(n) is not None
-              and result.per_object.get(n) != "correct"]
-    if missed:
-        last_sighting = {n: s.time_ns for n in missed if (s := reference[n]) is not None}
-        early = [n for n, t in last_sighting.items() if decay_cut is not None and t <= decay_cut]
-        last_frame: dict[str, int] = {}
-        for t in last_sighting.values():
-            key = why.get(t, "kept")
-            last_frame[key] = last_frame.get(key, 0) + 1
-        lines += ["", f"Why {len(missed)} objects were not answered correctly: {len(early)} were "
-                  "last seen (without forgetting) in the older part of the episode that "
-                  "normalised decay forgets (a_min = 1.679: the first 51.8 %), so every frame "
-                  "showing them is gone for good — the paper's mechanism taken at its word. "
-                  "The frame of each one's last sighting was forgotten by: "
-                  + ", ".join(f"{k} {v}" for k, v in sorted(last_frame.items()))
-                  + " (`robolethe ledger`). `robolethe experiment` measures which settings keep "
-                  "every answer."]
-    lines += ["", "![what was kept](kept_timeline.png)", "",
-              f"Times on this machine: simulate {sim_s:.0f} s, train encoder {train_s:.0f} s, "
-              f"record {record_s:.1f} s, sleep {report.total_seconds:.1f} s."]
-    _plot_kept(kept_times, ep, reference, out / "kept_timeline.png")
+    lines = _summary(ev_budget, ev_paper, duration_s, seed)
+    lines += ["", f"Reports with plots: [budget]({'budget/report.md'}) (its timeline: "
+              "![budget timeline](budget/timeline.png)), "
+              f"[{paper.name}]({paper.name}/report.md).", "",
+              f"Times on this machine: simulate {sim_s:.0f} s, budget run {budget_s:.0f} s, "
+              f"train encoder {train_s:.0f} s, {paper.name} run {paper_s:.0f} s."]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
-
     click.echo("")
-    for line in lines[6:len(lines) - 3]:
-        if line.startswith("|---"):
+    for line in lines:
+        if line.startswith("|---") or line.startswith("#"):
             continue
-        click.echo(line.replace("**", ""))
+        click.echo(line.replace("**", "").replace("`", ""))
     click.echo(f"\nreport: {path}")
     return path
 
 
-def _where(sighting: Sighting) -> str:
-    where = sighting.position
-    at = "" if where is None else f" at ({where[0]:.2f}, {where[1]:.2f})"
-    return f"{sighting.time_ns / 1e9:.2f} s{at}"
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f} %" if math.isfinite(x) else "–"
 
 
-def _plot_kept(kept_times: Mapping[str, np.ndarray], ep: Episode,
-               reference: Mapping[str, Sighting | None], path: Path) -> None:
-    from matplotlib.figure import Figure
+def _end(ev: Evaluation, which: str) -> str:
+    """The paper's task (where-last-seen at the end) as 'correct / asked'."""
+    r = {"policy": ev.result, "uniform": ev.uniform}.get(which)
+    rs = [r] if r is not None else ev.reservoirs
+    asked = int(rs[0].where.per_query[-1, 0]) if rs[0].where.per_query.size else 0
+    correct = sum(int(x.where.per_query[-1, 1]) for x in rs) / len(rs) if asked else 0
+    return f"{correct:.3g}/{asked}"
 
-    fig = Figure(figsize=(10, 3.2))
-    ax = fig.subplots()
-    entities = sorted(kept_times)
-    for i, eid in enumerate(entities):
-        t = kept_times[eid] / 1e9
-        ax.scatter(t, np.full(t.size, i), marker="|", s=120, color="tab:blue")
-    for ref in reference.values():
-        if ref is not None:
-            ax.axvline(ref.time_ns / 1e9, color="lightgrey", lw=0.6, zorder=0)
-    ax.set_yticks(range(len(entities)), [e.split("/")[-1] for e in entities])
-    ax.set_xlim(0, ep.duration_s)
-    ax.set_xlabel("episode time (s); grey: an object's last sighting without forgetting")
-    ax.set_title("kept snapshots per entity")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+
+def _summary(ev_budget: Evaluation, ev_paper: Evaluation, duration_s: float,
+             seed: int) -> list[str]:
+    """The report's head: the three methods at each policy's bytes, and why."""
+    raw = ev_budget.raw
+    lines = ["# robolethe demo: what a memory that forgets on purpose keeps", "",
+             f"Episode: {duration_s:g} s simulated household (seed {seed}), "
+             f"{len(ev_budget.detections.objects)} objects, {raw.n_snapshots} snapshots "
+             f"({raw.total_nbytes / 1e6:.1f} MB): head camera 30 Hz, robot state 100 Hz. "
+             f"Every {DEMO_EVERY_S:g} s the robot is asked where it last saw each object it "
+             "had seen so far (correct: within 0.5 m of where the robot stood at the real "
+             "last sighting), from what its memory holds at that moment.", "",
+             "| memory | kept snapshots | kept bytes | where-last-seen, all query times | "
+             "at the end (the paper's task) |",
+             "|---|---|---|---|---|"]
+    for ev, label in ((ev_budget, f"**{ev_budget.policy.name}** (budget)"),
+                      (ev_paper, f"**{ev_paper.policy.name}** (the paper's row)")):
+        r, u, rs = ev.result, ev.uniform, ev.reservoirs
+        res_where = sum(x.where.accuracy for x in rs) / len(rs)
+        lines += [f"| {label} | {_pct(r.share_snapshots)} | {_pct(r.share_bytes)} | "
+                  f"**{_pct(r.where.accuracy)}** | {_end(ev, 'policy')} |",
+                  f"| uniform subsampling at its bytes | {_pct(u.share_snapshots)} | "
+                  f"{_pct(u.share_bytes)} | {_pct(u.where.accuracy)} | {_end(ev, 'uniform')} |",
+                  f"| reservoir sampling at its bytes ({len(rs)} draws) | "
+                  f"{_pct(sum(x.share_snapshots for x in rs) / len(rs))} | "
+                  f"{_pct(sum(x.share_bytes for x in rs) / len(rs))} | {_pct(res_where)} | "
+                  f"{_end(ev, 'reservoir')} |"]
+    b = ev_budget.result
+    u = ev_budget.uniform
+    lines += ["",
+              f"**The budget** ({ev_budget.policy.name}): the memory may hold "
+              f"{100 * DEMO_BUDGET:g} % of the recording's bytes. While recording it keeps "
+              f"{DEMO_FILL:g}× that share, the snapshots most unlike the last ones kept "
+              f"(novelty of Eq. 1 against a threshold that follows the budget); every "
+              f"{DEMO_SLEEP_S:g} s a sleep forgets the least valuable snapshots (redundant "
+              "with their kept neighbours, old, never recalled) until the memory fits. It "
+              f"kept {_pct(b.share_snapshots)} of the snapshots and answered "
+              f"{_pct(b.where.accuracy)} of the questions; keeping every n-th snapshot at the "
+              f"same bytes answered {_pct(u.where.accuracy)}. The memory never held more than "
+              f"{b.peak_over_end:.2f}× its final size (between two sleeps).", "",
+              _paper_text(ev_paper), "",
+              "One demo episode proves little: `robolethe experiment --curves` measures every "
+              "method at every budget on held-out episodes (README, Results)."]
+    return lines
+
+
+def _paper_text(ev: Evaluation) -> str:
+    """What the paper's row did, in words, from its decay step (if any) and its numbers."""
+    r = ev.result
+    rule = ev.policy.rule_for(ev.raw.vision_id)
+    decay = rule.offline.decay
+    text = (f"**The paper's row** ({ev.policy.name}: {ev.policy.description}) keeps "
+            f"{_pct(r.share_snapshots)} of the snapshots and answers "
+            f"{_pct(r.where.accuracy)} of the questions over time, at the end "
+            f"{_end(ev, 'policy')}.")
+    a_min = getattr(decay, "a_min", None)
+    if decay is not None and decay.mode == "normalized" and decay.function == "exponential" \
+            and isinstance(a_min, (int, float)) and a_min > 1:
+        forgotten = math.log(a_min)
+        text += (f" Its normalised decay (a_min = {a_min:g}) forgets at the sleep every "
+                 f"snapshot older than the first {100 * forgotten:.1f} % of the episode: "
+                 "objects last seen there cannot be found afterwards, by design of the "
+                 "mechanism, not by chance.")
+    return text

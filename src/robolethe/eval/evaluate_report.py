@@ -392,8 +392,10 @@ def markdown(ev: Evaluation, data: dict[str, Any], wall_s: float | None = None) 
               "one sighting kept or lost, on one recording.", ""]
 
     sleeps = data["sleeps_s"]
-    source = ("a preset" if ev.policy_source == pol.name
-              else f"from `{ev.policy_source}`")
+    from robolethe.policies import preset_names
+
+    source = (("a preset" if pol.name in preset_names() else "built in code")
+              if ev.policy_source == pol.name else f"from `{ev.policy_source}`")
     settings = data["settings"]
     lines += ["## What was run", "",
               f"- **Episode** `{ep['dir']}`: seed {ep.get('seed', '?')}, profile "
