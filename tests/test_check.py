@@ -50,7 +50,8 @@ def test_damage_is_found_and_reported(tmp_path):
     con.execute("DELETE FROM blobs WHERE snapshot = ?", (sid,))
     con.execute("UPDATE entities SET kept_online = kept_online + 7 WHERE id = 1")
     e, t = con.execute("SELECT entity, t FROM snapshots ORDER BY t DESC LIMIT 1").fetchone()
-    con.execute("INSERT INTO ledger VALUES (?, ?, 'similarity', 1.0, 2.0, 0)", (e, t))
+    con.execute("INSERT INTO ledger (entity, t, mechanism, score, threshold, kept) "
+                "VALUES (?, ?, 'similarity', 1.0, 2.0, 0)", (e, t))
     con.execute("DELETE FROM ledger WHERE mechanism = 'decay' AND kept = 1 AND t = "
                 "(SELECT max(t) FROM ledger WHERE mechanism = 'decay' AND kept = 1)")
     con.commit()

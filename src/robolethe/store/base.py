@@ -7,7 +7,7 @@ check and every caller share these types, and none of them reaches into another 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -18,7 +18,12 @@ from robolethe.snapshot import FieldSpec
 
 @dataclass(frozen=True)
 class LedgerRow:
-    """One forgetting decision: which mechanism judged which snapshot, and how."""
+    """One forgetting decision: which mechanism judged which snapshot, and how.
+
+    A demotion down the storage tiers (mechanism ``"tier"``) keeps the snapshot: its score is
+    the bytes saved, its threshold the age (s) that triggered it, and ``detail`` says what it
+    did (``"image raw→lossy webp q80"``).
+    """
 
     entity: MemoryID
     time_ns: int
@@ -26,6 +31,7 @@ class LedgerRow:
     score: float | None
     threshold: float | None
     kept: bool
+    detail: str | None = None
 
 
 @dataclass(frozen=True)
@@ -40,6 +46,10 @@ class EntityInfo:
         stored_nbytes: bytes of their stored (compressed) data.
         offered_nbytes: uncompressed bytes of everything offered.
         first_ns, last_ns: the oldest and newest stored time (ns), ``None`` if none.
+        bytes_per_tier: stored bytes by fidelity tier (``raw``, ``lossy``; ``latent``: every
+            latent vector, also those stored beside an image).
+        field_tiers: per field, how many stored snapshots hold it at each tier.
+        codecs: per field, how many stored snapshots hold it in each codec.
     """
 
     id: MemoryID
@@ -52,6 +62,15 @@ class EntityInfo:
     offered_nbytes: int
     first_ns: int | None
     last_ns: int | None
+    bytes_per_tier: dict[str, int] = field(default_factory=dict)
+    field_tiers: dict[str, dict[str, int]] = field(default_factory=dict)
+    codecs: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    @property
+    def lossy_fields(self) -> list[str]:
+        """Fields that some stored snapshot holds below raw (lossy or latent only)."""
+        return sorted(f for f, tiers in self.field_tiers.items()
+                      if any(t != "raw" and n for t, n in tiers.items()))
 
     @property
     def kept_fraction(self) -> float | None:
@@ -67,17 +86,24 @@ class EntityInfo:
             "kept_fraction": self.kept_fraction, "stored_bytes": self.stored_nbytes,
             "offered_bytes_uncompressed": self.offered_nbytes,
             "first_ns": self.first_ns, "last_ns": self.last_ns,
+            "bytes_per_tier": self.bytes_per_tier, "field_tiers": self.field_tiers,
+            "codecs": self.codecs, "lossy_fields": self.lossy_fields,
         }
 
 
 @dataclass(frozen=True)
 class EncoderRecord:
-    """A trained encoder stored in the LTM (its weights are read separately)."""
+    """A trained encoder stored in the LTM (its weights are read separately).
+
+    ``source``: the shared model file the weights are kept in, for an encoder referenced by
+    hash rather than stored (``None``: the weights are in the LTM).
+    """
 
     id: int
     hash: str
     kind: str
     config: dict[str, Any]
+    source: str | None = None
 
 
 @dataclass

@@ -11,6 +11,7 @@ the reader was given, and marked as reconstructed; the store itself knows no enc
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sqlite3
@@ -27,6 +28,9 @@ from robolethe.snapshot import FieldSpec, Snapshot
 from robolethe.store import codec, schema
 from robolethe.store.base import Decoder, DecoderFactory, EncoderRecord, EntityInfo, LedgerRow
 from robolethe.timeline import nearest_of
+
+#: Config key of a referenced encoder: the SHA-256 of its shared model file's bytes.
+SOURCE_SHA256 = "source_sha256"
 
 
 class SQLiteReader:
@@ -56,6 +60,7 @@ class SQLiteReader:
         self._conn_lock = threading.Lock()
         self._closed = False
         self._missing_tables: list[str] = []
+        self._version = schema.VERSION
         if self._readonly:
             self._open_existing()
 
@@ -89,8 +94,8 @@ class SQLiteReader:
             try:
                 conn = self._connect()
                 conn.execute("PRAGMA busy_timeout = 10000")
-                if self._readonly and self._missing_tables:
-                    schema.attach_missing(conn, self._missing_tables)
+                if self._readonly:
+                    self._compat(conn)
             except sqlite3.Error as err:
                 raise StoreError(f"{self.path}: cannot open: {err}") from err
             self._local.conn = conn
@@ -123,9 +128,22 @@ class SQLiteReader:
             raise NotAnLTMError(f"{self.path}: LTM format version {number} is newer than this "
                                 f"robolethe understands ({schema.VERSION})")
         self._missing_tables = [t for t in schema.TABLES if t not in present]
-        if self._readonly and self._missing_tables:
+        self._version = number
+        if self._readonly:
+            try:
+                self._compat(conn)
+            except sqlite3.Error as err:
+                self.close()
+                raise StoreError(f"{self.path}: cannot read format version {number}: "
+                                 f"{err}") from err
+
+    def _compat(self, conn: sqlite3.Connection) -> None:
+        """Read an older file as the current format, leaving it unchanged."""
+        if self._missing_tables:
             # An LTM from before a table existed: read it as if that table were empty.
             schema.attach_missing(conn, self._missing_tables)
+        if self._version < schema.VERSION:
+            schema.compat_views(conn, self._version)
 
     def _load_entities(self, conn: sqlite3.Connection) -> None:
         try:
@@ -202,27 +220,49 @@ class SQLiteReader:
 
     def encoders(self) -> list[EncoderRecord]:
         """The stored encoders, oldest first (without their weights)."""
-        rows = self._conn().execute("SELECT id, hash, kind, config FROM encoders ORDER BY id")
-        return [EncoderRecord(int(i), h, k, json.loads(c)) for i, h, k, c in rows]
+        rows = self._conn().execute("SELECT id, hash, kind, config, source FROM encoders "
+                                    "ORDER BY id")
+        return [EncoderRecord(int(i), h, k, json.loads(c), src) for i, h, k, c, src in rows]
 
     def encoder_weights(self, encoder_id: int) -> bytes:
-        """The serialised weights of a stored encoder."""
-        row = self._conn().execute("SELECT weights FROM encoders WHERE id = ?",
-                                   (encoder_id,)).fetchone()
+        """The serialised weights of a stored encoder (read from its shared model file if
+        the LTM only references it, and verified against the SHA-256 recorded then).
+
+        Raises:
+            StoreError: no such encoder, or its shared model file is missing or changed.
+        """
+        row = self._conn().execute("SELECT weights, source, config, hash FROM encoders "
+                                   "WHERE id = ?", (encoder_id,)).fetchone()
         if row is None:
             raise StoreError(f"{self.path}: no encoder {encoder_id}")
-        return bytes(row[0])
+        weights, source, config, content_hash = row
+        if source is None:
+            return bytes(weights)
+        try:
+            data = Path(source).read_bytes()
+        except OSError as err:
+            raise StoreError(f"{self.path}: encoder {content_hash[:12]} is kept in the shared "
+                             f"model file {source}, which cannot be read ({err.strerror or err}); "
+                             "put the file back there, or run sleep with --encoder MODEL "
+                             "--encoder-storage embed to store it in the LTM") from err
+        expected = json.loads(config).get(SOURCE_SHA256)
+        if hashlib.sha256(data).hexdigest() != expected:
+            raise StoreError(f"{self.path}: the shared model file {source} is not the encoder "
+                             f"{content_hash[:12]} this LTM was encoded with (its SHA-256 "
+                             "changed)")
+        return data
 
     def latents(self, entity: IDLike) -> tuple[np.ndarray, np.ndarray, int | None]:
-        """``(times, vectors, encoder id)`` of the entity's encoded snapshots, ascending."""
+        """``(times, vectors, encoder id)`` of the entity's encoded snapshots, ascending;
+        vectors as float32 whatever their stored dtype."""
         eid = entity_id(entity)
         rows = self._conn().execute(
-            "SELECT s.t, l.vec, l.encoder FROM latents l JOIN snapshots s ON s.id = l.snapshot "
-            "WHERE s.entity = ? ORDER BY s.t", (self._row(eid),)).fetchall()
+            "SELECT s.t, l.vec, l.encoder, l.dtype, l.scale FROM latents l JOIN snapshots s "
+            "ON s.id = l.snapshot WHERE s.entity = ? ORDER BY s.t", (self._row(eid),)).fetchall()
         if not rows:
             return np.zeros(0, np.int64), np.zeros((0, 0), np.float32), None
         times = np.array([r[0] for r in rows], dtype=np.int64)
-        vecs = np.stack([np.frombuffer(r[1], np.float32) for r in rows])
+        vecs = np.stack([codec.unpack_latent(r[1], r[3], r[4]) for r in rows])
         return times, vecs, int(rows[-1][2])
 
     def sleep_marks(self, entity: IDLike) -> dict[str, int]:
@@ -241,7 +281,8 @@ class SQLiteReader:
 
     def data_arrays(self, entity: IDLike, field: str,
                     times: Sequence[int] | None = None) -> Iterator[tuple[int, Any]]:
-        """``(time, raw value)`` of one field, ascending, without building whole snapshots."""
+        """``(time, stored value)`` of one field, ascending, without building whole snapshots
+        (decoded from whatever tier holds it; fields kept only as latents are not yielded)."""
         eid = entity_id(entity)
         spec = self.schema(eid)[field]
         sql = ("SELECT s.t, b.codec, b.data FROM snapshots s JOIN blobs b ON b.snapshot = s.id "
@@ -265,6 +306,7 @@ class SQLiteReader:
             return [Snapshot(eid, t, None) for _, t in rows]
         fields = self._schemas[eid]
         data: dict[int, dict[str, Any]] = {sid: {} for sid, _ in rows}
+        tiers: dict[int, dict[str, str]] = {}
         ids = [sid for sid, _ in rows]
         for start in range(0, len(ids), 500):
             chunk = ids[start:start + 500]
@@ -273,8 +315,13 @@ class SQLiteReader:
                     f"SELECT snapshot, field, codec, data FROM blobs WHERE snapshot IN ({marks})",
                     chunk):
                 data[sid][name] = codec.decode(fields[name], c, blob)
+                if codec.tier_of(c) != "raw":
+                    tiers.setdefault(sid, {})[name] = codec.tier_of(c)
         rebuilt = self._reconstruct(conn, eid, fields, data)
-        return [Snapshot(eid, t, data[sid], rebuilt.get(sid, frozenset())) for sid, t in rows]
+        for sid, names in rebuilt.items():
+            tiers.setdefault(sid, {}).update(dict.fromkeys(names, "latent"))
+        return [Snapshot(eid, t, data[sid], rebuilt.get(sid, frozenset()),
+                         tiers=tiers.get(sid, {})) for sid, t in rows]
 
     def _reconstruct(self, conn: sqlite3.Connection, eid: MemoryID,
                      fields: dict[str, FieldSpec],
@@ -284,13 +331,14 @@ class SQLiteReader:
         if not incomplete:
             return {}
         marks = ",".join("?" * len(incomplete))
-        rows = conn.execute(f"SELECT snapshot, field, encoder, vec FROM latents WHERE snapshot "
-                            f"IN ({marks})", incomplete).fetchall()
+        rows = conn.execute(f"SELECT snapshot, field, encoder, vec, dtype, scale FROM latents "
+                            f"WHERE snapshot IN ({marks})", incomplete).fetchall()
         rebuilt: dict[int, frozenset[str]] = {}
         by_encoder: dict[tuple[int, str], list[tuple[int, np.ndarray]]] = {}
-        for sid, name, enc, vec in rows:
+        for sid, name, enc, vec, dtype, scale in rows:
             if name not in data[sid]:
-                by_encoder.setdefault((enc, name), []).append((sid, np.frombuffer(vec, np.float32)))
+                by_encoder.setdefault((enc, name), []).append(
+                    (sid, codec.unpack_latent(vec, dtype, scale)))
         for (enc, name), items in by_encoder.items():
             spec = fields[name]
             images = self._decoder(eid, enc).decode(np.stack([v for _, v in items]),
@@ -411,8 +459,46 @@ class SQLiteReader:
         stored, stored_bytes, first, last = conn.execute(
             "SELECT count(*), coalesce(sum(nbytes), 0), min(t), max(t) FROM snapshots "
             "WHERE entity = ?", (row,)).fetchone()
+        per_tier, field_tiers, codecs = self._tiers(conn, row)
         return EntityInfo(eid, self.schema(eid), offered, kept, forgotten, stored,
-                          stored_bytes, nbytes_off, first, last)
+                          stored_bytes, nbytes_off, first, last, per_tier, field_tiers, codecs)
+
+    def _tiers(self, conn: sqlite3.Connection, row: int
+               ) -> tuple[dict[str, int], dict[str, dict[str, int]], dict[str, dict[str, int]]]:
+        """Bytes per tier, and per field the snapshots at each tier and in each codec."""
+        per_tier = dict.fromkeys(codec.TIERS, 0)
+        field_tiers: dict[str, dict[str, int]] = {}
+        codecs: dict[str, dict[str, int]] = {}
+        for name, c, n, nbytes in conn.execute(
+                "SELECT b.field, b.codec, count(*), coalesce(sum(length(b.data)), 0) FROM blobs b "
+                "JOIN snapshots s ON s.id = b.snapshot WHERE s.entity = ? GROUP BY b.field, "
+                "b.codec", (row,)):
+            tier = codec.CODEC_TIERS.get(c, "raw")
+            per_tier[tier] += int(nbytes)
+            by_tier = field_tiers.setdefault(name, {})
+            by_tier[tier] = by_tier.get(tier, 0) + int(n)
+            codecs.setdefault(name, {})[c] = int(n)
+        latent_bytes, = conn.execute(
+            "SELECT coalesce(sum(length(l.vec)), 0) FROM latents l JOIN snapshots s ON s.id = "
+            "l.snapshot WHERE s.entity = ?", (row,)).fetchone()
+        per_tier["latent"] = int(latent_bytes)
+        for name, n in conn.execute(
+                "SELECT l.field, count(*) FROM latents l JOIN snapshots s ON s.id = l.snapshot "
+                "WHERE s.entity = ? AND NOT EXISTS (SELECT 1 FROM blobs b WHERE b.snapshot = "
+                "l.snapshot AND b.field = l.field) GROUP BY l.field", (row,)):
+            field_tiers.setdefault(name, {})["latent"] = int(n)
+        return per_tier, field_tiers, codecs
+
+    def stored_blob(self, entity: IDLike, time_ns: int, field: str) -> tuple[str, bytes] | None:
+        """``(codec, bytes)`` of one stored field as it lies in the file (``None``: no blob,
+        e.g. kept only as a latent). Export writes compressed images from these unchanged."""
+        row = self._conn().execute(
+            "SELECT b.codec, b.data FROM blobs b JOIN snapshots s ON s.id = b.snapshot WHERE "
+            "s.entity = ? AND s.t = ? AND b.field = ?",
+            (self._row(entity_id(entity)), int(time_ns), field)).fetchone()
+        if row is None or not isinstance(row[1], bytes):
+            return None
+        return str(row[0]), bytes(row[1])
 
     def ledger(self, entity: IDLike | None = None) -> Iterator[LedgerRow]:
         """Ledger rows in (entity, time) order, for one entity or all."""
@@ -423,9 +509,10 @@ class SQLiteReader:
         if entity is not None:
             sql += " WHERE entity = ?"
             params = (self._row(entity_id(entity)),)
-        for row, t, mech, score, thr, kept in self._conn().execute(
+        sql = sql.replace("kept FROM", "kept, detail FROM")
+        for row, t, mech, score, thr, kept, detail in self._conn().execute(
                 sql + " ORDER BY entity, t, rowid", params):
-            yield LedgerRow(by_row[row], t, mech, score, thr, bool(kept))
+            yield LedgerRow(by_row[row], t, mech, score, thr, bool(kept), detail)
 
     def file_size(self) -> int:
         """Bytes on disk: the database file plus its write-ahead log."""

@@ -5,14 +5,23 @@ Tables:
     entities   one row per entity: its ID, field schema (JSON) and consolidation counters.
     snapshots  one row per stored snapshot: entity, time (ns), stored bytes.
     blobs      one row per field of a snapshot: codec and data (:mod:`.codec`).
-    ledger     the forgetting ledger: every decision, without the data.
-    encoders   trained Deep Episodic Memory autoencoders (weights, config, content hash).
-    latents    latent vectors of encoded snapshots (float32), with the encoder that made them.
+    ledger     the forgetting ledger: every decision, without the data (``detail``: what a
+               demotion did, e.g. ``raw→lossy webp q80``).
+    encoders   trained Deep Episodic Memory autoencoders (weights, config, content hash); an
+               encoder kept in a shared model file has no weights here, only its ``source``.
+    latents    latent vectors of encoded snapshots (``dtype`` float32, float16, or int8 with
+               a ``scale``), with the encoder that made them.
     sleep_state  per entity and offline step, the newest time already judged.
     uses       recalls of snapshots (ACT-R base-level activation counts them as uses).
 
 A table added in a later version is created when a writer opens an older file; a reader
 sees it as empty (:func:`attach_missing`).
+
+Versions: 1 (the first); 2 adds ``ledger.detail``, ``latents.dtype``/``scale``,
+``encoders.source`` and the codecs ``webp-lossless``, ``webp`` and ``jpeg``
+(:mod:`.codec`). A writer opening a version-1 file migrates it in place (:func:`migrate`:
+columns added with the values version 1 implied); a reader leaves it as it is and reads it
+through views that add those columns (:func:`compat_views`).
 """
 
 from __future__ import annotations
@@ -20,7 +29,7 @@ from __future__ import annotations
 import sqlite3
 
 FORMAT = "robolethe-ltm"
-VERSION = 1
+VERSION = 2
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -53,7 +62,8 @@ CREATE TABLE IF NOT EXISTS ledger (
     mechanism TEXT NOT NULL,
     score REAL,
     threshold REAL,
-    kept INTEGER NOT NULL
+    kept INTEGER NOT NULL,
+    detail TEXT
 );
 CREATE INDEX IF NOT EXISTS ledger_entity_t ON ledger (entity, t);
 CREATE TABLE IF NOT EXISTS encoders (
@@ -61,13 +71,16 @@ CREATE TABLE IF NOT EXISTS encoders (
     hash TEXT NOT NULL UNIQUE,
     kind TEXT NOT NULL,
     config TEXT NOT NULL,
-    weights BLOB NOT NULL
+    weights BLOB NOT NULL,
+    source TEXT
 );
 CREATE TABLE IF NOT EXISTS latents (
     snapshot INTEGER PRIMARY KEY REFERENCES snapshots(id),
     field TEXT NOT NULL,
     encoder INTEGER NOT NULL REFERENCES encoders(id),
-    vec BLOB NOT NULL
+    vec BLOB NOT NULL,
+    dtype TEXT NOT NULL DEFAULT 'float32',
+    scale REAL
 );
 CREATE TABLE IF NOT EXISTS sleep_state (
     entity INTEGER NOT NULL,
@@ -103,3 +116,54 @@ def attach_missing(conn: sqlite3.Connection, tables: list[str]) -> None:
     for stmt in SCHEMA.split(";"):
         if "CREATE TABLE" in stmt and _table_of(stmt) in tables:
             conn.execute(stmt.replace("IF NOT EXISTS ", "IF NOT EXISTS compat."))
+
+
+#: Per version, the columns it added to tables of the one before: (table, column, SQL type
+#: with its default, the value older rows had implicitly).
+ADDED_COLUMNS: dict[int, list[tuple[str, str, str, str]]] = {
+    2: [("ledger", "detail", "TEXT", "NULL"),
+        ("encoders", "source", "TEXT", "NULL"),
+        ("latents", "dtype", "TEXT NOT NULL DEFAULT 'float32'", "'float32'"),
+        ("latents", "scale", "REAL", "NULL")],
+}
+
+
+def _columns(conn: sqlite3.Connection, table: str) -> set[str]:
+    return {str(r[1]) for r in conn.execute(f"PRAGMA main.table_info({table})")}
+
+
+def migrate(conn: sqlite3.Connection, version: int) -> None:
+    """Bring a file of format ``version`` to :data:`VERSION` (inside the caller's transaction).
+
+    Tables missing altogether are created by :func:`statements`; this adds the columns later
+    versions gave existing tables and records the new version.
+    """
+    for number in range(version + 1, VERSION + 1):
+        for table, column, sql_type, _ in ADDED_COLUMNS.get(number, []):
+            if column not in _columns(conn, table):
+                conn.execute(f"ALTER TABLE {table} ADD COLUMN {column} {sql_type}")
+    if version < VERSION:
+        conn.execute("INSERT OR REPLACE INTO meta VALUES ('version', ?)", (str(VERSION),))
+
+
+def compat_views(conn: sqlite3.Connection, version: int) -> None:
+    """Read a file of an older ``version`` as if it were current, without changing it.
+
+    Each table that lacks columns a later version added is shadowed by a temporary view (the
+    ``temp`` schema is searched before ``main``) giving those columns their implied values.
+    """
+    added: dict[str, list[tuple[str, str]]] = {}
+    for number in range(version + 1, VERSION + 1):
+        for table, column, _, implied in ADDED_COLUMNS.get(number, []):
+            added.setdefault(table, []).append((column, implied))
+    present = {str(r[0]) for r in conn.execute(
+        "SELECT name FROM main.sqlite_master WHERE type = 'table'")}
+    for table, columns in added.items():
+        if table not in present:
+            continue  # attach_missing gives it with the current columns
+        have = _columns(conn, table)
+        extra = ", ".join(f"{implied} AS {column}" for column, implied in columns
+                          if column not in have)
+        if extra:
+            conn.execute(f"CREATE TEMP VIEW IF NOT EXISTS {table} AS "
+                         f"SELECT *, {extra} FROM main.{table}")

@@ -14,6 +14,7 @@ killed writer is recovered by SQLite when the writer opens the file.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sqlite3
@@ -33,9 +34,11 @@ from robolethe.snapshot import FieldSpec, spec_of
 from robolethe.store import codec, schema
 from robolethe.store.base import DecoderFactory, LedgerRow, PendingWrite
 from robolethe.store.lock import WriterLock
-from robolethe.store.reader import SQLiteReader
+from robolethe.store.reader import SOURCE_SHA256, SQLiteReader
 
 _SYNCHRONOUS = ("OFF", "NORMAL", "FULL", "EXTRA")
+_INSERT_LEDGER = ("INSERT INTO ledger (entity, t, mechanism, score, threshold, kept, detail) "
+                  "VALUES (?, ?, ?, ?, ?, ?, ?)")
 
 
 class SQLiteWriter(SQLiteReader):
@@ -114,8 +117,10 @@ class SQLiteWriter(SQLiteReader):
             with self._transaction(conn):
                 for stmt in schema.statements():
                     conn.execute(stmt)
+                schema.migrate(conn, self._version)
         except sqlite3.Error as err:
             raise StoreError(f"{self.path}: cannot open for writing: {err}") from err
+        self._version = schema.VERSION
         self._missing_tables = []
 
     def _create(self, conn: sqlite3.Connection) -> None:
@@ -240,10 +245,10 @@ class SQLiteWriter(SQLiteReader):
                             "kept_online + ?, offered_nbytes = offered_nbytes + ? WHERE id = ?",
                             (n_off, n_kept, n_bytes, row))
                     rows = [(self._entity_rows[r.entity], r.time_ns, r.mechanism, r.score,
-                             r.threshold, int(r.kept)) for r in ledger
+                             r.threshold, int(r.kept), r.detail) for r in ledger
                             if r.entity in self._entity_rows]
                     if rows:
-                        conn.executemany("INSERT INTO ledger VALUES (?, ?, ?, ?, ?, ?)", rows)
+                        conn.executemany(_INSERT_LEDGER, rows)
             except SnapshotError:
                 self._schemas, self._entity_rows = schemas_before, rows_before
                 raise
@@ -309,9 +314,9 @@ class SQLiteWriter(SQLiteReader):
                                           "(SELECT t FROM doomed)", (row,)).rowcount
                     conn.execute("UPDATE entities SET forgotten_offline = forgotten_offline + ? "
                                  "WHERE id = ?", (n, row))
-                    conn.executemany("INSERT INTO ledger VALUES (?, ?, ?, ?, ?, ?)",
+                    conn.executemany(_INSERT_LEDGER,
                                      [(row, r.time_ns, r.mechanism, r.score, r.threshold,
-                                       int(r.kept)) for r in ledger])
+                                       int(r.kept), r.detail) for r in ledger])
                     if sleep_mark is not None:
                         conn.execute("INSERT OR REPLACE INTO sleep_state VALUES (?, ?, ?)",
                                      (row, sleep_mark[0], int(sleep_mark[1])))
@@ -345,32 +350,111 @@ class SQLiteWriter(SQLiteReader):
                 raise StoreError(f"{self.path}: checkpoint failed: {err}") from err
 
     def add_encoder(self, kind: str, content_hash: str, config: dict[str, Any],
-                    weights: bytes) -> int:
-        """Store a trained encoder once (deduplicated by content hash); returns its id."""
+                    weights: bytes, source: str | os.PathLike[str] | None = None) -> int:
+        """Store a trained encoder once (deduplicated by content hash); returns its id.
+
+        Args:
+            weights: the serialised model; ignored with ``source``.
+            source: keep the weights in this shared model file instead of the LTM: the LTM
+                records its path and the SHA-256 of its bytes (``weights`` must be those
+                bytes), and readers verify the file on load. The file must stay where it is.
+        """
+        config = dict(config)
+        stored_weights = weights
+        source_text = None
+        if source is not None:
+            path = Path(source).resolve()
+            try:
+                on_disk = path.read_bytes()
+            except OSError as err:
+                raise StoreError(f"shared model file {path} cannot be read: {err}") from err
+            if on_disk != weights:
+                raise StoreError(f"shared model file {path} does not hold this encoder's bytes")
+            config[SOURCE_SHA256] = hashlib.sha256(on_disk).hexdigest()
+            stored_weights, source_text = b"", str(path)
         conn = self._conn()
         with self._write_lock, self._transaction(conn):
             row = conn.execute("SELECT id FROM encoders WHERE hash = ?", (content_hash,)).fetchone()
             if row is not None:
                 return int(row[0])
-            cur = conn.execute("INSERT INTO encoders (hash, kind, config, weights) "
-                               "VALUES (?, ?, ?, ?)",
-                               (content_hash, kind, json.dumps(config, sort_keys=True), weights))
+            cur = conn.execute("INSERT INTO encoders (hash, kind, config, weights, source) "
+                               "VALUES (?, ?, ?, ?, ?)",
+                               (content_hash, kind, json.dumps(config, sort_keys=True),
+                                stored_weights, source_text))
             assert cur.lastrowid is not None
             return int(cur.lastrowid)
 
     def write_latents(self, entity: IDLike, field: str, encoder_id: int,
-                      times: Sequence[int], vectors: np.ndarray) -> None:
-        """Store (or replace) latent vectors of stored snapshots, in one transaction."""
+                      times: Sequence[int], vectors: np.ndarray, dtype: str = "float32") -> None:
+        """Store (or replace) latent vectors of stored snapshots, in one transaction.
+
+        Args:
+            dtype: ``"float32"``, ``"float16"`` or ``"int8"`` (with a per-vector scale).
+        """
         eid = entity_id(entity)
         row = self._row(eid)
-        vecs = np.ascontiguousarray(vectors, dtype=np.float32)
+        packed = codec.pack_latents(vectors, dtype)
         conn = self._conn()
         with self._write_lock, self._transaction(conn):
             ids = dict(conn.execute("SELECT t, id FROM snapshots WHERE entity = ?", (row,)))
-            conn.executemany("INSERT OR REPLACE INTO latents VALUES (?, ?, ?, ?)",
-                             [(ids[int(t)], field, encoder_id, v.tobytes())
-                              for t, v in zip(times, vecs, strict=True)])
+            conn.executemany("INSERT OR REPLACE INTO latents (snapshot, field, encoder, vec, "
+                             "dtype, scale) VALUES (?, ?, ?, ?, ?, ?)",
+                             [(ids[int(t)], field, encoder_id, vec, dtype, scale)
+                              for t, (vec, scale) in zip(times, packed, strict=True)])
             self._update_nbytes(conn, row)
+
+    def demote(self, entity: IDLike, field: str,
+               blobs: Sequence[tuple[int, tuple[str, bytes] | None]],
+               ledger: Iterable[LedgerRow] = ()) -> int:
+        """Move stored snapshots' ``field`` down the storage tiers, in one transaction.
+
+        Args:
+            blobs: ``(time, (codec, data))`` to store the field in another codec (a lossy one,
+                or a smaller lossless one), or ``(time, None)`` to keep it only as its latent
+                vector (which must be stored).
+            ledger: the demotions' ledger rows (mechanism ``"tier"``).
+
+        Returns:
+            How many fields were changed.
+
+        Raises:
+            StoreError: a snapshot to keep as latent only has no latent of that field; or
+                the transaction failed (nothing changed).
+        """
+        eid = entity_id(entity)
+        row = self._row(eid)
+        conn = self._conn()
+        with self._write_lock:
+            try:
+                with self._transaction(conn):
+                    ids = dict(conn.execute("SELECT t, id FROM snapshots WHERE entity = ?",
+                                            (row,)))
+                    n = 0
+                    for t, blob in blobs:
+                        sid = ids.get(int(t))
+                        if sid is None:
+                            continue
+                        if blob is None:
+                            has_latent = conn.execute(
+                                "SELECT 1 FROM latents WHERE snapshot = ? AND field = ?",
+                                (sid, field)).fetchone()
+                            if has_latent is None:
+                                raise StoreError(f"{eid}@{t}: field {field!r} has no latent "
+                                                 "vector; it cannot be kept as latent only")
+                            cur = conn.execute("DELETE FROM blobs WHERE snapshot = ? AND "
+                                               "field = ?", (sid, field))
+                        else:
+                            cur = conn.execute("UPDATE blobs SET codec = ?, data = ? WHERE "
+                                               "snapshot = ? AND field = ?",
+                                               (blob[0], blob[1], sid, field))
+                        n += cur.rowcount
+                    conn.executemany(_INSERT_LEDGER,
+                                     [(row, r.time_ns, r.mechanism, r.score, r.threshold,
+                                       int(r.kept), r.detail) for r in ledger])
+                    self._update_nbytes(conn, row)
+            except sqlite3.Error as err:
+                raise StoreError(f"{self.path}: demotion failed, nothing changed: {err}") from err
+        return n
 
     def drop_raw(self, entity: IDLike, field: str) -> int:
         """Delete the raw data of ``field`` wherever a latent of it is stored (keep_raw off).
@@ -390,6 +474,7 @@ class SQLiteWriter(SQLiteReader):
         return n
 
     def _update_nbytes(self, conn: sqlite3.Connection, row: int) -> None:
+        # The cost of a snapshot: its blobs and latent vector (what forgetting it would save).
         conn.execute(
             "UPDATE snapshots SET nbytes = coalesce((SELECT sum(length(data)) FROM blobs "
             "WHERE blobs.snapshot = snapshots.id), 0) + coalesce((SELECT length(vec) FROM "
