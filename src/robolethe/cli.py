@@ -47,6 +47,7 @@ COMMAND_MODULES = [
     "robolethe.encoders.cli",
     "robolethe.eval.cli",
     "robolethe.io.cli",
+    "robolethe.io.recording_cli",
     "robolethe.server.cli",
     "robolethe.sim.cli",
 ]

@@ -1,0 +1,119 @@
+"""Any recording as an LTM to read: an LTM file, a simulator episode folder, or a ROS bag.
+
+``replay``, ``sweep`` and ``fidelity`` accept every kind of recording a user has. An LTM is
+read as it is (read-only); an episode folder is its ``raw.ltm``; a bag (ROS 1 ``.bag``, a ROS 2
+bag folder, ``.mcap``, ``.db3``) is decoded once by :func:`robolethe.io.ingest` with policy
+``none`` into a temporary LTM, so that every command sees exactly the snapshots (fields,
+times, stored bytes) that ``ingest`` would commit::
+
+    with open_recording("run.mcap") as rec:
+        with open_ltm(rec.ltm) as store:
+            ...
+
+Nothing here writes to the recording itself.
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from robolethe.ids import IDLike
+from robolethe.io.errors import BagError
+from robolethe.snapshot import Snapshot
+from robolethe.store import SQLiteReader, open_ltm
+
+__all__ = ["BAG_SUFFIXES", "Recording", "describe_recording", "in_time_order", "is_bag",
+           "open_recording"]
+
+#: File names read as bags.
+BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+
+
+@dataclass(frozen=True)
+class Recording:
+    """An opened recording.
+
+    Attributes:
+        source: the path the user gave.
+        kind: ``"ltm"``, ``"episode"`` or ``"bag"``.
+        ltm: the LTM that holds its snapshots (a temporary one for a bag, removed on exit).
+        inputs: the files the recording is made of (what an output must never replace).
+    """
+
+    source: Path
+    kind: str
+    ltm: Path
+    inputs: tuple[Path, ...]
+
+
+def is_bag(path: str | os.PathLike[str]) -> bool:
+    """A ROS 1 .bag, a .mcap or .db3 file, or a ROS 2 bag folder (metadata.yaml, no raw.ltm)."""
+    p = Path(path)
+    if p.is_dir():
+        return (p / "metadata.yaml").is_file() and not (p / "raw.ltm").exists()
+    return p.suffix.lower() in BAG_SUFFIXES
+
+
+def describe_recording(path: str | os.PathLike[str]) -> tuple[str, Path]:
+    """``(kind, the LTM or bag path)`` of a recording, without reading it.
+
+    Raises:
+        BagError: nothing is there, or it is no kind of recording robolethe reads.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise BagError(f"{p}: no such recording (an LTM, an episode folder or a ROS bag)")
+    if is_bag(p):
+        return "bag", p
+    if p.is_dir():
+        raw = p / "raw.ltm"
+        if not raw.is_file():
+            raise BagError(f"{p}: a folder, but neither a simulator episode (raw.ltm) nor a "
+                           "ROS 2 bag (metadata.yaml)")
+        return "episode", raw
+    return "ltm", p
+
+
+@contextmanager
+def open_recording(path: str | os.PathLike[str], *, progress: bool = False,
+                   topic_map: str | Path | None = None) -> Iterator[Recording]:
+    """The recording at ``path`` as an LTM to read (module docstring).
+
+    Args:
+        path: an LTM file, an episode folder or a bag.
+        progress: show the bag's decoding progress.
+        topic_map: the topic map for a bag (``None``: as :func:`robolethe.io.ingest`).
+
+    Raises:
+        BagError: not a recording, or a bag that cannot be read.
+        NotAnLTMError: a file that is neither a bag nor an LTM (when it is opened).
+    """
+    kind, target = describe_recording(path)
+    source = Path(path)
+    if kind != "bag":
+        with open_ltm(target):  # fails now, clearly, for a file that is not an LTM
+            pass
+        yield Recording(source, kind, target, (target,))
+        return
+    from robolethe.io.ingest import ingest
+
+    with tempfile.TemporaryDirectory(prefix="robolethe-recording-") as folder:
+        ltm = Path(folder) / (source.name.rstrip("/") + ".ltm")
+        ingest([source], ltm, policy="none", topic_map=topic_map, ledger=False,
+               progress=progress)
+        yield Recording(source, kind, ltm, (source,))
+
+
+def in_time_order(store: SQLiteReader, entities: list[IDLike] | None = None,
+                  with_data: bool = True) -> Iterator[Snapshot]:
+    """Every stored snapshot of ``entities`` (default: all) merged in time order, as a robot
+    committed them; one page per entity is held at a time."""
+    chosen: list[IDLike] = list(store.entities()) if entities is None else entities
+    streams = [store.iter_forward(e, with_data=with_data) for e in chosen]
+    yield from heapq.merge(*streams, key=lambda s: s.time_ns)

@@ -1,0 +1,347 @@
+"""Replay: any recording through a policy into a new LTM, as the robot would have kept it.
+
+A recording (an LTM, a simulator episode folder, or a ROS 1 / ROS 2 / MCAP bag) goes through
+the policy's online stage and, if the policy has offline steps or a byte budget, one
+``sleep``, into a new LTM::
+
+    report = replay("run.mcap", "run.table1-6.ltm", policy="table1-6")
+    print(report.summary())
+
+The code paths are the robot's own: a bag is committed by :func:`robolethe.io.ingest` (its
+topic map, its out-of-order handling); an LTM's stored snapshots are committed in time order
+to a :class:`~robolethe.Memory` with the policy; the offline pass is
+:func:`robolethe.sleep.sleep`. So the output's ledger says why each snapshot is gone, and
+``robolethe info`` / ``export`` / ``evaluate`` read it like any LTM.
+
+The input is only read. The output is written under a temporary name and renamed when the
+replay (and the sleep) succeeded; an output that would replace the input is refused.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from tqdm import tqdm
+
+from robolethe.errors import SnapshotError
+from robolethe.io.atomic import atomic_output, refuse_overlap
+from robolethe.io.errors import BagError
+from robolethe.io.recording import describe_recording, in_time_order, open_recording
+from robolethe.policy import Policy
+from robolethe.store import SQLiteReader, exclusive, open_ltm
+
+if TYPE_CHECKING:
+    from robolethe.io.fidelity import FidelityReport
+    from robolethe.sleep import SleepReport
+
+__all__ = ["EntityReplay", "ReplayReport", "replay"]
+
+
+@dataclass
+class EntityReplay:
+    """What a replay did to one entity.
+
+    Attributes:
+        entity: the entity (text).
+        recorded: snapshots the recording holds (for a bag read directly: those offered).
+        recorded_bytes: their stored bytes (``exact`` False: estimated, see
+            :func:`robolethe.evict.raw_estimate`).
+        offered: snapshots offered to the online filters.
+        kept_online: of those, kept by the online filters.
+        stored: snapshots the output holds after the sleep.
+        stored_bytes: their stored bytes.
+        skipped: snapshots the memory refused (reason → count), e.g. NaN in a compared field.
+        reconstructed: recorded snapshots whose images were decoded from a latent (the
+            input had dropped the raw images); they are replayed as decoded.
+    """
+
+    entity: str
+    recorded: int = 0
+    recorded_bytes: int = 0
+    exact: bool = True
+    offered: int = 0
+    kept_online: int = 0
+    stored: int = 0
+    stored_bytes: int = 0
+    skipped: Counter[str] = field(default_factory=Counter)
+    reconstructed: int = 0
+
+    @property
+    def kept_share(self) -> float:
+        """Stored snapshots over recorded ones."""
+        return self.stored / self.recorded if self.recorded else 0.0
+
+    @property
+    def bytes_share(self) -> float:
+        """Stored bytes over the recording's bytes."""
+        return self.stored_bytes / self.recorded_bytes if self.recorded_bytes else 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"entity": self.entity, "recorded": self.recorded,
+                "recorded_bytes": self.recorded_bytes, "recorded_bytes_exact": self.exact,
+                "offered": self.offered, "kept_online": self.kept_online,
+                "stored": self.stored, "stored_bytes": self.stored_bytes,
+                "kept_share": self.kept_share, "bytes_share": self.bytes_share,
+                "skipped": dict(self.skipped), "reconstructed": self.reconstructed}
+
+
+@dataclass
+class ReplayReport:
+    """What a replay did: per entity, and the time each stage took (wall seconds)."""
+
+    source: Path
+    kind: str
+    out: Path
+    policy: str
+    entities: list[EntityReplay] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+    sleep: SleepReport | None = None
+    fidelity: FidelityReport | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def recorded(self) -> int:
+        return sum(e.recorded for e in self.entities)
+
+    @property
+    def stored(self) -> int:
+        return sum(e.stored for e in self.entities)
+
+    @property
+    def recorded_bytes(self) -> int:
+        return sum(e.recorded_bytes for e in self.entities)
+
+    @property
+    def stored_bytes(self) -> int:
+        return sum(e.stored_bytes for e in self.entities)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"source": str(self.source), "kind": self.kind, "out": str(self.out),
+                "policy": self.policy, "seconds": self.seconds,
+                "recorded": self.recorded, "stored": self.stored,
+                "recorded_bytes": self.recorded_bytes, "stored_bytes": self.stored_bytes,
+                "entities": [e.to_json() for e in self.entities],
+                "sleep": self.sleep.to_json() if self.sleep is not None else None,
+                "fidelity": self.fidelity.to_json() if self.fidelity is not None else None,
+                "notes": self.notes}
+
+    def summary(self) -> str:
+        """A table for people: per entity, snapshots and bytes recorded and kept."""
+        from robolethe.cli_util import human_bytes
+
+        stages = ", ".join(f"{k} {v:.1f} s" for k, v in self.seconds.items() if k != "total")
+        lines = [f"{self.source} ({self.kind}) through policy {self.policy} → {self.out} in "
+                 f"{self.seconds.get('total', 0.0):.1f} s ({stages})"]
+        offline = self.sleep is not None
+        head = ["entity", "recorded", "kept online"] + (["after sleep"] if offline else []) + [
+            "kept share", "bytes kept", "bytes share"]
+        rows = []
+        for e in self.entities:
+            approx = "" if e.exact else "≈"
+            rows.append([e.entity, str(e.recorded), str(e.kept_online)]
+                        + ([str(e.stored)] if offline else [])
+                        + [f"{100 * e.kept_share:.1f} %",
+                           f"{human_bytes(e.stored_bytes)} of {approx}"
+                           f"{human_bytes(e.recorded_bytes)}",
+                           f"{100 * e.bytes_share:.1f} %"])
+        total_share = self.stored / self.recorded if self.recorded else 0.0
+        bytes_share = self.stored_bytes / self.recorded_bytes if self.recorded_bytes else 0.0
+        approx = "" if all(e.exact for e in self.entities) else "≈"
+        rows.append(["all", str(self.recorded), str(sum(e.kept_online for e in self.entities))]
+                    + ([str(self.stored)] if offline else [])
+                    + [f"{100 * total_share:.1f} %",
+                       f"{human_bytes(self.stored_bytes)} of {approx}"
+                       f"{human_bytes(self.recorded_bytes)}", f"{100 * bytes_share:.1f} %"])
+        lines += _table(head, rows)
+        for e in self.entities:
+            for why, n in e.skipped.most_common():
+                lines.append(f"  {e.entity}: {n} snapshot(s) refused by the memory: {why}")
+        lines += [f"  note: {n}" for n in self.notes]
+        if self.fidelity is not None:
+            lines += ["", self.fidelity.summary()]
+        return "\n".join(lines)
+
+
+def _table(head: list[str], rows: list[list[str]]) -> list[str]:
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+
+    def line(cells: list[str]) -> str:
+        return "  " + "  ".join(c.ljust(w) if i == 0 else c.rjust(w)
+                                for i, (c, w) in enumerate(zip(cells, widths, strict=True)))
+
+    return [line(head), *(line(r) for r in rows)]
+
+
+def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
+           policy: str | Path | Policy, *, encoder: Any = None, overwrite: bool = False,
+           ledger: bool = True, fidelity: bool = False, topic_map: str | Path | None = None,
+           progress: bool = False) -> ReplayReport:
+    """Put a recording through ``policy`` (online stage, then a sleep if it has offline work)
+    into the new LTM ``out`` (module docstring).
+
+    Args:
+        source: an LTM, an episode folder, or a bag (ROS 1 .bag, ROS 2 folder, .mcap, .db3).
+        out: the LTM to write.
+        policy: a preset name, a policy TOML path or a :class:`Policy`.
+        encoder: a trained encoder (or model file) for a policy with an encoding step;
+            without one, the newest encoder stored in an LTM recording is used.
+        overwrite: replace an existing ``out``.
+        ledger: record every forgetting decision in ``out``.
+        fidelity: also measure how well ``out`` stands in for the recording
+            (:func:`robolethe.io.fidelity.fidelity`); a bag is then decoded once, into a
+            temporary LTM, and replayed from it.
+        topic_map: the topic map for a bag.
+        progress: show progress bars.
+
+    Returns:
+        What was recorded, kept online and kept after the sleep, per entity.
+
+    Raises:
+        BagError: the input is not a recording, cannot be read, or ``out`` exists (without
+            ``overwrite``) or would replace it; nothing is written then.
+        PolicyError: a bad policy.
+        SleepError: the policy needs an encoder and none is given or stored.
+    """
+    pol = Policy.load(policy)
+    target = Path(out)
+    kind, path = describe_recording(source)
+    refuse_overlap(target, [source, path])
+    if target.exists() and not overwrite:
+        raise BagError(f"{target} exists already; choose another output, or replace it "
+                       "(--overwrite)")
+    report = ReplayReport(Path(source), kind, target, pol.name)
+    start = time.perf_counter()
+    with exclusive(target), atomic_output(target, overwrite=True) as tmp:
+        if kind == "bag" and not fidelity:
+            _replay_bag(path, tmp, pol, report, ledger, topic_map, progress)
+            if pol.has_offline:
+                _sleep(tmp, pol, encoder, report, progress)
+            _fill_stored(tmp, report)
+        else:
+            with open_recording(source, progress=progress, topic_map=topic_map) as rec:
+                with open_ltm(rec.ltm) as store:
+                    _replay_ltm(store, tmp, pol, report, ledger, progress)
+                    needs_model = any(r.offline.encoding is not None for r in pol.rules)
+                    model = encoder if encoder is not None or not needs_model else (
+                        _stored_encoder(store))
+                if pol.has_offline:
+                    _sleep(tmp, pol, model, report, progress)
+                _fill_stored(tmp, report)
+                if fidelity:
+                    from robolethe.io.fidelity import fidelity as measure
+
+                    t0 = time.perf_counter()
+                    report.fidelity = measure(rec.ltm, tmp, progress=progress)
+                    report.fidelity.original, report.fidelity.kept = Path(source), target
+                    report.seconds["fidelity"] = time.perf_counter() - t0
+    report.seconds["total"] = time.perf_counter() - start
+    return report
+
+
+def _replay_bag(bag: Path, tmp: Path, policy: Policy, report: ReplayReport, ledger: bool,
+                topic_map: str | Path | None, progress: bool) -> None:
+    """A bag straight through ingest with the policy (the robot's own path)."""
+    from robolethe.evict import raw_estimate
+    from robolethe.io.ingest import ingest
+
+    start = time.perf_counter()
+    done = ingest([bag], tmp, policy=policy, topic_map=topic_map, ledger=ledger,
+                  progress=progress)
+    report.seconds["online"] = time.perf_counter() - start
+    with open_ltm(tmp) as store:
+        for eid in store.entities():
+            info = store.info(eid)
+            e = EntityReplay(str(eid), recorded=info.offered, exact=False,
+                             offered=info.offered, kept_online=info.kept_online)
+            e.recorded_bytes = raw_estimate(info.offered, info.stored, info.stored_nbytes,
+                                            info.offered_nbytes)
+            report.entities.append(e)
+    for topic, st in done.topics.items():
+        for why, n in st.skipped.items():
+            report.notes.append(f"{topic}: {n} message(s) made no snapshot: {why}")
+    for entity, n in done.out_of_order.items():
+        report.notes.append(f"{entity}: {n} message(s) not newer than the entity's newest "
+                            "were dropped")
+    if report.entities:
+        report.notes.append("recorded bytes of a bag are estimated (offered snapshots × mean "
+                            "stored bytes of the kept ones); --fidelity decodes the bag into "
+                            "an LTM first and gives them exactly")
+
+
+def _replay_ltm(store: SQLiteReader, tmp: Path, policy: Policy, report: ReplayReport,
+                ledger: bool, progress: bool) -> None:
+    """An LTM's stored snapshots committed in time order to a Memory with the policy."""
+    from robolethe.io.meta import read_topic_meta, write_topic_meta
+    from robolethe.memory import Memory
+
+    start = time.perf_counter()
+    entities = store.entities()
+    per: dict[str, EntityReplay] = {}
+    for eid in entities:
+        times, sizes = store.sizes(eid)
+        per[str(eid)] = EntityReplay(str(eid), recorded=int(times.size),
+                                     recorded_bytes=int(sizes.sum()))
+    total = sum(e.recorded for e in per.values())
+    # capacity 0: each snapshot is judged when committed, so RAM stays flat (decisions do
+    # not depend on the capacity).
+    with Memory(tmp, policy=policy, capacity=0, ledger=ledger) as mem, \
+            tqdm(total=total, unit="snap", unit_scale=True, disable=not progress,
+                 desc="replay", leave=False) as bar:
+        for snap in in_time_order(store):
+            bar.update()
+            e = per[str(snap.id)]
+            if snap.reconstructed:
+                e.reconstructed += 1
+            try:
+                mem.commit(snap.id, snap.time_ns, snap.fields or {})
+            except SnapshotError as err:
+                text = str(err)
+                e.skipped[text.split(": ", 1)[1] if ": " in text else text] += 1
+        mem.flush()
+        for eid in mem.store.entities():
+            info = mem.store.info(eid)
+            got = per.setdefault(str(eid), EntityReplay(str(eid)))
+            got.offered, got.kept_online = info.offered, info.kept_online
+    meta = read_topic_meta(store.path)
+    if meta:
+        write_topic_meta(tmp, meta)  # export writes the entities back to their topics
+    report.entities = [per[str(e)] for e in entities]
+    report.seconds["online"] = time.perf_counter() - start
+    if any(e.reconstructed for e in report.entities):
+        report.notes.append("some recorded images were kept only as latents (keep_raw = "
+                            "false) and were replayed as decoded reconstructions")
+
+
+def _stored_encoder(store: SQLiteReader) -> Any:
+    """The newest encoder the recording holds, or ``None``."""
+    records = store.encoders()
+    if not records:
+        return None
+    from robolethe.encoders.wae import TrainedEncoder
+
+    return TrainedEncoder.from_bytes(store.encoder_weights(records[-1].id))
+
+
+def _sleep(tmp: Path, policy: Policy, encoder: Any, report: ReplayReport,
+           progress: bool) -> None:
+    from robolethe.sleep import sleep
+
+    start = time.perf_counter()
+    report.sleep = sleep(tmp, policy, encoder=encoder, progress=progress)
+    report.seconds["sleep"] = time.perf_counter() - start
+
+
+def _fill_stored(tmp: Path, report: ReplayReport) -> None:
+    with open_ltm(tmp) as store:
+        known = {e.entity: e for e in report.entities}
+        for eid in store.entities():
+            e = known.get(str(eid))
+            if e is None:
+                continue
+            info = store.info(eid)
+            e.stored, e.stored_bytes = info.stored, info.stored_nbytes
