@@ -13,6 +13,13 @@ into images when a forgotten-in-raw snapshot is recalled. This module holds that
   names it, and a pickle-free byte format that an LTM can store beside its latents (one trained
   encoder can serve many LTMs).
 
+Every image kind a bag ingests is an input kind (:data:`PIXEL_KINDS`): ``rgb8`` (uint8
+H×W×3; H×W×4 loses its alpha), ``mono8`` (uint8 H×W), ``depth16`` (uint16 H×W, e.g. 16UC1
+depth in mm) and ``depth32f`` (float32 H×W, depth in m). A model is trained on one kind, takes
+that kind's channel count (3 or 1), records the kind and, for depth, its normalisation
+(``depth_scale``: the raw value that becomes 1.0) in its config, and refuses frames of another
+kind with an :class:`EncoderError` that names both.
+
 Training is deterministic per seed on one machine and thread count: the same images and
 config give the same weights and the same :attr:`TrainedEncoder.content_hash`.
 """
@@ -43,9 +50,11 @@ from robolethe.machine import usable_cores
 __all__ = [
     "ConvDecoder",
     "ConvEncoder",
+    "PIXEL_KINDS",
     "EncoderError",
     "TrainedEncoder",
     "WAEConfig",
+    "frame_kind",
     "imq_mmd",
     "psnr",
     "resize_batch",
@@ -61,6 +70,18 @@ class EncoderError(RoboletheError, ValueError):
 IMQ_SCALES = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
 
 RECON_LOSSES = ("l2sq", "l1")
+
+#: Input kinds: name → (channels, dtype, what it is). 8-bit kinds are scaled by 1/255, depth
+#: kinds by 1/``depth_scale`` (clipped to [0, 1]; 0, "no reading", stays 0).
+PIXEL_KINDS: dict[str, tuple[int, type, str]] = {
+    "rgb8": (3, np.uint8, "uint8 H×W×3 colour"),
+    "mono8": (1, np.uint8, "uint8 H×W grey"),
+    "depth16": (1, np.uint16, "uint16 H×W depth"),
+    "depth32f": (1, np.float32, "float32 H×W depth"),
+}
+#: The quantile of a depth training set's valid (> 0) pixels that ``depth_scale`` maps to 1.0:
+#: robust to the few far or spurious readings a depth camera gives.
+DEPTH_QUANTILE = 0.995
 
 # Byte format of a stored model: magic, little-endian u64 header length, JSON header, raw
 # tensor bytes. No pickle, so loading a model from an untrusted LTM cannot run code.
@@ -95,6 +116,12 @@ class WAEConfig:
             ``"l1"`` (absolute error, summed per image).
         prior_sigma: standard deviation ``σ`` of the Gaussian prior.
         kernel_scales: the ``s`` of the IMQ kernel scales ``C = 2·d·σ²·s``.
+        pixel_kind: the input kind (:data:`PIXEL_KINDS`); ``None`` before training means
+            "the training frames' kind" (a trained model always has one; a model saved
+            before kinds existed reads as ``rgb8``).
+        depth_scale: for depth kinds, the raw value mapped to 1.0 (values above clip);
+            ``None`` before training means "the :data:`DEPTH_QUANTILE` of the training
+            frames' valid pixels". 8-bit kinds have none.
     """
 
     image_size: int = 64
@@ -113,6 +140,8 @@ class WAEConfig:
     recon_loss: str = "l2sq"
     prior_sigma: float = 1.0
     kernel_scales: tuple[float, ...] = IMQ_SCALES
+    pixel_kind: str | None = None
+    depth_scale: float | None = None
 
     def __post_init__(self) -> None:
         # Normalise so that a config read back from JSON (lists, ints for floats) is equal to,
@@ -120,6 +149,10 @@ class WAEConfig:
         try:
             object.__setattr__(self, "kernel_scales",
                                tuple(float(s) for s in self.kernel_scales))
+            if self.depth_scale is not None:
+                if isinstance(self.depth_scale, (bool, str)):
+                    raise TypeError(f"depth_scale must be a number, got {self.depth_scale!r}")
+                object.__setattr__(self, "depth_scale", float(self.depth_scale))
             for name in ("lambda_mmd", "lr", "beta1", "beta2", "lr_final", "prior_sigma"):
                 value = getattr(self, name)
                 if isinstance(value, (bool, str)):
@@ -166,10 +199,25 @@ class WAEConfig:
         for name, ok in checks:
             if not ok:
                 raise EncoderError(f"WAEConfig.{name} is out of range: {getattr(self, name)!r}")
+        if self.pixel_kind is not None and self.pixel_kind not in PIXEL_KINDS:
+            raise EncoderError(f"WAEConfig.pixel_kind must be one of {', '.join(PIXEL_KINDS)}, "
+                               f"got {self.pixel_kind!r}")
+        if self.depth_scale is not None:
+            if not (self.depth_scale > 0 and math.isfinite(self.depth_scale)):
+                raise EncoderError(f"WAEConfig.depth_scale must be positive and finite, got "
+                                   f"{self.depth_scale!r}")
+            if self.pixel_kind in ("rgb8", "mono8"):
+                raise EncoderError(f"WAEConfig.depth_scale is for depth images; {self.pixel_kind} "
+                                   "images are scaled by 1/255")
         if self.recon_loss not in RECON_LOSSES:
             raise EncoderError(
                 f"WAEConfig.recon_loss must be one of {RECON_LOSSES}, got {self.recon_loss!r}"
             )
+
+    @property
+    def in_channels(self) -> int:
+        """Channels the network takes: 3 for ``rgb8`` (and an unset kind), 1 otherwise."""
+        return PIXEL_KINDS[self.pixel_kind or "rgb8"][0]
 
     @property
     def depth(self) -> int:
@@ -208,6 +256,18 @@ class WAEConfig:
         d["kernel_scales"] = list(self.kernel_scales)
         return d
 
+    def hash_json(self) -> dict[str, Any]:
+        """What the content hash covers: :meth:`to_json` less the input-kind fields at the
+        values every model had before kinds existed (``rgb8``, no depth scale), so that
+        those models keep their content hash.
+        """
+        d = self.to_json()
+        if d["pixel_kind"] in (None, "rgb8"):
+            del d["pixel_kind"]
+        if d["depth_scale"] is None:
+            del d["depth_scale"]
+        return d
+
     @classmethod
     def from_json(cls, d: Mapping[str, Any] | str) -> WAEConfig:
         """Read a config written by :meth:`to_json` (a dict or its JSON text).
@@ -240,13 +300,14 @@ class WAEConfig:
 class ConvEncoder(nn.Module):
     """Image → latent: stride-2 4×4 convs with BatchNorm and ReLU, then one linear layer.
 
-    Input: float tensor ``(N, 3, S, S)`` in [0, 1]. Output: ``(N, latent_dim)``.
+    Input: float tensor ``(N, C, S, S)`` in [0, 1], ``C = config.in_channels``.
+    Output: ``(N, latent_dim)``.
     """
 
     def __init__(self, config: WAEConfig) -> None:
         super().__init__()
         layers: list[nn.Module] = []
-        c_in = 3
+        c_in = config.in_channels
         for c_out in config.channels:
             # bias is redundant before BatchNorm
             layers += [nn.Conv2d(c_in, c_out, 4, 2, 1, bias=False), nn.BatchNorm2d(c_out),
@@ -267,7 +328,7 @@ class ConvEncoder(nn.Module):
 class ConvDecoder(nn.Module):
     """Latent → image: the mirror of :class:`ConvEncoder`, with a sigmoid output in [0, 1].
 
-    Input: ``(N, latent_dim)``. Output: float tensor ``(N, 3, S, S)``.
+    Input: ``(N, latent_dim)``. Output: float tensor ``(N, C, S, S)``, ``C = config.in_channels``.
     """
 
     def __init__(self, config: WAEConfig) -> None:
@@ -280,7 +341,7 @@ class ConvDecoder(nn.Module):
         for c_in, c_out in zip(channels, channels[1:], strict=False):  # consecutive pairs
             layers += [nn.ConvTranspose2d(c_in, c_out, 4, 2, 1, bias=False),
                        nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
-        layers += [nn.ConvTranspose2d(channels[-1], 3, 4, 2, 1), nn.Sigmoid()]
+        layers += [nn.ConvTranspose2d(channels[-1], config.in_channels, 4, 2, 1), nn.Sigmoid()]
         self.features = nn.Sequential(*layers)
         # as in ConvEncoder; Module.to's typed overloads omit its documented memory_format
         self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
@@ -337,47 +398,111 @@ def _torch_threads(n: int) -> Iterator[None]:
             torch.set_num_threads(before)
 
 
-def _check_frame(frame: Any, what: str) -> np.ndarray:
-    if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.ndim != 3 \
-            or frame.shape[2] != 3 or min(frame.shape[:2]) < 1:
-        desc = (f"{frame.dtype} array of shape {frame.shape}" if isinstance(frame, np.ndarray)
-                else type(frame).__name__)
-        raise EncoderError(f"{what} must be a uint8 H×W×3 RGB image, got {desc}")
-    return frame
+def frame_kind(frame: Any) -> str | None:
+    """The input kind (:data:`PIXEL_KINDS`) of one frame, or ``None`` if it is none of them.
+
+    uint8 H×W×3 or H×W×4 is ``rgb8``; uint8 H×W or H×W×1 ``mono8``; uint16 H×W(×1)
+    ``depth16``; float32 H×W(×1) ``depth32f``.
+    """
+    if not isinstance(frame, np.ndarray) or frame.ndim not in (2, 3) or frame.size == 0:
+        return None
+    channels = frame.shape[2] if frame.ndim == 3 else 1
+    if frame.dtype == np.uint8:
+        return "rgb8" if channels in (3, 4) else "mono8" if channels == 1 else None
+    if channels != 1:
+        return None
+    return {np.dtype(np.uint16): "depth16", np.dtype(np.float32): "depth32f"}.get(frame.dtype)
 
 
-def _as_batch(images: Any, what: str = "images") -> np.ndarray | list[np.ndarray]:
-    """Validate images: a uint8 N×H×W×3 array, or a sequence of uint8 H×W×3 frames."""
+def _describe(frame: Any) -> str:
+    if not isinstance(frame, np.ndarray):
+        return type(frame).__name__
+    size = "×".join(str(n) for n in frame.shape)
+    kind = frame_kind(frame)
+    return f"{kind} ({frame.dtype} {size})" if kind else f"{frame.dtype} array of shape {size}"
+
+
+def _kind_text(kind: str) -> str:
+    channels, _, what = PIXEL_KINDS[kind]
+    return f"{kind} images ({what}, {channels} channel{'s' if channels > 1 else ''})"
+
+
+def _check_frame(frame: Any, what: str, kind: str | None = None) -> np.ndarray:
+    """One frame as H×W×C of its kind (alpha dropped), checked against ``kind`` if given.
+
+    Raises:
+        EncoderError: not an image of a known kind, or not of ``kind``.
+    """
+    got = frame_kind(frame)
+    if got is None or (kind is not None and got != kind):
+        wanted = _kind_text(kind) if kind else ("an image: " + ", ".join(
+            f"{k} ({v[2]})" for k, v in PIXEL_KINDS.items()))
+        raise EncoderError(f"{what} is {_describe(frame)}; the encoder takes {wanted}")
+    arr: np.ndarray = frame
+    if arr.ndim == 2:
+        return arr[:, :, None]
+    return arr[:, :, :3] if arr.shape[2] == 4 else arr
+
+
+def _as_batch(images: Any, what: str = "images", kind: str | None = None
+              ) -> tuple[np.ndarray | list[np.ndarray], str | None]:
+    """Validate frames of one kind: an N×H×W×C array or a sequence of frames.
+
+    Args:
+        images: the frames.
+        what: how errors name them.
+        kind: the kind they must be; ``None``: the first frame's, which all must share.
+
+    Returns:
+        ``(frames, kind)``: an N×H×W×C array (alpha dropped) or a list of H×W×C frames, and
+        their kind (``kind`` for an empty input).
+
+    Raises:
+        EncoderError: frames of another or an unknown kind, or of mixed kinds.
+    """
     if isinstance(images, np.ndarray):
-        if images.dtype != np.uint8 or images.ndim != 4 or images.shape[3] != 3 \
-                or (images.shape[0] and min(images.shape[1:3]) < 1):
+        if images.ndim != 4:
             raise EncoderError(
-                f"{what} must be a uint8 N×H×W×3 RGB array, got {images.dtype} "
-                f"array of shape {images.shape}"
-            )
-        return images
+                f"{what} must be an N×H×W×C array (C = 3 for uint8 colour, 1 for grey or "
+                f"depth) or a list of frames, got a {images.dtype} array of shape "
+                f"{images.shape}" + (f"; the encoder takes {_kind_text(kind)}" if kind else ""))
+        if not len(images):
+            return images, kind
+        first = _check_frame(images[0], f"{what}[0]", kind)
+        got = frame_kind(images[0])
+        return (images if first.shape[2] == images.shape[3] else images[..., :3]), got
     if isinstance(images, (str, bytes)) or not isinstance(images, Iterable):
-        raise EncoderError(f"{what} must be a uint8 N×H×W×3 array or frames, "
+        raise EncoderError(f"{what} must be an N×H×W×C array or frames, "
                            f"got {type(images).__name__}")
-    return [_check_frame(f, f"{what}[{i}]") for i, f in enumerate(images)]
+    out: list[np.ndarray] = []
+    for i, f in enumerate(images):
+        out.append(_check_frame(f, f"{what}[{i}]", kind))
+        kind = kind or frame_kind(f)
+    return out, kind
 
 
 def resize_batch(frames: np.ndarray | Sequence[np.ndarray], size: int,
                  out: np.ndarray | None = None) -> np.ndarray:
-    """Resize RGB frames to ``size``×``size`` with area interpolation (the right filter for
+    """Resize frames to ``size``×``size`` with area interpolation (the right filter for
     downscaling: it averages, so small objects are not aliased away).
 
     Args:
-        frames: uint8 N×H×W×3 array or a sequence of H×W×3 frames (sizes may differ).
+        frames: N×H×W×C array or a sequence of H×W×C frames (sizes may differ; C = 1 or 3;
+            any dtype OpenCV resizes: uint8, uint16, float32).
         size: output side in pixels.
-        out: optional preallocated uint8 array ``(N, size, size, 3)`` to fill.
+        out: optional preallocated array ``(N, size, size, C)`` of the frames' dtype to fill.
 
     Returns:
-        uint8 array ``(N, size, size, 3)`` (``out`` if given).
+        array ``(N, size, size, C)`` (``out`` if given); uint8 ``(0, size, size, 3)`` for no
+        frames.
     """
     n = len(frames)
     if out is None:
-        out = np.empty((n, size, size, 3), np.uint8)
+        if not n:
+            return np.empty((0, size, size, 3), np.uint8)
+        first = frames[0]
+        out = np.empty((n, size, size, first.shape[2]), first.dtype)
+    c = out.shape[3]
     if isinstance(frames, np.ndarray) and n and frames.shape[1] >= size \
             and frames.shape[2] >= size and frames.flags.c_contiguous and out.flags.c_contiguous:
         h, w = frames.shape[1:3]
@@ -387,8 +512,11 @@ def resize_batch(frames: np.ndarray | Sequence[np.ndarray], size: int,
         # One call on the frames stacked into a tall image: area cells never straddle two
         # frames (frame k starts at input row k·h = output row k·size exactly), so this equals
         # resizing each frame on its own, and cv2 parallelises it; about 1.8× faster.
-        cv2.resize(frames.reshape(n * h, w, 3), (size, n * size),
-                   dst=out.reshape(n * size, size, 3), interpolation=cv2.INTER_AREA)
+        # (One channel goes as a 2-D image: OpenCV has no H×W×1 shape.)
+        tall = (n * h, w, c) if c > 1 else (n * h, w)
+        cv2.resize(frames.reshape(tall), (size, n * size),
+                   dst=out.reshape((n * size, size, c) if c > 1 else (n * size, size)),
+                   interpolation=cv2.INTER_AREA)
         return out
     for i in range(n):
         f = frames[i]
@@ -398,7 +526,9 @@ def resize_batch(frames: np.ndarray | Sequence[np.ndarray], size: int,
             # Upscaling with INTER_AREA degenerates to nearest; linear is the better choice.
             interp = cv2.INTER_AREA if f.shape[0] >= size and f.shape[1] >= size \
                 else cv2.INTER_LINEAR
-            cv2.resize(np.ascontiguousarray(f), (size, size), dst=out[i], interpolation=interp)
+            src = np.ascontiguousarray(f if c > 1 else f[:, :, 0])
+            dst = cv2.resize(src, (size, size), interpolation=interp)
+            out[i] = dst.reshape(size, size, c)
     return out
 
 
@@ -407,9 +537,41 @@ def _check_batch_size(batch_size: int) -> None:
         raise EncoderError(f"batch_size must be a positive int, got {batch_size!r}")
 
 
-def _to_tensor(batch: np.ndarray) -> torch.Tensor:
-    """uint8 N×S×S×3 → float N×3×S×S in [0, 1] (channels-last strides, no copy of layout)."""
-    return torch.from_numpy(batch).permute(0, 3, 1, 2).float().div_(255.0)
+def _to_tensor(batch: np.ndarray, depth_scale: float | None = None) -> torch.Tensor:
+    """N×S×S×C frames → float N×C×S×S in [0, 1] (channels-last strides, no copy of layout).
+
+    uint8 is divided by 255; depth by ``depth_scale`` and clipped (NaN and inf → 0).
+    """
+    if batch.dtype == np.uint8:
+        return torch.from_numpy(batch).permute(0, 3, 1, 2).float().div_(255.0)
+    x = torch.from_numpy(batch.astype(np.float32)).permute(0, 3, 1, 2)
+    if depth_scale is None:
+        raise EncoderError("depth images need a depth_scale")
+    return torch.nan_to_num_(x, nan=0.0, posinf=0.0, neginf=0.0).div_(depth_scale).clamp_(0, 1)
+
+
+def _from_unit(x: np.ndarray, kind: str, depth_scale: float | None) -> np.ndarray:
+    """Float N×S×S×C in [0, 1] → the kind's dtype and range (the inverse of :func:`_to_tensor`)."""
+    if kind in ("rgb8", "mono8"):
+        return np.rint(x * 255.0).astype(np.uint8)
+    assert depth_scale is not None
+    if kind == "depth16":
+        return np.clip(np.rint(x * depth_scale), 0, 65535).astype(np.uint16)
+    return (x * depth_scale).astype(np.float32)
+
+
+def depth_scale_of(frames: np.ndarray) -> float:
+    """The :data:`DEPTH_QUANTILE` of the valid (finite, > 0) pixels: what becomes 1.0.
+
+    1.0 when no pixel is valid (all "no reading").
+    """
+    flat = frames.reshape(-1)
+    if len(flat) > 4_000_000:  # a quantile needs no more than this many samples
+        flat = flat[:: len(flat) // 4_000_000]
+    valid = flat[np.isfinite(flat) & (flat > 0)] if flat.dtype.kind == "f" else flat[flat > 0]
+    if not valid.size:
+        return 1.0
+    return max(float(np.quantile(valid, DEPTH_QUANTILE)), float(np.finfo(np.float32).tiny))
 
 
 def psnr(a: np.ndarray, b: np.ndarray, data_range: float = 255.0) -> float:
@@ -454,7 +616,7 @@ def _tensor_bytes(t: torch.Tensor) -> np.ndarray:
 def _content_hash(config: WAEConfig, items: list[tuple[str, torch.Tensor]]) -> str:
     h = hashlib.sha256()
     h.update(_MAGIC)
-    h.update(json.dumps(config.to_json(), sort_keys=True, separators=(",", ":")).encode())
+    h.update(json.dumps(config.hash_json(), sort_keys=True, separators=(",", ":")).encode())
     for name, t in items:
         arr = _tensor_bytes(t)
         # Name, dtype and shape go in too, so two layouts with equal bytes never collide.
@@ -482,6 +644,10 @@ class TrainedEncoder:
     def __init__(self, config: WAEConfig, encoder: ConvEncoder, decoder: ConvDecoder,
                  train_info: Mapping[str, Any] | None = None,
                  num_threads: int | None = None) -> None:
+        if config.pixel_kind is None:  # untrained, or saved before kinds existed: RGB
+            config = config.replace(pixel_kind="rgb8")
+        if str(config.pixel_kind).startswith("depth") and config.depth_scale is None:
+            raise EncoderError(f"a {config.pixel_kind} encoder needs a depth_scale")
         self.config = config
         self.encoder = encoder.eval()
         self.decoder = decoder.eval()
@@ -509,6 +675,42 @@ class TrainedEncoder:
     def latent_dim(self) -> int:
         return self.config.latent_dim
 
+    @property
+    def pixel_kind(self) -> str:
+        """The input kind it was trained on (:data:`PIXEL_KINDS`); frames must be of it."""
+        kind: str = self.config.pixel_kind  # type: ignore[assignment]  # set in __init__
+        return kind
+
+    @property
+    def in_channels(self) -> int:
+        """Channels of the frames it takes (3 for rgb8, 1 for mono8 and depth)."""
+        return self.config.in_channels
+
+    def describe_input(self) -> str:
+        """What frames it takes, e.g. ``depth16 images (uint16 H×W depth, 1 channel),
+        normalised by 4000``."""
+        text = _kind_text(self.pixel_kind)
+        if self.config.depth_scale is not None:
+            text += f", depth normalised by {self.config.depth_scale:g} (→ 1.0)"
+        return text
+
+    def check_kind(self, sample: np.ndarray, what: str) -> None:
+        """Refuse frames of another kind than the model's before any work starts.
+
+        Args:
+            sample: one frame (e.g. the first of an entity's field).
+            what: how the error names it (entity and field).
+
+        Raises:
+            EncoderError: naming the frame's kind, the model's, and how to get a fitting one.
+        """
+        got = frame_kind(sample)
+        if got != self.pixel_kind:
+            raise EncoderError(
+                f"{what} is {_describe(sample)}, but the encoder {self._hash[:12]} was trained "
+                f"on {self.describe_input()}; train one on this entity (robolethe "
+                "train-encoder LTM --entity ENTITY -o MODEL)")
+
     def __repr__(self) -> str:
         c = self.config
         return (f"TrainedEncoder({c.image_size}×{c.image_size} → {c.latent_dim}, "
@@ -518,34 +720,36 @@ class TrainedEncoder:
 
     def encode(self, images: np.ndarray | Sequence[np.ndarray],
                batch_size: int = 256) -> np.ndarray:
-        """Encode RGB frames into latent vectors.
+        """Encode frames of the model's kind into latent vectors.
 
         Args:
-            images: uint8 N×H×W×3 array (any H, W; resized to ``config.image_size``), or a
-                sequence of uint8 H×W×3 frames.
+            images: N×H×W×C array (any H, W; resized to ``config.image_size``), or a
+                sequence of frames (H×W or H×W×C), all of :attr:`pixel_kind`.
             batch_size: frames resized and encoded together (bounds memory, not results).
 
         Returns:
             float32 array ``(N, latent_dim)``.
 
         Raises:
-            EncoderError: the images are not uint8 RGB, or a bad ``batch_size``.
+            EncoderError: the images are not of the model's kind, or a bad ``batch_size``.
         """
         _check_batch_size(batch_size)
-        frames = _as_batch(images)
+        frames, _ = _as_batch(images, kind=self.pixel_kind)
         n, s = len(frames), self.config.image_size
+        dtype = PIXEL_KINDS[self.pixel_kind][1]
         out = np.empty((n, self.latent_dim), np.float32)
-        buf = np.empty((max(1, min(batch_size, n)), s, s, 3), np.uint8)
+        buf: np.ndarray = np.empty((max(1, min(batch_size, n)), s, s, self.in_channels), dtype)
         with _torch_threads(self.num_threads), torch.inference_mode():
             for start in range(0, n, batch_size):
                 chunk = frames[start:start + batch_size]
                 small = resize_batch(chunk, s, out=buf[:len(chunk)])
-                out[start:start + len(chunk)] = self.encoder(_to_tensor(small)).numpy()
+                x = _to_tensor(small, self.config.depth_scale)
+                out[start:start + len(chunk)] = self.encoder(x).numpy()
         return out
 
     def decode(self, z: np.ndarray, size: tuple[int, int] | None = None,
                batch_size: int = 256) -> np.ndarray:
-        """Decode latent vectors into RGB reconstructions.
+        """Decode latent vectors into reconstructions of the model's kind.
 
         Args:
             z: array ``(N, latent_dim)`` (any float dtype).
@@ -554,7 +758,8 @@ class TrainedEncoder:
             batch_size: latents decoded together.
 
         Returns:
-            uint8 array ``(N, H, W, 3)``.
+            array ``(N, H, W, C)`` of the kind's dtype and range (``rgb8``: uint8, C = 3;
+            ``mono8``: uint8, C = 1; ``depth16``: uint16; ``depth32f``: float32).
 
         Raises:
             EncoderError: ``z`` has the wrong shape or non-finite values, or ``size`` is bad.
@@ -576,35 +781,39 @@ class TrainedEncoder:
                 raise EncoderError(f"size must be (H, W), got {size!r}") from err
             if h < 1 or w < 1:
                 raise EncoderError(f"size must be positive, got {size!r}")
-        out = np.empty((len(z), h, w, 3), np.uint8)
+        kind, scale, c = self.pixel_kind, self.config.depth_scale, self.in_channels
+        out: np.ndarray = np.empty((len(z), h, w, c), PIXEL_KINDS[kind][1])
         zt = torch.from_numpy(np.ascontiguousarray(z, dtype=np.float32))
         with _torch_threads(self.num_threads), torch.inference_mode():
             for start in range(0, len(z), batch_size):
                 x = self.decoder(zt[start:start + batch_size])
-                small = (x.permute(0, 2, 3, 1) * 255.0).round_().to(torch.uint8).numpy()
+                small = _from_unit(x.permute(0, 2, 3, 1).numpy(), kind, scale)
                 if (h, w) == (s, s):
                     out[start:start + len(small)] = small
                 else:
                     interp = cv2.INTER_AREA if h <= s and w <= s else cv2.INTER_LINEAR
                     for i, img in enumerate(small):
-                        cv2.resize(img, (w, h), dst=out[start + i], interpolation=interp)
+                        big = cv2.resize(img if c > 1 else img[:, :, 0], (w, h),
+                                         interpolation=interp)
+                        out[start + i] = big.reshape(h, w, c)
         return out
 
     def reconstruct(self, images: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
         """Encode then decode frames, back at their own size.
 
         Args:
-            images: uint8 N×H×W×3 array (all frames one size).
+            images: N×H×W×C array of the model's kind (all frames one size).
 
         Returns:
-            uint8 array of the same shape as ``images``.
+            array of the same shape and dtype as ``images`` (RGBA: its RGB).
 
         Raises:
-            EncoderError: the images are not a uint8 N×H×W×3 array.
+            EncoderError: the images are not of the model's kind.
         """
-        frames = _as_batch(images)
+        frames, _ = _as_batch(images, kind=self.pixel_kind)
         if not isinstance(frames, np.ndarray):
-            frames = np.stack(frames) if frames else np.empty((0, 1, 1, 3), np.uint8)
+            frames = np.stack(frames) if frames else np.empty(
+                (0, 1, 1, self.in_channels), PIXEL_KINDS[self.pixel_kind][1])
         return self.decode(self.encode(frames), size=frames.shape[1:3])
 
     # -- storage ---------------------------------------------------------------------------
@@ -716,25 +925,33 @@ class TrainedEncoder:
 # Training
 
 
-def _collect(images: Any, config: WAEConfig) -> np.ndarray:
-    """Validate, subsample evenly to ``max_frames`` and resize training frames."""
+def _collect(images: Any, config: WAEConfig) -> tuple[np.ndarray, str]:
+    """Validate, subsample evenly to ``max_frames`` and resize training frames of one kind.
+
+    Returns:
+        ``(frames N×S×S×C, kind)``.
+    """
     s = config.image_size
     if isinstance(images, np.ndarray):
-        frames = _as_batch(images)
+        frames, kind = _as_batch(images, kind=config.pixel_kind)
         n = len(frames)
         if n > config.max_frames:
             frames = frames[np.linspace(0, n - 1, config.max_frames).round().astype(int)]
-        return resize_batch(frames, s)
+        return resize_batch(frames, s), kind or config.pixel_kind or "rgb8"
     if isinstance(images, (str, bytes)) or not isinstance(images, Iterable):
-        raise EncoderError(f"images must be a uint8 N×H×W×3 array or an iterable of frames, "
+        raise EncoderError(f"images must be an N×H×W×C array or an iterable of frames, "
                            f"got {type(images).__name__}")
     # A stream has no length to subsample from, so keep every frame (small, resized at once)
     # and subsample afterwards: still the same even spacing as for an array.
-    small = [resize_batch([_check_frame(f, f"images[{i}]")], s)[0] for i, f in enumerate(images)]
+    kind = config.pixel_kind
+    small = []
+    for i, f in enumerate(images):
+        small.append(resize_batch([_check_frame(f, f"images[{i}]", kind)], s)[0])
+        kind = kind or frame_kind(f)
     if len(small) > config.max_frames:
         keep = np.linspace(0, len(small) - 1, config.max_frames).round().astype(int)
         small = [small[i] for i in keep]
-    return np.stack(small) if small else np.empty((0, s, s, 3), np.uint8)
+    return (np.stack(small) if small else np.empty((0, s, s, 3), np.uint8)), kind or "rgb8"
 
 
 @contextlib.contextmanager
@@ -753,7 +970,7 @@ def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | Non
               progress: bool = False,
               val_images: np.ndarray | Sequence[np.ndarray] | None = None,
               num_threads: int | None = None) -> TrainedEncoder:
-    """Train a WAE-MMD on RGB frames.
+    """Train a WAE-MMD on frames of one kind (colour, grey or depth).
 
     The loss per batch is ``mean_i c(x_i, G(E(x_i))) + λ·MMD²_IMQ({E(x_i)}, {z_i ~ N(0, σ²I)})``
     with ``c`` the summed squared (or absolute) pixel error in [0, 1] units, optimised with
@@ -762,9 +979,12 @@ def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | Non
     (threads split the gradient sums differently, so 1 and 2 threads give different bits).
 
     Args:
-        images: uint8 N×H×W×3 array (any H, W) or an iterable of uint8 H×W×3 frames; more
-            than ``config.max_frames`` frames are subsampled evenly.
-        config: the :class:`WAEConfig`; defaults to ``WAEConfig()``.
+        images: N×H×W×C array (any H, W) or an iterable of frames (H×W or H×W×C), all of
+            one kind (:data:`PIXEL_KINDS`); more than ``config.max_frames`` frames are
+            subsampled evenly.
+        config: the :class:`WAEConfig`; defaults to ``WAEConfig()``. Its ``pixel_kind``
+            (if set) must be the frames' kind; the trained model's config records the kind
+            and, for depth, the ``depth_scale`` (from the frames unless set).
         progress: show a tqdm progress bar with the running loss (on stderr).
         val_images: optional held-out frames; their reconstruction PSNR (dB) at
             ``image_size``×``image_size`` is recorded in ``train_info["val_psnr"]``.
@@ -775,16 +995,21 @@ def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | Non
         The :class:`TrainedEncoder`.
 
     Raises:
-        EncoderError: fewer than two frames, or frames that are not uint8 RGB.
+        EncoderError: fewer than two frames, frames of no known or of mixed kinds, or of
+            another kind than ``config.pixel_kind``.
     """
     config = config or WAEConfig()
     threads = usable_cores() if num_threads is None else num_threads
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise EncoderError(f"num_threads must be a positive int, got {num_threads!r}")
-    data = _collect(images, config)
+    data, kind = _collect(images, config)
     n = len(data)
     if n < 2:
         raise EncoderError(f"training a WAE needs at least 2 frames, got {n}")
+    depth_scale = config.depth_scale
+    if kind.startswith("depth") and depth_scale is None:
+        depth_scale = depth_scale_of(data)
+    config = config.replace(pixel_kind=kind, depth_scale=depth_scale)
     batch = min(config.batch_size, n)
     t0 = time.perf_counter()
     history: list[float] = []
@@ -803,7 +1028,6 @@ def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | Non
         order_rng = np.random.default_rng(config.seed)
         scales = torch.tensor([2.0 * config.latent_dim * config.prior_sigma**2 * s
                                for s in config.kernel_scales])
-        pixels = torch.from_numpy(data)  # uint8; converted per batch to keep memory small
         bar = None
         if progress:
             from tqdm import tqdm
@@ -814,14 +1038,14 @@ def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | Non
         for step in range(config.steps):
             if pos + batch > n:
                 perm, pos = order_rng.permutation(n), 0
-            idx = torch.from_numpy(perm[pos:pos + batch])
+            idx = perm[pos:pos + batch]
             pos += batch
             # Cosine decay from lr to lr·lr_final: big steps first, fine detail last.
             frac = step / max(1, config.steps - 1)
             scale = config.lr_final + (1 - config.lr_final) * 0.5 * (1 + math.cos(math.pi * frac))
             for g in opt.param_groups:
                 g["lr"] = config.lr * scale
-            x = pixels[idx].permute(0, 3, 1, 2).float().div_(255.0)
+            x = _to_tensor(data[idx], config.depth_scale)  # per batch: memory stays small
             z = encoder(x)
             x_hat = decoder(z)
             diff = x_hat - x
@@ -854,16 +1078,18 @@ def train_wae(images: np.ndarray | Iterable[np.ndarray], config: WAEConfig | Non
         "batch_size": batch,
         "seed": config.seed,
         "threads": threads,
+        "pixel_kind": kind,
         "torch": torch.__version__,
         "loss_history": history,
     }
     model = TrainedEncoder(config, encoder, decoder, info, num_threads=threads)
     if val_images is not None:
-        val = _as_batch(val_images, "val_images")
+        val, _ = _as_batch(val_images, "val_images", kind=kind)
         if len(val):
             # At the model's own resolution: what the latent keeps, not upscaling blur.
             val = resize_batch(val, config.image_size)
-            info["val_psnr"] = psnr(val, model.decode(model.encode(val)))
+            info["val_psnr"] = psnr(val, model.decode(model.encode(val)),
+                                    data_range=config.depth_scale or 255.0)
             info["n_val_frames"] = len(val)
         model.train_info = info
     return model
