@@ -89,6 +89,7 @@ from robolethe.filters import (
 )
 from robolethe.filters.adaptive import AdaptiveSimilarityFilter
 from robolethe.filters.base import OnlineFilter
+from robolethe.filters.tiers import TierStep
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.policies import preset_names, preset_text
 
@@ -98,7 +99,7 @@ _ONLINE: dict[str, Callable[..., OnlineFilter]] = {
     "similarity": SimilarityFilter,
 }
 #: Offline steps by policy key, in the order ``sleep`` runs them (see :class:`OfflineSteps`).
-_OFFLINE_STEPS = ("decay", "encoding", "latent")
+_OFFLINE_STEPS = ("decay", "encoding", "latent", "tiers")
 _OFFLINE_FLAGS = ("keep_raw",)
 
 _T = TypeVar("_T")
@@ -114,26 +115,33 @@ class OfflineSteps:
         latent: the latent filter (Eq. 3).
         keep_raw: keep raw images once encoded (``False``: drop them; recall decodes the
             latent instead).
+        tiers: storage tiers by age (raw → lossy → latent only; :mod:`robolethe.filters.tiers`),
+            after the latent filter, before the budget.
     """
 
     decay: DecayFilter | None = None
     encoding: EncodingStep | None = None
     latent: LatentFilter | None = None
     keep_raw: bool = True
+    tiers: TierStep | None = None
 
     def __post_init__(self) -> None:
         for name, kind in (("decay", DecayFilter), ("encoding", EncodingStep),
-                           ("latent", LatentFilter)):
+                           ("latent", LatentFilter), ("tiers", TierStep)):
             value = getattr(self, name)
             if value is not None and not isinstance(value, kind):
                 raise ValueError(f"`{name}` must be a {kind.__name__} or None, got {value!r}")
         if not isinstance(self.keep_raw, bool):
             raise ValueError(f"`keep_raw` must be true or false, got {self.keep_raw!r}")
+        if self.tiers is not None and self.tiers.needs_latents and self.encoding is None:
+            raise ValueError("tiers: `latent_after` keeps images as latents only, so the rule "
+                             "needs an encoding step ([rule.offline.encoding])")
 
     @property
     def has_steps(self) -> bool:
         """Whether any step is set (``keep_raw`` alone does nothing: it needs encoding)."""
-        return self.decay is not None or self.encoding is not None or self.latent is not None
+        return (self.decay is not None or self.encoding is not None or self.latent is not None
+                or self.tiers is not None)
 
     def describe(self) -> list[str]:
         """Each step and its parameters, in words."""
@@ -156,6 +164,8 @@ class OfflineSteps:
                          f"n={lat.n}")
         if not self.keep_raw:
             parts.append("keep_raw=false (recall decodes latents)")
+        if self.tiers is not None:
+            parts.append(self.tiers.describe())
         return parts
 
 
@@ -432,9 +442,15 @@ def _parse_rule(doc: dict[str, Any], where: str,
             return None
         return _build(cls, offline_doc[key], f"{where}, offline.{key}")
 
-    offline = OfflineSteps(decay=step(DecayFilter, "decay"),
-                           encoding=step(EncodingStep, "encoding"),
-                           latent=step(LatentFilter, "latent"), keep_raw=keep_raw)
+    try:
+        offline = OfflineSteps(decay=step(DecayFilter, "decay"),
+                               encoding=step(EncodingStep, "encoding"),
+                               latent=step(LatentFilter, "latent"), keep_raw=keep_raw,
+                               tiers=step(TierStep, "tiers"))
+    except ValueError as err:  # a combination of steps that cannot work (PolicyError passes)
+        if isinstance(err, PolicyError):
+            raise
+        raise PolicyError(f"{where}, offline: {err}") from err
     return Rule(match, tuple(online), offline, budget)
 
 
