@@ -1,0 +1,231 @@
+"""`robolethe replay`: any recording (bag, LTM, episode) through a policy into a new LTM.
+
+The bag is generated here, deterministically, the way a robot records one: a mono camera
+panning over a textured wall with sensor noise (30 Hz), a planar robot pose (PoseStamped,
+20 Hz) that drives, stops and turns, and joint states (50 Hz). Its helpers are shared by
+test_sweep.py and test_fidelity.py.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from robolethe import Memory, open_ltm
+from robolethe.cli import cli
+from robolethe.io import BagError, BagWriter, ingest
+from robolethe.io import convert as C
+from robolethe.io import types as T
+from robolethe.io.replay import replay
+
+T0 = 1_765_000_000_000_000_000
+CAMERA = "Vision/ImageMono/camera/image_raw"
+POSE_TOPIC = "/robot_pose"
+JOINT_NAMES = ["pan", "tilt", "lift"]
+
+
+def robot_pose(t_s: float) -> tuple[float, float, float]:
+    """Drive 1 s, stand 1 s, turn on the spot 1 s (x, y, yaw)."""
+    if t_s < 1.0:
+        return 0.5 * t_s, 0.1 * t_s, 0.0
+    if t_s < 2.0:
+        return 0.5, 0.1, 0.0
+    return 0.5, 0.1, 1.2 * (t_s - 2.0)
+
+
+def camera_frame(t_s: float, rng: np.random.Generator, wall: np.ndarray) -> np.ndarray:
+    """A 120×160 view of the wall: pans while the robot drives and turns, still between."""
+    x, _, yaw = robot_pose(t_s)
+    offset = int(round(200 * x + 150 * yaw))
+    view = wall[20:140, offset:offset + 160].astype(np.int16)
+    noise = rng.integers(-3, 4, view.shape, dtype=np.int16)  # sensor noise on every frame
+    return np.clip(view + noise, 0, 255).astype(np.uint8)
+
+
+def make_robot_bag(path: Path, seconds: float = 3.0) -> Path:
+    """The bag of the module docstring (MCAP, ROS 1 .bag or a ROS 2 folder by ``path``)."""
+    rng = np.random.default_rng(18)
+    wall = (rng.integers(0, 256, (40, 120), dtype=np.uint8))
+    wall = np.kron(wall, np.ones((4, 4), dtype=np.uint8))  # blocks of 4 px: texture
+    with BagWriter(path) as w:
+        s = w.typestore
+        cam = w.add_topic("/camera/image_raw", T.IMAGE)
+        pose = w.add_topic(POSE_TOPIC, T.POSE_STAMPED)
+        joints = w.add_topic("/joint_states", T.JOINT_STATE)
+        events = sorted([(i * 1e9 / 30, "cam") for i in range(int(seconds * 30))]
+                        + [(i * 1e9 / 20, "pose") for i in range(int(seconds * 20))]
+                        + [(i * 1e9 / 50, "joints") for i in range(int(seconds * 50))])
+        for offset_ns, kind in events:
+            t = T0 + int(offset_ns)
+            t_s = offset_ns / 1e9
+            if kind == "cam":
+                w.write_msg(cam, t, C.image_msg(s, t, "camera", camera_frame(t_s, rng, wall)))
+            elif kind == "pose":
+                x, y, yaw = robot_pose(t_s)
+                w.write_msg(pose, t, C.pose_stamped_msg(s, t, "map",
+                                                        {"pose": np.array([x, y, yaw])}))
+            else:
+                q = np.array([0.3 * np.sin(t_s), 0.1, 0.2 if t_s < 1.5 else 0.25])
+                w.write_msg(joints, t, s.types[T.JOINT_STATE](
+                    header=C.header(s, t, ""), name=JOINT_NAMES, position=q,
+                    velocity=np.zeros(3), effort=np.zeros(0)))
+    return path
+
+
+def pose_entity(ltm: Path) -> str:
+    with open_ltm(ltm) as store:
+        return next(str(e) for e in store.entities() if "pose" in store.schema(e))
+
+
+def digest(path: Path) -> str:
+    if path.is_dir():
+        return hashlib.sha256(b"".join(p.read_bytes() for p in sorted(path.rglob("*"))
+                                       if p.is_file())).hexdigest()
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def stored_times(ltm: Path) -> dict[str, list[int]]:
+    with open_ltm(ltm) as store:
+        return {str(e): store.times(e).tolist() for e in store.entities()}
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_robot_bag(tmp_path_factory.mktemp("bag") / "robot.mcap")
+
+
+@pytest.fixture(scope="module")
+def raw_ltm(bag: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("raw") / "raw.ltm"
+    ingest([bag], out, policy="none")
+    return out
+
+
+def test_replay_of_a_bag_equals_ingest_with_the_policy_and_leaves_the_bag_alone(
+        bag: Path, tmp_path: Path) -> None:
+    before = digest(bag)
+    report = replay(bag, tmp_path / "kept.ltm", "table1-6")
+    ingest([bag], tmp_path / "ingested.ltm", policy="table1-6")
+    assert digest(bag) == before
+    assert stored_times(tmp_path / "kept.ltm") == stored_times(tmp_path / "ingested.ltm")
+    cam = next(e for e in report.entities if e.entity == CAMERA)
+    assert cam.recorded == 90 and 0 < cam.kept_online == cam.stored < 90
+    with open_ltm(tmp_path / "kept.ltm") as store:
+        info = store.info(CAMERA)
+        assert (info.offered, info.stored, info.stored_nbytes) == (90, cam.stored,
+                                                                   cam.stored_bytes)
+        # the ledger says why each forgotten frame is gone
+        forgotten = [r for r in store.ledger(CAMERA) if not r.kept]
+        assert len({r.time_ns for r in forgotten}) == 90 - cam.stored
+
+
+def test_replay_of_an_ltm_keeps_what_ingest_of_the_bag_keeps(bag: Path, raw_ltm: Path,
+                                                             tmp_path: Path) -> None:
+    before = digest(raw_ltm)
+    report = replay(raw_ltm, tmp_path / "kept.ltm", "table1-6")
+    ingest([bag], tmp_path / "ingested.ltm", policy="table1-6")
+    assert digest(raw_ltm) == before
+    assert stored_times(tmp_path / "kept.ltm") == stored_times(tmp_path / "ingested.ltm")
+    # an LTM's recorded bytes are exact: what the raw LTM stores
+    with open_ltm(raw_ltm) as store:
+        assert {e.entity: e.recorded_bytes for e in report.entities} == {
+            str(e): store.info(e).stored_nbytes for e in store.entities()}
+    assert all(e.exact for e in report.entities)
+
+
+def test_replay_sleeps_when_the_policy_has_offline_steps(raw_ltm: Path,
+                                                         tmp_path: Path) -> None:
+    decay = tmp_path / "decay.toml"
+    decay.write_text('name = "decay-only"\n[[rule]]\nmatch = "*"\n'
+                     '[rule.offline.decay]\nmode = "normalized"\na_min = 2.0\n')
+    report = replay(raw_ltm, tmp_path / "kept.ltm", decay)
+    assert report.sleep is not None
+    cam = next(e for e in report.entities if e.entity == CAMERA)
+    # online keeps all, decay forgets the oldest part: e^(Δ) >= 2 keeps t >= ln 2 of the span
+    assert cam.kept_online == 90
+    times = np.array(stored_times(raw_ltm)[CAMERA])
+    rel = (times - times[0]) / (times[-1] - times[0])
+    assert cam.stored == int((np.exp(rel) >= 2.0).sum())
+    assert stored_times(tmp_path / "kept.ltm")[CAMERA] == times[np.exp(rel) >= 2.0].tolist()
+
+
+def test_replay_keeps_topics_so_the_output_exports_back_to_them(raw_ltm: Path,
+                                                                tmp_path: Path) -> None:
+    from robolethe.io import BagReader, export
+
+    replay(raw_ltm, tmp_path / "kept.ltm", "table1-6")
+    export(tmp_path / "kept.ltm", tmp_path / "kept.mcap")
+    with BagReader(tmp_path / "kept.mcap") as reader:
+        topics = {c.topic for c in reader.connections}
+    assert {"/camera/image_raw", POSE_TOPIC, "/joint_states"} <= topics
+
+
+def test_replay_refuses_to_overwrite_its_input_or_an_existing_output(raw_ltm: Path,
+                                                                     tmp_path: Path) -> None:
+    before = digest(raw_ltm)
+    with pytest.raises(BagError, match="would replace the input"):
+        replay(raw_ltm, raw_ltm, "table1-6", overwrite=True)
+    (tmp_path / "there.ltm").write_bytes(b"keep me")
+    with pytest.raises(BagError, match="exists already"):
+        replay(raw_ltm, tmp_path / "there.ltm", "table1-6")
+    assert (tmp_path / "there.ltm").read_bytes() == b"keep me"
+    assert digest(raw_ltm) == before
+
+
+def test_replay_of_an_episode_folder(tmp_path: Path) -> None:
+    episode = tmp_path / "ep"
+    episode.mkdir()
+    rng = np.random.default_rng(1)
+    with Memory(episode / "raw.ltm") as mem:
+        for i in range(20):
+            img = np.full((24, 32, 3), 40 if i < 10 else 200, np.uint8)
+            img += rng.integers(0, 2, img.shape, dtype=np.uint8)
+            mem.commit("Vision/ImageRGB/head_camera/rgb", T0 + i * 33_000_000, {"image": img})
+    report = replay(episode, tmp_path / "kept.ltm", "table1-2")
+    # MSE d_min 50, n 2 keeps the first frame, the first after the jump, and the one after
+    # it (Eq. 1 averages over the last two kept, one of them from before the jump)
+    assert [(e.recorded, e.stored) for e in report.entities] == [(20, 3)]
+    assert stored_times(tmp_path / "kept.ltm")["Vision/ImageRGB/head_camera/rgb"] == [
+        T0, T0 + 10 * 33_000_000, T0 + 11 * 33_000_000]
+
+
+def test_cli_replay_prints_a_summary_and_writes_json(bag: Path, tmp_path: Path) -> None:
+    runner = CliRunner()
+    result = runner.invoke(cli, ["replay", str(bag), "--policy", "table1-6", "-o",
+                                 str(tmp_path / "kept.ltm"), "--json",
+                                 str(tmp_path / "r.json"), "-q"])
+    assert result.exit_code == 0, result.output
+    assert result.exception is None
+    assert CAMERA in result.output and "kept share" in result.output
+    doc = json.loads((tmp_path / "r.json").read_text())
+    cam = next(e for e in doc["entities"] if e["entity"] == CAMERA)
+    assert cam["recorded"] == 90 and cam["stored"] == cam["kept_online"]
+    # a second run without --overwrite: one error line, exit 2, output untouched
+    before = digest(tmp_path / "kept.ltm")
+    again = runner.invoke(cli, ["replay", str(bag), "-p", "table1-6", "-o",
+                                str(tmp_path / "kept.ltm"), "-q"])
+    assert again.exit_code == 2 and isinstance(again.exception, SystemExit)
+    assert again.output.startswith("error:") and "exists already" in again.output
+    assert digest(tmp_path / "kept.ltm") == before
+
+
+def test_cli_replay_bad_inputs_are_one_error_line(tmp_path: Path) -> None:
+    runner = CliRunner()
+    (tmp_path / "notes.txt").write_text("not a recording")
+    for args in (["replay", str(tmp_path / "missing.mcap"), "-p", "none", "-o",
+                  str(tmp_path / "a.ltm")],
+                 ["replay", str(tmp_path / "notes.txt"), "-p", "none", "-o",
+                  str(tmp_path / "b.ltm")],
+                 ["replay", str(tmp_path / "notes.txt"), "-p", "no-such-policy", "-o",
+                  str(tmp_path / "c.ltm")]):
+        result = runner.invoke(cli, [*args, "-q"])
+        assert result.exit_code == 2, result.output
+        assert isinstance(result.exception, SystemExit)
+        assert result.output.startswith("error:") and result.output.count("\n") == 1
+    assert not any(p.suffix == ".ltm" for p in tmp_path.iterdir())
+
