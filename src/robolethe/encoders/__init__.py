@@ -48,8 +48,26 @@ def load_decoder(kind: str, weights: bytes) -> Decoder:
         raise StoreError(f"the LTM stores an encoder of kind {kind!r}; this robolethe knows "
                          f"{', '.join(sorted(KINDS))}")
     wae = importlib.import_module(KINDS[kind])
-    decoder: Decoder = wae.TrainedEncoder.from_bytes(weights)
-    return decoder
+    return _StoreDecoder(wae.TrainedEncoder.from_bytes(weights))
+
+
+class _StoreDecoder:
+    """A trained model as the store's :class:`~robolethe.store.base.Decoder`.
+
+    The store expects 0-255 pixels (it scales a uint16 field by 257), so 16-bit depth comes
+    back in its top byte there; colour and grey come back as the model decodes them.
+    """
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+
+    def decode(self, latents: Any, size: tuple[int, int]) -> Any:
+        import numpy as np
+
+        images = self.model.decode(latents, size=size)
+        if images.dtype == np.uint16:
+            return np.rint(images / 257.0).astype(np.uint8)
+        return images
 
 
 def __getattr__(name: str) -> Any:

@@ -20,7 +20,8 @@ WAE_DEFAULTS: dict[str, int | float] = {
     "steps": 400, "max_frames": 4000, "seed": 0, "latent_dim": 64, "image_size": 64,
     "lambda_mmd": 100.0, "batch_size": 100,
 }
-#: :data:`robolethe.encoders.episodes.IMAGE_ENTITY` and ``IMAGE_FIELD``.
+#: :data:`robolethe.encoders.episodes.IMAGE_ENTITY` and ``IMAGE_FIELD``: the simulator's
+#: camera, named in --help; the default --entity is found in the episodes, not assumed.
 IMAGE_ENTITY = "Vision/ImageRGB/head_camera/rgb"
 IMAGE_FIELD = "image"
 #: The largest --image-size: far above the cameras' frames, and a network that still fits.
@@ -52,28 +53,40 @@ MAX_IMAGE_SIZE = 1024
               show_default=True, help="Images per step.")
 @click.option("--val-fraction", type=FiniteFloat(0, 0.5), default=0.1, show_default=True,
               help="Share of sampled frames held out to measure reconstruction PSNR.")
-@click.option("--entity", default=IMAGE_ENTITY, show_default=True,
-              help="Image entity to train on.")
-@click.option("--field", default=IMAGE_FIELD, show_default=True, help="Its image field.")
+@click.option("--entity", default=None, metavar="ENTITY",
+              help="Image entity to train on [default: the one image entity of the episodes; "
+                   "with several, they are listed].")
+@click.option("--field", default=None, metavar="FIELD",
+              help="Its image field [default: the entity's one image field].")
+@click.option("--depth-scale", type=FiniteFloat(min=0, min_open=True), default=None,
+              help="Depth images: the raw value mapped to 1.0, e.g. 5000 for 16UC1 depth in mm "
+                   "up to 5 m [default: the 99.5 % quantile of the sampled frames' valid "
+                   "pixels]. Recorded in the model.")
 @click.option("--threads", type=click.IntRange(1, 1024), default=None,
               help="Training threads [default: all cores]. The content hash is reproducible "
                    "for a given thread count.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 def train_encoder_cmd(episodes: tuple[str, ...], output: Path, overwrite: bool, steps: int,
                       max_frames: int, seed: int, latent_dim: int, image_size: int,
-                      lambda_mmd: float, batch_size: int, val_fraction: float, entity: str,
-                      field: str, threads: int | None, quiet: bool) -> None:
+                      lambda_mmd: float, batch_size: int, val_fraction: float,
+                      entity: str | None, field: str | None, depth_scale: float | None,
+                      threads: int | None, quiet: bool) -> None:
     """Train the image encoder (a Wasserstein autoencoder) on raw episodes.
 
-    EPISODE is an episode folder holding raw.ltm, or an LTM file. Frames of the head camera
-    are sampled evenly over all episodes; some between them are held out, and their
-    reconstruction PSNR is printed at the end. Training is deterministic per seed: the same
-    episodes and options give the same content hash on the same machine and thread count.
-    MODEL must not exist (unless --overwrite) and must not be one of the episodes.
+    EPISODE is an episode folder holding raw.ltm, or an LTM file (a simulated episode or an
+    ingested bag). Frames of the image entity (colour, grey or 16-bit/float depth, any
+    resolution) are sampled evenly over all episodes; some between them are held out, and
+    their reconstruction PSNR is printed at the end. The model records the image kind (and
+    its channel count and depth normalisation); sleep refuses to encode another kind with
+    it. Training is deterministic per seed: the same episodes and options give the same
+    content hash on the same machine and thread count. MODEL must not exist (unless
+    --overwrite) and must not be one of the episodes.
 
     \b
-    Example:
+    Examples:
       robolethe train-encoder data/episodes/seed1 data/episodes/seed2 -o wae.model
+      robolethe train-encoder visp.ltm -o mono.model \\
+          --entity Vision/ImageMono/camera/image_raw
     """
     from robolethe.io.atomic import refuse_overlap
     from robolethe.sim.layout import RAW_LTM
@@ -95,13 +108,15 @@ def train_encoder_cmd(episodes: tuple[str, ...], output: Path, overwrite: bool, 
 
     try:
         config = WAEConfig(image_size=image_size, latent_dim=latent_dim, lambda_mmd=lambda_mmd,
-                           batch_size=batch_size, steps=steps, max_frames=max_frames, seed=seed)
+                           batch_size=batch_size, steps=steps, max_frames=max_frames, seed=seed,
+                           depth_scale=depth_scale)
         model = train_on_episodes(episodes, config, val_fraction=val_fraction, entity=entity,
                                   field=field, progress=not quiet, num_threads=threads)
         model.save(output)
     except RoboletheError as err:  # EncoderError, and the store's errors on a bad LTM
         fail(err)
     info = model.train_info
+    click.echo(f"{info['entity']} field {info['field']!r}: {model.describe_input()}")
     click.echo(f"trained on {info['n_frames']} of {info['frames_available']} frames, "
                f"{info['steps']} steps in {info['train_time_s']:.1f} s "
                f"({info['images_per_s'] or 0:.0f} images/s, {info['threads']} threads)")

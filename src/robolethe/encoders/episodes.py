@@ -16,7 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
-from robolethe.encoders.wae import EncoderError, TrainedEncoder, WAEConfig, resize_batch, train_wae
+from robolethe.encoders.wae import (
+    PIXEL_KINDS,
+    EncoderError,
+    TrainedEncoder,
+    WAEConfig,
+    _check_frame,
+    frame_kind,
+    resize_batch,
+    train_wae,
+)
 from robolethe.errors import RoboletheError
 from robolethe.sim.layout import RAW_LTM
 
@@ -25,12 +34,15 @@ __all__ = [
     "IMAGE_FIELD",
     "EpisodeFrames",
     "episode_ltm",
+    "find_image_entity",
     "sample_episode_frames",
     "split_holdout",
     "train_on_episodes",
 ]
 
-#: The head camera's RGB entity, and the field holding the image.
+#: The simulator's head camera entity, and the field holding the image (what a bag's image
+#: topics and the simulator both call it). Not assumed: :func:`find_image_entity` finds the
+#: entity of a recording.
 IMAGE_ENTITY = "Vision/ImageRGB/head_camera/rgb"
 IMAGE_FIELD = "image"
 
@@ -40,7 +52,7 @@ class EpisodeFrames:
     """Frames sampled from episodes, resized for the encoder.
 
     Attributes:
-        images: uint8 ``(n, S, S, 3)``, in episode order then time order.
+        images: ``(n, S, S, C)`` of the kind's dtype, in episode order then time order.
         episode: index into the episode list of each frame, ``(n,)``.
         time_ns: snapshot time of each frame in ns, ``(n,)``.
         available: image snapshots stored in all episodes together.
@@ -50,6 +62,7 @@ class EpisodeFrames:
     episode: np.ndarray
     time_ns: np.ndarray
     available: int
+    kind: str = "rgb8"
 
 
 def episode_ltm(path: str | os.PathLike[str]) -> Path:
@@ -70,6 +83,76 @@ def episode_ltm(path: str | os.PathLike[str]) -> Path:
     return p
 
 
+def _image_fields(schema: dict[str, object]) -> list[str]:
+    from robolethe.snapshot import FieldSpec
+
+    return [name for name, spec in schema.items()
+            if isinstance(spec, FieldSpec) and spec.is_pixels and min(spec.shape[:2]) >= 4]
+
+
+def find_image_entity(episodes: Sequence[str | os.PathLike[str]], entity: str | None = None,
+                      field: str | None = None) -> tuple[str, str]:
+    """The image entity and field to train on: the given ones, checked, or the one there is.
+
+    Args:
+        episodes: episode folders or LTM files.
+        entity: the entity (text form); ``None``: the one entity with an image field in every
+            episode.
+        field: its image field; ``None``: the entity's one image field.
+
+    Returns:
+        ``(entity, field)``.
+
+    Raises:
+        EncoderError: no image entity, several (listed: choose with ``--entity``), an entity
+            or field missing from an episode, or several image fields (listed).
+    """
+    from robolethe.store import open_ltm
+
+    paths = [episode_ltm(p) for p in episodes]
+    if not paths:
+        raise EncoderError("no episodes given")
+    per_episode: list[dict[str, list[str]]] = []
+    for p in paths:
+        try:
+            with open_ltm(p) as ltm:
+                found = {}
+                for e in ltm.entities():
+                    fields = _image_fields(dict(ltm.schema(e)))
+                    if fields and ltm.count(e):
+                        found[str(e)] = fields
+        except RoboletheError as err:
+            raise EncoderError(f"cannot read episode {p}: {err}") from err
+        per_episode.append(found)
+    if entity is None:
+        common = sorted(set.intersection(*(set(f) for f in per_episode)))
+        if not common:
+            seen = sorted(set().union(*per_episode))
+            raise EncoderError(
+                "no image entity is in every episode" + (
+                    f" (image entities: {', '.join(seen)}; pass --entity)" if seen else
+                    f" ({', '.join(str(p) for p in paths)} hold no images)"))
+        if len(common) > 1:
+            raise EncoderError(f"the episodes have {len(common)} image entities: "
+                               f"{', '.join(common)}; choose one with --entity")
+        entity = common[0]
+    for p, found in zip(paths, per_episode, strict=True):
+        if entity not in found:
+            others = ", ".join(sorted(found)) or "none"
+            raise EncoderError(f"{p} has no image entity {entity} (its image entities: "
+                               f"{others})")
+    fields = per_episode[0][entity]
+    if field is None:
+        if len(fields) > 1:
+            raise EncoderError(f"{entity} has {len(fields)} image fields: {', '.join(fields)}; "
+                               "choose one with --field")
+        field = fields[0]
+    elif field not in fields:
+        raise EncoderError(f"{entity} has no image field {field!r} (its image fields: "
+                           f"{', '.join(fields)})")
+    return entity, field
+
+
 def sample_episode_frames(episodes: Sequence[str | os.PathLike[str]], n: int, image_size: int,
                           entity: str = IMAGE_ENTITY, field: str = IMAGE_FIELD,
                           progress: bool = False) -> EpisodeFrames:
@@ -82,7 +165,9 @@ def sample_episode_frames(episodes: Sequence[str | os.PathLike[str]], n: int, im
         n: frames wanted; all of them if the episodes hold fewer.
         image_size: side the frames are resized to (area interpolation).
         entity: the image entity (text form of its MemoryID).
-        field: the field of that entity holding a uint8 H×W×3 image.
+        field: the field of that entity holding an image of a kind the encoder takes
+            (colour, grey or depth; every snapshot the same kind, see
+            :data:`robolethe.encoders.wae.PIXEL_KINDS`).
         progress: show a tqdm bar while reading.
 
     Returns:
@@ -90,7 +175,7 @@ def sample_episode_frames(episodes: Sequence[str | os.PathLike[str]], n: int, im
 
     Raises:
         EncoderError: a missing episode, a file that is not an LTM, no such entity or field,
-            no images at all, or a field that is not an RGB image.
+            no images at all, or a field that is not an image of a known kind.
     """
     from robolethe.store import open_ltm  # the store is only needed when reading episodes
 
@@ -120,8 +205,8 @@ def sample_episode_frames(episodes: Sequence[str | os.PathLike[str]], n: int, im
     picks = np.unique(np.linspace(0, available - 1, take).round().astype(np.int64))
     starts = np.concatenate([[0], np.cumsum(counts)])
     ep_of = np.searchsorted(starts, picks, side="right") - 1
-    _check_memory(len(picks), image_size)
-    images = np.empty((len(picks), image_size, image_size, 3), np.uint8)
+    images: np.ndarray | None = None
+    kind = "rgb8"
     chosen_t = np.empty(len(picks), np.int64)
     bar = None
     if progress:
@@ -140,13 +225,16 @@ def sample_episode_frames(episodes: Sequence[str | os.PathLike[str]], n: int, im
                     if snap is None or snap.fields is None or field not in snap.fields:
                         raise EncoderError(f"{p}: snapshot {entity}@{t} has no field {field!r}")
                     img = snap[field]
-                    if not isinstance(img, np.ndarray) or img.dtype != np.uint8 \
-                            or img.ndim != 3 or img.shape[2] != 3:
-                        desc = (f"{img.dtype} {img.shape}" if isinstance(img, np.ndarray)
-                                else type(img).__name__)
-                        raise EncoderError(f"{p}: {entity} field {field!r} is not a uint8 "
-                                           f"H×W×3 RGB image ({desc})")
-                    resize_batch([img], image_size, out=images[k:k + 1])
+                    if images is None:  # the first frame fixes the kind (an entity keeps it)
+                        got = frame_kind(img)
+                        if got is None:
+                            _check_frame(img, f"{p}: {entity} field {field!r}")
+                        kind = str(got)
+                        channels, dtype, _ = PIXEL_KINDS[kind]
+                        _check_memory(len(picks), image_size, channels * np.dtype(dtype).itemsize)
+                        images = np.empty((len(picks), image_size, image_size, channels), dtype)
+                    frame = _check_frame(img, f"{p}: {entity}@{t} field {field!r}", kind)
+                    resize_batch([frame], image_size, out=images[k:k + 1])
                     chosen_t[k] = snap.time_ns
                     k += 1
                     if bar is not None:
@@ -158,18 +246,19 @@ def sample_episode_frames(episodes: Sequence[str | os.PathLike[str]], n: int, im
     finally:
         if bar is not None:
             bar.close()
-    return EpisodeFrames(images, ep_of.astype(np.int64), chosen_t, available)
+    assert images is not None  # picks is never empty
+    return EpisodeFrames(images, ep_of.astype(np.int64), chosen_t, available, kind)
 
 
-def _check_memory(n: int, image_size: int) -> None:
+def _check_memory(n: int, image_size: int, pixel_bytes: int = 3) -> None:
     """Refuse a frame array larger than the memory available now (before allocating it).
 
     Raises:
-        EncoderError: ``n`` frames of ``image_size``² RGB do not fit.
+        EncoderError: ``n`` frames of ``image_size``² pixels of ``pixel_bytes`` do not fit.
     """
     import psutil
 
-    need = n * image_size * image_size * 3
+    need = n * image_size * image_size * pixel_bytes
     free = psutil.virtual_memory().available
     if need > free:
         raise EncoderError(f"{n} frames at {image_size}×{image_size} need {need / 2**30:.1f} GiB "
@@ -209,8 +298,8 @@ def split_holdout(n: int, val_fraction: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def train_on_episodes(episodes: Sequence[str | os.PathLike[str]], config: WAEConfig,
-                      val_fraction: float = 0.1, entity: str = IMAGE_ENTITY,
-                      field: str = IMAGE_FIELD, progress: bool = False,
+                      val_fraction: float = 0.1, entity: str | None = None,
+                      field: str | None = None, progress: bool = False,
                       num_threads: int | None = None) -> TrainedEncoder:
     """Train a WAE on frames sampled from episodes (what ``robolethe train-encoder`` runs).
 
@@ -221,8 +310,9 @@ def train_on_episodes(episodes: Sequence[str | os.PathLike[str]], config: WAECon
         episodes: episode folders or LTM files.
         config: the :class:`WAEConfig`.
         val_fraction: share of sampled frames held out for validation, in [0, 0.5].
-        entity: the image entity.
-        field: its image field.
+        entity: the image entity; ``None``: the one image entity of the episodes
+            (:func:`find_image_entity`).
+        field: its image field; ``None``: the entity's one image field.
         progress: show progress bars.
         num_threads: training threads (default: all cores this process may use); the
             content hash is reproducible for a given thread count.
@@ -232,10 +322,12 @@ def train_on_episodes(episodes: Sequence[str | os.PathLike[str]], config: WAECon
         the entity and field, and how many frames were available.
 
     Raises:
-        EncoderError: bad episodes, no images, bad sizes or bad parameters.
+        EncoderError: bad episodes, no images, no or several image entities (without
+            ``entity``), bad sizes or bad parameters.
     """
     if not 0 <= val_fraction <= 0.5:
         raise EncoderError(f"val_fraction must be in [0, 0.5], got {val_fraction}")
+    entity, field = find_image_entity(episodes, entity, field)
     wanted = math.ceil(config.max_frames / (1 - val_fraction))
     frames = sample_episode_frames(episodes, wanted, config.image_size, entity, field, progress)
     train_idx, val_idx = split_holdout(len(frames.images), val_fraction)
