@@ -818,15 +818,40 @@ class TrainedEncoder:
 
     # -- storage ---------------------------------------------------------------------------
 
-    def to_bytes(self) -> bytes:
+    def rounded_to_float16(self) -> TrainedEncoder:
+        """A copy whose floating-point weights are rounded to float16 (computed in float32):
+        what ``to_bytes(float16=True)`` stores in half the bytes. A different model, with
+        its own content hash."""
+        import copy
+
+        encoder, decoder = copy.deepcopy(self.encoder), copy.deepcopy(self.decoder)
+        with torch.no_grad():
+            for module in (encoder, decoder):
+                for t in module.state_dict().values():
+                    if t.is_floating_point():
+                        t.copy_(t.half().float())
+        return type(self)(self.config, encoder, decoder,
+                          {**self.train_info, "weights": "float16"}, self.num_threads)
+
+    def to_bytes(self, float16: bool = False) -> bytes:
         """Serialise config, train info, hash and weights (no pickle).
+
+        Args:
+            float16: store floating-point weights as float16 (the model is rounded first,
+                see :meth:`rounded_to_float16`, unless it already is).
 
         Returns:
             Bytes that :meth:`from_bytes` turns back into an identical model.
         """
+        items = _state_items(self.encoder, self.decoder)
+        if float16 and any(t.is_floating_point() and not torch.equal(t, t.half().float())
+                           for _, t in items):
+            return self.rounded_to_float16().to_bytes(float16=True)
         tensors, blobs, offset = [], [], 0
-        for name, t in _state_items(self.encoder, self.decoder):
+        for name, t in items:
             arr = _tensor_bytes(t)
+            if float16 and arr.dtype.kind == "f":
+                arr = arr.astype("<f2")
             raw = arr.tobytes()
             tensors.append({"name": name, "dtype": arr.dtype.str, "shape": list(arr.shape),
                             "offset": offset, "nbytes": len(raw)})
