@@ -13,10 +13,13 @@ Per entity, in the policy's order:
 3. The latent filter (Eq. 3) forgets snapshots whose latent is too close to the last kept.
    Entities without an image encoder use their standardised raw vectors as latents.
 4. ``keep_raw = false`` drops the raw images of kept snapshots; recall decodes the latent.
+5. Storage tiers (:mod:`robolethe.filters.tiers`): images older than ``lossy_after`` are
+   re-encoded lossy (WebP or JPEG), older than ``latent_after`` kept as latents only, raw
+   PNGs rewritten as lossless WebP; each demotion a ledger row (mechanism ``"tier"``).
 
 Then, across entities, if the policy has budgets (:mod:`robolethe.budget`):
 
-5. Budgeted eviction (:mod:`robolethe.evict`): the least valuable snapshots per byte
+6. Budgeted eviction (:mod:`robolethe.evict`): the least valuable snapshots per byte
    (:mod:`robolethe.filters.value`) are forgotten until the whole memory and every rule's
    entities fit their budgets, never the newest ``protect_recent`` nor below a floor. It
    comes after ``keep_raw`` so that it counts the bytes that really stay, and it re-judges
@@ -42,8 +45,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from robolethe import evict
-from robolethe.errors import PolicyError, RoboletheError
+from robolethe import evict, tiers
+from robolethe.errors import PolicyError, RoboletheError, StoreError
 from robolethe.filters.decay import DecayFilter
 from robolethe.filters.encoding import EncodingStep
 from robolethe.filters.latent import LatentFilter, standardise
@@ -52,6 +55,8 @@ from robolethe.policy import Policy
 from robolethe.store import LedgerRow, SQLiteWriter
 
 ENCODE_BATCH = 256
+#: How ``sleep`` stores a given encoder in the LTM (see :func:`sleep`).
+ENCODER_STORAGE = ("embed", "float16", "reference")
 
 
 class SleepError(RoboletheError):
@@ -68,6 +73,11 @@ class EntitySleep:
     forgotten: dict[str, int] = field(default_factory=dict)
     encoded: int = 0
     raw_dropped: int = 0
+    #: Fields moved by the tiers step: ``"lossy"``, ``"latent"`` (demotions) and
+    #: ``"recoded"`` (raw PNG rewritten as a smaller lossless codec).
+    tiers: dict[str, int] = field(default_factory=dict)
+    #: Bytes the tiers step saved.
+    tier_bytes_saved: int = 0
 
 
 @dataclass
@@ -99,14 +109,16 @@ class SleepReport:
             "bytes_before": self.bytes_before, "bytes_after": self.bytes_after,
             "entities": [{"id": str(e.id), "before": e.before, "after": e.after,
                           "forgotten": e.forgotten, "encoded": e.encoded,
-                          "raw_dropped": e.raw_dropped} for e in self.entities],
+                          "raw_dropped": e.raw_dropped, "tiers": e.tiers,
+                          "tier_bytes_saved": e.tier_bytes_saved} for e in self.entities],
             "budget": {"cutoff_value": self.budget_cutoff, "seconds": self.budget_seconds,
                        "budgets": [b.to_json() for b in self.budget]},
         }
 
 
 def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, encoder: Any = None,
-          now_ns: int | None = None, reclaim: bool = True, progress: bool = True) -> SleepReport:
+          now_ns: int | None = None, reclaim: bool = True, progress: bool = True,
+          encoder_storage: str = "embed") -> SleepReport:
     """Run the offline pass of ``policy`` over an LTM.
 
     Args:
@@ -117,9 +129,14 @@ def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, encoder: 
         now_ns: "now" for age-mode decay (default: the newest snapshot time in the LTM).
         reclaim: vacuum the file afterwards so that it shrinks.
         progress: show progress bars.
+        encoder_storage: how a given encoder goes into the LTM: ``"embed"`` (its weights, as
+            trained), ``"float16"`` (weights rounded to float16: half the bytes, a new
+            content hash) or ``"reference"`` (only its hash and the path of its model file,
+            shared by many LTMs; verified when recall loads it, a clear error if missing).
 
     Raises:
-        SleepError: the policy needs an encoder and none is given or stored.
+        SleepError: the policy needs an encoder and none is given or stored, or
+            ``encoder_storage`` is unknown.
         robolethe.evict.BudgetError: an absolute budget is smaller than the smallest
             snapshot it covers (nothing is forgotten).
 
@@ -128,20 +145,23 @@ def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, encoder: 
             at a floor), covers no entity, or is a share too small for one snapshot yet.
     """
     pol = Policy.load(policy)
+    if encoder_storage not in ENCODER_STORAGE:
+        raise SleepError(f"encoder_storage must be one of {', '.join(ENCODER_STORAGE)}, "
+                         f"got {encoder_storage!r}")
     if isinstance(ltm, SQLiteWriter):
-        return _sleep(ltm, pol, encoder, now_ns, reclaim, progress)
+        return _sleep(ltm, pol, encoder, now_ns, reclaim, progress, encoder_storage)
     store = SQLiteWriter(ltm, create=False)
     try:
-        return _sleep(store, pol, encoder, now_ns, reclaim, progress)
+        return _sleep(store, pol, encoder, now_ns, reclaim, progress, encoder_storage)
     finally:
         store.close()
 
 
 def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None,
-           reclaim: bool, progress: bool) -> SleepReport:
+           reclaim: bool, progress: bool, encoder_storage: str = "embed") -> SleepReport:
     report = SleepReport(store.path, policy.name, bytes_before=store.file_size())
-    seconds = dict.fromkeys(("decay", "encoding", "latent", "keep_raw", "budget", "reclaim"),
-                            0.0)
+    seconds = dict.fromkeys(("decay", "encoding", "latent", "keep_raw", "tiers", "budget",
+                             "reclaim"), 0.0)
     entities = store.entities()
     if policy.has_budget:
         with warnings.catch_warnings():  # only the refusal matters here; the step warns
@@ -154,7 +174,7 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
                         if store.count(e))
     model, encoder_id = None, None
     if needs_encoder:
-        model, encoder_id = _encoder(store, encoder)
+        model, encoder_id = _encoder(store, encoder, encoder_storage)
         report.encoder_hash = model.content_hash
 
     for eid in tqdm(entities, desc="sleep", unit="entity", disable=not progress):
@@ -175,8 +195,10 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
         encoded_field = None
         if offline.encoding is not None and model is not None:
             start = time.perf_counter()
+            dtype = offline.tiers.latent_dtype if offline.tiers is not None else "float32"
             encoded_field, info.encoded = _encode(store, eid, offline.encoding, model,
-                                                  encoder_id, progress)  # type: ignore[arg-type]
+                                                  encoder_id, progress,  # type: ignore[arg-type]
+                                                  dtype)
             seconds["encoding"] += time.perf_counter() - start
 
         if offline.latent is not None:
@@ -190,6 +212,12 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
             start = time.perf_counter()
             info.raw_dropped = store.drop_raw(eid, encoded_field)
             seconds["keep_raw"] += time.perf_counter() - start
+
+        if offline.tiers is not None:
+            start = time.perf_counter()
+            info.tiers, info.tier_bytes_saved = tiers.demote(store, eid, offline.tiers, now_ns,
+                                                             progress)
+            seconds["tiers"] += time.perf_counter() - start
         info.after = store.count(eid)
 
     if policy.has_budget:
@@ -215,7 +243,7 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
     return report
 
 
-def _encoder(store: SQLiteWriter, encoder: Any) -> tuple[Any, int]:
+def _encoder(store: SQLiteWriter, encoder: Any, storage: str = "embed") -> tuple[Any, int]:
     from robolethe.encoders.wae import TrainedEncoder
 
     if encoder is None:
@@ -227,8 +255,23 @@ def _encoder(store: SQLiteWriter, encoder: Any) -> tuple[Any, int]:
         encoder_id = stored[-1].id
         return TrainedEncoder.from_bytes(store.encoder_weights(encoder_id)), encoder_id
     model = encoder if isinstance(encoder, TrainedEncoder) else TrainedEncoder.load(encoder)
-    encoder_id = store.add_encoder("wae", model.content_hash, model.config.to_json(),
-                                   model.to_bytes())
+    if storage == "float16":
+        model = model.rounded_to_float16()
+        weights = model.to_bytes(float16=True)
+    else:
+        weights = model.to_bytes()
+    source = None
+    if storage == "reference":
+        if isinstance(encoder, TrainedEncoder):
+            raise SleepError("encoder_storage='reference' needs the encoder's model file, "
+                             "not a model object")
+        source = Path(encoder)
+        weights = source.read_bytes()
+    try:
+        encoder_id = store.add_encoder("wae", model.content_hash, model.config.to_json(),
+                                       weights, source=source)
+    except StoreError as err:
+        raise SleepError(str(err)) from err
     return model, encoder_id
 
 
@@ -249,7 +292,7 @@ def _decay(store: SQLiteWriter, eid: MemoryID, f: DecayFilter, marks: dict[str, 
 
 
 def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, model: Any,
-            encoder_id: int, progress: bool) -> tuple[str | None, int]:
+            encoder_id: int, progress: bool, dtype: str = "float32") -> tuple[str | None, int]:
     schema = store.schema(eid)
     fields = list(step.fields) if step.fields else [n for n, s in schema.items() if s.is_image]
     if not fields:
@@ -270,7 +313,7 @@ def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, model: Any,
     def flush() -> None:
         if batch:
             z = model.encode(np.stack(batch))
-            store.write_latents(eid, name, encoder_id, batch_t, z)
+            store.write_latents(eid, name, encoder_id, batch_t, z, dtype=dtype)
             bar.update(len(batch))
             batch_t.clear()
             batch.clear()

@@ -489,6 +489,22 @@ class SQLiteReader:
             field_tiers.setdefault(name, {})["latent"] = int(n)
         return per_tier, field_tiers, codecs
 
+    def stored_blobs(self, entity: IDLike, field: str, times: Sequence[int]
+                     ) -> list[tuple[int, str, bytes]]:
+        """``(time, codec, bytes)`` of one field at the given stored times that have a blob,
+        ascending, as they lie in the file."""
+        row = self._row(entity_id(entity))
+        out: list[tuple[int, str, bytes]] = []
+        wanted = [int(t) for t in times]
+        for start in range(0, len(wanted), 500):
+            chunk = wanted[start:start + 500]
+            marks = ",".join("?" * len(chunk))
+            out += [(int(t), str(c), bytes(d)) for t, c, d in self._conn().execute(
+                f"SELECT s.t, b.codec, b.data FROM snapshots s JOIN blobs b ON b.snapshot = "
+                f"s.id WHERE s.entity = ? AND b.field = ? AND s.t IN ({marks}) ORDER BY s.t",
+                (row, field, *chunk)) if isinstance(d, bytes)]
+        return out
+
     def stored_blob(self, entity: IDLike, time_ns: int, field: str) -> tuple[str, bytes] | None:
         """``(codec, bytes)`` of one stored field as it lies in the file (``None``: no blob,
         e.g. kept only as a latent). Export writes compressed images from these unchanged."""

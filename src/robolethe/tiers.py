@@ -1,0 +1,117 @@
+"""Sleep's tiers step: move stored image fields down the storage tiers by age.
+
+The policy side (which ages, which codec) is :class:`robolethe.filters.tiers.TierStep`; this
+module reads the stored blobs, re-encodes them (on a thread pool: OpenCV releases the GIL)
+and writes each batch with :meth:`~robolethe.store.SQLiteWriter.demote`, one transaction
+with its ledger rows. A field never moves up a tier, and a demotion that would not save
+bytes is not made.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial
+from typing import Any
+
+from tqdm import tqdm
+
+from robolethe.filters.tiers import TierStep
+from robolethe.ids import MemoryID
+from robolethe.machine import usable_cores
+from robolethe.snapshot import FieldSpec
+from robolethe.store import LedgerRow, SQLiteWriter
+from robolethe.store import codec as C
+
+#: Fields re-encoded and written per transaction.
+BATCH = 128
+
+
+def demote(store: SQLiteWriter, eid: MemoryID, step: TierStep, now_ns: int,
+           progress: bool = False) -> tuple[dict[str, int], int]:
+    """Apply ``step`` to one entity's stored image fields.
+
+    Args:
+        now_ns: "now" for ages (``now_ns − t``).
+
+    Returns:
+        ``({"lossy": n, "latent": n, "recoded": n}, bytes saved)``.
+    """
+    schema = store.schema(eid)
+    names = list(step.fields) if step.fields else [n for n, s in schema.items() if s.is_image]
+    counts = {"lossy": 0, "latent": 0, "recoded": 0}
+    saved = 0
+    with ThreadPoolExecutor(max_workers=max(1, min(4, usable_cores())),
+                            thread_name_prefix="robolethe-tiers") as pool:
+        for name in names:
+            spec = schema.get(name)
+            if spec is None or not spec.is_image:
+                continue
+            latent_times = set(store.latents(eid)[0].tolist()) if step.needs_latents else set()
+            bar = tqdm(total=store.count(eid), desc=f"tiers {eid.entity}.{name}", unit="img",
+                       leave=False, disable=not progress)
+            times = store.times(eid).tolist()
+            for start in range(0, len(times), BATCH):
+                batch = store.stored_blobs(eid, name, times[start:start + BATCH])
+                jobs = [(t, c, data, _plan(step, spec, c, (now_ns - t) / 1e9, t in latent_times))
+                        for t, c, data in batch]
+                results = list(pool.map(partial(_apply, spec, step), jobs))
+                writes: list[tuple[int, tuple[str, bytes] | None]] = []
+                rows: list[LedgerRow] = []
+                for (t, old_codec, data, _), new in zip(jobs, results, strict=True):
+                    if new is _KEEP:
+                        continue
+                    blob = None if new is None else new
+                    new_size = 0 if blob is None else len(blob[1])
+                    gain = len(data) - new_size
+                    writes.append((t, blob))
+                    saved += gain
+                    reached = "latent" if blob is None else C.tier_of(blob[0])
+                    if reached == "raw":  # a smaller lossless codec: no fidelity lost
+                        counts["recoded"] += 1
+                        continue
+                    counts[reached] += 1
+                    limit = step.latent_after_s if reached == "latent" else step.lossy_after_s
+                    to = ("latent" if blob is None
+                          else f"lossy {blob[0]} q{step.quality}")
+                    rows.append(LedgerRow(eid, t, "tier", float(gain), limit, True,
+                                          f"{name} {C.tier_of(old_codec)}→{to}"))
+                if writes:
+                    store.demote(eid, name, writes, rows)
+                bar.update(len(times[start:start + BATCH]))
+            bar.close()
+    return counts, saved
+
+
+#: A job's result meaning "leave this field as it is".
+_KEEP: Any = object()
+
+
+def _plan(step: TierStep, spec: FieldSpec, codec: str, age_s: float, has_latent: bool) -> str:
+    """The tier a stored field moves to (``"raw"``: stays raw, maybe recoded)."""
+    target = step.target(age_s)
+    if target == "latent" and not has_latent:
+        target = "lossy"  # never encoded (no encoder ran on it): the next tier that exists
+    current = C.tier_of(codec)
+    if C.TIERS.index(target) < C.TIERS.index(current):
+        return current  # never up
+    return target
+
+
+def _apply(spec: FieldSpec, step: TierStep, job: tuple[int, str, bytes, str]
+           ) -> tuple[str, bytes] | None:
+    """New ``(codec, bytes)`` for a field, ``None`` for latent only, or :data:`_KEEP`."""
+    _, codec, data, target = job
+    if target == "latent":
+        return None
+    if target == "lossy":
+        if C.tier_of(codec) == "lossy" or not C.supports(spec, step.codec):
+            return _KEEP  # type: ignore[no-any-return]
+        new = C.encode_image(spec, C.decode(spec, codec, data), step.codec, step.quality)
+        if len(new) < len(data):
+            return step.codec, new
+    if (codec == "png" and step.raw_codec != "png" and C.supports(spec, step.raw_codec)):
+        new = C.encode_image(spec, C.decode(spec, codec, data), step.raw_codec)
+        if len(new) < len(data):
+            return step.raw_codec, new
+    keep: tuple[str, bytes] | None = _KEEP
+    return keep
