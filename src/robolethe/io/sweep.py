@@ -132,8 +132,14 @@ def parse_param(text: str) -> Param:
     return Param(text, match, mech, key, values)
 
 
+_REQUIRED = {"frequency": "delta_wait_ms", "similarity": "d_min", "decay": "a_min"}
+
+
 def _changed_filter(current: Any, param: Param, value: Any) -> Any:
-    """``current`` (a filter of ``param``'s mechanism, or ``None``) with ``key = value``."""
+    """``current`` (a filter of ``param``'s mechanism, or ``None``: a new one) with
+    ``key = value``; ``None`` if there is none and a new one cannot be made from this key."""
+    if current is None and param.key != _REQUIRED[param.mechanism]:
+        return None
     try:
         if param.mechanism == "similarity" and isinstance(current, AdaptiveSimilarityFilter):
             if param.key == "d_min":
@@ -142,12 +148,6 @@ def _changed_filter(current: Any, param: Param, value: Any) -> Any:
             return dataclasses.replace(current, **{param.key: value})
         if current is not None:
             return dataclasses.replace(current, **{param.key: value})
-        required = {"frequency": "delta_wait_ms", "similarity": "d_min", "decay": "a_min"}
-        need = required[param.mechanism]
-        if param.key != need:
-            raise PolicyError(f"--param {param.text!r}: where the policy has no {param.mechanism} "
-                              f"filter, one is added, and that needs `{need}`: sweep "
-                              f"{param.mechanism}.{need}, or use a --policy that has one")
         kw: dict[str, Any] = {param.key: value}
         if param.mechanism == "similarity":
             kw["n"] = NEW_SIMILARITY_N
@@ -156,39 +156,73 @@ def _changed_filter(current: Any, param: Param, value: Any) -> Any:
         raise PolicyError(f"--param {param.text!r}, value {value!r}: {err}") from err
 
 
-def _set(rule: Rule, param: Param, value: Any) -> Rule:
+def _set(rule: Rule, param: Param, value: Any) -> Rule | None:
+    """``rule`` with the parameter set; ``None`` if the rule lacks the mechanism and it
+    cannot be added from this key."""
     if param.mechanism == "decay":
         decay = _changed_filter(rule.offline.decay, param, value)
+        if decay is None:
+            return None
         return dataclasses.replace(rule, offline=dataclasses.replace(rule.offline, decay=decay))
     kinds: tuple[type[Any], ...] = (FrequencyFilter,) if param.mechanism == "frequency" else (
         SimilarityFilter, AdaptiveSimilarityFilter)
     online = list(rule.online)
     at = next((i for i, f in enumerate(online) if isinstance(f, kinds)), None)
+    changed = _changed_filter(None if at is None else online[at], param, value)
+    if changed is None:
+        return None
     if at is None:
-        online.append(_changed_filter(None, param, value))
+        online.append(changed)
     else:
-        online[at] = _changed_filter(online[at], param, value)
+        online[at] = changed
     return dataclasses.replace(rule, online=tuple(online))
 
 
 def apply_params(policy: Policy, settings: Sequence[tuple[Param, Any]]) -> Policy:
     """``policy`` with each ``(param, value)`` set (module docstring), as a new policy.
 
+    A key other than the one a new filter needs (``similarity.n``) changes only the rules
+    that have that filter.
+
     Raises:
-        PolicyError: a value the filter refuses.
+        PolicyError: a value the filter refuses, or no rule the parameter could change.
     """
     rules = list(policy.rules)
     for param, value in settings:
         scope = param.match
+        added = None
         if not any(r.match == scope for r in rules):
-            base = Policy("base", rules=tuple(rules)).rule_for(scope) if scope is not None \
-                else Rule(None)
+            base = _covering(rules, scope) if scope is not None else Rule(None)
             # Its own budget stays with the rule it came from: a copy would be a second one.
-            rules.append(Rule(scope, base.online, base.offline, None))
-        rules = [_set(r, param, value) if scope is None or (
-            r.match is not None and scope.contains(r.match)) else r for r in rules]
+            added = Rule(scope, base.online, base.offline, None)
+            rules.append(added)
+        changed = 0
+        out = []
+        for r in rules:
+            inside = scope is None or (r.match is not None and scope.contains(r.match))
+            new = _set(r, param, value) if inside else r
+            if new is None:
+                if r is added:
+                    continue  # nothing to change there: the copy is not needed
+                new = r
+            elif inside:
+                changed += 1
+            out.append(new)
+        if not changed:
+            need = _REQUIRED[param.mechanism]
+            raise PolicyError(f"--param {param.text!r}: the policy {policy.name} has no "
+                              f"{param.mechanism} filter{' under ' + str(scope) if scope else ''} "
+                              f"to change, and adding one needs `{need}`: sweep "
+                              f"{param.mechanism}.{need} too, or use a --policy that has one")
+        rules = out
     name = policy.name + "".join(f" {p.label}={v}" for p, v in settings)
     return Policy(name, policy.description, tuple(rules), policy.text, policy.budget)
+
+
+def _covering(rules: list[Rule], scope: MemoryID) -> Rule:
+    """The most specific rule that applies to all of ``scope`` (an empty rule if none)."""
+    covering = [r for r in rules if r.match is None or r.match.contains(scope)]
+    return max(covering, key=Rule.specificity, default=Rule(None))
 
 
 @dataclass
