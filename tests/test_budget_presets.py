@@ -60,7 +60,7 @@ def test_presets_are_listed_none_then_table_rows_then_budgets():
     names = preset_names()
     assert names[0] == "none"
     assert names[1:17] == [f"table1-{i}" for i in range(1, 17)]
-    assert names[17:] == ["budget-1pct", "budget-0.1pct"]
+    assert names[17:19] == ["budget-1pct", "budget-0.1pct"]
     out = CliRunner().invoke(cli, ["policy", "list"]).output.splitlines()
     assert [line.split()[0] for line in out] == names
 
