@@ -1,0 +1,157 @@
+"""`robolethe fidelity`: for each forgotten snapshot, its distance to the kept stand-in.
+
+Checked against the plain NumPy definitions on recordings whose answers are known, and end
+to end on the generated robot bag through `replay --fidelity`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from robolethe import Memory
+from robolethe.cli import cli
+from robolethe.filters.distance import reference_distance
+from robolethe.io import BagError
+from robolethe.io.fidelity import fidelity
+from robolethe.io.replay import replay
+from test_replay import CAMERA, make_robot_bag
+
+T0 = 1_765_000_000_000_000_000
+IMG = "Vision/ImageMono/cam/image"
+POSE = "RobotState/Localization/robot/pose"
+FULL = "RobotState/Localization/robot/pose3d"
+STEP = 100_000_000  # 10 Hz
+
+
+def _frames() -> list[np.ndarray]:
+    rng = np.random.default_rng(5)
+    base = rng.integers(0, 200, (16, 16), dtype=np.uint8)
+    return [(base + 5 * i).astype(np.uint8) for i in range(10)]
+
+
+def _pose(i: int) -> np.ndarray:
+    return np.array([0.1 * i, 0.05 * i, wrap(0.4 * i)])  # straight line, turning
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _write(path: Path, keep: set[int]) -> None:
+    with Memory(path) as mem:
+        for i, img in enumerate(_frames()):
+            if i in keep:
+                mem.commit(IMG, T0 + i * STEP, {"image": img})
+        for i in range(10):
+            if i in keep:
+                mem.commit(POSE, T0 + i * STEP, {"pose": _pose(i)})
+                yaw = 0.4 * i
+                mem.commit(FULL, T0 + i * STEP, {
+                    "position": np.array([0.1 * i, 0.0, 0.2]),
+                    "orientation": np.array([0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)])})
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    folder = tmp_path_factory.mktemp("fid")
+    _write(folder / "raw.ltm", set(range(10)))
+    _write(folder / "kept.ltm", {2, 5, 9})  # 0 and 1 have no stand-in
+    return folder / "raw.ltm", folder / "kept.ltm"
+
+
+def test_image_distances_are_those_to_the_kept_frame_at_or_before(pair: tuple[Path, Path]
+                                                                  ) -> None:
+    report = fidelity(*pair)
+    cam = report.entity(IMG)
+    assert (cam.kind, cam.recorded, cam.kept, cam.forgotten, cam.no_standin) == (
+        "image", 10, 3, 7, 2)
+    frames = _frames()
+    standin = {3: 2, 4: 2, 6: 5, 7: 5, 8: 5}
+    mse = [reference_distance("mse", frames[i], frames[j]) for i, j in standin.items()]
+    cos = [reference_distance("cosine", frames[i], frames[j]) for i, j in standin.items()]
+    assert cam.standin["mse"].count == 5
+    assert cam.standin["mse"].median == pytest.approx(np.median(mse))
+    assert cam.standin["mse"].p95 == pytest.approx(np.percentile(mse, 95))
+    assert cam.standin["mse"].max == pytest.approx(max(mse))
+    assert cam.standin["cosine"].max == pytest.approx(max(cos), abs=1e-9)
+
+
+def test_pose_errors_and_the_interpolated_trajectory(pair: tuple[Path, Path]) -> None:
+    report = fidelity(*pair)
+    pose = report.entity(POSE)
+    assert pose.kind == "pose" and pose.forgotten == 7
+    standin = {3: 2, 4: 2, 6: 5, 7: 5, 8: 5}
+    pos = [math.hypot(*(_pose(i)[:2] - _pose(j)[:2])) for i, j in standin.items()]
+    yaw = [abs(wrap(0.4 * (i - j))) for i, j in standin.items()]
+    assert pose.standin["position"].max == pytest.approx(max(pos))
+    assert pose.standin["yaw"].median == pytest.approx(np.median(yaw))
+    # the robot drives a straight line: kept poses interpolated are exact from 2 on, and
+    # 0 and 1 are held at the first kept pose
+    hold = [math.hypot(*(_pose(i)[:2] - _pose(2)[:2])) for i in (0, 1)]
+    assert pose.trajectory["position"].count == 10
+    assert pose.trajectory["position"].max == pytest.approx(max(hold))
+    assert np.isclose(pose.trajectory["position"].median, 0.0, atol=1e-12)
+    # yaw turns 0.4 rad per step: interpolated on the circle, exact between kept poses
+    assert pose.trajectory["yaw"].median == pytest.approx(0.0, abs=1e-9)
+    # the full layout (position + quaternion): yaw from the quaternion
+    full = report.entity(FULL)
+    assert full.kind == "pose"
+    assert full.standin["yaw"].max == pytest.approx(max(yaw))
+    assert full.standin["position"].max == pytest.approx(0.3)  # frame 8 against frame 5
+
+
+def test_nothing_forgotten_means_no_distances(pair: tuple[Path, Path]) -> None:
+    raw, _ = pair
+    report = fidelity(raw, raw)
+    assert all(e.forgotten == 0 and not e.standin for e in report.entities)
+    assert "nothing forgotten" in report.summary()
+
+
+def test_replay_with_fidelity_on_a_bag(tmp_path: Path) -> None:
+    bag = make_robot_bag(tmp_path / "robot.mcap")
+    report = replay(bag, tmp_path / "kept.ltm", "table1-6", fidelity=True)
+    assert report.fidelity is not None
+    cam = report.fidelity.entity(CAMERA)
+    stored = next(e.stored for e in report.entities if e.entity == CAMERA)
+    assert (cam.recorded, cam.kept, cam.forgotten) == (90, stored, 90 - stored)
+    assert cam.standin["mse"].count == cam.forgotten  # the first frame is always kept
+    assert 0 < cam.standin["mse"].median <= cam.standin["mse"].p95 <= cam.standin["mse"].max
+    pose = report.fidelity.entity("RobotState/Localization/ros/robot_pose")
+    assert pose.trajectory["position"].p95 is not None
+    # fidelity of the same files from the command line gives the same numbers
+    again = fidelity(bag, tmp_path / "kept.ltm")
+    assert again.entity(CAMERA).standin == cam.standin
+    # with a bag decoded once, the recorded bytes are exact
+    assert all(e.exact for e in report.entities)
+
+
+def test_cli_fidelity_json_and_errors(pair: tuple[Path, Path], tmp_path: Path) -> None:
+    raw, kept = pair
+    runner = CliRunner()
+    result = runner.invoke(cli, ["fidelity", str(raw), str(kept), "--json",
+                                 str(tmp_path / "f.json"), "-q"])
+    assert result.exit_code == 0, result.output
+    assert result.exception is None
+    assert "position (m)" in result.output and "no stand-in" in result.output
+    doc = json.loads((tmp_path / "f.json").read_text())
+    entry = next(e for e in doc["entities"] if e["entity"] == IMG)
+    assert entry["forgotten"] == 7 and entry["units"]["mse"] == "intensity²"
+    only = runner.invoke(cli, ["fidelity", str(raw), str(kept), "--entity", "RobotState", "-q"])
+    assert only.exit_code == 0 and IMG not in only.output and POSE in only.output
+    other = tmp_path / "other.ltm"
+    with Memory(other) as mem:
+        mem.commit("Vision/ImageRGB/x/y", T0, {"image": np.zeros((8, 8, 3), np.uint8)})
+    for args in ([str(raw), str(other)], [str(raw), str(tmp_path / "missing.ltm")],
+                 [str(raw), str(kept), "--entity", "Nothing"]):
+        bad = runner.invoke(cli, ["fidelity", *args, "-q"])
+        assert bad.exit_code == 2, bad.output
+        assert isinstance(bad.exception, SystemExit)
+        assert bad.output.startswith("error:") and bad.output.count("\n") == 1
+    with pytest.raises(BagError, match="none of the entities"):
+        fidelity(raw, other)
