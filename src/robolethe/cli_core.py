@@ -84,8 +84,27 @@ def info_cmd(ltm: str, policy_name: str | None, as_json: bool) -> None:
         fields = ", ".join(f"{k}: {v.describe()}" for k, v in i.schema.items())
         click.echo(f"{str(i.id):<48} {i.stored:>8} {i.offered:>8} {kept:>7} "
                    f"{human_bytes(i.stored_nbytes):>10}  {fields}")
+    _echo_tiers(infos)
     if budget_view is not None:
         _echo_budget_view(budget_view)
+
+
+def _echo_tiers(infos: list[Any]) -> None:
+    """Storage tiers in ``info``: bytes per tier, and each field not stored as recorded."""
+    if not any(i.lossy_fields or i.bytes_per_tier.get("latent") for i in infos):
+        return
+    click.echo("storage tiers (raw = as recorded, lossless; lossy = lossy image codec; "
+               "latent = latent vectors, decoded on recall):")
+    for i in infos:
+        if not (i.lossy_fields or i.bytes_per_tier.get("latent")):
+            continue
+        per_tier = ", ".join(f"{t} {human_bytes(n)}" for t, n in i.bytes_per_tier.items() if n)
+        click.echo(f"  {i.id}: {per_tier}")
+        for name in sorted(i.field_tiers):
+            counts = ", ".join(f"{n} {t}" for t, n in i.field_tiers[name].items() if n)
+            codecs = ", ".join(f"{c} {n}" for c, n in sorted(i.codecs.get(name, {}).items()))
+            lossy = " (stored lossy)" if name in i.lossy_fields else ""
+            click.echo(f"    {name}{lossy}: {counts}" + (f" [{codecs}]" if codecs else ""))
 
 
 def _budget_view(store: Any, policy_name: str) -> dict[str, Any]:
@@ -201,6 +220,8 @@ def _snapshot_json(snap: Snapshot) -> dict[str, Any]:
 
     out: dict[str, Any] = {"id": str(snap.snapshot_id), "time_ns": snap.time_ns,
                            "reconstructed": sorted(snap.reconstructed)}
+    if snap.fields is not None:
+        out["fidelity"] = {k: snap.fidelity(k) for k in snap.fields}
     if snap.fields is not None:
         out["fields"] = {k: (v.tolist() if isinstance(v, np.ndarray) and v.size <= 64
                              else _describe_value(v)) for k, v in snap.fields.items()}
@@ -379,7 +400,8 @@ def ledger_cmd(ltm: str, entity: str | None, at: int | None, forgotten: bool, li
                 score = "-" if row.score is None else f"{row.score:.6g}"
                 thr = "-" if row.threshold is None else f"{row.threshold:g}"
                 click.echo(f"{row.entity}@{row.time_ns}  {row.mechanism:<12} score={score:<12} "
-                           f"threshold={thr:<8} {'kept' if row.kept else 'FORGOTTEN'}")
+                           f"threshold={thr:<8} {'kept' if row.kept else 'FORGOTTEN'}"
+                           + (f"  {row.detail}" if row.detail else ""))
                 shown += 1
                 if shown >= limit:
                     break
@@ -428,24 +450,32 @@ def demo_cmd(out: str, policy: str, duration: float | None, synthetic: bool) -> 
 @click.option("--encoder", type=click.Path(dir_okay=False, exists=True),
               help="Trained encoder (from `train-encoder`) for policies that encode images; "
                    "stored in the LTM. Default: the newest encoder already in the LTM.")
+@click.option("--encoder-storage", type=click.Choice(["embed", "float16", "reference"]),
+              default="embed", show_default=True,
+              help="How --encoder goes into the LTM: its weights; its weights as float16 (half "
+                   "the bytes); or only its hash and path (a model file many LTMs share, "
+                   "verified on load: keep it where it is).")
 @click.option("--now", "now", type=TIME,
               help="'Now' for age-mode decay (default: the newest snapshot time in the LTM).")
 @click.option("--no-reclaim", is_flag=True, help="Skip the final VACUUM (faster, file keeps size).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
-def sleep_cmd(ltm: str, policy: str, encoder: str | None, now: int | None, no_reclaim: bool,
-              as_json: bool, quiet: bool) -> None:
-    """Offline forgetting while the robot is idle: decay, encoding, latent filter.
+def sleep_cmd(ltm: str, policy: str, encoder: str | None, encoder_storage: str,
+              now: int | None, no_reclaim: bool, as_json: bool, quiet: bool) -> None:
+    """Offline forgetting while the robot is idle: decay, encoding, latent filter, tiers.
 
     Forgotten snapshots are deleted for good (each step per entity in one transaction, with
     its ledger rows) and the file is vacuumed so it really shrinks. A second sleep judges only
-    what arrived since the last one.
+    what arrived since the last one. A policy's [rule.offline.tiers] keeps older images
+    lossy or as latents only (ledger mechanism "tier").
+
+    Example: robolethe sleep robot.ltm --policy tiers-lossy
     """
     from robolethe.sleep import sleep
 
     try:
         report = sleep(ltm, policy, encoder=encoder, now_ns=now, reclaim=not no_reclaim,
-                       progress=not quiet)
+                       progress=not quiet, encoder_storage=encoder_storage)
     except RoboletheError as err:
         fail(err)
     if as_json:
@@ -458,6 +488,11 @@ def sleep_cmd(ltm: str, policy: str, encoder: str | None, now: int | None, no_re
     for e in report.entities:
         click.echo(f"{str(e.id):<48} {e.before:>8} {e.after:>8} {e.forgotten.get('decay', 0):>7} "
                    f"{e.forgotten.get('latent', 0):>7} {e.encoded:>8} {e.raw_dropped:>11}")
+    for e in report.entities:
+        if any(e.tiers.values()):
+            click.echo(f"tiers {e.id}: {e.tiers.get('lossy', 0)} lossy, "
+                       f"{e.tiers.get('latent', 0)} latent only, {e.tiers.get('recoded', 0)} "
+                       f"recoded lossless; {human_bytes(e.tier_bytes_saved)} saved")
     if report.budget:
         from robolethe.budget import format_size  # budgets speak decimal units, as policies
 
