@@ -1,0 +1,338 @@
+"""Real robot recordings (issue 18): every camera kind through the encoder, unknown types from
+ROS 1 / ROS 2 / MCAP bags stored raw, tiny images exported as images.
+
+The bags are written here with rosbags from real frames that Debian ships in
+``visp-images-data`` (the ViSP ``mbt-depth/Castle-simu`` sequence: 640×480 grey frames and
+their 16-bit depth maps; ``make test`` installs the package). Without the package, the tests
+that need its frames skip and say so.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner, Result
+
+from robolethe import open_ltm
+from robolethe.cli import cli
+from robolethe.io import BagReader, BagWriter, export, filter_bag, ingest
+from robolethe.io import convert as C
+from robolethe.io import types as T
+
+VISP = Path("/usr/share/visp-images-data/ViSP-images")
+CASTLE = VISP / "mbt-depth" / "Castle-simu"
+T0 = 1_700_000_000_000_000_000
+MONO = "Vision/ImageMono/camera/image_raw"
+DEPTH = "Vision/ImageDepth/camera/depth"
+IMU = "sensor_msgs/msg/Imu"
+
+needs_visp = pytest.mark.skipif(
+    not (CASTLE / "Images").is_dir(),
+    reason="needs Debian's visp-images-data (apt-get install visp-images-data; `make test` "
+           "installs it where apt can)")
+
+
+def castle_frames(n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The first ``n`` grey frames (uint8 480×640) and depth maps (uint16 480×640) of ViSP's
+    Castle-simu sequence. A depth file is two uint32 (height, width), then uint16 pixels."""
+    grey, depth = [], []
+    for i in range(1, n + 1):
+        img = cv2.imread(str(CASTLE / "Images" / f"Image_{i:04d}.pgm"), cv2.IMREAD_UNCHANGED)
+        raw = (CASTLE / "Depth" / f"Depth_{i:04d}.bin").read_bytes()
+        h, w = np.frombuffer(raw[:8], "<u4")
+        grey.append(img)
+        depth.append(np.frombuffer(raw[8:], "<u2").reshape(int(h), int(w)).copy())
+    return grey, depth
+
+
+def imu_msg(store: Any, t: int, i: int) -> Any:
+    """A sensor_msgs/Imu (a type robolethe does not understand: stored raw or skipped)."""
+    vec, quat = store.types["geometry_msgs/msg/Vector3"], store.types["geometry_msgs/msg/Quaternion"]
+    return store.types[IMU](
+        header=C.header(store, t, "imu_link"), orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0),
+        orientation_covariance=np.zeros(9), angular_velocity=vec(x=0.01 * i, y=0.0, z=-0.5),
+        angular_velocity_covariance=np.zeros(9),
+        linear_acceleration=vec(x=0.0, y=0.1 * i, z=9.81),
+        linear_acceleration_covariance=np.zeros(9))
+
+
+def write_camera_bag(path: Path, grey: list[np.ndarray], depth: list[np.ndarray] | None = None,
+                     imu: bool = True) -> Path:
+    """A camera recording: grey Image (mono8) and 16UC1 depth Image at 10 Hz, Imu at 50 Hz."""
+    with BagWriter(path) as w:
+        s = w.typestore
+        cam = w.add_topic("/camera/image_raw", T.IMAGE)
+        dep = w.add_topic("/camera/depth", T.IMAGE) if depth is not None else None
+        acc = w.add_topic("/imu/data", IMU) if imu else None
+        for i, frame in enumerate(grey):
+            t = T0 + i * 100_000_000
+            w.write_msg(cam, t, C.image_msg(s, t, "camera", frame, "mono8"))
+            if dep is not None and depth is not None:
+                w.write_msg(dep, t, C.image_msg(s, t, "camera", depth[i], "16UC1"))
+            if acc is not None:
+                for k in range(5):
+                    w.write_msg(acc, t + k * 20_000_000, imu_msg(s, t + k * 20_000_000, 5 * i + k))
+    return path
+
+
+def ok(result: Result) -> Result:
+    assert result.exception is None, result.output
+    assert result.exit_code == 0, result.output
+    return result
+
+
+def refused(result: Result) -> str:
+    """A one-line `error:` and exit 2, no traceback."""
+    assert isinstance(result.exception, SystemExit) and result.exit_code == 2, \
+        (repr(result.exception), result.output)
+    assert result.output.strip().splitlines()[-1].startswith("error: "), result.output
+    assert "Traceback" not in result.output
+    return result.output
+
+
+@pytest.fixture(scope="module")
+def castle() -> tuple[list[np.ndarray], list[np.ndarray]]:
+    if not (CASTLE / "Images").is_dir():
+        pytest.skip("needs Debian's visp-images-data (apt-get install visp-images-data)")
+    return castle_frames(24)
+
+
+@pytest.fixture(scope="module")
+def castle_ltm(castle: tuple[list[np.ndarray], list[np.ndarray]],
+               tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The Castle-simu recording (grey + depth + Imu), as MCAP, ingested with policy none."""
+    folder = tmp_path_factory.mktemp("castle")
+    bag = write_camera_bag(folder / "castle.mcap", *castle)
+    ingest([bag], folder / "castle.ltm")
+    return folder / "castle.ltm"
+
+
+# --- item 1: every image kind through the encoder ------------------------------------------
+
+TRAIN = ["--steps", "4", "--max-frames", "20", "--image-size", "16", "--latent-dim", "4",
+         "--batch-size", "8", "--threads", "1", "-q"]
+
+
+@needs_visp
+def test_train_encoder_finds_the_entity_or_lists_the_candidates(castle_ltm: Path,
+                                                                tmp_path: Path) -> None:
+    runner = CliRunner()
+    out = tmp_path / "m.model"
+    # Grey and depth cameras: which one is the user's choice, and the error says which exist.
+    text = refused(runner.invoke(cli, ["train-encoder", str(castle_ltm), "-o", str(out), *TRAIN]))
+    assert MONO in text and DEPTH in text and "--entity" in text
+    assert not out.exists()
+    # One camera: found without --entity (head_camera/rgb exists only in the simulator).
+    bag = write_camera_bag(tmp_path / "grey.bag", castle_frames(6)[0], imu=False)
+    ingest([bag], tmp_path / "grey.ltm")
+    result = ok(runner.invoke(cli, ["train-encoder", str(tmp_path / "grey.ltm"), "-o", str(out),
+                                    *TRAIN]))
+    assert MONO in result.output and "mono8" in result.output
+    from robolethe.encoders.wae import TrainedEncoder
+
+    model = TrainedEncoder.load(out)
+    assert model.pixel_kind == "mono8" and model.in_channels == 1
+    assert model.train_info["entity"] == MONO
+    # A named entity that is not an image is refused with the image entities listed.
+    text = refused(runner.invoke(cli, ["train-encoder", str(castle_ltm), "-o", str(out),
+                                       "--entity", "Raw/Imu/imu/data", "--overwrite", *TRAIN]))
+    assert "no image entity Raw/Imu/imu/data" in text and MONO in text
+
+
+@needs_visp
+def test_mono_camera_trains_sleeps_and_recalls_as_mono(castle_ltm: Path, tmp_path: Path) -> None:
+    """The issue's wall: a grey camera could not be trained on. Now: trained, slept with a
+    policy that encodes and drops raw images, and recalled as grey frames of the same size."""
+    runner = CliRunner()
+    model = tmp_path / "mono.model"
+    ok(runner.invoke(cli, ["train-encoder", str(castle_ltm), "-o", str(model), "--entity", MONO,
+                           *TRAIN]))
+    policy = tmp_path / "p.toml"
+    policy.write_text(f'name = "grey"\n[[rule]]\nmatch = "{MONO}"\n'
+                      "[rule.offline.encoding]\nencoder = \"wae\"\n"
+                      "[rule.offline]\nkeep_raw = false\n")
+    ltm = tmp_path / "c.ltm"
+    ltm.write_bytes(castle_ltm.read_bytes())
+    ok(runner.invoke(cli, ["sleep", str(ltm), "--policy", str(policy), "--encoder", str(model),
+                           "-q"]))
+    with open_ltm(ltm) as store:
+        times, vectors, _ = store.latents(MONO)
+        assert len(times) == 24 and vectors.shape == (24, 4)
+        snap = store.latest(MONO)
+        assert snap is not None and snap.reconstructed == {"image"}
+        assert snap["image"].shape == (480, 640) and snap["image"].dtype == np.uint8
+        # depth was not encoded (its rule has no encoding step) and is untouched
+        assert store.latest(DEPTH)["image"].dtype == np.uint16
+
+
+@needs_visp
+def test_a_model_of_another_kind_is_refused_with_both_kinds_named(castle_ltm: Path,
+                                                                  tmp_path: Path) -> None:
+    from robolethe.encoders.wae import TrainedEncoder, WAEConfig, train_wae
+
+    rgb = train_wae(np.random.default_rng(0).integers(0, 256, (8, 24, 32, 3), np.uint8),
+                    WAEConfig(image_size=16, latent_dim=4, steps=2, batch_size=4),
+                    num_threads=1)
+    rgb.save(tmp_path / "rgb.model")
+    policy = tmp_path / "p.toml"
+    policy.write_text(f'name = "grey"\n[[rule]]\nmatch = "{MONO}"\n'
+                      "[rule.offline.encoding]\nencoder = \"wae\"\n")
+    ltm = tmp_path / "c.ltm"
+    ltm.write_bytes(castle_ltm.read_bytes())
+    text = refused(CliRunner().invoke(cli, ["sleep", str(ltm), "--policy", str(policy),
+                                            "--encoder", str(tmp_path / "rgb.model"), "-q"]))
+    assert MONO in text and "mono8" in text and "rgb8" in text and "train-encoder" in text
+    with open_ltm(ltm) as store:
+        assert len(store.latents(MONO)[0]) == 0  # nothing encoded with the wrong model
+    grey = castle_frames(2)[0]
+    with pytest.raises(Exception, match="rgb8"):
+        rgb.encode(grey)
+    assert isinstance(rgb, TrainedEncoder)
+
+
+@needs_visp
+def test_depth_trains_with_its_own_normalisation(castle: tuple[list[np.ndarray], list[np.ndarray]],
+                                                 tmp_path: Path) -> None:
+    from robolethe.encoders.wae import DEPTH_QUANTILE, EncoderError, TrainedEncoder, train_wae
+    from robolethe.encoders.wae import WAEConfig as Cfg
+
+    depth = np.stack(castle[1])[..., None]  # N×480×640×1 uint16
+    model = train_wae(depth[:16], Cfg(image_size=16, latent_dim=4, steps=40, batch_size=8),
+                      num_threads=1, val_images=depth[16:])
+    assert model.pixel_kind == "depth16" and model.in_channels == 1
+    small = np.stack([cv2.resize(d[:, :, 0], (16, 16), interpolation=cv2.INTER_AREA)
+                      for d in depth[:16]])
+    want = np.quantile(small[small > 0], DEPTH_QUANTILE)
+    assert model.config.depth_scale == pytest.approx(want)
+    assert np.isfinite(model.train_info["val_psnr"])
+    back = TrainedEncoder.from_bytes(model.to_bytes())  # kind and scale travel with the model
+    assert back.config == model.config and back.content_hash == model.content_hash
+    out = back.reconstruct(depth[16:18])
+    assert out.shape == (2, 480, 640, 1) and out.dtype == np.uint16
+    assert out.max() <= model.config.depth_scale + 1  # decoded back into the depth range
+    with pytest.raises(EncoderError, match="depth16"):
+        model.encode(castle[0][:2])  # grey frames into a depth model
+    # An explicit scale is used as given, and recorded.
+    fixed = train_wae(depth[:4], Cfg(image_size=16, latent_dim=4, steps=1, batch_size=4,
+                                     depth_scale=30000.0), num_threads=1)
+    assert fixed.config.depth_scale == 30000.0 and "30000" in fixed.describe_input()
+
+
+def test_every_kind_encodes_at_any_resolution() -> None:
+    from robolethe.encoders.wae import PIXEL_KINDS, EncoderError, WAEConfig, train_wae
+
+    rng = np.random.default_rng(1)
+    frames = {
+        "rgb8": rng.integers(0, 256, (6, 30, 44, 3), np.uint8),
+        "mono8": rng.integers(0, 256, (6, 7, 9, 1), np.uint8),
+        "depth16": rng.integers(0, 9000, (6, 50, 20, 1)).astype(np.uint16),
+        "depth32f": rng.uniform(0.2, 4.0, (6, 12, 12, 1)).astype(np.float32),
+    }
+    assert set(frames) == set(PIXEL_KINDS)
+    for kind, batch in frames.items():
+        model = train_wae(batch, WAEConfig(image_size=8, latent_dim=3, steps=1, batch_size=3),
+                          num_threads=1)
+        assert model.pixel_kind == kind
+        assert model.encode(batch).shape == (6, 3)
+        as_frames = [f[:, :, 0] if f.shape[2] == 1 else f for f in batch]  # H×W frames too
+        np.testing.assert_allclose(model.encode(as_frames), model.encode(batch), atol=1e-5)
+        rec = model.reconstruct(batch)
+        assert rec.shape == batch.shape and rec.dtype == batch.dtype
+        for other, wrong in frames.items():
+            if other != kind:
+                with pytest.raises(EncoderError, match=f"{other}.*{kind}"):
+                    model.encode(wrong)
+    with pytest.raises(EncoderError, match="mixed|mono8"):
+        train_wae([frames["rgb8"][0], frames["mono8"][0]],
+                  WAEConfig(image_size=8, latent_dim=3, steps=1, batch_size=2))
+
+
+# --- item 2: unknown types stored raw, from ROS 1, ROS 2 and MCAP -------------------------
+
+
+@pytest.mark.parametrize("name", ["imu.bag", "imu.mcap", "imu_db3"])
+def test_unknown_types_ingest_and_filter_raw_from_every_bag_kind(tmp_path: Path,
+                                                                 name: str) -> None:
+    grey = [np.full((12, 16), 10 * i, np.uint8) for i in range(4)]
+    bag = write_camera_bag(tmp_path / name, grey)
+    runner = CliRunner()
+    ltm = tmp_path / "raw.ltm"
+    ok(runner.invoke(cli, ["ingest", str(bag), "-o", str(ltm), "--unknown", "raw",
+                           "--no-progress"]))
+    with open_ltm(ltm) as store:
+        assert store.count("Raw/Imu/imu/data") == 20
+    # The raw CDR bytes export as the same messages (ROS 1 bytes were converted to CDR).
+    export(ltm, tmp_path / "back.mcap", entities=["Raw"])
+    with BagReader(bag) as a, BagReader(tmp_path / "back.mcap") as b:
+        want = [(t, a.deserialize(d, c)) for c, t, d in a.messages() if c.topic == "/imu/data"]
+        got = [(t, b.deserialize(d, c)) for c, t, d in b.messages() if c.topic == "/imu/data"]
+        schema = next(c for c in b.connections if c.topic == "/imu/data").msgdef.data
+    assert [t for t, _ in got] == [t for t, _ in want]
+    for (_, x), (_, y) in zip(want, got, strict=True):
+        assert x.header.stamp.nanosec == y.header.stamp.nanosec
+        assert x.header.frame_id == y.header.frame_id == "imu_link"
+        assert (x.angular_velocity.x, x.linear_acceleration.y) == \
+            (y.angular_velocity.x, y.linear_acceleration.y)
+    assert "seq" not in schema  # a ROS 2 schema, not ROS 1's Header
+    # filter judges the unknown topic by time (frequency) and copies kept messages' bytes.
+    policy = tmp_path / "f.toml"
+    policy.write_text('name = "f"\n[[rule]]\nmatch = "Raw"\n'
+                      "[rule.online.frequency]\ndelta_wait_ms = 100\n")
+    out = tmp_path / ("out.bag" if name.endswith(".bag") else "out.mcap")
+    ok(runner.invoke(cli, ["filter", str(bag), str(out), "--policy", str(policy),
+                           "--unknown", "raw", "--no-progress"]))
+    with BagReader(bag) as a, BagReader(out) as b:
+        src = {t: d for c, t, d in a.messages() if c.topic == "/imu/data"}
+        kept = [(t, d) for c, t, d in b.messages() if c.topic == "/imu/data"]
+    assert [t for t, _ in kept] == sorted(src)[::5]  # one per 100 ms of 20 ms messages
+    assert all(bytes(d) == bytes(src[t]) for t, d in kept)
+
+
+# --- item 4: tiny images export as images --------------------------------------------------
+
+
+@pytest.mark.parametrize("suffix", [".mcap", ".bag"])
+def test_tiny_images_export_as_images(tmp_path: Path, suffix: str) -> None:
+    rng = np.random.default_rng(5)
+    frames = {"rgb8": rng.integers(0, 256, (6, 8, 3), np.uint8),
+              "mono8": rng.integers(0, 256, (6, 8), np.uint8),
+              "16UC1": rng.integers(0, 60000, (6, 8)).astype(np.uint16),
+              "32FC1": rng.uniform(0, 3, (6, 8)).astype(np.float32)}
+    bag = tmp_path / f"tiny{suffix}"
+    with BagWriter(bag) as w:
+        s = w.typestore
+        conns = {k: w.add_topic(f"/tiny/{k.lower()}", T.IMAGE) for k in frames}
+        comp = w.add_topic("/tiny/compressed", T.COMPRESSED_IMAGE)
+        for i in range(3):
+            t = T0 + i * 10**8
+            for k, img in frames.items():
+                w.write_msg(conns[k], t, C.image_msg(s, t, "cam", img + i if k != "32FC1"
+                                                     else img, k))
+            png = cv2.imencode(".png", frames["rgb8"][:, :, ::-1])[1].reshape(-1)
+            w.write_msg(comp, t, s.types[T.COMPRESSED_IMAGE](header=C.header(s, t, "cam"),
+                                                             format="png", data=png))
+    ingest([bag], tmp_path / "tiny.ltm")
+    report = export(tmp_path / "tiny.ltm", tmp_path / "tiny_out.mcap")
+    types = {topic: msgtype for topic, (_, msgtype, _) in report.topics.items()}
+    assert types == {**{f"/tiny/{k.lower()}": T.IMAGE for k in frames},
+                     "/tiny/compressed": T.COMPRESSED_IMAGE}
+    with BagReader(tmp_path / "tiny_out.mcap") as b:
+        seen = 0
+        for conn, _, data in b.messages():
+            msg = b.deserialize(data, conn)
+            if conn.msgtype == T.IMAGE:
+                kind = next(k for k in frames if conn.topic.endswith(k.lower()))
+                assert (msg.height, msg.width, msg.encoding) == (6, 8, kind)
+                got = C.decode_image(msg)
+                want = frames[kind] if kind == "32FC1" else frames[kind] + 0  # first frame
+                if msg.header.stamp.sec == T0 // 10**9 and msg.header.stamp.nanosec == 0:
+                    np.testing.assert_array_equal(got, want)
+                seen += 1
+            elif conn.msgtype == T.COMPRESSED_IMAGE:
+                np.testing.assert_array_equal(C.decode_compressed(msg), frames["rgb8"])
+                seen += 1
+    assert seen == 15
