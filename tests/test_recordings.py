@@ -19,7 +19,7 @@ from click.testing import CliRunner, Result
 
 from robolethe import open_ltm
 from robolethe.cli import cli
-from robolethe.io import BagReader, BagWriter, export, filter_bag, ingest
+from robolethe.io import BagReader, BagWriter, export, ingest
 from robolethe.io import convert as C
 from robolethe.io import types as T
 
@@ -51,7 +51,8 @@ def castle_frames(n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
 
 def imu_msg(store: Any, t: int, i: int) -> Any:
     """A sensor_msgs/Imu (a type robolethe does not understand: stored raw or skipped)."""
-    vec, quat = store.types["geometry_msgs/msg/Vector3"], store.types["geometry_msgs/msg/Quaternion"]
+    vec = store.types["geometry_msgs/msg/Vector3"]
+    quat = store.types["geometry_msgs/msg/Quaternion"]
     return store.types[IMU](
         header=C.header(store, t, "imu_link"), orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0),
         orientation_covariance=np.zeros(9), angular_velocity=vec(x=0.01 * i, y=0.0, z=-0.5),
