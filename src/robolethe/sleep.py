@@ -312,19 +312,18 @@ def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, model: Any,
 
     def flush() -> None:
         if batch:
-            z = model.encode(np.stack(batch))
+            frames = np.stack(batch)
+            z = model.encode(frames[..., None] if frames.ndim == 3 else frames)  # grey: N×H×W×1
             store.write_latents(eid, name, encoder_id, batch_t, z, dtype=dtype)
             bar.update(len(batch))
             batch_t.clear()
             batch.clear()
 
     for t, img in store.data_arrays(eid, name, todo.tolist()):
-        if img.ndim == 2 or img.shape[-1] == 1:
-            img = np.repeat(img.reshape(img.shape[0], img.shape[1], 1), 3, axis=2)
-        elif img.shape[-1] == 4:
-            img = img[..., :3]
-        if img.dtype != np.uint8:
-            img = (img // 257).astype(np.uint8)  # 16-bit images: the top byte
+        if not batch_t and not bar.n:
+            # A model takes one image kind (colour, grey, depth): a grey camera is not encoded
+            # by a colour model (EncoderError naming both, before any latent is written).
+            model.check_kind(img, f"{eid} field {name!r}")
         batch_t.append(t)
         batch.append(img)
         if len(batch) >= ENCODE_BATCH:
