@@ -46,6 +46,7 @@ COMMAND_MODULES = [
     "robolethe.cli_core",
     "robolethe.encoders.cli",
     "robolethe.eval.cli",
+    "robolethe.fleet.cli",
     "robolethe.io.cli",
     "robolethe.io.recording_cli",
     "robolethe.server.cli",
