@@ -370,7 +370,13 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
         everything.method, everything.params = pol.name, {"policy": pol.name}
         return everything
     vision_offline = pol.rule_for(raw.vision_id).offline
-    rebuilds = offline and vision_offline.encoding is not None and not vision_offline.keep_raw
+    tiers = vision_offline.tiers
+    # Frames a sleep stores below raw (latent only, or lossy by the storage tiers) are
+    # detected again on what is stored.
+    demotes = tiers is not None and (tiers.lossy_after is not None
+                                     or tiers.latent_after is not None)
+    rebuilds = offline and ((vision_offline.encoding is not None and not vision_offline.keep_raw)
+                            or demotes)
     if rebuilds and detector is None:
         raise ValueError(f"{pol.name} keeps some images only as latents: pass detector= to "
                          "detect their reconstructions")
@@ -419,14 +425,15 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
                     latent_times = store.latents(raw.vision_id)[0]
                     kept_now = after.get(raw.vision_id, latent_times[:0])
                     raw_frames = raw.times[raw.vision_id]
-                    for t in np.intersect1d(latent_times, kept_now):
+                    candidates = kept_now if demotes else np.intersect1d(latent_times, kept_now)
+                    for t in candidates:
                         i = int(np.searchsorted(raw_frames, t))
                         if since[i] != NEVER:
                             continue
                         snap = store.at_or_before(raw.vision_id, int(t), with_data=True)
                         if snap is None or snap.time_ns != t:
                             raise ValueError(f"{raw.vision_id}@{int(t)}: kept but unreadable")
-                        if image_field in snap.reconstructed:
+                        if snap.fidelity(image_field) != "raw":
                             since[i] = t_ns
                             rebuilt_found[i] = detector.row(snap[image_field])
                 sleeps.append(t_ns)
