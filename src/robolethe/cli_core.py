@@ -445,42 +445,53 @@ def demo_cmd(out: str, policy: str, duration: float | None, synthetic: bool) -> 
 
 
 @click.command("sleep")
-@click.argument("ltm", type=click.Path(dir_okay=False, exists=True))
+@click.argument("ltms", metavar="LTM...", nargs=-1, required=True,
+                type=click.Path(dir_okay=False, exists=True))
 @click.option("--policy", "-p", required=True, help="Preset name or policy TOML file.")
 @click.option("--encoder", type=click.Path(dir_okay=False, exists=True),
               help="Trained encoder (from `train-encoder`) for policies that encode images; "
                    "stored in the LTM. Default: the newest encoder already in the LTM.")
-@click.option("--encoder-storage", type=click.Choice(["embed", "float16", "reference"]),
-              default="embed", show_default=True,
-              help="How --encoder goes into the LTM: its weights; its weights as float16 (half "
-                   "the bytes); or only its hash and path (a model file many LTMs share, "
-                   "verified on load: keep it where it is).")
 @click.option("--now", "now", type=TIME,
               help="'Now' for age-mode decay (default: the newest snapshot time in the LTM).")
 @click.option("--no-reclaim", is_flag=True, help="Skip the final VACUUM (faster, file keeps size).")
-@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@click.option("--ray", "ray_address", metavar="ADDRESS",
+              help="Sleep the LTMs as Ray tasks (fleet extra): local (a Ray instance for this "
+                   "run), auto, HOST:PORT or ray://HOST:PORT. Results are those of a local run.")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON (a list for "
+                                                       "several LTMs).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
-def sleep_cmd(ltm: str, policy: str, encoder: str | None, encoder_storage: str,
-              now: int | None, no_reclaim: bool, as_json: bool, quiet: bool) -> None:
-    """Offline forgetting while the robot is idle: decay, encoding, latent filter, tiers.
+def sleep_cmd(ltms: tuple[str, ...], policy: str, encoder: str | None, now: int | None,
+              no_reclaim: bool, ray_address: str | None, as_json: bool, quiet: bool) -> None:
+    """Offline forgetting while the robot is idle: decay, encoding, latent filter.
 
     Forgotten snapshots are deleted for good (each step per entity in one transaction, with
     its ledger rows) and the file is vacuumed so it really shrinks. A second sleep judges only
-    what arrived since the last one. A policy's [rule.offline.tiers] keeps older images
-    lossy or as latents only (ledger mechanism "tier").
-
-    Example: robolethe sleep robot.ltm --policy tiers-lossy
+    what arrived since the last one. Several LTMs are slept one after the other, or as Ray
+    tasks with --ray (e.g. `robolethe sleep robots/*.ltm -p table1-16 --ray local`).
     """
     from robolethe.sleep import sleep
 
     try:
-        report = sleep(ltm, policy, encoder=encoder, now_ns=now, reclaim=not no_reclaim,
-                       progress=not quiet, encoder_storage=encoder_storage)
+        if len(ltms) > 1 or ray_address is not None:
+            from robolethe.fleet.compute import sleep_many
+
+            reports = sleep_many(ltms, policy, encoder=encoder, now_ns=now,
+                                 reclaim=not no_reclaim, progress=not quiet,
+                                 ray_address=ray_address)
+        else:
+            reports = [sleep(ltms[0], policy, encoder=encoder, now_ns=now,
+                             reclaim=not no_reclaim, progress=not quiet)]
     except RoboletheError as err:
         fail(err)
     if as_json:
-        click.echo(json.dumps(report.to_json(), indent=2))
+        docs = [r.to_json() for r in reports]
+        click.echo(json.dumps(docs[0] if len(ltms) == 1 else docs, indent=2))
         return
+    for ltm, report in zip(ltms, reports, strict=True):
+        _print_sleep(ltm, report)
+
+
+def _print_sleep(ltm: str, report: Any) -> None:
     click.echo(f"{ltm}: policy {report.policy}"
                + (f", encoder {report.encoder_hash[:12]}" if report.encoder_hash else ""))
     click.echo(f"{'entity':<48} {'before':>8} {'after':>8} {'decay':>7} {'latent':>7} "
