@@ -223,7 +223,10 @@ def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
                 _sleep(tmp, pol, encoder, report, progress)
             _fill_stored(tmp, report)
         else:
+            t0 = time.perf_counter()
             with open_recording(source, progress=progress, topic_map=topic_map) as rec:
+                if kind == "bag":
+                    report.seconds["decode"] = time.perf_counter() - t0
                 with open_ltm(rec.ltm) as store:
                     _replay_ltm(store, tmp, pol, report, ledger, progress)
                     needs_model = any(r.offline.encoding is not None for r in pol.rules)

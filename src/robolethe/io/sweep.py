@@ -509,7 +509,7 @@ def plot(result: SweepResult, path: Path) -> None:
             for c, name in enumerate(entities):
                 n, b = result.snapshots[name], result.bytes[name]
                 share = [100 * p.entities[name].kept / n if n else 0 for p in points]
-                kept_b = [p.entities[name].kept_bytes / 1e6 for p in points]
+                kept_b = [p.entities[name].kept_bytes / 2**20 for p in points]
                 tag = name + (f" ({label})" if label else "")
                 style = styles[s % len(styles)]
                 colour = colours[c % len(colours)]
@@ -525,9 +525,12 @@ def plot(result: SweepResult, path: Path) -> None:
             ax.set_xlabel(param.label)
             if spread:
                 ax.set_xscale("log")
+            if numeric:  # the swept values, not the scale's round numbers
+                ax.set_xticks(list(param.values), [_show(v) for v in param.values])
+                ax.minorticks_off()
             ax.grid(alpha=0.3)
         share_ax.set_ylabel("kept snapshots (% of recorded)")
-        bytes_ax.set_ylabel("kept stored bytes (MB)")
+        bytes_ax.set_ylabel("kept stored bytes (MB, 1024²)")
         share_ax.legend(fontsize=7)
     fig.suptitle(f"sweep of {result.recording.name} from policy {result.base_policy}",
                  fontsize=10)
