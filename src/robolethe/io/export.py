@@ -20,8 +20,11 @@ float32 HxW)                            frame = the episode's camera link, else 
                                         ``angular``: nav_msgs/Odometry)
 ======================================  ==============================================
 
-Snapshots whose image was decoded from a latent (``keep_raw = false`` in the policy) are
-written to ``<topic>/reconstructed``, never mixed with recorded frames. The bag also carries
+Snapshots whose image was decoded from a latent (``keep_raw = false`` in the policy, or the
+storage tiers' ``latent_after``) are written to ``<topic>/reconstructed``, never mixed with
+recorded frames. Frames stored lossy by the storage tiers are written as
+sensor_msgs/CompressedImage with their stored JPEG/WebP bytes on ``<topic>/compressed``; a
+CompressedImage topic is written back with the bytes it was ingested as. The bag also carries
 the topic map that ingests it back into the same entities and fields, as a std_msgs/String
 on ``/robolethe/map``.
 
@@ -72,6 +75,7 @@ class ExportReport:
         out: the bag written.
         topics: topic → (entity, message type, messages written).
         reconstructed: messages written to ``…/reconstructed`` topics.
+        compressed: lossy frames of Image topics written to ``…/compressed`` topics.
         skipped: entity → why it was not exported.
         messages: messages written in all; ``bytes``: their serialized bytes.
         seconds: wall time.
@@ -80,6 +84,7 @@ class ExportReport:
     out: Path
     topics: dict[str, tuple[str, str, int]] = field(default_factory=dict)
     reconstructed: int = 0
+    compressed: int = 0
     skipped: dict[str, str] = field(default_factory=dict)
     messages: int = 0
     bytes: int = 0
@@ -92,6 +97,8 @@ class ExportReport:
             lines.append(f"  {topic} [{msgtype}] ← {entity}: {n}")
         if self.reconstructed:
             lines.append(f"  ({self.reconstructed} reconstructed images on …/reconstructed)")
+        if self.compressed:
+            lines.append(f"  ({self.compressed} lossy images as CompressedImage on …/compressed)")
         for entity, why in sorted(self.skipped.items()):
             lines.append(f"  {entity}: not exported: {why}")
         return "\n".join(lines)
@@ -108,6 +115,8 @@ class _Plan:
     rule: TopicRule | FramePair | None
     raw: dict[str, Any] | None = None
     extra: list[tuple[str, str, Callable[[Any, Snapshot], Any]]] = field(default_factory=list)
+    #: An image topic's TF frame (its stored JPEG/PNG/WebP bytes are written unchanged).
+    frame: str | None = None
 
 
 def resolve_source(source: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]]:
@@ -273,12 +282,12 @@ def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | No
             return _Plan(eid, topic, T.COMPRESSED_IMAGE,
                          lambda s, snap: _compressed_msg(s, snap.time_ns, image_frame,
                                                          snap["image"]),
-                         TopicRule(topic, eid, T.COMPRESSED_IMAGE))
+                         TopicRule(topic, eid, T.COMPRESSED_IMAGE), frame=image_frame)
         encoding = meta.get("encoding")
         return _Plan(eid, topic, T.IMAGE,
                      lambda s, snap: C.image_msg(s, snap.time_ns, image_frame, snap["image"],
                                                  encoding),
-                     TopicRule(topic, eid, T.IMAGE))
+                     TopicRule(topic, eid, T.IMAGE), frame=image_frame)
     if "positions" in schema and (msgtype in (None, T.JOINT_STATE)):
         n = schema["positions"].shape[0] if schema["positions"].shape else 1
         names = meta.get("joint_names") or joint_names
@@ -366,24 +375,62 @@ def _write(writer: BagWriter, store: SQLiteReader, plans: list[_Plan], first_ns:
                 conn = conn_for(plan.topic, plan.msgtype, plan.raw)
                 writer.write(conn, time_ns, base64.b64decode(snap["raw"]))
             else:
-                topic = plan.topic
+                topic, msgtype = plan.topic, plan.msgtype
+                stored = _stored_image(store, plan, snap)
                 if snap.reconstructed:
                     topic = plan.topic.rstrip("/") + "/reconstructed"
                     report.reconstructed += 1
-                conn = conn_for(topic, plan.msgtype)
-                writer.write_msg(conn, time_ns, plan.build(writer.typestore, snap))
+                elif stored is not None and plan.msgtype == T.IMAGE:
+                    # A lossy frame of an Image topic: its compressed bytes, image_transport's
+                    # way (CompressedImage on <topic>/compressed), not decoded and re-encoded.
+                    topic, msgtype = plan.topic.rstrip("/") + "/compressed", T.COMPRESSED_IMAGE
+                    report.compressed += 1
+                conn = conn_for(topic, msgtype)
+                if stored is not None and not snap.reconstructed:
+                    message = _stored_msg(writer.typestore, snap.time_ns, plan.frame or "", stored)
+                else:
+                    message = plan.build(writer.typestore, snap)
+                writer.write_msg(conn, time_ns, message)
                 for extra_topic, extra_type, build in plan.extra:
                     writer.write_msg(conn_for(extra_topic, extra_type), time_ns,
                                      build(writer.typestore, snap))
                     _count(report, extra_topic, plan.entity, extra_type)
-            _count(report, topic if plan.raw is None else plan.topic, plan.entity, plan.msgtype)
+            _count(report, topic if plan.raw is None else plan.topic, plan.entity,
+                   plan.msgtype if plan.raw is not None else msgtype)
+
+
+def _stored_image(store: SQLiteReader, plan: _Plan, snap: Snapshot) -> tuple[str, bytes] | None:
+    """The stored bytes of a frame to write as they are: every frame of a CompressedImage
+    topic stored as JPEG, PNG or lossy WebP, and lossy frames of an Image topic."""
+    if plan.frame is None or snap.reconstructed:
+        return None
+    lossy = snap.fidelity("image") == "lossy"
+    if plan.msgtype != T.COMPRESSED_IMAGE and not lossy:
+        return None
+    blob = store.stored_blob(plan.entity, snap.time_ns, "image")
+    if blob is None or blob[0] not in ("jpeg", "png", "webp"):
+        return None  # lossless WebP is not a ROS format: re-encoded as PNG by the plan
+    return blob
+
+
+def _stored_msg(typestore: Any, time_ns: int, frame: str, blob: tuple[str, bytes]) -> Any:
+    """A CompressedImage of stored JPEG/PNG/WebP bytes, unchanged."""
+    codec, data = blob
+    return typestore.types[T.COMPRESSED_IMAGE](header=C.header(typestore, time_ns, frame),
+                                               format=codec,
+                                               data=np.frombuffer(data, np.uint8))
 
 
 def _with_reconstructed(rule: TopicRule) -> list[TopicRule]:
-    """A topic's rule and the rule of its ``…/reconstructed`` twin (same entity)."""
+    """A topic's rule and the rules of its ``…/reconstructed`` (and for an Image topic
+    ``…/compressed``) twins, feeding the same entity."""
     twin = TopicRule(rule.topic.rstrip("/") + "/reconstructed", rule.entity, rule.msgtype,
                      rule.time, rule.layout, rule.joints)
-    return [rule, twin] if rule.msgtype in (T.IMAGE, T.COMPRESSED_IMAGE) else [rule]
+    if rule.msgtype == T.IMAGE:  # its lossy frames, on <topic>/compressed
+        lossy = TopicRule(rule.topic.rstrip("/") + "/compressed", rule.entity,
+                          T.COMPRESSED_IMAGE, rule.time, rule.layout, rule.joints)
+        return [rule, twin, lossy]
+    return [rule, twin] if rule.msgtype == T.COMPRESSED_IMAGE else [rule]
 
 
 def _count(report: ExportReport, topic: str, entity: MemoryID, msgtype: str) -> None:

@@ -23,6 +23,7 @@ from typing import Any
 from tqdm import tqdm
 
 from robolethe.errors import OutOfOrderError, SnapshotError
+from robolethe.io import types as T
 from robolethe.io.atomic import atomic_output, refuse_overlap
 from robolethe.io.convert import FrameTracker, Skip
 from robolethe.io.errors import BagError
@@ -33,6 +34,7 @@ from robolethe.io.topicmap import TopicMap
 from robolethe.memory import Memory
 from robolethe.policy import Policy
 from robolethe.store import copy_ltm, exclusive, open_ltm
+from robolethe.store.codec import with_original
 
 
 @dataclass
@@ -190,6 +192,8 @@ def _ingest_bag(mem: Memory, stream: SnapshotStream, report: IngestReport,
                 items = stream.convert(conn, receive_ns, data)
             except Skip:
                 continue
+            if conn.msgtype == T.COMPRESSED_IMAGE:
+                _keep_compressed(bag, conn, data, items)
             for item in items:
                 key = str(item.entity)
                 if key in newest and item.time_ns <= newest[key]:
@@ -215,6 +219,16 @@ def _ingest_bag(mem: Memory, stream: SnapshotStream, report: IngestReport,
             known.skipped.update(st.skipped)
             known.entity = known.entity or st.entity
             known.note = known.note if st.note else ""
+
+
+def _keep_compressed(bag: Any, conn: Any, data: bytes, items: list[Any]) -> None:
+    """Store a CompressedImage's JPEG/PNG bytes as they came (decoded only to filter): the
+    stream does not grow in the LTM, and export writes the same bytes back."""
+    msg = bag.deserialize(data, conn)
+    for item in items:
+        image = item.fields.get("image")
+        if image is not None:
+            item.fields["image"] = with_original(image, bytes(msg.data))
 
 
 def _reason(err: SnapshotError) -> str:
