@@ -123,6 +123,8 @@ GUARDS: dict[tuple[str, ...], list[dict[str, st.SearchStrategy[Any]]]] = {
                 {"policy": st.sampled_from(BAD_POLICIES)}],
     # a usable token would start the server, which runs until SIGTERM
     ("serve",): [{"token_file": st.sampled_from(BAD_TOKENS)}],
+    # a valid memory starts the web viewer, which runs until Ctrl-C
+    ("view",): [{"memory": st.sampled_from(BAD_PATHS)}],
 }
 
 

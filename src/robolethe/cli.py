@@ -51,6 +51,7 @@ COMMAND_MODULES = [
     "robolethe.io.recording_cli",
     "robolethe.server.cli",
     "robolethe.sim.cli",
+    "robolethe.viewer.cli",
 ]
 # --- end of command modules ---
 

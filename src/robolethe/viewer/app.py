@@ -1,0 +1,484 @@
+"""The viewer's ASGI app (Starlette): the page, its assets and a small JSON API.
+
+Every route reads; none writes. Times are integer nanoseconds in query strings
+(``t=12500000000``), entities their ID text (``entity=Vision/ImageRGB/head_camera/rgb``).
+A snapshot the memory neither holds nor has a ledger row for, an unknown entity or object:
+404 with ``{"error": "..."}``; a malformed parameter: 400.
+
+=====================  =====================================================================
+route                  answers
+=====================  =====================================================================
+``/``                  the page (``static/index.html``; assets under ``/static``)
+``/api/summary``       entities, counts, forgotten by mechanism, sleep runs, episode
+``/api/timeline``      ``start``, ``end``, ``bins``: per bin stored / forgotten by mechanism
+``/api/pick``          ``entity``, ``t``, ``kind`` (kept|forgotten): the nearest such snapshot
+``/api/snapshot``      ``entity``, ``t``: fields, fidelity, ledger rows, why it was forgotten
+``/api/image``         ``entity``, ``t``, ``field``, ``size`` (thumb|full), ``source``
+                       (stored|latent): PNG / JPEG
+``/api/frames``        ``entity``, ``t``, ``n``: stored frames around ``t`` (the strip)
+``/api/asof``          ``t``: each entity's newest stored snapshot at or before ``t``
+``/api/where``         ``object``, ``t``: where did I last see it (simulated episodes)
+``/api/map``           the robot's kept poses, room and places (episodes)
+=====================  =====================================================================
+"""
+
+from __future__ import annotations
+
+import hmac
+import math
+import threading
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from starlette.applications import Starlette
+from starlette.exceptions import HTTPException
+from starlette.middleware import Middleware
+from starlette.requests import Request
+from starlette.responses import HTMLResponse, JSONResponse, Response
+from starlette.routing import Mount, Route
+from starlette.staticfiles import StaticFiles
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+from robolethe.cli_util import TIME_MAX_NS
+from robolethe.errors import RoboletheError
+from robolethe.store.reader import SQLiteReader
+from robolethe.viewer import images
+from robolethe.viewer.episode import EpisodeContext, pose_points
+from robolethe.viewer.index import OFFLINE, EntityIndex, LedgerEntry, MemoryIndex
+
+#: Array fields up to this many elements are sent as numbers; longer ones as a thinned plot.
+MAX_NUMBERS = 64
+#: Points of a plotted array.
+PLOT_POINTS = 256
+#: Most bins a timeline request may ask for.
+MAX_BINS = 4000
+#: Most frames of one strip request.
+MAX_FRAMES = 64
+#: Seconds between checks whether a live memory's file changed.
+REFRESH_S = 2.0
+TOKEN_COOKIE = "robolethe_token"
+
+
+class Viewer:
+    """The state behind the app: the open memory, its index, caches, the episode.
+
+    Args:
+        reader: the LTM, opened read-only (with a decoder for latent-only images).
+        episode: the simulated episode it comes from, if any.
+        live: reload the index when the file changes (a memory still being written).
+        title: what the page calls the memory.
+    """
+
+    def __init__(self, reader: SQLiteReader, episode: EpisodeContext | None = None,
+                 live: bool = False, title: str | None = None) -> None:
+        self.reader = reader
+        self.episode = episode
+        self.live = live
+        self.title = title or Path(reader.path).name
+        self.index = MemoryIndex(reader)
+        self.images = images.ImageCache()
+        self.recall = images.LatentRecall(reader)
+        self._map: dict[str, Any] | None = None
+        self._map_lock = threading.Lock()
+        self._checked = 0.0
+
+    def maybe_refresh(self) -> None:
+        if not self.live:
+            return
+        import time
+
+        now = time.monotonic()
+        if now - self._checked < REFRESH_S:
+            return
+        self._checked = now
+        if self.index.refresh():
+            self.recall.forget_cache()
+            with self._map_lock:
+                self._map = None
+
+    def map_data(self) -> dict[str, Any]:
+        with self._map_lock:
+            if self._map is None:
+                data: dict[str, Any] = {"poses": pose_points(self.reader, self.index)}
+                if self.episode is not None:
+                    data.update(self.episode.map_extras())
+                self._map = data
+            return self._map
+
+
+# --- parameters ---------------------------------------------------------------------------
+
+
+def _param(request: Request, name: str) -> str:
+    value = request.query_params.get(name)
+    if value is None or value == "":
+        raise HTTPException(400, f"missing parameter {name!r}")
+    return value
+
+
+def _time(request: Request, name: str = "t", default: int | None = None) -> int:
+    raw = request.query_params.get(name)
+    if (raw is None or raw == "") and default is not None:
+        return default
+    text = _param(request, name)
+    if not (text.isascii() and text.isdigit()) or len(text) > 19 or int(text) > TIME_MAX_NS:
+        raise HTTPException(400, f"{name} must be a time in integer nanoseconds in "
+                                 f"[0, 2**63), got {text[:40]!r}")
+    return int(text)
+
+
+def _int(request: Request, name: str, default: int, low: int, high: int) -> int:
+    raw = request.query_params.get(name)
+    if raw is None or raw == "":
+        return default
+    if not (raw.isascii() and raw.lstrip("-").isdigit()) or len(raw) > 12:
+        raise HTTPException(400, f"{name} must be an integer, got {raw[:40]!r}")
+    value = int(raw)
+    if not low <= value <= high:
+        raise HTTPException(400, f"{name} must be in [{low}, {high}], got {value}")
+    return value
+
+
+def _entity(viewer: Viewer, request: Request) -> EntityIndex:
+    name = _param(request, "entity")
+    try:
+        return viewer.index.entity(name)
+    except KeyError:
+        raise HTTPException(404, f"the memory has no entity {name[:200]!r}") from None
+
+
+def _viewer(request: Request) -> Viewer:
+    viewer: Viewer = request.app.state.viewer
+    viewer.maybe_refresh()
+    return viewer
+
+
+# --- what a ledger row means ----------------------------------------------------------------
+
+
+def _fmt(x: float | None) -> str:
+    if x is None:
+        return "none"
+    return f"{x:.4g}"
+
+
+def reason(row: LedgerEntry) -> str:
+    """A ledger row in words."""
+    s, thr = row.score, row.threshold
+    verdict = "kept" if row.kept else "forgotten"
+    if row.mechanism == "frequency":
+        return (f"frequency filter: {_fmt(s)} ms since the last kept snapshot, "
+                f"δ_wait = {_fmt(thr)} ms → {verdict}")
+    if row.mechanism == "similarity":
+        return (f"similarity filter (Eq. 1): mean distance to the last kept snapshots "
+                f"{_fmt(s)}, d_min = {_fmt(thr)} → {verdict}")
+    if row.mechanism == "decay":
+        return f"time-based decay (Eq. 2): activation {_fmt(s)}, a_min = {_fmt(thr)} → {verdict}"
+    if row.mechanism == "latent":
+        return (f"latent similarity (Eq. 3): mean cosine distance of latents {_fmt(s)}, "
+                f"a_min,latent = {_fmt(thr)} → {verdict}")
+    if row.mechanism == "budget":
+        return (f"storage budget: value {_fmt(s)} against the eviction cut-off "
+                f"{_fmt(thr)} → {verdict}")
+    if row.mechanism == "out_of_order":
+        return (f"arrived out of order (not newer than the entity's newest snapshot, "
+                f"t = {_fmt(s)} ns) → {verdict}")
+    if row.mechanism == "none":
+        return "no online filter: kept"
+    return f"{row.mechanism}: score {_fmt(s)}, threshold {_fmt(thr)} → {verdict}"
+
+
+def _decided(row: LedgerEntry, t: int, viewer: Viewer) -> str:
+    if not row.offline:
+        return ("online, as the snapshot left working memory (at about its own time, t = "
+                f"{t / 1e9:.3f} s, plus the working memory's length)")
+    run = next((r for r in viewer.index.sleep_runs if r.number == row.sleep_run), None)
+    if run is None:
+        return "offline, by robolethe sleep"
+    after = ("before anything was offered" if run.after_ns is None
+             else f"after snapshots up to t = {run.after_ns / 1e9:.3f} s had been offered")
+    return f"offline, in sleep run {run.number} ({after})"
+
+
+# --- routes ---------------------------------------------------------------------------------
+
+
+def page(request: Request) -> Response:
+    html = resources.files("robolethe.viewer").joinpath("static/index.html").read_text()
+    return HTMLResponse(html, headers={"Cache-Control": "no-cache"})
+
+
+def summary(request: Request) -> Response:
+    viewer = _viewer(request)
+    out = viewer.index.summary()
+    out["title"] = viewer.title
+    out["live"] = viewer.live
+    out["episode"] = viewer.episode.describe() if viewer.episode is not None else None
+    out["has_map"] = "RobotState/Localization/tiago/global_pose" in viewer.index.entities
+    return JSONResponse(out)
+
+
+def timeline(request: Request) -> Response:
+    viewer = _viewer(request)
+    lo, hi = viewer.index.span()
+    start = _time(request, "start", lo)
+    end = _time(request, "end", hi)
+    if end <= start:
+        raise HTTPException(400, f"end ({end}) must be after start ({start})")
+    bins = _int(request, "bins", 600, 1, MAX_BINS)
+    return JSONResponse(viewer.index.timeline(start, end, bins))
+
+
+def pick(request: Request) -> Response:
+    viewer = _viewer(request)
+    entity = _entity(viewer, request)
+    t = _time(request)
+    kind = request.query_params.get("kind", "kept")
+    if kind not in ("kept", "forgotten"):
+        raise HTTPException(400, f"kind must be kept or forgotten, got {kind[:40]!r}")
+    got = entity.nearest_event(t, kind)
+    if got is None:
+        raise HTTPException(404, f"{entity.id} has no {kind} snapshot")
+    return JSONResponse({"entity": str(entity.id), "t": got, "kind": kind})
+
+
+def snapshot(request: Request) -> Response:
+    viewer = _viewer(request)
+    entity = _entity(viewer, request)
+    t = _time(request)
+    return JSONResponse(describe_snapshot(viewer, entity, t))
+
+
+def describe_snapshot(viewer: Viewer, entity: EntityIndex, t: int) -> dict[str, Any]:
+    """Everything the page shows of one snapshot, stored or forgotten.
+
+    Raises:
+        HTTPException: 404, the memory has neither the snapshot nor a ledger row of it.
+    """
+    name = str(entity.id)
+    rows = entity.rows_at(t, viewer.index.mechanisms)
+    stored = entity.is_stored(t)
+    if not stored and not rows:
+        raise HTTPException(404, f"{name}@{t}: no such snapshot, neither stored nor in the "
+                                 "ledger")
+    out: dict[str, Any] = {
+        "entity": name, "t": t, "id": f"{name}@{t}", "state": "stored" if stored else
+        "forgotten", "ledger": [{**r.to_json(), "reason": reason(r)} for r in rows],
+        "previous": entity.stored_at_or_before(t - 1) if t > 0 else None,
+        "next": entity.stored_after(t), "has_latent": entity.has_latent(t)}
+    if stored:
+        snap = viewer.reader.at_or_before(name, t)
+        if snap is None or snap.time_ns != t:
+            raise HTTPException(404, f"{name}@{t} was forgotten since the page loaded")
+        values = snap.fields or {}
+        out["stored_bytes"] = entity.stored_bytes_at(t)
+        out["fields"] = {k: _field(k, v, snap.fidelity(k), entity) for k, v in values.items()}
+        out["fidelity"] = {k: snap.fidelity(k) for k in values}
+        return out
+    gone = next((r for r in rows if not r.kept), rows[-1])
+    stand_in = entity.stored_at_or_before(t)
+    out["forgotten"] = {
+        **gone.to_json(), "reason": reason(gone), "decided": _decided(gone, t, viewer),
+        "stand_in": stand_in,
+        "stand_in_note": ("what an at-or-before query for this time returns now"
+                          if stand_in is not None else
+                          "nothing older is kept: an at-or-before query returns nothing"),
+        "next_kept": entity.stored_after(t)}
+    return out
+
+
+def _field(name: str, value: Any, fidelity: str, index: EntityIndex) -> dict[str, Any]:
+    spec = index.schema.get(name)
+    out: dict[str, Any] = {"fidelity": fidelity}
+    if spec is None:
+        out["kind"] = type(value).__name__
+    else:
+        out.update(kind=spec.kind, dtype=spec.dtype, shape=list(spec.shape))
+    if spec is not None and spec.is_pixels:
+        out["image"] = True
+        return out
+    if isinstance(value, np.ndarray):
+        flat = value.astype(np.float64, copy=False).ravel()
+        finite = flat[np.isfinite(flat)]
+        if finite.size:
+            out["stats"] = {"min": float(finite.min()), "max": float(finite.max()),
+                            "mean": float(finite.mean())}
+        if flat.size <= MAX_NUMBERS:
+            out["values"] = [_json_num(x) for x in flat]
+        else:
+            step = math.ceil(flat.size / PLOT_POINTS)
+            out["plot"] = [_json_num(x) for x in flat[::step]]
+            out["plot_step"] = step
+        return out
+    if isinstance(value, float):
+        out["value"] = _json_num(value)
+    elif isinstance(value, (bool, int, str)):
+        out["value"] = value if not isinstance(value, str) or len(value) <= 2000 else (
+            value[:2000] + f"… ({len(value)} characters)")
+    else:
+        out["value"] = str(value)[:2000]
+    return out
+
+
+def _json_num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def image(request: Request) -> Response:
+    viewer = _viewer(request)
+    entity = _entity(viewer, request)
+    t = _time(request)
+    field = request.query_params.get("field") or entity.image_field
+    spec = entity.schema.get(field or "")
+    if field is None or spec is None or not spec.is_pixels:
+        raise HTTPException(404, f"{entity.id} has no image field {field!r}")
+    size = request.query_params.get("size", "full")
+    source = request.query_params.get("source", "stored")
+    if size not in ("thumb", "full") or source not in ("stored", "latent"):
+        raise HTTPException(400, "size must be thumb or full, source stored or latent")
+    key = (str(entity.id), t, field, size, source)
+    data = viewer.images.get(key)
+    if data is None:
+        if source == "latent":
+            try:
+                pixels = viewer.recall.decode(str(entity.id), t, spec.shape)
+            except KeyError as err:
+                raise HTTPException(404, str(err.args[0])) from None
+        else:
+            if not entity.is_stored(t):
+                raise HTTPException(404, f"{entity.id}@{t} is not stored (forgotten, or never "
+                                         "recorded): no image")
+            snap = viewer.reader.at_or_before(str(entity.id), t)
+            if snap is None or snap.time_ns != t:
+                raise HTTPException(404, f"{entity.id}@{t} was forgotten since the page loaded")
+            pixels = images.to_display(snap[field])
+        data = images.encode(images.to_display(pixels), thumb=size == "thumb")
+        viewer.images.put(key, data)
+    media = "image/jpeg" if size == "thumb" else "image/png"
+    return Response(data, media_type=media, headers={"Cache-Control": "private, max-age=600"})
+
+
+def frames(request: Request) -> Response:
+    viewer = _viewer(request)
+    entity = _entity(viewer, request)
+    t = _time(request)
+    n = _int(request, "n", 12, 1, MAX_FRAMES)
+    times = entity.neighbours(t, before=(n + 1) // 2, after=n // 2)
+    return JSONResponse({"entity": str(entity.id), "t": t, "image_field": entity.image_field,
+                         "frames": [{"t": x, "latent_only": entity.is_rebuilt(x)}
+                                    for x in times]})
+
+
+def as_of(request: Request) -> Response:
+    viewer = _viewer(request)
+    t = _time(request)
+    out = {}
+    for name, e in viewer.index.entities.items():
+        got = e.stored_at_or_before(t)
+        out[name] = {"t": got, "age_s": None if got is None else (t - got) / 1e9,
+                     "stored_up_to_t": int(np.searchsorted(e.stored_t, t, side="right")),
+                     "forgotten_up_to_t": int(np.searchsorted(e.forgot_t, t, side="right"))}
+    return JSONResponse({"t": t, "entities": out})
+
+
+def where(request: Request) -> Response:
+    viewer = _viewer(request)
+    if viewer.episode is None:
+        raise HTTPException(404, "this memory is not from a simulated episode (open the "
+                                 "episode folder, or pass --episode DIR)")
+    name = _param(request, "object")
+    t = _time(request, "t", viewer.index.span()[1])
+    try:
+        answer = viewer.episode.where(viewer.index, viewer.reader, name, t)
+    except KeyError:
+        raise HTTPException(404, f"the episode has no object {name[:100]!r}") from None
+    except RoboletheError as err:
+        raise HTTPException(404, str(err)) from None
+    return JSONResponse(answer)
+
+
+def map_route(request: Request) -> Response:
+    viewer = _viewer(request)
+    data = viewer.map_data()
+    if data.get("poses") is None and viewer.episode is None:
+        raise HTTPException(404, "the memory has no robot pose entity to draw a map of")
+    return JSONResponse(data)
+
+
+def _api_missing(request: Request) -> Response:
+    raise HTTPException(404, f"no such API route: {request.url.path[:200]}")
+
+
+async def _http_error(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, HTTPException)
+    return JSONResponse({"error": exc.detail}, status_code=exc.status_code)
+
+
+async def _server_error(request: Request, exc: Exception) -> Response:
+    # a damaged file found while answering: say what, as JSON, instead of a bare 500
+    return JSONResponse({"error": f"{type(exc).__name__}: {exc}"}, status_code=500)
+
+
+class TokenGate:
+    """Lets through requests carrying the token (``Authorization: Bearer``, the cookie set
+    by a first ``?token=`` visit, or ``?token=`` itself); answers others 401."""
+
+    def __init__(self, app: ASGIApp, token: str) -> None:
+        self.app = app
+        self.token = token.encode()
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        request = Request(scope)
+        given = request.query_params.get("token", "")
+        auth = request.headers.get("authorization", "")
+        candidates = [given, request.cookies.get(TOKEN_COOKIE, ""),
+                      auth[7:] if auth.startswith("Bearer ") else ""]
+        if not any(hmac.compare_digest(c.encode(), self.token) for c in candidates if c):
+            response: Response = JSONResponse(
+                {"error": "this viewer needs its token: open the URL with ?token=TOKEN"},
+                status_code=401)
+            await response(scope, receive, send)
+            return
+        if given:
+
+            async def send_with_cookie(message: Any) -> None:
+                if message["type"] == "http.response.start":
+                    cookie = (f"{TOKEN_COOKIE}={self.token.decode()}; Path=/; HttpOnly; "
+                              "SameSite=Strict")
+                    message.setdefault("headers", []).append((b"set-cookie", cookie.encode()))
+                await send(message)
+
+            await self.app(scope, receive, send_with_cookie)
+            return
+        await self.app(scope, receive, send)
+
+
+def create_app(viewer: Viewer, token: str | None = None) -> Starlette:
+    """The ASGI app serving ``viewer``; with ``token``, every request must carry it."""
+    routes = [
+        Route("/", page),
+        Route("/api/summary", summary),
+        Route("/api/timeline", timeline),
+        Route("/api/pick", pick),
+        Route("/api/snapshot", snapshot),
+        Route("/api/image", image),
+        Route("/api/frames", frames),
+        Route("/api/asof", as_of),
+        Route("/api/where", where),
+        Route("/api/map", map_route),
+        Route("/api/{rest:path}", _api_missing),
+        Mount("/static", StaticFiles(packages=[("robolethe.viewer", "static")]), name="static"),
+    ]
+    middleware = [Middleware(TokenGate, token=token)] if token else []
+    app = Starlette(routes=routes, middleware=middleware,
+                    exception_handlers={HTTPException: _http_error, Exception: _server_error})
+    app.state.viewer = viewer
+    return app
+
+
+__all__ = ["OFFLINE", "Viewer", "create_app", "describe_snapshot", "reason"]

@@ -1,0 +1,169 @@
+"""Starting the viewer: open the memory, bind the address, run uvicorn.
+
+Everything that can fail is done in :meth:`ViewerOptions.prepare`, before the URL is printed:
+the memory is opened (read-only) and indexed, the episode read, the token checked and the
+socket bound, so a port in use or a damaged LTM is one clear error and never a half-started
+server. Binding follows ``robolethe serve``: loopback by default; any other address needs
+``allow_remote`` and the server's token (:mod:`robolethe.server.auth`), which every request
+must then carry.
+"""
+
+from __future__ import annotations
+
+import signal
+import socket
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from robolethe.store.reader import SQLiteReader
+from robolethe.viewer.errors import ViewerError
+
+
+@dataclass
+class Prepared:
+    """A viewer ready to serve: the app, its bound socket and the URL to print."""
+
+    app: Any
+    sock: socket.socket
+    url: str
+    reader: SQLiteReader
+    quiet: bool
+    note: str = ""
+
+    def banner(self) -> str:
+        return (f"robolethe viewer: {self.url}  ({self.note}; Ctrl-C stops it)" if self.note
+                else f"robolethe viewer: {self.url}  (Ctrl-C stops it)")
+
+
+@dataclass
+class ViewerOptions:
+    """What ``robolethe view`` was asked for."""
+
+    memory: Path | None = None
+    connect: str | None = None
+    episode: Path | None = None
+    host: str = "127.0.0.1"
+    port: int = 8765
+    allow_remote: bool = False
+    token_file: str | None = None
+    registry: str | None = None
+    live: bool | None = None
+    quiet: bool = False
+
+    def _ltm_path(self) -> tuple[Path, str | None]:
+        """The LTM file to open, and the served memory's name if ``connect``."""
+        if self.connect is not None:
+            from robolethe.server.client import connect
+
+            with connect(self.connect, registry=self.registry,
+                         token_file=self.token_file) as remote:
+                info = remote.info()
+            path = Path(info["ltm"])
+            if not path.is_file():
+                raise ViewerError(f"memory {self.connect} is served from {info['ltm']}, which "
+                                  "is not a file on this machine: run the viewer where the "
+                                  "server runs")
+            return path, self.connect
+        assert self.memory is not None
+        path = self.memory
+        if path.is_dir():
+            if not (path / "raw.ltm").is_file():
+                raise ViewerError(f"{path} is a folder without raw.ltm: give an LTM file or "
+                                  "an episode folder of robolethe simulate")
+            return path / "raw.ltm", None
+        if not path.exists():
+            raise ViewerError(f"{path}: no such LTM")
+        return path, None
+
+    def prepare(self) -> Prepared:
+        """Open, index and bind.
+
+        Raises:
+            RoboletheError: an unusable memory, episode or token, or a remote host without
+                ``allow_remote``.
+            OSError: the address cannot be bound (``errno.EADDRINUSE``: the port is in use).
+        """
+        from robolethe.server.memory_server import is_loopback
+
+        token = None
+        if not is_loopback(self.host):
+            if not self.allow_remote:
+                raise ViewerError(f"--host {self.host} is not a loopback address: pass "
+                                  "--allow-remote if you mean it (the page and its token "
+                                  "cross the network in clear text)")
+            from robolethe.server.auth import check_server_token, load_token
+
+            token = check_server_token(load_token(token_file=self.token_file))
+        path, served = self._ltm_path()
+        episode_dir = self.episode if self.episode is not None else (
+            self.memory if self.memory is not None and self.memory.is_dir() else None)
+
+        import robolethe
+        from robolethe.viewer.app import Viewer, create_app
+        from robolethe.viewer.episode import EpisodeContext
+
+        reader = robolethe.open_ltm(path)
+        try:
+            episode = EpisodeContext.find(path, episode_dir)
+            live = self.live if self.live is not None else served is not None
+            title = f"{served} ({path.name})" if served else str(path)
+            viewer = Viewer(reader, episode, live=live, title=title)
+            app = create_app(viewer, token=token)
+            sock = _bind(self.host, self.port)
+        except BaseException:
+            reader.close()
+            raise
+        host = f"[{self.host}]" if ":" in self.host and not self.host.startswith("[") else \
+            self.host
+        url = f"http://{host}:{sock.getsockname()[1]}/"
+        note = "give ?token=TOKEN once" if token else ""
+        counts = viewer.index.summary()
+        snaps = sum(e["stored"] + e["forgotten"] for e in counts["entities"])
+        what = f"{len(counts['entities'])} entities, {snaps} snapshots"
+        note = f"{what}; {note}" if note else what
+        return Prepared(app, sock, url, reader, self.quiet, note)
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    try:
+        # no SO_REUSEADDR on purpose: a port another process listens on must be refused
+        sock.bind((host.strip("[]"), port))
+        sock.listen(128)
+    except OSError:
+        sock.close()
+        raise
+    sock.set_inheritable(True)
+    return sock
+
+
+def run_viewer(prepared: Prepared) -> None:
+    """Serve until Ctrl-C or SIGTERM, then close the memory and return."""
+    import uvicorn
+
+    config = uvicorn.Config(prepared.app, log_level="warning" if prepared.quiet else "info",
+                            access_log=not prepared.quiet, lifespan="off")
+    server = uvicorn.Server(config)
+    # uvicorn shuts down gracefully on SIGINT/SIGTERM and then raises the signal again for
+    # the handler in place before it; a quiet one here makes that an ordinary return (exit
+    # status 0, no KeyboardInterrupt traceback).
+    quiet = {sig: signal.signal(sig, _ignore) for sig in (signal.SIGINT, signal.SIGTERM)} \
+        if threading.current_thread() is threading.main_thread() else {}
+    try:
+        server.run(sockets=[prepared.sock])
+    finally:
+        for sig, handler in quiet.items():
+            signal.signal(sig, handler)
+        prepared.sock.close()
+        prepared.reader.close()
+
+
+def _ignore(signum: int, frame: FrameType | None) -> None:
+    """Nothing: the signal has been handled (uvicorn stopped)."""
+
+
+__all__ = ["Prepared", "ViewerOptions", "run_viewer"]

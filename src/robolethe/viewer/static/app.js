@@ -1,0 +1,609 @@
+// robolethe viewer: the page. Plain JS, no libraries, nothing from the network but this app.
+"use strict";
+
+const COLOURS = {
+  kept: "#4a6fa5", none: "#4a6fa5", frequency: "#e6a23c", similarity: "#d9534f",
+  out_of_order: "#8e44ad", decay: "#16a085", latent: "#2f80ed", budget: "#a0522d",
+  encoded: "#f2c94c", latent_only: "#f2994a", lossy: "#bb6bd9", bytes: "#2e7d32",
+  sleep: "#16a085", cursor: "#c0392b", answer: "#2e7d32", reference: "#1d2430",
+};
+const FALLBACK = ["#7f8c8d", "#95a5a6", "#34495e", "#c0392b"];
+const ROW_H = 64;         // one entity's row (kept band on top, forgotten band below)
+const TOP_H = 34;         // sleep runs and bytes held
+const AXIS_H = 22;
+
+const state = {
+  summary: null, view: null, bins: null, cursor: null, selected: null,
+  answer: null, map: null, visionEntity: null, drag: null, fetchSeq: 0,
+};
+
+// --- helpers ------------------------------------------------------------------------------
+
+function api(path, params) {
+  const q = new URLSearchParams();
+  for (const [k, v] of Object.entries(params || {})) q.set(k, String(v));
+  return fetch("api/" + path + (params ? "?" + q : "")).then(async (r) => {
+    const body = await r.json().catch(() => ({ error: r.statusText }));
+    if (!r.ok) throw new Error(body.error || r.statusText);
+    return body;
+  });
+}
+function imageUrl(entity, t, opts) {
+  const q = new URLSearchParams({ entity, t: String(t), size: "full", source: "stored", ...opts });
+  return "api/image?" + q;
+}
+const el = (id) => document.getElementById(id);
+function h(tag, attrs, ...kids) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs || {})) {
+    if (k === "class") e.className = v; else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
+    else if (v !== null && v !== undefined) e.setAttribute(k, v);
+  }
+  for (const k of kids) if (k !== null && k !== undefined) e.append(k);
+  return e;
+}
+function secs(ns) { return (Number(ns) / 1e9).toFixed(3) + " s"; }
+function bytes(n) {
+  const u = ["B", "KB", "MB", "GB"]; let i = 0;
+  while (Math.abs(n) >= 1024 && i < u.length - 1) { n /= 1024; i++; }
+  return (i ? n.toFixed(1) : n.toFixed(0)) + " " + u[i];
+}
+function colour(mech) {
+  if (COLOURS[mech]) return COLOURS[mech];
+  const i = state.summary.mechanisms.indexOf(mech);
+  return FALLBACK[Math.max(0, i) % FALLBACK.length];
+}
+function showError(err) {
+  const box = el("error");
+  box.textContent = String(err.message || err);
+  box.hidden = false;
+  clearTimeout(showError.timer);
+  showError.timer = setTimeout(() => { box.hidden = true; }, 6000);
+}
+function fmt(x) { return x === null || x === undefined ? "none" : Number(x).toPrecision(4); }
+
+// --- layout -------------------------------------------------------------------------------
+
+function canvasGeom() {
+  const c = el("tl");
+  const w = c.clientWidth;
+  const n = state.summary.entities.length;
+  const hgt = TOP_H + n * ROW_H + AXIS_H;
+  return { c, w, hgt, n };
+}
+function xOf(t) {
+  const { w } = canvasGeom();
+  const [a, b] = state.view;
+  return ((Number(t) - a) / (b - a)) * w;
+}
+function tOf(x) {
+  const { w } = canvasGeom();
+  const [a, b] = state.view;
+  return Math.round(a + (x / w) * (b - a));
+}
+
+function layoutRows() {
+  const labels = el("labels");
+  labels.innerHTML = "";
+  const top = h("div", { class: "row-label", style: `top:0;height:${TOP_H}px` },
+    h("span", { class: "counts" }, "sleep runs · bytes held by time"));
+  labels.append(top);
+  state.summary.entities.forEach((e, i) => {
+    const forgotten = Object.entries(e.forgotten_by).map(([m, c]) => `${m} ${c}`).join(", ");
+    const row = h("div", {
+      class: "row-label entity-row", "data-entity": e.id,
+      style: `top:${TOP_H + i * ROW_H}px;height:${ROW_H}px`,
+    },
+    h("div", { class: "name" }, e.id),
+    h("div", { class: "counts" }, "kept ", h("b", { class: "kept-count" }, String(e.stored)),
+      " · forgotten ", h("b", { class: "forgotten-count" }, String(e.forgotten)),
+      e.forgotten_unlogged ? ` (+${e.forgotten_unlogged} unlogged)` : ""),
+    h("div", { class: "counts by-mechanism" }, forgotten || "nothing forgotten"));
+    labels.append(row);
+  });
+  const { c, hgt } = canvasGeom();
+  c.style.height = hgt + "px";
+  labels.style.height = hgt + "px";
+}
+
+function legend() {
+  const box = el("legend");
+  box.innerHTML = "";
+  const item = (name, col) => h("span", {}, h("span", { class: "swatch", style: `background:${col}` }), name);
+  box.append(item("kept", COLOURS.kept));
+  for (const m of state.summary.mechanisms) {
+    if (m === "none") continue;
+    if (state.summary.entities.some((e) => e.forgotten_by[m])) box.append(item("forgotten: " + m, colour(m)));
+  }
+  if (state.summary.entities.some((e) => e.encoded)) box.append(item("encoded (latent)", COLOURS.encoded));
+  if (state.summary.entities.some((e) => e.latent_only)) box.append(item("latent only", COLOURS.latent_only));
+  if (state.summary.entities.some((e) => e.lossy)) box.append(item("lossy tier", COLOURS.lossy));
+  box.append(item("bytes held", COLOURS.bytes), item("sleep run", COLOURS.sleep), item("cursor", COLOURS.cursor));
+}
+
+// --- the timeline -------------------------------------------------------------------------
+
+function fetchBins() {
+  const seq = ++state.fetchSeq;
+  const { w } = canvasGeom();
+  const bins = Math.max(50, Math.min(4000, Math.floor(w / 2)));
+  const [a, b] = state.view;
+  return api("timeline", { start: Math.max(0, Math.floor(a)), end: Math.ceil(b), bins })
+    .then((data) => { if (seq === state.fetchSeq) { state.bins = data; draw(); } })
+    .catch(showError);
+}
+let fetchTimer = null;
+function refetchSoon() {
+  draw();
+  clearTimeout(fetchTimer);
+  fetchTimer = setTimeout(fetchBins, 80);
+}
+
+function draw() {
+  const { c, w, hgt } = canvasGeom();
+  const dpr = window.devicePixelRatio || 1;
+  if (c.width !== Math.round(w * dpr) || c.height !== Math.round(hgt * dpr)) {
+    c.width = Math.round(w * dpr); c.height = Math.round(hgt * dpr);
+  }
+  const g = c.getContext("2d");
+  g.setTransform(dpr, 0, 0, dpr, 0, 0);
+  g.clearRect(0, 0, w, hgt);
+  g.fillStyle = "#fff"; g.fillRect(0, 0, w, hgt);
+  const data = state.bins;
+  if (data && data.start_ns !== undefined) {
+    const a = data.start_ns, b = data.end_ns, n = data.bins;
+    const bx = (i) => xOf(a + ((b - a) * i) / n);
+    // bytes held (all entities), scaled to the band
+    const held = data.bytes_held;
+    const maxHeld = Math.max(1, ...held);
+    g.strokeStyle = COLOURS.bytes; g.lineWidth = 1.5; g.beginPath();
+    held.forEach((v, i) => {
+      const x = bx(i + 1), y = TOP_H - 4 - (v / maxHeld) * (TOP_H - 10);
+      if (i === 0) g.moveTo(bx(0), y); g.lineTo(x, y);
+    });
+    g.stroke();
+    g.fillStyle = COLOURS.bytes; g.font = "10px sans-serif";
+    g.fillText(bytes(maxHeld) + " held", 4, 10);
+    // sleep runs: when they ran (memory time) and what they judged
+    for (const r of state.summary.sleep_runs) {
+      const x0 = xOf(r.judged_from_ns), x1 = xOf(r.judged_to_ns);
+      g.fillStyle = "rgba(22,160,133,0.18)"; g.fillRect(x0, 4, Math.max(1, x1 - x0), TOP_H - 8);
+      if (r.after_ns !== null) {
+        const x = xOf(r.after_ns);
+        g.fillStyle = COLOURS.sleep;
+        g.beginPath(); g.moveTo(x, 2); g.lineTo(x - 5, 12); g.lineTo(x + 5, 12); g.fill();
+        g.fillText("sleep " + r.number, x + 6, 12);
+      }
+    }
+    state.summary.entities.forEach((e, row) => {
+      const y0 = TOP_H + row * ROW_H;
+      const mid = y0 + ROW_H / 2;
+      g.strokeStyle = "#dde1e6"; g.beginPath(); g.moveTo(0, y0 + 0.5); g.lineTo(w, y0 + 0.5); g.stroke();
+      g.strokeStyle = "#eef0f3"; g.beginPath(); g.moveTo(0, mid + 0.5); g.lineTo(w, mid + 0.5); g.stroke();
+      const d = data.entities[e.id];
+      if (!d) return;
+      const band = ROW_H / 2 - 6;
+      const maxKept = Math.max(1, ...d.stored);
+      let maxGone = 1;
+      const mechs = Object.keys(d.forgotten);
+      for (let i = 0; i < n; i++) {
+        let s = 0; for (const m of mechs) s += d.forgotten[m][i];
+        if (s > maxGone) maxGone = s;
+      }
+      for (let i = 0; i < n; i++) {
+        const x = bx(i), bw = Math.max(1, bx(i + 1) - x);
+        if (d.stored[i]) {
+          const hh = Math.max(2, Math.sqrt(d.stored[i] / maxKept) * band);
+          g.fillStyle = COLOURS.kept; g.fillRect(x, mid - 2 - hh, bw, hh);
+          if (d.latent_only[i]) {
+            g.fillStyle = COLOURS.latent_only;
+            g.fillRect(x, mid - 2 - hh, bw, Math.max(1, hh * d.latent_only[i] / d.stored[i]));
+          } else if (d.lossy && d.lossy[i]) {
+            g.fillStyle = COLOURS.lossy;
+            g.fillRect(x, mid - 2 - hh, bw, Math.max(1, hh * d.lossy[i] / d.stored[i]));
+          }
+        }
+        if (d.encoded[i]) { g.fillStyle = COLOURS.encoded; g.fillRect(x, y0 + 2, bw, 2); }
+        let y = mid + 2;
+        let total = 0; for (const m of mechs) total += d.forgotten[m][i];
+        if (!total) continue;
+        const hh = Math.max(2, Math.sqrt(total / maxGone) * band);
+        for (const m of mechs) {
+          const c = d.forgotten[m][i];
+          if (!c) continue;
+          const part = (hh * c) / total;
+          g.fillStyle = colour(m); g.fillRect(x, y, bw, Math.max(1, part)); y += part;
+        }
+      }
+    });
+  }
+  // time axis
+  const [a, b] = state.view;
+  const yAxis = hgt - AXIS_H;
+  g.strokeStyle = "#9aa3ad"; g.beginPath(); g.moveTo(0, yAxis + 0.5); g.lineTo(w, yAxis + 0.5); g.stroke();
+  const span = (b - a) / 1e9;
+  const steps = [1e-3, 2e-3, 5e-3, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 30, 60, 120, 300, 600, 1800, 3600, 7200, 21600, 86400];
+  const step = steps.find((s) => span / s <= Math.max(2, w / 90)) || 86400;
+  g.fillStyle = "#4b5563"; g.font = "11px sans-serif";
+  for (let s = Math.ceil(a / 1e9 / step) * step; s <= b / 1e9; s += step) {
+    const x = xOf(s * 1e9);
+    g.fillRect(x, yAxis, 1, 5);
+    g.fillText(step < 1 ? s.toFixed(3) + " s" : s.toFixed(0) + " s", x + 2, yAxis + 15);
+  }
+  // answer markers
+  if (state.answer) {
+    const marks = [["answer", state.answer.time_ns, COLOURS.answer, "last seen"]];
+    if (state.answer.reference) marks.push(["reference", state.answer.reference.time_ns, COLOURS.reference, "reference"]);
+    for (const [, t, col, label] of marks) {
+      if (t === null || t === undefined) continue;
+      const x = xOf(t);
+      g.strokeStyle = col; g.setLineDash([4, 3]); g.lineWidth = 1.5;
+      g.beginPath(); g.moveTo(x, 0); g.lineTo(x, yAxis); g.stroke(); g.setLineDash([]);
+      g.fillStyle = col; g.fillText(label + " " + state.answer.object, x + 3, yAxis - 4);
+    }
+  }
+  if (state.cursor !== null) {
+    const x = xOf(state.cursor);
+    g.strokeStyle = COLOURS.cursor; g.lineWidth = 1.5;
+    g.beginPath(); g.moveTo(x, 0); g.lineTo(x, yAxis); g.stroke();
+  }
+  if (state.selected) {
+    const row = state.summary.entities.findIndex((e) => e.id === state.selected.entity);
+    if (row >= 0) {
+      const x = xOf(state.selected.t), y = TOP_H + row * ROW_H + (state.selected.kind === "forgotten" ? ROW_H * 0.75 : ROW_H * 0.25);
+      g.strokeStyle = "#111"; g.lineWidth = 2; g.beginPath(); g.arc(x, y, 6, 0, 2 * Math.PI); g.stroke();
+    }
+  }
+  const [va, vb] = state.view;
+  el("window").textContent = `showing ${secs(va)} – ${secs(vb)}`;
+}
+
+// --- interaction --------------------------------------------------------------------------
+
+function clampView(a, b) {
+  const [lo, hi] = [state.summary.start_ns, state.summary.end_ns];
+  const pad = (hi - lo) * 0.02;
+  const minSpan = 1e6;  // 1 ms
+  let span = Math.max(minSpan, Math.min(b - a, hi - lo + 2 * pad));
+  a = Math.max(lo - pad, Math.min(a, hi + pad - span));
+  return [a, a + span];
+}
+
+function setupTimeline() {
+  const c = el("tl");
+  c.addEventListener("wheel", (ev) => {
+    ev.preventDefault();
+    const rect = c.getBoundingClientRect();
+    const t = tOf(ev.clientX - rect.left);
+    const k = Math.exp(ev.deltaY * 0.0015);
+    const [a, b] = state.view;
+    state.view = clampView(t - (t - a) * k, t + (b - t) * k);
+    refetchSoon();
+  }, { passive: false });
+  c.addEventListener("mousedown", (ev) => {
+    state.drag = { x: ev.clientX, view: state.view.slice(), moved: false };
+  });
+  window.addEventListener("mousemove", (ev) => {
+    if (!state.drag) return;
+    const dx = ev.clientX - state.drag.x;
+    if (Math.abs(dx) > 3) state.drag.moved = true;
+    if (!state.drag.moved) return;
+    const { w } = canvasGeom();
+    const [a, b] = state.drag.view;
+    const dt = (dx / w) * (b - a);
+    state.view = clampView(a - dt, b - dt);
+    refetchSoon();
+  });
+  window.addEventListener("mouseup", (ev) => {
+    if (!state.drag) return;
+    const moved = state.drag.moved;
+    state.drag = null;
+    if (!moved && ev.target === c) clickAt(ev);
+  });
+  c.addEventListener("dblclick", () => resetZoom());
+  window.addEventListener("resize", () => { draw(); refetchSoon(); });
+}
+
+function resetZoom() {
+  state.view = clampView(state.summary.start_ns, state.summary.end_ns);
+  refetchSoon();
+}
+
+function clickAt(ev) {
+  const rect = el("tl").getBoundingClientRect();
+  const x = ev.clientX - rect.left, y = ev.clientY - rect.top;
+  const t = tOf(x);
+  setCursor(t);
+  const row = Math.floor((y - TOP_H) / ROW_H);
+  if (y < TOP_H || row >= state.summary.entities.length) return;
+  const entity = state.summary.entities[row].id;
+  const kind = (y - TOP_H - row * ROW_H) < ROW_H / 2 ? "kept" : "forgotten";
+  api("pick", { entity, t, kind }).then((p) => select(entity, p.t, kind)).catch(showError);
+}
+
+function setCursor(t) {
+  state.cursor = Math.max(0, Math.round(t));
+  el("asof").value = (state.cursor / 1e9).toFixed(3);
+  draw();
+  loadStrip();
+  drawMap();
+}
+
+// --- the strip ----------------------------------------------------------------------------
+
+let stripSeq = 0;
+function loadStrip() {
+  const entity = state.visionEntity;
+  if (!entity || state.cursor === null) return;
+  const seq = ++stripSeq;
+  api("frames", { entity, t: state.cursor, n: 12 }).then((data) => {
+    if (seq !== stripSeq) return;
+    const strip = el("strip");
+    strip.innerHTML = "";
+    const current = data.frames.filter((f) => f.t <= state.cursor).pop();
+    for (const f of data.frames) {
+      const fig = h("figure", {
+        class: current && f.t === current.t ? "current" : "", "data-t": String(f.t),
+        title: f.latent_only ? "recalled from its latent (the raw image was dropped)" : "kept frame",
+        onclick: () => { select(entity, f.t, "kept"); },
+      },
+      h("img", { loading: "lazy", alt: "frame at " + secs(f.t),
+        src: imageUrl(entity, f.t, { size: "thumb" }) }),
+      h("figcaption", {}, secs(f.t) + (f.latent_only ? " (latent)" : "")));
+      strip.append(fig);
+    }
+    if (!data.frames.length) strip.append(h("p", { class: "muted" }, "no kept frames"));
+  }).catch(showError);
+}
+
+// --- the detail panel ---------------------------------------------------------------------
+
+function select(entity, t, kind) {
+  state.selected = { entity, t, kind };
+  draw();
+  return api("snapshot", { entity, t }).then(showSnapshot).catch(showError);
+}
+
+function sparkline(values) {
+  const c = h("canvas", { class: "spark", width: "400", height: "60" });
+  const g = c.getContext("2d");
+  const vs = values.filter((v) => v !== null);
+  const lo = Math.min(...vs), hi = Math.max(...vs);
+  g.strokeStyle = COLOURS.kept; g.beginPath();
+  values.forEach((v, i) => {
+    if (v === null) return;
+    const x = (i / Math.max(1, values.length - 1)) * 398 + 1;
+    const y = 58 - ((v - lo) / (hi - lo || 1)) * 56;
+    if (i === 0) g.moveTo(x, y); else g.lineTo(x, y);
+  });
+  g.stroke();
+  return c;
+}
+
+function fieldView(s, name, f) {
+  const box = h("div", { class: "field" },
+    h("span", { class: "fname" }, name + " "),
+    h("span", { class: "meta" }, `${f.kind}${f.dtype ? " " + f.dtype : ""}${f.shape && f.shape.length ? " [" + f.shape.join("×") + "]" : ""} `),
+    h("span", { class: "fidelity " + f.fidelity }, f.fidelity));
+  if (f.image) {
+    const img = h("img", { class: "full", alt: name, src: imageUrl(s.entity, s.t, { field: name }) });
+    box.append(h("div", {}, img));
+    if (f.fidelity === "latent") box.append(h("div", { class: "muted" }, "reconstructed: only its latent vector is kept; the decoder made this image"));
+    if (s.has_latent && f.fidelity !== "latent") {
+      const b = h("button", { type: "button", onclick: () => {
+        box.append(h("div", { class: "muted" }, "recalled from its latent vector:"),
+          h("img", { class: "full recalled", alt: name + " from latent",
+            src: imageUrl(s.entity, s.t, { field: name, source: "latent" }) }));
+        b.remove();
+      } }, "recall from latent");
+      box.append(b);
+    }
+  } else if (f.values) {
+    const tbl = h("table", {});
+    const row = h("tr", {});
+    f.values.forEach((v, i) => { row.append(h("td", { title: "[" + i + "]" }, v === null ? "NaN" : Number(v).toPrecision(6))); });
+    tbl.append(row);
+    box.append(h("div", { style: "overflow-x:auto" }, tbl));
+  } else if (f.plot) {
+    box.append(sparkline(f.plot), h("div", { class: "muted" },
+      `every ${f.plot_step}th value; min ${fmt(f.stats && f.stats.min)}, max ${fmt(f.stats && f.stats.max)}, mean ${fmt(f.stats && f.stats.mean)}`));
+  } else if ("value" in f) {
+    box.append(h("div", {}, String(f.value)));
+  }
+  return box;
+}
+
+function showSnapshot(s) {
+  const box = el("detail");
+  box.innerHTML = "";
+  box.append(h("h2", {}, "Snapshot ", h("span", { class: "state " + s.state }, s.state)),
+    h("div", { class: "id" }, s.id), h("div", { class: "muted" }, "t = " + secs(s.t)));
+  if (s.forgotten) {
+    const f = s.forgotten;
+    const why = h("div", { class: "why", "data-mechanism": f.mechanism },
+      h("div", { class: "reason" }, "Forgotten by " + f.mechanism),
+      h("div", {}, f.reason),
+      h("div", {}, `score ${fmt(f.score)} · threshold ${fmt(f.threshold)}`),
+      h("div", {}, "decided " + f.decided));
+    if (f.stand_in !== null) {
+      why.append(h("div", {}, "stands in for it: ",
+        h("span", { class: "link stand-in", onclick: () => select(s.entity, f.stand_in, "kept") },
+          secs(f.stand_in)), ` (${((s.t - f.stand_in) / 1e9).toFixed(3)} s older; ${f.stand_in_note})`));
+      const ent = state.summary.entities.find((e) => e.id === s.entity);
+      if (ent && ent.image_field) why.append(h("img", { class: "full", alt: "stand-in", src: imageUrl(s.entity, f.stand_in, { size: "thumb" }) }));
+    } else {
+      why.append(h("div", {}, f.stand_in_note));
+    }
+    box.append(why);
+  } else {
+    box.append(h("div", {}, `stored ${bytes(s.stored_bytes || 0)}` + (s.has_latent ? " · has a latent vector" : "")));
+  }
+  if (s.ledger.length) {
+    box.append(h("h2", {}, "Ledger"));
+    for (const r of s.ledger) {
+      box.append(h("div", { class: "ledger-row" }, h("span", { class: "swatch", style: `background:${colour(r.mechanism)}` }), r.reason));
+    }
+  }
+  if (s.fields) {
+    box.append(h("h2", {}, "Fields"));
+    for (const [name, f] of Object.entries(s.fields)) box.append(fieldView(s, name, f));
+  }
+  const nav = h("div", {});
+  if (s.previous !== null) nav.append(h("button", { type: "button", onclick: () => select(s.entity, s.previous, "kept") }, "◀ previous kept"));
+  if (s.next !== null) nav.append(h("button", { type: "button", onclick: () => select(s.entity, s.next, "kept") }, "next kept ▶"));
+  box.append(nav);
+}
+
+// --- as of t, where did I last see --------------------------------------------------------
+
+function parseSeconds(text) {
+  const v = Number(String(text).trim().replace(/s$/, ""));
+  if (!Number.isFinite(v) || v < 0) throw new Error("as of t: give seconds, e.g. 12.5");
+  return Math.round(v * 1e9);
+}
+
+function asOf() {
+  let t;
+  try { t = parseSeconds(el("asof").value); } catch (e) { showError(e); return; }
+  setCursor(t);
+  api("asof", { t }).then((data) => {
+    const box = el("asof-result");
+    box.innerHTML = "";
+    box.append(h("b", {}, "As of " + secs(t) + ": newest kept snapshot at or before it"));
+    for (const [name, r] of Object.entries(data.entities)) {
+      const line = h("div", { class: "asof-row", "data-entity": name }, name + ": ");
+      if (r.t === null) line.append("nothing kept yet");
+      else line.append(h("span", { class: "link", onclick: () => select(name, r.t, "kept") }, secs(r.t)),
+        ` (${r.age_s.toFixed(3)} s old; ${r.stored_up_to_t} kept, ${r.forgotten_up_to_t} forgotten up to t)`);
+      box.append(line);
+    }
+    box.hidden = false;
+  }).catch(showError);
+}
+
+function whereLastSeen() {
+  const object = el("where-object").value;
+  const t = state.cursor !== null ? state.cursor : state.summary.end_ns;
+  el("where-go").disabled = true;
+  api("where", { object, t }).then((a) => {
+    state.answer = a;
+    const box = el("answer");
+    box.innerHTML = "";
+    box.className = "answer" + (a.correct === false || a.time_ns === null ? " wrong" : "");
+    const pos = (p) => p ? `(${p[0].toFixed(2)}, ${p[1].toFixed(2)}) m` : "unknown";
+    box.append(h("b", {}, `Where did I last see ${object}? (as of ${secs(t)})`));
+    if (a.time_ns === null) box.append(h("div", {}, a.complete ? "Not in any kept frame." : `No answer yet: searched ${a.frames_detected} frames within the time limit.`));
+    else box.append(h("div", {}, "Memory: at ", h("span", { class: "link", onclick: () => select(state.visionEntity, a.time_ns, "kept") }, secs(a.time_ns)),
+      `, robot at ${pos(a.position)}` + (a.reconstructed ? " (seen in a reconstructed frame)" : "")));
+    if (a.reference) box.append(h("div", {}, `Without forgetting (every raw frame): ${a.reference.time_ns === null ? "never seen" : secs(a.reference.time_ns) + ", robot at " + pos(a.reference.position)}`));
+    if (a.ground_truth) box.append(h("div", {}, `Ground truth (renderer): last visible ${a.ground_truth.time_ns === null ? "never" : "at " + secs(a.ground_truth.time_ns) + ", robot at " + pos(a.ground_truth.position)}; the object was at ${pos(a.ground_truth.object_position)}`));
+    if (a.error_m !== undefined) box.append(h("div", {}, `${a.correct ? "correct" : "wrong"}: ${a.error_m.toFixed(2)} m from the ${a.compared_with === "reference" ? "no-forgetting answer" : "ground truth"} (tolerance 0.5 m)`));
+    box.append(h("div", { class: "muted" }, `${a.frames_kept_before} kept frames up to t; ${a.from_cache} answered from the episode's detection cache, ${a.frames_detected} detected now`));
+    box.hidden = false;
+    draw(); drawMap();
+  }).catch(showError).finally(() => { el("where-go").disabled = false; });
+}
+
+// --- the map ------------------------------------------------------------------------------
+
+function drawMap() {
+  const m = state.map;
+  if (!m) return;
+  const c = el("map"), g = c.getContext("2d");
+  const W = c.width, H = c.height;
+  g.clearRect(0, 0, W, H);
+  const pts = (m.poses && m.poses.xy) || [];
+  let xs = pts.map((p) => p[0]), ys = pts.map((p) => p[1]);
+  if (m.true_path) { xs = xs.concat(m.true_path.map((p) => p[0])); ys = ys.concat(m.true_path.map((p) => p[1])); }
+  let [x0, x1, y0, y1] = [Math.min(...xs, 0), Math.max(...xs, 1), Math.min(...ys, 0), Math.max(...ys, 1)];
+  if (m.room && m.room.x_m) { [x0, x1] = m.room.x_m; [y0, y1] = m.room.y_m; }
+  const s = Math.min((W - 20) / (x1 - x0 || 1), (H - 20) / (y1 - y0 || 1));
+  const px = (x) => 10 + (x - x0) * s, py = (y) => H - 10 - (y - y0) * s;
+  g.strokeStyle = "#9aa3ad"; g.strokeRect(px(x0), py(y1), (x1 - x0) * s, (y1 - y0) * s);
+  if (m.true_path) {
+    g.strokeStyle = "rgba(0,0,0,0.15)"; g.beginPath();
+    m.true_path.forEach((p, i) => (i ? g.lineTo(px(p[0]), py(p[1])) : g.moveTo(px(p[0]), py(p[1]))));
+    g.stroke();
+  }
+  for (const p of m.places || []) {
+    g.fillStyle = "#6b7480"; g.fillRect(px(p.x) - 2, py(p.y) - 2, 4, 4);
+    g.font = "10px sans-serif"; g.fillText(p.name, px(p.x) + 4, py(p.y) - 3);
+  }
+  const times = (m.poses && m.poses.times) || [];
+  const [a, b] = [state.summary.start_ns, state.summary.end_ns];
+  pts.forEach((p, i) => {
+    const f = (times[i] - a) / (b - a || 1);
+    g.fillStyle = `hsl(${220 - 200 * f}, 70%, 45%)`;
+    g.fillRect(px(p[0]) - 1, py(p[1]) - 1, 2, 2);
+  });
+  if (state.cursor !== null && times.length) {
+    let i = -1; for (let k = 0; k < times.length; k++) { if (times[k] <= state.cursor) i = k; else break; }
+    if (i >= 0) {
+      g.strokeStyle = COLOURS.cursor; g.lineWidth = 2;
+      g.beginPath(); g.arc(px(pts[i][0]), py(pts[i][1]), 6, 0, 2 * Math.PI); g.stroke(); g.lineWidth = 1;
+    }
+  }
+  const a2 = state.answer;
+  const mark = (p, col, label) => {
+    if (!p) return;
+    g.fillStyle = col; g.beginPath(); g.arc(px(p[0]), py(p[1]), 5, 0, 2 * Math.PI); g.fill();
+    g.font = "11px sans-serif"; g.fillText(label, px(p[0]) + 7, py(p[1]) + 4);
+  };
+  if (a2) {
+    if (a2.reference) mark(a2.reference.position, COLOURS.reference, "reference");
+    mark(a2.position, COLOURS.answer, "last seen " + a2.object);
+    if (a2.ground_truth) mark(a2.ground_truth.object_position, "#e6a23c", a2.object);
+  }
+  el("map-legend").textContent = `${m.poses ? m.poses.total : 0} kept poses (colour: time, blue → red)` +
+    (m.true_path ? "; grey: the whole recorded path" : "") + "; red circle: the robot at the cursor";
+}
+
+// --- start --------------------------------------------------------------------------------
+
+function showSleeps() {
+  const runs = state.summary.sleep_runs;
+  if (!runs.length) return;
+  const box = el("sleeps");
+  for (const r of runs) {
+    const gone = Object.entries(r.forgotten).map(([m, c]) => `${m} ${c}`).join(", ") || "nothing";
+    box.append(h("div", { class: "sleep" }, `run ${r.number}`,
+      r.after_ns !== null ? ` after ${secs(r.after_ns)}` : "",
+      `: judged ${secs(r.judged_from_ns)} – ${secs(r.judged_to_ns)}, forgot ${gone}, kept ${r.kept}`));
+  }
+  el("sleeps-panel").hidden = false;
+}
+
+async function start() {
+  const s = await api("summary");
+  state.summary = s;
+  el("title").textContent = s.title + (s.live ? " (live)" : "");
+  const stored = s.entities.reduce((n, e) => n + e.stored, 0);
+  const forgotten = s.entities.reduce((n, e) => n + e.forgotten, 0);
+  el("totals").textContent = `${s.entities.length} entities · ${stored} kept · ${forgotten} forgotten · ${bytes(s.file_bytes)} on disk · ${secs(s.start_ns)} – ${secs(s.end_ns)}`;
+  el("totals").dataset.kept = String(stored);
+  el("totals").dataset.forgotten = String(forgotten);
+  const vision = s.entities.find((e) => e.image_field);
+  state.visionEntity = vision ? vision.id : null;
+  el("strip-entity").textContent = vision ? vision.id : "(no image entity)";
+  layoutRows(); legend(); showSleeps();
+  state.view = clampView(s.start_ns, s.end_ns);
+  setupTimeline();
+  el("zoom-reset").addEventListener("click", resetZoom);
+  el("asof-go").addEventListener("click", asOf);
+  el("asof").addEventListener("keydown", (ev) => { if (ev.key === "Enter") asOf(); });
+  if (s.episode && s.episode.objects.length) {
+    const sel = el("where-object");
+    for (const o of s.episode.objects) sel.append(h("option", { value: o }, o));
+    el("where-box").hidden = false;
+    el("where-go").addEventListener("click", whereLastSeen);
+  }
+  await fetchBins();
+  setCursor(s.end_ns);
+  if (s.has_map || s.episode) {
+    api("map").then((m) => { state.map = m; el("map-panel").hidden = false; drawMap(); }).catch(() => {});
+  }
+  document.body.dataset.ready = "1";
+}
+
+window.viewer = { state, xOf, tOf, select, setCursor, rowTop: (i) => TOP_H + i * ROW_H, ROW_H, TOP_H };
+start().catch(showError);

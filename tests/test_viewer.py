@@ -1,0 +1,444 @@
+"""The memory viewer's JSON API (through Starlette's test client) and `robolethe view`.
+
+The memory is built here: a head camera that sees coloured two-tone objects (so the
+episode's "where did I last see X?" has answers), a hand camera kept only as latents, robot
+poses, online forgetting (frequency, similarity) and two sleeps (decay, encoding).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+pytest.importorskip("starlette")
+from starlette.testclient import TestClient  # noqa: E402
+
+from robolethe import Memory, open_ltm  # noqa: E402
+from robolethe.cli import cli  # noqa: E402
+from robolethe.encoders.wae import TrainedEncoder, WAEConfig  # noqa: E402
+from robolethe.policy import Policy  # noqa: E402
+from robolethe.sleep import sleep  # noqa: E402
+from robolethe.viewer import open_viewer  # noqa: E402
+from robolethe.viewer.app import create_app  # noqa: E402
+
+HEAD = "Vision/ImageRGB/head_camera/rgb"
+HAND = "Vision/ImageRGB/hand_camera/rgb"
+POSE = "RobotState/Localization/tiago/global_pose"
+OBJECTS = [("red_cup", (230, 23, 23), (23, 23, 230)),
+           ("red_box", (230, 23, 23), (242, 242, 242)),
+           ("blue_toy", (23, 23, 230), (230, 230, 23))]
+FRAME_NS = 100_000_000  # 10 Hz
+N_FRAMES = 60
+
+ONLINE = """
+name = "viewer-test"
+[[rule]]
+match = "Vision/ImageRGB/head_camera"
+[rule.online.frequency]
+delta_wait_ms = 150
+[rule.online.similarity]
+distance = "mse"
+d_min = 2.0
+n = 1
+[[rule]]
+match = "RobotState"
+[rule.online.frequency]
+delta_wait_ms = 150
+"""
+OFFLINE = """
+name = "viewer-test-sleep"
+[[rule]]
+match = "Vision/ImageRGB/hand_camera"
+[rule.offline]
+keep_raw = false
+[rule.offline.encoding]
+encoder = "wae"
+[[rule]]
+match = "RobotState"
+[rule.offline.decay]
+mode = "normalized"
+function = "exponential"
+a_min = 1.3
+"""
+
+
+def objects_in(i: int) -> list[tuple[str, int, int]]:
+    """Which objects frame ``i`` shows, and where."""
+    out = []
+    if i < 30:
+        out.append(("red_cup", 20, 40))
+    if i >= 25:
+        out.append(("blue_toy", 100, 60))
+    if i == 10:
+        out.append(("red_box", 60, 40))
+    return out
+
+
+def head_frame(i: int) -> np.ndarray:
+    img = np.full((120, 160, 3), (140, 130, 120), np.uint8)
+    colours = {name: (p, s) for name, p, s in OBJECTS}
+    for name, x, y in objects_in(i):
+        p, s = colours[name]
+        cv2.rectangle(img, (x, y), (x + 14, y + 20), p, -1)
+        cv2.rectangle(img, (x, y - 5), (x + 14, y - 1), s, -1)
+    x = 4 * ((i // 6) % 30)  # the view changes every 0.6 s: similar frames in between
+    cv2.rectangle(img, (x, 100), (x + 8, 108), (250, 250, 250), -1)
+    return img
+
+
+def pose(i: int) -> np.ndarray:
+    return np.array([0.1 * i - 3.0, 0.05 * i - 1.0, 0.01 * i])
+
+
+def build_episode(root: Path) -> Path:
+    """An episode-like folder (episode.json with objects, ground truth) and a forgetful LTM
+    of it, recorded in two sessions with a sleep after each."""
+    root.mkdir(parents=True, exist_ok=True)
+    meta = {"seed": 5, "duration_s": N_FRAMES * FRAME_NS / 1e9, "profile": "test",
+            "room": {"x_m": [-4.0, 4.0], "y_m": [-3.0, 3.0]},
+            "places": {"table": {"kind": "table", "stations": [[-2.0, 0.5, 0.0]]}},
+            "objects": [{"name": n, "primary_rgb": list(p), "secondary_rgb": list(s)}
+                        for n, p, s in OBJECTS]}
+    (root / "episode.json").write_text(json.dumps(meta))
+    names = [n for n, _, _ in OBJECTS]
+    visible = np.zeros((N_FRAMES, len(names)), np.int32)
+    for i in range(N_FRAMES):
+        for name, _, _ in objects_in(i):
+            visible[i, names.index(name)] = 300
+    poses = np.stack([pose(i) for i in range(N_FRAMES)])
+    object_poses = np.zeros((N_FRAMES, len(names), 7))
+    object_poses[:, :, 0] = np.arange(len(names))
+    np.savez(root / "ground_truth.npz", frame_times_ns=np.arange(N_FRAMES) * FRAME_NS,
+             visible_pixels=visible, robot_pose=poses, object_poses=object_poses,
+             object_names=np.array(names))
+    ltm = root / "forgetful.ltm"
+    encoder = TrainedEncoder.untrained(WAEConfig(image_size=32, latent_dim=16, base_channels=8))
+    policy = Policy.from_toml(ONLINE)
+    rng = np.random.default_rng(4)
+    for lo, hi in ((0, N_FRAMES // 2), (N_FRAMES // 2, N_FRAMES)):
+        with Memory(ltm, policy=policy, capacity=4) as mem:
+            for i in range(lo, hi):
+                t = i * FRAME_NS
+                mem.commit(HEAD, t, {"image": head_frame(i)})
+                mem.commit(POSE, t, {"pose": pose(i)})
+                if i % 5 == 0:
+                    mem.commit(HAND, t, {"image": rng.integers(0, 255, (32, 32, 3), np.uint8)})
+        sleep(ltm, Policy.from_toml(OFFLINE), encoder=encoder, progress=False)
+    return ltm
+
+
+@pytest.fixture(scope="module")
+def episode_ltm(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return build_episode(tmp_path_factory.mktemp("viewer") / "ep")
+
+
+@pytest.fixture(scope="module")
+def client(episode_ltm: Path) -> Any:
+    viewer = open_viewer(episode_ltm)
+    with TestClient(create_app(viewer)) as c:
+        yield c
+    viewer.reader.close()
+
+
+def expected_counts(ltm: Path) -> dict[str, tuple[int, int]]:
+    """(stored, forgotten) per entity, straight from the reader and its ledger."""
+    with open_ltm(ltm) as r:
+        return {str(e): (r.count(e), len({row.time_ns for row in r.ledger(e) if not row.kept}))
+                for e in r.entities()}
+
+
+def digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_summary_counts_match_the_ledger(client: Any, episode_ltm: Path) -> None:
+    got = client.get("/api/summary").json()
+    want = expected_counts(episode_ltm)
+    assert {e["id"]: (e["stored"], e["forgotten"]) for e in got["entities"]} == want
+    by_id = {e["id"]: e for e in got["entities"]}
+    head = by_id[HEAD]
+    assert head["forgotten_by"].keys() <= {"frequency", "similarity"}
+    assert head["forgotten_by"].get("frequency", 0) > 0
+    assert head["forgotten_by"].get("similarity", 0) > 0
+    assert by_id[POSE]["forgotten_by"].get("decay", 0) > 0
+    assert by_id[HAND]["latent_only"] == by_id[HAND]["stored"] > 0
+    assert [r["number"] for r in got["sleep_runs"]] == [1, 2]
+    # the second sleep ran after the first session's snapshots had been offered
+    assert got["sleep_runs"][1]["after_ns"] >= (N_FRAMES - 1) * FRAME_NS
+    assert got["episode"]["objects"] == [n for n, _, _ in OBJECTS]
+
+
+def test_timeline_bins_add_up_to_the_counts(client: Any, episode_ltm: Path) -> None:
+    s = client.get("/api/summary").json()
+    got = client.get("/api/timeline", params={"start": s["start_ns"], "end": s["end_ns"],
+                                               "bins": 37}).json()
+    for name, (stored, forgotten) in expected_counts(episode_ltm).items():
+        e = got["entities"][name]
+        assert len(e["stored"]) == 37
+        assert sum(e["stored"]) == stored
+        assert sum(sum(v) for v in e["forgotten"].values()) == forgotten
+    assert got["bytes_held"] == sorted(got["bytes_held"])  # cumulative by time
+    # a window: only what lies in it
+    half = client.get("/api/timeline", params={"start": 0, "end": 1_000_000_000,
+                                                "bins": 10}).json()
+    assert sum(half["entities"][HEAD]["stored"]) < sum(got["entities"][HEAD]["stored"])
+
+
+def test_a_forgotten_snapshot_says_why_and_what_stands_in(client: Any,
+                                                          episode_ltm: Path) -> None:
+    with open_ltm(episode_ltm) as r:
+        gone = next(row for row in r.ledger(HEAD) if not row.kept
+                    and row.mechanism == "similarity")
+        stand_in = r.at_or_before(HEAD, gone.time_ns, with_data=False)
+    picked = client.get("/api/pick", params={"entity": HEAD, "t": gone.time_ns + 1,
+                                              "kind": "forgotten"}).json()
+    assert picked["t"] == gone.time_ns
+    s = client.get("/api/snapshot", params={"entity": HEAD, "t": gone.time_ns}).json()
+    assert s["state"] == "forgotten"
+    why = s["forgotten"]
+    assert why["mechanism"] == "similarity"
+    assert why["score"] == pytest.approx(gone.score)
+    assert why["threshold"] == pytest.approx(gone.threshold)
+    assert "d_min = 2" in why["reason"] and "forgotten" in why["reason"]
+    assert why["decided"].startswith("online")
+    assert stand_in is not None and why["stand_in"] == stand_in.time_ns
+    # decay: decided in a sleep run
+    with open_ltm(episode_ltm) as r:
+        decayed = next(row for row in r.ledger(POSE) if row.mechanism == "decay"
+                       and not row.kept)
+    d = client.get("/api/snapshot", params={"entity": POSE, "t": decayed.time_ns}).json()
+    assert d["forgotten"]["offline"] and "sleep run" in d["forgotten"]["decided"]
+
+
+def test_a_stored_snapshot_shows_its_fields(client: Any, episode_ltm: Path) -> None:
+    with open_ltm(episode_ltm) as r:
+        snap = r.latest(POSE)
+        head = r.latest(HEAD)
+    assert snap is not None and head is not None
+    s = client.get("/api/snapshot", params={"entity": POSE, "t": snap.time_ns}).json()
+    assert s["state"] == "stored"
+    assert s["fields"]["pose"]["values"] == pytest.approx(list(snap["pose"]))
+    assert s["fields"]["pose"]["fidelity"] == "raw"
+    img = client.get("/api/image", params={"entity": HEAD, "t": head.time_ns})
+    assert img.status_code == 200 and img.headers["content-type"] == "image/png"
+    decoded = cv2.imdecode(np.frombuffer(img.content, np.uint8), cv2.IMREAD_COLOR)
+    assert np.array_equal(decoded[:, :, ::-1], head["image"])  # full size, lossless
+    thumb = client.get("/api/image", params={"entity": HEAD, "t": head.time_ns,
+                                             "size": "thumb"})
+    assert thumb.headers["content-type"] == "image/jpeg" and thumb.content[:2] == b"\xff\xd8"
+    again = client.get("/api/image", params={"entity": HEAD, "t": head.time_ns,
+                                             "size": "thumb"})
+    assert again.content == thumb.content
+    assert client.app.state.viewer.images.hits >= 1  # the second came from the cache
+
+
+def test_latent_only_images_are_recalled(client: Any, episode_ltm: Path) -> None:
+    with open_ltm(episode_ltm) as r:
+        snap = r.latest(HAND)
+    assert snap is not None and snap.reconstructed == frozenset({"image"})
+    s = client.get("/api/snapshot", params={"entity": HAND, "t": snap.time_ns}).json()
+    assert s["fields"]["image"]["fidelity"] == "latent" and s["has_latent"]
+    img = client.get("/api/image", params={"entity": HAND, "t": snap.time_ns})
+    decoded = cv2.imdecode(np.frombuffer(img.content, np.uint8), cv2.IMREAD_COLOR)
+    assert decoded.shape == (32, 32, 3)
+    assert np.array_equal(decoded[:, :, ::-1], snap["image"])
+    rec = client.get("/api/image", params={"entity": HAND, "t": snap.time_ns,
+                                           "source": "latent"})
+    assert rec.status_code == 200
+    # the head camera was never encoded: nothing to recall from
+    with open_ltm(episode_ltm) as r:
+        head = r.latest(HEAD, with_data=False)
+    assert head is not None
+    missing = client.get("/api/image", params={"entity": HEAD, "t": head.time_ns,
+                                               "source": "latent"})
+    assert missing.status_code == 404 and "no latent" in missing.json()["error"]
+
+
+def test_strip_and_as_of(client: Any, episode_ltm: Path) -> None:
+    with open_ltm(episode_ltm) as r:
+        times = r.times(HEAD)
+        t = int(times[len(times) // 2]) + 1
+        newest = r.at_or_before(HEAD, t, with_data=False)
+    f = client.get("/api/frames", params={"entity": HEAD, "t": t, "n": 6}).json()
+    got = [x["t"] for x in f["frames"]]
+    assert len(got) == 6 and got == sorted(got) and newest is not None
+    assert newest.time_ns in got and sum(x <= t for x in got) == 3
+    a = client.get("/api/asof", params={"t": t}).json()
+    assert a["entities"][HEAD]["t"] == newest.time_ns
+    assert a["entities"][HEAD]["stored_up_to_t"] == int(np.searchsorted(times, t, "right"))
+
+
+def test_where_did_i_last_see(client: Any) -> None:
+    end = (N_FRAMES - 1) * FRAME_NS
+    blue = client.get("/api/where", params={"object": "blue_toy", "t": end}).json()
+    assert blue["complete"] and blue["time_ns"] is not None
+    assert blue["ground_truth"]["time_ns"] == end
+    cup = client.get("/api/where", params={"object": "red_cup", "t": end}).json()
+    assert cup["time_ns"] is not None and cup["time_ns"] <= 29 * FRAME_NS
+    assert cup["ground_truth"]["time_ns"] == 29 * FRAME_NS
+    assert cup["position"] == pytest.approx(list(pose(cup["time_ns"] // FRAME_NS)[:2]))
+    assert "error_m" in cup and cup["compared_with"] == "ground_truth"
+    # as of a time before the box appeared, it was never seen
+    box = client.get("/api/where", params={"object": "red_box", "t": 5 * FRAME_NS}).json()
+    assert box["time_ns"] is None and box["ground_truth"]["time_ns"] is None
+    m = client.get("/api/map").json()
+    assert m["poses"]["total"] > 0 and m["room"]["x_m"] == [-4.0, 4.0]
+    assert len(m["true_path"]) == N_FRAMES
+
+
+def test_bad_requests_are_json_errors(client: Any, episode_ltm: Path) -> None:
+    cases = [
+        ("/api/snapshot", {"entity": HEAD, "t": 123}, 404, "no such snapshot"),
+        ("/api/snapshot", {"entity": "Vision/Nope/x/y", "t": 0}, 404, "no entity"),
+        ("/api/snapshot", {"entity": HEAD, "t": "abc"}, 400, "integer nanoseconds"),
+        ("/api/snapshot", {"entity": HEAD}, 400, "missing parameter"),
+        ("/api/snapshot", {"entity": HEAD, "t": str(2**63)}, 400, "2**63"),
+        ("/api/image", {"entity": HEAD, "t": 123}, 404, "not stored"),
+        ("/api/image", {"entity": POSE, "t": 0}, 404, "no image field"),
+        ("/api/timeline", {"start": 10, "end": 5}, 400, "must be after"),
+        ("/api/timeline", {"bins": 10**6}, 400, "bins"),
+        ("/api/where", {"object": "unicorn"}, 404, "no object"),
+        ("/api/nothing", {}, 404, "no such API route"),
+    ]
+    for path, params, status, text in cases:
+        r = client.get(path, params=params)
+        assert r.status_code == status, (path, params, r.text)
+        assert text in r.json()["error"], (path, params, r.text)
+    page = client.get("/")
+    assert page.status_code == 200 and "robolethe" in page.text
+    for asset in re.findall(r'(?:src|href)="(static/[^"]+)"', page.text):
+        assert client.get("/" + asset).status_code == 200, asset
+    assert "http" not in " ".join(re.findall(r'(?:src|href)="([^"]+)"', page.text))
+
+
+def test_the_viewer_never_writes(episode_ltm: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "copy.ltm"
+    copy.write_bytes(episode_ltm.read_bytes())
+    os.chmod(copy, 0o444)
+    before = digest(copy)
+    viewer = open_viewer(copy)
+    try:
+        with TestClient(create_app(viewer)) as c:
+            s = c.get("/api/summary").json()
+            for e in s["entities"]:
+                c.get("/api/timeline")
+                if e["stored"]:
+                    c.get("/api/snapshot", params={"entity": e["id"], "t": e["last_ns"]})
+    finally:
+        viewer.reader.close()
+    assert digest(copy) == before
+
+
+def test_a_token_guards_a_remote_viewer(episode_ltm: Path) -> None:
+    viewer = open_viewer(episode_ltm)
+    token = "t" * 32
+    try:
+        with TestClient(create_app(viewer, token=token)) as c:
+            refused = c.get("/api/summary")
+            assert refused.status_code == 401 and "token" in refused.json()["error"]
+            assert c.get("/api/summary", headers={"Authorization": "Bearer " + token}
+                         ).status_code == 200
+            first = c.get("/", params={"token": token})
+            assert first.status_code == 200 and "robolethe_token" in first.headers["set-cookie"]
+            assert c.get("/api/summary").status_code == 200  # the cookie carries it now
+    finally:
+        viewer.reader.close()
+
+
+# --- the command ----------------------------------------------------------------------------
+
+
+def run_cli(args: list[str]) -> Any:
+    result = CliRunner().invoke(cli, args, catch_exceptions=True,
+                                env={"ROBOLETHE_TOKEN": None, "ROBOLETHE_TOKEN_FILE": None})
+    assert isinstance(result.exception, SystemExit), result.exc_info
+    return result
+
+
+def test_view_refuses_bad_input(episode_ltm: Path, tmp_path: Path) -> None:
+    junk = tmp_path / "junk.ltm"
+    junk.write_bytes(b"not an sqlite file at all" * 10)
+    folder = tmp_path / "empty-folder"
+    folder.mkdir()
+    cases = [
+        ([str(tmp_path / "missing.ltm")], "no such LTM"),
+        ([str(junk)], "not a robolethe LTM"),
+        ([str(folder)], "without raw.ltm"),
+        ([], "either an LTM"),
+        ([str(episode_ltm), "--host", "0.0.0.0"], "--allow-remote"),
+        ([str(episode_ltm), "--host", "0.0.0.0", "--allow-remote"], "needs a token"),
+        ([str(episode_ltm), "--episode", str(folder)], "not an episode folder"),
+    ]
+    for args, text in cases:
+        result = run_cli(["view", *args])
+        assert result.exit_code == 2, (args, result.output)
+        lines = [line for line in result.output.splitlines() if line.strip()]
+        assert lines[-1].startswith("error: ") and text in lines[-1], (args, result.output)
+    assert not junk.with_name("junk.ltm-wal").exists()
+
+
+def test_view_says_when_the_port_is_in_use(episode_ltm: Path) -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        result = run_cli(["view", str(episode_ltm), "--port", str(port)])
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines()[-1] == (
+        f"error: port {port} on 127.0.0.1 is in use (another viewer?): pick another with "
+        "--port, or --port 0 for a free one")
+
+
+def start_view(args: list[str]) -> tuple[subprocess.Popen[str], str]:
+    """`robolethe view ARGS --port 0` in a subprocess; its URL once it listens."""
+    proc = subprocess.Popen([sys.executable, "-m", "robolethe.cli", "view", *args, "--port",
+                             "0", "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    m = re.search(r"(http://127\.0\.0\.1:\d+/)", line)
+    if not m:
+        proc.kill()
+        raise AssertionError(f"no URL in {line!r}; stderr: {proc.communicate()[1]}")
+    return proc, m.group(1)
+
+
+def test_view_serves_an_episode_folder(episode_ltm: Path, tmp_path: Path) -> None:
+    import httpx
+
+    folder = tmp_path / "episode"
+    folder.mkdir()
+    for name in ("episode.json", "ground_truth.npz"):
+        (folder / name).write_bytes((episode_ltm.parent / name).read_bytes())
+    (folder / "raw.ltm").write_bytes(episode_ltm.read_bytes())
+    proc, url = start_view([str(folder)])
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                s = httpx.get(url + "api/summary", timeout=5).json()
+                break
+            except httpx.TransportError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+        assert s["path"].endswith("raw.ltm") and s["episode"]["objects"]
+        assert {e["id"]: (e["stored"], e["forgotten"]) for e in s["entities"]} == \
+            expected_counts(folder / "raw.ltm")
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+    assert proc.returncode == 0, proc.stderr.read() if proc.stderr else ""
