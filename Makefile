@@ -12,13 +12,29 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	# CPU build of PyTorch that lies on these machines' disk; never a bare `torch`.
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[dev,fleet]'
+	$(PY) -m pip install -q -e '.[dev,fleet,viewer]'
 	touch $(STAMP)
+
+# The viewer's browser tests drive Debian's chromium (Playwright's own browser download is
+# not used). As root with apt-get (a CI box) it is installed; otherwise a note says how, and
+# those tests are skipped.
+CHROMIUM := /usr/bin/chromium
+CHROMIUM_STAMP := $(VENV)/.chromium
+
+$(CHROMIUM_STAMP): $(STAMP)
+	@if [ -x $(CHROMIUM) ]; then touch $@; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  DEBIAN_FRONTEND=noninteractive apt-get update -q && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium && touch $@; \
+	else \
+	  echo "note: $(CHROMIUM) is missing, so the viewer's browser tests will be skipped;" \
+	       "install it with: sudo apt-get install chromium" >&2; \
+	fi
 
 demo: $(STAMP)
 	$(VENV)/bin/robolethe demo
 
-test: $(STAMP)
+test: $(STAMP) $(CHROMIUM_STAMP)
 	$(PY) -m pytest -q
 
 # Rules and strictness are set in pyproject.toml ([tool.ruff], [tool.mypy]).
