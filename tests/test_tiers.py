@@ -196,7 +196,8 @@ def test_latent_tier_with_compact_latents_and_a_referenced_encoder(tmp_path: Pat
         assert dtypes == {"int8"}
     assert check_ltm(path, deep=True).ok
     model_path.rename(tmp_path / "moved.model")
-    with open_ltm(path) as ltm, pytest.raises(StoreError, match="shared model file .* cannot be read"):
+    with open_ltm(path) as ltm, \
+            pytest.raises(StoreError, match="shared model file .* cannot be read"):
         ltm.latest(CAM) and ltm.at_or_before(CAM, 0)
     (tmp_path / "moved.model").write_bytes(b"something else")
     model_path.write_bytes(b"something else")
