@@ -582,7 +582,9 @@ async function start() {
   el("totals").textContent = `${s.entities.length} entities · ${stored} kept · ${forgotten} forgotten · ${bytes(s.file_bytes)} on disk · ${secs(s.start_ns)} – ${secs(s.end_ns)}`;
   el("totals").dataset.kept = String(stored);
   el("totals").dataset.forgotten = String(forgotten);
-  const vision = s.entities.find((e) => e.image_field);
+  // the strip follows the camera with the most kept frames (the head camera of an episode)
+  const vision = s.entities.filter((e) => e.image_field)
+    .sort((a, b) => (b.id === "Vision/ImageRGB/head_camera/rgb") - (a.id === "Vision/ImageRGB/head_camera/rgb") || b.stored - a.stored)[0];
   state.visionEntity = vision ? vision.id : null;
   el("strip-entity").textContent = vision ? vision.id : "(no image entity)";
   layoutRows(); legend(); showSleeps();
