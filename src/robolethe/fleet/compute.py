@@ -69,10 +69,10 @@ def ray_session(address: str, *, num_cpus: int | None = None,
     except ImportError as err:
         raise FleetError(f"--ray needs the fleet extra ({err}): pip install "
                          "'robolethe[fleet]'") from err
+    check_address(address)
     if ray.is_initialized():
         yield
         return
-    check_address(address)
     kwargs: dict[str, Any] = {"include_dashboard": False, "configure_logging": False,
                               "log_to_driver": True}
     if address == "local":

@@ -94,7 +94,7 @@ def find_pose_entity(reader: SQLiteReader) -> MemoryID | None:
         if not str(eid).startswith(POSE_PREFIX):
             continue
         spec = reader.schema(eid).get("pose")
-        if spec is not None and spec.kind == "array" and spec.dtype[0] in "fiu":
+        if spec is not None and spec.kind == "array" and np.dtype(spec.dtype).kind in "fiu":
             return eid
     return None
 

@@ -331,7 +331,7 @@ def similar(store: FleetStore, *, vector: np.ndarray | None = None, encoder: str
         return []
     try:
         table = ds.to_table(
-            columns=["robot", "entity", "t", "pose"],
+            columns=["robot", "entity", "t", "pose", "_distance"],
             filter=f"encoder = {quote(encoder)}{exclude}{_robot_filter(robots)}",
             prefilter=True,
             nearest={"column": "vector", "q": q, "k": int(k), "metric": "cosine"})
