@@ -20,7 +20,7 @@ boto3 = pytest.importorskip("boto3", reason="the fleet extra is not installed")
 
 from click.testing import CliRunner  # noqa: E402
 
-from robolethe import Memory, open_ltm  # noqa: E402
+from robolethe import Memory, MemoryID, open_ltm  # noqa: E402
 from robolethe.cli import cli  # noqa: E402
 from robolethe.fleet.compute import check_address, sleep_many  # noqa: E402
 from robolethe.fleet.errors import FleetError  # noqa: E402
@@ -395,9 +395,9 @@ def test_cli_publish_and_fleet_queries(s3, memories, tmp_path, encoder_file):
         newest = m.latest(POSE).time_ns
         frame = int(m.times(IMAGE_ID)[5])
     seen = _run(["fleet", "last-seen", uri, POSE], endpoint)
-    assert seen.exit_code == 0 and f"tiago-1" in seen.output and f"@{newest}" in seen.output
+    assert seen.exit_code == 0 and "tiago-1" in seen.output and f"@{newest}" in seen.output
     ref = f"tiago-1/{IMAGE_ID}@{frame}"
-    assert parse_snapshot_ref(ref) == ("tiago-1", parse_snapshot_ref(ref)[1], frame)
+    assert parse_snapshot_ref(ref) == ("tiago-1", MemoryID.parse(IMAGE_ID), frame)
     near = _run(["fleet", "similar", uri, ref, "-k", "3"], endpoint)
     assert near.exit_code == 0 and len(near.output.strip().splitlines()) == 3
     assert "pose" in near.output
