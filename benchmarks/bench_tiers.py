@@ -1,0 +1,239 @@
+"""Benchmark of the storage tiers: bytes per frame and codec time, compact latents, and what
+a small memory costs after sleep.
+
+Reports, in one run:
+
+1. Bytes per frame for each tier and codec (PNG as consolidation writes it, lossless WebP,
+   lossy WebP and JPEG at three qualities, the latent vector as float32/float16/int8) on
+   rendered 320×240 frames (an episode's ``raw.ltm``) and on the real 640×480 camera frames
+   of Debian's ``visp-images-data`` (``mbt/cube``; skipped if the package is missing), with
+   encode and decode time per frame (best of three runs) and the share of PNG's bytes.
+2. With ``--encoder``: Eq. 3 (the latent filter) on the episode's latents stored as float32,
+   float16 and int8+scale: how many decisions change.
+3. With ``--encoder``: a 40 s memory recorded through ``--policy`` (default ``table1-16``)
+   and slept with encoding, the encoder stored embedded, as float16 and by reference, against
+   its raw images at the same kept share (target: at most 10 % more).
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_tiers.py [--episode DIR] [--encoder MODEL]
+                                               [--frames N] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import sqlite3
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robolethe.snapshot import FieldSpec
+from robolethe.store import codec
+
+ROOT = Path(__file__).resolve().parents[1]
+VISP = "/usr/share/visp-images-data/ViSP-images/mbt/cube/*.pgm"
+CAMERA = "Vision/ImageRGB/head_camera/rgb"
+CODECS: list[tuple[str, str, int]] = [
+    ("png (consolidation)", "png", 0),
+    ("webp-lossless", "webp-lossless", 0),
+    *[(f"webp q{q}", "webp", q) for q in (50, 75, 90)],
+    *[(f"jpeg q{q}", "jpeg", q) for q in (50, 75, 90)],
+]
+
+
+def best_seconds(fn: Callable[[], Any], repeats: int = 3) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def episode_frames(ltm: Path, n: int) -> list[np.ndarray]:
+    """``n`` head-camera frames spread over an episode's raw LTM."""
+    from robolethe import open_ltm
+
+    with open_ltm(ltm) as store:
+        times = store.times(CAMERA)
+        pick = times[np.linspace(0, len(times) - 1, min(n, len(times))).astype(int)]
+        return [img for _, img in store.data_arrays(CAMERA, "image", pick.tolist())]
+
+
+def visp_frames(n: int) -> list[np.ndarray]:
+    import cv2
+
+    files = sorted(glob.glob(VISP))
+    step = max(1, len(files) // n)
+    return [cv2.imread(f, cv2.IMREAD_UNCHANGED) for f in files[::step][:n]]
+
+
+def codec_table(frames: list[np.ndarray], latent_dim: int) -> list[dict[str, Any]]:
+    spec = FieldSpec("array", "|u1", tuple(frames[0].shape))
+    rows = []
+    png_bytes = None
+    for label, name, quality in CODECS:
+        q = quality or codec.DEFAULT_QUALITY
+        blobs = [codec.encode_image(spec, f, name, q) for f in frames]
+        enc = best_seconds(lambda name=name, q=q: [codec.encode_image(spec, f, name, q)
+                                                   for f in frames])
+        dec = best_seconds(lambda name=name, blobs=blobs: [codec.decode(spec, name, b)
+                                                           for b in blobs])
+        size = float(np.mean([len(b) for b in blobs]))
+        png_bytes = png_bytes or size
+        err = float(np.mean([np.abs(codec.decode(spec, name, b).astype(int) - f).mean()
+                             for b, f in zip(blobs, frames, strict=True)]))
+        rows.append({"codec": label, "tier": codec.tier_of(name), "bytes_per_frame": size,
+                     "share_of_png": size / png_bytes, "encode_ms": 1e3 * enc / len(frames),
+                     "decode_ms": 1e3 * dec / len(frames), "mean_abs_error": err})
+    for dtype, itemsize in (("float32", 4), ("float16", 2), ("int8", 1)):
+        size = latent_dim * itemsize + (8 if dtype == "int8" else 0)
+        rows.append({"codec": f"latent {dtype} (d={latent_dim})", "tier": "latent",
+                     "bytes_per_frame": float(size), "share_of_png": size / (png_bytes or 1),
+                     "encode_ms": None, "decode_ms": None, "mean_abs_error": None})
+    return rows
+
+
+def print_table(title: str, rows: list[dict[str, Any]]) -> None:
+    print(f"\n{title}")
+    print(f"{'codec':<24} {'tier':<7} {'bytes/frame':>12} {'of PNG':>7} {'enc ms':>7} "
+          f"{'dec ms':>7} {'|err|':>6}")
+    for r in rows:
+        enc = "-" if r["encode_ms"] is None else f"{r['encode_ms']:.2f}"
+        dec = "-" if r["decode_ms"] is None else f"{r['decode_ms']:.2f}"
+        err = "-" if r["mean_abs_error"] is None else f"{r['mean_abs_error']:.2f}"
+        print(f"{r['codec']:<24} {r['tier']:<7} {r['bytes_per_frame']:>12,.0f} "
+              f"{100 * r['share_of_png']:>6.1f}% {enc:>7} {dec:>7} {err:>6}")
+
+
+def latent_decisions(frames_ltm: Path, model_path: Path) -> dict[str, Any]:
+    """Eq. 3 on float32 latents of every episode frame against float16 and int8 copies."""
+    from robolethe import open_ltm
+    from robolethe.encoders.wae import TrainedEncoder
+    from robolethe.filters.latent import LatentFilter
+
+    model = TrainedEncoder.load(model_path)
+    with open_ltm(frames_ltm) as store:
+        images = np.stack([img for _, img in store.data_arrays(CAMERA, "image")])
+    z = model.encode(images)
+    out: dict[str, Any] = {"frames": len(z)}
+    for a_min in (0.002, 0.005, 0.1):
+        f = LatentFilter(a_min_latent=a_min)
+        kept32, _ = f.judge(z, None)
+        row = {"kept_float32": int(kept32.sum())}
+        for dtype in ("float16", "int8"):
+            back = np.stack([codec.unpack_latent(b, dtype, s)
+                             for b, s in codec.pack_latents(z, dtype)])
+            kept, _ = f.judge(back, None)
+            row[f"kept_{dtype}"] = int(kept.sum())
+            row[f"changed_{dtype}"] = int((kept != kept32).sum())
+        out[f"a_min_latent={a_min:g}"] = row
+    return out
+
+
+def small_memory(episode: Path, model_path: Path, policy: str) -> list[dict[str, Any]]:
+    """A 40 s episode through ``policy`` and sleep, with each way of storing the encoder."""
+    from robolethe import Memory, open_ltm
+    from robolethe.sim import iter_episode
+    from robolethe.sleep import sleep
+
+    with open_ltm(episode / "raw.ltm") as raw:
+        raw_bytes = {str(e): raw.info(e).stored_nbytes for e in raw.entities()}
+        raw_counts = {str(e): raw.count(e) for e in raw.entities()}
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(tmp) / "online.ltm"
+        with Memory(base, policy=policy) as mem:
+            for eid, snap in iter_episode(episode):
+                mem.commit(eid, snap.time_ns, snap.fields or {})
+        for storage in ("embed", "float16", "reference"):
+            path = Path(tmp) / f"{storage}.ltm"
+            path.write_bytes(base.read_bytes())
+            t0 = time.perf_counter()
+            sleep(path, policy, encoder=model_path, encoder_storage=storage, progress=False)
+            seconds = time.perf_counter() - t0
+            with open_ltm(path) as ltm:
+                kept = {str(e): ltm.count(e) / raw_counts[str(e)] for e in ltm.entities()}
+                stored = sum(ltm.info(e).stored_nbytes for e in ltm.entities())
+            target = sum(raw_bytes[e] * kept[e] for e in kept)
+            weights = sqlite3.connect(path).execute(
+                "SELECT coalesce(sum(length(weights)), 0) FROM encoders").fetchone()[0]
+            size = path.stat().st_size
+            data = stored + weights  # snapshots' blobs and latents, and the encoder
+            rows.append({"encoder_storage": storage, "file_bytes": size,
+                         "stored_bytes": stored, "encoder_bytes": weights, "data_bytes": data,
+                         "raw_at_kept_share": target, "ratio": data / target if target else None,
+                         "file_ratio": size / target if target else None,
+                         "sleep_s": seconds, "vision_kept": kept.get(CAMERA)})
+    return rows
+
+
+def main(argv: list[str]) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--episode", type=Path, default=ROOT / "data" / "c40")
+    parser.add_argument("--encoder", type=Path, default=None)
+    parser.add_argument("--policy", default="table1-16")
+    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    if args.encoder is None and (ROOT / "data" / "enc-c40.model").exists():
+        args.encoder = ROOT / "data" / "enc-c40.model"
+    from robolethe.machine import describe
+
+    print(f"machine: {describe()}")
+    results: dict[str, Any] = {"machine": describe()}
+    latent_dim = 64
+    if args.encoder is not None:
+        from robolethe.encoders.wae import TrainedEncoder
+
+        latent_dim = TrainedEncoder.load(args.encoder).latent_dim
+    ltm = args.episode / "raw.ltm"
+    if ltm.exists():
+        frames = episode_frames(ltm, args.frames)
+        results["rendered"] = codec_table(frames, latent_dim)
+        print_table(f"rendered {frames[0].shape[1]}x{frames[0].shape[0]} frames "
+                    f"({len(frames)} from {ltm})", results["rendered"])
+    else:
+        print(f"\n(no episode at {args.episode}: rendered frames skipped; "
+              "`robolethe simulate --duration 40 -o data/c40` makes one)")
+    if glob.glob(VISP):
+        frames = visp_frames(args.frames)
+        results["visp"] = codec_table(frames, latent_dim)
+        print_table(f"ViSP mbt/cube {frames[0].shape[1]}x{frames[0].shape[0]} mono frames "
+                    f"({len(frames)})", results["visp"])
+    else:
+        print("\n(visp-images-data is not installed: real frames skipped; "
+              "apt-get install visp-images-data)")
+    if args.encoder is not None and ltm.exists():
+        results["latent_decisions"] = latent_decisions(ltm, args.encoder)
+        print(f"\nEq. 3 with compact latents ({results['latent_decisions']['frames']} frames, "
+              "decisions that differ from float32):")
+        for key, row in results["latent_decisions"].items():
+            if key.startswith("a_min"):
+                print(f"  {key}: kept {row['kept_float32']} (float32); float16 kept "
+                      f"{row['kept_float16']}, {row['changed_float16']} changed; int8 kept "
+                      f"{row['kept_int8']}, {row['changed_int8']} changed")
+        results["small_memory"] = small_memory(args.episode, args.encoder, args.policy)
+        print(f"\n{args.episode.name} through {args.policy}, then sleep with encoding: stored "
+              "data (snapshots + latents + encoder) against the raw bytes of the same kept "
+              "snapshots (target <= 1.10); the file adds the ledger and SQLite's pages:")
+        for r in results["small_memory"]:
+            print(f"  encoder {r['encoder_storage']:<9}: data {r['data_bytes'] / 1e6:6.3f} MB "
+                  f"(encoder {r['encoder_bytes'] / 1e6:.2f} MB), raw at kept share "
+                  f"{r['raw_at_kept_share'] / 1e6:.3f} MB, ratio {r['ratio']:.2f}; file "
+                  f"{r['file_bytes'] / 1e6:.2f} MB ({r['file_ratio']:.2f}x); "
+                  f"vision kept {100 * (r['vision_kept'] or 0):.1f} %; sleep {r['sleep_s']:.1f} s")
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
