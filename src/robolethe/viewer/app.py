@@ -185,9 +185,14 @@ def reason(row: LedgerEntry) -> str:
     if row.mechanism == "out_of_order":
         return (f"arrived out of order (not newer than the entity's newest snapshot, "
                 f"t = {_fmt(s)} ns) → {verdict}")
+    if row.mechanism == "tier":
+        what = row.detail or "demoted to a lower storage tier"
+        return (f"storage tier: {what} (saved {_fmt(s)} bytes; it was {_fmt(thr)} s old) → "
+                f"{verdict}")
     if row.mechanism == "none":
         return "no online filter: kept"
-    return f"{row.mechanism}: score {_fmt(s)}, threshold {_fmt(thr)} → {verdict}"
+    extra = f" ({row.detail})" if row.detail else ""
+    return f"{row.mechanism}: score {_fmt(s)}, threshold {_fmt(thr)}{extra} → {verdict}"
 
 
 def _decided(row: LedgerEntry, t: int, viewer: Viewer) -> str:

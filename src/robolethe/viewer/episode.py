@@ -148,6 +148,7 @@ class EpisodeContext:
         if VISION_ID not in index.entities:
             raise ViewerError(f"the memory has no camera entity {VISION_ID}")
         vision = index.entity(VISION_ID)
+        index.wait_for_tiers()  # which kept frames are lossy: their detections are not cached
         times = vision.stored_t[:int(np.searchsorted(vision.stored_t, as_of_ns, side="right"))]
         rebuilt = np.isin(times, vision.rebuilt_t) | np.isin(times, vision.lossy_t)
         found_t, searched, complete, from_cache = self._search(

@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 import sqlite3
 import threading
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,14 +30,15 @@ from numpy.typing import NDArray
 from robolethe.errors import StoreError
 from robolethe.ids import MemoryID
 from robolethe.snapshot import FieldSpec
-from robolethe.store.base import EntityInfo
+from robolethe.store import schema
 from robolethe.store.reader import SQLiteReader
 
 #: Mechanisms in the order the page stacks and colours them (unknown ones are appended).
-MECHANISMS = ("none", "frequency", "similarity", "out_of_order", "decay", "latent", "budget")
+MECHANISMS = ("none", "frequency", "similarity", "out_of_order", "decay", "latent", "budget",
+              "tier")
 #: Mechanisms decided by ``robolethe sleep`` (the rest are decided online, as a snapshot
 #: leaves working memory).
-OFFLINE = frozenset({"decay", "latent", "budget"})
+OFFLINE = frozenset({"decay", "latent", "budget", "tier"})
 #: Codecs that do not give back the recorded bytes (``store/codec.py``, format version 2).
 LOSSY_CODECS = ("webp", "jpeg")
 
@@ -56,11 +56,12 @@ class LedgerEntry:
     threshold: float | None
     offline: bool
     sleep_run: int | None
+    detail: str | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {"mechanism": self.mechanism, "kept": self.kept, "score": self.score,
                 "threshold": self.threshold, "offline": self.offline,
-                "sleep_run": self.sleep_run}
+                "sleep_run": self.sleep_run, "detail": self.detail}
 
 
 @dataclass
@@ -108,7 +109,7 @@ class EntityIndex:
 
     id: MemoryID
     schema: dict[str, FieldSpec]
-    info: EntityInfo
+    counters: dict[str, int]
     stored_t: Ints
     stored_bytes: Ints
     latent_t: Ints
@@ -120,6 +121,7 @@ class EntityIndex:
     led_thr: Floats
     led_kept: NDArray[np.bool_]
     led_run: NDArray[np.int32]
+    led_detail: list[str | None] | None
     forgot_t: Ints
     forgot_mech: NDArray[np.int16]
     sleep_marks: dict[str, int]
@@ -161,9 +163,10 @@ class EntityIndex:
         for i in range(int(lo), int(hi)):
             mech = mechanisms[int(self.led_mech[i])]
             run = int(self.led_run[i])
+            detail = self.led_detail[i] if self.led_detail is not None else None
             out.append(LedgerEntry(mech, bool(self.led_kept[i]), _num(self.led_score[i]),
                                    _num(self.led_thr[i]), mech in OFFLINE,
-                                   run if run >= 0 else None))
+                                   run if run >= 0 else None, detail))
         return out
 
     def neighbours(self, t: int, before: int, after: int) -> list[int]:
@@ -212,6 +215,7 @@ class MemoryIndex:
         self.entities: dict[str, EntityIndex] = {}
         self.sleep_runs: list[SleepRun] = []
         self._signature: tuple[int, ...] = ()
+        self._tiers_done = threading.Event()
         self.load()
 
     # --- loading ---------------------------------------------------------------------------
@@ -238,46 +242,69 @@ class MemoryIndex:
         with self._lock:
             signature = self._file_signature()
             ids = self.reader.entities()
-            rows, rebuilt, lossy = _read_ledger(self.path)
+            with _FileView(self.path) as view:
+                counters = view.counters()
+                ledger = view.ledger()
+                rebuilt = view.latent_only()
             mechs = list(MECHANISMS)
-            for m in sorted({r[3] for r in rows} - set(mechs)):
+            for m in sorted(set(ledger.mechanisms) - set(mechs)):
                 mechs.append(m)
-            code = {m: i for i, m in enumerate(mechs)}
-            runs, run_of = _sleep_runs(rows)
-            by_entity: dict[str, list[int]] = {}
-            for i, r in enumerate(rows):
-                by_entity.setdefault(r[1], []).append(i)
+            code = np.array([mechs.index(m) for m in ledger.mechanisms], np.int16)
+            mech = code[ledger.mech] if ledger.mech.size else np.zeros(0, np.int16)
+            runs, run_of = _sleep_runs(ledger, mech, tuple(mechs))
+            order = np.lexsort((ledger.rowid, ledger.t, ledger.entity))
+            ent_sorted = ledger.entity[order]
             entities: dict[str, EntityIndex] = {}
+            old = self.entities
             for eid in ids:
                 name = str(eid)
+                row = counters.get(name, {}).get("row", -1)
+                lo, hi = np.searchsorted(ent_sorted, [row, row + 1])
+                sel = order[lo:hi]
                 t, nbytes = self.reader.sizes(eid)
-                latent_t = self._latent_times(eid)
-                idx = by_entity.get(name, [])
-                sel = [rows[i] for i in idx]
-                led_t = np.array([r[2] for r in sel], np.int64)
-                order = np.argsort(led_t, kind="stable")
-                led_t = led_t[order]
-                led_mech = np.array([code[r[3]] for r in sel], np.int16)[order]
-                led_score = np.array([np.nan if r[4] is None else r[4] for r in sel],
-                                     np.float64)[order]
-                led_thr = np.array([np.nan if r[5] is None else r[5] for r in sel],
-                                   np.float64)[order]
-                led_kept = np.array([bool(r[6]) for r in sel], np.bool_)[order]
-                led_run = np.array([run_of.get(i, -1) for i in idx], np.int32)[order]
+                led_t = ledger.t[sel]
+                led_mech = mech[sel]
+                led_kept = ledger.kept[sel]
                 # a snapshot is forgotten once; a kept online row may precede an offline verdict
                 gone = np.flatnonzero(~led_kept)
                 forgot_t, first = np.unique(led_t[gone], return_index=True)
-                forgot_mech = led_mech[gone][first]
+                previous = old.get(name)
                 entities[name] = EntityIndex(
-                    eid, self.reader.schema(eid), self.reader.info(eid), t, nbytes, latent_t,
-                    np.array(sorted(rebuilt.get(name, ())), np.int64),
-                    np.array(sorted(lossy.get(name, ())), np.int64),
-                    led_t, led_mech, led_score, led_thr, led_kept, led_run,
-                    forgot_t.astype(np.int64), forgot_mech, self.reader.sleep_marks(eid))
+                    eid, self.reader.schema(eid), counters.get(name, {}), t, nbytes,
+                    self._latent_times(eid), np.array(sorted(rebuilt.get(name, ())), np.int64),
+                    previous.lossy_t if previous is not None else np.zeros(0, np.int64),
+                    led_t, led_mech, ledger.score[sel], ledger.thr[sel], led_kept,
+                    run_of[sel], [ledger.detail[i] for i in sel] if ledger.has_detail else None,
+                    forgot_t.astype(np.int64), led_mech[gone][first],
+                    self.reader.sleep_marks(eid))
             self.mechanisms = tuple(mechs)
             self.entities = entities
             self.sleep_runs = runs
             self._signature = signature
+        self._scan_tiers()
+
+    def _scan_tiers(self) -> None:
+        """Find snapshots stored in a lossy codec, in the background: it reads every blob's
+        row (about a second on a 512 s episode), and only the fidelity bands and the
+        where-last-seen cache check need it (:meth:`wait_for_tiers`)."""
+        self._tiers_done.clear()
+
+        def scan() -> None:
+            try:
+                with _FileView(self.path) as view:
+                    lossy = view.lossy()
+                for name, e in list(self.entities.items()):
+                    e.lossy_t = np.array(sorted(lossy.get(name, ())), np.int64)
+            except (StoreError, sqlite3.Error):
+                pass  # the fidelity band stays empty; every query still reads the file
+            finally:
+                self._tiers_done.set()
+
+        threading.Thread(target=scan, name="robolethe-viewer-tiers", daemon=True).start()
+
+    def wait_for_tiers(self, timeout: float = 60.0) -> bool:
+        """Wait until the lossy-codec scan is done; ``True`` if it is."""
+        return self._tiers_done.wait(timeout)
 
     def _latent_times(self, eid: MemoryID) -> Ints:
         times, _, _ = self.reader.latents(eid)
@@ -315,20 +342,21 @@ class MemoryIndex:
         for name, e in self.entities.items():
             forgotten = {self.mechanisms[int(m)]: int(c) for m, c in
                          zip(*np.unique(e.forgot_mech, return_counts=True), strict=True)}
-            info = e.info.to_json()
+            c = e.counters
             entities.append({
-                "id": name, "fields": info["fields"], "image_field": e.image_field,
+                "id": name, "fields": {k: v.describe() for k, v in e.schema.items()},
+                "image_field": e.image_field,
                 "stored": int(e.stored_t.size), "stored_bytes": int(e.stored_bytes.sum()),
-                "offered": e.info.offered, "kept_online": e.info.kept_online,
-                "forgotten_offline": e.info.forgotten_offline,
+                "offered": c.get("offered", 0), "kept_online": c.get("kept_online", 0),
+                "forgotten_offline": c.get("forgotten_offline", 0),
                 "forgotten": int(e.forgot_t.size), "forgotten_by": forgotten,
                 # forgotten without a ledger row (Memory(ledger=False) keeps counters only)
-                "forgotten_unlogged": max(0, e.info.offered - int(e.stored_t.size)
+                "forgotten_unlogged": max(0, c.get("offered", 0) - int(e.stored_t.size)
                                           - int(e.forgot_t.size)),
                 "encoded": int(e.latent_t.size), "latent_only": int(e.rebuilt_t.size),
-                "lossy": int(e.lossy_t.size),
-                "sleep_marks": e.sleep_marks,
-                "first_ns": info["first_ns"], "last_ns": info["last_ns"],
+                "lossy": int(e.lossy_t.size), "sleep_marks": e.sleep_marks,
+                "first_ns": int(e.stored_t[0]) if e.stored_t.size else None,
+                "last_ns": int(e.stored_t[-1]) if e.stored_t.size else None,
             })
         return {"path": str(self.path), "file_bytes": self.reader.file_size(),
                 "start_ns": start, "end_ns": end, "mechanisms": list(self.mechanisms),
@@ -373,64 +401,137 @@ def _count(times: Ints, edges: Floats) -> NDArray[np.int64]:
     return np.diff(idx).astype(np.int64)
 
 
-LedgerRows = list[tuple[int, str, int, str, float | None, float | None, int]]
+@dataclass
+class _Ledger:
+    """The whole ledger as columns, in the order it was written."""
+
+    rowid: Ints
+    entity: Ints
+    t: Ints
+    mech: NDArray[np.intp]
+    mechanisms: list[str]
+    score: Floats
+    thr: Floats
+    kept: NDArray[np.bool_]
+    detail: list[str | None]
+    has_detail: bool
 
 
-def _read_ledger(path: Path
-                 ) -> tuple[LedgerRows, dict[str, list[int]], dict[str, list[int]]]:
-    """Every ledger row in the order written (``(rowid, entity, t, mechanism, score,
-    threshold, kept)``), and per entity the times of snapshots kept only as latents and of
-    those with a field in a lossy codec."""
-    try:
-        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, check_same_thread=False)
-    except sqlite3.Error as err:
-        raise StoreError(f"{path}: cannot open: {err}") from err
-    try:
-        names = dict(conn.execute("SELECT id, name FROM entities").fetchall())
-        rows = conn.execute("SELECT rowid, entity, t, mechanism, score, threshold, kept "
-                            "FROM ledger ORDER BY rowid").fetchall()
-        rebuilt: dict[str, list[int]] = {}
-        for entity, t in conn.execute(
+class _FileView:
+    """A second read-only connection to the LTM, read as the current format (a file of an
+    older version through :func:`schema.compat_views`, missing tables as empty)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        try:
+            self.conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True,
+                                        check_same_thread=False)
+            present = {str(r[0]) for r in self.conn.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'")}
+            missing = [t for t in schema.TABLES if t not in present]
+            if missing:
+                schema.attach_missing(self.conn, missing)
+            row = self.conn.execute("SELECT value FROM meta WHERE key = 'version'").fetchone()
+            version = int(row[0]) if row is not None else 1
+            if version < schema.VERSION:
+                schema.compat_views(self.conn, version)
+            self.names = {int(i): str(n) for i, n in
+                          self.conn.execute("SELECT id, name FROM entities")}
+        except (sqlite3.Error, ValueError, TypeError) as err:
+            raise StoreError(f"{path}: cannot read it for the viewer: {err}") from err
+
+    def __enter__(self) -> _FileView:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.conn.close()
+
+    def _query(self, sql: str, params: tuple[Any, ...] = ()) -> list[Any]:
+        try:
+            return self.conn.execute(sql, params).fetchall()
+        except sqlite3.Error as err:
+            raise StoreError(f"{self.path}: cannot read it for the viewer: {err}") from err
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        rows = self._query("SELECT id, name, offered, kept_online, offered_nbytes, "
+                           "forgotten_offline FROM entities")
+        return {str(n): {"row": int(i), "offered": int(o), "kept_online": int(k),
+                         "offered_nbytes": int(b), "forgotten_offline": int(f)}
+                for i, n, o, k, b, f in rows}
+
+    def ledger(self) -> _Ledger:
+        cols = {str(r[1]) for r in self._query("PRAGMA table_info(ledger)")}
+        has_detail = "detail" in cols
+        rows = self._query("SELECT rowid, entity, t, mechanism, score, threshold, kept"
+                           + (", detail" if has_detail else "") + " FROM ledger ORDER BY rowid")
+        if not rows:
+            z = np.zeros(0, np.int64)
+            return _Ledger(z, z, z, np.zeros(0, np.intp), [], np.zeros(0), np.zeros(0),
+                           np.zeros(0, bool), [], has_detail)
+        cols_ = list(zip(*rows, strict=True))
+        names, mech = np.unique(np.array(cols_[3], dtype=object).astype(str),
+                                return_inverse=True)
+        return _Ledger(
+            np.array(cols_[0], np.int64), np.array(cols_[1], np.int64),
+            np.array(cols_[2], np.int64), mech.astype(np.intp), [str(n) for n in names],
+            np.array([np.nan if x is None else x for x in cols_[4]], np.float64),
+            np.array([np.nan if x is None else x for x in cols_[5]], np.float64),
+            np.array(cols_[6], bool),
+            list(cols_[7]) if has_detail else [], has_detail)
+
+    def latent_only(self) -> dict[str, list[int]]:
+        """Per entity, the times of snapshots whose field survives only as a latent."""
+        out: dict[str, list[int]] = {}
+        for entity, t in self._query(
                 "SELECT s.entity, s.t FROM snapshots s JOIN latents l ON l.snapshot = s.id "
                 "WHERE NOT EXISTS (SELECT 1 FROM blobs b WHERE b.snapshot = s.id "
                 "AND b.field = l.field)"):
-            rebuilt.setdefault(str(names.get(entity, entity)), []).append(int(t))
-        lossy: dict[str, list[int]] = {}
-        for entity, t in conn.execute(
-                "SELECT DISTINCT s.entity, s.t FROM snapshots s JOIN blobs b "
-                f"ON b.snapshot = s.id WHERE b.codec IN ({','.join('?' * len(LOSSY_CODECS))})",
-                LOSSY_CODECS):
-            lossy.setdefault(str(names.get(entity, entity)), []).append(int(t))
-    except sqlite3.Error as err:
-        raise StoreError(f"{path}: cannot read the ledger: {err}") from err
-    finally:
-        conn.close()
-    return [(int(r[0]), str(names.get(r[1], r[1])), int(r[2]), str(r[3]), r[4], r[5],
-             int(r[6])) for r in rows], rebuilt, lossy
+            out.setdefault(self.names.get(int(entity), str(entity)), []).append(int(t))
+        return out
+
+    def lossy(self) -> dict[str, list[int]]:
+        """Per entity, the times of snapshots with a field in a lossy codec."""
+        out: dict[str, list[int]] = {}
+        marks = ",".join("?" * len(LOSSY_CODECS))
+        for entity, t in self._query(
+                "SELECT DISTINCT s.entity, s.t FROM blobs b JOIN snapshots s ON s.id = "
+                f"b.snapshot WHERE b.codec IN ({marks})", LOSSY_CODECS):
+            out.setdefault(self.names.get(int(entity), str(entity)), []).append(int(t))
+        return out
 
 
-def _sleep_runs(rows: Iterable[tuple[int, str, int, str, Any, Any, int]]
-                ) -> tuple[list[SleepRun], dict[int, int]]:
-    """Group offline rows written between the same two online rows into sleep runs."""
+def _sleep_runs(ledger: _Ledger, mech: NDArray[np.int16], mechanisms: tuple[str, ...]
+                ) -> tuple[list[SleepRun], NDArray[np.int32]]:
+    """Group offline rows written between the same two online rows into sleep runs; per
+    row (in ``ledger`` order) its run number, ``-1`` for online rows."""
+    n = ledger.t.size
+    run_of = np.full(n, -1, np.int32)
+    if not n:
+        return [], run_of
+    offline_codes = [i for i, m in enumerate(mechanisms) if m in OFFLINE]
+    off = np.isin(mech, offline_codes)
+    starts = off & ~np.concatenate([[False], off[:-1]])
+    number = np.cumsum(starts).astype(np.int32)
+    run_of[off] = number[off]
+    # the newest online snapshot time written before each row
+    online_t = np.where(off, np.iinfo(np.int64).min, ledger.t)
+    newest = np.maximum.accumulate(online_t)
     runs: list[SleepRun] = []
-    run_of: dict[int, int] = {}
-    newest_online: int | None = None
-    current: SleepRun | None = None
-    for i, (_, _, t, mech, _, _, kept) in enumerate(rows):
-        if mech not in OFFLINE:
-            newest_online = t if newest_online is None else max(newest_online, t)
-            current = None
+    idx = np.flatnonzero(off)
+    bounds = np.flatnonzero(np.diff(number[idx])) + 1
+    for part in np.split(idx, bounds):
+        if not part.size:
             continue
-        if current is None:
-            current = SleepRun(len(runs) + 1, newest_online, t, t)
-            runs.append(current)
-        current.judged_from_ns = min(current.judged_from_ns, t)
-        current.judged_to_ns = max(current.judged_to_ns, t)
-        if kept:
-            current.kept += 1
-        else:
-            current.forgotten[mech] = current.forgotten.get(mech, 0) + 1
-        run_of[i] = current.number
+        first = int(part[0])
+        before = int(newest[first - 1]) if first else np.iinfo(np.int64).min
+        times = ledger.t[part]
+        run = SleepRun(int(number[first]), None if before == np.iinfo(np.int64).min else before,
+                       int(times.min()), int(times.max()))
+        kept = ledger.kept[part]
+        run.kept = int(kept.sum())
+        codes, counts = np.unique(mech[part][~kept], return_counts=True)
+        run.forgotten = {mechanisms[int(c)]: int(k) for c, k in zip(codes, counts, strict=True)}
+        runs.append(run)
     return runs, run_of
 
 
