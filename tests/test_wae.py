@@ -339,7 +339,10 @@ def test_cli_reports_bad_input(tmp_path: Path, frames: np.ndarray) -> None:
     (tmp_path / "empty").mkdir()
     assert "raw.ltm" in refused(str(tmp_path / "empty"))
     other = write_episode(tmp_path / "other", frames[:3], entity="Vision/ImageRGB/hand/rgb")
-    assert "no image entity" in refused(str(other))
+    # A named entity the episode lacks is refused, naming the image entities it has.
+    text = refused(str(other), "--entity", "Vision/ImageRGB/head_camera/rgb")
+    assert "no image entity Vision/ImageRGB/head_camera/rgb" in text
+    assert "Vision/ImageRGB/hand/rgb" in text
     assert "image_size" in refused(str(other), "--image-size", "30")
     not_ltm = tmp_path / "junk.ltm"
     not_ltm.write_bytes(b"junk" * 100)
