@@ -139,7 +139,25 @@ def latent_decisions(frames_ltm: Path, model_path: Path) -> dict[str, Any]:
     return out
 
 
-def small_memory(episode: Path, model_path: Path, policy: str) -> list[dict[str, Any]]:
+def with_tiers(policy: str) -> Any:
+    """``policy`` with a tiers step on its Vision rule: raw frames as lossless WebP, float16
+    latents (what a small memory should use)."""
+    from robolethe.policy import Policy
+
+    pol = Policy.load(policy)
+    text = pol.text.replace(f'name = "{pol.name}"', f'name = "{pol.name}+tiers"', 1)
+    marker = '[[rule]]\nmatch = "Vision"\n'
+    if marker not in text:
+        raise SystemExit(f"{policy} has no Vision rule to add tiers to")
+    head, tail = text.split(marker, 1)
+    rest = tail.split("[[rule]]", 1)
+    vision = rest[0].rstrip() + ('\n[rule.offline.tiers]\nraw_codec = "webp-lossless"\n'
+                                 'latent_dtype = "float16"\n\n')
+    return Policy.from_toml(head + marker + vision + ("[[rule]]" + rest[1] if len(rest) > 1
+                                                      else ""))
+
+
+def small_memory(episode: Path, model_path: Path, policy: Any) -> list[dict[str, Any]]:
     """A 40 s episode through ``policy`` and sleep, with each way of storing the encoder."""
     from robolethe import Memory, open_ltm
     from robolethe.sim import iter_episode
@@ -168,7 +186,8 @@ def small_memory(episode: Path, model_path: Path, policy: str) -> list[dict[str,
                 "SELECT coalesce(sum(length(weights)), 0) FROM encoders").fetchone()[0]
             size = path.stat().st_size
             data = stored + weights  # snapshots' blobs and latents, and the encoder
-            rows.append({"encoder_storage": storage, "file_bytes": size,
+            rows.append({"policy": getattr(policy, "name", policy),
+                         "encoder_storage": storage, "file_bytes": size,
                          "stored_bytes": stored, "encoder_bytes": weights, "data_bytes": data,
                          "raw_at_kept_share": target, "ratio": data / target if target else None,
                          "file_ratio": size / target if target else None,
@@ -221,12 +240,15 @@ def main(argv: list[str]) -> None:
                 print(f"  {key}: kept {row['kept_float32']} (float32); float16 kept "
                       f"{row['kept_float16']}, {row['changed_float16']} changed; int8 kept "
                       f"{row['kept_int8']}, {row['changed_int8']} changed")
-        results["small_memory"] = small_memory(args.episode, args.encoder, args.policy)
+        results["small_memory"] = (small_memory(args.episode, args.encoder, args.policy)
+                                   + small_memory(args.episode, args.encoder,
+                                                  with_tiers(args.policy)))
         print(f"\n{args.episode.name} through {args.policy}, then sleep with encoding: stored "
               "data (snapshots + latents + encoder) against the raw bytes of the same kept "
               "snapshots (target <= 1.10); the file adds the ledger and SQLite's pages:")
         for r in results["small_memory"]:
-            print(f"  encoder {r['encoder_storage']:<9}: data {r['data_bytes'] / 1e6:6.3f} MB "
+            print(f"  {r['policy']}, encoder {r['encoder_storage']:<9}: "
+                  f"data {r['data_bytes'] / 1e6:6.3f} MB "
                   f"(encoder {r['encoder_bytes'] / 1e6:.2f} MB), raw at kept share "
                   f"{r['raw_at_kept_share'] / 1e6:.3f} MB, ratio {r['ratio']:.2f}; file "
                   f"{r['file_bytes'] / 1e6:.2f} MB ({r['file_ratio']:.2f}x); "

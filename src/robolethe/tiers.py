@@ -97,21 +97,27 @@ def _plan(step: TierStep, spec: FieldSpec, codec: str, age_s: float, has_latent:
     return target
 
 
-def _apply(spec: FieldSpec, step: TierStep, job: tuple[int, str, bytes, str]
-           ) -> tuple[str, bytes] | None:
+def _apply(spec: FieldSpec, step: TierStep, job: tuple[int, str, bytes, str]) -> Any:
     """New ``(codec, bytes)`` for a field, ``None`` for latent only, or :data:`_KEEP`."""
     _, codec, data, target = job
     if target == "latent":
         return None
-    if target == "lossy":
-        if C.tier_of(codec) == "lossy" or not C.supports(spec, step.codec):
-            return _KEEP  # type: ignore[no-any-return]
-        new = C.encode_image(spec, C.decode(spec, codec, data), step.codec, step.quality)
-        if len(new) < len(data):
-            return step.codec, new
-    if (codec == "png" and step.raw_codec != "png" and C.supports(spec, step.raw_codec)):
-        new = C.encode_image(spec, C.decode(spec, codec, data), step.raw_codec)
-        if len(new) < len(data):
-            return step.raw_codec, new
-    keep: tuple[str, bytes] | None = _KEEP
-    return keep
+    if target == "lossy" and C.tier_of(codec) == "raw" and C.supports(spec, step.codec):
+        pixels = C.decode(spec, codec, data)
+        new = C.encode_image(spec, pixels, step.codec, step.quality)
+        lossless = _recoded(spec, step, codec, data, pixels)
+        if lossless is not None and len(lossless[1]) <= len(new):
+            return lossless  # flat frames: lossless WebP beats the lossy codec, nothing lost
+        return (step.codec, new) if len(new) < len(data) else _KEEP
+    return _recoded(spec, step, codec, data) or _KEEP
+
+
+def _recoded(spec: FieldSpec, step: TierStep, codec: str, data: bytes,
+             pixels: Any = None) -> tuple[str, bytes] | None:
+    """The field in the step's lossless raw codec, if it is stored as PNG and that is smaller."""
+    if codec != "png" or step.raw_codec == "png" or not C.supports(spec, step.raw_codec):
+        return None
+    if pixels is None:
+        pixels = C.decode(spec, codec, data)
+    new = C.encode_image(spec, pixels, step.raw_codec)
+    return (step.raw_codec, new) if len(new) < len(data) else None
