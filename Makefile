@@ -31,10 +31,25 @@ $(CHROMIUM_STAMP): $(STAMP)
 	       "install it with: sudo apt-get install chromium" >&2; \
 	fi
 
+# Real camera frames that tests/test_recordings.py builds bags from: Debian's ViSP image set
+# (visp-images-data). Installed the same way; without it those tests are skipped.
+VISP := /usr/share/visp-images-data/ViSP-images/mbt-depth/Castle-simu
+VISP_STAMP := $(VENV)/.visp
+
+$(VISP_STAMP): $(STAMP)
+	@if [ -d $(VISP) ]; then touch $@; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  DEBIAN_FRONTEND=noninteractive apt-get update -q && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -q visp-images-data && touch $@; \
+	else \
+	  echo "note: visp-images-data is missing, so the recording tests will be skipped;" \
+	       "install it with: sudo apt-get install visp-images-data" >&2; \
+	fi
+
 demo: $(STAMP)
 	$(VENV)/bin/robolethe demo
 
-test: $(STAMP) $(CHROMIUM_STAMP)
+test: $(STAMP) $(CHROMIUM_STAMP) $(VISP_STAMP)
 	$(PY) -m pytest -q
 
 # Rules and strictness are set in pyproject.toml ([tool.ruff], [tool.mypy]).
