@@ -295,3 +295,26 @@ def test_tier_lossy_frames_export_as_compressed_images(tmp_path: Path) -> None:
     assert report.compressed == 3
     assert report.topics["/cam/rgb/compressed"][1:] == (T.COMPRESSED_IMAGE, 3)
     assert report.topics["/cam/rgb"][1:] == (T.IMAGE, 3)
+
+
+def test_check_finds_inconsistent_tiers(tmp_path: Path) -> None:
+    path = tmp_path / "m.ltm"
+    _record(path, n=6)
+    sleep(path, _policy('lossy_after = 3\ncodec = "jpeg"'), progress=False)
+    assert check_ltm(path).ok
+    con = sqlite3.connect(path)
+    first, last = con.execute("SELECT min(s.id), max(s.id) FROM snapshots s JOIN blobs b ON "
+                              "b.snapshot = s.id WHERE b.field = 'image'").fetchone()
+    # the demoted first frame gets a raw PNG back; a pose blob claims a lossy codec
+    con.execute("UPDATE blobs SET codec = 'png', data = (SELECT data FROM blobs WHERE "
+                "snapshot = ? AND field = 'image') WHERE snapshot = ? AND field = 'image'",
+                (last, first))
+    con.execute("UPDATE blobs SET codec = 'webp' WHERE field = 'pose' AND rowid = "
+                "(SELECT min(rowid) FROM blobs WHERE field = 'pose')")
+    con.commit()
+    con.close()
+    problems = check_ltm(path).problems
+    assert any("the ledger demoted it to lossy, but it is stored raw" in p for p in problems)
+    assert any("field 'pose' is not an image but 1 blobs are webp" in p for p in problems)
+    result = CliRunner().invoke(cli, ["check", str(path)])
+    assert isinstance(result.exception, SystemExit) and result.exit_code == 1

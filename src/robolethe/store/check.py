@@ -8,7 +8,11 @@ Checks, cheapest first:
 3. Counters add up: ``stored = kept online − forgotten offline`` and ``kept ≤ offered``.
 4. The ledger agrees with the data: no snapshot the ledger says was forgotten is stored,
    and every stored snapshot the offline pass has judged (up to its mark) has a verdict.
-5. ``deep``: every stored blob decodes (PNG, zlib) to its schema's dtype and shape.
+5. Storage tiers are consistent: every codec is known and lossy codecs hold only image
+   fields, every latent's dtype is known (int8 with its scale), and no field the ledger
+   demoted (mechanism ``"tier"``) is stored above the tier it was demoted to.
+6. ``deep``: every stored blob decodes (PNG, WebP, JPEG, zlib) to its schema's dtype and
+   shape, and every encoder kept in a shared model file is there and unchanged.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from robolethe.errors import RoboletheError
+from robolethe.errors import RoboletheError, StoreError
 from robolethe.store import codec
 from robolethe.store.reader import SQLiteReader
 
@@ -119,6 +123,9 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
                                 f"although {step} ran up to {until}" for (t,) in unjudged]
         report.checked.append("ledger agrees with the data")
 
+        _check_tiers(store, names, rows, report, limit)
+        report.checked.append("storage tiers are consistent")
+
         if deep:
             n = 0
             for row, name in names.items():
@@ -136,4 +143,52 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
                         report.problems.append(f"{name}@{t} field {fname!r}: {err}")
             report.stats["blobs_decoded"] = n
             report.checked.append("every blob decodes")
+            for enc in store.encoders():
+                if enc.source is not None:
+                    try:
+                        store.encoder_weights(enc.id)
+                    except RoboletheError as err:
+                        report.problems.append(f"encoder {enc.hash[:12]}: {err}")
+            report.checked.append("shared encoder files are there")
     return report
+
+
+def _check_tiers(store: SQLiteReader, names: dict[int, str], rows: Any, report: CheckReport,
+                 limit: int) -> None:
+    """Codecs, latent dtypes and demotions agree (see the module docstring, point 5)."""
+    for row, name in names.items():
+        schema = store.schema(name)
+        for fname, c, n in rows("SELECT b.field, b.codec, count(*) FROM blobs b JOIN snapshots "
+                                "s ON s.id = b.snapshot WHERE s.entity = ? GROUP BY b.field, "
+                                "b.codec", row):
+            try:
+                tier = codec.tier_of(c)
+            except StoreError:
+                report.problems.append(f"{name} field {fname!r}: {n} blobs in unknown codec {c!r}")
+                continue
+            spec = schema.get(fname)
+            if (c in codec.LOSSY_CODECS or c == "webp-lossless") and (
+                    spec is None or not spec.is_image):
+                report.problems.append(f"{name} field {fname!r} is not an image but {n} blobs "
+                                       f"are {c} ({tier} tier)")
+    for dtype, n in rows("SELECT dtype, count(*) FROM latents GROUP BY dtype"):
+        if dtype not in codec.LATENT_DTYPES:
+            report.problems.append(f"{n} latents have unknown dtype {dtype!r}")
+    unscaled = rows("SELECT count(*) FROM latents WHERE dtype = 'int8' AND scale IS NULL")[0][0]
+    if unscaled:
+        report.problems.append(f"{unscaled} int8 latents have no scale")
+    demoted = rows(
+        "SELECT l.entity, l.t, l.detail, (SELECT group_concat(b.field || '=' || b.codec) FROM "
+        "blobs b WHERE b.snapshot = s.id) FROM ledger l JOIN snapshots s ON s.entity = l.entity "
+        "AND s.t = l.t WHERE l.mechanism = 'tier' AND l.detail IS NOT NULL")
+    bad = 0
+    for entity, t, detail, blobs in demoted:
+        fname, _, move = str(detail).partition(" ")
+        target = move.split("→", 1)[-1].split(" ", 1)[0]
+        stored = dict(b.split("=", 1) for b in (blobs or "").split(",") if "=" in b)
+        now = "latent" if fname not in stored else codec.CODEC_TIERS.get(stored[fname], "raw")
+        if target in codec.TIERS and codec.TIERS.index(now) < codec.TIERS.index(target):
+            bad += 1
+            if bad <= limit:
+                report.problems.append(f"{names.get(entity, entity)}@{t} field {fname!r}: the "
+                                       f"ledger demoted it to {target}, but it is stored {now}")
