@@ -325,6 +325,24 @@ def test_an_image_kept_only_as_a_latent_is_reconstructed_from_the_fleet(s3, memo
     np.testing.assert_array_equal(snap.fields["image"], want.fields["image"])
 
 
+def test_robots_publishing_their_first_time_at_once_lose_nothing(s3, memories):
+    from concurrent.futures import ThreadPoolExecutor
+
+    endpoint, _ = s3
+
+    def go(i: int) -> int:
+        store = _store(endpoint, "together")  # each robot its own client, as on a site
+        return publish(memories[i], store, f"t{i}", batch_bytes=100_000).uploaded
+
+    with ThreadPoolExecutor(len(memories)) as pool:
+        sent = list(pool.map(go, range(len(memories))))
+    store = _store(endpoint, "together", create=False)
+    for i, ltm in enumerate(memories):
+        assert _published(store, f"t{i}") == _stored(ltm)
+        assert sent[i] == sum(len(v) for v in _stored(ltm).values())
+    assert {r["key"] for r in store.iter_rows("robots", ["key"])} == {"t0", "t1", "t2"}
+
+
 # --- Ray ----------------------------------------------------------------------------------
 
 

@@ -242,12 +242,19 @@ class FleetStore:
             raise FleetError(f"{self._uri(name)}: {_one_line(err)}") from err
 
     def ensure(self, name: str, schema: Any = None) -> LanceDataset:
-        """The dataset, created empty first if missing (two creators: one wins, both open it).
+        """The dataset, created empty first if missing.
+
+        Several robots may publish their first time at once. Lance commits a create as an
+        ``Overwrite``, which its conflict resolution retries at the next version: a creator
+        that lost the race would then wipe what the winner has written since. So the create
+        is committed with no retry (``max_retries=0``): exactly one creator wins, the others
+        fail and open the winner's dataset.
 
         Raises:
             FleetError: the store is read-only here, or the object store refused.
         """
         import lance
+        from lance import LanceOperation
 
         got = self.dataset(name)
         if got is not None:
@@ -258,8 +265,8 @@ class FleetStore:
         if not self.root.startswith("s3://"):
             Path(self.root).mkdir(parents=True, exist_ok=True)
         try:
-            return lance.write_dataset(schema.empty_table(), self._uri(name), mode="create",
-                                       storage_options=self.storage_options)
+            return lance.LanceDataset.commit(self._uri(name), LanceOperation.Overwrite(schema, []),
+                                             max_retries=0, storage_options=self.storage_options)
         except (OSError, ValueError, RuntimeError) as err:
             got = self.dataset(name)  # another publisher created it meanwhile
             if got is not None:
