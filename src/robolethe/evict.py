@@ -441,6 +441,11 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
         stage = ent.stage[i]
         ent.saving[i] = (steps[stage].evict(ent.candidate_of(i, ent.value(i)))
                          if stage < n_steps else 0)
+        # --- storage tiers hook: a step that does not apply to this snapshot (a demotion of
+        # a snapshot with no image, or one already lossy) passes it on to the next step.
+        while ent.saving[i] <= 0 and not steps[stage].removes and stage + 1 < n_steps:
+            stage = ent.stage[i] = stage + 1
+            ent.saving[i] = steps[stage].evict(ent.candidate_of(i, ent.value(i)))
 
     for ent in ents:
         for i in range(len(ent.times)):
