@@ -24,6 +24,79 @@ if TYPE_CHECKING:
 DEMO_MAX_DURATION_S = 24 * 3600.0
 
 
+class WhenParam(click.ParamType):  # type: ignore[type-arg]
+    """A time on an LTM's timeline: absolute (integer ns or a number with a unit, as TIME),
+    ``+TIME`` after the LTM's first snapshot, or a wall-clock ISO 8601 date and time
+    (``2023-11-14T22:13:23.5Z``; without a UTC offset it is UTC).
+
+    Converts to ``(ns, relative)``; :func:`_resolve` adds the LTM's start to a relative one.
+    """
+
+    name = "TIME"
+
+    def convert(self, value: object, param: click.Parameter | None,
+                ctx: click.Context | None) -> tuple[int, bool]:
+        """``(nanoseconds, relative to the start)``.
+
+        Raises:
+            click.BadParameter: not a time, negative, or outside the store's range.
+        """
+        if isinstance(value, tuple):
+            return value
+        text = str(value).strip()
+        if text.startswith("+"):
+            return TIME.convert(text[1:], param, ctx), True
+        if "T" in text or (text.count("-") >= 2 and not text.startswith("-")):
+            from datetime import UTC, datetime
+
+            try:
+                when = datetime.fromisoformat(text)
+            except ValueError:
+                self.fail(f"{text!r} is not an ISO 8601 date and time (example: "
+                          "2023-11-14T22:13:23.5Z)", param, ctx)
+            if when.tzinfo is None:
+                when = when.replace(tzinfo=UTC)
+            epoch = datetime(1970, 1, 1, tzinfo=UTC)
+            delta = when - epoch
+            ns = (delta.days * 86_400 + delta.seconds) * 1_000_000_000 \
+                + delta.microseconds * 1000
+            if ns < 0 or ns > TIME_MAX_NS:
+                self.fail(f"{text!r} is before 1970 or after the store's last time (2262)",
+                          param, ctx)
+            return ns, False
+        return TIME.convert(text, param, ctx), False
+
+
+WHEN = WhenParam()
+_WHEN_HELP = ("TIME is integer nanoseconds or a number with a unit (12.5s, 300ms, 2min), "
+              "+TIME after the LTM's first snapshot (+3s: three seconds into a recording), "
+              "or an ISO 8601 wall-clock time (2023-11-14T22:13:23.5Z; UTC without an offset).")
+
+
+def _start_ns(store: Any) -> int:
+    """The time of the LTM's first snapshot (0 for an empty LTM)."""
+    firsts = [s.time_ns for e in store.entities()
+              if (s := store.at_or_after(e, 0, with_data=False)) is not None]
+    return min(firsts, default=0)
+
+
+def _resolve(when: tuple[int, bool] | None, start: int) -> int | None:
+    """A :class:`WhenParam` value as absolute ns (relative ones from ``start``).
+
+    Raises:
+        RoboletheError: the time falls after the store's range.
+    """
+    if when is None:
+        return None
+    ns, relative = when
+    if relative:
+        ns += start
+        if ns > TIME_MAX_NS:
+            raise RoboletheError(f"+{when[0]} ns after the start ({start}) is after the "
+                                 "store's last time (2**63 ns)")
+    return ns
+
+
 def _parse_id(text: str, what: str) -> MemoryID:
     """A memory ID from the command line; a snapshot time must fit the store (below 2**63).
 
@@ -231,25 +304,45 @@ def _snapshot_json(snap: Snapshot) -> dict[str, Any]:
 @click.command("query")
 @click.argument("ltm", type=click.Path(dir_okay=False))
 @click.argument("entity")
-@click.option("--before", "before", type=TIME, help="Newest snapshot at or before TIME.")
-@click.option("--at", "at", type=TIME, help="Snapshot nearest to TIME.")
-@click.option("--range", "range_", type=(TIME, TIME), help="All snapshots from A to B (inclusive).")
+@click.option("--before", "before_", type=WHEN, help="Newest snapshot at or before TIME.")
+@click.option("--at", "at_", type=WHEN, help="Snapshot nearest to TIME.")
+@click.option("--range", "range_w", type=(WHEN, WHEN),
+              help="All snapshots from A to B (inclusive).")
 @click.option("--no-data", is_flag=True, help="Times only, without field data.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON lines.")
 @click.option("--limit", type=click.IntRange(min=1), default=50, show_default=True,
               help="At most this many snapshots for --range.")
-def query_cmd(ltm: str, entity: str, before: int | None, at: int | None,
-              range_: tuple[int, int] | None, no_data: bool, as_json: bool, limit: int) -> None:
+def query_cmd(ltm: str, entity: str, before_: tuple[int, bool] | None,
+              at_: tuple[int, bool] | None,
+              range_w: tuple[tuple[int, bool], tuple[int, bool]] | None, no_data: bool,
+              as_json: bool, limit: int) -> None:
     """Query one entity of an LTM; without an option, its newest snapshot.
 
     ENTITY is an entity ID such as Vision/ImageRGB/head_camera/rgb, or a snapshot ID
-    ENTITY@TIME_NS (as query and ledger print them), which is the same as --at TIME_NS. TIME
-    is integer nanoseconds or a number with a unit: 12.5s, 300ms, 2min.
+    ENTITY@TIME_NS (as query and ledger print them), which is the same as --at TIME_NS.
+    TIME is integer nanoseconds or a number with a unit (12.5s, 300ms, 2min), +TIME after
+    the LTM's first snapshot (a bag's times are absolute: +3s is three seconds into the
+    recording), or an ISO 8601 wall-clock time (2023-11-14T22:13:23.5Z; UTC without an
+    offset).
+
+    \b
+    Examples:
+      robolethe query robot.ltm Vision/ImageMono/camera/image_raw --at +3s --no-data
+      robolethe query robot.ltm RobotState/Localization/tf/base_link_in_map \\
+          --range 2023-11-14T22:13:20Z 2023-11-14T22:13:25Z
     """
     from robolethe import open_ltm
 
     try:
         mid = _parse_id(entity, "ENTITY")
+        if any(w is not None and w[1] for w in (before_, at_, *(range_w or ()))):
+            with open_ltm(ltm) as store:
+                start = _start_ns(store)
+        else:
+            start = 0
+        before, at = _resolve(before_, start), _resolve(at_, start)
+        range_ = None if range_w is None else (
+            int(_resolve(range_w[0], start)), int(_resolve(range_w[1], start)))  # type: ignore[arg-type]
     except RoboletheError as err:
         fail(err)
     if mid.time_ns is not None:
@@ -368,16 +461,25 @@ def _budget_words(policy: Any) -> list[str]:
 
 @click.command("ledger")
 @click.argument("ltm", type=click.Path(dir_okay=False))
-@click.option("--entity", help="Only this entity.")
-@click.option("--at", "at", type=TIME, help="Only decisions about the snapshot at TIME.")
+@click.option("--entity", metavar="ID",
+              help="Only this entity, or every entity under a prefix (Vision, "
+                   "Vision/ImageRGB, ...).")
+@click.option("--at", "at_", type=WHEN, help="Only decisions about the snapshot at TIME.")
 @click.option("--forgotten", is_flag=True, help="Only decisions that forgot a snapshot.")
-@click.option("--limit", type=click.IntRange(min=1), default=50, show_default=True,
-              help="At most this many decisions.")
-def ledger_cmd(ltm: str, entity: str | None, at: int | None, forgotten: bool, limit: int) -> None:
+@click.option("--limit", type=click.IntRange(min=0), default=50, show_default=True,
+              help="At most this many decisions (0: all); a cut is said on stderr.")
+def ledger_cmd(ltm: str, entity: str | None, at_: tuple[int, bool] | None, forgotten: bool,
+               limit: int) -> None:
     """Why is it gone? Print forgetting decisions from an LTM's ledger.
 
-    --entity also takes a snapshot ID ENTITY@TIME_NS, the same as --entity ENTITY --at
-    TIME_NS.
+    --entity takes an entity, a prefix of entities (as export --entity does), or a snapshot
+    ID ENTITY@TIME_NS, the same as --entity ENTITY --at TIME_NS. TIME as for query: ns or a
+    number with a unit, +TIME after the first snapshot, or ISO 8601.
+
+    \b
+    Examples:
+      robolethe ledger robot.ltm --entity Vision --forgotten --limit 0
+      robolethe ledger robot.ltm --entity Vision/ImageRGB/head_camera/rgb --at +12.5s
     """
     from robolethe import open_ltm
 
@@ -388,14 +490,31 @@ def ledger_cmd(ltm: str, entity: str | None, at: int | None, forgotten: bool, li
     except RoboletheError as err:
         fail(err)
     if mid is not None and mid.time_ns is not None:
-        if at is not None and at != mid.time_ns:
+        if mid.entity is None:
+            fail(f"--entity {entity}: a snapshot time needs a whole entity ID "
+                 "(Memory/Core/Provider/entity@TIME)")
+        if at_ is not None and at_ != (mid.time_ns, False):
             fail(f"--entity {entity} names the time {mid.time_ns}, --at another")
-        at, mid = mid.time_ns, mid.entity_id()
-    shown = 0
+        at_, mid = (mid.time_ns, False), mid.entity_id()
+    shown = more = 0
     try:
         with open_ltm(ltm) as store:
-            for row in store.ledger(mid):
-                if (at is not None and row.time_ns != at) or (forgotten and row.kept):
+            at = _resolve(at_, _start_ns(store) if at_ is not None and at_[1] else 0)
+            rows = store.ledger()
+            under = None
+            if mid is not None and mid.entity is not None:
+                rows = store.ledger(mid)
+            elif mid is not None:
+                under = {e for e in store.entities() if mid.contains(e)}
+                if not under:
+                    raise RoboletheError(f"{ltm} holds no entity under {entity}; it holds: "
+                                         + ", ".join(map(str, store.entities())))
+            for row in rows:
+                if (at is not None and row.time_ns != at) or (forgotten and row.kept) \
+                        or (under is not None and row.entity not in under):
+                    continue
+                if limit and shown >= limit:
+                    more += 1
                     continue
                 score = "-" if row.score is None else f"{row.score:.6g}"
                 thr = "-" if row.threshold is None else f"{row.threshold:g}"
@@ -403,22 +522,27 @@ def ledger_cmd(ltm: str, entity: str | None, at: int | None, forgotten: bool, li
                            f"threshold={thr:<8} {'kept' if row.kept else 'FORGOTTEN'}"
                            + (f"  {row.detail}" if row.detail else ""))
                 shown += 1
-                if shown >= limit:
-                    break
     except RoboletheError as err:
         fail(err)
+    if more:
+        click.echo(f"... showed {shown} of {shown + more} decisions (--limit {limit}; "
+                   "--limit 0 shows all)", err=True)
+    elif not shown:
+        click.echo("no decision matches", err=True)
 
 
 @click.command("demo")
 @click.option("-o", "--out", type=OutputPath(file_okay=False, suffix_room=64),
               default="reports/demo",
               show_default=True, help="Folder for the episode, the memory and the report.")
-@click.option("--policy", default="table1-16", show_default=True, help="Preset or TOML file.")
+@click.option("--policy", default=None,
+              help="Preset or TOML file [default: table1-16; with --synthetic table1-6, "
+                   "since the generated stream has no episode to sleep on].")
 @click.option("--duration", type=FiniteFloat(0, DEMO_MAX_DURATION_S, min_open=True),
               default=None, help="Seconds of episode (default 40; 30 with --synthetic).")
 @click.option("--synthetic", is_flag=True,
               help="Only show online forgetting on a generated stream (seconds, no simulator).")
-def demo_cmd(out: str, policy: str, duration: float | None, synthetic: bool) -> None:
+def demo_cmd(out: str, policy: str | None, duration: float | None, synthetic: bool) -> None:
     """The main job in small: a simulated episode, forgetting, and the localization score.
 
     Renders a short household episode (reused on reruns), trains a small Deep Episodic
@@ -428,8 +552,8 @@ def demo_cmd(out: str, policy: str, duration: float | None, synthetic: bool) -> 
     """
     from robolethe.policy import Policy
 
-    if synthetic and policy == "table1-16":
-        policy = "table1-6"  # the synthetic stream has no episode to sleep on
+    if policy is None:
+        policy = "table1-6" if synthetic else "table1-16"  # no episode to sleep on
     try:
         Policy.load(policy)  # a bad policy fails now, not after the episode is rendered
         if synthetic:
