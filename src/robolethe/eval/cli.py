@@ -156,12 +156,16 @@ def check_episode(directory: Path, ground_truth: bool = False) -> None:
 @click.option("--policy", "policies", multiple=True,
               help="Extra policy (preset or TOML, e.g. budget-1pct) measured as its own method "
                    "(repeatable; --curves).")
+@click.option("--ray", "ray_address", metavar="ADDRESS",
+              help="Run each episode as a Ray task instead of a local process (fleet extra): "
+                   "local, auto, HOST:PORT or ray://HOST:PORT; merged as with -j.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
                    tolerance: float, encoder_path: str | None, encoder_steps: int | None,
                    end_to_end: bool | None, jobs: int, curves: bool,
                    train_eps: tuple[str, ...], test_eps: tuple[str, ...], every: float,
-                   sleep_every: float, policies: tuple[str, ...], quiet: bool) -> None:
+                   sleep_every: float, policies: tuple[str, ...], ray_address: str | None,
+                   quiet: bool) -> None:
     """Reproduce Table I and Fig. 4 on simulated episodes: where was each object last seen?
 
     EPISODES are episode folders written by `robolethe simulate`. Without any, the three
@@ -184,7 +188,14 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
 
     if (train_eps or test_eps or policies) and not curves:
         fail(RoboletheError("--train, --test and --policy belong to --curves"))
+    if ray_address is not None and curves:
+        fail(RoboletheError("--ray runs the Table I experiment's episodes; --curves runs on "
+                            "local processes (-j)"))
     try:
+        if ray_address is not None:
+            from robolethe.fleet.compute import check_address
+
+            check_address(ray_address)  # before hours of rendering or training
         selected = _parse_rows(rows)
         if curves:
             for name in policies:
@@ -219,8 +230,10 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
             dirs, encoder_file,
             encoder_steps if encoder_steps is not None else (150 if quick else None))
         config = Config(rows=selected, end_to_end=quick if end_to_end is None else end_to_end)
-        parallel = jobs > 1 and len(dirs) > 1
-        mode = ("quick" if quick else "full") + (f", {jobs} parallel jobs" if parallel else "")
+        parallel = (jobs > 1 and len(dirs) > 1) or ray_address is not None
+        mode = ("quick" if quick else "full") + (
+            f", Ray tasks on {ray_address}" if ray_address is not None
+            else f", {jobs} parallel jobs" if parallel else "")
 
         def extra() -> dict[str, Any]:
             """The report's header: what ran where, and which run its figures come from."""
@@ -234,7 +247,7 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
 
         if parallel:
             results = _run_parallel(dirs, out_dir, encoder_file, jobs, rows, tolerance,
-                                    config.end_to_end, quick)
+                                    config.end_to_end, quick, ray_address, quiet)
         else:
             eps = [load_episode(d) for d in dirs]
             if quick:
@@ -285,11 +298,35 @@ def _curves(train: list[Path], test: list[Path], out_dir: Path, encoder_file: Pa
 
 
 def _run_parallel(dirs: Sequence[Path], out_dir: Path, encoder: Path, jobs: int, rows: str,
-                  tolerance: float, end_to_end: bool, quick: bool) -> dict[str, Any]:
-    """One ``robolethe experiment`` process per episode (at most ``jobs`` at once); merged."""
+                  tolerance: float, end_to_end: bool, quick: bool,
+                  ray_address: str | None = None, quiet: bool = True) -> dict[str, Any]:
+    """One ``robolethe experiment`` process per episode (at most ``jobs`` at once), or one
+    Ray task per episode running the same command line; merged."""
     import subprocess
 
     parts = out_dir / "parts"
+
+    def argv(d: Path) -> list[str]:
+        return ["experiment", str(d), "-o", str(parts / d.name), "--encoder", str(encoder),
+                "--rows", rows, "--tolerance", str(tolerance),
+                "--end-to-end" if end_to_end else "--staged", "-q",
+                *(["--quick"] if quick else [])]
+
+    if ray_address is not None:
+        from robolethe.fleet.compute import run_commands
+
+        for d in dirs:
+            (parts / d.name).mkdir(parents=True, exist_ok=True)
+        codes = run_commands([argv(d) for d in dirs],
+                             [str(parts / d.name / "run.log") for d in dirs],
+                             address=ray_address, labels=[d.name for d in dirs],
+                             progress=not quiet)
+        merged = merge_parts(dirs, out_dir)
+        failed_eps = [d.name for d, code in zip(dirs, codes, strict=True) if code != 0]
+        if failed_eps:
+            raise RoboletheError(f"episodes failed: {', '.join(failed_eps)} (see their "
+                                 f"run.log); the others are merged in {out_dir}")
+        return merged
     pending = list(dirs)
     running: list[tuple[subprocess.Popen[bytes], Path]] = []
     failed = []
@@ -298,10 +335,7 @@ def _run_parallel(dirs: Sequence[Path], out_dir: Path, encoder: Path, jobs: int,
             d = pending.pop(0)
             part = parts / d.name
             part.mkdir(parents=True, exist_ok=True)
-            cmd = [sys.executable, "-m", "robolethe.cli", "experiment", str(d), "-o", str(part),
-                   "--encoder", str(encoder), "--rows", rows, "--tolerance", str(tolerance),
-                   "--end-to-end" if end_to_end else "--staged", "-q",
-                   *(["--quick"] if quick else [])]
+            cmd = [sys.executable, "-m", "robolethe.cli", *argv(d)]
             log = open(part / "run.log", "wb")
             click.echo(f"started {d.name} (log: {part / 'run.log'})")
             running.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), part))
@@ -411,10 +445,13 @@ def detector_check_cmd(episode: str, every: int, as_json: bool) -> None:
 @click.option("-o", "--out", type=OutputPath(file_okay=False, suffix_room=32),
               help="Where report.md, results.json and the plots go "
                    "[default: reports/evaluate/EPISODE-POLICY].")
+@click.option("--ray", "ray_address", metavar="ADDRESS",
+              help="Run the evaluation as a Ray task (fleet extra): local, auto, HOST:PORT or "
+                   "ray://HOST:PORT; the report is written here.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 def evaluate_cmd(episode: str, policy: str, encoder_path: str | None, every: float,
                  sleep_every: float, tolerance: float, reservoir_draws: int, out: str | None,
-                 quiet: bool) -> None:
+                 ray_address: str | None, quiet: bool) -> None:
     """Judge one policy on one recorded episode, against uniform and reservoir sampling.
 
     Records EPISODE (a folder written by `robolethe simulate`) through the policy's online
@@ -453,10 +490,19 @@ def evaluate_cmd(episode: str, policy: str, encoder_path: str | None, every: flo
 
         if encoder_path is not None and not needs_encoder(pol):
             click.echo(f"note: {pol.name} encodes nothing; --encoder is not used")
-        ev = run_evaluation(folder, pol, encoder=encoder_path if needs_encoder(pol) else None,
-                            every_s=every, sleep_every_s=sleep_every, tolerance_m=tolerance,
-                            reservoir_draws=reservoir_draws, progress=not quiet,
-                            log=click.echo)
+        kwargs: dict[str, Any] = dict(
+            encoder=encoder_path if needs_encoder(pol) else None, every_s=every,
+            sleep_every_s=sleep_every, tolerance_m=tolerance, reservoir_draws=reservoir_draws,
+            progress=not quiet, log=click.echo)
+        if ray_address is not None:
+            from functools import partial
+
+            from robolethe.fleet.compute import run_remote
+
+            ev = run_remote(partial(run_evaluation, **{**kwargs, "progress": False}), folder,
+                            pol, address=ray_address, desc="evaluate", progress=not quiet)
+        else:
+            ev = run_evaluation(folder, pol, **kwargs)
         ev.policy_source = policy
         report = write_report(ev, out_dir, time.perf_counter() - start)
     except RoboletheError as err:

@@ -176,3 +176,40 @@ def sleep_many(ltms: Sequence[str], policy: Any, *, encoder: str | None = None,
                                       for p in ltms],
                          desc="sleep", progress=progress,
                          labels=[str(p) for p in ltms])
+
+
+def run_remote(fn: Callable[..., T], *args: Any, address: str, desc: str,
+               progress: bool = True) -> T:
+    """``fn(*args)`` as one Ray task (``evaluate --ray``): the cluster does the work, the
+    caller gets the result as if it had run here.
+
+    Raises:
+        RoboletheError: the task's own error.
+        FleetError: no cluster at ``address``, or the task died.
+    """
+    with ray_session(address):
+        return run_tasks(fn, [args], desc=desc, progress=progress, labels=[desc])[0]
+
+
+def _command(argv: list[str], log: str) -> int:
+    """``python -m robolethe.cli ARGV`` with its output in ``log``; its exit status."""
+    import subprocess
+    import sys
+
+    with open(log, "wb") as out:
+        return subprocess.run([sys.executable, "-m", "robolethe.cli", *argv], stdout=out,
+                              stderr=subprocess.STDOUT, check=False).returncode
+
+
+def run_commands(argvs: Sequence[list[str]], logs: Sequence[str], *, address: str,
+                 labels: Sequence[str], desc: str = "episodes",
+                 progress: bool = True) -> list[int]:
+    """Each ``robolethe ARGV`` as a Ray task (``experiment --ray``: one per episode, the same
+    command line ``-j`` starts as a local process), its output in the matching log file.
+
+    Returns:
+        The commands' exit statuses, in the order given.
+    """
+    with ray_session(address):
+        return run_tasks(_command, list(zip((list(a) for a in argvs), logs, strict=True)),
+                         desc=desc, progress=progress, labels=labels)
