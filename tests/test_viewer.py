@@ -442,3 +442,42 @@ def test_view_serves_an_episode_folder(episode_ltm: Path, tmp_path: Path) -> Non
         proc.terminate()
         proc.wait(timeout=20)
     assert proc.returncode == 0, proc.stderr.read() if proc.stderr else ""
+
+
+def test_view_connects_to_a_served_memory_and_follows_it(tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch
+                                                         ) -> None:
+    from robolethe.server import MemoryServer, Registry
+    from robolethe.viewer import app as viewer_app
+    from robolethe.viewer.server import ViewerOptions
+
+    token = "viewer-test-token-0123456789"
+    monkeypatch.setenv("ROBOLETHE_TOKEN", token)
+    monkeypatch.setattr(viewer_app, "REFRESH_S", 0.0)
+    registry = tmp_path / "registry"
+    memory = Memory(tmp_path / "served.ltm", policy="none", capacity=0)
+    server = MemoryServer("Vision", memory, token, registry=Registry(registry))
+    server.start()
+    try:
+        for i in range(5):
+            memory.commit(POSE, i * FRAME_NS, {"pose": pose(i)})
+        memory.flush()
+        prepared = ViewerOptions(connect="Vision", registry=str(registry), port=0).prepare()
+        try:
+            with TestClient(prepared.app) as c:
+                first = c.get("/api/summary").json()
+                assert first["live"] and first["title"].startswith("Vision")
+                assert [e["stored"] for e in first["entities"]] == [5]
+                for i in range(5, 9):
+                    memory.commit(POSE, i * FRAME_NS, {"pose": pose(i)})
+                memory.flush()
+                time.sleep(0.05)  # a new modification time for the file
+                later = c.get("/api/summary").json()
+                assert [e["stored"] for e in later["entities"]] == [9]
+        finally:
+            prepared.sock.close()
+            prepared.reader.close()
+        wrong = run_cli(["view", "--connect", "Nope", "--registry", str(registry)])
+        assert wrong.exit_code == 2 and "Nope" in wrong.output.strip().splitlines()[-1]
+    finally:
+        server.stop(grace=0)
