@@ -43,7 +43,8 @@ QUICK_GRIDS = {
 
 
 def ensure_episodes(dirs: Sequence[tuple[Path, int]], duration_s: float, objects: int = 40,
-                    log: Callable[[str], Any] = click.echo) -> list[Path]:
+                    log: Callable[[str], Any] = click.echo, progress: bool = True
+                    ) -> list[Path]:
     """Render the episodes that are missing (a rerun reuses what is there)."""
     from robolethe.sim import simulate
 
@@ -52,13 +53,14 @@ def ensure_episodes(dirs: Sequence[tuple[Path, int]], duration_s: float, objects
         if not is_episode(directory):
             log(f"rendering {directory} ({duration_s:g} s, seed {seed}) ...")
             # An incomplete folder (an interrupted render) is replaced, never half-used.
-            simulate(duration_s, seed, objects, directory, progress=True, force=True)
+            simulate(duration_s, seed, objects, directory, progress=progress, force=True)
         out.append(directory)
     return out
 
 
 def ensure_encoder(episodes: Sequence[Path], path: Path, steps: int | None,
-                   log: Callable[[str], Any] = click.echo) -> tuple[Any, dict[str, Any]]:
+                   log: Callable[[str], Any] = click.echo, progress: bool = True
+                   ) -> tuple[Any, dict[str, Any]]:
     """Train the Deep Episodic Memory autoencoder once on the episodes' frames (reused)."""
     from robolethe.encoders.episodes import train_on_episodes
     from robolethe.encoders.wae import TrainedEncoder, WAEConfig
@@ -69,7 +71,7 @@ def ensure_encoder(episodes: Sequence[Path], path: Path, steps: int | None,
         return model, dict(model.train_info)
     config = WAEConfig() if steps is None else WAEConfig(steps=steps)
     log(f"training the encoder on up to {config.max_frames} frames ({config.steps} steps) ...")
-    model = train_on_episodes(list(episodes), config, progress=True)
+    model = train_on_episodes(list(episodes), config, progress=progress)
     path.parent.mkdir(parents=True, exist_ok=True)
     model.save(path)
     return model, dict(model.train_info)
@@ -213,9 +215,9 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
                 raise RoboletheError("two episodes have the same folder name; each one's "
                                      "results are kept under its name")
         elif quick:
-            dirs = ensure_episodes(QUICK, QUICK_DURATION_S)
+            dirs = ensure_episodes(QUICK, QUICK_DURATION_S, progress=not quiet)
         else:
-            dirs = ensure_episodes(REFERENCE, 512.0)
+            dirs = ensure_episodes(REFERENCE, 512.0, progress=not quiet)
         out_dir = Path(out)
         start = time.perf_counter()
         encoder_file = Path(encoder_path) if encoder_path else out_dir / "encoder.model"
@@ -228,7 +230,8 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
             return
         model, train_info = ensure_encoder(
             dirs, encoder_file,
-            encoder_steps if encoder_steps is not None else (150 if quick else None))
+            encoder_steps if encoder_steps is not None else (150 if quick else None),
+            progress=not quiet)
         config = Config(rows=selected, end_to_end=quick if end_to_end is None else end_to_end)
         parallel = (jobs > 1 and len(dirs) > 1) or ray_address is not None
         mode = ("quick" if quick else "full") + (
@@ -279,7 +282,8 @@ def _curves(train: list[Path], test: list[Path], out_dir: Path, encoder_file: Pa
     names = [d.name for d in (*train, *test)]
     if len(set(names)) < len(names):
         raise RoboletheError("an episode is given twice (or two share a folder name)")
-    model, _ = ensure_encoder(train, encoder_file, encoder_steps)  # training episodes only
+    model, _ = ensure_encoder(train, encoder_file, encoder_steps,  # training episodes only
+                              progress=not quiet)
     try:
         settings = default_settings(rows=rows, policies=policies,
                                     grids=CURVE_QUICK_GRIDS if quick else GRIDS,
