@@ -318,3 +318,28 @@ def test_check_finds_inconsistent_tiers(tmp_path: Path) -> None:
     assert any("field 'pose' is not an image but 1 blobs are webp" in p for p in problems)
     result = CliRunner().invoke(cli, ["check", str(path)])
     assert isinstance(result.exception, SystemExit) and result.exit_code == 1
+
+
+def test_the_budget_demotes_before_it_deletes(tmp_path: Path) -> None:
+    def run(tiers: bool) -> tuple[int, list[str], list[str]]:
+        path = tmp_path / f"m{tiers}.ltm"
+        _record(path)
+        with open_ltm(path) as ltm:
+            target = int(ltm.info(CAM).stored_nbytes * 0.7)
+        text = (f'name = "b"\n[[rule]]\nmatch = "Vision"\n[rule.budget]\nbytes = {target}\n'
+                'protect_recent = "2 s"\n'
+                + ('[rule.offline.tiers]\ncodec = "jpeg"\nquality = 50\n' if tiers else ""))
+        sleep(path, Policy.from_toml(text), progress=False)
+        with open_ltm(path) as ltm:
+            details = [r.detail or "" for r in ltm.ledger(CAM) if r.mechanism == "tier"]
+            assert ltm.info(CAM).stored_nbytes <= target
+            assert check_ltm(path, deep=True).ok
+            newest = [s.fidelity("image") for s in ltm.range(CAM, 18 * S, 19 * S)]
+            return ltm.count(CAM), details, newest
+
+    kept_plain, plain_rows, _ = run(False)
+    kept, rows, recent = run(True)
+    assert not plain_rows and kept_plain < 20
+    assert rows and all(d.endswith("raw→lossy jpeg q50 (budget)") for d in rows)
+    assert kept > kept_plain  # fewer forgotten: the budget kept coarser frames instead
+    assert recent == ["raw", "raw"]  # protect_recent holds for demotions too

@@ -15,7 +15,9 @@ Per entity, in the policy's order:
 4. ``keep_raw = false`` drops the raw images of kept snapshots; recall decodes the latent.
 5. Storage tiers (:mod:`robolethe.filters.tiers`): images older than ``lossy_after`` are
    re-encoded lossy (WebP or JPEG), older than ``latent_after`` kept as latents only, raw
-   PNGs rewritten as lossless WebP; each demotion a ledger row (mechanism ``"tier"``).
+   PNGs rewritten as lossless WebP; each demotion a ledger row (mechanism ``"tier"``). Under
+   a budget, a rule with tiers demotes before it deletes: the budget's first step keeps the
+   least valuable images lossy (:class:`robolethe.tiers.BudgetDemotion`), then forgets.
 
 Then, across entities, if the policy has budgets (:mod:`robolethe.budget`):
 
@@ -224,7 +226,13 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
         start = time.perf_counter()
         # Checked before the first step; what decay or the latent filter left cannot make
         # a budget smaller than one snapshot worth failing a half-done sleep for (it warns).
-        done = evict.evict_to_budget(store, policy, progress=progress, strict=False)
+        # With storage tiers, the budget keeps an image lossy before it forgets it.
+        tier_steps = {e: t for e in store.entities()
+                      if (t := policy.rule_for(e).offline.tiers) is not None}
+        steps: tuple[Any, ...] = ((tiers.BudgetDemotion(store, tier_steps), evict.Delete())
+                                  if tier_steps else (evict.Delete(),))
+        done = evict.evict_to_budget(store, policy, steps=steps, progress=progress,
+                                     strict=False)
         report.budget, report.budget_cutoff = done.budgets, done.cutoff_value
         report.budget_seconds = done.seconds
         for info in report.entities:

@@ -13,6 +13,7 @@ from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 from robolethe.filters.tiers import TierStep
@@ -121,3 +122,85 @@ def _recoded(spec: FieldSpec, step: TierStep, codec: str, data: bytes,
         pixels = C.decode(spec, codec, data)
     new = C.encode_image(spec, pixels, step.raw_codec)
     return (step.raw_codec, new) if len(new) < len(data) else None
+
+
+#: Frames of an entity encoded for real to estimate its lossy size for the budget's plan.
+ESTIMATE_SAMPLE = 8
+
+
+class BudgetDemotion:
+    """The budget's first eviction step (an :class:`robolethe.evict.Eviction`): before the
+    budget forgets a snapshot, it keeps its image lossy, by its rule's tiers step (codec and
+    quality; whatever the age). Snapshots without such an image pass on to deletion.
+
+    Planning must not write, and encoding every candidate would be slow, so the saving of a
+    frame is estimated from the lossy/stored ratio of a few of the entity's frames encoded
+    for real; the ledger rows record what each demotion really saved.
+    """
+
+    mechanism = "tier"
+    removes = False
+
+    def __init__(self, store: SQLiteWriter, steps: dict[MemoryID, TierStep]) -> None:
+        self._store = store
+        self._steps = steps
+        self._ratio: dict[MemoryID, float] = {}
+        self._field: dict[MemoryID, tuple[str, FieldSpec] | None] = {}
+
+    def _image(self, eid: MemoryID) -> tuple[str, FieldSpec] | None:
+        if eid not in self._field:
+            step = self._steps.get(eid)
+            schema = self._store.schema(eid)
+            names = (list(step.fields) if step is not None and step.fields
+                     else [n for n, s in schema.items() if s.is_image])
+            found = [(n, schema[n]) for n in names if n in schema and step is not None
+                     and C.supports(schema[n], step.codec)]
+            self._field[eid] = found[0] if found else None
+        return self._field[eid]
+
+    def _ratio_for(self, eid: MemoryID, step: TierStep, name: str, spec: FieldSpec) -> float:
+        if eid not in self._ratio:
+            times = self._store.times(eid)
+            sample = times[np.linspace(0, len(times) - 1, min(ESTIMATE_SAMPLE, len(times)))
+                           .astype(int)].tolist()
+            old = new = 0
+            for _, codec, data in self._store.stored_blobs(eid, name, sample):
+                if C.tier_of(codec) == "raw":
+                    old += len(data)
+                    new += len(C.encode_image(spec, C.decode(spec, codec, data), step.codec,
+                                              step.quality))
+            self._ratio[eid] = new / old if old else 1.0
+        return self._ratio[eid]
+
+    def evict(self, candidate: Any) -> int:
+        step = self._steps.get(candidate.entity)
+        image = self._image(candidate.entity)
+        if step is None or image is None:
+            return 0
+        name, spec = image
+        blobs = self._store.stored_blobs(candidate.entity, name, [candidate.time_ns])
+        if not blobs or C.tier_of(blobs[0][1]) != "raw":
+            return 0
+        ratio = self._ratio_for(candidate.entity, step, name, spec)
+        return max(0, int(len(blobs[0][2]) * (1.0 - ratio)))
+
+    def commit(self, store: SQLiteWriter, entity: MemoryID, chosen: Any,
+               ledger: Any) -> int:
+        step, image = self._steps[entity], self._image(entity)
+        assert image is not None  # evict saved nothing otherwise
+        name, spec = image
+        cutoff = {r.time_ns: r.threshold for r in ledger}
+        blobs = store.stored_blobs(entity, name, sorted(c.time_ns for c in chosen))
+        writes: list[tuple[int, tuple[str, bytes] | None]] = []
+        rows: list[LedgerRow] = []
+        for t, codec, data in blobs:
+            new = C.encode_image(spec, C.decode(spec, codec, data), step.codec, step.quality)
+            if len(new) >= len(data):
+                continue
+            writes.append((t, (step.codec, new)))
+            rows.append(LedgerRow(entity, t, "tier", float(len(data) - len(new)),
+                                  cutoff.get(t), True,
+                                  f"{name} raw→lossy {step.codec} q{step.quality} (budget)"))
+        if writes:
+            store.demote(entity, name, writes, rows)
+        return len(writes)
