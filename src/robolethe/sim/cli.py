@@ -99,24 +99,40 @@ def simulate_cmd(duration: float, seed: int, n_objects: int, profile: str, out_d
 
 
 @click.command("preview")
-@click.argument("episode", type=click.Path(file_okay=False, exists=True))
+@click.argument("episode", metavar="EPISODE|LTM", type=click.Path(exists=True))
 @click.option("--frames", "-n", type=click.IntRange(1, 400), default=24, show_default=True,
               help="How many evenly spaced frames to show.")
 @click.option("--columns", "-c", type=click.IntRange(1, 40), default=6, show_default=True,
               help="Frames per row.")
 @click.option("--output", "-o", "out", type=OutputPath(dir_okay=False, suffix_room=0),
               default=None,
-              help="PNG to write [default: EPISODE/contact_sheet.png].")
-def preview_cmd(episode: str, frames: int, columns: int, out: str | None) -> None:
-    """Write a contact sheet of an episode: sampled head-camera frames with their times.
+              help="PNG to write [default: EPISODE/contact_sheet.png, LTM.contact_sheet.png].")
+@click.option("--entity", metavar="ENTITY",
+              help="For an LTM: the image entity [default: its one image entity].")
+def preview_cmd(episode: str, frames: int, columns: int, out: str | None,
+                entity: str | None) -> None:
+    """Write a contact sheet: sampled camera frames with their times.
 
-    Each frame is labelled with its time and the task the robot was doing.
+    For a simulated episode folder each frame is labelled with its time and the task the
+    robot was doing. Any LTM file with images (an ingested bag, say) works too: grey and
+    depth frames are shown in grey, times counted from the first frame.
+
+    \b
+    Examples:
+      robolethe preview data/episodes/ep1
+      robolethe preview castle.ltm --entity Vision/ImageDepth/camera/depth -o depth.png
     """
-    from robolethe.sim.preview import write_contact_sheet
+    from robolethe.sim.preview import write_contact_sheet, write_ltm_contact_sheet
 
     try:
-        _check_episode_meta(Path(episode))
-        path = write_contact_sheet(episode, frames, columns, out)
+        if Path(episode).is_file():
+            path = write_ltm_contact_sheet(episode, frames, columns, out, entity)
+        elif entity is not None:
+            raise RoboletheError("--entity is for an LTM file; an episode folder shows its "
+                                 "head camera")
+        else:
+            _check_episode_meta(Path(episode))
+            path = write_contact_sheet(episode, frames, columns, out)
     except RoboletheError as err:
         fail(err)
     click.echo(f"wrote {path}")

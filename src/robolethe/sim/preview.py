@@ -102,3 +102,102 @@ def write_contact_sheet(episode_dir: str | Path, n_frames: int = 24, columns: in
     if not cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
         raise SimError(f"cannot write {path}")
     return path
+
+
+#: Widest tile of an LTM's contact sheet: 640×480 camera frames are halved.
+MAX_TILE_WIDTH = 320
+
+
+def image_entities(ltm: Any) -> dict[str, str]:
+    """Image entities of an open LTM with stored snapshots: entity text → its image field
+    (the first, by name, of an entity with several)."""
+    out = {}
+    for e in ltm.entities():
+        fields = sorted(name for name, spec in ltm.schema(e).items()
+                        if spec.is_pixels and min(spec.shape[:2]) >= 4)
+        if fields and ltm.count(e):
+            out[str(e)] = fields[0]
+    return out
+
+
+def displayable(image: np.ndarray) -> np.ndarray:
+    """Any stored image as RGB uint8 for a sheet: grey repeated, alpha dropped, depth (16-bit
+    or float) scaled from its 1st to 99th percentile of valid (> 0) pixels, 0 staying black.
+    """
+    img = image[:, :, 0] if image.ndim == 3 and image.shape[2] == 1 else image
+    if img.dtype != np.uint8:
+        depth = np.nan_to_num(img.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        valid = depth[depth > 0]
+        if valid.size:
+            lo, hi = np.percentile(valid, [1, 99])
+            scaled = (depth - lo) / max(float(hi - lo), 1e-9) * 254.0 + 1.0
+            img = np.where(depth > 0, np.clip(scaled, 1, 255), 0).astype(np.uint8)
+        else:
+            img = np.zeros(depth.shape, np.uint8)
+    if img.ndim == 2:
+        return np.repeat(img[:, :, None], 3, axis=2)
+    return np.ascontiguousarray(img[:, :, :3])
+
+
+def write_ltm_contact_sheet(ltm_path: str | Path, n_frames: int = 24, columns: int = 6,
+                            out: str | Path | None = None, entity: str | None = None) -> Path:
+    """Write a contact sheet of any LTM with images (an ingested bag, a served memory's file).
+
+    Args:
+        ltm_path: the LTM file.
+        n_frames: how many evenly spaced frames to show.
+        columns: tiles per row.
+        out: the PNG to write (default: ``LTM.contact_sheet.png`` beside the LTM).
+        entity: the image entity; default: the LTM's one image entity.
+
+    Returns:
+        The PNG's path.
+
+    Raises:
+        SimError: no image entity, several (listed; choose one), or the PNG cannot be written.
+        RoboletheError: the file is not an LTM (from the store).
+    """
+    import cv2
+
+    from robolethe import open_ltm  # with the decoder: images kept as latents are shown
+
+    if n_frames < 1 or columns < 1:
+        raise SimError("n_frames and columns must be at least 1")
+    ltm_path = Path(ltm_path)
+    with open_ltm(ltm_path) as ltm:
+        found = image_entities(ltm)
+        if entity is None:
+            if not found:
+                raise SimError(f"{ltm_path} holds no images")
+            if len(found) > 1:
+                raise SimError(f"{ltm_path} holds {len(found)} image entities: "
+                               f"{', '.join(sorted(found))}; choose one with --entity")
+            entity = next(iter(found))
+        elif entity not in found:
+            raise SimError(f"{ltm_path} has no image entity {entity} (its image entities: "
+                           f"{', '.join(sorted(found)) or 'none'})")
+        field = found[entity]
+        times = ltm.times(entity)
+        picks = np.unique(np.linspace(0, len(times) - 1, min(n_frames, len(times))).round()
+                          .astype(int))
+        start = int(times[0])
+        images, labels = [], []
+        for i in picks:
+            snap = ltm.at_or_after(entity, int(times[i]))
+            if snap is None:  # a time the LTM itself listed a moment ago
+                raise SimError(f"{ltm_path}: {entity}@{int(times[i])} vanished")
+            img = displayable(snap[field])
+            if img.shape[1] > MAX_TILE_WIDTH:
+                h = max(1, round(img.shape[0] * MAX_TILE_WIDTH / img.shape[1]))
+                img = cv2.resize(img, (MAX_TILE_WIDTH, h), interpolation=cv2.INTER_AREA)
+            images.append(img)
+            rebuilt = " (decoded)" if field in snap.reconstructed else ""
+            labels.append(f"+{(snap.time_ns - start) / 1e9:.1f}s{rebuilt}")
+        shape = ltm.schema(entity)[field].shape
+    title = (f"{entity}  {shape[1]}x{shape[0]}  ({len(times)} frames, times from the first)")
+    sheet = contact_sheet(images, labels, columns, title)
+    path = Path(out) if out is not None else ltm_path.with_name(ltm_path.name +
+                                                                ".contact_sheet.png")
+    if not cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
+        raise SimError(f"cannot write {path}")
+    return path
