@@ -72,7 +72,8 @@ from __future__ import annotations
 
 import inspect
 import tomllib
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
@@ -169,6 +170,10 @@ class OfflineSteps:
         return parts
 
 
+class PolicyWarning(UserWarning):
+    """A policy does something other than it looks like (e.g. a rule that matches nothing)."""
+
+
 @dataclass(frozen=True)
 class Rule:
     """The mechanisms for the entities under ``match`` (``None`` matches every entity).
@@ -208,6 +213,33 @@ class Policy:
                 if best is None or rule.specificity() > best.specificity():
                     best = rule
         return best if best is not None else Rule(None)
+
+    def unmatched(self, entities: Iterable[IDLike]) -> list[str]:
+        """The ``match`` of every rule that matches none of ``entities`` (a misspelt match,
+        ``"Vison"``, would otherwise do nothing without a word)."""
+        ids = [entity_id(e) for e in entities]
+        return [("*" if r.match is None else str(r.match)) for r in self.rules
+                if not any(r.match is None or r.match.contains(e) for e in ids)]
+
+    def warn_unmatched(self, entities: Iterable[IDLike], where: object) -> list[str]:
+        """Warn (:class:`PolicyWarning`) of each rule that matches none of ``entities``.
+
+        Args:
+            entities: the entities the policy was applied to (nothing is said for none).
+            where: what they are, for the message (an LTM path, a bag).
+
+        Returns:
+            The warnings' texts.
+        """
+        ids = list(entities)
+        if not ids:
+            return []
+        texts = [f"policy {self.name}: rule match = {m!r} matches no entity of {where} (its "
+                 f"entities: {', '.join(sorted(map(str, ids)))}); that rule did nothing"
+                 for m in self.unmatched(ids)]
+        for text in texts:
+            warnings.warn(text, PolicyWarning, stacklevel=2)
+        return texts
 
     def budget_for(self, entity: IDLike) -> Budget | None:
         """The budget of the most specific rule matching ``entity`` that has one.
