@@ -234,9 +234,10 @@ class Policy:
         ids = list(entities)
         if not ids:
             return []
+        names = sorted(map(str, ids))
+        shown = ", ".join(names[:6]) + (f", … ({len(names)} in all)" if len(names) > 6 else "")
         texts = [f"policy {self.name}: rule match = {m!r} matches no entity of {where} (its "
-                 f"entities: {', '.join(sorted(map(str, ids)))}); that rule did nothing"
-                 for m in self.unmatched(ids)]
+                 f"entities: {shown}); that rule did nothing" for m in self.unmatched(ids)]
         for text in texts:
             warnings.warn(text, PolicyWarning, stacklevel=2)
         return texts
