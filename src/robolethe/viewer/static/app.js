@@ -167,12 +167,13 @@ function draw() {
     // sleep runs: when they ran (memory time) and what they judged
     for (const r of state.summary.sleep_runs) {
       const x0 = xOf(r.judged_from_ns), x1 = xOf(r.judged_to_ns);
-      g.fillStyle = "rgba(22,160,133,0.18)"; g.fillRect(x0, 4, Math.max(1, x1 - x0), TOP_H - 8);
+      g.fillStyle = "rgba(22,160,133,0.35)"; g.fillRect(x0, TOP_H - 5, Math.max(1, x1 - x0), 3);
       if (r.after_ns !== null) {
         const x = xOf(r.after_ns);
         g.fillStyle = COLOURS.sleep;
         g.beginPath(); g.moveTo(x, 2); g.lineTo(x - 5, 12); g.lineTo(x + 5, 12); g.fill();
-        g.fillText("sleep " + r.number, x + 6, 12);
+        const label = "sleep " + r.number, lw = g.measureText(label).width;
+        g.fillText(label, x + 6 + lw > w ? x - 6 - lw : x + 6, 12);
       }
     }
     state.summary.entities.forEach((e, row) => {
@@ -232,14 +233,18 @@ function draw() {
   }
   // answer markers
   if (state.answer) {
-    const marks = [["answer", state.answer.time_ns, COLOURS.answer, "last seen"]];
-    if (state.answer.reference) marks.push(["reference", state.answer.reference.time_ns, COLOURS.reference, "reference"]);
-    for (const [, t, col, label] of marks) {
+    const marks = [["answer", state.answer.time_ns, COLOURS.answer, "last seen " + state.answer.object, 4]];
+    if (state.answer.reference) marks.push(["reference", state.answer.reference.time_ns, COLOURS.reference, "without forgetting", 16]);
+    g.font = "11px sans-serif";
+    for (const [, t, col, label, dy] of marks) {
       if (t === null || t === undefined) continue;
       const x = xOf(t);
       g.strokeStyle = col; g.setLineDash([4, 3]); g.lineWidth = 1.5;
       g.beginPath(); g.moveTo(x, 0); g.lineTo(x, yAxis); g.stroke(); g.setLineDash([]);
-      g.fillStyle = col; g.fillText(label + " " + state.answer.object, x + 3, yAxis - 4);
+      const wText = g.measureText(label).width;
+      const tx = x + 3 + wText > canvasGeom().w ? x - 3 - wText : x + 3;
+      g.fillStyle = "rgba(255,255,255,0.85)"; g.fillRect(tx - 1, yAxis - dy - 10, wText + 2, 12);
+      g.fillStyle = col; g.fillText(label, tx, yAxis - dy);
     }
   }
   if (state.cursor !== null) {
@@ -550,7 +555,7 @@ function drawMap() {
     g.font = "11px sans-serif"; g.fillText(label, px(p[0]) + 7, py(p[1]) + 4);
   };
   if (a2) {
-    if (a2.reference) mark(a2.reference.position, COLOURS.reference, "reference");
+    if (a2.reference) mark(a2.reference.position, COLOURS.reference, "");
     mark(a2.position, COLOURS.answer, "last seen " + a2.object);
     if (a2.ground_truth) mark(a2.ground_truth.object_position, "#e6a23c", a2.object);
   }
