@@ -593,20 +593,30 @@ def sleep_cmd(ltms: tuple[str, ...], policy: str, encoder: str | None, now: int 
     what arrived since the last one. Several LTMs are slept one after the other, or as Ray
     tasks with --ray (e.g. `robolethe sleep robots/*.ltm -p table1-16 --ray local`).
     """
+    import warnings
+
+    from robolethe.policy import PolicyWarning
     from robolethe.sleep import sleep
 
-    try:
-        if len(ltms) > 1 or ray_address is not None:
-            from robolethe.fleet.compute import sleep_many
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PolicyWarning)
+        try:
+            if len(ltms) > 1 or ray_address is not None:
+                from robolethe.fleet.compute import sleep_many
 
-            reports = sleep_many(ltms, policy, encoder=encoder, now_ns=now,
-                                 reclaim=not no_reclaim, progress=not quiet,
-                                 ray_address=ray_address)
+                reports = sleep_many(ltms, policy, encoder=encoder, now_ns=now,
+                                     reclaim=not no_reclaim, progress=not quiet,
+                                     ray_address=ray_address)
+            else:
+                reports = [sleep(ltms[0], policy, encoder=encoder, now_ns=now,
+                                 reclaim=not no_reclaim, progress=not quiet)]
+        except RoboletheError as err:
+            fail(err)
+    for w in caught:
+        if issubclass(w.category, PolicyWarning):
+            click.echo(f"warning: {w.message}", err=True)
         else:
-            reports = [sleep(ltms[0], policy, encoder=encoder, now_ns=now,
-                             reclaim=not no_reclaim, progress=not quiet)]
-    except RoboletheError as err:
-        fail(err)
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if as_json:
         docs = [r.to_json() for r in reports]
         click.echo(json.dumps(docs[0] if len(ltms) == 1 else docs, indent=2))

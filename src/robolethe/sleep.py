@@ -165,6 +165,7 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
     seconds = dict.fromkeys(("decay", "encoding", "latent", "keep_raw", "tiers", "budget",
                              "reclaim"), 0.0)
     entities = store.entities()
+    policy.warn_unmatched(entities, store.path)  # a misspelt match would do nothing silently
     if policy.has_budget:
         with warnings.catch_warnings():  # only the refusal matters here; the step warns
             warnings.simplefilter("ignore", evict.BudgetWarning)
