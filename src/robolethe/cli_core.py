@@ -392,7 +392,9 @@ def query_cmd(ltm: str, entity: str, before_: tuple[int, bool] | None,
         rec = "  (reconstruction)" if snap.is_reconstruction else ""
         click.echo(f"{snap.snapshot_id}  t={snap.time_ns / 1e9:.3f} s{rec}")
         for name, value in (snap.fields or {}).items():
-            click.echo(f"    {name}: {_describe_value(value)}")
+            fidelity = snap.fidelity(name)
+            note = "" if fidelity == "raw" else f"  [{fidelity}]"
+            click.echo(f"    {name}: {_describe_value(value)}{note}")
     if range_ is not None and total > len(found):
         click.echo(f"... {total - len(found)} more (raise --limit)", err=True)
 
