@@ -221,6 +221,16 @@ class Policy:
         return [("*" if r.match is None else str(r.match)) for r in self.rules
                 if not any(r.match is None or r.match.contains(e) for e in ids)]
 
+    def unmatched_texts(self, entities: Iterable[IDLike], where: object) -> list[str]:
+        """What :meth:`warn_unmatched` says, without warning (for reports)."""
+        ids = list(entities)
+        if not ids:
+            return []
+        names = sorted(map(str, ids))
+        shown = ", ".join(names[:6]) + (f", … ({len(names)} in all)" if len(names) > 6 else "")
+        return [f"policy {self.name}: rule match = {m!r} matches no entity of {where} (its "
+                f"entities: {shown}); that rule did nothing" for m in self.unmatched(ids)]
+
     def warn_unmatched(self, entities: Iterable[IDLike], where: object) -> list[str]:
         """Warn (:class:`PolicyWarning`) of each rule that matches none of ``entities``.
 
@@ -231,13 +241,7 @@ class Policy:
         Returns:
             The warnings' texts.
         """
-        ids = list(entities)
-        if not ids:
-            return []
-        names = sorted(map(str, ids))
-        shown = ", ".join(names[:6]) + (f", … ({len(names)} in all)" if len(names) > 6 else "")
-        texts = [f"policy {self.name}: rule match = {m!r} matches no entity of {where} (its "
-                 f"entities: {shown}); that rule did nothing" for m in self.unmatched(ids)]
+        texts = self.unmatched_texts(entities, where)
         for text in texts:
             warnings.warn(text, PolicyWarning, stacklevel=2)
         return texts

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +33,7 @@ from robolethe.io.reader import BagReader
 from robolethe.io.stream import SnapshotStream, TopicStats, resolve_map
 from robolethe.io.topicmap import TopicMap
 from robolethe.memory import Memory
-from robolethe.policy import Policy
+from robolethe.policy import Policy, PolicyWarning
 from robolethe.store import copy_ltm, exclusive, open_ltm
 from robolethe.store.codec import with_original
 
@@ -53,6 +54,7 @@ class IngestReport:
         kept: per entity, snapshots the policy kept; ``offered``: snapshots it judged.
         stored: per entity, snapshots the written LTM holds (read back from the file; with
             ``append`` this includes what it held before).
+        warnings: what the user should know (a policy rule that matched no entity).
     """
 
     ltm: Path
@@ -66,6 +68,7 @@ class IngestReport:
     kept: dict[str, int] = field(default_factory=dict)
     offered: dict[str, int] = field(default_factory=dict)
     stored: dict[str, int] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
         """A few lines for people: per topic, where it went and what was kept."""
@@ -88,6 +91,7 @@ class IngestReport:
             lines.append(f"  {entity}: dropped {n} snapshots not newer than the entity's newest")
         lines.append(f"  the LTM now holds {sum(self.stored.values())} snapshots of "
                      f"{len(self.stored)} entities")
+        lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
 
@@ -152,10 +156,14 @@ def _ingest(readers: list[BagReader], target: Path, policy: Policy,
         if append and target.exists():
             copy_ltm(target, tmp)
         metas: dict[str, dict[str, Any]] = {}
-        with Memory(tmp, policy=policy, capacity=capacity, ledger=ledger,
-                    on_out_of_order=on_out_of_order) as mem:
+        with warnings.catch_warnings(), Memory(
+                tmp, policy=policy, capacity=capacity, ledger=ledger,
+                on_out_of_order=on_out_of_order) as mem:
+            warnings.simplefilter("ignore", PolicyWarning)  # the report says it (below)
             tracker: FrameTracker | None = None
-            newest: dict[str, int] = {}
+            # With --append, what the LTM holds already counts: a bag ingested twice has
+            # every message dropped as not newer, and the report says so.
+            newest = {str(e): t for e, t in mem.store.newest_times().items()}
             for bag in readers:
                 with bag:
                     tmap = resolve_map(bag, topic_map)
@@ -170,6 +178,8 @@ def _ingest(readers: list[BagReader], target: Path, policy: Policy,
                     for entity, meta in stream.entity_meta().items():
                         metas.setdefault(entity, meta)
             mem.flush()
+            report.warnings += policy.unmatched_texts(mem.store.entities(),
+                                                      ", ".join(report.bags))
             for eid in mem.store.entities():
                 info = mem.store.info(eid)
                 report.kept[str(eid)] = info.kept_online
