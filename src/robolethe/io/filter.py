@@ -77,6 +77,7 @@ class FilterReport:
         seconds: wall time.
         topics: per topic counts.
         unjudged: reasons messages of judged topics passed through unjudged, with counts.
+        warnings: what the user should know (a policy rule that matched no judged entity).
     """
 
     out: Path
@@ -88,6 +89,7 @@ class FilterReport:
     seconds: float = 0.0
     topics: dict[str, TopicCounts] = field(default_factory=dict)
     unjudged: dict[str, int] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
         rate = self.messages_in / self.seconds if self.seconds > 0 else 0.0
@@ -107,6 +109,7 @@ class FilterReport:
             lines.append(f"  unjudged {n}: {why}")
         if self.ledger is not None:
             lines.append(f"  ledger: {self.ledger}")
+        lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
 
@@ -172,6 +175,8 @@ def filter_bag(source: str | os.PathLike[str], out: str | os.PathLike[str],
         else:
             _run(bag, stream, judged, policy, out, storage or "mcap", overwrite,
                  on_out_of_order, None, report, progress)
+    report.warnings += policy.unmatched_texts(
+        sorted({c.entity for c in report.topics.values() if c.entity}), bag.name)
     report.seconds = time.perf_counter() - start
     return report
 
