@@ -441,3 +441,65 @@ def test_cli_errors_are_one_line(s3, memories, tmp_path):
         last = result.output.strip().splitlines()[-1]
         assert last.lower().startswith("error") and message in last, (args, last)
     assert not _stored(memories[0]) == {}  # the LTM is intact
+
+
+# --- evaluate and experiment on Ray: the local results -------------------------------------
+
+#: What may differ between two runs of the same work: wall times, the mode line, and whether
+#: a detection cache written by the first run was found by the second.
+_RUN_FIELDS = {"mode", "detections_cache_found"}
+
+
+def _without_timings(value):
+    if isinstance(value, dict):
+        return {k: _without_timings(v) for k, v in value.items()
+                if not k.endswith("_s") and k not in _RUN_FIELDS}
+    if isinstance(value, list):
+        return [_without_timings(v) for v in value]
+    return value
+
+
+@pytest.fixture(scope="module")
+def episodes(tmp_path_factory):
+    from robolethe.sim import simulate
+
+    folder = tmp_path_factory.mktemp("episodes")
+    out = []
+    for seed in (3, 4):
+        simulate(3.0, seed, 23, folder / f"ep{seed}", resolution=(160, 120), progress=False,
+                 workers=1, contact_sheet=False)
+        out.append(folder / f"ep{seed}")
+    return out
+
+
+def _results(folder: Path) -> dict:
+    import json
+
+    return _without_timings(json.loads((folder / "results.json").read_text()))
+
+
+def test_evaluate_on_ray_gives_the_local_result(ray_local, episodes, tmp_path):
+    local = CliRunner().invoke(cli, ["evaluate", str(episodes[0]), "-p", "table1-6", "--every",
+                                     "0.5", "-o", str(tmp_path / "local"), "-q"])
+    assert local.exception is None and local.exit_code == 0, local.output
+    remote = CliRunner().invoke(cli, ["evaluate", str(episodes[0]), "-p", "table1-6",
+                                      "--every", "0.5", "-o", str(tmp_path / "ray"), "-q",
+                                      "--ray", "local"])
+    assert remote.exception is None and remote.exit_code == 0, remote.output
+    assert _results(tmp_path / "ray") == _results(tmp_path / "local")
+    assert (tmp_path / "ray" / "report.md").stat().st_size > 0
+
+
+def test_experiment_on_ray_gives_the_local_result(ray_local, episodes, tmp_path):
+    common = [*map(str, episodes), "--rows", "4", "--encoder-steps", "1", "-q"]
+    local = CliRunner().invoke(cli, ["experiment", *common, "-o", str(tmp_path / "j"), "-j",
+                                     "2"])
+    assert local.exception is None and local.exit_code == 0, local.output
+    remote = CliRunner().invoke(cli, ["experiment", *common, "-o", str(tmp_path / "ray"),
+                                      "--encoder", str(tmp_path / "j" / "encoder.model"),
+                                      "--ray", "local"])
+    assert remote.exception is None and remote.exit_code == 0, remote.output
+    got, want = _results(tmp_path / "ray"), _results(tmp_path / "j")
+    assert got == want and len(got["final"]) == 2  # row 4 on each episode
+    for ep in episodes:
+        assert (tmp_path / "ray" / "parts" / ep.name / "run.log").exists()
