@@ -209,12 +209,19 @@ class Memory:
         self._raise_refused()
 
     def close(self) -> None:
-        """Flush, stop the consolidation thread and close the LTM."""
+        """Flush, stop the consolidation thread and close the LTM.
+
+        Warns (:class:`~robolethe.policy.PolicyWarning`) of each policy rule that matched
+        none of the entities committed in this session: a misspelt ``match`` does nothing.
+        """
         if self._closed:
             return
         try:
             if self._error is None:
                 self.flush()
+                with self._states_lock:
+                    committed = list(self._states)
+                self.policy.warn_unmatched(committed, self.store.path)
         finally:
             self._closed = True
             if self._writer is not None:
@@ -256,10 +263,12 @@ class Memory:
                 self._queue.task_done()
 
     def _consolidate(self, batch: list[_Offer]) -> None:
-        """Write a batch; if it fails for one snapshot's sake, write the others one by one.
+        """Write a batch; if it fails, write its snapshots one by one.
 
-        Errors of the file itself (a full disk, ``max_bytes``, I/O) stop consolidation for
-        good; an error of one snapshot is kept for the next :meth:`flush` to report.
+        An error of one snapshot is kept for the next :meth:`flush` to report, the others are
+        stored. An error of the file itself (a full disk, ``max_bytes``, I/O) stops
+        consolidation for good, but only after every snapshot that still fits is stored:
+        the batch's transaction failed as a whole, so one by one stores up to the limit.
         """
         if self._error is not None:
             return
@@ -267,7 +276,7 @@ class Memory:
             self._write(batch)
             return
         except BaseException as err:  # noqa: BLE001 - surfaced by flush/commit
-            if _fatal(err) or len(batch) == 1:
+            if len(batch) == 1:
                 self._refuse_or_stop(batch[0], err)
                 return
         for offer in batch:

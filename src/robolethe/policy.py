@@ -222,9 +222,13 @@ class Policy:
                 if not any(r.match is None or r.match.contains(e) for e in ids)]
 
     def unmatched_texts(self, entities: Iterable[IDLike], where: object) -> list[str]:
-        """What :meth:`warn_unmatched` says, without warning (for reports)."""
+        """What :meth:`warn_unmatched` says, without warning (for reports).
+
+        Nothing for a shipped preset: its rules cover the usual hierarchy (Vision,
+        RobotState), and a recording need not have every part of it.
+        """
         ids = list(entities)
-        if not ids:
+        if not ids or (self.name in preset_names() and self.text == preset_text(self.name)):
             return []
         names = sorted(map(str, ids))
         shown = ", ".join(names[:6]) + (f", … ({len(names)} in all)" if len(names) > 6 else "")
