@@ -481,3 +481,34 @@ def test_view_connects_to_a_served_memory_and_follows_it(tmp_path: Path,
         assert wrong.exit_code == 2 and "Nope" in wrong.output.strip().splitlines()[-1]
     finally:
         server.stop(grace=0)
+
+
+def test_a_policy_s_budgets_are_drawn_against_the_bytes_held(episode_ltm: Path) -> None:
+    from robolethe.viewer.app import Viewer
+
+    policy = Policy.from_toml("""
+name = "budgeted"
+[budget]
+bytes = "1 MB"
+[[rule]]
+match = "RobotState"
+[rule.budget]
+bytes_per_hour = "50 MB"
+[rule.online.similarity]
+distance = "mse"
+d_min = "auto"
+n = 2
+""")
+    with open_ltm(episode_ltm) as reader:
+        with TestClient(create_app(Viewer(reader, policy=policy))) as c:
+            s = c.get("/api/summary").json()
+    assert s["policy"] == "budgeted"
+    assert s["budget"]["target_bytes"] == 1_000_000 and not s["budget"]["estimated"]
+    pose_budget = s["budget"]["entities"][POSE]
+    assert pose_budget["bytes_per_hour"] == 50_000_000
+    stored = next(e for e in s["entities"] if e["id"] == POSE)
+    span_h = (stored["last_ns"] - stored["first_ns"]) / 3.6e12
+    assert pose_budget["kept_bytes_per_hour"] == pytest.approx(stored["stored_bytes"] / span_h)
+    assert HEAD not in s["budget"]["entities"]
+    bad = run_cli(["view", str(episode_ltm), "--policy", "no-such-policy"])
+    assert bad.exit_code == 2 and "no-such-policy" in bad.output.strip().splitlines()[-1]

@@ -69,12 +69,15 @@ class Viewer:
         episode: the simulated episode it comes from, if any.
         live: reload the index when the file changes (a memory still being written).
         title: what the page calls the memory.
+        policy: a :class:`~robolethe.policy.Policy` whose budgets the page draws against
+            the bytes held.
     """
 
     def __init__(self, reader: SQLiteReader, episode: EpisodeContext | None = None,
-                 live: bool = False, title: str | None = None) -> None:
+                 live: bool = False, title: str | None = None, policy: Any = None) -> None:
         self.reader = reader
         self.episode = episode
+        self.policy = policy
         self.live = live
         self.title = title or Path(reader.path).name
         self.index = MemoryIndex(reader)
@@ -222,7 +225,41 @@ def summary(request: Request) -> Response:
     out["live"] = viewer.live
     out["episode"] = viewer.episode.describe() if viewer.episode is not None else None
     out["has_map"] = "RobotState/Localization/tiago/global_pose" in viewer.index.entities
+    if viewer.policy is not None:
+        out["policy"] = viewer.policy.name
+        out["budget"] = _budgets(viewer, out)
     return JSONResponse(out)
+
+
+def _budgets(viewer: Viewer, summary: dict[str, Any]) -> dict[str, Any] | None:
+    """The policy's budgets against what the memory holds: the whole memory's byte target
+    (a share is of the offered snapshots at the mean stored bytes, as ``sleep`` counts it),
+    and per entity its budget and, for a rate, the rate it kept."""
+    policy = viewer.policy
+    per_entity = {}
+    for e in summary["entities"]:
+        b = policy.budget_for(e["id"])
+        if b is None:
+            continue
+        span_h = ((e["last_ns"] or 0) - (e["first_ns"] or 0)) / 3.6e12
+        per_entity[e["id"]] = {
+            "describe": b.describe(),
+            "bytes_per_hour": b.bytes_per_hour,
+            "kept_bytes_per_hour": e["stored_bytes"] / span_h if span_h > 0 else None}
+    whole = policy.budget
+    target = None
+    estimated = False
+    if whole is not None and whole.bytes is not None:
+        target = whole.bytes
+    elif whole is not None and whole.bytes_share is not None:
+        estimated = True
+        target = whole.bytes_share * sum(
+            e["offered"] * e["stored_bytes"] / e["stored"] for e in summary["entities"]
+            if e["stored"])
+    if whole is None and not per_entity:
+        return None
+    return {"describe": whole.describe() if whole is not None else None,
+            "target_bytes": target, "estimated": estimated, "entities": per_entity}
 
 
 def timeline(request: Request) -> Response:

@@ -41,12 +41,15 @@ DEFAULT_PORT = 8765
 @click.option("--registry", type=click.Path(file_okay=False),
               help="Name registry folder for --connect (default: $ROBOLETHE_REGISTRY or the "
                    "user's runtime folder).")
+@click.option("--policy", metavar="P",
+              help="A policy (preset or TOML) whose budgets the page draws against the bytes "
+                   "held.")
 @click.option("--live/--no-live", default=None,
               help="Reload when the file changes (default: on with --connect).")
 @click.option("-q", "--quiet", is_flag=True, help="Print only the URL (no request log).")
 def view_cmd(memory: Path | None, name: str | None, episode: Path | None, host: str,
              port: int, allow_remote: bool, token_file: str | None, registry: str | None,
-             live: bool | None, quiet: bool) -> None:
+             policy: str | None, live: bool | None, quiet: bool) -> None:
     """Look into a memory in the browser: what was kept, what was forgotten, and why.
 
     Starts a local web app and prints its URL; Ctrl-C stops it. The memory is opened
@@ -69,7 +72,7 @@ def view_cmd(memory: Path | None, name: str | None, episode: Path | None, host: 
         fail("give either an LTM file or episode folder, or --connect NAME (one of them)")
     options = ViewerOptions(memory=memory, connect=name, episode=episode, host=host,
                             port=port, allow_remote=allow_remote, token_file=token_file,
-                            registry=registry, live=live, quiet=quiet)
+                            registry=registry, live=live, quiet=quiet, policy=policy)
     try:
         prepared = options.prepare()
     except UnicodeDecodeError:

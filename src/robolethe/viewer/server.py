@@ -52,6 +52,7 @@ class ViewerOptions:
     registry: str | None = None
     live: bool | None = None
     quiet: bool = False
+    policy: str | None = None
 
     def _ltm_path(self) -> tuple[Path, str | None]:
         """The LTM file to open, and the served memory's name if ``connect``."""
@@ -97,6 +98,11 @@ class ViewerOptions:
             from robolethe.server.auth import check_server_token, load_token
 
             token = check_server_token(load_token(token_file=self.token_file))
+        loaded = None
+        if self.policy is not None:
+            from robolethe.policy import Policy
+
+            loaded = Policy.load(self.policy)
         path, served = self._ltm_path()
         episode_dir = self.episode if self.episode is not None else (
             self.memory if self.memory is not None and self.memory.is_dir() else None)
@@ -110,7 +116,7 @@ class ViewerOptions:
             episode = EpisodeContext.find(path, episode_dir)
             live = self.live if self.live is not None else served is not None
             title = f"{served} ({path.name})" if served else str(path)
-            viewer = Viewer(reader, episode, live=live, title=title)
+            viewer = Viewer(reader, episode, live=live, title=title, policy=loaded)
             app = create_app(viewer, token=token)
             sock = _bind(self.host, self.port)
         except BaseException:

@@ -8,7 +8,7 @@ const COLOURS = {
   sleep: "#16a085", cursor: "#c0392b", answer: "#2e7d32", reference: "#1d2430",
 };
 const FALLBACK = ["#7f8c8d", "#95a5a6", "#34495e", "#c0392b"];
-const ROW_H = 64;         // one entity's row (kept band on top, forgotten band below)
+let ROW_H = 64;           // one entity's row (kept band on top, forgotten band below)
 const TOP_H = 34;         // sleep runs and bytes held
 const AXIS_H = 22;
 
@@ -98,12 +98,20 @@ function layoutRows() {
     h("div", { class: "counts" }, "kept ", h("b", { class: "kept-count" }, String(e.stored)),
       " · forgotten ", h("b", { class: "forgotten-count" }, String(e.forgotten)),
       e.forgotten_unlogged ? ` (+${e.forgotten_unlogged} unlogged)` : ""),
-    h("div", { class: "counts by-mechanism" }, forgotten || "nothing forgotten"));
+    h("div", { class: "counts by-mechanism" }, forgotten || "nothing forgotten"),
+    budgetLine(e));
     labels.append(row);
   });
   const { c, hgt } = canvasGeom();
   c.style.height = hgt + "px";
   labels.style.height = hgt + "px";
+}
+
+function budgetLine(e) {
+  const b = state.summary.budget && state.summary.budget.entities[e.id];
+  if (!b) return null;
+  const kept = b.kept_bytes_per_hour !== null ? `; kept ${bytes(b.kept_bytes_per_hour)}/h` : "";
+  return h("div", { class: "counts budget", title: b.describe }, "budget: " + b.describe + kept);
 }
 
 function legend() {
@@ -155,7 +163,16 @@ function draw() {
     const bx = (i) => xOf(a + ((b - a) * i) / n);
     // bytes held (all entities), scaled to the band
     const held = data.bytes_held;
-    const maxHeld = Math.max(1, ...held);
+    const budget = state.summary.budget && state.summary.budget.target_bytes;
+    const maxHeld = Math.max(1, ...held, budget || 0);
+    if (budget) {
+      const yb = TOP_H - 4 - (budget / maxHeld) * (TOP_H - 10);
+      g.strokeStyle = COLOURS.accent || "#c0392b"; g.setLineDash([5, 3]); g.lineWidth = 1;
+      g.beginPath(); g.moveTo(0, yb); g.lineTo(w, yb); g.stroke(); g.setLineDash([]);
+      g.fillStyle = "#c0392b"; g.font = "10px sans-serif";
+      const label = "budget " + (state.summary.budget.estimated ? "≈ " : "") + bytes(budget);
+      g.fillText(label, w - g.measureText(label).width - 4, Math.max(10, yb - 2));
+    }
     g.strokeStyle = COLOURS.bytes; g.lineWidth = 1.5; g.beginPath();
     held.forEach((v, i) => {
       const x = bx(i + 1), y = TOP_H - 4 - (v / maxHeld) * (TOP_H - 10);
@@ -581,7 +598,8 @@ function showSleeps() {
 async function start() {
   const s = await api("summary");
   state.summary = s;
-  el("title").textContent = s.title + (s.live ? " (live)" : "");
+  if (s.budget) ROW_H = 80;  // room for the budget line under each label
+  el("title").textContent = s.title + (s.live ? " (live)" : "") + (s.policy ? " · policy " + s.policy : "");
   const stored = s.entities.reduce((n, e) => n + e.stored, 0);
   const forgotten = s.entities.reduce((n, e) => n + e.forgotten, 0);
   el("totals").textContent = `${s.entities.length} entities · ${stored} kept · ${forgotten} forgotten · ${bytes(s.file_bytes)} on disk · ${secs(s.start_ns)} – ${secs(s.end_ns)}`;
@@ -612,5 +630,6 @@ async function start() {
   document.body.dataset.ready = "1";
 }
 
-window.viewer = { state, xOf, tOf, select, setCursor, rowTop: (i) => TOP_H + i * ROW_H, ROW_H, TOP_H };
+window.viewer = { state, xOf, tOf, select, setCursor, rowTop: (i) => TOP_H + i * ROW_H,
+  get ROW_H() { return ROW_H; }, TOP_H };
 start().catch(showError);
