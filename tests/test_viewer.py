@@ -512,3 +512,39 @@ n = 2
     assert HEAD not in s["budget"]["entities"]
     bad = run_cli(["view", str(episode_ltm), "--policy", "no-such-policy"])
     assert bad.exit_code == 2 and "no-such-policy" in bad.output.strip().splitlines()[-1]
+
+
+def test_where_agrees_with_the_localization_task_on_a_rendered_episode(
+        tmp_path: Path) -> None:
+    """On an episode `robolethe simulate` wrote, the viewer's answers are those of
+    eval.localization.last_seen (the project's task), and the ground truth is read."""
+    from robolethe.eval.detector import ColourPairDetector, ObjectModel
+    from robolethe.eval.localization import last_seen
+    from robolethe.sim import simulate
+
+    folder = simulate(1.0, 3, 40, tmp_path / "ep", resolution=(160, 120), progress=False,
+                      workers=1, contact_sheet=False)
+    meta = json.loads((folder / "episode.json").read_text())
+    models = [ObjectModel.from_json(o) for o in meta["objects"]]
+    with open_ltm(folder / "raw.ltm") as r:
+        want = last_seen(r, ColourPairDetector(models), [m.name for m in models])
+    viewer = open_viewer(folder / "raw.ltm")
+    try:
+        with TestClient(create_app(viewer)) as c:
+            s = c.get("/api/summary").json()
+            assert s["episode"]["objects"] == [m.name for m in models]
+            assert s["episode"]["ground_truth"] and not s["episode"]["detection_cache"]
+            found = 0
+            for m in models:
+                a = c.get("/api/where", params={"object": m.name}).json()
+                sighting = want[m.name]
+                assert a["time_ns"] == (sighting.time_ns if sighting else None), m.name
+                if sighting is not None:
+                    found += 1
+                    assert a["position"] == pytest.approx(list(sighting.position))
+                assert a["ground_truth"] is not None and "object_position" in a["ground_truth"]
+            m = c.get("/api/map").json()
+            assert len(m["true_path"]) == 30 and m["places"]
+    finally:
+        viewer.reader.close()
+    assert found > 0  # the camera saw something in a second, so the test compares answers
