@@ -33,6 +33,9 @@ def _split(values: tuple[str, ...]) -> list[str]:
 
 def _routes(bag_path: str, topic_map: str | None, unknown: str | None) -> str:
     """The map a bag would be read with, and where each of its topics goes."""
+    import contextlib
+
+    from robolethe.io.convert import Skip
     from robolethe.io.reader import BagReader
     from robolethe.io.stream import SnapshotStream, resolve_map
 
@@ -41,12 +44,28 @@ def _routes(bag_path: str, topic_map: str | None, unknown: str | None) -> str:
         if unknown is not None:
             tmap = tmap.with_unknown(unknown)
         stream = SnapshotStream(bag, tmap)
-        lines = [f"# {bag.name}: map from {tmap.origin}"]
+        # An image topic's entity depends on its pixels: decode its first message.
+        unnamed = [c for c in stream.selected
+                   if (d := stream.decoder(c)) is not None and d.entity is None]
+        waiting = {c.topic for c in unnamed}
+        for conn, receive_ns, data in bag.messages(unnamed):
+            if conn.topic in waiting:
+                with contextlib.suppress(Skip):
+                    stream.convert(conn, receive_ns, data)
+                waiting.discard(conn.topic)
+            if not waiting:
+                break
+        entities = {t: d.entity for t, d in stream.decoders.items()}
+        types = {c.topic: c.msgtype for c in bag.connections}
+        lines = [f"# {bag.name}: map from {tmap.origin}, every topic of the bag listed; edit "
+                 "and use with --map (README: Topic maps)"]
         for topic, st in sorted(stream.stats.items()):
+            entity = entities.get(topic)
             target = st.note and f"not ingested: {st.note}" or (
-                st.entity or "Vision/<ImageRGB|ImageMono|ImageDepth>/… (by the pixels)")
+                str(entity) if entity else "an image entity (its first message did not decode)")
             lines.append(f"#   {topic} [{st.msgtype}] → {target}")
-        return "\n".join(lines) + "\n\n" + tmap.to_toml()
+        full = tmap.explicit([(t, types[t], entities.get(t)) for t in sorted(types)])
+        return "\n".join(lines) + "\n\n" + full.to_toml()
 
 
 @click.command("ingest")

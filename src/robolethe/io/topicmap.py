@@ -49,6 +49,7 @@ from __future__ import annotations
 import fnmatch
 import re
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, overload
@@ -259,6 +260,45 @@ class TopicMap:
         blocks += [f.to_toml() for f in self.frames]
         return "\n\n".join(blocks) + "\n"
 
+    def explicit(self, topics: Sequence[tuple[str, str, MemoryID | None]]) -> TopicMap:
+        """This map with a ``[[topic]]`` rule for each topic no rule names exactly: the map
+        ``ingest --dry-run`` prints, every topic of a bag in it, to edit and use.
+
+        Args:
+            topics: ``(topic, message type, entity)`` of a bag's topics; ``entity`` is what
+                the topic becomes (for images, from the first message's pixels), ``None`` to
+                leave the name to the default rules. Topics of TF frame pairs, excluded ones
+                and (with ``defaults = false``) unmapped ones are not listed.
+
+        Returns:
+            The map; its exact rules come first (they win over patterns, as before). A
+            topic of an unsupported type gets the ``Raw/…`` entity it has with
+            ``unknown = "raw"`` (with ``"skip"`` it stays skipped).
+        """
+        named = {r.topic for r in self.topics}
+        tf = self.tf_topics()
+        added: list[TopicRule] = []
+        for topic, msgtype, entity in topics:
+            msgtype = T.normalize_type(msgtype)
+            if topic in named or (topic in tf and msgtype == T.TF_MESSAGE):
+                continue
+            pattern = next((r for r in self.topics if r.matches(topic)), None)
+            if pattern is None and (not self.defaults or self.excluded(topic)):
+                continue
+            if pattern is not None and pattern.skip:
+                continue
+            if entity is None and msgtype not in (T.IMAGE, T.COMPRESSED_IMAGE):
+                entity = default_entity(topic, msgtype)
+            added.append(TopicRule(topic, pattern.entity if pattern and pattern.entity
+                                   else entity, msgtype,
+                                   pattern.time if pattern else None,
+                                   pattern.layout if pattern else None,
+                                   pattern.joints if pattern else None))
+            named.add(topic)
+        exact = [r for r in self.topics if not _is_pattern(r.topic)]
+        patterns = [r for r in self.topics if _is_pattern(r.topic)]
+        return replace(self, topics=(*exact, *added, *patterns))
+
     def with_unknown(self, unknown: str) -> TopicMap:
         """This map with another policy for unsupported message types."""
         if unknown not in UNKNOWN_POLICIES:
@@ -344,6 +384,10 @@ def default_entity(topic: str, msgtype: str, image_kind: str | None = None) -> M
 
 
 # --- parsing helpers -------------------------------------------------------------------------
+
+
+def _is_pattern(topic: str) -> bool:
+    return any(c in topic for c in "*?[")
 
 
 def _q(text: str) -> str:
