@@ -21,7 +21,10 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -216,7 +219,8 @@ def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
                        "(--overwrite)")
     report = ReplayReport(Path(source), kind, target, pol.name)
     start = time.perf_counter()
-    with exclusive(target), atomic_output(target, overwrite=True) as tmp:
+    with exclusive(target), atomic_output(target, overwrite=True) as tmp, \
+            _naming(tmp, target):
         if kind == "bag" and not fidelity:
             _replay_bag(path, tmp, pol, report, ledger, topic_map, progress)
             if pol.has_offline:
@@ -244,6 +248,24 @@ def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
                     report.seconds["fidelity"] = time.perf_counter() - t0
     report.seconds["total"] = time.perf_counter() - start
     return report
+
+
+@contextmanager
+def _naming(tmp: Path, target: Path) -> Iterator[None]:
+    """Warnings of the memory, ingest and sleep name ``target``, not the temporary file the
+    replay writes."""
+    caught: list[warnings.WarningMessage] = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            yield
+    finally:
+        seen = set()
+        for w in caught:
+            text = str(w.message).replace(str(tmp), str(target))
+            if (text, w.category) not in seen:
+                seen.add((text, w.category))
+                warnings.warn_explicit(text, w.category, w.filename, w.lineno)
 
 
 def _replay_bag(bag: Path, tmp: Path, policy: Policy, report: ReplayReport, ledger: bool,

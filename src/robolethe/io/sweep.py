@@ -381,7 +381,8 @@ def sweep(recording: str | os.PathLike[str], params: Sequence[Param | str],
     result = SweepResult(Path(recording), base.name, parsed, one_at_a_time)
     start = time.perf_counter()
     with open_recording(recording, progress=progress, topic_map=topic_map) as rec:
-        result.seconds["decode"] = time.perf_counter() - start
+        if rec.kind == "bag":
+            result.seconds["decode"] = time.perf_counter() - start
         start = time.perf_counter()
         with open_ltm(rec.ltm) as store:
             _run(store, points, result, progress)
