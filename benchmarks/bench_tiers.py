@@ -182,8 +182,14 @@ def small_memory(episode: Path, model_path: Path, policy: Any) -> list[dict[str,
                 kept = {str(e): ltm.count(e) / raw_counts[str(e)] for e in ltm.entities()}
                 stored = sum(ltm.info(e).stored_nbytes for e in ltm.entities())
             target = sum(raw_bytes[e] * kept[e] for e in kept)
-            weights = sqlite3.connect(path).execute(
+            con = sqlite3.connect(path)
+            weights = con.execute(
                 "SELECT coalesce(sum(length(weights)), 0) FROM encoders").fetchone()[0]
+            try:  # where the file's pages go (SQLite's dbstat, where compiled in)
+                pages = dict(con.execute("SELECT name, sum(pgsize) FROM dbstat GROUP BY name"))
+            except sqlite3.Error:
+                pages = {}
+            con.close()
             size = path.stat().st_size
             data = stored + weights  # snapshots' blobs and latents, and the encoder
             rows.append({"policy": getattr(policy, "name", policy),
@@ -191,7 +197,8 @@ def small_memory(episode: Path, model_path: Path, policy: Any) -> list[dict[str,
                          "stored_bytes": stored, "encoder_bytes": weights, "data_bytes": data,
                          "raw_at_kept_share": target, "ratio": data / target if target else None,
                          "file_ratio": size / target if target else None,
-                         "sleep_s": seconds, "vision_kept": kept.get(CAMERA)})
+                         "sleep_s": seconds, "vision_kept": kept.get(CAMERA),
+                         "file_pages": pages})
     return rows
 
 
@@ -253,6 +260,9 @@ def main(argv: list[str]) -> None:
                   f"{r['raw_at_kept_share'] / 1e6:.3f} MB, ratio {r['ratio']:.2f}; file "
                   f"{r['file_bytes'] / 1e6:.2f} MB ({r['file_ratio']:.2f}x); "
                   f"vision kept {100 * (r['vision_kept'] or 0):.1f} %; sleep {r['sleep_s']:.1f} s")
+            pages = sorted(r["file_pages"].items(), key=lambda kv: -kv[1])[:4]
+            if pages:
+                print("      file pages: " + ", ".join(f"{n} {b / 1e6:.2f} MB" for n, b in pages))
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
 
