@@ -53,11 +53,15 @@ def serve_cmd(name: str, ltm: str, policy: str, capacity: int, host: str, port: 
               workers: int, verbose: bool) -> None:
     """Serve one memory over gRPC until SIGTERM or Ctrl-C.
 
-    The server registers NAME in the name registry, so clients connect by name::
+    The server registers NAME in the name registry, so clients connect by name (robolethe
+    names lists the served names).
 
-        export ROBOLETHE_TOKEN=$(python -c 'import secrets; print(secrets.token_urlsafe(32))')
-        robolethe serve --memory Vision --ltm vision.ltm --policy table1-6 &
-        python -c 'import robolethe.server as s; print(s.connect("Vision").entities())'
+    \b
+    Example:
+      export ROBOLETHE_TOKEN=$(python -c 'import secrets; print(secrets.token_urlsafe(32))')
+      robolethe serve --memory Vision --ltm vision.ltm --policy table1-6 &
+      robolethe names
+      python -c 'import robolethe; print(robolethe.connect("Vision").entities())'
 
     On SIGTERM or SIGINT it unregisters, stops accepting calls, lets running ones finish,
     and flushes working memory through the policy into the LTM. Started again on the same
