@@ -87,10 +87,8 @@ class ViewerOptions:
                 ``allow_remote``.
             OSError: the address cannot be bound (``errno.EADDRINUSE``: the port is in use).
         """
-        from robolethe.server.memory_server import is_loopback
-
         token = None
-        if not is_loopback(self.host):
+        if not _is_loopback(self.host):
             if not self.allow_remote:
                 raise ViewerError(f"--host {self.host} is not a loopback address: pass "
                                   "--allow-remote if you mean it (the page and its token "
@@ -131,6 +129,16 @@ class ViewerOptions:
         what = f"{len(counts['entities'])} entities, {snaps} snapshots"
         note = f"{what}; {note}" if note else what
         return Prepared(app, sock, url, reader, self.quiet, note)
+
+
+def _is_loopback(host: str) -> bool:
+    """:func:`robolethe.server.memory_server.is_loopback`, without loading gRPC (half a
+    second on a loaded machine) for the usual names."""
+    if host in ("127.0.0.1", "localhost", "::1", "[::1]"):
+        return True
+    from robolethe.server.memory_server import is_loopback
+
+    return is_loopback(host)
 
 
 def _bind(host: str, port: int) -> socket.socket:
