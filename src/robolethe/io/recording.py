@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import heapq
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -24,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from robolethe.ids import IDLike
+from robolethe.io.atomic import TEMP_PREFIX, clean_leftovers
 from robolethe.io.errors import BagError
 from robolethe.snapshot import Snapshot
 from robolethe.store import SQLiteReader, open_ltm
@@ -82,13 +84,16 @@ def describe_recording(path: str | os.PathLike[str]) -> tuple[str, Path]:
 
 @contextmanager
 def open_recording(path: str | os.PathLike[str], *, progress: bool = False,
-                   topic_map: str | Path | None = None) -> Iterator[Recording]:
+                   topic_map: str | Path | None = None,
+                   workdir: str | os.PathLike[str] | None = None) -> Iterator[Recording]:
     """The recording at ``path`` as an LTM to read (module docstring).
 
     Args:
         path: an LTM file, an episode folder or a bag.
         progress: show the bag's decoding progress.
         topic_map: the topic map for a bag (``None``: as :func:`robolethe.io.ingest`).
+        workdir: where a bag's temporary LTM goes (default: the system's temporary folder);
+            a killed run's folder there is removed by the next run in it.
 
     Raises:
         BagError: not a recording, or a bag that cannot be read.
@@ -103,11 +108,20 @@ def open_recording(path: str | os.PathLike[str], *, progress: bool = False,
         return
     from robolethe.io.ingest import ingest
 
-    with tempfile.TemporaryDirectory(prefix="robolethe-recording-") as folder:
-        ltm = Path(folder) / (source.name.rstrip("/") + ".ltm")
+    parent = Path(workdir) if workdir is not None else Path(tempfile.gettempdir())
+    clean_leftovers(parent)
+    try:
+        folder = Path(tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-", dir=parent))
+    except OSError as err:
+        raise BagError(f"cannot decode {source}: no room for a temporary LTM in {parent}: "
+                       f"{err.strerror or err}") from err
+    try:
+        ltm = folder / (source.name.rstrip("/") + ".ltm")
         ingest([source], ltm, policy="none", topic_map=topic_map, ledger=False,
                progress=progress)
         yield Recording(source, kind, ltm, (source,))
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def in_time_order(store: SQLiteReader, entities: list[IDLike] | None = None,

@@ -228,7 +228,8 @@ def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
             _fill_stored(tmp, report)
         else:
             t0 = time.perf_counter()
-            with open_recording(source, progress=progress, topic_map=topic_map) as rec:
+            with open_recording(source, progress=progress, topic_map=topic_map,
+                                workdir=target.parent) as rec:
                 if kind == "bag":
                     report.seconds["decode"] = time.perf_counter() - t0
                 with open_ltm(rec.ltm) as store:
@@ -336,6 +337,14 @@ def _replay_ltm(store: SQLiteReader, tmp: Path, policy: Policy, report: ReplayRe
     if meta:
         write_topic_meta(tmp, meta)  # export writes the entities back to their topics
     report.entities = [per[str(e)] for e in entities]
+    earlier = {str(e): store.info(e) for e in entities}
+    forgot = {k: i.offered - i.stored for k, i in earlier.items() if i.offered > i.stored}
+    if forgot:
+        report.notes.append("the recording had forgotten some snapshots already (its own "
+                            "policy): " + ", ".join(f"{k} stores {earlier[k].stored} of "
+                                                    f"{earlier[k].offered}"
+                                                    for k in sorted(forgot))
+                            + "; the replay judges what it stores")
     report.seconds["online"] = time.perf_counter() - start
     if any(e.reconstructed for e in report.entities):
         report.notes.append("some recorded images were kept only as latents (keep_raw = "
