@@ -256,6 +256,7 @@ function draw() {
     for (const [, t, col, label, dy] of marks) {
       if (t === null || t === undefined) continue;
       const x = xOf(t);
+      if (x < 0 || x > canvasGeom().w) continue;
       g.strokeStyle = col; g.setLineDash([4, 3]); g.lineWidth = 1.5;
       g.beginPath(); g.moveTo(x, 0); g.lineTo(x, yAxis); g.stroke(); g.setLineDash([]);
       const wText = g.measureText(label).width;
