@@ -120,6 +120,8 @@ def test_bad_values_are_refused_before_any_work(raw_ltm: Path) -> None:
         sweep(raw_ltm, ["similarity.d_min=-1"])
     with pytest.raises(PolicyError, match="needs `d_min`"):
         sweep(raw_ltm, ["similarity.n=3"])  # policy none has no similarity filter to change
+    with pytest.raises(PolicyError, match="finite"):
+        sweep(raw_ltm, ["similarity.d_min=" + "9" * 5000])  # beyond int()'s digit limit
     with pytest.raises(PolicyError, match="unknown distance"):
         sweep(raw_ltm, ["similarity.distance=l7"], "table1-6")
 

@@ -87,7 +87,7 @@ class Param:
 
 def _value(text: str) -> Any:
     t = text.strip()
-    if re.fullmatch(r"[+-]?\d+", t):
+    if re.fullmatch(r"[+-]?\d{1,18}", t):  # longer ones as floats (int() caps digits)
         return int(t)
     try:
         number = float(t)
