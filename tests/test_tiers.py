@@ -126,6 +126,7 @@ def test_tiers_step_demotes_by_age_with_ledger_rows_and_fidelity(tmp_path: Path)
     assert info.field_tiers["image"] == {"lossy": 10, "raw": 10}
     assert info.lossy_fields == ["image"] and info.codecs["image"]["jpeg"] == 10
     assert info.stored_nbytes < raw_bytes and cam.tier_bytes_saved > 0
+    assert info.recorded_nbytes == raw_bytes  # the base of budget shares stays the recording
     assert info.bytes_per_tier["lossy"] > 0 and info.bytes_per_tier["raw"] > 0
     assert [r.time_ns for r in ledger] == [i * S for i in range(10)]
     assert all(r.kept and r.threshold == 10.0 and r.score and r.score > 0 for r in ledger)
@@ -220,7 +221,7 @@ def test_float16_encoder_storage_halves_the_weights(tmp_path: Path) -> None:
 def _downgrade_to_version_1(path: Path) -> None:
     con = sqlite3.connect(path)
     for table, column in (("ledger", "detail"), ("encoders", "source"), ("latents", "dtype"),
-                          ("latents", "scale")):
+                          ("latents", "scale"), ("snapshots", "recorded_nbytes")):
         con.execute(f"ALTER TABLE {table} DROP COLUMN {column}")
     con.execute("UPDATE meta SET value = '1' WHERE key = 'version'")
     con.commit()

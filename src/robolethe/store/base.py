@@ -50,6 +50,9 @@ class EntityInfo:
             latent vector, also those stored beside an image).
         field_tiers: per field, how many stored snapshots hold it at each tier.
         codecs: per field, how many stored snapshots hold it in each codec.
+        recorded_nbytes: what the stored snapshots took as consolidation stored them, before
+            the offline pass re-encoded them (storage tiers) or added latents: the base of a
+            share of "the raw data" (``stored_nbytes`` shrinks with every demotion).
     """
 
     id: MemoryID
@@ -65,6 +68,7 @@ class EntityInfo:
     bytes_per_tier: dict[str, int] = field(default_factory=dict)
     field_tiers: dict[str, dict[str, int]] = field(default_factory=dict)
     codecs: dict[str, dict[str, int]] = field(default_factory=dict)
+    recorded_nbytes: int = 0
 
     @property
     def lossy_fields(self) -> list[str]:
@@ -88,6 +92,7 @@ class EntityInfo:
             "first_ns": self.first_ns, "last_ns": self.last_ns,
             "bytes_per_tier": self.bytes_per_tier, "field_tiers": self.field_tiers,
             "codecs": self.codecs, "lossy_fields": self.lossy_fields,
+            "recorded_bytes": self.recorded_nbytes,
         }
 
 

@@ -456,12 +456,13 @@ class SQLiteReader:
         offered, kept, nbytes_off, forgotten = conn.execute(
             "SELECT offered, kept_online, offered_nbytes, forgotten_offline FROM entities "
             "WHERE id = ?", (row,)).fetchone()
-        stored, stored_bytes, first, last = conn.execute(
-            "SELECT count(*), coalesce(sum(nbytes), 0), min(t), max(t) FROM snapshots "
-            "WHERE entity = ?", (row,)).fetchone()
+        stored, stored_bytes, recorded, first, last = conn.execute(
+            "SELECT count(*), coalesce(sum(nbytes), 0), coalesce(sum(coalesce(recorded_nbytes, "
+            "nbytes)), 0), min(t), max(t) FROM snapshots WHERE entity = ?", (row,)).fetchone()
         per_tier, field_tiers, codecs = self._tiers(conn, row)
         return EntityInfo(eid, self.schema(eid), offered, kept, forgotten, stored,
-                          stored_bytes, nbytes_off, first, last, per_tier, field_tiers, codecs)
+                          stored_bytes, nbytes_off, first, last, per_tier, field_tiers, codecs,
+                          recorded)
 
     def _tiers(self, conn: sqlite3.Connection, row: int
                ) -> tuple[dict[str, int], dict[str, dict[str, int]], dict[str, dict[str, int]]]:

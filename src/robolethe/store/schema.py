@@ -3,7 +3,8 @@
 Tables:
     meta       format marker and version; a file without it is not an LTM.
     entities   one row per entity: its ID, field schema (JSON) and consolidation counters.
-    snapshots  one row per stored snapshot: entity, time (ns), stored bytes.
+    snapshots  one row per stored snapshot: entity, time (ns), stored bytes (and, once the
+               offline pass changed them, the bytes consolidation stored: ``recorded_nbytes``).
     blobs      one row per field of a snapshot: codec and data (:mod:`.codec`).
     ledger     the forgetting ledger: every decision, without the data (``detail``: what a
                demotion did, e.g. ``raw→lossy webp q80``).
@@ -17,7 +18,8 @@ Tables:
 A table added in a later version is created when a writer opens an older file; a reader
 sees it as empty (:func:`attach_missing`).
 
-Versions: 1 (the first); 2 adds ``ledger.detail``, ``latents.dtype``/``scale``,
+Versions: 1 (the first); 2 adds ``ledger.detail``, ``snapshots.recorded_nbytes``,
+``latents.dtype``/``scale``,
 ``encoders.source`` and the codecs ``webp-lossless``, ``webp`` and ``jpeg``
 (:mod:`.codec`). A writer opening a version-1 file migrates it in place (:func:`migrate`:
 columns added with the values version 1 implied); a reader leaves it as it is and reads it
@@ -47,6 +49,7 @@ CREATE TABLE IF NOT EXISTS snapshots (
     entity INTEGER NOT NULL REFERENCES entities(id),
     t INTEGER NOT NULL,
     nbytes INTEGER NOT NULL,
+    recorded_nbytes INTEGER,
     UNIQUE (entity, t)
 );
 CREATE TABLE IF NOT EXISTS blobs (
@@ -122,6 +125,7 @@ def attach_missing(conn: sqlite3.Connection, tables: list[str]) -> None:
 #: with its default, the value older rows had implicitly).
 ADDED_COLUMNS: dict[int, list[tuple[str, str, str, str]]] = {
     2: [("ledger", "detail", "TEXT", "NULL"),
+        ("snapshots", "recorded_nbytes", "INTEGER", "NULL"),
         ("encoders", "source", "TEXT", "NULL"),
         ("latents", "dtype", "TEXT NOT NULL DEFAULT 'float32'", "'float32'"),
         ("latents", "scale", "REAL", "NULL")],

@@ -475,6 +475,9 @@ class SQLiteWriter(SQLiteReader):
 
     def _update_nbytes(self, conn: sqlite3.Connection, row: int) -> None:
         # The cost of a snapshot: its blobs and latent vector (what forgetting it would save).
+        # What consolidation stored is kept once, so shares of "the raw data" stay true.
+        conn.execute("UPDATE snapshots SET recorded_nbytes = nbytes WHERE entity = ? AND "
+                     "recorded_nbytes IS NULL", (row,))
         conn.execute(
             "UPDATE snapshots SET nbytes = coalesce((SELECT sum(length(data)) FROM blobs "
             "WHERE blobs.snapshot = snapshots.id), 0) + coalesce((SELECT length(vec) FROM "
