@@ -135,6 +135,10 @@ def test_tiers_step_demotes_by_age_with_ledger_rows_and_fidelity(tmp_path: Path)
     np.testing.assert_array_equal(snaps[-1]["image"], _frame(19))  # raw is exact
     assert pose is not None and pose.fidelity("pose") == "raw"
     assert check_ltm(path, deep=True).ok
+    with Memory(path, policy="none") as mem:  # the user's API says the same
+        first = mem.at_or_before(CAM, 0)
+        assert first is not None and first.fidelity("image") == "lossy"
+        assert first.tiers == {"image": "lossy"} and not first.reconstructed
     # A second sleep moves nothing up or again, and adds no ledger rows.
     again = sleep(path, _policy('lossy_after = "10 s"\ncodec = "jpeg"\nquality = 60'),
                   progress=False)
