@@ -324,6 +324,21 @@ function setupTimeline() {
     if (!moved && ev.target === c) clickAt(ev);
   });
   c.addEventListener("dblclick", () => resetZoom());
+  // keys: ← → previous / next kept snapshot of the selected entity, + − zoom around the cursor
+  document.addEventListener("keydown", (ev) => {
+    if (ev.target instanceof HTMLInputElement || ev.target instanceof HTMLSelectElement) return;
+    const sel = state.lastShown;
+    if ((ev.key === "ArrowLeft" || ev.key === "ArrowRight") && sel) {
+      const t = ev.key === "ArrowLeft" ? sel.previous : sel.next;
+      if (t !== null && t !== undefined) { ev.preventDefault(); setCursor(t); select(sel.entity, t, "kept"); }
+    } else if (ev.key === "+" || ev.key === "-") {
+      const [a, b] = state.view;
+      const t = state.cursor !== null ? state.cursor : (a + b) / 2;
+      const k = ev.key === "+" ? 0.5 : 2;
+      state.view = clampView(t - (t - a) * k, t + (b - t) * k);
+      refetchSoon();
+    }
+  });
   window.addEventListener("resize", () => { draw(); refetchSoon(); });
 }
 
@@ -437,6 +452,7 @@ function fieldView(s, name, f) {
 }
 
 function showSnapshot(s) {
+  state.lastShown = s;
   const box = el("detail");
   box.innerHTML = "";
   box.append(h("h2", {}, "Snapshot ", h("span", { class: "state " + s.state }, s.state)),
