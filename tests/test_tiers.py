@@ -348,3 +348,23 @@ def test_the_budget_demotes_before_it_deletes(tmp_path: Path) -> None:
     assert rows and all(d.endswith("raw→lossy jpeg q50 (budget)") for d in rows)
     assert kept > kept_plain  # fewer forgotten: the budget kept coarser frames instead
     assert recent == ["raw", "raw"]  # protect_recent holds for demotions too
+
+
+def test_flat_frames_stay_lossless_and_are_judged_once(tmp_path: Path) -> None:
+    path = tmp_path / "flat.ltm"
+    with Memory(path, policy="none", capacity=0, background=False) as mem:
+        for i in range(4):  # rendered-like: flat colours, where lossless WebP beats lossy
+            img = np.full((48, 64, 3), (40, 90, 200), np.uint8)
+            img[8:20, 4 + 8 * i:16 + 8 * i] = (250, 250, 20)
+            mem.commit(CAM, i * S, {"image": img})
+    pol = _policy('lossy_after = 0\ncodec = "webp"\nquality = 90')
+    sleep(path, pol, progress=False)
+    with open_ltm(path) as ltm:
+        rows = [r for r in ltm.ledger(CAM) if r.mechanism == "tier"]
+        assert {s.fidelity("image") for s in ltm.range(CAM, 0, 3 * S)} == {"raw"}
+        assert ltm.info(CAM).codecs["image"] == {"webp-lossless": 4}
+    assert len(rows) == 4 and all((r.detail or "").startswith("image stays raw: ") for r in rows)
+    sleep(path, pol, progress=False)  # judged already: no second verdict, nothing re-encoded
+    with open_ltm(path) as ltm:
+        assert sum(r.mechanism == "tier" for r in ltm.ledger(CAM)) == 4
+    assert check_ltm(path, deep=True).ok

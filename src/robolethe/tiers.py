@@ -48,17 +48,29 @@ def demote(store: SQLiteWriter, eid: MemoryID, step: TierStep, now_ns: int,
             if spec is None or not spec.is_image:
                 continue
             latent_times = set(store.latents(eid)[0].tolist()) if step.needs_latents else set()
+            # Frames an earlier sleep judged for the lossy tier and kept lossless (no smaller
+            # lossy version): not re-encoded at every sleep.
+            stays = {r.time_ns for r in store.ledger(eid) if r.mechanism == "tier"
+                     and (r.detail or "").startswith(f"{name} stays raw")}
             bar = tqdm(total=store.count(eid), desc=f"tiers {eid.entity}.{name}", unit="img",
                        leave=False, disable=not progress)
             times = store.times(eid).tolist()
             for start in range(0, len(times), BATCH):
                 batch = store.stored_blobs(eid, name, times[start:start + BATCH])
-                jobs = [(t, c, data, _plan(step, spec, c, (now_ns - t) / 1e9, t in latent_times))
+                jobs = [(t, c, data, _plan(step, spec, c, (now_ns - t) / 1e9, t in latent_times,
+                                           t in stays))
                         for t, c, data in batch]
                 results = list(pool.map(partial(_apply, spec, step), jobs))
                 writes: list[tuple[int, tuple[str, bytes] | None]] = []
                 rows: list[LedgerRow] = []
-                for (t, old_codec, data, _), new in zip(jobs, results, strict=True):
+                for (t, old_codec, data, _), (new, lossy_size) in zip(jobs, results, strict=True):
+                    if lossy_size is not None:
+                        # judged for the lossy tier, but no lossy version is smaller
+                        kept_size = len(data) if new is _KEEP else len(new[1])
+                        rows.append(LedgerRow(
+                            eid, t, "tier", float(len(data) - kept_size), step.lossy_after_s,
+                            True, f"{name} stays raw: {kept_size} B lossless <= "
+                                  f"{step.codec} q{step.quality} {lossy_size} B"))
                     if new is _KEEP:
                         continue
                     blob = None if new is None else new
@@ -76,7 +88,7 @@ def demote(store: SQLiteWriter, eid: MemoryID, step: TierStep, now_ns: int,
                           else f"lossy {blob[0]} q{step.quality}")
                     rows.append(LedgerRow(eid, t, "tier", float(gain), limit, True,
                                           f"{name} {C.tier_of(old_codec)}→{to}"))
-                if writes:
+                if writes or rows:
                     store.demote(eid, name, writes, rows)
                 bar.update(len(times[start:start + BATCH]))
             bar.close()
@@ -87,30 +99,38 @@ def demote(store: SQLiteWriter, eid: MemoryID, step: TierStep, now_ns: int,
 _KEEP: Any = object()
 
 
-def _plan(step: TierStep, spec: FieldSpec, codec: str, age_s: float, has_latent: bool) -> str:
+def _plan(step: TierStep, spec: FieldSpec, codec: str, age_s: float, has_latent: bool,
+          stays_raw: bool = False) -> str:
     """The tier a stored field moves to (``"raw"``: stays raw, maybe recoded)."""
     target = step.target(age_s)
     if target == "latent" and not has_latent:
         target = "lossy"  # never encoded (no encoder ran on it): the next tier that exists
+    if target == "lossy" and stays_raw:
+        target = "raw"
     current = C.tier_of(codec)
     if C.TIERS.index(target) < C.TIERS.index(current):
         return current  # never up
     return target
 
 
-def _apply(spec: FieldSpec, step: TierStep, job: tuple[int, str, bytes, str]) -> Any:
-    """New ``(codec, bytes)`` for a field, ``None`` for latent only, or :data:`_KEEP`."""
+def _apply(spec: FieldSpec, step: TierStep, job: tuple[int, str, bytes, str]
+           ) -> tuple[Any, int | None]:
+    """``(new, lossy size)``: ``new`` is a ``(codec, bytes)`` to store, ``None`` for latent
+    only, or :data:`_KEEP`; ``lossy size`` is set when the lossy tier was due but its version
+    was not smaller (the field stays raw)."""
     _, codec, data, target = job
     if target == "latent":
-        return None
+        return None, None
     if target == "lossy" and C.tier_of(codec) == "raw" and C.supports(spec, step.codec):
         pixels = C.decode(spec, codec, data)
         new = C.encode_image(spec, pixels, step.codec, step.quality)
         lossless = _recoded(spec, step, codec, data, pixels)
         if lossless is not None and len(lossless[1]) <= len(new):
-            return lossless  # flat frames: lossless WebP beats the lossy codec, nothing lost
-        return (step.codec, new) if len(new) < len(data) else _KEEP
-    return _recoded(spec, step, codec, data) or _KEEP
+            return lossless, len(new)  # flat frames: lossless WebP beats the lossy codec
+        if len(new) < len(data):
+            return (step.codec, new), None
+        return _KEEP, len(new)
+    return _recoded(spec, step, codec, data) or _KEEP, None
 
 
 def _recoded(spec: FieldSpec, step: TierStep, codec: str, data: bytes,
