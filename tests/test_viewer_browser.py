@@ -145,3 +145,30 @@ def test_the_strip_loads_thumbnails_and_the_page_is_not_blank(page: Any, tmp_pat
     kept_blue = np.all(np.abs(tl.astype(int) - [0x4a, 0x6f, 0xa5]) < 12, axis=-1)
     assert kept_blue.sum() > 100
     assert page.errors == []
+
+
+def test_where_did_i_last_see_and_stepping_with_the_keys(page: Any,
+                                                         served: tuple[str, Path]) -> None:
+    import httpx
+
+    end = page.evaluate("window.viewer.state.summary.end_ns")
+    page.evaluate("([t]) => window.viewer.setCursor(t)", [end])
+    page.select_option("#where-object", "red_cup")
+    page.click("#where-go")
+    answer = page.locator("#answer")
+    answer.wait_for(state="visible", timeout=15_000)
+    want = httpx.get(served[0] + "api/where", params={"object": "red_cup", "t": end}).json()
+    text = answer.inner_text()
+    assert "Where did I last see red_cup?" in text
+    assert f"{want['time_ns'] / 1e9:.3f} s" in text and "Ground truth" in text
+    assert page.evaluate("window.viewer.state.answer.time_ns") == want["time_ns"]
+    # open that frame, then step to the next kept one with the arrow key
+    answer.locator(".link").first.click()
+    page.wait_for_function(f"document.querySelector('#detail .id') && document.querySelector("
+                           f"'#detail .id').textContent.endsWith('@{want['time_ns']}')")
+    following = page.evaluate("window.viewer.state.lastShown.next")
+    page.locator("#tl").focus()
+    page.keyboard.press("ArrowRight")
+    page.wait_for_function(f"document.querySelector('#detail .id').textContent"
+                           f".endsWith('@{following}')")
+    assert page.errors == []
