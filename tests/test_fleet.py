@@ -163,7 +163,7 @@ def test_publish_sends_what_the_ltm_keeps_once(s3, memories):
 def test_a_retry_after_a_crash_mid_publish_duplicates_nothing(s3, memories, monkeypatch):
     endpoint, _ = s3
     store = _store(endpoint, "crash")
-    real = FleetStore.upsert
+    real = FleetStore.append
     calls = {"n": 0}
 
     def crashing(self, name, table, **kw):
@@ -173,16 +173,30 @@ def test_a_retry_after_a_crash_mid_publish_duplicates_nothing(s3, memories, monk
                 raise FleetError("connection reset (simulated crash)")
         return real(self, name, table, **kw)
 
-    monkeypatch.setattr(FleetStore, "upsert", crashing)
+    monkeypatch.setattr(FleetStore, "append", crashing)
     with pytest.raises(FleetError, match="simulated crash"):
         publish(memories[1], store, "r1", batch_bytes=20_000)
-    monkeypatch.setattr(FleetStore, "upsert", real)
+    monkeypatch.setattr(FleetStore, "append", real)
     partial = sum(len(v) for v in _published(store, "r1").values())
     total = sum(len(v) for v in _stored(memories[1]).values())
     assert 0 < partial < total  # two commits landed before the crash
     retry = publish(memories[1], store, "r1", batch_bytes=20_000)
     assert retry.uploaded == total - partial and retry.unchanged == partial
     assert _published(store, "r1") == _stored(memories[1])
+
+
+def test_rows_sent_twice_by_two_publishers_of_one_robot_are_repaired(s3, memories):
+    endpoint, _ = s3
+    store = _store(endpoint, "twice")
+    publish(memories[0], store, "d0")
+    # what two publishers of one robot, racing, could leave: the same rows appended twice
+    ds = store.dataset("snapshots")
+    store.append("snapshots", ds.to_table(filter=f"entity = '{JOINTS_ID}'", limit=30))
+    table = store.scan("snapshots", ["key"])
+    assert table.num_rows == len(set(table.column("key").to_pylist())) + 30
+    again = publish(memories[0], store, "d0")
+    assert again.uploaded == 30
+    assert _published(store, "d0") == _stored(memories[0])  # every key once
 
 
 def test_forgetting_propagates_and_its_bytes_leave_the_object_store(s3, memories, tmp_path,

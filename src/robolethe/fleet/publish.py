@@ -41,6 +41,7 @@ from robolethe.fleet.store import (
     snapshot_key,
 )
 from robolethe.ids import MemoryID
+from robolethe.store import codec
 from robolethe.store.reader import SQLiteReader, open_ltm
 
 __all__ = ["PublishReport", "find_pose_entity", "publish"]
@@ -126,7 +127,12 @@ def publish(ltm: str | os.PathLike[str], store: FleetStore, robot: str, *,
     with open_ltm(ltm) as reader:
         pose_id = _pose_entity(reader, pose_entity)
         tick = time.perf_counter()
-        held = _held(store, robot)
+        held, twice = _held(store, robot)
+        if twice:  # two publishers of one robot at once appended the same rows: repair
+            store.delete_keys("snapshots", twice)
+            for key in twice:
+                name, _, t = key[len(robot) + 1:].rpartition("@")
+                held.get(name, {}).pop(int(t), None)
         report.seconds["diff"] = time.perf_counter() - tick
 
         tick = time.perf_counter()
@@ -143,12 +149,15 @@ def publish(ltm: str | os.PathLike[str], store: FleetStore, robot: str, *,
             report.unchanged += len(times) - len(send)
             present = set(times.tolist())
             gone.extend(snapshot_key(robot, name, t) for t in mine if t not in present)
-            for batch, n, nbytes_sent in _snapshot_batches(reader, robot, eid, send,
-                                                           batch_bytes):
-                store.upsert("snapshots", batch)
-                report.uploaded_bytes += nbytes_sent
-                if progress is not None:
-                    progress(n)
+            new = [t for t in send if t not in mine]
+            changed = [t for t in send if t in mine]
+            for times_sent, commit in ((new, store.append), (changed, store.upsert)):
+                for batch, n, nbytes_sent in _snapshot_batches(reader, robot, eid, times_sent,
+                                                               batch_bytes):
+                    commit("snapshots", batch)
+                    report.uploaded_bytes += nbytes_sent
+                    if progress is not None:
+                        progress(n)
         for name, mine in held.items():  # entities the store has and the LTM does not
             gone.extend(snapshot_key(robot, name, t) for t in mine)
         report.seconds["snapshots"] = time.perf_counter() - tick
@@ -190,18 +199,23 @@ def _pose_entity(reader: SQLiteReader, pose_entity: str | None) -> MemoryID | No
     return eid
 
 
-def _held(store: FleetStore, robot: str) -> dict[str, dict[int, int]]:
-    """What the store holds of the robot: entity → time → stored bytes."""
+def _held(store: FleetStore, robot: str) -> tuple[dict[str, dict[int, int]], list[str]]:
+    """What the store holds of the robot (entity → time → stored bytes), and the keys it
+    holds more than once."""
     table = store.scan("snapshots", ["entity", "t", "nbytes"], f"robot = {quote(robot)}")
     held: dict[str, dict[int, int]] = {}
+    twice: set[str] = set()
     if table is None or table.num_rows == 0:
-        return held
+        return held, []
     entities = table.column("entity").to_pylist()
     times = table.column("t").to_numpy()
     nbytes = table.column("nbytes").to_numpy()
     for name, t, n in zip(entities, times.tolist(), nbytes.tolist(), strict=True):
-        held.setdefault(name, {})[int(t)] = int(n)
-    return held
+        mine = held.setdefault(name, {})
+        if int(t) in mine:
+            twice.add(snapshot_key(robot, name, int(t)))
+        mine[int(t)] = int(n)
+    return held, sorted(twice)
 
 
 def _snapshot_batches(reader: SQLiteReader, robot: str, eid: MemoryID, times: list[int],
@@ -286,18 +300,24 @@ def _publish_latents(reader: SQLiteReader, store: FleetStore, robot: str,
 
     conn = reader._conn()
     rows = conn.execute(
-        "SELECT en.name, s.t, l.field, e.hash, l.vec FROM latents l "
+        "SELECT en.name, s.t, l.field, e.hash, l.vec, l.dtype, l.scale FROM latents l "
         "JOIN snapshots s ON s.id = l.snapshot JOIN entities en ON en.id = s.entity "
         "JOIN encoders e ON e.id = l.encoder ORDER BY en.name, s.t").fetchall()
     held: dict[int, set[str]] = {}
     for dim in store.latent_dims():
         table = store.scan(latents_name(dim), ["key"], f"robot = {quote(robot)}")
-        held[dim] = set(table.column("key").to_pylist()) if table is not None else set()
+        seen: set[str] = set()
+        twice: set[str] = set()
+        for key in table.column("key").to_pylist() if table is not None else []:
+            (twice if key in seen else seen).add(key)
+        if twice:  # appended twice by two publishers of one robot: remove, send again
+            store.delete_keys(latents_name(dim), sorted(twice))
+        held[dim] = seen - twice
     poses = _poses(reader, pose_id)
     new: dict[int, list[tuple[str, str, int, str, str, np.ndarray]]] = {}
     present: dict[int, set[str]] = {}
-    for name, t, fname, enc, vec in rows:
-        v = np.frombuffer(vec, np.float32)
+    for name, t, fname, enc, vec, dtype, scale in rows:
+        v = codec.unpack_latent(vec, dtype, scale)  # float16 / int8 tiers: float32 here
         key = f"{snapshot_key(robot, name, t)}#{fname}"
         present.setdefault(v.size, set()).add(key)
         if key not in held.get(v.size, set()):
@@ -308,7 +328,7 @@ def _publish_latents(reader: SQLiteReader, store: FleetStore, robot: str,
             part = items[start:start + 4096]
             flat = np.concatenate([it[5] for it in part]).astype(np.float32)
             vectors = pa.FixedSizeListArray.from_arrays(pa.array(flat), dim)
-            store.upsert(latents_name(dim), pa.table({
+            store.append(latents_name(dim), pa.table({
                 "key": [it[0] for it in part], "robot": [robot] * len(part),
                 "entity": [it[1] for it in part], "t": [it[2] for it in part],
                 "field": [it[3] for it in part], "encoder": [it[4] for it in part],

@@ -198,6 +198,9 @@ class FleetStore:
             variables or ``storage_options``.
         storage_options: Lance object-store options (``aws_access_key_id``, ``timeout``, ...).
         create: publishing creates missing datasets; queries (``False``) never write.
+            A store opened for queries reads each dataset at the version it first opens
+            (one consistent view, and no version lookup per query); :meth:`refresh` moves
+            it to the newest.
 
     Raises:
         FleetError: a bad URI, the fleet extra missing, or (``create=False``) no store there.
@@ -211,6 +214,7 @@ class FleetStore:
         self.storage_options = _storage_options(self.root, endpoint, storage_options)
         self.create = create
         self._schemas = _schemas()
+        self._opened: dict[str, LanceDataset] = {}
         if not create and self.dataset("robots") is None:
             raise FleetError(f"{uri}: no fleet store here (nothing published yet?)")
 
@@ -222,12 +226,26 @@ class FleetStore:
     def _uri(self, name: str) -> str:
         return f"{self.root}/{name}.lance"
 
+    def refresh(self) -> None:
+        """Read the newest version of every dataset from now on (a query store)."""
+        self._opened.clear()
+
     def dataset(self, name: str) -> LanceDataset | None:
-        """The newest version of a dataset, or ``None`` if it does not exist yet.
+        """The newest version of a dataset (a query store: the version it first opened), or
+        ``None`` if it does not exist yet.
 
         Raises:
             FleetError: the object store cannot be reached or the dataset is damaged.
         """
+        got = self._opened.get(name)
+        if got is not None:
+            return got
+        got = self._open(name)
+        if got is not None and not self.create:
+            self._opened[name] = got
+        return got
+
+    def _open(self, name: str) -> LanceDataset | None:
         import lance
 
         if not self.root.startswith("s3://") and not Path(self._uri(name)).exists():
@@ -294,6 +312,23 @@ class FleetStore:
         except (OSError, ValueError, RuntimeError) as err:
             raise FleetError(f"{self._uri(name)}: {_one_line(err)}") from err
 
+    def append(self, name: str, table: Any, *, schema: Any = None) -> None:
+        """Add rows the caller knows are new (one atomic Lance commit).
+
+        Cheaper than :meth:`upsert`, whose join reads every key of the dataset: a publish
+        appends what its difference found missing, and a retry's difference finds it there.
+
+        Raises:
+            FleetError: the commit failed (nothing of it is visible).
+        """
+        import lance
+
+        ds = self.ensure(name, schema)  # never let an append create: see ensure
+        try:
+            lance.write_dataset(table, ds, mode="append", storage_options=self.storage_options)
+        except (OSError, ValueError, RuntimeError) as err:
+            raise FleetError(f"{self._uri(name)}: upload failed: {_one_line(err)}") from err
+
     def upsert(self, name: str, table: Any, *, schema: Any = None,
                replace_robot: str | None = None) -> None:
         """Insert rows, or update those whose ``key`` exists (one atomic Lance commit).
@@ -354,8 +389,9 @@ class FleetStore:
             FleetError: the object store refused.
         """
         report = CompactReport()
+        self.refresh()
         for name in names if names is not None else self.names():
-            ds = self.dataset(name)
+            ds = self._open(name)
             if ds is None:
                 continue
             try:
@@ -363,7 +399,7 @@ class FleetStore:
                                                     materialize_deletions_threshold=0.0)
                 report.fragments_removed[name] = int(metrics.fragments_removed)
                 report.fragments_added[name] = int(metrics.fragments_added)
-                ds = self.dataset(name)
+                ds = self._open(name)
                 assert ds is not None
                 stats = ds.cleanup_old_versions(older_than=datetime.timedelta(0),
                                                 delete_unverified=prune_unverified,
@@ -373,6 +409,7 @@ class FleetStore:
             except (OSError, ValueError, RuntimeError) as err:
                 raise FleetError(f"{self._uri(name)}: compaction failed: "
                                  f"{_one_line(err)}") from err
+        self.refresh()
         return report
 
     def stats(self) -> list[DatasetStats]:
