@@ -46,10 +46,12 @@ DEFAULT_PORT = 8765
                    "held.")
 @click.option("--live/--no-live", default=None,
               help="Reload when the file changes (default: on with --connect).")
+@click.option("--open", "open_browser", is_flag=True,
+              help="Also open the page in this machine's web browser.")
 @click.option("-q", "--quiet", is_flag=True, help="Print only the URL (no request log).")
 def view_cmd(memory: Path | None, name: str | None, episode: Path | None, host: str,
              port: int, allow_remote: bool, token_file: str | None, registry: str | None,
-             policy: str | None, live: bool | None, quiet: bool) -> None:
+             policy: str | None, live: bool | None, open_browser: bool, quiet: bool) -> None:
     """Look into a memory in the browser: what was kept, what was forgotten, and why.
 
     Starts a local web app and prints its URL; Ctrl-C stops it. The memory is opened
@@ -85,6 +87,10 @@ def view_cmd(memory: Path | None, name: str | None, episode: Path | None, host: 
                  "--port, or --port 0 for a free one")
         fail(f"cannot listen on {host}:{port}: {err.strerror or err}")
     click.echo(prepared.banner())
+    if open_browser:
+        import webbrowser
+
+        webbrowser.open(prepared.url)
     run_viewer(prepared)
     if not quiet:
         click.echo("viewer stopped", err=True)

@@ -612,16 +612,21 @@ function showSleeps() {
   el("sleeps-panel").hidden = false;
 }
 
-async function start() {
-  const s = await api("summary");
-  state.summary = s;
-  if (s.budget) ROW_H = 80;  // room for the budget line under each label
-  el("title").textContent = s.title + (s.live ? " (live)" : "") + (s.policy ? " · policy " + s.policy : "");
+function showTotals() {
+  const s = state.summary;
   const stored = s.entities.reduce((n, e) => n + e.stored, 0);
   const forgotten = s.entities.reduce((n, e) => n + e.forgotten, 0);
   el("totals").textContent = `${s.entities.length} entities · ${stored} kept · ${forgotten} forgotten · ${bytes(s.file_bytes)} on disk · ${secs(s.start_ns)} – ${secs(s.end_ns)}`;
   el("totals").dataset.kept = String(stored);
   el("totals").dataset.forgotten = String(forgotten);
+}
+
+async function start() {
+  const s = await api("summary");
+  state.summary = s;
+  if (s.budget) ROW_H = 80;  // room for the budget line under each label
+  el("title").textContent = s.title + (s.live ? " (live)" : "") + (s.policy ? " · policy " + s.policy : "");
+  showTotals();
   // the strip follows the camera with the most kept frames (the head camera of an episode)
   const vision = s.entities.filter((e) => e.image_field)
     .sort((a, b) => (b.id === "Vision/ImageRGB/head_camera/rgb") - (a.id === "Vision/ImageRGB/head_camera/rgb") || b.stored - a.stored)[0];
@@ -645,6 +650,23 @@ async function start() {
     api("map").then((m) => { state.map = m; el("map-panel").hidden = false; drawMap(); }).catch(() => {});
   }
   document.body.dataset.ready = "1";
+  if (s.live) setInterval(followLive, 5000);
+}
+
+// a memory still being written: counts, rows and the window follow it
+function followLive() {
+  api("summary").then((s) => {
+    const old = state.summary;
+    const following = state.view[1] >= old.end_ns;
+    state.summary = s;
+    layoutRows(); legend(); showTotals();
+    if (following && s.end_ns > old.end_ns) {
+      // the whole memory stays the whole memory; a zoomed window slides with the newest
+      state.view = state.view[0] <= old.start_ns ? clampView(s.start_ns, s.end_ns)
+        : clampView(state.view[0] + (s.end_ns - old.end_ns), state.view[1] + (s.end_ns - old.end_ns));
+    }
+    refetchSoon();
+  }).catch(showError);
 }
 
 window.viewer = { state, xOf, tOf, select, setCursor, rowTop: (i) => TOP_H + i * ROW_H,
