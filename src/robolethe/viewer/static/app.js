@@ -531,7 +531,7 @@ function whereLastSeen() {
     box.className = "answer" + (a.correct === false || a.time_ns === null ? " wrong" : "");
     const pos = (p) => p ? `(${p[0].toFixed(2)}, ${p[1].toFixed(2)}) m` : "unknown";
     box.append(h("b", {}, `Where did I last see ${object}? (as of ${secs(t)})`));
-    if (a.time_ns === null) box.append(h("div", {}, a.complete ? "Not in any kept frame." : `No answer yet: searched ${a.frames_detected} frames within the time limit.`));
+    if (a.time_ns === null) box.append(h("div", {}, a.complete ? "Not in any kept frame." : `No answer yet: the detector ran on ${a.frames_detected} frames within the time limit; ask again to search further back (detections are remembered).`));
     else box.append(h("div", {}, "Memory: at ", h("span", { class: "link", onclick: () => select(state.visionEntity, a.time_ns, "kept") }, secs(a.time_ns)),
       `, robot at ${pos(a.position)}` + (a.reconstructed ? " (seen in a reconstructed frame)" : "")));
     if (a.reference) box.append(h("div", {}, `Without forgetting (every raw frame): ${a.reference.time_ns === null ? "never seen" : secs(a.reference.time_ns) + ", robot at " + pos(a.reference.position)}`));
