@@ -548,3 +548,22 @@ def test_where_agrees_with_the_localization_task_on_a_rendered_episode(
     finally:
         viewer.reader.close()
     assert found > 0  # the camera saw something in a second, so the test compares answers
+
+
+def test_a_search_cut_by_its_time_limit_says_so_and_goes_on_when_asked_again(
+        episode_ltm: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from robolethe.viewer import episode as viewer_episode
+
+    viewer = open_viewer(episode_ltm)
+    try:
+        with TestClient(create_app(viewer)) as c:
+            monkeypatch.setattr(viewer_episode, "SEARCH_BUDGET_S", 0.0)
+            cut = c.get("/api/where", params={"object": "red_cup"}).json()
+            assert not cut["complete"] and cut["time_ns"] is None
+            monkeypatch.setattr(viewer_episode, "SEARCH_BUDGET_S", 20.0)
+            done = c.get("/api/where", params={"object": "red_cup"}).json()
+            assert done["complete"] and done["time_ns"] is not None
+            again = c.get("/api/where", params={"object": "red_cup"}).json()
+            assert again["time_ns"] == done["time_ns"] and again["frames_detected"] == 0
+    finally:
+        viewer.reader.close()
