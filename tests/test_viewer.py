@@ -567,3 +567,23 @@ def test_a_search_cut_by_its_time_limit_says_so_and_goes_on_when_asked_again(
             assert again["time_ns"] == done["time_ns"] and again["frames_detected"] == 0
     finally:
         viewer.reader.close()
+
+
+def test_a_remote_viewer_is_bound_only_with_the_flag_and_the_token(
+        episode_ltm: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from robolethe.viewer.server import ViewerOptions
+
+    token = "remote-viewer-token-0123456789"
+    monkeypatch.setenv("ROBOLETHE_TOKEN", token)
+    prepared = ViewerOptions(memory=episode_ltm, host="0.0.0.0", port=0,
+                             allow_remote=True).prepare()
+    try:
+        assert prepared.sock.getsockname()[0] == "0.0.0.0"
+        assert "token" in prepared.banner()
+        with TestClient(prepared.app) as c:
+            assert c.get("/api/summary").status_code == 401
+            assert c.get("/api/summary", headers={"Authorization": f"Bearer {token}"}
+                         ).status_code == 200
+    finally:
+        prepared.sock.close()
+        prepared.reader.close()
