@@ -21,6 +21,7 @@ from robolethe.cli import cli
 from robolethe.io import BagError, BagWriter, ingest
 from robolethe.io import convert as C
 from robolethe.io import types as T
+from robolethe.io.atomic import TEMP_PREFIX
 from robolethe.io.replay import replay
 
 T0 = 1_765_000_000_000_000_000
@@ -122,6 +123,20 @@ def test_replay_of_a_bag_equals_ingest_with_the_policy_and_leaves_the_bag_alone(
         # the ledger says why each forgotten frame is gone
         forgotten = [r for r in store.ledger(CAMERA) if not r.kept]
         assert len({r.time_ns for r in forgotten}) == 90 - cam.stored
+
+
+@pytest.mark.parametrize("name", ["robot.bag", "robot_ros2"])
+def test_replay_reads_ros1_bags_and_ros2_folders(tmp_path: Path, name: str) -> None:
+    bag = make_robot_bag(tmp_path / name)
+    report = replay(bag, tmp_path / "kept.ltm", "table1-6", fidelity=True)
+    ingest([bag], tmp_path / "ingested.ltm", policy="table1-6")
+    assert stored_times(tmp_path / "kept.ltm") == stored_times(tmp_path / "ingested.ltm")
+    assert {e.entity: e.recorded for e in report.entities} == {
+        CAMERA: 90, "RobotState/Localization/ros/robot_pose": 60,
+        "RobotState/Proprioception/ros/joint_states": 150}
+    assert report.fidelity is not None and report.fidelity.entity(CAMERA).forgotten > 0
+    # the temporary LTM the bag was decoded into is gone
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(TEMP_PREFIX)]
 
 
 def test_replay_of_an_ltm_keeps_what_ingest_of_the_bag_keeps(bag: Path, raw_ltm: Path,
