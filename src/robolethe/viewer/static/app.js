@@ -86,7 +86,7 @@ function layoutRows() {
   const labels = el("labels");
   labels.innerHTML = "";
   const top = h("div", { class: "row-label", style: `top:0;height:${TOP_H}px` },
-    h("span", { class: "counts" }, "sleep runs · bytes held by time"));
+    h("span", { class: "counts", title: "the bytes the memory holds now, summed by the time of the snapshots" }, "sleep runs · bytes held now, by snapshot time"));
   labels.append(top);
   state.summary.entities.forEach((e, i) => {
     const forgotten = Object.entries(e.forgotten_by).map(([m, c]) => `${m} ${c}`).join(", ");
