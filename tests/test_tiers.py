@@ -368,3 +368,21 @@ def test_flat_frames_stay_lossless_and_are_judged_once(tmp_path: Path) -> None:
     with open_ltm(path) as ltm:
         assert sum(r.mechanism == "tier" for r in ltm.ledger(CAM)) == 4
     assert check_ltm(path, deep=True).ok
+
+
+def test_the_command_line_shows_tiers(tmp_path: Path) -> None:
+    path = tmp_path / "m.ltm"
+    _record(path, n=12)
+    runner = CliRunner()
+    done = runner.invoke(cli, ["sleep", str(path), "--policy", "tiers-lossy", "-q"])
+    assert done.exception is None, done.output
+    assert "tiers Vision/ImageRGB/cam/rgb: 2 lossy" in done.output
+    query = runner.invoke(cli, ["query", str(path), CAM, "--at", "0s"])
+    assert query.exception is None and "[lossy]" in query.output
+    ledger = runner.invoke(cli, ["ledger", str(path), "--entity", CAM])
+    assert ledger.exception is None and "image raw→lossy webp q75" in ledger.output
+    info = runner.invoke(cli, ["info", str(path), "--json"])
+    assert info.exception is None and '"lossy_fields": [\n        "image"' in info.output
+    bad = runner.invoke(cli, ["sleep", str(path), "--policy", "tiers-lossy",
+                              "--encoder-storage", "zip"])
+    assert isinstance(bad.exception, SystemExit) and bad.exit_code == 2
