@@ -52,14 +52,16 @@ def demote(store: SQLiteWriter, eid: MemoryID, step: TierStep, now_ns: int,
             # lossy version): not re-encoded at every sleep.
             stays = {r.time_ns for r in store.ledger(eid) if r.mechanism == "tier"
                      and (r.detail or "").startswith(f"{name} stays raw")}
-            bar = tqdm(total=store.count(eid), desc=f"tiers {eid.entity}.{name}", unit="img",
+            # Only fields with work to do are read: a due demotion, or a PNG to recode.
+            todo = {t: target for t, c in store.field_codecs(eid, name)
+                    if _has_work(step, spec, c, target := _plan(
+                        step, spec, c, (now_ns - t) / 1e9, t in latent_times, t in stays))}
+            times = sorted(todo)
+            bar = tqdm(total=len(times), desc=f"tiers {eid.entity}.{name}", unit="img",
                        leave=False, disable=not progress)
-            times = store.times(eid).tolist()
             for start in range(0, len(times), BATCH):
                 batch = store.stored_blobs(eid, name, times[start:start + BATCH])
-                jobs = [(t, c, data, _plan(step, spec, c, (now_ns - t) / 1e9, t in latent_times,
-                                           t in stays))
-                        for t, c, data in batch]
+                jobs = [(t, c, data, todo[t]) for t, c, data in batch]
                 results = list(pool.map(partial(_apply, spec, step), jobs))
                 writes: list[tuple[int, tuple[str, bytes] | None]] = []
                 rows: list[LedgerRow] = []
@@ -111,6 +113,13 @@ def _plan(step: TierStep, spec: FieldSpec, codec: str, age_s: float, has_latent:
     if C.TIERS.index(target) < C.TIERS.index(current):
         return current  # never up
     return target
+
+
+def _has_work(step: TierStep, spec: FieldSpec, codec: str, target: str) -> bool:
+    """Whether a stored field may change: it is due for a lower tier, or a PNG to recode."""
+    if target != C.tier_of(codec):
+        return target == "latent" or C.supports(spec, step.codec)
+    return (codec == "png" and step.raw_codec != "png" and C.supports(spec, step.raw_codec))
 
 
 def _apply(spec: FieldSpec, step: TierStep, job: tuple[int, str, bytes, str]

@@ -490,6 +490,12 @@ class SQLiteReader:
             field_tiers.setdefault(name, {})["latent"] = int(n)
         return per_tier, field_tiers, codecs
 
+    def field_codecs(self, entity: IDLike, field: str) -> list[tuple[int, str]]:
+        """``(time, codec)`` of one field wherever it has a blob, ascending (no data read)."""
+        return [(int(t), str(c)) for t, c in self._conn().execute(
+            "SELECT s.t, b.codec FROM snapshots s JOIN blobs b ON b.snapshot = s.id WHERE "
+            "s.entity = ? AND b.field = ? ORDER BY s.t", (self._row(entity_id(entity)), field))]
+
     def stored_blobs(self, entity: IDLike, field: str, times: Sequence[int]
                      ) -> list[tuple[int, str, bytes]]:
         """``(time, codec, bytes)`` of one field at the given stored times that have a blob,
