@@ -49,7 +49,8 @@ class TierStep:
         quality: the lossy codec's quality, 1–100.
         raw_codec: lossless codec of 8-bit images still raw after a sleep (16-bit ones
             stay PNG).
-        latent_dtype: how latent vectors are stored: ``"float32"``, ``"float16"``, ``"int8"``.
+        latent_dtype: how latent vectors are stored: ``"float32"``, ``"float16"``, ``"int8"``
+            (latents written from then on; those already stored keep their dtype).
         fields: the image fields to demote (``None``: every image field of the entity).
 
     Raises:
