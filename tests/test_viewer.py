@@ -587,3 +587,36 @@ def test_a_remote_viewer_is_bound_only_with_the_flag_and_the_token(
     finally:
         prepared.sock.close()
         prepared.reader.close()
+
+
+def test_a_version_1_file_is_read_as_it_is(episode_ltm: Path, tmp_path: Path) -> None:
+    """An LTM of the first format version (no ledger.detail, ...): the viewer reads it through
+    the store's compatibility views, except the ledger's own table for the order of rows."""
+    import sqlite3
+
+    from robolethe.store import schema
+
+    old = tmp_path / "v1.ltm"
+    old.write_bytes(episode_ltm.read_bytes())
+    with sqlite3.connect(old) as conn:
+        for version, added in schema.ADDED_COLUMNS.items():
+            assert version == 2
+            for table, column, _, _ in added:
+                conn.execute(f"ALTER TABLE {table} DROP COLUMN {column}")
+        conn.execute("UPDATE meta SET value = '1' WHERE key = 'version'")
+    conn.close()
+    before = digest(old)
+    viewer = open_viewer(old)
+    try:
+        with TestClient(create_app(viewer)) as c:
+            s = c.get("/api/summary").json()
+            assert {e["id"]: (e["stored"], e["forgotten"]) for e in s["entities"]} == \
+                expected_counts(episode_ltm)
+            assert [r["number"] for r in s["sleep_runs"]] == [1, 2]
+            with open_ltm(old) as r:
+                decayed = next(row for row in r.ledger(POSE) if not row.kept)
+            d = c.get("/api/snapshot", params={"entity": POSE, "t": decayed.time_ns}).json()
+            assert d["state"] == "forgotten" and d["ledger"][-1]["detail"] is None
+    finally:
+        viewer.reader.close()
+    assert digest(old) == before

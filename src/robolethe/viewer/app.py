@@ -300,7 +300,7 @@ def describe_snapshot(viewer: Viewer, entity: EntityIndex, t: int) -> dict[str, 
         HTTPException: 404, the memory has neither the snapshot nor a ledger row of it.
     """
     name = str(entity.id)
-    rows = entity.rows_at(t, viewer.index.mechanisms)
+    rows = viewer.index.rows_at(entity, t)
     stored = entity.is_stored(t)
     if not stored and not rows:
         raise HTTPException(404, f"{name}@{t}: no such snapshot, neither stored nor in the "

@@ -83,6 +83,8 @@ class SleepRun:
     judged_to_ns: int
     forgotten: dict[str, int] = field(default_factory=dict)
     kept: int = 0
+    first_rowid: int = 0
+    last_rowid: int = 0
 
     def to_json(self) -> dict[str, Any]:
         return {"number": self.number, "after_ns": self.after_ns,
@@ -101,10 +103,10 @@ class EntityIndex:
             recall decodes them from the latent.
         lossy_t: stored snapshots with a field in a lossy image codec (demoted to a lower
             storage tier).
-        led_t, led_mech, led_score, led_thr, led_kept, led_run: every ledger row of the
-            entity, sorted by time (mechanism as an index into :attr:`MemoryIndex.mechanisms`,
-            ``NaN`` for no score, run ``-1`` for online rows).
-        forgot_t, forgot_mech: each forgotten snapshot once (the row that forgot it).
+        row: the entity's row in the file (its ledger rows are read by :meth:`MemoryIndex.
+            rows_at` when a snapshot is opened).
+        forgot_t, forgot_mech: each forgotten snapshot once, ascending, and the mechanism
+            that forgot it (an index into :attr:`MemoryIndex.mechanisms`).
     """
 
     id: MemoryID
@@ -115,13 +117,7 @@ class EntityIndex:
     latent_t: Ints
     rebuilt_t: Ints
     lossy_t: Ints
-    led_t: Ints
-    led_mech: NDArray[np.int16]
-    led_score: Floats
-    led_thr: Floats
-    led_kept: NDArray[np.bool_]
-    led_run: NDArray[np.int32]
-    led_detail: list[str | None] | None
+    row: int
     forgot_t: Ints
     forgot_mech: NDArray[np.int16]
     sleep_marks: dict[str, int]
@@ -157,18 +153,6 @@ class EntityIndex:
             return int(self.stored_bytes[i])
         return None
 
-    def rows_at(self, t: int, mechanisms: tuple[str, ...]) -> list[LedgerEntry]:
-        lo, hi = np.searchsorted(self.led_t, [t, t + 1])
-        out = []
-        for i in range(int(lo), int(hi)):
-            mech = mechanisms[int(self.led_mech[i])]
-            run = int(self.led_run[i])
-            detail = self.led_detail[i] if self.led_detail is not None else None
-            out.append(LedgerEntry(mech, bool(self.led_kept[i]), _num(self.led_score[i]),
-                                   _num(self.led_thr[i]), mech in OFFLINE,
-                                   run if run >= 0 else None, detail))
-        return out
-
     def neighbours(self, t: int, before: int, after: int) -> list[int]:
         """Stored times around ``t``: up to ``before`` at or before it, ``after`` after it."""
         i = int(np.searchsorted(self.stored_t, t, side="right"))
@@ -191,10 +175,6 @@ class EntityIndex:
         i = int(np.searchsorted(times, t))
         cands = [int(times[j]) for j in (i - 1, i) if 0 <= j < times.size]
         return min(cands, key=lambda c: (abs(c - t), c))
-
-
-def _num(x: float) -> float | None:
-    return None if math.isnan(x) else float(x)
 
 
 class MemoryIndex:
@@ -251,7 +231,7 @@ class MemoryIndex:
                 mechs.append(m)
             code = np.array([mechs.index(m) for m in ledger.mechanisms], np.int16)
             mech = code[ledger.mech] if ledger.mech.size else np.zeros(0, np.int16)
-            runs, run_of = _sleep_runs(ledger, mech, tuple(mechs))
+            runs = _sleep_runs(ledger, mech, tuple(mechs))
             order = np.lexsort((ledger.rowid, ledger.t, ledger.entity))
             ent_sorted = ledger.entity[order]
             entities: dict[str, EntityIndex] = {}
@@ -262,20 +242,15 @@ class MemoryIndex:
                 lo, hi = np.searchsorted(ent_sorted, [row, row + 1])
                 sel = order[lo:hi]
                 t, nbytes = self.reader.sizes(eid)
-                led_t = ledger.t[sel]
-                led_mech = mech[sel]
-                led_kept = ledger.kept[sel]
                 # a snapshot is forgotten once; a kept online row may precede an offline verdict
-                gone = np.flatnonzero(~led_kept)
-                forgot_t, first = np.unique(led_t[gone], return_index=True)
+                gone = sel[~ledger.kept[sel]]
+                forgot_t, first = np.unique(ledger.t[gone], return_index=True)
                 previous = old.get(name)
                 entities[name] = EntityIndex(
                     eid, self.reader.schema(eid), counters.get(name, {}), t, nbytes,
                     self._latent_times(eid), np.array(sorted(rebuilt.get(name, ())), np.int64),
                     previous.lossy_t if previous is not None else np.zeros(0, np.int64),
-                    led_t, led_mech, ledger.score[sel], ledger.thr[sel], led_kept,
-                    run_of[sel], [ledger.detail[i] for i in sel] if ledger.has_detail else None,
-                    forgot_t.astype(np.int64), led_mech[gone][first],
+                    int(row), forgot_t.astype(np.int64), mech[gone][first],
                     self.reader.sleep_marks(eid))
             self.mechanisms = tuple(mechs)
             self.entities = entities
@@ -301,6 +276,20 @@ class MemoryIndex:
                 self._tiers_done.set()
 
         threading.Thread(target=scan, name="robolethe-viewer-tiers", daemon=True).start()
+
+    def rows_at(self, entity: EntityIndex, t: int) -> list[LedgerEntry]:
+        """The ledger rows of one snapshot, in the order written (read from the file)."""
+        with _FileView(self.path) as view:
+            rows = view.rows_at(entity.row, t)
+        out = []
+        for rowid, mech, score, thr, kept, detail in rows:
+            run = None
+            if mech in OFFLINE:
+                run = next((r.number for r in self.sleep_runs
+                            if r.first_rowid <= rowid <= r.last_rowid), None)
+            out.append(LedgerEntry(str(mech), bool(kept), score, thr, mech in OFFLINE, run,
+                                   detail))
+        return out
 
     def wait_for_tiers(self, timeout: float = 60.0) -> bool:
         """Wait until the lossy-codec scan is done; ``True`` if it is."""
@@ -410,11 +399,7 @@ class _Ledger:
     t: Ints
     mech: NDArray[np.intp]
     mechanisms: list[str]
-    score: Floats
-    thr: Floats
     kept: NDArray[np.bool_]
-    detail: list[str | None]
-    has_detail: bool
 
 
 class _FileView:
@@ -459,25 +444,41 @@ class _FileView:
                          "offered_nbytes": int(b), "forgotten_offline": int(f)}
                 for i, n, o, k, b, f in rows}
 
+    def _ledger_table(self) -> str:
+        # the file's own table, not a compatibility view: a view has no rowid, and the
+        # order rows were written in is what groups them into sleep runs
+        present = {str(r[0]) for r in self._query(
+            "SELECT name FROM main.sqlite_master WHERE type = 'table'")}
+        return "main.ledger" if "ledger" in present else "ledger"
+
     def ledger(self) -> _Ledger:
-        cols = {str(r[1]) for r in self._query("PRAGMA table_info(ledger)")}
-        has_detail = "detail" in cols
-        rows = self._query("SELECT rowid, entity, t, mechanism, score, threshold, kept"
-                           + (", detail" if has_detail else "") + " FROM ledger ORDER BY rowid")
+        """Every row's rowid, entity, time, mechanism and verdict (what the timeline needs;
+        scores are read per snapshot by :meth:`rows_at`)."""
+        rows = self._query(f"SELECT rowid, entity, t, mechanism, kept FROM {self._ledger_table()}"
+                           " ORDER BY rowid")
         if not rows:
             z = np.zeros(0, np.int64)
-            return _Ledger(z, z, z, np.zeros(0, np.intp), [], np.zeros(0), np.zeros(0),
-                           np.zeros(0, bool), [], has_detail)
-        cols_ = list(zip(*rows, strict=True))
-        names, mech = np.unique(np.array(cols_[3], dtype=object).astype(str),
-                                return_inverse=True)
-        return _Ledger(
-            np.array(cols_[0], np.int64), np.array(cols_[1], np.int64),
-            np.array(cols_[2], np.int64), mech.astype(np.intp), [str(n) for n in names],
-            np.array([np.nan if x is None else x for x in cols_[4]], np.float64),
-            np.array([np.nan if x is None else x for x in cols_[5]], np.float64),
-            np.array(cols_[6], bool),
-            list(cols_[7]) if has_detail else [], has_detail)
+            return _Ledger(z, z, z, np.zeros(0, np.intp), [], np.zeros(0, bool))
+        rowid, entity, t, mechanism, kept = zip(*rows, strict=True)
+        names: dict[str, int] = {}
+        codes = [names.setdefault(m, len(names)) for m in mechanism]
+        return _Ledger(np.array(rowid, np.int64), np.array(entity, np.int64),
+                       np.array(t, np.int64), np.array(codes, np.intp), list(names),
+                       np.array(kept, bool))
+
+    def rows_at(self, entity_row: int, t: int
+                ) -> list[tuple[int, str, float | None, float | None, int, str | None]]:
+        """One snapshot's ledger rows: ``(rowid, mechanism, score, threshold, kept,
+        detail)`` in the order written."""
+        table = self._ledger_table()
+        cols = {str(r[1]) for r in self._query(
+            f"PRAGMA {table.split('.')[0]}.table_info(ledger)" if "." in table
+            else "PRAGMA table_info(ledger)")}
+        detail = "detail" if "detail" in cols else "NULL"
+        got = self._query(f"SELECT rowid, mechanism, score, threshold, kept, {detail} FROM "
+                          f"{table} WHERE entity = ? AND t = ? ORDER BY rowid", (entity_row, t))
+        return [(int(r), str(m), _finite(s), _finite(th), int(k), d)
+                for r, m, s, th, k, d in got]
 
     def latent_only(self) -> dict[str, list[int]]:
         """Per entity, the times of snapshots whose field survives only as a latent."""
@@ -500,19 +501,20 @@ class _FileView:
         return out
 
 
+def _finite(x: float | None) -> float | None:
+    return None if x is None or (isinstance(x, float) and math.isnan(x)) else float(x)
+
+
 def _sleep_runs(ledger: _Ledger, mech: NDArray[np.int16], mechanisms: tuple[str, ...]
-                ) -> tuple[list[SleepRun], NDArray[np.int32]]:
-    """Group offline rows written between the same two online rows into sleep runs; per
-    row (in ``ledger`` order) its run number, ``-1`` for online rows."""
+                ) -> list[SleepRun]:
+    """Group offline rows written between the same two online rows into sleep runs."""
     n = ledger.t.size
-    run_of = np.full(n, -1, np.int32)
     if not n:
-        return [], run_of
+        return []
     offline_codes = [i for i, m in enumerate(mechanisms) if m in OFFLINE]
     off = np.isin(mech, offline_codes)
     starts = off & ~np.concatenate([[False], off[:-1]])
     number = np.cumsum(starts).astype(np.int32)
-    run_of[off] = number[off]
     # the newest online snapshot time written before each row
     online_t = np.where(off, np.iinfo(np.int64).min, ledger.t)
     newest = np.maximum.accumulate(online_t)
@@ -531,8 +533,9 @@ def _sleep_runs(ledger: _Ledger, mech: NDArray[np.int16], mechanisms: tuple[str,
         run.kept = int(kept.sum())
         codes, counts = np.unique(mech[part][~kept], return_counts=True)
         run.forgotten = {mechanisms[int(c)]: int(k) for c, k in zip(codes, counts, strict=True)}
+        run.first_rowid, run.last_rowid = int(ledger.rowid[part[0]]), int(ledger.rowid[part[-1]])
         runs.append(run)
-    return runs, run_of
+    return runs
 
 
 __all__ = ["MECHANISMS", "OFFLINE", "EntityIndex", "LedgerEntry", "MemoryIndex", "SleepRun"]
