@@ -4,6 +4,7 @@ against the LTMs they came from, and Ray results identical to local ones."""
 
 from __future__ import annotations
 
+import json
 import logging
 import shutil
 import tempfile
@@ -433,6 +434,19 @@ def test_cli_publish_and_fleet_queries(s3, memories, tmp_path, encoder_file):
     near = _run(["fleet", "similar", uri, ref, "-k", "3"], endpoint)
     assert near.exit_code == 0 and len(near.output.strip().splitlines()) == 3
     assert "pose" in near.output
+    with open_ltm(ltm) as m:
+        want = m.at_or_before(POSE, 1_100_000_000)
+        span = m.range(JOINTS_ID, 0, 1_000_000_000, with_data=False)
+    q = _run(["fleet", "query", uri, POSE, "--before", "1.1s"], endpoint)
+    assert q.exit_code == 0 and "tiago-1" in q.output
+    assert f"{POSE}@{want.time_ns}" in q.output and "pose: [" in q.output
+    r = _run(["fleet", "query", uri, JOINTS_ID, "--range", "0", "1s", "--no-data", "--json"],
+             endpoint)
+    assert r.exit_code == 0
+    assert [json.loads(line)["time_ns"] for line in r.output.splitlines()] == \
+        [s.time_ns for s in span]
+    assert _run(["fleet", "query", uri, POSE, "--at", "1s", "--after", "2s"],
+                endpoint).exit_code == 2
     compact = _run(["fleet", "compact", uri], endpoint)
     assert compact.exit_code == 0 and "removed" in compact.output
 
@@ -487,8 +501,6 @@ def episodes(tmp_path_factory):
 
 
 def _results(folder: Path) -> dict:
-    import json
-
     return _without_timings(json.loads((folder / "results.json").read_text()))
 
 

@@ -173,6 +173,89 @@ def last_seen_cmd(uri: str, entity: str, before: int | None, robot: tuple[str, .
         click.echo(f"{h.robot:<24} {h.snapshot_id}")
 
 
+@fleet_group.command("query")
+@click.argument("uri", metavar="STORE")
+@click.argument("entity")
+@click.option("--before", type=TIME, help="Newest snapshot at or before TIME, any robot.")
+@click.option("--at", type=TIME, help="Snapshot nearest to TIME, any robot.")
+@click.option("--after", type=TIME, help="Oldest snapshot at or after TIME, any robot.")
+@click.option("--range", "range_", type=(TIME, TIME),
+              help="All snapshots from A to B (inclusive), every robot, in time order.")
+@click.option("--robot", "-r", multiple=True, help="Only this robot (repeatable).")
+@click.option("--no-data", is_flag=True, help="Times only, without field data.")
+@click.option("--limit", type=click.IntRange(min=1), default=50, show_default=True,
+              help="At most this many snapshots for --range.")
+@_ENDPOINT
+@click.option("--json", "as_json", is_flag=True, help="Print JSON lines.")
+def query_cmd(uri: str, entity: str, before: int | None, at: int | None, after: int | None,
+              range_: tuple[int, int] | None, robot: tuple[str, ...], no_data: bool,
+              limit: int, endpoint: str | None, as_json: bool) -> None:
+    """The Timeline across robots: ENTITY's newest snapshot (or at or before, nearest to,
+    at or after a time, or a range) among the robots' published memories.
+
+    TIME is integer nanoseconds or a number with a unit (12.5s, 300ms, 2min).
+
+    Example: robolethe fleet query file:///srv/fleet RobotState/Localization/tiago/global_pose
+    --before 60s --robot tiago-1 --robot tiago-2
+    """
+    from robolethe.fleet.query import FleetSnapshot, FleetTimeline
+
+    if sum(x is not None for x in (before, at, after, range_)) > 1:
+        fail("use at most one of --before, --at, --after, --range")
+    if range_ is not None and range_[0] > range_[1]:
+        fail(f"--range {range_[0]} {range_[1]}: the start is after the end")
+    found: list[FleetSnapshot | None]
+    try:
+        fleet = FleetTimeline(_open(uri, endpoint), _robots(robot))
+        data = not no_data
+        total = 1
+        if range_ is not None:
+            span = [s for s in fleet.range(entity, range_[0], range_[1], with_data=False)
+                    if isinstance(s, FleetSnapshot)]
+            total = len(span)
+            found = list(fleet.load(entity, span[:limit]) if data else span[:limit])
+        elif before is not None:
+            found = [fleet.at_or_before(entity, before, data)]
+        elif at is not None:
+            found = [fleet.nearest(entity, at, data)]
+        elif after is not None:
+            found = [fleet.at_or_after(entity, after, data)]
+        else:
+            found = [fleet.latest(entity, data)]
+    except RoboletheError as err:
+        fail(err)
+    hits = [s for s in found if s is not None]
+    if not hits:
+        click.echo("no snapshot matches", err=True)
+        return
+    for snap in hits:
+        who = snap.robot
+        if as_json:
+            click.echo(json.dumps({"robot": who, "id": str(snap.snapshot_id),
+                                   "time_ns": snap.time_ns,
+                                   "fields": None if snap.fields is None else {
+                                       k: _describe(v) for k, v in snap.fields.items()}}))
+            continue
+        click.echo(f"{who:<20} {snap.snapshot_id}  t={snap.time_ns / 1e9:.3f} s")
+        for name, value in (snap.fields or {}).items():
+            fidelity = snap.fidelity(name)
+            click.echo(f"    {name}: {_describe(value)}"
+                       + ("" if fidelity == "raw" else f"  [{fidelity}]"))
+    if range_ is not None and total > len(hits):
+        click.echo(f"... {total - len(hits)} more (raise --limit)", err=True)
+
+
+def _describe(value: Any) -> str:
+    import numpy as np
+
+    if isinstance(value, np.ndarray):
+        if value.size <= 8:
+            return np.array2string(value, precision=4, separator=", ")
+        return (f"{value.dtype.name}{list(value.shape)} min={value.min():.4g} "
+                f"max={value.max():.4g} mean={value.mean():.4g}")
+    return repr(value)
+
+
 @fleet_group.command("similar")
 @click.argument("uri", metavar="STORE")
 @click.argument("ref", metavar="ROBOT/ENTITY@T")

@@ -133,6 +133,10 @@ class FleetTimeline:
         for start in range(0, len(hits), page):
             yield from self._materialise(eid, hits[start:start + page], with_data)
 
+    def load(self, entity: IDLike, snapshots: Sequence[FleetSnapshot]) -> list[FleetSnapshot]:
+        """The given snapshots (e.g. from a ``with_data=False`` query) with their data."""
+        return self._fetch(entity_id(entity), [(s.robot, s.time_ns) for s in snapshots])
+
     # --- per robot -----------------------------------------------------------------------
 
     def last_seen(self, entity: IDLike, before_ns: int | None = None,
@@ -209,15 +213,20 @@ class FleetTimeline:
     def _decode(self, eid: MemoryID, robot: str, t: int, row: dict[str, Any]) -> FleetSnapshot:
         spec = self._schema(robot, eid)
         fields: dict[str, Any] = {}
+        tiers: dict[str, str] = {}
         for name, c, blob in zip(row["fields"], row["codecs"], row["blobs"], strict=True):
             data = json.loads(blob) if c in _SCALARS else blob
             fields[name] = codec.decode(spec[name], c, data)
+            if codec.tier_of(c) != "raw":
+                tiers[name] = codec.tier_of(c)
         rebuilt: set[str] = set()
         for name in spec:
             if name not in fields:
                 fields[name] = self._reconstruct(robot, eid, t, name, spec[name])
                 rebuilt.add(name)
-        return FleetSnapshot(eid, t, fields, frozenset(rebuilt), source="fleet", robot=robot)
+                tiers[name] = "latent"
+        return FleetSnapshot(eid, t, fields, frozenset(rebuilt), source="fleet", tiers=tiers,
+                             robot=robot)
 
     def _reconstruct(self, robot: str, eid: MemoryID, t: int, name: str,
                      spec: FieldSpec) -> np.ndarray:
