@@ -280,7 +280,8 @@ class SweepResult:
             "params": [p.label for p in self.params], "one_at_a_time": self.one_at_a_time,
             "snapshots": self.snapshots, "bytes": self.bytes, "seconds": self.seconds,
             "notes": self.notes,
-            "points": [{"settings": p.settings, "kept": p.kept, "kept_bytes": p.kept_bytes,
+            "points": [{"settings": p.settings, "policy": p.policy.describe().splitlines(),
+                        "kept": p.kept, "kept_bytes": p.kept_bytes,
                         "kept_share": p.kept / self.total_snapshots if self.total_snapshots
                         else 0.0,
                         "bytes_share": p.kept_bytes / self.total_bytes if self.total_bytes
@@ -482,7 +483,8 @@ def write_outputs(result: SweepResult, folder: str | os.PathLike[str]) -> list[P
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "sweep.json", out / "sweep.md", out / "sweep.png"]
-    paths[0].write_text(json.dumps(result.to_json(), indent=2) + "\n", encoding="utf-8")
+    paths[0].write_text(json.dumps(result.to_json(), indent=2, ensure_ascii=False) + "\n",
+                        encoding="utf-8")
     paths[1].write_text(f"# Sweep of {result.recording}\n\n```\n{result.summary()}\n```\n",
                         encoding="utf-8")
     plot(result, paths[2])
