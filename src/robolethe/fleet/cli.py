@@ -44,8 +44,10 @@ def publish_cmd(ltm: str, uri: str, robot: str, endpoint: str | None, pose_entit
     bytes leave the object store. A retry after a crash duplicates nothing. The LTM is only
     read; its robot may keep recording.
 
-    Example: robolethe publish robot.ltm --store s3://site/fleet --robot tiago-1
-    --endpoint http://127.0.0.1:9000
+    \b
+    Example:
+      robolethe publish robot.ltm --store s3://site/fleet --robot tiago-1 --endpoint \\
+          http://127.0.0.1:9000
     """
     from tqdm import tqdm
 
@@ -80,7 +82,9 @@ def fleet_group() -> None:
     STORE is s3://BUCKET/PREFIX (with --endpoint for an S3-compatible server) or
     file:///ABSOLUTE/FOLDER, filled by `robolethe publish`.
 
-    Example: robolethe fleet last-seen s3://site/fleet Vision/ImageRGB/head_camera/rgb
+    \b
+    Example:
+      robolethe fleet last-seen s3://site/fleet Vision/ImageRGB/head_camera/rgb
     """
 
 
@@ -91,7 +95,9 @@ def fleet_group() -> None:
 def robots_cmd(uri: str, endpoint: str | None, as_json: bool) -> None:
     """The robots that published, with what the store holds of each.
 
-    Example: robolethe fleet robots file:///srv/fleet
+    \b
+    Example:
+      robolethe fleet robots file:///srv/fleet
     """
     try:
         rows = sorted(_open(uri, endpoint).iter_rows(
@@ -121,7 +127,9 @@ def info_cmd(uri: str, endpoint: str | None, as_json: bool) -> None:
     After a compaction every dataset has one version and no deletion file: nothing a robot
     forgot is left in the object store.
 
-    Example: robolethe fleet info file:///srv/fleet
+    \b
+    Example:
+      robolethe fleet info file:///srv/fleet
     """
     try:
         stats = _open(uri, endpoint).stats()
@@ -152,8 +160,10 @@ def last_seen_cmd(uri: str, entity: str, before: int | None, robot: tuple[str, .
                   endpoint: str | None, as_json: bool) -> None:
     """Each robot's newest snapshot of ENTITY (at or before --before), newest first.
 
-    Example: robolethe fleet last-seen file:///srv/fleet Vision/ImageRGB/head_camera/rgb
-    --before 120s --robot tiago-1 --robot tiago-2
+    \b
+    Example:
+      robolethe fleet last-seen file:///srv/fleet Vision/ImageRGB/head_camera/rgb \\
+          --before 120s --robot tiago-1 --robot tiago-2
     """
     from robolethe.fleet.query import last_seen
 
@@ -195,8 +205,11 @@ def query_cmd(uri: str, entity: str, before: int | None, at: int | None, after: 
 
     TIME is integer nanoseconds or a number with a unit (12.5s, 300ms, 2min).
 
-    Example: robolethe fleet query file:///srv/fleet RobotState/Localization/tiago/global_pose
-    --before 60s --robot tiago-1 --robot tiago-2
+    \b
+    Example:
+      robolethe fleet query file:///srv/fleet \\
+          RobotState/Localization/tiago/global_pose --before 60s --robot tiago-1 \\
+          --robot tiago-2
     """
     from robolethe.fleet.query import FleetSnapshot, FleetTimeline
 
@@ -271,8 +284,10 @@ def similar_cmd(uri: str, ref: str, k: int, robot: tuple[str, ...], endpoint: st
     ROBOT/ENTITY@T names a published snapshot that has a latent (a sleep encoded it); each
     answer shows its robot, time and the robot's pose then.
 
-    Example: robolethe fleet similar file:///srv/fleet
-    tiago-1/Vision/ImageRGB/head_camera/rgb@1700000000000000000 -k 5
+    \b
+    Example:
+      robolethe fleet similar file:///srv/fleet \\
+          tiago-1/Vision/ImageRGB/head_camera/rgb@1700000000000000000 -k 5
     """
     from robolethe.fleet.query import parse_snapshot_ref, similar
 
@@ -299,7 +314,9 @@ def compact_cmd(uri: str, endpoint: str | None, prune_unverified: bool) -> None:
     """Remove deleted rows and old versions from every dataset (publish does this itself
     after forgetting, unless --no-compact).
 
-    Example: robolethe fleet compact s3://site/fleet --endpoint http://127.0.0.1:9000
+    \b
+    Example:
+      robolethe fleet compact s3://site/fleet --endpoint http://127.0.0.1:9000
     """
     try:
         report = _open(uri, endpoint).compact(prune_unverified=prune_unverified)
