@@ -142,8 +142,7 @@ class SQLiteReader:
         if self._missing_tables:
             # An LTM from before a table existed: read it as if that table were empty.
             schema.attach_missing(conn, self._missing_tables)
-        if self._version < schema.VERSION:
-            schema.compat_views(conn, self._version)
+        schema.compat_views(conn, self._version)
 
     def _load_entities(self, conn: sqlite3.Connection) -> None:
         try:

@@ -140,10 +140,12 @@ def migrate(conn: sqlite3.Connection, version: int) -> None:
     """Bring a file of format ``version`` to :data:`VERSION` (inside the caller's transaction).
 
     Tables missing altogether are created by :func:`statements`; this adds the columns later
-    versions gave existing tables and records the new version.
+    versions gave existing tables and records the new version. Columns are checked one by
+    one, whatever the file's version says (a file of a development build of a version may
+    lack one).
     """
-    for number in range(version + 1, VERSION + 1):
-        for table, column, sql_type, _ in ADDED_COLUMNS.get(number, []):
+    for number in sorted(ADDED_COLUMNS):
+        for table, column, sql_type, _ in ADDED_COLUMNS[number]:
             if column not in _columns(conn, table):
                 conn.execute(f"ALTER TABLE {table} ADD COLUMN {column} {sql_type}")
     if version < VERSION:
@@ -157,8 +159,8 @@ def compat_views(conn: sqlite3.Connection, version: int) -> None:
     ``temp`` schema is searched before ``main``) giving those columns their implied values.
     """
     added: dict[str, list[tuple[str, str]]] = {}
-    for number in range(version + 1, VERSION + 1):
-        for table, column, _, implied in ADDED_COLUMNS.get(number, []):
+    for number in sorted(ADDED_COLUMNS):  # every version's: the columns are checked below
+        for table, column, _, implied in ADDED_COLUMNS[number]:
             added.setdefault(table, []).append((column, implied))
     present = {str(r[0]) for r in conn.execute(
         "SELECT name FROM main.sqlite_master WHERE type = 'table'")}
