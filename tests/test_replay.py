@@ -167,6 +167,9 @@ def test_replay_sleeps_when_the_policy_has_offline_steps(raw_ltm: Path,
     rel = (times - times[0]) / (times[-1] - times[0])
     assert cam.stored == int((np.exp(rel) >= 2.0).sum())
     assert stored_times(tmp_path / "kept.ltm")[CAMERA] == times[np.exp(rel) >= 2.0].tolist()
+    online = replay(raw_ltm, tmp_path / "online.ltm", decay, offline=False)
+    assert online.sleep is None
+    assert stored_times(tmp_path / "online.ltm") == stored_times(raw_ltm)
 
 
 def test_replay_keeps_topics_so_the_output_exports_back_to_them(raw_ltm: Path,

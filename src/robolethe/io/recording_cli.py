@@ -45,6 +45,8 @@ def _write_json(path: str, doc: dict[str, Any]) -> None:
 @click.option("--fidelity", "with_fidelity", is_flag=True,
               help="Also measure how well the output stands in for the recording (as "
                    "`robolethe fidelity`).")
+@click.option("--no-sleep", is_flag=True,
+              help="Only the online stage; sleep the output later with `robolethe sleep`.")
 @click.option("--map", "topic_map", help=_MAP_HELP)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output.")
 @click.option("--no-ledger", is_flag=True, help="Do not record forgetting decisions.")
@@ -52,8 +54,8 @@ def _write_json(path: str, doc: dict[str, Any]) -> None:
               help="Also write the report as JSON to this file.")
 @_quiet_option
 def replay_cmd(recording: str, policy: str, out: str, encoder: str | None,
-               with_fidelity: bool, topic_map: str | None, overwrite: bool, no_ledger: bool,
-               json_path: str | None, quiet: bool) -> None:
+               with_fidelity: bool, no_sleep: bool, topic_map: str | None, overwrite: bool,
+               no_ledger: bool, json_path: str | None, quiet: bool) -> None:
     """Put a recording through a policy into a new LTM, as the robot would have kept it.
 
     RECORDING is an LTM file, a simulator episode folder, or a ROS bag. Its snapshots go
@@ -74,7 +76,7 @@ def replay_cmd(recording: str, policy: str, out: str, encoder: str | None,
     try:
         report = replay(recording, out, policy, encoder=encoder, overwrite=overwrite,
                         ledger=not no_ledger, fidelity=with_fidelity, topic_map=topic_map,
-                        progress=not quiet)
+                        offline=not no_sleep, progress=not quiet)
         if json_path:
             _write_json(json_path, report.to_json())
     except RoboletheError as err:

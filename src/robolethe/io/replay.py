@@ -183,7 +183,7 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
 def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
            policy: str | Path | Policy, *, encoder: Any = None, overwrite: bool = False,
            ledger: bool = True, fidelity: bool = False, topic_map: str | Path | None = None,
-           progress: bool = False) -> ReplayReport:
+           offline: bool = True, progress: bool = False) -> ReplayReport:
     """Put a recording through ``policy`` (online stage, then a sleep if it has offline work)
     into the new LTM ``out`` (module docstring).
 
@@ -199,6 +199,8 @@ def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
             (:func:`robolethe.io.fidelity.fidelity`); a bag is then decoded once, into a
             temporary LTM, and replayed from it.
         topic_map: the topic map for a bag.
+        offline: run the policy's offline pass (``False``: the online stage only; the
+            output can be slept later with :func:`robolethe.sleep.sleep`).
         progress: show progress bars.
 
     Returns:
@@ -223,7 +225,7 @@ def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
             _naming(tmp, target):
         if kind == "bag" and not fidelity:
             _replay_bag(path, tmp, pol, report, ledger, topic_map, progress)
-            if pol.has_offline:
+            if offline and pol.has_offline:
                 _sleep(tmp, pol, encoder, report, progress)
             _fill_stored(tmp, report)
         else:
@@ -234,10 +236,11 @@ def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
                     report.seconds["decode"] = time.perf_counter() - t0
                 with open_ltm(rec.ltm) as store:
                     _replay_ltm(store, tmp, pol, report, ledger, progress)
-                    needs_model = any(r.offline.encoding is not None for r in pol.rules)
+                    needs_model = offline and any(r.offline.encoding is not None
+                                                  for r in pol.rules)
                     model = encoder if encoder is not None or not needs_model else (
                         _stored_encoder(store))
-                if pol.has_offline:
+                if offline and pol.has_offline:
                     _sleep(tmp, pol, model, report, progress)
                 _fill_stored(tmp, report)
                 if fidelity:
