@@ -80,6 +80,10 @@ def test_image_distances_are_those_to_the_kept_frame_at_or_before(pair: tuple[Pa
     assert cam.standin["mse"].p95 == pytest.approx(np.percentile(mse, 95))
     assert cam.standin["mse"].max == pytest.approx(max(mse))
     assert cam.standin["cosine"].max == pytest.approx(max(cos), abs=1e-9)
+    # how stale the answer is: 3 and 4 get frame 2 (0.1 s, 0.2 s), 6, 7, 8 get frame 5
+    ages = [0.1, 0.2, 0.1, 0.2, 0.3]
+    assert cam.standin["age"].max == pytest.approx(max(ages))
+    assert cam.standin["age"].median == pytest.approx(np.median(ages))
 
 
 def test_pose_errors_and_the_interpolated_trajectory(pair: tuple[Path, Path]) -> None:

@@ -9,7 +9,9 @@ measures the distance between it and that stand-in, in the metric of the filters
   ``distance = "mse"``) and cosine distance ``1 − cos`` (:mod:`robolethe.filters.distance`);
 - poses (a planar ``pose`` [x, y, yaw], or ``position`` + ``orientation`` quaternion):
   position error (Euclidean, m) and yaw error (rad, the short way round);
-- anything else numeric (joint states, …): Euclidean distance and MSE over its numeric fields.
+- anything else numeric (joint states, …): Euclidean distance and MSE over its numeric fields;
+- for every entity, the stand-in's age: how much older than the forgotten snapshot the
+  answer is (seconds).
 
 Per entity it gives the distribution (median, p95, max) over the forgotten snapshots; a
 forgotten snapshot older than every kept one has no stand-in and is counted apart. For pose
@@ -46,7 +48,7 @@ __all__ = ["Distribution", "EntityFidelity", "FidelityReport", "fidelity"]
 
 #: Metric name → unit, for the report.
 UNITS = {"mse": "intensity²", "cosine": "1 − cos", "position": "m", "yaw": "rad",
-         "rotation": "rad", "euclidean": "units", "mse_values": "units²"}
+         "rotation": "rad", "age": "s", "euclidean": "units", "mse_values": "units²"}
 
 
 @dataclass(frozen=True)
@@ -176,6 +178,7 @@ class FidelityReport:
 
 def _metric_name(metric: str) -> str:
     return {"position": "position (m)", "yaw": "yaw (°)", "rotation": "rotation (°)",
+            "age": "stand-in age (s)",
             "mse": "MSE", "cosine": "cosine", "euclidean": "Euclidean",
             "mse_values": "MSE"}[metric]
 
@@ -285,7 +288,8 @@ def _entity(store_o: SQLiteReader, store_k: SQLiteReader, name: str, present: bo
             continue
         for k, v in metric(snap.fields or {}, stand.fields or {}).items():
             standin.setdefault(k, []).append(v)
-    names = _metric_names(out.kind)
+        standin.setdefault("age", []).append((snap.time_ns - stand.time_ns) / 1e9)
+    names = (*_metric_names(out.kind), "age")
     out.standin = {k: Distribution.of(standin.get(k, [])) for k in names} if out.forgotten \
         else {}
     if not any(d.count for d in out.standin.values()):
