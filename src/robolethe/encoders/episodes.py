@@ -133,7 +133,7 @@ def find_image_entity(episodes: Sequence[str | os.PathLike[str]], entity: str | 
                     f" (image entities: {', '.join(seen)}; pass --entity)" if seen else
                     f" ({', '.join(str(p) for p in paths)} hold no images)"))
         if len(common) > 1:
-            raise EncoderError(f"the episodes have {len(common)} image entities: "
+            raise EncoderError(f"the recordings have {len(common)} image entities: "
                                f"{', '.join(common)}; choose one with --entity")
         entity = common[0]
     for p, found in zip(paths, per_episode, strict=True):
