@@ -247,3 +247,16 @@ def test_cli_replay_bad_inputs_are_one_error_line(tmp_path: Path) -> None:
         assert result.output.startswith("error:") and result.output.count("\n") == 1
     assert not any(p.suffix == ".ltm" for p in tmp_path.iterdir())
 
+
+def test_a_recording_without_snapshots_is_refused(tmp_path: Path) -> None:
+    with Memory(tmp_path / "empty.ltm"):
+        pass
+    with pytest.raises(BagError, match="no snapshot to replay"):
+        replay(tmp_path / "empty.ltm", tmp_path / "out.ltm", "table1-6")
+    with BagWriter(tmp_path / "battery.mcap") as w:
+        conn = w.add_topic("/battery_level", "std_msgs/msg/Int32")
+        for i in range(3):
+            w.write_msg(conn, T0 + i, w.typestore.types["std_msgs/msg/Int32"](data=90 - i))
+    with pytest.raises(BagError, match="/battery_level: unsupported type"):
+        replay(tmp_path / "battery.mcap", tmp_path / "out.ltm", "table1-6")
+    assert not (tmp_path / "out.ltm").exists()

@@ -215,6 +215,8 @@ def fidelity(original: str | os.PathLike[str], kept: str | os.PathLike[str], *,
         if entities and not chosen:
             raise BagError(f"{original}: no entity under {', '.join(entities)} (entities: "
                            f"{', '.join(map(str, store_o.entities()))})")
+        if not any(store_o.count(e) for e in chosen):
+            raise BagError(f"{original} holds no snapshot to compare with")
         kept_entities = {str(e) for e in store_k.entities()}
         if chosen and not kept_entities & {str(e) for e in chosen}:
             raise BagError(f"{kept} holds none of the entities of {original}: not what was "

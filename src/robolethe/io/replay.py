@@ -283,6 +283,9 @@ def _replay_bag(bag: Path, tmp: Path, policy: Policy, report: ReplayReport, ledg
                   progress=progress)
     report.seconds["online"] = time.perf_counter() - start
     with open_ltm(tmp) as store:
+        if not any(store.info(e).offered for e in store.entities()):
+            raise BagError(f"{bag}: no message became a snapshot, nothing to replay "
+                           f"({_topics_said(done)})")
         for eid in store.entities():
             info = store.info(eid)
             e = EntityReplay(str(eid), recorded=info.offered, exact=False,
@@ -302,6 +305,11 @@ def _replay_bag(bag: Path, tmp: Path, policy: Policy, report: ReplayReport, ledg
                             "an LTM first and gives them exactly")
 
 
+def _topics_said(done: Any) -> str:
+    said = [f"{t}: {st.note or 'no snapshot'}" for t, st in sorted(done.topics.items())]
+    return "; ".join(said[:4]) + (" …" if len(said) > 4 else "") if said else "no topics"
+
+
 def _replay_ltm(store: SQLiteReader, tmp: Path, policy: Policy, report: ReplayReport,
                 ledger: bool, progress: bool) -> None:
     """An LTM's stored snapshots committed in time order to a Memory with the policy."""
@@ -316,6 +324,8 @@ def _replay_ltm(store: SQLiteReader, tmp: Path, policy: Policy, report: ReplayRe
         per[str(eid)] = EntityReplay(str(eid), recorded=int(times.size),
                                      recorded_bytes=int(sizes.sum()))
     total = sum(e.recorded for e in per.values())
+    if not total:
+        raise BagError(f"{report.source} holds no snapshot to replay")
     # capacity 0: each snapshot is judged when committed, so RAM stays flat (decisions do
     # not depend on the capacity).
     with Memory(tmp, policy=policy, capacity=0, ledger=ledger) as mem, \

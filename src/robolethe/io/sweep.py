@@ -53,6 +53,7 @@ from robolethe.filters.decay import DecayFilter
 from robolethe.filters.frequency import FrequencyFilter
 from robolethe.filters.similarity import SimilarityFilter
 from robolethe.ids import MemoryID
+from robolethe.io.errors import BagError
 from robolethe.io.recording import open_recording
 from robolethe.policy import OfflineSteps, Policy, Rule
 from robolethe.store import SQLiteReader, open_ltm
@@ -401,6 +402,8 @@ def _run(store: SQLiteReader, points: list[GridPoint], result: SweepResult,
         result.snapshots[str(e)] = int(stored[e][0].size)
         result.bytes[str(e)] = int(stored[e][1].sum())
     total = sum(result.snapshots.values())
+    if not total:
+        raise BagError(f"{result.recording} holds no snapshot to sweep")
     masks: dict[MemoryID, np.ndarray] = {}
     with tqdm(total=total, unit="snap", unit_scale=True, disable=not progress, desc="sweep",
               leave=False) as bar:
