@@ -6,7 +6,6 @@ import ast
 import re
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,10 +45,8 @@ def test_the_readme_python_example_runs_unchanged(tmp_path: Path,
     assert block is not None, "the README lost its Python example"
     code = block.group(1).replace("        ...\n", "        frames_seen += 1\n")
     monkeypatch.chdir(tmp_path)
-    scope: dict[str, object] = {
-        "t_ns": 1_700_000_000_000_000_000, "rgb": np.zeros((24, 32, 3), np.uint8),
-        "x": 1.0, "y": 2.0, "yaw": 0.5, "frames_seen": 0,
-    }
+    # Self-contained: it defines every name it uses (nothing injected but the counter).
+    scope: dict[str, object] = {"frames_seen": 0}
     exec(compile(code, "README.md", "exec"), scope)  # noqa: S102 - our own documentation
     assert scope["frames_seen"] == 1
     assert (tmp_path / "robot.ltm").exists()
