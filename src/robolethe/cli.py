@@ -46,9 +46,12 @@ COMMAND_MODULES = [
     "robolethe.cli_core",
     "robolethe.encoders.cli",
     "robolethe.eval.cli",
+    "robolethe.fleet.cli",
     "robolethe.io.cli",
+    "robolethe.io.recording_cli",
     "robolethe.server.cli",
     "robolethe.sim.cli",
+    "robolethe.viewer.cli",
 ]
 # --- end of command modules ---
 

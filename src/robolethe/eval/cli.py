@@ -43,7 +43,8 @@ QUICK_GRIDS = {
 
 
 def ensure_episodes(dirs: Sequence[tuple[Path, int]], duration_s: float, objects: int = 40,
-                    log: Callable[[str], Any] = click.echo) -> list[Path]:
+                    log: Callable[[str], Any] = click.echo, progress: bool = True
+                    ) -> list[Path]:
     """Render the episodes that are missing (a rerun reuses what is there)."""
     from robolethe.sim import simulate
 
@@ -52,13 +53,14 @@ def ensure_episodes(dirs: Sequence[tuple[Path, int]], duration_s: float, objects
         if not is_episode(directory):
             log(f"rendering {directory} ({duration_s:g} s, seed {seed}) ...")
             # An incomplete folder (an interrupted render) is replaced, never half-used.
-            simulate(duration_s, seed, objects, directory, progress=True, force=True)
+            simulate(duration_s, seed, objects, directory, progress=progress, force=True)
         out.append(directory)
     return out
 
 
 def ensure_encoder(episodes: Sequence[Path], path: Path, steps: int | None,
-                   log: Callable[[str], Any] = click.echo) -> tuple[Any, dict[str, Any]]:
+                   log: Callable[[str], Any] = click.echo, progress: bool = True
+                   ) -> tuple[Any, dict[str, Any]]:
     """Train the Deep Episodic Memory autoencoder once on the episodes' frames (reused)."""
     from robolethe.encoders.episodes import train_on_episodes
     from robolethe.encoders.wae import TrainedEncoder, WAEConfig
@@ -69,7 +71,7 @@ def ensure_encoder(episodes: Sequence[Path], path: Path, steps: int | None,
         return model, dict(model.train_info)
     config = WAEConfig() if steps is None else WAEConfig(steps=steps)
     log(f"training the encoder on up to {config.max_frames} frames ({config.steps} steps) ...")
-    model = train_on_episodes(list(episodes), config, progress=True)
+    model = train_on_episodes(list(episodes), config, progress=progress)
     path.parent.mkdir(parents=True, exist_ok=True)
     model.save(path)
     return model, dict(model.train_info)
@@ -156,12 +158,16 @@ def check_episode(directory: Path, ground_truth: bool = False) -> None:
 @click.option("--policy", "policies", multiple=True,
               help="Extra policy (preset or TOML, e.g. budget-1pct) measured as its own method "
                    "(repeatable; --curves).")
+@click.option("--ray", "ray_address", metavar="ADDRESS",
+              help="Run each episode as a Ray task instead of a local process (fleet extra): "
+                   "local, auto, HOST:PORT or ray://HOST:PORT; merged as with -j.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
                    tolerance: float, encoder_path: str | None, encoder_steps: int | None,
                    end_to_end: bool | None, jobs: int, curves: bool,
                    train_eps: tuple[str, ...], test_eps: tuple[str, ...], every: float,
-                   sleep_every: float, policies: tuple[str, ...], quiet: bool) -> None:
+                   sleep_every: float, policies: tuple[str, ...], ray_address: str | None,
+                   quiet: bool) -> None:
     """Reproduce Table I and Fig. 4 on simulated episodes: where was each object last seen?
 
     EPISODES are episode folders written by `robolethe simulate`. Without any, the three
@@ -184,7 +190,14 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
 
     if (train_eps or test_eps or policies) and not curves:
         fail(RoboletheError("--train, --test and --policy belong to --curves"))
+    if ray_address is not None and curves:
+        fail(RoboletheError("--ray runs the Table I experiment's episodes; --curves runs on "
+                            "local processes (-j)"))
     try:
+        if ray_address is not None:
+            from robolethe.fleet.compute import check_address
+
+            check_address(ray_address)  # before hours of rendering or training
         selected = _parse_rows(rows)
         if curves:
             for name in policies:
@@ -202,9 +215,9 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
                 raise RoboletheError("two episodes have the same folder name; each one's "
                                      "results are kept under its name")
         elif quick:
-            dirs = ensure_episodes(QUICK, QUICK_DURATION_S)
+            dirs = ensure_episodes(QUICK, QUICK_DURATION_S, progress=not quiet)
         else:
-            dirs = ensure_episodes(REFERENCE, 512.0)
+            dirs = ensure_episodes(REFERENCE, 512.0, progress=not quiet)
         out_dir = Path(out)
         start = time.perf_counter()
         encoder_file = Path(encoder_path) if encoder_path else out_dir / "encoder.model"
@@ -217,10 +230,13 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
             return
         model, train_info = ensure_encoder(
             dirs, encoder_file,
-            encoder_steps if encoder_steps is not None else (150 if quick else None))
+            encoder_steps if encoder_steps is not None else (150 if quick else None),
+            progress=not quiet)
         config = Config(rows=selected, end_to_end=quick if end_to_end is None else end_to_end)
-        parallel = jobs > 1 and len(dirs) > 1
-        mode = ("quick" if quick else "full") + (f", {jobs} parallel jobs" if parallel else "")
+        parallel = (jobs > 1 and len(dirs) > 1) or ray_address is not None
+        mode = ("quick" if quick else "full") + (
+            f", Ray tasks on {ray_address}" if ray_address is not None
+            else f", {jobs} parallel jobs" if parallel else "")
 
         def extra() -> dict[str, Any]:
             """The report's header: what ran where, and which run its figures come from."""
@@ -234,7 +250,7 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
 
         if parallel:
             results = _run_parallel(dirs, out_dir, encoder_file, jobs, rows, tolerance,
-                                    config.end_to_end, quick)
+                                    config.end_to_end, quick, ray_address, quiet)
         else:
             eps = [load_episode(d) for d in dirs]
             if quick:
@@ -266,7 +282,8 @@ def _curves(train: list[Path], test: list[Path], out_dir: Path, encoder_file: Pa
     names = [d.name for d in (*train, *test)]
     if len(set(names)) < len(names):
         raise RoboletheError("an episode is given twice (or two share a folder name)")
-    model, _ = ensure_encoder(train, encoder_file, encoder_steps)  # training episodes only
+    model, _ = ensure_encoder(train, encoder_file, encoder_steps,  # training episodes only
+                              progress=not quiet)
     try:
         settings = default_settings(rows=rows, policies=policies,
                                     grids=CURVE_QUICK_GRIDS if quick else GRIDS,
@@ -285,11 +302,35 @@ def _curves(train: list[Path], test: list[Path], out_dir: Path, encoder_file: Pa
 
 
 def _run_parallel(dirs: Sequence[Path], out_dir: Path, encoder: Path, jobs: int, rows: str,
-                  tolerance: float, end_to_end: bool, quick: bool) -> dict[str, Any]:
-    """One ``robolethe experiment`` process per episode (at most ``jobs`` at once); merged."""
+                  tolerance: float, end_to_end: bool, quick: bool,
+                  ray_address: str | None = None, quiet: bool = True) -> dict[str, Any]:
+    """One ``robolethe experiment`` process per episode (at most ``jobs`` at once), or one
+    Ray task per episode running the same command line; merged."""
     import subprocess
 
     parts = out_dir / "parts"
+
+    def argv(d: Path) -> list[str]:
+        return ["experiment", str(d), "-o", str(parts / d.name), "--encoder", str(encoder),
+                "--rows", rows, "--tolerance", str(tolerance),
+                "--end-to-end" if end_to_end else "--staged", "-q",
+                *(["--quick"] if quick else [])]
+
+    if ray_address is not None:
+        from robolethe.fleet.compute import run_commands
+
+        for d in dirs:
+            (parts / d.name).mkdir(parents=True, exist_ok=True)
+        codes = run_commands([argv(d) for d in dirs],
+                             [str(parts / d.name / "run.log") for d in dirs],
+                             address=ray_address, labels=[d.name for d in dirs],
+                             progress=not quiet)
+        merged = merge_parts(dirs, out_dir)
+        failed_eps = [d.name for d, code in zip(dirs, codes, strict=True) if code != 0]
+        if failed_eps:
+            raise RoboletheError(f"episodes failed: {', '.join(failed_eps)} (see their "
+                                 f"run.log); the others are merged in {out_dir}")
+        return merged
     pending = list(dirs)
     running: list[tuple[subprocess.Popen[bytes], Path]] = []
     failed = []
@@ -298,10 +339,7 @@ def _run_parallel(dirs: Sequence[Path], out_dir: Path, encoder: Path, jobs: int,
             d = pending.pop(0)
             part = parts / d.name
             part.mkdir(parents=True, exist_ok=True)
-            cmd = [sys.executable, "-m", "robolethe.cli", "experiment", str(d), "-o", str(part),
-                   "--encoder", str(encoder), "--rows", rows, "--tolerance", str(tolerance),
-                   "--end-to-end" if end_to_end else "--staged", "-q",
-                   *(["--quick"] if quick else [])]
+            cmd = [sys.executable, "-m", "robolethe.cli", *argv(d)]
             log = open(part / "run.log", "wb")
             click.echo(f"started {d.name} (log: {part / 'run.log'})")
             running.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), part))
@@ -411,10 +449,13 @@ def detector_check_cmd(episode: str, every: int, as_json: bool) -> None:
 @click.option("-o", "--out", type=OutputPath(file_okay=False, suffix_room=32),
               help="Where report.md, results.json and the plots go "
                    "[default: reports/evaluate/EPISODE-POLICY].")
+@click.option("--ray", "ray_address", metavar="ADDRESS",
+              help="Run the evaluation as a Ray task (fleet extra): local, auto, HOST:PORT or "
+                   "ray://HOST:PORT; the report is written here.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 def evaluate_cmd(episode: str, policy: str, encoder_path: str | None, every: float,
                  sleep_every: float, tolerance: float, reservoir_draws: int, out: str | None,
-                 quiet: bool) -> None:
+                 ray_address: str | None, quiet: bool) -> None:
     """Judge one policy on one recorded episode, against uniform and reservoir sampling.
 
     Records EPISODE (a folder written by `robolethe simulate`) through the policy's online
@@ -453,10 +494,19 @@ def evaluate_cmd(episode: str, policy: str, encoder_path: str | None, every: flo
 
         if encoder_path is not None and not needs_encoder(pol):
             click.echo(f"note: {pol.name} encodes nothing; --encoder is not used")
-        ev = run_evaluation(folder, pol, encoder=encoder_path if needs_encoder(pol) else None,
-                            every_s=every, sleep_every_s=sleep_every, tolerance_m=tolerance,
-                            reservoir_draws=reservoir_draws, progress=not quiet,
-                            log=click.echo)
+        kwargs: dict[str, Any] = dict(
+            encoder=encoder_path if needs_encoder(pol) else None, every_s=every,
+            sleep_every_s=sleep_every, tolerance_m=tolerance, reservoir_draws=reservoir_draws,
+            progress=not quiet, log=click.echo)
+        if ray_address is not None:
+            from functools import partial
+
+            from robolethe.fleet.compute import run_remote
+
+            ev = run_remote(partial(run_evaluation, **{**kwargs, "progress": False}), folder,
+                            pol, address=ray_address, desc="evaluate", progress=not quiet)
+        else:
+            ev = run_evaluation(folder, pol, **kwargs)
         ev.policy_source = policy
         report = write_report(ev, out_dir, time.perf_counter() - start)
     except RoboletheError as err:
