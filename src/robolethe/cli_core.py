@@ -538,8 +538,9 @@ def ledger_cmd(ltm: str, entity: str | None, at_: tuple[int, bool] | None, forgo
               default="reports/demo",
               show_default=True, help="Folder for the episode, the memory and the report.")
 @click.option("--policy", default=None,
-              help="Preset or TOML file [default: table1-16; with --synthetic table1-6, "
-                   "since the generated stream has no episode to sleep on].")
+              help="The policy shown beside the budget (preset or TOML file) [default: "
+                   "table1-16, the paper's row; with --synthetic table1-6, since the "
+                   "generated stream has no episode to sleep on].")
 @click.option("--duration", type=FiniteFloat(0, DEMO_MAX_DURATION_S, min_open=True),
               default=None, help="Seconds of episode (default 40; 30 with --synthetic).")
 @click.option("--synthetic", is_flag=True,
