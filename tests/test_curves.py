@@ -310,6 +310,14 @@ def test_budget_settings_hold_their_cap_after_every_sleep(curves: dict[str, Any]
     assert "where-last-seen rel. reservoir" in text
     rel = curves["auc"]["ep1"]["where"]["budget fill=3"]
     assert "relative_reservoir" in rel
+    # At the most bytes held at any time, the budget's points move right (peak > end): its
+    # area relative to uniform there is not above the one at the end bytes.
+    at_peak = curves["auc_peak"]["ep1"]["budget fill=3"]
+    assert set(at_peak) == {"relative_uniform", "relative_reservoir"}
+    assert set(C.peak_auc(curves["points"])["ep1"]["uniform"]) == {"relative_reservoir"}
+    full = [p for p in curves["points"] if p["family"] == "uniform"]
+    assert all(p["peak_over_end"] == pytest.approx(1.0) for p in full)
+    assert "at peak bytes: rel. uniform" in text
 
 
 def test_auc_relative_to_uniform_is_one_for_uniform(curves: dict[str, Any]) -> None:

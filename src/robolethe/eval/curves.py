@@ -89,6 +89,7 @@ __all__ = [
     "fill_policy",
     "held_out",
     "metrics_of",
+    "peak_auc",
     "policy_settings",
     "row_lifetimes",
     "row_settings",
@@ -898,6 +899,51 @@ def table1(points: Sequence[Mapping[str, Any]], train: Sequence[str], test: Sequ
     return out
 
 
+def _peak_share(point: Mapping[str, Any]) -> float:
+    """The most bytes a point's memory held at any time, as a share of the raw bytes (its
+    kept share at the end times ``peak_over_end``; NaN if unknown)."""
+    peak = point.get("peak_over_end")
+    return float(point["share_bytes"]) * float(peak) if peak is not None else float("nan")
+
+
+def peak_auc(points: Sequence[Mapping[str, Any]], metric: str = "where"
+             ) -> dict[str, dict[str, dict[str, float | None]]]:
+    """Per episode and family: the area under ``metric`` against the *most* bytes the memory
+    held at any time (:func:`_peak_share`), relative to uniform's and to reservoir's on their
+    overlaps (:func:`~robolethe.eval.queries.storage_auc` on the points).
+
+    The kept bytes at the end flatter a method that holds more between its sleeps than after
+    them (a budget that fills its cap and trims it, a decay row that forgets only at a
+    sleep); uniform and reservoir never hold more than at the end.
+    """
+    def value(p: Mapping[str, Any]) -> float:
+        v = p["metrics"].get(metric)
+        return float("nan") if v is None else float(v)
+
+    out: dict[str, dict[str, dict[str, float | None]]] = {}
+    for episode in dict.fromkeys(p["episode"] for p in points):
+        fams: dict[str, list[Mapping[str, Any]]] = {}
+        for p in points:
+            if p["episode"] == episode:
+                fams.setdefault(p["family"], []).append(p)
+        per: dict[str, dict[str, float | None]] = {}
+        for family, pts in fams.items():
+            got: dict[str, float | None] = {}
+            for base in ("uniform", "reservoir"):
+                if base not in fams or family == base:
+                    continue
+                try:
+                    areas = Q.storage_auc({base: fams[base], family: pts}, baseline=base,
+                                          metric=value, size=_peak_share)
+                except ValueError:
+                    got[f"relative_{base}"] = None
+                    continue
+                got[f"relative_{base}"] = _finite(areas[family].relative)
+            per[family] = got
+        out[episode] = per
+    return out
+
+
 def combine(parts: Sequence[Mapping[str, Any]], train: Sequence[str] | None = None,
             test: Sequence[str] | None = None, targets: Mapping[str, float] = TARGETS,
             size: str = SIZE) -> dict[str, Any]:
@@ -952,6 +998,12 @@ def combine(parts: Sequence[Mapping[str, Any]], train: Sequence[str] | None = No
                                   "relative_reservoir": _mean(res.values()),
                                   "relative_reservoir_per_episode": res}
         auc_mean[metric] = per_family
+    at_peak = peak_auc(points)
+    peak_mean: dict[str, dict[str, float | None]] = {}
+    for family in _families(points):
+        peak_mean[family] = {
+            key: _mean(at_peak.get(e, {}).get(family, {}).get(key) for e in report_eps)
+            for key in ("relative_uniform", "relative_reservoir")}
     return {
         "kind": "robolethe-curves", "version": 1,
         "train": train_eps, "test": test_eps, "targets": dict(targets), "size": size,
@@ -960,6 +1012,7 @@ def combine(parts: Sequence[Mapping[str, Any]], train: Sequence[str] | None = No
         "skipped": list(skipped.values()),
         "points": points,
         "auc": auc, "auc_mean": auc_mean,
+        "auc_peak": at_peak, "auc_peak_mean": peak_mean,
         "held_out": held_out(points, train_eps, test_eps, targets, size=size),
         "table1": table1(points, train_eps, test_eps, targets, size),
         "timings": {e: t for p in parts for e, t in p["timings"].items()},

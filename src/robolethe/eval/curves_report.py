@@ -151,15 +151,19 @@ def _auc_lines(results: Mapping[str, Any]) -> list[str]:
         "the two largest; one point: its value), and the number below is that area over "
         "uniform's area on the same range (`queries.storage_auc`, method against uniform "
         "alone, so each method is compared on its own range). 1 = as good as keeping "
-        "evenly spaced snapshots of the same bytes; above 1 better. Pose p95 is an error "
+        "evenly spaced snapshots of the same bytes; above 1 better. The two \"at peak "
+        "bytes\" columns put each point at the most bytes its memory held at any time "
+        "instead (between two sleeps included; uniform and reservoir never hold more than "
+        "at the end): the fair measure for methods that forget only at their sleeps. "
+        "Pose p95 is an error "
         "(uniform's can be 0 m, so a ratio is undefined): its column is the difference of "
         "the areas, method minus uniform, in metres (below 0 better). Means over " +
         ", ".join(eps) + " (per episode in results.json).", "",
         "| method | settings | " + " | ".join(
             _SHORT[m] + (" Δ (m)" if not METRICS[m].higher_is_better else "")
             for m in AUC_METRICS) + " | where-last-seen rel. reservoir | "
-        "byte range (first episode) |",
-        "|---|---|" + "---|" * len(AUC_METRICS) + "---|---|"]
+        "at peak bytes: rel. uniform | rel. reservoir | byte range (first episode) |",
+        "|---|---|" + "---|" * len(AUC_METRICS) + "---|---|---|---|"]
     first = eps[0] if eps else None
     for family in families:
         cells = []
@@ -175,6 +179,9 @@ def _auc_lines(results: Mapping[str, Any]) -> list[str]:
             elif "error" in a:
                 rng = "no overlap"
         cells.append(_num(mean["where"].get(family, {}).get("relative_reservoir"), ".3f"))
+        peak = results.get("auc_peak_mean", {}).get(family, {})
+        cells.append(_num(peak.get("relative_uniform"), ".3f"))
+        cells.append(_num(peak.get("relative_reservoir"), ".3f"))
         lines.append(f"| {family} | {counts.get(family, 0)} | " + " | ".join(cells) +
                      f" | {rng} |")
     return lines
@@ -221,21 +228,28 @@ def _budget_lines(results: Mapping[str, Any]) -> list[str]:
              "(interpolated on its curve). The fill factor C was chosen on the training "
              f"episodes ({', '.join(results['train']) or 'none'}) by the area under the "
              f"where-last-seen curve: **{chosen or 'none'}**. Peak = the most the memory held "
-             "between two sleeps over what it holds at the end.", "",
+             "between two sleeps over what it holds at the end; \"at peak\" = uniform and "
+             "reservoir given that most (interpolated on their curves).", "",
              "| episode | method | budget | kept bytes | peak | where | uniform | reservoir | "
-             "end task | uniform | reservoir | scene F1 | uniform | reservoir |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "uniform at peak | reservoir at peak | end task | uniform | reservoir | scene F1 | "
+             "uniform | reservoir |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for e in eps:
         res = [p for p in results["points"] if p["episode"] == e and p["family"] == "reservoir"]
+        uni = [p for p in results["points"] if p["episode"] == e and p["family"] == "uniform"]
         for f in fams:
             for p in sorted((p for p in results["points"]
                              if p["episode"] == e and p["family"] == f),
                             key=lambda p: p["params"].get("share", 0)):
                 u = (p.get("uniform_same_bytes") or {}).get("metrics") or {}
                 cells = []
+                peak = p["share_bytes"] * (p.get("peak_over_end") or 1.0)
                 for m in ("where", "end", "scene_f1"):
                     cells += [_value(m, p["metrics"].get(m)), _value(m, u.get(m)),
                               _value(m, _interp_share(res, p["share_bytes"], m))]
+                    if m == "where":
+                        cells += [_value(m, _interp_share(uni, peak, m)),
+                                  _value(m, _interp_share(res, peak, m))]
                 mark = " (chosen)" if f == chosen else ""
                 lines.append(f"| {e} | {f}{mark} | {_pct(p['params'].get('share'))} | "
                              f"{_pct(p['share_bytes'], 3)} | "

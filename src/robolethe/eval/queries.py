@@ -52,7 +52,7 @@ import zlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, Final, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -86,6 +86,7 @@ __all__ = [
     "policy_lifetimes",
     "query_times",
     "reservoir_lifetimes",
+    "share_bytes_of",
     "storage_auc",
     "uniform_keep",
     "uniform_lifetimes",
@@ -94,6 +95,8 @@ __all__ = [
 
 Times = NDArray[np.int64]
 Mask = NDArray[np.bool_]
+#: What :func:`storage_auc` condenses: query results, or anything ``metric`` and ``size`` read.
+_R = TypeVar("_R")
 
 #: ``died`` of a snapshot that is never deleted (int64 max, ns).
 NEVER: Final[int] = int(np.iinfo(np.int64).max)
@@ -1131,23 +1134,31 @@ def where_accuracy(result: QueryResult) -> float:
     return result.where.accuracy
 
 
-def _curve(results: Sequence[QueryResult], metric: Callable[[QueryResult], float]
-           ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def share_bytes_of(result: QueryResult) -> float:
+    """The default size of :func:`storage_auc`: the kept byte share at the end."""
+    return result.share_bytes
+
+
+def _curve(results: Sequence[_R], metric: Callable[[_R], float],
+           size: Callable[[_R], float]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     pts: dict[float, list[float]] = {}
     for r in results:
-        s, m = r.share_bytes, metric(r)
+        s, m = size(r), metric(r)
         if s > 0 and math.isfinite(s) and math.isfinite(m):
             pts.setdefault(s, []).append(m)
     shares = np.array(sorted(pts), np.float64)
     return shares, np.array([float(np.mean(pts[s])) for s in sorted(pts)], np.float64)
 
 
-def storage_auc(families: Mapping[str, Sequence[QueryResult]], baseline: str = "uniform",
-                metric: Callable[[QueryResult], float] = where_accuracy) -> dict[str, CurveArea]:
+def storage_auc(families: Mapping[str, Sequence[_R]], baseline: str = "uniform",
+                metric: Callable[[_R], float] = where_accuracy,  # type: ignore[assignment]
+                size: Callable[[_R], float] = share_bytes_of,  # type: ignore[assignment]
+                ) -> dict[str, CurveArea]:
     """Area under metric-vs-kept-bytes for families of settings, relative to a baseline.
 
     Definition. For each method ``m`` (a family of settings, e.g. a threshold sweep), its
-    points are ``(s, a)`` with ``s`` = :attr:`QueryResult.share_bytes` (> 0) and ``a`` =
+    points are ``(s, a)`` with ``s`` = ``size`` (> 0; default :attr:`QueryResult.share_bytes`,
+    the kept bytes at the end; the curves also use the most bytes held at any time) and ``a`` =
     ``metric`` (where-last-seen accuracy by default); points at the same share are averaged.
     Its curve ``c_m(x)`` is the piecewise-linear interpolation of ``a`` in ``x = log10(s)``
     through those points, not extrapolated. The range is common to all methods:
@@ -1168,7 +1179,7 @@ def storage_auc(families: Mapping[str, Sequence[QueryResult]], baseline: str = "
     """
     if baseline not in families:
         raise ValueError(f"no {baseline!r} family to compare with")
-    curves = {name: _curve(rs, metric) for name, rs in families.items()}
+    curves = {name: _curve(rs, metric, size) for name, rs in families.items()}
     for name, (s, _) in curves.items():
         if s.size == 0:
             raise ValueError(f"{name}: no result with a positive share and a finite metric")
