@@ -28,6 +28,7 @@ import click
 
 from robolethe import Policy
 from robolethe.eval.evaluate import Evaluation
+from robolethe.eval.queries import QueryResult
 from robolethe.sim.layout import is_episode
 
 __all__ = ["DEMO_BUDGET", "DEMO_FILL", "DEMO_SLEEP_S", "run_household_demo"]
@@ -36,8 +37,9 @@ __all__ = ["DEMO_BUDGET", "DEMO_FILL", "DEMO_SLEEP_S", "run_household_demo"]
 DEMO_BUDGET = 0.02
 #: Online, the budget policy keeps this many times the budget's share (then evicts by value).
 DEMO_FILL = 4.0
-#: Episode seconds between the budget policy's sleeps.
-DEMO_SLEEP_S = 10.0
+#: Episode seconds between the budget policy's sleeps (often: between two sleeps the memory
+#: holds what the online stage kept since the last one on top of its cap).
+DEMO_SLEEP_S = 2.0
 #: Seconds between query times.
 DEMO_EVERY_S = 2.0
 
@@ -169,6 +171,7 @@ def _summary(ev_budget: Evaluation, ev_paper: Evaluation, duration_s: float,
                   f"{_end(ev, 'reservoir')} |"]
     b = ev_budget.result
     u = ev_budget.uniform
+    peak = _uniform_at_peak(ev_budget)
     lines += ["",
               f"**The budget** ({ev_budget.policy.name}): the memory may hold "
               f"{100 * DEMO_BUDGET:g} % of the recording's bytes. While recording it keeps "
@@ -178,12 +181,25 @@ def _summary(ev_budget: Evaluation, ev_paper: Evaluation, duration_s: float,
               "with their kept neighbours, old, never recalled) until the memory fits. It "
               f"kept {_pct(b.share_snapshots)} of the snapshots and answered "
               f"{_pct(b.where.accuracy)} of the questions; keeping every n-th snapshot at the "
-              f"same bytes answered {_pct(u.where.accuracy)}. The memory never held more than "
-              f"{b.peak_over_end:.2f}× its final size (between two sleeps).", "",
+              f"same bytes answered {_pct(u.where.accuracy)}. Between two sleeps the memory "
+              f"held up to {b.peak_over_end:.2f}× its final size; given that most "
+              f"({_pct(peak.share_bytes)} of the bytes), uniform subsampling answered "
+              f"{_pct(peak.where.accuracy)}.", "",
               _paper_text(ev_paper), "",
               "One demo episode proves little: `robolethe experiment --curves` measures every "
               "method at every budget on held-out episodes (README, Results)."]
     return lines
+
+
+def _uniform_at_peak(ev: Evaluation) -> QueryResult:
+    """Uniform subsampling given the most bytes the policy's memory held at any time."""
+    from robolethe.eval import queries as Q
+
+    r = ev.result
+    share = min(1.0, r.share_bytes * r.peak_over_end) if math.isfinite(r.peak_over_end) \
+        else r.share_bytes
+    return Q.evaluate(Q.uniform_lifetimes(ev.raw, share), ev.raw, ev.detections,
+                      every_s=r.every_s, tolerance_m=r.tolerance_m, episode=r.episode)
 
 
 def _paper_text(ev: Evaluation) -> str:

@@ -257,14 +257,19 @@ def share_settings(kind: str, shares: Iterable[float] = DEFAULT_SHARES, seed: in
 
 
 def budget_settings(shares: Iterable[float] = BUDGET_SHARES,
-                    fills: Iterable[float] = BUDGET_FILLS) -> list[Setting]:
+                    fills: Iterable[float] = BUDGET_FILLS,
+                    sleep_s: float = BUDGET_SLEEP_S) -> list[Setting]:
     """Budgeted forgetting at each byte budget, one family per fill factor
-    (:func:`fill_policy`)."""
+    (:func:`fill_policy`), sleeping every ``sleep_s`` seconds of the episode."""
     out = []
+    extra = "" if sleep_s == BUDGET_SLEEP_S else f" sleep={sleep_s:g}s"
     for c in sorted({float(x) for x in fills}):
-        fam = f"budget fill={c:g}"
+        fam = f"budget fill={c:g}{extra}"
         for s in sorted({float(x) for x in shares}):
-            out.append(Setting(fam, f"{fam} share={s:.4g}", "budget", {"share": s, "fill": c}))
+            params = {"share": s, "fill": c}
+            if extra:
+                params["sleep_s"] = float(sleep_s)
+            out.append(Setting(fam, f"{fam} share={s:.4g}", "budget", params))
     return out
 
 
@@ -639,7 +644,8 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
             share, fill = s.params["share"], s.params["fill"]
             pol = fill_policy(max(1, round(share * raw.total_nbytes)), min(1.0, fill * share),
                               name=s.key)
-            life = Q.policy_lifetimes(raw, pol, stream=stream, sleep_every_s=BUDGET_SLEEP_S,
+            life = Q.policy_lifetimes(raw, pol, stream=stream,
+                                      sleep_every_s=s.params.get("sleep_s", BUDGET_SLEEP_S),
                                       encoder=model, capacity=capacity, detector=det)
             life.method = s.key
         else:
