@@ -74,6 +74,7 @@ from __future__ import annotations
 import heapq
 import time
 import warnings
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -601,6 +602,15 @@ def _remove(ent: _Entity, i: int) -> None:
 # --- features -----------------------------------------------------------------------------
 
 
+#: Thumbnails per open store, entity and image field, by snapshot time: a memory that sleeps
+#: often (a budget trimmed every few seconds) decodes each stored frame once, not at every
+#: pass. Held only while the store object lives; a forgotten snapshot's entry goes at the next
+#: pass. A frame demoted to a lossy tier keeps its lossless thumbnail.
+_THUMBNAILS: weakref.WeakKeyDictionary[
+    SQLiteReader, dict[tuple[MemoryID, str], dict[int, np.ndarray]]] = \
+    weakref.WeakKeyDictionary()
+
+
 def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray) -> EntityValues:
     """The entity's value terms: latents (cosine) where every stored snapshot has one,
     otherwise thumbnails of its images, otherwise its standardised raw vector (MSE)."""
@@ -613,13 +623,21 @@ def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray) -> EntityValu
     row = {int(t): i for i, t in enumerate(times.tolist())}
     if images:
         parts: list[np.ndarray] = []
+        cache = _THUMBNAILS.setdefault(store, {})
         for name in images:
             block: np.ndarray | None = None
-            for t, img in store.data_arrays(eid, name):
-                thumb = thumbnail(img)
+            known = cache.setdefault((eid, name), {})
+            for gone in set(known) - row.keys():  # forgotten since the last pass
+                del known[gone]
+            missing = [t for t in row if t not in known]
+            if missing:
+                for t, img in store.data_arrays(eid, name, missing
+                                                if len(missing) < len(row) else None):
+                    known[int(t)] = thumbnail(img)
+            for t, thumb in known.items():
                 if block is None:
                     block = np.full((times.size, thumb.size), np.nan, np.float32)
-                block[row[int(t)]] = thumb
+                block[row[t]] = thumb
             if block is not None:
                 parts.append(block)
         if parts:

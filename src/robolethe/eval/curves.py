@@ -18,9 +18,9 @@ of :mod:`robolethe.eval.queries` and chooses parameters on training episodes onl
   one point each, or a named family of them (:func:`policy_settings`);
 * ``budget fill=C``: budgeted forgetting as a robot owner runs it (:func:`budget_settings`,
   :func:`fill_policy`): the memory may hold ``share`` of the episode's raw bytes (an
-  absolute cap, as "this robot may use 20 GB"); the online stage keeps ``C · share`` of what
-  it is offered (adaptive similarity), and a sleep every :data:`BUDGET_SLEEP_S` seconds
-  evicts the least valuable snapshots down to the cap. ``C = 1`` is a pure rate (the memory
+  absolute cap, as "this robot may use 20 GB"); the online stage keeps ``C · share`` of each
+  entity's snapshots (adaptive similarity at that rate), and a sleep every
+  :data:`BUDGET_SLEEP_S` seconds evicts the least valuable snapshots down to the cap. ``C = 1`` is a pure rate (the memory
   grows as uniform's does); ``C > 1`` fills the cap early and then forgets by value, as a
   reservoir fills and then forgets at random. Between two sleeps the memory may exceed its
   cap by up to ``C · share`` of that interval's raw bytes; each point reports the peak it
@@ -87,6 +87,7 @@ __all__ = [
     "combine",
     "default_settings",
     "fill_policy",
+    "fill_rates",
     "held_out",
     "metrics_of",
     "peak_auc",
@@ -121,8 +122,11 @@ BUDGET_SHARES: Final[tuple[float, ...]] = (0.0025, 0.005, 0.01, 0.02, 0.05, 0.1,
 #: 96 %, 4: 50 / 78 / 98 %, 8: 69 / 80 / 97 % (on 40–60 s episodes, C = 8 holds up to twice
 #: its cap before a sleep, so these favour it); pass others to :func:`budget_settings`.
 BUDGET_FILLS: Final[tuple[float, ...]] = (4.0, 8.0)
-#: Episode seconds between the trimming sleeps of a budget setting.
-BUDGET_SLEEP_S: Final[float] = 10.0
+#: Episode seconds between the trimming sleeps of a budget setting. Between two sleeps the
+#: memory holds its cap plus what the online stage kept since the last one; at 10 s (fill 4,
+#: on c40, c40b, ev60) it held up to 1.4-2.4x its cap and, compared at that peak, was within
+#: 4-10 % of uniform's area; at 2 s it held up to ~1.3x and was 12-19 % above.
+BUDGET_SLEEP_S: Final[float] = 2.0
 
 
 # --- metrics ---------------------------------------------------------------------------------
@@ -273,33 +277,51 @@ def budget_settings(shares: Iterable[float] = BUDGET_SHARES,
     return out
 
 
-def fill_policy(cap_bytes: int, online_share: float, name: str = "budget") -> Policy:
-    """A budget policy: at most ``cap_bytes`` stored, the online stage keeping
-    ``online_share`` of each entity's snapshots by novelty (Eq. 1 with ``d_min = "auto"``:
-    MSE against the last two kept, on the image for vision and on the state vector for robot
-    state), sleep evicting by value down to the cap.
+def fill_rates(raw: Q.RawEpisode) -> dict[str, float]:
+    """Per entity, its recording rate (Hz): what a robot owner knows of the sensors (the
+    camera's frame rate, the state's publish rate)."""
+    rates: dict[str, float] = {}
+    for eid, times in raw.times.items():
+        if times.size > 1:
+            rates[str(eid)] = (times.size - 1) / ((int(times[-1]) - int(times[0])) / _NS_PER_S)
+    return rates
 
-    The share is given to the online stage as each rule's ``bytes = "x%"`` budget (its
-    eviction target, a share of the raw data, never binds below the cap).
+
+def fill_policy(cap_bytes: int, online_share: float, rates_hz: Mapping[str, float],
+                name: str = "budget") -> Policy:
+    """A budget policy: at most ``cap_bytes`` stored; online, each entity of ``rates_hz``
+    keeps ``online_share`` of its snapshots by novelty (Eq. 1 with ``d_min = "auto"``: MSE
+    against the last two kept; the ``image`` field of a ``Vision`` entity, every field of
+    another), given as its rule's rate ``online_share × rate × 3600`` snapshots per hour; a
+    sleep evicts by value down to the cap.
+
+    Raises:
+        ValueError: a cap below one byte, a share outside (0, 1], no entity, a bad rate.
     """
     if cap_bytes < 1 or not 0 < online_share <= 1:
         raise ValueError(f"need a cap >= 1 byte and an online share in (0, 1], got "
                          f"{cap_bytes!r}, {online_share!r}")
-    pct = f"{100 * online_share:.6g}%"
+    if not rates_hz:
+        raise ValueError("no entity to keep: give each entity's recording rate")
     rules = []
-    for match, fields in (("Vision", '\nfields = ["image"]'), ("RobotState", "")):
+    for eid, hz in sorted(rates_hz.items()):
+        if not (hz > 0 and math.isfinite(hz)):
+            raise ValueError(f"{eid}: a recording rate must be a positive number, got {hz!r}")
+        compared = '\nfields = ["image"]' if eid.startswith("Vision") else ""
         rules.append(f"""
 [[rule]]
-match = "{match}"
+match = "{eid}"
 [rule.budget]
-bytes = "{pct}"
+snapshots_per_hour = {online_share * hz * 3600.0:.6g}
 [rule.online.similarity]
 d_min = "auto"
 distance = "mse"
-n = 2{fields}
+n = 2{compared}
 """)
     text = (f'name = "{name}"\n'
-            f'description = "at most {cap_bytes} bytes; online keeps {pct} by novelty"\n'
+            f'description = "at most {cap_bytes} bytes; online keeps '
+            f'{100 * online_share:.3g} % of each stream by novelty; sleep forgets by value '
+            'down to the cap"\n'
             f"[budget]\nbytes = {int(cap_bytes)}\n" + "".join(rules))
     return Policy.from_toml(text, origin=name)
 
@@ -643,7 +665,7 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
         elif s.kind == "budget":
             share, fill = s.params["share"], s.params["fill"]
             pol = fill_policy(max(1, round(share * raw.total_nbytes)), min(1.0, fill * share),
-                              name=s.key)
+                              fill_rates(raw), name=s.key)
             life = Q.policy_lifetimes(raw, pol, stream=stream,
                                       sleep_every_s=s.params.get("sleep_s", BUDGET_SLEEP_S),
                                       encoder=model, capacity=capacity, detector=det)
