@@ -89,7 +89,7 @@ def test_row_settings_sweep_the_grid_and_walk_the_diagonal() -> None:
     assert all(s.needs_encoder() for s in diag) and not one[0].needs_encoder()
     every = C.default_settings(shares=(0.01, 0.1), rows=(1, 16), grids=grids)
     assert {s.family for s in every} == {"uniform", "reservoir", "table1-1", "table1-16",
-                                         "budget fill=4", "budget fill=8"}
+                                         "budget fill=2", "budget fill=4"}
     assert [s.params["share"] for s in every if s.family == "budget fill=4"] == list(
         C.BUDGET_SHARES)
     assert {s.family for s in C.default_settings(shares=(0.01,), rows=(1,), grids=grids,

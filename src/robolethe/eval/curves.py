@@ -118,10 +118,10 @@ SIZE: Final[str] = "share_snapshots"
 BUDGET_SHARES: Final[tuple[float, ...]] = (0.0025, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 #: Fill factors C of the budget families: online keeps C × the budget's share; the report
 #: picks one on the training episodes. Measured on the short episodes c40, c40b, ev60 at
-#: 0.5 %, 1 % and 5 % (mean where-last-seen over time): C = 1: 35 / 57 / 95 %, 2: 46 / 67 /
-#: 96 %, 4: 50 / 78 / 98 %, 8: 69 / 80 / 97 % (on 40–60 s episodes, C = 8 holds up to twice
-#: its cap before a sleep, so these favour it); pass others to :func:`budget_settings`.
-BUDGET_FILLS: Final[tuple[float, ...]] = (4.0, 8.0)
+#: 0.5-5 %, sleeping every 2 s, area under where-last-seen at the most bytes held relative to
+#: uniform's: C = 2: 1.10 / 1.16 / 1.24, 4: 1.17 / 1.10 / 1.16, 8: 1.14 / 1.05 / 1.12. (C = 1
+#: is the plain rate: the memory grows as uniform's.)
+BUDGET_FILLS: Final[tuple[float, ...]] = (2.0, 4.0)
 #: Episode seconds between the trimming sleeps of a budget setting. Between two sleeps the
 #: memory holds its cap plus what the online stage kept since the last one; at 10 s (fill 4,
 #: on c40, c40b, ev60) it held up to 1.4-2.4x its cap and, compared at that peak, was within
