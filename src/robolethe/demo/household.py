@@ -36,7 +36,7 @@ __all__ = ["DEMO_BUDGET", "DEMO_FILL", "DEMO_SLEEP_S", "run_household_demo"]
 #: The demo's budget: the share of the raw recording's bytes the memory may hold.
 DEMO_BUDGET = 0.02
 #: Online, the budget policy keeps this many times the budget's share (then evicts by value).
-DEMO_FILL = 4.0
+DEMO_FILL = 2.0
 #: Episode seconds between the budget policy's sleeps (often: between two sleeps the memory
 #: holds what the online stage kept since the last one on top of its cap).
 DEMO_SLEEP_S = 2.0
