@@ -61,6 +61,7 @@ class SQLiteReader:
         self._closed = False
         self._missing_tables: list[str] = []
         self._version = schema.VERSION
+        self._format_known = False  # compatibility views only once the format is checked
         if self._readonly:
             self._open_existing()
 
@@ -94,7 +95,7 @@ class SQLiteReader:
             try:
                 conn = self._connect()
                 conn.execute("PRAGMA busy_timeout = 10000")
-                if self._readonly:
+                if self._readonly and self._format_known:
                     self._compat(conn)
             except sqlite3.Error as err:
                 raise StoreError(f"{self.path}: cannot open: {err}") from err
@@ -129,6 +130,7 @@ class SQLiteReader:
                                 f"robolethe understands ({schema.VERSION})")
         self._missing_tables = [t for t in schema.TABLES if t not in present]
         self._version = number
+        self._format_known = True
         if self._readonly:
             try:
                 self._compat(conn)
