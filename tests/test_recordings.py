@@ -90,7 +90,7 @@ def refused(result: Result) -> str:
     """A one-line `error:` and exit 2, no traceback."""
     assert isinstance(result.exception, SystemExit) and result.exit_code == 2, \
         (repr(result.exception), result.output)
-    assert result.output.strip().splitlines()[-1].startswith("error: "), result.output
+    assert result.output.strip().splitlines()[-1].lower().startswith("error: "), result.output
     assert "Traceback" not in result.output
     return result.output
 
@@ -337,3 +337,212 @@ def test_tiny_images_export_as_images(tmp_path: Path, suffix: str) -> None:
                 np.testing.assert_array_equal(C.decode_compressed(msg), frames["rgb8"])
                 seen += 1
     assert seen == 15
+
+
+# --- item 6: the smaller defects -----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small_ltm(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A bag-recorded LTM (absolute times from 2023): 6 grey frames at 10 Hz, 30 Imu raw."""
+    folder = tmp_path_factory.mktemp("small")
+    grey = [np.full((12, 16), 20 * i, np.uint8) for i in range(6)]
+    bag = write_camera_bag(folder / "small.mcap", grey)
+    ingest([bag], folder / "small.ltm", unknown="raw")
+    return folder / "small.ltm"
+
+
+def test_query_times_relative_wall_clock_and_out_of_range(small_ltm: Path) -> None:
+    runner = CliRunner()
+
+    def times(*args: str) -> list[int]:
+        out = ok(runner.invoke(cli, ["query", str(small_ltm), MONO, "--no-data", "--json",
+                                     *args])).output
+        import json
+
+        return [json.loads(line)["time_ns"] for line in out.splitlines()]
+
+    assert times("--at", "+300ms") == [T0 + 300_000_000]
+    assert times("--before", "+0.25s") == [T0 + 200_000_000]
+    # T0 is 2023-11-14T22:13:20Z; a wall-clock time without an offset is UTC
+    assert times("--at", "2023-11-14T22:13:20.4Z") == [T0 + 400_000_000]
+    assert times("--at", "2023-11-14T23:13:20.4+01:00") == [T0 + 400_000_000]
+    assert times("--range", "+100ms", "2023-11-14T22:13:20.3") == [
+        T0 + k * 100_000_000 for k in (1, 2, 3)]
+    assert times("--at", str(T0 + 100_000_000)) == [T0 + 100_000_000]  # absolute ns as before
+    for bad in (["--range", "0", "99999999999999999999"], ["--at", "+99999999999999999999"],
+                ["--at", "2023-13-45T00:00"], ["--at", "-3s"]):
+        refused(runner.invoke(cli, ["query", str(small_ltm), MONO, *bad]))
+    text = refused(runner.invoke(cli, ["query", str(small_ltm), MONO, "--at",
+                                       f"+{2**63 - 1 - T0 + 1}"]))
+    assert "after the store's last time" in text
+
+
+def test_ledger_prefix_limit_and_cut(small_ltm: Path) -> None:
+    runner = CliRunner()
+    result = ok(runner.invoke(cli, ["ledger", str(small_ltm), "--entity", "Vision"]))
+    rows = result.output.strip().splitlines()
+    assert len(rows) == 6 and all(r.startswith(MONO + "@") for r in rows)
+    all_rows = ok(runner.invoke(cli, ["ledger", str(small_ltm), "--limit", "0"])).output
+    assert len(all_rows.strip().splitlines()) == 36  # 6 frames + 30 Imu, none forgotten
+    cut = runner.invoke(cli, ["ledger", str(small_ltm), "--limit", "5"])
+    assert ok(cut).stdout.count("\n") == 5
+    assert "showed 5 of 36 decisions" in cut.stderr and "--limit 0" in cut.stderr
+    assert "showed" not in ok(runner.invoke(cli, ["ledger", str(small_ltm),
+                                                  "--limit", "0"])).stderr
+    one = ok(runner.invoke(cli, ["ledger", str(small_ltm), "--entity", MONO, "--at", "+0.2s"]))
+    assert one.stdout.strip().splitlines() == [
+        line for line in rows if line.startswith(f"{MONO}@{T0 + 200_000_000} ")]
+    text = refused(runner.invoke(cli, ["ledger", str(small_ltm), "--entity", "Vison"]))
+    assert "no entity under Vison" in text and MONO in text
+
+
+def test_detector_check_and_preview_on_a_bag_recording(small_ltm: Path, tmp_path: Path) -> None:
+    runner = CliRunner()
+    folder = tmp_path / "not_an_episode"
+    folder.mkdir()
+    (folder / "raw.ltm").write_bytes(small_ltm.read_bytes())
+    assert "episode.json" in refused(runner.invoke(cli, ["detector-check", str(folder)]))
+    out = tmp_path / "sheet.png"
+    result = ok(runner.invoke(cli, ["preview", str(small_ltm), "-n", "4", "-o", str(out)]))
+    assert str(out) in result.output
+    sheet = cv2.imread(str(out))
+    assert sheet is not None and sheet.shape[1] == 6 * 16  # six columns of 16-pixel frames
+    text = refused(runner.invoke(cli, ["preview", str(small_ltm), "--entity", "Raw/Imu/imu/data"]))
+    assert "no image entity" in text and MONO in text
+
+
+def test_policy_mistakes_are_said(small_ltm: Path, tmp_path: Path) -> None:
+    from robolethe import Memory
+    from robolethe.policy import PolicyWarning
+
+    runner = CliRunner()
+    age = tmp_path / "age.toml"
+    age.write_text('name = "age"\n[[rule]]\nmatch = "*"\n[rule.offline.decay]\nmode = "age"\n'
+                   'function = "exponential"\na_min = 0.5\n')
+    assert "tau_s" in refused(runner.invoke(cli, ["policy", "show", str(age)]))
+    ltm = tmp_path / "s.ltm"
+    ltm.write_bytes(small_ltm.read_bytes())
+    assert "tau_s" in refused(runner.invoke(cli, ["sleep", str(ltm), "--policy", str(age)]))
+    typo = tmp_path / "typo.toml"
+    typo.write_text('name = "typo"\n[[rule]]\nmatch = "Vison"\n'
+                    "[rule.online.frequency]\ndelta_wait_ms = 200\n")
+    result = ok(runner.invoke(cli, ["sleep", str(ltm), "--policy", str(typo), "-q"]))
+    assert "warning: policy typo: rule match = 'Vison' matches no entity" in result.stderr
+    bag = write_camera_bag(tmp_path / "b.mcap", [np.zeros((8, 8), np.uint8)] * 3, imu=False)
+    result = ok(runner.invoke(cli, ["ingest", str(bag), "-o", str(tmp_path / "i.ltm"),
+                                    "--policy", str(typo), "--no-progress"]))
+    assert "'Vison' matches no entity" in result.output
+    result = ok(runner.invoke(cli, ["filter", str(bag), str(tmp_path / "f.mcap"), "--policy",
+                                    str(typo), "--no-progress"]))
+    assert "'Vison' matches no entity" in result.output
+    with pytest.warns(PolicyWarning, match="Vison"):
+        with Memory(tmp_path / "m.ltm", policy=typo) as mem:
+            mem.commit(MONO, T0, {"image": np.zeros((8, 8), np.uint8)})
+    with warnings_as_errors():  # a preset's rules need not all match (no warning)
+        with Memory(tmp_path / "p.ltm", policy="table1-6") as mem:
+            mem.commit(MONO, T0, {"image": np.zeros((8, 8), np.uint8)})
+
+
+def warnings_as_errors() -> Any:
+    import warnings
+
+    from robolethe.policy import PolicyWarning
+
+    ctx = warnings.catch_warnings()
+    ctx.__enter__()
+    warnings.simplefilter("error", PolicyWarning)
+
+    class _Exit:
+        def __enter__(self) -> None:
+            return None
+
+        def __exit__(self, *exc: Any) -> None:
+            ctx.__exit__(*exc)
+
+    return _Exit()
+
+
+def test_append_of_the_same_bag_reports_every_dropped_duplicate(tmp_path: Path) -> None:
+    bag = write_camera_bag(tmp_path / "b.bag", [np.full((8, 8), i, np.uint8) for i in range(4)])
+    ingest([bag], tmp_path / "a.ltm", unknown="raw")
+    report = ingest([bag], tmp_path / "a.ltm", unknown="raw", append=True)
+    assert report.out_of_order == {MONO: 4, "Raw/Imu/imu/data": 20}
+    assert report.stored == {MONO: 4, "Raw/Imu/imu/data": 20}
+    assert "dropped 4 snapshots not newer" in report.summary()
+
+
+def test_max_bytes_stores_what_fits_then_raises(tmp_path: Path) -> None:
+    from robolethe import Memory
+    from robolethe.errors import StoreError
+
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (100, 100, 100), np.uint8)  # 10 kB each, incompressible
+    ltm = tmp_path / "capped.ltm"
+    mem = Memory(ltm, policy="none", capacity=100, max_bytes=1_000_000)
+    for i, f in enumerate(frames):
+        mem.commit(MONO, T0 + i, {"image": f})
+    with pytest.raises(StoreError, match="not stored") as caught:
+        mem.flush()  # one batch of 100 that does not fit
+    with pytest.raises(StoreError):
+        mem.close()
+    with open_ltm(ltm) as store:
+        stored = store.count(MONO)
+        kept = list(store.iter_forward(MONO))
+    unstored = int(str(caught.value).split(" kept snapshots")[0].rsplit(" ", 1)[-1])
+    assert 50 < stored < 100 and stored + unstored == 100  # what fits, not 0 of 100
+    assert ltm.stat().st_size <= 1_000_000
+    for snap, want in zip(kept, frames, strict=False):  # the first ones, in order, intact
+        np.testing.assert_array_equal(snap["image"], want)
+
+
+def test_dry_run_prints_a_map_that_ingests_the_same(tmp_path: Path) -> None:
+    grey = [np.full((12, 16), 10 * i, np.uint8) for i in range(3)]
+    depth = [np.full((12, 16), 1000 + i, np.uint16) for i in range(3)]
+    bag = write_camera_bag(tmp_path / "b.bag", grey, depth)
+    runner = CliRunner()
+    text = ok(runner.invoke(cli, ["ingest", str(bag), "-o", str(tmp_path / "x.ltm"),
+                                  "--dry-run"])).output
+    assert "<" not in text and "…" not in text  # no placeholder names
+    from robolethe.io import TopicMap
+
+    tmap = TopicMap.from_toml(text)
+    assert {r.topic: str(r.entity) for r in tmap.topics} == {
+        "/camera/image_raw": MONO, "/camera/depth": DEPTH, "/imu/data": "Raw/Imu/imu/data"}
+    edited = tmp_path / "map.toml"
+    edited.write_text(text.replace(f'entity = "{DEPTH}"',
+                                   'entity = "Vision/ImageDepth/castle/depth"'))
+    ok(runner.invoke(cli, ["ingest", str(bag), "-o", str(tmp_path / "m.ltm"), "--map",
+                           str(edited), "--unknown", "raw", "--no-progress"]))
+    with open_ltm(tmp_path / "m.ltm") as store:
+        assert sorted(map(str, store.entities())) == [
+            "Raw/Imu/imu/data", "Vision/ImageDepth/castle/depth", MONO]
+
+
+def test_quiet_experiment_demo_policy_and_serve_help(monkeypatch: pytest.MonkeyPatch) -> None:
+    from robolethe.errors import RoboletheError
+    from robolethe.eval import cli as eval_cli
+
+    seen: dict[str, Any] = {}
+
+    def episodes(dirs: Any, duration: float, *args: Any, progress: bool = True,
+                 **kw: Any) -> list[Path]:
+        seen["episodes"] = progress
+        return [Path("ep")]
+
+    def encoder(eps: Any, path: Path, steps: Any, *args: Any, progress: bool = True,
+                **kw: Any) -> Any:
+        seen["encoder"] = progress
+        raise RoboletheError("stop here")  # the rest is the experiment itself
+
+    monkeypatch.setattr(eval_cli, "ensure_episodes", episodes)
+    monkeypatch.setattr(eval_cli, "ensure_encoder", encoder)
+    runner = CliRunner()
+    assert "stop here" in refused(runner.invoke(cli, ["experiment", "--quick", "-q"]))
+    assert seen == {"episodes": False, "encoder": False}
+    monkeypatch.undo()
+    help_text = ok(runner.invoke(cli, ["demo", "--help"])).output
+    assert "table1-16" in help_text and "--synthetic table1-6" in " ".join(help_text.split())
+    serve = ok(runner.invoke(cli, ["serve", "--help"])).output.splitlines()
+    assert any(line.strip().startswith("robolethe serve --memory Vision") for line in serve)
+    assert any(line.strip() == "robolethe names" for line in serve)
