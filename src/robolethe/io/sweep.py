@@ -500,6 +500,9 @@ def plot(result: SweepResult, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
+
+    from robolethe.cli_util import human_bytes
 
     groups = _groups(result)
     fig, axes = plt.subplots(len(groups), 2, figsize=(11, 3.6 * len(groups)), squeeze=False)
@@ -515,13 +518,17 @@ def plot(result: SweepResult, path: Path) -> None:
             for c, name in enumerate(entities):
                 n, b = result.snapshots[name], result.bytes[name]
                 share = [100 * p.entities[name].kept / n if n else 0 for p in points]
-                kept_b = [p.entities[name].kept_bytes / 2**20 for p in points]
+                kept_b = [p.entities[name].kept_bytes for p in points]
                 tag = name + (f" ({label})" if label else "")
                 style = styles[s % len(styles)]
                 colour = colours[c % len(colours)]
                 share_ax.plot(pos, share, style, marker="o", color=colour, label=tag)
                 bytes_ax.plot(pos, kept_b, style, marker="o", color=colour,
                               label=tag if b else None)
+            if len(entities) > 1:
+                bytes_ax.plot(pos, [p.kept_bytes for p in points], styles[s % len(styles)],
+                              marker=".", color="black",
+                              label="all" + (f" ({label})" if label else ""))
             if not numeric:
                 for ax in (share_ax, bytes_ax):
                     ax.set_xticks(pos, [str(x) for x in xs])
@@ -536,8 +543,15 @@ def plot(result: SweepResult, path: Path) -> None:
                 ax.minorticks_off()
             ax.grid(alpha=0.3)
         share_ax.set_ylabel("kept snapshots (% of recorded)")
-        bytes_ax.set_ylabel("kept stored bytes (MB, 1024²)")
+        bytes_ax.set_ylabel("kept stored bytes")
+        sizes = [p.entities[e].kept_bytes for p in result.points for e in entities]
+        sizes = [v for v in sizes if v > 0]
+        if sizes and max(sizes) / min(sizes) >= 100:  # entities of very different sizes
+            bytes_ax.set_yscale("log")
+        bytes_ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: human_bytes(v)))
         share_ax.legend(fontsize=7)
+        if len(entities) > 1:
+            bytes_ax.legend(fontsize=7)
     fig.suptitle(f"sweep of {result.recording.name} from policy {result.base_policy}",
                  fontsize=10)
     fig.tight_layout()
