@@ -260,3 +260,28 @@ def test_a_recording_without_snapshots_is_refused(tmp_path: Path) -> None:
     with pytest.raises(BagError, match="/battery_level: unsupported type"):
         replay(tmp_path / "battery.mcap", tmp_path / "out.ltm", "table1-6")
     assert not (tmp_path / "out.ltm").exists()
+
+
+def test_replay_encodes_with_the_given_encoder_then_with_the_one_it_stored(
+        raw_ltm: Path, tmp_path: Path) -> None:
+    from robolethe.encoders.wae import WAEConfig, train_wae
+    from robolethe.sleep import SleepError
+
+    rng = np.random.default_rng(0)
+    model = train_wae(rng.integers(0, 256, (6, 32, 32, 1), np.uint8),  # grey, as the camera
+                      WAEConfig(image_size=8, latent_dim=3, steps=1, batch_size=3),
+                      num_threads=1)
+    policy = tmp_path / "latent.toml"
+    policy.write_text('name = "latent"\n[[rule]]\nmatch = "Vision"\n'
+                      '[rule.offline.encoding]\nencoder = "wae"\n'
+                      "[rule.offline.latent]\na_min_latent = 0.0\n")
+    with pytest.raises(SleepError, match="no encoder"):
+        replay(raw_ltm, tmp_path / "none.ltm", policy)
+    assert not (tmp_path / "none.ltm").exists()  # a failed sleep leaves no output
+    first = replay(raw_ltm, tmp_path / "first.ltm", policy, encoder=model)
+    assert first.sleep is not None
+    encoded = {e.id.entity: e.encoded for e in first.sleep.entities}
+    assert encoded["image_raw"] == 90
+    # the output holds the encoder: replaying it again needs none
+    second = replay(tmp_path / "first.ltm", tmp_path / "second.ltm", policy)
+    assert second.sleep is not None and second.sleep.encoder_hash == model.content_hash
