@@ -62,9 +62,10 @@ def imu_msg(store: Any, t: int, i: int) -> Any:
 
 
 def write_camera_bag(path: Path, grey: list[np.ndarray], depth: list[np.ndarray] | None = None,
-                     imu: bool = True) -> Path:
-    """A camera recording: grey Image (mono8) and 16UC1 depth Image at 10 Hz, Imu at 50 Hz."""
-    with BagWriter(path) as w:
+                     imu: bool = True, storage: str = "mcap") -> Path:
+    """A camera recording: grey Image (mono8) and 16UC1 depth Image at 10 Hz, Imu at 50 Hz
+    (``path``'s suffix picks ROS 1 .bag, .mcap, .db3 or a ROS 2 folder of ``storage``)."""
+    with BagWriter(path, storage=storage) as w:
         s = w.typestore
         cam = w.add_topic("/camera/image_raw", T.IMAGE)
         dep = w.add_topic("/camera/depth", T.IMAGE) if depth is not None else None
@@ -255,11 +256,14 @@ def test_every_kind_encodes_at_any_resolution() -> None:
 # --- item 2: unknown types stored raw, from ROS 1, ROS 2 and MCAP -------------------------
 
 
-@pytest.mark.parametrize("name", ["imu.bag", "imu.mcap", "imu_db3"])
-def test_unknown_types_ingest_and_filter_raw_from_every_bag_kind(tmp_path: Path,
-                                                                 name: str) -> None:
+@pytest.mark.parametrize(("name", "storage"), [("imu.bag", "mcap"), ("imu.mcap", "mcap"),
+                                               ("imu.db3", "sqlite3"), ("imu_ros2", "sqlite3")])
+def test_unknown_types_ingest_and_filter_raw_from_every_bag_kind(tmp_path: Path, name: str,
+                                                                 storage: str) -> None:
     grey = [np.full((12, 16), 10 * i, np.uint8) for i in range(4)]
-    bag = write_camera_bag(tmp_path / name, grey)
+    bag = write_camera_bag(tmp_path / name, grey, storage=storage)
+    with BagReader(bag) as b:
+        assert b.storage == {"imu.bag": "ros1", "imu.mcap": "mcap"}.get(name, "sqlite3")
     runner = CliRunner()
     ltm = tmp_path / "raw.ltm"
     ok(runner.invoke(cli, ["ingest", str(bag), "-o", str(ltm), "--unknown", "raw",
