@@ -71,7 +71,6 @@ def write_contact_sheet(episode_dir: str | Path, n_frames: int = 24, columns: in
     Raises:
         SimError: if the directory holds no episode or the PNG cannot be written.
     """
-    import cv2
 
     from robolethe.sim.episode import VISION_ID, load_episode_meta
     from robolethe.sim.layout import CONTACT_SHEET, RAW_LTM
@@ -80,6 +79,7 @@ def write_contact_sheet(episode_dir: str | Path, n_frames: int = 24, columns: in
     if n_frames < 1 or columns < 1:
         raise SimError("n_frames and columns must be at least 1")
     episode_dir = Path(episode_dir)
+    _check_image_name(Path(out) if out is not None else episode_dir / CONTACT_SHEET)
     meta = load_episode_meta(episode_dir)
     images, labels = [], []
     with open_ltm(episode_dir / RAW_LTM) as ltm:
@@ -99,9 +99,37 @@ def write_contact_sheet(episode_dir: str | Path, n_frames: int = 24, columns: in
              f"{meta['resolution'][0]}x{meta['resolution'][1]}  ({len(times)} frames)")
     sheet = contact_sheet(images, labels, columns, title)
     path = Path(out) if out is not None else episode_dir / CONTACT_SHEET
-    if not cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
-        raise SimError(f"cannot write {path}")
+    _write_image(path, sheet)
     return path
+
+
+def _check_image_name(path: Path) -> None:
+    """Refuse, before any work, an output whose suffix OpenCV writes no image for.
+
+    Raises:
+        SimError: naming the path.
+    """
+    import cv2
+
+    if not cv2.haveImageWriter(str(path)):
+        raise SimError(f"cannot write {path}: not an image file name (use .png)")
+
+
+def _write_image(path: Path, sheet: np.ndarray) -> None:
+    """Write an RGB sheet as the image file ``path`` names (PNG, JPEG, ...).
+
+    Raises:
+        SimError: OpenCV has no writer for its suffix, or the file cannot be written.
+    """
+    import cv2
+
+    _check_image_name(path)
+    try:
+        ok = cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    except cv2.error as err:
+        raise SimError(f"cannot write {path}: {str(err).strip()}") from err
+    if not ok:
+        raise SimError(f"cannot write {path}")
 
 
 #: Widest tile of an LTM's contact sheet: 640×480 camera frames are halved.
@@ -164,6 +192,8 @@ def write_ltm_contact_sheet(ltm_path: str | Path, n_frames: int = 24, columns: i
     if n_frames < 1 or columns < 1:
         raise SimError("n_frames and columns must be at least 1")
     ltm_path = Path(ltm_path)
+    if out is not None:
+        _check_image_name(Path(out))
     with open_ltm(ltm_path) as ltm:
         found = image_entities(ltm)
         if entity is None:
@@ -198,6 +228,5 @@ def write_ltm_contact_sheet(ltm_path: str | Path, n_frames: int = 24, columns: i
     sheet = contact_sheet(images, labels, columns, title)
     path = Path(out) if out is not None else ltm_path.with_name(ltm_path.name +
                                                                 ".contact_sheet.png")
-    if not cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
-        raise SimError(f"cannot write {path}")
+    _write_image(path, sheet)
     return path
