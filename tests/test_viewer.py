@@ -620,3 +620,18 @@ def test_a_version_1_file_is_read_as_it_is(episode_ltm: Path, tmp_path: Path) ->
     finally:
         viewer.reader.close()
     assert digest(old) == before
+
+
+def test_bytes_held_over_time_count_what_a_sleep_deleted_until_it_ran(client: Any) -> None:
+    s = client.get("/api/summary").json()
+    got = client.get("/api/timeline", params={"start": s["start_ns"], "end": s["end_ns"],
+                                               "bins": 59}).json()
+    now, then = got["bytes_held"], got["bytes_held_then"]
+    assert now[-1] == sum(e["stored_bytes"] for e in s["entities"])
+    assert then[-1] == now[-1]  # at the end, what it held is what it holds
+    assert all(t >= n for t, n in zip(then, now, strict=True))
+    # just before the first sleep ran, the snapshots it was going to delete were still held
+    first_sleep = s["sleep_runs"][0]["after_ns"]
+    ends = np.linspace(s["start_ns"], s["end_ns"], 60)[1:]
+    i = int(np.flatnonzero(ends < first_sleep)[-1])
+    assert then[i] > now[i]

@@ -107,6 +107,8 @@ class EntityIndex:
             rows_at` when a snapshot is opened).
         forgot_t, forgot_mech: each forgotten snapshot once, ascending, and the mechanism
             that forgot it (an index into :attr:`MemoryIndex.mechanisms`).
+        gone_t, gone_at: snapshots a sleep deleted (they were stored until then): their
+            times, and when the sleep ran (the newest offered time before it), by ``gone_t``.
     """
 
     id: MemoryID
@@ -121,6 +123,8 @@ class EntityIndex:
     forgot_t: Ints
     forgot_mech: NDArray[np.int16]
     sleep_marks: dict[str, int]
+    gone_t: Ints = field(default_factory=lambda: np.zeros(0, np.int64))
+    gone_at: Ints = field(default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def image_field(self) -> str | None:
@@ -232,6 +236,7 @@ class MemoryIndex:
             code = np.array([mechs.index(m) for m in ledger.mechanisms], np.int16)
             mech = code[ledger.mech] if ledger.mech.size else np.zeros(0, np.int16)
             runs = _sleep_runs(ledger, mech, tuple(mechs))
+            offline_codes = [i for i, m in enumerate(mechs) if m in OFFLINE]
             order = np.lexsort((ledger.rowid, ledger.t, ledger.entity))
             ent_sorted = ledger.entity[order]
             entities: dict[str, EntityIndex] = {}
@@ -246,12 +251,16 @@ class MemoryIndex:
                 gone = sel[~ledger.kept[sel]]
                 forgot_t, first = np.unique(ledger.t[gone], return_index=True)
                 previous = old.get(name)
+                verdicts = gone[first]
+                offline = np.isin(mech[verdicts], offline_codes)
+                gone_t = ledger.t[verdicts][offline]
+                gone_at = _run_times(runs, ledger.rowid[verdicts][offline], gone_t)
                 entities[name] = EntityIndex(
                     eid, self.reader.schema(eid), counters.get(name, {}), t, nbytes,
                     self._latent_times(eid), np.array(sorted(rebuilt.get(name, ())), np.int64),
                     previous.lossy_t if previous is not None else np.zeros(0, np.int64),
                     int(row), forgot_t.astype(np.int64), mech[gone][first],
-                    self.reader.sleep_marks(eid))
+                    self.reader.sleep_marks(eid), gone_t.astype(np.int64), gone_at)
             self.mechanisms = tuple(mechs)
             self.entities = entities
             self.sleep_runs = runs
@@ -354,11 +363,16 @@ class MemoryIndex:
 
     def timeline(self, start_ns: int, end_ns: int, bins: int) -> dict[str, Any]:
         """Counts per bin over ``[start_ns, end_ns)``: stored, forgotten by mechanism, encoded,
-        and the stored bytes held by snapshots up to each bin's end (budget use by time)."""
+        and bytes: ``bytes_held``, what the memory holds now of the snapshots up to each bin's
+        end; ``bytes_held_then``, what it held at that time (budget use over time): the same
+        plus the snapshots a later sleep deleted, counted at the entity's mean stored size,
+        since the file keeps no sizes of deleted snapshots. Online-forgotten snapshots were
+        never stored, so neither counts them."""
         edges = np.linspace(start_ns, end_ns, bins + 1)
         out: dict[str, Any] = {"start_ns": start_ns, "end_ns": end_ns, "bins": bins,
                                "entities": {}}
         total_bytes = np.zeros(bins, np.int64)
+        history = np.zeros(bins, np.int64)
         for name, e in self.entities.items():
             stored = _count(e.stored_t, edges)
             forgotten: dict[str, list[int]] = {}
@@ -367,8 +381,15 @@ class MemoryIndex:
                 if counts.any():
                     forgotten[self.mechanisms[int(m)]] = counts.tolist()
             cum = np.concatenate([[0], np.cumsum(e.stored_bytes)])
-            held = cum[np.searchsorted(e.stored_t, edges[1:], side="left")]
+            ends = edges[1:]
+            held = cum[np.searchsorted(e.stored_t, ends, side="left")]
             total_bytes += held
+            # as it was then: also what a later sleep deleted, at the mean stored size
+            mean = float(e.stored_bytes.mean()) if e.stored_bytes.size else 0.0
+            order = np.argsort(e.gone_at, kind="stable")
+            alive_then = (np.searchsorted(e.gone_t, ends, side="left")
+                          - np.searchsorted(e.gone_at[order], ends, side="right"))
+            history += held + np.round(np.maximum(alive_then, 0) * mean).astype(np.int64)
             out["entities"][name] = {
                 "stored": stored.tolist(), "forgotten": forgotten,
                 "encoded": _count(e.latent_t, edges).tolist(),
@@ -378,6 +399,7 @@ class MemoryIndex:
                 "forgotten_in_window": int(sum(sum(c) for c in forgotten.values())),
             }
         out["bytes_held"] = total_bytes.tolist()
+        out["bytes_held_then"] = history.tolist()
         return out
 
 
@@ -499,6 +521,18 @@ class _FileView:
                 f"b.snapshot WHERE b.codec IN ({marks})", LOSSY_CODECS):
             out.setdefault(self.names.get(int(entity), str(entity)), []).append(int(t))
         return out
+
+
+def _run_times(runs: list[SleepRun], rowids: Ints, times: Ints) -> Ints:
+    """When the sleep run that wrote each row ran (its ``after_ns``; the snapshot's own time
+    if nothing was offered before the run)."""
+    if not rowids.size:
+        return np.zeros(0, np.int64)
+    firsts = np.array([r.first_rowid for r in runs], np.int64)
+    after = np.array([r.after_ns if r.after_ns is not None else -1 for r in runs], np.int64)
+    idx = np.clip(np.searchsorted(firsts, rowids, side="right") - 1, 0, len(runs) - 1)
+    at = after[idx]
+    return np.where(at < 0, times, np.maximum(at, times)).astype(np.int64)
 
 
 def _finite(x: float | None) -> float | None:

@@ -86,7 +86,7 @@ function layoutRows() {
   const labels = el("labels");
   labels.innerHTML = "";
   const top = h("div", { class: "row-label", style: `top:0;height:${TOP_H}px` },
-    h("span", { class: "counts", title: "the bytes the memory holds now, summed by the time of the snapshots" }, "sleep runs · bytes held now, by snapshot time"));
+    h("span", { class: "counts", title: "solid: the bytes it held at each time (what a later sleep deleted at the entity's mean size); dashed: what it holds now, by the snapshots' time" }, "sleep runs · bytes held then (solid) and now (dashed)"));
   labels.append(top);
   state.summary.entities.forEach((e, i) => {
     const forgotten = Object.entries(e.forgotten_by).map(([m, c]) => `${m} ${c}`).join(", ");
@@ -162,9 +162,9 @@ function draw() {
     const a = data.start_ns, b = data.end_ns, n = data.bins;
     const bx = (i) => xOf(a + ((b - a) * i) / n);
     // bytes held (all entities), scaled to the band
-    const held = data.bytes_held;
+    const held = data.bytes_held, then = data.bytes_held_then || held;
     const budget = state.summary.budget && state.summary.budget.target_bytes;
-    const maxHeld = Math.max(1, ...held, budget || 0);
+    const maxHeld = Math.max(1, ...held, ...then, budget || 0);
     if (budget) {
       const yb = TOP_H - 4 - (budget / maxHeld) * (TOP_H - 10);
       g.strokeStyle = COLOURS.accent || "#c0392b"; g.setLineDash([5, 3]); g.lineWidth = 1;
@@ -173,14 +173,19 @@ function draw() {
       const label = "budget " + (state.summary.budget.estimated ? "≈ " : "") + bytes(budget);
       g.fillText(label, w - g.measureText(label).width - 4, Math.max(10, yb - 2));
     }
-    g.strokeStyle = COLOURS.bytes; g.lineWidth = 1.5; g.beginPath();
-    held.forEach((v, i) => {
-      const x = bx(i + 1), y = TOP_H - 4 - (v / maxHeld) * (TOP_H - 10);
-      if (i === 0) g.moveTo(bx(0), y); g.lineTo(x, y);
-    });
-    g.stroke();
+    const line = (vals, dash, width, alpha) => {
+      g.strokeStyle = COLOURS.bytes; g.globalAlpha = alpha; g.setLineDash(dash); g.lineWidth = width;
+      g.beginPath();
+      vals.forEach((v, i) => {
+        const x = bx(i + 1), y = TOP_H - 4 - (v / maxHeld) * (TOP_H - 10);
+        if (i === 0) g.moveTo(bx(0), y); g.lineTo(x, y);
+      });
+      g.stroke(); g.setLineDash([]); g.globalAlpha = 1;
+    };
+    line(held, [3, 3], 1, 0.6);     // what it holds now, by snapshot time
+    line(then, [], 1.5, 1);         // what it held at each time (deleted ones at mean size)
     g.fillStyle = COLOURS.bytes; g.font = "10px sans-serif";
-    g.fillText(bytes(maxHeld) + " held", 4, 10);
+    g.fillText(bytes(maxHeld) + " scale", 4, 10);
     // sleep runs: when they ran (memory time) and what they judged
     for (const r of state.summary.sleep_runs) {
       const x0 = xOf(r.judged_from_ns), x1 = xOf(r.judged_to_ns);
