@@ -429,7 +429,8 @@ function fieldView(s, name, f) {
     h("span", { class: "meta" }, `${f.kind}${f.dtype ? " " + f.dtype : ""}${f.shape && f.shape.length ? " [" + f.shape.join("×") + "]" : ""} `),
     h("span", { class: "fidelity " + f.fidelity }, f.fidelity));
   if (f.image) {
-    const img = h("img", { class: "full", alt: name, src: imageUrl(s.entity, s.t, { field: name }) });
+    const small = f.shape && f.shape.length >= 2 && f.shape[1] < 200;
+    const img = h("img", { class: "full" + (small ? " pixelated" : ""), alt: name, src: imageUrl(s.entity, s.t, { field: name }) });
     box.append(h("div", {}, img));
     if (f.fidelity === "latent") box.append(h("div", { class: "muted" }, "reconstructed: only its latent vector is kept; the decoder made this image"));
     if (s.has_latent && f.fidelity !== "latent") {
@@ -474,7 +475,7 @@ function showSnapshot(s) {
         h("span", { class: "link stand-in", onclick: () => select(s.entity, f.stand_in, "kept") },
           secs(f.stand_in)), ` (${((s.t - f.stand_in) / 1e9).toFixed(3)} s older; ${f.stand_in_note})`));
       const ent = state.summary.entities.find((e) => e.id === s.entity);
-      if (ent && ent.image_field) why.append(h("img", { class: "full", alt: "stand-in", src: imageUrl(s.entity, f.stand_in, { size: "thumb" }) }));
+      if (ent && ent.image_field) why.append(h("img", { class: "full stand-in-image", alt: "stand-in", src: imageUrl(s.entity, f.stand_in, { field: ent.image_field }) }));
     } else {
       why.append(h("div", {}, f.stand_in_note));
     }
