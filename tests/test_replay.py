@@ -48,8 +48,9 @@ def camera_frame(t_s: float, rng: np.random.Generator, wall: np.ndarray) -> np.n
     return np.clip(view + noise, 0, 255).astype(np.uint8)
 
 
-def make_robot_bag(path: Path, seconds: float = 3.0) -> Path:
-    """The bag of the module docstring (MCAP, ROS 1 .bag or a ROS 2 folder by ``path``)."""
+def make_robot_bag(path: Path, seconds: float = 3.0, start_s: float = 0.0) -> Path:
+    """The bag of the module docstring (MCAP, ROS 1 .bag or a ROS 2 folder by ``path``),
+    its ``seconds`` from ``start_s`` on (a split recording is several such parts)."""
     rng = np.random.default_rng(18)
     wall = (rng.integers(0, 256, (40, 120), dtype=np.uint8))
     wall = np.kron(wall, np.ones((4, 4), dtype=np.uint8))  # blocks of 4 px: texture
@@ -58,9 +59,9 @@ def make_robot_bag(path: Path, seconds: float = 3.0) -> Path:
         cam = w.add_topic("/camera/image_raw", T.IMAGE)
         pose = w.add_topic(POSE_TOPIC, T.POSE_STAMPED)
         joints = w.add_topic("/joint_states", T.JOINT_STATE)
-        events = sorted([(i * 1e9 / 30, "cam") for i in range(int(seconds * 30))]
-                        + [(i * 1e9 / 20, "pose") for i in range(int(seconds * 20))]
-                        + [(i * 1e9 / 50, "joints") for i in range(int(seconds * 50))])
+        events = sorted((i * 1e9 / hz, kind) for kind, hz in (("cam", 30), ("pose", 20),
+                                                              ("joints", 50))
+                        for i in range(round(start_s * hz), round((start_s + seconds) * hz)))
         for offset_ns, kind in events:
             t = T0 + int(offset_ns)
             t_s = offset_ns / 1e9
@@ -285,3 +286,22 @@ def test_replay_encodes_with_the_given_encoder_then_with_the_one_it_stored(
     # the output holds the encoder: replaying it again needs none
     second = replay(tmp_path / "first.ltm", tmp_path / "second.ltm", policy)
     assert second.sleep is not None and second.sleep.encoder_hash == model.content_hash
+
+
+def test_a_recording_split_into_bags_is_replayed_as_one(bag: Path, tmp_path: Path) -> None:
+    from robolethe.io.sweep import sweep
+
+    parts = [make_robot_bag(tmp_path / "run_0.bag", 1.5),
+             make_robot_bag(tmp_path / "run_1.bag", 1.5, start_s=1.5)]
+    report = replay(parts, tmp_path / "split.ltm", "table1-6", fidelity=True)
+    replay(bag, tmp_path / "whole.ltm", "table1-6")
+    assert stored_times(tmp_path / "split.ltm") == stored_times(tmp_path / "whole.ltm")
+    assert report.source == f"{parts[0]}, {parts[1]}"
+    assert sum(e.recorded for e in report.entities) == 300
+    swept = sweep(parts, ["Vision:similarity.d_min=50"], "table1-6")
+    assert swept.points[0].entities[CAMERA].kept == next(
+        e.stored for e in report.entities if e.entity == CAMERA)
+    with pytest.raises(BagError, match="only if all are bags"):
+        replay([tmp_path / "whole.ltm", parts[0]], tmp_path / "mixed.ltm", "table1-6")
+    with pytest.raises(BagError, match="--map.*is for bags"):
+        replay(tmp_path / "whole.ltm", tmp_path / "mapped.ltm", "table1-6", topic_map="default")

@@ -31,7 +31,6 @@ import os
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -118,8 +117,8 @@ class EntityFidelity:
 class FidelityReport:
     """Fidelity of a kept memory against its recording, per entity."""
 
-    original: Path
-    kept: Path
+    original: str
+    kept: str
     entities: list[EntityFidelity] = field(default_factory=list)
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
@@ -131,7 +130,7 @@ class FidelityReport:
         raise KeyError(name)
 
     def to_json(self) -> dict[str, Any]:
-        return {"original": str(self.original), "kept": str(self.kept),
+        return {"original": self.original, "kept": self.kept,
                 "seconds": self.seconds, "entities": [e.to_json() for e in self.entities],
                 "notes": self.notes}
 
@@ -206,7 +205,7 @@ def fidelity(original: str | os.PathLike[str], kept: str | os.PathLike[str], *,
         BagError: either is not a recording, or they share no entity.
     """
     start = time.perf_counter()
-    report = FidelityReport(Path(original), Path(kept))
+    report = FidelityReport(str(original), str(kept))
     with open_recording(original, progress=progress) as rec_o, \
             open_recording(kept, progress=progress) as rec_k, \
             open_ltm(rec_o.ltm) as store_o, open_ltm(rec_k.ltm) as store_k:

@@ -19,7 +19,7 @@ import heapq
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,8 +30,9 @@ from robolethe.io.errors import BagError
 from robolethe.snapshot import Snapshot
 from robolethe.store import SQLiteReader, open_ltm
 
-__all__ = ["BAG_SUFFIXES", "Recording", "describe_recording", "in_time_order", "is_bag",
-           "open_recording"]
+__all__ = ["BAG_SUFFIXES", "Recording", "RecordingLike", "describe_recording",
+           "describe_recordings", "in_time_order", "is_bag", "open_recording", "recording_name",
+           "recording_paths"]
 
 #: File names read as bags.
 BAG_SUFFIXES = (".bag", ".mcap", ".db3")
@@ -42,7 +43,7 @@ class Recording:
     """An opened recording.
 
     Attributes:
-        source: the path the user gave.
+        source: the path the user gave (the first, for a bag split into several).
         kind: ``"ltm"``, ``"episode"`` or ``"bag"``.
         ltm: the LTM that holds its snapshots (a temporary one for a bag, removed on exit).
         inputs: the files the recording is made of (what an output must never replace).
@@ -82,14 +83,60 @@ def describe_recording(path: str | os.PathLike[str]) -> tuple[str, Path]:
     return "ltm", p
 
 
+RecordingLike = str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
+
+
+def recording_paths(recording: RecordingLike) -> list[Path]:
+    """The paths a recording is given as: one, or several bags of one split recording.
+
+    Raises:
+        BagError: none is given.
+    """
+    if isinstance(recording, (str, os.PathLike)):
+        return [Path(recording)]
+    paths = [Path(p) for p in recording]
+    if not paths:
+        raise BagError("no recording given")
+    return paths
+
+
+def describe_recordings(recording: RecordingLike, topic_map: str | Path | None = None
+                        ) -> tuple[str, list[Path]]:
+    """``(kind, the LTM or bag paths)`` of a recording given as one or several paths.
+
+    Raises:
+        BagError: a path is no recording; several paths that are not all bags (only a bag
+            recording split into several files is read as one); a topic map for an LTM.
+    """
+    paths = recording_paths(recording)
+    described = [describe_recording(p) for p in paths]
+    kind = described[0][0]
+    if len(paths) > 1 and any(k != "bag" for k, _ in described):
+        raise BagError("several recordings are read as one only if all are bags (one "
+                       "recording split into several files, in time order); got "
+                       + ", ".join(f"{p} ({k})" for p, (k, _) in zip(paths, described,
+                                                                    strict=True)))
+    if topic_map is not None and kind != "bag":
+        raise BagError(f"a topic map (--map) is for bags; {paths[0]} is "
+                       f"{'an LTM' if kind == 'ltm' else 'an episode folder'}, whose "
+                       "snapshots are entities already")
+    return kind, [t for _, t in described]
+
+
+def recording_name(recording: RecordingLike) -> str:
+    """A recording's paths as people read them."""
+    return ", ".join(str(p) for p in recording_paths(recording))
+
+
 @contextmanager
-def open_recording(path: str | os.PathLike[str], *, progress: bool = False,
+def open_recording(recording: RecordingLike, *, progress: bool = False,
                    topic_map: str | Path | None = None,
                    workdir: str | os.PathLike[str] | None = None) -> Iterator[Recording]:
-    """The recording at ``path`` as an LTM to read (module docstring).
+    """The recording as an LTM to read (module docstring).
 
     Args:
-        path: an LTM file, an episode folder or a bag.
+        recording: an LTM file, an episode folder or a bag; or several bags of one
+            recording split into files, in time order.
         progress: show the bag's decoding progress.
         topic_map: the topic map for a bag (``None``: as :func:`robolethe.io.ingest`).
         workdir: where a bag's temporary LTM goes (default: the system's temporary folder);
@@ -99,12 +146,13 @@ def open_recording(path: str | os.PathLike[str], *, progress: bool = False,
         BagError: not a recording, or a bag that cannot be read.
         NotAnLTMError: a file that is neither a bag nor an LTM (when it is opened).
     """
-    kind, target = describe_recording(path)
-    source = Path(path)
+    kind, targets = describe_recordings(recording, topic_map)
+    paths = recording_paths(recording)
+    source = paths[0]
     if kind != "bag":
-        with open_ltm(target):  # fails now, clearly, for a file that is not an LTM
+        with open_ltm(targets[0]):  # fails now, clearly, for a file that is not an LTM
             pass
-        yield Recording(source, kind, target, (target,))
+        yield Recording(source, kind, targets[0], (targets[0],))
         return
     from robolethe.io.ingest import ingest
 
@@ -113,13 +161,13 @@ def open_recording(path: str | os.PathLike[str], *, progress: bool = False,
     try:
         folder = Path(tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-", dir=parent))
     except OSError as err:
-        raise BagError(f"cannot decode {source}: no room for a temporary LTM in {parent}: "
-                       f"{err.strerror or err}") from err
+        raise BagError(f"cannot decode {recording_name(paths)}: no room for a temporary LTM "
+                       f"in {parent}: {err.strerror or err}") from err
     try:
-        ltm = folder / (source.name.rstrip("/") + ".ltm")
-        ingest([source], ltm, policy="none", topic_map=topic_map, ledger=False,
+        ltm = folder / ((source.name.rstrip("/") or "recording") + ".ltm")
+        ingest(paths, ltm, policy="none", topic_map=topic_map, ledger=False,
                progress=progress)
-        yield Recording(source, kind, ltm, (source,))
+        yield Recording(source, kind, ltm, tuple(paths))
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 

@@ -33,7 +33,7 @@ def _write_json(path: str, doc: dict[str, Any]) -> None:
 
 
 @click.command("replay")
-@click.argument("recording", type=click.Path())
+@click.argument("recording", nargs=-1, required=True, type=click.Path())
 @click.option("--policy", "-p", required=True,
               help="Forgetting policy: a preset (table1-6, budget-1pct, …), a TOML file (e.g. "
                    "from `robolethe tune`).")
@@ -53,13 +53,14 @@ def _write_json(path: str, doc: dict[str, Any]) -> None:
 @click.option("--json", "json_path", type=OutputPath(dir_okay=False),
               help="Also write the report as JSON to this file.")
 @_quiet_option
-def replay_cmd(recording: str, policy: str, out: str, encoder: str | None,
+def replay_cmd(recording: tuple[str, ...], policy: str, out: str, encoder: str | None,
                with_fidelity: bool, no_sleep: bool, topic_map: str | None, overwrite: bool,
                no_ledger: bool, json_path: str | None, quiet: bool) -> None:
     """Put a recording through a policy into a new LTM, as the robot would have kept it.
 
-    RECORDING is an LTM file, a simulator episode folder, or a ROS bag. Its snapshots go
-    through the policy's online filters in time order (a bag through `ingest`'s own path)
+    RECORDING is an LTM file, a simulator episode folder, or a ROS bag (or the bags of one
+    recording split into files, in time order). Its snapshots go through the policy's
+    online filters in time order (a bag through `ingest`'s own path)
     and, if the policy has offline steps or a byte budget, one `sleep`. Prints per entity the
     snapshots recorded, kept online and after the sleep, and the kept share of snapshots and
     stored bytes. The input is only read; the output appears only when complete, and its
@@ -70,11 +71,12 @@ def replay_cmd(recording: str, policy: str, out: str, encoder: str | None,
       robolethe replay run.mcap --policy table1-6 -o run.t6.ltm
       robolethe replay raw.ltm --policy tuned.toml -o kept.ltm --fidelity
       robolethe replay data/episodes/ep1 -p table1-16 --encoder wae.model -o ep1.t16.ltm
+      robolethe replay run_0.bag run_1.bag -p table1-6 -o run.t6.ltm   # a split recording
     """
     from robolethe.io.replay import replay
 
     try:
-        report = replay(recording, out, policy, encoder=encoder, overwrite=overwrite,
+        report = replay(list(recording), out, policy, encoder=encoder, overwrite=overwrite,
                         ledger=not no_ledger, fidelity=with_fidelity, topic_map=topic_map,
                         offline=not no_sleep, progress=not quiet)
         if json_path:
@@ -85,7 +87,7 @@ def replay_cmd(recording: str, policy: str, out: str, encoder: str | None,
 
 
 @click.command("sweep")
-@click.argument("recording", type=click.Path())
+@click.argument("recording", nargs=-1, required=True, type=click.Path())
 @click.option("--param", "params", multiple=True, required=True, metavar="[MATCH:]MECH.KEY=V,..",
               help="A parameter and its values, e.g. Vision:similarity.d_min=5,10,25 "
                    "(MECH: frequency, similarity, decay; MATCH: the part of the hierarchy, "
@@ -101,11 +103,12 @@ def replay_cmd(recording: str, policy: str, out: str, encoder: str | None,
 @click.option("--map", "topic_map", help=_MAP_HELP)
 @click.option("--json", "as_json", is_flag=True, help="Print the JSON instead of the table.")
 @_quiet_option
-def sweep_cmd(recording: str, params: tuple[str, ...], policy: str, one_at_a_time: bool,
+def sweep_cmd(recording: tuple[str, ...], params: tuple[str, ...], policy: str, one_at_a_time: bool,
               out: str | None, topic_map: str | None, as_json: bool, quiet: bool) -> None:
     """What a policy keeps of a recording for many parameter values, in one pass.
 
-    RECORDING is an LTM file, an episode folder or a ROS bag; it is decoded once, and every
+    RECORDING is an LTM file, an episode folder or a ROS bag (or the bags of one recording
+    split into files, in time order); it is decoded once, and every
     entity's snapshots are read once and judged by one filter chain per value (the chain a
     memory runs), so a 5-value sweep costs about one replay. Prints per value and entity the
     kept snapshots and stored bytes and their shares, and writes them as a table, JSON and a
@@ -123,9 +126,9 @@ def sweep_cmd(recording: str, params: tuple[str, ...], policy: str, one_at_a_tim
     from robolethe.io.sweep import sweep, write_outputs
 
     folder = Path(out) if out else Path("reports") / "sweep" / (
-        Path(recording).name.rstrip("/") or "recording")
+        Path(recording[0]).name.rstrip("/") or "recording")
     try:
-        result = sweep(recording, list(params), policy, one_at_a_time=one_at_a_time,
+        result = sweep(list(recording), list(params), policy, one_at_a_time=one_at_a_time,
                        topic_map=topic_map, progress=not quiet)
         paths = write_outputs(result, folder)
     except RoboletheError as err:

@@ -34,7 +34,14 @@ from tqdm import tqdm
 from robolethe.errors import SnapshotError
 from robolethe.io.atomic import atomic_output, refuse_overlap
 from robolethe.io.errors import BagError
-from robolethe.io.recording import describe_recording, in_time_order, open_recording
+from robolethe.io.recording import (
+    RecordingLike,
+    describe_recordings,
+    in_time_order,
+    open_recording,
+    recording_name,
+    recording_paths,
+)
 from robolethe.policy import Policy
 from robolethe.store import SQLiteReader, exclusive, open_ltm
 
@@ -97,7 +104,7 @@ class EntityReplay:
 class ReplayReport:
     """What a replay did: per entity, and the time each stage took (wall seconds)."""
 
-    source: Path
+    source: str
     kind: str
     out: Path
     policy: str
@@ -124,7 +131,7 @@ class ReplayReport:
         return sum(e.stored_bytes for e in self.entities)
 
     def to_json(self) -> dict[str, Any]:
-        return {"source": str(self.source), "kind": self.kind, "out": str(self.out),
+        return {"source": self.source, "kind": self.kind, "out": str(self.out),
                 "policy": self.policy, "seconds": self.seconds,
                 "recorded": self.recorded, "stored": self.stored,
                 "recorded_bytes": self.recorded_bytes, "stored_bytes": self.stored_bytes,
@@ -180,7 +187,7 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
     return [line(head), *(line(r) for r in rows)]
 
 
-def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
+def replay(source: RecordingLike, out: str | os.PathLike[str],
            policy: str | Path | Policy, *, encoder: Any = None, overwrite: bool = False,
            ledger: bool = True, fidelity: bool = False, topic_map: str | Path | None = None,
            offline: bool = True, progress: bool = False) -> ReplayReport:
@@ -188,7 +195,8 @@ def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
     into the new LTM ``out`` (module docstring).
 
     Args:
-        source: an LTM, an episode folder, or a bag (ROS 1 .bag, ROS 2 folder, .mcap, .db3).
+        source: an LTM, an episode folder, or a bag (ROS 1 .bag, ROS 2 folder, .mcap, .db3);
+            or several bags of one recording split into files, in time order.
         out: the LTM to write.
         policy: a preset name, a policy TOML path or a :class:`Policy`.
         encoder: a trained encoder (or model file) for a policy with an encoding step;
@@ -214,17 +222,17 @@ def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
     """
     pol = Policy.load(policy)
     target = Path(out)
-    kind, path = describe_recording(source)
-    refuse_overlap(target, [source, path])
+    kind, paths = describe_recordings(source, topic_map)
+    refuse_overlap(target, [*recording_paths(source), *paths])
     if target.exists() and not overwrite:
         raise BagError(f"{target} exists already; choose another output, or replace it "
                        "(--overwrite)")
-    report = ReplayReport(Path(source), kind, target, pol.name)
+    report = ReplayReport(recording_name(source), kind, target, pol.name)
     start = time.perf_counter()
     with exclusive(target), atomic_output(target, overwrite=True) as tmp, \
             _naming(tmp, target):
         if kind == "bag" and not fidelity:
-            _replay_bag(path, tmp, pol, report, ledger, topic_map, progress)
+            _replay_bag(paths, tmp, pol, report, ledger, topic_map, progress)
             if offline and pol.has_offline:
                 _sleep(tmp, pol, encoder, report, progress)
             _fill_stored(tmp, report)
@@ -248,7 +256,8 @@ def replay(source: str | os.PathLike[str], out: str | os.PathLike[str],
 
                     t0 = time.perf_counter()
                     report.fidelity = measure(rec.ltm, tmp, progress=progress)
-                    report.fidelity.original, report.fidelity.kept = Path(source), target
+                    report.fidelity.original = recording_name(source)
+                    report.fidelity.kept = str(target)
                     report.seconds["fidelity"] = time.perf_counter() - t0
     report.seconds["total"] = time.perf_counter() - start
     return report
@@ -272,20 +281,20 @@ def _naming(tmp: Path, target: Path) -> Iterator[None]:
                 warnings.warn_explicit(text, w.category, w.filename, w.lineno)
 
 
-def _replay_bag(bag: Path, tmp: Path, policy: Policy, report: ReplayReport, ledger: bool,
+def _replay_bag(bags: list[Path], tmp: Path, policy: Policy, report: ReplayReport, ledger: bool,
                 topic_map: str | Path | None, progress: bool) -> None:
     """A bag straight through ingest with the policy (the robot's own path)."""
     from robolethe.evict import raw_estimate
     from robolethe.io.ingest import ingest
 
     start = time.perf_counter()
-    done = ingest([bag], tmp, policy=policy, topic_map=topic_map, ledger=ledger,
+    done = ingest(bags, tmp, policy=policy, topic_map=topic_map, ledger=ledger,
                   progress=progress)
     report.seconds["online"] = time.perf_counter() - start
     with open_ltm(tmp) as store:
         if not any(store.info(e).offered for e in store.entities()):
-            raise BagError(f"{bag}: no message became a snapshot, nothing to replay "
-                           f"({_topics_said(done)})")
+            raise BagError(f"{recording_name(bags)}: no message became a snapshot, nothing "
+                           f"to replay ({_topics_said(done)})")
         for eid in store.entities():
             info = store.info(eid)
             e = EntityReplay(str(eid), recorded=info.offered, exact=False,

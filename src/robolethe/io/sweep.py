@@ -54,7 +54,7 @@ from robolethe.filters.frequency import FrequencyFilter
 from robolethe.filters.similarity import SimilarityFilter
 from robolethe.ids import MemoryID
 from robolethe.io.errors import BagError
-from robolethe.io.recording import open_recording
+from robolethe.io.recording import RecordingLike, open_recording, recording_name, recording_paths
 from robolethe.policy import OfflineSteps, Policy, Rule
 from robolethe.store import SQLiteReader, open_ltm
 
@@ -257,7 +257,7 @@ class GridPoint:
 class SweepResult:
     """A sweep: the recording's entities (snapshots, stored bytes) and every grid point."""
 
-    recording: Path
+    recording: str
     base_policy: str
     params: list[Param]
     one_at_a_time: bool
@@ -266,6 +266,8 @@ class SweepResult:
     points: list[GridPoint] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    #: the paths of the recording (several for a bag split into files)
+    sources: list[Path] = field(default_factory=list)
 
     @property
     def total_snapshots(self) -> int:
@@ -277,7 +279,7 @@ class SweepResult:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "recording": str(self.recording), "base_policy": self.base_policy,
+            "recording": self.recording, "base_policy": self.base_policy,
             "params": [p.label for p in self.params], "one_at_a_time": self.one_at_a_time,
             "snapshots": self.snapshots, "bytes": self.bytes, "seconds": self.seconds,
             "notes": self.notes,
@@ -352,13 +354,14 @@ def grid(params: Sequence[Param], one_at_a_time: bool = False) -> list[list[tupl
             for combo in itertools.product(*(p.values for p in params))]
 
 
-def sweep(recording: str | os.PathLike[str], params: Sequence[Param | str],
+def sweep(recording: RecordingLike, params: Sequence[Param | str],
           policy: str | Path | Policy = "none", *, one_at_a_time: bool = False,
           topic_map: str | Path | None = None, progress: bool = False) -> SweepResult:
     """Kept snapshots and bytes per entity for every grid point (module docstring).
 
     Args:
-        recording: an LTM, an episode folder or a bag.
+        recording: an LTM, an episode folder or a bag (or several bags of one recording
+            split into files, in time order).
         params: parameters (:func:`parse_param` texts or :class:`Param`).
         policy: the base policy the parameters change.
         one_at_a_time: vary one parameter at a time instead of every combination.
@@ -380,7 +383,8 @@ def sweep(recording: str | os.PathLike[str], params: Sequence[Param | str],
     combos = grid(parsed, one_at_a_time)
     points = [GridPoint({p.label: v for p, v in combo}, apply_params(base, combo))
               for combo in combos]
-    result = SweepResult(Path(recording), base.name, parsed, one_at_a_time)
+    result = SweepResult(recording_name(recording), base.name, parsed, one_at_a_time,
+                         sources=recording_paths(recording))
     start = time.perf_counter()
     with open_recording(recording, progress=progress, topic_map=topic_map) as rec:
         if rec.kind == "bag":
@@ -552,7 +556,8 @@ def plot(result: SweepResult, path: Path) -> None:
         share_ax.legend(fontsize=7)
         if len(entities) > 1:
             bytes_ax.legend(fontsize=7)
-    fig.suptitle(f"sweep of {result.recording.name} from policy {result.base_policy}",
+    names = ", ".join(p.name for p in result.sources) or result.recording
+    fig.suptitle(f"sweep of {names} from policy {result.base_policy}",
                  fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
