@@ -373,6 +373,10 @@ def test_view_refuses_bad_input(episode_ltm: Path, tmp_path: Path) -> None:
     junk.write_bytes(b"not an sqlite file at all" * 10)
     folder = tmp_path / "empty-folder"
     folder.mkdir()
+    shifted = tmp_path / "other.ltm"  # another recording: its frames at other times
+    with Memory(shifted, policy="none") as mem:
+        for i in range(3):
+            mem.commit(HEAD, i * FRAME_NS + 1, {"image": head_frame(i)})
     cases = [
         ([str(tmp_path / "missing.ltm")], "no such LTM"),
         ([str(junk)], "not a robolethe LTM"),
@@ -381,6 +385,7 @@ def test_view_refuses_bad_input(episode_ltm: Path, tmp_path: Path) -> None:
         ([str(episode_ltm), "--host", "0.0.0.0"], "--allow-remote"),
         ([str(episode_ltm), "--host", "0.0.0.0", "--allow-remote"], "needs a token"),
         ([str(episode_ltm), "--episode", str(folder)], "not an episode folder"),
+        ([str(shifted), "--episode", str(episode_ltm.parent)], "does not come from the episode"),
     ]
     for args, text in cases:
         result = run_cli(["view", *args])

@@ -71,6 +71,9 @@ class Viewer:
         title: what the page calls the memory.
         policy: a :class:`~robolethe.policy.Policy` whose budgets the page draws against
             the bytes held.
+
+    Raises:
+        ViewerError: the memory's camera frames are not the episode's.
     """
 
     def __init__(self, reader: SQLiteReader, episode: EpisodeContext | None = None,
@@ -81,6 +84,8 @@ class Viewer:
         self.live = live
         self.title = title or Path(reader.path).name
         self.index = MemoryIndex(reader)
+        if episode is not None:
+            episode.check_matches(self.index)
         self.images = images.ImageCache()
         self.recall = images.LatentRecall(reader)
         self._map: dict[str, Any] | None = None

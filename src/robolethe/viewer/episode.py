@@ -123,6 +123,28 @@ class EpisodeContext:
         except (OSError, KeyError, ValueError):
             return None  # a damaged cache is only slower: frames are detected here instead
 
+    def check_matches(self, index: MemoryIndex) -> None:
+        """Refuse an LTM whose camera frames are not this episode's (a wrong ``--episode``).
+
+        Raises:
+            ViewerError: a stored or forgotten frame time is not one of the episode's.
+        """
+        if VISION_ID not in index.entities:
+            return
+        if self.ground_truth is not None:
+            times = self.ground_truth["frame_times_ns"]
+        elif self._cache is not None:
+            times = self._cache.times
+        else:
+            return
+        vision = index.entity(VISION_ID)
+        seen = np.concatenate([vision.stored_t, vision.forgot_t])
+        unknown = seen[~np.isin(seen, times)]
+        if unknown.size:
+            raise ViewerError(f"{index.path} does not come from the episode {self.folder}: "
+                              f"{unknown.size} of its {seen.size} camera frames are at times "
+                              f"the episode has no frame at (first: {int(unknown[0])} ns)")
+
     def describe(self) -> dict[str, Any]:
         room = self.meta.get("room") or {}
         return {"folder": str(self.folder), "objects": self.objects,
