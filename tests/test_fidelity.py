@@ -145,7 +145,7 @@ def test_cli_fidelity_json_and_errors(pair: tuple[Path, Path], tmp_path: Path) -
     assert "position (m)" in result.output and "no stand-in" in result.output
     doc = json.loads((tmp_path / "f.json").read_text())
     entry = next(e for e in doc["entities"] if e["entity"] == IMG)
-    assert entry["forgotten"] == 7 and entry["units"]["mse"] == "intensity²"
+    assert entry["forgotten"] == 7 and entry["units"]["mse"].startswith("pixel value²")
     only = runner.invoke(cli, ["fidelity", str(raw), str(kept), "--entity", "RobotState", "-q"])
     assert only.exit_code == 0 and IMG not in only.output and POSE in only.output
     other = tmp_path / "other.ltm"
@@ -159,3 +159,16 @@ def test_cli_fidelity_json_and_errors(pair: tuple[Path, Path], tmp_path: Path) -
         assert bad.output.startswith("error:") and bad.output.count("\n") == 1
     with pytest.raises(BagError, match="none of the entities"):
         fidelity(raw, other)
+
+
+def test_raw_messages_get_only_the_stand_in_age(tmp_path: Path) -> None:
+    raw = "Raw/Unknown/ros/battery_level"
+    for name, keep in (("all.ltm", range(6)), ("some.ltm", (0, 3))):
+        with Memory(tmp_path / name) as mem:
+            for i in keep:
+                mem.commit(raw, T0 + i * STEP, {"raw": f"AAAA{i}", "nbytes": 5})
+    report = fidelity(tmp_path / "all.ltm", tmp_path / "some.ltm")
+    e = report.entity(raw)
+    assert e.kind == "other" and e.forgotten == 4
+    assert list(e.standin) == ["age"]
+    assert e.standin["age"].max == pytest.approx(0.2)  # 1, 2 answered by 0; 4, 5 by 3

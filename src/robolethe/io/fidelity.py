@@ -9,7 +9,8 @@ measures the distance between it and that stand-in, in the metric of the filters
   ``distance = "mse"``) and cosine distance ``1 − cos`` (:mod:`robolethe.filters.distance`);
 - poses (a planar ``pose`` [x, y, yaw], or ``position`` + ``orientation`` quaternion):
   position error (Euclidean, m) and yaw error (rad, the short way round);
-- anything else numeric (joint states, …): Euclidean distance and MSE over its numeric fields;
+- anything else numeric (joint states, …): Euclidean distance and MSE over its numeric fields
+  (text and raw message bytes have no distance);
 - for every entity, the stand-in's age: how much older than the forgotten snapshot the
   answer is (seconds).
 
@@ -46,8 +47,8 @@ from robolethe.store import SQLiteReader, open_ltm
 __all__ = ["Distribution", "EntityFidelity", "FidelityReport", "fidelity"]
 
 #: Metric name → unit, for the report.
-UNITS = {"mse": "intensity²", "cosine": "1 − cos", "position": "m", "yaw": "rad",
-         "rotation": "rad", "age": "s", "euclidean": "units", "mse_values": "units²"}
+UNITS = {"mse": "pixel value² (8-bit: intensity²)", "cosine": "1 − cos", "position": "m",
+         "yaw": "rad", "rotation": "rad", "age": "s", "euclidean": "units", "mse_values": "units²"}
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,8 @@ class EntityFidelity:
 
     Attributes:
         entity: the entity (text).
-        kind: ``"image"``, ``"pose"`` or ``"vector"`` (which metrics apply).
+        kind: ``"image"``, ``"pose"``, ``"vector"`` or ``"other"`` (text or raw message
+            bytes: the stand-in's age only), which says the metrics that apply.
         recorded: snapshots in the recording; ``kept``: of those, in the kept memory.
         forgotten: recorded snapshots the kept memory does not hold.
         no_standin: forgotten ones older than every kept snapshot (no distance for them).
@@ -245,7 +247,9 @@ def _kind(schema: dict[str, FieldSpec]) -> str:
     if "position" in schema and "orientation" in schema and schema["position"].shape == (3,) \
             and schema["orientation"].shape == (4,):
         return "pose"
-    return "vector"
+    if any(spec.kind in ("array", "float") for spec in schema.values()):
+        return "vector"
+    return "other"  # text or raw message bytes: only how old the stand-in is
 
 
 def _entity(store_o: SQLiteReader, store_k: SQLiteReader, name: str, present: bool,
@@ -316,7 +320,7 @@ def _with_standins(recorded: Iterator[Snapshot], kept: Iterator[Snapshot]
 
 def _metric_names(kind: str) -> tuple[str, ...]:
     return {"image": ("mse", "cosine"), "pose": ("position", "yaw"),
-            "vector": ("euclidean", "mse_values")}[kind]
+            "vector": ("euclidean", "mse_values"), "other": ()}[kind]
 
 
 def _metric_for(kind: str, schema: dict[str, FieldSpec]) -> Any:
@@ -335,6 +339,8 @@ def _metric_for(kind: str, schema: dict[str, FieldSpec]) -> Any:
                     "yaw": abs(float(wrap_angle(pa[3] - pb[3])))}
 
         return poses
+    if kind == "other":
+        return lambda a, b: {}
     numeric = tuple(k for k, s in schema.items() if s.kind in ("array", "int", "float", "bool"))
 
     def vectors(a: dict[str, Any], b: dict[str, Any]) -> dict[str, float]:
