@@ -53,7 +53,7 @@ UNITS = {"mse": "pixel value² (8-bit: intensity²)", "cosine": "1 − cos", "po
 
 @dataclass(frozen=True)
 class Distribution:
-    """Summary of a set of distances (``count`` 0: all ``None``)."""
+    """Summary of a set of distances (``count`` 0: all ``None``); NaN and inf are left out."""
 
     count: int
     median: float | None = None
@@ -64,6 +64,7 @@ class Distribution:
     @classmethod
     def of(cls, values: list[float] | np.ndarray) -> Distribution:
         arr = np.asarray(values, dtype=np.float64)
+        arr = arr[np.isfinite(arr)]  # a NaN in a recorded field has no distance
         if arr.size == 0:
             return cls(0)
         return cls(int(arr.size), float(np.median(arr)), float(np.percentile(arr, 95)),
