@@ -600,6 +600,15 @@ def sleep_cmd(ltms: tuple[str, ...], policy: str, encoder: str | None, now: int 
     from robolethe.policy import PolicyWarning
     from robolethe.sleep import sleep
 
+    if len(ltms) > 1:
+        from robolethe import open_ltm
+
+        try:  # every file is an LTM before the first is changed
+            for path in ltms:
+                with open_ltm(path):
+                    pass
+        except RoboletheError as err:
+            fail(err)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PolicyWarning)
         try:
