@@ -102,8 +102,8 @@ class ViewerOptions:
 
             loaded = Policy.load(self.policy)
         path, served = self._ltm_path()
-        episode_dir = self.episode if self.episode is not None else (
-            self.memory if self.memory is not None and self.memory.is_dir() else None)
+        # an LTM's own folder is its episode if it is one; only --episode must be one
+        episode_dir = self.episode
 
         import robolethe
         from robolethe.viewer.app import Viewer, create_app
@@ -126,7 +126,8 @@ class ViewerOptions:
         note = "give ?token=TOKEN once" if token else ""
         counts = viewer.index.summary()
         snaps = sum(e["stored"] + e["forgotten"] for e in counts["entities"])
-        what = f"{len(counts['entities'])} entities, {snaps} snapshots"
+        n = len(counts["entities"])
+        what = f"{n} {'entity' if n == 1 else 'entities'}, {snaps} snapshots"
         note = f"{what}; {note}" if note else what
         return Prepared(app, sock, url, reader, self.quiet, note)
 
