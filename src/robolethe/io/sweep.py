@@ -26,9 +26,9 @@ would run. The bytes are the stored bytes of the kept snapshots (a memory with t
 stores each snapshot as the recording's LTM did). Decay is applied to each grid point's kept
 timeline with the same :class:`~robolethe.filters.decay.DecayFilter` ``sleep`` runs (for a
 first sleep, as ``replay`` does). So the figures equal a ``replay`` per value, except for what
-cannot be predicted without running it: the encoding and latent steps and byte budgets
-(``sleep`` evictions) are not applied, and ``d_min = "auto"`` follows stored sizes in a slightly
-different rhythm than a live memory (both said in the notes).
+cannot be predicted without running it: the encoding and latent steps, storage tiers and
+byte budgets (``sleep`` evictions) are not applied, and ``d_min = "auto"`` follows stored
+sizes in a slightly different rhythm than a live memory (both said in the notes).
 """
 
 from __future__ import annotations
@@ -467,6 +467,8 @@ def _notes(result: SweepResult) -> None:
             off: OfflineSteps = rule.offline
             if off.encoding is not None or off.latent is not None:
                 steps.add("the encoding and latent steps")
+            if off.tiers is not None or not off.keep_raw:
+                steps.add("storage tiers (re-encoded, lossy or latent-only bytes)")
             if rule.budget is not None and (rule.budget.bytes is not None
                                             or rule.budget.bytes_share is not None):
                 steps.add("byte budgets")
@@ -474,7 +476,7 @@ def _notes(result: SweepResult) -> None:
         if point.policy.budget is not None:
             steps.add("byte budgets")
     if steps:
-        result.notes.append(f"not applied: {' and '.join(sorted(steps))} of the offline pass "
+        result.notes.append(f"not applied: {', '.join(sorted(steps))} of the offline pass "
                             "(`robolethe replay` runs them)")
     if auto:
         result.notes.append('d_min = "auto" learns stored sizes snapshot by snapshot here, in '
