@@ -550,3 +550,34 @@ def test_quiet_experiment_demo_policy_and_serve_help(monkeypatch: pytest.MonkeyP
     serve = ok(runner.invoke(cli, ["serve", "--help"])).output.splitlines()
     assert any(line.strip().startswith("robolethe serve --memory Vision") for line in serve)
     assert any(line.strip() == "robolethe names" for line in serve)
+
+
+def test_a_custom_ros1_type_with_a_header_is_stored_raw_and_exports_as_ros2(
+        tmp_path: Path) -> None:
+    """A type only the bag defines (ROS 1 definition with a Header): converted to CDR with
+    the ROS 2 Header and the bag's own definition of the rest."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    store.register(get_types_from_msg(
+        "std_msgs/Header header\nstring label\nfloat64[] values\ngeometry_msgs/Point where\n",
+        "my_msgs/msg/Status"))
+    types = store.types
+    bag = tmp_path / "custom.bag"
+    with Writer(bag) as w:
+        conn = w.add_connection("/status", "my_msgs/msg/Status", typestore=store)
+        for i in range(3):
+            msg = types["my_msgs/msg/Status"](
+                header=types["std_msgs/msg/Header"](
+                    seq=i, stamp=types["builtin_interfaces/msg/Time"](sec=5 + i, nanosec=7),
+                    frame_id="base"),
+                label=f"ok{i}", values=np.arange(i, dtype=np.float64),
+                where=types["geometry_msgs/msg/Point"](x=1.0 * i, y=2.0, z=3.0))
+            w.write(conn, (5 + i) * 10**9, store.serialize_ros1(msg, "my_msgs/msg/Status"))
+    ingest([bag], tmp_path / "c.ltm", unknown="raw")
+    export(tmp_path / "c.ltm", tmp_path / "c.mcap")
+    with BagReader(tmp_path / "c.mcap") as b:
+        got = [b.deserialize(d, c) for c, _, d in b.messages() if c.topic == "/status"]
+    assert [(m.label, list(m.values), m.where.x, m.header.frame_id, m.header.stamp.nanosec)
+            for m in got] == [(f"ok{i}", list(range(i)), float(i), "base", 7) for i in range(3)]
