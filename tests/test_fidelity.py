@@ -172,3 +172,20 @@ def test_raw_messages_get_only_the_stand_in_age(tmp_path: Path) -> None:
     assert e.kind == "other" and e.forgotten == 4
     assert list(e.standin) == ["age"]
     assert e.standin["age"].max == pytest.approx(0.2)  # 1, 2 answered by 0; 4, 5 by 3
+
+
+def test_kept_frames_stored_lossy_are_measured_against_the_recording(tmp_path: Path) -> None:
+    bag = make_robot_bag(tmp_path / "robot.mcap")
+    policy = tmp_path / "lossy.toml"
+    policy.write_text('name = "lossy"\n[[rule]]\nmatch = "Vision"\n'
+                      "[rule.online.similarity]\nd_min = 50\nn = 1\n"
+                      '[rule.offline.tiers]\nlossy_after = "1 s"\ncodec = "jpeg"\n'
+                      "quality = 30\n")
+    report = replay(bag, tmp_path / "kept.ltm", policy, fidelity=True)
+    assert report.fidelity is not None
+    cam = report.fidelity.entity(CAMERA)
+    lossy = cam.not_as_recorded["mse"]
+    # frames older than 1 s at the end (2 of the 3 s) are JPEG q30: not what was recorded
+    assert 0 < lossy.count < cam.kept
+    assert lossy.median is not None and lossy.median > 0
+    assert "kept lossy/latent MSE" in report.fidelity.summary()

@@ -18,8 +18,9 @@ Per entity it gives the distribution (median, p95, max) over the forgotten snaps
 forgotten snapshot older than every kept one has no stand-in and is counted apart. For pose
 entities it also compares the kept trajectory with the recorded one: the kept poses linearly
 interpolated (yaw on the circle, held before the first and after the last), evaluated at every
-recorded time, position and yaw error. Kept snapshots whose images were decoded from a latent
-(``keep_raw = false``) are measured against the recording too (``reconstructed``).
+recorded time, position and yaw error. Kept snapshots that are not returned as recorded
+(stored lossy by a storage tier, or decoded from a latent with ``keep_raw = false``) are
+measured against the recording too (``not_as_recorded``).
 
     report = fidelity("run.mcap", "run.kept.ltm")
     print(report.summary())
@@ -88,7 +89,8 @@ class EntityFidelity:
         no_standin: forgotten ones older than every kept snapshot (no distance for them).
         extra: kept snapshots at times the recording does not have (a different recording?).
         standin: metric → distribution over the forgotten snapshots with a stand-in.
-        reconstructed: metric → distribution over kept snapshots decoded from a latent.
+        not_as_recorded: metric → distribution over kept snapshots returned lossy or
+            decoded from a latent, against the recorded ones.
         trajectory: pose entities: metric → distribution of the interpolated kept trajectory's
             error at every recorded time.
         note: why the entity could not be measured, if it could not.
@@ -102,7 +104,7 @@ class EntityFidelity:
     no_standin: int = 0
     extra: int = 0
     standin: dict[str, Distribution] = field(default_factory=dict)
-    reconstructed: dict[str, Distribution] = field(default_factory=dict)
+    not_as_recorded: dict[str, Distribution] = field(default_factory=dict)
     trajectory: dict[str, Distribution] = field(default_factory=dict)
     note: str = ""
 
@@ -111,7 +113,8 @@ class EntityFidelity:
                 "kept": self.kept, "forgotten": self.forgotten, "no_standin": self.no_standin,
                 "extra": self.extra, "units": {k: UNITS[k] for k in self.standin},
                 "standin": {k: v.to_json() for k, v in self.standin.items()},
-                "reconstructed": {k: v.to_json() for k, v in self.reconstructed.items()},
+                "not_as_recorded": {k: v.to_json()
+                                    for k, v in self.not_as_recorded.items()},
                 "trajectory": {k: v.to_json() for k, v in self.trajectory.items()},
                 "note": self.note}
 
@@ -157,8 +160,8 @@ class FidelityReport:
             for metric, d in e.trajectory.items():
                 rows.append(["", "", "", f"trajectory {_metric_name(metric)}",
                              _fmt(metric, d.median), _fmt(metric, d.p95), _fmt(metric, d.max)])
-            for metric, d in e.reconstructed.items():
-                rows.append(["", "", "", f"reconstructed {_metric_name(metric)}",
+            for metric, d in e.not_as_recorded.items():
+                rows.append(["", "", "", f"kept lossy/latent {_metric_name(metric)}",
                              _fmt(metric, d.median), _fmt(metric, d.p95), _fmt(metric, d.max)])
         widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
         for cells in [head, *rows]:
@@ -288,7 +291,7 @@ def _entity(store_o: SQLiteReader, store_k: SQLiteReader, name: str, present: bo
         if stand.time_ns == snap.time_ns:
             if out.kind == "pose":
                 traj_k.append((stand.time_ns, _planar(stand.fields or {})))
-            if stand.reconstructed:
+            if stand.reconstructed or stand.tiers:
                 for k, v in metric(snap.fields or {}, stand.fields or {}).items():
                     recon.setdefault(k, []).append(v)
             continue
@@ -300,7 +303,7 @@ def _entity(store_o: SQLiteReader, store_k: SQLiteReader, name: str, present: bo
         else {}
     if not any(d.count for d in out.standin.values()):
         out.standin = {}
-    out.reconstructed = {k: Distribution.of(v) for k, v in recon.items()}
+    out.not_as_recorded = {k: Distribution.of(v) for k, v in recon.items()}
     if out.kind == "pose" and traj_k:
         out.trajectory = _trajectory(times_o, np.array(traj_o),
                                      np.array([t for t, _ in traj_k], dtype=np.int64),
