@@ -577,6 +577,11 @@ def demo_cmd(out: str, policy: str | None, duration: float | None, synthetic: bo
 @click.option("--encoder", type=click.Path(dir_okay=False, exists=True),
               help="Trained encoder (from `train-encoder`) for policies that encode images; "
                    "stored in the LTM. Default: the newest encoder already in the LTM.")
+@click.option("--encoder-storage", type=click.Choice(["embed", "float16", "reference"]),
+              default="embed", show_default=True,
+              help="How --encoder goes into the LTM: its weights; its weights as float16 (half "
+                   "the bytes); or only its hash and path (a model file many LTMs share, "
+                   "verified on load: keep it where it is).")
 @click.option("--now", "now", type=TIME,
               help="'Now' for age-mode decay (default: the newest snapshot time in the LTM).")
 @click.option("--no-reclaim", is_flag=True, help="Skip the final VACUUM (faster, file keeps size).")
@@ -586,14 +591,18 @@ def demo_cmd(out: str, policy: str | None, duration: float | None, synthetic: bo
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON (a list for "
                                                        "several LTMs).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
-def sleep_cmd(ltms: tuple[str, ...], policy: str, encoder: str | None, now: int | None,
-              no_reclaim: bool, ray_address: str | None, as_json: bool, quiet: bool) -> None:
-    """Offline forgetting while the robot is idle: decay, encoding, latent filter.
+def sleep_cmd(ltms: tuple[str, ...], policy: str, encoder: str | None, encoder_storage: str,
+              now: int | None, no_reclaim: bool, ray_address: str | None, as_json: bool,
+              quiet: bool) -> None:
+    """Offline forgetting while the robot is idle: decay, encoding, latent filter, tiers.
 
     Forgotten snapshots are deleted for good (each step per entity in one transaction, with
     its ledger rows) and the file is vacuumed so it really shrinks. A second sleep judges only
-    what arrived since the last one. Several LTMs are slept one after the other, or as Ray
-    tasks with --ray (e.g. `robolethe sleep robots/*.ltm -p table1-16 --ray local`).
+    what arrived since the last one. A policy's [rule.offline.tiers] keeps older images
+    lossy or as latents only (ledger mechanism "tier"), e.g.
+    `robolethe sleep robot.ltm --policy tiers-lossy`. Several LTMs are slept one after the
+    other, or as Ray tasks with --ray (e.g. `robolethe sleep robots/*.ltm -p table1-16 --ray
+    local`).
     """
     import warnings
 
@@ -612,7 +621,13 @@ def sleep_cmd(ltms: tuple[str, ...], policy: str, encoder: str | None, now: int 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PolicyWarning)
         try:
-            if len(ltms) > 1 or ray_address is not None:
+            if encoder_storage != "embed" and ray_address is not None:
+                fail(f"--encoder-storage {encoder_storage} is not available with --ray")
+            if encoder_storage != "embed":  # one after the other, here
+                reports = [sleep(p, policy, encoder=encoder, now_ns=now, reclaim=not no_reclaim,
+                                 progress=not quiet, encoder_storage=encoder_storage)
+                           for p in ltms]
+            elif len(ltms) > 1 or ray_address is not None:
                 from robolethe.fleet.compute import sleep_many
 
                 reports = sleep_many(ltms, policy, encoder=encoder, now_ns=now,
