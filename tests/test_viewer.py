@@ -640,3 +640,16 @@ def test_bytes_held_over_time_count_what_a_sleep_deleted_until_it_ran(client: An
     ends = np.linspace(s["start_ns"], s["end_ns"], 60)[1:]
     i = int(np.flatnonzero(ends < first_sleep)[-1])
     assert then[i] > now[i]
+
+
+def test_the_listening_socket_lets_asyncio_turn_nagle_off(episode_ltm: Path) -> None:
+    """Accepted sockets inherit the listener's proto; asyncio sets TCP_NODELAY only on
+    IPPROTO_TCP ones (otherwise each keep-alive request waited ~40 ms for a delayed ACK)."""
+    from robolethe.viewer.server import ViewerOptions
+
+    prepared = ViewerOptions(memory=episode_ltm, port=0).prepare()
+    try:
+        assert prepared.sock.proto == socket.IPPROTO_TCP
+    finally:
+        prepared.sock.close()
+        prepared.reader.close()

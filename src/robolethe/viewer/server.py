@@ -144,7 +144,10 @@ def _is_loopback(host: str) -> bool:
 
 def _bind(host: str, port: int) -> socket.socket:
     family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    # proto given: accepted sockets inherit it, and asyncio turns Nagle off (TCP_NODELAY)
+    # only for IPPROTO_TCP ones; without it every keep-alive request past the first waited
+    # ~40 ms for the browser's delayed ACK (uvicorn issue 3149)
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     try:
         # no SO_REUSEADDR on purpose: a port another process listens on must be refused
         sock.bind((host.strip("[]"), port))
