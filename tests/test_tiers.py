@@ -386,3 +386,19 @@ def test_the_command_line_shows_tiers(tmp_path: Path) -> None:
     bad = runner.invoke(cli, ["sleep", str(path), "--policy", "tiers-lossy",
                               "--encoder-storage", "zip"])
     assert isinstance(bad.exception, SystemExit) and bad.exit_code == 2
+
+
+def test_sleep_command_stores_a_referenced_encoder(tmp_path: Path) -> None:
+    path = tmp_path / "m.ltm"
+    _record(path, n=3)
+    model = _tiny_encoder(tmp_path)
+    policy = tmp_path / "enc.toml"
+    policy.write_text('name = "enc"\n[[rule]]\nmatch = "Vision"\n[rule.offline.encoding]\n'
+                      '[rule.offline.tiers]\nlatent_dtype = "float16"\n')
+    done = CliRunner().invoke(cli, ["sleep", str(path), "-p", str(policy), "--encoder",
+                                    str(model), "--encoder-storage", "reference", "-q"])
+    assert done.exception is None, done.output
+    with open_ltm(path) as ltm:
+        (enc,) = ltm.encoders()
+        assert enc.source == str(model.resolve())
+        assert ltm.latents(CAM)[1].shape == (3, 8)
