@@ -122,6 +122,10 @@ def test_bad_values_are_refused_before_any_work(raw_ltm: Path) -> None:
         sweep(raw_ltm, ["similarity.n=3"])  # policy none has no similarity filter to change
     with pytest.raises(PolicyError, match="finite"):
         sweep(raw_ltm, ["similarity.d_min=" + "9" * 5000])  # beyond int()'s digit limit
+    with pytest.raises(PolicyError, match="1296 combinations"):
+        sweep(raw_ltm, [f"{m}.{k}={','.join(str(v) for v in range(1, 7))}" for m, k in (
+            ("similarity", "d_min"), ("frequency", "delta_wait_ms"), ("decay", "a_min"),
+            ("Vision:similarity", "d_min"))])
     with pytest.raises(PolicyError, match="unknown distance"):
         sweep(raw_ltm, ["similarity.distance=l7"], "table1-6")
 

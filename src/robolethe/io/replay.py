@@ -224,6 +224,10 @@ def replay(source: RecordingLike, out: str | os.PathLike[str],
     target = Path(out)
     kind, paths = describe_recordings(source, topic_map)
     refuse_overlap(target, [*recording_paths(source), *paths])
+    for folder in (p for p in paths if p.is_dir()):
+        if folder.resolve() in target.resolve().parents:
+            raise BagError(f"the output {target} lies inside the bag folder {folder}, which "
+                           "replay only reads; write it elsewhere")
     if target.exists() and not overwrite:
         raise BagError(f"{target} exists already; choose another output, or replace it "
                        "(--overwrite)")

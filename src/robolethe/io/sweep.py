@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import math
 import os
 import re
 import time
@@ -65,6 +66,8 @@ MECHANISMS: dict[str, type[Any]] = {"frequency": FrequencyFilter,
                                     "similarity": SimilarityFilter, "decay": DecayFilter}
 #: Reference count of a similarity filter the sweep adds (as the presets use).
 NEW_SIMILARITY_N = 2
+#: Grid points at most: each holds a filter chain per entity, run on every snapshot.
+MAX_POINTS = 1000
 
 _PARAM = re.compile(r"^(?:(?P<match>[^:=]+):)?(?P<mech>[A-Za-z_]+)\.(?P<key>[A-Za-z_]+)"
                     r"=(?P<values>.+)$")
@@ -380,6 +383,11 @@ def sweep(recording: RecordingLike, params: Sequence[Param | str],
         raise PolicyError("a parameter is given twice: "
                           + ", ".join(sorted({x for x in labels if labels.count(x) > 1})))
     base = Policy.load(policy)
+    size = (sum(len(p.values) for p in parsed) if one_at_a_time
+            else math.prod(len(p.values) for p in parsed))
+    if size > MAX_POINTS:
+        raise PolicyError(f"the grid has {size} combinations, more than {MAX_POINTS}: give "
+                          "fewer values, or vary them one at a time (--one-at-a-time)")
     combos = grid(parsed, one_at_a_time)
     points = [GridPoint({p.label: v for p, v in combo}, apply_params(base, combo))
               for combo in combos]
