@@ -189,3 +189,14 @@ def test_kept_frames_stored_lossy_are_measured_against_the_recording(tmp_path: P
     assert 0 < lossy.count < cam.kept
     assert lossy.median is not None and lossy.median > 0
     assert "kept lossy/latent MSE" in report.fidelity.summary()
+
+
+def test_fidelity_of_what_filter_wrote(tmp_path: Path) -> None:
+    from robolethe.io import filter_bag
+
+    bag = make_robot_bag(tmp_path / "robot.mcap")
+    done = filter_bag(bag, tmp_path / "small.mcap", "table1-6")
+    report = fidelity(bag, tmp_path / "small.mcap")
+    cam = report.entity(CAMERA)
+    assert cam.kept == done.topics["/camera/image_raw"].written
+    assert cam.forgotten == 90 - cam.kept and cam.standin["mse"].count == cam.forgotten
