@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from robolethe import Memory
+from robolethe import Memory, open_ltm
 from robolethe.cli import cli
 from robolethe.filters.distance import reference_distance
 from robolethe.io import BagError
@@ -117,6 +117,11 @@ def test_nothing_forgotten_means_no_distances(pair: tuple[Path, Path]) -> None:
     assert "nothing forgotten" in report.summary()
 
 
+def _kept_is_an_ltm(path: Path) -> bool:
+    with open_ltm(path) as store:
+        return store.count(IMG) == 3
+
+
 def test_replay_with_fidelity_on_a_bag(tmp_path: Path) -> None:
     bag = make_robot_bag(tmp_path / "robot.mcap")
     report = replay(bag, tmp_path / "kept.ltm", "table1-6", fidelity=True)
@@ -152,11 +157,13 @@ def test_cli_fidelity_json_and_errors(pair: tuple[Path, Path], tmp_path: Path) -
     with Memory(other) as mem:
         mem.commit("Vision/ImageRGB/x/y", T0, {"image": np.zeros((8, 8, 3), np.uint8)})
     for args in ([str(raw), str(other)], [str(raw), str(tmp_path / "missing.ltm")],
-                 [str(raw), str(kept), "--entity", "Nothing"]):
+                 [str(raw), str(kept), "--entity", "Nothing"],
+                 [str(raw), str(kept), "--json", str(kept)]):  # never over an input
         bad = runner.invoke(cli, ["fidelity", *args, "-q"])
         assert bad.exit_code == 2, bad.output
         assert isinstance(bad.exception, SystemExit)
         assert bad.output.startswith("error:") and bad.output.count("\n") == 1
+    assert _kept_is_an_ltm(kept)
     with pytest.raises(BagError, match="none of the entities"):
         fidelity(raw, other)
 

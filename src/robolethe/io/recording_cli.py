@@ -25,6 +25,15 @@ def _quiet_option(f: Any) -> Any:
     return click.option("-q", "--quiet", is_flag=True, help="No progress bars.")(f)
 
 
+def _check_json(path: str | None, files: list[str]) -> None:
+    """Refuse a JSON report that would replace one of the command's inputs or outputs."""
+    if path is None:
+        return
+    from robolethe.io.atomic import refuse_overlap
+
+    refuse_overlap(path, files)
+
+
 def _write_json(path: str, doc: dict[str, Any]) -> None:
     from robolethe.io.atomic import atomic_output
 
@@ -76,6 +85,7 @@ def replay_cmd(recording: tuple[str, ...], policy: str, out: str, encoder: str |
     from robolethe.io.replay import replay
 
     try:
+        _check_json(json_path, [*recording, out])
         report = replay(list(recording), out, policy, encoder=encoder, overwrite=overwrite,
                         ledger=not no_ledger, fidelity=with_fidelity, topic_map=topic_map,
                         offline=not no_sleep, progress=not quiet)
@@ -167,6 +177,7 @@ def fidelity_cmd(original: str, kept: str, entities: tuple[str, ...], json_path:
     from robolethe.io.fidelity import fidelity
 
     try:
+        _check_json(json_path, [original, kept])
         report = fidelity(original, kept, entities=list(entities) or None,
                           progress=not quiet)
         if json_path:
