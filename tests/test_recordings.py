@@ -581,3 +581,45 @@ def test_a_custom_ros1_type_with_a_header_is_stored_raw_and_exports_as_ros2(
         got = [b.deserialize(d, c) for c, _, d in b.messages() if c.topic == "/status"]
     assert [(m.label, list(m.values), m.where.x, m.header.frame_id, m.header.stamp.nanosec)
             for m in got] == [(f"ok{i}", list(range(i)), float(i), "base", 7) for i in range(3)]
+
+
+@needs_visp
+def test_a_grey_and_a_depth_camera_sleep_with_one_encoder_each(castle_ltm: Path,
+                                                               tmp_path: Path) -> None:
+    from robolethe.encoders.episodes import train_on_episodes
+    from robolethe.encoders.wae import TrainedEncoder, WAEConfig
+    from robolethe.store import SQLiteWriter
+
+    config = WAEConfig(image_size=16, latent_dim=4, steps=2, batch_size=4, max_frames=8)
+    models = {}
+    for entity in (MONO, DEPTH):
+        models[entity] = train_on_episodes([castle_ltm], config, entity=entity, num_threads=1)
+        models[entity].save(tmp_path / f"{entity.split('/')[1]}.model")
+    assert {m.pixel_kind for m in models.values()} == {"mono8", "depth16"}
+    policy = tmp_path / "vision.toml"
+    policy.write_text('name = "vision"\n[[rule]]\nmatch = "Vision"\n'
+                      "[rule.offline.encoding]\nencoder = \"wae\"\n")
+    runner = CliRunner()
+    ltm = tmp_path / "both.ltm"
+    ltm.write_bytes(castle_ltm.read_bytes())
+    grey_only = ["sleep", str(ltm), "--policy", str(policy), "-q",
+                 "--encoder", str(tmp_path / "ImageMono.model")]
+    text = refused(runner.invoke(cli, grey_only))
+    assert DEPTH in text and "depth16" in text and "mono8" in text
+    ok(runner.invoke(cli, [*grey_only, "--encoder", str(tmp_path / "ImageDepth.model")]))
+    with open_ltm(ltm) as store:
+        for entity, model in models.items():
+            times, vectors, encoder_id = store.latents(entity)
+            assert len(times) == 24
+            assert next(e for e in store.encoders() if e.id == encoder_id).hash == \
+                model.content_hash
+    # Without --encoder, each entity gets the stored encoder of its kind.
+    again = tmp_path / "stored.ltm"
+    again.write_bytes(castle_ltm.read_bytes())
+    with SQLiteWriter(again, create=False) as w:
+        for model in models.values():
+            w.add_encoder("wae", model.content_hash, model.config.to_json(), model.to_bytes())
+    ok(runner.invoke(cli, ["sleep", str(again), "--policy", str(policy), "-q"]))
+    with open_ltm(again) as store:
+        assert all(len(store.latents(e)[0]) == 24 for e in models)
+    assert isinstance(models[MONO], TrainedEncoder)

@@ -574,9 +574,12 @@ def demo_cmd(out: str, policy: str | None, duration: float | None, synthetic: bo
 @click.argument("ltms", metavar="LTM...", nargs=-1, required=True,
                 type=click.Path(dir_okay=False, exists=True))
 @click.option("--policy", "-p", required=True, help="Preset name or policy TOML file.")
-@click.option("--encoder", type=click.Path(dir_okay=False, exists=True),
+@click.option("--encoder", "encoders", type=click.Path(dir_okay=False, exists=True),
+              multiple=True, metavar="MODEL",
               help="Trained encoder (from `train-encoder`) for policies that encode images; "
-                   "stored in the LTM. Default: the newest encoder already in the LTM.")
+                   "stored in the LTM. Give one per image kind for several cameras (colour, "
+                   "grey, depth): each entity is encoded by the one trained on its kind. "
+                   "Default: the newest stored encoder of the entity's kind.")
 @click.option("--encoder-storage", type=click.Choice(["embed", "float16", "reference"]),
               default="embed", show_default=True,
               help="How --encoder goes into the LTM: its weights; its weights as float16 (half "
@@ -591,13 +594,14 @@ def demo_cmd(out: str, policy: str | None, duration: float | None, synthetic: bo
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON (a list for "
                                                        "several LTMs).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
-def sleep_cmd(ltms: tuple[str, ...], policy: str, encoder: str | None, encoder_storage: str,
+def sleep_cmd(ltms: tuple[str, ...], policy: str, encoders: tuple[str, ...], encoder_storage: str,
               now: int | None, no_reclaim: bool, ray_address: str | None, as_json: bool,
               quiet: bool) -> None:
     """Offline forgetting while the robot is idle: decay, encoding, latent filter, tiers.
 
     Forgotten snapshots are deleted for good (each step per entity in one transaction, with
-    its ledger rows) and the file is vacuumed so it really shrinks. A second sleep judges only
+    its ledger rows) and the file is vacuumed, so what was forgotten leaves it (an encoder
+    stored with --encoder adds its weights: a small LTM can grow). A second sleep judges only
     what arrived since the last one. A policy's [rule.offline.tiers] keeps older images
     lossy or as latents only (ledger mechanism "tier"), e.g.
     `robolethe sleep robot.ltm --policy tiers-lossy`. Several LTMs are slept one after the
@@ -609,6 +613,10 @@ def sleep_cmd(ltms: tuple[str, ...], policy: str, encoder: str | None, encoder_s
     from robolethe.policy import PolicyWarning
     from robolethe.sleep import sleep
 
+    encoder: str | list[str] | None = (encoders[0] if len(encoders) == 1
+                                       else list(encoders) if encoders else None)
+    if len(encoders) > 1 and ray_address is not None:
+        fail("several --encoder are not available with --ray")
     if len(ltms) > 1:
         from robolethe import open_ltm
 
@@ -627,10 +635,14 @@ def sleep_cmd(ltms: tuple[str, ...], policy: str, encoder: str | None, encoder_s
                 reports = [sleep(p, policy, encoder=encoder, now_ns=now, reclaim=not no_reclaim,
                                  progress=not quiet, encoder_storage=encoder_storage)
                            for p in ltms]
+            elif len(encoders) > 1:  # one after the other, here
+                reports = [sleep(p, policy, encoder=encoder, now_ns=now, reclaim=not no_reclaim,
+                                 progress=not quiet) for p in ltms]
             elif len(ltms) > 1 or ray_address is not None:
                 from robolethe.fleet.compute import sleep_many
 
-                reports = sleep_many(ltms, policy, encoder=encoder, now_ns=now,
+                reports = sleep_many(ltms, policy, encoder=encoders[0] if encoders else None,
+                                     now_ns=now,
                                      reclaim=not no_reclaim, progress=not quiet,
                                      ray_address=ray_address)
             else:

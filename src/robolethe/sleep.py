@@ -126,8 +126,10 @@ def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, encoder: 
     Args:
         ltm: the LTM file (or an open writable store).
         policy: preset name, TOML path or :class:`Policy`.
-        encoder: a trained encoder (object or model file) for policies with an encoding step;
-            stored in the LTM. Without one, the newest encoder already stored is used.
+        encoder: a trained encoder (object or model file) for policies with an encoding step,
+            or a list of them, one per image kind (a colour and a depth camera); stored in the
+            LTM. Each entity is encoded by the first one trained on its image kind. Without
+            one, the newest stored encoder of the entity's kind is used.
         now_ns: "now" for age-mode decay (default: the newest snapshot time in the LTM).
         reclaim: vacuum the file afterwards so that it shrinks.
         progress: show progress bars.
@@ -175,10 +177,10 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
         now_ns = max(newest.values()) if newest else 0
     needs_encoder = any(policy.rule_for(e).offline.encoding is not None for e in entities
                         if store.count(e))
-    model, encoder_id = None, None
+    choose = None
     if needs_encoder:
-        model, encoder_id = _encoder(store, encoder, encoder_storage)
-        report.encoder_hash = model.content_hash
+        choose = _Encoders(store, encoder, encoder_storage)
+        report.encoder_hash = choose.models[0][0].content_hash
 
     for eid in tqdm(entities, desc="sleep", unit="entity", disable=not progress):
         rule = policy.rule_for(eid)
@@ -196,12 +198,11 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
             seconds["decay"] += time.perf_counter() - start
 
         encoded_field = None
-        if offline.encoding is not None and model is not None:
+        if offline.encoding is not None and choose is not None:
             start = time.perf_counter()
             dtype = offline.tiers.latent_dtype if offline.tiers is not None else "float32"
-            encoded_field, info.encoded = _encode(store, eid, offline.encoding, model,
-                                                  encoder_id, progress,  # type: ignore[arg-type]
-                                                  dtype)
+            encoded_field, info.encoded = _encode(store, eid, offline.encoding, choose,
+                                                  progress, dtype)
             seconds["encoding"] += time.perf_counter() - start
 
         if offline.latent is not None:
@@ -300,8 +301,49 @@ def _decay(store: SQLiteWriter, eid: MemoryID, f: DecayFilter, marks: dict[str, 
                         sleep_mark=("decay", int(times[-1])))
 
 
-def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, model: Any,
-            encoder_id: int, progress: bool, dtype: str = "float32") -> tuple[str | None, int]:
+class _Encoders:
+    """The encoders of one sleep: the given ones (stored in the LTM), else the stored ones;
+    :meth:`for_field` picks the one trained on an image field's kind."""
+
+    def __init__(self, store: SQLiteWriter, encoder: Any, storage: str) -> None:
+        given = list(encoder) if isinstance(encoder, (list, tuple)) else [encoder]
+        self.store, self.given = store, encoder is not None
+        self.models = [_encoder(store, e, storage) for e in given]
+        self._stored: list[tuple[Any, int]] | None = None
+
+    def for_field(self, eid: MemoryID, name: str, spec: Any) -> tuple[Any, int]:
+        """``(model, encoder id)`` for an image field.
+
+        Raises:
+            EncoderError: no encoder of the field's kind (the message names the kinds).
+        """
+        from robolethe.encoders.wae import TrainedEncoder, frame_kind
+
+        channels = spec.shape[2:] if len(spec.shape) == 3 else ()
+        sample = np.zeros((1, 1, *channels), np.dtype(spec.dtype))
+        kind = frame_kind(sample)
+        for model, encoder_id in self.models:
+            if model.pixel_kind == kind:
+                return model, encoder_id
+        if not self.given:  # an older stored encoder may be of this kind
+            if self._stored is None:
+                self._stored = [(TrainedEncoder.from_bytes(self.store.encoder_weights(r.id)),
+                                 r.id) for r in reversed(self.store.encoders())]
+            for model, encoder_id in self._stored:
+                if model.pixel_kind == kind:
+                    return model, encoder_id
+        if len(self.models) == 1:
+            return self.models[0]  # its check_kind names both kinds
+        from robolethe.encoders.wae import EncoderError
+
+        kinds = ", ".join(m.pixel_kind for m, _ in self.models)
+        raise EncoderError(f"{eid} field {name!r} holds {kind} images, but the encoders take "
+                           f"{kinds}; train one on this entity (robolethe train-encoder LTM "
+                           "--entity ENTITY -o MODEL)")
+
+
+def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, choose: _Encoders,
+            progress: bool, dtype: str = "float32") -> tuple[str | None, int]:
     schema = store.schema(eid)
     fields = list(step.fields) if step.fields else [n for n, s in schema.items() if s.is_image]
     if not fields:
@@ -314,6 +356,7 @@ def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, model: Any,
     todo = np.setdiff1d(store.times(eid), done)
     if todo.size == 0:
         return name, 0
+    model, encoder_id = choose.for_field(eid, name, schema[name])
     bar = tqdm(total=int(todo.size), desc=f"encode {eid.entity}", unit="img", leave=False,
                disable=not progress)
     batch_t: list[int] = []
