@@ -156,3 +156,12 @@ def test_cli_sweep_errors_are_one_line(raw_ltm: Path, tmp_path: Path) -> None:
         assert result.exit_code == 2, result.output
         assert isinstance(result.exception, SystemExit)
         assert result.output.startswith("error:") and result.output.count("\n") == 1
+    folder_bag = make_robot_bag(tmp_path / "ros2_bag", 0.5)
+    before = sorted(p.name for p in folder_bag.iterdir())
+    for out in (folder_bag, folder_bag / "report"):
+        result = runner.invoke(cli, ["sweep", str(folder_bag), "--param", "similarity.d_min=1",
+                                     "-q", "-o", str(out)])
+        assert result.exit_code == 2, result.output
+        assert isinstance(result.exception, SystemExit)
+        assert result.output.startswith("error:") and result.output.count("\n") == 1
+    assert sorted(p.name for p in folder_bag.iterdir()) == before

@@ -138,6 +138,11 @@ def sweep_cmd(recording: tuple[str, ...], params: tuple[str, ...], policy: str, 
     folder = Path(out) if out else Path("reports") / "sweep" / (
         Path(recording[0]).name.rstrip("/") or "recording")
     try:
+        for given in map(Path, recording):
+            if given.is_dir() and (given.resolve() == folder.resolve()
+                                   or given.resolve() in folder.resolve().parents):
+                raise RoboletheError(f"-o {folder}: the report would go into the recording "
+                                     f"{given}, which sweep only reads; choose another folder")
         result = sweep(list(recording), list(params), policy, one_at_a_time=one_at_a_time,
                        topic_map=topic_map, progress=not quiet)
         paths = write_outputs(result, folder)
