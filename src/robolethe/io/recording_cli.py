@@ -118,12 +118,12 @@ def sweep_cmd(recording: tuple[str, ...], params: tuple[str, ...], policy: str, 
     """What a policy keeps of a recording for many parameter values, in one pass.
 
     RECORDING is an LTM file, an episode folder or a ROS bag (or the bags of one recording
-    split into files, in time order); it is decoded once, and every
-    entity's snapshots are read once and judged by one filter chain per value (the chain a
-    memory runs), so a 5-value sweep costs about one replay. Prints per value and entity the
-    kept snapshots and stored bytes and their shares, and writes them as a table, JSON and a
-    plot. Decay (offline) is applied as a first `sleep` would; the encoding and latent steps
-    and byte budgets are not (replay those).
+    split into files, in time order). It is decoded once, and every entity's snapshots are
+    read once and judged by one filter chain per value (the chain a memory runs): a further
+    value costs a filter pass over frames already decoded, not a decode. Prints per value and
+    entity the kept snapshots and stored bytes and their shares, and writes them as a table,
+    JSON and a plot. Decay (offline) is applied as a first `sleep` would; the encoding and
+    latent steps, storage tiers and byte budgets are not (replay those).
 
     \b
     Examples:
@@ -171,8 +171,10 @@ def fidelity_cmd(original: str, kept: str, entities: tuple[str, ...], json_path:
     or a bag; typically `replay`'s input and output). For every forgotten snapshot, its
     distance to the kept snapshot at or before it (what `at_or_before` answers), in the
     filters' metrics: MSE and cosine distance on images, position (m) and yaw (°) on poses,
-    Euclidean and MSE on other vectors; median, p95 and max per entity. For poses also the
-    error of the kept trajectory (kept poses interpolated) at every recorded time.
+    Euclidean and MSE on other vectors; median, p95 and max per entity, and how old the
+    stand-in is. Kept frames stored lossy or as latents are measured against the recording
+    too. For poses also the error of the kept trajectory (kept poses interpolated) at every
+    recorded time.
 
     \b
     Examples:
