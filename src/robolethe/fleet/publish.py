@@ -12,7 +12,8 @@ difference, so it is incremental and a retry after a crash duplicates nothing:
 3. what the store holds and the LTM no longer does, the robot forgot: deleted;
 4. the entities, ledger summary, encoders and the robot's row are replaced;
 5. if anything was deleted or replaced, the store is compacted (:meth:`FleetStore.compact`),
-   so forgotten bytes leave the object store.
+   so forgotten bytes leave the object store; otherwise the datasets that gathered many
+   small fragments are (:meth:`FleetStore.fragmented`).
 
 The LTM is only read (:func:`robolethe.store.reader.open_ltm`), alongside its writer.
 """
@@ -137,10 +138,27 @@ def publish(ltm: str | os.PathLike[str], store: FleetStore, robot: str, *,
 
         tick = time.perf_counter()
         gone: list[str] = []
+        waiting: list[Any] = []  # new rows of several entities go out in one commit
+        waiting_n = waiting_bytes = 0
+        totals = {"snapshots": 0, "nbytes": 0}
+
+        def send_waiting() -> None:
+            nonlocal waiting, waiting_n, waiting_bytes
+            if waiting:
+                import pyarrow as pa
+
+                store.append("snapshots", pa.concat_tables(waiting))
+                report.uploaded_bytes += waiting_bytes
+                if progress is not None:
+                    progress(waiting_n)
+            waiting, waiting_n, waiting_bytes = [], 0, 0
+
         for eid in reader.entities():
             report.entities += 1
             name = str(eid)
             times, nbytes = reader.sizes(eid)
+            totals["snapshots"] += len(times)
+            totals["nbytes"] += int(nbytes.sum())
             mine = held.pop(name, {})
             send = [int(t) for t, n in zip(times.tolist(), nbytes.tolist(), strict=True)
                     if mine.get(int(t)) != int(n)]
@@ -151,20 +169,27 @@ def publish(ltm: str | os.PathLike[str], store: FleetStore, robot: str, *,
             gone.extend(snapshot_key(robot, name, t) for t in mine if t not in present)
             new = [t for t in send if t not in mine]
             changed = [t for t in send if t in mine]
-            for times_sent, commit in ((new, store.append), (changed, store.upsert)):
-                for batch, n, nbytes_sent in _snapshot_batches(reader, robot, eid, times_sent,
-                                                               batch_bytes):
-                    commit("snapshots", batch)
-                    report.uploaded_bytes += nbytes_sent
-                    if progress is not None:
-                        progress(n)
+            for batch, n, nbytes_sent in _snapshot_batches(reader, robot, eid, new,
+                                                           batch_bytes):
+                waiting.append(batch)
+                waiting_n += n
+                waiting_bytes += nbytes_sent
+                if waiting_bytes >= batch_bytes:
+                    send_waiting()
+            for batch, n, nbytes_sent in _snapshot_batches(reader, robot, eid, changed,
+                                                           batch_bytes):
+                store.upsert("snapshots", batch)
+                report.uploaded_bytes += nbytes_sent
+                if progress is not None:
+                    progress(n)
+        send_waiting()
         for name, mine in held.items():  # entities the store has and the LTM does not
             gone.extend(snapshot_key(robot, name, t) for t in mine)
         report.seconds["snapshots"] = time.perf_counter() - tick
 
         tick = time.perf_counter()
         _publish_encoders(reader, store)
-        lat_up, lat_gone = _publish_latents(reader, store, robot, pose_id)
+        lat_up, lat_gone, lat_total = _publish_latents(reader, store, robot, pose_id)
         report.latents_uploaded = lat_up
         report.seconds["latents"] = time.perf_counter() - tick
 
@@ -175,14 +200,19 @@ def publish(ltm: str | os.PathLike[str], store: FleetStore, robot: str, *,
         report.seconds["delete"] = time.perf_counter() - tick
 
         tick = time.perf_counter()
-        _publish_meta(reader, store, robot, str(ltm))
+        _publish_meta(reader, store, robot, str(ltm), totals["snapshots"], totals["nbytes"],
+                      lat_total)
         report.seconds["metadata"] = time.perf_counter() - tick
 
-    if compact and (report.deleted or report.updated or report.latents_deleted):
+    if compact:
+        # After forgetting: so that the bytes leave the store. Otherwise when a dataset has
+        # gathered many small fragments (every commit adds one), which every scan opens.
         tick = time.perf_counter()
-        touched = ["snapshots", *[latents_name(d) for d in lat_gone]]
-        report.compaction = store.compact([n for n in touched if store.dataset(n) is not None])
-        report.seconds["compact"] = time.perf_counter() - tick
+        forgot = report.deleted or report.updated or report.latents_deleted
+        due = store.fragmented() if not forgot else store.names()
+        if due:
+            report.compaction = store.compact(due)
+            report.seconds["compact"] = time.perf_counter() - tick
     return report
 
 
@@ -293,9 +323,9 @@ def _publish_encoders(reader: SQLiteReader, store: FleetStore) -> None:
 
 
 def _publish_latents(reader: SQLiteReader, store: FleetStore, robot: str,
-                     pose_id: MemoryID | None) -> tuple[int, dict[int, list[str]]]:
-    """Upload the latents the store lacks; return how many, and per dimension the keys of
-    the robot's latents the LTM no longer has."""
+                     pose_id: MemoryID | None) -> tuple[int, dict[int, list[str]], int]:
+    """Upload the latents the store lacks; return how many, per dimension the keys of the
+    robot's latents the LTM no longer has, and how many latents the LTM holds."""
     import pyarrow as pa
 
     conn = reader._conn()
@@ -336,7 +366,7 @@ def _publish_latents(reader: SQLiteReader, store: FleetStore, robot: str,
                 schema=latents_schema(dim)), schema=latents_schema(dim))
             uploaded += len(part)
     gone = {dim: sorted(keys - present.get(dim, set())) for dim, keys in held.items()}
-    return uploaded, {d: k for d, k in gone.items() if k}
+    return uploaded, {d: k for d, k in gone.items() if k}, len(rows)
 
 
 def _poses(reader: SQLiteReader, pose_id: MemoryID | None) -> Callable[[int], list[float] | None]:
@@ -356,7 +386,10 @@ def _poses(reader: SQLiteReader, pose_id: MemoryID | None) -> Callable[[int], li
     return at
 
 
-def _publish_meta(reader: SQLiteReader, store: FleetStore, robot: str, source: str) -> None:
+def _publish_meta(reader: SQLiteReader, store: FleetStore, robot: str, source: str,
+                  snapshots: int, nbytes: int, latents: int) -> None:
+    """Replace the robot's entity, ledger and robot rows (the totals are the LTM's, which
+    the store now holds for this robot)."""
     import pyarrow as pa
 
     infos = [reader.info(e) for e in reader.entities()]
@@ -383,14 +416,7 @@ def _publish_meta(reader: SQLiteReader, store: FleetStore, robot: str, source: s
         "decisions": [int(r[3]) for r in summary], "first_ns": [int(r[4]) for r in summary],
         "last_ns": [int(r[5]) for r in summary]}, schema=schemas["ledger"]),
         replace_robot=robot)
-    snaps = store.scan("snapshots", ["nbytes"], f"robot = {quote(robot)}")
-    latents = 0
-    for dim in store.latent_dims():
-        t = store.scan(latents_name(dim), ["key"], f"robot = {quote(robot)}")
-        latents += 0 if t is None else t.num_rows
     store.upsert("robots", pa.table({
         "key": [robot], "source": [str(Path(source).absolute())],
-        "published_ns": [time.time_ns()],
-        "snapshots": [0 if snaps is None else snaps.num_rows],
-        "nbytes": [0 if snaps is None else int(np.sum(snaps.column("nbytes").to_numpy()))],
+        "published_ns": [time.time_ns()], "snapshots": [snapshots], "nbytes": [nbytes],
         "latents": [latents]}, schema=schemas["robots"]))

@@ -44,6 +44,12 @@ __all__ = ["META_DATASETS", "CompactReport", "DatasetStats", "FleetStore", "chec
 #: The datasets every publish writes besides the snapshots and latents.
 META_DATASETS = ("entities", "ledger", "encoders", "robots")
 _LATENTS = re.compile(r"^latents_d([0-9]+)$")
+#: Compaction merges small fragments up to this many rows: a fragment that reached it is
+#: not rewritten again (Lance's default, 1 Mi rows, would rewrite the growing fragment on
+#: every compaction), and a scan opens few files.
+TARGET_ROWS = 16384
+#: A publish compacts a dataset that has gathered more fragments than this.
+FRAGMENT_LIMIT = 32
 #: Options that keep an unreachable endpoint from retrying for minutes (overridable).
 _QUICK_FAIL = {"connect_timeout": "5s", "client_max_retries": "3",
                "client_retry_timeout": "30s"}
@@ -371,6 +377,15 @@ class FleetStore:
 
     # --- compaction: forgotten bytes leave the store ------------------------------------
 
+    def fragmented(self, limit: int = FRAGMENT_LIMIT) -> list[str]:
+        """Datasets with more than ``limit`` fragments (each scan opens every fragment)."""
+        out = []
+        for name in self.names():
+            ds = self._open(name)
+            if ds is not None and len(ds.get_fragments()) > limit:
+                out.append(name)
+        return out
+
     def compact(self, names: Sequence[str] | None = None,
                 prune_unverified: bool = False) -> CompactReport:
         """Rewrite fragments holding deleted rows, then remove every version but the newest.
@@ -395,8 +410,9 @@ class FleetStore:
             if ds is None:
                 continue
             try:
-                metrics = ds.optimize.compact_files(materialize_deletions=True,
-                                                    materialize_deletions_threshold=0.0)
+                metrics = ds.optimize.compact_files(
+                    target_rows_per_fragment=TARGET_ROWS, materialize_deletions=True,
+                    materialize_deletions_threshold=0.0)
                 report.fragments_removed[name] = int(metrics.fragments_removed)
                 report.fragments_added[name] = int(metrics.fragments_added)
                 ds = self._open(name)
