@@ -10,11 +10,11 @@ In one run, on this machine:
   and as Ray tasks on a local Ray instance (``--workers`` CPUs), on two copies, and checks
   that both give the same LTMs;
 - publishes every slept LTM into a Lance store on a local S3-compatible server (moto in its own
-  process, on 127.0.0.1) and into a ``file://`` store: MB/s and snapshots/s, then a
-  re-publish with nothing new;
+  process, on 127.0.0.1) and into a ``file://`` store: MB/s and snapshots/s (published
+  without compaction), then one compaction and a re-publish with nothing new;
 - asks the fleet "where did each robot last see it?" (last-seen over every robot, and with a
   robot filter), the Timeline ``at_or_before`` across robots with data, and the latent kNN
-  ("snapshots like this one", k = 10): median latency;
+  ("snapshots like this one", k = 10): median latency, before and after the compaction;
 - sleeps ten robots again (age-mode decay: what is older than half the recording) and
   re-publishes them: forgetting propagated, compacted, and the forgotten bytes checked
   absent from every object.
@@ -134,6 +134,42 @@ def start_moto() -> tuple[subprocess.Popen[bytes], str]:
     raise SystemExit("moto's S3 server did not start")
 
 
+def fragments(endpoint: str) -> int:
+    from robolethe.fleet.store import FleetStore
+
+    ds = FleetStore("s3://fleet/site", endpoint=endpoint, storage_options=CREDS
+                    ).dataset("snapshots")
+    return 0 if ds is None else len(ds.get_fragments())
+
+
+def queries(endpoint: str, par: list[Path], n: int) -> dict[str, float]:
+    """Median latencies (ms) of the fleet queries, through a read-only store opened as a
+    site's query service opens it."""
+    from robolethe.fleet.query import FleetTimeline, similar
+    from robolethe.fleet.store import FleetStore
+
+    store = FleetStore("s3://fleet/site", endpoint=endpoint, storage_options=CREDS)
+    fleet = FleetTimeline(store)
+    with open_ltm(par[0]) as m:
+        end = int(m.latest(IMAGE_ID).time_ns)
+        times, _, _ = m.latents(IMAGE_ID)
+    cuts = np.random.default_rng(0).integers(0, end, 20)
+    some = [f"robot-{i:03d}" for i in range(0, n, max(1, n // 5))][:5]
+    got = {
+        "last_seen_all_robots": median_ms(lambda i: fleet.last_seen(POSE, int(cuts[i])), 20),
+        "last_seen_5_robots": median_ms(
+            lambda i: FleetTimeline(store, some).last_seen(POSE, int(cuts[i])), 20),
+        "at_or_before_fleet_with_image": median_ms(
+            lambda i: fleet.at_or_before(IMAGE_ID, int(cuts[i])), 20),
+        "knn_k10_all_robots": median_ms(
+            lambda i: similar(store, like=("robot-000", IMAGE_ID, int(times[i])), k=10), 20),
+        "knn_k10_5_robots": median_ms(
+            lambda i: similar(store, like=("robot-000", IMAGE_ID, int(times[i])), k=10,
+                              robots=some), 20),
+    }
+    return {k: round(v, 1) for k, v in got.items()}
+
+
 def median_ms(fn: Any, repeats: int) -> float:
     times = []
     for i in range(repeats):
@@ -161,7 +197,6 @@ def main(argv: list[str]) -> dict[str, Any]:
     from robolethe.encoders.wae import TrainedEncoder, WAEConfig
     from robolethe.fleet.compute import sleep_many
     from robolethe.fleet.publish import publish
-    from robolethe.fleet.query import FleetTimeline, similar
     from robolethe.fleet.store import FleetStore
 
     paths, gen_s = memories(n, minutes, args.workers)
@@ -229,42 +264,34 @@ def main(argv: list[str]) -> dict[str, Any]:
                                      "snapshots": snaps,
                                      "MB_per_s": round(sent / wall / 1e6, 2),
                                      "snapshots_per_s": round(snaps / wall, 1)}
+            print(f"publish {n} robots to {label}: {sent / 1e6:.1f} MB, {snaps} snapshots in "
+                  f"{wall:.1f} s = {sent / wall / 1e6:.2f} MB/s, {snaps / wall:.0f} snapshots/s",
+                  flush=True)
+            if key == "s3":
+                out["query_ms_uncompacted"] = queries(endpoint, par, n)
+                print(f"  queries before compaction ({fragments(endpoint)} snapshot fragments)"
+                      ", median of 20, ms: " + ", ".join(
+                          f"{k} {v}" for k, v in out["query_ms_uncompacted"].items()),
+                      flush=True)
             t0 = time.perf_counter()
-            again = publish(par[0], store, "robot-000")
+            report = store.compact()
+            out[f"compact_after_publish_{key}_s"] = round(time.perf_counter() - t0, 2)
+            t0 = time.perf_counter()
+            again = publish(par[0], store, "robot-000", compact=False)
             out[f"republish_nothing_new_{key}_s"] = round(time.perf_counter() - t0, 3)
             assert again.uploaded == again.updated == again.deleted == 0
-            print(f"publish {n} robots to {label}: {sent / 1e6:.1f} MB, {snaps} snapshots in "
-                  f"{wall:.1f} s = {sent / wall / 1e6:.2f} MB/s, {snaps / wall:.0f} snapshots/s;"
-                  f" re-publish with nothing new {out[f'republish_nothing_new_{key}_s']} s",
-                  flush=True)
+            print(f"  then compaction {out[f'compact_after_publish_{key}_s']} s "
+                  f"({sum(report.fragments_removed.values())} fragments merged into "
+                  f"{sum(report.fragments_added.values())}); a re-publish with nothing new "
+                  f"{out[f'republish_nothing_new_{key}_s']} s", flush=True)
 
-        # queries through a read-only store, as a site's query service opens it
-        store = FleetStore("s3://fleet/site", endpoint=endpoint, storage_options=CREDS)
-        fleet = FleetTimeline(store)
-        with open_ltm(par[0]) as m:
-            end = int(m.latest(IMAGE_ID).time_ns)
-            times, _, _ = m.latents(IMAGE_ID)
-        rng = np.random.default_rng(0)
-        cuts = rng.integers(0, end, 20)
-        some = [f"robot-{i:03d}" for i in range(0, n, max(1, n // 5))][:5]
-        out["query_ms"] = {
-            "last_seen_all_robots": median_ms(lambda i: fleet.last_seen(POSE, int(cuts[i])), 20),
-            "last_seen_5_robots": median_ms(
-                lambda i: FleetTimeline(store, some).last_seen(POSE, int(cuts[i])), 20),
-            "at_or_before_fleet_with_image": median_ms(
-                lambda i: fleet.at_or_before(IMAGE_ID, int(cuts[i])), 20),
-            "knn_k10_all_robots": median_ms(
-                lambda i: similar(store, like=("robot-000", IMAGE_ID, int(times[i])), k=10),
-                20),
-            "knn_k10_5_robots": median_ms(
-                lambda i: similar(store, like=("robot-000", IMAGE_ID, int(times[i])), k=10,
-                                  robots=some), 20),
-        }
-        out["query_ms"] = {k: round(v, 1) for k, v in out["query_ms"].items()}
-        stats = {s.name: s for s in store.stats()}
+        out["query_ms"] = queries(endpoint, par, n)
+        print(f"queries after compaction ({fragments(endpoint)} snapshot fragments), median of "
+              "20, ms: " + ", ".join(f"{k} {v}" for k, v in out["query_ms"].items()),
+              flush=True)
+        stats = {s.name: s for s in FleetStore("s3://fleet/site", endpoint=endpoint,
+                                               storage_options=CREDS).stats()}
         out["fleet_rows"] = {name: s.rows for name, s in stats.items()}
-        print("queries (median of 20, ms): " + ", ".join(f"{k} {v}" for k, v in
-                                                       out["query_ms"].items()), flush=True)
         print("fleet rows: " + ", ".join(f"{k} {v}" for k, v in out["fleet_rows"].items()))
 
         # --- forgetting propagates: sleep ten robots harder, re-publish ----------------------
