@@ -186,6 +186,25 @@ def test_a_retry_after_a_crash_mid_publish_duplicates_nothing(s3, memories, monk
     assert _published(store, "r1") == _stored(memories[1])
 
 
+def test_a_robot_publishes_while_it_records(s3, tmp_path):
+    endpoint, _ = s3
+    store = _store(endpoint, "live")
+    path = tmp_path / "live.ltm"
+    stream = list(generate(StreamConfig(duration_s=4.0, width=64, height=48, joints_hz=20.0,
+                                        seed=9)))
+    with Memory(path, policy="none") as mem:  # the robot's writer stays open throughout
+        for eid, t, fields in stream[:len(stream) // 2]:
+            mem.commit(eid, t, fields)
+        mem.flush()
+        first = publish(path, store, "live")
+        for eid, t, fields in stream[len(stream) // 2:]:
+            mem.commit(eid, t, fields)
+        mem.flush()
+        second = publish(path, store, "live")
+        assert _published(store, "live") == _stored(path)
+    assert first.uploaded > 0 and second.uploaded > 0 and second.unchanged == first.uploaded
+
+
 def test_rows_sent_twice_by_two_publishers_of_one_robot_are_repaired(s3, memories):
     endpoint, _ = s3
     store = _store(endpoint, "twice")
