@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from robolethe import Memory
+from robolethe import Memory, open_ltm
 from robolethe.cli import cli
 from robolethe.filters.distance import reference_distance
 from robolethe.io import BagError
@@ -117,6 +117,11 @@ def test_nothing_forgotten_means_no_distances(pair: tuple[Path, Path]) -> None:
     assert "nothing forgotten" in report.summary()
 
 
+def _kept_is_an_ltm(path: Path) -> bool:
+    with open_ltm(path) as store:
+        return store.count(IMG) == 3
+
+
 def test_replay_with_fidelity_on_a_bag(tmp_path: Path) -> None:
     bag = make_robot_bag(tmp_path / "robot.mcap")
     report = replay(bag, tmp_path / "kept.ltm", "table1-6", fidelity=True)
@@ -145,17 +150,60 @@ def test_cli_fidelity_json_and_errors(pair: tuple[Path, Path], tmp_path: Path) -
     assert "position (m)" in result.output and "no stand-in" in result.output
     doc = json.loads((tmp_path / "f.json").read_text())
     entry = next(e for e in doc["entities"] if e["entity"] == IMG)
-    assert entry["forgotten"] == 7 and entry["units"]["mse"] == "intensity²"
+    assert entry["forgotten"] == 7 and entry["units"]["mse"].startswith("pixel value²")
     only = runner.invoke(cli, ["fidelity", str(raw), str(kept), "--entity", "RobotState", "-q"])
     assert only.exit_code == 0 and IMG not in only.output and POSE in only.output
     other = tmp_path / "other.ltm"
     with Memory(other) as mem:
         mem.commit("Vision/ImageRGB/x/y", T0, {"image": np.zeros((8, 8, 3), np.uint8)})
     for args in ([str(raw), str(other)], [str(raw), str(tmp_path / "missing.ltm")],
-                 [str(raw), str(kept), "--entity", "Nothing"]):
+                 [str(raw), str(kept), "--entity", "Nothing"],
+                 [str(raw), str(kept), "--json", str(kept)]):  # never over an input
         bad = runner.invoke(cli, ["fidelity", *args, "-q"])
         assert bad.exit_code == 2, bad.output
         assert isinstance(bad.exception, SystemExit)
         assert bad.output.startswith("error:") and bad.output.count("\n") == 1
+    assert _kept_is_an_ltm(kept)
     with pytest.raises(BagError, match="none of the entities"):
         fidelity(raw, other)
+
+
+def test_raw_messages_get_only_the_stand_in_age(tmp_path: Path) -> None:
+    raw = "Raw/Unknown/ros/battery_level"
+    for name, keep in (("all.ltm", range(6)), ("some.ltm", (0, 3))):
+        with Memory(tmp_path / name) as mem:
+            for i in keep:
+                mem.commit(raw, T0 + i * STEP, {"raw": f"AAAA{i}", "nbytes": 5})
+    report = fidelity(tmp_path / "all.ltm", tmp_path / "some.ltm")
+    e = report.entity(raw)
+    assert e.kind == "other" and e.forgotten == 4
+    assert list(e.standin) == ["age"]
+    assert e.standin["age"].max == pytest.approx(0.2)  # 1, 2 answered by 0; 4, 5 by 3
+
+
+def test_kept_frames_stored_lossy_are_measured_against_the_recording(tmp_path: Path) -> None:
+    bag = make_robot_bag(tmp_path / "robot.mcap")
+    policy = tmp_path / "lossy.toml"
+    policy.write_text('name = "lossy"\n[[rule]]\nmatch = "Vision"\n'
+                      "[rule.online.similarity]\nd_min = 50\nn = 1\n"
+                      '[rule.offline.tiers]\nlossy_after = "1 s"\ncodec = "jpeg"\n'
+                      "quality = 30\n")
+    report = replay(bag, tmp_path / "kept.ltm", policy, fidelity=True)
+    assert report.fidelity is not None
+    cam = report.fidelity.entity(CAMERA)
+    lossy = cam.not_as_recorded["mse"]
+    # frames older than 1 s at the end (2 of the 3 s) are JPEG q30: not what was recorded
+    assert 0 < lossy.count < cam.kept
+    assert lossy.median is not None and lossy.median > 0
+    assert "kept lossy/latent MSE" in report.fidelity.summary()
+
+
+def test_fidelity_of_what_filter_wrote(tmp_path: Path) -> None:
+    from robolethe.io import filter_bag
+
+    bag = make_robot_bag(tmp_path / "robot.mcap")
+    done = filter_bag(bag, tmp_path / "small.mcap", "table1-6")
+    report = fidelity(bag, tmp_path / "small.mcap")
+    cam = report.entity(CAMERA)
+    assert cam.kept == done.topics["/camera/image_raw"].written
+    assert cam.forgotten == 90 - cam.kept and cam.standin["mse"].count == cam.forgotten

@@ -62,9 +62,10 @@ def imu_msg(store: Any, t: int, i: int) -> Any:
 
 
 def write_camera_bag(path: Path, grey: list[np.ndarray], depth: list[np.ndarray] | None = None,
-                     imu: bool = True) -> Path:
-    """A camera recording: grey Image (mono8) and 16UC1 depth Image at 10 Hz, Imu at 50 Hz."""
-    with BagWriter(path) as w:
+                     imu: bool = True, storage: str = "mcap") -> Path:
+    """A camera recording: grey Image (mono8) and 16UC1 depth Image at 10 Hz, Imu at 50 Hz
+    (``path``'s suffix picks ROS 1 .bag, .mcap, .db3 or a ROS 2 folder of ``storage``)."""
+    with BagWriter(path, storage=storage) as w:
         s = w.typestore
         cam = w.add_topic("/camera/image_raw", T.IMAGE)
         dep = w.add_topic("/camera/depth", T.IMAGE) if depth is not None else None
@@ -90,7 +91,7 @@ def refused(result: Result) -> str:
     """A one-line `error:` and exit 2, no traceback."""
     assert isinstance(result.exception, SystemExit) and result.exit_code == 2, \
         (repr(result.exception), result.output)
-    assert result.output.strip().splitlines()[-1].startswith("error: "), result.output
+    assert result.output.strip().splitlines()[-1].lower().startswith("error: "), result.output
     assert "Traceback" not in result.output
     return result.output
 
@@ -255,11 +256,14 @@ def test_every_kind_encodes_at_any_resolution() -> None:
 # --- item 2: unknown types stored raw, from ROS 1, ROS 2 and MCAP -------------------------
 
 
-@pytest.mark.parametrize("name", ["imu.bag", "imu.mcap", "imu_db3"])
-def test_unknown_types_ingest_and_filter_raw_from_every_bag_kind(tmp_path: Path,
-                                                                 name: str) -> None:
+@pytest.mark.parametrize(("name", "storage"), [("imu.bag", "mcap"), ("imu.mcap", "mcap"),
+                                               ("imu.db3", "sqlite3"), ("imu_ros2", "sqlite3")])
+def test_unknown_types_ingest_and_filter_raw_from_every_bag_kind(tmp_path: Path, name: str,
+                                                                 storage: str) -> None:
     grey = [np.full((12, 16), 10 * i, np.uint8) for i in range(4)]
-    bag = write_camera_bag(tmp_path / name, grey)
+    bag = write_camera_bag(tmp_path / name, grey, storage=storage)
+    with BagReader(bag) as b:
+        assert b.storage == {"imu.bag": "ros1", "imu.mcap": "mcap"}.get(name, "sqlite3")
     runner = CliRunner()
     ltm = tmp_path / "raw.ltm"
     ok(runner.invoke(cli, ["ingest", str(bag), "-o", str(ltm), "--unknown", "raw",
@@ -337,3 +341,285 @@ def test_tiny_images_export_as_images(tmp_path: Path, suffix: str) -> None:
                 np.testing.assert_array_equal(C.decode_compressed(msg), frames["rgb8"])
                 seen += 1
     assert seen == 15
+
+
+# --- item 6: the smaller defects -----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small_ltm(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A bag-recorded LTM (absolute times from 2023): 6 grey frames at 10 Hz, 30 Imu raw."""
+    folder = tmp_path_factory.mktemp("small")
+    grey = [np.full((12, 16), 20 * i, np.uint8) for i in range(6)]
+    bag = write_camera_bag(folder / "small.mcap", grey)
+    ingest([bag], folder / "small.ltm", unknown="raw")
+    return folder / "small.ltm"
+
+
+def test_query_times_relative_wall_clock_and_out_of_range(small_ltm: Path) -> None:
+    runner = CliRunner()
+
+    def times(*args: str) -> list[int]:
+        out = ok(runner.invoke(cli, ["query", str(small_ltm), MONO, "--no-data", "--json",
+                                     *args])).output
+        import json
+
+        return [json.loads(line)["time_ns"] for line in out.splitlines()]
+
+    assert times("--at", "+300ms") == [T0 + 300_000_000]
+    assert times("--before", "+0.25s") == [T0 + 200_000_000]
+    # T0 is 2023-11-14T22:13:20Z; a wall-clock time without an offset is UTC
+    assert times("--at", "2023-11-14T22:13:20.4Z") == [T0 + 400_000_000]
+    assert times("--at", "2023-11-14T23:13:20.4+01:00") == [T0 + 400_000_000]
+    assert times("--range", "+100ms", "2023-11-14T22:13:20.3") == [
+        T0 + k * 100_000_000 for k in (1, 2, 3)]
+    assert times("--at", str(T0 + 100_000_000)) == [T0 + 100_000_000]  # absolute ns as before
+    for bad in (["--range", "0", "99999999999999999999"], ["--at", "+99999999999999999999"],
+                ["--at", "2023-13-45T00:00"], ["--at", "-3s"]):
+        refused(runner.invoke(cli, ["query", str(small_ltm), MONO, *bad]))
+    text = refused(runner.invoke(cli, ["query", str(small_ltm), MONO, "--at",
+                                       f"+{2**63 - 1 - T0 + 1}"]))
+    assert "after the store's last time" in text
+
+
+def test_ledger_prefix_limit_and_cut(small_ltm: Path) -> None:
+    runner = CliRunner()
+    result = ok(runner.invoke(cli, ["ledger", str(small_ltm), "--entity", "Vision"]))
+    rows = result.output.strip().splitlines()
+    assert len(rows) == 6 and all(r.startswith(MONO + "@") for r in rows)
+    all_rows = ok(runner.invoke(cli, ["ledger", str(small_ltm), "--limit", "0"])).output
+    assert len(all_rows.strip().splitlines()) == 36  # 6 frames + 30 Imu, none forgotten
+    cut = runner.invoke(cli, ["ledger", str(small_ltm), "--limit", "5"])
+    assert ok(cut).stdout.count("\n") == 5
+    assert "showed 5 of 36 decisions" in cut.stderr and "--limit 0" in cut.stderr
+    assert "showed" not in ok(runner.invoke(cli, ["ledger", str(small_ltm),
+                                                  "--limit", "0"])).stderr
+    one = ok(runner.invoke(cli, ["ledger", str(small_ltm), "--entity", MONO, "--at", "+0.2s"]))
+    assert one.stdout.strip().splitlines() == [
+        line for line in rows if line.startswith(f"{MONO}@{T0 + 200_000_000} ")]
+    text = refused(runner.invoke(cli, ["ledger", str(small_ltm), "--entity", "Vison"]))
+    assert "no entity under Vison" in text and MONO in text
+
+
+def test_detector_check_and_preview_on_a_bag_recording(small_ltm: Path, tmp_path: Path) -> None:
+    runner = CliRunner()
+    folder = tmp_path / "not_an_episode"
+    folder.mkdir()
+    (folder / "raw.ltm").write_bytes(small_ltm.read_bytes())
+    assert "episode.json" in refused(runner.invoke(cli, ["detector-check", str(folder)]))
+    out = tmp_path / "sheet.png"
+    result = ok(runner.invoke(cli, ["preview", str(small_ltm), "-n", "4", "-o", str(out)]))
+    assert str(out) in result.output
+    sheet = cv2.imread(str(out))
+    assert sheet is not None and sheet.shape[1] == 6 * 16  # six columns of 16-pixel frames
+    text = refused(runner.invoke(cli, ["preview", str(small_ltm), "--entity", "Raw/Imu/imu/data"]))
+    assert "no image entity" in text and MONO in text
+
+
+def test_policy_mistakes_are_said(small_ltm: Path, tmp_path: Path) -> None:
+    from robolethe import Memory
+    from robolethe.policy import PolicyWarning
+
+    runner = CliRunner()
+    age = tmp_path / "age.toml"
+    age.write_text('name = "age"\n[[rule]]\nmatch = "*"\n[rule.offline.decay]\nmode = "age"\n'
+                   'function = "exponential"\na_min = 0.5\n')
+    assert "tau_s" in refused(runner.invoke(cli, ["policy", "show", str(age)]))
+    ltm = tmp_path / "s.ltm"
+    ltm.write_bytes(small_ltm.read_bytes())
+    assert "tau_s" in refused(runner.invoke(cli, ["sleep", str(ltm), "--policy", str(age)]))
+    typo = tmp_path / "typo.toml"
+    typo.write_text('name = "typo"\n[[rule]]\nmatch = "Vison"\n'
+                    "[rule.online.frequency]\ndelta_wait_ms = 200\n")
+    result = ok(runner.invoke(cli, ["sleep", str(ltm), "--policy", str(typo), "-q"]))
+    assert "warning: policy typo: rule match = 'Vison' matches no entity" in result.stderr
+    bag = write_camera_bag(tmp_path / "b.mcap", [np.zeros((8, 8), np.uint8)] * 3, imu=False)
+    result = ok(runner.invoke(cli, ["ingest", str(bag), "-o", str(tmp_path / "i.ltm"),
+                                    "--policy", str(typo), "--no-progress"]))
+    assert "'Vison' matches no entity" in result.output
+    result = ok(runner.invoke(cli, ["filter", str(bag), str(tmp_path / "f.mcap"), "--policy",
+                                    str(typo), "--no-progress"]))
+    assert "'Vison' matches no entity" in result.output
+    with pytest.warns(PolicyWarning, match="Vison"):
+        with Memory(tmp_path / "m.ltm", policy=typo) as mem:
+            mem.commit(MONO, T0, {"image": np.zeros((8, 8), np.uint8)})
+    with warnings_as_errors():  # a preset's rules need not all match (no warning)
+        with Memory(tmp_path / "p.ltm", policy="table1-6") as mem:
+            mem.commit(MONO, T0, {"image": np.zeros((8, 8), np.uint8)})
+
+
+def warnings_as_errors() -> Any:
+    import warnings
+
+    from robolethe.policy import PolicyWarning
+
+    ctx = warnings.catch_warnings()
+    ctx.__enter__()
+    warnings.simplefilter("error", PolicyWarning)
+
+    class _Exit:
+        def __enter__(self) -> None:
+            return None
+
+        def __exit__(self, *exc: Any) -> None:
+            ctx.__exit__(*exc)
+
+    return _Exit()
+
+
+def test_append_of_the_same_bag_reports_every_dropped_duplicate(tmp_path: Path) -> None:
+    bag = write_camera_bag(tmp_path / "b.bag", [np.full((8, 8), i, np.uint8) for i in range(4)])
+    ingest([bag], tmp_path / "a.ltm", unknown="raw")
+    report = ingest([bag], tmp_path / "a.ltm", unknown="raw", append=True)
+    assert report.out_of_order == {MONO: 4, "Raw/Imu/imu/data": 20}
+    assert report.stored == {MONO: 4, "Raw/Imu/imu/data": 20}
+    assert "dropped 4 snapshots not newer" in report.summary()
+
+
+def test_max_bytes_stores_what_fits_then_raises(tmp_path: Path) -> None:
+    from robolethe import Memory
+    from robolethe.errors import StoreError
+
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (100, 100, 100), np.uint8)  # 10 kB each, incompressible
+    ltm = tmp_path / "capped.ltm"
+    mem = Memory(ltm, policy="none", capacity=100, max_bytes=1_000_000)
+    for i, f in enumerate(frames):
+        mem.commit(MONO, T0 + i, {"image": f})
+    with pytest.raises(StoreError, match="not stored") as caught:
+        mem.flush()  # one batch of 100 that does not fit
+    with pytest.raises(StoreError):
+        mem.close()
+    with open_ltm(ltm) as store:
+        stored = store.count(MONO)
+        kept = list(store.iter_forward(MONO))
+    unstored = int(str(caught.value).split(" kept snapshots")[0].rsplit(" ", 1)[-1])
+    assert 50 < stored < 100 and stored + unstored == 100  # what fits, not 0 of 100
+    assert ltm.stat().st_size <= 1_000_000
+    for snap, want in zip(kept, frames, strict=False):  # the first ones, in order, intact
+        np.testing.assert_array_equal(snap["image"], want)
+
+
+def test_dry_run_prints_a_map_that_ingests_the_same(tmp_path: Path) -> None:
+    grey = [np.full((12, 16), 10 * i, np.uint8) for i in range(3)]
+    depth = [np.full((12, 16), 1000 + i, np.uint16) for i in range(3)]
+    bag = write_camera_bag(tmp_path / "b.bag", grey, depth)
+    runner = CliRunner()
+    text = ok(runner.invoke(cli, ["ingest", str(bag), "-o", str(tmp_path / "x.ltm"),
+                                  "--dry-run"])).output
+    assert "<" not in text and "…" not in text  # no placeholder names
+    from robolethe.io import TopicMap
+
+    tmap = TopicMap.from_toml(text)
+    assert {r.topic: str(r.entity) for r in tmap.topics} == {
+        "/camera/image_raw": MONO, "/camera/depth": DEPTH, "/imu/data": "Raw/Imu/imu/data"}
+    edited = tmp_path / "map.toml"
+    edited.write_text(text.replace(f'entity = "{DEPTH}"',
+                                   'entity = "Vision/ImageDepth/castle/depth"'))
+    ok(runner.invoke(cli, ["ingest", str(bag), "-o", str(tmp_path / "m.ltm"), "--map",
+                           str(edited), "--unknown", "raw", "--no-progress"]))
+    with open_ltm(tmp_path / "m.ltm") as store:
+        assert sorted(map(str, store.entities())) == [
+            "Raw/Imu/imu/data", "Vision/ImageDepth/castle/depth", MONO]
+
+
+def test_quiet_experiment_demo_policy_and_serve_help(monkeypatch: pytest.MonkeyPatch) -> None:
+    from robolethe.errors import RoboletheError
+    from robolethe.eval import cli as eval_cli
+
+    seen: dict[str, Any] = {}
+
+    def episodes(dirs: Any, duration: float, *args: Any, progress: bool = True,
+                 **kw: Any) -> list[Path]:
+        seen["episodes"] = progress
+        return [Path("ep")]
+
+    def encoder(eps: Any, path: Path, steps: Any, *args: Any, progress: bool = True,
+                **kw: Any) -> Any:
+        seen["encoder"] = progress
+        raise RoboletheError("stop here")  # the rest is the experiment itself
+
+    monkeypatch.setattr(eval_cli, "ensure_episodes", episodes)
+    monkeypatch.setattr(eval_cli, "ensure_encoder", encoder)
+    runner = CliRunner()
+    assert "stop here" in refused(runner.invoke(cli, ["experiment", "--quick", "-q"]))
+    assert seen == {"episodes": False, "encoder": False}
+    monkeypatch.undo()
+    help_text = ok(runner.invoke(cli, ["demo", "--help"])).output
+    assert "table1-16" in help_text and "--synthetic table1-6" in " ".join(help_text.split())
+    serve = ok(runner.invoke(cli, ["serve", "--help"])).output.splitlines()
+    assert any(line.strip().startswith("robolethe serve --memory Vision") for line in serve)
+    assert any(line.strip() == "robolethe names" for line in serve)
+
+
+def test_a_custom_ros1_type_with_a_header_is_stored_raw_and_exports_as_ros2(
+        tmp_path: Path) -> None:
+    """A type only the bag defines (ROS 1 definition with a Header): converted to CDR with
+    the ROS 2 Header and the bag's own definition of the rest."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    store.register(get_types_from_msg(
+        "std_msgs/Header header\nstring label\nfloat64[] values\ngeometry_msgs/Point where\n",
+        "my_msgs/msg/Status"))
+    types = store.types
+    bag = tmp_path / "custom.bag"
+    with Writer(bag) as w:
+        conn = w.add_connection("/status", "my_msgs/msg/Status", typestore=store)
+        for i in range(3):
+            msg = types["my_msgs/msg/Status"](
+                header=types["std_msgs/msg/Header"](
+                    seq=i, stamp=types["builtin_interfaces/msg/Time"](sec=5 + i, nanosec=7),
+                    frame_id="base"),
+                label=f"ok{i}", values=np.arange(i, dtype=np.float64),
+                where=types["geometry_msgs/msg/Point"](x=1.0 * i, y=2.0, z=3.0))
+            w.write(conn, (5 + i) * 10**9, store.serialize_ros1(msg, "my_msgs/msg/Status"))
+    ingest([bag], tmp_path / "c.ltm", unknown="raw")
+    export(tmp_path / "c.ltm", tmp_path / "c.mcap")
+    with BagReader(tmp_path / "c.mcap") as b:
+        got = [b.deserialize(d, c) for c, _, d in b.messages() if c.topic == "/status"]
+    assert [(m.label, list(m.values), m.where.x, m.header.frame_id, m.header.stamp.nanosec)
+            for m in got] == [(f"ok{i}", list(range(i)), float(i), "base", 7) for i in range(3)]
+
+
+@needs_visp
+def test_a_grey_and_a_depth_camera_sleep_with_one_encoder_each(castle_ltm: Path,
+                                                               tmp_path: Path) -> None:
+    from robolethe.encoders.episodes import train_on_episodes
+    from robolethe.encoders.wae import TrainedEncoder, WAEConfig
+    from robolethe.store import SQLiteWriter
+
+    config = WAEConfig(image_size=16, latent_dim=4, steps=2, batch_size=4, max_frames=8)
+    models = {}
+    for entity in (MONO, DEPTH):
+        models[entity] = train_on_episodes([castle_ltm], config, entity=entity, num_threads=1)
+        models[entity].save(tmp_path / f"{entity.split('/')[1]}.model")
+    assert {m.pixel_kind for m in models.values()} == {"mono8", "depth16"}
+    policy = tmp_path / "vision.toml"
+    policy.write_text('name = "vision"\n[[rule]]\nmatch = "Vision"\n'
+                      "[rule.offline.encoding]\nencoder = \"wae\"\n")
+    runner = CliRunner()
+    ltm = tmp_path / "both.ltm"
+    ltm.write_bytes(castle_ltm.read_bytes())
+    grey_only = ["sleep", str(ltm), "--policy", str(policy), "-q",
+                 "--encoder", str(tmp_path / "ImageMono.model")]
+    text = refused(runner.invoke(cli, grey_only))
+    assert DEPTH in text and "depth16" in text and "mono8" in text
+    ok(runner.invoke(cli, [*grey_only, "--encoder", str(tmp_path / "ImageDepth.model")]))
+    with open_ltm(ltm) as store:
+        for entity, model in models.items():
+            times, vectors, encoder_id = store.latents(entity)
+            assert len(times) == 24
+            assert next(e for e in store.encoders() if e.id == encoder_id).hash == \
+                model.content_hash
+    # Without --encoder, each entity gets the stored encoder of its kind.
+    again = tmp_path / "stored.ltm"
+    again.write_bytes(castle_ltm.read_bytes())
+    with SQLiteWriter(again, create=False) as w:
+        for model in models.values():
+            w.add_encoder("wae", model.content_hash, model.config.to_json(), model.to_bytes())
+    ok(runner.invoke(cli, ["sleep", str(again), "--policy", str(policy), "-q"]))
+    with open_ltm(again) as store:
+        assert all(len(store.latents(e)[0]) == 24 for e in models)
+    assert isinstance(models[MONO], TrainedEncoder)

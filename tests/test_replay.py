@@ -48,8 +48,9 @@ def camera_frame(t_s: float, rng: np.random.Generator, wall: np.ndarray) -> np.n
     return np.clip(view + noise, 0, 255).astype(np.uint8)
 
 
-def make_robot_bag(path: Path, seconds: float = 3.0) -> Path:
-    """The bag of the module docstring (MCAP, ROS 1 .bag or a ROS 2 folder by ``path``)."""
+def make_robot_bag(path: Path, seconds: float = 3.0, start_s: float = 0.0) -> Path:
+    """The bag of the module docstring (MCAP, ROS 1 .bag or a ROS 2 folder by ``path``),
+    its ``seconds`` from ``start_s`` on (a split recording is several such parts)."""
     rng = np.random.default_rng(18)
     wall = (rng.integers(0, 256, (40, 120), dtype=np.uint8))
     wall = np.kron(wall, np.ones((4, 4), dtype=np.uint8))  # blocks of 4 px: texture
@@ -58,9 +59,9 @@ def make_robot_bag(path: Path, seconds: float = 3.0) -> Path:
         cam = w.add_topic("/camera/image_raw", T.IMAGE)
         pose = w.add_topic(POSE_TOPIC, T.POSE_STAMPED)
         joints = w.add_topic("/joint_states", T.JOINT_STATE)
-        events = sorted([(i * 1e9 / 30, "cam") for i in range(int(seconds * 30))]
-                        + [(i * 1e9 / 20, "pose") for i in range(int(seconds * 20))]
-                        + [(i * 1e9 / 50, "joints") for i in range(int(seconds * 50))])
+        events = sorted((i * 1e9 / hz, kind) for kind, hz in (("cam", 30), ("pose", 20),
+                                                              ("joints", 50))
+                        for i in range(round(start_s * hz), round((start_s + seconds) * hz)))
         for offset_ns, kind in events:
             t = T0 + int(offset_ns)
             t_s = offset_ns / 1e9
@@ -137,6 +138,9 @@ def test_replay_reads_ros1_bags_and_ros2_folders(tmp_path: Path, name: str) -> N
     assert report.fidelity is not None and report.fidelity.entity(CAMERA).forgotten > 0
     # the temporary LTM the bag was decoded into is gone
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(TEMP_PREFIX)]
+    if bag.is_dir():  # a ROS 2 folder is only read: nothing is written into it
+        with pytest.raises(BagError, match="inside the bag folder"):
+            replay(bag, bag / "kept.ltm", "table1-6")
 
 
 def test_replay_of_an_ltm_keeps_what_ingest_of_the_bag_keeps(bag: Path, raw_ltm: Path,
@@ -260,3 +264,47 @@ def test_a_recording_without_snapshots_is_refused(tmp_path: Path) -> None:
     with pytest.raises(BagError, match="/battery_level: unsupported type"):
         replay(tmp_path / "battery.mcap", tmp_path / "out.ltm", "table1-6")
     assert not (tmp_path / "out.ltm").exists()
+
+
+def test_replay_encodes_with_the_given_encoder_then_with_the_one_it_stored(
+        raw_ltm: Path, tmp_path: Path) -> None:
+    from robolethe.encoders.wae import WAEConfig, train_wae
+    from robolethe.sleep import SleepError
+
+    rng = np.random.default_rng(0)
+    model = train_wae(rng.integers(0, 256, (6, 32, 32, 1), np.uint8),  # grey, as the camera
+                      WAEConfig(image_size=8, latent_dim=3, steps=1, batch_size=3),
+                      num_threads=1)
+    policy = tmp_path / "latent.toml"
+    policy.write_text('name = "latent"\n[[rule]]\nmatch = "Vision"\n'
+                      '[rule.offline.encoding]\nencoder = "wae"\n'
+                      "[rule.offline.latent]\na_min_latent = 0.0\n")
+    with pytest.raises(SleepError, match="no encoder"):
+        replay(raw_ltm, tmp_path / "none.ltm", policy)
+    assert not (tmp_path / "none.ltm").exists()  # a failed sleep leaves no output
+    first = replay(raw_ltm, tmp_path / "first.ltm", policy, encoder=model)
+    assert first.sleep is not None
+    encoded = {e.id.entity: e.encoded for e in first.sleep.entities}
+    assert encoded["image_raw"] == 90
+    # the output holds the encoder: replaying it again needs none
+    second = replay(tmp_path / "first.ltm", tmp_path / "second.ltm", policy)
+    assert second.sleep is not None and second.sleep.encoder_hash == model.content_hash
+
+
+def test_a_recording_split_into_bags_is_replayed_as_one(bag: Path, tmp_path: Path) -> None:
+    from robolethe.io.sweep import sweep
+
+    parts = [make_robot_bag(tmp_path / "run_0.bag", 1.5),
+             make_robot_bag(tmp_path / "run_1.bag", 1.5, start_s=1.5)]
+    report = replay(parts, tmp_path / "split.ltm", "table1-6", fidelity=True)
+    replay(bag, tmp_path / "whole.ltm", "table1-6")
+    assert stored_times(tmp_path / "split.ltm") == stored_times(tmp_path / "whole.ltm")
+    assert report.source == f"{parts[0]}, {parts[1]}"
+    assert sum(e.recorded for e in report.entities) == 300
+    swept = sweep(parts, ["Vision:similarity.d_min=50"], "table1-6")
+    assert swept.points[0].entities[CAMERA].kept == next(
+        e.stored for e in report.entities if e.entity == CAMERA)
+    with pytest.raises(BagError, match="only if all are bags"):
+        replay([tmp_path / "whole.ltm", parts[0]], tmp_path / "mixed.ltm", "table1-6")
+    with pytest.raises(BagError, match="--map.*is for bags"):
+        replay(tmp_path / "whole.ltm", tmp_path / "mapped.ltm", "table1-6", topic_map="default")

@@ -122,6 +122,10 @@ def test_bad_values_are_refused_before_any_work(raw_ltm: Path) -> None:
         sweep(raw_ltm, ["similarity.n=3"])  # policy none has no similarity filter to change
     with pytest.raises(PolicyError, match="finite"):
         sweep(raw_ltm, ["similarity.d_min=" + "9" * 5000])  # beyond int()'s digit limit
+    with pytest.raises(PolicyError, match="1296 combinations"):
+        sweep(raw_ltm, [f"{m}.{k}={','.join(str(v) for v in range(1, 7))}" for m, k in (
+            ("similarity", "d_min"), ("frequency", "delta_wait_ms"), ("decay", "a_min"),
+            ("Vision:similarity", "d_min"))])
     with pytest.raises(PolicyError, match="unknown distance"):
         sweep(raw_ltm, ["similarity.distance=l7"], "table1-6")
 
@@ -152,3 +156,12 @@ def test_cli_sweep_errors_are_one_line(raw_ltm: Path, tmp_path: Path) -> None:
         assert result.exit_code == 2, result.output
         assert isinstance(result.exception, SystemExit)
         assert result.output.startswith("error:") and result.output.count("\n") == 1
+    folder_bag = make_robot_bag(tmp_path / "ros2_bag", 0.5)
+    before = sorted(p.name for p in folder_bag.iterdir())
+    for out in (folder_bag, folder_bag / "report"):
+        result = runner.invoke(cli, ["sweep", str(folder_bag), "--param", "similarity.d_min=1",
+                                     "-q", "-o", str(out)])
+        assert result.exit_code == 2, result.output
+        assert isinstance(result.exception, SystemExit)
+        assert result.output.startswith("error:") and result.output.count("\n") == 1
+    assert sorted(p.name for p in folder_bag.iterdir()) == before

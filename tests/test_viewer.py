@@ -373,6 +373,10 @@ def test_view_refuses_bad_input(episode_ltm: Path, tmp_path: Path) -> None:
     junk.write_bytes(b"not an sqlite file at all" * 10)
     folder = tmp_path / "empty-folder"
     folder.mkdir()
+    shifted = tmp_path / "other.ltm"  # another recording: its frames at other times
+    with Memory(shifted, policy="none") as mem:
+        for i in range(3):
+            mem.commit(HEAD, i * FRAME_NS + 1, {"image": head_frame(i)})
     cases = [
         ([str(tmp_path / "missing.ltm")], "no such LTM"),
         ([str(junk)], "not a robolethe LTM"),
@@ -381,6 +385,7 @@ def test_view_refuses_bad_input(episode_ltm: Path, tmp_path: Path) -> None:
         ([str(episode_ltm), "--host", "0.0.0.0"], "--allow-remote"),
         ([str(episode_ltm), "--host", "0.0.0.0", "--allow-remote"], "needs a token"),
         ([str(episode_ltm), "--episode", str(folder)], "not an episode folder"),
+        ([str(shifted), "--episode", str(episode_ltm.parent)], "does not come from the episode"),
     ]
     for args, text in cases:
         result = run_cli(["view", *args])
@@ -620,3 +625,31 @@ def test_a_version_1_file_is_read_as_it_is(episode_ltm: Path, tmp_path: Path) ->
     finally:
         viewer.reader.close()
     assert digest(old) == before
+
+
+def test_bytes_held_over_time_count_what_a_sleep_deleted_until_it_ran(client: Any) -> None:
+    s = client.get("/api/summary").json()
+    got = client.get("/api/timeline", params={"start": s["start_ns"], "end": s["end_ns"],
+                                               "bins": 59}).json()
+    now, then = got["bytes_held"], got["bytes_held_then"]
+    assert now[-1] == sum(e["stored_bytes"] for e in s["entities"])
+    assert then[-1] == now[-1]  # at the end, what it held is what it holds
+    assert all(t >= n for t, n in zip(then, now, strict=True))
+    # just before the first sleep ran, the snapshots it was going to delete were still held
+    first_sleep = s["sleep_runs"][0]["after_ns"]
+    ends = np.linspace(s["start_ns"], s["end_ns"], 60)[1:]
+    i = int(np.flatnonzero(ends < first_sleep)[-1])
+    assert then[i] > now[i]
+
+
+def test_the_listening_socket_lets_asyncio_turn_nagle_off(episode_ltm: Path) -> None:
+    """Accepted sockets inherit the listener's proto; asyncio sets TCP_NODELAY only on
+    IPPROTO_TCP ones (otherwise each keep-alive request waited ~40 ms for a delayed ACK)."""
+    from robolethe.viewer.server import ViewerOptions
+
+    prepared = ViewerOptions(memory=episode_ltm, port=0).prepare()
+    try:
+        assert prepared.sock.proto == socket.IPPROTO_TCP
+    finally:
+        prepared.sock.close()
+        prepared.reader.close()

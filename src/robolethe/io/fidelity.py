@@ -9,7 +9,8 @@ measures the distance between it and that stand-in, in the metric of the filters
   ``distance = "mse"``) and cosine distance ``1 − cos`` (:mod:`robolethe.filters.distance`);
 - poses (a planar ``pose`` [x, y, yaw], or ``position`` + ``orientation`` quaternion):
   position error (Euclidean, m) and yaw error (rad, the short way round);
-- anything else numeric (joint states, …): Euclidean distance and MSE over its numeric fields;
+- anything else numeric (joint states, …): Euclidean distance and MSE over its numeric fields
+  (text and raw message bytes have no distance);
 - for every entity, the stand-in's age: how much older than the forgotten snapshot the
   answer is (seconds).
 
@@ -17,8 +18,9 @@ Per entity it gives the distribution (median, p95, max) over the forgotten snaps
 forgotten snapshot older than every kept one has no stand-in and is counted apart. For pose
 entities it also compares the kept trajectory with the recorded one: the kept poses linearly
 interpolated (yaw on the circle, held before the first and after the last), evaluated at every
-recorded time, position and yaw error. Kept snapshots whose images were decoded from a latent
-(``keep_raw = false``) are measured against the recording too (``reconstructed``).
+recorded time, position and yaw error. Kept snapshots that are not returned as recorded
+(stored lossy by a storage tier, or decoded from a latent with ``keep_raw = false``) are
+measured against the recording too (``not_as_recorded``).
 
     report = fidelity("run.mcap", "run.kept.ltm")
     print(report.summary())
@@ -31,7 +33,6 @@ import os
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,13 +48,13 @@ from robolethe.store import SQLiteReader, open_ltm
 __all__ = ["Distribution", "EntityFidelity", "FidelityReport", "fidelity"]
 
 #: Metric name → unit, for the report.
-UNITS = {"mse": "intensity²", "cosine": "1 − cos", "position": "m", "yaw": "rad",
-         "rotation": "rad", "age": "s", "euclidean": "units", "mse_values": "units²"}
+UNITS = {"mse": "pixel value² (8-bit: intensity²)", "cosine": "1 − cos", "position": "m",
+         "yaw": "rad", "rotation": "rad", "age": "s", "euclidean": "units", "mse_values": "units²"}
 
 
 @dataclass(frozen=True)
 class Distribution:
-    """Summary of a set of distances (``count`` 0: all ``None``)."""
+    """Summary of a set of distances (``count`` 0: all ``None``); NaN and inf are left out."""
 
     count: int
     median: float | None = None
@@ -64,6 +65,7 @@ class Distribution:
     @classmethod
     def of(cls, values: list[float] | np.ndarray) -> Distribution:
         arr = np.asarray(values, dtype=np.float64)
+        arr = arr[np.isfinite(arr)]  # a NaN in a recorded field has no distance
         if arr.size == 0:
             return cls(0)
         return cls(int(arr.size), float(np.median(arr)), float(np.percentile(arr, 95)),
@@ -80,13 +82,15 @@ class EntityFidelity:
 
     Attributes:
         entity: the entity (text).
-        kind: ``"image"``, ``"pose"`` or ``"vector"`` (which metrics apply).
+        kind: ``"image"``, ``"pose"``, ``"vector"`` or ``"other"`` (text or raw message
+            bytes: the stand-in's age only), which says the metrics that apply.
         recorded: snapshots in the recording; ``kept``: of those, in the kept memory.
         forgotten: recorded snapshots the kept memory does not hold.
         no_standin: forgotten ones older than every kept snapshot (no distance for them).
         extra: kept snapshots at times the recording does not have (a different recording?).
         standin: metric → distribution over the forgotten snapshots with a stand-in.
-        reconstructed: metric → distribution over kept snapshots decoded from a latent.
+        not_as_recorded: metric → distribution over kept snapshots returned lossy or
+            decoded from a latent, against the recorded ones.
         trajectory: pose entities: metric → distribution of the interpolated kept trajectory's
             error at every recorded time.
         note: why the entity could not be measured, if it could not.
@@ -100,7 +104,7 @@ class EntityFidelity:
     no_standin: int = 0
     extra: int = 0
     standin: dict[str, Distribution] = field(default_factory=dict)
-    reconstructed: dict[str, Distribution] = field(default_factory=dict)
+    not_as_recorded: dict[str, Distribution] = field(default_factory=dict)
     trajectory: dict[str, Distribution] = field(default_factory=dict)
     note: str = ""
 
@@ -109,7 +113,8 @@ class EntityFidelity:
                 "kept": self.kept, "forgotten": self.forgotten, "no_standin": self.no_standin,
                 "extra": self.extra, "units": {k: UNITS[k] for k in self.standin},
                 "standin": {k: v.to_json() for k, v in self.standin.items()},
-                "reconstructed": {k: v.to_json() for k, v in self.reconstructed.items()},
+                "not_as_recorded": {k: v.to_json()
+                                    for k, v in self.not_as_recorded.items()},
                 "trajectory": {k: v.to_json() for k, v in self.trajectory.items()},
                 "note": self.note}
 
@@ -118,8 +123,8 @@ class EntityFidelity:
 class FidelityReport:
     """Fidelity of a kept memory against its recording, per entity."""
 
-    original: Path
-    kept: Path
+    original: str
+    kept: str
     entities: list[EntityFidelity] = field(default_factory=list)
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
@@ -131,7 +136,7 @@ class FidelityReport:
         raise KeyError(name)
 
     def to_json(self) -> dict[str, Any]:
-        return {"original": str(self.original), "kept": str(self.kept),
+        return {"original": self.original, "kept": self.kept,
                 "seconds": self.seconds, "entities": [e.to_json() for e in self.entities],
                 "notes": self.notes}
 
@@ -155,8 +160,8 @@ class FidelityReport:
             for metric, d in e.trajectory.items():
                 rows.append(["", "", "", f"trajectory {_metric_name(metric)}",
                              _fmt(metric, d.median), _fmt(metric, d.p95), _fmt(metric, d.max)])
-            for metric, d in e.reconstructed.items():
-                rows.append(["", "", "", f"reconstructed {_metric_name(metric)}",
+            for metric, d in e.not_as_recorded.items():
+                rows.append(["", "", "", f"kept lossy/latent {_metric_name(metric)}",
                              _fmt(metric, d.median), _fmt(metric, d.p95), _fmt(metric, d.max)])
         widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
         for cells in [head, *rows]:
@@ -206,7 +211,7 @@ def fidelity(original: str | os.PathLike[str], kept: str | os.PathLike[str], *,
         BagError: either is not a recording, or they share no entity.
     """
     start = time.perf_counter()
-    report = FidelityReport(Path(original), Path(kept))
+    report = FidelityReport(str(original), str(kept))
     with open_recording(original, progress=progress) as rec_o, \
             open_recording(kept, progress=progress) as rec_k, \
             open_ltm(rec_o.ltm) as store_o, open_ltm(rec_k.ltm) as store_k:
@@ -246,7 +251,9 @@ def _kind(schema: dict[str, FieldSpec]) -> str:
     if "position" in schema and "orientation" in schema and schema["position"].shape == (3,) \
             and schema["orientation"].shape == (4,):
         return "pose"
-    return "vector"
+    if any(spec.kind in ("array", "float") for spec in schema.values()):
+        return "vector"
+    return "other"  # text or raw message bytes: only how old the stand-in is
 
 
 def _entity(store_o: SQLiteReader, store_k: SQLiteReader, name: str, present: bool,
@@ -284,7 +291,7 @@ def _entity(store_o: SQLiteReader, store_k: SQLiteReader, name: str, present: bo
         if stand.time_ns == snap.time_ns:
             if out.kind == "pose":
                 traj_k.append((stand.time_ns, _planar(stand.fields or {})))
-            if stand.reconstructed:
+            if stand.reconstructed or stand.tiers:
                 for k, v in metric(snap.fields or {}, stand.fields or {}).items():
                     recon.setdefault(k, []).append(v)
             continue
@@ -296,7 +303,7 @@ def _entity(store_o: SQLiteReader, store_k: SQLiteReader, name: str, present: bo
         else {}
     if not any(d.count for d in out.standin.values()):
         out.standin = {}
-    out.reconstructed = {k: Distribution.of(v) for k, v in recon.items()}
+    out.not_as_recorded = {k: Distribution.of(v) for k, v in recon.items()}
     if out.kind == "pose" and traj_k:
         out.trajectory = _trajectory(times_o, np.array(traj_o),
                                      np.array([t for t, _ in traj_k], dtype=np.int64),
@@ -317,7 +324,7 @@ def _with_standins(recorded: Iterator[Snapshot], kept: Iterator[Snapshot]
 
 def _metric_names(kind: str) -> tuple[str, ...]:
     return {"image": ("mse", "cosine"), "pose": ("position", "yaw"),
-            "vector": ("euclidean", "mse_values")}[kind]
+            "vector": ("euclidean", "mse_values"), "other": ()}[kind]
 
 
 def _metric_for(kind: str, schema: dict[str, FieldSpec]) -> Any:
@@ -336,6 +343,8 @@ def _metric_for(kind: str, schema: dict[str, FieldSpec]) -> Any:
                     "yaw": abs(float(wrap_angle(pa[3] - pb[3])))}
 
         return poses
+    if kind == "other":
+        return lambda a, b: {}
     numeric = tuple(k for k, s in schema.items() if s.kind in ("array", "int", "float", "bool"))
 
     def vectors(a: dict[str, Any], b: dict[str, Any]) -> dict[str, float]:

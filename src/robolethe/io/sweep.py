@@ -26,9 +26,9 @@ would run. The bytes are the stored bytes of the kept snapshots (a memory with t
 stores each snapshot as the recording's LTM did). Decay is applied to each grid point's kept
 timeline with the same :class:`~robolethe.filters.decay.DecayFilter` ``sleep`` runs (for a
 first sleep, as ``replay`` does). So the figures equal a ``replay`` per value, except for what
-cannot be predicted without running it: the encoding and latent steps and byte budgets
-(``sleep`` evictions) are not applied, and ``d_min = "auto"`` follows stored sizes in a slightly
-different rhythm than a live memory (both said in the notes).
+cannot be predicted without running it: the encoding and latent steps, storage tiers and
+byte budgets (``sleep`` evictions) are not applied, and ``d_min = "auto"`` follows stored
+sizes in a slightly different rhythm than a live memory (both said in the notes).
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import math
 import os
 import re
 import time
@@ -54,7 +55,7 @@ from robolethe.filters.frequency import FrequencyFilter
 from robolethe.filters.similarity import SimilarityFilter
 from robolethe.ids import MemoryID
 from robolethe.io.errors import BagError
-from robolethe.io.recording import open_recording
+from robolethe.io.recording import RecordingLike, open_recording, recording_name, recording_paths
 from robolethe.policy import OfflineSteps, Policy, Rule
 from robolethe.store import SQLiteReader, open_ltm
 
@@ -65,6 +66,8 @@ MECHANISMS: dict[str, type[Any]] = {"frequency": FrequencyFilter,
                                     "similarity": SimilarityFilter, "decay": DecayFilter}
 #: Reference count of a similarity filter the sweep adds (as the presets use).
 NEW_SIMILARITY_N = 2
+#: Grid points at most: each holds a filter chain per entity, run on every snapshot.
+MAX_POINTS = 1000
 
 _PARAM = re.compile(r"^(?:(?P<match>[^:=]+):)?(?P<mech>[A-Za-z_]+)\.(?P<key>[A-Za-z_]+)"
                     r"=(?P<values>.+)$")
@@ -257,7 +260,7 @@ class GridPoint:
 class SweepResult:
     """A sweep: the recording's entities (snapshots, stored bytes) and every grid point."""
 
-    recording: Path
+    recording: str
     base_policy: str
     params: list[Param]
     one_at_a_time: bool
@@ -266,6 +269,8 @@ class SweepResult:
     points: list[GridPoint] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    #: the paths of the recording (several for a bag split into files)
+    sources: list[Path] = field(default_factory=list)
 
     @property
     def total_snapshots(self) -> int:
@@ -277,7 +282,7 @@ class SweepResult:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "recording": str(self.recording), "base_policy": self.base_policy,
+            "recording": self.recording, "base_policy": self.base_policy,
             "params": [p.label for p in self.params], "one_at_a_time": self.one_at_a_time,
             "snapshots": self.snapshots, "bytes": self.bytes, "seconds": self.seconds,
             "notes": self.notes,
@@ -352,13 +357,14 @@ def grid(params: Sequence[Param], one_at_a_time: bool = False) -> list[list[tupl
             for combo in itertools.product(*(p.values for p in params))]
 
 
-def sweep(recording: str | os.PathLike[str], params: Sequence[Param | str],
+def sweep(recording: RecordingLike, params: Sequence[Param | str],
           policy: str | Path | Policy = "none", *, one_at_a_time: bool = False,
           topic_map: str | Path | None = None, progress: bool = False) -> SweepResult:
     """Kept snapshots and bytes per entity for every grid point (module docstring).
 
     Args:
-        recording: an LTM, an episode folder or a bag.
+        recording: an LTM, an episode folder or a bag (or several bags of one recording
+            split into files, in time order).
         params: parameters (:func:`parse_param` texts or :class:`Param`).
         policy: the base policy the parameters change.
         one_at_a_time: vary one parameter at a time instead of every combination.
@@ -377,10 +383,16 @@ def sweep(recording: str | os.PathLike[str], params: Sequence[Param | str],
         raise PolicyError("a parameter is given twice: "
                           + ", ".join(sorted({x for x in labels if labels.count(x) > 1})))
     base = Policy.load(policy)
+    size = (sum(len(p.values) for p in parsed) if one_at_a_time
+            else math.prod(len(p.values) for p in parsed))
+    if size > MAX_POINTS:
+        raise PolicyError(f"the grid has {size} combinations, more than {MAX_POINTS}: give "
+                          "fewer values, or vary them one at a time (--one-at-a-time)")
     combos = grid(parsed, one_at_a_time)
     points = [GridPoint({p.label: v for p, v in combo}, apply_params(base, combo))
               for combo in combos]
-    result = SweepResult(Path(recording), base.name, parsed, one_at_a_time)
+    result = SweepResult(recording_name(recording), base.name, parsed, one_at_a_time,
+                         sources=recording_paths(recording))
     start = time.perf_counter()
     with open_recording(recording, progress=progress, topic_map=topic_map) as rec:
         if rec.kind == "bag":
@@ -463,6 +475,8 @@ def _notes(result: SweepResult) -> None:
             off: OfflineSteps = rule.offline
             if off.encoding is not None or off.latent is not None:
                 steps.add("the encoding and latent steps")
+            if off.tiers is not None or not off.keep_raw:
+                steps.add("storage tiers (re-encoded, lossy or latent-only bytes)")
             if rule.budget is not None and (rule.budget.bytes is not None
                                             or rule.budget.bytes_share is not None):
                 steps.add("byte budgets")
@@ -470,7 +484,7 @@ def _notes(result: SweepResult) -> None:
         if point.policy.budget is not None:
             steps.add("byte budgets")
     if steps:
-        result.notes.append(f"not applied: {' and '.join(sorted(steps))} of the offline pass "
+        result.notes.append(f"not applied: {', '.join(sorted(steps))} of the offline pass "
                             "(`robolethe replay` runs them)")
     if auto:
         result.notes.append('d_min = "auto" learns stored sizes snapshot by snapshot here, in '
@@ -500,6 +514,9 @@ def plot(result: SweepResult, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
+
+    from robolethe.cli_util import human_bytes
 
     groups = _groups(result)
     fig, axes = plt.subplots(len(groups), 2, figsize=(11, 3.6 * len(groups)), squeeze=False)
@@ -515,13 +532,17 @@ def plot(result: SweepResult, path: Path) -> None:
             for c, name in enumerate(entities):
                 n, b = result.snapshots[name], result.bytes[name]
                 share = [100 * p.entities[name].kept / n if n else 0 for p in points]
-                kept_b = [p.entities[name].kept_bytes / 2**20 for p in points]
+                kept_b = [p.entities[name].kept_bytes for p in points]
                 tag = name + (f" ({label})" if label else "")
                 style = styles[s % len(styles)]
                 colour = colours[c % len(colours)]
                 share_ax.plot(pos, share, style, marker="o", color=colour, label=tag)
                 bytes_ax.plot(pos, kept_b, style, marker="o", color=colour,
                               label=tag if b else None)
+            if len(entities) > 1:
+                bytes_ax.plot(pos, [p.kept_bytes for p in points], styles[s % len(styles)],
+                              marker=".", color="black",
+                              label="all" + (f" ({label})" if label else ""))
             if not numeric:
                 for ax in (share_ax, bytes_ax):
                     ax.set_xticks(pos, [str(x) for x in xs])
@@ -536,9 +557,17 @@ def plot(result: SweepResult, path: Path) -> None:
                 ax.minorticks_off()
             ax.grid(alpha=0.3)
         share_ax.set_ylabel("kept snapshots (% of recorded)")
-        bytes_ax.set_ylabel("kept stored bytes (MB, 1024²)")
+        bytes_ax.set_ylabel("kept stored bytes")
+        sizes = [p.entities[e].kept_bytes for p in result.points for e in entities]
+        sizes = [v for v in sizes if v > 0]
+        if sizes and max(sizes) / min(sizes) >= 100:  # entities of very different sizes
+            bytes_ax.set_yscale("log")
+        bytes_ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: human_bytes(v)))
         share_ax.legend(fontsize=7)
-    fig.suptitle(f"sweep of {result.recording.name} from policy {result.base_policy}",
+        if len(entities) > 1:
+            bytes_ax.legend(fontsize=7)
+    names = ", ".join(p.name for p in result.sources) or result.recording
+    fig.suptitle(f"sweep of {names} from policy {result.base_policy}",
                  fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

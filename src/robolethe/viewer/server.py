@@ -102,8 +102,8 @@ class ViewerOptions:
 
             loaded = Policy.load(self.policy)
         path, served = self._ltm_path()
-        episode_dir = self.episode if self.episode is not None else (
-            self.memory if self.memory is not None and self.memory.is_dir() else None)
+        # an LTM's own folder is its episode if it is one; only --episode must be one
+        episode_dir = self.episode
 
         import robolethe
         from robolethe.viewer.app import Viewer, create_app
@@ -126,7 +126,8 @@ class ViewerOptions:
         note = "give ?token=TOKEN once" if token else ""
         counts = viewer.index.summary()
         snaps = sum(e["stored"] + e["forgotten"] for e in counts["entities"])
-        what = f"{len(counts['entities'])} entities, {snaps} snapshots"
+        n = len(counts["entities"])
+        what = f"{n} {'entity' if n == 1 else 'entities'}, {snaps} snapshots"
         note = f"{what}; {note}" if note else what
         return Prepared(app, sock, url, reader, self.quiet, note)
 
@@ -143,7 +144,10 @@ def _is_loopback(host: str) -> bool:
 
 def _bind(host: str, port: int) -> socket.socket:
     family = socket.AF_INET6 if ":" in host.strip("[]") else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    # proto given: accepted sockets inherit it, and asyncio turns Nagle off (TCP_NODELAY)
+    # only for IPPROTO_TCP ones; without it every keep-alive request past the first waited
+    # ~40 ms for the browser's delayed ACK (uvicorn issue 3149)
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     try:
         # no SO_REUSEADDR on purpose: a port another process listens on must be refused
         sock.bind((host.strip("[]"), port))
