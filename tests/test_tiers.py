@@ -402,3 +402,23 @@ def test_sleep_command_stores_a_referenced_encoder(tmp_path: Path) -> None:
         (enc,) = ltm.encoders()
         assert enc.source == str(model.resolve())
         assert ltm.latents(CAM)[1].shape == (3, 8)
+
+
+def test_a_share_budget_counts_the_raw_data_as_recorded_not_as_demoted(tmp_path: Path) -> None:
+    """Demoting frames to a lossy tier shrinks the stored bytes; a budget of "x %" of the
+    raw data must still mean x % of what was recorded (its target must not fall with it)."""
+    from robolethe.evict import budgets
+
+    path = tmp_path / "m.ltm"
+    _record(path, 30)
+    share = Policy.from_toml('name = "b"\n[budget]\nbytes = "50%"\n')
+    with open_ltm(path) as ltm:
+        before = budgets(ltm, share)[0]
+    sleep(path, _policy('lossy_after = 0\ncodec = "jpeg"\nquality = 40'), progress=False)
+    with open_ltm(path) as ltm:
+        info = ltm.info(CAM)
+        assert info.stored_nbytes < 0.8 * info.recorded_nbytes  # demoted: far smaller
+        after = budgets(ltm, share)[0]
+    assert before.target_bytes is not None and after.target_bytes is not None
+    assert after.raw_bytes_estimate == pytest.approx(before.raw_bytes_estimate, rel=0.02)
+    assert after.target_bytes == pytest.approx(before.target_bytes, rel=0.02)

@@ -204,6 +204,9 @@ class BudgetOutcome:
     #: Per entity: snapshots and uncompressed bytes offered, and its raw bytes' estimate
     #: when the step began (for a share's estimate).
     offered: dict[MemoryID, tuple[int, int, int]] = field(default_factory=dict, repr=False)
+    #: Per entity: bytes as consolidation stored them over bytes stored now (≥ 1 once storage
+    #: tiers demoted some), so a share's raw estimate does not fall with every demotion.
+    recorded_ratio: dict[MemoryID, float] = field(default_factory=dict, repr=False)
 
     @property
     def active(self) -> bool:
@@ -271,6 +274,7 @@ def budgets(store: SQLiteReader, policy: Policy, strict: bool = True) -> list[Bu
         out.append(BudgetOutcome(name, rule.budget, covered))
     stats: dict[MemoryID, tuple[int, int, int]] = {}  # stored bytes, smallest, raw estimate
     offered: dict[MemoryID, tuple[int, int, int]] = {}
+    ratios: dict[MemoryID, float] = {}
     for group in out:
         smallest = None
         raw = 0
@@ -278,13 +282,19 @@ def budgets(store: SQLiteReader, policy: Policy, strict: bool = True) -> list[Bu
             if e not in stats:
                 info = store.info(e)
                 _, sizes = store.sizes(e)
-                est = raw_estimate(info.offered, int(sizes.size), int(sizes.sum()),
+                stored_sum = int(sizes.sum())
+                # The raw data as recorded, not as demoted since (storage tiers shrink it).
+                recorded = info.recorded_nbytes if info.recorded_nbytes > stored_sum \
+                    else stored_sum
+                ratios[e] = recorded / stored_sum if stored_sum else 1.0
+                est = raw_estimate(info.offered, int(sizes.size), recorded,
                                    info.offered_nbytes)
                 stats[e] = (int(sizes.sum()), int(sizes.min()) if sizes.size else -1, est)
                 offered[e] = (info.offered, info.offered_nbytes, est)
             nbytes, least, est = stats[e]
             group.bytes_before += nbytes
             group.offered[e] = offered[e]
+            group.recorded_ratio[e] = ratios[e]
             raw += est
             if least >= 0:
                 smallest = least if smallest is None else min(smallest, least)
@@ -531,7 +541,8 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
             for e in g.entities:
                 n_off, n_bytes, first = g.offered[e]
                 ent = by_id.get(e)
-                raw += first if ent is None else raw_estimate(n_off, ent.count, ent.bytes, n_bytes)
+                raw += first if ent is None else raw_estimate(
+                    n_off, ent.count, round(ent.bytes * g.recorded_ratio.get(e, 1.0)), n_bytes)
             new = int(share * raw)
             if new < t:
                 targets[k] = g.target_bytes = new
