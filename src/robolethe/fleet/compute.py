@@ -145,22 +145,24 @@ def run_tasks(fn: Callable[..., T], calls: Sequence[tuple[Any, ...]], *,
     return results
 
 
-def _sleep_one(ltm: str, policy: Any, encoder: str | None, now_ns: int | None,
-               reclaim: bool, progress: bool) -> Any:
+def _sleep_one(ltm: str, policy: Any, encoder: Any, now_ns: int | None, reclaim: bool,
+               progress: bool, encoder_storage: str = "embed") -> Any:
     from robolethe.sleep import sleep
 
     return sleep(ltm, policy, encoder=encoder, now_ns=now_ns, reclaim=reclaim,
-                 progress=progress)
+                 progress=progress, encoder_storage=encoder_storage)
 
 
-def sleep_many(ltms: Sequence[str], policy: Any, *, encoder: str | None = None,
+def sleep_many(ltms: Sequence[str], policy: Any, *, encoder: Any = None,
                now_ns: int | None = None, reclaim: bool = True, progress: bool = True,
-               ray_address: str | None = None) -> list[Any]:
+               ray_address: str | None = None, encoder_storage: str = "embed") -> list[Any]:
     """:func:`robolethe.sleep.sleep` on each LTM: in turn here, or as Ray tasks.
 
     Args:
         policy: preset name, TOML path or :class:`~robolethe.policy.Policy` (loaded here
             first, so a bad policy fails before any task starts; tasks get the object).
+        encoder, encoder_storage: as for :func:`~robolethe.sleep.sleep` (model files are
+            read by each task at their paths).
         ray_address: ``None`` runs here, one after the other; else see the module docstring.
 
     Returns:
@@ -170,10 +172,11 @@ def sleep_many(ltms: Sequence[str], policy: Any, *, encoder: str | None = None,
 
     pol = Policy.load(policy)
     if ray_address is None:
-        return [_sleep_one(str(p), pol, encoder, now_ns, reclaim, progress) for p in ltms]
+        return [_sleep_one(str(p), pol, encoder, now_ns, reclaim, progress, encoder_storage)
+                for p in ltms]
     with ray_session(ray_address):
-        return run_tasks(_sleep_one, [(str(p), pol, encoder, now_ns, reclaim, False)
-                                      for p in ltms],
+        return run_tasks(_sleep_one, [(str(p), pol, encoder, now_ns, reclaim, False,
+                                       encoder_storage) for p in ltms],
                          desc="sleep", progress=progress,
                          labels=[str(p) for p in ltms])
 
