@@ -387,13 +387,15 @@ def test_ledger_prefix_limit_and_cut(small_ltm: Path) -> None:
     result = ok(runner.invoke(cli, ["ledger", str(small_ltm), "--entity", "Vision"]))
     rows = result.output.strip().splitlines()
     assert len(rows) == 6 and all(r.startswith(MONO + "@") for r in rows)
-    all_rows = ok(runner.invoke(cli, ["ledger", str(small_ltm), "--limit", "0"])).output
-    assert len(all_rows.strip().splitlines()) == 36  # 6 frames + 30 Imu, none forgotten
+    all_rows = ok(runner.invoke(cli, ["ledger", str(small_ltm), "--limit", "36"]))
+    assert len(all_rows.stdout.strip().splitlines()) == 36  # 6 frames + 30 Imu, all kept
+    assert "showed" not in all_rows.stderr  # nothing was cut
+    cut = runner.invoke(cli, ["ledger", str(small_ltm)])  # the default 50 cuts nothing here
+    assert "showed" not in ok(cut).stderr
     cut = runner.invoke(cli, ["ledger", str(small_ltm), "--limit", "5"])
     assert ok(cut).stdout.count("\n") == 5
-    assert "showed 5 of 36 decisions" in cut.stderr and "--limit 0" in cut.stderr
-    assert "showed" not in ok(runner.invoke(cli, ["ledger", str(small_ltm),
-                                                  "--limit", "0"])).stderr
+    assert "showed 5 of 36 decisions" in cut.stderr and "raise --limit" in cut.stderr
+    assert "--limit" in refused(runner.invoke(cli, ["ledger", str(small_ltm), "--limit", "0"]))
     one = ok(runner.invoke(cli, ["ledger", str(small_ltm), "--entity", MONO, "--at", "+0.2s"]))
     assert one.stdout.strip().splitlines() == [
         line for line in rows if line.startswith(f"{MONO}@{T0 + 200_000_000} ")]

@@ -468,8 +468,8 @@ def _budget_words(policy: Any) -> list[str]:
                    "Vision/ImageRGB, ...).")
 @click.option("--at", "at_", type=WHEN, help="Only decisions about the snapshot at TIME.")
 @click.option("--forgotten", is_flag=True, help="Only decisions that forgot a snapshot.")
-@click.option("--limit", type=click.IntRange(min=0), default=50, show_default=True,
-              help="At most this many decisions (0: all); a cut is said on stderr.")
+@click.option("--limit", type=click.IntRange(min=1), default=50, show_default=True,
+              help="At most this many decisions; a cut is said on stderr, with the total.")
 def ledger_cmd(ltm: str, entity: str | None, at_: tuple[int, bool] | None, forgotten: bool,
                limit: int) -> None:
     """Why is it gone? Print forgetting decisions from an LTM's ledger.
@@ -480,7 +480,7 @@ def ledger_cmd(ltm: str, entity: str | None, at_: tuple[int, bool] | None, forgo
 
     \b
     Examples:
-      robolethe ledger robot.ltm --entity Vision --forgotten --limit 0
+      robolethe ledger robot.ltm --entity Vision --forgotten --limit 1000
       robolethe ledger robot.ltm --entity Vision/ImageRGB/head_camera/rgb --at +12.5s
     """
     from robolethe import open_ltm
@@ -515,7 +515,7 @@ def ledger_cmd(ltm: str, entity: str | None, at_: tuple[int, bool] | None, forgo
                 if (at is not None and row.time_ns != at) or (forgotten and row.kept) \
                         or (under is not None and row.entity not in under):
                     continue
-                if limit and shown >= limit:
+                if shown >= limit:
                     more += 1
                     continue
                 score = "-" if row.score is None else f"{row.score:.6g}"
@@ -527,8 +527,8 @@ def ledger_cmd(ltm: str, entity: str | None, at_: tuple[int, bool] | None, forgo
     except RoboletheError as err:
         fail(err)
     if more:
-        click.echo(f"... showed {shown} of {shown + more} decisions (--limit {limit}; "
-                   "--limit 0 shows all)", err=True)
+        click.echo(f"... showed {shown} of {shown + more} decisions (raise --limit to see "
+                   "more)", err=True)
     elif not shown:
         click.echo("no decision matches", err=True)
 
