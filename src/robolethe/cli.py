@@ -16,9 +16,20 @@ class RoboletheGroup(click.Group):
     written, a full disk, too little memory) with one ``error:`` line and exit status 2,
     like every error a command reports itself, instead of a traceback."""
 
+    def make_context(self, info_name: str | None, args: list[str],
+                     parent: click.Context | None = None, **extra: Any) -> click.Context:
+        try:
+            return super().make_context(info_name, args, parent, **extra)
+        except click.UsageError as err:
+            raise _one_line(err) from None
+
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
+        except click.UsageError as err:
+            # click quotes the offending argument as given: a newline in it would split the
+            # one `Error:` line a script reads (`robolethe info nope $'\n'`)
+            raise _one_line(err) from None
         except OSError as err:
             if err.errno == errno.EPIPE:  # stdout closed early (`| head`): click handles it
                 raise
@@ -26,6 +37,13 @@ class RoboletheGroup(click.Group):
         except MemoryError as err:
             fail(f"not enough memory{': ' + str(err) if str(err) else ''}; "
                  "ask for less (smaller sizes or fewer frames)")
+
+
+def _one_line(err: click.UsageError) -> click.UsageError:
+    """The same usage error with control characters of its message shown escaped."""
+    text = err.format_message()
+    clean = "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
+    return err if clean == text else click.UsageError(clean, ctx=err.ctx)
 
 
 @click.group(cls=RoboletheGroup, context_settings={"help_option_names": ["-h", "--help"]})
