@@ -201,14 +201,18 @@ def _interp_share(points: Sequence[Mapping[str, Any]], share: float, metric: str
 
 def budget_choice(results: Mapping[str, Any]) -> str | None:
     """The budget family (fill factor) with the best mean where-last-seen area relative to
-    uniform over the *training* episodes (None without budget families or training
-    episodes)."""
+    uniform's over the *training* episodes, at the most bytes each memory held (the fair
+    measure for a memory that overshoots its cap between sleeps; at the end bytes where the
+    results have no peak areas). None without budget families or training episodes."""
     fams = [f for f in dict.fromkeys(p["family"] for p in results["points"])
             if f.startswith("budget ")]
+    peak = results.get("auc_peak")
     best: tuple[float, str] | None = None
     for f in fams:
-        rel = _mean(results["auc"].get(e, {}).get("where", {}).get(f, {}).get("relative")
-                    for e in results["train"])
+        rel = _mean(peak.get(e, {}).get(f, {}).get("relative_uniform")
+                    for e in results["train"]) if peak else \
+            _mean(results["auc"].get(e, {}).get("where", {}).get(f, {}).get("relative")
+                  for e in results["train"])
         if rel is not None and (best is None or rel > best[0]):
             best = (rel, f)
     return None if best is None else best[1]
@@ -227,7 +231,8 @@ def _budget_lines(results: Mapping[str, Any]) -> list[str]:
              "(every n-th snapshot of each entity) and reservoir sampling at those bytes "
              "(interpolated on its curve). The fill factor C was chosen on the training "
              f"episodes ({', '.join(results['train']) or 'none'}) by the area under the "
-             f"where-last-seen curve: **{chosen or 'none'}**. Peak = the most the memory held "
+             "where-last-seen curve at the most bytes held, relative to uniform's: "
+             f"**{chosen or 'none'}**. Peak = the most the memory held "
              "between two sleeps over what it holds at the end; \"at peak\" = uniform and "
              "reservoir given that most (interpolated on their curves).", "",
              "| episode | method | budget | kept bytes | peak | where | uniform | reservoir | "
