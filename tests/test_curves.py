@@ -301,15 +301,20 @@ def test_budget_settings_hold_their_cap_after_every_sleep(curves: dict[str, Any]
     assert raw.total_nbytes > 0
     rates = C.fill_rates(raw)
     assert rates == pytest.approx({VISION_ID: 10.0, POSE_ID: 20.0, JOINTS: 10.0}, rel=1e-3)
-    pol = C.fill_policy(1000, 0.05, rates, name="b")
-    assert pol.budget is not None and pol.budget.bytes == 1000 and pol.has_offline
+    caps = C.share_caps(raw, 0.1)
+    assert caps == {e: round(0.1 * n) for e, n in raw.nbytes.items()}
+    pol = C.fill_policy(caps, 0.05, rates, name="b")
+    assert pol.budget is not None and pol.budget.bytes == sum(caps.values()) and pol.has_offline
     for eid, hz in rates.items():
         b = pol.budget_for(eid)
         assert b is not None and b.snapshots_per_hour == pytest.approx(0.05 * hz * 3600)
+        assert b.bytes == caps[eid]
     with pytest.raises(ValueError, match="online share"):
-        C.fill_policy(1000, 0.0, rates)
+        C.fill_policy(caps, 0.0, rates)
     with pytest.raises(ValueError, match="recording rate"):
-        C.fill_policy(1000, 0.1, {VISION_ID: 0.0})
+        C.fill_policy(caps, 0.1, {VISION_ID: 0.0})
+    with pytest.raises(ValueError, match="at least one byte"):
+        C.fill_policy({VISION_ID: 0}, 0.1, rates)
     with pytest.raises(ValueError, match="budget needs"):
         C.Setting("budget fill=0.5", "x", "budget", {"share": 0.1, "fill": 0.5})
     text = markdown(curves)

@@ -53,7 +53,7 @@ def run_household_demo(out: Path, policy_name: str = "table1-16", duration_s: fl
     """
     from robolethe.encoders.episodes import train_on_episodes
     from robolethe.encoders.wae import TrainedEncoder, WAEConfig
-    from robolethe.eval.curves import fill_policy, fill_rates
+    from robolethe.eval.curves import fill_policy, fill_rates, share_caps
     from robolethe.eval.evaluate import needs_encoder, run_evaluation
     from robolethe.eval.evaluate_report import write_report
     from robolethe.eval.experiment import load_episode
@@ -75,8 +75,9 @@ def run_household_demo(out: Path, policy_name: str = "table1-16", duration_s: fl
     sim_s = time.perf_counter() - t0
 
     raw = load_raw(episode_dir)
-    cap = max(1, round(DEMO_BUDGET * raw.total_nbytes))
-    budget = fill_policy(cap, min(1.0, DEMO_FILL * DEMO_BUDGET), fill_rates(raw),
+    caps = share_caps(raw, DEMO_BUDGET)
+    cap = sum(caps.values())
+    budget = fill_policy(caps, min(1.0, DEMO_FILL * DEMO_BUDGET), fill_rates(raw),
                          name=f"budget-{100 * DEMO_BUDGET:g}pct")
     click.echo(f"2/4 recording through a budget of {cap / 1e6:.2f} MB "
                f"({100 * DEMO_BUDGET:g} % of the {raw.total_nbytes / 1e6:.1f} MB recording), "

@@ -17,14 +17,14 @@ of :mod:`robolethe.eval.queries` and chooses parameters on training episodes onl
 * ``policy:NAME``: any extra policy (preset name or TOML; the budget presets plug in here),
   one point each, or a named family of them (:func:`policy_settings`);
 * ``budget fill=C``: budgeted forgetting as a robot owner runs it (:func:`budget_settings`,
-  :func:`fill_policy`): the memory may hold ``share`` of the episode's raw bytes (an
-  absolute cap, as "this robot may use 20 GB"); the online stage keeps ``C · share`` of each
-  entity's snapshots (adaptive similarity at that rate), and a sleep every
-  :data:`BUDGET_SLEEP_S` seconds evicts the least valuable snapshots down to the cap. ``C = 1`` is a pure rate (the memory
-  grows as uniform's does); ``C > 1`` fills the cap early and then forgets by value, as a
-  reservoir fills and then forgets at random. Between two sleeps the memory may exceed its
-  cap by up to ``C · share`` of that interval's raw bytes; each point reports the peak it
-  reached (``peak_over_end``).
+  :func:`fill_policy`): the memory may hold ``share`` of the episode's raw bytes (absolute
+  caps, as "this robot may use 20 GB", split per entity as the recording splits its bytes);
+  the online stage keeps ``C · share`` of each entity's snapshots (adaptive similarity at
+  that rate), and a sleep every :data:`BUDGET_SLEEP_S` seconds evicts the least valuable
+  snapshots down to the caps. ``C = 1`` is a pure rate (the memory grows as uniform's does);
+  ``C > 1`` fills the caps early and then forgets by value, as a reservoir fills and then
+  forgets at random. Between two sleeps the memory may exceed its cap by up to ``C · share``
+  of that interval's raw bytes; each point reports the peak it reached (``peak_over_end``).
 
 **One episode** (:func:`run_episode`, the unit a process pool parallelises) is read once:
 the raw times and poses (:func:`~robolethe.eval.queries.load_raw`), the detector's matrix
@@ -96,6 +96,7 @@ __all__ = [
     "row_settings",
     "run_curves",
     "run_episode",
+    "share_caps",
     "share_settings",
     "table1",
 ]
@@ -287,43 +288,60 @@ def fill_rates(raw: Q.RawEpisode) -> dict[str, float]:
     return rates
 
 
-def fill_policy(cap_bytes: int, online_share: float, rates_hz: Mapping[str, float],
+def fill_policy(caps: Mapping[str, int], online_share: float, rates_hz: Mapping[str, float],
                 name: str = "budget") -> Policy:
-    """A budget policy: at most ``cap_bytes`` stored; online, each entity of ``rates_hz``
-    keeps ``online_share`` of its snapshots by novelty (Eq. 1 with ``d_min = "auto"``: MSE
-    against the last two kept; the ``image`` field of a ``Vision`` entity, every field of
-    another), given as its rule's rate ``online_share × rate × 3600`` snapshots per hour; a
-    sleep evicts by value down to the cap.
+    """A budget policy: entity ``e`` may store at most ``caps[e]`` bytes (the whole memory
+    their sum); online, each entity keeps ``online_share`` of its snapshots by novelty (Eq. 1
+    with ``d_min = "auto"``: MSE against the last two kept; the ``image`` field of a
+    ``Vision`` entity, every field of another), given as its rule's rate ``online_share ×
+    rates_hz[e] × 3600`` snapshots per hour; a sleep evicts by value down to each cap.
+
+    One cap per entity, not one for the whole memory: under a single cap the eviction weighs
+    a joint state against a camera frame in units of each one's mean snapshot, so it thins
+    the robot state as readily as the images while that frees almost no bytes (measured on a
+    512 s episode at a 5 % cap: 0.07 % of the poses kept, 4.7 % of the frames, and answers
+    placed metres off for want of a pose near the frame).
 
     Raises:
-        ValueError: a cap below one byte, a share outside (0, 1], no entity, a bad rate.
+        ValueError: a cap below one byte, a share outside (0, 1], no entity, an entity
+            without a rate, a bad rate.
     """
-    if cap_bytes < 1 or not 0 < online_share <= 1:
-        raise ValueError(f"need a cap >= 1 byte and an online share in (0, 1], got "
-                         f"{cap_bytes!r}, {online_share!r}")
-    if not rates_hz:
-        raise ValueError("no entity to keep: give each entity's recording rate")
+    if not 0 < online_share <= 1:
+        raise ValueError(f"need an online share in (0, 1], got {online_share!r}")
+    if not caps:
+        raise ValueError("no entity to keep: give each entity's cap")
     rules = []
-    for eid, hz in sorted(rates_hz.items()):
-        if not (hz > 0 and math.isfinite(hz)):
+    for eid, cap in sorted(caps.items()):
+        hz = rates_hz.get(eid)
+        if cap < 1:
+            raise ValueError(f"{eid}: a cap must be at least one byte, got {cap!r}")
+        if hz is None or not (hz > 0 and math.isfinite(hz)):
             raise ValueError(f"{eid}: a recording rate must be a positive number, got {hz!r}")
         compared = '\nfields = ["image"]' if eid.startswith("Vision") else ""
         rules.append(f"""
 [[rule]]
 match = "{eid}"
 [rule.budget]
+bytes = {int(cap)}
 snapshots_per_hour = {online_share * hz * 3600.0:.6g}
 [rule.online.similarity]
 d_min = "auto"
 distance = "mse"
 n = 2{compared}
 """)
+    total = sum(int(c) for c in caps.values())
     text = (f'name = "{name}"\n'
-            f'description = "at most {cap_bytes} bytes; online keeps '
+            f'description = "at most {total} bytes, split per entity; online keeps '
             f'{100 * online_share:.3g} % of each stream by novelty; sleep forgets by value '
-            'down to the cap"\n'
-            f"[budget]\nbytes = {int(cap_bytes)}\n" + "".join(rules))
+            'down to each cap"\n'
+            f"[budget]\nbytes = {total}\n" + "".join(rules))
     return Policy.from_toml(text, origin=name)
+
+
+def share_caps(raw: Q.RawEpisode, share: float) -> dict[str, int]:
+    """Per entity, ``share`` of its raw bytes (at least one byte): the cap split as the
+    recording splits its bytes."""
+    return {str(e): max(1, round(share * n)) for e, n in raw.nbytes.items()}
 
 
 def _params_text(params: Mapping[str, float]) -> str:
@@ -664,7 +682,7 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
                 method=s.key)
         elif s.kind == "budget":
             share, fill = s.params["share"], s.params["fill"]
-            pol = fill_policy(max(1, round(share * raw.total_nbytes)), min(1.0, fill * share),
+            pol = fill_policy(share_caps(raw, share), min(1.0, fill * share),
                               fill_rates(raw), name=s.key)
             life = Q.policy_lifetimes(raw, pol, stream=stream,
                                       sleep_every_s=s.params.get("sleep_s", BUDGET_SLEEP_S),
