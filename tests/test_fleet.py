@@ -30,6 +30,9 @@ from robolethe.fleet.query import FleetTimeline, last_seen, parse_snapshot_ref, 
 from robolethe.fleet.store import FleetStore  # noqa: E402
 from robolethe.testing.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate  # noqa: E402
 
+# Ray starts its processes with fork + exec after lance is imported; lance warns at the fork.
+pytestmark = pytest.mark.filterwarnings("ignore:lance is not fork-safe")
+
 POSE = "RobotState/Localization/robot/global_pose"
 BUCKET = "fleet"
 KEYS = {"AWS_ACCESS_KEY_ID": "testing", "AWS_SECRET_ACCESS_KEY": "testing",

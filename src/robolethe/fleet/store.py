@@ -295,7 +295,10 @@ class FleetStore:
             got = self.dataset(name)  # another publisher created it meanwhile
             if got is not None:
                 return got
-            raise FleetError(f"{self._uri(name)}: cannot create: {_one_line(err)}") from err
+            hint = (" (does the bucket exist, and may these credentials write to it?)"
+                    if self.root.startswith("s3://") else "")
+            raise FleetError(f"{self._uri(name)}: cannot create{hint}: "
+                             f"{_one_line(err)}") from err
 
     def latent_dims(self) -> list[int]:
         """Dimensions of the latent datasets present (from the encoders published)."""
