@@ -211,9 +211,24 @@ def publish(ltm: str | os.PathLike[str], store: FleetStore, robot: str, *,
         forgot = report.deleted or report.updated or report.latents_deleted
         due = store.fragmented() if not forgot else store.names()
         if due:
-            report.compaction = store.compact(due)
+            report.compaction = _compact(store, due)
             report.seconds["compact"] = time.perf_counter() - tick
     return report
+
+
+def _compact(store: FleetStore, names: list[str], tries: int = 4) -> CompactReport:
+    """:meth:`FleetStore.compact`, tried again when another robot's publish committed to the
+    same fragments meanwhile (what was published stays published either way)."""
+    for attempt in range(tries):
+        try:
+            return store.compact(names)
+        except FleetError as err:
+            text = str(err).lower()
+            if attempt == tries - 1 or not ("conflict" in text or "retry" in text
+                                            or "preempted" in text):
+                raise
+            time.sleep(0.2 * (attempt + 1))
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def _pose_entity(reader: SQLiteReader, pose_entity: str | None) -> MemoryID | None:

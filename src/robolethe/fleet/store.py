@@ -27,7 +27,8 @@ from __future__ import annotations
 import datetime
 import os
 import re
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -321,6 +322,22 @@ class FleetStore:
         except (OSError, ValueError, RuntimeError) as err:
             raise FleetError(f"{self._uri(name)}: {_one_line(err)}") from err
 
+    def _commit(self, name: str, schema: Any, what: str,
+                work: Callable[[LanceDataset], object]) -> None:
+        """Run ``work`` on the newest version of the dataset; open it again and retry when
+        a compaction elsewhere removed the version it read (its manifest or files gone) or a
+        concurrent commit conflicted. Nothing was committed by a failed try."""
+        for attempt in range(_TRIES):
+            ds = self.ensure(name, schema)  # never let a write create: see ensure
+            try:
+                work(ds)
+                return
+            except (OSError, ValueError, RuntimeError) as err:
+                if attempt == _TRIES - 1 or not _transient(err):
+                    raise FleetError(f"{self._uri(name)}: {what} failed: "
+                                     f"{_one_line(err)}") from err
+                time.sleep(0.2 * (attempt + 1))
+
     def append(self, name: str, table: Any, *, schema: Any = None) -> None:
         """Add rows the caller knows are new (one atomic Lance commit).
 
@@ -332,11 +349,8 @@ class FleetStore:
         """
         import lance
 
-        ds = self.ensure(name, schema)  # never let an append create: see ensure
-        try:
-            lance.write_dataset(table, ds, mode="append", storage_options=self.storage_options)
-        except (OSError, ValueError, RuntimeError) as err:
-            raise FleetError(f"{self._uri(name)}: upload failed: {_one_line(err)}") from err
+        self._commit(name, schema, "upload", lambda ds: lance.write_dataset(
+            table, ds, mode="append", storage_options=self.storage_options))
 
     def upsert(self, name: str, table: Any, *, schema: Any = None,
                replace_robot: str | None = None) -> None:
@@ -349,28 +363,25 @@ class FleetStore:
         Raises:
             FleetError: the commit failed (nothing of it is visible).
         """
-        ds = self.ensure(name, schema)
-        try:
+        def merge(ds: LanceDataset) -> object:
             builder = ds.merge_insert("key").when_matched_update_all().when_not_matched_insert_all()
             if replace_robot is not None:
                 builder = builder.when_not_matched_by_source_delete(
                     f"robot = {quote(replace_robot)}")
-            builder.execute(table)
-        except (OSError, ValueError, RuntimeError) as err:
-            raise FleetError(f"{self._uri(name)}: upload failed: {_one_line(err)}") from err
+            return builder.execute(table)
+
+        self._commit(name, schema, "upload", merge)
 
     def delete_keys(self, name: str, keys: Iterable[str], chunk: int = 500) -> int:
         """Delete rows by key (soft until :meth:`compact`). Returns how many keys were asked."""
         wanted = list(keys)
-        if not wanted:
-            return 0
-        ds = self.ensure(name)
-        try:
-            for start in range(0, len(wanted), chunk):
-                part = wanted[start:start + chunk]
-                ds.delete("key IN (" + ", ".join(quote(k) for k in part) + ")")
-        except (OSError, ValueError, RuntimeError) as err:
-            raise FleetError(f"{self._uri(name)}: delete failed: {_one_line(err)}") from err
+        for start in range(0, len(wanted), chunk):
+            predicate = "key IN (" + ", ".join(quote(k) for k in wanted[start:start + chunk]) + ")"
+
+            def delete(ds: LanceDataset, predicate: str = predicate) -> object:
+                return ds.delete(predicate)
+
+            self._commit(name, None, "delete", delete)
         return len(wanted)
 
     def names(self) -> list[str]:
@@ -453,6 +464,17 @@ class FleetStore:
         table = self.scan(name, columns, where)
         if table is not None:
             yield from table.to_pylist()
+
+
+#: Tries of a commit whose version was removed or that conflicted (see FleetStore._commit).
+_TRIES = 4
+
+
+def _transient(err: BaseException) -> bool:
+    """A failure another writer caused, which a fresh try does not meet again."""
+    text = str(err).lower()
+    return any(w in text for w in ("failed to read manifest", "conflict", "preempted",
+                                   "retryable", "not found"))
 
 
 def _one_line(err: BaseException) -> str:
