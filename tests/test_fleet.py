@@ -189,6 +189,46 @@ def test_a_retry_after_a_crash_mid_publish_duplicates_nothing(s3, memories, monk
     assert _published(store, "r1") == _stored(memories[1])
 
 
+def test_robots_publish_while_the_store_compacts(s3, memories):
+    import threading
+
+    endpoint, _ = s3
+    failures: list[str] = []
+    done = threading.Event()
+
+    def robot(i: int) -> None:
+        try:
+            for k in range(2):
+                publish(memories[i], _store(endpoint, "busy"), f"b{i}-{k}", batch_bytes=50_000,
+                        compact=False)
+        except Exception as err:  # noqa: BLE001 - the test reports any failure
+            failures.append(f"robot {i}: {err}")
+
+    def compactor() -> None:
+        store = _store(endpoint, "busy")
+        while not done.is_set():  # removes every old version while the robots commit
+            try:
+                store.compact()
+            except Exception as err:  # noqa: BLE001
+                failures.append(f"compact: {err}")
+            done.wait(0.2)
+
+    robots = [threading.Thread(target=robot, args=(i,)) for i in range(len(memories))]
+    cleaner = threading.Thread(target=compactor)
+    cleaner.start()
+    for t in robots:
+        t.start()
+    for t in robots:
+        t.join()
+    done.set()
+    cleaner.join()
+    assert failures == []
+    store = _store(endpoint, "busy", create=False)
+    for i, ltm in enumerate(memories):
+        for k in range(2):
+            assert _published(store, f"b{i}-{k}") == _stored(ltm)
+
+
 def test_a_robot_publishes_while_it_records(s3, tmp_path):
     endpoint, _ = s3
     store = _store(endpoint, "live")
