@@ -2,8 +2,12 @@
 
 All three read each array once with OpenCV's SIMD ``cv2.norm`` on flat views, so a 320×240
 RGB frame against two references costs about one copy of them (docs/ARCHITECTURE.md §Yardsticks);
-a naive float conversion costs 20–40× more. Cosine distance reuses squared norms:
-``x·y = (‖x‖² + ‖y‖² − ‖x − y‖²) / 2``, and a reference's ‖y‖² is computed once, when it is
+a naive float conversion costs 20–40× more. Small float vectors (a pose, a joint vector: at most
+:data:`SMALL` values in all) are compared in plain Python floats instead: ``cv2.norm`` releases
+the GIL on every call, and winning it back from a busy consolidation thread costs up to the
+interpreter's switch interval (5 ms), far more than the arithmetic on 3–20 numbers. Cosine
+distance reuses squared norms: ``x·y = (‖x‖² + ‖y‖² − ‖x − y‖²) / 2``, and a reference's ‖y‖²
+is computed once, when it is
 kept. Fields are compared as one flattened vector in their own scale (images 0–255).
 """
 
@@ -19,6 +23,10 @@ import cv2
 import numpy as np
 
 DISTANCES = ("mse", "mae", "cosine")
+
+#: Float vectors of at most this many values in all are compared in Python, holding the GIL.
+SMALL = 64
+_SMALL_DTYPES = frozenset((np.dtype(np.float64), np.dtype(np.float32)))
 
 # dtypes cv2.norm handles natively; anything else is converted to float64 once.
 _CV_DTYPES = frozenset(np.dtype(t) for t in
@@ -43,11 +51,16 @@ class Prepared:
     A plain slotted class: it is built once per frame on the hot path.
     """
 
-    __slots__ = ("parts", "size", "_sq_norm")
+    __slots__ = ("parts", "size", "small", "_sq_norm")
 
     def __init__(self, parts: tuple[np.ndarray, ...]) -> None:
         self.parts = parts
         self.size: int = parts[0].shape[1] if len(parts) == 1 else sum(p.shape[1] for p in parts)
+        #: The values as Python floats, flattened, for a small float vector; else ``None``.
+        self.small: list[float] | None = None
+        if self.size <= SMALL and all(p.dtype in _SMALL_DTYPES for p in parts):
+            self.small = (parts[0].ravel().tolist() if len(parts) == 1
+                          else [v for p in parts for v in p.ravel().tolist()])
         self._sq_norm: float | None = None
 
     @classmethod
@@ -60,10 +73,34 @@ class Prepared:
     def sq_norm(self) -> float:
         if self._sq_norm is None:
             total = 0.0
-            for p in self.parts:
-                total += cv2.norm(p, cv2.NORM_L2SQR)
+            if self.small is not None:
+                for v in self.small:
+                    total += v * v
+            else:
+                for p in self.parts:
+                    total += cv2.norm(p, cv2.NORM_L2SQR)
             self._sq_norm = total
         return self._sq_norm
+
+
+def _small_l2sqr(xs: list[float], ys: list[float]) -> float:
+    """‖x − y‖² in plain double arithmetic, left to right (the same on every Python)."""
+    total = 0.0
+    for a, b in zip(xs, ys, strict=True):
+        d = a - b
+        total += d * d
+    return total
+
+
+def _small_l1(xs: list[float], ys: list[float]) -> float:
+    """‖x − y‖₁ in plain double arithmetic, left to right."""
+    total = 0.0
+    for a, b in zip(xs, ys, strict=True):
+        total += abs(a - b)
+    return total
+
+
+_SMALL_NORM = {"mse": _small_l2sqr, "mae": _small_l1, "cosine": _small_l2sqr}
 
 
 _NORM = {"mse": cv2.NORM_L2SQR, "mae": cv2.NORM_L1, "cosine": cv2.NORM_L2SQR}
@@ -108,7 +145,11 @@ def mean_distance(kind: str, x: Prepared, refs: Sequence[Prepared]) -> float:
     norm_type = _NORM.get(kind)
     if norm_type is None:
         raise ValueError(f"unknown distance {kind!r}; choose one of {', '.join(DISTANCES)}")
-    if len(x.parts) == 1:
+    xs = x.small
+    if xs is not None and all(r.small is not None and len(r.small) == len(xs) for r in refs):
+        small = _SMALL_NORM[kind]
+        ds = [small(xs, r.small) for r in refs]  # type: ignore[arg-type]
+    elif len(x.parts) == 1:
         xa = x.parts[0]
         ds = [cv2.norm(xa, r.parts[0], norm_type) for r in refs]
     else:
