@@ -8,6 +8,12 @@ two things timed in this one run, so a noisy shared machine shifts both alike.
    references. Target: under 2× the floor. A naive NumPy float64 MSE is printed for scale.
 2. Consolidation into SQLite: images per second at 320×240 (target ≥ 300/s) and joint
    vectors per second, from commit to "flushed and on disk".
+3. Online filters over a whole episode (issue 15): replay an episode at full speed through
+   the similarity rows (table1-2 MSE, table1-3 cosine, table1-6 frequency + MSE) with the
+   background writer running, and print the time spent in the online filters
+   (``Memory.filter_seconds``) as a share of the episode's duration. Target: ≤ 0.2 %. The
+   episode is ``$ROBOLETHE_BENCH_EPISODE``, else the rendered 512 s reference ``data/t512``
+   if present, else a generated 60 s 320×240 stream (camera, joints and a pose).
 """
 
 from __future__ import annotations
@@ -16,7 +22,9 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -24,7 +32,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from robolethe import Memory  # noqa: E402
 from robolethe.filters import FilterChain, SimilarityFilter  # noqa: E402
-from robolethe.testing.synthetic import StreamConfig, generate  # noqa: E402
+from robolethe.testing.synthetic import JOINTS_ID, StreamConfig, generate  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+ONLINE_ROWS = ("table1-2", "table1-3", "table1-6")
+ONLINE_TARGET = 0.2  # % of the episode's duration
+POSE_ID = "RobotState/Localization/robot/global_pose"
 
 
 def _best_of(fn, repeats: int = 7, number: int = 200) -> float:
@@ -97,6 +110,53 @@ def bench_consolidation(tmp: Path) -> list[tuple]:
     return rows
 
 
+def _episode_stream() -> tuple[str, float, Any]:
+    """(label, duration in s, a function returning the stream as (entity, time_ns, fields))."""
+    chosen = os.environ.get("ROBOLETHE_BENCH_EPISODE")
+    episode = Path(chosen) if chosen else ROOT / "data" / "t512"
+    if (episode / "raw.ltm").is_file():
+        from robolethe.sim.episode import iter_episode, load_episode_meta
+
+        duration = float(load_episode_meta(episode)["duration_s"])
+
+        def recorded() -> Iterator[tuple[str, int, dict[str, Any]]]:
+            for eid, snap in iter_episode(episode):
+                yield eid, snap.time_ns, snap.fields or {}
+
+        return f"{episode} (rendered, read and decoded as it is replayed)", duration, recorded
+    if chosen:
+        sys.exit(f"error: {chosen} holds no raw.ltm")
+    cfg = StreamConfig(duration_s=60, width=320, height=240, noise=2.0, seed=4)
+
+    def generated() -> Iterator[tuple[str, int, dict[str, Any]]]:
+        for eid, t, fields in generate(cfg):
+            yield eid, t, fields
+            if eid == JOINTS_ID:
+                q = fields["positions"]
+                yield POSE_ID, t, {"pose": q[:3].copy()}
+
+    return "generated 60 s stream (no data/t512 here)", cfg.duration_s, generated
+
+
+def bench_online(tmp: Path) -> tuple[str, list[tuple[str, float, float, int, int]]]:
+    """Per row: (policy, filter seconds, episode share in %, snapshots offered, kept)."""
+    label, duration, stream = _episode_stream()
+    rows = []
+    for policy in ONLINE_ROWS:
+        path = tmp / f"online-{policy}.ltm"
+        offered = 0
+        with Memory(path, policy=policy) as mem:
+            for eid, t, fields in stream():
+                mem.commit(eid, t, fields)
+                offered += 1
+            mem.flush()
+            kept = sum(mem.store.info(e).stored for e in mem.store.entities())
+            seconds = mem.filter_seconds
+        rows.append((policy, seconds, 100 * seconds / duration, offered, kept))
+        path.unlink()
+    return f"{label}, {duration:.0f} s", rows
+
+
 def main() -> None:
     print(f"robolethe core benchmark — {os.cpu_count()} CPUs")
     print("\n1. Similarity filter per frame, n = 2 (floor: memcpy of frame + 2 references)")
@@ -116,6 +176,16 @@ def main() -> None:
             ok &= good
             print(f"{label:<38} {rate:9.0f} {'≥' + str(target):>7} {kib:9.2f}  "
                   f"({rate / target:.1f}× target{'' if good else ', MISS'})")
+        label, online = bench_online(Path(tmp))
+    print(f"\n3. Online filters over an episode with the background writer running: {label}")
+    print(f"{'policy':<10} {'filter s':>9} {'% of episode':>13} {'target':>7} "
+          f"{'µs/snapshot':>12} {'offered':>8} {'kept':>7}")
+    for policy, seconds, share, offered, kept in online:
+        good = share <= ONLINE_TARGET
+        ok &= good
+        print(f"{policy:<10} {seconds:9.3f} {share:12.3f}% {'≤' + str(ONLINE_TARGET) + '%':>7} "
+              f"{seconds / offered * 1e6:12.1f} {offered:8d} {kept:7d}"
+              f"{'' if good else '  MISS'}")
     print("\nall targets met" if ok else "\nSOME TARGETS MISSED")
 
 

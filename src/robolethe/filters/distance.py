@@ -55,12 +55,17 @@ class Prepared:
 
     def __init__(self, parts: tuple[np.ndarray, ...]) -> None:
         self.parts = parts
-        self.size: int = parts[0].shape[1] if len(parts) == 1 else sum(p.shape[1] for p in parts)
         #: The values as Python floats, flattened, for a small float vector; else ``None``.
         self.small: list[float] | None = None
-        if self.size <= SMALL and all(p.dtype in _SMALL_DTYPES for p in parts):
-            self.small = (parts[0].ravel().tolist() if len(parts) == 1
-                          else [v for p in parts for v in p.ravel().tolist()])
+        if len(parts) == 1:  # the common case, written out: this runs once per snapshot
+            part = parts[0]
+            self.size: int = part.shape[1]
+            if self.size <= SMALL and part.dtype in _SMALL_DTYPES:
+                self.small = part[0].tolist()
+        else:
+            self.size = sum(p.shape[1] for p in parts)
+            if self.size <= SMALL and all(p.dtype in _SMALL_DTYPES for p in parts):
+                self.small = [v for p in parts for v in p[0].tolist()]
         self._sq_norm: float | None = None
 
     @classmethod
@@ -101,6 +106,18 @@ def _small_l1(xs: list[float], ys: list[float]) -> float:
 
 
 _SMALL_NORM = {"mse": _small_l2sqr, "mae": _small_l1, "cosine": _small_l2sqr}
+
+
+def _small_distances(kind: str, xs: list[float], refs: Sequence[Prepared]) -> list[float] | None:
+    """One ‖x − ref‖ per reference in Python floats, or ``None`` if a reference is not small
+    (then all of them go through OpenCV)."""
+    small = _SMALL_NORM[kind]
+    ds = []
+    for r in refs:
+        if r.small is None:
+            return None
+        ds.append(small(xs, r.small))
+    return ds
 
 
 _NORM = {"mse": cv2.NORM_L2SQR, "mae": cv2.NORM_L1, "cosine": cv2.NORM_L2SQR}
@@ -145,15 +162,13 @@ def mean_distance(kind: str, x: Prepared, refs: Sequence[Prepared]) -> float:
     norm_type = _NORM.get(kind)
     if norm_type is None:
         raise ValueError(f"unknown distance {kind!r}; choose one of {', '.join(DISTANCES)}")
-    xs = x.small
-    if xs is not None and all(r.small is not None and len(r.small) == len(xs) for r in refs):
-        small = _SMALL_NORM[kind]
-        ds = [small(xs, r.small) for r in refs]  # type: ignore[arg-type]
-    elif len(x.parts) == 1:
-        xa = x.parts[0]
-        ds = [cv2.norm(xa, r.parts[0], norm_type) for r in refs]
-    else:
-        ds = [_norm_sum(norm_type, x, r) for r in refs]
+    ds = _small_distances(kind, x.small, refs) if x.small is not None else None
+    if ds is None:
+        if len(x.parts) == 1:
+            xa = x.parts[0]
+            ds = [cv2.norm(xa, r.parts[0], norm_type) for r in refs]
+        else:
+            ds = [_norm_sum(norm_type, x, r) for r in refs]
     if kind != "cosine":
         return sum(ds) / (len(ds) * x.size)
     xx = x.sq_norm
