@@ -38,6 +38,10 @@ from robolethe.timeline import nearest_of
 from robolethe.working import EntityState
 
 _OUT_OF_ORDER = ("raise", "drop")
+#: How long the writer lets snapshots gather after the first one arrives, in seconds, so it
+#: writes them in one transaction: waking up for every offered snapshot costs the committing
+#: thread the GIL, and the online filters with it (issue 15). ``flush()`` cuts it short.
+_LINGER_S = 0.02
 @dataclass
 class _Offer:
     """One snapshot that left WM: its verdict, on its way to the writer."""
@@ -100,6 +104,7 @@ class Memory:
         self._background = background
         self._queue: queue.Queue[_Offer | None] = queue.Queue(maxsize=max(1, max_pending))
         self._writer: threading.Thread | None = None
+        self._hurry = threading.Event()  # set by flush(): write what is queued now
         #: Wall seconds spent in the online filters (the "online time added" of Table I).
         #: Wall time, as the paper measured: reading a thread's CPU clock is a system call
         #: that costs more than a filter on some machines (50 µs in our sandbox).
@@ -204,7 +209,9 @@ class Memory:
             for offer in offers:
                 self._send(offer)
         if self._background:
+            self._hurry.set()
             self._queue.join()
+            self._hurry.clear()
         self._raise_if_failed()
         self._raise_refused()
 
@@ -246,6 +253,8 @@ class Memory:
                 return
             batch = [item]
             raw = item.nbytes
+            if not self._hurry.is_set():
+                self._hurry.wait(_LINGER_S)
             # Batch whatever is already waiting: one transaction per batch, not per snapshot.
             while len(batch) < 512 and raw < 64 << 20:
                 try:
