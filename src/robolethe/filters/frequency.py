@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from robolethe.filters.base import Decision, check_number
@@ -28,6 +28,8 @@ class FrequencyFilter:
     """
 
     delta_wait_ms: float
+    # δ_wait in integer ns, computed once: evaluate() runs for every snapshot.
+    _wait_ns: int = field(init=False, repr=False, compare=False)
 
     mechanism = "frequency"
     cost = 0
@@ -35,10 +37,11 @@ class FrequencyFilter:
     def __post_init__(self) -> None:
         object.__setattr__(self, "delta_wait_ms",
                            check_number(self.delta_wait_ms, "delta_wait_ms", minimum=0))
+        object.__setattr__(self, "_wait_ns", round(self.delta_wait_ms * 1e6))
 
     @property
     def delta_wait_ns(self) -> int:
-        return round(self.delta_wait_ms * 1e6)
+        return self._wait_ns
 
     def new_state(self) -> FrequencyState:
         return FrequencyState()
@@ -51,7 +54,7 @@ class FrequencyFilter:
             return Decision(self.mechanism, True, None, self.delta_wait_ms)
         elapsed_ns = time_ns - state.last_kept_ns
         # Compare in integer ns so that exactly δ_wait apart is kept, without float rounding.
-        return Decision(self.mechanism, elapsed_ns >= self.delta_wait_ns,
+        return Decision(self.mechanism, elapsed_ns >= self._wait_ns,
                         elapsed_ns / 1e6, self.delta_wait_ms)
 
     def accept(self, state: FrequencyState, time_ns: int, fields: dict[str, Any]) -> None:
