@@ -430,8 +430,12 @@ def test_experiment_curves_through_the_cli(tmp_path: Path) -> None:
     results = json.loads((out / "results.json").read_text())
     assert (out / "curves.png").stat().st_size > 0 and (out / "curves.md").exists()
     text = json.dumps(results)
-    for family in ("uniform", "reservoir", "table1-1", "table1-2"):
+    for family in ("uniform", "reservoir", "table1-1", "table1-2", "budget fill=4"):
         assert family in text
+    # The smallest caps of a 6 s episode hold less than one frame: listed, not run.
+    small = [s for s in results["skipped"] if s["family"].startswith("budget ")]
+    assert small and all("too short for this budget" in s["reason"] for s in small)
+    assert any(p["kind"] == "budget" for p in results["points"])
     bad = subprocess.run([sys.executable, "-m", "robolethe.cli", "experiment", "--train",
                           str(episodes[0]), "-o", str(tmp_path / "x")],
                          capture_output=True, text=True, timeout=120)

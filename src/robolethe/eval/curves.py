@@ -338,6 +338,17 @@ n = 2{compared}
     return Policy.from_toml(text, origin=name)
 
 
+def _cap_below_a_snapshot(raw: Q.RawEpisode, share: float) -> str | None:
+    """Why a budget at ``share`` cannot run on this episode (an entity's cap smaller than its
+    mean snapshot: only an empty memory would meet it), or None."""
+    for eid, cap in share_caps(raw, share).items():
+        mean = raw.mean_nbytes(eid)
+        if cap < mean:
+            return (f"the cap of {eid} ({cap} B) is smaller than one of its snapshots "
+                    f"({mean:.0f} B on average): the episode is too short for this budget")
+    return None
+
+
 def share_caps(raw: Q.RawEpisode, share: float) -> dict[str, int]:
     """Per entity, ``share`` of its raw bytes (at least one byte): the cap split as the
     recording splits its bytes."""
@@ -651,6 +662,8 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
         if encoder is None and s.needs_encoder():
             skipped.append({"family": s.family, "key": s.key,
                             "reason": "needs a trained encoder (none given)"})
+        elif s.kind == "budget" and (small := _cap_below_a_snapshot(raw, s.params["share"])):
+            skipped.append({"family": s.family, "key": s.key, "reason": small})
         else:
             runnable.append(s)
     model = caching_encoder(encoder) if encoder is not None and any(
