@@ -13,7 +13,15 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from robolethe.cli_util import TIME, TIME_MAX_NS, FiniteFloat, OutputPath, fail, human_bytes
+from robolethe.cli_util import (
+    TIME,
+    TIME_MAX_NS,
+    FiniteFloat,
+    OutputPath,
+    describe_value,
+    fail,
+    human_bytes,
+)
 from robolethe.errors import RoboletheError
 
 if TYPE_CHECKING:
@@ -277,17 +285,6 @@ def _echo_budget_view(view: dict[str, Any]) -> None:
             click.echo(f"  {th['entity']}: {value}")
 
 
-def _describe_value(value: Any) -> str:
-    import numpy as np
-
-    if isinstance(value, np.ndarray):
-        if value.size <= 8:
-            return np.array2string(value, precision=4, separator=", ")
-        return (f"{value.dtype.name}{list(value.shape)} min={value.min():.4g} "
-                f"max={value.max():.4g} mean={value.mean():.4g}")
-    return repr(value)
-
-
 def _snapshot_json(snap: Snapshot) -> dict[str, Any]:
     import numpy as np
 
@@ -297,7 +294,7 @@ def _snapshot_json(snap: Snapshot) -> dict[str, Any]:
         out["fidelity"] = {k: snap.fidelity(k) for k in snap.fields}
     if snap.fields is not None:
         out["fields"] = {k: (v.tolist() if isinstance(v, np.ndarray) and v.size <= 64
-                             else _describe_value(v)) for k, v in snap.fields.items()}
+                             else describe_value(v)) for k, v in snap.fields.items()}
     return out
 
 
@@ -394,7 +391,7 @@ def query_cmd(ltm: str, entity: str, before_: tuple[int, bool] | None,
         for name, value in (snap.fields or {}).items():
             fidelity = snap.fidelity(name)
             note = "" if fidelity == "raw" else f"  [{fidelity}]"
-            click.echo(f"    {name}: {_describe_value(value)}{note}")
+            click.echo(f"    {name}: {describe_value(value)}{note}")
     if range_ is not None and total > len(found):
         click.echo(f"... {total - len(found)} more (raise --limit)", err=True)
 

@@ -225,3 +225,16 @@ def human_bytes(n: float) -> str:
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
         n /= 1024
     return f"{n:.1f} GB"
+
+
+def describe_value(value: Any) -> str:
+    """A field's value in one short line: a small array in full, a large one as its dtype,
+    shape and range, anything else as its repr."""
+    import numpy as np
+
+    if isinstance(value, np.ndarray):
+        if value.size <= 8:
+            return np.array2string(value, precision=4, separator=", ")
+        return (f"{value.dtype.name}{list(value.shape)} min={value.min():.4g} "
+                f"max={value.max():.4g} mean={value.mean():.4g}")
+    return repr(value)

@@ -7,7 +7,7 @@ from typing import Any
 
 import click
 
-from robolethe.cli_util import TIME, fail, human_bytes
+from robolethe.cli_util import TIME, describe_value, fail, human_bytes
 from robolethe.errors import RoboletheError
 
 _ENDPOINT = click.option(
@@ -247,26 +247,15 @@ def query_cmd(uri: str, entity: str, before: int | None, at: int | None, after: 
             click.echo(json.dumps({"robot": who, "id": str(snap.snapshot_id),
                                    "time_ns": snap.time_ns,
                                    "fields": None if snap.fields is None else {
-                                       k: _describe(v) for k, v in snap.fields.items()}}))
+                                       k: describe_value(v) for k, v in snap.fields.items()}}))
             continue
         click.echo(f"{who:<20} {snap.snapshot_id}  t={snap.time_ns / 1e9:.3f} s")
         for name, value in (snap.fields or {}).items():
             fidelity = snap.fidelity(name)
-            click.echo(f"    {name}: {_describe(value)}"
+            click.echo(f"    {name}: {describe_value(value)}"
                        + ("" if fidelity == "raw" else f"  [{fidelity}]"))
     if range_ is not None and total > len(hits):
         click.echo(f"... {total - len(hits)} more (raise --limit)", err=True)
-
-
-def _describe(value: Any) -> str:
-    import numpy as np
-
-    if isinstance(value, np.ndarray):
-        if value.size <= 8:
-            return np.array2string(value, precision=4, separator=", ")
-        return (f"{value.dtype.name}{list(value.shape)} min={value.min():.4g} "
-                f"max={value.max():.4g} mean={value.mean():.4g}")
-    return repr(value)
 
 
 @fleet_group.command("similar")
