@@ -9,10 +9,13 @@ whatever memory they are given. Times are integer nanoseconds, the time the data
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Protocol, runtime_checkable
+from typing import Protocol, TypeVar, runtime_checkable
 
 from robolethe.ids import IDLike, MemoryID
 from robolethe.snapshot import Snapshot
+
+#: A snapshot type (a fleet's snapshots carry their robot).
+_S = TypeVar("_S", bound=Snapshot)
 
 
 @runtime_checkable
@@ -51,16 +54,19 @@ class Timeline(Protocol):
         ...
 
 
+def nearest_pick(before: _S | None, after: _S | None, time_ns: int) -> _S | None:
+    """Of the snapshots at or before and at or after ``time_ns``, the closer (ties: earlier)."""
+    if after is None or (before is not None
+                         and time_ns - before.time_ns <= after.time_ns - time_ns):
+        return before
+    return after
+
+
 def nearest_of(timeline: Timeline, entity: IDLike, time_ns: int,
                with_data: bool = True) -> Snapshot | None:
     """:meth:`Timeline.nearest` from ``at_or_before`` and ``at_or_after`` (ties: earlier)."""
-    before = timeline.at_or_before(entity, time_ns, with_data=False)
-    after = timeline.at_or_after(entity, time_ns, with_data=False)
-    if after is None or (before is not None
-                         and time_ns - before.time_ns <= after.time_ns - time_ns):
-        pick = before
-    else:
-        pick = after
+    pick = nearest_pick(timeline.at_or_before(entity, time_ns, with_data=False),
+                        timeline.at_or_after(entity, time_ns, with_data=False), time_ns)
     if pick is None or not with_data:
         return pick
     return timeline.at_or_before(entity, pick.time_ns, with_data=True)

@@ -26,6 +26,7 @@ from robolethe.fleet.store import FleetStore, check_robot, latents_name, quote, 
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.snapshot import FieldSpec, Snapshot
 from robolethe.store import codec
+from robolethe.timeline import nearest_pick
 
 __all__ = ["FleetSnapshot", "FleetTimeline", "Neighbour", "last_seen", "parse_snapshot_ref",
            "similar"]
@@ -106,13 +107,8 @@ class FleetTimeline:
 
     def nearest(self, entity: IDLike, time_ns: int,
                 with_data: bool = True) -> FleetSnapshot | None:
-        before = self.at_or_before(entity, time_ns, with_data=False)
-        after = self.at_or_after(entity, time_ns, with_data=False)
-        if after is None or (before is not None
-                             and time_ns - before.time_ns <= after.time_ns - time_ns):
-            pick = before
-        else:
-            pick = after
+        pick = nearest_pick(self.at_or_before(entity, time_ns, with_data=False),
+                            self.at_or_after(entity, time_ns, with_data=False), time_ns)
         if pick is None or not with_data:
             return pick
         return self._fetch(entity_id(entity), [(pick.robot, pick.time_ns)])[0]
