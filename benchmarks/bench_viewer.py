@@ -57,6 +57,42 @@ def build(path: Path, duration_s: float) -> None:
     os.replace(tmp, path)
 
 
+def command_to_page(memory: Path, client: object, first_page: object) -> float:
+    """Seconds from starting ``robolethe view MEMORY`` in a new process until the first page is
+    complete (median of three starts), as a user sees it. The sources are byte-compiled first
+    (an installed package is; an editable one under ``PYTHONDONTWRITEBYTECODE`` would compile
+    them on every start)."""
+    import re
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPATH"] = str(ROOT / "src")
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "src")], env=env,
+                   check=True, stdout=subprocess.DEVNULL)
+    times = []
+    for _ in range(3):
+        start = time.perf_counter()
+        proc = subprocess.Popen([sys.executable, "-m", "robolethe.cli", "view", str(memory),
+                                 "--port", "0"], stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True, env=env)
+        try:
+            assert proc.stdout is not None
+            url = None
+            for line in proc.stdout:
+                found = re.search(r"http://\S+/", line)
+                if found:
+                    url = found.group(0)
+                    break
+            if url is None:
+                raise SystemExit(f"robolethe view printed no URL (exit {proc.wait()})")
+            first_page(client, url)  # type: ignore[operator]
+            times.append(time.perf_counter() - start)
+        finally:
+            proc.terminate()
+            proc.wait(timeout=30)
+    return statistics.median(times)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("memory", nargs="?", help="an LTM or episode folder (default: build one)")
@@ -92,12 +128,13 @@ def main() -> None:
         time.sleep(0.01)
     url = prepared.url
 
-    def first_page(client: httpx.Client) -> dict[str, float]:
+    def first_page(client: httpx.Client, base: str | None = None) -> dict[str, float]:
         times: dict[str, float] = {}
+        root = base or url
 
         def get(name: str, path: str, **params: object) -> httpx.Response:
             t = time.perf_counter()
-            r = client.get(url + path, params=params)
+            r = client.get(root + path, params=params)
             r.raise_for_status()
             times[name] = times.get(name, 0.0) + time.perf_counter() - t
             return r
@@ -116,6 +153,7 @@ def main() -> None:
         return times
 
     with httpx.Client(timeout=60) as client:
+        command = command_to_page(memory, client, first_page)
         cold = first_page(client)
         warm = [first_page(client) for _ in range(5)]
         s = client.get(url + "api/summary").json()
@@ -141,7 +179,10 @@ def main() -> None:
     warm_total = statistics.median(w["total"] for w in warm)
     print(f"first page, warm (median of 5): {warm_total * 1000:.0f} ms")
     print(f"zoomed timeline (median of 5): {statistics.median(zoom) * 1000:.1f} ms")
+    print(f"`robolethe view` command to the first page complete (a new process, "
+          f"bytecode compiled, thumbnails made now; median of 3): {command:.3f} s")
     print(f"ratio first page (cold) / 1 s target: {cold['total']:.2f}")
+    print(f"ratio command to first page / 1 s target: {command:.2f}")
     print(f"ratio open + first page (cold) / 1 s target: {open_s + cold['total']:.2f}")
 
 

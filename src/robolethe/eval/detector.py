@@ -22,12 +22,15 @@ It never looks at the simulator's segmentation; that only validates it
 from __future__ import annotations
 
 import colorsys
-from collections.abc import Iterable, Mapping, Sequence
+import hashlib
+import json
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 
 @dataclass(frozen=True)
@@ -231,3 +234,61 @@ class ColourPairDetector:
         return {d.name for d in self.detect(rgb)}
 
     __call__ = names
+
+
+# --- a detector with a fixed object order (the evaluation's detection matrices) ----------
+
+
+@dataclass(frozen=True)
+class FrameDetector:
+    """A pixel detector with the object order of its detection matrices.
+
+    Attributes:
+        detect: image (uint8 HxWx3 RGB) → names of the objects found.
+        objects: the names, in column order.
+        key: identifies the detector's configuration (part of the cache file's name).
+    """
+
+    detect: Callable[[np.ndarray], Iterable[str]]
+    objects: tuple[str, ...]
+    key: str
+
+    @classmethod
+    def colour_pairs(cls, models: Sequence[Any], **params: Any) -> FrameDetector:
+        """A :class:`~robolethe.eval.detector.ColourPairDetector` of ``models``."""
+        det = ColourPairDetector(models, **params)
+        config = {"kind": "ColourPairDetector", "params": det.params,
+                  "models": [[m.name, list(m.primary_rgb), list(m.secondary_rgb)]
+                             for m in det.models]}
+        return cls(det.names, tuple(m.name for m in det.models),
+                   json.dumps(config, sort_keys=True))
+
+    @property
+    def digest(self) -> str:
+        text = json.dumps([self.key, list(self.objects)])
+        return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+    def row(self, image: NDArray[Any]) -> NDArray[np.bool_]:
+        """One frame's detections as a boolean row over :attr:`objects`."""
+        found = set(self.detect(image))
+        return np.array([name in found for name in self.objects], bool)
+
+
+@dataclass(frozen=True)
+class FrameDetections:
+    """What the detector finds in every raw frame.
+
+    Attributes:
+        times: the raw frames' times (ns), ascending.
+        objects: column names.
+        found: ``(n_frames, n_objects)`` booleans.
+    """
+
+    times: NDArray[np.int64]
+    objects: tuple[str, ...]
+    found: NDArray[np.bool_]
+
+    def __post_init__(self) -> None:
+        if self.found.shape != (self.times.size, len(self.objects)):
+            raise ValueError(f"found must be ({self.times.size}, {len(self.objects)}), "
+                             f"got {self.found.shape}")

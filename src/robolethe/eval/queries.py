@@ -43,8 +43,6 @@ Times are int64 nanoseconds throughout; distances metres; shares fractions in [0
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
 import tempfile
@@ -58,7 +56,8 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from robolethe.eval.localization import POSE_ID, VISION_ID, Detect
+from robolethe.eval.detector import FrameDetections, FrameDetector
+from robolethe.eval.localization import POSE_ID, VISION_ID
 from robolethe.memory import Memory
 from robolethe.policy import Policy
 from robolethe.sim.layout import RAW_LTM
@@ -577,63 +576,6 @@ def reservoir_lifetimes(raw: RawEpisode, share: float | Mapping[str, float], see
 
 
 # --- detections ------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class FrameDetector:
-    """A pixel detector with the object order of its detection matrices.
-
-    Attributes:
-        detect: image (uint8 HxWx3 RGB) → names of the objects found.
-        objects: the names, in column order.
-        key: identifies the detector's configuration (part of the cache file's name).
-    """
-
-    detect: Detect
-    objects: tuple[str, ...]
-    key: str
-
-    @classmethod
-    def colour_pairs(cls, models: Sequence[Any], **params: Any) -> FrameDetector:
-        """A :class:`~robolethe.eval.detector.ColourPairDetector` of ``models``."""
-        from robolethe.eval.detector import ColourPairDetector
-
-        det = ColourPairDetector(models, **params)
-        config = {"kind": "ColourPairDetector", "params": det.params,
-                  "models": [[m.name, list(m.primary_rgb), list(m.secondary_rgb)]
-                             for m in det.models]}
-        return cls(det.names, tuple(m.name for m in det.models),
-                   json.dumps(config, sort_keys=True))
-
-    @property
-    def digest(self) -> str:
-        text = json.dumps([self.key, list(self.objects)])
-        return hashlib.sha1(text.encode()).hexdigest()[:16]
-
-    def row(self, image: NDArray[Any]) -> Mask:
-        """One frame's detections as a boolean row over :attr:`objects`."""
-        found = set(self.detect(image))
-        return np.array([name in found for name in self.objects], bool)
-
-
-@dataclass(frozen=True)
-class FrameDetections:
-    """What the detector finds in every raw frame.
-
-    Attributes:
-        times: the raw frames' times (ns), ascending.
-        objects: column names.
-        found: ``(n_frames, n_objects)`` booleans.
-    """
-
-    times: Times
-    objects: tuple[str, ...]
-    found: Mask
-
-    def __post_init__(self) -> None:
-        if self.found.shape != (self.times.size, len(self.objects)):
-            raise ValueError(f"found must be ({self.times.size}, {len(self.objects)}), "
-                             f"got {self.found.shape}")
 
 
 def detect_frames(raw: RawEpisode, detector: FrameDetector, *, image_field: str = "image",

@@ -27,6 +27,7 @@ from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.snapshot import FieldSpec, Snapshot
 from robolethe.store import codec, schema
 from robolethe.store.base import Decoder, DecoderFactory, EncoderRecord, EntityInfo, LedgerRow
+from robolethe.store.columns import int_columns
 from robolethe.timeline import nearest_of
 
 #: Config key of a referenced encoder: the SHA-256 of its shared model file's bytes.
@@ -386,10 +387,17 @@ class SQLiteReader:
     def sizes(self, entity: IDLike) -> tuple[np.ndarray, np.ndarray]:
         """``(times, stored bytes)`` of every stored snapshot of the entity, ascending (int64)."""
         row = self._row(entity_id(entity))
-        rows = self._conn().execute("SELECT t, nbytes FROM snapshots WHERE entity = ? ORDER BY t",
-                                    (row,)).fetchall()
-        arr = np.array(rows, dtype=np.int64).reshape(-1, 2)
-        return arr[:, 0].copy(), arr[:, 1].copy()
+        t, nbytes = int_columns(self._conn(), "SELECT t, nbytes FROM snapshots WHERE entity = ?",
+                                ("t", "nbytes"), (row,))
+        return t, nbytes
+
+    def latent_times(self, entity: IDLike) -> np.ndarray:
+        """Times of the entity's snapshots that have a latent vector, ascending (int64), without
+        reading the vectors."""
+        (t,) = int_columns(self._conn(), "SELECT s.t AS t FROM latents l JOIN snapshots s ON "
+                           "s.id = l.snapshot WHERE s.entity = ?", ("t",),
+                           (self._row(entity_id(entity)),))
+        return np.unique(t)
 
     def latest(self, entity: IDLike, with_data: bool = True) -> Snapshot | None:
         """The newest stored snapshot, or ``None``."""

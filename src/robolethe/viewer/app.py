@@ -71,19 +71,21 @@ class Viewer:
         title: what the page calls the memory.
         policy: a :class:`~robolethe.policy.Policy` whose budgets the page draws against
             the bytes held.
+        index: the memory's index, if already built (default: built here).
 
     Raises:
         ViewerError: the memory's camera frames are not the episode's.
     """
 
     def __init__(self, reader: SQLiteReader, episode: EpisodeContext | None = None,
-                 live: bool = False, title: str | None = None, policy: Any = None) -> None:
+                 live: bool = False, title: str | None = None, policy: Any = None,
+                 index: MemoryIndex | None = None) -> None:
         self.reader = reader
         self.episode = episode
         self.policy = policy
         self.live = live
         self.title = title or Path(reader.path).name
-        self.index = MemoryIndex(reader)
+        self.index = index if index is not None else MemoryIndex(reader)
         if episode is not None:
             episode.check_matches(self.index)
         self.images = images.ImageCache()

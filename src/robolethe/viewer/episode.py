@@ -65,8 +65,7 @@ class EpisodeContext:
     """
 
     def __init__(self, folder: Path, meta: dict[str, Any]) -> None:
-        from robolethe.eval.detector import ColourPairDetector, ObjectModel
-        from robolethe.eval.queries import FrameDetector
+        from robolethe.eval.detector import ColourPairDetector, FrameDetector, ObjectModel
 
         self.folder = folder
         self.meta = meta

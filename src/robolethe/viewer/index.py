@@ -31,6 +31,7 @@ from robolethe.errors import StoreError
 from robolethe.ids import MemoryID
 from robolethe.snapshot import FieldSpec
 from robolethe.store import schema
+from robolethe.store.columns import int_columns
 from robolethe.store.reader import SQLiteReader
 
 #: Mechanisms in the order the page stacks and colours them (unknown ones are appended).
@@ -305,8 +306,7 @@ class MemoryIndex:
         return self._tiers_done.wait(timeout)
 
     def _latent_times(self, eid: MemoryID) -> Ints:
-        times, _, _ = self.reader.latents(eid)
-        return np.asarray(times, np.int64)
+        return self.reader.latent_times(eid)
 
     # --- questions -------------------------------------------------------------------------
 
@@ -476,17 +476,26 @@ class _FileView:
     def ledger(self) -> _Ledger:
         """Every row's rowid, entity, time, mechanism and verdict (what the timeline needs;
         scores are read per snapshot by :meth:`rows_at`)."""
-        rows = self._query(f"SELECT rowid, entity, t, mechanism, kept FROM {self._ledger_table()}"
-                           " ORDER BY rowid")
-        if not rows:
-            z = np.zeros(0, np.int64)
-            return _Ledger(z, z, z, np.zeros(0, np.intp), [], np.zeros(0, bool))
-        rowid, entity, t, mechanism, kept = zip(*rows, strict=True)
-        names: dict[str, int] = {}
-        codes = [names.setdefault(m, len(names)) for m in mechanism]
-        return _Ledger(np.array(rowid, np.int64), np.array(entity, np.int64),
-                       np.array(t, np.int64), np.array(codes, np.intp), list(names),
-                       np.array(kept, bool))
+        table = self._ledger_table()
+        known = list(MECHANISMS)
+        # mechanisms as small integers in SQL (strings per row would cost a Python object
+        # each); one the viewer does not know yet reads as -1 and is looked up by name
+        case = "CASE mechanism " + " ".join(f"WHEN ? THEN {i}" for i in range(len(known)))
+        source = (f"SELECT rowid AS r, entity, t, {case} ELSE -1 END AS m, kept FROM {table}")
+        try:
+            rowid, entity, t, code, kept = int_columns(
+                self.conn, source, ("r", "entity", "t", "m", "kept"), known, null_as=-1)
+            unknown = np.flatnonzero(code < 0)
+            if unknown.size:
+                rows = self.conn.execute(f"SELECT rowid, mechanism FROM {table} WHERE "
+                                         f"{case} ELSE -1 END < 0", known).fetchall()
+                extra = sorted({str(m) for _, m in rows})
+                lookup = {int(r): len(known) + extra.index(str(m)) for r, m in rows}
+                code[unknown] = [lookup[int(r)] for r in rowid[unknown]]
+                known += extra
+        except sqlite3.Error as err:
+            raise StoreError(f"{self.path}: cannot read it for the viewer: {err}") from err
+        return _Ledger(rowid, entity, t, code.astype(np.intp), known, kept > 0)
 
     def rows_at(self, entity_row: int, t: int
                 ) -> list[tuple[int, str, float | None, float | None, int, str | None]]:

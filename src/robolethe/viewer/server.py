@@ -13,6 +13,7 @@ from __future__ import annotations
 import signal
 import socket
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -106,15 +107,27 @@ class ViewerOptions:
         episode_dir = self.episode
 
         import robolethe
-        from robolethe.viewer.app import Viewer, create_app
-        from robolethe.viewer.episode import EpisodeContext
+        from robolethe.viewer.index import MemoryIndex
 
         reader = robolethe.open_ltm(path)
         try:
-            episode = EpisodeContext.find(path, episode_dir)
+            # index the memory (mostly SQLite, which lets go of the GIL) while this thread
+            # imports the web stack and reads the episode: on two cores that hides most of
+            # either behind the other
+            with ThreadPoolExecutor(1, thread_name_prefix="robolethe-viewer-index") as pool:
+                indexing = pool.submit(MemoryIndex, reader)
+                try:
+                    from robolethe.viewer.app import Viewer, create_app
+                    from robolethe.viewer.episode import EpisodeContext
+
+                    episode = EpisodeContext.find(path, episode_dir)
+                    import uvicorn  # noqa: F401  (run_viewer's import, done while waiting)
+                finally:
+                    index = indexing.result()
             live = self.live if self.live is not None else served is not None
             title = f"{served} ({path.name})" if served else str(path)
-            viewer = Viewer(reader, episode, live=live, title=title, policy=loaded)
+            viewer = Viewer(reader, episode, live=live, title=title, policy=loaded,
+                            index=index)
             app = create_app(viewer, token=token)
             sock = _bind(self.host, self.port)
         except BaseException:
