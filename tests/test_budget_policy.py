@@ -214,3 +214,30 @@ def test_describe_explains_the_adaptive_threshold():
         "50 MB per hour per entity; the quantile of 30 s of novelties, surplus repaid over "
         "30 s); budget at most 16.1 GB stored; online at most 50 MB per hour of data (sizes "
         "for its entities together, rates per entity)")
+
+
+def test_fill_keeps_more_online_than_the_share_and_sleep_evicts_to_it():
+    p = Policy.from_toml(_auto(top='bytes = "1%"\nfill = 4'))
+    assert p.budget is not None and p.budget.fill == 4 and p.budget.online_share == 0.04
+    (f,) = p.rule_for(HAND).online
+    assert isinstance(f, AdaptiveSimilarityFilter) and f.keep_share == 0.04
+    assert "online keeps 4× that (4 % of the snapshots)" in p.budget.describe()
+    # capped at every snapshot
+    assert Budget(bytes_share=0.5, fill=3).online_share == 1.0
+    # without fill: the share itself (the default)
+    plain = Policy.from_toml(_auto(top='bytes = "1%"'))
+    assert plain.budget is not None and plain.budget.fill == 1
+    (g,) = plain.rule_for(HAND).online
+    assert isinstance(g, AdaptiveSimilarityFilter) and g.keep_share == 0.01
+
+
+@pytest.mark.parametrize("body,message", [
+    ('bytes = "1%"\nfill = 0.5', r"fill must be a number >= 1, got 0.5"),
+    ('bytes = "1%"\nfill = nan', r"fill must be a number >= 1, got nan"),
+    ('bytes = "1%"\nfill = true', r"`fill` must be a number >= 1, got True"),
+    ('bytes = "1%"\nfill = "4x"', r"`fill` must be a number >= 1, got '4x'"),
+    ('bytes = "1 GB"\nfill = 4', r"fill needs a byte budget given as a share"),
+])
+def test_bad_fills_are_refused_naming_the_key(body, message):
+    with pytest.raises(PolicyError, match=r"p.toml, budget: " + message):
+        Policy.from_toml(_auto(top=body), origin="p.toml")

@@ -51,6 +51,8 @@ KEYS = {
     "snapshots_per_hour": "snapshots per hour of data the online stage may keep",
     "protect_recent": "the newest stretch of data the budget never forgets",
     "floor": "per-entity minimum: bytes, or a share (0-1) of the rule's bytes",
+    "fill": "with a share budget (\"1%\"): the online stage keeps this many times the share "
+            "(default 1) and sleep evicts the least valuable down to the budget",
 }
 
 
@@ -129,6 +131,11 @@ class Budget:
         protect_recent_s: seconds of the newest data (per entity) never evicted.
         floor_bytes: per-entity minimum kept under eviction, in bytes ...
         floor_share: ... or as a share of ``bytes`` (at most one of the two is set).
+        fill: with ``bytes_share``, the online stage keeps ``fill × bytes_share`` of the
+            snapshots offered (adaptive similarity with ``d_min = "auto"``), so that a sleep
+            has more to choose from than it may keep (``fill = 4``: keep 4 %, then evict by
+            value down to 1 %). Between sleeps the memory holds up to about ``fill`` times
+            its budget; after each sleep it fits.
     """
 
     bytes: int | None = None
@@ -138,6 +145,7 @@ class Budget:
     protect_recent_s: float = 0.0
     floor_bytes: int | None = None
     floor_share: float | None = None
+    fill: float = 1.0
 
     def __post_init__(self) -> None:
         if self.bytes is not None and self.bytes < 1:
@@ -157,6 +165,11 @@ class Budget:
             raise ValueError("give a floor in bytes or as a share, not both")
         if self.floor_share is not None and not 0 <= self.floor_share <= 1:
             raise ValueError(f"a floor share must be in [0, 1], got {self.floor_share}")
+        if isinstance(self.fill, bool) or not (math.isfinite(self.fill) and self.fill >= 1):
+            raise ValueError(f"fill must be a number >= 1, got {self.fill!r}")
+        if self.fill != 1 and self.bytes_share is None:
+            raise ValueError("fill needs a byte budget given as a share (bytes = \"1%\"): it "
+                             "multiplies that share for the online stage")
         if (self.floor_bytes is not None and self.bytes is not None
                 and self.floor_bytes > self.bytes):
             raise ValueError(f"the floor ({self.floor_bytes} bytes) is above the budget "
@@ -166,6 +179,14 @@ class Budget:
     def has_rate(self) -> bool:
         """Whether the online stage has a rate to follow."""
         return self.bytes_per_hour is not None or self.snapshots_per_hour is not None
+
+    @property
+    def online_share(self) -> float | None:
+        """The share of offered snapshots the online stage keeps: ``fill × bytes_share``
+        (at most 1), or ``None`` without a share budget."""
+        if self.bytes_share is None:
+            return None
+        return min(1.0, self.fill * self.bytes_share)
 
     @property
     def is_empty(self) -> bool:
@@ -217,6 +238,11 @@ class Budget:
                 kw["floor_share"] = v
             else:
                 kw["floor_bytes"] = parse_size(v, f"{where}: `floor`")
+        if "fill" in doc:
+            v = doc["fill"]
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise PolicyError(f"{where}: `fill` must be a number >= 1, got {v!r}")
+            kw["fill"] = float(v)
         try:
             return cls(**kw)
         except ValueError as err:
@@ -234,6 +260,9 @@ class Budget:
             parts.append(f"online at most {format_size(self.bytes_per_hour)} per hour of data")
         if self.snapshots_per_hour is not None:
             parts.append(f"online at most {self.snapshots_per_hour:g} snapshots per hour")
+        if self.fill != 1 and self.online_share is not None:
+            parts.append(f"online keeps {self.fill:g}× that ({self.online_share * 100:.3g} % "
+                         "of the snapshots), sleep evicts by value down to it")
         if self.floor_bytes is not None:
             parts.append(f"no entity below {format_size(self.floor_bytes)}")
         if self.floor_share is not None:

@@ -527,7 +527,7 @@ def _similarity(params: object, where: str,
     budget, _ = found
     kw = {k: v for k, v in params.items() if k != "d_min"}
     kw.update(snapshots_per_hour=budget.snapshots_per_hour,
-              bytes_per_hour=budget.bytes_per_hour, keep_share=budget.bytes_share)
+              bytes_per_hour=budget.bytes_per_hour, keep_share=budget.online_share)
     try:
         return AdaptiveSimilarityFilter(**kw)
     except (ValueError, TypeError) as err:
