@@ -42,10 +42,22 @@ def test_healthy_after_consolidation_and_sleep(tmp_path):
     assert "healthy" in _check_cli(str(path), code=0)
 
 
+def _unpack_ledger(con: sqlite3.Connection) -> None:
+    """Move the packed ledger rows back into the hot table, to damage them with SQL."""
+    from robolethe.store import ledger_pack
+
+    for chunk in ledger_pack.chunk_records(con):
+        con.executemany("INSERT INTO ledger (id, entity, t, mechanism, score, threshold, kept, "
+                        "detail) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                        ledger_pack.decode_chunk(chunk.data, chunk.entity).value_rows())
+    con.execute("DELETE FROM ledger_packed")
+
+
 def test_damage_is_found_and_reported(tmp_path):
     path = _ltm(tmp_path)
     sleep(path, "table1-7", progress=False)
     con = sqlite3.connect(path)
+    _unpack_ledger(con)
     sid = con.execute("SELECT id FROM snapshots LIMIT 1").fetchone()[0]
     con.execute("DELETE FROM blobs WHERE snapshot = ?", (sid,))
     con.execute("UPDATE entities SET kept_online = kept_online + 7 WHERE id = 1")

@@ -33,7 +33,9 @@ ledger rows and a note of how far the step has judged. A second sleep therefore 
 what arrived since the first: normalised decay applies once to each sleep's new stretch of
 timeline (as the paper applies it once per episode), the latent filter continues from the
 last kept latent, and nothing already encoded is encoded again. Age-mode decay re-judges
-everything, since ages grow. Finally the file is vacuumed, so its size really shrinks.
+everything, since ages grow. Then the ledger's rows are packed into compressed chunks
+(:meth:`SQLiteWriter.pack_ledger`; every reader still sees every row), and finally the file is
+vacuumed, so its size really shrinks.
 """
 
 from __future__ import annotations
@@ -165,7 +167,7 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
            reclaim: bool, progress: bool, encoder_storage: str = "embed") -> SleepReport:
     report = SleepReport(store.path, policy.name, bytes_before=store.file_size())
     seconds = dict.fromkeys(("decay", "encoding", "latent", "keep_raw", "tiers", "budget",
-                             "reclaim"), 0.0)
+                             "ledger", "reclaim"), 0.0)
     entities = store.entities()
     policy.warn_unmatched(entities, store.path)  # a misspelt match would do nothing silently
     if policy.has_budget:
@@ -243,6 +245,15 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
                 info.forgotten["budget"] = n
                 info.after -= n
         seconds["budget"] = time.perf_counter() - start
+
+    # Old decisions at a few bytes each (store/ledger_pack.py); readers see the same rows.
+    start = time.perf_counter()
+    try:
+        store.pack_ledger()
+    except StoreError as err:  # e.g. a full disk: the ledger stays as it was, all of it
+        warnings.warn(f"{store.path}: the ledger was not packed ({err}); every decision is "
+                      "kept unpacked", stacklevel=2)
+    seconds["ledger"] = time.perf_counter() - start
 
     if reclaim:
         start = time.perf_counter()

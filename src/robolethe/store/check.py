@@ -8,6 +8,10 @@ Checks, cheapest first:
 3. Counters add up: ``stored = kept online − forgotten offline`` and ``kept ≤ offered``.
 4. The ledger agrees with the data: no snapshot the ledger says was forgotten is stored,
    and every stored snapshot the offline pass has judged (up to its mark) has a verdict.
+   Its packed chunks (:mod:`.ledger_pack`) decode, hold the row count, times and rowids
+   their table row says, one entity's chunks cover disjoint rowid ranges, no rowid is both
+   packed and hot or packed twice, and new rows cannot reuse a packed rowid. The checks read
+   the packed and hot rows together (a temporary table on the check's own connection).
 5. Storage tiers are consistent: every codec is known and lossy codecs hold only image
    fields, every latent's dtype is known (int8 with its scale), and no field the ledger
    demoted (mechanism ``"tier"``) is stored above the tier it was demoted to.
@@ -22,8 +26,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from robolethe.errors import RoboletheError, StoreError
-from robolethe.store import codec
+from robolethe.store import codec, ledger_pack
 from robolethe.store.reader import SQLiteReader
 
 
@@ -106,16 +112,19 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
                                        f"{kept} kept online − {forgotten} forgotten offline")
         report.checked.append("counters")
 
+        _ledger_union(conn, names, report, limit)
+        report.checked.append("packed ledger chunks")
         ghosts = rows(
-            "SELECT l.entity, l.t, l.mechanism FROM ledger l JOIN snapshots s ON s.entity = "
-            "l.entity AND s.t = l.t WHERE l.kept = 0 AND l.mechanism != 'out_of_order' LIMIT ?",
+            "SELECT l.entity, l.t, l.mechanism FROM temp.ledger_all l JOIN snapshots s ON "
+            "s.entity = l.entity AND s.t = l.t WHERE l.kept = 0 AND "
+            "l.mechanism != 'out_of_order' LIMIT ?",
             limit)
         report.problems += [f"{names.get(e, e)}@{t}: the ledger says {m} forgot it, but it is "
                             "stored" for e, t, m in ghosts]
         for row, step, until in rows("SELECT entity, step, judged_until FROM sleep_state"):
             unjudged = rows(
                 "SELECT s.t FROM snapshots s WHERE s.entity = ? AND s.t <= ? AND NOT EXISTS "
-                "(SELECT 1 FROM ledger l WHERE l.entity = s.entity AND l.t = s.t AND "
+                "(SELECT 1 FROM temp.ledger_all l WHERE l.entity = s.entity AND l.t = s.t AND "
                 "l.mechanism = ?) LIMIT ?", row, until, step, limit)
             # Every snapshot stored at the time of a sleep is older than its mark, and the
             # step records a verdict for each one it judges, kept or not.
@@ -153,6 +162,77 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
     return report
 
 
+def _ledger_union(conn: Any, names: dict[int, str], report: CheckReport, limit: int) -> None:
+    """Check the packed chunks and put every readable ledger row, packed or hot, into
+    ``temp.ledger_all`` for the checks that join the ledger with the data."""
+    problems: list[str] = []
+    parts = []
+    packed_ids = []
+    chunks = ledger_pack.chunk_records(conn)
+    last_rowid: dict[int, int] = {}
+    for c in chunks:
+        where = f"packed ledger chunk {c.id} ({names.get(c.entity, f'entity row {c.entity}')})"
+        try:
+            got = ledger_pack.decode_chunk(c.data, c.entity)
+        except ledger_pack.LedgerChunkError as err:
+            problems.append(f"{where}: {err}; its {c.n} decisions cannot be read")
+            continue
+        said = (c.n, c.min_t, c.max_t, c.min_rowid, c.max_rowid)
+        holds = ((len(got), int(got.t.min()), int(got.t.max()), int(got.rowid[0]),
+                  int(got.rowid[-1])) if len(got) else (0,) * 5)
+        if said != holds:
+            problems.append(f"{where}: its row says {said} (rows, times, rowids), it holds "
+                            f"{holds}")
+        if len(got) > 1 and np.any(np.diff(got.rowid) <= 0):
+            problems.append(f"{where}: its rowids are not ascending")
+        if c.entity not in names:
+            problems.append(f"{where}: no such entity")
+        if c.entity in last_rowid and c.min_rowid <= last_rowid[c.entity]:
+            problems.append(f"{where}: its rowids {c.min_rowid}..{c.max_rowid} overlap the "
+                            f"entity's chunk before (up to {last_rowid[c.entity]})")
+        last_rowid[c.entity] = max(c.max_rowid, last_rowid.get(c.entity, c.max_rowid))
+        parts.append(got)
+        packed_ids.append(got.rowid)
+    try:
+        hot = ledger_pack.hot_rows(conn)
+    except (StoreError, sqlite3.Error) as err:
+        problems.append(f"the ledger's hot rows cannot be read: {err}")
+        hot = ledger_pack.empty()
+    packed = np.concatenate(packed_ids) if packed_ids else np.zeros(0, np.int64)
+    unique, counts = np.unique(packed, return_counts=True)
+    twice = unique[counts > 1]
+    if twice.size:
+        problems.append(f"{twice.size} rowids are packed twice (e.g. {int(twice[0])})")
+    both = np.intersect1d(packed, hot.rowid)
+    if both.size:
+        problems.append(f"{both.size} ledger rows are both packed and hot (e.g. rowid "
+                        f"{int(both[0])})")
+    if packed.size:
+        seq = conn.execute("SELECT seq FROM main.sqlite_sequence WHERE name = 'ledger'"
+                           ).fetchone() if _has_table(conn, "sqlite_sequence") else None
+        newest = max(int(packed.max()), int(hot.rowid.max()) if len(hot) else 0)
+        if seq is None or int(seq[0]) < newest:
+            problems.append(f"the ledger's next rowid ({None if seq is None else seq[0]}) "
+                            f"is not past its newest row ({newest}): new decisions could "
+                            "take a packed row's place")
+    report.problems += problems[:limit]
+    report.stats["ledger_rows"] = len(hot) + sum(len(p) for p in parts)
+    report.stats["ledger_packed_rows"] = sum(len(p) for p in parts)
+    report.stats["ledger_chunks"] = len(chunks)
+    union = ledger_pack.concat([*parts, hot])
+    conn.execute("DROP TABLE IF EXISTS temp.ledger_all")
+    conn.execute("CREATE TEMP TABLE ledger_all (rowid_ INTEGER, entity INTEGER, t INTEGER, "
+                 "mechanism TEXT, score REAL, threshold REAL, kept INTEGER, detail TEXT)")
+    conn.executemany("INSERT INTO temp.ledger_all VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                     union.value_rows())
+    conn.execute("CREATE INDEX temp.ledger_all_entity_t ON ledger_all (entity, t)")
+
+
+def _has_table(conn: Any, name: str) -> bool:
+    return conn.execute("SELECT 1 FROM main.sqlite_master WHERE type = 'table' AND name = ?",
+                        (name,)).fetchone() is not None
+
+
 def _check_tiers(store: SQLiteReader, names: dict[int, str], rows: Any, report: CheckReport,
                  limit: int) -> None:
     """Codecs, latent dtypes and demotions agree (see the module docstring, point 5)."""
@@ -179,8 +259,8 @@ def _check_tiers(store: SQLiteReader, names: dict[int, str], rows: Any, report: 
         report.problems.append(f"{unscaled} int8 latents have no scale")
     demoted = rows(
         "SELECT l.entity, l.t, l.detail, (SELECT group_concat(b.field || '=' || b.codec) FROM "
-        "blobs b WHERE b.snapshot = s.id) FROM ledger l JOIN snapshots s ON s.entity = l.entity "
-        "AND s.t = l.t WHERE l.mechanism = 'tier' AND l.detail IS NOT NULL")
+        "blobs b WHERE b.snapshot = s.id) FROM temp.ledger_all l JOIN snapshots s ON "
+        "s.entity = l.entity AND s.t = l.t WHERE l.mechanism = 'tier' AND l.detail IS NOT NULL")
     bad = 0
     for entity, t, detail, blobs in demoted:
         fname, _, move = str(detail).partition(" ")

@@ -25,7 +25,7 @@ import numpy as np
 from robolethe.errors import InvalidIDError, NotAnLTMError, StoreError, UnknownEntityError
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.snapshot import FieldSpec, Snapshot
-from robolethe.store import codec, schema
+from robolethe.store import codec, ledger_pack, schema
 from robolethe.store.base import Decoder, DecoderFactory, EncoderRecord, EntityInfo, LedgerRow
 from robolethe.store.columns import int_columns
 from robolethe.timeline import nearest_of
@@ -533,18 +533,33 @@ class SQLiteReader:
         return str(row[0]), bytes(row[1])
 
     def ledger(self, entity: IDLike | None = None) -> Iterator[LedgerRow]:
-        """Ledger rows in (entity, time) order, for one entity or all."""
-        self._refresh_entities()
+        """Ledger rows in (entity, time) order, for one entity or all (packed and hot rows
+        alike; rows of one snapshot in the order they were written)."""
+        cols = self.ledger_columns(entity)
         by_row = {row: eid for eid, row in self._entity_rows.items()}
-        sql = "SELECT entity, t, mechanism, score, threshold, kept FROM ledger"
-        params: tuple[Any, ...] = ()
-        if entity is not None:
-            sql += " WHERE entity = ?"
-            params = (self._row(entity_id(entity)),)
-        sql = sql.replace("kept FROM", "kept, detail FROM")
-        for row, t, mech, score, thr, kept, detail in self._conn().execute(
-                sql + " ORDER BY entity, t, rowid", params):
+        order = np.lexsort((cols.rowid, cols.t, cols.entity))
+        for _, row, t, mech, score, thr, kept, detail in cols.take(order).value_rows():
             yield LedgerRow(by_row[row], t, mech, score, thr, bool(kept), detail)
+
+    def ledger_columns(self, entity: IDLike | None = None, values: bool = True
+                       ) -> ledger_pack.LedgerColumns:
+        """The ledger (of one entity, or all) as NumPy columns in the order it was written.
+
+        Args:
+            values: also score, threshold and detail (without: rowid, entity row, time,
+                mechanism, kept only, which is faster).
+
+        Raises:
+            StoreError: the ledger cannot be read (a damaged packed chunk, say).
+        """
+        self._refresh_entities()
+        row = None if entity is None else self._row(entity_id(entity))
+        return ledger_pack.read_ledger(self._conn(), row, values=values)
+
+    def ledger_at(self, entity: IDLike, time_ns: int) -> ledger_pack.LedgerColumns:
+        """The ledger rows about one snapshot, in the order written."""
+        return ledger_pack.read_ledger(self._conn(), self._row(entity_id(entity)),
+                                       int(time_ns))
 
     def file_size(self) -> int:
         """Bytes on disk: the database file plus its write-ahead log."""

@@ -6,8 +6,12 @@ Tables:
     snapshots  one row per stored snapshot: entity, time (ns), stored bytes (and, once the
                offline pass changed them, the bytes consolidation stored: ``recorded_nbytes``).
     blobs      one row per field of a snapshot: codec and data (:mod:`.codec`).
-    ledger     the forgetting ledger: every decision, without the data (``detail``: what a
-               demotion did, e.g. ``raw→lossy webp q80``).
+    ledger     the forgetting ledger's hot rows: every decision not packed yet, without the
+               data (``detail``: what a demotion did, e.g. ``raw→lossy webp q80``); ``id``
+               is ``AUTOINCREMENT``, so rowids keep growing when packing empties the table.
+    ledger_packed  older ledger rows, packed: per chunk up to 4096 consecutive rows of one
+               entity as compressed columns (:mod:`.ledger_pack`), with the chunk's entity,
+               time and rowid range and row count.
     encoders   trained Deep Episodic Memory autoencoders (weights, config, content hash); an
                encoder kept in a shared model file has no weights here, only its ``source``.
     latents    latent vectors of encoded snapshots (``dtype`` float32, float16, or int8 with
@@ -24,6 +28,11 @@ Versions: 1 (the first); 2 adds ``ledger.detail``, ``snapshots.recorded_nbytes``
 (:mod:`.codec`). A writer opening a version-1 file migrates it in place (:func:`migrate`:
 columns added with the values version 1 implied); a reader leaves it as it is and reads it
 through views that add those columns (:func:`compat_views`).
+
+Version 3 adds ``ledger_packed`` and gives ``ledger`` an ``id INTEGER PRIMARY KEY
+AUTOINCREMENT`` (the migration rebuilds the table with each row's rowid as its ``id``, so the
+order rows were written in stays). An older file read by a reader has no packed rows and its
+ledger's implicit rowid is the same order.
 """
 
 from __future__ import annotations
@@ -31,7 +40,7 @@ from __future__ import annotations
 import sqlite3
 
 FORMAT = "robolethe-ltm"
-VERSION = 2
+VERSION = 3
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -60,6 +69,7 @@ CREATE TABLE IF NOT EXISTS blobs (
     PRIMARY KEY (snapshot, field)
 );
 CREATE TABLE IF NOT EXISTS ledger (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
     entity INTEGER NOT NULL,
     t INTEGER NOT NULL,
     mechanism TEXT NOT NULL,
@@ -69,6 +79,17 @@ CREATE TABLE IF NOT EXISTS ledger (
     detail TEXT
 );
 CREATE INDEX IF NOT EXISTS ledger_entity_t ON ledger (entity, t);
+CREATE TABLE IF NOT EXISTS ledger_packed (
+    id INTEGER PRIMARY KEY,
+    entity INTEGER NOT NULL,
+    min_t INTEGER NOT NULL,
+    max_t INTEGER NOT NULL,
+    min_rowid INTEGER NOT NULL,
+    max_rowid INTEGER NOT NULL,
+    n INTEGER NOT NULL,
+    data BLOB NOT NULL
+);
+CREATE INDEX IF NOT EXISTS ledger_packed_entity_t ON ledger_packed (entity, min_t);
 CREATE TABLE IF NOT EXISTS encoders (
     id INTEGER PRIMARY KEY,
     hash TEXT NOT NULL UNIQUE,
@@ -148,8 +169,24 @@ def migrate(conn: sqlite3.Connection, version: int) -> None:
         for table, column, sql_type, _ in ADDED_COLUMNS[number]:
             if column not in _columns(conn, table):
                 conn.execute(f"ALTER TABLE {table} ADD COLUMN {column} {sql_type}")
+    if "id" not in _columns(conn, "ledger"):
+        _rebuild_ledger(conn)
     if version < VERSION:
         conn.execute("INSERT OR REPLACE INTO meta VALUES ('version', ?)", (str(VERSION),))
+
+
+def _rebuild_ledger(conn: sqlite3.Connection) -> None:
+    """Version 3's ledger table: each row keeps its rowid, now an ``AUTOINCREMENT`` id."""
+    create = next(stmt for stmt in statements() if "EXISTS ledger (" in stmt)
+    conn.execute("DROP TABLE IF EXISTS ledger_v3")
+    conn.execute(create.replace("EXISTS ledger (", "EXISTS ledger_v3 ("))
+    conn.execute("INSERT INTO ledger_v3 (id, entity, t, mechanism, score, threshold, kept, "
+                 "detail) SELECT rowid, entity, t, mechanism, score, threshold, kept, detail "
+                 "FROM ledger ORDER BY rowid")
+    conn.execute("DROP TABLE ledger")  # its index goes with it
+    conn.execute("ALTER TABLE ledger_v3 RENAME TO ledger")
+    conn.execute(next(stmt for stmt in statements() if "INDEX IF NOT EXISTS ledger_entity_t"
+                      in stmt))
 
 
 def compat_views(conn: sqlite3.Connection, version: int) -> None:

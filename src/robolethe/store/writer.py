@@ -18,10 +18,12 @@ import hashlib
 import json
 import os
 import sqlite3
+import struct
 import threading
 from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -31,7 +33,7 @@ import numpy as np
 from robolethe.errors import NotAnLTMError, SnapshotError, StoreError
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.snapshot import FieldSpec, spec_of
-from robolethe.store import codec, schema
+from robolethe.store import codec, ledger_pack, schema
 from robolethe.store.base import DecoderFactory, LedgerRow, PendingWrite
 from robolethe.store.lock import WriterLock
 from robolethe.store.reader import SOURCE_SHA256, SQLiteReader
@@ -341,6 +343,91 @@ class SQLiteWriter(SQLiteReader):
                 raise StoreError(f"{self.path}: the forgetting is committed, but the space "
                                  f"could not be reclaimed (VACUUM failed: {err})") from err
 
+    def pack_ledger(self, chunk_rows: int = ledger_pack.CHUNK_ROWS, keep_hot: int = 0
+                    ) -> PackReport:
+        """Pack hot ledger rows into compressed chunks (:mod:`.ledger_pack`), in one transaction.
+
+        Per entity, its hot rows in write order (but the newest ``keep_hot``) are appended to
+        its newest chunk while that has room, then to new chunks of up to ``chunk_rows``
+        rows; the packed hot rows are deleted in the same transaction, so a crash leaves
+        either the hot rows or the chunks, never both, never neither. Every chunk is decoded
+        and compared with the rows it holds before it is stored. Readers see the same rows in
+        the same order afterwards (:func:`.ledger_pack.read_ledger`). A row that cannot be
+        packed as it is (a time that is not an integer, a score that is text: only a file
+        changed by hand has one) stays hot.
+
+        ``robolethe sleep`` calls this at its end: no online writer is active then (the
+        writer lock), so later online decisions are plain inserts into the hot table again.
+
+        Raises:
+            StoreError: the transaction failed (nothing changed), or a chunk did not decode
+                to its rows (nothing changed).
+        """
+        if isinstance(chunk_rows, bool) or chunk_rows < 1:
+            raise StoreError(f"chunk_rows must be at least 1, got {chunk_rows!r}")
+        if isinstance(keep_hot, bool) or keep_hot < 0:
+            raise StoreError(f"keep_hot must be 0 or more, got {keep_hot!r}")
+        report = PackReport()
+        conn = self._conn()
+        with self._write_lock:
+            try:
+                with self._transaction(conn):
+                    entities = [int(e) for (e,) in conn.execute(
+                        "SELECT DISTINCT entity FROM ledger ORDER BY entity")]
+                    for entity in entities:
+                        self._pack_entity(conn, entity, chunk_rows, keep_hot, report)
+            except sqlite3.Error as err:
+                raise StoreError(f"{self.path}: packing the ledger failed, nothing changed: "
+                                 f"{err}") from err
+        return report
+
+    def _pack_entity(self, conn: sqlite3.Connection, entity: int, chunk_rows: int,
+                     keep_hot: int, report: PackReport) -> None:
+        rows = conn.execute("SELECT id, t, mechanism, score, threshold, kept, detail FROM "
+                            "ledger WHERE entity = ? ORDER BY id", (entity,)).fetchall()
+        if keep_hot:
+            rows = rows[:-keep_hot]
+        packable = [r for r in rows if _packable(r)]
+        report.left_hot += len(rows) - len(packable)
+        if not packable:
+            return
+        newest = conn.execute("SELECT id, max_rowid, n, data FROM ledger_packed WHERE entity = ? "
+                              "ORDER BY max_rowid DESC LIMIT 1", (entity,)).fetchone()
+        # rowids grow, so the newest chunk can take rows written after it, in order
+        carried: list[tuple[Any, ...]] = []
+        if newest is not None and int(newest[2]) < chunk_rows and \
+                int(newest[1]) < int(packable[0][0]):
+            old = ledger_pack.decode_chunk(bytes(newest[3]), entity)
+            carried = [(r, t, m, s, th, k, d) for r, _, t, m, s, th, k, d in old.value_rows()]
+            conn.execute("DELETE FROM ledger_packed WHERE id = ?", (int(newest[0]),))
+            report.chunks_rewritten += 1
+        todo = carried + packable
+        for start in range(0, len(todo), chunk_rows):
+            part = todo[start:start + chunk_rows]
+            rowid = np.array([r[0] for r in part], np.int64)
+            t = np.array([r[1] for r in part], np.int64)
+            kept = np.array([r[5] for r in part], np.int64)
+            data = ledger_pack.encode_chunk(rowid, t, [r[2] for r in part], kept,
+                                            [r[3] for r in part], [r[4] for r in part],
+                                            [r[6] for r in part])
+            back = ledger_pack.decode_chunk(data, entity)
+            if list(map(_comparable, back.value_rows())) != [
+                    _comparable((r, entity, tt, m, s, th, k, d))
+                    for r, tt, m, s, th, k, d in part]:
+                raise StoreError(f"{self.path}: a packed ledger chunk of entity row {entity} "
+                                 "did not decode to its rows; nothing was packed")
+            conn.execute("INSERT INTO ledger_packed (entity, min_t, max_t, min_rowid, "
+                         "max_rowid, n, data) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                         (entity, int(t.min()), int(t.max()), int(rowid[0]), int(rowid[-1]),
+                          len(part), data))
+            report.chunks += 1
+            report.packed_bytes += len(data)
+        if len(packable) == len(rows) and not keep_hot:
+            conn.execute("DELETE FROM ledger WHERE entity = ?", (entity,))
+        else:
+            conn.executemany("DELETE FROM ledger WHERE id = ?", [(r[0],) for r in packable])
+        report.rows += len(packable)
+
     def checkpoint(self) -> None:
         """Move the write-ahead log into the main file and empty it."""
         with self._write_lock:
@@ -500,6 +587,37 @@ class SQLiteWriter(SQLiteReader):
             conn.executemany("INSERT INTO uses VALUES (?, ?, ?)", rows)
 
 
+@dataclass
+class PackReport:
+    """What :meth:`SQLiteWriter.pack_ledger` did.
+
+    Attributes:
+        rows: hot rows packed.
+        chunks: chunks written (``chunks_rewritten`` of them replace a chunk that had room).
+        packed_bytes: compressed bytes of the chunks written.
+        left_hot: rows that could not be packed as they are and stay hot.
+    """
+
+    rows: int = 0
+    chunks: int = 0
+    chunks_rewritten: int = 0
+    packed_bytes: int = 0
+    left_hot: int = 0
+
+
+def _comparable(row: tuple[Any, ...]) -> tuple[Any, ...]:
+    """A ledger row with each float as its bits (NaN equals NaN, -0.0 differs from 0.0)."""
+    return tuple(struct.pack("<d", v) if type(v) is float else v for v in row)
+
+
+def _packable(row: tuple[Any, ...]) -> bool:
+    """A hot row whose every value a chunk keeps exactly as SQLite gave it."""
+    _, t, mech, score, thr, kept, detail = row
+    return (type(t) is int and type(mech) is str and type(kept) is int
+            and all(v is None or type(v) is float for v in (score, thr))
+            and (detail is None or type(detail) is str))
+
+
 def _spec(value: Any) -> FieldSpec:
     spec = spec_of(value)
     if spec is None:  # Memory validates fields before they get here
@@ -614,4 +732,5 @@ def remove_ltm(path: str | os.PathLike[str]) -> None:
             Path(str(path) + suffix).unlink(missing_ok=True)
 
 
-__all__ = ["SQLiteWriter", "copy_ltm", "exclusive", "open_writer", "remove_ltm", "settle"]
+__all__ = ["PackReport", "SQLiteWriter", "copy_ltm", "exclusive", "open_writer", "remove_ltm",
+           "settle"]
