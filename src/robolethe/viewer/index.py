@@ -7,8 +7,9 @@ vectors, and the whole ledger (one query), then answers every timeline request w
 ``np.histogram``-style binning over the requested window. Individual snapshots are looked up
 by binary search.
 
-The ledger is read through a second read-only SQLite connection because the viewer needs the
-order rows were written in (their ``rowid``), which :meth:`SQLiteReader.ledger` does not
+The ledger is read through a second read-only SQLite connection, as columns in the order rows
+were written in (their ``rowid``; packed and hot rows alike, through
+:func:`robolethe.store.ledger_pack.read_ledger`), which :meth:`SQLiteReader.ledger` does not
 give: offline decisions written between the same two online rows belong to one sleep run,
 and the newest snapshot offered before that run is when (in the memory's time) it ran. The
 LTM records no wall-clock time of a decision, so that is the best "time of the decision"
@@ -30,8 +31,7 @@ from numpy.typing import NDArray
 from robolethe.errors import StoreError
 from robolethe.ids import MemoryID
 from robolethe.snapshot import FieldSpec
-from robolethe.store import schema
-from robolethe.store.columns import int_columns
+from robolethe.store import ledger_pack, schema
 from robolethe.store.reader import SQLiteReader
 
 #: Mechanisms in the order the page stacks and colours them (unknown ones are appended).
@@ -466,50 +466,30 @@ class _FileView:
                          "offered_nbytes": int(b), "forgotten_offline": int(f)}
                 for i, n, o, k, b, f in rows}
 
-    def _ledger_table(self) -> str:
-        # the file's own table, not a compatibility view: a view has no rowid, and the
-        # order rows were written in is what groups them into sleep runs
-        present = {str(r[0]) for r in self._query(
-            "SELECT name FROM main.sqlite_master WHERE type = 'table'")}
-        return "main.ledger" if "ledger" in present else "ledger"
-
     def ledger(self) -> _Ledger:
-        """Every row's rowid, entity, time, mechanism and verdict (what the timeline needs;
-        scores are read per snapshot by :meth:`rows_at`)."""
-        table = self._ledger_table()
-        known = list(MECHANISMS)
-        # mechanisms as small integers in SQL (strings per row would cost a Python object
-        # each); one the viewer does not know yet reads as -1 and is looked up by name
-        case = "CASE mechanism " + " ".join(f"WHEN ? THEN {i}" for i in range(len(known)))
-        source = (f"SELECT rowid AS r, entity, t, {case} ELSE -1 END AS m, kept FROM {table}")
+        """Every row's rowid, entity, time, mechanism and verdict, packed and hot rows in the
+        order written (what the timeline needs; scores are read per snapshot by
+        :meth:`rows_at`)."""
         try:
-            rowid, entity, t, code, kept = int_columns(
-                self.conn, source, ("r", "entity", "t", "m", "kept"), known, null_as=-1)
-            unknown = np.flatnonzero(code < 0)
-            if unknown.size:
-                rows = self.conn.execute(f"SELECT rowid, mechanism FROM {table} WHERE "
-                                         f"{case} ELSE -1 END < 0", known).fetchall()
-                extra = sorted({str(m) for _, m in rows})
-                lookup = {int(r): len(known) + extra.index(str(m)) for r, m in rows}
-                code[unknown] = [lookup[int(r)] for r in rowid[unknown]]
-                known += extra
-        except sqlite3.Error as err:
+            cols = ledger_pack.read_ledger(self.conn, values=False)
+        except (StoreError, sqlite3.Error) as err:
             raise StoreError(f"{self.path}: cannot read it for the viewer: {err}") from err
-        return _Ledger(rowid, entity, t, code.astype(np.intp), known, kept > 0)
+        # the page's mechanisms first, in its order; ones it does not know after, by name
+        known = list(MECHANISMS)
+        known += sorted(set(cols.mechanisms) - set(known))
+        remap = np.array([known.index(m) for m in cols.mechanisms] or [0], np.intp)
+        return _Ledger(cols.rowid, cols.entity, cols.t, remap[cols.mech], known, cols.kept > 0)
 
     def rows_at(self, entity_row: int, t: int
                 ) -> list[tuple[int, str, float | None, float | None, int, str | None]]:
         """One snapshot's ledger rows: ``(rowid, mechanism, score, threshold, kept,
         detail)`` in the order written."""
-        table = self._ledger_table()
-        cols = {str(r[1]) for r in self._query(
-            f"PRAGMA {table.split('.')[0]}.table_info(ledger)" if "." in table
-            else "PRAGMA table_info(ledger)")}
-        detail = "detail" if "detail" in cols else "NULL"
-        got = self._query(f"SELECT rowid, mechanism, score, threshold, kept, {detail} FROM "
-                          f"{table} WHERE entity = ? AND t = ? ORDER BY rowid", (entity_row, t))
+        try:
+            cols = ledger_pack.read_ledger(self.conn, entity_row, t)
+        except (StoreError, sqlite3.Error) as err:
+            raise StoreError(f"{self.path}: cannot read it for the viewer: {err}") from err
         return [(int(r), str(m), _finite(s), _finite(th), int(k), d)
-                for r, m, s, th, k, d in got]
+                for r, _, _, m, s, th, k, d in cols.value_rows()]
 
     def latent_only(self) -> dict[str, list[int]]:
         """Per entity, the times of snapshots whose field survives only as a latent."""
