@@ -244,13 +244,20 @@ def _stored_rate(store: Any, entity: Any) -> dict[str, float | None]:
 def _newest_threshold(store: Any, entity: Any) -> tuple[int, float | None] | None:
     """(time, threshold) of the entity's newest "similarity" ledger row; ``None``: none.
 
-    One indexed query (ledger_entity_t), walked from the newest end: the public
-    :meth:`ledger` iterates from the oldest row, the whole ledger of a long life.
+    "Newest" is the latest snapshot time, and of its rows the last written; the ledger's
+    columns (packed and hot rows) are searched with NumPy, not walked row by row.
     """
-    row = store._conn().execute(  # noqa: SLF001 (no public "newest row of a mechanism")
-        "SELECT t, threshold FROM ledger WHERE entity = ? AND mechanism = 'similarity' "
-        "ORDER BY t DESC, rowid DESC LIMIT 1", (store._row(entity),)).fetchone()  # noqa: SLF001
-    return None if row is None else (int(row[0]), None if row[1] is None else float(row[1]))
+    import numpy as np
+
+    cols = store.ledger_columns(entity)
+    if "similarity" not in cols.mechanisms:
+        return None
+    sim = np.flatnonzero(cols.mech == cols.mechanisms.index("similarity"))
+    if not sim.size:
+        return None
+    i = int(sim[np.lexsort((cols.rowid[sim], cols.t[sim]))[-1]])
+    null = bool(cols.threshold_null[i])
+    return int(cols.t[i]), None if null else float(cols.threshold[i])
 
 
 def _echo_budget_view(view: dict[str, Any]) -> None:

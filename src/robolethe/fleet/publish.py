@@ -420,10 +420,7 @@ def _publish_meta(reader: SQLiteReader, store: FleetStore, robot: str, source: s
         "offered_nbytes": [i.offered_nbytes for i in infos],
         "first_ns": [i.first_ns for i in infos], "last_ns": [i.last_ns for i in infos]},
         schema=schemas["entities"]), replace_robot=robot)
-    summary = reader._conn().execute(
-        "SELECT en.name, l.mechanism, l.kept, count(*), min(l.t), max(l.t) FROM ledger l "
-        "JOIN entities en ON en.id = l.entity GROUP BY en.name, l.mechanism, l.kept "
-        "ORDER BY en.name, l.mechanism, l.kept").fetchall()
+    summary = _ledger_summary(reader)
     store.upsert("ledger", pa.table({
         "key": [f"{robot}/{n}#{m}#{int(bool(k))}" for n, m, k, *_ in summary],
         "robot": [robot] * len(summary), "entity": [r[0] for r in summary],
@@ -435,3 +432,24 @@ def _publish_meta(reader: SQLiteReader, store: FleetStore, robot: str, source: s
         "key": [robot], "source": [str(Path(source).absolute())],
         "published_ns": [time.time_ns()], "snapshots": [snapshots], "nbytes": [nbytes],
         "latents": [latents]}, schema=schemas["robots"]))
+
+
+def _ledger_summary(reader: SQLiteReader) -> list[tuple[str, str, bool, int, int, int]]:
+    """Per entity, mechanism and verdict: ``(entity, mechanism, kept, decisions, first t,
+    last t)``, sorted, from the whole ledger (packed and hot rows) as NumPy columns."""
+    cols = reader.ledger_columns(values=False)
+    names = {row: str(eid) for eid, row in reader._entity_rows.items()}  # noqa: SLF001
+    if not len(cols):
+        return []
+    keys = np.stack([cols.entity, cols.mech.astype(np.int64), (cols.kept != 0).astype(np.int64)])
+    groups, inverse = np.unique(keys, axis=1, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    counts = np.bincount(inverse, minlength=groups.shape[1])
+    first = np.full(groups.shape[1], np.iinfo(np.int64).max, np.int64)
+    last = np.full(groups.shape[1], np.iinfo(np.int64).min, np.int64)
+    np.minimum.at(first, inverse, cols.t)
+    np.maximum.at(last, inverse, cols.t)
+    out = [(names[int(e)], cols.mechanisms[int(m)], bool(k), int(c), int(lo), int(hi))
+           for (e, m, k), c, lo, hi in zip(groups.T.tolist(), counts.tolist(), first.tolist(),
+                                           last.tolist(), strict=True) if int(e) in names]
+    return sorted(out, key=lambda r: (r[0], r[1], r[2]))
