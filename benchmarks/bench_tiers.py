@@ -12,12 +12,17 @@ Reports, in one run:
    float16 and int8+scale: how many decisions change.
 3. With ``--encoder``: a 40 s memory recorded through ``--policy`` (default ``table1-16``)
    and slept with encoding, the encoder stored embedded, as float16 and by reference, against
-   its raw images at the same kept share (target: at most 10 % more).
+   its raw images at the same kept share (target: at most 10 % more), with the ledger's
+   bytes per decision before sleep (hot SQLite rows and their index) and after it (packed
+   chunks, format v3) and the seconds packing took.
+4. With ``--pack LTM``: the same ledger figures on a copy of any LTM (e.g. the 512 s memory
+   of ``bench_viewer.py``): bytes per decision hot and packed, the writer's migration and the
+   pack's seconds, and reading the whole ledger as columns before and after (a ratio).
 
 Usage::
 
     .venv/bin/python benchmarks/bench_tiers.py [--episode DIR] [--encoder MODEL]
-                                               [--frames N] [--json OUT]
+                                               [--frames N] [--json OUT] [--pack LTM]
 """
 
 from __future__ import annotations
@@ -157,6 +162,85 @@ def with_tiers(policy: str) -> Any:
                                                       else ""))
 
 
+def page_bytes(path: Path) -> dict[str, int]:
+    """Bytes of the file's pages per table and index (SQLite's dbstat; empty without it)."""
+    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        return {str(k): int(v) for k, v in
+                con.execute("SELECT name, sum(pgsize) FROM dbstat GROUP BY name")}
+    except sqlite3.Error:
+        return {}
+    finally:
+        con.close()
+
+
+def ledger_bytes(path: Path) -> dict[str, int]:
+    """Decisions in the ledger (hot and packed) and the pages each part takes."""
+    from robolethe.store import ledger_pack
+
+    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        hot = len(ledger_pack.hot_rows(con, values=False))
+        packed = sum(c.n for c in ledger_pack.chunk_records(con))
+    finally:
+        con.close()
+    pages = page_bytes(path)
+    return {"hot_rows": hot, "packed_rows": packed,
+            "hot_bytes": pages.get("ledger", 0) + pages.get("ledger_entity_t", 0),
+            "packed_bytes": pages.get("ledger_packed", 0)
+            + pages.get("ledger_packed_entity_t", 0)}
+
+
+def per_row(nbytes: int, rows: int) -> str:
+    return f"{nbytes / rows:.1f}" if rows else "-"
+
+
+def pack_copy(ltm: Path) -> dict[str, Any]:
+    """Pack the ledger of a copy of ``ltm``: bytes per decision before and after, seconds."""
+    from robolethe.store import SQLiteWriter, copy_ltm, open_ltm
+
+    with tempfile.TemporaryDirectory(dir=ltm.parent) as tmp:
+        path = Path(tmp) / ltm.name
+        copy_ltm(ltm, path)  # SQLite's backup: the source is only read
+        before = ledger_bytes(path)
+        with open_ltm(path) as r:
+            read_before = best_seconds(lambda: r.ledger_columns(values=False))
+        t0 = time.perf_counter()
+        w = SQLiteWriter(path, create=False)  # migrates an older file to format v3
+        migrate_s = time.perf_counter() - t0
+        try:
+            t0 = time.perf_counter()
+            report = w.pack_ledger()
+            pack_s = time.perf_counter() - t0
+            w.reclaim()
+        finally:
+            w.close()
+        after = ledger_bytes(path)
+        with open_ltm(path) as r:
+            read_after = best_seconds(lambda: r.ledger_columns(values=False))
+        return {"ltm": str(ltm), "before": before, "after": after, "migrate_s": migrate_s,
+                "pack_s": pack_s, "rows_packed": report.rows, "chunks": report.chunks,
+                "chunk_data_bytes": report.packed_bytes, "read_columns_before_s": read_before,
+                "read_columns_after_s": read_after, "file_bytes_before": ltm.stat().st_size,
+                "file_bytes_after": path.stat().st_size}
+
+
+def print_pack(r: dict[str, Any]) -> None:
+    b, a = r["before"], r["after"]
+    rows = b["hot_rows"] + b["packed_rows"]
+    print(f"\nledger of {r['ltm']}: {rows:,} decisions")
+    print(f"  before: {b['hot_rows']:,} hot rows, {b['hot_bytes'] / 1e6:.2f} MB "
+          f"({per_row(b['hot_bytes'], b['hot_rows'])} bytes/row with the (entity, t) index)")
+    print(f"  after : {a['packed_rows']:,} packed in {r['chunks']} chunks, "
+          f"{a['packed_bytes'] / 1e6:.3f} MB of pages ({per_row(a['packed_bytes'], rows)} "
+          f"bytes/row; chunk data {per_row(r['chunk_data_bytes'], r['rows_packed'])} "
+          f"bytes/row), {a['hot_rows']} hot")
+    print(f"  file {r['file_bytes_before'] / 1e6:.2f} MB -> {r['file_bytes_after'] / 1e6:.2f} MB; "
+          f"writer open (migration) {r['migrate_s']:.2f} s, pack {r['pack_s']:.2f} s; "
+          f"whole ledger as columns: packed/hot read time "
+          f"{r['read_columns_after_s'] / r['read_columns_before_s']:.2f}x")
+
+
 def small_memory(episode: Path, model_path: Path, policy: Any) -> list[dict[str, Any]]:
     """A 40 s episode through ``policy`` and sleep, with each way of storing the encoder."""
     from robolethe import Memory, open_ltm
@@ -172,12 +256,15 @@ def small_memory(episode: Path, model_path: Path, policy: Any) -> list[dict[str,
         with Memory(base, policy=policy) as mem:
             for eid, snap in iter_episode(episode):
                 mem.commit(eid, snap.time_ns, snap.fields or {})
+        hot = ledger_bytes(base)
         for storage in ("embed", "float16", "reference"):
             path = Path(tmp) / f"{storage}.ltm"
             path.write_bytes(base.read_bytes())
             t0 = time.perf_counter()
-            sleep(path, policy, encoder=model_path, encoder_storage=storage, progress=False)
+            slept = sleep(path, policy, encoder=model_path, encoder_storage=storage,
+                          progress=False)
             seconds = time.perf_counter() - t0
+            packed = ledger_bytes(path)
             with open_ltm(path) as ltm:
                 kept = {str(e): ltm.count(e) / raw_counts[str(e)] for e in ltm.entities()}
                 stored = sum(ltm.info(e).stored_nbytes for e in ltm.entities())
@@ -198,7 +285,9 @@ def small_memory(episode: Path, model_path: Path, policy: Any) -> list[dict[str,
                          "raw_at_kept_share": target, "ratio": data / target if target else None,
                          "file_ratio": size / target if target else None,
                          "sleep_s": seconds, "vision_kept": kept.get(CAMERA),
-                         "file_pages": pages})
+                         "file_pages": pages, "ledger_before_sleep": hot,
+                         "ledger_after_sleep": packed,
+                         "pack_s": slept.seconds.get("ledger")})
     return rows
 
 
@@ -209,7 +298,19 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--policy", default="table1-16")
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--pack", type=Path, action="append", default=[], metavar="LTM",
+                        help="only measure packing the ledger of a copy of LTM (repeatable)")
     args = parser.parse_args(argv)
+    if args.pack:
+        from robolethe.machine import describe
+
+        print(f"machine: {describe()}")
+        packs = [pack_copy(p) for p in args.pack]
+        for r in packs:
+            print_pack(r)
+        if args.json is not None:
+            args.json.write_text(json.dumps({"machine": describe(), "pack": packs}, indent=2))
+        return
     if args.encoder is None and (ROOT / "data" / "enc-c40.model").exists():
         args.encoder = ROOT / "data" / "enc-c40.model"
     from robolethe.machine import describe
@@ -260,6 +361,12 @@ def main(argv: list[str]) -> None:
                   f"{r['raw_at_kept_share'] / 1e6:.3f} MB, ratio {r['ratio']:.2f}; file "
                   f"{r['file_bytes'] / 1e6:.2f} MB ({r['file_ratio']:.2f}x); "
                   f"vision kept {100 * (r['vision_kept'] or 0):.1f} %; sleep {r['sleep_s']:.1f} s")
+            h, p = r["ledger_before_sleep"], r["ledger_after_sleep"]
+            rows = p["hot_rows"] + p["packed_rows"]
+            print(f"      ledger: {rows:,} decisions; before sleep {h['hot_rows']:,} hot rows, "
+                  f"{per_row(h['hot_bytes'], h['hot_rows'])} bytes/row; after "
+                  f"{p['packed_rows']:,} packed, {per_row(p['packed_bytes'], rows)} bytes/row of "
+                  f"pages ({p['hot_rows']} hot); packing {r['pack_s'] or 0:.2f} s")
             pages = sorted(r["file_pages"].items(), key=lambda kv: -kv[1])[:4]
             if pages:
                 print("      file pages: " + ", ".join(f"{n} {b / 1e6:.2f} MB" for n, b in pages))

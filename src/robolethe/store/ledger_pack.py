@@ -9,9 +9,10 @@ entity, consecutive in write order, stored as columns and compressed with zlib:
 - ``rowid`` and ``t`` as differences from the row before (``rowid`` gaps are the other
   entities' rows), in the smallest integer type that holds them;
 - ``mechanism`` as codes into a list of names, ``kept`` as its integer values;
-- ``score`` and ``threshold`` as float64 (float32 where every value of the chunk's column is
-  exactly a float32, e.g. the frequency filter's whole milliseconds), with a bitmap of NULLs:
-  a NULL stays ``None``, a NaN stays NaN, every other value keeps its bits;
+- ``score`` and ``threshold``: the values that are exactly a float32 (the same bits back, e.g.
+  the frequency filter's whole milliseconds) as float32, the others as float64, a bitmap
+  saying which, and a bitmap of NULLs: a NULL stays ``None``, a NaN stays NaN, every value
+  keeps its bits;
 - ``detail`` as a list of strings (or ``None``).
 
 Each numeric column's bytes are shuffled (all first bytes, then all second bytes, ...) before
@@ -213,12 +214,17 @@ def _deltas(values: Ints, base: int) -> Ints:
     return out
 
 
-def _float_column(values: Floats) -> tuple[str, NDArray[Any]]:
-    """float32 if every value is exactly a float32 (same bits back), else float64."""
+def _float_columns(name: str, values: Floats) -> list[tuple[str, NDArray[Any]]]:
+    """A float column's values: as float32 those that are exactly a float32 (the same bits
+    back, e.g. whole milliseconds), the rest as float64, and which is which when both occur."""
     narrow = values.astype(np.float32)
-    if np.array_equal(narrow.astype(np.float64).view(np.int64), values.view(np.int64)):
-        return "f4", narrow
-    return "f8", values
+    exact = narrow.astype(np.float64).view(np.int64) == values.view(np.int64)
+    if exact.all():
+        return [(name, narrow)]
+    if not exact.any():
+        return [(name, values)]
+    return [(f"{name}_narrow", np.packbits(exact, bitorder="little")),
+            (f"{name}_f4", narrow[exact]), (name, values[~exact])]
 
 
 def encode_chunk(rowid: Ints, t: Ints, mechanisms: Sequence[str], kept: Ints,
@@ -247,7 +253,7 @@ def encode_chunk(rowid: Ints, t: Ints, mechanisms: Sequence[str], kept: Ints,
         vals = np.array([v for v in col if v is not None], np.float64)
         if null.any():
             columns.append((f"{name}_null", np.packbits(null, bitorder="little")))
-        columns.append((name, _float_column(vals)[1]))
+        columns += _float_columns(name, vals)
     header = {"n": n, "rowid0": base_r, "t0": base_t, "mechanisms": list(names),
               "columns": [[c, a.dtype.str[1:], int(a.size)] for c, a in columns],
               "detail": list(detail) if any(d is not None for d in detail) else None}
@@ -298,6 +304,15 @@ def decode_chunk(data: bytes, entity: int, values: bool = True) -> LedgerColumns
                         np.unpackbits(packed, count=n, bitorder="little").astype(np.bool_))
                 full = np.full(n, np.nan, np.float64)
                 given = cols[name].astype(np.float64)
+                if f"{name}_narrow" in cols:  # float32 and float64 values, merged
+                    wide, narrow = given, cols[f"{name}_f4"].astype(np.float64)
+                    exact = np.unpackbits(cols[f"{name}_narrow"], count=wide.size + narrow.size,
+                                          bitorder="little").astype(np.bool_)
+                    if int(exact.sum()) != narrow.size:
+                        raise LedgerChunkError(f"{name}: {narrow.size} float32 values for "
+                                               f"{int(exact.sum())} marked")
+                    given = np.empty(exact.size, np.float64)
+                    given[exact], given[~exact] = narrow, wide
                 if given.size != n - int(null.sum()):
                     raise LedgerChunkError(f"{name}: {given.size} values for "
                                            f"{n - int(null.sum())} non-NULL rows")
