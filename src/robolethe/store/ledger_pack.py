@@ -33,7 +33,7 @@ import sqlite3
 import struct
 import zlib
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -87,6 +87,9 @@ class LedgerColumns:
     threshold: Floats | None = None
     threshold_null: Bools | None = None
     detail: list[str | None] | None = None
+    #: rowid → (score, threshold) as SQLite gave them, for a hot row whose score or
+    #: threshold is not a number (only a file changed by hand has one; it is never packed)
+    odd: dict[int, tuple[Any, Any]] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.rowid.size)
@@ -105,7 +108,7 @@ class LedgerColumns:
             None if self.score_null is None else self.score_null[idx],
             None if self.threshold is None else self.threshold[idx],
             None if self.threshold_null is None else self.threshold_null[idx],
-            None if self.detail is None else [self.detail[int(i)] for i in idx])
+            None if self.detail is None else [self.detail[int(i)] for i in idx], self.odd)
 
     def mechanism_of(self, i: int) -> str:
         return self.mechanisms[int(self.mech[i])]
@@ -123,7 +126,8 @@ class LedgerColumns:
         for i, (r, e, t, m, k) in enumerate(zip(self.rowid.tolist(), self.entity.tolist(),
                                                 self.t.tolist(), self.mech.tolist(),
                                                 self.kept.tolist(), strict=True)):
-            yield r, e, t, names[m], score[i], thr[i], k, self.detail[i]
+            s, th = self.odd.get(r, (score[i], thr[i]))
+            yield r, e, t, names[m], s, th, k, self.detail[i]
 
 
 def _nullable(values: Floats, null: Bools) -> list[float | None]:
@@ -168,6 +172,8 @@ def concat(parts: Sequence[LedgerColumns], values: bool = True) -> LedgerColumns
         out.threshold_null = np.concatenate([p.threshold_null for p in parts
                                              if p.threshold_null is not None])
         out.detail = [d for p in parts if p.detail is not None for d in p.detail]
+    for p in parts:
+        out.odd.update(p.odd)
     return out
 
 
@@ -368,10 +374,13 @@ def _hot(conn: sqlite3.Connection, where: str, params: tuple[Any, ...], values: 
         for i, name in ((0, "score"), (1, "threshold")):
             col = [r[i] for r in got]
             null = np.fromiter((v is None for v in col), np.bool_, len(col))
-            setattr(out, name, np.array([math.nan if v is None else float(v) for v in col],
+            setattr(out, name, np.array([v if type(v) is float else math.nan for v in col],
                                         np.float64))
             setattr(out, f"{name}_null", null)
-        out.detail = [None if r[2] is None else str(r[2]) for r in got]
+        rowids = out.rowid.tolist()
+        out.odd = {rowids[i]: (r[0], r[1]) for i, r in enumerate(got)
+                   if any(v is not None and type(v) is not float for v in r[:2])}
+        out.detail = [r[2] for r in got]
     return out
 
 
