@@ -40,6 +40,7 @@ vacuumed, so its size really shrinks.
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -55,10 +56,14 @@ from robolethe.filters.decay import DecayFilter
 from robolethe.filters.encoding import EncodingStep
 from robolethe.filters.latent import LatentFilter, standardise
 from robolethe.ids import MemoryID
+from robolethe.machine import usable_cores
 from robolethe.policy import Policy
-from robolethe.store import LedgerRow, SQLiteWriter
+from robolethe.store import LedgerRow, SQLiteWriter, bulk
 
 ENCODE_BATCH = 256
+#: Latents are written every this many encoded frames, one transaction each: a killed sleep
+#: keeps what it encoded, and the writer's per-write bookkeeping stays rare.
+LATENT_WRITE_EVERY = 4096
 #: How ``sleep`` stores a given encoder in the LTM (see :func:`sleep`).
 ENCODER_STORAGE = ("embed", "float16", "reference")
 
@@ -368,30 +373,40 @@ def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, choose: _Enc
     if todo.size == 0:
         return name, 0
     model, encoder_id = choose.for_field(eid, name, schema[name])
+    what = f"{eid} field {name!r}"
+    # A model takes one image kind (colour, grey, depth): a grey camera is not encoded by a
+    # colour model (EncoderError naming both, before any latent is written). Every stored
+    # frame decodes to the field's dtype and shape, so the schema tells the kind.
+    spec = schema[name]
+    model.check_kind(np.zeros(spec.shape, np.dtype(spec.dtype)), what)
     bar = tqdm(total=int(todo.size), desc=f"encode {eid.entity}", unit="img", leave=False,
                disable=not progress)
-    batch_t: list[int] = []
-    batch: list[np.ndarray] = []
+    # Decoding threads read, decode and resize the next batch while the network encodes
+    # this one (store/bulk.py): half the cores each, so neither waits on the other's share.
+    workers = bulk.decode_workers()
+    threads = max(1, usable_cores() - workers)
+    batch_t: list[np.ndarray] = []
+    batch_z: list[np.ndarray] = []
 
-    def flush() -> None:
-        if batch:
-            frames = np.stack(batch)
-            z = model.encode(frames[..., None] if frames.ndim == 3 else frames)  # grey: N×H×W×1
-            store.write_latents(eid, name, encoder_id, batch_t, z, dtype=dtype)
-            bar.update(len(batch))
+    def write() -> None:
+        if batch_t:
+            store.write_latents(eid, name, encoder_id, np.concatenate(batch_t).tolist(),
+                                np.concatenate(batch_z), dtype=dtype)
             batch_t.clear()
-            batch.clear()
+            batch_z.clear()
 
-    for t, img in store.data_arrays(eid, name, todo.tolist()):
-        if not batch_t and not bar.n:
-            # A model takes one image kind (colour, grey, depth): a grey camera is not encoded
-            # by a colour model (EncoderError naming both, before any latent is written).
-            model.check_kind(img, f"{eid} field {name!r}")
-        batch_t.append(t)
-        batch.append(img)
-        if len(batch) >= ENCODE_BATCH:
-            flush()
-    flush()
+    pending = 0
+    for times, frames in bulk.decoded_batches(
+            store, eid, name, todo.tolist(), ENCODE_BATCH, workers=workers,
+            prepare=functools.partial(model.prepare, what=what)):
+        batch_t.append(times)
+        batch_z.append(model.encode(frames, batch_size=ENCODE_BATCH, num_threads=threads))
+        pending += len(times)
+        bar.update(len(times))
+        if pending >= LATENT_WRITE_EVERY:
+            write()
+            pending = 0
+    write()
     bar.close()
     return name, int(todo.size)
 

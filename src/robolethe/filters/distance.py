@@ -143,6 +143,19 @@ def cosine_distance(dot: float, xx: float, yy: float) -> float:
     return 1.0 - dot / math.sqrt(xx * yy)
 
 
+def cosine_distances(dots: np.ndarray, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
+    """:func:`cosine_distance` on arrays (broadcast): the same rule and, element by element,
+    the same float operations, for the offline pass's many latents at once."""
+    dots, xx, yy = np.broadcast_arrays(np.asarray(dots, np.float64),
+                                       np.asarray(xx, np.float64), np.asarray(yy, np.float64))
+    zero = (xx == 0.0) | (yy == 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out: np.ndarray = 1.0 - dots / np.sqrt(xx * yy)
+    if zero.any():
+        out[zero] = np.where(xx[zero] == yy[zero], 0.0, 1.0)
+    return out
+
+
 def _cosine(d2: float, xx: float, yy: float) -> float:
     """Cosine distance from ‖x − y‖², ‖x‖² and ‖y‖², clipped to [0, 2] against rounding."""
     return min(2.0, max(0.0, cosine_distance((xx + yy - d2) / 2.0, xx, yy)))

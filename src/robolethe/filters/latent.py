@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robolethe.filters.base import check_count, check_number
-from robolethe.filters.distance import cosine_distance
+from robolethe.filters.distance import cosine_distances
 
 
 def standardise(vectors: np.ndarray) -> np.ndarray:
@@ -52,7 +52,13 @@ class LatentFilter:
     def judge(self, latents: np.ndarray, history: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray]:
         """``(kept mask, scores)``; ``history`` holds already-kept latents (oldest first) to
-        compare the first ones against. Scores are NaN where there was nothing to compare."""
+        compare the first ones against. Scores are NaN where there was nothing to compare.
+
+        Sequential by nature (whether x is kept depends on which earlier ones were), but the
+        references change only where a latent is kept, so each run of latents judged
+        against the same references is scored as one matrix product; the Python loop turns
+        once per kept latent, not per latent.
+        """
         z = np.asarray(latents, dtype=np.float64)
         unit, sq = _units(z)
         refs: list[np.ndarray] = []
@@ -60,31 +66,56 @@ class LatentFilter:
         if history is not None and len(history):
             h_unit, h_sq = _units(np.asarray(history, dtype=np.float64)[-self.n:])
             refs, ref_sq = list(h_unit), h_sq.tolist()
-        kept = np.zeros(len(z), bool)
-        scores = np.full(len(z), np.nan)
-        # Sequential by nature: whether x is kept depends on which earlier ones were.
-        for i in range(len(z)):
-            if refs:
-                cos = (np.asarray(refs) @ unit[i]).tolist()
-                xx = float(sq[i])
-                scores[i] = float(np.mean([cosine_distance(c, yy, xx)
-                                           for c, yy in zip(cos, ref_sq, strict=True)]))
-                keep = self.a_min_latent <= scores[i]
+        total = len(z)
+        kept = np.zeros(total, bool)
+        scores = np.full(total, np.nan)
+        i = 0
+        while i < total:
+            if not refs:
+                keep_at = i  # nothing to compare against: kept
             else:
-                keep = True
-            if keep:
-                kept[i] = True
-                refs.append(unit[i])
-                ref_sq.append(float(sq[i]))
-                if len(refs) > self.n:
-                    refs.pop(0)
-                    ref_sq.pop(0)
+                keep_at = -1
+                ref_unit, ref_norm = np.asarray(refs), np.asarray(ref_sq)
+                window = _WINDOW
+                while i < total:  # score ever longer runs until one is kept
+                    stop = min(total, i + window)
+                    run = _mean_cosine(unit[i:stop], sq[i:stop], ref_unit, ref_norm)
+                    over = np.flatnonzero(self.a_min_latent <= run)
+                    if over.size:
+                        keep_at = i + int(over[0])
+                        scores[i:keep_at + 1] = run[:over[0] + 1]
+                        break
+                    scores[i:stop] = run
+                    i = stop
+                    window *= 4
+                if keep_at < 0:
+                    break
+            kept[keep_at] = True
+            refs.append(unit[keep_at])
+            ref_sq.append(float(sq[keep_at]))
+            if len(refs) > self.n:
+                refs.pop(0)
+                ref_sq.pop(0)
+            i = keep_at + 1
         return kept, scores
+
+
+#: Latents scored at once before the window grows (4× each time nothing in it is kept).
+_WINDOW = 64
+
+
+def _mean_cosine(unit: np.ndarray, sq: np.ndarray, refs: np.ndarray, ref_sq: np.ndarray
+                 ) -> np.ndarray:
+    """Each unit row's mean cosine distance (:func:`cosine_distances`) to the unit ``refs``
+    (m rows); ``sq`` and ``ref_sq`` are the rows' squared norms (1, or 0 for a zero row)."""
+    dist = cosine_distances(unit @ refs.T, sq[:, None], ref_sq[None, :])
+    out: np.ndarray = dist.mean(axis=1)
+    return out
 
 
 def _units(vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each row scaled to unit length (zero rows stay zero), and each unit row's squared norm
-    (1.0, or 0.0 for a zero row), as :func:`cosine_distance` takes them."""
+    (1.0, or 0.0 for a zero row), as :func:`cosine_distances` takes them."""
     norms = np.linalg.norm(vectors, axis=1)
     nonzero = norms > 0
     unit = np.divide(vectors, norms[:, None], out=np.zeros_like(vectors),
