@@ -257,13 +257,13 @@ def test_a_process_killed_mid_pack_loses_nothing(tmp_path: Path) -> None:
     script = textwrap.dedent(f"""
         import os
         from robolethe.store import SQLiteWriter, ledger_pack
-        real, calls = ledger_pack.encode_chunk, []
+        real, calls = ledger_pack.encode_columns, []
         def dying(*a, **k):
             calls.append(1)
             if len(calls) == 4:  # three chunks inserted, their hot rows not yet deleted
                 os._exit(9)
             return real(*a, **k)
-        ledger_pack.encode_chunk = dying
+        ledger_pack.encode_columns = dying
         SQLiteWriter({str(path)!r}, create=False).pack_ledger(chunk_rows=40)
         raise SystemExit("packing finished although it should have been killed")
     """)

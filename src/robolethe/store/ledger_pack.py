@@ -233,6 +233,24 @@ def _float_columns(name: str, values: Floats) -> list[tuple[str, NDArray[Any]]]:
             (f"{name}_f4", narrow[exact]), (name, values[~exact])]
 
 
+def columns_of_rows(rows: Sequence[tuple[Any, ...]], entity: int) -> LedgerColumns:
+    """Columns (with values) of ledger rows ``(rowid, t, mechanism, score, threshold, kept,
+    detail)`` as SQLite gives them (``None`` for NULL), all of one entity row."""
+    n = len(rows)
+    names: dict[str, int] = {}
+    mech = np.fromiter((names.setdefault(r[2], len(names)) for r in rows), np.intp, n)
+    out = LedgerColumns(np.fromiter((r[0] for r in rows), np.int64, n),
+                        np.full(n, entity, np.int64),
+                        np.fromiter((r[1] for r in rows), np.int64, n), mech, list(names),
+                        np.fromiter((r[5] for r in rows), np.int64, n))
+    for i, name in ((3, "score"), (4, "threshold")):
+        setattr(out, f"{name}_null", np.fromiter((r[i] is None for r in rows), np.bool_, n))
+        setattr(out, name, np.fromiter((math.nan if r[i] is None else r[i] for r in rows),
+                                       np.float64, n))
+    out.detail = [r[6] for r in rows]
+    return out
+
+
 def encode_chunk(rowid: Ints, t: Ints, mechanisms: Sequence[str], kept: Ints,
                  score: Sequence[float | None], threshold: Sequence[float | None],
                  detail: Sequence[str | None]) -> bytes:
@@ -244,29 +262,62 @@ def encode_chunk(rowid: Ints, t: Ints, mechanisms: Sequence[str], kept: Ints,
         score, threshold: floats or ``None`` (SQL NULL) per row.
         detail: text or ``None`` per row.
     """
-    n = int(rowid.size)
+    rows = list(zip(rowid.tolist(), t.tolist(), mechanisms, score, threshold, kept.tolist(),
+                    detail, strict=True))
+    return encode_columns(columns_of_rows(rows, 0))
+
+
+def encode_columns(cols: LedgerColumns) -> bytes:
+    """One chunk's bytes from ledger columns with values (one entity's rows, write order)."""
+    n = len(cols)
     if not n:
         raise ValueError("a chunk holds at least one row")
-    names: dict[str, int] = {}
-    codes = np.fromiter((names.setdefault(m, len(names)) for m in mechanisms), np.int64, n)
-    base_r, base_t = int(rowid[0]), int(t[0])
+    if (cols.score is None or cols.score_null is None or cols.threshold is None
+            or cols.threshold_null is None or cols.detail is None):
+        raise ValueError("a chunk needs the rows' values")
+    used, codes = np.unique(cols.mech, return_inverse=True)
+    base_r, base_t = int(cols.rowid[0]), int(cols.t[0])
     columns: list[tuple[str, NDArray[Any]]] = []
-    for name, arr in (("rowid", _deltas(rowid, base_r)), ("t", _deltas(t, base_t)),
-                      ("mech", codes), ("kept", kept.astype(np.int64))):
+    for name, arr in (("rowid", _deltas(cols.rowid, base_r)), ("t", _deltas(cols.t, base_t)),
+                      ("mech", codes.reshape(-1).astype(np.int64)),
+                      ("kept", cols.kept.astype(np.int64))):
         columns.append((name, arr.astype(_int_type(arr))))
-    for name, col in (("score", score), ("threshold", threshold)):
-        null = np.fromiter((v is None for v in col), np.bool_, n)
-        vals = np.array([v for v in col if v is not None], np.float64)
+    for name, vals, null in (("score", cols.score, cols.score_null),
+                             ("threshold", cols.threshold, cols.threshold_null)):
         if null.any():
             columns.append((f"{name}_null", np.packbits(null, bitorder="little")))
-        columns += _float_columns(name, vals)
-    header = {"n": n, "rowid0": base_r, "t0": base_t, "mechanisms": list(names),
+        columns += _float_columns(name, np.ascontiguousarray(vals[~null], np.float64))
+    header = {"n": n, "rowid0": base_r, "t0": base_t,
+              "mechanisms": [cols.mechanisms[int(u)] for u in used],
               "columns": [[c, a.dtype.str[1:], int(a.size)] for c, a in columns],
-              "detail": list(detail) if any(d is not None for d in detail) else None}
+              "detail": list(cols.detail) if any(d is not None for d in cols.detail) else None}
     head = json.dumps(header, separators=(",", ":")).encode()
     body = b"".join([MAGIC, struct.pack("<I", len(head)), head,
                      *(_shuffle(a) for _, a in columns)])
     return zlib.compress(body, ZLIB_LEVEL)
+
+
+def same_rows(a: LedgerColumns, b: LedgerColumns) -> bool:
+    """Whether two sets of columns (with values) hold the same rows, every float bit for bit
+    (NaN equals NaN, -0.0 differs from 0.0)."""
+    if len(a) != len(b):
+        return False
+    for x, y in ((a.rowid, b.rowid), (a.entity, b.entity), (a.t, b.t), (a.kept, b.kept)):
+        if not np.array_equal(x, y):
+            return False
+    names_a, names_b = np.array(a.mechanisms + [""], object), np.array(b.mechanisms + [""],
+                                                                         object)
+    if not np.array_equal(names_a[a.mech], names_b[b.mech]):
+        return False
+    for name in ("score", "threshold"):
+        va, vb = getattr(a, name), getattr(b, name)
+        na, nb = getattr(a, f"{name}_null"), getattr(b, f"{name}_null")
+        if va is None or vb is None or na is None or nb is None:
+            return False
+        if not np.array_equal(na, nb) or not np.array_equal(
+                va[~na].view(np.int64), vb[~nb].view(np.int64)):
+            return False
+    return a.detail == b.detail and a.odd == b.odd
 
 
 def decode_chunk(data: bytes, entity: int, values: bool = True) -> LedgerColumns:
@@ -478,4 +529,5 @@ def read_ledger(conn: sqlite3.Connection, entity: int | None = None, t: int | No
 
 
 __all__ = ["CHUNK_ROWS", "ChunkRecord", "LedgerChunkError", "LedgerColumns", "chunk_records",
-           "concat", "decode_chunk", "empty", "encode_chunk", "hot_rows", "read_ledger"]
+           "columns_of_rows", "concat", "decode_chunk", "empty", "encode_chunk",
+           "encode_columns", "hot_rows", "read_ledger", "same_rows"]

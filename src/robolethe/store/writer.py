@@ -18,7 +18,6 @@ import hashlib
 import json
 import os
 import sqlite3
-import struct
 import threading
 from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -383,43 +382,37 @@ class SQLiteWriter(SQLiteReader):
 
     def _pack_entity(self, conn: sqlite3.Connection, entity: int, chunk_rows: int,
                      keep_hot: int, report: PackReport) -> None:
-        rows = conn.execute("SELECT id, t, mechanism, score, threshold, kept, detail FROM "
-                            "ledger WHERE entity = ? ORDER BY id", (entity,)).fetchall()
+        # a row is packed only if a chunk gives back exactly what SQLite holds
+        rows = conn.execute(
+            "SELECT id, t, mechanism, score, threshold, kept, detail, typeof(t) = 'integer' AND "
+            "typeof(mechanism) = 'text' AND typeof(kept) = 'integer' AND typeof(score) IN "
+            "('real', 'null') AND typeof(threshold) IN ('real', 'null') AND typeof(detail) IN "
+            "('text', 'null') FROM ledger WHERE entity = ? ORDER BY id", (entity,)).fetchall()
         if keep_hot:
             rows = rows[:-keep_hot]
-        packable = [r for r in rows if _packable(r)]
+        packable = [r[:7] for r in rows if r[7]]
         report.left_hot += len(rows) - len(packable)
         if not packable:
             return
+        todo = ledger_pack.columns_of_rows(packable, entity)
         newest = conn.execute("SELECT id, max_rowid, n, data FROM ledger_packed WHERE entity = ? "
                               "ORDER BY max_rowid DESC LIMIT 1", (entity,)).fetchone()
         # rowids grow, so the newest chunk can take rows written after it, in order
-        carried: list[tuple[Any, ...]] = []
         if newest is not None and int(newest[2]) < chunk_rows and \
                 int(newest[1]) < int(packable[0][0]):
-            old = ledger_pack.decode_chunk(bytes(newest[3]), entity)
-            carried = [(r, t, m, s, th, k, d) for r, _, t, m, s, th, k, d in old.value_rows()]
+            todo = ledger_pack.concat([ledger_pack.decode_chunk(bytes(newest[3]), entity), todo])
             conn.execute("DELETE FROM ledger_packed WHERE id = ?", (int(newest[0]),))
             report.chunks_rewritten += 1
-        todo = carried + packable
         for start in range(0, len(todo), chunk_rows):
-            part = todo[start:start + chunk_rows]
-            rowid = np.array([r[0] for r in part], np.int64)
-            t = np.array([r[1] for r in part], np.int64)
-            kept = np.array([r[5] for r in part], np.int64)
-            data = ledger_pack.encode_chunk(rowid, t, [r[2] for r in part], kept,
-                                            [r[3] for r in part], [r[4] for r in part],
-                                            [r[6] for r in part])
-            back = ledger_pack.decode_chunk(data, entity)
-            if list(map(_comparable, back.value_rows())) != [
-                    _comparable((r, entity, tt, m, s, th, k, d))
-                    for r, tt, m, s, th, k, d in part]:
+            part = todo.take(np.arange(start, min(start + chunk_rows, len(todo))))
+            data = ledger_pack.encode_columns(part)
+            if not ledger_pack.same_rows(ledger_pack.decode_chunk(data, entity), part):
                 raise StoreError(f"{self.path}: a packed ledger chunk of entity row {entity} "
                                  "did not decode to its rows; nothing was packed")
             conn.execute("INSERT INTO ledger_packed (entity, min_t, max_t, min_rowid, "
                          "max_rowid, n, data) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                         (entity, int(t.min()), int(t.max()), int(rowid[0]), int(rowid[-1]),
-                          len(part), data))
+                         (entity, int(part.t.min()), int(part.t.max()), int(part.rowid[0]),
+                          int(part.rowid[-1]), len(part), data))
             report.chunks += 1
             report.packed_bytes += len(data)
         if len(packable) == len(rows) and not keep_hot:
@@ -603,19 +596,6 @@ class PackReport:
     chunks_rewritten: int = 0
     packed_bytes: int = 0
     left_hot: int = 0
-
-
-def _comparable(row: tuple[Any, ...]) -> tuple[Any, ...]:
-    """A ledger row with each float as its bits (NaN equals NaN, -0.0 differs from 0.0)."""
-    return tuple(struct.pack("<d", v) if type(v) is float else v for v in row)
-
-
-def _packable(row: tuple[Any, ...]) -> bool:
-    """A hot row whose every value a chunk keeps exactly as SQLite gave it."""
-    _, t, mech, score, thr, kept, detail = row
-    return (type(t) is int and type(mech) is str and type(kept) is int
-            and all(v is None or type(v) is float for v in (score, thr))
-            and (detail is None or type(detail) is str))
 
 
 def _spec(value: Any) -> FieldSpec:
