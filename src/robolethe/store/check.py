@@ -168,7 +168,21 @@ def _ledger_union(conn: Any, names: dict[int, str], report: CheckReport, limit: 
     problems: list[str] = []
     parts = []
     packed_ids = []
-    chunks = ledger_pack.chunk_records(conn)
+    began = not conn.in_transaction
+    if began:  # chunks and hot rows from one snapshot of the file (a pack is seen whole)
+        conn.execute("BEGIN")
+    try:
+        chunks = ledger_pack.chunk_records(conn)
+        try:
+            hot = ledger_pack.hot_rows(conn)
+        except (StoreError, sqlite3.Error) as err:
+            problems.append(f"the ledger's hot rows cannot be read: {err}")
+            hot = ledger_pack.empty()
+        seq = (conn.execute("SELECT seq FROM main.sqlite_sequence WHERE name = 'ledger'"
+                            ).fetchone() if _has_table(conn, "sqlite_sequence") else None)
+    finally:
+        if began and conn.in_transaction:
+            conn.execute("COMMIT")
     last_rowid: dict[int, int] = {}
     for c in chunks:
         where = f"packed ledger chunk {c.id} ({names.get(c.entity, f'entity row {c.entity}')})"
@@ -193,11 +207,6 @@ def _ledger_union(conn: Any, names: dict[int, str], report: CheckReport, limit: 
         last_rowid[c.entity] = max(c.max_rowid, last_rowid.get(c.entity, c.max_rowid))
         parts.append(got)
         packed_ids.append(got.rowid)
-    try:
-        hot = ledger_pack.hot_rows(conn)
-    except (StoreError, sqlite3.Error) as err:
-        problems.append(f"the ledger's hot rows cannot be read: {err}")
-        hot = ledger_pack.empty()
     packed = np.concatenate(packed_ids) if packed_ids else np.zeros(0, np.int64)
     unique, counts = np.unique(packed, return_counts=True)
     twice = unique[counts > 1]
@@ -208,8 +217,6 @@ def _ledger_union(conn: Any, names: dict[int, str], report: CheckReport, limit: 
         problems.append(f"{both.size} ledger rows are both packed and hot (e.g. rowid "
                         f"{int(both[0])})")
     if packed.size:
-        seq = conn.execute("SELECT seq FROM main.sqlite_sequence WHERE name = 'ledger'"
-                           ).fetchone() if _has_table(conn, "sqlite_sequence") else None
         newest = max(int(packed.max()), int(hot.rowid.max()) if len(hot) else 0)
         if seq is None or int(seq[0]) < newest:
             problems.append(f"the ledger's next rowid ({None if seq is None else seq[0]}) "
