@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from robolethe import Memory, open_ltm
 from robolethe.cli import cli
@@ -147,6 +149,24 @@ def test_a_chunk_of_float32_values_only_or_float64_only_round_trips() -> None:
         back = ledger_pack.decode_chunk(data, 1)
         assert [r[4] for r in back.value_rows()] == score
         assert [r[5] for r in back.value_rows()] == [None] * n
+
+
+_FLOAT = st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True),
+                  st.floats(width=32))
+_ROW = st.tuples(st.integers(1, 2**20), st.integers(-2**63, 2**63 - 1),
+                 st.sampled_from(["none", "frequency", "similarity", "tier", "x-custom"]),
+                 _FLOAT, _FLOAT, st.integers(0, 1), st.one_of(st.none(), st.text(max_size=8)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(_ROW, min_size=1, max_size=40))
+def test_any_rows_round_trip_bit_for_bit(rows: list[tuple[Any, ...]]) -> None:
+    rowid = np.cumsum([r[0] for r in rows]).astype(np.int64)  # ascending, as written
+    want = ledger_pack.columns_of_rows(
+        [(int(i), *r[1:]) for i, r in zip(rowid, rows, strict=True)], 3)
+    back = ledger_pack.decode_chunk(ledger_pack.encode_columns(want), 3)
+    assert ledger_pack.same_rows(back, want)
+    assert [v[4] is None for v in back.value_rows()] == [r[3] is None for r in rows]
 
 
 def test_damaged_chunk_bytes_raise_a_store_error() -> None:

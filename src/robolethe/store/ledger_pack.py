@@ -223,7 +223,8 @@ def _deltas(values: Ints, base: int) -> Ints:
 def _float_columns(name: str, values: Floats) -> list[tuple[str, NDArray[Any]]]:
     """A float column's values: as float32 those that are exactly a float32 (the same bits
     back, e.g. whole milliseconds), the rest as float64, and which is which when both occur."""
-    narrow = values.astype(np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):  # such values are not exact anyway
+        narrow = values.astype(np.float32)
     exact = narrow.astype(np.float64).view(np.int64) == values.view(np.int64)
     if exact.all():
         return [(name, narrow)]
