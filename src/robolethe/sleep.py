@@ -41,6 +41,7 @@ vacuumed, so its size really shrinks.
 from __future__ import annotations
 
 import functools
+import math
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -311,8 +312,10 @@ def _decay(store: SQLiteWriter, eid: MemoryID, f: DecayFilter, marks: dict[str, 
         return 0
     uses = store.uses(eid) if f.function == "actr" else None
     kept, activation = f.judge(times, now_ns, uses)
-    ledger = [LedgerRow(eid, int(t), "decay", float(a), f.a_min, bool(k))
-              for t, a, k in zip(times, activation, kept, strict=True)]
+    # Python ints, floats and bools in one pass each (not a NumPy scalar per row).
+    ledger = [LedgerRow(eid, t, "decay", a, f.a_min, k) for t, a, k in
+              zip(times.tolist(), activation.astype(np.float64).tolist(), kept.tolist(),
+                  strict=True)]
     return store.delete(eid, times[~kept].tolist(), ledger,
                         sleep_mark=("decay", int(times[-1])))
 
@@ -382,9 +385,10 @@ def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, choose: _Enc
     bar = tqdm(total=int(todo.size), desc=f"encode {eid.entity}", unit="img", leave=False,
                disable=not progress)
     # Decoding threads read, decode and resize the next batch while the network encodes
-    # this one (store/bulk.py): half the cores each, so neither waits on the other's share.
+    # this one (store/bulk.py). The network gets half the cores: decoding costs about as
+    # much per frame, and torch's threads wait for each other when one is not scheduled.
     workers = bulk.decode_workers()
-    threads = max(1, usable_cores() - workers)
+    threads = max(1, usable_cores() // 2)
     batch_t: list[np.ndarray] = []
     batch_z: list[np.ndarray] = []
 
@@ -396,18 +400,24 @@ def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, choose: _Enc
             batch_z.clear()
 
     pending = 0
-    for times, frames in bulk.decoded_batches(
-            store, eid, name, todo.tolist(), ENCODE_BATCH, workers=workers,
-            prepare=functools.partial(model.prepare, what=what)):
-        batch_t.append(times)
-        batch_z.append(model.encode(frames, batch_size=ENCODE_BATCH, num_threads=threads))
-        pending += len(times)
-        bar.update(len(times))
-        if pending >= LATENT_WRITE_EVERY:
-            write()
-            pending = 0
-    write()
-    bar.close()
+    # The model's own setting is restored afterwards (the caller may go on using it). The
+    # last bits of a latent may differ between thread counts (oneDNN's blocking).
+    threads_before, model.num_threads = model.num_threads, threads
+    try:
+        for times, frames in bulk.decoded_batches(
+                store, eid, name, todo.tolist(), ENCODE_BATCH, workers=workers,
+                prepare=functools.partial(model.prepare, what=what)):
+            batch_t.append(times)
+            batch_z.append(model.encode(frames, batch_size=ENCODE_BATCH))
+            pending += len(times)
+            bar.update(len(times))
+            if pending >= LATENT_WRITE_EVERY:
+                write()
+                pending = 0
+        write()
+    finally:
+        model.num_threads = threads_before
+        bar.close()
     return name, int(todo.size)
 
 
@@ -419,7 +429,7 @@ def _latent(store: SQLiteWriter, eid: MemoryID, f: LatentFilter, marks: dict[str
         if any(spec.is_image for spec in store.schema(eid).values()):
             raise SleepError(f"{eid}: the latent filter on an image entity needs an encoding "
                              "step ([rule.offline.encoding]) and an encoder")
-        times, raw = evict.raw_vectors(store, eid)
+        times, raw = bulk.raw_vectors(store, eid)
         vectors = standardise(raw) if raw.size else raw
     if times.size == 0:
         return 0
@@ -431,8 +441,7 @@ def _latent(store: SQLiteWriter, eid: MemoryID, f: LatentFilter, marks: dict[str
     history = vectors[~new][-f.n:] if (~new).any() else None
     kept, scores = f.judge(vectors[new], history)
     window = times[new]
-    ledger = [LedgerRow(eid, int(t), "latent", None if np.isnan(s) else float(s),
-                        f.a_min_latent, bool(k))
-              for t, s, k in zip(window, scores, kept, strict=True)]
+    ledger = [LedgerRow(eid, t, "latent", None if math.isnan(s) else s, f.a_min_latent, k)
+              for t, s, k in zip(window.tolist(), scores.tolist(), kept.tolist(), strict=True)]
     return store.delete(eid, window[~kept].tolist(), ledger,
                         sleep_mark=("latent", int(window[-1])))

@@ -730,18 +730,17 @@ class TrainedEncoder:
             EncoderError: the frame is not of :attr:`pixel_kind`.
         """
         checked = _check_frame(frame, what, self.pixel_kind)
-        return resize_batch([checked], self.config.image_size)[0]
+        small: np.ndarray = resize_batch([checked], self.config.image_size)[0]
+        return small
 
     def encode(self, images: np.ndarray | Sequence[np.ndarray],
-               batch_size: int = 256, num_threads: int | None = None) -> np.ndarray:
+               batch_size: int = 256) -> np.ndarray:
         """Encode frames of the model's kind into latent vectors.
 
         Args:
             images: N×H×W×C array (any H, W; resized to ``config.image_size``), or a
                 sequence of frames (H×W or H×W×C), all of :attr:`pixel_kind`.
             batch_size: frames resized and encoded together (bounds memory, not results).
-            num_threads: intra-op threads for this call (default :attr:`num_threads`); the
-                last bits of a latent may differ between thread counts (oneDNN's blocking).
 
         Returns:
             float32 array ``(N, latent_dim)``.
@@ -755,7 +754,7 @@ class TrainedEncoder:
         dtype = PIXEL_KINDS[self.pixel_kind][1]
         out = np.empty((n, self.latent_dim), np.float32)
         buf: np.ndarray = np.empty((max(1, min(batch_size, n)), s, s, self.in_channels), dtype)
-        with _torch_threads(num_threads or self.num_threads), torch.inference_mode():
+        with _torch_threads(self.num_threads), torch.inference_mode():
             for start in range(0, n, batch_size):
                 chunk = frames[start:start + batch_size]
                 small = resize_batch(chunk, s, out=buf[:len(chunk)])
