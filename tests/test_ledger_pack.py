@@ -346,24 +346,34 @@ def test_policy_thresholds_and_publish_summary_read_packed_rows(tmp_path: Path) 
     path = tmp_path / "m.ltm"
     _record(path, 0)
     con = sqlite3.connect(path)
-    want_summary = con.execute(
+    want_summary = [(n, m, bool(k), c, lo, hi) for n, m, k, c, lo, hi in con.execute(
         "SELECT en.name, l.mechanism, l.kept, count(*), min(l.t), max(l.t) FROM ledger l "
         "JOIN entities en ON en.id = l.entity GROUP BY en.name, l.mechanism, l.kept "
-        "ORDER BY en.name, l.mechanism, l.kept").fetchall()
+        "ORDER BY en.name, l.mechanism, l.kept")]
     con.close()
     want = _newest_similarity(path)
     assert want is not None
+    with open_ltm(path) as r:
+        assert _newest_threshold(r, IMAGE_ID) == want  # hot rows only
     with SQLiteWriter(path, create=False) as w:
         w.pack_ledger(chunk_rows=30)
     with open_ltm(path) as r:
-        assert _newest_threshold(r, IMAGE_ID) == want
+        assert _newest_threshold(r, IMAGE_ID) == want  # packed only
         assert _newest_threshold(r, JOINTS_ID) is None  # no similarity rule for joints
         try:
             from robolethe.fleet.publish import _ledger_summary
         except ImportError:  # pragma: no cover (the fleet extra is not installed)
-            return
-        assert [(n, m, bool(k), c, lo, hi) for n, m, k, c, lo, hi in want_summary] == \
-            _ledger_summary(r)
+            pass
+        else:
+            assert _ledger_summary(r) == want_summary
+    with SQLiteWriter(path, create=False) as w:  # an older time written later loses
+        w.write(ledger=[LedgerRow(IMAGE_ID, want[0] - 1, "similarity", 0.5, 9.0, False)])
+    with open_ltm(path) as r:
+        assert _newest_threshold(r, IMAGE_ID) == want
+    with SQLiteWriter(path, create=False) as w:  # the same time written later wins
+        w.write(ledger=[LedgerRow(IMAGE_ID, want[0], "similarity", 0.5, 7.0, True)])
+    with open_ltm(path) as r:
+        assert _newest_threshold(r, IMAGE_ID) == (want[0], 7.0)
 
 
 # --- check ------------------------------------------------------------------------------

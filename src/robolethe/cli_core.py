@@ -244,20 +244,12 @@ def _stored_rate(store: Any, entity: Any) -> dict[str, float | None]:
 def _newest_threshold(store: Any, entity: Any) -> tuple[int, float | None] | None:
     """(time, threshold) of the entity's newest "similarity" ledger row; ``None``: none.
 
-    "Newest" is the latest snapshot time, and of its rows the last written; the ledger's
-    columns (packed and hot rows) are searched with NumPy, not walked row by row.
+    "Newest" is the latest snapshot time, and of its rows the last written; the store finds
+    it from the newest end (indexed hot rows, then packed chunks from the newest down), not
+    by walking a long life's whole ledger.
     """
-    import numpy as np
-
-    cols = store.ledger_columns(entity)
-    if "similarity" not in cols.mechanisms:
-        return None
-    sim = np.flatnonzero(cols.mech == cols.mechanisms.index("similarity"))
-    if not sim.size:
-        return None
-    i = int(sim[np.lexsort((cols.rowid[sim], cols.t[sim]))[-1]])
-    null = bool(cols.threshold_null[i])
-    return int(cols.t[i]), None if null else float(cols.threshold[i])
+    row = store.newest_decision(entity, "similarity")
+    return None if row is None else (int(row.time_ns), row.threshold)
 
 
 def _echo_budget_view(view: dict[str, Any]) -> None:

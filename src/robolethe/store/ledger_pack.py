@@ -529,6 +529,43 @@ def read_ledger(conn: sqlite3.Connection, entity: int | None = None, t: int | No
     return out
 
 
+def newest(conn: sqlite3.Connection, entity: int, mechanism: str) -> LedgerColumns:
+    """The entity's newest row of ``mechanism`` (latest time, then last written), or none:
+    the hot rows through their index, then chunks from the newest times down, stopping at
+    the first that cannot hold a newer one (a long life's ledger is not read whole)."""
+    began = not conn.in_transaction
+    try:
+        if began:
+            conn.execute("BEGIN")
+        present, has_detail = _tables(conn)
+        if "ledger" not in present:
+            return empty()
+        top = conn.execute("SELECT t FROM main.ledger WHERE entity = ? AND mechanism = ? "
+                           "ORDER BY t DESC LIMIT 1", (entity, mechanism)).fetchone()
+        best = (_hot(conn, "WHERE entity = ? AND t = ? AND mechanism = ?",
+                     (entity, top[0], mechanism), True, has_detail) if top else empty())
+        if "ledger_packed" in present:
+            for max_t, data in conn.execute(
+                    "SELECT max_t, data FROM main.ledger_packed WHERE entity = ? "
+                    "ORDER BY max_t DESC", (entity,)):
+                if len(best) and int(max_t) < int(best.t.max()):
+                    break
+                part = decode_chunk(bytes(data), entity)
+                if mechanism in part.mechanisms:
+                    hits = np.flatnonzero(part.mech == part.mechanisms.index(mechanism))
+                    best = concat([best, part.take(hits)])
+                    if len(best):
+                        best = best.take(np.flatnonzero(best.t == best.t.max()))
+    except sqlite3.Error as err:
+        raise StoreError(f"cannot read the ledger: {err}") from err
+    finally:
+        if began and conn.in_transaction:
+            conn.execute("COMMIT")
+    if not len(best):
+        return best
+    return best.take(np.array([int(np.argmax(best.rowid))]))
+
+
 __all__ = ["CHUNK_ROWS", "ChunkRecord", "LedgerChunkError", "LedgerColumns", "chunk_records",
            "columns_of_rows", "concat", "decode_chunk", "empty", "encode_chunk",
-           "encode_columns", "hot_rows", "read_ledger", "same_rows"]
+           "encode_columns", "hot_rows", "newest", "read_ledger", "same_rows"]

@@ -535,11 +535,24 @@ class SQLiteReader:
     def ledger(self, entity: IDLike | None = None) -> Iterator[LedgerRow]:
         """Ledger rows in (entity, time) order, for one entity or all (packed and hot rows
         alike; rows of one snapshot in the order they were written)."""
-        cols = self.ledger_columns(entity)
+        self._refresh_entities()
         by_row = {row: eid for eid, row in self._entity_rows.items()}
-        order = np.lexsort((cols.rowid, cols.t, cols.entity))
-        for _, row, t, mech, score, thr, kept, detail in cols.take(order).value_rows():
-            yield LedgerRow(by_row[row], t, mech, score, thr, bool(kept), detail)
+        if entity is not None:
+            rows = [self._row(entity_id(entity))]
+        else:  # one entity at a time: the whole memory's ledger is never in RAM at once
+            rows = [int(e) for (e,) in self._conn().execute(
+                "SELECT DISTINCT entity FROM main.ledger UNION SELECT DISTINCT entity FROM "
+                "main.ledger_packed ORDER BY 1" if self._has_packed() else
+                "SELECT DISTINCT entity FROM main.ledger ORDER BY 1")]
+        for row in rows:
+            cols = ledger_pack.read_ledger(self._conn(), row)
+            order = np.lexsort((cols.rowid, cols.t))
+            for _, _, t, mech, score, thr, kept, detail in cols.take(order).value_rows():
+                yield LedgerRow(by_row[row], t, mech, score, thr, bool(kept), detail)
+
+    def _has_packed(self) -> bool:
+        return self._conn().execute("SELECT 1 FROM main.sqlite_master WHERE type = 'table' "
+                                    "AND name = 'ledger_packed'").fetchone() is not None
 
     def ledger_columns(self, entity: IDLike | None = None, values: bool = True
                        ) -> ledger_pack.LedgerColumns:
@@ -560,6 +573,15 @@ class SQLiteReader:
         """The ledger rows about one snapshot, in the order written."""
         return ledger_pack.read_ledger(self._conn(), self._row(entity_id(entity)),
                                        int(time_ns))
+
+    def newest_decision(self, entity: IDLike, mechanism: str) -> LedgerRow | None:
+        """The entity's newest ledger row of ``mechanism`` (the latest snapshot time; of its
+        rows the last written), without reading the whole ledger; ``None``: there is none."""
+        eid = entity_id(entity)
+        got = ledger_pack.newest(self._conn(), self._row(eid), mechanism)
+        for _, _, t, mech, score, thr, kept, detail in got.value_rows():
+            return LedgerRow(eid, t, mech, score, thr, bool(kept), detail)
+        return None
 
     def file_size(self) -> int:
         """Bytes on disk: the database file plus its write-ahead log."""
