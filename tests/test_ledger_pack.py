@@ -500,11 +500,22 @@ def _iter_rows(path: Path) -> Iterator[LedgerRow]:
 def test_ledger_cli_prints_packed_decisions(tmp_path: Path) -> None:
     path = tmp_path / "m.ltm"
     _record(path, 0)
-    plain = CliRunner().invoke(cli, ["ledger", str(path), "--limit", "100000"])
-    assert plain.exception is None and plain.exit_code == 0
+    snapshot = next(r for r in _iter_rows(path) if r.entity == IMAGE_ID and not r.kept)
+    queries = [["--limit", "100000"], ["--entity", str(IMAGE_ID), "--at", str(snapshot.time_ns)],
+               ["--entity", f"{IMAGE_ID}@{snapshot.time_ns}"], ["--entity", "Vision"]]
+
+    def run() -> list[str]:
+        outs = []
+        for q in queries:
+            got = CliRunner().invoke(cli, ["ledger", str(path), *q])
+            assert got.exception is None and got.exit_code == 0, got.output
+            outs.append(got.output)
+        return outs
+
+    plain = run()
     with SQLiteWriter(path, create=False) as w:
         w.pack_ledger(chunk_rows=25)
-    packed = CliRunner().invoke(cli, ["ledger", str(path), "--limit", "100000"])
-    assert packed.exception is None and packed.exit_code == 0
-    assert packed.output == plain.output
-    assert len(packed.output.splitlines()) == len(list(_iter_rows(path))) > 0
+    assert run() == plain
+    assert len(plain[0].splitlines()) == len(list(_iter_rows(path))) > 0
+    assert plain[1] == plain[2] and f"{IMAGE_ID}@{snapshot.time_ns}" in plain[1]
+    assert "FORGOTTEN" in plain[1]

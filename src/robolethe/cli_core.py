@@ -501,7 +501,7 @@ def ledger_cmd(ltm: str, entity: str | None, at_: tuple[int, bool] | None, forgo
             rows = store.ledger()
             under = None
             if mid is not None and mid.entity is not None:
-                rows = store.ledger(mid)
+                rows = store.ledger(mid, at)  # one snapshot's rows through the indexes
             elif mid is not None:
                 under = {e for e in store.entities() if mid.contains(e)}
                 if not under:

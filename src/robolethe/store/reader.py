@@ -532,11 +532,21 @@ class SQLiteReader:
             return None
         return str(row[0]), bytes(row[1])
 
-    def ledger(self, entity: IDLike | None = None) -> Iterator[LedgerRow]:
+    def ledger(self, entity: IDLike | None = None, time_ns: int | None = None
+               ) -> Iterator[LedgerRow]:
         """Ledger rows in (entity, time) order, for one entity or all (packed and hot rows
-        alike; rows of one snapshot in the order they were written)."""
+        alike; rows of one snapshot in the order they were written); with ``time_ns`` (and
+        an entity), only the rows about that snapshot, read through the indexes."""
         self._refresh_entities()
         by_row = {row: eid for eid, row in self._entity_rows.items()}
+        if time_ns is not None:
+            if entity is None:
+                raise ValueError("ledger(time_ns=...) needs an entity")
+            eid = entity_id(entity)
+            for _, _, t, mech, score, thr, kept, detail in self.ledger_at(
+                    eid, time_ns).value_rows():
+                yield LedgerRow(eid, t, mech, score, thr, bool(kept), detail)
+            return
         if entity is not None:
             rows = [self._row(entity_id(entity))]
         else:  # one entity at a time: the whole memory's ledger is never in RAM at once
