@@ -245,6 +245,32 @@ def test_a_row_a_chunk_cannot_hold_exactly_stays_hot(tmp_path: Path) -> None:
     assert _everything(path) == before
 
 
+def test_a_long_hot_ledger_is_packed_in_batches_into_full_chunks(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from robolethe.store import writer
+
+    monkeypatch.setattr(writer, "_PACK_BATCH_ROWS", 20)  # batches of 20 rows, chunks of 7
+    path = tmp_path / "m.ltm"
+    with SQLiteWriter(path) as w:
+        w.register(JOINTS_ID)
+        w.write(ledger=[LedgerRow(JOINTS_ID, i, "none", float(i), None, True)
+                        for i in range(100)])
+    con = sqlite3.connect(path)
+    con.execute("UPDATE ledger SET score = 'by hand' WHERE rowid = 3")  # in the first batch
+    con.commit()
+    con.close()
+    before = _everything(path)
+    with SQLiteWriter(path, create=False) as w:
+        report = w.pack_ledger(chunk_rows=7, keep_hot=5)
+    assert (report.rows, report.left_hot) == (94, 1)
+    assert [r[0] for r in _hot_table(path)] == [3, 96, 97, 98, 99, 100]
+    con = sqlite3.connect(path)
+    sizes = [c.n for c in ledger_pack.chunk_records(con)]
+    con.close()
+    assert sizes == [7] * 13 + [3]  # full chunks across batch boundaries, one partial
+    assert _everything(path) == before
+
+
 def test_a_failed_pack_changes_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = tmp_path / "m.ltm"
     _record(path, 0)

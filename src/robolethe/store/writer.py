@@ -38,6 +38,8 @@ from robolethe.store.lock import WriterLock
 from robolethe.store.reader import SOURCE_SHA256, SQLiteReader
 
 _SYNCHRONOUS = ("OFF", "NORMAL", "FULL", "EXTRA")
+#: Hot ledger rows :meth:`SQLiteWriter.pack_ledger` reads at a time (rounded to chunks).
+_PACK_BATCH_ROWS = 65536
 _INSERT_LEDGER = ("INSERT INTO ledger (entity, t, mechanism, score, threshold, kept, detail) "
                   "VALUES (?, ?, ?, ?, ?, ?, ?)")
 
@@ -382,27 +384,59 @@ class SQLiteWriter(SQLiteReader):
 
     def _pack_entity(self, conn: sqlite3.Connection, entity: int, chunk_rows: int,
                      keep_hot: int, report: PackReport) -> None:
-        # a row is packed only if a chunk gives back exactly what SQLite holds
-        rows = conn.execute(
-            "SELECT id, t, mechanism, score, threshold, kept, detail, typeof(t) = 'integer' AND "
-            "typeof(mechanism) = 'text' AND typeof(kept) = 'integer' AND typeof(score) IN "
-            "('real', 'null') AND typeof(threshold) IN ('real', 'null') AND typeof(detail) IN "
-            "('text', 'null') FROM ledger WHERE entity = ? ORDER BY id", (entity,)).fetchall()
+        """Pack one entity's hot rows, read in batches (a long unpacked ledger, e.g. one
+        just migrated, is never in memory whole)."""
+        until = None  # the newest ``keep_hot`` rows stay
         if keep_hot:
-            rows = rows[:-keep_hot]
-        packable = [r[:7] for r in rows if r[7]]
-        report.left_hot += len(rows) - len(packable)
-        if not packable:
-            return
-        todo = ledger_pack.columns_of_rows(packable, entity)
+            got = conn.execute("SELECT id FROM ledger WHERE entity = ? ORDER BY id DESC "
+                               "LIMIT 1 OFFSET ?", (entity, keep_hot - 1)).fetchone()
+            if got is None:
+                return
+            until = int(got[0])
+        carry = ledger_pack.empty()
         newest = conn.execute("SELECT id, max_rowid, n, data FROM ledger_packed WHERE entity = ? "
                               "ORDER BY max_rowid DESC LIMIT 1", (entity,)).fetchone()
-        # rowids grow, so the newest chunk can take rows written after it, in order
-        if newest is not None and int(newest[2]) < chunk_rows and \
-                int(newest[1]) < int(packable[0][0]):
-            todo = ledger_pack.concat([ledger_pack.decode_chunk(bytes(newest[3]), entity), todo])
-            conn.execute("DELETE FROM ledger_packed WHERE id = ?", (int(newest[0]),))
-            report.chunks_rewritten += 1
+        after = 0
+        batch = chunk_rows * max(1, _PACK_BATCH_ROWS // chunk_rows)
+        while True:
+            # a row is packed only if a chunk gives back exactly what SQLite holds
+            rows = conn.execute(
+                "SELECT id, t, mechanism, score, threshold, kept, detail, typeof(t) = 'integer' "
+                "AND typeof(mechanism) = 'text' AND typeof(kept) = 'integer' AND typeof(score) "
+                "IN ('real', 'null') AND typeof(threshold) IN ('real', 'null') AND "
+                "typeof(detail) IN ('text', 'null') FROM ledger WHERE entity = ? AND id > ? "
+                "AND id < ? ORDER BY id LIMIT ?",
+                (entity, after, until if until is not None else 2**63 - 1, batch)).fetchall()
+            if not rows:
+                break
+            lo, after = after, int(rows[-1][0])
+            packable = [r[:7] for r in rows if r[7]]
+            report.left_hot += len(rows) - len(packable)
+            if not packable:
+                continue
+            todo = ledger_pack.columns_of_rows(packable, entity)
+            # rowids grow, so the newest chunk can take rows written after it, in order
+            if newest is not None and int(newest[2]) < chunk_rows and \
+                    int(newest[1]) < int(packable[0][0]):
+                carry = ledger_pack.decode_chunk(bytes(newest[3]), entity)
+                conn.execute("DELETE FROM ledger_packed WHERE id = ?", (int(newest[0]),))
+                report.chunks_rewritten += 1
+            newest = None
+            todo = ledger_pack.concat([carry, todo])
+            full = len(todo) - len(todo) % chunk_rows
+            self._write_chunks(conn, entity, todo.take(np.arange(full)), chunk_rows, report)
+            carry = todo.take(np.arange(full, len(todo)))
+            if len(packable) == len(rows):
+                conn.execute("DELETE FROM ledger WHERE entity = ? AND id > ? AND id <= ?",
+                             (entity, lo, after))
+            else:
+                conn.executemany("DELETE FROM ledger WHERE id = ?", [(r[0],) for r in packable])
+            report.rows += len(packable)
+        self._write_chunks(conn, entity, carry, chunk_rows, report)
+
+    def _write_chunks(self, conn: sqlite3.Connection, entity: int,
+                      todo: ledger_pack.LedgerColumns, chunk_rows: int,
+                      report: PackReport) -> None:
         for start in range(0, len(todo), chunk_rows):
             part = todo.take(np.arange(start, min(start + chunk_rows, len(todo))))
             data = ledger_pack.encode_columns(part)
@@ -415,11 +449,6 @@ class SQLiteWriter(SQLiteReader):
                           int(part.rowid[-1]), len(part), data))
             report.chunks += 1
             report.packed_bytes += len(data)
-        if len(packable) == len(rows) and not keep_hot:
-            conn.execute("DELETE FROM ledger WHERE entity = ?", (entity,))
-        else:
-            conn.executemany("DELETE FROM ledger WHERE id = ?", [(r[0],) for r in packable])
-        report.rows += len(packable)
 
     def checkpoint(self) -> None:
         """Move the write-ahead log into the main file and empty it."""
