@@ -22,7 +22,8 @@ A chunk's row in ``ledger_packed`` has its entity, the smallest and largest time
 its row count, so a reader picks the chunks of one snapshot without decoding the others.
 Rowids are never reused (``ledger.id`` is ``AUTOINCREMENT``), so the union of hot rows and
 chunks, ordered by rowid, is the ledger in the order it was written. :func:`read_ledger` gives
-that union as NumPy columns; every reader of the ledger goes through it.
+that union as NumPy columns; every reader of the ledger goes through it (or through
+:func:`newest`, which finds one mechanism's newest row from the newest end).
 """
 
 from __future__ import annotations

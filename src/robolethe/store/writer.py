@@ -357,8 +357,10 @@ class SQLiteWriter(SQLiteReader):
         packed as it is (a time that is not an integer, a score that is text: only a file
         changed by hand has one) stays hot.
 
-        ``robolethe sleep`` calls this at its end: no online writer is active then (the
-        writer lock), so later online decisions are plain inserts into the hot table again.
+        ``robolethe sleep`` calls this at its end; decisions written afterwards are plain
+        inserts into the hot table again, packed by the next sleep (rows are read in
+        batches, so even a long ledger just migrated from version 2 is never in memory
+        whole).
 
         Raises:
             StoreError: the transaction failed (nothing changed), or a chunk did not decode
