@@ -14,11 +14,31 @@ two things timed in this one run, so a noisy shared machine shifts both alike.
    (``Memory.filter_seconds``) as a share of the episode's duration. Target: ≤ 0.2 %. The
    episode is ``$ROBOLETHE_BENCH_EPISODE``, else the rendered 512 s reference ``data/t512``
    if present, else a generated 60 s 320×240 stream (camera, joints and a pose).
+4. The offline pass (issue 15): ``robolethe sleep --policy table1-16`` and ``table1-5`` on
+   a copy of the episode's raw LTM, run as the command a user runs (CLI start and torch
+   import included), as a share of the episode's duration (target ≤ 5 %); before it, each
+   stage alone on a sample of the camera's frames, in frames/s (read the blobs, decode,
+   resize to the encoder's input, encode, decide with the latent filter, write the
+   latents), and the encoding step as the old per-frame path against the pipelined one
+   (decoding threads ahead of the network) on the same frames. The encoder is
+   ``$ROBOLETHE_BENCH_ENCODER``, else ``reports/judged/encoder.model`` if present, else an
+   untrained one of the default size (the same work per frame; other decisions).
+5. Backward search (issue 15): "where did I last see X?" for every object of the episode
+   (``eval.localization.last_seen``, the pixel detector) over the raw memory and over the
+   row-16 memory part 4 slept (slept here if part 4 did not run); frames searched per
+   second, the shares of the time spent reading + decoding and detecting, and the speed-up
+   of the forgotten memory (target ≥ 10×). Needs a rendered episode (its objects).
+
+Run one part alone with ``--part offline`` (or ``filters``, ``consolidation``, ``online``,
+``backward``); the load average is printed, since the machine may be shared.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -37,6 +57,11 @@ from robolethe.testing.synthetic import JOINTS_ID, StreamConfig, generate  # noq
 ROOT = Path(__file__).resolve().parents[1]
 ONLINE_ROWS = ("table1-2", "table1-3", "table1-6")
 ONLINE_TARGET = 0.2  # % of the episode's duration
+OFFLINE_ROWS = ("table1-16", "table1-5")
+OFFLINE_TARGET = 5.0  # % of the episode's duration
+SEARCH_TARGET = 10.0  # × faster over the row-16 memory than over the raw one
+STAGE_SAMPLE = 2048  # camera frames each offline stage is timed on
+VISION_ID = "Vision/ImageRGB/head_camera/rgb"
 POSE_ID = "RobotState/Localization/robot/global_pose"
 
 
@@ -157,8 +182,202 @@ def bench_online(tmp: Path) -> tuple[str, list[tuple[str, float, float, int, int
     return f"{label}, {duration:.0f} s", rows
 
 
-def main() -> None:
-    print(f"robolethe core benchmark — {os.cpu_count()} CPUs")
+def _episode_dir() -> Path | None:
+    """The rendered episode parts 3-5 use (``$ROBOLETHE_BENCH_EPISODE`` or data/t512)."""
+    chosen = os.environ.get("ROBOLETHE_BENCH_EPISODE")
+    episode = Path(chosen) if chosen else ROOT / "data" / "t512"
+    return episode if (episode / "raw.ltm").is_file() else None
+
+
+def _raw_copy(tmp: Path) -> tuple[str, float, Path]:
+    """(label, duration in s, a raw LTM in ``tmp``): a copy of the episode's (which is only
+    read), else the generated stream recorded without forgetting."""
+    from robolethe.store import copy_ltm
+
+    path = tmp / "raw.ltm"
+    episode = _episode_dir()
+    if episode is not None:
+        from robolethe.sim.episode import load_episode_meta
+
+        if not path.exists():
+            copy_ltm(episode / "raw.ltm", path)
+        return f"{episode} (rendered)", float(load_episode_meta(episode)["duration_s"]), path
+    label, duration, stream = _episode_stream()
+    if not path.exists():
+        with Memory(path, policy="none", capacity=0, ledger=False) as mem:
+            for eid, t, fields in stream():
+                mem.commit(eid, t, fields)
+    return label, duration, path
+
+
+def _encoder_model(tmp: Path) -> tuple[str, Path]:
+    """(label, model file) of the encoder part 4 sleeps with."""
+    chosen = os.environ.get("ROBOLETHE_BENCH_ENCODER")
+    if chosen:
+        return chosen, Path(chosen)
+    judged = ROOT / "reports" / "judged" / "encoder.model"
+    if judged.is_file():
+        return str(judged.relative_to(ROOT)), judged
+    from robolethe.encoders.wae import TrainedEncoder, WAEConfig
+
+    path = tmp / "untrained.model"
+    if not path.exists():
+        TrainedEncoder.untrained(WAEConfig()).save(path)
+    return "untrained, default size (no reports/judged/encoder.model)", path
+
+
+def bench_offline_stages(tmp: Path, raw: Path, model_path: Path
+                         ) -> tuple[list[tuple[str, int, float, str]], tuple[float, float]]:
+    """Each stage alone on the same sample of camera frames: (stage, items, seconds, how);
+    and the encoding step's seconds over the sample by the per-frame path and the
+    pipelined one."""
+    from robolethe.encoders.wae import TrainedEncoder
+    from robolethe.filters.latent import LatentFilter
+    from robolethe.machine import usable_cores
+    from robolethe.sleep import ENCODE_BATCH
+    from robolethe.store import LedgerRow, SQLiteWriter, bulk, codec, copy_ltm, open_ltm
+
+    model = TrainedEncoder.load(model_path)
+    workers, threads = bulk.decode_workers(), max(1, usable_cores() // 2)
+    model.num_threads = threads  # as sleep sets it
+    rows: list[tuple[str, int, float, str]] = []
+    with open_ltm(raw) as ltm:
+        times = ltm.times(VISION_ID)
+        sample = times[::max(1, len(times) // STAGE_SAMPLE)][:STAGE_SAMPLE].tolist()
+        spec = ltm.schema(VISION_ID)["image"]
+        start = time.perf_counter()
+        blobs = ltm.stored_blobs(VISION_ID, "image", sample)
+        rows.append(("read blobs (SQLite)", len(blobs), time.perf_counter() - start, "1 thread"))
+        start = time.perf_counter()
+        frames = [codec.decode(spec, c, d) for _, c, d in blobs]
+        rows.append(("decode PNG", len(frames), time.perf_counter() - start, "1 thread"))
+        start = time.perf_counter()
+        small = np.stack([model.prepare(f) for f in frames])
+        rows.append((f"resize to {small.shape[1]}×{small.shape[2]}", len(small),
+                     time.perf_counter() - start, "1 thread"))
+        start = time.perf_counter()
+        z = model.encode(small, batch_size=ENCODE_BATCH)
+        rows.append(("encode (WAE)", len(z), time.perf_counter() - start,
+                     f"{threads} torch thread{'s' * (threads > 1)}"))
+        start = time.perf_counter()
+        LatentFilter(a_min_latent=0.1).judge(z)
+        rows.append(("decide (latent filter)", len(z), time.perf_counter() - start, "1 thread"))
+        # The encoding step before (one frame after another, decoded on this thread, the
+        # stack resized by the encoder) and now (store/bulk.py: decoding threads ahead).
+        start = time.perf_counter()
+        batch: list[np.ndarray] = []
+        for _, frame in ltm.data_arrays(VISION_ID, "image", sample):
+            batch.append(frame)
+            if len(batch) == ENCODE_BATCH:
+                model.encode(np.stack(batch), batch_size=ENCODE_BATCH)
+                batch.clear()
+        if batch:
+            model.encode(np.stack(batch), batch_size=ENCODE_BATCH)
+        per_frame = time.perf_counter() - start
+        start = time.perf_counter()
+        for _, prepared in bulk.decoded_batches(ltm, VISION_ID, "image", sample, ENCODE_BATCH,
+                                                prepare=model.prepare, workers=workers):
+            model.encode(prepared, batch_size=ENCODE_BATCH)
+        pipelined = time.perf_counter() - start
+    scratch = tmp / "scratch.ltm"
+    copy_ltm(raw, scratch)
+    with SQLiteWriter(scratch, create=False) as store:
+        encoder_id = store.add_encoder("wae", model.content_hash, model.config.to_json(),
+                                       model.to_bytes())
+        start = time.perf_counter()
+        store.write_latents(VISION_ID, "image", encoder_id, sample, z)
+        rows.append(("write latents", len(sample), time.perf_counter() - start,
+                     "1 transaction"))
+        eid = store.entities()[0]
+        robot = store.times(eid)
+        start = time.perf_counter()
+        store.delete(eid, robot[::2].tolist(),
+                     [LedgerRow(eid, t, "latent", 0.0, 0.1, i % 2 == 1)
+                      for i, t in enumerate(robot.tolist())])
+        rows.append((f"write deletions + ledger ({eid.entity})", len(robot),
+                     time.perf_counter() - start, "1 transaction"))
+    from robolethe.store import remove_ltm
+
+    remove_ltm(scratch)
+    return rows, (per_frame, pipelined)
+
+
+def _robolethe_command() -> list[str]:
+    script = Path(sys.executable).with_name("robolethe")
+    if script.is_file():
+        return [str(script)]
+    return [sys.executable, "-c", "from robolethe.cli import main; main()"]
+
+
+def bench_offline_sleep(tmp: Path, raw: Path, model_path: Path
+                        ) -> list[tuple[str, float, dict[str, float], int, int]]:
+    """Per row: (policy, wall seconds of `robolethe sleep`, its step seconds, snapshots
+    before, after). The slept copies stay in ``tmp`` (part 5 searches the row-16 one)."""
+    from robolethe.store import copy_ltm, remove_ltm
+
+    rows = []
+    for policy in OFFLINE_ROWS:
+        path = tmp / f"sleep-{policy}.ltm"
+        remove_ltm(path)
+        copy_ltm(raw, path)
+        cmd = [*_robolethe_command(), "sleep", str(path), "--policy", policy,
+               "--encoder", str(model_path), "--quiet", "--json"]
+        start = time.perf_counter()
+        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        wall = time.perf_counter() - start
+        if done.returncode != 0:
+            sys.exit(f"error: {' '.join(cmd)} failed:\n{done.stderr}")
+        report = json.loads(done.stdout)
+        before = sum(e["before"] for e in report["entities"])
+        after = sum(e["after"] for e in report["entities"])
+        rows.append((policy, wall, report["seconds"], before, after))
+    return rows
+
+
+def bench_backward(tmp: Path, raw: Path, row16: Path
+                   ) -> list[tuple[str, int, float, float, float, int]]:
+    """Per memory: (label, frames searched, seconds, of them detecting, of them reading and
+    decoding alone, objects found)."""
+    from robolethe import open_ltm
+    from robolethe.eval.experiment import detector_for_episode, load_episode
+    from robolethe.eval.localization import SearchStats, last_seen
+
+    episode = _episode_dir()
+    assert episode is not None
+    ep = load_episode(episode)
+    detector = detector_for_episode(ep)
+    names = [m.name for m in ep.models]
+    rows = []
+    for label, path in (("raw", raw), ("row 16 (table1-16)", row16)):
+        detecting = [0.0]
+
+        def timed(image: np.ndarray, detecting: list[float] = detecting) -> set[str]:
+            start = time.perf_counter()
+            found = detector(image)
+            detecting[0] += time.perf_counter() - start
+            return found
+
+        stats = SearchStats()
+        with open_ltm(path) as ltm:
+            start = time.perf_counter()
+            answers = last_seen(ltm, timed, names, stats=stats)
+            seconds = time.perf_counter() - start
+            start = time.perf_counter()  # the same frames read and decoded, nothing detected
+            for i, _ in enumerate(ltm.iter_backward(VISION_ID)):
+                if i + 1 >= stats.frames_searched:
+                    break
+            reading = time.perf_counter() - start
+        found = sum(a is not None for a in answers.values())
+        rows.append((label, stats.frames_searched, seconds, detecting[0], reading, found))
+    return rows
+
+
+def _load() -> str:
+    one, five, _ = os.getloadavg()
+    return f"load average {one:.1f} (1 min), {five:.1f} (5 min)"
+
+
+def part_filters() -> bool:
     print("\n1. Similarity filter per frame, n = 2 (floor: memcpy of frame + 2 references)")
     print(f"{'size':>8} {'D':>7} {'µs/frame':>9} {'floor µs':>9} {'× floor':>8}  target  "
           f"{'naive × floor':>13}")
@@ -168,24 +387,115 @@ def main() -> None:
         ok &= good
         print(f"{size:>8} {kind:>7} {t:9.1f} {tf:9.1f} {ratio:8.2f}  <2 {'ok ' if good else 'MISS'}"
               f" {naive:13.1f}")
+    return ok
+
+
+def part_consolidation(tmp: Path) -> bool:
     print("\n2. Consolidation into SQLite (commit → flushed on disk, background writer)")
     print(f"{'stream':<38} {'per s':>9} {'target':>7} {'KiB each':>9}")
-    with tempfile.TemporaryDirectory() as tmp:
-        for label, rate, target, kib in bench_consolidation(Path(tmp)):
-            good = rate >= target
-            ok &= good
-            print(f"{label:<38} {rate:9.0f} {'≥' + str(target):>7} {kib:9.2f}  "
-                  f"({rate / target:.1f}× target{'' if good else ', MISS'})")
-        label, online = bench_online(Path(tmp))
+    ok = True
+    for label, rate, target, kib in bench_consolidation(tmp):
+        good = rate >= target
+        ok &= good
+        print(f"{label:<38} {rate:9.0f} {'≥' + str(target):>7} {kib:9.2f}  "
+              f"({rate / target:.1f}× target{'' if good else ', MISS'})")
+    return ok
+
+
+def part_online(tmp: Path) -> bool:
+    label, online = bench_online(tmp)
     print(f"\n3. Online filters over an episode with the background writer running: {label}")
     print(f"{'policy':<10} {'filter s':>9} {'% of episode':>13} {'target':>7} "
           f"{'µs/snapshot':>12} {'offered':>8} {'kept':>7}")
+    ok = True
     for policy, seconds, share, offered, kept in online:
         good = share <= ONLINE_TARGET
         ok &= good
         print(f"{policy:<10} {seconds:9.3f} {share:12.3f}% {'≤' + str(ONLINE_TARGET) + '%':>7} "
               f"{seconds / offered * 1e6:12.1f} {offered:8d} {kept:7d}"
               f"{'' if good else '  MISS'}")
+    return ok
+
+
+def part_offline(tmp: Path) -> bool:
+    label, duration, raw = _raw_copy(tmp)
+    encoder_label, model_path = _encoder_model(tmp)
+    print(f"\n4. Offline pass (sleep) on a copy of {label}, {duration:.0f} s; encoder "
+          f"{encoder_label}; {_load()}")
+    stages, (per_frame, pipelined) = bench_offline_stages(tmp, raw, model_path)
+    print(f"{'stage, alone':<44} {'items':>7} {'s':>7} {'per s':>8}  how")
+    for stage, n, seconds, how in stages:
+        print(f"{stage:<44} {n:7d} {seconds:7.2f} {n / seconds:8.0f}  {how}")
+    n = stages[0][1]
+    print(f"encoding step over the same {n} frames: per-frame path {per_frame:.2f} s "
+          f"({n / per_frame:.0f} frames/s), pipelined {pipelined:.2f} s "
+          f"({n / pipelined:.0f} frames/s): {per_frame / pipelined:.2f}× faster")
+    print(f"{'`robolethe sleep`':<12} {'wall s':>7} {'% of episode':>13} {'target':>7} "
+          f"{'kept':>15}  steps (s)")
+    ok = True
+    for policy, wall, steps, before, after in bench_offline_sleep(tmp, raw, model_path):
+        share = 100 * wall / duration
+        good = share <= OFFLINE_TARGET
+        ok &= good
+        step_text = ", ".join(f"{k} {v:.1f}" for k, v in steps.items() if v >= 0.05)
+        print(f"{policy:<12} {wall:7.2f} {share:12.2f}% {'≤' + str(OFFLINE_TARGET) + '%':>7} "
+              f"{after:7d}/{before:<7d}  {step_text}{'' if good else '  MISS'}")
+    print(f"({_load()})")
+    return ok
+
+
+def part_backward(tmp: Path) -> bool:
+    if _episode_dir() is None:
+        print("\n5. Backward search: skipped (needs a rendered episode: data/t512 or "
+              "$ROBOLETHE_BENCH_EPISODE)")
+        return True
+    _, _, raw = _raw_copy(tmp)
+    row16 = tmp / "sleep-table1-16.ltm"
+    if not row16.exists():
+        from robolethe.sleep import sleep
+        from robolethe.store import copy_ltm
+
+        _, model_path = _encoder_model(tmp)
+        copy_ltm(raw, row16)
+        sleep(row16, "table1-16", encoder=model_path, progress=False)
+    print(f"\n5. Backward search, where did I last see each object (every object of "
+          f"{_episode_dir()}): raw vs row 16; {_load()}")
+    print(f"{'memory':<20} {'frames':>7} {'s':>8} {'frames/s':>9} {'read+decode':>12} "
+          f"{'detect':>7} {'found':>6}")
+    rows = bench_backward(tmp, raw, row16)
+    for label, frames, seconds, detecting, reading, found in rows:
+        print(f"{label:<20} {frames:7d} {seconds:8.2f} {frames / seconds:9.1f} "
+              f"{100 * reading / seconds:11.1f}% {100 * detecting / seconds:6.1f}% {found:6d}")
+    speedup = rows[0][2] / rows[1][2]
+    good = speedup >= SEARCH_TARGET
+    print(f"row 16 answers {speedup:.1f}× faster than raw (target ≥ {SEARCH_TARGET:g}×)"
+          f"{'' if good else '  MISS'}; {_load()}")
+    return good
+
+
+PARTS = ("filters", "consolidation", "online", "offline", "backward")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--part", choices=PARTS, action="append",
+                        help="run only this part (repeatable); default: all")
+    args = parser.parse_args()
+    parts = args.part or list(PARTS)
+    print(f"robolethe core benchmark — {os.cpu_count()} CPUs, {_load()}")
+    ok = True
+    with tempfile.TemporaryDirectory() as tmp_dir:
+        tmp = Path(tmp_dir)
+        if "filters" in parts:
+            ok &= part_filters()
+        if "consolidation" in parts:
+            ok &= part_consolidation(tmp)
+        if "online" in parts:
+            ok &= part_online(tmp)
+        if "offline" in parts:
+            ok &= part_offline(tmp)
+        if "backward" in parts:
+            ok &= part_backward(tmp)
     print("\nall targets met" if ok else "\nSOME TARGETS MISSED")
 
 

@@ -132,6 +132,29 @@ def test_decoded_batches_yield_what_data_arrays_yields(recorded: Path) -> None:
             next(bulk.decoded_batches(ltm, IMAGE_ID, "image", wanted, batch_size=0))
 
 
+def test_every_image_kind_decodes_as_the_store_decodes_it(tmp_path: Path) -> None:
+    """The fast PNG decoder (imagecodecs) gives the store codec's pixels, channel order
+    included, for every layout the writer stores as PNG."""
+    rng = np.random.default_rng(5)
+    kinds = {"Vision/ImageRGB/cam/rgb": rng.integers(0, 256, (6, 30, 40, 3), dtype=np.uint8),
+             "Vision/ImageRGB/cam/rgba": rng.integers(0, 256, (6, 30, 40, 4), dtype=np.uint8),
+             "Vision/Grey/cam/mono": rng.integers(0, 256, (6, 30, 40), dtype=np.uint8),
+             "Vision/Grey/cam/mono1": rng.integers(0, 256, (6, 30, 40, 1), dtype=np.uint8),
+             "Vision/Depth/cam/depth": rng.integers(0, 65536, (6, 30, 40), dtype=np.uint16)}
+    path = tmp_path / "kinds.ltm"
+    with Memory(path, ledger=False) as mem:
+        for eid, frames in kinds.items():
+            for i, frame in enumerate(frames):
+                mem.commit(eid, i * 1_000_000, {"image": frame})
+    with open_ltm(path) as ltm:
+        for eid, frames in kinds.items():
+            assert {c for _, c in ltm.field_codecs(eid, "image")} == {"png"}
+            (times, got), = bulk.decoded_batches(ltm, eid, "image", ltm.times(eid).tolist())
+            want = np.stack([f for _, f in ltm.data_arrays(eid, "image")])
+            assert got.dtype == want.dtype and np.array_equal(got, want), eid
+            assert np.array_equal(got, frames), eid
+
+
 def test_a_damaged_image_is_a_store_error(recorded: Path, tmp_path: Path) -> None:
     path = tmp_path / "damaged.ltm"
     shutil.copy(recorded, path)

@@ -6,7 +6,11 @@ that decoding is half the work. :func:`decoded_batches` reads a batch of blobs w
 cursor, decodes them on a thread pool (OpenCV's ``imdecode`` and ``resize`` release the GIL,
 so the threads really run at once), applies a per-frame ``prepare`` step there too (the
 encoder's resize to its input size), and reads and decodes the next batch while the caller
-works on this one. Results and their order are those of ``data_arrays``.
+works on this one. Results and their order are those of ``data_arrays``. PNGs are decoded
+by imagecodecs (libpng and zlib built for speed) where it is installed: 0.26 ms against
+OpenCV's 0.62 ms of CPU for a 320×240 frame here, the same pixels; a frame it cannot
+decode, or decodes to another shape or dtype than the field's, goes through the store's
+codec (which names a damaged image).
 
 :func:`raw_vectors` reads an entity's numeric fields (a pose, a joint vector) as one float64
 matrix: a whole column of raw arrays is one ``bytes.join`` and one ``np.frombuffer``, not one
@@ -35,6 +39,17 @@ def decode_workers() -> int:
     decode at most one batch ahead of the caller, so while the caller works on a batch (an
     encoder) they take only the cores it leaves idle, and all of them while it waits."""
     return usable_cores()
+
+
+def _png_decoder() -> tuple[Callable[[bytes], np.ndarray],
+                            tuple[type[Exception], ...]] | None:
+    """imagecodecs' PNG decoder and the errors it raises for bytes that are no PNG it can
+    decode, or ``None`` without imagecodecs."""
+    try:
+        import imagecodecs
+    except ImportError:  # pragma: no cover - a dependency; the codec's decoder is the same
+        return None
+    return imagecodecs.png_decode, (imagecodecs.PngError, ValueError)
 
 
 def decoded_batches(reader: SQLiteReader, entity: IDLike, field: str, times: Sequence[int],
@@ -69,8 +84,20 @@ def decoded_batches(reader: SQLiteReader, entity: IDLike, field: str, times: Seq
         return
     n_workers = decode_workers() if workers is None else max(1, int(workers))
 
+    png = _png_decoder()
+    size, dtype = int(np.prod(spec.shape)), np.dtype(spec.dtype)
+
     def decode_one(blob: tuple[str, Any]) -> np.ndarray:
-        frame = codec.decode(spec, blob[0], blob[1])
+        frame = None
+        if png is not None and blob[0] == "png" and blob[1]:
+            try:
+                fast = png[0](blob[1])
+            except png[1]:
+                fast = None
+            if fast is not None and fast.dtype == dtype and fast.size == size:
+                frame = fast.reshape(spec.shape)
+        if frame is None:
+            frame = codec.decode(spec, blob[0], blob[1])
         return frame if prepare is None else prepare(frame)
 
     def decode_batch(batch_times: list[int], blobs: list[tuple[str, Any]],
