@@ -250,7 +250,13 @@ def bench_offline_stages(tmp: Path, raw: Path, model_path: Path
         rows.append(("read blobs (SQLite)", len(blobs), time.perf_counter() - start, "1 thread"))
         start = time.perf_counter()
         frames = [codec.decode(spec, c, d) for _, c, d in blobs]
-        rows.append(("decode PNG", len(frames), time.perf_counter() - start, "1 thread"))
+        rows.append(("decode PNG (store codec: OpenCV)", len(frames),
+                     time.perf_counter() - start, "1 thread"))
+        decode = bulk.blob_decoder(spec)
+        start = time.perf_counter()
+        frames = [decode(c, d) for _, c, d in blobs]
+        rows.append(("decode PNG (store/bulk.py: imagecodecs)", len(frames),
+                     time.perf_counter() - start, "1 thread"))
         start = time.perf_counter()
         small = np.stack([model.prepare(f) for f in frames])
         rows.append((f"resize to {small.shape[1]}×{small.shape[2]}", len(small),
@@ -310,9 +316,9 @@ def _robolethe_command() -> list[str]:
 
 
 def bench_offline_sleep(tmp: Path, raw: Path, model_path: Path
-                        ) -> list[tuple[str, float, dict[str, float], int, int]]:
-    """Per row: (policy, wall seconds of `robolethe sleep`, its step seconds, snapshots
-    before, after). The slept copies stay in ``tmp`` (part 5 searches the row-16 one)."""
+                        ) -> list[tuple[str, float, float, dict[str, float], int, int]]:
+    """Per row: (policy, wall seconds of `robolethe sleep`, its CPU seconds, its step seconds,
+    snapshots before, after). The slept copies stay in ``tmp`` (part 5 searches the row-16 one)."""
     from robolethe.store import copy_ltm, remove_ltm
 
     rows = []
@@ -322,16 +328,26 @@ def bench_offline_sleep(tmp: Path, raw: Path, model_path: Path
         copy_ltm(raw, path)
         cmd = [*_robolethe_command(), "sleep", str(path), "--policy", policy,
                "--encoder", str(model_path), "--quiet", "--json"]
+        cpu_before = _children_cpu()
         start = time.perf_counter()
         done = subprocess.run(cmd, capture_output=True, text=True, check=False)
         wall = time.perf_counter() - start
+        cpu = _children_cpu() - cpu_before
         if done.returncode != 0:
             sys.exit(f"error: {' '.join(cmd)} failed:\n{done.stderr}")
         report = json.loads(done.stdout)
         before = sum(e["before"] for e in report["entities"])
         after = sum(e["after"] for e in report["entities"])
-        rows.append((policy, wall, report["seconds"], before, after))
+        rows.append((policy, wall, cpu, report["seconds"], before, after))
     return rows
+
+
+def _children_cpu() -> float:
+    """CPU seconds (user + system) of the finished child processes so far."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def bench_backward(tmp: Path, raw: Path, row16: Path
@@ -430,16 +446,18 @@ def part_offline(tmp: Path) -> bool:
     print(f"encoding step over the same {n} frames: per-frame path {per_frame:.2f} s "
           f"({n / per_frame:.0f} frames/s), pipelined {pipelined:.2f} s "
           f"({n / pipelined:.0f} frames/s): {per_frame / pipelined:.2f}× faster")
-    print(f"{'`robolethe sleep`':<12} {'wall s':>7} {'% of episode':>13} {'target':>7} "
+    print("`robolethe sleep` (CPU s: user + system of the command; on an idle machine its wall "
+          "time cannot be below CPU s / cores)")
+    print(f"{'policy':<12} {'wall s':>7} {'% of episode':>13} {'target':>7} {'CPU s':>7} "
           f"{'kept':>15}  steps (s)")
     ok = True
-    for policy, wall, steps, before, after in bench_offline_sleep(tmp, raw, model_path):
+    for policy, wall, cpu, steps, before, after in bench_offline_sleep(tmp, raw, model_path):
         share = 100 * wall / duration
         good = share <= OFFLINE_TARGET
         ok &= good
         step_text = ", ".join(f"{k} {v:.1f}" for k, v in steps.items() if v >= 0.05)
         print(f"{policy:<12} {wall:7.2f} {share:12.2f}% {'≤' + str(OFFLINE_TARGET) + '%':>7} "
-              f"{after:7d}/{before:<7d}  {step_text}{'' if good else '  MISS'}")
+              f"{cpu:7.1f} {after:7d}/{before:<7d}  {step_text}{'' if good else '  MISS'}")
     print(f"({_load()})")
     return ok
 

@@ -28,6 +28,7 @@ import numpy as np
 from robolethe.errors import StoreError
 from robolethe.ids import IDLike, entity_id
 from robolethe.machine import usable_cores
+from robolethe.snapshot import FieldSpec
 from robolethe.store import codec
 from robolethe.store.reader import SQLiteReader
 
@@ -50,6 +51,29 @@ def _png_decoder() -> tuple[Callable[[bytes], np.ndarray],
     except ImportError:  # pragma: no cover - a dependency; the codec's decoder is the same
         return None
     return imagecodecs.png_decode, (imagecodecs.PngError, ValueError)
+
+
+def blob_decoder(spec: FieldSpec) -> Callable[[str, Any], Any]:
+    """``decode(codec, stored value)`` for one field: :func:`codec.decode`'s result, PNGs
+    through imagecodecs where it is installed (see the module's docstring); thread-safe.
+
+    Raises (from ``decode``):
+        StoreError: a damaged image, as :func:`codec.decode` raises it.
+    """
+    png = _png_decoder()
+    size, dtype = int(np.prod(spec.shape)), np.dtype(spec.dtype or "u1")
+
+    def decode(codec_name: str, data: Any) -> Any:
+        if png is not None and codec_name == "png" and data:
+            try:
+                fast = png[0](data)
+            except png[1]:
+                fast = None  # the codec says what is wrong with it
+            if fast is not None and fast.dtype == dtype and fast.size == size:
+                return fast.reshape(spec.shape)
+        return codec.decode(spec, codec_name, data)
+
+    return decode
 
 
 def decoded_batches(reader: SQLiteReader, entity: IDLike, field: str, times: Sequence[int],
@@ -84,20 +108,10 @@ def decoded_batches(reader: SQLiteReader, entity: IDLike, field: str, times: Seq
         return
     n_workers = decode_workers() if workers is None else max(1, int(workers))
 
-    png = _png_decoder()
-    size, dtype = int(np.prod(spec.shape)), np.dtype(spec.dtype)
+    decode = blob_decoder(spec)
 
     def decode_one(blob: tuple[str, Any]) -> np.ndarray:
-        frame = None
-        if png is not None and blob[0] == "png" and blob[1]:
-            try:
-                fast = png[0](blob[1])
-            except png[1]:
-                fast = None
-            if fast is not None and fast.dtype == dtype and fast.size == size:
-                frame = fast.reshape(spec.shape)
-        if frame is None:
-            frame = codec.decode(spec, blob[0], blob[1])
+        frame = decode(blob[0], blob[1])
         return frame if prepare is None else prepare(frame)
 
     def decode_batch(batch_times: list[int], blobs: list[tuple[str, Any]],
