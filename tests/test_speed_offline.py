@@ -22,6 +22,7 @@ from robolethe import Memory, Policy, evict, open_ltm
 from robolethe import sleep as sleep_module
 from robolethe.encoders.wae import EncoderError, TrainedEncoder, WAEConfig
 from robolethe.errors import StoreError
+from robolethe.eval.localization import POSE_ID, VISION_ID, DetectionCache, SearchStats, last_seen
 from robolethe.filters.distance import cosine_distance, cosine_distances
 from robolethe.filters.latent import LatentFilter
 from robolethe.sleep import sleep
@@ -261,3 +262,48 @@ def test_sleep_decides_as_the_per_frame_pass(recorded: Path, encoder: TrainedEnc
         tb, zb, _ = b.latents(IMAGE_ID)
         assert np.array_equal(ta, tb) and len(ta) == image.after
         np.testing.assert_allclose(zb, za, rtol=0, atol=1e-5)
+
+
+def test_backward_search_on_threads_answers_as_on_one(tmp_path: Path) -> None:
+    """``last_seen(workers=3)`` detects frames on a thread pool: the same answers, counters
+    and cache as one thread, and each answer is the newest frame showing the object."""
+    rng = np.random.default_rng(7)
+    shown = rng.random((120, 12)) < 0.08  # frame i shows object j
+    shown[:, 11] = False  # never seen: the search runs to the oldest frame
+    path = tmp_path / "search.ltm"
+    with Memory(path, ledger=False) as mem:
+        for i in range(120):
+            image = np.zeros((16, 16, 3), np.uint8)
+            image[0, :12, 0] = shown[i] * 255
+            mem.commit(VISION_ID, i * 10**8, {"image": image})
+            mem.commit(POSE_ID, i * 10**8, {"pose": np.array([i * 0.1, -i * 0.1, 0.0])})
+
+    def detect(image: np.ndarray) -> set[str]:
+        return {f"o{j}" for j in np.flatnonzero(image[0, :12, 0])}
+
+    names = [f"o{j}" for j in range(12)]
+    results = []
+    for workers in (1, 3):
+        stats, cache = SearchStats(), DetectionCache()
+        with open_ltm(path) as ltm:
+            answers = last_seen(ltm, detect, names, cache=cache, stats=stats, workers=workers)
+            again = last_seen(ltm, detect, names, cache=cache, workers=workers)
+        assert again == answers
+        results.append((answers, stats, len(cache)))
+    assert results[0] == results[1]
+    answers, stats, cached = results[0]
+    assert stats.frames_searched == stats.frames_detected == cached == 120
+    for j, name in enumerate(names):
+        seen = np.flatnonzero(shown[:, j])
+        if seen.size:
+            i = int(seen[-1])
+            assert answers[name] is not None and answers[name].time_ns == i * 10**8
+            assert answers[name].position == pytest.approx((i * 0.1, -i * 0.1))
+        else:
+            assert answers[name] is None
+    with open_ltm(path) as ltm:  # found early: the search stops there
+        few = SearchStats()
+        last_seen(ltm, detect, ["o0"], stats=few, workers=3)
+        assert few.frames_searched == 120 - int(np.flatnonzero(shown[:, 0])[-1])
+        with pytest.raises(ValueError, match="workers"):
+            last_seen(ltm, detect, names, workers=0)

@@ -10,7 +10,9 @@ not found.
 from __future__ import annotations
 
 import hashlib
+import itertools
 from collections.abc import Callable, Iterable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -90,45 +92,68 @@ def robot_position(memory: Timeline, time_ns: int, pose_id: str = POSE_ID,
 
 def last_seen(memory: Timeline, detect: Detect, objects: Iterable[str],
               vision_id: str = VISION_ID, pose_id: str = POSE_ID, image_field: str = "image",
-              cache: DetectionCache | None = None, stats: SearchStats | None = None
-              ) -> dict[str, Sighting | None]:
+              cache: DetectionCache | None = None, stats: SearchStats | None = None,
+              workers: int = 1) -> dict[str, Sighting | None]:
     """For each object, the robot's position at the newest frame showing it.
 
     One backward pass serves every object: it stops once all have been found.
 
     Args:
         memory: where to search (WM + LTM, or an LTM).
-        detect: image → names of the objects found in it.
+        detect: image → names of the objects found in it; with ``workers`` > 1 it is called
+            from several threads at once (the pixel detector is safe so).
         objects: the names to look for.
         cache: optional :class:`DetectionCache` (raw frames only).
         stats: optional counters, filled in.
+        workers: detect this many frames at once on a thread pool (OpenCV and NumPy release
+            the GIL, so the detections really run in parallel). The answers, the counters
+            and the cache are those of one thread; only up to ``4 × workers`` frames beyond
+            the one that ends the search may be detected in vain.
 
     Returns:
         name → :class:`Sighting`, or ``None`` if no stored frame shows the object.
     """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     wanted = set(objects)
     found_at: dict[str, tuple[int, bool]] = {}
     stats = stats if stats is not None else SearchStats()
-    for snap in memory.iter_backward(vision_id, with_data=True):
-        if not wanted:
-            break
-        image = snap[image_field]
-        rebuilt = image_field in snap.reconstructed
-        stats.frames_searched += 1
-        hits = None if (cache is None or rebuilt) else cache.get(snap.time_ns, image)
-        if hits is None:
-            hits = frozenset(detect(image))
-            stats.frames_detected += 1
-            if cache is not None and not rebuilt:
-                cache.put(snap.time_ns, image, hits)
-        else:
-            stats.cache_hits += 1
-        for name in hits & wanted:
-            found_at[name] = (snap.time_ns, rebuilt)
-        wanted -= hits
+    frames = memory.iter_backward(vision_id, with_data=True)
+    pool = ThreadPoolExecutor(workers, thread_name_prefix="robolethe-detect") if workers > 1 \
+        else None
+    try:
+        while wanted:
+            chunk = list(itertools.islice(frames, 4 * workers))
+            if not chunk:
+                break
+            images = [snap[image_field] for snap in chunk]
+            rebuilt = [image_field in snap.reconstructed for snap in chunk]
+            cached = [None if (cache is None or r) else cache.get(s.time_ns, image)
+                      for s, image, r in zip(chunk, images, rebuilt, strict=True)]
+            todo = [image for image, hits in zip(images, cached, strict=True) if hits is None]
+            detected = iter(pool.map(detect, todo) if pool is not None and len(todo) > 1
+                            else map(detect, todo))
+            for snap, image, was_rebuilt, hits in zip(chunk, images, rebuilt, cached,
+                                                      strict=True):
+                if not wanted:
+                    break
+                stats.frames_searched += 1
+                if hits is None:
+                    hits = frozenset(next(detected))
+                    stats.frames_detected += 1
+                    if cache is not None and not was_rebuilt:
+                        cache.put(snap.time_ns, image, hits)
+                else:
+                    stats.cache_hits += 1
+                for name in hits & wanted:
+                    found_at[name] = (snap.time_ns, was_rebuilt)
+                wanted -= hits
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
     out: dict[str, Sighting | None] = {name: None for name in wanted}
-    for name, (t, rebuilt) in found_at.items():
-        out[name] = Sighting(t, robot_position(memory, t, pose_id), rebuilt)
+    for name, (t, was_rebuilt) in found_at.items():
+        out[name] = Sighting(t, robot_position(memory, t, pose_id), was_rebuilt)
     return out
 
 
