@@ -118,3 +118,20 @@ def test_wal_mode_and_delete_reclaims_space(tmp_path):
         store.reclaim()
         assert store.file_size() < before * 0.4
         assert store.count(E) == 10 and store.info(E).forgotten_offline == 50
+
+
+def test_a_decision_about_an_entity_never_stored_is_recorded_not_dropped(tmp_path):
+    from robolethe.errors import InvalidIDError
+    from robolethe.store import LedgerRow, open_writer
+
+    path = tmp_path / "w.ltm"
+    with open_writer(path) as w:
+        # given as text, for an entity with no snapshot and no counters in this batch
+        w.write(ledger=[LedgerRow("RobotState/Localization/robot/pose", 5, "frequency", 0.01,
+                                  0.1, False)])
+        with pytest.raises(InvalidIDError):
+            w.write(ledger=[LedgerRow("RobotState", 6, "frequency", 0.0, 0.1, False)])
+    with open_ltm(path) as ltm:
+        rows = list(ltm.ledger())
+    assert [(str(r.entity), r.time_ns, r.mechanism, r.kept) for r in rows] == [
+        ("RobotState/Localization/robot/pose", 5, "frequency", False)]

@@ -29,7 +29,7 @@ E = "RobotState/Proprioception/arm/joints"
 IMG = "Vision/ImageRGB/cam/rgb"
 BAG_E = "RobotState/Proprioception/leg/joints"
 MUTATORS = ("write", "delete", "register", "set_sleep_mark", "record_uses", "add_encoder",
-            "write_latents", "drop_raw", "reclaim", "checkpoint")
+            "write_latents", "drop_raw", "reclaim", "checkpoint", "pack_ledger")
 
 
 def _fill(path: Path, n: int = 20) -> None:

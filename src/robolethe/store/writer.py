@@ -217,9 +217,12 @@ class SQLiteWriter(SQLiteReader):
 
         Raises:
             SnapshotError: a snapshot time is already stored for its entity.
+            InvalidIDError: a ledger row's entity is not an entity ID (nothing written).
             StoreError: the transaction failed; nothing of it was written.
         """
         encoded = self._encode(snapshots)
+        # IDs given as text are parsed before anything is written (an invalid one: an error)
+        decisions = [(entity_id(r.entity), r) for r in ledger]
         conn = self._conn()
         with self._write_lock:
             schemas_before = dict(self._schemas)
@@ -247,9 +250,15 @@ class SQLiteWriter(SQLiteReader):
                             "UPDATE entities SET offered = offered + ?, kept_online = "
                             "kept_online + ?, offered_nbytes = offered_nbytes + ? WHERE id = ?",
                             (n_off, n_kept, n_bytes, row))
-                    rows = [(self._entity_rows[r.entity], r.time_ns, r.mechanism, r.score,
-                             r.threshold, int(r.kept), r.detail) for r in ledger
-                            if r.entity in self._entity_rows]
+                    # every decision is recorded: a row of an entity this file has not seen
+                    # yet (no snapshot of it kept, no counters given) registers it
+                    rows = []
+                    for eid, r in decisions:
+                        known_row = self._entity_rows.get(eid)
+                        row = (known_row if known_row is not None
+                               else self._ensure_entity(conn, eid, {}))
+                        rows.append((row, r.time_ns, r.mechanism, r.score, r.threshold,
+                                     int(r.kept), r.detail))
                     if rows:
                         conn.executemany(_INSERT_LEDGER, rows)
             except SnapshotError:
