@@ -757,7 +757,11 @@ class TrainedEncoder:
         with _torch_threads(self.num_threads), torch.inference_mode():
             for start in range(0, n, batch_size):
                 chunk = frames[start:start + batch_size]
-                small = resize_batch(chunk, s, out=buf[:len(chunk)])
+                if isinstance(chunk, np.ndarray) and chunk.shape[1:] == buf.shape[1:] \
+                        and chunk.dtype == buf.dtype and chunk.flags.c_contiguous:
+                    small = chunk  # prepared frames (see prepare): the tensor copies them
+                else:
+                    small = resize_batch(chunk, s, out=buf[:len(chunk)])
                 x = _to_tensor(small, self.config.depth_scale)
                 out[start:start + len(chunk)] = self.encoder(x).numpy()
         return out
