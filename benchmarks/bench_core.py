@@ -269,7 +269,9 @@ def bench_offline_stages(tmp: Path, raw: Path, model_path: Path
         LatentFilter(a_min_latent=0.1).judge(z)
         rows.append(("decide (latent filter)", len(z), time.perf_counter() - start, "1 thread"))
         # The encoding step before (one frame after another, decoded on this thread, the
-        # stack resized by the encoder) and now (store/bulk.py: decoding threads ahead).
+        # stack resized by the encoder, torch on every core) and now (store/bulk.py:
+        # decoding threads ahead, torch on half the cores).
+        model.num_threads = usable_cores()
         start = time.perf_counter()
         batch: list[np.ndarray] = []
         for _, frame in ltm.data_arrays(VISION_ID, "image", sample):
@@ -280,6 +282,7 @@ def bench_offline_stages(tmp: Path, raw: Path, model_path: Path
         if batch:
             model.encode(np.stack(batch), batch_size=ENCODE_BATCH)
         per_frame = time.perf_counter() - start
+        model.num_threads = threads
         start = time.perf_counter()
         for _, prepared in bulk.decoded_batches(ltm, VISION_ID, "image", sample, ENCODE_BATCH,
                                                 prepare=model.prepare, workers=workers):
@@ -352,11 +355,12 @@ def _children_cpu() -> float:
 
 def bench_backward(tmp: Path, raw: Path, row16: Path
                    ) -> list[tuple[str, int, float, float, float, int]]:
-    """Per memory: (label, frames searched, seconds, of them detecting, of them reading and
-    decoding alone, objects found)."""
+    """Per memory: (label, frames searched, seconds, detecting (summed over the detection
+    threads, one per core), reading and decoding the same frames alone, objects found)."""
     from robolethe import open_ltm
     from robolethe.eval.experiment import detector_for_episode, load_episode
     from robolethe.eval.localization import SearchStats, last_seen
+    from robolethe.machine import usable_cores
 
     episode = _episode_dir()
     assert episode is not None
@@ -376,7 +380,7 @@ def bench_backward(tmp: Path, raw: Path, row16: Path
         stats = SearchStats()
         with open_ltm(path) as ltm:
             start = time.perf_counter()
-            answers = last_seen(ltm, timed, names, stats=stats)
+            answers = last_seen(ltm, timed, names, stats=stats, workers=usable_cores())
             seconds = time.perf_counter() - start
             start = time.perf_counter()  # the same frames read and decoded, nothing detected
             for i, _ in enumerate(ltm.iter_backward(VISION_ID)):
@@ -386,6 +390,15 @@ def bench_backward(tmp: Path, raw: Path, row16: Path
         found = sum(a is not None for a in answers.values())
         rows.append((label, stats.frames_searched, seconds, detecting[0], reading, found))
     return rows
+
+
+def _objects() -> list[str]:
+    """The names of the rendered episode's objects (part 5 asks for each)."""
+    from robolethe.eval.experiment import load_episode
+
+    episode = _episode_dir()
+    assert episode is not None
+    return [m.name for m in load_episode(episode).models]
 
 
 def _load() -> str:
@@ -443,7 +456,8 @@ def part_offline(tmp: Path) -> bool:
     for stage, n, seconds, how in stages:
         print(f"{stage:<44} {n:7d} {seconds:7.2f} {n / seconds:8.0f}  {how}")
     n = stages[0][1]
-    print(f"encoding step over the same {n} frames: per-frame path {per_frame:.2f} s "
+    print(f"encoding step over the same {n} frames: before (per frame, torch on every core) "
+          f"{per_frame:.2f} s "
           f"({n / per_frame:.0f} frames/s), pipelined {pipelined:.2f} s "
           f"({n / pipelined:.0f} frames/s): {per_frame / pipelined:.2f}× faster")
     print("`robolethe sleep` (CPU s: user + system of the command; on an idle machine its wall "
@@ -476,14 +490,21 @@ def part_backward(tmp: Path) -> bool:
         _, model_path = _encoder_model(tmp)
         copy_ltm(raw, row16)
         sleep(row16, "table1-16", encoder=model_path, progress=False)
+    from robolethe.machine import usable_cores
+
     print(f"\n5. Backward search, where did I last see each object (every object of "
-          f"{_episode_dir()}): raw vs row 16; {_load()}")
-    print(f"{'memory':<20} {'frames':>7} {'s':>8} {'frames/s':>9} {'read+decode':>12} "
-          f"{'detect':>7} {'found':>6}")
+          f"{_episode_dir()}): raw vs row 16, detecting on {usable_cores()} threads; {_load()}")
+    print("(per frame: reading + decoding alone, and detecting in one thread; share: of the "
+          "two together)")
+    print(f"{'memory':<20} {'frames':>7} {'s':>8} {'frames/s':>9} {'decode ms':>10} "
+          f"{'detect ms':>10} {'decode %':>9} {'detect %':>9} {'found':>9}")
     rows = bench_backward(tmp, raw, row16)
     for label, frames, seconds, detecting, reading, found in rows:
+        decode_ms, detect_ms = 1e3 * reading / frames, 1e3 * detecting / frames
+        work = decode_ms + detect_ms
         print(f"{label:<20} {frames:7d} {seconds:8.2f} {frames / seconds:9.1f} "
-              f"{100 * reading / seconds:11.1f}% {100 * detecting / seconds:6.1f}% {found:6d}")
+              f"{decode_ms:10.2f} {detect_ms:10.2f} {100 * decode_ms / work:8.1f}% "
+              f"{100 * detect_ms / work:8.1f}% {found:4d}/{len(_objects()):<4d}")
     speedup = rows[0][2] / rows[1][2]
     good = speedup >= SEARCH_TARGET
     print(f"row 16 answers {speedup:.1f}× faster than raw (target ≥ {SEARCH_TARGET:g}×)"

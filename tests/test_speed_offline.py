@@ -227,10 +227,12 @@ def test_numeric_fields_read_in_bulk_as_one_by_one(recorded: Path) -> None:
         assert bulk.raw_vectors(ltm, POSE)[1].shape == (300, 6)  # pose 3 + three scalars
 
 
-def _ledger(path: Path) -> list[tuple[str, int, str, bool, float | None]]:
+def _ledger(path: Path) -> tuple[list[tuple[str, int, str, bool]], np.ndarray]:
+    """Every decision (entity, time, mechanism, kept) in order, and the scores (NaN: none)."""
     with open_ltm(path) as ltm:
-        return sorted((str(r.entity), r.time_ns, r.mechanism, r.kept,
-                       None if r.score is None else round(r.score, 9)) for r in ltm.ledger())
+        rows = sorted((str(r.entity), r.time_ns, r.mechanism, r.kept,
+                       np.nan if r.score is None else r.score) for r in ltm.ledger())
+    return [r[:4] for r in rows], np.array([r[4] for r in rows])
 
 
 def test_sleep_decides_as_the_per_frame_pass(recorded: Path, encoder: TrainedEncoder,
@@ -254,7 +256,10 @@ def test_sleep_decides_as_the_per_frame_pass(recorded: Path, encoder: TrainedEnc
     image = next(e for e in got.entities if str(e.id) == IMAGE_ID)
     assert image.encoded > 0 and image.forgotten["decay"] > 0 and image.forgotten["latent"] > 0
     assert 0 < image.after < image.before
-    assert _ledger(after) == _ledger(before)
+    decisions, scores = _ledger(after)
+    want_decisions, want_scores = _ledger(before)
+    assert decisions == want_decisions and len(decisions) > 1000
+    np.testing.assert_allclose(scores, want_scores, rtol=0, atol=1e-12)
     with open_ltm(before) as a, open_ltm(after) as b:
         for eid in a.entities():
             assert np.array_equal(a.times(eid), b.times(eid))
