@@ -234,7 +234,7 @@ def bench_offline_stages(tmp: Path, raw: Path, model_path: Path
     from robolethe.encoders.wae import TrainedEncoder
     from robolethe.filters.latent import LatentFilter
     from robolethe.machine import usable_cores
-    from robolethe.sleep import ENCODE_BATCH
+    from robolethe.sleep import ENCODE_BATCH, NETWORK_BATCH
     from robolethe.store import LedgerRow, SQLiteWriter, bulk, codec, copy_ltm, open_ltm
 
     model = TrainedEncoder.load(model_path)
@@ -262,9 +262,9 @@ def bench_offline_stages(tmp: Path, raw: Path, model_path: Path
         rows.append((f"resize to {small.shape[1]}×{small.shape[2]}", len(small),
                      time.perf_counter() - start, "1 thread"))
         start = time.perf_counter()
-        z = model.encode(small, batch_size=ENCODE_BATCH)
-        rows.append(("encode (WAE)", len(z), time.perf_counter() - start,
-                     f"{threads} torch thread{'s' * (threads > 1)}"))
+        z = model.encode(small, batch_size=NETWORK_BATCH)
+        rows.append((f"encode (WAE, {NETWORK_BATCH} at once)", len(z),
+                     time.perf_counter() - start, f"{threads} torch thread{'s' * (threads > 1)}"))
         start = time.perf_counter()
         LatentFilter(a_min_latent=0.1).judge(z)
         rows.append(("decide (latent filter)", len(z), time.perf_counter() - start, "1 thread"))
@@ -286,7 +286,7 @@ def bench_offline_stages(tmp: Path, raw: Path, model_path: Path
         start = time.perf_counter()
         for _, prepared in bulk.decoded_batches(ltm, VISION_ID, "image", sample, ENCODE_BATCH,
                                                 prepare=model.prepare, workers=workers):
-            model.encode(prepared, batch_size=ENCODE_BATCH)
+            model.encode(prepared, batch_size=NETWORK_BATCH)
         pipelined = time.perf_counter() - start
     scratch = tmp / "scratch.ltm"
     copy_ltm(raw, scratch)

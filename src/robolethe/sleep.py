@@ -61,7 +61,11 @@ from robolethe.machine import usable_cores
 from robolethe.policy import Policy
 from robolethe.store import LedgerRow, SQLiteWriter, bulk
 
+#: Frames read, decoded and resized together (one task for the decoding threads).
 ENCODE_BATCH = 256
+#: Frames the network encodes at once: its activations stay in cache (32 frames need a third
+#: less CPU per frame than 256 here, and give the same latents bit for bit).
+NETWORK_BATCH = 32
 #: Latents are written every this many encoded frames, one transaction each: a killed sleep
 #: keeps what it encoded, and the writer's per-write bookkeeping stays rare.
 LATENT_WRITE_EVERY = 4096
@@ -408,7 +412,7 @@ def _encode(store: SQLiteWriter, eid: MemoryID, step: EncodingStep, choose: _Enc
                 store, eid, name, todo.tolist(), ENCODE_BATCH, workers=workers,
                 prepare=functools.partial(model.prepare, what=what)):
             batch_t.append(times)
-            batch_z.append(model.encode(frames, batch_size=ENCODE_BATCH))
+            batch_z.append(model.encode(frames, batch_size=NETWORK_BATCH))
             pending += len(times)
             bar.update(len(times))
             if pending >= LATENT_WRITE_EVERY:
