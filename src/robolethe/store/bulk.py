@@ -2,7 +2,7 @@
 
 :meth:`~robolethe.store.reader.SQLiteReader.data_arrays` decodes one blob after another on
 the calling thread; for the encoding step of ``sleep`` over a 512 s episode (15,360 PNGs)
-that decoding is half the work. :func:`decoded_batches` reads a batch of blobs with one
+that decoding is a third of the work, and the network waits for it. :func:`decoded_batches` reads a batch of blobs with one
 cursor, decodes them on a thread pool (OpenCV's ``imdecode`` and ``resize`` release the GIL,
 so the threads really run at once), applies a per-frame ``prepare`` step there too (the
 encoder's resize to its input size), and reads and decodes the next batch while the caller
@@ -14,7 +14,8 @@ codec (which names a damaged image).
 
 :func:`raw_vectors` reads an entity's numeric fields (a pose, a joint vector) as one float64
 matrix: a whole column of raw arrays is one ``bytes.join`` and one ``np.frombuffer``, not one
-decode per snapshot (51,200 joint vectors of a 512 s episode: about 10× faster).
+decode per snapshot (51,200 joint vectors of a 512 s episode: 0.16 s of CPU against 0.33 s;
+the rest is SQLite's).
 """
 
 from __future__ import annotations
