@@ -232,7 +232,7 @@ def bench_offline_stages(tmp: Path, raw: Path, model_path: Path
     and the encoding step's seconds over the sample by the per-frame path and the
     pipelined one."""
     from robolethe.encoders.wae import TrainedEncoder
-    from robolethe.filters.latent import LatentFilter
+    from robolethe.filters.latent import LatentFilter, standardise
     from robolethe.machine import usable_cores
     from robolethe.sleep import ENCODE_BATCH, NETWORK_BATCH
     from robolethe.store import LedgerRow, SQLiteWriter, bulk, codec, copy_ltm, open_ltm
@@ -267,7 +267,17 @@ def bench_offline_stages(tmp: Path, raw: Path, model_path: Path
                      time.perf_counter() - start, f"{threads} torch thread{'s' * (threads > 1)}"))
         start = time.perf_counter()
         LatentFilter(a_min_latent=0.1).judge(z)
-        rows.append(("decide (latent filter)", len(z), time.perf_counter() - start, "1 thread"))
+        rows.append(("decide (latent filter, camera)", len(z), time.perf_counter() - start,
+                     "1 thread"))
+        robot = next(e for e in ltm.entities() if e != VISION_ID)
+        start = time.perf_counter()
+        _, vectors = bulk.raw_vectors(ltm, robot)
+        rows.append((f"read numeric fields ({robot.entity})", len(vectors),
+                     time.perf_counter() - start, "1 query per field"))
+        start = time.perf_counter()
+        LatentFilter(a_min_latent=0.0005).judge(standardise(vectors))
+        rows.append((f"decide (latent filter, {robot.entity})", len(vectors),
+                     time.perf_counter() - start, "1 thread"))
         # The encoding step before (one frame after another, decoded on this thread, the
         # stack resized by the encoder, torch on every core) and now (store/bulk.py:
         # decoding threads ahead, torch on half the cores).
@@ -297,13 +307,12 @@ def bench_offline_stages(tmp: Path, raw: Path, model_path: Path
         store.write_latents(VISION_ID, "image", encoder_id, sample, z)
         rows.append(("write latents", len(sample), time.perf_counter() - start,
                      "1 transaction"))
-        eid = store.entities()[0]
-        robot = store.times(eid)
+        robot_times = store.times(robot)
         start = time.perf_counter()
-        store.delete(eid, robot[::2].tolist(),
-                     [LedgerRow(eid, t, "latent", 0.0, 0.1, i % 2 == 1)
-                      for i, t in enumerate(robot.tolist())])
-        rows.append((f"write deletions + ledger ({eid.entity})", len(robot),
+        store.delete(robot, robot_times[::2].tolist(),
+                     [LedgerRow(robot, t, "latent", 0.0, 0.1, i % 2 == 1)
+                      for i, t in enumerate(robot_times.tolist())])
+        rows.append((f"write deletions + ledger ({robot.entity})", len(robot_times),
                      time.perf_counter() - start, "1 transaction"))
     from robolethe.store import remove_ltm
 
