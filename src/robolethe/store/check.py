@@ -168,10 +168,7 @@ def _ledger_union(conn: Any, names: dict[int, str], report: CheckReport, limit: 
     problems: list[str] = []
     parts = []
     packed_ids = []
-    began = not conn.in_transaction
-    if began:  # chunks and hot rows from one snapshot of the file (a pack is seen whole)
-        conn.execute("BEGIN")
-    try:
+    with ledger_pack.one_read(conn):  # chunks and hot rows from one snapshot of the file
         chunks = ledger_pack.chunk_records(conn)
         try:
             hot = ledger_pack.hot_rows(conn)
@@ -180,9 +177,6 @@ def _ledger_union(conn: Any, names: dict[int, str], report: CheckReport, limit: 
             hot = ledger_pack.empty()
         seq = (conn.execute("SELECT seq FROM main.sqlite_sequence WHERE name = 'ledger'"
                             ).fetchone() if _has_table(conn, "sqlite_sequence") else None)
-    finally:
-        if began and conn.in_transaction:
-            conn.execute("COMMIT")
     last_rowid: dict[int, int] = {}
     for c in chunks:
         where = f"packed ledger chunk {c.id} ({names.get(c.entity, f'entity row {c.entity}')})"

@@ -34,6 +34,7 @@ import sqlite3
 import struct
 import zlib
 from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -476,6 +477,21 @@ def hot_rows(conn: sqlite3.Connection, values: bool = True) -> LedgerColumns:
     return _hot(conn, "", (), values, has_detail)
 
 
+
+@contextmanager
+def one_read(conn: sqlite3.Connection) -> Iterator[None]:
+    """Read inside one transaction (one snapshot of the file: a concurrent pack is seen
+    whole, chunks and hot rows never both or neither), unless the caller is in one already."""
+    began = not conn.in_transaction
+    if began:
+        conn.execute("BEGIN")
+    try:
+        yield
+    finally:
+        if began and conn.in_transaction:
+            conn.execute("COMMIT")
+
+
 def read_ledger(conn: sqlite3.Connection, entity: int | None = None, t: int | None = None,
                 values: bool = True) -> LedgerColumns:
     """Every ledger row (of one entity row, of one snapshot time), hot and packed, in write
@@ -494,36 +510,36 @@ def read_ledger(conn: sqlite3.Connection, entity: int | None = None, t: int | No
     """
     if t is not None and entity is None:
         raise ValueError("a time needs an entity")
-    began = not conn.in_transaction
     try:
-        if began:
-            conn.execute("BEGIN")
-        present, has_detail = _tables(conn)
-        if "ledger" not in present:
-            return empty(values)
-        hot_where, chunk_where = "", ""
-        params: tuple[Any, ...] = ()
-        if entity is not None:
-            hot_where = chunk_where = "WHERE entity = ?"
-            params = (int(entity),)
-            if t is not None:
-                hot_where += " AND t = ?"
-                chunk_where += " AND min_t <= ? AND max_t >= ?"
-        hot = _hot(conn, hot_where, params + ((int(t),) if t is not None else ()), values,
-                   has_detail)
-        parts = []
-        if "ledger_packed" in present:
-            chunk_params = params + ((int(t), int(t)) if t is not None else ())
-            for _, ent, data in _chunks(conn, chunk_where, chunk_params):
-                part = decode_chunk(data, ent, values)
-                if t is not None:
-                    part = part.take(np.flatnonzero(part.t == t))
-                parts.append(part)
+        with one_read(conn):
+            return _read(conn, entity, t, values)
     except sqlite3.Error as err:
         raise StoreError(f"cannot read the ledger: {err}") from err
-    finally:
-        if began and conn.in_transaction:
-            conn.execute("COMMIT")
+
+
+def _read(conn: sqlite3.Connection, entity: int | None, t: int | None,
+          values: bool) -> LedgerColumns:
+    present, has_detail = _tables(conn)
+    if "ledger" not in present:
+        return empty(values)
+    hot_where, chunk_where = "", ""
+    params: tuple[Any, ...] = ()
+    if entity is not None:
+        hot_where = chunk_where = "WHERE entity = ?"
+        params = (int(entity),)
+        if t is not None:
+            hot_where += " AND t = ?"
+            chunk_where += " AND min_t <= ? AND max_t >= ?"
+    hot = _hot(conn, hot_where, params + ((int(t),) if t is not None else ()), values,
+               has_detail)
+    parts = []
+    if "ledger_packed" in present:
+        chunk_params = params + ((int(t), int(t)) if t is not None else ())
+        for _, ent, data in _chunks(conn, chunk_where, chunk_params):
+            part = decode_chunk(data, ent, values)
+            if t is not None:
+                part = part.take(np.flatnonzero(part.t == t))
+            parts.append(part)
     out = concat([*parts, hot], values)
     if len(out) > 1 and np.any(out.rowid[1:] <= out.rowid[:-1]):
         out = out.take(np.argsort(out.rowid, kind="stable"))
@@ -534,39 +550,39 @@ def newest(conn: sqlite3.Connection, entity: int, mechanism: str) -> LedgerColum
     """The entity's newest row of ``mechanism`` (latest time, then last written), or none:
     the hot rows through their index, then chunks from the newest times down, stopping at
     the first that cannot hold a newer one (a long life's ledger is not read whole)."""
-    began = not conn.in_transaction
     try:
-        if began:
-            conn.execute("BEGIN")
-        present, has_detail = _tables(conn)
-        if "ledger" not in present:
-            return empty()
-        top = conn.execute("SELECT t FROM main.ledger WHERE entity = ? AND mechanism = ? "
-                           "ORDER BY t DESC LIMIT 1", (entity, mechanism)).fetchone()
-        best = (_hot(conn, "WHERE entity = ? AND t = ? AND mechanism = ?",
-                     (entity, top[0], mechanism), True, has_detail) if top else empty())
-        if "ledger_packed" in present:
-            for max_t, data in conn.execute(
-                    "SELECT max_t, data FROM main.ledger_packed WHERE entity = ? "
-                    "ORDER BY max_t DESC", (entity,)):
-                if len(best) and int(max_t) < int(best.t.max()):
-                    break
-                part = decode_chunk(bytes(data), entity)
-                if mechanism in part.mechanisms:
-                    hits = np.flatnonzero(part.mech == part.mechanisms.index(mechanism))
-                    best = concat([best, part.take(hits)])
-                    if len(best):
-                        best = best.take(np.flatnonzero(best.t == best.t.max()))
+        with one_read(conn):
+            best = _newest(conn, entity, mechanism)
     except sqlite3.Error as err:
         raise StoreError(f"cannot read the ledger: {err}") from err
-    finally:
-        if began and conn.in_transaction:
-            conn.execute("COMMIT")
     if not len(best):
         return best
     return best.take(np.array([int(np.argmax(best.rowid))]))
 
 
+def _newest(conn: sqlite3.Connection, entity: int, mechanism: str) -> LedgerColumns:
+    present, has_detail = _tables(conn)
+    if "ledger" not in present:
+        return empty()
+    top = conn.execute("SELECT t FROM main.ledger WHERE entity = ? AND mechanism = ? "
+                       "ORDER BY t DESC LIMIT 1", (entity, mechanism)).fetchone()
+    best = (_hot(conn, "WHERE entity = ? AND t = ? AND mechanism = ?",
+                 (entity, top[0], mechanism), True, has_detail) if top else empty())
+    if "ledger_packed" in present:
+        for max_t, data in conn.execute(
+                "SELECT max_t, data FROM main.ledger_packed WHERE entity = ? "
+                "ORDER BY max_t DESC", (entity,)):
+            if len(best) and int(max_t) < int(best.t.max()):
+                break
+            part = decode_chunk(bytes(data), entity)
+            if mechanism in part.mechanisms:
+                hits = np.flatnonzero(part.mech == part.mechanisms.index(mechanism))
+                best = concat([best, part.take(hits)])
+                if len(best):
+                    best = best.take(np.flatnonzero(best.t == best.t.max()))
+    return best
+
+
 __all__ = ["CHUNK_ROWS", "ChunkRecord", "LedgerChunkError", "LedgerColumns", "chunk_records",
            "columns_of_rows", "concat", "decode_chunk", "empty", "encode_chunk",
-           "encode_columns", "hot_rows", "newest", "read_ledger", "same_rows"]
+           "encode_columns", "hot_rows", "newest", "one_read", "read_ledger", "same_rows"]
