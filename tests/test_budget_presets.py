@@ -52,7 +52,9 @@ def test_budget_presets_load_with_a_share_and_adaptive_online_filters(name):
     for entity in (IMAGE_ID, JOINTS_ID):
         (online,) = policy.rule_for(entity).online
         assert isinstance(online, AdaptiveSimilarityFilter)
-        assert online.keep_share == PRESETS[name]
+        # fill = 4: the online stage keeps four times the share, sleep evicts down to it
+        assert online.keep_share == pytest.approx(4 * PRESETS[name])
+        assert policy.budget_for(entity) is not None
     assert preset_description(name).startswith("Budget: at most")
 
 
@@ -120,8 +122,9 @@ def test_info_with_a_policy_shows_each_budget_its_use_and_the_thresholds(short_b
                                       "--json"])
     assert result.exit_code == 0, result.output
     doc = json.loads(result.output)
-    (whole,) = doc["budgets"]
-    assert whole["budget"] == "whole memory" and whole["share"] == 0.01
+    whole = next(b for b in doc["budgets"] if b["budget"] == "whole memory")
+    assert whole["share"] == 0.01
+    assert {b["budget"] for b in doc["budgets"]} == {"whole memory", "Vision", "RobotState"}
     stored = sum(e["stored_bytes"] for e in doc["entities"])
     assert whole["stored_bytes"] == stored
     assert whole["target_bytes"] == int(0.01 * whole["raw_bytes_estimate"])
