@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from robolethe import Memory, Policy, evict, open_ltm
+from robolethe import Memory, Policy, open_ltm
 from robolethe import sleep as sleep_module
 from robolethe.encoders.wae import EncoderError, TrainedEncoder, WAEConfig
 from robolethe.errors import StoreError
@@ -218,11 +218,29 @@ def test_cosine_distances_apply_the_one_rule() -> None:
     assert cosine_distances(0.5, 1.0, np.array([1.0, 0.0])).tolist() == [0.5, 1.0]
 
 
+def _per_field_raw_vectors(store: Any, eid: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The reference: every numeric field read snapshot by snapshot through the reader."""
+    schema = store.schema(eid)
+    numeric = [n for n, s in schema.items() if s.kind in ("array", "int", "float", "bool")]
+    if not numeric:
+        return np.zeros(0, np.int64), np.zeros((0, 0))
+    columns = []
+    times = np.zeros(0, np.int64)
+    for name in numeric:
+        pairs = list(store.data_arrays(eid, name))
+        times = np.array([t for t, _ in pairs], dtype=np.int64)
+        columns.append(np.stack([np.asarray(v, dtype=np.float64).ravel() for _, v in pairs])
+                       if pairs else np.zeros((0, 0)))
+    if not times.size:
+        return times, np.zeros((0, 0))
+    return times, np.concatenate(columns, axis=1)
+
+
 def test_numeric_fields_read_in_bulk_as_one_by_one(recorded: Path) -> None:
     with open_ltm(recorded) as ltm:
         for eid in (POSE, JOINTS_ID, IMAGE_ID):
             times, vectors = bulk.raw_vectors(ltm, eid)
-            want_t, want_v = evict.raw_vectors(ltm, eid)
+            want_t, want_v = _per_field_raw_vectors(ltm, eid)
             assert np.array_equal(times, want_t) and np.array_equal(vectors, want_v)
         assert bulk.raw_vectors(ltm, POSE)[1].shape == (300, 6)  # pose 3 + three scalars
 
@@ -245,7 +263,7 @@ def test_sleep_decides_as_the_per_frame_pass(recorded: Path, encoder: TrainedEnc
     monkeypatch.setattr(sleep_module, "ENCODE_BATCH", 32)  # several batches, prefetched
     with monkeypatch.context() as old:
         old.setattr(bulk, "decoded_batches", _reference_batches)
-        old.setattr(bulk, "raw_vectors", evict.raw_vectors)
+        old.setattr(bulk, "raw_vectors", _per_field_raw_vectors)
         old.setattr(LatentFilter, "judge", _reference_judge)
         want = sleep(before, policy, encoder=encoder, progress=False)
     monkeypatch.setattr(sleep_module, "LATENT_WRITE_EVERY", 50)  # several latent writes

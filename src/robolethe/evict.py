@@ -93,7 +93,7 @@ from robolethe.filters.value import (
 )
 from robolethe.ids import MemoryID
 from robolethe.policy import Policy
-from robolethe.store import LedgerRow, SQLiteWriter
+from robolethe.store import LedgerRow, SQLiteWriter, bulk
 from robolethe.store.reader import SQLiteReader
 
 MECHANISM = "budget"
@@ -656,7 +656,7 @@ def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray) -> EntityValu
             # snapshots are not encoded) is rated as typical by EntityValues.
             return EntityValues(times, np.concatenate(parts, axis=1), "mse", uses)
         return EntityValues(times, np.zeros((times.size, 0), np.float32), "mse", uses)
-    vt, vectors = raw_vectors(store, eid)
+    vt, vectors = bulk.raw_vectors(store, eid)
     feats = np.zeros((times.size, 0), np.float32)
     if vectors.size:
         got = raw_feature(vectors)
@@ -664,22 +664,3 @@ def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray) -> EntityValu
         for t, v in zip(vt.tolist(), got, strict=True):
             feats[row[int(t)]] = v
     return EntityValues(times, feats, "mse", uses)
-
-
-def raw_vectors(store: SQLiteReader, eid: MemoryID) -> tuple[np.ndarray, np.ndarray]:
-    """``(times, vectors)``: every numeric field of the entity's stored snapshots flattened
-    into one float64 row per snapshot (no numeric field: empty)."""
-    schema = store.schema(eid)
-    numeric = [n for n, s in schema.items() if s.kind in ("array", "int", "float", "bool")]
-    if not numeric:
-        return np.zeros(0, np.int64), np.zeros((0, 0))
-    columns = []
-    times = np.zeros(0, np.int64)
-    for name in numeric:
-        pairs = list(store.data_arrays(eid, name))
-        times = np.array([t for t, _ in pairs], dtype=np.int64)
-        columns.append(np.stack([np.asarray(v, dtype=np.float64).ravel() for _, v in pairs])
-                       if pairs else np.zeros((0, 0)))
-    if not times.size:
-        return times, np.zeros((0, 0))
-    return times, np.concatenate(columns, axis=1)

@@ -158,8 +158,8 @@ def raw_vectors(reader: SQLiteReader, entity: IDLike) -> tuple[np.ndarray, np.nd
     """``(times, vectors)``: every numeric field of the entity's stored snapshots flattened
     into one float64 row per snapshot, fields in schema order (no numeric field: empty).
 
-    The rows of :func:`robolethe.evict.raw_vectors` (the latent filter's "latents" of an
-    entity without an image encoder), read per column in bulk.
+    The latent filter's "latents" of an entity without an image encoder, and the budget's
+    redundancy features of robot state (``robolethe.evict``), read per column in bulk.
     """
     eid = entity_id(entity)
     schema = reader.schema(eid)

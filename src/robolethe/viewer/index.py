@@ -231,11 +231,9 @@ class MemoryIndex:
                 counters = view.counters()
                 ledger = view.ledger()
                 rebuilt = view.latent_only()
-            mechs = list(MECHANISMS)
-            for m in sorted(set(ledger.mechanisms) - set(mechs)):
-                mechs.append(m)
-            code = np.array([mechs.index(m) for m in ledger.mechanisms], np.int16)
-            mech = code[ledger.mech] if ledger.mech.size else np.zeros(0, np.int16)
+            # codes into the page's order already (MECHANISMS first, unknown ones after)
+            mechs = list(ledger.mechanisms)
+            mech = ledger.mech.astype(np.int16)
             runs = _sleep_runs(ledger, mech, tuple(mechs))
             offline_codes = [i for i, m in enumerate(mechs) if m in OFFLINE]
             order = np.lexsort((ledger.rowid, ledger.t, ledger.entity))
