@@ -90,6 +90,7 @@ def _same(a, b) -> None:
         return
     assert (a.id, a.time_ns, a.reconstructed, a.source) == (b.id, b.time_ns, b.reconstructed,
                                                              b.source)
+    assert dict(a.tiers) == dict(b.tiers)  # tiered memories: tests/test_server_tiers.py
     if a.fields is None or b.fields is None:
         assert a.fields is None and b.fields is None
         return

@@ -34,7 +34,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import grpc
 import numpy as np
@@ -51,6 +51,7 @@ from robolethe.server.errors import (
 from robolethe.server.memory_server import MAX_MESSAGE_BYTES
 from robolethe.server.registry import Registry
 from robolethe.snapshot import Snapshot, check_time, normalise_fields
+from robolethe.store.base import EntityInfo
 
 _INT64_MAX = 2**63 - 1
 _INT64_MIN = -(2**63)
@@ -208,8 +209,7 @@ class RemoteMemory:
             raise RegistryError(f"{self.address} serves memory {info.name!r}, "  # type: ignore[attr-defined]
                                 f"not {self.name!r}")
         self._channel, self._calls = channel, calls
-        self._info = {"name": info.name, "policy": info.policy, "ltm": info.ltm,  # type: ignore[attr-defined]
-                      "version": info.version, "pid": info.pid, "address": self.address}  # type: ignore[attr-defined]
+        self._info = _server_info(info, self.address)
         return self._info
 
     def _drop_channel(self) -> None:
@@ -279,11 +279,37 @@ class RemoteMemory:
         finally:
             call.cancel()  # the consumer stopped early: free the server's thread
 
-    def info(self) -> dict[str, Any]:
-        """The server's name, policy, LTM path, version, pid and address (fetched now)."""
+    @overload
+    def info(self) -> dict[str, Any]: ...
+
+    @overload
+    def info(self, entity: IDLike) -> EntityInfo: ...
+
+    def info(self, entity: IDLike | None = None) -> dict[str, Any] | EntityInfo:
+        """The server's info, or with ``entity`` what the server's LTM holds of it.
+
+        Args:
+            entity: an entity; ``None`` for the server itself.
+
+        Returns:
+            Without ``entity``: the server's name, policy, LTM path, ``file_bytes`` (the LTM
+            on disk, with its write-ahead log), version, pid and address (fetched now; an
+            older server sends no ``file_bytes``: ``None``). With ``entity``: the
+            :class:`~robolethe.store.base.EntityInfo` that ``open_ltm(ltm).info(entity)``
+            gives beside the server (counts, bytes, bytes per storage tier, per field the
+            snapshots at each tier and in each codec); snapshots still in working memory are
+            not in it.
+
+        Raises:
+            UnknownEntityError: the LTM holds no such entity (one only in WM included).
+            InvalidIDError: ``entity`` is not an entity ID.
+            RemoteError: the server is older than this call.
+        """
+        if entity is not None:
+            request = wire.MESSAGES["EntityRequest"](entity=str(entity_id(entity)))
+            return wire.get_entity_info(self._unary("EntityInfo", request.SerializeToString()))
         reply, _ = wire.decode("InfoReply", self._unary("Info", b""))
-        self._info = {"name": reply.name, "policy": reply.policy, "ltm": reply.ltm,  # type: ignore[attr-defined]
-                      "version": reply.version, "pid": reply.pid, "address": self.address}  # type: ignore[attr-defined]
+        self._info = _server_info(reply, self.address)
         return dict(self._info)
 
     def close(self) -> None:
@@ -424,6 +450,14 @@ class RemoteMemory:
             call.cancel()
             raise
         return sub
+
+
+def _server_info(reply: Any, address: str) -> dict[str, Any]:
+    """An ``InfoReply`` as :meth:`RemoteMemory.info` returns it."""
+    # A server older than `file_bytes` sends none; the LTM is never empty on disk.
+    return {"name": reply.name, "policy": reply.policy, "ltm": reply.ltm,
+            "file_bytes": reply.file_bytes or None, "version": reply.version, "pid": reply.pid,
+            "address": address}
 
 
 def _bound(time_ns: Any, to_int: Callable[[float], int]) -> int:

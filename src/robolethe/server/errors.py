@@ -71,7 +71,8 @@ class SubscriptionOverflowError(ServerError):
 
 
 class RemoteError(ServerError):
-    """The server failed in a way that is not one of robolethe's errors (a bug: see its log)."""
+    """The server failed in a way that is not one of robolethe's errors (a bug: see its log),
+    or does not offer the call (a server older than the client: upgrade it)."""
 
 
 def _core_classes() -> dict[str, type[RoboletheError]]:
@@ -149,4 +150,7 @@ def from_rpc_error(err: grpc.RpcError, where: str) -> RoboletheError:
                 grpc.StatusCode.CANCELLED):
         how = "" if code == grpc.StatusCode.UNAVAILABLE else f" ({code.name.lower()})"
         return ServerUnavailableError(f"{where} is unavailable{how}: {details}")
+    if code == grpc.StatusCode.UNIMPLEMENTED:
+        return RemoteError(f"{where} does not offer this call ({details}): it runs an older "
+                           "robolethe than this client; upgrade the server")
     return RemoteError(f"{where} failed ({code.name}): {details}")

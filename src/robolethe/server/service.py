@@ -203,10 +203,18 @@ class MemoryService:
 
     @_unary
     def info(self, request: bytes) -> bytes:
-        """Name, policy, LTM path, version and pid of the server."""
+        """Name, policy, LTM path and size on disk, version and pid of the server."""
+        store = self.memory.store
         return wire.MESSAGES["InfoReply"](
-            name=self.name, policy=self.memory.policy.name, ltm=str(self.memory.store.path),
-            version=self.version, pid=os.getpid()).SerializeToString()
+            name=self.name, policy=self.memory.policy.name, ltm=str(store.path),
+            version=self.version, pid=os.getpid(),
+            file_bytes=store.file_size()).SerializeToString()
+
+    @_unary
+    def entity_info(self, request: bytes) -> bytes:
+        """What the LTM holds of one entity, as ``open_ltm(...).info(entity)`` says it."""
+        msg, _ = wire.decode("EntityRequest", request)
+        return wire.entity_info_reply(self.memory.store.info(msg.entity))  # type: ignore[attr-defined]
 
     @_unary
     def commit(self, request: bytes) -> bytes:

@@ -27,14 +27,16 @@ from google.protobuf.message import DecodeError, Message
 
 from robolethe.errors import SnapshotError
 from robolethe.ids import MemoryID
-from robolethe.snapshot import ARRAY_KINDS, Snapshot
+from robolethe.snapshot import ARRAY_KINDS, FieldSpec, Snapshot
+from robolethe.store.base import EntityInfo
 
 PACKAGE = "robolethe.v1"
 SERVICE = "Memory"
 PROTO_FILE = "robolethe/v1/memory.proto"
 
 #: Messages: name → fields ``(name, type, number[, oneof])``; ``type`` is a scalar type, a
-#: message name, or either prefixed with ``"repeated "``.
+#: message name, or either prefixed with ``"repeated "`` or (scalars, for explicit presence)
+#: ``"optional "``. A field added later takes a new number, so older peers skip it (proto3).
 SCHEMA: dict[str, list[tuple[Any, ...]]] = {
     "Empty": [],
     "Array": [("blob", "uint32", 1), ("dtype", "string", 2), ("shape", "repeated int64", 3)],
@@ -42,19 +44,31 @@ SCHEMA: dict[str, list[tuple[Any, ...]]] = {
               ("bool_value", "bool", 3, "kind"), ("str_value", "string", 4, "kind"),
               ("array", "Array", 5, "kind")],
     "Field": [("name", "string", 1), ("value", "Value", 2)],
+    "FieldTier": [("field", "string", 1), ("tier", "string", 2)],
     "Snapshot": [("entity", "string", 1), ("time_ns", "int64", 2), ("has_data", "bool", 3),
                  ("fields", "repeated Field", 4), ("reconstructed", "repeated string", 5),
-                 ("source", "string", 6)],
+                 ("source", "string", 6), ("tiers", "repeated FieldTier", 7)],
     "CommitRequest": [("blobs", "repeated bytes", 1), ("entity", "string", 2),
                       ("time_ns", "int64", 3), ("fields", "repeated Field", 4)],
     "SnapshotsReply": [("blobs", "repeated bytes", 1), ("snapshots", "repeated Snapshot", 2)],
     "InfoReply": [("name", "string", 1), ("policy", "string", 2), ("ltm", "string", 3),
-                  ("version", "string", 4), ("pid", "int64", 5)],
+                  ("version", "string", 4), ("pid", "int64", 5), ("file_bytes", "int64", 6)],
     "EntitiesReply": [("entities", "repeated string", 1)],
     "FindRequest": [("entity", "string", 1), ("time_ns", "int64", 2), ("with_data", "bool", 3)],
     "RangeRequest": [("entity", "string", 1), ("start_ns", "int64", 2), ("end_ns", "int64", 3),
                      ("with_data", "bool", 4)],
     "EntityRequest": [("entity", "string", 1), ("with_data", "bool", 2)],
+    "FieldSpec": [("name", "string", 1), ("kind", "string", 2), ("dtype", "string", 3),
+                  ("shape", "repeated int64", 4)],
+    "Count": [("name", "string", 1), ("n", "int64", 2)],
+    "FieldCounts": [("field", "string", 1), ("counts", "repeated Count", 2)],
+    "EntityInfoReply": [
+        ("entity", "string", 1), ("fields", "repeated FieldSpec", 2), ("offered", "int64", 3),
+        ("kept_online", "int64", 4), ("forgotten_offline", "int64", 5), ("stored", "int64", 6),
+        ("stored_bytes", "int64", 7), ("offered_bytes", "int64", 8),
+        ("first_ns", "optional int64", 9), ("last_ns", "optional int64", 10),
+        ("bytes_per_tier", "repeated Count", 11), ("field_tiers", "repeated FieldCounts", 12),
+        ("codecs", "repeated FieldCounts", 13), ("recorded_bytes", "int64", 14)],
 }
 
 #: The service: method → (request, reply, reply is a stream).
@@ -70,6 +84,7 @@ METHODS: dict[str, tuple[str, str, bool]] = {
     "Range": ("RangeRequest", "SnapshotsReply", True),
     "IterBackward": ("EntityRequest", "SnapshotsReply", True),
     "Subscribe": ("EntityRequest", "SnapshotsReply", True),
+    "EntityInfo": ("EntityRequest", "EntityInfoReply", False),
 }
 
 _F = descriptor_pb2.FieldDescriptorProto
@@ -79,43 +94,66 @@ _BLOBS_FIELD = 1
 _BLOB_TAG = bytes([(_BLOBS_FIELD << 3) | 2])  # field 1, wire type 2 (length-delimited)
 
 
-def _file_descriptor() -> descriptor_pb2.FileDescriptorProto:
+def file_descriptor(schema: Mapping[str, Sequence[tuple[Any, ...]]] | None = None,
+                    methods: Mapping[str, tuple[str, str, bool]] | None = None,
+                    ) -> descriptor_pb2.FileDescriptorProto:
+    """The protocol as a protobuf file descriptor (default: :data:`SCHEMA`, :data:`METHODS`).
+
+    Another schema builds the protocol as an older (or newer) peer knows it, which is how the
+    tests check what such a peer reads of our messages.
+    """
+    schema = SCHEMA if schema is None else schema
+    methods = METHODS if methods is None else methods
     fdp = descriptor_pb2.FileDescriptorProto(name=PROTO_FILE, package=PACKAGE, syntax="proto3")
-    for msg_name, fields in SCHEMA.items():
+    for msg_name, fields in schema.items():
         msg = fdp.message_type.add(name=msg_name)
         oneofs: list[str] = []
         for name, kind, number, *oneof in fields:
-            repeated = kind.startswith("repeated ")
-            base = kind.removeprefix("repeated ")
+            label, base = _label(kind)
             f = msg.field.add(name=name, number=number,
-                              label=_F.LABEL_REPEATED if repeated else _F.LABEL_OPTIONAL)
+                              label=_F.LABEL_REPEATED if label == "repeated" else _F.LABEL_OPTIONAL)
             if base in _SCALARS:
                 f.type = _SCALARS[base]
             else:
                 f.type = _F.TYPE_MESSAGE
                 f.type_name = f".{PACKAGE}.{base}"
+            if label == "optional":
+                # proto3 explicit presence: a synthetic one-field oneof named "_<field>".
+                f.proto3_optional = True
+                oneof = [f"_{name}"]
             if oneof:
                 if oneof[0] not in oneofs:
                     oneofs.append(oneof[0])
                     msg.oneof_decl.add(name=oneof[0])
                 f.oneof_index = oneofs.index(oneof[0])
     service = fdp.service.add(name=SERVICE)
-    for method, (request, reply, stream) in METHODS.items():
+    for method, (request, reply, stream) in methods.items():
         service.method.add(name=method, input_type=f".{PACKAGE}.{request}",
                            output_type=f".{PACKAGE}.{reply}", server_streaming=stream)
     return fdp
 
 
-# A private pool: our names cannot clash with another library's in the default pool.
-_POOL = descriptor_pool.DescriptorPool()
-# types-protobuf leaves DescriptorPool's methods unannotated.
-_POOL.Add(_file_descriptor())  # type: ignore[no-untyped-call]
+def _label(kind: str) -> tuple[str, str]:
+    """``("repeated" | "optional" | "", base type)`` of a :data:`SCHEMA` field type."""
+    for label in ("repeated", "optional"):
+        if kind.startswith(label + " "):
+            return label, kind.removeprefix(label + " ")
+    return "", kind
+
+
+def message_classes(fdp: descriptor_pb2.FileDescriptorProto) -> dict[str, type[Message]]:
+    """Message classes by name for a file descriptor, in a pool of their own (so that our
+    names cannot clash with another library's in the default pool, nor with another schema)."""
+    pool = descriptor_pool.DescriptorPool()
+    # types-protobuf leaves DescriptorPool's methods unannotated.
+    pool.Add(fdp)  # type: ignore[no-untyped-call]
+    return {msg.name: message_factory.GetMessageClass(
+                pool.FindMessageTypeByName(f"{PACKAGE}.{msg.name}"))  # type: ignore[no-untyped-call]
+            for msg in fdp.message_type}
+
+
 #: Message classes by name.
-MESSAGES: dict[str, type[Message]] = {
-    name: message_factory.GetMessageClass(
-        _POOL.FindMessageTypeByName(f"{PACKAGE}.{name}"))  # type: ignore[no-untyped-call]
-    for name in SCHEMA
-}
+MESSAGES: dict[str, type[Message]] = message_classes(file_descriptor())
 
 
 def method_path(method: str) -> str:
@@ -124,12 +162,24 @@ def method_path(method: str) -> str:
 
 
 def render_proto() -> str:
-    """The schema as a ``.proto`` file, for generating clients in other languages."""
+    """The schema as a ``.proto`` file, for generating clients in other languages.
+
+    ``python -m robolethe.server.wire`` writes it to ``memory.proto`` beside this module (a
+    test checks that the file is what this renders).
+    """
     lines = [
-        "// robolethe memory server protocol. Rendered by robolethe.server.wire.render_proto();",
-        "// do not edit by hand. Arrays: Array.blob indexes the message's `blobs`, which hold",
-        "// the raw array bytes in C order; dtype is a NumPy dtype string such as "
-        "\"|u1\" or \"<f8\".",
+        "// robolethe memory server protocol. Rendered by robolethe.server.wire.render_proto()",
+        "// (python -m robolethe.server.wire); do not edit by hand. Arrays: Array.blob indexes",
+        "// the message's `blobs`, which hold the raw array bytes in C order; dtype is a NumPy",
+        "// dtype string such as \"|u1\" or \"<f8\".",
+        "// Fidelity: Snapshot.tiers names each field not returned as recorded, with tier",
+        "// \"lossy\" (a lossy image codec's version) or \"latent\" (decoded from a latent",
+        "// vector); a field not named is \"raw\". Snapshot.reconstructed names the latent ones",
+        "// again (all that peers older than `tiers` read). EntityInfo: what the LTM holds of",
+        "// one entity, as `robolethe info` shows it (bytes per tier; per field, snapshots per",
+        "// tier and codec; first_ns and last_ns absent when it stores no snapshot;",
+        "// EntityRequest.with_data is not used). InfoReply.file_bytes: the LTM file with its",
+        "// write-ahead log.",
         "// Requests carry `authorization: Bearer <token>` metadata; a failed call names the",
         "// robolethe error class in the `robolethe-error` trailing metadata.",
         'syntax = "proto3";',
@@ -337,16 +387,26 @@ def get_fields(fields: Sequence[Any], blobs: Sequence[Blob], where: str) -> dict
 
 
 def put_snapshot(reply: Any, snap: Snapshot, blobs: list[np.ndarray]) -> None:
-    """Append ``snap`` to a ``SnapshotsReply``'s snapshots (arrays to ``blobs``)."""
+    """Append ``snap`` to a ``SnapshotsReply``'s snapshots (arrays to ``blobs``).
+
+    Its fidelity goes with it: ``tiers`` field by field, and the latent fields once more in
+    ``reconstructed`` (what a peer older than ``tiers`` reads).
+    """
     msg = reply.snapshots.add(entity=str(snap.id), time_ns=snap.time_ns,
                               has_data=snap.fields is not None, source=snap.source)
     msg.reconstructed.extend(sorted(snap.reconstructed))
+    for name, tier in snap.tiers.items():
+        msg.tiers.add(field=name, tier=tier)
     if snap.fields is not None:
         put_fields(msg.fields, snap.fields, blobs)
 
 
 def get_snapshots(data: bytes) -> list[Snapshot]:
     """The snapshots of an encoded ``SnapshotsReply``.
+
+    A reply from a server older than ``tiers`` carries only ``reconstructed``: those fields
+    are the ``"latent"`` ones, and every other field reads as ``"raw"`` (such a server cannot
+    say which are lossy).
 
     Raises:
         SnapshotError: the reply is malformed.
@@ -355,9 +415,36 @@ def get_snapshots(data: bytes) -> list[Snapshot]:
     out = []
     for msg in reply.snapshots:  # type: ignore[attr-defined]
         eid = MemoryID.parse(msg.entity)
-        fields = get_fields(msg.fields, blobs, f"{eid}@{msg.time_ns}") if msg.has_data else None
-        out.append(Snapshot(eid, msg.time_ns, fields, frozenset(msg.reconstructed), msg.source))
+        where = f"{eid}@{msg.time_ns}"
+        fields = get_fields(msg.fields, blobs, where) if msg.has_data else None
+        tiers = _tiers(msg, where)
+        out.append(Snapshot(eid, msg.time_ns, fields, frozenset(msg.reconstructed), msg.source,
+                            tiers=tiers))
     return out
+
+
+def _tiers(msg: Any, where: str) -> dict[str, str]:
+    """A ``Snapshot`` message's fidelity per field (see :func:`get_snapshots`).
+
+    A tier this release does not know is kept as sent (a newer server's finer ladder);
+    ``"raw"`` sent explicitly means the same as not naming the field.
+
+    Raises:
+        SnapshotError: an empty tier, a field named twice, or a field marked reconstructed
+            whose tier is not ``"latent"``.
+    """
+    tiers: dict[str, str] = {}
+    for entry in msg.tiers:
+        if not entry.tier:
+            raise SnapshotError(f"{where}: field {entry.field!r} has an empty tier")
+        if entry.field in tiers:
+            raise SnapshotError(f"{where}: field {entry.field!r} has two tiers")
+        tiers[entry.field] = entry.tier
+    for name in msg.reconstructed:
+        if tiers.setdefault(name, "latent") != "latent":
+            raise SnapshotError(f"{where}: field {name!r} is reconstructed but its tier is "
+                                f"{tiers[name]!r}")
+    return {name: tier for name, tier in tiers.items() if tier != "raw"}
 
 
 def snapshots_reply(snaps: Iterable[Snapshot]) -> bytes:
@@ -367,3 +454,65 @@ def snapshots_reply(snaps: Iterable[Snapshot]) -> bytes:
     for snap in snaps:
         put_snapshot(reply, snap, blobs)
     return encode(reply, blobs)
+
+
+# --- what the LTM holds of an entity ----------------------------------------------------------
+
+
+def entity_info_reply(info: EntityInfo) -> bytes:
+    """Encode an :class:`~robolethe.store.base.EntityInfo` as an ``EntityInfoReply``."""
+    msg: Any = MESSAGES["EntityInfoReply"](
+        entity=str(info.id), offered=info.offered, kept_online=info.kept_online,
+        forgotten_offline=info.forgotten_offline, stored=info.stored,
+        stored_bytes=info.stored_nbytes, offered_bytes=info.offered_nbytes,
+        recorded_bytes=info.recorded_nbytes)
+    if info.first_ns is not None:
+        msg.first_ns = info.first_ns
+    if info.last_ns is not None:
+        msg.last_ns = info.last_ns
+    for name, spec in info.schema.items():
+        msg.fields.add(name=name, kind=spec.kind, dtype=spec.dtype, shape=list(spec.shape))
+    _put_counts(msg.bytes_per_tier, info.bytes_per_tier)
+    for target, per_field in ((msg.field_tiers, info.field_tiers), (msg.codecs, info.codecs)):
+        for name, counts in per_field.items():
+            _put_counts(target.add(field=name).counts, counts)
+    return bytes(msg.SerializeToString())
+
+
+def get_entity_info(data: bytes) -> EntityInfo:
+    """The :class:`~robolethe.store.base.EntityInfo` of an encoded ``EntityInfoReply``.
+
+    Raises:
+        SnapshotError: the reply is malformed.
+    """
+    msg: Any = decode("EntityInfoReply", data)[0]
+    eid = MemoryID.parse(msg.entity)
+    schema: dict[str, FieldSpec] = {}
+    for f in msg.fields:
+        if f.name in schema:
+            raise SnapshotError(f"info of {eid}: field {f.name!r} is described twice")
+        schema[f.name] = FieldSpec(f.kind, f.dtype, tuple(f.shape))
+    return EntityInfo(
+        eid, schema, msg.offered, msg.kept_online, msg.forgotten_offline, msg.stored,
+        msg.stored_bytes, msg.offered_bytes,
+        msg.first_ns if msg.HasField("first_ns") else None,
+        msg.last_ns if msg.HasField("last_ns") else None,
+        _get_counts(msg.bytes_per_tier),
+        {fc.field: _get_counts(fc.counts) for fc in msg.field_tiers},
+        {fc.field: _get_counts(fc.counts) for fc in msg.codecs},
+        msg.recorded_bytes)
+
+
+def _put_counts(target: Any, counts: Mapping[str, int]) -> None:
+    for name, n in counts.items():
+        target.add(name=name, n=int(n))
+
+
+def _get_counts(entries: Iterable[Any]) -> dict[str, int]:
+    return {e.name: int(e.n) for e in entries}
+
+
+if __name__ == "__main__":
+    from pathlib import Path
+
+    Path(__file__).with_name("memory.proto").write_text(render_proto())
