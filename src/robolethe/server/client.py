@@ -25,6 +25,11 @@ Differences from the local memory: arrays in query results are read-only views o
 received bytes (``.copy()`` one to modify it); :meth:`RemoteMemory.close` ends this
 connection, not the memory (the server owns it, and other clients may be using it), so call
 :meth:`~RemoteMemory.flush` first when you need everything on disk.
+
+Results keep their fidelity: each snapshot's ``tiers`` (and ``reconstructed``) are the
+server's, so :meth:`Snapshot.fidelity` answers as it does locally, and
+``info(entity)`` is what ``open_ltm(ltm).info(entity)`` says beside the server (bytes per
+storage tier, fields stored lossy).
 """
 
 from __future__ import annotations

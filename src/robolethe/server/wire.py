@@ -14,6 +14,12 @@ straight into the message (one copy, the least a Python gRPC call allows) and :f
 returns each blob as an offset into the received message, which becomes a NumPy array with
 :func:`numpy.frombuffer` without a copy. Because the blobs go first, as field 1, the bytes are a
 valid protobuf message either way: generated code elsewhere reads and writes them as usual.
+
+Evolution. A field or call is added under a new number or name, never renumbered, so a peer
+that predates it skips it (proto3 ignores unknown fields). Storage tiers came that way:
+``Snapshot.tiers`` (field 7) beside ``reconstructed``, which still names the latent fields
+for older clients (they read lossy fields as raw); ``EntityInfo``, which an older server
+answers with ``UNIMPLEMENTED``.
 """
 
 from __future__ import annotations
