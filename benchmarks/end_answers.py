@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"  {f.obj:16s} {f.category:20s} ref {f.reference_s:7.2f} s  answer "
                           f"{'-' if f.answer_s is None else f'{f.answer_s:7.2f} s'}  run {run} "
                           f"({f.run_frames} fr, stored {f.stored}, kept {f.kept}, evicted "
-                          f"showing {f.evicted_showing})  err "
+                          f"showing {f.evicted_showing}, of them near {f.evicted_correct})  err "
                           f"{'-' if f.error_m is None else f'{f.error_m:.2f} m'}", flush=True)
     for name, ds in by_method.items():
         print(f"\n{name} (same bytes per entity as the budget):")

@@ -120,6 +120,9 @@ def run_one(folder: Path, variant: str, every_s: float, sleep_s: float, out: Pat
         "uniform_per_query": uniform.where.per_query.tolist(),
         "reservoir_per_query": reservoir.where.per_query.tolist(),
         "alive_share_bytes": [round(float(v), 6) for v in result.alive_share_bytes],
+        "uniform_alive_share_bytes": [round(float(v), 6) for v in uniform.alive_share_bytes],
+        "reservoir_alive_share_bytes": [round(float(v), 6)
+                                        for v in reservoir.alive_share_bytes],
         "alive_share_per_entity": alive_bytes(life, raw, queries),
         "where": result.where.accuracy, "uniform_where": uniform.where.accuracy,
         "reservoir_where": reservoir.where.accuracy,
@@ -161,6 +164,32 @@ def table(runs: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def plot(runs: list[dict[str, Any]], path: Path) -> None:
+    """Per episode: where-last-seen accuracy (10 s bins of query time) and bytes held over
+    query time, each variant."""
+    from matplotlib.figure import Figure
+
+    episodes = sorted({r["episode"] for r in runs})
+    fig = Figure(figsize=(5 * len(episodes), 7), layout="constrained")
+    axes = fig.subplots(2, len(episodes), squeeze=False, sharex="col")
+    for col, ep in enumerate(episodes):
+        acc_ax, held_ax = axes[0][col], axes[1][col]
+        for r in (r for r in runs if r["episode"] == ep):
+            t = np.array(r["query_s"])
+            pq = np.array(r["per_query"], dtype=float)
+            acc = np.divide(pq[:, 1], pq[:, 0], out=np.full(len(t), np.nan), where=pq[:, 0] > 0)
+            acc_ax.plot(t, 100 * acc, label=f"{r['variant']} ({100 * r['where']:.1f} %)")
+            held_ax.plot(t, 100 * np.array(r["alive_share_bytes"]), label=r["variant"])
+        acc_ax.set_title(ep)
+        acc_ax.set_ylabel("where-last-seen correct at t (%)")
+        held_ax.set_ylabel("bytes held at t / raw bytes recorded by t (%)")
+        held_ax.set_xlabel("query time t (s of episode)")
+        held_ax.set_yscale("log")
+        acc_ax.legend(fontsize=8)
+        held_ax.legend(fontsize=8)
+    fig.savefig(path, dpi=90)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("episodes", nargs="+", type=Path)
@@ -191,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{100 * r['reservoir_where']:.1f}), replay {r['replay_s']} s", flush=True)
             runs.append(r)
     print(table(runs))
+    if runs:
+        plot(runs, args.out / "share_vs_cap.png")
+        print(f"plot: {args.out / 'share_vs_cap.png'}")
     return 0
 
 

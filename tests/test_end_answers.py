@@ -63,6 +63,7 @@ def test_each_failure_gets_its_category() -> None:
     g = got["glimpse"]
     assert g.run_s == (10.0, 11.0) and g.run_frames == 2
     assert (g.stored, g.kept, g.evicted_showing) == (1, 0, 1)  # the eviction lost it
+    assert g.evicted_correct == 1  # frame 10 is 0.2 m from the reference frame 11
     assert g.answer_s == 5.0 and g.error_m == pytest.approx(1.2)
     assert got["missed"].outcome == "not found" and got["missed"].kept == 1
     assert got["false"].run_s is None and got["false"].reference_s == 18.0

@@ -85,6 +85,9 @@ class EndFailure:
         kept: ... it still holds at the end.
         evicted_showing: stored frames of the run in which the detector finds the object
             and which the method deleted later.
+        evicted_correct: of those, the frames whose place (raw pose) is within the
+            tolerance of the reference's: keeping any one of them would have kept the
+            answer (given the poses).
         moved_m: the robot's displacement (raw poses) between the answer frame and the
             reference frame (``None``: not found).
     """
@@ -100,6 +103,7 @@ class EndFailure:
     stored: int
     kept: int
     evicted_showing: int
+    evicted_correct: int
     moved_m: float | None
 
     def to_json(self) -> dict[str, Any]:
@@ -229,6 +233,10 @@ def diagnose(life: Q.Lifetimes, raw: Q.RawEpisode, detections: Q.FrameDetections
             else:
                 category = "glimpse"
         start = raw.start_ns
+        lost = np.flatnonzero((evicted & shows)[a:b + 1]) + a
+        ref_xy = _position(raw, int(frames[r]))
+        near = sum(float(np.hypot(*(_position(raw, int(frames[i])) - ref_xy))) <= tolerance_m
+                   for i in lost.tolist())
         out.failures.append(EndFailure(
             obj=detections.objects[k], outcome="incorrect" if outcome == 1 else "not found",
             category=category, reference_s=(int(frames[r]) - start) / _NS_PER_S,
@@ -238,7 +246,7 @@ def diagnose(life: Q.Lifetimes, raw: Q.RawEpisode, detections: Q.FrameDetections
                                             (int(frames[b]) - start) / _NS_PER_S),
             run_frames=0 if run is None else b - a + 1,
             stored=int(stored[a:b + 1].sum()), kept=int(kept[a:b + 1].sum()),
-            evicted_showing=int((evicted & shows)[a:b + 1].sum()), moved_m=moved))
+            evicted_showing=int(lost.size), evicted_correct=int(near), moved_m=moved))
     return out
 
 
