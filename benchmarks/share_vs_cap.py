@@ -184,7 +184,6 @@ def plot(runs: list[dict[str, Any]], path: Path) -> None:
         acc_ax.set_ylabel("where-last-seen correct at t (%)")
         held_ax.set_ylabel("bytes held at t / raw bytes recorded by t (%)")
         held_ax.set_xlabel("query time t (s of episode)")
-        held_ax.set_yscale("log")
         acc_ax.legend(fontsize=8)
         held_ax.legend(fontsize=8)
     fig.savefig(path, dpi=90)
