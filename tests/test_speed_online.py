@@ -100,3 +100,41 @@ def test_large_or_integer_fields_stay_on_opencv() -> None:
     both = dist.Prepared.of({"a": np.ones(2), "b": np.ones(3, np.float32)}, ("a", "b"))
     assert both.small == [1.0] * 5
 
+
+
+def _nice_of(thread_name: str) -> int:
+    import os
+    import threading
+
+    for t in threading.enumerate():
+        if t.name.startswith(thread_name) and t.native_id is not None:
+            return os.getpriority(os.PRIO_PROCESS, t.native_id)
+    raise AssertionError(f"no thread {thread_name!r} running")
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"),
+                    reason="a nice value per thread is Linux's")
+def test_consolidation_runs_at_a_lower_priority_than_the_committing_thread(
+        tmp_path: Path) -> None:
+    import os
+
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    image = np.zeros((8, 8, 3), np.uint8)
+    with Memory(tmp_path / "a.ltm") as mem:
+        for t in range(3):  # two images in one write: encoded on the pool
+            mem.commit(IMAGE_ID, t + 1, {"image": image + t})
+        mem.flush()
+        assert _nice_of("robolethe-consolidate") == min(19, own + 10)
+        assert mem.store.info(IMAGE_ID).stored == 3
+    assert os.getpriority(os.PRIO_PROCESS, 0) == own  # the caller's thread is untouched
+    with Memory(tmp_path / "b.ltm", background_niceness=0) as mem:
+        mem.commit(IMAGE_ID, 1, {"image": image})
+        mem.flush()
+        assert _nice_of("robolethe-consolidate") == own
+
+
+@pytest.mark.parametrize("bad", [-1, 20, 2.5, True, "10"])
+def test_background_niceness_is_checked(tmp_path: Path, bad: object) -> None:
+    with pytest.raises(ValueError, match="background_niceness"):
+        Memory(tmp_path / "x.ltm", background_niceness=bad)  # type: ignore[arg-type]
+    assert not (tmp_path / "x.ltm").exists() or (tmp_path / "x.ltm").stat().st_size == 0

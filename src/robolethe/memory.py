@@ -34,6 +34,7 @@ from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.policy import Policy
 from robolethe.snapshot import Snapshot, check_time, normalise_fields, spec_of
 from robolethe.store import LedgerRow, PendingWrite, SQLiteWriter
+from robolethe.store.writer import lower_thread_priority, thread_niceness
 from robolethe.timeline import nearest_of
 from robolethe.working import EntityState
 
@@ -42,6 +43,10 @@ _OUT_OF_ORDER = ("raise", "drop")
 #: writes them in one transaction: waking up for every offered snapshot costs the committing
 #: thread the GIL, and the online filters with it (issue 15). ``flush()`` cuts it short.
 _LINGER_S = 0.02
+#: Default ``background_niceness`` of :class:`Memory` (bench_core.py part 3 measures it).
+BACKGROUND_NICENESS = 10
+
+
 @dataclass
 class _Offer:
     """One snapshot that left WM: its verdict, on its way to the writer."""
@@ -73,13 +78,18 @@ class Memory:
         max_bytes: cap on the LTM file's size. Reaching it (like a full disk) stops
             consolidation with a :class:`StoreError` from the next ``commit``/``flush``; what
             was stored stays intact, and the unstored snapshots stay queryable in RAM.
+        background_niceness: the nice value the consolidation thread and its image encoders
+            run at (Linux, where a thread has its own; ignored elsewhere): writing to disk
+            yields the CPU to the threads that commit, so a frame's comparison is not held up
+            by the encoding of earlier frames. 0 keeps the committing thread's priority.
     """
 
     def __init__(self, path: str | Path, policy: str | Path | Policy = "none",
                  capacity: int = 100, capacities: Mapping[str, int] | None = None,
                  ledger: bool = True, background: bool = True,
                  on_out_of_order: str = "raise", max_pending: int = 1024,
-                 synchronous: str = "NORMAL", max_bytes: int | None = None) -> None:
+                 synchronous: str = "NORMAL", max_bytes: int | None = None,
+                 background_niceness: int = BACKGROUND_NICENESS) -> None:
         if on_out_of_order not in _OUT_OF_ORDER:
             raise ValueError(f"on_out_of_order must be one of {_OUT_OF_ORDER}")
         self.policy = Policy.load(policy)
@@ -88,6 +98,11 @@ class Memory:
                             for k, v in (capacities or {}).items()]
         self._ledger = ledger
         self._on_out_of_order = on_out_of_order
+        if isinstance(background_niceness, bool) or not isinstance(background_niceness, int) \
+                or not 0 <= background_niceness <= 19:
+            raise ValueError("background_niceness must be an integer from 0 to 19, got "
+                             f"{background_niceness!r}")
+        self._niceness = background_niceness
         from robolethe.encoders import load_decoder  # cheap: torch loads on the first recall
 
         #: The LTM's writer; this memory holds the file's writer lock until :meth:`close`.
@@ -246,6 +261,9 @@ class Memory:
     # --- consolidation -------------------------------------------------------------------
 
     def _write_loop(self) -> None:
+        if self._niceness:
+            # relative to the committing thread's own priority
+            lower_thread_priority(min(19, thread_niceness() + self._niceness))
         while True:
             item = self._queue.get()
             if item is None:

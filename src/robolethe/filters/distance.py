@@ -45,16 +45,23 @@ def _flat(value: Any) -> np.ndarray:
     return np.ascontiguousarray(arr).reshape(1, -1)
 
 
+_F64 = np.dtype(np.float64)
+_F32 = np.dtype(np.float32)
+
+
 class Prepared:
     """A snapshot's compared fields as flat views, with its squared norm once needed.
 
-    A plain slotted class: it is built once per frame on the hot path.
+    A plain slotted class: it is built once per frame on the hot path. A single small float
+    vector (a pose, a joint vector) keeps only its values as Python floats; its flat view
+    (:attr:`parts`) is made if something asks for it.
     """
 
-    __slots__ = ("parts", "size", "small", "_sq_norm")
+    __slots__ = ("_parts", "_value", "size", "small", "_sq_norm")
 
     def __init__(self, parts: tuple[np.ndarray, ...]) -> None:
-        self.parts = parts
+        self._parts: tuple[np.ndarray, ...] | None = parts
+        self._value: np.ndarray | None = None
         #: The values as Python floats, flattened, for a small float vector; else ``None``.
         self.small: list[float] | None = None
         if len(parts) == 1:  # the common case, written out: this runs once per snapshot
@@ -68,10 +75,30 @@ class Prepared:
                 self.small = [v for p in parts for v in p[0].tolist()]
         self._sq_norm: float | None = None
 
+    @property
+    def parts(self) -> tuple[np.ndarray, ...]:
+        """The compared fields, each as a flat ``(1, size)`` array."""
+        if self._parts is None:
+            assert self._value is not None
+            self._parts = (_flat(self._value),)
+        return self._parts
+
     @classmethod
     def of(cls, fields: dict[str, Any], names: Sequence[str]) -> Prepared:
         if len(names) == 1:
-            return cls((_flat(fields[names[0]]),))
+            value = fields[names[0]]
+            if (type(value) is np.ndarray and value.ndim == 1
+                    and (value.dtype is _F64 or value.dtype is _F32)
+                    and len(value) <= SMALL):
+                # A pose or a joint vector: its floats are all the comparison needs.
+                x = cls.__new__(cls)
+                x._parts = None
+                x._value = value
+                x.size = len(value)
+                x.small = value.tolist()
+                x._sq_norm = None
+                return x
+            return cls((_flat(value),))
         return cls(tuple(_flat(fields[name]) for name in names))
 
     @property
@@ -89,12 +116,10 @@ class Prepared:
 
 
 def _small_l2sqr(xs: list[float], ys: list[float]) -> float:
-    """‖x − y‖² in plain double arithmetic, left to right (the same on every Python)."""
-    total = 0.0
-    for a, b in zip(xs, ys, strict=True):
-        d = a - b
-        total += d * d
-    return total
+    """‖x − y‖², as the square of :func:`math.dist` (one C call; within an ulp or two of the
+    plain sum of squares, and the same on every platform: IEEE doubles, no SIMD order)."""
+    d = math.dist(xs, ys)
+    return d * d
 
 
 def _small_l1(xs: list[float], ys: list[float]) -> float:

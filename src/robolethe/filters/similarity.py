@@ -17,6 +17,10 @@ class SimilarityState:
     #: The last evaluated snapshot (time, prepared fields), reused if the chain keeps it, so
     #: a kept frame's squared norm is not computed twice.
     candidate: tuple[int, Prepared] | None = None
+    #: With ``fields = None``: the keys of the last snapshot seen and the compared names
+    #: derived from them (an entity's fields rarely change; recomputed when they do).
+    keys: tuple[str, ...] = ()
+    names: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -64,10 +68,19 @@ class SimilarityFilter:
             return self.fields
         return tuple(k for k, v in fields.items() if not isinstance(v, str))
 
+    def _names(self, state: SimilarityState, fields: dict[str, Any]) -> tuple[str, ...]:
+        """:meth:`field_names`, remembered per entity while its keys stay the same."""
+        if self.fields is not None:
+            return self.fields
+        keys = tuple(fields)
+        if keys != state.keys:
+            state.keys, state.names = keys, self.field_names(fields)
+        return state.names
+
     def score(self, state: SimilarityState,
               fields: dict[str, Any]) -> tuple[float | None, Prepared]:
         """Mean dissimilarity to the references (``None`` if there are none) and the prepared x."""
-        x = Prepared.of(fields, self.fields or self.field_names(fields))
+        x = Prepared.of(fields, self._names(state, fields))
         if not state.references:
             return None, x
         return mean_distance(self.distance, x, state.references), x
@@ -75,12 +88,14 @@ class SimilarityFilter:
     def evaluate(self, state: SimilarityState, time_ns: int, fields: dict[str, Any]) -> Decision:
         score, x = self.score(state, fields)
         state.candidate = (time_ns, x)
-        kept = score is None or self.d_min <= score
-        return Decision(self.mechanism, kept, score, self.d_min)
+        # tuple.__new__ is Decision(...) without the NamedTuple's Python-level __new__
+        # (this runs once per snapshot).
+        return tuple.__new__(Decision, (self.mechanism, score is None or self.d_min <= score,
+                                        score, self.d_min))
 
     def accept(self, state: SimilarityState, time_ns: int, fields: dict[str, Any]) -> None:
         if state.candidate is not None and state.candidate[0] == time_ns:
             state.references.append(state.candidate[1])
         else:
-            state.references.append(Prepared.of(fields, self.field_names(fields)))
+            state.references.append(Prepared.of(fields, self._names(state, fields)))
         state.candidate = None

@@ -18,6 +18,7 @@ import hashlib
 import json
 import os
 import sqlite3
+import sys
 import threading
 from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -652,17 +653,51 @@ def _has_content(path: Path) -> bool:
             or (wal.exists() and wal.stat().st_size > 0))
 
 
-_POOL: ThreadPoolExecutor | None = None
+# One encoding pool per thread niceness: a write from a background thread that runs at a
+# lower priority (Memory's consolidation thread) encodes at that priority too, and an
+# unprivileged thread can lower its priority but never raise it again, so pools are not shared
+# across priorities.
+_POOLS: dict[int, ThreadPoolExecutor] = {}
 _POOL_LOCK = threading.Lock()
 
 
+def thread_niceness() -> int:
+    """The calling thread's nice value (Linux schedules threads one by one; elsewhere the
+    process's, which is what every thread has there)."""
+    try:
+        return os.getpriority(os.PRIO_PROCESS, 0)
+    except (AttributeError, OSError):  # no getpriority (Windows)
+        return 0
+
+
+def lower_thread_priority(niceness: int) -> bool:
+    """Run the calling thread at ``niceness`` (higher is nicer) if it runs at less.
+
+    Only on Linux, where a nice value belongs to one thread (elsewhere it would slow the
+    whole process). Returns whether the thread now runs at ``niceness`` or nicer. Never
+    raises: a thread that cannot be re-prioritised simply keeps its priority.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        if os.getpriority(os.PRIO_PROCESS, 0) < niceness:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), niceness)
+        return True
+    except OSError:
+        return False
+
+
 def _encoder_pool() -> ThreadPoolExecutor:
-    global _POOL
+    niceness = thread_niceness()
     with _POOL_LOCK:
-        if _POOL is None:
-            _POOL = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
-                                       thread_name_prefix="robolethe-encode")
-        return _POOL
+        pool = _POOLS.get(niceness)
+        if pool is None:
+            pool = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
+                                      thread_name_prefix=f"robolethe-encode-nice{niceness}",
+                                      initializer=lower_thread_priority,
+                                      initargs=(niceness,))
+            _POOLS[niceness] = pool
+        return pool
 
 
 def open_writer(path: str | os.PathLike[str], **kwargs: Any) -> SQLiteWriter:
