@@ -11,6 +11,10 @@ a new main file), corrupt it. So every robolethe writer first takes an exclusive
   is harmless and reused.
 - It is per open file: a second writer in the same process is refused as well.
 - Readers (:func:`~robolethe.store.open_ltm`) take no lock and stay concurrent.
+- A rollback journal (``<ltm>-journal``) exists only while a writer rewrites a file outside
+  WAL mode (:meth:`~robolethe.store.SQLiteWriter.reclaim` changing the page size); one a
+  killed writer left is rolled back under this lock by the next reader or writer to open the
+  file (:func:`recover_journal`), which finds the file as it was before that rewrite.
 - Limits: ``flock`` is advisory (a program that ignores it, e.g. the ``sqlite3`` shell, is
   not stopped), and on NFS it is emulated with byte-range locks whose reliability depends on
   the server; keep live LTMs on a local file system.
@@ -20,11 +24,18 @@ from __future__ import annotations
 
 import fcntl
 import os
+import sqlite3
 from pathlib import Path
 
 from robolethe.errors import StoreError
 
 SUFFIX = "-lock"
+#: The rollback journal SQLite keeps beside a file while it rewrites it outside WAL mode.
+JOURNAL_SUFFIX = "-journal"
+
+
+class WriterLockHeld(StoreError):
+    """Another writer holds the LTM's writer lock."""
 
 
 def lock_path(ltm: str | os.PathLike[str]) -> Path:
@@ -36,8 +47,8 @@ class WriterLock:
     """An exclusive, non-blocking writer lock on one LTM path.
 
     Raises (from :meth:`acquire`):
-        StoreError: another writer holds the LTM (naming its pid where known), or the lock
-            file cannot be created.
+        WriterLockHeld: another writer holds the LTM (naming its pid where known).
+        StoreError: the lock file cannot be created.
     """
 
     def __init__(self, ltm: str | os.PathLike[str]) -> None:
@@ -69,7 +80,7 @@ class WriterLock:
                 who = f"process {holder}" if holder else "another process"
                 if holder == os.getpid():
                     who = "this process (another Memory or writer object)"
-                raise StoreError(f"{self.ltm} is open for writing by {who}; an LTM has one "
+                raise WriterLockHeld(f"{self.ltm} is open for writing by {who}; an LTM has one "
                                  "writer at a time (readers may open it with open_ltm)") from None
             except OSError as err:
                 os.close(fd)
@@ -111,6 +122,48 @@ class WriterLock:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def recover_journal(ltm: str | os.PathLike[str]) -> None:
+    """Roll back a rollback journal that a killed writer left beside an LTM.
+
+    Readers open a file read-only, and SQLite cannot roll a hot journal back through a
+    read-only connection ("attempt to write a readonly database"); so a reader first calls
+    this. With no journal, or while a writer holds the file (it is mid-rewrite, and readers
+    wait for it), it does nothing. Otherwise it takes the writer lock and opens the file
+    read-write once: SQLite restores the pages the journal saved (the file as it was when
+    the interrupted transaction began) and deletes the journal.
+
+    Raises:
+        StoreError: the journal cannot be rolled back (no write access to the file or its
+            folder, say); the file is left as it is.
+    """
+    journal = Path(str(ltm) + JOURNAL_SUFFIX)
+    try:
+        if journal.stat().st_size == 0:
+            return
+    except OSError:
+        return
+    lock = WriterLock(ltm)
+    try:
+        lock.acquire()
+    except WriterLockHeld:
+        return  # a live writer owns the journal
+    except StoreError as err:
+        raise StoreError(f"{ltm}: a write was interrupted and its rollback journal {journal} "
+                         f"must be rolled back by a writer, but the writer lock cannot be "
+                         f"taken ({err})") from err
+    try:
+        conn = sqlite3.connect(ltm, isolation_level=None)
+        try:
+            conn.execute("PRAGMA schema_version").fetchone()  # the first read rolls back
+        finally:
+            conn.close()
+    except sqlite3.Error as err:
+        raise StoreError(f"{ltm}: a write was interrupted and its rollback journal "
+                         f"{journal} cannot be rolled back: {err}") from err
+    finally:
+        lock.release()
 
 
 def _read_pid(fd: int) -> int | None:

@@ -28,6 +28,7 @@ from robolethe.snapshot import FieldSpec, Snapshot
 from robolethe.store import codec, ledger_pack, schema
 from robolethe.store.base import Decoder, DecoderFactory, EncoderRecord, EntityInfo, LedgerRow
 from robolethe.store.columns import int_columns
+from robolethe.store.lock import recover_journal
 from robolethe.timeline import nearest_of
 
 #: Config key of a referenced encoder: the SHA-256 of its shared model file's bytes.
@@ -80,6 +81,8 @@ class SQLiteReader:
             raise StoreError(f"{self.path} is a folder, not an LTM file")
         if self.path.stat().st_size == 0:
             raise NotAnLTMError(f"{self.path} is an empty file, not a robolethe LTM")
+        # A read-only connection cannot roll back the journal of a killed rewrite.
+        recover_journal(self.path)
         conn = self._conn()
         self._check_format(conn)
         self._load_entities(conn)

@@ -35,12 +35,21 @@ from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.snapshot import FieldSpec, spec_of
 from robolethe.store import codec, ledger_pack, schema
 from robolethe.store.base import DecoderFactory, LedgerRow, PendingWrite
-from robolethe.store.lock import WriterLock
+from robolethe.store.lock import JOURNAL_SUFFIX, WriterLock, recover_journal
 from robolethe.store.reader import SOURCE_SHA256, SQLiteReader
 
 _SYNCHRONOUS = ("OFF", "NORMAL", "FULL", "EXTRA")
 #: Hot ledger rows :meth:`SQLiteWriter.pack_ledger` reads at a time (rounded to chunks).
 _PACK_BATCH_ROWS = 65536
+#: A file whose data takes fewer bytes is given :data:`SMALL_PAGE_SIZE` pages by
+#: :meth:`SQLiteWriter.reclaim`; one over twice as many goes back to :data:`PAGE_SIZE`.
+SMALL_FILE_BYTES = 1 << 20
+#: SQLite's smallest page: a 40 s memory's 20 tables and indexes take 10 KB, not 80 KB.
+#: Writing a 3 KB image into such pages costs SQLite about 4x the time (0.13 ms, not 0.03),
+#: which only a small memory can ignore.
+SMALL_PAGE_SIZE = 512
+#: SQLite's default page, for every other file.
+PAGE_SIZE = 4096
 _INSERT_LEDGER = ("INSERT INTO ledger (entity, t, mechanism, score, threshold, kept, detail) "
                   "VALUES (?, ?, ?, ?, ?, ?, ?)")
 
@@ -340,6 +349,16 @@ class SQLiteWriter(SQLiteReader):
     def reclaim(self) -> None:
         """Give the space of deleted data back to the file system (the file shrinks).
 
+        The file is rewritten (``VACUUM``) without its free pages. A small memory is also
+        given small pages (:func:`page_size_for`): every table and index takes at least one
+        page, and an image takes whole pages, so 4096-byte pages made a 40 s memory 1.5x its
+        data. SQLite changes the page size only outside WAL mode: the rewrite then runs with
+        a rollback journal (``synchronous = FULL``) and the file returns to WAL mode. A kill
+        meanwhile leaves that journal; the next reader or writer rolls it back
+        (:func:`~robolethe.store.lock.recover_journal`), which gives the file as it was
+        before the rewrite (everything committed is kept). While a reader has the file open,
+        or this writer has connections in other threads, the page size stays as it is.
+
         Raises:
             StoreError: VACUUM failed (a full disk, say); what was deleted stays deleted,
                 only the space is not given back.
@@ -348,11 +367,49 @@ class SQLiteWriter(SQLiteReader):
         with self._write_lock:
             try:
                 conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
-                conn.execute("VACUUM")
-                conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+                page = conn.execute("PRAGMA page_size").fetchall()[0][0]
+                pages = conn.execute("PRAGMA page_count").fetchall()[0][0]
+                free = conn.execute("PRAGMA freelist_count").fetchall()[0][0]
+                want = page_size_for((pages - free) * page, page)
+                if want == page or not self._vacuum_to_page_size(conn, want):
+                    conn.execute("VACUUM")
+                # main. only: with a temp table (delete's), a checkpoint of every schema
+                # after a journal mode change fails with "database table is locked"
+                conn.execute("PRAGMA main.wal_checkpoint(TRUNCATE)")
             except sqlite3.Error as err:
                 raise StoreError(f"{self.path}: the forgetting is committed, but the space "
                                  f"could not be reclaimed (VACUUM failed: {err})") from err
+
+    def _vacuum_to_page_size(self, conn: sqlite3.Connection, page_size: int) -> bool:
+        """VACUUM to ``page_size`` outside WAL mode; ``False`` (nothing done) where the file
+        cannot leave WAL mode now: another connection has it open."""
+        with self._conn_lock:
+            others = [c for c in self._all_connections if c is not conn]
+        if others:
+            return False
+        timeout = conn.execute("PRAGMA busy_timeout").fetchall()[0][0]
+        conn.execute("PRAGMA busy_timeout = 0")  # a reader present: keep the page size
+        try:
+            # fetchall: a statement left unfinished would keep the file locked
+            mode = conn.execute("PRAGMA journal_mode = DELETE").fetchall()[0][0]
+        except sqlite3.OperationalError:
+            mode = "wal"
+        finally:
+            conn.execute(f"PRAGMA busy_timeout = {int(timeout)}")
+        if str(mode).lower() != "delete":
+            return False
+        try:
+            conn.execute("PRAGMA synchronous = FULL")  # a rollback journal needs it for power cuts
+            if self._max_bytes is not None:  # counted in pages: allow the smaller ones
+                conn.execute(f"PRAGMA max_page_count = {max(1, self._max_bytes // 512)}")
+            conn.execute(f"PRAGMA page_size = {int(page_size)}")
+            conn.execute("VACUUM")
+        finally:
+            self._configure(conn)  # back to WAL (waits for a reader that came meanwhile)
+            if self._max_bytes is not None:
+                now = conn.execute("PRAGMA page_size").fetchall()[0][0]
+                conn.execute(f"PRAGMA max_page_count = {max(1, self._max_bytes // now)}")
+        return True
 
     def pack_ledger(self, chunk_rows: int = ledger_pack.CHUNK_ROWS, keep_hot: int = 0
                     ) -> PackReport:
@@ -639,6 +696,18 @@ class PackReport:
     left_hot: int = 0
 
 
+def page_size_for(used_bytes: int, current: int) -> int:
+    """The page size :meth:`SQLiteWriter.reclaim` gives a file whose pages in use hold
+    ``used_bytes`` and are ``current`` bytes each: :data:`SMALL_PAGE_SIZE` under
+    :data:`SMALL_FILE_BYTES`, :data:`PAGE_SIZE` again for a small-paged file over twice that,
+    otherwise ``current`` (a file near the line does not switch back and forth)."""
+    if used_bytes < SMALL_FILE_BYTES:
+        return SMALL_PAGE_SIZE
+    if used_bytes > 2 * SMALL_FILE_BYTES and current < PAGE_SIZE:
+        return PAGE_SIZE
+    return current
+
+
 def _spec(value: Any) -> FieldSpec:
     spec = spec_of(value)
     if spec is None:  # Memory validates fields before they get here
@@ -763,6 +832,7 @@ def copy_ltm(source: str | os.PathLike[str], dest: str | os.PathLike[str]) -> No
         raise StoreError(f"{src_path}: no such LTM")
     if dst_path.exists():
         raise StoreError(f"{dst_path} exists; copy_ltm writes a new file")
+    recover_journal(src_path)  # the read-only source connection could not
     with WriterLock(dst_path):
         try:
             src = sqlite3.connect(f"file:{src_path}?mode=ro", uri=True)
@@ -777,13 +847,14 @@ def copy_ltm(source: str | os.PathLike[str], dest: str | os.PathLike[str]) -> No
 
 
 def remove_ltm(path: str | os.PathLike[str]) -> None:
-    """Delete an LTM file with its write-ahead log and shared-memory files.
+    """Delete an LTM file with its write-ahead log, shared-memory and journal files.
 
     Raises:
         StoreError: a writer holds the LTM (it is left as it is).
     """
     with WriterLock(path):
-        for suffix in ("", "-wal", "-shm"):
+        # A journal left without its file would be rolled back onto the next file there.
+        for suffix in ("", "-wal", "-shm", JOURNAL_SUFFIX):
             Path(str(path) + suffix).unlink(missing_ok=True)
 
 
