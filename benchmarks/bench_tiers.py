@@ -164,14 +164,87 @@ def with_tiers(policy: str) -> Any:
 
 def page_bytes(path: Path) -> dict[str, int]:
     """Bytes of the file's pages per table and index (SQLite's dbstat; empty without it)."""
+    return {name: row["pages_bytes"] for name, row in file_breakdown(path).items()}
+
+
+#: How :func:`file_breakdown`'s tables and indexes are grouped when printed.
+GROUPS = {"blobs": "snapshot data", "sqlite_autoindex_blobs_1": "snapshot data",
+          "snapshots": "snapshot index", "sqlite_autoindex_snapshots_1": "snapshot index",
+          "latents": "latents", "ledger": "ledger", "ledger_entity_t": "ledger",
+          "ledger_packed": "ledger", "ledger_packed_entity_t": "ledger",
+          "sqlite_sequence": "ledger", "encoders": "encoder", "sqlite_autoindex_encoders_1":
+          "encoder"}
+
+
+def file_breakdown(path: Path) -> dict[str, dict[str, int]]:
+    """Per table and index: pages, bytes of pages, payload (the bytes of its rows), unused
+    bytes; plus ``"(free pages)"`` (pages deletions left) and ``"(write-ahead log)"``."""
     con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
     try:
-        return {str(k): int(v) for k, v in
-                con.execute("SELECT name, sum(pgsize) FROM dbstat GROUP BY name")}
-    except sqlite3.Error:
-        return {}
+        page = con.execute("PRAGMA page_size").fetchall()[0][0]
+        free = con.execute("PRAGMA freelist_count").fetchall()[0][0]
+        try:
+            rows = con.execute("SELECT name, count(*), sum(pgsize), sum(payload), sum(unused) "
+                               "FROM dbstat GROUP BY name").fetchall()
+        except sqlite3.Error:
+            rows = []
     finally:
         con.close()
+    out = {str(n): {"pages": int(c), "pages_bytes": int(b), "payload": int(p),
+                    "unused": int(u)} for n, c, b, p, u in rows}
+    out["(free pages)"] = {"pages": int(free), "pages_bytes": int(free * page), "payload": 0,
+                           "unused": int(free * page)}
+    wal = Path(f"{path}-wal")
+    size = wal.stat().st_size if wal.exists() else 0
+    out["(write-ahead log)"] = {"pages": 0, "pages_bytes": size, "payload": 0, "unused": 0}
+    return out
+
+
+def breakdown_lines(path: Path, target: float) -> tuple[dict[str, Any], list[str]]:
+    """Where the file's bytes go, grouped, as shares of ``target`` (the kept raw bytes): a
+    summary and the lines to print."""
+    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    page = con.execute("PRAGMA page_size").fetchall()[0][0]
+    con.close()
+    other = "other tables (schema, entities, marks, uses)"
+    groups: dict[str, dict[str, int]] = {}
+    for name, row in file_breakdown(path).items():
+        special = name.startswith("(")
+        g = groups.setdefault(GROUPS.get(name, name if special else other),
+                              {"pages": 0, "pages_bytes": 0, "payload": 0, "trees": 0})
+        for key in ("pages", "pages_bytes", "payload"):
+            g[key] += row[key]
+        g["trees"] += int(not special)
+    size = path.stat().st_size
+    payload = sum(g["payload"] for g in groups.values())
+    trees = sum(g["trees"] for g in groups.values())
+    lines = [f"      where the bytes go ({page}-byte pages, file {size:,} bytes = "
+             f"{size / target:.3f}x of {target:,.0f}):",
+             f"        {'part':<44} {'trees':>5} {'pages':>5} {'page bytes':>10} "
+             f"{'payload':>8} {'of raw':>7}"]
+    for name, g in sorted(groups.items(), key=lambda kv: -kv[1]["pages_bytes"]):
+        lines.append(f"        {name:<44} {g['trees']:>5} {g['pages']:>5} "
+                     f"{g['pages_bytes']:>10,} {g['payload']:>8,} "
+                     f"{g['pages_bytes'] / target:>6.3f}x")
+    lines.append(f"        payload alone (the rows' bytes, no pages) {payload:,} = "
+                 f"{payload / target:.3f}x; page structure {size - payload:,} = "
+                 f"{(size - payload) / target:.3f}x ({trees} tables and indexes, at least "
+                 f"a page each: {trees * page:,})")
+    return {"page_size": page, "groups": groups, "payload": payload, "trees": trees}, lines
+
+
+def at_page_size(path: Path, page_size: int) -> int:
+    """Bytes the same file takes rewritten with ``page_size``-byte pages (a copy)."""
+    with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
+        copy = Path(tmp) / "copy.ltm"
+        src, dst = sqlite3.connect(f"file:{path}?mode=ro", uri=True), sqlite3.connect(copy)
+        src.backup(dst)
+        src.close()
+        dst.execute("PRAGMA journal_mode = DELETE")
+        dst.execute(f"PRAGMA page_size = {page_size}")
+        dst.execute("VACUUM")
+        dst.close()
+        return copy.stat().st_size
 
 
 def ledger_bytes(path: Path) -> dict[str, int]:
@@ -272,10 +345,6 @@ def small_memory(episode: Path, model_path: Path, policy: Any) -> list[dict[str,
             con = sqlite3.connect(path)
             weights = con.execute(
                 "SELECT coalesce(sum(length(weights)), 0) FROM encoders").fetchone()[0]
-            try:  # where the file's pages go (SQLite's dbstat, where compiled in)
-                pages = dict(con.execute("SELECT name, sum(pgsize) FROM dbstat GROUP BY name"))
-            except sqlite3.Error:
-                pages = {}
             con.close()
             size = path.stat().st_size
             data = stored + weights  # snapshots' blobs and latents, and the encoder
@@ -284,10 +353,14 @@ def small_memory(episode: Path, model_path: Path, policy: Any) -> list[dict[str,
                          "stored_bytes": stored, "encoder_bytes": weights, "data_bytes": data,
                          "raw_at_kept_share": target, "ratio": data / target if target else None,
                          "file_ratio": size / target if target else None,
-                         "sleep_s": seconds, "vision_kept": kept.get(CAMERA),
-                         "file_pages": pages, "ledger_before_sleep": hot,
-                         "ledger_after_sleep": packed,
+                         "file_bytes_at_4096": at_page_size(path, 4096),
+                         "sleep_s": seconds, "reclaim_s": slept.seconds.get("reclaim"),
+                         "vision_kept": kept.get(CAMERA),
+                         "file_pages": page_bytes(path), "breakdown": file_breakdown(path),
+                         "ledger_before_sleep": hot, "ledger_after_sleep": packed,
                          "pack_s": slept.seconds.get("ledger")})
+            if storage == "reference" and target:
+                rows[-1]["where"], rows[-1]["where_lines"] = breakdown_lines(path, target)
     return rows
 
 
@@ -298,6 +371,8 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--policy", default="table1-16")
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--memory-only", action="store_true",
+                        help="only part 3 (the memory after sleep), e.g. on a 512 s episode")
     parser.add_argument("--pack", type=Path, action="append", default=[], metavar="LTM",
                         help="only measure packing the ledger of a copy of LTM (repeatable)")
     args = parser.parse_args(argv)
@@ -323,7 +398,9 @@ def main(argv: list[str]) -> None:
 
         latent_dim = TrainedEncoder.load(args.encoder).latent_dim
     ltm = args.episode / "raw.ltm"
-    if ltm.exists():
+    if args.memory_only:
+        pass
+    elif ltm.exists():
         frames = episode_frames(ltm, args.frames)
         results["rendered"] = codec_table(frames, latent_dim)
         print_table(f"rendered {frames[0].shape[1]}x{frames[0].shape[0]} frames "
@@ -331,7 +408,9 @@ def main(argv: list[str]) -> None:
     else:
         print(f"\n(no episode at {args.episode}: rendered frames skipped; "
               "`robolethe simulate --duration 40 -o data/c40` makes one)")
-    if glob.glob(VISP):
+    if args.memory_only:
+        pass
+    elif glob.glob(VISP):
         frames = visp_frames(args.frames)
         results["visp"] = codec_table(frames, latent_dim)
         print_table(f"ViSP mbt/cube {frames[0].shape[1]}x{frames[0].shape[0]} mono frames "
@@ -339,7 +418,7 @@ def main(argv: list[str]) -> None:
     else:
         print("\n(visp-images-data is not installed: real frames skipped; "
               "apt-get install visp-images-data)")
-    if args.encoder is not None and ltm.exists():
+    if args.encoder is not None and ltm.exists() and not args.memory_only:
         results["latent_decisions"] = latent_decisions(ltm, args.encoder)
         print(f"\nEq. 3 with compact latents ({results['latent_decisions']['frames']} frames, "
               "decisions that differ from float32):")
@@ -348,6 +427,7 @@ def main(argv: list[str]) -> None:
                 print(f"  {key}: kept {row['kept_float32']} (float32); float16 kept "
                       f"{row['kept_float16']}, {row['changed_float16']} changed; int8 kept "
                       f"{row['kept_int8']}, {row['changed_int8']} changed")
+    if args.encoder is not None and ltm.exists():
         results["small_memory"] = (small_memory(args.episode, args.encoder, args.policy)
                                    + small_memory(args.episode, args.encoder,
                                                   with_tiers(args.policy)))
@@ -367,9 +447,22 @@ def main(argv: list[str]) -> None:
                   f"{per_row(h['hot_bytes'], h['hot_rows'])} bytes/row; after "
                   f"{p['packed_rows']:,} packed, {per_row(p['packed_bytes'], rows)} bytes/row of "
                   f"pages ({p['hot_rows']} hot); packing {r['pack_s'] or 0:.2f} s")
-            pages = sorted(r["file_pages"].items(), key=lambda kv: -kv[1])[:4]
-            if pages:
-                print("      file pages: " + ", ".join(f"{n} {b / 1e6:.2f} MB" for n, b in pages))
+            print(f"      the same file at 4096-byte pages (SQLite's default, before small "
+                  f"memories got small pages): {r['file_bytes_at_4096'] / 1e6:.3f} MB "
+                  f"({r['file_bytes_at_4096'] / r['raw_at_kept_share']:.2f}x); reclaim "
+                  f"{r['reclaim_s'] or 0:.3f} s")
+            for line in r.pop("where_lines", []):
+                print(line)
+        by = {(r["policy"], r["encoder_storage"]): r for r in results["small_memory"]}
+        plain = by.get((args.policy, "reference"))
+        tiered = next((r for (name, st), r in by.items() if st == "reference"
+                       and name != args.policy), None)
+        if plain and tiered:
+            print(f"\n  encoder by reference: file / raw bytes of the kept snapshots "
+                  f"{plain['file_ratio']:.2f}x without a tiers step, {tiered['file_ratio']:.2f}x "
+                  f"with one (target <= 1.10; at 4096-byte pages "
+                  f"{plain['file_bytes_at_4096'] / plain['raw_at_kept_share']:.2f}x and "
+                  f"{tiered['file_bytes_at_4096'] / tiered['raw_at_kept_share']:.2f}x)")
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=2))
 
