@@ -138,8 +138,9 @@ class SQLiteWriter(SQLiteReader):
 
     def _create(self, conn: sqlite3.Connection) -> None:
         try:
+            # No auto_vacuum: its pointer-map pages cost a small file more than they save,
+            # and sleep's reclaim rewrites the file anyway.
             self._configure(conn)
-            conn.execute("PRAGMA auto_vacuum = INCREMENTAL")
             with self._transaction(conn):
                 for stmt in schema.statements():
                     conn.execute(stmt)
