@@ -50,7 +50,8 @@ class CheckReport:
 
 
 def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckReport:
-    """Check an LTM; never modifies it.
+    """Check an LTM; never modifies it (except as every reader does: a rollback journal that
+    a killed rewrite left is rolled back first, :func:`~robolethe.store.lock.recover_journal`).
 
     Args:
         deep: also decode every stored blob.
