@@ -233,6 +233,10 @@ def breakdown_lines(path: Path, target: float) -> tuple[dict[str, Any], list[str
     return {"page_size": page, "groups": groups, "payload": payload, "trees": trees}, lines
 
 
+#: Page sizes each slept memory is also measured at (rewritten copies).
+PAGE_SIZES = (512, 1024, 2048, 4096)
+
+
 def at_page_size(path: Path, page_size: int) -> int:
     """Bytes the same file takes rewritten with ``page_size``-byte pages (a copy)."""
     with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
@@ -314,7 +318,9 @@ def print_pack(r: dict[str, Any]) -> None:
           f"{r['read_columns_after_s'] / r['read_columns_before_s']:.2f}x")
 
 
-def small_memory(episode: Path, model_path: Path, policy: Any) -> list[dict[str, Any]]:
+def small_memory(episode: Path, model_path: Path, policy: Any,
+                 storages: tuple[str, ...] = ("embed", "float16", "reference")
+                 ) -> list[dict[str, Any]]:
     """A 40 s episode through ``policy`` and sleep, with each way of storing the encoder."""
     from robolethe import Memory, open_ltm
     from robolethe.sim import iter_episode
@@ -330,7 +336,7 @@ def small_memory(episode: Path, model_path: Path, policy: Any) -> list[dict[str,
             for eid, snap in iter_episode(episode):
                 mem.commit(eid, snap.time_ns, snap.fields or {})
         hot = ledger_bytes(base)
-        for storage in ("embed", "float16", "reference"):
+        for storage in storages:
             path = Path(tmp) / f"{storage}.ltm"
             path.write_bytes(base.read_bytes())
             t0 = time.perf_counter()
@@ -354,6 +360,7 @@ def small_memory(episode: Path, model_path: Path, policy: Any) -> list[dict[str,
                          "raw_at_kept_share": target, "ratio": data / target if target else None,
                          "file_ratio": size / target if target else None,
                          "file_bytes_at_4096": at_page_size(path, 4096),
+                         "file_bytes_at": {ps: at_page_size(path, ps) for ps in PAGE_SIZES},
                          "sleep_s": seconds, "reclaim_s": slept.seconds.get("reclaim"),
                          "vision_kept": kept.get(CAMERA),
                          "file_pages": page_bytes(path), "breakdown": file_breakdown(path),
@@ -371,6 +378,9 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--policy", default="table1-16")
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--encoder-storage", action="append", metavar="HOW",
+                        choices=("embed", "float16", "reference"),
+                        help="part 3 with only these encoder storages (repeatable)")
     parser.add_argument("--memory-only", action="store_true",
                         help="only part 3 (the memory after sleep), e.g. on a 512 s episode")
     parser.add_argument("--pack", type=Path, action="append", default=[], metavar="LTM",
@@ -428,9 +438,11 @@ def main(argv: list[str]) -> None:
                       f"{row['kept_float16']}, {row['changed_float16']} changed; int8 kept "
                       f"{row['kept_int8']}, {row['changed_int8']} changed")
     if args.encoder is not None and ltm.exists():
-        results["small_memory"] = (small_memory(args.episode, args.encoder, args.policy)
+        storages = tuple(args.encoder_storage or ("embed", "float16", "reference"))
+        results["small_memory"] = (small_memory(args.episode, args.encoder, args.policy,
+                                                storages)
                                    + small_memory(args.episode, args.encoder,
-                                                  with_tiers(args.policy)))
+                                                  with_tiers(args.policy), storages))
         print(f"\n{args.episode.name} through {args.policy}, then sleep with encoding: stored "
               "data (snapshots + latents + encoder) against the raw bytes of the same kept "
               "snapshots (target <= 1.10); the file adds the ledger and SQLite's pages:")
@@ -450,7 +462,9 @@ def main(argv: list[str]) -> None:
             print(f"      the same file at 4096-byte pages (SQLite's default, before small "
                   f"memories got small pages): {r['file_bytes_at_4096'] / 1e6:.3f} MB "
                   f"({r['file_bytes_at_4096'] / r['raw_at_kept_share']:.2f}x); reclaim "
-                  f"{r['reclaim_s'] or 0:.3f} s")
+                  f"{r['reclaim_s'] or 0:.3f} s; at each page size: " + ", ".join(
+                      f"{ps}: {n / r['raw_at_kept_share']:.3f}x"
+                      for ps, n in r["file_bytes_at"].items()))
             for line in r.pop("where_lines", []):
                 print(line)
         by = {(r["policy"], r["encoder_storage"]): r for r in results["small_memory"]}

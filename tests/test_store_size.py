@@ -1,8 +1,9 @@
 """Where a small memory's bytes go: reclaim gives it small pages and loses nothing.
 
-A memory under 1 MiB is rewritten with 512-byte pages at the end of sleep (outside WAL mode,
-with a rollback journal); a kill during that rewrite leaves a journal that the next reader
-rolls back. The memories here are a few seconds of the synthetic stream.
+A memory under 1 MiB is rewritten with 512-byte pages at the end of sleep (under 16 MiB with
+1024-byte ones), outside WAL mode with a rollback journal; a kill during that rewrite leaves
+a journal that the next reader rolls back. The memories here are a few seconds of the
+synthetic stream.
 """
 
 from __future__ import annotations
@@ -22,8 +23,11 @@ from robolethe.policy import Policy
 from robolethe.sleep import sleep
 from robolethe.store import SQLiteWriter, copy_ltm, remove_ltm
 from robolethe.store.check import check_ltm
-from robolethe.store.writer import PAGE_SIZE, SMALL_FILE_BYTES, SMALL_PAGE_SIZE, page_size_for
+from robolethe.store.writer import PAGE_SIZE, SMALL_PAGES, page_size_for
 from robolethe.testing.synthetic import StreamConfig, generate
+
+SMALL_PAGE_SIZE = SMALL_PAGES[0][1]
+MiB = 1 << 20
 
 POLICY = Policy.from_toml("""
 name = "size-test"
@@ -69,15 +73,21 @@ def _contents(path: Path) -> dict[str, Any]:
 
 
 def test_the_page_size_rule_keeps_large_files_and_does_not_flap() -> None:
-    assert page_size_for(200_000, PAGE_SIZE) == SMALL_PAGE_SIZE
-    assert page_size_for(200_000, SMALL_PAGE_SIZE) == SMALL_PAGE_SIZE
-    # between the line and twice it, a file keeps what it has
-    between = int(1.5 * SMALL_FILE_BYTES)
-    assert page_size_for(between, SMALL_PAGE_SIZE) == SMALL_PAGE_SIZE
-    assert page_size_for(between, PAGE_SIZE) == PAGE_SIZE
-    assert page_size_for(3 * SMALL_FILE_BYTES, SMALL_PAGE_SIZE) == PAGE_SIZE
-    assert page_size_for(50 * SMALL_FILE_BYTES, PAGE_SIZE) == PAGE_SIZE
-    assert page_size_for(50 * SMALL_FILE_BYTES, 8192) == 8192  # a user's choice stays
+    assert SMALL_PAGES == ((1 * MiB, 512), (16 * MiB, 1024))
+    assert page_size_for(200_000, PAGE_SIZE) == 512
+    assert page_size_for(200_000, 512) == 512
+    assert page_size_for(4 * MiB, PAGE_SIZE) == 1024
+    assert page_size_for(4 * MiB, 512) == 1024
+    # within a factor of two of a limit, a file keeps what it has
+    assert page_size_for(int(1.5 * MiB), 512) == 512
+    assert page_size_for(int(0.7 * MiB), 1024) == 1024
+    assert page_size_for(int(0.4 * MiB), 1024) == 512
+    assert page_size_for(20 * MiB, 1024) == 1024
+    assert page_size_for(40 * MiB, 1024) == PAGE_SIZE
+    assert page_size_for(20 * MiB, PAGE_SIZE) == PAGE_SIZE
+    assert page_size_for(50 * MiB, PAGE_SIZE) == PAGE_SIZE
+    assert page_size_for(50 * MiB, 8192) == 8192  # a user's choice for a large file stays
+    assert page_size_for(200_000, 8192) == 512
 
 
 def test_sleep_gives_a_small_memory_small_pages_and_keeps_every_byte(tmp_path: Path) -> None:

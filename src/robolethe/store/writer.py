@@ -41,14 +41,15 @@ from robolethe.store.reader import SOURCE_SHA256, SQLiteReader
 _SYNCHRONOUS = ("OFF", "NORMAL", "FULL", "EXTRA")
 #: Hot ledger rows :meth:`SQLiteWriter.pack_ledger` reads at a time (rounded to chunks).
 _PACK_BATCH_ROWS = 65536
-#: A file whose data takes fewer bytes is given :data:`SMALL_PAGE_SIZE` pages by
-#: :meth:`SQLiteWriter.reclaim`; one over twice as many goes back to :data:`PAGE_SIZE`.
-SMALL_FILE_BYTES = 1 << 20
-#: SQLite's smallest page: a 40 s memory's 20 tables and indexes take 10 KB, not 80 KB.
-#: Writing a 3 KB image into such pages costs SQLite about 4x the time (0.13 ms, not 0.03),
-#: which only a small memory can ignore.
-SMALL_PAGE_SIZE = 512
-#: SQLite's default page, for every other file.
+#: Page sizes :meth:`SQLiteWriter.reclaim` gives smaller files: ``(limit, page size)``, a
+#: file whose pages in use hold fewer bytes than ``limit`` gets that page size (measured by
+#: ``benchmarks/bench_tiers.py``: every table and index takes at least a page, and a 3–6 KB
+#: image whole pages: a 40 s memory took 1.5x its 512-byte-page size at 4096-byte pages, a
+#: 4 MB one 7 % more than at 1024). Writing a 3 KB image costs SQLite about 4x the time in 512-byte
+#: pages and 2.5x in 1024-byte ones (0.13 and 0.08 ms, not 0.03), which only a small memory
+#: can ignore.
+SMALL_PAGES: tuple[tuple[int, int], ...] = ((1 << 20, 512), (16 << 20, 1024))
+#: SQLite's default page, for every larger file.
 PAGE_SIZE = 4096
 _INSERT_LEDGER = ("INSERT INTO ledger (entity, t, mechanism, score, threshold, kept, detail) "
                   "VALUES (?, ?, ?, ?, ?, ?, ?)")
@@ -699,14 +700,22 @@ class PackReport:
 
 def page_size_for(used_bytes: int, current: int) -> int:
     """The page size :meth:`SQLiteWriter.reclaim` gives a file whose pages in use hold
-    ``used_bytes`` and are ``current`` bytes each: :data:`SMALL_PAGE_SIZE` under
-    :data:`SMALL_FILE_BYTES`, :data:`PAGE_SIZE` again for a small-paged file over twice that,
-    otherwise ``current`` (a file near the line does not switch back and forth)."""
-    if used_bytes < SMALL_FILE_BYTES:
-        return SMALL_PAGE_SIZE
-    if used_bytes > 2 * SMALL_FILE_BYTES and current < PAGE_SIZE:
+    ``used_bytes`` and are ``current`` bytes each (:data:`SMALL_PAGES`, else
+    :data:`PAGE_SIZE`). A file keeps its page size while it is within a factor of two of the
+    limits (no switching back and forth near one), and a page larger than the default that
+    someone chose for a large file stays."""
+    def rule(nbytes: float) -> int:
+        for limit, size in SMALL_PAGES:
+            if nbytes < limit:
+                return size
         return PAGE_SIZE
-    return current
+
+    want = rule(used_bytes)
+    if want == PAGE_SIZE and current > PAGE_SIZE:
+        return current
+    if rule(used_bytes / 2) <= current <= rule(used_bytes * 2):
+        return current
+    return want
 
 
 def _spec(value: Any) -> FieldSpec:
