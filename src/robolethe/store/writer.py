@@ -45,9 +45,9 @@ _PACK_BATCH_ROWS = 65536
 #: file whose pages in use hold fewer bytes than ``limit`` gets that page size (measured by
 #: ``benchmarks/bench_tiers.py``: every table and index takes at least a page, and a 3–6 KB
 #: image whole pages: a 40 s memory took 1.5x its 512-byte-page size at 4096-byte pages, a
-#: 4 MB one 7 % more than at 1024). Writing a 3 KB image costs SQLite about 4x the time in 512-byte
-#: pages and 2.5x in 1024-byte ones (0.13 and 0.08 ms, not 0.03), which only a small memory
-#: can ignore.
+#: 4 MB one 7 % more than at 1024). Writing a 3 KB image costs SQLite about 4x the time in
+#: 512-byte pages and 2.5x in 1024-byte ones (0.13 and 0.08 ms, not 0.03), which only a
+#: small memory can ignore.
 SMALL_PAGES: tuple[tuple[int, int], ...] = ((1 << 20, 512), (16 << 20, 1024))
 #: SQLite's default page, for every larger file.
 PAGE_SIZE = 4096
