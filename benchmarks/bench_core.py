@@ -11,7 +11,10 @@ two things timed in this one run, so a noisy shared machine shifts both alike.
 3. Online filters over a whole episode (issue 15): replay an episode at full speed through
    the similarity rows (table1-2 MSE, table1-3 cosine, table1-6 frequency + MSE) with the
    background writer running, and print the time spent in the online filters
-   (``Memory.filter_seconds``) as a share of the episode's duration. Target: ≤ 0.2 %. The
+   (``Memory.filter_seconds``) as a share of the episode's duration, in all and for the camera
+   (``Memory.filter_seconds_by_entity``); then the same replay again reading the committing
+   thread's CPU clock (``Memory.clock = time.thread_time``): the filters' own work, without
+   the waits for a core. Target: ≤ 0.2 % (wall). The
    episode is ``$ROBOLETHE_BENCH_EPISODE``, else the rendered 512 s reference ``data/t512``
    if present, else a generated 60 s 320×240 stream (camera, joints and a pose).
 4. The offline pass (issue 15): ``robolethe sleep --policy table1-16`` and ``table1-5`` on
@@ -163,22 +166,34 @@ def _episode_stream() -> tuple[str, float, Any]:
     return "generated 60 s stream (no data/t512 here)", cfg.duration_s, generated
 
 
-def bench_online(tmp: Path) -> tuple[str, list[tuple[str, float, float, int, int]]]:
-    """Per row: (policy, filter seconds, episode share in %, snapshots offered, kept)."""
+def bench_online(tmp: Path) -> tuple[str, list[dict[str, Any]]]:
+    """Per row: the filter time (wall and CPU, in all and for the camera), the episode's
+    share, snapshots offered and kept. Each row is replayed twice: once reading the wall clock
+    around the filters (what the target is about), once the committing thread's CPU clock
+    (the same work without the waits for a core that the background writer's threads cause
+    when the replay runs faster than real time)."""
     label, duration, stream = _episode_stream()
     rows = []
     for policy in ONLINE_ROWS:
-        path = tmp / f"online-{policy}.ltm"
-        offered = 0
-        with Memory(path, policy=policy) as mem:
-            for eid, t, fields in stream():
-                mem.commit(eid, t, fields)
-                offered += 1
-            mem.flush()
-            kept = sum(mem.store.info(e).stored for e in mem.store.entities())
-            seconds = mem.filter_seconds
-        rows.append((policy, seconds, 100 * seconds / duration, offered, kept))
-        path.unlink()
+        row: dict[str, Any] = {"policy": policy}
+        for clock in ("wall", "cpu"):
+            path = tmp / f"online-{policy}.ltm"
+            offered = 0
+            with Memory(path, policy=policy) as mem:
+                if clock == "cpu":
+                    mem.clock = time.thread_time
+                for eid, t, fields in stream():
+                    mem.commit(eid, t, fields)
+                    offered += 1
+                mem.flush()
+                kept = sum(mem.store.info(e).stored for e in mem.store.entities())
+                seconds = mem.filter_seconds
+                camera = sum(s for e, s in mem.filter_seconds_by_entity().items()
+                             if str(e).startswith("Vision"))
+            path.unlink()
+            row.update({clock: seconds, f"{clock}_camera": camera, f"{clock}_share":
+                        100 * seconds / duration, "offered": offered, "kept": kept})
+        rows.append(row)
     return f"{label}, {duration:.0f} s", rows
 
 
@@ -443,15 +458,20 @@ def part_consolidation(tmp: Path) -> bool:
 def part_online(tmp: Path) -> bool:
     label, online = bench_online(tmp)
     print(f"\n3. Online filters over an episode with the background writer running: {label}")
-    print(f"{'policy':<10} {'filter s':>9} {'% of episode':>13} {'target':>7} "
-          f"{'µs/snapshot':>12} {'offered':>8} {'kept':>7}")
+    print("   wall = the wall clock around the filters (the target); cpu = the committing "
+          "thread's CPU clock (a second replay)")
+    print(f"{'policy':<10} {'wall s':>7} {'% of episode':>13} {'target':>7} {'camera':>7} "
+          f"{'cpu s':>6} {'cpu %':>6} {'camera':>7} {'µs/snapshot':>12} {'offered':>8} "
+          f"{'kept':>7}")
     ok = True
-    for policy, seconds, share, offered, kept in online:
-        good = share <= ONLINE_TARGET
+    for r in online:
+        good = r["wall_share"] <= ONLINE_TARGET
         ok &= good
-        print(f"{policy:<10} {seconds:9.3f} {share:12.3f}% {'≤' + str(ONLINE_TARGET) + '%':>7} "
-              f"{seconds / offered * 1e6:12.1f} {offered:8d} {kept:7d}"
-              f"{'' if good else '  MISS'}")
+        print(f"{r['policy']:<10} {r['wall']:7.3f} {r['wall_share']:12.3f}% "
+              f"{'≤' + str(ONLINE_TARGET) + '%':>7} {r['wall_camera']:7.3f} {r['cpu']:6.3f} "
+              f"{r['cpu_share']:5.3f}% {r['cpu_camera']:7.3f} "
+              f"{r['wall'] / r['offered'] * 1e6:12.1f} "
+              f"{r['offered']:8d} {r['kept']:7d}{'' if good else '  MISS'}")
     return ok
 
 

@@ -43,6 +43,19 @@ class MemoryID:
     entity: str | None = None
     time_ns: int | None = None
 
+    def __hash__(self) -> int:
+        # Computed once: IDs key every per-entity dict on the hot paths (commit, write).
+        # Not pickled (string hashes differ between processes): see __getstate__.
+        h: int | None = self.__dict__.get("_hash")
+        if h is None:
+            h = hash((self.memory, self.core_segment, self.provider_segment, self.entity,
+                      self.time_ns))
+            object.__setattr__(self, "_hash", h)
+        return h
+
+    def __getstate__(self) -> dict[str, object]:
+        return {k: v for k, v in self.__dict__.items() if k != "_hash"}
+
     def __post_init__(self) -> None:
         names = (self.memory, self.core_segment, self.provider_segment, self.entity)
         seen_missing = False

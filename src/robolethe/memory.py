@@ -21,7 +21,7 @@ import queue
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +43,10 @@ _OUT_OF_ORDER = ("raise", "drop")
 #: writes them in one transaction: waking up for every offered snapshot costs the committing
 #: thread the GIL, and the online filters with it (issue 15). ``flush()`` cuts it short.
 _LINGER_S = 0.02
+
+#: Snapshots decided at once by a chain that can (:mod:`robolethe.filters.batch`: frequency and
+#: similarity on a pose or joint vector): at most this many of the oldest in WM (``_leave``).
+FILTER_BLOCK = 64
 #: Default ``background_niceness`` of :class:`Memory` (bench_core.py part 3 measures it).
 BACKGROUND_NICENESS = 10
 
@@ -124,6 +128,9 @@ class Memory:
         #: Wall time, as the paper measured: reading a thread's CPU clock is a system call
         #: that costs more than a filter on some machines (50 µs in our sandbox).
         self.filter_seconds = 0.0
+        #: The clock :attr:`filter_seconds` is read with (``time.thread_time`` gives the CPU
+        #: time of the committing threads instead, without the waits for a core).
+        self.clock: Callable[[], float] = time.perf_counter
         if background:
             self._writer = threading.Thread(target=self._write_loop, name="robolethe-consolidate",
                                             daemon=True)
@@ -189,15 +196,41 @@ class Memory:
                 state.newest_ns = time_ns
                 state.wm.append((time_ns, values))
                 while len(state.wm) > state.capacity:
-                    offers.append(self._offer(state, *state.wm.popleft()))
+                    offers.append(self._leave(state))
         for offer in offers:
             self._send(offer)
 
     def _offer(self, state: EntityState, time_ns: int, fields: dict[str, Any]) -> _Offer:
         """Run a snapshot leaving WM through the filters (entity lock held)."""
-        start = time.perf_counter()
+        start = self.clock()
         kept, decisions = state.chain.decide(time_ns, fields)
-        self.filter_seconds += time.perf_counter() - start
+        spent = self.clock() - start
+        self.filter_seconds += spent
+        state.filter_seconds += spent
+        if kept:
+            state.pending[time_ns] = fields
+        return _Offer(state, time_ns, fields if kept else None, decisions, _nbytes(fields))
+
+    def _leave(self, state: EntityState) -> _Offer:
+        """The oldest WM snapshot leaves for the filters (entity lock held).
+
+        Where the chain decides blocks at once, the verdicts of the oldest ``state.block`` WM
+        snapshots are computed together when the first of them leaves: they leave WM in that
+        order whatever comes later, and the chain's verdicts depend on nothing else. WM itself
+        is unchanged: each still leaves when a commit pushes it out.
+        """
+        if not state.ahead and state.block > 1 and len(state.wm) > 1:
+            start = self.clock()
+            items = list(itertools.islice(state.wm, state.block))
+            state.ahead.extend(state.chain.decide_many([t for t, _ in items],
+                                                       [f for _, f in items]))
+            spent = self.clock() - start
+            self.filter_seconds += spent
+            state.filter_seconds += spent
+        if not state.ahead:
+            return self._offer(state, *state.wm.popleft())
+        time_ns, fields = state.wm.popleft()
+        kept, decisions = state.ahead.popleft()
         if kept:
             state.pending[time_ns] = fields
         return _Offer(state, time_ns, fields if kept else None, decisions, _nbytes(fields))
@@ -220,7 +253,7 @@ class Memory:
             states = list(self._states.values())
         for state in states:
             with state.lock:
-                offers = [self._offer(state, *state.wm.popleft()) for _ in range(len(state.wm))]
+                offers = [self._leave(state) for _ in range(len(state.wm))]
             for offer in offers:
                 self._send(offer)
         if self._background:
@@ -330,14 +363,19 @@ class Memory:
                 if o.fields is not None]
         counts: dict[MemoryID, list[int]] = {}
         rows: list[LedgerRow] = []
+        ledger = self._ledger
         for o in batch:
-            c = counts.setdefault(o.state.id, [0, 0, 0])
+            eid = o.state.id
+            c = counts.get(eid)
+            if c is None:
+                c = counts[eid] = [0, 0, 0]
             c[0] += 1
             c[1] += o.fields is not None
             c[2] += o.nbytes
-            if self._ledger:
-                rows.extend(LedgerRow(o.state.id, o.time_ns, d.mechanism, d.score, d.threshold,
-                                      d.kept) for d in o.decisions)
+            if ledger:
+                t = o.time_ns
+                rows.extend([LedgerRow(eid, t, d.mechanism, d.score, d.threshold, d.kept)
+                             for d in o.decisions])
         sizes = self.store.write(kept, rows, {k: (v[0], v[1], v[2]) for k, v in counts.items()})
         for o in batch:
             if o.fields is not None:
@@ -408,7 +446,10 @@ class Memory:
                     need))
                 for snap in reversed(history):
                     chain.prime(snap.time_ns, snap.fields or {})
-        state = EntityState(eid, self._capacity_for(eid), chain, schema, newest)
+        capacity = self._capacity_for(eid)
+        state = EntityState(eid, capacity, chain, schema, newest)
+        if chain.decides_blocks:
+            state.block = FILTER_BLOCK  # see _leave
         if chain.wants_sizes and newest is not None:
             info = self.store.info(eid)  # a reopened LTM: start from what its snapshots cost
             chain.observe_stored(info.stored, info.stored_nbytes)
@@ -423,6 +464,11 @@ class Memory:
         return best
 
     # --- queries -------------------------------------------------------------------------
+
+    def filter_seconds_by_entity(self) -> dict[MemoryID, float]:
+        """:attr:`filter_seconds` per entity (which sensor the online filters spend on)."""
+        with self._states_lock:
+            return {eid: st.filter_seconds for eid, st in self._states.items()}
 
     def entities(self) -> list[MemoryID]:
         """Entities in WM or LTM, in ID order."""

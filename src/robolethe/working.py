@@ -14,7 +14,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from robolethe.filters import FilterChain
+from robolethe.filters import Decision, FilterChain
 from robolethe.ids import MemoryID
 from robolethe.snapshot import FieldSpec
 
@@ -31,6 +31,10 @@ class EntityState:
         wm: ``(time_ns, fields)`` oldest first.
         pending: kept snapshots not yet on disk, time → fields, oldest first.
         newest_ns: the newest time committed or stored (commits must be newer).
+        block: how many of the oldest WM snapshots the chain decides at once (1: each when
+            it leaves); more than 1 where the chain decides blocks (``Memory._leave``).
+        ahead: the verdicts of the oldest ``len(ahead)`` WM snapshots, decided in a block
+            before they leave.
     """
 
     id: MemoryID
@@ -41,6 +45,10 @@ class EntityState:
     wm: deque[tuple[int, dict[str, Any]]] = field(default_factory=deque)
     pending: dict[int, dict[str, Any]] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
+    block: int = 1
+    ahead: deque[tuple[bool, list[Decision]]] = field(default_factory=deque)
+    #: Time spent in this entity's online filters (see ``Memory.filter_seconds``).
+    filter_seconds: float = 0.0
 
     def recent(self) -> list[tuple[int, dict[str, Any], str]]:
         """Pending then WM snapshots, ascending in time, tagged with their source.

@@ -8,6 +8,7 @@ from typing import Any
 
 from robolethe.errors import SnapshotError
 from robolethe.filters.base import Decision, OnlineFilter, SizeFeedback
+from robolethe.filters.batch import BlockDecider
 from robolethe.snapshot import check_finite
 
 #: The decision recorded when a policy has no online filter for an entity.
@@ -29,6 +30,8 @@ class FilterChain:
     _pairs: list[tuple[OnlineFilter, Any]] = field(init=False, repr=False, compare=False)
     # The filters that learn from stored sizes (SizeFeedback), with their states.
     _sized: list[tuple[SizeFeedback, Any]] = field(init=False, repr=False, compare=False)
+    # Decides blocks at once where the chain allows it (None: one by one).
+    _block: BlockDecider | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.filters = sorted(self.filters, key=lambda f: f.cost)
@@ -36,6 +39,7 @@ class FilterChain:
         self._pairs = list(zip(self.filters, self.states, strict=True))
         self._sized = [(f, s) for f, s in self._pairs
                        if isinstance(f, SizeFeedback) and f.wants_sizes]
+        self._block = BlockDecider.for_chain(self._pairs)
 
     def validate(self, where: str, fields: dict[str, Any]) -> None:
         """Check at commit time what the filters will need when the snapshot leaves WM.
@@ -74,6 +78,23 @@ class FilterChain:
         for f, state in self._pairs:
             f.accept(state, time_ns, fields)
         return True, decisions
+
+    @property
+    def decides_blocks(self) -> bool:
+        """Whether :meth:`decide_many` can decide a block at once (frequency and similarity
+        filters on a small float vector, :mod:`robolethe.filters.batch`); it may still fall
+        back to one by one for a block whose snapshots do not fit."""
+        return self._block is not None
+
+    def decide_many(self, times: Sequence[int], fields: Sequence[dict[str, Any]]
+                    ) -> list[tuple[bool, list[Decision]]]:
+        """:meth:`decide` for consecutive snapshots, oldest first: the same verdicts, in
+        order, computed for the whole block at once where the chain allows it."""
+        if self._block is not None and len(times) > 1:
+            verdicts = self._block.decide(times, fields)
+            if verdicts is not None:
+                return verdicts
+        return [self.decide(t, f) for t, f in zip(times, fields, strict=True)]
 
     def prime(self, time_ns: int, fields: dict[str, Any]) -> None:
         """Feed an already-kept snapshot (from a reopened LTM) into every filter's state."""

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -16,13 +16,16 @@ from robolethe.ids import MemoryID
 from robolethe.snapshot import FieldSpec
 
 
-@dataclass(frozen=True)
-class LedgerRow:
+class LedgerRow(NamedTuple):
     """One forgetting decision: which mechanism judged which snapshot, and how.
 
     A demotion down the storage tiers (mechanism ``"tier"``) keeps the snapshot: its score is
     the bytes saved, its threshold the age (s) that triggered it, and ``detail`` says what it
     did (``"image raw→lossy webp q80"``).
+
+    A NamedTuple (immutable as before): the consolidation thread builds one per decision, and
+    a frozen dataclass costs three times as much to build, time the committing thread may
+    spend waiting for the GIL (issue 15).
     """
 
     entity: MemoryID

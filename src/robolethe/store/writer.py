@@ -234,7 +234,7 @@ class SQLiteWriter(SQLiteReader):
         """
         encoded = self._encode(snapshots)
         # IDs given as text are parsed before anything is written (an invalid one: an error)
-        decisions = [(entity_id(r.entity), r) for r in ledger]
+        decisions = _with_entity_ids(ledger)
         conn = self._conn()
         with self._write_lock:
             schemas_before = dict(self._schemas)
@@ -716,6 +716,19 @@ def page_size_for(used_bytes: int, current: int) -> int:
     if rule(used_bytes / 2) <= current <= rule(used_bytes * 2):
         return current
     return want
+
+
+def _with_entity_ids(ledger: Iterable[LedgerRow]) -> list[tuple[MemoryID, LedgerRow]]:
+    """Each row with its entity as an entity ID (parsed once per run of rows that name the
+    same entity object: a batch holds thousands of decisions of a few entities)."""
+    out = []
+    last: object = None
+    eid: MemoryID | None = None
+    for r in ledger:
+        if r.entity is not last or eid is None:
+            last, eid = r.entity, entity_id(r.entity)
+        out.append((eid, r))
+    return out
 
 
 def _spec(value: Any) -> FieldSpec:

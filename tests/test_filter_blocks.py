@@ -1,0 +1,114 @@
+"""Blocks of snapshots decided at once give the verdicts the one-by-one chain gives (issue 15).
+
+:mod:`robolethe.filters.batch` vectorises the frequency and similarity filters for small float
+vectors. Each test runs the same stream through two fresh chains, one snapshot at a time and
+in blocks of varying size, and compares every decision.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robolethe import Memory
+from robolethe.filters import FilterChain, FrequencyFilter, SimilarityFilter
+from robolethe.filters.adaptive import AdaptiveSimilarityFilter
+from robolethe.testing.synthetic import JOINTS_ID, StreamConfig, generate
+
+
+def _walk(n: int, dims: int, seed: int, dtype: type = np.float64) -> list[np.ndarray]:
+    """A joint-like random walk with rests (repeats) and jumps, 10 ms apart."""
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=dims)
+    out = []
+    for i in range(n):
+        phase = (i // 40) % 3
+        if phase == 1:
+            q = q + rng.normal(scale=0.05, size=dims)
+        elif phase == 2 and rng.random() < 0.05:
+            q = q + rng.normal(scale=1.0, size=dims)
+        out.append(q.astype(dtype))
+    return out
+
+
+def _same(a: list[tuple[bool, list]], b: list[tuple[bool, list]]) -> None:
+    assert len(a) == len(b)
+    for (ka, da), (kb, db) in zip(a, b, strict=True):
+        assert ka == kb
+        assert [(d.mechanism, d.kept, d.threshold) for d in da] == \
+            [(d.mechanism, d.kept, d.threshold) for d in db]
+        for x, y in zip(da, db, strict=True):
+            if x.score is None or y.score is None:
+                assert x.score is y.score is None
+            else:
+                assert x.score == pytest.approx(y.score, rel=1e-12, abs=1e-15)
+
+
+CHAINS = {
+    "frequency": lambda: [FrequencyFilter(30)],
+    "mse n=2": lambda: [SimilarityFilter(0.003, n=2)],
+    "mae n=1": lambda: [SimilarityFilter(0.02, n=1, distance="mae")],
+    "cosine n=3": lambda: [SimilarityFilter(1e-4, n=3, distance="cosine")],
+    "freq + mse": lambda: [FrequencyFilter(50), SimilarityFilter(0.003, n=1)],
+    "freq + cosine, named field": lambda: [FrequencyFilter(20),
+                                           SimilarityFilter(1e-4, n=2, distance="cosine",
+                                                            fields=("q",))],
+}
+
+
+@pytest.mark.parametrize("name", CHAINS)
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_blocks_decide_as_one_by_one(name: str, dtype: type) -> None:
+    values = _walk(900, 7, seed=len(name), dtype=dtype)
+    times = [10_000_000 * (i + 1) for i in range(len(values))]
+    fields = [{"q": v, "label": "arm"} for v in values]
+    one, block = FilterChain(CHAINS[name]()), FilterChain(CHAINS[name]())
+    assert block.decides_blocks
+    expected = [one.decide(t, f) for t, f in zip(times, fields, strict=True)]
+    got: list = []
+    rng = np.random.default_rng(1)
+    i = 0
+    while i < len(times):
+        size = int(rng.integers(1, 70))
+        got.extend(block.decide_many(times[i:i + size], fields[i:i + size]))
+        i += size
+    _same(expected, got)
+    kept = sum(k for k, _ in expected)
+    assert 1 < kept < len(times)  # both verdicts occur
+
+
+def test_blocks_fall_back_where_they_do_not_fit() -> None:
+    big = [{"v": np.full(100, float(i % 5))} for i in range(30)]  # above SMALL: OpenCV path
+    ints = [{"v": np.arange(3, dtype=np.int32) * (i % 4)} for i in range(30)]
+    for stream in (big, ints):
+        one = FilterChain([SimilarityFilter(0.01, n=2)])
+        block = FilterChain([SimilarityFilter(0.01, n=2)])
+        times = list(range(1, 31))
+        _same([one.decide(t, f) for t, f in zip(times, stream, strict=True)],
+              block.decide_many(times, stream))
+    assert not FilterChain([AdaptiveSimilarityFilter(n=1, keep_share=0.1)]).decides_blocks
+    assert not FilterChain([]).decides_blocks
+
+
+def test_a_memory_keeps_the_same_snapshots_with_and_without_blocks(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cfg = StreamConfig(duration_s=4, width=32, height=24, noise=2.0, joints_hz=200, seed=9)
+    stream = list(generate(cfg))
+
+    def kept(path: Path) -> tuple[dict[str, list[int]], list[tuple[str, bool]]]:
+        with Memory(path, policy="table1-6") as mem:
+            for eid, t, f in stream:
+                mem.commit(eid, t, f)
+            mem.flush()
+            times = {str(e): mem.store.times(e).tolist() for e in mem.store.entities()}
+            ledger = [(r.mechanism, r.kept) for r in mem.store.ledger(JOINTS_ID)]
+        return times, ledger
+
+    fast = kept(tmp_path / "blocks.ltm")
+    monkeypatch.setattr(FilterChain, "decides_blocks", property(lambda self: False))
+    slow = kept(tmp_path / "one.ltm")
+    assert fast == slow
+    n_joints = sum(1 for e, _, _ in stream if str(e) == JOINTS_ID)
+    assert 0 < len(fast[0][JOINTS_ID]) < n_joints
