@@ -12,9 +12,13 @@ Reports, in one run:
    float16 and int8+scale: how many decisions change.
 3. With ``--encoder``: a 40 s memory recorded through ``--policy`` (default ``table1-16``)
    and slept with encoding, the encoder stored embedded, as float16 and by reference, against
-   its raw images at the same kept share (target: at most 10 % more), with the ledger's
-   bytes per decision before sleep (hot SQLite rows and their index) and after it (packed
-   chunks, format v3) and the seconds packing took.
+   its raw images at the same kept share (target: at most 10 % more), without and with a
+   tiers step, with the ledger's bytes per decision before sleep (hot SQLite rows and their
+   index) and after it (packed chunks, format v3) and the seconds packing took; for the
+   encoder by reference, where the file's bytes go (SQLite's ``dbstat`` per table and index,
+   grouped: pages, payload, share of the kept raw bytes; free pages and the write-ahead log;
+   the rows' bytes alone against the page structure), and every memory rewritten at 512 to
+   4096-byte pages. ``--memory-only`` runs only this part (e.g. ``--episode data/t512``).
 4. With ``--pack LTM``: the same ledger figures on a copy of any LTM (e.g. the 512 s memory
    of ``bench_viewer.py``): bytes per decision hot and packed, the writer's migration and the
    pack's seconds, and reading the whole ledger as columns before and after (a ratio).
@@ -23,6 +27,7 @@ Usage::
 
     .venv/bin/python benchmarks/bench_tiers.py [--episode DIR] [--encoder MODEL]
                                                [--frames N] [--json OUT] [--pack LTM]
+                                               [--memory-only] [--encoder-storage HOW]
 """
 
 from __future__ import annotations
