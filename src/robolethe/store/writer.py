@@ -353,9 +353,10 @@ class SQLiteWriter(SQLiteReader):
 
         The file is rewritten (``VACUUM``) without its free pages. A small memory is also
         given small pages (:func:`page_size_for`): every table and index takes at least one
-        page, and an image takes whole pages, so 4096-byte pages made a 40 s memory 1.5x its
-        data. SQLite changes the page size only outside WAL mode: the rewrite then runs with
-        a rollback journal (``synchronous = FULL``) and the file returns to WAL mode. A kill
+        page, and an image takes whole pages, so at 4096-byte pages a 40 s memory took 1.5x
+        the bytes it takes at 512. SQLite changes the page size only outside WAL mode: the
+        rewrite then runs with a rollback journal (``synchronous = FULL``) and the file
+        returns to WAL mode. A kill
         meanwhile leaves that journal; the next reader or writer rolls it back
         (:func:`~robolethe.store.lock.recover_journal`), which gives the file as it was
         before the rewrite (everything committed is kept). While a reader has the file open,
