@@ -99,3 +99,16 @@ def test_ground_truth_of_another_shape_is_refused() -> None:
         diagnose(life, raw, det, visible[:-1], OBJECTS)
     with pytest.raises(ValueError, match="lacks the detected objects"):
         diagnose(life, raw, det, visible, ("a", "b", "c", "d", "e", "f"))
+
+
+def test_a_memory_without_poses_fails_as_pose_not_as_glimpse() -> None:
+    raw, det, visible, life = _episode()
+    times = raw.times[POSE_ID]
+    no_pose = Q.EntityLifetime(times, np.zeros(N, bool), np.full(N, Q.NEVER, np.int64))
+    life.entities[POSE_ID] = no_pose
+    d = diagnose(life, raw, det, visible, OBJECTS)
+    got = {f.obj: f for f in d.failures}
+    assert d.correct == 0 and all(f.outcome == "not found" for f in d.failures)
+    # A kept frame shows "ok" (frame 4) and "pose" (frame 19): only the poses are missing.
+    assert got["ok"].category == "pose" and got["pose"].category == "pose"
+    assert got["glimpse"].category == "glimpse"  # frame 5 shows it, outside its last sighting

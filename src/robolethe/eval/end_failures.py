@@ -215,7 +215,7 @@ def diagnose(life: Q.Lifetimes, raw: Q.RawEpisode, detections: Q.FrameDetections
         r = ref_of[k]
         shows = found[:, k]
         answer = np.flatnonzero(kept & shows)
-        f = int(answer[-1]) if answer.size and outcome != 2 else None
+        f = int(answer[-1]) if answer.size else None
         visible = pixels[:, column[detections.objects[k]]] >= min_pixels
         run = _run_around(visible, r)
         moved = None if f is None else float(np.hypot(
@@ -226,6 +226,8 @@ def diagnose(life: Q.Lifetimes, raw: Q.RawEpisode, detections: Q.FrameDetections
             category = "false-reference" if isolated else "false-reference-run"
         else:
             a, b = run
+            # f is the kept frame that shows the object, also where the memory lacks any
+            # pose to place it (not found): the frame decides the category.
             if f is not None and a <= f <= b:
                 category = "moved" if moved is not None and moved > tolerance_m else "pose"
             elif kept[a:b + 1].any():
@@ -240,7 +242,7 @@ def diagnose(life: Q.Lifetimes, raw: Q.RawEpisode, detections: Q.FrameDetections
         out.failures.append(EndFailure(
             obj=detections.objects[k], outcome="incorrect" if outcome == 1 else "not found",
             category=category, reference_s=(int(frames[r]) - start) / _NS_PER_S,
-            answer_s=None if f is None else (int(frames[f]) - start) / _NS_PER_S,
+            answer_s=None if f is None or outcome == 2 else (int(frames[f]) - start) / _NS_PER_S,
             error_m=err,
             run_s=None if run is None else ((int(frames[a]) - start) / _NS_PER_S,
                                             (int(frames[b]) - start) / _NS_PER_S),
