@@ -57,6 +57,9 @@ from robolethe.sim.episode import load_ground_truth  # noqa: E402
 #: Caps of the curve: 0.25, 0.5, 1, 2, 5 % of the raw bytes.
 DEFAULT_CAPS = (0.0025, 0.005, 0.01, 0.02, 0.05)
 NO_TIERS = "none"
+#: Points without tiers copied from an ``experiment --curves`` run (``--judged``).
+JUDGED = "none (judged run)"
+VISION = "Vision/ImageRGB/head_camera/rgb"
 LOSSY_MISSED = "lossy-missed"
 
 
@@ -171,6 +174,49 @@ def run_point(folder: Path, share: float, fill: float, variant: str, every_s: fl
     }
 
 
+def judged_points(path: Path, episodes: Sequence[str], caps: Sequence[float],
+                  fill: float) -> list[dict[str, Any]]:
+    """``budget fill=C`` points of an ``experiment --curves`` run (its ``results.json``) in
+    this script's form: uniform at the same bytes as that run measured it, reservoir
+    interpolated on that run's reservoir curve (log bytes), no failure categories."""
+    doc = json.loads(path.read_text())
+    family = f"budget fill={fill:g}"
+    raw_frames = {e["name"]: e["raw_snapshots"][VISION] for e in doc["episodes"]}
+    out = []
+    for ep in episodes:
+        res = sorted((q["share_bytes"], q["metrics"]["where"], q["metrics"]["end"])
+                     for q in doc["points"] if q["episode"] == ep and q["family"] == "reservoir")
+        for q in doc["points"]:
+            if q["episode"] != ep or q["family"] != family:
+                continue
+            share = float(q["params"]["share"])
+            if not any(math.isclose(share, c) for c in caps):
+                continue
+            x = math.log(q["share_bytes"])
+
+            def at(i: int, x: float = x, res: list[tuple[float, float, float]] = res
+                   ) -> float:
+                if not res or not math.log(res[0][0]) <= x <= math.log(res[-1][0]):
+                    return math.nan
+                return float(np.interp(x, [math.log(r[0]) for r in res], [r[i] for r in res]))
+
+            uni = q["uniform_same_bytes"]["metrics"]
+            vision = q["share_snapshots_per_entity"].get(VISION, 0.0)
+            frames = round(vision * raw_frames[ep])
+            out.append({
+                "episode": ep, "dir": None, "variant": JUDGED, "cap": share, "fill": fill,
+                "every_s": None, "sleep_every_s": None, "policy": None,
+                "kept_share_bytes": q["share_bytes"], "kept_share_snapshots": q["share_snapshots"],
+                "frames_kept": frames, "frames_raw": -1, "frames_lossy": 0, "vision_bytes": -1,
+                "uniform_frames": -1, "where": q["metrics"]["where"], "where_uniform": uni["where"],
+                "where_reservoir": at(1), "end": q["metrics"]["end"],
+                "end_uniform": uni["end"], "end_reservoir": at(2),
+                "end_asked": q["end"]["queries"], "end_correct": q["end"]["correct"],
+                "end_categories": {}, "end_failures": [],
+                "timings_s": {"wall_s": q["wall"]["lifetimes_s"]}})
+    return out
+
+
 def _pct(x: float | None) -> str:
     return "–" if x is None or not math.isfinite(x) else f"{100 * x:.1f} %"
 
@@ -204,6 +250,8 @@ def report(points: list[dict[str, Any]], out: Path) -> str:
               "| episode | cap | tiers | correct | " + " | ".join(cats) + " |",
               "|" + "---|" * (4 + len(cats))]
     for p in points:
+        if p["variant"] == JUDGED:  # that run did not diagnose its failures
+            continue
         c = p["end_categories"]
         lines.append(f"| {p['episode']} | {100 * p['cap']:g} % | {p['variant']} | "
                      f"{p['end_correct']}/{p['end_asked']} | "
@@ -239,18 +287,20 @@ def _plots(points: list[dict[str, Any]], out: Path) -> None:
         fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
         for ax, metric, title in ((axes[0], "where", "where-last-seen, queries every 10 s"),
                                   (axes[1], "end", "end of episode")):
-            variants = sorted({p["variant"] for p in ps}, key=lambda v: (v != NO_TIERS, v))
+            variants = sorted({p["variant"] for p in ps},
+                              key=lambda v: (v not in (NO_TIERS, JUDGED), v))
             for v in variants:
                 vs = sorted((p for p in ps if p["variant"] == v), key=lambda p: p["cap"])
                 x = [100 * p["kept_share_bytes"] for p in vs]
-                label = "budget fill=4" + ("" if v == NO_TIERS else f" + tiers {v}")
+                label = {NO_TIERS: "budget fill=4", JUDGED: "budget fill=4 (judged run)"}.get(
+                    v, f"budget fill=4 + tiers {v}")
                 line, = ax.plot(x, [100 * p[metric] for p in vs], "o-", label=label)
                 ax.plot(x, [100 * p[f"{metric}_uniform"] for p in vs], "x:",
                         color=line.get_color(), alpha=0.6,
-                        label=f"uniform at its bytes ({'no tiers' if v == NO_TIERS else v})")
+                        label=f"uniform at its bytes ({v})")
                 ax.plot(x, [100 * p[f"{metric}_reservoir"] for p in vs], "+--",
                         color=line.get_color(), alpha=0.4,
-                        label=f"reservoir at its bytes ({'no tiers' if v == NO_TIERS else v})")
+                        label=f"reservoir at its bytes ({v})")
             ax.set_xscale("log")
             ax.set_xlabel("kept bytes at the end (% of raw)")
             ax.set_ylabel("% correct")
@@ -278,6 +328,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--reservoir-draws", type=int, default=5)
     p.add_argument("-o", "--out", type=Path, default=Path("reports/tiers_curve"))
     p.add_argument("--force", action="store_true", help="rerun saved runs")
+    p.add_argument("--judged", type=Path, default=None,
+                   help="also show the budget fill=C points of this `experiment --curves` "
+                        "results.json (without tiers) for the episodes saved here")
     p.add_argument("-q", "--quiet", action="store_true")
     args = p.parse_args(argv)
     variants = list(args.tiers or ["webp:75:10"])
@@ -304,6 +357,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                       f"{point['end_asked']} {dict(point['end_categories'])}; "
                       f"{point['timings_s']['wall_s']:.0f} s", flush=True)
     points = [json.loads(f.read_text()) for f in sorted(runs.glob("*.json"))]
+    if args.judged is not None and points:
+        points += judged_points(args.judged, sorted({q["episode"] for q in points}),
+                                args.caps, args.fill)
     if points:
         print(report(points, args.out))
     return 0
