@@ -91,13 +91,33 @@ def tiers_table(codec: str, quality: int, lossy_after_s: float | None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def cap_policy(raw: Q.RawEpisode, share: float, fill: float, variant: str) -> Policy:
+def split_caps(raw: Q.RawEpisode, share: float, pose_share: float | None) -> dict[str, int]:
+    """:func:`~robolethe.eval.curves.share_caps`, or with ``pose_share``: the global pose's
+    cap ``pose_share`` of its raw bytes and the camera's cap smaller by the difference (the
+    whole memory's cap unchanged)."""
+    caps = C.share_caps(raw, share)
+    if pose_share is None:
+        return caps
+    pose = max(1, round(pose_share * raw.nbytes[raw.pose_id]))
+    caps[raw.vision_id] -= pose - caps[raw.pose_id]
+    caps[raw.pose_id] = pose
+    if caps[raw.vision_id] < 1:
+        raise SystemExit(f"error: a pose cap of {100 * pose_share:g} % leaves the camera "
+                         "nothing")
+    return caps
+
+
+def cap_policy(raw: Q.RawEpisode, share: float, fill: float, variant: str,
+               pose_share: float | None = None) -> Policy:
     """``budget fill=C`` at ``share`` (as the judged curves run it), with the variant's tiers
-    step in every camera rule (``variant`` ``none``: as it is)."""
+    step in every camera rule (``variant`` ``none``: as it is); ``pose_share``: see
+    :func:`split_caps`."""
     name = f"budget-fill{fill:g}-{100 * share:g}pct" + ("" if variant == NO_TIERS
                                                          else f"-tiers-{variant}")
-    base = C.fill_policy(C.share_caps(raw, share), min(1.0, fill * share), C.fill_rates(raw),
-                         name=name.replace(":", "-"))
+    if pose_share is not None:
+        name += f"-pose{100 * pose_share:g}pct"
+    base = C.fill_policy(split_caps(raw, share, pose_share), min(1.0, fill * share),
+                         C.fill_rates(raw), name=name.replace(":", "-"))
     if variant == NO_TIERS:
         return base
     table = tiers_table(*parse_variant(variant))
@@ -128,9 +148,10 @@ def _lossy_missed(ev: Evaluation, failure: Any) -> bool:
 
 
 def run_point(folder: Path, share: float, fill: float, variant: str, every_s: float,
-              sleep_every_s: float, draws: int, quiet: bool) -> dict[str, Any]:
+              sleep_every_s: float, draws: int, quiet: bool,
+              pose_share: float | None = None) -> dict[str, Any]:
     raw = Q.load_raw(folder)
-    pol = cap_policy(raw, share, fill, variant)
+    pol = cap_policy(raw, share, fill, variant, pose_share)
     t0 = time.perf_counter()
     ev = run_evaluation(folder, pol, every_s=every_s, sleep_every_s=sleep_every_s,
                         reservoir_draws=draws, progress=not quiet)
@@ -154,7 +175,9 @@ def run_point(folder: Path, share: float, fill: float, variant: str, every_s: fl
     lossy = 0 if life.rebuilt is None else int((vision.kept
                                                 & (life.rebuilt.since != Q.NEVER)).sum())
     return {
-        "episode": folder.name, "dir": str(folder), "variant": variant, "cap": share,
+        "episode": folder.name, "dir": str(folder),
+        "variant": variant + ("" if pose_share is None else f" pose {100 * pose_share:g} %"),
+        "cap": share, "pose_share": pose_share,
         "fill": fill, "every_s": every_s, "sleep_every_s": sleep_every_s,
         "policy": pol.text,
         "kept_share_bytes": ev.result.share_bytes,
@@ -323,6 +346,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-baseline", action="store_true",
                    help="skip the runs without tiers")
     p.add_argument("--fill", type=float, default=4.0)
+    p.add_argument("--pose-cap", type=float, default=None,
+                   help="the global pose's cap, %% of its raw bytes (the camera's cap smaller "
+                        "by the difference; default: the cap's share, as the recording splits)")
     p.add_argument("--every", type=float, default=10.0)
     p.add_argument("--sleep-every", type=float, default=C.BUDGET_SLEEP_S)
     p.add_argument("--reservoir-draws", type=int, default=5)
@@ -343,11 +369,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     for folder in args.episodes:
         for share in args.caps:
             for v in variants:
-                path = runs / f"{folder.name}--{v.replace(':', '-')}--{100 * share:g}.json"
+                pose = "" if args.pose_cap is None else f"-pose{args.pose_cap:g}"
+                path = runs / f"{folder.name}--{v.replace(':', '-')}{pose}--{100 * share:g}.json"
                 if path.is_file() and not args.force:
                     continue
                 point = run_point(folder, share, args.fill, v, args.every, args.sleep_every,
-                                  args.reservoir_draws, args.quiet)
+                                  args.reservoir_draws, args.quiet,
+                                  None if args.pose_cap is None else args.pose_cap / 100)
                 path.write_text(json.dumps(point, indent=1))
                 print(f"{folder.name} cap {100 * share:g} % tiers {v}: kept "
                       f"{100 * point['kept_share_bytes']:.3f} %, {point['frames_kept']} frames "
