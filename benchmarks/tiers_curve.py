@@ -304,6 +304,7 @@ def _plots(points: list[dict[str, Any]], out: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     for episode in sorted({p["episode"] for p in points}):
         ps = [p for p in points if p["episode"] == episode]
@@ -325,6 +326,9 @@ def _plots(points: list[dict[str, Any]], out: Path) -> None:
                         color=line.get_color(), alpha=0.4,
                         label=f"reservoir at its bytes ({v})")
             ax.set_xscale("log")
+            ticks = sorted({100 * p["cap"] for p in ps})
+            ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.set_xlabel("kept bytes at the end (% of raw)")
             ax.set_ylabel("% correct")
             ax.set_title(f"{episode}: {title}")
