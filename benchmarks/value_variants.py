@@ -4,7 +4,10 @@ episodes, then measured on held-out ones.
 Each variant changes one term of :mod:`robolethe.filters.value` for the duration of its
 runs (patched here, so the variants run from one checkout side by side):
 
-- ``base``: the value as shipped.
+- ``base``: the value as shipped (since 2026-12-15 it is ``newer+powerlaw`` below, so those
+  two change nothing on top of it).
+- ``old``: the value shipped before: redundancy against the nearer of both kept neighbours
+  and Eq. 2's normalised exponential age weight (newest e times the oldest).
 - ``newer``: redundancy against the *next* kept snapshot only (the previous one for the
   newest): of two similar views the newer stays, since the newer answers "where did I last
   see it?" (the shipped ``min`` of both sides lets either go).
@@ -85,6 +88,27 @@ def _age_powerlaw(times_ns: np.ndarray) -> np.ndarray:
     return out
 
 
+def _value_min(self: Any, i: int) -> float:
+    p, n = self.prev[i], self.next[i]
+    before = self.d_next[p] if p >= 0 else None
+    after = self.d_next[i]
+    near_sides = [d for d in (before, after) if d is not None]
+    if not near_sides:
+        return float("inf")
+    t = self.times
+    hole = (t[n] - t[p]) if p >= 0 and n >= 0 else 2 * abs(t[n if n >= 0 else p] - t[i])
+    return float((V.EPSILON + min(near_sides) / self.scale) * (hole / self.spacing)
+                 * self.weight[i])
+
+
+def _age_exponential(times_ns: np.ndarray) -> np.ndarray:
+    t = np.asarray(times_ns, dtype=np.float64)
+    if t.size < 2 or t[-1] <= t[0]:
+        return np.full(t.size, np.e)
+    out: np.ndarray = np.exp((t - t[0]) / (t[-1] - t[0]))
+    return out
+
+
 @contextlib.contextmanager
 def variant(name: str) -> Iterator[None]:
     """Patch the value term ``name`` changes, restore it afterwards."""
@@ -97,6 +121,9 @@ def variant(name: str) -> Iterator[None]:
                 evict.thumbnail = _thumbnail_colour
             elif part == "powerlaw":
                 V.age_weights = _age_powerlaw
+            elif part == "old":
+                evict._Entity.value = _value_min  # type: ignore[method-assign]
+                V.age_weights = _age_exponential
             elif part != "base":
                 raise SystemExit(f"error: unknown variant {part!r}")
         yield

@@ -237,11 +237,11 @@ def test_a_run_of_identical_states_is_evicted_before_distinct_ones(tmp_path):
     sleep(path, _policy(f"bytes = {sizes.sum() - sizes[10:30].sum()}"), progress=False)
     with open_ltm(path) as m:
         kept = (m.times(POSE) // (100 * MS)).tolist()
-    # The run of 21 equal states (10 … 30) lost 20; every distinct state stays. Which one of
-    # the run stays is the gap weight's choice: the one that leaves the smallest holes in
-    # time (near the run's middle), not its oldest or newest.
+    # The run of 21 equal states (10 … 30) lost 20; every distinct state stays. The newest of
+    # the run stays: redundancy is measured against the newer kept neighbour, and only the
+    # run's last state differs from the one after it (the newest view answers "last seen").
     run_kept = [t for t in kept if 10 <= t <= 30]
-    assert len(run_kept) == 1 and 10 < run_kept[0] < 30
+    assert run_kept == [30]
     assert [t for t in kept if not 10 <= t <= 30] == [*range(10), *range(31, n)]
 
 
@@ -273,18 +273,23 @@ def test_recalled_snapshots_survive_over_equal_unrecalled_ones(tmp_path):
     path = tmp_path / "m.ltm"
     rng = np.random.default_rng(3)
     states = rng.normal(size=(20, 3)) * 2
-    _vectors_ltm(path, POSE, np.repeat(states, 2, axis=0))  # each state twice: pairs
+    _vectors_ltm(path, POSE, np.repeat(states, 3, axis=0))  # each state three times
     times, sizes = _sizes(path, POSE)
-    # In each pair, recall the *older* one (it has the lower age weight).
-    recalled = times[0::2][:-1]
+    # In each triple the newest differs from what follows and stays; the two older ones are
+    # equally redundant (a newer equal one is kept). Recall the oldest (the lower age weight).
+    recalled = times[0::3]
     with SQLiteWriter(path, create=False) as store:
         store.record_uses([(store.entities()[0], int(t), int(times[-1])) for t in recalled])
+    # Ten to go: with the power-law age weight the oldest go first, and a recall doubles a
+    # snapshot's value, so among the early triples the middle ones go and not the recalled.
     per = int(sizes.max())
-    sleep(path, _policy(f"bytes = {len(times) // 2 * per + per // 2}"), progress=False)
+    assert (sizes == per).all()
+    sleep(path, _policy(f"bytes = {(len(times) - 10) * per}"), progress=False)
     with open_ltm(path) as m:
         kept = set(m.times(POSE).tolist())
     assert set(recalled.tolist()) <= kept
-    assert not kept & set(times[1::2][:-1].tolist())  # their unrecalled twins went
+    assert set(times[2::3].tolist()) <= kept  # the newest of each triple
+    assert set(times) - kept == set(times[1::3][:10].tolist())  # the ten oldest middle ones
 
 
 def test_value_is_redundancy_times_age_times_use():
@@ -296,12 +301,16 @@ def test_value_is_redundancy_times_age_times_use():
     m = d.mean()
     assert v.scale == m
     age = age_weights(times)
-    assert age[0] == 1.0 and age[-1] == pytest.approx(np.e)
-    # x_2 sits between distances 1 (before) and 4 (after): the smaller counts; used twice.
-    assert v.value(2, 1.0, 4.0) == pytest.approx((EPSILON + 1 / m) * age[2] * 3)
+    # ACT-R's power law, ages from the newest plus one spacing (10 ms), the oldest 1
+    assert age.tolist() == pytest.approx([(50 / (50 - 10 * i)) ** 0.5 for i in range(5)])
+    assert age[0] == 1.0 and age[-1] == pytest.approx(5 ** 0.5)
+    # x_2 sits between distances 1 (before) and 4 (after): the newer side counts; used twice.
+    assert v.value(2, 1.0, 4.0) == pytest.approx((EPSILON + 4 / m) * age[2] * 3)
     assert v.value(0, None, 0.0) == pytest.approx(EPSILON * 1.0)
+    assert v.value(4, 0.0, None) == pytest.approx(EPSILON * age[4])  # the newest: the older side
     assert v.value(4, None, None) == float("inf")  # the last one left
     assert v.terms(2, 1.0, 4.0)["use_weight"] == 3.0
+    assert v.terms(2, 1.0, 4.0)["redundancy"] == pytest.approx(EPSILON + 4 / m)
     cos = EntityValues(times[:3], np.array([[1.0, 0], [1.0, 0], [0, 1.0]]), "cosine")
     assert cos.consecutive() == pytest.approx([0.0, 1.0])
     assert cos.distance(0, 2) == pytest.approx(1.0)

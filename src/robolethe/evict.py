@@ -371,12 +371,10 @@ class _Entity:
         p, n = self.prev[i], self.next[i]
         before = self.d_next[p] if p >= 0 else None
         after = self.d_next[i]
-        if before is None:
-            if after is None:
-                return float("inf")
-            near = after
-        else:
-            near = before if after is None or before <= after else after
+        # the newer kept neighbour (filters/value.py): the older one only for the newest
+        near = after if after is not None else before
+        if near is None:
+            return float("inf")
         # The hole evicting it opens (twice the one side at either end), over Δ̄, to the γ.
         t = self.times
         hole = (t[n] - t[p]) if p >= 0 and n >= 0 else 2 * abs(t[n if n >= 0 else p] - t[i])

@@ -5,9 +5,9 @@ and after ``x`` that are still kept::
 
     value(x)      = redundancy(x) · gap_weight(x) · age_weight(x) · use_weight(x)
 
-    redundancy(x) = ε + min(D(x⁻, x), D(x, x⁺)) / m        (one side only at either end)
+    redundancy(x) = ε + D(x, x⁺) / m              (D(x⁻, x) for the newest, which has no x⁺)
     gap_weight(x) = ((t(x⁺) − t(x⁻)) / Δ̄)^γ                 (twice the one side at an end)
-    age_weight(x) = e^((t(x) − t_first) / (t_last − t_first))      in [1, e]
+    age_weight(x) = ((T + Δ̄) / (t_last − t(x) + Δ̄))^d        in [1, ≈ √n], d = 0.5
     use_weight(x) = 1 + (number of recorded recalls of x)
 
 - ``D`` is the cosine distance of the latent vectors (Eq. 3's D_C) where the entity's
@@ -17,12 +17,20 @@ and after ``x`` that are still kept::
   its numeric fields as one vector, standardised per dimension over the entity's timeline
   (:func:`robolethe.filters.latent.standardise`), at most :data:`MAX_DIMS` evenly spaced
   dimensions of it.
-- ``min``: a snapshot is redundant as soon as *one* neighbour repeats it; the mean of the
-  two would rate the last frame of a run of duplicates as half as novel as the next scene.
+- Redundancy against the *newer* kept neighbour: x is redundant when a later kept snapshot
+  repeats it, so of a run of similar views the newest stays, the one that answers "where
+  did I last see it?"; the last view before a change stays too, since what follows it
+  differs. (Until 2026-12-15 it was ``min(D(x⁻, x), D(x, x⁺))``, redundant as soon as either
+  neighbour repeats x, which let either end of a run go. Measured with ``budget fill=4``,
+  the change chosen on the training episodes ep1–ep3 with the age weight below: end-of-episode
+  answers at a 1 % cap 84 of 120 instead of 77, where-last-seen 74.9 % instead of 71.8 %; on
+  the held-out s41-23 15 of 23 instead of 10 and 79.3 % instead of 71.9 %, on g42 25 of 40
+  instead of 24 and 61.5 % instead of 60.2 %; ``benchmarks/value_variants.py``.)
 - ``m`` normalises: the entity's mean distance between consecutive stored snapshots when
-  the pass begins (1 where every distance is 0), so ``redundancy − ε`` is x's nearer gap
-  over the entity's mean gap: 1 is "as much change as this entity's average snapshot",
-  whatever its distance or modality, and values of entities under one budget compare.
+  the pass begins (1 where every distance is 0), so ``redundancy − ε`` is x's change to its
+  newer neighbour over the entity's mean change: 1 is "as much change as this entity's
+  average snapshot", whatever its distance or modality, and values of entities under one
+  budget compare.
   ``m`` is fixed for the pass: values after evictions keep its scale. Not the median: a
   robot rests about as often as it moves, so the median falls on the sensor-noise floor and
   motion rates 10³–10⁴ times "typical", by a factor that depends on each sensor's noise
@@ -36,9 +44,13 @@ and after ``x`` that are still kept::
   frame differs from the next): measured on the training episodes c40, c40b, ev60, a capacity
   budget at 5 % then answered fewer where-last-seen queries than the same budget spent
   online at a fixed rate.
-- ``age_weight`` is the paper's normalised exponential decay (Eq. 2 as in
-  :class:`~robolethe.filters.decay.DecayFilter`, ``mode = "normalized"``) over the entity's
-  stored span: the oldest weigh 1, the newest e (a single instant weighs e).
+- ``age_weight`` is ACT-R's power-law recency (the decay half of its base-level activation,
+  t^−d with d = :data:`AGE_DECAY`), with ages measured from the newest stored snapshot and
+  shifted by one mean spacing Δ̄ so the newest is finite; normalised so the oldest weighs 1
+  (``T`` = t_last − t_first, the stored span): the newest of n evenly spaced snapshots
+  weighs about √n. A power law keeps the recent past much denser than the far past over a
+  long life, where the paper's normalised exponential (Eq. 2, the weight until 2026-12-15)
+  weighed the newest only e times the oldest whatever the span.
 - ``use_weight`` is the frequency half of ACT-R's base-level activation: each recorded recall
   (:meth:`~robolethe.store.SQLiteWriter.record_uses`) adds one. Recency is the age weight's.
 
@@ -54,7 +66,6 @@ from typing import Any
 import cv2
 import numpy as np
 
-from robolethe.filters.decay import DecayFilter
 from robolethe.filters.distance import cosine_distance
 from robolethe.filters.latent import standardise
 
@@ -67,7 +78,8 @@ THUMBNAIL = (16, 12)
 #: Raw vectors longer than this are sampled at evenly spaced dimensions (a cheap feature).
 MAX_DIMS = 1024
 
-_AGE = DecayFilter(a_min=0.0)  # normalised exponential, e^(−Δt) in [1, e]
+#: d of the power-law age weight (ACT-R's customary decay).
+AGE_DECAY = 0.5
 
 
 def thumbnail(image: np.ndarray) -> np.ndarray:
@@ -102,8 +114,15 @@ def raw_feature(vectors: np.ndarray) -> np.ndarray:
 
 
 def age_weights(times_ns: np.ndarray) -> np.ndarray:
-    """``e^((t − t_first) / (t_last − t_first))`` per stored time (ascending), in [1, e]."""
-    return _AGE.activation(np.asarray(times_ns, dtype=np.int64))
+    """``((T + Δ̄) / (t_last − t + Δ̄))^d`` per stored time (ascending): 1 for the oldest,
+    about √n for the newest of n evenly spaced ones; all 1 for a single instant."""
+    t = np.asarray(times_ns, dtype=np.float64)
+    if t.size < 2 or t[-1] <= t[0]:
+        return np.ones(t.size)
+    span = t[-1] - t[0]
+    step = span / (t.size - 1)
+    out: np.ndarray = ((span + step) / (t[-1] - t + step)) ** AGE_DECAY
+    return out
 
 
 def use_weights(times_ns: np.ndarray, uses: Mapping[int, Sequence[int]]) -> np.ndarray:
@@ -200,20 +219,21 @@ class EntityValues:
     def value(self, i: int, before: float | None, after: float | None,
               hole_ns: float | None = None) -> float:
         """``value(x_i)`` from its distances to the kept neighbours before and after (``None``
-        where it has none on that side; with neither, it is the only one left: ``inf``) and
+        where it has none on that side; the one after counts, the one before only for the
+        newest; with neither, it is the only one left: ``inf``) and
         the hole its eviction opens (``None``: a gap weight of 1)."""
-        near = [d for d in (before, after) if d is not None]
-        if not near:
+        near = after if after is not None else before
+        if near is None:
             return float("inf")
-        redundancy = EPSILON + min(near) / self.scale
+        redundancy = EPSILON + near / self.scale
         gap = 1.0 if hole_ns is None else self.gap_weight(hole_ns)
         return float(redundancy * gap * (self.age[i] * self.use[i]))
 
     def terms(self, i: int, before: float | None, after: float | None,
               hole_ns: float | None = None) -> dict[str, Any]:
         """The factors of ``value(x_i)``, for explanations and tests."""
-        near = [d for d in (before, after) if d is not None]
-        return {"redundancy": EPSILON + min(near) / self.scale if near else float("inf"),
+        near = after if after is not None else before
+        return {"redundancy": EPSILON + near / self.scale if near is not None else float("inf"),
                 "gap_weight": 1.0 if hole_ns is None else self.gap_weight(hole_ns),
                 "age_weight": float(self.age[i]), "use_weight": float(self.use[i]),
                 "value": self.value(i, before, after, hole_ns)}
