@@ -21,7 +21,7 @@ Tiers variants are written ``CODEC:QUALITY:LOSSY_AFTER_S`` (``webp:75:10``; ``LO
 Run (one at a time on a shared machine; a 512 s episode takes 30-120 s per run)::
 
     nice -n 19 .venv/bin/python benchmarks/tiers_curve.py data/episodes/ep1 \\
-        --tiers webp:75:10 --tiers webp:90:10 -o reports/tiers_curve
+        --tiers webp:90:never --tiers webp:90:10 -o reports/tiers_curve
 
 Each run is saved as ``OUT/runs/EPISODE--VARIANT--CAP.json`` and reused by a later call (so a
 session can add episodes, caps or variants; ``--force`` reruns). Every call then writes
@@ -346,7 +346,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                    default=list(DEFAULT_CAPS), help="caps in %% of the raw bytes: 0.25,0.5,1")
     p.add_argument("--tiers", action="append", type=str, default=None,
                    help="a tiers variant CODEC:QUALITY:LOSSY_AFTER_S (repeat); "
-                        "default webp:75:10")
+                        "default webp:90:never, the one chosen on ep1-ep3 (README Storage tiers)")
     p.add_argument("--no-baseline", action="store_true",
                    help="skip the runs without tiers")
     p.add_argument("--fill", type=float, default=4.0)
@@ -363,7 +363,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "results.json (without tiers) for the episodes saved here")
     p.add_argument("-q", "--quiet", action="store_true")
     args = p.parse_args(argv)
-    variants = list(args.tiers or ["webp:75:10"])
+    variants = list(args.tiers or ["webp:90:never"])
     for v in variants:
         parse_variant(v)
     if not args.no_baseline:
