@@ -433,3 +433,41 @@ def test_a_method_that_stores_no_frame_answers_nothing() -> None:
     queries = np.array([1, 5], np.int64)
     assert Q._newest_alive(life, queries).tolist() == [-1, -1]
     assert Q._last_sightings(life, np.ones((3, 2), bool), None, queries).tolist() == [[-1, -1]] * 2
+
+
+def test_frames_a_budget_demotes_are_detected_on_what_is_stored(episode: Path,
+                                                                tmp_path: Path) -> None:
+    """A tiers step without an age for its lossy tier still stores frames lossy when a budget
+    demotes them before deleting: those are detected again on the lossy pixels."""
+    from robolethe.store import open_ltm
+    from robolethe.store.codec import tier_of
+
+    raw = Q.load_raw(episode)
+    seen: list[int] = []
+
+    def detect(image: np.ndarray) -> set[str]:
+        seen.append(1)
+        return {"cup"} if bool(((image[..., 0] > 200) & (image[..., 1] < 60)).any()) else set()
+
+    det = Q.FrameDetector(detect, ("cup",), "fake-red")
+    policy = Policy.from_toml("""
+name = "demoting-budget"
+[[rule]]
+match = "Vision"
+[rule.budget]
+bytes = "30%"
+[rule.offline.tiers]
+codec = "jpeg"
+quality = 30
+""")
+    path = tmp_path / "m.ltm"
+    lifetimes = Q.policy_lifetimes(raw, policy, detector=det, sleep_every_s=4.0, ltm_path=path)
+    with open_ltm(path) as ltm:
+        lossy = [t for t, c in ltm.field_codecs(VISION_ID, "image") if tier_of(c) == "lossy"]
+    assert lossy, "the budget demoted no frame: the test proves nothing"
+    rebuilt = lifetimes.rebuilt
+    assert rebuilt is not None
+    frames = raw.times[VISION_ID]
+    marked = set(frames[rebuilt.since != Q.NEVER].tolist())
+    assert set(lossy) <= marked
+    assert len(seen) == len(marked)  # detected once each, on the stored (lossy) pixels

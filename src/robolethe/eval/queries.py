@@ -63,6 +63,7 @@ from robolethe.policy import Policy
 from robolethe.sim.layout import RAW_LTM
 from robolethe.snapshot import Snapshot
 from robolethe.store import remove_ltm
+from robolethe.store.codec import tier_of
 
 __all__ = [
     "AGE_EDGES_S",
@@ -374,10 +375,12 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
         return everything
     vision_offline = pol.rule_for(raw.vision_id).offline
     tiers = vision_offline.tiers
-    # Frames a sleep stores below raw (latent only, or lossy by the storage tiers) are
-    # detected again on what is stored.
+    # Frames a sleep stores below raw (latent only, or lossy by the storage tiers: by age, or
+    # by a budget that demotes before it deletes) are detected again on what is stored.
     demotes = tiers is not None and (tiers.lossy_after is not None
-                                     or tiers.latent_after is not None)
+                                     or tiers.latent_after is not None
+                                     or pol.budget is not None
+                                     or pol.budget_for(raw.vision_id) is not None)
     rebuilds = offline and ((vision_offline.encoding is not None and not vision_offline.keep_raw)
                             or demotes)
     if rebuilds and detector is None:
@@ -428,7 +431,13 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
                     latent_times = store.latents(raw.vision_id)[0]
                     kept_now = after.get(raw.vision_id, latent_times[:0])
                     raw_frames = raw.times[raw.vision_id]
-                    candidates = kept_now if demotes else np.intersect1d(latent_times, kept_now)
+                    if demotes:  # every kept frame not stored raw (no data read for this)
+                        stored_raw = {t for t, c in store.field_codecs(raw.vision_id, image_field)
+                                      if tier_of(c) == "raw"}
+                        candidates = np.array([t for t in kept_now.tolist()
+                                               if t not in stored_raw], np.int64)
+                    else:
+                        candidates = np.intersect1d(latent_times, kept_now)
                     for t in candidates:
                         i = int(np.searchsorted(raw_frames, t))
                         if since[i] != NEVER:
