@@ -200,19 +200,25 @@ def test_an_offline_policy_dies_at_its_sleeps(episode: Path, tmp_path: Path) -> 
         assert (online.entities[eid].died == Q.NEVER).all()
 
 
+def _red_cup_detector(seen: list[tuple[int, ...]]) -> Q.FrameDetector:
+    """A detector that finds "cup" where a frame has bright red pixels, noting each frame's
+    shape in ``seen``."""
+
+    def detect(image: np.ndarray) -> set[str]:
+        seen.append(image.shape)
+        return {"cup"} if bool(((image[..., 0] > 200) & (image[..., 1] < 60)).any()) else set()
+
+    return Q.FrameDetector(detect, ("cup",), "fake-red")
+
+
 def test_reconstructed_frames_are_detected_on_the_reconstruction(episode: Path) -> None:
     from robolethe.encoders.wae import TrainedEncoder, WAEConfig
 
     raw = Q.load_raw(episode)
     seen: list[tuple[int, ...]] = []
-
-    def detect(image: np.ndarray) -> set[str]:
-        seen.append(image.shape)
-        # Raw frames are noisy grey with coloured blocks; an untrained decoder's output is not
-        # bright red anywhere.
-        return {"cup"} if bool(((image[..., 0] > 200) & (image[..., 1] < 60)).any()) else set()
-
-    det = Q.FrameDetector(detect, ("cup",), "fake-red")
+    # Raw frames are noisy grey with coloured blocks; an untrained decoder's output is not
+    # bright red anywhere.
+    det = _red_cup_detector(seen)
     policy = Policy.from_toml("""
 name = "latent-only"
 [[rule]]
@@ -443,13 +449,8 @@ def test_frames_a_budget_demotes_are_detected_on_what_is_stored(episode: Path,
     from robolethe.store.codec import tier_of
 
     raw = Q.load_raw(episode)
-    seen: list[int] = []
-
-    def detect(image: np.ndarray) -> set[str]:
-        seen.append(1)
-        return {"cup"} if bool(((image[..., 0] > 200) & (image[..., 1] < 60)).any()) else set()
-
-    det = Q.FrameDetector(detect, ("cup",), "fake-red")
+    seen: list[tuple[int, ...]] = []
+    det = _red_cup_detector(seen)
     policy = Policy.from_toml("""
 name = "demoting-budget"
 [[rule]]
