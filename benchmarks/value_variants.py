@@ -4,19 +4,15 @@ episodes, then measured on held-out ones.
 Each variant changes one term of :mod:`robolethe.filters.value` for the duration of its
 runs (patched here, so the variants run from one checkout side by side):
 
-- ``base``: the value as shipped (since 2026-12-15 it is ``newer+powerlaw`` below, so those
-  two change nothing on top of it).
+- ``base``: the value as shipped. Since 2026-12-15 it holds the two changes this script
+  chose (redundancy against the *next* kept snapshot only, so of two similar views the newer
+  stays; ACT-R's power-law recency ``((span + Δ̄) / (t_last − t + Δ̄))^0.5`` as the age
+  weight); ``newer``, ``powerlaw`` and ``newer+powerlaw`` are accepted as names for it.
 - ``old``: the value shipped before: redundancy against the nearer of both kept neighbours
   and Eq. 2's normalised exponential age weight (newest e times the oldest).
-- ``newer``: redundancy against the *next* kept snapshot only (the previous one for the
-  newest): of two similar views the newer stays, since the newer answers "where did I last
-  see it?" (the shipped ``min`` of both sides lets either go).
 - ``colour``: the thumbnail keeps colour (16×12×3 instead of grey 16×12): the online stage
   compares full colour frames, the detector finds objects by colour.
-- ``powerlaw``: ACT-R's power-law recency instead of the normalised exponential age weight,
-  ``((span + Δ̄) / (t_last − t + Δ̄))^0.5`` (d = 0.5, ACT-R's customary decay; the oldest 1,
-  the newest about √n).
-- ``A+B``: both changes (``newer+powerlaw``).
+- ``A+B``: both changes, e.g. ``old+colour``.
 
 For each episode, variant and cap: the cap's lifetimes (sleeping every 2 s), where-last-seen
 every 10 s, the end-of-episode answers and their failure categories
@@ -55,36 +51,12 @@ from robolethe.filters import value as V  # noqa: E402
 from robolethe.sim.episode import load_ground_truth  # noqa: E402
 
 
-def _value_newer(self: Any, i: int) -> float:
-    p, n = self.prev[i], self.next[i]
-    before = self.d_next[p] if p >= 0 else None
-    after = self.d_next[i]
-    if before is None and after is None:
-        return float("inf")
-    near = after if after is not None else before
-    t = self.times
-    hole = (t[n] - t[p]) if p >= 0 and n >= 0 else 2 * abs(t[n if n >= 0 else p] - t[i])
-    return float((V.EPSILON + near / self.scale) * (hole / self.spacing) * self.weight[i])
-
-
 def _thumbnail_colour(image: np.ndarray) -> np.ndarray:
     img = np.asarray(image)
     scale = 255.0 if img.dtype == np.uint8 else 65535.0 if img.dtype == np.uint16 else 1.0
     work = img if img.dtype in (np.uint8, np.uint16, np.float32) else img.astype(np.float32)
     small = cv2.resize(np.ascontiguousarray(work), V.THUMBNAIL, interpolation=cv2.INTER_AREA)
     out: np.ndarray = small.astype(np.float32).ravel() / np.float32(scale)
-    return out
-
-
-def _age_powerlaw(times_ns: np.ndarray) -> np.ndarray:
-    t = np.asarray(times_ns, dtype=np.float64)
-    if t.size < 2:
-        return np.ones(t.size)
-    span = t[-1] - t[0]
-    if span <= 0:
-        return np.ones(t.size)
-    step = span / (t.size - 1)
-    out: np.ndarray = ((span + step) / (t[-1] - t + step)) ** 0.5
     return out
 
 
@@ -115,16 +87,14 @@ def variant(name: str) -> Iterator[None]:
     saved = (evict._Entity.value, evict.thumbnail, V.age_weights)
     try:
         for part in name.split("+"):
-            if part == "newer":
-                evict._Entity.value = _value_newer  # type: ignore[method-assign]
+            if part in ("base", "newer", "powerlaw"):
+                pass  # the shipped value already has both (filters/value.py)
             elif part == "colour":
                 evict.thumbnail = _thumbnail_colour
-            elif part == "powerlaw":
-                V.age_weights = _age_powerlaw
             elif part == "old":
                 evict._Entity.value = _value_min  # type: ignore[method-assign]
                 V.age_weights = _age_exponential
-            elif part != "base":
+            else:
                 raise SystemExit(f"error: unknown variant {part!r}")
         yield
     finally:

@@ -200,35 +200,25 @@ class Memory:
         for offer in offers:
             self._send(offer)
 
-    def _offer(self, state: EntityState, time_ns: int, fields: dict[str, Any]) -> _Offer:
-        """Run a snapshot leaving WM through the filters (entity lock held)."""
-        start = self.clock()
-        kept, decisions = state.chain.decide(time_ns, fields)
-        spent = self.clock() - start
-        self.filter_seconds += spent
-        state.filter_seconds += spent
-        if kept:
-            state.pending[time_ns] = fields
-        return _Offer(state, time_ns, fields if kept else None, decisions, _nbytes(fields))
-
     def _leave(self, state: EntityState) -> _Offer:
-        """The oldest WM snapshot leaves for the filters (entity lock held).
+        """The oldest WM snapshot leaves through the filters (entity lock held).
 
         Where the chain decides blocks at once, the verdicts of the oldest ``state.block`` WM
         snapshots are computed together when the first of them leaves: they leave WM in that
         order whatever comes later, and the chain's verdicts depend on nothing else. WM itself
         is unchanged: each still leaves when a commit pushes it out.
         """
-        if not state.ahead and state.block > 1 and len(state.wm) > 1:
+        if not state.ahead:
             start = self.clock()
-            items = list(itertools.islice(state.wm, state.block))
-            state.ahead.extend(state.chain.decide_many([t for t, _ in items],
-                                                       [f for _, f in items]))
+            if state.block > 1 and len(state.wm) > 1:
+                items = list(itertools.islice(state.wm, state.block))
+                state.ahead.extend(state.chain.decide_many([t for t, _ in items],
+                                                           [f for _, f in items]))
+            else:
+                state.ahead.append(state.chain.decide(*state.wm[0]))
             spent = self.clock() - start
             self.filter_seconds += spent
             state.filter_seconds += spent
-        if not state.ahead:
-            return self._offer(state, *state.wm.popleft())
         time_ns, fields = state.wm.popleft()
         kept, decisions = state.ahead.popleft()
         if kept:

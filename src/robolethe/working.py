@@ -33,8 +33,8 @@ class EntityState:
         newest_ns: the newest time committed or stored (commits must be newer).
         block: how many of the oldest WM snapshots the chain decides at once (1: each when
             it leaves); more than 1 where the chain decides blocks (``Memory._leave``).
-        ahead: the verdicts of the oldest ``len(ahead)`` WM snapshots, decided in a block
-            before they leave.
+        ahead: the verdicts of the oldest ``len(ahead)`` WM snapshots, decided before they
+            leave (a whole block where ``block`` > 1, else just the one leaving).
     """
 
     id: MemoryID

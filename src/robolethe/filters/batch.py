@@ -26,7 +26,7 @@ one-by-one chain if a snapshot does not fit (a field of another shape or type).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -105,9 +105,12 @@ class BlockDecider:
             return None
         return x if x.dtype is dist._F64 else x.astype(np.float64)
 
-    def decide(self, times: Sequence[int], fields: Sequence[dict[str, Any]]) -> Verdicts | None:
+    def decide(self, times: Sequence[int], fields: Sequence[dict[str, Any]],
+               one: Callable[[int, dict[str, Any]], tuple[bool, list[Decision]]]
+               ) -> Verdicts | None:
         """The verdicts for a block, updating the filters' states; ``None`` (nothing changed)
-        if the block does not qualify, for the caller to decide it one by one."""
+        if the block does not qualify, for the caller to decide it one by one. ``one`` is the
+        chain's one-by-one decision, for a snapshot with nothing to compare with yet."""
         count = len(times)
         x = None
         if self.sim is not None:
@@ -119,11 +122,11 @@ class BlockDecider:
         j = 0
         while j < count:
             if self._empty():
-                out.append(self._first(times[j], fields[j]))
+                out.append(one(times[j], fields[j]))
                 j += 1
                 continue
-            k, scores = self._round(t[j:], None if x is None else x[j:])
-            self._emit(out, j, k, t, scores)
+            k, elapsed, let_through, novelty = self._round(t[j:], None if x is None else x[j:])
+            self._emit(out, k, count - j, elapsed, let_through, novelty)
             if k < 0:  # nothing of the rest passes
                 break
             j += k
@@ -138,31 +141,18 @@ class BlockDecider:
         return ((self.freq is not None and self.freq[1].last_kept_ns is None)
                 or (self.sim is not None and not self.sim[1].references))
 
-    def _first(self, time_ns: int, fields: dict[str, Any]) -> tuple[bool, list[Decision]]:
-        """A snapshot decided as the one-by-one chain does (freq first, then similarity)."""
-        decisions = []
-        if self.freq is not None:
-            decisions.append(self.freq[0].evaluate(self.freq[1], time_ns, fields))
-            if not decisions[-1].kept:
-                return False, decisions
-        if self.sim is not None:
-            decisions.append(self.sim[0].evaluate(self.sim[1], time_ns, fields))
-            if not decisions[-1].kept:
-                return False, decisions
-        self._accept(time_ns, fields)
-        return True, decisions
-
     def _round(self, t: np.ndarray, x: np.ndarray | None
-               ) -> tuple[int, tuple[np.ndarray | None, np.ndarray | None, np.ndarray]]:
-        """Scores of the remaining snapshots against the current state and the offset of the
-        first that every filter keeps (-1: none)."""
-        elapsed = passed = None
+               ) -> tuple[int, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """Against the current state, for the remaining snapshots: the offset of the first
+        that every filter keeps (-1: none), the time since the last kept one, whether the
+        frequency filter lets each through, and Eq. 1's novelty."""
+        elapsed = let_through = novelty = None
+        passed: np.ndarray | None = None
         if self.freq is not None:
             f, fstate = self.freq
             assert fstate.last_kept_ns is not None
             elapsed = t - fstate.last_kept_ns
-            passed = elapsed >= f.delta_wait_ns
-        novelty = None
+            passed = let_through = elapsed >= f.delta_wait_ns
         if self.sim is not None:
             assert x is not None
             novelty = self._novelty(x)
@@ -170,7 +160,7 @@ class BlockDecider:
             passed = ok if passed is None else passed & ok
         assert passed is not None
         first = int(np.argmax(passed)) if passed.any() else -1
-        return first, (elapsed, novelty, passed)
+        return first, elapsed, let_through, novelty
 
     def _novelty(self, x: np.ndarray) -> np.ndarray:
         """Eq. 1's right side for every row of ``x``: the mean distance to the references."""
@@ -193,18 +183,17 @@ class BlockDecider:
         out = np.clip(cos, 0.0, 2.0).sum(axis=1) / len(refs)
         return out
 
-    def _emit(self, out: Verdicts, j: int, k: int, t: np.ndarray,
-              scores: tuple[np.ndarray | None, np.ndarray | None, np.ndarray]) -> None:
-        """Append the verdicts of rows ``j .. j+k`` (the last one kept; all the rest rejected
-        when ``k`` is -1)."""
-        elapsed, novelty, _ = scores
-        stop = len(t) - j if k < 0 else k + 1
+    def _emit(self, out: Verdicts, k: int, remaining: int, elapsed: np.ndarray | None,
+              let_through: np.ndarray | None, novelty: np.ndarray | None) -> None:
+        """Append the verdicts of the next ``k + 1`` snapshots (the last one kept), or of all
+        ``remaining`` ones, rejected, when ``k`` is -1."""
+        stop = remaining if k < 0 else k + 1
         rows: list[list[Decision]]
         if self.freq is not None:
-            assert elapsed is not None
+            assert elapsed is not None and let_through is not None
             freq = self.freq[0]
             mech, wait_ms = freq.mechanism, freq.delta_wait_ms
-            ok = (elapsed[:stop] >= freq.delta_wait_ns).tolist()
+            ok = let_through[:stop].tolist()
             rows = [[_new(Decision, (mech, o, ms, wait_ms))]
                     for o, ms in zip(ok, (elapsed[:stop] / 1e6).tolist(), strict=True)]
         else:
@@ -217,8 +206,7 @@ class BlockDecider:
             for row, o, score in zip(rows, ok, novelty[:stop].tolist(), strict=True):
                 if o:  # the similarity filter runs where the frequency filter let x through
                     row.append(_new(Decision, (mech, d_min <= score, score, d_min)))
-        out.extend([(False, row) for row in rows[:-1]] if k >= 0
-                   else [(False, row) for row in rows])
+        out.extend([(False, row) for row in (rows[:-1] if k >= 0 else rows)])
         if k >= 0:
             out.append((True, rows[-1]))
 

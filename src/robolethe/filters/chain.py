@@ -91,7 +91,7 @@ class FilterChain:
         """:meth:`decide` for consecutive snapshots, oldest first: the same verdicts, in
         order, computed for the whole block at once where the chain allows it."""
         if self._block is not None and len(times) > 1:
-            verdicts = self._block.decide(times, fields)
+            verdicts = self._block.decide(times, fields, self.decide)
             if verdicts is not None:
                 return verdicts
         return [self.decide(t, f) for t, f in zip(times, fields, strict=True)]
