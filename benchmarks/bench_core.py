@@ -6,7 +6,8 @@ two things timed in this one run, so a noisy shared machine shifts both alike.
 1. Per-frame cost of MSE, MAE and cosine similarity at n = 2 for 160×120, 320×240 and
    640×480 RGB, vs the floor (docs/ARCHITECTURE.md §Yardsticks): a copy of the new frame and its n
    references. Target: under 2× the floor. A naive NumPy float64 MSE is printed for scale.
-2. Consolidation into SQLite: images per second at 320×240 (target ≥ 300/s) and joint
+2. Consolidation into SQLite: images per second at 320×240 (targets, issue 15: ≥ 1,000/s
+   rendered, ≥ 300/s with sensor noise; the best of three runs of 900 frames) and joint
    vectors per second, from commit to "flushed and on disk".
 3. Online filters over a whole episode (issue 15): replay an episode at full speed through
    the similarity rows (table1-2 MSE, table1-3 cosine, table1-6 frequency + MSE) with the
@@ -112,19 +113,24 @@ def bench_filters() -> list[tuple]:
     return rows
 
 
-def bench_consolidation(tmp: Path) -> list[tuple]:
+def bench_consolidation(tmp: Path, repeats: int = 3) -> list[tuple]:
+    """Images/s from the first commit to "closed and on disk" (the best of ``repeats`` runs
+    of 900 frames each: a shared machine only ever slows a run down)."""
     rows = []
-    for label, noise in (("rendered-like", 0.0), ("with sensor noise", 2.0)):
-        cfg = StreamConfig(duration_s=10, width=320, height=240, noise=noise, joints_hz=1, seed=1)
-        frames = [f for e, t, f in generate(cfg) if e.startswith("Vision")][:300]
-        path = tmp / f"img-{noise}.ltm"
-        start = time.perf_counter()
-        with Memory(path, policy="none", capacity=0, ledger=False) as mem:
-            for i, f in enumerate(frames):
-                mem.commit("Vision/ImageRGB/head_camera/rgb", i * 33_333_333, f)
-        dt = time.perf_counter() - start
-        rows.append((f"320x240 RGB images ({label})", len(frames) / dt, 300,
-                     os.path.getsize(path) / len(frames) / 1024))
+    for label, noise, target in (("rendered-like", 0.0, 1000), ("with sensor noise", 2.0, 300)):
+        cfg = StreamConfig(duration_s=30, width=320, height=240, noise=noise, joints_hz=1, seed=1)
+        frames = [f for e, t, f in generate(cfg) if e.startswith("Vision")][:900]
+        best, size = 0.0, 0
+        for k in range(repeats):
+            path = tmp / f"img-{noise}-{k}.ltm"
+            start = time.perf_counter()
+            with Memory(path, policy="none", capacity=0, ledger=False) as mem:
+                for i, f in enumerate(frames):
+                    mem.commit("Vision/ImageRGB/head_camera/rgb", i * 33_333_333, f)
+            best = max(best, len(frames) / (time.perf_counter() - start))
+            size = os.path.getsize(path)
+            os.unlink(path)
+        rows.append((f"320x240 RGB images ({label})", best, target, size / len(frames) / 1024))
     n = 20_000
     q = np.random.default_rng(0).normal(size=(n, 20))
     path = tmp / "joints.ltm"

@@ -135,3 +135,38 @@ def test_a_decision_about_an_entity_never_stored_is_recorded_not_dropped(tmp_pat
         rows = list(ltm.ledger())
     assert [(str(r.entity), r.time_ns, r.mechanism, r.kept) for r in rows] == [
         ("RobotState/Localization/robot/pose", 5, "frequency", False)]
+
+
+def test_a_field_that_fails_to_encode_mid_batch_stores_nothing_of_the_batch(tmp_path,
+                                                                            monkeypatch):
+    """Images are inserted as their encodings finish (the SQLite work overlaps the pool's);
+    a failure at the fifth of eight frames still leaves nothing of the batch, and the writer
+    registers the entity afresh on the next write (its caches were rolled back too)."""
+    from robolethe.ids import entity_id
+    from robolethe.store import open_writer
+    from robolethe.store.base import PendingWrite
+
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 255, (24, 32, 3), dtype=np.uint8) for _ in range(8)]
+    real = codec.encode
+
+    def failing(spec, value):
+        if value is frames[4]:
+            raise StoreError("disk codec broke")
+        return real(spec, value)
+
+    path = tmp_path / "w.ltm"
+    eid = entity_id(E)
+    with open_writer(path) as w:
+        monkeypatch.setattr(codec, "encode", failing)
+        with pytest.raises(StoreError, match="codec broke"):
+            w.write([PendingWrite(eid, i, {"image": f}) for i, f in enumerate(frames)])
+        monkeypatch.setattr(codec, "encode", real)
+        with open_ltm(path) as ltm:
+            assert E not in {str(e) for e in ltm.entities()}
+        assert len(w.write([PendingWrite(eid, 100 + i, {"image": f})
+                            for i, f in enumerate(frames)])) == 8
+    with open_ltm(path) as ltm:
+        assert ltm.count(E) == 8
+        for i, img in ltm.data_arrays(E, "image", [100, 104, 107]):
+            np.testing.assert_array_equal(img, frames[i - 100])

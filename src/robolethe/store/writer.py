@@ -15,6 +15,7 @@ killed writer is recovered by SQLite when the writer opens the file.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 import sqlite3
@@ -232,16 +233,17 @@ class SQLiteWriter(SQLiteReader):
             InvalidIDError: a ledger row's entity is not an entity ID (nothing written).
             StoreError: the transaction failed; nothing of it was written.
         """
-        encoded = self._encode(snapshots)
         # IDs given as text are parsed before anything is written (an invalid one: an error)
         decisions = _with_entity_ids(ledger)
         conn = self._conn()
         with self._write_lock:
             schemas_before = dict(self._schemas)
             rows_before = dict(self._entity_rows)
+            stored: list[int] = []
             try:
                 with self._transaction(conn):
-                    for snap, blobs, nbytes in encoded:
+                    for snap, blobs, nbytes in self._encode(snapshots):
+                        stored.append(nbytes)
                         row = self._ensure_entity(conn, snap.entity, snap.fields)
                         try:
                             cur = conn.execute(
@@ -273,36 +275,49 @@ class SQLiteWriter(SQLiteReader):
                                      int(r.kept), r.detail))
                     if rows:
                         conn.executemany(_INSERT_LEDGER, rows)
-            except SnapshotError:
-                self._schemas, self._entity_rows = schemas_before, rows_before
-                raise
             except sqlite3.Error as err:
                 self._schemas, self._entity_rows = schemas_before, rows_before
                 raise StoreError(f"{self.path}: write failed, nothing of this batch stored: "
                                  f"{err}") from err
-        return [nbytes for _, _, nbytes in encoded]
+            except BaseException:
+                # a duplicate time, a field that cannot be encoded: rolled back, and the
+                # caches forget what the rolled-back transaction registered
+                self._schemas, self._entity_rows = schemas_before, rows_before
+                raise
+        return stored
 
     def _encode(self, snapshots: Sequence[PendingWrite]
-                ) -> list[tuple[PendingWrite, list[tuple[str, str, Any]], int]]:
-        """Encode every field; images on a thread pool (OpenCV releases the GIL)."""
-        jobs: list[tuple[PendingWrite, str, FieldSpec, Any]] = []
+                ) -> Iterator[tuple[PendingWrite, list[tuple[str, str, Any]], int]]:
+        """Each snapshot with its encoded fields and stored bytes, in the order given.
+
+        Images are encoded on a thread pool (OpenCV releases the GIL), all submitted at once;
+        each snapshot is yielded as soon as its own fields are done, so the caller inserts it
+        while the pool encodes the ones after it (the SQLite work overlaps the encoding).
+        """
+        jobs: list[tuple[str, FieldSpec, Any]] = []
+        counts: list[int] = []
         for snap in snapshots:
             known = self._schemas.get(snap.entity, {})
-            jobs.extend((snap, name, known.get(name) or _spec(value), value)
-                        for name, value in snap.fields.items())
-        n_images = sum(1 for job in jobs if job[2].is_image)
+            fields = [(name, known.get(name) or _spec(value), value)
+                      for name, value in snap.fields.items()]
+            jobs.extend(fields)
+            counts.append(len(fields))
+        n_images = sum(1 for job in jobs if job[1].is_image)
+        results: Iterator[tuple[str, Any]]
         if n_images >= 2:
-            results = list(_encoder_pool().map(lambda j: codec.encode(j[2], j[3]), jobs))
+            results = _encoder_pool().map(lambda j: codec.encode(j[1], j[2]), jobs)
         else:
-            results = [codec.encode(j[2], j[3]) for j in jobs]
-        by_snap: dict[int, list[tuple[str, str, Any]]] = {}
-        for (snap, name, _, _), (c, data) in zip(jobs, results, strict=True):
-            by_snap.setdefault(id(snap), []).append((name, c, data))
-        out = []
-        for snap in snapshots:
-            blobs = by_snap.get(id(snap), [])
-            out.append((snap, blobs, sum(codec.stored_size(b[2]) for b in blobs)))
-        return out
+            results = (codec.encode(j[1], j[2]) for j in jobs)
+        names = iter(jobs)
+        try:
+            for snap, count in zip(snapshots, counts, strict=True):
+                blobs = [(next(names)[0], c, data)
+                         for c, data in itertools.islice(results, count)]
+                yield snap, blobs, sum(codec.stored_size(b[2]) for b in blobs)
+        finally:
+            close = getattr(results, "close", None)
+            if close is not None:  # a failed batch: the pool's iterator cancels what is left
+                close()
 
     # --- offline forgetting --------------------------------------------------------------
 
