@@ -19,7 +19,7 @@ from robolethe.policy import OfflineSteps
 def test_every_table1_row_and_none_ship_as_presets():
     names = preset_names()
     assert names[:17] == ["none"] + [f"table1-{i}" for i in range(1, 17)]
-    assert all(n.startswith(("budget-", "tiers-")) for n in names[17:])
+    assert all(n.startswith(("budget-", "tiers-", "sightings-")) for n in names[17:])
     for name in names:
         p = Policy.preset(name)
         assert p.name == name and p.description

@@ -27,7 +27,9 @@ sleep, with nothing new, finds the same target and evicts nothing. Both estimate
 the sleep report (``raw_bytes_first``, ``raw_bytes_estimate``).
 
 Hard constraints. A snapshot within ``protect_recent`` of its entity's newest (the newest
-itself always) is never evicted; no eviction takes an entity below its ``floor`` (bytes, or
+itself always) is never evicted, nor one a rule's ``[rule.sightings]`` protects (the newest
+stored frames of each name its perception gave, and the pose before each:
+:mod:`robolethe.filters.sightings`); no eviction takes an entity below its ``floor`` (bytes, or
 a share of the budget's target). Several budgets over one entity: the longest protection and
 the highest floor hold.
 
@@ -84,6 +86,7 @@ from tqdm import tqdm
 
 from robolethe.budget import Budget, format_size
 from robolethe.errors import RoboletheError
+from robolethe.filters.sightings import newest_sightings, poses_before
 from robolethe.filters.value import (
     EPSILON,
     GAP_EXPONENT,
@@ -91,7 +94,7 @@ from robolethe.filters.value import (
     raw_feature,
     thumbnail,
 )
-from robolethe.ids import MemoryID
+from robolethe.ids import MemoryID, entity_id
 from robolethe.policy import Policy
 from robolethe.store import LedgerRow, SQLiteWriter, bulk
 from robolethe.store.reader import SQLiteReader
@@ -182,7 +185,8 @@ class BudgetOutcome:
         bytes_before, bytes_after: stored bytes of its entities before and after the step.
         evicted, bytes_evicted: what the step forgot of its entities.
         cutoff_value: the largest value it evicted (``None``: nothing).
-        protected_bytes: bytes within ``protect_recent`` (never evicted) when the step began.
+        protected_bytes: bytes within ``protect_recent`` or protected by sightings (never
+            evicted) when the step began.
         met: ``bytes_after <= target_bytes``.
         warning: why not, or why it did nothing.
     """
@@ -419,6 +423,7 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
         for e in g.entities:
             cover.setdefault(e, []).append(index[id(g)])
     wanted = sorted({e for g in over for e in g.entities})
+    guarded = sighting_guards(store, policy)
     ents: list[_Entity] = []
     for eid in tqdm(wanted, desc="budget", unit="entity", disable=not progress, leave=False):
         times, nbytes = store.sizes(eid)
@@ -429,6 +434,8 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
         protect_ns = int(round(protect_s * 1e9))
         ent.floor = max(groups[k].budget.floor_for(groups[k].target_bytes) for k in ent.groups)
         protected = times >= times[-1] - protect_ns
+        if eid in guarded:
+            protected |= np.isin(times, guarded[eid])
         for k in ent.groups:
             groups[k].protected_bytes += int(nbytes[protected].sum())
         candidate = ~protected & (nbytes > 0)
@@ -584,11 +591,37 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
                              f"{format_size(g.bytes_after)} stored, target "
                              f"{format_size(g.target_bytes)}; what is left is protected "
                              f"({format_size(g.protected_bytes)} within protect_recent "
-                             f"{_protect_text(g.budget)}) or held by floors")
+                             f"{_protect_text(g.budget)} or kept for sightings) or held by "
+                             "floors")
                 warnings.warn(g.warning, BudgetWarning, stacklevel=2)
     result.seconds = {"load": loaded - start, "plan": planned - loaded,
                       "write": time.perf_counter() - planned}
     return result
+
+
+def sighting_guards(store: SQLiteReader, policy: Policy) -> dict[MemoryID, np.ndarray]:
+    """Per entity, the stored times its rule's sightings protect from the budget: the newest
+    ``protect`` frames of each name, and for a ``pose`` entity the newest pose at or before
+    each of them (:mod:`robolethe.filters.sightings`)."""
+    out: dict[MemoryID, list[np.ndarray]] = {}
+    for eid in store.entities():
+        sightings = policy.rule_for(eid).sightings
+        if sightings is None or sightings.field not in store.schema(eid):
+            continue
+        times = store.times(eid)
+        if times.size == 0:
+            continue
+        labels: list[str | None] = [None] * times.size
+        where = {int(t): i for i, t in enumerate(times.tolist())}
+        for t, value in store.data_arrays(eid, sightings.field):
+            labels[where[int(t)]] = value
+        frames = times[newest_sightings(times, labels, sightings.protect)]
+        out.setdefault(eid, []).append(frames)
+        if sightings.pose is not None and store.has_entity(sightings.pose):
+            pose = entity_id(sightings.pose)
+            pt = store.times(pose)
+            out.setdefault(pose, []).append(pt[poses_before(pt, frames)])
+    return {e: np.unique(np.concatenate(parts)) for e, parts in out.items()}
 
 
 def _protect_text(b: Budget) -> str:

@@ -60,6 +60,18 @@ configured, stays a hard ceiling on top of the adaptive threshold)::
     [rule.budget]
     bytes_per_hour = "50 MB"
 
+A ``[rule.sightings]`` table (:mod:`robolethe.filters.sightings`) uses what the robot's
+perception named in each frame (a text field, ``labels = "cup,plate"``): online, a frame
+naming something no kept frame showed within ``min_interval_s`` is kept whatever the filters
+say; offline, a budget never evicts the newest ``protect`` frames of each name (nor, with
+``pose``, the robot's pose before each)::
+
+    [rule.sightings]
+    field = "labels"
+    min_interval_s = 0.5
+    protect = 1
+    pose = "RobotState/Localization/tiago/global_pose"
+
 Each table's keys are the parameters of its mechanism's class (e.g. ``[rule.offline.decay]``
 → :class:`~robolethe.filters.decay.DecayFilter`), which holds their defaults and ranges; a
 policy is parsed into those objects when it loads, so a bad value (NaN, a string, a negative
@@ -90,6 +102,7 @@ from robolethe.filters import (
 )
 from robolethe.filters.adaptive import AdaptiveSimilarityFilter
 from robolethe.filters.base import OnlineFilter
+from robolethe.filters.sightings import Sightings
 from robolethe.filters.tiers import TierStep
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.policies import preset_names, preset_text
@@ -179,13 +192,16 @@ class Rule:
     """The mechanisms for the entities under ``match`` (``None`` matches every entity).
 
     ``budget`` (from ``[rule.budget]``) is shared by the entities the rule matches; ``None``:
-    the rule sets no budget of its own.
+    the rule sets no budget of its own. ``sightings`` (from ``[rule.sightings]``,
+    :mod:`robolethe.filters.sightings`): the names its snapshots carry keep the newest view of
+    each, online and from the budget.
     """
 
     match: MemoryID | None
     online: tuple[OnlineFilter, ...] = ()
     offline: OfflineSteps = field(default_factory=OfflineSteps)
     budget: Budget | None = None
+    sightings: Sightings | None = None
 
     def specificity(self) -> int:
         return _specificity(self.match)
@@ -266,7 +282,8 @@ class Policy:
 
     def chain_for(self, entity: IDLike) -> FilterChain:
         """A fresh online filter chain (with fresh per-entity state) for ``entity``."""
-        return FilterChain(self.rule_for(entity).online)
+        rule = self.rule_for(entity)
+        return FilterChain(rule.online, rule.sightings)
 
     @property
     def has_online(self) -> bool:
@@ -394,6 +411,8 @@ class Policy:
                 elif isinstance(f, AdaptiveSimilarityFilter):
                     parts.append(_describe_auto(f))
             parts += r.offline.describe()
+            if r.sightings is not None:
+                parts.append(r.sightings.describe())
             if r.budget is not None:
                 b = r.budget
                 scope = [text for text, has in (
@@ -435,7 +454,7 @@ def _parse_head(doc: object, where: str) -> tuple[MemoryID | None, Budget | None
     """A rule's match and budget (what other rules' ``d_min = "auto"`` may need)."""
     if not isinstance(doc, dict):
         raise PolicyError(f"{where}: a rule must be a table")
-    unknown = set(doc) - {"match", "online", "offline", "budget"}
+    unknown = set(doc) - {"match", "online", "offline", "budget", "sightings"}
     if unknown:
         raise PolicyError(f"{where}: unknown keys {sorted(unknown)}")
     match_text = doc.get("match", "*")
@@ -492,7 +511,9 @@ def _parse_rule(doc: dict[str, Any], where: str,
         if isinstance(err, PolicyError):
             raise
         raise PolicyError(f"{where}, offline: {err}") from err
-    return Rule(match, tuple(online), offline, budget)
+    sightings = (_build(Sightings, doc["sightings"], f"{where}, sightings")
+                 if "sightings" in doc else None)
+    return Rule(match, tuple(online), offline, budget, sightings)
 
 
 #: Keys of ``[rule.online.similarity]`` with ``d_min = "auto"`` (the targets come from budgets).

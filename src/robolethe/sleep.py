@@ -194,6 +194,7 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
         choose = _Encoders(store, encoder, encoder_storage)
         report.encoder_hash = choose.models[0][0].content_hash
 
+    guarded: dict[MemoryID, np.ndarray] | None = None
     for eid in tqdm(entities, desc="sleep", unit="entity", disable=not progress):
         rule = policy.rule_for(eid)
         info = EntitySleep(eid, store.count(eid))
@@ -231,8 +232,11 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
 
         if offline.tiers is not None:
             start = time.perf_counter()
+            if guarded is None:  # the newest sightings stay lossless (filters/sightings.py)
+                guarded = evict.sighting_guards(store, policy)
+            keep = frozenset(guarded[eid].tolist()) if eid in guarded else frozenset()
             info.tiers, info.tier_bytes_saved = tiers.demote(store, eid, offline.tiers, now_ns,
-                                                             progress)
+                                                             progress, keep)
             seconds["tiers"] += time.perf_counter() - start
         info.after = store.count(eid)
 

@@ -28,11 +28,15 @@ BATCH = 128
 
 
 def demote(store: SQLiteWriter, eid: MemoryID, step: TierStep, now_ns: int,
-           progress: bool = False) -> tuple[dict[str, int], int]:
+           progress: bool = False, keep: frozenset[int] = frozenset()
+           ) -> tuple[dict[str, int], int]:
     """Apply ``step`` to one entity's stored image fields.
 
     Args:
         now_ns: "now" for ages (``now_ns − t``).
+        keep: times whose images stay lossless whatever their age (the newest sightings a
+            rule's ``[rule.sightings]`` protects; a PNG among them is still recoded to the
+            lossless codec).
 
     Returns:
         ``({"lossy": n, "latent": n, "recoded": n}, bytes saved)``.
@@ -55,7 +59,8 @@ def demote(store: SQLiteWriter, eid: MemoryID, step: TierStep, now_ns: int,
             # Only fields with work to do are read: a due demotion, or a PNG to recode.
             todo = {t: target for t, c in store.field_codecs(eid, name)
                     if _has_work(step, spec, c, target := _plan(
-                        step, spec, c, (now_ns - t) / 1e9, t in latent_times, t in stays))}
+                        step, spec, c, 0.0 if t in keep else (now_ns - t) / 1e9,
+                        t in latent_times, t in stays))}
             times = sorted(todo)
             bar = tqdm(total=len(times), desc=f"tiers {eid.entity}.{name}", unit="img",
                        leave=False, disable=not progress)

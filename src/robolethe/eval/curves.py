@@ -704,7 +704,7 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
         else:
             life = Q.policy_lifetimes(raw, s.policy or "", stream=stream,
                                       sleep_every_s=sleep_every_s, encoder=model,
-                                      capacity=capacity, detector=det)
+                                      capacity=capacity, detector=det, sightings=detections)
             life.method = s.key
         life_s, life_cpu = time.perf_counter() - start, time.process_time() - cpu
         start = time.perf_counter()

@@ -491,7 +491,8 @@ def run_evaluation(episode: str | os.PathLike[str], policy: str | os.PathLike[st
                                  else "")
     say(f"replaying {raw.n_snapshots} snapshots through {pol.name} ({stages}) ...")
     life = Q.policy_lifetimes(raw, pol, sleep_every_s=sleep_every_s, encoder=encoder,
-                              capacity=capacity, detector=detector, progress=progress)
+                              capacity=capacity, detector=detector, sightings=detections,
+                              progress=progress)
     timings["replay_s"] = time.perf_counter() - start
 
     start = time.perf_counter()

@@ -47,7 +47,7 @@ import math
 import os
 import tempfile
 import zlib
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Final, TypeVar
@@ -325,6 +325,7 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
                      stream: Iterable[tuple[str, Snapshot]] | None = None,
                      ltm_path: str | os.PathLike[str] | None = None,
                      detector: FrameDetector | None = None, image_field: str = "image",
+                     sightings: FrameDetections | None = None,
                      shortcut: bool = True, progress: bool = False) -> Lifetimes:
     """Replay the raw episode through ``policy``, sleeping every ``sleep_every_s``.
 
@@ -349,6 +350,11 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
         detector: needed when the policy drops raw images (``keep_raw = false``): the
             reconstructions are detected at the sleep that made them.
         image_field: the vision entity's image field.
+        sightings: what the detector finds in every raw frame (:func:`detect_frames`); needed
+            when the vision entity's rule has ``[rule.sightings]``: each frame is replayed
+            with the names of the objects found in it in the rule's field, as a robot whose
+            perception names what it sees would commit it (the same detector that answers
+            the queries: say so where the result is reported).
         shortcut: a policy without online filters or offline steps (``none``) keeps every
             snapshot: return the raw lifetimes without replaying (``False``: replay anyway).
         progress: show a progress bar.
@@ -359,7 +365,7 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
 
     Raises:
         ValueError: a bad ``sleep_every_s``, no stream and no episode folder, a policy that
-            drops raw images without a ``detector``.
+            drops raw images without a ``detector``, a sightings rule without ``sightings``.
     """
     from robolethe.sleep import sleep
 
@@ -373,6 +379,10 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
         everything = raw.lifetimes()
         everything.method, everything.params = pol.name, {"policy": pol.name}
         return everything
+    named = pol.rule_for(raw.vision_id).sightings
+    if named is not None and sightings is None:
+        raise ValueError(f"{pol.name} keeps sightings ([rule.sightings]): pass sightings= "
+                         "(the detections of every raw frame) to name what each frame shows")
     vision_offline = pol.rule_for(raw.vision_id).offline
     tiers = vision_offline.tiers
     # Frames a sleep stores below raw (latent only, or lossy by the storage tiers: by age, or
@@ -392,6 +402,9 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
         from robolethe.sim import iter_episode
 
         stream = iter_episode(raw.path, with_data=True)
+    if named is not None:
+        assert sightings is not None
+        stream = _with_labels(stream, raw.vision_id, sightings, named.field)
     if isinstance(encoder, (str, os.PathLike)):
         from robolethe.encoders.wae import TrainedEncoder
 
@@ -481,6 +494,25 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
         params["sleep_every_s"] = sleep_every_s
     return Lifetimes(pol.name, params, entities, {e: nbytes.get(e, 0) for e in raw.times}, True,
                      online_s, offline_s, tuple(sleeps), rebuilt)
+
+
+def _with_labels(stream: Iterable[tuple[str, Snapshot]], vision_id: str,
+                 sightings: FrameDetections, field_name: str
+                 ) -> Iterator[tuple[str, Snapshot]]:
+    """``stream`` with each vision frame's detected objects in ``field_name`` (text)."""
+    from robolethe.filters.sightings import format_labels
+
+    row = {int(t): i for i, t in enumerate(sightings.times.tolist())}
+    names = np.array(sightings.objects, dtype=object)
+    for eid, snap in stream:
+        if str(eid) == vision_id:
+            i = row.get(snap.time_ns)
+            if i is None:
+                raise ValueError(f"{vision_id}@{snap.time_ns}: no detections for this frame")
+            fields = dict(snap.fields or {})
+            fields[field_name] = format_labels(names[sightings.found[i]].tolist())
+            snap = replace(snap, fields=fields)
+        yield eid, snap
 
 
 def _entity_shares(raw: RawEpisode, share: float | Mapping[str, float]) -> dict[str, float]:

@@ -1,4 +1,6 @@
-"""A chain of online filters for one entity: cheapest first, a snapshot must pass all."""
+"""A chain of online filters for one entity: cheapest first, a snapshot must pass all (or,
+with sightings, name something whose newest kept view is too old:
+:mod:`robolethe.filters.sightings`)."""
 
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ from typing import Any
 from robolethe.errors import SnapshotError
 from robolethe.filters.base import Decision, OnlineFilter, SizeFeedback
 from robolethe.filters.batch import BlockDecider
+from robolethe.filters.sightings import Sightings, SightingState
 from robolethe.snapshot import check_finite
 
 #: The decision recorded when a policy has no online filter for an entity.
@@ -22,9 +25,13 @@ class FilterChain:
     Args:
         filters: the filters; they run in order of increasing ``cost``, and the first that
             rejects stops the chain (later, costlier filters are not evaluated).
+        sightings: the rule's ``[rule.sightings]``: a snapshot the filters reject is kept if
+            it names something no kept snapshot named within its ``min_interval_s``.
     """
 
     filters: Sequence[OnlineFilter]
+    sightings: Sightings | None = None
+    _seen: SightingState | None = field(init=False, repr=False, compare=False)
     states: list[Any] = field(init=False)
     # (filter, its state), built once: the per-snapshot loops iterate it without a zip.
     _pairs: list[tuple[OnlineFilter, Any]] = field(init=False, repr=False, compare=False)
@@ -39,7 +46,9 @@ class FilterChain:
         self._pairs = list(zip(self.filters, self.states, strict=True))
         self._sized = [(f, s) for f, s in self._pairs
                        if isinstance(f, SizeFeedback) and f.wants_sizes]
-        self._block = BlockDecider.for_chain(self._pairs)
+        self._seen = self.sightings.new_state() if self.sightings is not None else None
+        # blocks are decided from the filters alone; a sightings override needs each verdict
+        self._block = BlockDecider.for_chain(self._pairs) if self._seen is None else None
 
     def validate(self, where: str, fields: dict[str, Any]) -> None:
         """Check at commit time what the filters will need when the snapshot leaves WM.
@@ -68,15 +77,26 @@ class FilterChain:
     def decide(self, time_ns: int, fields: dict[str, Any]) -> tuple[bool, list[Decision]]:
         """Run the chain; update state if kept. Returns (kept, one decision per filter run)."""
         if not self.filters:
+            if self._seen is not None:
+                self._seen.accept(time_ns, fields)
             return True, [KEEP_ALL]
         decisions = []
         for f, state in self._pairs:
             d = f.evaluate(state, time_ns, fields)
             decisions.append(d)
             if not d.kept:
-                return False, decisions
+                seen = self._seen
+                renew = seen.renews(time_ns, fields) if seen is not None else None
+                if renew is None:
+                    return False, decisions
+                # The sightings row replaces the rejecting filter's: a snapshot's ledger rows
+                # all say kept or one says forgotten, as every reader of the ledger expects.
+                decisions[-1] = renew
+                break
         for f, state in self._pairs:
             f.accept(state, time_ns, fields)
+        if self._seen is not None:
+            self._seen.accept(time_ns, fields)
         return True, decisions
 
     @property
@@ -100,6 +120,8 @@ class FilterChain:
         """Feed an already-kept snapshot (from a reopened LTM) into every filter's state."""
         for f, state in self._pairs:
             f.accept(state, time_ns, fields)
+        if self._seen is not None:
+            self._seen.accept(time_ns, fields)
 
     @property
     def wants_sizes(self) -> bool:

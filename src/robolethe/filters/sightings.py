@@ -1,0 +1,172 @@
+"""Sightings: keep the newest view of everything the robot's perception named.
+
+The paper's task asks "where did I last see X?". Forgetting by content alone cannot know which
+frame is the last view of X: a brief glimpse is as redundant to a pixel distance as any other
+frame, and a budget spread over a long life keeps a frame every few seconds. A robot that runs
+an object detector already knows what each frame shows. With ``[rule.sightings]`` a camera's
+snapshots carry the names its perception gave them, as a text field (default ``labels``:
+names separated by commas, ``"cup,plate"``; empty or missing: nothing named), and the memory
+uses them twice:
+
+- **Online** (:class:`SightingState`, consulted by :class:`~robolethe.filters.FilterChain`
+  after its filters): a frame the filters reject is kept anyway if it names something whose
+  newest kept sighting is ``min_interval_s`` or more older (or that no kept frame names). So
+  the newest kept view of each name is never more than ``min_interval_s`` older than its
+  newest offered one; the robot moves at most that long's travel between the two. Such a frame
+  is recorded as a ``sightings`` decision in place of the rejecting filter's (score: the age
+  of the newest kept sighting it renews, ms, ``None`` for a name never kept; threshold:
+  ``min_interval_s`` in ms); every filter's state then takes it as kept (an adaptive
+  threshold counts it against its rate). A reopened memory primes from its newest stored
+  frames only, so a name not among them counts as never kept (its next frame is kept).
+- **Offline** (:func:`newest_sightings`, used by :func:`robolethe.evict.evict_to_budget`): the
+  newest ``protect`` stored frames of each name are never evicted or demoted by a budget, and
+  with ``pose`` naming a robot-state entity, neither is the newest pose stored at or before
+  each of them (what answers "where was the robot then").
+
+The protected frames are few (``protect`` per name ever seen: 40 objects, 40 frames), so a
+budget still decides the rest; they are counted in its bytes. The names come from the robot;
+the memory never runs a detector itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from robolethe.filters.base import Decision, check_number
+
+MECHANISM = "sightings"
+
+
+def labels_of(value: Any) -> frozenset[str]:
+    """The names a ``labels`` field holds: comma-separated text, blanks ignored."""
+    if value is None:
+        return frozenset()
+    if not isinstance(value, str):
+        raise TypeError(f"a sightings field holds names as text (\"cup,plate\"), "
+                        f"got {type(value).__name__}")
+    return frozenset(part.strip() for part in value.split(",") if part.strip())
+
+
+def format_labels(names: Iterable[str]) -> str:
+    """The text a ``labels`` field stores for ``names`` (sorted, comma-separated).
+
+    Raises:
+        ValueError: a name that contains a comma or is blank.
+    """
+    out = sorted(set(names))
+    for name in out:
+        if "," in name or not name.strip():
+            raise ValueError(f"a sighting's name must be non-blank text without commas, "
+                             f"got {name!r}")
+    return ",".join(out)
+
+
+@dataclass(frozen=True)
+class Sightings:
+    """``[rule.sightings]``: what a rule's camera frames name, and how that protects them.
+
+    Args:
+        field: the text field with the names (comma-separated).
+        min_interval_s: online, a frame the filters reject is kept if a name it carries has
+            no kept sighting this recent (seconds, > 0).
+        protect: offline, how many of the newest stored frames of each name a budget never
+            evicts or demotes (≥ 1).
+        pose: a robot-state entity whose newest stored snapshot at or before each protected
+            frame is protected too (``None``: none).
+    """
+
+    field: str = "labels"
+    min_interval_s: float = 0.5
+    protect: int = 1
+    pose: str | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.field, str) or not self.field:
+            raise ValueError(f"`field` must be a field name, got {self.field!r}")
+        object.__setattr__(self, "min_interval_s", check_number(
+            self.min_interval_s, "min_interval_s", minimum=0.0, exclusive=True))
+        if (isinstance(self.protect, bool) or not isinstance(self.protect, int)
+                or self.protect < 1):
+            raise ValueError(f"`protect` must be an integer ≥ 1, got {self.protect!r}")
+        if self.pose is not None:
+            from robolethe.ids import MemoryID
+
+            if not isinstance(self.pose, str):
+                raise ValueError(f"`pose` must be an entity ID, got {self.pose!r}")
+            pid = MemoryID.parse(self.pose)
+            if pid.entity is None or pid.time_ns is not None:
+                raise ValueError(f"`pose` must name one entity (no time), got {self.pose!r}")
+
+    def new_state(self) -> SightingState:
+        return SightingState(round(self.min_interval_s * 1e9), self.field)
+
+    def describe(self) -> str:
+        pose = f", and the pose before each in {self.pose}" if self.pose else ""
+        return (f"sightings in {self.field!r}: online a name unseen for "
+                f"{self.min_interval_s:g} s keeps its frame; offline the newest "
+                f"{self.protect} frame(s) of each name are protected from the budget{pose}")
+
+
+@dataclass
+class SightingState:
+    """Per camera entity: when each name was last kept."""
+
+    interval_ns: int
+    key: str  # the field with the names
+    last_kept: dict[str, int] = field(default_factory=dict)
+
+    def renews(self, time_ns: int, fields: dict[str, Any]) -> Decision | None:
+        """A ``sightings`` decision to keep a frame the filters rejected, or ``None``."""
+        names = labels_of(fields.get(self.key))
+        if not names:
+            return None
+        oldest: float | None = None
+        for name in names:
+            last = self.last_kept.get(name)
+            if last is None:
+                return Decision(MECHANISM, True, None, self.interval_ns / 1e6)
+            age = time_ns - last
+            if age >= self.interval_ns and (oldest is None or age > oldest):
+                oldest = age
+        if oldest is None:
+            return None
+        return Decision(MECHANISM, True, oldest / 1e6, self.interval_ns / 1e6)
+
+    def accept(self, time_ns: int, fields: dict[str, Any]) -> None:
+        """A frame was kept (by the filters or by :meth:`renews`): its names are renewed."""
+        for name in labels_of(fields.get(self.key)):
+            last = self.last_kept.get(name)
+            if last is None or time_ns > last:
+                self.last_kept[name] = time_ns
+
+
+def newest_sightings(times: Sequence[int] | np.ndarray, labels: Sequence[Any],
+                     protect: int = 1) -> np.ndarray:
+    """Boolean mask over ``times`` (ascending): the newest ``protect`` frames of each name
+    that ``labels`` (one field value per time) carry."""
+    n = len(times)
+    mask = np.zeros(n, bool)
+    left: dict[str, int] = {}
+    for i in range(n - 1, -1, -1):
+        for name in labels_of(labels[i]):
+            k = left.get(name, protect)
+            if k > 0:
+                mask[i] = True
+                left[name] = k - 1
+    return mask
+
+
+def poses_before(pose_times: np.ndarray, frame_times: np.ndarray) -> np.ndarray:
+    """Boolean mask over ``pose_times`` (ascending): the newest at or before each of
+    ``frame_times`` (the first after, for a frame older than every pose)."""
+    mask = np.zeros(pose_times.size, bool)
+    if pose_times.size == 0 or frame_times.size == 0:
+        return mask
+    j = np.searchsorted(pose_times, frame_times, side="right") - 1
+    mask[np.maximum(j, 0)] = True
+    return mask
+
