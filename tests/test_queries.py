@@ -472,3 +472,55 @@ quality = 30
     marked = set(frames[rebuilt.since != Q.NEVER].tolist())
     assert set(lossy) <= marked
     assert len(seen) == len(marked)  # detected once each, on the stored (lossy) pixels
+
+
+def test_a_sightings_policy_keeps_every_end_answer_where_a_budget_alone_does_not(
+        episode: Path, detector: Q.FrameDetector, tmp_path: Path) -> None:
+    """Replayed with the detector's names in each frame, a 5 % camera budget with
+    [rule.sightings] keeps the newest frame of every object (and the pose before it), so the
+    end-of-episode answers are the raw episode's; the same budget without it loses some."""
+    from robolethe.store import open_ltm
+
+    raw = Q.load_raw(episode)
+    detections = Q.detect_frames(raw, detector, progress=False)
+    text = f"""
+name = "{{name}}"
+[[rule]]
+match = "Vision"
+[rule.budget]
+bytes = "5%"
+[rule.online.similarity]
+d_min = "auto"
+distance = "mse"
+n = 2
+fields = ["image"]
+{{extra}}
+[[rule]]
+match = "RobotState"
+[rule.budget]
+bytes = "5%"
+[rule.online.similarity]
+d_min = "auto"
+distance = "mse"
+n = 2
+"""
+    sighted = Policy.from_toml(text.format(
+        name="sighted", extra=f'[rule.sightings]\npose = "{POSE_ID}"'))
+    plain = Policy.from_toml(text.format(name="plain", extra=""))
+    path = tmp_path / "s.ltm"
+    with_names = Q.policy_lifetimes(raw, sighted, sleep_every_s=1.0, sightings=detections,
+                                    ltm_path=path)
+    without = Q.policy_lifetimes(raw, plain, sleep_every_s=1.0)
+    with open_ltm(path) as ltm:
+        labels = dict(ltm.data_arrays(VISION_ID, "labels"))
+        assert set(labels.values()) >= {"toy"}  # the names went in with the frames
+    ends = {}
+    for name, life in (("sighted", with_names), ("plain", without)):
+        result = Q.evaluate(life, raw, detections, every_s=1.0)
+        queries, correct = result.where.per_query[-1].tolist()  # the last query: the end
+        ends[name] = (int(correct), int(queries))
+        assert result.share_bytes <= 0.051  # both hold their budget
+        if name == "sighted":
+            assert result.where.correct == result.where.queries  # every query over time
+    assert ends["sighted"] == (3, 3)
+    assert ends["plain"][0] < 3, "the budget alone kept every answer: the test proves nothing"
