@@ -483,8 +483,8 @@ def test_a_sightings_policy_keeps_every_end_answer_where_a_budget_alone_does_not
 
     raw = Q.load_raw(episode)
     detections = Q.detect_frames(raw, detector, progress=False)
-    text = f"""
-name = "{{name}}"
+    text = """
+name = "{name}"
 [[rule]]
 match = "Vision"
 [rule.budget]
@@ -494,7 +494,7 @@ d_min = "auto"
 distance = "mse"
 n = 2
 fields = ["image"]
-{{extra}}
+{extra}
 [[rule]]
 match = "RobotState"
 [rule.budget]
