@@ -186,3 +186,13 @@ def test_sightings_preset_describes_itself():
     assert pol.rule_for(CAM).sightings == Sightings(pose=POSE)
     assert "sightings in 'labels'" in pol.describe()
     assert pol.rule_for(POSE).sightings is None
+
+
+def test_the_viewer_says_why_a_sighting_was_kept():
+    from robolethe.viewer.app import reason
+    from robolethe.viewer.index import MECHANISMS, LedgerEntry
+
+    assert "sightings" in MECHANISMS
+    text = reason(LedgerEntry("sightings", True, 620.0, 500.0, False, None))
+    assert "last kept 620 ms before" in text and "min_interval = 500 ms" in text
+    assert "no kept snapshot" in reason(LedgerEntry("sightings", True, None, 500.0, False, None))

@@ -184,6 +184,11 @@ def reason(row: LedgerEntry) -> str:
     if row.mechanism == "similarity":
         return (f"similarity filter (Eq. 1): mean distance to the last kept snapshots "
                 f"{_fmt(s)}, d_min = {_fmt(thr)} → {verdict}")
+    if row.mechanism == "sightings":
+        age = "a name no kept snapshot showed" if s is None else \
+            f"a name last kept {_fmt(s)} ms before"
+        return (f"sightings: the snapshot shows {age}, min_interval = {_fmt(thr)} ms → "
+                f"{verdict} (whatever the other filters said)")
     if row.mechanism == "decay":
         return f"time-based decay (Eq. 2): activation {_fmt(s)}, a_min = {_fmt(thr)} → {verdict}"
     if row.mechanism == "latent":

@@ -35,8 +35,8 @@ from robolethe.store import ledger_pack, schema
 from robolethe.store.reader import SQLiteReader
 
 #: Mechanisms in the order the page stacks and colours them (unknown ones are appended).
-MECHANISMS = ("none", "frequency", "similarity", "out_of_order", "decay", "latent", "budget",
-              "tier")
+MECHANISMS = ("none", "frequency", "similarity", "sightings", "out_of_order", "decay",
+              "latent", "budget", "tier")
 #: Mechanisms decided by ``robolethe sleep`` (the rest are decided online, as a snapshot
 #: leaves working memory).
 OFFLINE = frozenset({"decay", "latent", "budget", "tier"})

@@ -3,7 +3,7 @@
 
 const COLOURS = {
   kept: "#4a6fa5", none: "#4a6fa5", frequency: "#e6a23c", similarity: "#d9534f",
-  out_of_order: "#8e44ad", decay: "#16a085", latent: "#2f80ed", budget: "#a0522d", tier: "#bb6bd9",
+  sightings: "#27ae60", out_of_order: "#8e44ad", decay: "#16a085", latent: "#2f80ed", budget: "#a0522d", tier: "#bb6bd9",
   encoded: "#f2c94c", latent_only: "#f2994a", lossy: "#bb6bd9", bytes: "#2e7d32",
   sleep: "#16a085", cursor: "#c0392b", answer: "#2e7d32", reference: "#1d2430",
 };
