@@ -196,3 +196,23 @@ def test_the_viewer_says_why_a_sighting_was_kept():
     text = reason(LedgerEntry("sightings", True, 620.0, 500.0, False, None))
     assert "last kept 620 ms before" in text and "min_interval = 500 ms" in text
     assert "no kept snapshot" in reason(LedgerEntry("sightings", True, None, 500.0, False, None))
+
+
+def test_ground_truth_names_are_the_objects_showing_enough_pixels(tmp_path):
+    from robolethe.errors import RoboletheError
+    from robolethe.eval.evaluate import NAMES_MIN_PIXELS, ground_truth_names, run_evaluation
+
+    raw = _raw_stub()
+    with pytest.raises(RoboletheError, match="no ground_truth.npz"):
+        ground_truth_names(tmp_path, raw)
+    np.savez(tmp_path / "ground_truth.npz", frame_times_ns=np.array([0], np.int64),
+             object_names=np.array(["cup", "box"]),
+             visible_pixels=np.array([[NAMES_MIN_PIXELS, NAMES_MIN_PIXELS - 1]], np.int32))
+    got = ground_truth_names(tmp_path, raw)
+    assert got.objects == ("cup", "box") and got.found.tolist() == [[True, False]]
+    np.savez(tmp_path / "ground_truth.npz", frame_times_ns=np.array([5], np.int64),
+             object_names=np.array(["cup"]), visible_pixels=np.array([[99]], np.int32))
+    with pytest.raises(RoboletheError, match="not those of the raw recording"):
+        ground_truth_names(tmp_path, raw)
+    with pytest.raises(ValueError, match="names must be one of"):
+        run_evaluation(tmp_path, "sightings-budget-1pct", names="oracle")

@@ -446,6 +446,11 @@ def detector_check_cmd(episode: str, every: int, as_json: bool) -> None:
               show_default=True, help="Metres within which a where-last-seen answer is correct.")
 @click.option("--reservoir-draws", type=click.IntRange(1, 50), default=5, show_default=True,
               help="Seeds of reservoir sampling (it is random).")
+@click.option("--names", type=click.Choice(["detector", "ground-truth"]), default="detector",
+              show_default=True,
+              help="For a policy with [rule.sightings]: what names the objects in each replayed "
+                   "frame, the evaluation's own detector (the one that answers the queries) or "
+                   "the simulator's ground truth (objects showing 10 or more pixels).")
 @click.option("-o", "--out", type=OutputPath(file_okay=False, suffix_room=32),
               help="Where report.md, results.json and the plots go "
                    "[default: reports/evaluate/EPISODE-POLICY].")
@@ -454,8 +459,8 @@ def detector_check_cmd(episode: str, every: int, as_json: bool) -> None:
                    "ray://HOST:PORT; the report is written here.")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
 def evaluate_cmd(episode: str, policy: str, encoder_path: str | None, every: float,
-                 sleep_every: float, tolerance: float, reservoir_draws: int, out: str | None,
-                 ray_address: str | None, quiet: bool) -> None:
+                 sleep_every: float, tolerance: float, reservoir_draws: int, names: str,
+                 out: str | None, ray_address: str | None, quiet: bool) -> None:
     """Judge one policy on one recorded episode, against uniform and reservoir sampling.
 
     Records EPISODE (a folder written by `robolethe simulate`) through the policy's online
@@ -497,7 +502,7 @@ def evaluate_cmd(episode: str, policy: str, encoder_path: str | None, every: flo
         kwargs: dict[str, Any] = dict(
             encoder=encoder_path if needs_encoder(pol) else None, every_s=every,
             sleep_every_s=sleep_every, tolerance_m=tolerance, reservoir_draws=reservoir_draws,
-            progress=not quiet, log=click.echo)
+            names=names, progress=not quiet, log=click.echo)
         if ray_address is not None:
             from functools import partial
 

@@ -416,11 +416,37 @@ def _failures(raw: Q.RawEpisode, detections: Q.FrameDetections, result: Q.QueryR
     return out
 
 
+#: Where a sightings policy's frame names come from (:func:`run_evaluation`'s ``names``).
+NAMES = ("detector", "ground-truth")
+#: A frame names an object, with ``names = "ground-truth"``, if it shows this many of its
+#: pixels (the detector check's threshold for a visible object).
+NAMES_MIN_PIXELS = 10
+
+
+def ground_truth_names(folder: Path, raw: Q.RawEpisode) -> Q.FrameDetections:
+    """Per raw frame, the objects the renderer's segmentation shows with at least
+    :data:`NAMES_MIN_PIXELS` pixels (``ground_truth.npz``), as detections.
+
+    Raises:
+        RoboletheError: the episode has no ground truth, or its frames are not the raw LTM's.
+    """
+    path = folder / "ground_truth.npz"
+    if not path.is_file():
+        raise RoboletheError(f"{folder} has no ground_truth.npz to name what its frames show")
+    with np.load(path, allow_pickle=False) as gt:
+        times = gt["frame_times_ns"].astype(np.int64)
+        objects = tuple(str(o) for o in gt["object_names"])
+        seen = gt["visible_pixels"] >= NAMES_MIN_PIXELS
+    if not np.array_equal(times, raw.times[raw.vision_id]):
+        raise RoboletheError(f"{path}: its frame times are not those of the raw recording")
+    return Q.FrameDetections(times, objects, seen)
+
+
 def run_evaluation(episode: str | os.PathLike[str], policy: str | os.PathLike[str] | Policy,
                    *, encoder: Any = None, every_s: float = DEFAULT_EVERY_S,
                    sleep_every_s: float = DEFAULT_SLEEP_EVERY_S, tolerance_m: float = 0.5,
                    capacity: int = 100, reservoir_draws: int = RESERVOIR_DRAWS,
-                   progress: bool = True,
+                   names: str = "detector", progress: bool = True,
                    log: Callable[[str], Any] | None = None) -> Evaluation:
     """Record ``episode`` through ``policy`` (online, sleeping), query it, run the baselines.
 
@@ -434,14 +460,21 @@ def run_evaluation(episode: str | os.PathLike[str], policy: str | os.PathLike[st
         tolerance_m: where-last-seen's tolerance (m).
         capacity: working-memory capacity per entity (snapshots).
         reservoir_draws: seeds of reservoir sampling (0 .. n − 1).
+        names: for a policy with ``[rule.sightings]``, what names each replayed frame: the
+            evaluation's own ``"detector"`` (the one that answers the queries), or
+            ``"ground-truth"``: the objects the renderer's segmentation shows with at least
+            :data:`NAMES_MIN_PIXELS` pixels (a perception unlike the one judging).
         progress: progress bars for the detector and the replay.
         log: called with a line per stage.
 
     Raises:
         RoboletheError: not an episode, a bad policy, a policy that encodes without an
             encoder.
-        ValueError: out-of-range ``every_s``, ``sleep_every_s``, ``tolerance_m`` or draws.
+        ValueError: out-of-range ``every_s``, ``sleep_every_s``, ``tolerance_m`` or draws, an
+            unknown ``names``.
     """
+    if names not in NAMES:
+        raise ValueError(f"names must be one of {', '.join(NAMES)}, got {names!r}")
     lo, hi = EVERY_RANGE_S
     if not (lo <= every_s <= hi):
         raise ValueError(f"every_s must lie in [{lo:g}, {hi:g}] s, got {every_s!r}")
@@ -490,8 +523,9 @@ def run_evaluation(episode: str | os.PathLike[str], policy: str | os.PathLike[st
     stages = "online filters" + (f", sleeping every {sleep_every_s:g} s" if pol.has_offline
                                  else "")
     say(f"replaying {raw.n_snapshots} snapshots through {pol.name} ({stages}) ...")
+    sightings = detections if names == "detector" else ground_truth_names(folder, raw)
     life = Q.policy_lifetimes(raw, pol, sleep_every_s=sleep_every_s, encoder=encoder,
-                              capacity=capacity, detector=detector, sightings=detections,
+                              capacity=capacity, detector=detector, sightings=sightings,
                               progress=progress)
     timings["replay_s"] = time.perf_counter() - start
 
@@ -513,6 +547,8 @@ def run_evaluation(episode: str | os.PathLike[str], policy: str | os.PathLike[st
     settings = {"every_s": every_s, "sleep_every_s": sleep_every_s if pol.has_offline else None,
                 "tolerance_m": tolerance_m, "capacity": capacity,
                 "reservoir_draws": reservoir_draws, "detections_cache_found": cached,
+                "sightings_names": (names if pol.rule_for(raw.vision_id).sightings is not None
+                                    else None),
                 "baseline_bytes": "the policy's stored-byte share, entity by entity"}
     facts = {k: meta[k] for k in ("seed", "profile", "n_objects", "generator_version")
              if k in meta}
