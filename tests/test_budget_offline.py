@@ -136,10 +136,48 @@ def test_rule_budgets_and_the_global_budget_both_hold(ltm):
 
 
 def _estimate(path) -> int:
-    """offered × mean stored bytes per stored snapshot, summed over the entities."""
+    """The raw bytes' estimate, summed over the entities: from the size sample (offered ×
+    mean sampled bytes) where it holds enough, else offered × mean stored bytes."""
+    from robolethe.evict import MIN_SAMPLED
+
+    total = 0
     with open_ltm(path) as m:
-        return sum(round(m.info(e).offered * m.info(e).stored_nbytes / m.info(e).stored)
-                   for e in m.entities())
+        for e in m.entities():
+            i = m.info(e)
+            total += (i.raw_nbytes_sampled if i.sampled >= MIN_SAMPLED
+                      else round(i.offered * i.stored_nbytes / i.stored))
+    return total
+
+
+def test_the_size_sample_estimates_the_raw_bytes_where_the_kept_ones_would_not(tmp_path):
+    """A filter that keeps the frames that compress worst (noise among flat frames): the mean
+    of the kept ones says the recording is several times bigger than it is; the size sample
+    (every 16th offered frame, kept or not, encoded) is within 20 % of what policy none stores."""
+    rng = np.random.default_rng(3)
+    noisy = rng.random(800) < 0.2
+    flat = np.full((32, 32, 3), 90, np.uint8)
+
+    def frames():
+        for i, n in enumerate(noisy):
+            img = rng.integers(0, 255, (32, 32, 3), dtype=np.uint8) if n else flat
+            yield i * 33 * MS, {"image": img}
+
+    keep_noise = Policy.from_toml('name = "n"\n[[rule]]\nmatch = "*"\n'
+                                  '[rule.online.similarity]\nd_min = 100.0\nn = 1\n')
+    paths = {}
+    for name, pol in (("none", "none"), ("filtered", keep_noise)):
+        paths[name] = tmp_path / f"{name}.ltm"
+        with Memory(paths[name], policy=pol, ledger=False) as mem:
+            for t, f in frames():
+                mem.commit(CAM, t, f)
+    with open_ltm(paths["none"]) as m:
+        truth = m.info(CAM).stored_nbytes
+    with open_ltm(paths["filtered"]) as m:
+        info = m.info(CAM)
+    assert info.sampled == 50 and info.offered == 800
+    kept_mean = info.offered * info.stored_nbytes / info.stored
+    assert kept_mean > 2 * truth  # the kept ones are the worst-compressing
+    assert abs(info.raw_nbytes_sampled - truth) < 0.2 * truth
 
 
 def test_a_share_of_the_raw_bytes_is_estimated_and_reported(ltm):
@@ -148,9 +186,9 @@ def test_a_share_of_the_raw_bytes_is_estimated_and_reported(ltm):
     report = sleep(ltm, policy, progress=False)
     [b] = report.budget
     assert b.raw_bytes_first == first
-    # The pass re-estimates over what it kept until the target stands still: that is the
-    # estimate the next sleep makes, so it evicts nothing more.
-    assert b.raw_bytes_estimate == _estimate(ltm)
+    # The size sample's estimate does not move with what is kept: the next sleep makes the
+    # same one, so it evicts nothing more.
+    assert b.raw_bytes_estimate == _estimate(ltm) == first
     assert b.target_bytes == int(0.1 * b.raw_bytes_estimate)
     largest = int(_sizes(ltm, IMAGE_ID)[1].max())
     assert b.target_bytes - largest <= _stored(ltm) <= b.target_bytes
@@ -472,3 +510,21 @@ def test_sleep_prints_what_each_budget_did(tmp_path: Path) -> None:
     assert done.returncode == 0, done.stderr
     line = next(x for x in done.stdout.splitlines() if x.startswith("budget whole memory"))
     assert "of 20 kB" in line and "evicted" in line
+
+
+def test_without_a_size_sample_the_share_follows_the_stored_mean_as_before(ltm):
+    """A file written before format 4 has no size sample: the estimate is offered × mean
+    stored bytes, re-estimated over what the pass keeps."""
+    import sqlite3
+
+    con = sqlite3.connect(ltm)
+    con.execute("UPDATE entities SET sampled = 0, sampled_nbytes = 0")
+    con.commit()
+    con.close()
+    first = _estimate(ltm)
+    with open_ltm(ltm) as m:
+        assert all(m.info(e).raw_nbytes_sampled is None for e in m.entities())
+    report = sleep(ltm, _policy('bytes = "10%"'), progress=False)
+    [b] = report.budget
+    assert b.raw_bytes_first == first
+    assert b.raw_bytes_estimate == _estimate(ltm) != first  # the mean moved with evictions

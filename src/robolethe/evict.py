@@ -18,13 +18,18 @@ joint states taken for the whole memory that the camera's own budget was about t
 own pages.
 
 Targets. ``bytes``: that many. ``bytes = "1%"`` (a share): that share of the raw data's bytes,
-estimated per entity as ``offered snapshots × mean stored bytes per stored snapshot`` (what
-the memory would hold had it kept everything it was offered, compressed as it compresses
-what it kept; an entity with nothing stored counts its uncompressed offered bytes). The
-mean moves as snapshots go (bigger ones go first at equal value), so the pass re-estimates
-over what it kept and goes on until the target stands still (a round or two): the next
-sleep, with nothing new, finds the same target and evicts nothing. Both estimates are in
-the sleep report (``raw_bytes_first``, ``raw_bytes_estimate``).
+what the memory would hold had it kept everything it was offered. Per entity it is estimated
+from the size sample (``EntityInfo.sampled``: every 16th snapshot offered, kept or not,
+encoded as consolidation stores it; ``offered × mean sampled bytes``) once that holds
+:data:`MIN_SAMPLED` snapshots. The kept snapshots alone are a biased sample: novel frames
+compress worse than the ones the filters drop (on a 512 s episode the kept frames' PNGs were
+14 % above the recording's mean, and a 1 % share kept 1.14 %). Without a sample (an LTM of
+format 3 or older, a young memory) it is ``offered × mean stored bytes per stored snapshot``
+(an entity with nothing stored counts its uncompressed offered bytes); that mean moves as
+snapshots go (bigger ones go first at equal value), so the pass re-estimates over what it
+kept and goes on until the target stands still (a round or two): the next sleep, with
+nothing new, finds the same target and evicts nothing. Both estimates are in the sleep
+report (``raw_bytes_first``, ``raw_bytes_estimate``).
 
 Hard constraints. A snapshot within ``protect_recent`` of its entity's newest (the newest
 itself always) is never evicted, nor one a rule's ``[rule.sightings]`` protects (the newest
@@ -104,6 +109,9 @@ MECHANISM = "budget"
 WHOLE = "whole memory"
 #: At most this many rounds of evicting and re-estimating a share's raw bytes.
 MAX_ROUNDS = 20
+#: An entity's size sample (``EntityInfo.sampled``) estimates its raw bytes once it holds this
+#: many snapshots; before, the stored snapshots' mean does.
+MIN_SAMPLED = 8
 
 
 class BudgetError(RoboletheError):
@@ -211,6 +219,9 @@ class BudgetOutcome:
     #: Per entity: bytes as consolidation stored them over bytes stored now (≥ 1 once storage
     #: tiers demoted some), so a share's raw estimate does not fall with every demotion.
     recorded_ratio: dict[MemoryID, float] = field(default_factory=dict, repr=False)
+    #: Per entity with a size sample: its raw bytes estimated from the sample (fixed through
+    #: the pass: it does not depend on what is kept).
+    sampled_raw: dict[MemoryID, int] = field(default_factory=dict, repr=False)
 
     @property
     def active(self) -> bool:
@@ -247,6 +258,19 @@ class BudgetPass:
 # --- budgets and their targets ------------------------------------------------------------
 
 
+def raw_bytes_of(info: Any, stored_bytes: int | None = None) -> int:
+    """An entity's raw bytes (what policy none would store of what it was offered): exact if
+    it kept everything, else from its size sample (``EntityInfo.sampled``, at least
+    :data:`MIN_SAMPLED`), else :func:`raw_estimate` over what it stores."""
+    nbytes = info.stored_nbytes if stored_bytes is None else stored_bytes
+    if info.stored >= info.offered:
+        return int(nbytes)
+    sampled = info.raw_nbytes_sampled
+    if sampled is not None and info.sampled >= MIN_SAMPLED:
+        return int(sampled)
+    return raw_estimate(info.offered, info.stored, nbytes, info.offered_nbytes)
+
+
 def raw_estimate(offered: int, stored: int, stored_bytes: int, offered_nbytes: int) -> int:
     """An entity's raw data's bytes: ``offered × mean stored bytes per stored snapshot``
     (rounded); with nothing stored, its uncompressed offered bytes."""
@@ -279,6 +303,7 @@ def budgets(store: SQLiteReader, policy: Policy, strict: bool = True) -> list[Bu
     stats: dict[MemoryID, tuple[int, int, int]] = {}  # stored bytes, smallest, raw estimate
     offered: dict[MemoryID, tuple[int, int, int]] = {}
     ratios: dict[MemoryID, float] = {}
+    sampled_raw: dict[MemoryID, int] = {}
     for group in out:
         smallest = None
         raw = 0
@@ -291,14 +316,20 @@ def budgets(store: SQLiteReader, policy: Policy, strict: bool = True) -> list[Bu
                 recorded = info.recorded_nbytes if info.recorded_nbytes > stored_sum \
                     else stored_sum
                 ratios[e] = recorded / stored_sum if stored_sum else 1.0
-                est = raw_estimate(info.offered, int(sizes.size), recorded,
-                                   info.offered_nbytes)
+                est = info.raw_nbytes_sampled
+                if est is not None and info.sampled >= MIN_SAMPLED:
+                    sampled_raw[e] = est
+                else:
+                    est = raw_estimate(info.offered, int(sizes.size), recorded,
+                                       info.offered_nbytes)
                 stats[e] = (int(sizes.sum()), int(sizes.min()) if sizes.size else -1, est)
                 offered[e] = (info.offered, info.offered_nbytes, est)
             nbytes, least, est = stats[e]
             group.bytes_before += nbytes
             group.offered[e] = offered[e]
             group.recorded_ratio[e] = ratios[e]
+            if e in sampled_raw:
+                group.sampled_raw[e] = sampled_raw[e]
             raw += est
             if least >= 0:
                 smallest = least if smallest is None else min(smallest, least)
@@ -546,6 +577,9 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
             for e in g.entities:
                 n_off, n_bytes, first = g.offered[e]
                 ent = by_id.get(e)
+                if e in g.sampled_raw:  # the size sample's estimate does not follow evictions
+                    raw += g.sampled_raw[e]
+                    continue
                 raw += first if ent is None else raw_estimate(
                     n_off, ent.count, round(ent.bytes * g.recorded_ratio.get(e, 1.0)), n_bytes)
             new = int(share * raw)

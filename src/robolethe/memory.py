@@ -34,6 +34,7 @@ from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.policy import Policy
 from robolethe.snapshot import Snapshot, check_time, normalise_fields, spec_of
 from robolethe.store import LedgerRow, PendingWrite, SQLiteWriter
+from robolethe.store.schema import SAMPLE_EVERY
 from robolethe.store.writer import lower_thread_priority, thread_niceness
 from robolethe.timeline import nearest_of
 from robolethe.working import EntityState
@@ -57,9 +58,11 @@ class _Offer:
 
     state: EntityState
     time_ns: int
-    fields: dict[str, Any] | None  # None: forgotten
+    fields: dict[str, Any] | None  # None: forgotten and not size-sampled
     decisions: list[Decision]
     nbytes: int
+    sampled: bool = False  # in the size sample (store/schema.py SAMPLE_EVERY)
+    kept: bool = False  # forgotten: ``fields`` is then only there for the size sample
 
 
 class Memory:
@@ -223,7 +226,10 @@ class Memory:
         kept, decisions = state.ahead.popleft()
         if kept:
             state.pending[time_ns] = fields
-        return _Offer(state, time_ns, fields if kept else None, decisions, _nbytes(fields))
+        sampled = state.offered % SAMPLE_EVERY == 0
+        state.offered += 1
+        return _Offer(state, time_ns, fields if kept or sampled else None, decisions,
+                      _nbytes(fields), sampled, kept)
 
     def _send(self, offer: _Offer) -> None:
         if self._background:
@@ -350,7 +356,20 @@ class Memory:
 
     def _write(self, batch: list[_Offer]) -> None:
         kept = [PendingWrite(o.state.id, o.time_ns, o.fields) for o in batch
-                if o.fields is not None]
+                if o.kept and o.fields is not None]
+        sample_kept = [o.sampled for o in batch if o.kept and o.fields is not None]
+        # The size sample's forgotten snapshots: encoded as they would be stored, not stored.
+        dropped = [PendingWrite(o.state.id, o.time_ns, o.fields) for o in batch
+                   if o.sampled and not o.kept and o.fields is not None]
+        sampled: dict[MemoryID, tuple[int, int]] = {}
+        if dropped:
+            try:
+                sizes = self.store.encoded_size(dropped)
+            except (StoreError, SnapshotError, ValueError, TypeError):
+                sizes = []  # a forgotten snapshot that cannot be encoded is no error: no sample
+            for snap, size in zip(dropped, sizes, strict=False):
+                n, b = sampled.get(snap.entity, (0, 0))
+                sampled[snap.entity] = (n + 1, b + size)
         counts: dict[MemoryID, list[int]] = {}
         rows: list[LedgerRow] = []
         ledger = self._ledger
@@ -360,15 +379,16 @@ class Memory:
             if c is None:
                 c = counts[eid] = [0, 0, 0]
             c[0] += 1
-            c[1] += o.fields is not None
+            c[1] += o.kept
             c[2] += o.nbytes
             if ledger:
                 t = o.time_ns
                 rows.extend([LedgerRow(eid, t, d.mechanism, d.score, d.threshold, d.kept)
                              for d in o.decisions])
-        sizes = self.store.write(kept, rows, {k: (v[0], v[1], v[2]) for k, v in counts.items()})
+        sizes = self.store.write(kept, rows, {k: (v[0], v[1], v[2]) for k, v in counts.items()},
+                                 sampled, sample_kept)
         for o in batch:
-            if o.fields is not None:
+            if o.kept:
                 with o.state.lock:
                     o.state.pending.pop(o.time_ns, None)
         self._report_sizes(kept, sizes)

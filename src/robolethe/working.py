@@ -49,6 +49,8 @@ class EntityState:
     ahead: deque[tuple[bool, list[Decision]]] = field(default_factory=deque)
     #: Time spent in this entity's online filters (see ``Memory.filter_seconds``).
     filter_seconds: float = 0.0
+    #: Snapshots that left WM in this session (every SAMPLE_EVERY-th is size-sampled).
+    offered: int = 0
 
     def recent(self) -> list[tuple[int, dict[str, Any], str]]:
         """Pending then WM snapshots, ascending in time, tagged with their source.

@@ -60,7 +60,7 @@ class EntityReplay:
         entity: the entity (text).
         recorded: snapshots the recording holds (for a bag read directly: those offered).
         recorded_bytes: their stored bytes (``exact`` False: estimated, see
-            :func:`robolethe.evict.raw_estimate`).
+            :func:`robolethe.evict.raw_bytes_of`).
         offered: snapshots offered to the online filters.
         kept_online: of those, kept by the online filters.
         stored: snapshots the output holds after the sleep.
@@ -288,7 +288,7 @@ def _naming(tmp: Path, target: Path) -> Iterator[None]:
 def _replay_bag(bags: list[Path], tmp: Path, policy: Policy, report: ReplayReport, ledger: bool,
                 topic_map: str | Path | None, progress: bool) -> None:
     """A bag straight through ingest with the policy (the robot's own path)."""
-    from robolethe.evict import raw_estimate
+    from robolethe.evict import raw_bytes_of
     from robolethe.io.ingest import ingest
 
     start = time.perf_counter()
@@ -303,8 +303,7 @@ def _replay_bag(bags: list[Path], tmp: Path, policy: Policy, report: ReplayRepor
             info = store.info(eid)
             e = EntityReplay(str(eid), recorded=info.offered, exact=False,
                              offered=info.offered, kept_online=info.kept_online)
-            e.recorded_bytes = raw_estimate(info.offered, info.stored, info.stored_nbytes,
-                                            info.offered_nbytes)
+            e.recorded_bytes = raw_bytes_of(info)
             report.entities.append(e)
     for topic, st in done.topics.items():
         for why, n in st.skipped.items():

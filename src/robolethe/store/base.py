@@ -56,6 +56,10 @@ class EntityInfo:
         recorded_nbytes: what the stored snapshots took as consolidation stored them, before
             the offline pass re-encoded them (storage tiers) or added latents: the base of a
             share of "the raw data" (``stored_nbytes`` shrinks with every demotion).
+        sampled, sampled_nbytes: every 16th snapshot offered (kept or not) and the bytes it
+            takes as consolidation encodes it: ``offered × sampled_nbytes / sampled``
+            (:attr:`raw_nbytes_sampled`) estimates what the raw recording takes stored without
+            the bias of the kept ones (novel frames compress worse than those filters drop).
     """
 
     id: MemoryID
@@ -72,6 +76,16 @@ class EntityInfo:
     field_tiers: dict[str, dict[str, int]] = field(default_factory=dict)
     codecs: dict[str, dict[str, int]] = field(default_factory=dict)
     recorded_nbytes: int = 0
+    sampled: int = 0
+    sampled_nbytes: int = 0
+
+    @property
+    def raw_nbytes_sampled(self) -> int | None:
+        """The raw recording's stored bytes estimated from the size sample (``None``: no
+        sample, a file older than format 4)."""
+        if not self.sampled:
+            return None
+        return int(round(self.offered * self.sampled_nbytes / self.sampled))
 
     @property
     def lossy_fields(self) -> list[str]:
@@ -96,6 +110,8 @@ class EntityInfo:
             "bytes_per_tier": self.bytes_per_tier, "field_tiers": self.field_tiers,
             "codecs": self.codecs, "lossy_fields": self.lossy_fields,
             "recorded_bytes": self.recorded_nbytes,
+            "sampled": self.sampled, "sampled_bytes": self.sampled_nbytes,
+            "raw_bytes_sampled": self.raw_nbytes_sampled,
         }
 
 

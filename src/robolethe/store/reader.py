@@ -465,16 +465,16 @@ class SQLiteReader:
         eid = entity_id(entity)
         row = self._row(eid)
         conn = self._conn()
-        offered, kept, nbytes_off, forgotten = conn.execute(
-            "SELECT offered, kept_online, offered_nbytes, forgotten_offline FROM entities "
-            "WHERE id = ?", (row,)).fetchone()
+        offered, kept, nbytes_off, forgotten, sampled, sampled_bytes = conn.execute(
+            "SELECT offered, kept_online, offered_nbytes, forgotten_offline, sampled, "
+            "sampled_nbytes FROM entities WHERE id = ?", (row,)).fetchone()
         stored, stored_bytes, recorded, first, last = conn.execute(
             "SELECT count(*), coalesce(sum(nbytes), 0), coalesce(sum(coalesce(recorded_nbytes, "
             "nbytes)), 0), min(t), max(t) FROM snapshots WHERE entity = ?", (row,)).fetchone()
         per_tier, field_tiers, codecs = self._tiers(conn, row)
         return EntityInfo(eid, self.schema(eid), offered, kept, forgotten, stored,
                           stored_bytes, nbytes_off, first, last, per_tier, field_tiers, codecs,
-                          recorded)
+                          recorded, sampled, sampled_bytes)
 
     def _tiers(self, conn: sqlite3.Connection, row: int
                ) -> tuple[dict[str, int], dict[str, dict[str, int]], dict[str, dict[str, int]]]:

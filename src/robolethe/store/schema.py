@@ -2,7 +2,10 @@
 
 Tables:
     meta       format marker and version; a file without it is not an LTM.
-    entities   one row per entity: its ID, field schema (JSON) and consolidation counters.
+    entities   one row per entity: its ID, field schema (JSON) and consolidation counters
+               (``sampled``, ``sampled_nbytes``: every :data:`SAMPLE_EVERY`-th snapshot
+               offered, kept or not, and the bytes it takes encoded as consolidation stores
+               it: an unbiased sample of what the raw recording costs on disk).
     snapshots  one row per stored snapshot: entity, time (ns), stored bytes (and, once the
                offline pass changed them, the bytes consolidation stored: ``recorded_nbytes``).
     blobs      one row per field of a snapshot: codec and data (:mod:`.codec`).
@@ -33,6 +36,9 @@ Version 3 adds ``ledger_packed`` and gives ``ledger`` an ``id INTEGER PRIMARY KE
 AUTOINCREMENT`` (the migration rebuilds the table with each row's rowid as its ``id``, so the
 order rows were written in stays). An older file read by a reader has no packed rows and its
 ledger's implicit rowid is the same order.
+
+Version 4 adds ``entities.sampled`` and ``entities.sampled_nbytes`` (0 in older files: the
+budget then estimates the raw bytes from the stored snapshots, as before).
 """
 
 from __future__ import annotations
@@ -40,7 +46,10 @@ from __future__ import annotations
 import sqlite3
 
 FORMAT = "robolethe-ltm"
-VERSION = 3
+VERSION = 4
+
+#: Every this many-th snapshot offered per entity is size-sampled (``entities.sampled``).
+SAMPLE_EVERY = 16
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -51,7 +60,9 @@ CREATE TABLE IF NOT EXISTS entities (
     offered INTEGER NOT NULL DEFAULT 0,
     kept_online INTEGER NOT NULL DEFAULT 0,
     offered_nbytes INTEGER NOT NULL DEFAULT 0,
-    forgotten_offline INTEGER NOT NULL DEFAULT 0
+    forgotten_offline INTEGER NOT NULL DEFAULT 0,
+    sampled INTEGER NOT NULL DEFAULT 0,
+    sampled_nbytes INTEGER NOT NULL DEFAULT 0
 );
 CREATE TABLE IF NOT EXISTS snapshots (
     id INTEGER PRIMARY KEY,
@@ -150,6 +161,8 @@ ADDED_COLUMNS: dict[int, list[tuple[str, str, str, str]]] = {
         ("encoders", "source", "TEXT", "NULL"),
         ("latents", "dtype", "TEXT NOT NULL DEFAULT 'float32'", "'float32'"),
         ("latents", "scale", "REAL", "NULL")],
+    4: [("entities", "sampled", "INTEGER NOT NULL DEFAULT 0", "0"),
+        ("entities", "sampled_nbytes", "INTEGER NOT NULL DEFAULT 0", "0")],
 }
 
 

@@ -217,13 +217,19 @@ class SQLiteWriter(SQLiteReader):
 
     def write(self, snapshots: Sequence[PendingWrite] = (),
               ledger: Iterable[LedgerRow] = (),
-              offered: dict[MemoryID, tuple[int, int, int]] | None = None) -> list[int]:
+              offered: dict[MemoryID, tuple[int, int, int]] | None = None,
+              sampled: dict[MemoryID, tuple[int, int]] | None = None,
+              sample_kept: Sequence[bool] | None = None) -> list[int]:
         """Store kept snapshots, ledger rows and offered/kept counters in one transaction.
 
         Args:
             snapshots: kept snapshots (validated by the caller; times new per entity).
             ledger: decisions to record.
             offered: per entity ``(offered, kept, offered uncompressed bytes)`` increments.
+            sampled: per entity ``(snapshots, their encoded bytes)`` increments of the size
+                sample (:data:`~robolethe.store.schema.SAMPLE_EVERY`) for snapshots not stored.
+            sample_kept: per snapshot of ``snapshots``, whether it is in the size sample too
+                (its stored bytes are added to its entity's, in the same transaction).
 
         Returns:
             The stored bytes of each snapshot, in the order given.
@@ -240,10 +246,16 @@ class SQLiteWriter(SQLiteReader):
             schemas_before = dict(self._schemas)
             rows_before = dict(self._entity_rows)
             stored: list[int] = []
+            samples = {e: list(v) for e, v in (sampled or {}).items()}
+            flags = iter(sample_kept) if sample_kept is not None else None
             try:
                 with self._transaction(conn):
                     for snap, blobs, nbytes in self._encode(snapshots):
                         stored.append(nbytes)
+                        if flags is not None and next(flags):
+                            acc = samples.setdefault(snap.entity, [0, 0])
+                            acc[0] += 1
+                            acc[1] += nbytes
                         row = self._ensure_entity(conn, snap.entity, snap.fields)
                         try:
                             cur = conn.execute(
@@ -264,6 +276,13 @@ class SQLiteWriter(SQLiteReader):
                             "UPDATE entities SET offered = offered + ?, kept_online = "
                             "kept_online + ?, offered_nbytes = offered_nbytes + ? WHERE id = ?",
                             (n_off, n_kept, n_bytes, row))
+                    for eid, (n_sampled, sampled_bytes) in samples.items():
+                        known_row = self._entity_rows.get(eid)
+                        row = (known_row if known_row is not None
+                               else self._ensure_entity(conn, eid, {}))
+                        conn.execute(
+                            "UPDATE entities SET sampled = sampled + ?, sampled_nbytes = "
+                            "sampled_nbytes + ? WHERE id = ?", (n_sampled, sampled_bytes, row))
                     # every decision is recorded: a row of an entity this file has not seen
                     # yet (no snapshot of it kept, no counters given) registers it
                     rows = []
@@ -318,6 +337,11 @@ class SQLiteWriter(SQLiteReader):
             close = getattr(results, "close", None)
             if close is not None:  # a failed batch: the pool's iterator cancels what is left
                 close()
+
+    def encoded_size(self, snapshots: Sequence[PendingWrite]) -> list[int]:
+        """The bytes each snapshot would take stored (encoded as :meth:`write` encodes it),
+        without storing anything: the size sample of snapshots the filters dropped."""
+        return [nbytes for _, _, nbytes in self._encode(snapshots)]
 
     # --- offline forgetting --------------------------------------------------------------
 
