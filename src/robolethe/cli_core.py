@@ -134,7 +134,8 @@ def info_cmd(ltm: str, policy_name: str | None, as_json: bool) -> None:
 
     With --policy: each budget that applies (the whole memory's, and each rule's over its
     entities), its use (stored bytes against the budget; for a share, against the raw bytes
-    estimated as offered snapshots × mean stored bytes per stored snapshot), and for each
+    estimated from each entity's size sample, every 16th snapshot offered, or without one as
+    offered snapshots × mean stored bytes per stored snapshot), and for each
     entity with an adaptive similarity filter (d_min = "auto") the threshold in force: the
     newest similarity decision's threshold in the ledger.
     """
@@ -266,7 +267,7 @@ def _echo_budget_view(view: dict[str, Any]) -> None:
         if row["raw_bytes_estimate"] is not None:
             share = row["stored_share_of_raw"]
             use += (f"; raw bytes estimated {human_bytes(row['raw_bytes_estimate'])} "
-                    f"(offered × mean stored per snapshot), stored = "
+                    f"(offered × mean bytes of the size sample), stored = "
                     + ("-" if share is None else f"{100 * share:.3g} %") + " of it")
         click.echo(use)
         for entity, rate in row.get("rates", {}).get("per_entity", {}).items():
@@ -435,7 +436,8 @@ _SLEEP_WORDS = (
     "age and use, per byte saved) until every byte budget is met; never the newest of an "
     "entity, its protect_recent stretch or below a floor")
 _SHARE_WORDS = (
-    "a share is of the raw bytes: what policy none would store, estimated as offered "
+    "a share is of the raw bytes: what policy none would store, estimated from a size sample "
+    "(every 16th snapshot offered, kept or not, encoded) or, without one, as offered "
     "snapshots × mean stored bytes per stored snapshot")
 _AUTO_WORDS = (
     "d_min=auto: Eq. 1's threshold moves so the kept share (or rate) online follows the "

@@ -243,9 +243,21 @@ def summary(request: Request) -> Response:
     return JSONResponse(out)
 
 
+def _raw_bytes(e: dict[str, Any]) -> float:
+    """An entity's raw bytes as ``sleep`` estimates them (``evict.raw_bytes_of``)."""
+    from robolethe.evict import MIN_SAMPLED
+
+    if e["stored"] >= e["offered"]:
+        return float(e["stored_bytes"])
+    if e.get("sampled", 0) >= MIN_SAMPLED:
+        return float(e["offered"] * e["sampled_bytes"] / e["sampled"])
+    return float(e["offered"] * e["stored_bytes"] / e["stored"]) if e["stored"] else 0.0
+
+
 def _budgets(viewer: Viewer, summary: dict[str, Any]) -> dict[str, Any] | None:
     """The policy's budgets against what the memory holds: the whole memory's byte target
-    (a share is of the offered snapshots at the mean stored bytes, as ``sleep`` counts it),
+    (a share is of the raw bytes estimated as ``sleep`` estimates them: from each entity's
+    size sample, else the offered snapshots at the mean stored bytes),
     and per entity its budget and, for a rate, the rate it kept."""
     policy = viewer.policy
     per_entity = {}
@@ -265,9 +277,7 @@ def _budgets(viewer: Viewer, summary: dict[str, Any]) -> dict[str, Any] | None:
         target = whole.bytes
     elif whole is not None and whole.bytes_share is not None:
         estimated = True
-        target = whole.bytes_share * sum(
-            e["offered"] * e["stored_bytes"] / e["stored"] for e in summary["entities"]
-            if e["stored"])
+        target = whole.bytes_share * sum(_raw_bytes(e) for e in summary["entities"])
     if whole is None and not per_entity:
         return None
     return {"describe": whole.describe() if whole is not None else None,

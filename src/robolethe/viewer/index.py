@@ -345,6 +345,7 @@ class MemoryIndex:
                 "stored": int(e.stored_t.size), "stored_bytes": int(e.stored_bytes.sum()),
                 "offered": c.get("offered", 0), "kept_online": c.get("kept_online", 0),
                 "forgotten_offline": c.get("forgotten_offline", 0),
+                "sampled": c.get("sampled", 0), "sampled_bytes": c.get("sampled_nbytes", 0),
                 "forgotten": int(e.forgot_t.size), "forgotten_by": forgotten,
                 # forgotten without a ledger row (Memory(ledger=False) keeps counters only)
                 "forgotten_unlogged": max(0, c.get("offered", 0) - int(e.stored_t.size)
@@ -459,10 +460,11 @@ class _FileView:
 
     def counters(self) -> dict[str, dict[str, int]]:
         rows = self._query("SELECT id, name, offered, kept_online, offered_nbytes, "
-                           "forgotten_offline FROM entities")
+                           "forgotten_offline, sampled, sampled_nbytes FROM entities")
         return {str(n): {"row": int(i), "offered": int(o), "kept_online": int(k),
-                         "offered_nbytes": int(b), "forgotten_offline": int(f)}
-                for i, n, o, k, b, f in rows}
+                         "offered_nbytes": int(b), "forgotten_offline": int(f),
+                         "sampled": int(sn), "sampled_nbytes": int(sb)}
+                for i, n, o, k, b, f, sn, sb in rows}
 
     def ledger(self) -> _Ledger:
         """Every row's rowid, entity, time, mechanism and verdict, packed and hot rows in the
