@@ -102,3 +102,19 @@ def test_truncated_file_is_reported_not_crashed(tmp_path):
     output = _check_cli(str(path), code=code)
     assert "Traceback" not in output
     assert ("PROBLEM: " in output) if code == 1 else ("error: " in output)
+
+
+def test_check_flags_a_size_sample_larger_than_what_was_offered(tmp_path):
+    import numpy as np
+
+    path = tmp_path / "s.ltm"
+    with Memory(path) as mem:
+        for i in range(40):
+            mem.commit("RobotState/Proprioception/r/joints", i * 10_000_000,
+                       {"q": np.array([i * 0.1, 0.0])})
+    assert not check_ltm(path).problems
+    con = sqlite3.connect(path)
+    con.execute("UPDATE entities SET sampled = offered + 1")
+    con.commit()
+    con.close()
+    assert any("size sample" in p for p in check_ltm(path).problems)

@@ -103,8 +103,12 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
         report.checked.append("every snapshot has all its fields")
 
         for row, name in names.items():
-            offered, kept, forgotten = rows("SELECT offered, kept_online, forgotten_offline FROM "
-                                            "entities WHERE id = ?", row)[0]
+            offered, kept, forgotten, sampled, sampled_bytes = rows(
+                "SELECT offered, kept_online, forgotten_offline, sampled, sampled_nbytes FROM "
+                "entities WHERE id = ?", row)[0]
+            if sampled > offered or sampled < 0 or sampled_bytes < 0:
+                report.problems.append(f"{name}: size sample of {sampled} snapshots "
+                                       f"({sampled_bytes} bytes) for {offered} offered")
             stored = rows("SELECT count(*) FROM snapshots WHERE entity = ?", row)[0][0]
             if kept > offered:
                 report.problems.append(f"{name}: kept {kept} > offered {offered}")
