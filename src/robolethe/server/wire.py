@@ -74,7 +74,8 @@ SCHEMA: dict[str, list[tuple[Any, ...]]] = {
         ("stored_bytes", "int64", 7), ("offered_bytes", "int64", 8),
         ("first_ns", "optional int64", 9), ("last_ns", "optional int64", 10),
         ("bytes_per_tier", "repeated Count", 11), ("field_tiers", "repeated FieldCounts", 12),
-        ("codecs", "repeated FieldCounts", 13), ("recorded_bytes", "int64", 14)],
+        ("codecs", "repeated FieldCounts", 13), ("recorded_bytes", "int64", 14),
+        ("sampled", "int64", 15), ("sampled_bytes", "int64", 16)],
 }
 
 #: The service: method → (request, reply, reply is a stream).
@@ -471,7 +472,8 @@ def entity_info_reply(info: EntityInfo) -> bytes:
         entity=str(info.id), offered=info.offered, kept_online=info.kept_online,
         forgotten_offline=info.forgotten_offline, stored=info.stored,
         stored_bytes=info.stored_nbytes, offered_bytes=info.offered_nbytes,
-        recorded_bytes=info.recorded_nbytes)
+        recorded_bytes=info.recorded_nbytes, sampled=info.sampled,
+        sampled_bytes=info.sampled_nbytes)
     if info.first_ns is not None:
         msg.first_ns = info.first_ns
     if info.last_ns is not None:
@@ -506,7 +508,7 @@ def get_entity_info(data: bytes) -> EntityInfo:
         _get_counts(msg.bytes_per_tier),
         {fc.field: _get_counts(fc.counts) for fc in msg.field_tiers},
         {fc.field: _get_counts(fc.counts) for fc in msg.codecs},
-        msg.recorded_bytes)
+        msg.recorded_bytes, msg.sampled, msg.sampled_bytes)
 
 
 def _put_counts(target: Any, counts: Mapping[str, int]) -> None:
