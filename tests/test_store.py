@@ -170,3 +170,36 @@ def test_a_field_that_fails_to_encode_mid_batch_stores_nothing_of_the_batch(tmp_
         assert ltm.count(E) == 8
         for i, img in ltm.data_arrays(E, "image", [100, 104, 107]):
             np.testing.assert_array_equal(img, frames[i - 100])
+
+
+def test_a_version_3_file_is_read_as_it_is_and_migrated_by_a_writer(tmp_path):
+    """Format 4 added the size sample's columns: a reader sees 0 in a version-3 file without
+    changing it; a writer adds them and counts from then on."""
+    from robolethe.store import schema
+
+    path = tmp_path / "v3.ltm"
+    with Memory(path) as mem:
+        for i in range(20):
+            mem.commit(E, i, {"image": np.full((8, 8, 3), i, np.uint8)})
+    con = sqlite3.connect(path)
+    for column in ("sampled", "sampled_nbytes"):
+        con.execute(f"ALTER TABLE entities DROP COLUMN {column}")
+    con.execute("UPDATE meta SET value = '3' WHERE key = 'version'")
+    con.commit()
+    con.close()
+    with open_ltm(path) as ltm:
+        info = ltm.info(E)
+        assert (info.sampled, info.sampled_nbytes, info.raw_nbytes_sampled) == (0, 0, None)
+    con = sqlite3.connect(path)
+    assert con.execute("SELECT value FROM meta WHERE key = 'version'").fetchone() == ("3",)
+    con.close()
+    with Memory(path) as mem:
+        for i in range(20, 36):
+            mem.commit(E, i, {"image": np.full((8, 8, 3), i, np.uint8)})
+    with open_ltm(path) as ltm:
+        info = ltm.info(E)
+        assert info.sampled == 1 and info.sampled_nbytes > 0  # the 16 new: one sampled
+    con = sqlite3.connect(path)
+    assert con.execute("SELECT value FROM meta WHERE key = 'version'").fetchone() == (
+        str(schema.VERSION),)
+    con.close()

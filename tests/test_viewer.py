@@ -605,7 +605,7 @@ def test_a_version_1_file_is_read_as_it_is(episode_ltm: Path, tmp_path: Path) ->
     old.write_bytes(episode_ltm.read_bytes())
     with sqlite3.connect(old) as conn:
         for version, added in schema.ADDED_COLUMNS.items():
-            assert version == 2
+            assert version in (2, 4)  # the versions that added columns
             for table, column, _, _ in added:
                 conn.execute(f"ALTER TABLE {table} DROP COLUMN {column}")
         conn.execute("UPDATE meta SET value = '1' WHERE key = 'version'")
