@@ -182,14 +182,12 @@ def encode_image(spec: FieldSpec, value: np.ndarray, codec: str,
         img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR if img.shape[2] == 3 else cv2.COLOR_RGBA2BGRA)
     if codec == "png":
         if not _PNG_PARAMS:
-            # zlib level 1 on the row-above differences, run-length matches only: on
-            # rendered 320x240 frames 0.90 ms and 17.5 KiB against 1.02 ms and 22.4 KiB with
-            # zlib's default matching; with sensor noise 2.8 ms / 99 KiB against 3.4 ms / 119 KiB;
-            # on ViSP's grey 640x480 camera frames 2.6 ms / 68 KiB against 3.0 ms / 85 KiB
-            # (benchmarks/bench_core.py part 2 and bench_tiers.py)
+            # zlib level 1 on the row-above differences. zlib's run-length strategy was tried
+            # (2026-12-22): smaller and faster on the synthetic stream and on ViSP's grey
+            # frames, but on the simulator's rendered frames 9.9 KiB and 0.87 ms to decode
+            # against 7.6 KiB and 0.39 ms, so the default matching stays.
             _PNG_PARAMS[:] = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER,
-                              cv2.IMWRITE_PNG_FILTER_UP, cv2.IMWRITE_PNG_STRATEGY,
-                              cv2.IMWRITE_PNG_STRATEGY_RLE]
+                              cv2.IMWRITE_PNG_FILTER_UP]
         ext, params = ".png", _PNG_PARAMS
     elif codec == "webp-lossless":
         ext, params = ".webp", [cv2.IMWRITE_WEBP_QUALITY, 101]
