@@ -544,6 +544,14 @@ def part_backward(tmp: Path) -> bool:
     good = speedup >= SEARCH_TARGET
     print(f"row 16 answers {speedup:.1f}× faster than raw (target ≥ {SEARCH_TARGET:g}×)"
           f"{'' if good else '  MISS'}; {_load()}")
+    raw_found, kept_found = rows[0][5], rows[1][5]
+    if kept_found < raw_found / 2:
+        # An untrained encoder's latents are all alike: the latent filter then forgets nearly
+        # every frame, and a search over almost nothing is fast for no merit.
+        print(f"NOT COMPARABLE: the row-16 memory finds {kept_found} of the {raw_found} objects "
+              "the raw one finds (its encoder is untrained?); set $ROBOLETHE_BENCH_ENCODER to "
+              "a trained one (robolethe train-encoder)")
+        return False
     return good
 
 
