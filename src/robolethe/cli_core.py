@@ -216,6 +216,9 @@ def _budget_view(store: Any, policy_name: str) -> dict[str, Any]:
             "used": (o.bytes_before / o.target_bytes if o.target_bytes else None),
             "stored_share_of_raw": (o.bytes_before / o.raw_bytes_estimate
                                     if o.raw_bytes_estimate else None),
+            "raw_estimated_from": ("size sample" if o.entities and len(o.sampled_raw) ==
+                                   len(o.entities) else "stored snapshots" if not o.sampled_raw
+                                   else "size sample and stored snapshots"),
             "warning": o.warning}
         if b.has_rate:
             row["rates"] = {"bytes_per_hour": b.bytes_per_hour,
@@ -267,7 +270,7 @@ def _echo_budget_view(view: dict[str, Any]) -> None:
         if row["raw_bytes_estimate"] is not None:
             share = row["stored_share_of_raw"]
             use += (f"; raw bytes estimated {human_bytes(row['raw_bytes_estimate'])} "
-                    f"(offered × mean bytes of the size sample), stored = "
+                    f"(from the {row['raw_estimated_from']}), stored = "
                     + ("-" if share is None else f"{100 * share:.3g} %") + " of it")
         click.echo(use)
         for entity, rate in row.get("rates", {}).get("per_entity", {}).items():
