@@ -216,9 +216,7 @@ def _budget_view(store: Any, policy_name: str) -> dict[str, Any]:
             "used": (o.bytes_before / o.target_bytes if o.target_bytes else None),
             "stored_share_of_raw": (o.bytes_before / o.raw_bytes_estimate
                                     if o.raw_bytes_estimate else None),
-            "raw_estimated_from": ("size sample" if o.entities and len(o.sampled_raw) ==
-                                   len(o.entities) else "stored snapshots" if not o.sampled_raw
-                                   else "size sample and stored snapshots"),
+            "raw_estimated_from": _estimated_from(len(o.sampled_raw), len(o.entities)),
             "warning": o.warning}
         if b.has_rate:
             row["rates"] = {"bytes_per_hour": b.bytes_per_hour,
@@ -254,6 +252,13 @@ def _newest_threshold(store: Any, entity: Any) -> tuple[int, float | None] | Non
     """
     row = store.newest_decision(entity, "similarity")
     return None if row is None else (int(row.time_ns), row.threshold)
+
+
+def _estimated_from(sampled: int, entities: int) -> str:
+    """Where a share's raw bytes come from, for ``sampled`` of ``entities`` with a size sample."""
+    if not sampled:
+        return "stored snapshots"
+    return "size sample" if sampled == entities else "size sample and stored snapshots"
 
 
 def _echo_budget_view(view: dict[str, Any]) -> None:

@@ -258,17 +258,24 @@ class BudgetPass:
 # --- budgets and their targets ------------------------------------------------------------
 
 
-def raw_bytes_of(info: Any, stored_bytes: int | None = None) -> int:
+def sample_estimate(offered: int, sampled: int, sampled_nbytes: int) -> int | None:
+    """An entity's raw bytes from its size sample (``offered × mean sampled bytes``), or
+    ``None`` while the sample holds fewer than :data:`MIN_SAMPLED` snapshots."""
+    if sampled < MIN_SAMPLED:
+        return None
+    return int(round(offered * sampled_nbytes / sampled))
+
+
+def raw_bytes_of(offered: int, stored: int, stored_bytes: int, offered_nbytes: int,
+                 sampled: int = 0, sampled_nbytes: int = 0) -> int:
     """An entity's raw bytes (what policy none would store of what it was offered): exact if
-    it kept everything, else from its size sample (``EntityInfo.sampled``, at least
-    :data:`MIN_SAMPLED`), else :func:`raw_estimate` over what it stores."""
-    nbytes = info.stored_nbytes if stored_bytes is None else stored_bytes
-    if info.stored >= info.offered:
-        return int(nbytes)
-    sampled = info.raw_nbytes_sampled
-    if sampled is not None and info.sampled >= MIN_SAMPLED:
-        return int(sampled)
-    return raw_estimate(info.offered, info.stored, nbytes, info.offered_nbytes)
+    it stores everything it was offered, else :func:`sample_estimate`, else
+    :func:`raw_estimate` over what it stores."""
+    if stored >= offered:
+        return int(stored_bytes)
+    est = sample_estimate(offered, sampled, sampled_nbytes)
+    return est if est is not None else raw_estimate(offered, stored, stored_bytes,
+                                                    offered_nbytes)
 
 
 def raw_estimate(offered: int, stored: int, stored_bytes: int, offered_nbytes: int) -> int:
@@ -316,9 +323,9 @@ def budgets(store: SQLiteReader, policy: Policy, strict: bool = True) -> list[Bu
                 recorded = info.recorded_nbytes if info.recorded_nbytes > stored_sum \
                     else stored_sum
                 ratios[e] = recorded / stored_sum if stored_sum else 1.0
-                est = info.raw_nbytes_sampled
-                if est is not None and info.sampled >= MIN_SAMPLED:
-                    sampled_raw[e] = est
+                sample = sample_estimate(info.offered, info.sampled, info.sampled_nbytes)
+                if sample is not None:
+                    est = sampled_raw[e] = sample
                 else:
                     est = raw_estimate(info.offered, int(sizes.size), recorded,
                                        info.offered_nbytes)
@@ -638,6 +645,8 @@ def sighting_guards(store: SQLiteReader, policy: Policy) -> dict[MemoryID, np.nd
     ``protect`` frames of each name, and for a ``pose`` entity the newest pose at or before
     each of them (:mod:`robolethe.filters.sightings`)."""
     out: dict[MemoryID, list[np.ndarray]] = {}
+    if not any(r.sightings is not None for r in policy.rules):
+        return {}
     for eid in store.entities():
         sightings = policy.rule_for(eid).sightings
         if sightings is None or sightings.field not in store.schema(eid):

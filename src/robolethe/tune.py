@@ -215,7 +215,9 @@ def tune(recordings: Sequence[str | Path], budget: str, n: int = 2, distance: st
                     continue
                 info = store.info(e)
                 per_entity.setdefault(e, []).append((store, times, sizes))
-                raw[e] = raw.get(e, 0) + raw_bytes_of(info, int(sizes.sum()))
+                raw[e] = raw.get(e, 0) + raw_bytes_of(
+                    info.offered, int(times.size), int(sizes.sum()), info.offered_nbytes,
+                    info.sampled, info.sampled_nbytes)
         total_raw = sum(raw.values())
         if not total_raw:
             raise RoboletheError(f"{', '.join(map(str, paths))}: no stored snapshot to tune on")

@@ -303,7 +303,9 @@ def _replay_bag(bags: list[Path], tmp: Path, policy: Policy, report: ReplayRepor
             info = store.info(eid)
             e = EntityReplay(str(eid), recorded=info.offered, exact=False,
                              offered=info.offered, kept_online=info.kept_online)
-            e.recorded_bytes = raw_bytes_of(info)
+            e.recorded_bytes = raw_bytes_of(info.offered, info.stored, info.stored_nbytes,
+                                            info.offered_nbytes, info.sampled,
+                                            info.sampled_nbytes)
             report.entities.append(e)
     for topic, st in done.topics.items():
         for why, n in st.skipped.items():

@@ -243,17 +243,6 @@ def summary(request: Request) -> Response:
     return JSONResponse(out)
 
 
-def _raw_bytes(e: dict[str, Any]) -> float:
-    """An entity's raw bytes as ``sleep`` estimates them (``evict.raw_bytes_of``)."""
-    from robolethe.evict import MIN_SAMPLED
-
-    if e["stored"] >= e["offered"]:
-        return float(e["stored_bytes"])
-    if e.get("sampled", 0) >= MIN_SAMPLED:
-        return float(e["offered"] * e["sampled_bytes"] / e["sampled"])
-    return float(e["offered"] * e["stored_bytes"] / e["stored"]) if e["stored"] else 0.0
-
-
 def _budgets(viewer: Viewer, summary: dict[str, Any]) -> dict[str, Any] | None:
     """The policy's budgets against what the memory holds: the whole memory's byte target
     (a share is of the raw bytes estimated as ``sleep`` estimates them: from each entity's
@@ -277,7 +266,12 @@ def _budgets(viewer: Viewer, summary: dict[str, Any]) -> dict[str, Any] | None:
         target = whole.bytes
     elif whole is not None and whole.bytes_share is not None:
         estimated = True
-        target = whole.bytes_share * sum(_raw_bytes(e) for e in summary["entities"])
+        from robolethe.evict import raw_bytes_of
+
+        # as sleep estimates them; an entity with nothing stored adds nothing here
+        target = whole.bytes_share * sum(
+            raw_bytes_of(e["offered"], e["stored"], e["stored_bytes"], 0, e["sampled"],
+                         e["sampled_bytes"]) for e in summary["entities"])
     if whole is None and not per_entity:
         return None
     return {"describe": whole.describe() if whole is not None else None,
