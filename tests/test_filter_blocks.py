@@ -1,12 +1,13 @@
 """Blocks of snapshots decided at once give the verdicts the one-by-one chain gives (issue 15).
 
-:mod:`robolethe.filters.batch` vectorises the frequency and similarity filters for small float
-vectors. Each test runs the same stream through two fresh chains, one snapshot at a time and
-in blocks of varying size, and compares every decision.
+:mod:`robolethe.filters.batch` decides the frequency and similarity filters for small float
+vectors a block at a time. Each test runs the same stream through two fresh chains, one
+snapshot at a time and in blocks of varying size, and compares every decision.
 """
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -39,17 +40,16 @@ def _same(a: list[tuple[bool, list]], b: list[tuple[bool, list]]) -> None:
         assert ka == kb
         assert [(d.mechanism, d.kept, d.threshold) for d in da] == \
             [(d.mechanism, d.kept, d.threshold) for d in db]
-        for x, y in zip(da, db, strict=True):
-            if x.score is None or y.score is None:
-                assert x.score is y.score is None
-            else:
-                assert x.score == pytest.approx(y.score, rel=1e-12, abs=1e-15)
+        # the same floats, bit for bit: both go through distance.small_distances
+        assert [d.score for d in da] == [d.score for d in db]
 
 
 CHAINS = {
     "frequency": lambda: [FrequencyFilter(30)],
     "mse n=2": lambda: [SimilarityFilter(0.003, n=2)],
+    "mse n=3": lambda: [SimilarityFilter(0.003, n=3)],
     "mae n=1": lambda: [SimilarityFilter(0.02, n=1, distance="mae")],
+    "mae n=2": lambda: [SimilarityFilter(0.02, n=2, distance="mae")],
     "cosine n=3": lambda: [SimilarityFilter(1e-4, n=3, distance="cosine")],
     "freq + mse": lambda: [FrequencyFilter(50), SimilarityFilter(0.003, n=1)],
     "freq + cosine, named field": lambda: [FrequencyFilter(20),
@@ -77,6 +77,27 @@ def test_blocks_decide_as_one_by_one(name: str, dtype: type) -> None:
     _same(expected, got)
     kept = sum(k for k, _ in expected)
     assert 1 < kept < len(times)  # both verdicts occur
+
+
+def test_unpickled_vectors_are_decided_in_blocks(monkeypatch: pytest.MonkeyPatch) -> None:
+    """An unpickled array's dtype equals float64 but is another object: still a block."""
+    values = pickle.loads(pickle.dumps(_walk(200, 5, seed=3)))
+    assert values[0].dtype is not np.dtype(np.float64)
+    times = [10_000_000 * (i + 1) for i in range(len(values))]
+    fields = [{"q": v} for v in values]
+    one = FilterChain([SimilarityFilter(0.003, n=2)])
+    block = FilterChain([SimilarityFilter(0.003, n=2)])
+    expected = [one.decide(t, f) for t, f in zip(times, fields, strict=True)]
+    calls: list[int] = []
+
+    def counted(t: int, f: dict) -> tuple[bool, list]:
+        calls.append(t)
+        return FilterChain.decide(block, t, f)
+
+    monkeypatch.setattr(block, "decide", counted)
+    got = block.decide_many(times, fields)
+    _same(expected, got)
+    assert len(calls) <= 1  # only the first snapshot (nothing to compare with) one by one
 
 
 def test_blocks_fall_back_where_they_do_not_fit() -> None:

@@ -1,21 +1,29 @@
-"""Deciding a block of snapshots at once: the online filters for robot state, vectorised.
+"""Deciding a block of snapshots at once: the online filters for robot state, in one loop.
 
 A robot commits its joints and pose a hundred times a second or more, and for a vector of
 3–20 floats the frequency and similarity filters (Eq. 1) spend nearly all their time in the
-interpreter, not in arithmetic: a few microseconds per snapshot, which at 200 Hz is most of
-the online time of a whole episode (issue 15). :class:`BlockDecider` decides a block of such
-snapshots with NumPy while giving every snapshot the verdicts the one-by-one chain gives:
+interpreter, not in arithmetic: building a prepared snapshot, a decision per filter, the
+chain's bookkeeping; about 5 µs per snapshot one by one, which at 200 Hz is most of the online
+time of a whole episode (issue 15). :class:`BlockDecider` decides a block of such snapshots in
+one tight loop over Python floats while giving every snapshot the verdicts, decisions and
+scores the one-by-one chain gives, bit for bit:
 
+- The block's vectors are read into Python floats with one NumPy call (``tolist``), the
+  references' once per kept snapshot; each snapshot then costs its ``n`` distances
+  (:func:`math.dist`, one C call each), Eq. 1's mean and its decisions, through
+  :func:`~robolethe.filters.distance.small_mean_distance`: the operations the one-by-one
+  :func:`~robolethe.filters.distance.mean_distance` runs, in the same order.
 - The chain stays sequential in meaning: whether x_j is kept depends on what was kept before
-  it. So the block is decided in rounds: score every remaining snapshot against the current
-  state (time since the last kept one; mean distance to the last ``n`` kept), keep the first
-  that passes every filter, reject the ones before it, update the state, go on after it. A
-  round costs a few array operations, and rounds are as many as the block keeps (robot state
-  keeps a few percent).
+  it, so a kept snapshot updates the filters' states (the same ``accept`` the chain calls)
+  before the next is scored.
 - Each snapshot gets the decisions the chain records: a snapshot the frequency filter rejects
   has that one decision (the similarity filter did not run); one it lets through has both.
-- Scores are the same numbers up to rounding: a NumPy sum of squares instead of
-  :func:`math.dist` (within an ulp or two; a test compares kept sets and scores).
+- The loop holds the GIL throughout (no NumPy call per snapshot, which would release and win
+  back the GIL from the busy background writer; see :mod:`robolethe.filters.distance`).
+
+A first version scored the rest of the block with NumPy in rounds, one per kept snapshot; a
+round cost ~80 µs of array calls, and joints keep 3–14 % of their snapshots, so it ran at
+4–12 µs per snapshot, no faster than one by one. This loop runs at about 1 µs.
 
 Only chains of at most one :class:`~robolethe.filters.frequency.FrequencyFilter` and one
 :class:`~robolethe.filters.similarity.SimilarityFilter` whose compared fields form one small
@@ -26,6 +34,7 @@ one-by-one chain if a snapshot does not fit (a field of another shape or type).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -94,7 +103,7 @@ class BlockDecider:
         nd = np.ndarray
         # exactly what Prepared.of compares as a small vector (the first decides the type;
         # a stacked block of one dtype and shape means every vector had it)
-        if (type(v) is not nd or v.ndim != 1 or not (v.dtype is dist._F64 or v.dtype is dist._F32)
+        if (type(v) is not nd or v.ndim != 1 or not dist.is_small_dtype(v.dtype)
                 or len(v) > dist.SMALL or not all(type(u) is nd for u in values)):
             return None
         try:
@@ -103,7 +112,7 @@ class BlockDecider:
             return None
         if x.ndim != 2 or x.dtype != v.dtype:
             return None
-        return x if x.dtype is dist._F64 else x.astype(np.float64)
+        return x if x.dtype == dist._F64 else x.astype(np.float64)
 
     def decide(self, times: Sequence[int], fields: Sequence[dict[str, Any]],
                one: Callable[[int, dict[str, Any]], tuple[bool, list[Decision]]]
@@ -111,104 +120,74 @@ class BlockDecider:
         """The verdicts for a block, updating the filters' states; ``None`` (nothing changed)
         if the block does not qualify, for the caller to decide it one by one. ``one`` is the
         chain's one-by-one decision, for a snapshot with nothing to compare with yet."""
-        count = len(times)
-        x = None
+        rows: list[list[float]] = []
         if self.sim is not None:
             x = self._matrix(fields)
             if x is None:
                 return None
-        t = np.fromiter(times, dtype=np.int64, count=count)
+            rows = x.tolist()
+        freq, sim = self.freq, self.sim
+        # The loop below runs once per snapshot: everything it reads is bound to a local here.
+        fstate = freq[1] if freq is not None else None
+        wait_ns = freq[0].delta_wait_ns if freq is not None else 0
+        fmech = freq[0].mechanism if freq is not None else ""
+        wait_ms = freq[0].delta_wait_ms if freq is not None else 0.0
+        sstate = sim[1] if sim is not None else None
+        kind = sim[0].distance if sim is not None else ""
+        smech = sim[0].mechanism if sim is not None else ""
+        d_min = sim[0].d_min if sim is not None else 0.0
+        novelty = dist.small_mean_distance
+        squared = kind == "mse"
+        mdist = math.dist
+        size = len(rows[0]) if rows else 0
+        refs: list[list[float]] = []
+        yys: list[float] = []
         out: Verdicts = []
-        j = 0
-        while j < count:
-            if self._empty():
-                out.append(one(times[j], fields[j]))
-                j += 1
-                continue
-            k, elapsed, let_through, novelty = self._round(t[j:], None if x is None else x[j:])
-            self._emit(out, k, count - j, elapsed, let_through, novelty)
-            if k < 0:  # nothing of the rest passes
-                break
-            j += k
-            self._accept(int(times[j]), fields[j])
-            j += 1
+        fresh = True  # the references must be read (again) from the state
+        for j, t in enumerate(times):
+            if fresh:
+                if self._empty():
+                    out.append(one(t, fields[j]))
+                    continue
+                if sstate is not None:
+                    refs = [r.small for r in sstate.references]  # type: ignore[misc]
+                    yys = ([r.sq_norm for r in sstate.references] if kind == "cosine"
+                           else [])
+                fresh = False
+            row: list[Decision] = []
+            if fstate is not None:
+                elapsed = t - fstate.last_kept_ns  # type: ignore[operator]
+                passed = elapsed >= wait_ns
+                row.append(_new(Decision, (fmech, passed, elapsed / 1e6, wait_ms)))
+                if not passed:
+                    out.append((False, row))
+                    continue
+            if sstate is not None:
+                if squared and len(refs) == 1:
+                    # small_mean_distance written out for MSE against one or two references:
+                    # sum() of one or two non-negative floats is 0.0 + a (+ b), exactly this
+                    d = mdist(rows[j], refs[0])
+                    score = d * d / size
+                elif squared and len(refs) == 2:
+                    d = mdist(rows[j], refs[0])
+                    e = mdist(rows[j], refs[1])
+                    score = (d * d + e * e) / (2 * size)
+                else:
+                    score = novelty(kind, rows[j], refs, yys)
+                passed = d_min <= score
+                row.append(_new(Decision, (smech, passed, score, d_min)))
+                if not passed:
+                    out.append((False, row))
+                    continue
+            out.append((True, row))
+            self._accept(t, fields[j])
+            fresh = True
         return out
-
-    # --- one round ------------------------------------------------------------------------
 
     def _empty(self) -> bool:
         """No state to compare with yet (the next snapshot is always kept)."""
         return ((self.freq is not None and self.freq[1].last_kept_ns is None)
                 or (self.sim is not None and not self.sim[1].references))
-
-    def _round(self, t: np.ndarray, x: np.ndarray | None
-               ) -> tuple[int, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
-        """Against the current state, for the remaining snapshots: the offset of the first
-        that every filter keeps (-1: none), the time since the last kept one, whether the
-        frequency filter lets each through, and Eq. 1's novelty."""
-        elapsed = let_through = novelty = None
-        passed: np.ndarray | None = None
-        if self.freq is not None:
-            f, fstate = self.freq
-            assert fstate.last_kept_ns is not None
-            elapsed = t - fstate.last_kept_ns
-            passed = let_through = elapsed >= f.delta_wait_ns
-        if self.sim is not None:
-            assert x is not None
-            novelty = self._novelty(x)
-            ok = novelty >= self.sim[0].d_min
-            passed = ok if passed is None else passed & ok
-        assert passed is not None
-        first = int(np.argmax(passed)) if passed.any() else -1
-        return first, elapsed, let_through, novelty
-
-    def _novelty(self, x: np.ndarray) -> np.ndarray:
-        """Eq. 1's right side for every row of ``x``: the mean distance to the references."""
-        assert self.sim is not None
-        f, state = self.sim
-        refs = np.array([r.small for r in state.references], dtype=np.float64)
-        diff = x[:, None, :] - refs[None, :, :]
-        size = x.shape[1]
-        out: np.ndarray
-        if f.distance == "mae":
-            out = np.abs(diff).sum(axis=2).sum(axis=1) / (len(refs) * size)
-            return out
-        d2 = np.square(diff).sum(axis=2)
-        if f.distance == "mse":
-            out = d2.sum(axis=1) / (len(refs) * size)
-            return out
-        xx = np.square(x).sum(axis=1)[:, None]
-        yy = np.array([r.sq_norm for r in state.references])[None, :]
-        cos = dist.cosine_distances((xx + yy - d2) / 2.0, xx, yy)
-        out = np.clip(cos, 0.0, 2.0).sum(axis=1) / len(refs)
-        return out
-
-    def _emit(self, out: Verdicts, k: int, remaining: int, elapsed: np.ndarray | None,
-              let_through: np.ndarray | None, novelty: np.ndarray | None) -> None:
-        """Append the verdicts of the next ``k + 1`` snapshots (the last one kept), or of all
-        ``remaining`` ones, rejected, when ``k`` is -1."""
-        stop = remaining if k < 0 else k + 1
-        rows: list[list[Decision]]
-        if self.freq is not None:
-            assert elapsed is not None and let_through is not None
-            freq = self.freq[0]
-            mech, wait_ms = freq.mechanism, freq.delta_wait_ms
-            ok = let_through[:stop].tolist()
-            rows = [[_new(Decision, (mech, o, ms, wait_ms))]
-                    for o, ms in zip(ok, (elapsed[:stop] / 1e6).tolist(), strict=True)]
-        else:
-            ok = [True] * stop
-            rows = [[] for _ in range(stop)]
-        if self.sim is not None:
-            assert novelty is not None
-            sim = self.sim[0]
-            mech, d_min = sim.mechanism, sim.d_min
-            for row, o, score in zip(rows, ok, novelty[:stop].tolist(), strict=True):
-                if o:  # the similarity filter runs where the frequency filter let x through
-                    row.append(_new(Decision, (mech, d_min <= score, score, d_min)))
-        out.extend([(False, row) for row in (rows[:-1] if k >= 0 else rows)])
-        if k >= 0:
-            out.append((True, rows[-1]))
 
     def _accept(self, time_ns: int, fields: dict[str, Any]) -> None:
         if self.freq is not None:

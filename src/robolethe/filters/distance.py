@@ -49,6 +49,13 @@ _F64 = np.dtype(np.float64)
 _F32 = np.dtype(np.float32)
 
 
+def is_small_dtype(dt: np.dtype) -> bool:
+    """Whether a vector of this dtype may be compared in Python floats (float64 or float32).
+    The identity tests are the fast path; an equal dtype that is another object (an unpickled
+    array's) is caught by the set."""
+    return dt is _F64 or dt is _F32 or dt in _SMALL_DTYPES
+
+
 class Prepared:
     """A snapshot's compared fields as flat views, with its squared norm once needed.
 
@@ -88,7 +95,7 @@ class Prepared:
         if len(names) == 1:
             value = fields[names[0]]
             if (type(value) is np.ndarray and value.ndim == 1
-                    and (value.dtype is _F64 or value.dtype is _F32)
+                    and is_small_dtype(value.dtype)
                     and len(value) <= SMALL):
                 # A pose or a joint vector: its floats are all the comparison needs.
                 x = cls.__new__(cls)
@@ -104,22 +111,22 @@ class Prepared:
     @property
     def sq_norm(self) -> float:
         if self._sq_norm is None:
-            total = 0.0
             if self.small is not None:
-                for v in self.small:
-                    total += v * v
+                self._sq_norm = small_sq_norm(self.small)
             else:
+                total = 0.0
                 for p in self.parts:
                     total += cv2.norm(p, cv2.NORM_L2SQR)
-            self._sq_norm = total
+                self._sq_norm = total
         return self._sq_norm
 
 
-def _small_l2sqr(xs: list[float], ys: list[float]) -> float:
-    """‖x − y‖², as the square of :func:`math.dist` (one C call; within an ulp or two of the
-    plain sum of squares, and the same on every platform: IEEE doubles, no SIMD order)."""
-    d = math.dist(xs, ys)
-    return d * d
+def small_sq_norm(xs: list[float]) -> float:
+    """‖x‖² of a small vector in plain double arithmetic, left to right."""
+    total = 0.0
+    for v in xs:
+        total += v * v
+    return total
 
 
 def _small_l1(xs: list[float], ys: list[float]) -> float:
@@ -130,19 +137,23 @@ def _small_l1(xs: list[float], ys: list[float]) -> float:
     return total
 
 
-_SMALL_NORM = {"mse": _small_l2sqr, "mae": _small_l1, "cosine": _small_l2sqr}
+def small_distances(kind: str, xs: list[float], refs: Sequence[list[float]]) -> list[float]:
+    """One distance per reference, in Python floats: ‖x − ref‖₁ for MAE, else ‖x − ref‖² as
+    the square of :func:`math.dist` (one C call; within an ulp or two of the plain sum of
+    squares, and the same on every platform: IEEE doubles, no SIMD order). The one-by-one
+    and the block decisions both go through here, so they get the same floats."""
+    if kind == "mae":
+        return [_small_l1(xs, r) for r in refs]
+    return [d * d for d in map(math.dist, repeat(xs), refs)]
 
 
 def _small_distances(kind: str, xs: list[float], refs: Sequence[Prepared]) -> list[float] | None:
-    """One ‖x − ref‖ per reference in Python floats, or ``None`` if a reference is not small
-    (then all of them go through OpenCV)."""
-    small = _SMALL_NORM[kind]
-    ds = []
-    for r in refs:
-        if r.small is None:
-            return None
-        ds.append(small(xs, r.small))
-    return ds
+    """:func:`small_distances` against prepared references, or ``None`` if a reference is
+    not small (then all of them go through OpenCV)."""
+    smalls = [r.small for r in refs]
+    if None in smalls:
+        return None
+    return small_distances(kind, xs, smalls)  # type: ignore[arg-type]
 
 
 _NORM = {"mse": cv2.NORM_L2SQR, "mae": cv2.NORM_L1, "cosine": cv2.NORM_L2SQR}
@@ -209,9 +220,24 @@ def mean_distance(kind: str, x: Prepared, refs: Sequence[Prepared]) -> float:
             ds = [_norm_sum(norm_type, x, r) for r in refs]
     if kind != "cosine":
         return sum(ds) / (len(ds) * x.size)
-    xx = x.sq_norm
-    # ds holds one distance per reference, in order.
-    return sum(map(_cosine, ds, repeat(xx), map(_SQ_NORM, refs))) / len(ds)
+    return cosine_mean(ds, x.sq_norm, list(map(_SQ_NORM, refs)))
+
+
+def small_mean_distance(kind: str, xs: list[float], refs: Sequence[list[float]],
+                        ref_sq_norms: Sequence[float]) -> float:
+    """:func:`mean_distance` of a small vector given as Python floats against references
+    given the same way (with their ‖y‖², read for cosine only): the same operations in the
+    same order, so the same float, for the block decider (:mod:`robolethe.filters.batch`)."""
+    ds = small_distances(kind, xs, refs)
+    if kind != "cosine":
+        return sum(ds) / (len(ds) * len(xs))
+    return cosine_mean(ds, small_sq_norm(xs), ref_sq_norms)
+
+
+def cosine_mean(ds: list[float], xx: float, yys: Sequence[float]) -> float:
+    """Mean cosine distance from ‖x − yᵢ‖² (``ds``, one per reference, in order), ‖x‖² and
+    the references' ‖yᵢ‖²."""
+    return sum(map(_cosine, ds, repeat(xx), yys)) / len(ds)
 
 
 def reference_distance(kind: str, a: np.ndarray, b: np.ndarray) -> float:
