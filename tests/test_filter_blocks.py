@@ -133,3 +133,35 @@ def test_a_memory_keeps_the_same_snapshots_with_and_without_blocks(
     assert fast == slow
     n_joints = sum(1 for e, _, _ in stream if str(e) == JOINTS_ID)
     assert 0 < len(fast[0][JOINTS_ID]) < n_joints
+
+
+@pytest.mark.parametrize("policy", ["table1-2", "table1-3", "table1-6", "sightings-budget-1pct"])
+def test_deciding_on_arrival_keeps_what_deciding_on_leaving_keeps(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, policy: str) -> None:
+    """Snapshots decided as they enter WM (EntityState.on_arrival) get the verdicts, ledger
+    rows and scores they get when decided as they leave it."""
+    cfg = StreamConfig(duration_s=3, width=32, height=24, noise=2.0, joints_hz=200, seed=5)
+    stream = list(generate(cfg))
+
+    def kept(path: Path) -> tuple[dict[str, list[int]], list[tuple]]:
+        with Memory(path, policy=policy, capacity=7) as mem:
+            for eid, t, f in stream:
+                mem.commit(eid, t, f)
+            mem.flush()
+            times = {str(e): mem.store.times(e).tolist() for e in mem.store.entities()}
+            ledger = [(str(e), r.time_ns, r.mechanism, r.kept, r.score)
+                      for e in mem.store.entities() for r in mem.store.ledger(e)]
+        return times, ledger
+
+    early = kept(tmp_path / "arrival.ltm")
+    original = Memory._new_state
+
+    def on_leaving(self: Memory, eid: object) -> object:
+        state = original(self, eid)  # type: ignore[arg-type]
+        state.on_arrival = False
+        return state
+
+    monkeypatch.setattr(Memory, "_new_state", on_leaving)
+    late = kept(tmp_path / "leaving.ltm")
+    assert early == late
+    assert any(not k for *_, k, _ in early[1])  # something was forgotten

@@ -6,11 +6,13 @@ Commits write, queries read; nothing else crosses the boundary::
         mem.commit("Vision/ImageRGB/head_camera/rgb", t_ns, {"image": rgb})
         snap = mem.at_or_before("RobotState/Localization/tiago/global_pose", t_ns)
 
-A commit validates the snapshot, puts it into WM and, if WM is over capacity, runs the oldest
-snapshot through the online filters. Kept snapshots are written to the SQLite LTM by a
-background consolidation thread, so a commit never waits on disk (unless the writer falls more
-than ``max_pending`` snapshots behind, when commits wait for it rather than grow RAM without
-bound). ``flush()`` offers everything left in WM and returns once all of it is on disk.
+A commit validates the snapshot, puts it into WM and, if WM is over capacity, the oldest
+snapshot leaves through the online filters (their verdict is computed as a snapshot arrives
+where it cannot differ, see ``EntityState.on_arrival``, and applied as it leaves). Kept
+snapshots are written to the SQLite LTM by a background consolidation thread, so a commit
+never waits on disk (unless the writer falls more than ``max_pending`` snapshots behind, when
+commits wait for it rather than grow RAM without bound). ``flush()`` offers everything left
+in WM and returns once all of it is on disk.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ _OUT_OF_ORDER = ("raise", "drop")
 _LINGER_S = 0.02
 
 #: Snapshots decided at once by a chain that can (:mod:`robolethe.filters.batch`: frequency and
-#: similarity on a pose or joint vector): at most this many of the oldest in WM (``_leave``).
+#: similarity on a pose or joint vector), once this many have arrived in WM undecided.
 FILTER_BLOCK = 64
 #: Default ``background_niceness`` of :class:`Memory` (bench_core.py part 3 measures it).
 BACKGROUND_NICENESS = 10
@@ -198,6 +200,10 @@ class Memory:
                 state.schema.update(new_specs)
                 state.newest_ns = time_ns
                 state.wm.append((time_ns, values))
+                if state.on_arrival and len(state.wm) - len(state.ahead) >= state.block:
+                    # Decided now, while the caller's data is still in the CPU's cache; the
+                    # verdicts wait with their snapshots in WM (see EntityState.on_arrival).
+                    self._decide_ahead(state)
                 while len(state.wm) > state.capacity:
                     offers.append(self._leave(state))
         for offer in offers:
@@ -206,22 +212,14 @@ class Memory:
     def _leave(self, state: EntityState) -> _Offer:
         """The oldest WM snapshot leaves through the filters (entity lock held).
 
-        Where the chain decides blocks at once, the verdicts of the oldest ``state.block`` WM
-        snapshots are computed together when the first of them leaves: they leave WM in that
-        order whatever comes later, and the chain's verdicts depend on nothing else. WM itself
-        is unchanged: each still leaves when a commit pushes it out.
+        Its verdict is usually waiting: decided as it arrived (``state.on_arrival``) or with
+        the block it belongs to (where the chain decides blocks at once, the verdicts of the
+        next ``state.block`` WM snapshots are computed together: they leave WM in that order
+        whatever comes later, and the chain's verdicts depend on nothing else). WM itself is
+        unchanged by deciding ahead: each snapshot still leaves when a commit pushes it out.
         """
         if not state.ahead:
-            start = self.clock()
-            if state.block > 1 and len(state.wm) > 1:
-                items = list(itertools.islice(state.wm, state.block))
-                state.ahead.extend(state.chain.decide_many([t for t, _ in items],
-                                                           [f for _, f in items]))
-            else:
-                state.ahead.append(state.chain.decide(*state.wm[0]))
-            spent = self.clock() - start
-            self.filter_seconds += spent
-            state.filter_seconds += spent
+            self._decide_ahead(state)
         time_ns, fields = state.wm.popleft()
         kept, decisions = state.ahead.popleft()
         if kept:
@@ -230,6 +228,21 @@ class Memory:
         state.offered += 1
         return _Offer(state, time_ns, fields if kept or sampled else None, decisions,
                       _nbytes(fields), sampled, kept)
+
+    def _decide_ahead(self, state: EntityState) -> None:
+        """Decide the WM snapshots after those in ``state.ahead``: up to ``state.block`` of
+        them where the chain decides blocks, else one (entity lock held)."""
+        start = self.clock()
+        first = len(state.ahead)
+        if state.block > 1 and len(state.wm) - first > 1:
+            items = list(itertools.islice(state.wm, first, first + state.block))
+            state.ahead.extend(state.chain.decide_many([t for t, _ in items],
+                                                       [f for _, f in items]))
+        else:
+            state.ahead.append(state.chain.decide(*state.wm[first]))
+        spent = self.clock() - start
+        self.filter_seconds += spent
+        state.filter_seconds += spent
 
     def _send(self, offer: _Offer) -> None:
         if self._background:
@@ -459,7 +472,8 @@ class Memory:
         capacity = self._capacity_for(eid)
         state = EntityState(eid, capacity, chain, schema, newest)
         if chain.decides_blocks:
-            state.block = FILTER_BLOCK  # see _leave
+            state.block = FILTER_BLOCK  # see EntityState.on_arrival
+        state.on_arrival = bool(chain.filters) and not chain.wants_sizes
         if chain.wants_sizes and newest is not None:
             info = self.store.info(eid)  # a reopened LTM: start from what its snapshots cost
             chain.observe_stored(info.stored, info.stored_nbytes)

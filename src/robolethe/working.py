@@ -31,10 +31,17 @@ class EntityState:
         wm: ``(time_ns, fields)`` oldest first.
         pending: kept snapshots not yet on disk, time → fields, oldest first.
         newest_ns: the newest time committed or stored (commits must be newer).
-        block: how many of the oldest WM snapshots the chain decides at once (1: each when
-            it leaves); more than 1 where the chain decides blocks (``Memory._leave``).
+        block: how many WM snapshots the chain decides at once (1: one at a time); more
+            than 1 where the chain decides blocks (:mod:`robolethe.filters.batch`).
         ahead: the verdicts of the oldest ``len(ahead)`` WM snapshots, decided before they
-            leave (a whole block where ``block`` > 1, else just the one leaving).
+            leave (see ``on_arrival``; else when the first of them leaves).
+        on_arrival: snapshots are decided as they enter WM (each one, or a block once
+            ``block`` undecided ones are there), not as they leave. Where the chain's verdicts
+            depend on nothing but the entity's snapshots in order (no filter learns from
+            stored sizes, which arrive from the writer at their own pace), this gives the same
+            verdicts: the chain decides every snapshot, oldest first, either way. It is
+            cheaper: the commit's data is still in the CPU's cache (a 320×240 frame leaves a
+            100-snapshot WM after ~23 MB of newer frames); issue 15.
     """
 
     id: MemoryID
@@ -46,6 +53,7 @@ class EntityState:
     pending: dict[int, dict[str, Any]] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
     block: int = 1
+    on_arrival: bool = False
     ahead: deque[tuple[bool, list[Decision]]] = field(default_factory=deque)
     #: Time spent in this entity's online filters (see ``Memory.filter_seconds``).
     filter_seconds: float = 0.0
