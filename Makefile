@@ -7,7 +7,8 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test lint bench clean
 
-$(STAMP): pyproject.toml
+# setup.py builds the C extension (src/robolethe/filters/_kernels.c): a change to either rebuilds.
+$(STAMP): pyproject.toml setup.py src/robolethe/filters/_kernels.c
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	# CPU build of PyTorch that lies on these machines' disk; never a bare `torch`.

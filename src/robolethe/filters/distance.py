@@ -2,7 +2,12 @@
 
 All three read each array once with OpenCV's SIMD ``cv2.norm`` on flat views, so a 320×240
 RGB frame against two references costs about one copy of them (docs/ARCHITECTURE.md §Yardsticks);
-a naive float conversion costs 20–40× more. Small float vectors (a pose, a joint vector: at most
+a naive float conversion costs 20–40× more. An 8-bit frame (a camera's) goes through
+:mod:`robolethe.filters._kernels` where it is built (a C extension; AVX2): the frame is read
+once for two references at a time, exact integer sums come back, and the GIL stays held (in
+the pipeline, each ``cv2.norm`` gave the GIL away to the busy writer and waited to win it
+back; issue 15). Without it (no C compiler at install, or no AVX2), OpenCV does the same
+work. Small float vectors (a pose, a joint vector: at most
 :data:`SMALL` values in all) are compared in plain Python floats instead: ``cv2.norm`` releases
 the GIL on every call, and winning it back from a busy consolidation thread costs up to the
 interpreter's switch interval (5 ms), far more than the arithmetic on 3–20 numbers. Cosine
@@ -47,6 +52,14 @@ def _flat(value: Any) -> np.ndarray:
 
 _F64 = np.dtype(np.float64)
 _F32 = np.dtype(np.float32)
+_U8 = np.dtype(np.uint8)
+
+try:
+    from robolethe.filters import _kernels as _built
+except ImportError:  # not built: OpenCV does the work
+    _built = None  # type: ignore[assignment]
+#: The one-pass 8-bit kernels, where they are built and the CPU runs their vector code.
+KERNELS = _built if _built is not None and _built.SIMD else None
 
 
 def is_small_dtype(dt: np.dtype) -> bool:
@@ -114,8 +127,12 @@ class Prepared:
             if self.small is not None:
                 self._sq_norm = small_sq_norm(self.small)
             else:
+                parts = self.parts
+                if KERNELS is not None and len(parts) == 1 and parts[0].dtype == _U8:
+                    self._sq_norm = float(KERNELS.sq_diffs_u8(parts[0], (), True)[0])
+                    return self._sq_norm
                 total = 0.0
-                for p in self.parts:
+                for p in parts:
                     total += cv2.norm(p, cv2.NORM_L2SQR)
                 self._sq_norm = total
         return self._sq_norm
@@ -215,12 +232,38 @@ def mean_distance(kind: str, x: Prepared, refs: Sequence[Prepared]) -> float:
     if ds is None:
         if len(x.parts) == 1:
             xa = x.parts[0]
-            ds = [cv2.norm(xa, r.parts[0], norm_type) for r in refs]
+            ds = _u8_distances(kind, x, xa, refs) if KERNELS is not None else None
+            if ds is None:
+                ds = [cv2.norm(xa, r.parts[0], norm_type) for r in refs]
         else:
             ds = [_norm_sum(norm_type, x, r) for r in refs]
     if kind != "cosine":
         return sum(ds) / (len(ds) * x.size)
     return cosine_mean(ds, x.sq_norm, list(map(_SQ_NORM, refs)))
+
+
+def _u8_distances(kind: str, x: Prepared, xa: np.ndarray, refs: Sequence[Prepared]
+                  ) -> list[float] | None:
+    """One distance per reference from the one-pass kernels (``None``: not an 8-bit frame
+    against 8-bit references of its size, for OpenCV to compare or to refuse). For cosine,
+    x's ‖x‖² comes from the same pass."""
+    if xa.dtype != _U8:
+        return None
+    arrays = []
+    for r in refs:
+        parts = r.parts
+        if len(parts) != 1 or parts[0].dtype != _U8 or parts[0].shape != xa.shape:
+            return None
+        arrays.append(parts[0])
+    assert KERNELS is not None
+    if kind == "mae":
+        return [float(d) for d in KERNELS.abs_diffs_u8(xa, arrays)]
+    want = kind == "cosine" and x._sq_norm is None
+    out = KERNELS.sq_diffs_u8(xa, arrays, want)
+    if want:
+        x._sq_norm = float(out[-1])
+        return [float(d) for d in out[:-1]]
+    return [float(d) for d in out]
 
 
 def small_mean_distance(kind: str, xs: list[float], refs: Sequence[list[float]],

@@ -1,0 +1,13 @@
+"""Types of the C extension :mod:`robolethe.filters._kernels` (see its source, _kernels.c)."""
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+#: Whether the vector kernels run on this CPU.
+SIMD: bool
+
+def sq_diffs_u8(x: NDArray[np.uint8], refs: Sequence[NDArray[np.uint8]],
+                with_sq_norm: bool, /) -> tuple[int, ...]: ...
+def abs_diffs_u8(x: NDArray[np.uint8], refs: Sequence[NDArray[np.uint8]], /) -> tuple[int, ...]: ...
