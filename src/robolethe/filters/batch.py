@@ -126,71 +126,111 @@ class BlockDecider:
             if x is None:
                 return None
             rows = x.tolist()
+        out: Verdicts = []
+        count = len(times)
+        j = 0
+        while j < count:
+            if self._empty():
+                out.append(one(times[j], fields[j]))
+                j += 1
+                continue
+            # rejected snapshots up to the next kept one (or the block's end), against the
+            # references as they are now
+            j, row = self._scan(times, rows, j, out)
+            if j < count:
+                out.append((True, row))
+                self._accept(times[j], fields[j], rows[j] if rows else None)
+                j += 1
+        return out
+
+    def _scan(self, times: Sequence[int], rows: list[list[float]], j: int, out: Verdicts
+              ) -> tuple[int, list[Decision]]:
+        """Append the verdicts of the snapshots from ``j`` on that the current state rejects;
+        return the index of the first it keeps (``len(times)`` if none) with its decisions.
+        Runs once per snapshot: what it reads is bound to locals, and MSE against one or two
+        references without a frequency filter (Table I's similarity rows) has a loop of its
+        own."""
+        count = len(times)
+        append = out.append
         freq, sim = self.freq, self.sim
-        # The loop below runs once per snapshot: everything it reads is bound to a local here.
-        fstate = freq[1] if freq is not None else None
+        refs: list[list[float]] = []
+        yys: list[float] = []
+        kind = smech = ""
+        d_min = 0.0
+        if sim is not None:
+            kind, smech, d_min = sim[0].distance, sim[0].mechanism, sim[0].d_min
+            refs = [r.small for r in sim[1].references]  # type: ignore[misc]
+            if kind == "cosine":
+                yys = [r.sq_norm for r in sim[1].references]
+        mdist = math.dist
+        if freq is None and kind == "mse" and len(refs) <= 2:
+            # small_mean_distance written out: sum() of one or two non-negative floats is
+            # 0.0 + a (+ b), exactly these sums
+            size = len(rows[0])
+            r0 = refs[0]
+            if len(refs) == 1:
+                while j < count:
+                    d = mdist(rows[j], r0)
+                    score = d * d / size
+                    if d_min <= score:
+                        return j, [_new(Decision, (smech, True, score, d_min))]
+                    append((False, [_new(Decision, (smech, False, score, d_min))]))
+                    j += 1
+                return j, []
+            r1 = refs[1]
+            denom = 2 * size
+            while j < count:
+                xs = rows[j]
+                d = mdist(xs, r0)
+                e = mdist(xs, r1)
+                score = (d * d + e * e) / denom
+                if d_min <= score:
+                    return j, [_new(Decision, (smech, True, score, d_min))]
+                append((False, [_new(Decision, (smech, False, score, d_min))]))
+                j += 1
+            return j, []
+        novelty = dist.small_mean_distance
+        last_ns = freq[1].last_kept_ns if freq is not None else None
         wait_ns = freq[0].delta_wait_ns if freq is not None else 0
         fmech = freq[0].mechanism if freq is not None else ""
         wait_ms = freq[0].delta_wait_ms if freq is not None else 0.0
-        sstate = sim[1] if sim is not None else None
-        kind = sim[0].distance if sim is not None else ""
-        smech = sim[0].mechanism if sim is not None else ""
-        d_min = sim[0].d_min if sim is not None else 0.0
-        novelty = dist.small_mean_distance
-        squared = kind == "mse"
-        mdist = math.dist
-        size = len(rows[0]) if rows else 0
-        refs: list[list[float]] = []
-        yys: list[float] = []
-        out: Verdicts = []
-        fresh = True  # the references must be read (again) from the state
-        for j, t in enumerate(times):
-            if fresh:
-                if self._empty():
-                    out.append(one(t, fields[j]))
-                    continue
-                if sstate is not None:
-                    refs = [r.small for r in sstate.references]  # type: ignore[misc]
-                    yys = ([r.sq_norm for r in sstate.references] if kind == "cosine"
-                           else [])
-                fresh = False
+        while j < count:
             row: list[Decision] = []
-            if fstate is not None:
-                elapsed = t - fstate.last_kept_ns  # type: ignore[operator]
+            if last_ns is not None:
+                elapsed = times[j] - last_ns
                 passed = elapsed >= wait_ns
                 row.append(_new(Decision, (fmech, passed, elapsed / 1e6, wait_ms)))
                 if not passed:
-                    out.append((False, row))
+                    append((False, row))
+                    j += 1
                     continue
-            if sstate is not None:
-                if squared and len(refs) == 1:
-                    # small_mean_distance written out for MSE against one or two references:
-                    # sum() of one or two non-negative floats is 0.0 + a (+ b), exactly this
-                    d = mdist(rows[j], refs[0])
-                    score = d * d / size
-                elif squared and len(refs) == 2:
-                    d = mdist(rows[j], refs[0])
-                    e = mdist(rows[j], refs[1])
-                    score = (d * d + e * e) / (2 * size)
-                else:
-                    score = novelty(kind, rows[j], refs, yys)
+            if sim is not None:
+                score = novelty(kind, rows[j], refs, yys)
                 passed = d_min <= score
                 row.append(_new(Decision, (smech, passed, score, d_min)))
                 if not passed:
-                    out.append((False, row))
+                    append((False, row))
+                    j += 1
                     continue
-            out.append((True, row))
-            self._accept(t, fields[j])
-            fresh = True
-        return out
+            return j, row
+        return j, []
 
     def _empty(self) -> bool:
         """No state to compare with yet (the next snapshot is always kept)."""
         return ((self.freq is not None and self.freq[1].last_kept_ns is None)
                 or (self.sim is not None and not self.sim[1].references))
 
-    def _accept(self, time_ns: int, fields: dict[str, Any]) -> None:
+    def _accept(self, time_ns: int, fields: dict[str, Any], values: list[float] | None
+                ) -> None:
+        """Update the states for a kept snapshot (``values``: its compared vector as floats,
+        which become the similarity filter's reference without being read again)."""
         if self.freq is not None:
             self.freq[0].accept(self.freq[1], time_ns, fields)
         if self.sim is not None:
-            self.sim[0].accept(self.sim[1], time_ns, fields)
+            f, state = self.sim
+            if values is None:
+                f.accept(state, time_ns, fields)
+            else:
+                state.references.append(dist.Prepared.small_vector(
+                    fields[f._names(state, fields)[0]], values))
+                state.candidate = None

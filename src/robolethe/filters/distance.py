@@ -104,6 +104,18 @@ class Prepared:
         return self._parts
 
     @classmethod
+    def small_vector(cls, value: np.ndarray, small: list[float]) -> Prepared:
+        """A single small float vector whose values (``value.tolist()``) are already read:
+        what :meth:`of` builds for it."""
+        x = cls.__new__(cls)
+        x._parts = None
+        x._value = value
+        x.size = len(small)
+        x.small = small
+        x._sq_norm = None
+        return x
+
+    @classmethod
     def of(cls, fields: dict[str, Any], names: Sequence[str]) -> Prepared:
         if len(names) == 1:
             value = fields[names[0]]
