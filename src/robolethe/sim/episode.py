@@ -385,7 +385,7 @@ def load_ground_truth(episode_dir: str | Path) -> dict[str, np.ndarray]:
         return {key: data[key] for key in data.files}
 
 
-def iter_episode(episode_dir: str | Path, with_data: bool = True, page: int = 64
+def iter_episode(episode_dir: str | Path, with_data: bool = True
                  ) -> Iterator[tuple[str, Any]]:
     """Every snapshot of a raw episode, in time order across entities.
 
@@ -394,8 +394,6 @@ def iter_episode(episode_dir: str | Path, with_data: bool = True, page: int = 64
     Args:
         episode_dir: the episode directory.
         with_data: load the fields (``False``: times only, much faster).
-        page: snapshots of an entity read and decoded at once (``1``: each just before it
-            is yielded, as a sensor driver hands over a frame it has just written).
 
     Yields:
         (entity ID text, :class:`~robolethe.Snapshot`).
@@ -410,7 +408,7 @@ def iter_episode(episode_dir: str | Path, with_data: bool = True, page: int = 64
         raise SimError(f"{episode_dir} has no {RAW_LTM}")
     with open_ltm(path) as ltm:
         ids = sorted(str(e) for e in ltm.entities())
-        streams = [_tagged(ltm.iter_forward(eid, with_data, page=page), order, eid)
+        streams = [_tagged(ltm.iter_forward(eid, with_data), order, eid)
                    for order, eid in enumerate(ids)]
         for _, _, eid, snap in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
             yield eid, snap
