@@ -10,8 +10,10 @@ two things timed in this one run, so a noisy shared machine shifts both alike.
    rendered, ≥ 300/s with sensor noise; the best of three runs of 900 frames) and joint
    vectors per second, from commit to "flushed and on disk".
 3. Online filters over a whole episode (issue 15): replay an episode at full speed through
-   the similarity rows (table1-2 MSE, table1-3 cosine, table1-6 frequency + MSE) with the
-   background writer running, and print the time spent in the online filters
+   every distinct online chain of Table I (table1-1 frequency; table1-2 MSE n = 2; table1-3
+   cosine; table1-6 frequency + MSE n = 1; table1-16 frequency + MSE n = 2; rows 7, 8 and 11
+   have row 1's online filters, rows 9 and 10 row 6's, rows 12–14 row 2's, rows 4, 5 and 15
+   none) with the background writer running, and print the time spent in the online filters
    (``Memory.filter_seconds``) as a share of the episode's duration, in all and for the camera
    (``Memory.filter_seconds_by_entity``); then the same replay again reading the committing
    thread's CPU clock (``Memory.clock = time.thread_time``): the filters' own work, without
@@ -59,7 +61,7 @@ from robolethe.filters import FilterChain, SimilarityFilter  # noqa: E402
 from robolethe.testing.synthetic import JOINTS_ID, StreamConfig, generate  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-ONLINE_ROWS = ("table1-2", "table1-3", "table1-6")
+ONLINE_ROWS = ("table1-1", "table1-2", "table1-3", "table1-6", "table1-16")
 ONLINE_TARGET = 0.2  # % of the episode's duration
 OFFLINE_ROWS = ("table1-16", "table1-5")
 OFFLINE_TARGET = 5.0  # % of the episode's duration
