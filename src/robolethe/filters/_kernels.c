@@ -213,6 +213,21 @@ static Py_ssize_t get_frames(PyObject *x, PyObject *refs, Py_buffer *views, Py_s
 
 #define MAX_FRAMES 65
 
+/* The first k sums as a tuple of Python ints. */
+static PyObject *as_tuple(const uint64_t *values, Py_ssize_t k) {
+    PyObject *res = PyTuple_New(k);
+    if (!res) return NULL;
+    for (Py_ssize_t j = 0; j < k; j++) {
+        PyObject *v = PyLong_FromUnsignedLongLong(values[j]);
+        if (!v) {
+            Py_DECREF(res);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(res, j, v);
+    }
+    return res;
+}
+
 static PyObject *sq_diffs_u8(PyObject *self, PyObject *args) {
     PyObject *x, *refs;
     int with_norm;
@@ -220,7 +235,7 @@ static PyObject *sq_diffs_u8(PyObject *self, PyObject *args) {
     Py_buffer views[MAX_FRAMES];
     Py_ssize_t k = get_frames(x, refs, views, MAX_FRAMES);
     if (k < 0) return NULL;
-    uint64_t out[MAX_FRAMES], xx = 0;
+    uint64_t out[MAX_FRAMES + 1], xx = 0;
     const uint8_t *xp = (const uint8_t *)views[0].buf;
     size_t n = (size_t)views[0].len;
     /* The GIL is held on purpose: see the top of this file. */
@@ -235,25 +250,8 @@ static PyObject *sq_diffs_u8(PyObject *self, PyObject *args) {
         sq_pair(xp, xp, NULL, n, &unused, NULL, &xx);
     }
     for (Py_ssize_t i = 0; i <= k; i++) PyBuffer_Release(&views[i]);
-    PyObject *res = PyTuple_New(k + (with_norm ? 1 : 0));
-    if (!res) return NULL;
-    for (Py_ssize_t j = 0; j < k; j++) {
-        PyObject *v = PyLong_FromUnsignedLongLong(out[j]);
-        if (!v) {
-            Py_DECREF(res);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(res, j, v);
-    }
-    if (with_norm) {
-        PyObject *v = PyLong_FromUnsignedLongLong(xx);
-        if (!v) {
-            Py_DECREF(res);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(res, k, v);
-    }
-    return res;
+    if (with_norm) out[k++] = xx;
+    return as_tuple(out, k);
 }
 
 static PyObject *abs_diffs_u8(PyObject *self, PyObject *args) {
@@ -267,17 +265,7 @@ static PyObject *abs_diffs_u8(PyObject *self, PyObject *args) {
         abs_one((const uint8_t *)views[0].buf, (const uint8_t *)views[j + 1].buf,
                 (size_t)views[0].len, &out[j]);
     for (Py_ssize_t i = 0; i <= k; i++) PyBuffer_Release(&views[i]);
-    PyObject *res = PyTuple_New(k);
-    if (!res) return NULL;
-    for (Py_ssize_t j = 0; j < k; j++) {
-        PyObject *v = PyLong_FromUnsignedLongLong(out[j]);
-        if (!v) {
-            Py_DECREF(res);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(res, j, v);
-    }
-    return res;
+    return as_tuple(out, k);
 }
 
 static PyMethodDef methods[] = {
