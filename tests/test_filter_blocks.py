@@ -46,6 +46,7 @@ def _same(a: list[tuple[bool, list]], b: list[tuple[bool, list]]) -> None:
 
 CHAINS = {
     "frequency": lambda: [FrequencyFilter(30)],
+    "mse n=1": lambda: [SimilarityFilter(0.003, n=1)],
     "mse n=2": lambda: [SimilarityFilter(0.003, n=2)],
     "mse n=3": lambda: [SimilarityFilter(0.003, n=3)],
     "mae n=1": lambda: [SimilarityFilter(0.02, n=1, distance="mae")],

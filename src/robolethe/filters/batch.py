@@ -129,10 +129,17 @@ class BlockDecider:
         out: Verdicts = []
         count = len(times)
         j = 0
+        sim = self.sim
+        # Table I's similarity rows: MSE against one or two references, no frequency filter
+        mse_only = (self.freq is None and sim is not None and sim[0].distance == "mse"
+                    and sim[0].n <= 2)
         while j < count:
             if self._empty():
                 out.append(one(times[j], fields[j]))
                 j += 1
+                continue
+            if mse_only:
+                j = self._run_mse(fields, rows, j, out)
                 continue
             # rejected snapshots up to the next kept one (or the block's end), against the
             # references as they are now
@@ -143,13 +150,45 @@ class BlockDecider:
                 j += 1
         return out
 
+    def _run_mse(self, fields: Sequence[dict[str, Any]], rows: list[list[float]], j: int,
+                 out: Verdicts) -> int:
+        """The verdicts of every snapshot from ``j`` to the block's end for a chain of one
+        MSE similarity filter with n ≤ 2 (at least one reference kept): its loop, kept
+        snapshots included, runs once per snapshot. ``small_mean_distance`` written out:
+        sum() of one or two non-negative floats is 0.0 + a (+ b), exactly these sums."""
+        assert self.sim is not None
+        f, state = self.sim
+        n, d_min, mech = f.n, f.d_min, f.mechanism
+        name = f._names(state, fields[j])[0]
+        refs: list[list[float]] = [r.small for r in state.references]  # type: ignore[misc]
+        size = len(rows[0])
+        mdist, append, small_vector = math.dist, out.append, dist.Prepared.small_vector
+        references = state.references
+        for k in range(j, len(rows)):
+            xs = rows[k]
+            if len(refs) == 2:
+                d = mdist(xs, refs[0])
+                e = mdist(xs, refs[1])
+                score = (d * d + e * e) / (2 * size)
+            else:
+                d = mdist(xs, refs[0])
+                score = d * d / size
+            if d_min <= score:
+                append((True, [_new(Decision, (mech, True, score, d_min))]))
+                references.append(small_vector(fields[k][name], xs))  # a deque of maxlen n
+                refs.append(xs)
+                if len(refs) > n:
+                    del refs[0]
+            else:
+                append((False, [_new(Decision, (mech, False, score, d_min))]))
+        state.candidate = None
+        return len(rows)
+
     def _scan(self, times: Sequence[int], rows: list[list[float]], j: int, out: Verdicts
               ) -> tuple[int, list[Decision]]:
         """Append the verdicts of the snapshots from ``j`` on that the current state rejects;
         return the index of the first it keeps (``len(times)`` if none) with its decisions.
-        Runs once per snapshot: what it reads is bound to locals, and MSE against one or two
-        references without a frequency filter (Table I's similarity rows) has a loop of its
-        own."""
+        Runs once per snapshot: what it reads is bound to locals."""
         count = len(times)
         append = out.append
         freq, sim = self.freq, self.sim
@@ -162,33 +201,6 @@ class BlockDecider:
             refs = [r.small for r in sim[1].references]  # type: ignore[misc]
             if kind == "cosine":
                 yys = [r.sq_norm for r in sim[1].references]
-        mdist = math.dist
-        if freq is None and kind == "mse" and len(refs) <= 2:
-            # small_mean_distance written out: sum() of one or two non-negative floats is
-            # 0.0 + a (+ b), exactly these sums
-            size = len(rows[0])
-            r0 = refs[0]
-            if len(refs) == 1:
-                while j < count:
-                    d = mdist(rows[j], r0)
-                    score = d * d / size
-                    if d_min <= score:
-                        return j, [_new(Decision, (smech, True, score, d_min))]
-                    append((False, [_new(Decision, (smech, False, score, d_min))]))
-                    j += 1
-                return j, []
-            r1 = refs[1]
-            denom = 2 * size
-            while j < count:
-                xs = rows[j]
-                d = mdist(xs, r0)
-                e = mdist(xs, r1)
-                score = (d * d + e * e) / denom
-                if d_min <= score:
-                    return j, [_new(Decision, (smech, True, score, d_min))]
-                append((False, [_new(Decision, (smech, False, score, d_min))]))
-                j += 1
-            return j, []
         novelty = dist.small_mean_distance
         last_ns = freq[1].last_kept_ns if freq is not None else None
         wait_ns = freq[0].delta_wait_ns if freq is not None else 0
