@@ -15,6 +15,7 @@ import pytest
 
 from robolethe import Memory
 from robolethe.filters import FilterChain, FrequencyFilter, SimilarityFilter
+from robolethe.filters import distance as dist
 from robolethe.filters.adaptive import AdaptiveSimilarityFilter
 from robolethe.testing.synthetic import JOINTS_ID, StreamConfig, generate
 
@@ -61,7 +62,14 @@ CHAINS = {
 
 @pytest.mark.parametrize("name", CHAINS)
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
-def test_blocks_decide_as_one_by_one(name: str, dtype: type) -> None:
+@pytest.mark.parametrize("in_c", [True, False], ids=["C", "Python"])
+def test_blocks_decide_as_one_by_one(name: str, dtype: type, in_c: bool,
+                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the C extension (MSE in ``_kernels``) and without it (``math.dist``)."""
+    if in_c and dist.STATE_KERNELS is None:
+        pytest.skip("the C extension is not built")
+    if not in_c:
+        monkeypatch.setattr(dist, "STATE_KERNELS", None)
     values = _walk(900, 7, seed=len(name), dtype=dtype)
     times = [10_000_000 * (i + 1) for i in range(len(values))]
     fields = [{"q": v, "label": "arm"} for v in values]

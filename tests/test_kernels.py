@@ -140,3 +140,72 @@ def test_other_image_types_keep_the_opencv_path() -> None:
         x, ref = dist.Prepared.of({"d": a}, ("d",)), dist.Prepared.of({"d": b}, ("d",))
         assert dist.mean_distance("mse", x, [ref]) == pytest.approx(
             dist.reference_distance("mse", a, b), rel=1e-9)
+
+
+def _plain_mse(x: list[float], refs: list[list[float]]) -> float:
+    """Eq. 1's MSE in plain double arithmetic, every sum left to right."""
+    total = 0.0
+    for r in refs:
+        s = 0.0
+        for a, b in zip(x, r, strict=True):
+            d = a - b
+            s += d * d
+        total += s
+    return total / (len(refs) * len(x))
+
+
+@pytest.mark.skipif(dist.STATE_KERNELS is None, reason="the C extension is not built")
+def test_state_mse_is_plain_double_arithmetic() -> None:
+    kernel = dist.STATE_KERNELS
+    assert kernel is not None
+    rng = np.random.default_rng(2)
+    for k in (1, 3, 15, 64):
+        x = rng.normal(scale=3.0, size=k).tolist()
+        refs = [rng.normal(scale=3.0, size=k).tolist() for _ in range(3)]
+        for m in (1, 2, 3):
+            assert kernel.small_mse(x, refs[:m]) == _plain_mse(x, refs[:m])
+
+
+@pytest.mark.skipif(dist.STATE_KERNELS is None, reason="the C extension is not built")
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_state_scan_keeps_as_one_by_one(n: int) -> None:
+    """mse_scan's scores and kept rows are those of scoring each row with small_mse against
+    the last n kept ones."""
+    kernel = dist.STATE_KERNELS
+    assert kernel is not None
+    rng = np.random.default_rng(n)
+    rows = np.cumsum(rng.normal(scale=0.05, size=(300, 7)), axis=0)
+    first = rows[:1]
+    scores, kept = kernel.mse_scan(rows[1:], first, n, 0.004)
+    refs, want_scores, want_kept = [first[0].tolist()], [], []
+    for i, row in enumerate(rows[1:].tolist()):
+        score = kernel.small_mse(row, refs)
+        assert score == _plain_mse(row, refs)
+        want_scores.append(score)
+        if 0.004 <= score:
+            want_kept.append(i)
+            refs = (refs + [row])[-n:]
+    assert scores == want_scores
+    assert kept == want_kept
+    assert 5 < len(kept) < 250
+
+
+@pytest.mark.skipif(dist.STATE_KERNELS is None, reason="the C extension is not built")
+def test_state_kernels_refuse_bad_input() -> None:
+    kernel = dist.STATE_KERNELS
+    assert kernel is not None
+    with pytest.raises(ValueError, match="one length"):
+        kernel.small_mse([1.0, 2.0], [[1.0]])
+    with pytest.raises(ValueError, match="references"):
+        kernel.small_mse([1.0], [])
+    with pytest.raises(TypeError):
+        kernel.small_mse([1.0, "a"], [[1.0, 2.0]])
+    rows = np.zeros((4, 3))
+    with pytest.raises(ValueError, match="float64"):
+        kernel.mse_scan(rows, np.zeros((1, 2)), 2, 0.1)
+    with pytest.raises(ValueError, match="float64"):
+        kernel.mse_scan(rows.astype(np.float32), np.zeros((1, 3)), 2, 0.1)
+    with pytest.raises(ValueError, match="r <= n"):
+        kernel.mse_scan(rows, np.zeros((3, 3)), 2, 0.1)
+    with pytest.raises(ValueError, match="n: 1 to"):
+        kernel.mse_scan(rows, np.zeros((1, 3)), 9, 0.1)

@@ -18,6 +18,17 @@
  *   SIMD: whether the vector kernels run on this CPU (else a plain C loop, slower than
  *       OpenCV: callers use OpenCV then).
  * x and every r: C-contiguous buffers of unsigned bytes ("B"), all of the same length.
+ *
+ * And Eq. 1's MSE for small float vectors (robot state), one definition for both ways of
+ * deciding (robolethe.filters.batch), so their scores are the same bit for bit:
+ *   small_mse(x, refs) -> float
+ *       (1/m) * sum over the m refs of sum_i (x_i - r_i)^2, divided by len(x); x and each r
+ *       sequences of floats, the sums left to right in double precision.
+ *   mse_scan(rows, refs, n, d_min) -> (scores, kept)
+ *       Eq. 1 for consecutive vectors (rows: a C-contiguous float64 buffer of shape (m, k))
+ *       against the last n kept ones (refs: float64, shape (r, k), oldest first, 1 <= r <= n):
+ *       a row is kept if d_min <= its score and then becomes the newest reference. Returns
+ *       every row's score (a list of floats) and the indices of the kept rows.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -268,7 +279,142 @@ static PyObject *abs_diffs_u8(PyObject *self, PyObject *args) {
     return as_tuple(out, k);
 }
 
+/* Eq. 1's right side for MSE: the mean over the references of the sum of squared
+ * differences, divided by the vector's length; every sum left to right in doubles. */
+static double mean_sq(const double *x, const double *const *refs, Py_ssize_t m, Py_ssize_t k) {
+    double total = 0.0;
+    for (Py_ssize_t j = 0; j < m; j++) {
+        const double *r = refs[j];
+        double s = 0.0;
+        for (Py_ssize_t i = 0; i < k; i++) {
+            double d = x[i] - r[i];
+            s += d * d;
+        }
+        total += s;
+    }
+    return total / ((double)m * (double)k);
+}
+
+#define MAX_SMALL 64
+#define MAX_REFS 8
+
+/* A sequence of k floats into out (k <= MAX_SMALL); -1 with an error if it is not one. */
+static Py_ssize_t read_floats(PyObject *obj, double *out, Py_ssize_t k, const char *what) {
+    PyObject *seq = PySequence_Fast(obj, what);
+    if (!seq) return -1;
+    Py_ssize_t len = PySequence_Fast_GET_SIZE(seq);
+    if (len < 1 || len > MAX_SMALL || (k >= 0 && len != k)) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "%s: 1 to %d floats, all vectors of one length", what,
+                     MAX_SMALL);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < len; i++) {
+        double v = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        if (v == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(seq);
+            return -1;
+        }
+        out[i] = v;
+    }
+    Py_DECREF(seq);
+    return len;
+}
+
+static PyObject *small_mse(PyObject *self, PyObject *args) {
+    PyObject *x, *refs;
+    if (!PyArg_ParseTuple(args, "OO", &x, &refs)) return NULL;
+    double xv[MAX_SMALL], rv[MAX_REFS][MAX_SMALL];
+    const double *rp[MAX_REFS];
+    Py_ssize_t k = read_floats(x, xv, -1, "x");
+    if (k < 0) return NULL;
+    PyObject *seq = PySequence_Fast(refs, "refs must be a sequence");
+    if (!seq) return NULL;
+    Py_ssize_t m = PySequence_Fast_GET_SIZE(seq);
+    if (m < 1 || m > MAX_REFS) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "1 to %d references", MAX_REFS);
+        return NULL;
+    }
+    for (Py_ssize_t j = 0; j < m; j++) {
+        if (read_floats(PySequence_Fast_GET_ITEM(seq, j), rv[j], k, "refs") < 0) {
+            Py_DECREF(seq);
+            return NULL;
+        }
+        rp[j] = rv[j];
+    }
+    Py_DECREF(seq);
+    return PyFloat_FromDouble(mean_sq(xv, rp, m, k));
+}
+
+static PyObject *mse_scan(PyObject *self, PyObject *args) {
+    PyObject *rows_obj, *refs_obj;
+    Py_ssize_t n;
+    double d_min;
+    if (!PyArg_ParseTuple(args, "OOnd", &rows_obj, &refs_obj, &n, &d_min)) return NULL;
+    if (n < 1 || n > MAX_REFS) {
+        PyErr_Format(PyExc_ValueError, "n: 1 to %d", MAX_REFS);
+        return NULL;
+    }
+    Py_buffer rows, refs;
+    if (PyObject_GetBuffer(rows_obj, &rows, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_ND) < 0)
+        return NULL;
+    if (PyObject_GetBuffer(refs_obj, &refs, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_ND) < 0) {
+        PyBuffer_Release(&rows);
+        return NULL;
+    }
+    PyObject *result = NULL, *scores = NULL, *kept = NULL;
+    if (rows.ndim != 2 || refs.ndim != 2 || rows.itemsize != 8 || refs.itemsize != 8 ||
+        (rows.format && strcmp(rows.format, "d") != 0) ||
+        (refs.format && strcmp(refs.format, "d") != 0) || rows.shape[1] != refs.shape[1] ||
+        rows.shape[1] < 1 || refs.shape[0] < 1 || refs.shape[0] > n) {
+        PyErr_SetString(PyExc_ValueError,
+                        "rows (m, k) and refs (r, k): float64, C-contiguous, 1 <= r <= n");
+        goto done;
+    }
+    Py_ssize_t m = rows.shape[0], k = rows.shape[1];
+    const double *x = (const double *)rows.buf;
+    /* the references, oldest first: pointers into refs, then into rows as rows are kept */
+    const double *ring[MAX_REFS + 1];
+    Py_ssize_t have = refs.shape[0];
+    for (Py_ssize_t j = 0; j < have; j++) ring[j] = (const double *)refs.buf + j * k;
+    scores = PyList_New(m);
+    kept = PyList_New(0);
+    if (!scores || !kept) goto done;
+    for (Py_ssize_t i = 0; i < m; i++) {
+        const double *row = x + i * k;
+        double score = mean_sq(row, ring, have, k);
+        PyObject *v = PyFloat_FromDouble(score);
+        if (!v) goto done;
+        PyList_SET_ITEM(scores, i, v);
+        if (d_min <= score) {
+            PyObject *idx = PyLong_FromSsize_t(i);
+            if (!idx || PyList_Append(kept, idx) < 0) {
+                Py_XDECREF(idx);
+                goto done;
+            }
+            Py_DECREF(idx);
+            if (have == n) {
+                memmove(ring, ring + 1, (size_t)(n - 1) * sizeof(ring[0]));
+                have--;
+            }
+            ring[have++] = row;
+        }
+    }
+    result = PyTuple_Pack(2, scores, kept);
+done:
+    Py_XDECREF(scores);
+    Py_XDECREF(kept);
+    PyBuffer_Release(&rows);
+    PyBuffer_Release(&refs);
+    return result;
+}
+
 static PyMethodDef methods[] = {
+    {"small_mse", small_mse, METH_VARARGS,
+     "small_mse(x, refs) -> float: Eq. 1's MSE of a small float vector against references."},
+    {"mse_scan", mse_scan, METH_VARARGS,
+     "mse_scan(rows, refs, n, d_min) -> (scores, kept): Eq. 1 (MSE) for consecutive vectors."},
     {"sq_diffs_u8", sq_diffs_u8, METH_VARARGS,
      "sq_diffs_u8(x, refs, with_sq_norm) -> tuple: ||x - r||^2 per reference (then ||x||^2)."},
     {"abs_diffs_u8", abs_diffs_u8, METH_VARARGS,

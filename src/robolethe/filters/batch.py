@@ -121,25 +121,30 @@ class BlockDecider:
         if the block does not qualify, for the caller to decide it one by one. ``one`` is the
         chain's one-by-one decision, for a snapshot with nothing to compare with yet."""
         rows: list[list[float]] = []
-        if self.sim is not None:
+        x: np.ndarray | None = None
+        sim = self.sim
+        # Table I's similarity rows: MSE against a few references, no frequency filter
+        kernel = dist.STATE_KERNELS
+        mse_only = (self.freq is None and sim is not None and sim[0].distance == "mse"
+                    and sim[0].n <= (dist.STATE_MAX_REFS if kernel is not None else 2))
+        if sim is not None:
             x = self._matrix(fields)
             if x is None:
                 return None
-            rows = x.tolist()
+            if not (mse_only and kernel is not None):
+                rows = x.tolist()
         out: Verdicts = []
         count = len(times)
         j = 0
-        sim = self.sim
-        # Table I's similarity rows: MSE against one or two references, no frequency filter
-        mse_only = (self.freq is None and sim is not None and sim[0].distance == "mse"
-                    and sim[0].n <= 2)
         while j < count:
             if self._empty():
                 out.append(one(times[j], fields[j]))
                 j += 1
                 continue
             if mse_only:
-                j = self._run_mse(fields, rows, j, out)
+                assert x is not None
+                j = (self._scan_mse(fields, x, j, out) if kernel is not None
+                     else self._run_mse(fields, rows, j, out))
                 continue
             # rejected snapshots up to the next kept one (or the block's end), against the
             # references as they are now
@@ -149,6 +154,33 @@ class BlockDecider:
                 self._accept(times[j], fields[j], rows[j] if rows else None)
                 j += 1
         return out
+
+    def _scan_mse(self, fields: Sequence[dict[str, Any]], x: np.ndarray, j: int,
+                  out: Verdicts) -> int:
+        """:meth:`_run_mse` in C (``mse_scan``, the code ``small_mse`` runs one by one): the
+        scores of every row from ``j`` and which are kept come back in one call; Python only
+        builds the decisions and the kept rows' references."""
+        kernel = dist.STATE_KERNELS
+        assert self.sim is not None and kernel is not None
+        f, state = self.sim
+        d_min, mech = f.d_min, f.mechanism
+        name = f._names(state, fields[j])[0]
+        references = state.references
+        refs = np.array([r.small for r in references], dtype=np.float64)
+        scores, kept = kernel.mse_scan(x[j:], refs, f.n, d_min)
+        append, small_vector = out.append, dist.Prepared.small_vector
+        start = 0
+        for k in kept:
+            for score in scores[start:k]:
+                append((False, [_new(Decision, (mech, False, score, d_min))]))
+            append((True, [_new(Decision, (mech, True, scores[k], d_min))]))
+            i = j + k
+            references.append(small_vector(fields[i][name], x[i].tolist()))  # maxlen n
+            start = k + 1
+        for score in scores[start:]:
+            append((False, [_new(Decision, (mech, False, score, d_min))]))
+        state.candidate = None
+        return len(x)
 
     def _run_mse(self, fields: Sequence[dict[str, Any]], rows: list[list[float]], j: int,
                  out: Verdicts) -> int:

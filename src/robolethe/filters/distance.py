@@ -60,6 +60,11 @@ except ImportError:  # not built: OpenCV does the work
     _built = None  # type: ignore[assignment]
 #: The one-pass 8-bit kernels, where they are built and the CPU runs their vector code.
 KERNELS = _built if _built is not None and _built.SIMD else None
+#: Eq. 1's MSE for small float vectors in C (``small_mse``, ``mse_scan``), where built: one
+#: definition for deciding one by one and by blocks. Without it both use :func:`math.dist`.
+STATE_KERNELS = _built
+#: At most this many references go through STATE_KERNELS (its fixed-size buffers).
+STATE_MAX_REFS = 8
 
 
 def is_small_dtype(dt: np.dtype) -> bool:
@@ -176,15 +181,6 @@ def small_distances(kind: str, xs: list[float], refs: Sequence[list[float]]) -> 
     return [d * d for d in map(math.dist, repeat(xs), refs)]
 
 
-def _small_distances(kind: str, xs: list[float], refs: Sequence[Prepared]) -> list[float] | None:
-    """:func:`small_distances` against prepared references, or ``None`` if a reference is
-    not small (then all of them go through OpenCV)."""
-    smalls = [r.small for r in refs]
-    if None in smalls:
-        return None
-    return small_distances(kind, xs, smalls)  # type: ignore[arg-type]
-
-
 _NORM = {"mse": cv2.NORM_L2SQR, "mae": cv2.NORM_L1, "cosine": cv2.NORM_L2SQR}
 _SQ_NORM = attrgetter("sq_norm")
 
@@ -240,15 +236,18 @@ def mean_distance(kind: str, x: Prepared, refs: Sequence[Prepared]) -> float:
     norm_type = _NORM.get(kind)
     if norm_type is None:
         raise ValueError(f"unknown distance {kind!r}; choose one of {', '.join(DISTANCES)}")
-    ds = _small_distances(kind, x.small, refs) if x.small is not None else None
-    if ds is None:
-        if len(x.parts) == 1:
-            xa = x.parts[0]
-            ds = _u8_distances(kind, x, xa, refs) if KERNELS is not None else None
-            if ds is None:
-                ds = [cv2.norm(xa, r.parts[0], norm_type) for r in refs]
-        else:
-            ds = [_norm_sum(norm_type, x, r) for r in refs]
+    if x.small is not None:
+        smalls = [r.small for r in refs]
+        if None not in smalls:
+            yys = list(map(_SQ_NORM, refs)) if kind == "cosine" else []
+            return small_mean_distance(kind, x.small, smalls, yys)  # type: ignore[arg-type]
+    if len(x.parts) == 1:
+        xa = x.parts[0]
+        ds = _u8_distances(kind, x, xa, refs) if KERNELS is not None else None
+        if ds is None:
+            ds = [cv2.norm(xa, r.parts[0], norm_type) for r in refs]
+    else:
+        ds = [_norm_sum(norm_type, x, r) for r in refs]
     if kind != "cosine":
         return sum(ds) / (len(ds) * x.size)
     return cosine_mean(ds, x.sq_norm, list(map(_SQ_NORM, refs)))
@@ -282,7 +281,11 @@ def small_mean_distance(kind: str, xs: list[float], refs: Sequence[list[float]],
                         ref_sq_norms: Sequence[float]) -> float:
     """:func:`mean_distance` of a small vector given as Python floats against references
     given the same way (with their ‖y‖², read for cosine only): the same operations in the
-    same order, so the same float, for the block decider (:mod:`robolethe.filters.batch`)."""
+    same order, so the same float, for the block decider (:mod:`robolethe.filters.batch`).
+    MSE goes through :data:`STATE_KERNELS` where it is built (plain sums in C, the block
+    decider's ``mse_scan`` runs the same code)."""
+    if kind == "mse" and STATE_KERNELS is not None and len(refs) <= STATE_MAX_REFS:
+        return STATE_KERNELS.small_mse(xs, refs)
     ds = small_distances(kind, xs, refs)
     if kind != "cosine":
         return sum(ds) / (len(ds) * len(xs))
