@@ -1,29 +1,33 @@
-"""Deciding a block of snapshots at once: the online filters for robot state, in one loop.
+"""Deciding a block of snapshots at once: the online filters for robot state.
 
 A robot commits its joints and pose a hundred times a second or more, and for a vector of
 3–20 floats the frequency and similarity filters (Eq. 1) spend nearly all their time in the
 interpreter, not in arithmetic: building a prepared snapshot, a decision per filter, the
 chain's bookkeeping; about 5 µs per snapshot one by one, which at 200 Hz is most of the online
-time of a whole episode (issue 15). :class:`BlockDecider` decides a block of such snapshots in
-one tight loop over Python floats while giving every snapshot the verdicts, decisions and
-scores the one-by-one chain gives, bit for bit:
+time of a whole episode (issue 15). :class:`BlockDecider` decides a block of such snapshots
+while giving every snapshot the verdicts, decisions and scores the one-by-one chain gives,
+bit for bit:
 
-- The block's vectors are read into Python floats with one NumPy call (``tolist``), the
-  references' once per kept snapshot; each snapshot then costs its ``n`` distances
-  (:func:`math.dist`, one C call each), Eq. 1's mean and its decisions, through
-  :func:`~robolethe.filters.distance.small_mean_distance`: the operations the one-by-one
-  :func:`~robolethe.filters.distance.mean_distance` runs, in the same order.
+- MSE alone (Table I's similarity rows), where the C extension is built: one call to
+  ``_kernels.mse_scan`` scores every vector of the block against the last ``n`` kept ones,
+  a kept vector becoming the newest reference; it runs the code ``_kernels.small_mse`` runs
+  for one vector, which the one-by-one path calls. Python only builds the decisions (~1 µs a
+  snapshot).
+- Otherwise (a frequency filter too, MAE, cosine, or no extension), one loop over Python
+  floats: the block's vectors are read with one NumPy call (``tolist``), each snapshot costs
+  its ``n`` distances, Eq. 1's mean and its decisions, through
+  :func:`~robolethe.filters.distance.small_mean_distance`, which the one-by-one
+  :func:`~robolethe.filters.distance.mean_distance` runs too (1.6–2.9 µs).
 - The chain stays sequential in meaning: whether x_j is kept depends on what was kept before
-  it, so a kept snapshot updates the filters' states (the same ``accept`` the chain calls)
-  before the next is scored.
+  it, so a kept snapshot updates the filters' states before the next is scored.
 - Each snapshot gets the decisions the chain records: a snapshot the frequency filter rejects
   has that one decision (the similarity filter did not run); one it lets through has both.
-- The loop holds the GIL throughout (no NumPy call per snapshot, which would release and win
-  back the GIL from the busy background writer; see :mod:`robolethe.filters.distance`).
+- Both hold the GIL throughout (no NumPy call per snapshot, which would release and win back
+  the GIL from the busy background writer; see :mod:`robolethe.filters.distance`).
 
 A first version scored the rest of the block with NumPy in rounds, one per kept snapshot; a
 round cost ~80 µs of array calls, and joints keep 3–14 % of their snapshots, so it ran at
-4–12 µs per snapshot, no faster than one by one. This loop runs at about 1 µs.
+4–12 µs per snapshot, no faster than one by one.
 
 Only chains of at most one :class:`~robolethe.filters.frequency.FrequencyFilter` and one
 :class:`~robolethe.filters.similarity.SimilarityFilter` whose compared fields form one small
@@ -34,7 +38,6 @@ one-by-one chain if a snapshot does not fit (a field of another shape or type).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -123,15 +126,14 @@ class BlockDecider:
         rows: list[list[float]] = []
         x: np.ndarray | None = None
         sim = self.sim
-        # Table I's similarity rows: MSE against a few references, no frequency filter
-        kernel = dist.STATE_KERNELS
-        mse_only = (self.freq is None and sim is not None and sim[0].distance == "mse"
-                    and sim[0].n <= (dist.STATE_MAX_REFS if kernel is not None else 2))
+        # Table I's similarity rows (MSE against a few references, no frequency filter) in C
+        in_c = (dist.STATE_KERNELS is not None and self.freq is None and sim is not None
+                and sim[0].distance == "mse" and sim[0].n <= dist.STATE_MAX_REFS)
         if sim is not None:
             x = self._matrix(fields)
             if x is None:
                 return None
-            if not (mse_only and kernel is not None):
+            if not in_c:
                 rows = x.tolist()
         out: Verdicts = []
         count = len(times)
@@ -141,10 +143,9 @@ class BlockDecider:
                 out.append(one(times[j], fields[j]))
                 j += 1
                 continue
-            if mse_only:
+            if in_c:
                 assert x is not None
-                j = (self._scan_mse(fields, x, j, out) if kernel is not None
-                     else self._run_mse(fields, rows, j, out))
+                j = self._scan_mse(fields, x, j, out)
                 continue
             # rejected snapshots up to the next kept one (or the block's end), against the
             # references as they are now
@@ -157,9 +158,10 @@ class BlockDecider:
 
     def _scan_mse(self, fields: Sequence[dict[str, Any]], x: np.ndarray, j: int,
                   out: Verdicts) -> int:
-        """:meth:`_run_mse` in C (``mse_scan``, the code ``small_mse`` runs one by one): the
-        scores of every row from ``j`` and which are kept come back in one call; Python only
-        builds the decisions and the kept rows' references."""
+        """The verdicts of every snapshot from ``j`` to the block's end for a chain of one MSE
+        similarity filter (at least one reference kept), in C: ``mse_scan`` (the code
+        ``small_mse`` runs one by one) returns every row's score and which are kept in one
+        call; Python only builds the decisions and the kept rows' references."""
         kernel = dist.STATE_KERNELS
         assert self.sim is not None and kernel is not None
         f, state = self.sim
@@ -181,40 +183,6 @@ class BlockDecider:
             append((False, [_new(Decision, (mech, False, score, d_min))]))
         state.candidate = None
         return len(x)
-
-    def _run_mse(self, fields: Sequence[dict[str, Any]], rows: list[list[float]], j: int,
-                 out: Verdicts) -> int:
-        """The verdicts of every snapshot from ``j`` to the block's end for a chain of one
-        MSE similarity filter with n ≤ 2 (at least one reference kept): its loop, kept
-        snapshots included, runs once per snapshot. ``small_mean_distance`` written out:
-        sum() of one or two non-negative floats is 0.0 + a (+ b), exactly these sums."""
-        assert self.sim is not None
-        f, state = self.sim
-        n, d_min, mech = f.n, f.d_min, f.mechanism
-        name = f._names(state, fields[j])[0]
-        refs: list[list[float]] = [r.small for r in state.references]  # type: ignore[misc]
-        size = len(rows[0])
-        mdist, append, small_vector = math.dist, out.append, dist.Prepared.small_vector
-        references = state.references
-        for k in range(j, len(rows)):
-            xs = rows[k]
-            if len(refs) == 2:
-                d = mdist(xs, refs[0])
-                e = mdist(xs, refs[1])
-                score = (d * d + e * e) / (2 * size)
-            else:
-                d = mdist(xs, refs[0])
-                score = d * d / size
-            if d_min <= score:
-                append((True, [_new(Decision, (mech, True, score, d_min))]))
-                references.append(small_vector(fields[k][name], xs))  # a deque of maxlen n
-                refs.append(xs)
-                if len(refs) > n:
-                    del refs[0]
-            else:
-                append((False, [_new(Decision, (mech, False, score, d_min))]))
-        state.candidate = None
-        return len(rows)
 
     def _scan(self, times: Sequence[int], rows: list[list[float]], j: int, out: Verdicts
               ) -> tuple[int, list[Decision]]:
