@@ -155,6 +155,17 @@ def _plain_mse(x: list[float], refs: list[list[float]]) -> float:
 
 
 @pytest.mark.skipif(dist.STATE_KERNELS is None, reason="the C extension is not built")
+def test_state_kernels_take_every_small_vector() -> None:
+    """The C buffers fit what distance compares as a small vector, and the references
+    STATE_MAX_REFS lets through."""
+    assert dist.STATE_KERNELS is not None
+    assert dist.STATE_KERNELS.MAX_SMALL >= dist.SMALL
+    assert dist.STATE_MAX_REFS == dist.STATE_KERNELS.MAX_REFS >= 2
+    x = [0.5] * dist.SMALL
+    assert dist.STATE_KERNELS.small_mse(x, [[0.0] * dist.SMALL] * dist.STATE_MAX_REFS) == 0.25
+
+
+@pytest.mark.skipif(dist.STATE_KERNELS is None, reason="the C extension is not built")
 def test_state_mse_is_plain_double_arithmetic() -> None:
     kernel = dist.STATE_KERNELS
     assert kernel is not None

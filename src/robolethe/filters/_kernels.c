@@ -17,6 +17,8 @@
  *       ||x - r||_1 for each r in refs.
  *   SIMD: whether the vector kernels run on this CPU (else a plain C loop, slower than
  *       OpenCV: callers use OpenCV then).
+ *   MAX_REFS, MAX_SMALL: the most references and the longest vector small_mse and mse_scan
+ *       take (their buffers are on the stack).
  * x and every r: C-contiguous buffers of unsigned bytes ("B"), all of the same length.
  *
  * And Eq. 1's MSE for small float vectors (robot state), one definition for both ways of
@@ -432,7 +434,9 @@ PyMODINIT_FUNC PyInit__kernels(void) {
     simd = have_avx2();
     PyObject *m = PyModule_Create(&module);
     if (!m) return NULL;
-    if (PyModule_AddObject(m, "SIMD", PyBool_FromLong(simd)) < 0) {
+    if (PyModule_AddObject(m, "SIMD", PyBool_FromLong(simd)) < 0 ||
+        PyModule_AddIntConstant(m, "MAX_REFS", MAX_REFS) < 0 ||
+        PyModule_AddIntConstant(m, "MAX_SMALL", MAX_SMALL) < 0) {
         Py_DECREF(m);
         return NULL;
     }

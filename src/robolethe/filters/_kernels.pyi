@@ -7,6 +7,9 @@ from numpy.typing import NDArray
 
 #: Whether the vector kernels run on this CPU.
 SIMD: bool
+#: The most references and the longest vector small_mse and mse_scan take.
+MAX_REFS: int
+MAX_SMALL: int
 
 def sq_diffs_u8(x: NDArray[np.uint8], refs: Sequence[NDArray[np.uint8]],
                 with_sq_norm: bool, /) -> tuple[int, ...]: ...

@@ -235,14 +235,13 @@ class BlockDecider:
     def _accept(self, time_ns: int, fields: dict[str, Any], values: list[float] | None
                 ) -> None:
         """Update the states for a kept snapshot (``values``: its compared vector as floats,
-        which become the similarity filter's reference without being read again)."""
+        given where there is a similarity filter; they become its reference without being
+        read again)."""
         if self.freq is not None:
             self.freq[0].accept(self.freq[1], time_ns, fields)
         if self.sim is not None:
+            assert values is not None
             f, state = self.sim
-            if values is None:
-                f.accept(state, time_ns, fields)
-            else:
-                state.references.append(dist.Prepared.small_vector(
-                    fields[f._names(state, fields)[0]], values))
-                state.candidate = None
+            state.references.append(dist.Prepared.small_vector(
+                fields[f._names(state, fields)[0]], values))
+            state.candidate = None

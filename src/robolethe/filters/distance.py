@@ -8,7 +8,8 @@ once for two references at a time, exact integer sums come back, and the GIL sta
 the pipeline, each ``cv2.norm`` gave the GIL away to the busy writer and waited to win it
 back; issue 15). Without it (no C compiler at install, or no AVX2), OpenCV does the same
 work. Small float vectors (a pose, a joint vector: at most
-:data:`SMALL` values in all) are compared in plain Python floats instead: ``cv2.norm`` releases
+:data:`SMALL` values in all) are compared as plain doubles instead (MSE in the same extension
+where it is built, :data:`STATE_KERNELS`; else Python floats): ``cv2.norm`` releases
 the GIL on every call, and winning it back from a busy consolidation thread costs up to the
 interpreter's switch interval (5 ms), far more than the arithmetic on 3–20 numbers. Cosine
 distance reuses squared norms: ``x·y = (‖x‖² + ‖y‖² − ‖x − y‖²) / 2``, and a reference's ‖y‖²
@@ -62,9 +63,10 @@ except ImportError:  # not built: OpenCV does the work
 KERNELS = _built if _built is not None and _built.SIMD else None
 #: Eq. 1's MSE for small float vectors in C (``small_mse``, ``mse_scan``), where built: one
 #: definition for deciding one by one and by blocks. Without it both use :func:`math.dist`.
+#: (It takes vectors of up to ``MAX_SMALL`` ≥ :data:`SMALL` values: tests/test_kernels.py.)
 STATE_KERNELS = _built
 #: At most this many references go through STATE_KERNELS (its fixed-size buffers).
-STATE_MAX_REFS = 8
+STATE_MAX_REFS = _built.MAX_REFS if _built is not None else 0
 
 
 def is_small_dtype(dt: np.dtype) -> bool:
@@ -128,13 +130,7 @@ class Prepared:
                     and is_small_dtype(value.dtype)
                     and len(value) <= SMALL):
                 # A pose or a joint vector: its floats are all the comparison needs.
-                x = cls.__new__(cls)
-                x._parts = None
-                x._value = value
-                x.size = len(value)
-                x.small = value.tolist()
-                x._sq_norm = None
-                return x
+                return cls.small_vector(value, value.tolist())
             return cls((_flat(value),))
         return cls(tuple(_flat(fields[name]) for name in names))
 
