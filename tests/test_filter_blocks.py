@@ -17,6 +17,7 @@ from robolethe import Memory
 from robolethe.filters import FilterChain, FrequencyFilter, SimilarityFilter
 from robolethe.filters import distance as dist
 from robolethe.filters.adaptive import AdaptiveSimilarityFilter
+from robolethe.filters.base import Decision
 from robolethe.testing.synthetic import JOINTS_ID, StreamConfig, generate
 
 
@@ -39,6 +40,7 @@ def _same(a: list[tuple[bool, list]], b: list[tuple[bool, list]]) -> None:
     assert len(a) == len(b)
     for (ka, da), (kb, db) in zip(a, b, strict=True):
         assert ka == kb
+        assert all(type(d) is Decision for d in da + db)
         assert [(d.mechanism, d.kept, d.threshold) for d in da] == \
             [(d.mechanism, d.kept, d.threshold) for d in db]
         # the same floats, bit for bit: both go through distance.small_distances
@@ -86,6 +88,75 @@ def test_blocks_decide_as_one_by_one(name: str, dtype: type, in_c: bool,
     _same(expected, got)
     kept = sum(k for k, _ in expected)
     assert 1 < kept < len(times)  # both verdicts occur
+
+
+def _frames(n: int, seed: int) -> list[np.ndarray]:
+    """Small 8-bit camera frames: still stretches, rows that change, cuts, black frames."""
+    rng = np.random.default_rng(seed)
+    frame = rng.integers(0, 256, size=(12, 16, 3), dtype=np.uint8)
+    out = []
+    for i in range(n):
+        if (i // 25) % 2:
+            frame = frame.copy()
+            frame[rng.integers(0, 12)] = rng.integers(0, 256, size=(16, 3))
+        if rng.random() < 0.02:
+            frame = rng.integers(0, 256, size=frame.shape, dtype=np.uint8)
+        out.append(np.zeros_like(frame) if i % 97 in (40, 41) else frame)
+    return out
+
+
+FRAME_CHAINS = {
+    "mse n=1": lambda: [SimilarityFilter(300.0, n=1, fields=("image",))],
+    "mse n=2": lambda: [SimilarityFilter(300.0, n=2, fields=("image",))],
+    "mse n=3": lambda: [SimilarityFilter(300.0, n=3, fields=("image",))],
+    "mae n=2": lambda: [SimilarityFilter(6.0, n=2, distance="mae", fields=("image",))],
+    "cosine n=2": lambda: [SimilarityFilter(0.003, n=2, distance="cosine",
+                                            fields=("image",))],
+    "cosine n=3, every field": lambda: [SimilarityFilter(0.003, n=3, distance="cosine")],
+    "freq + mse": lambda: [FrequencyFilter(50), SimilarityFilter(300.0, n=2,
+                                                                 fields=("image",))],
+    "freq + cosine": lambda: [FrequencyFilter(30), SimilarityFilter(0.003, n=1,
+                                                                    distance="cosine")],
+}
+
+
+@pytest.mark.parametrize("name", FRAME_CHAINS)
+@pytest.mark.parametrize("in_c", [True, False], ids=["C", "one by one"])
+def test_frame_blocks_decide_as_one_by_one(name: str, in_c: bool,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """A camera's 8-bit frames in blocks (``_kernels.frame_scan``) get the verdicts,
+    decisions and scores the one-by-one chain gives; without the kernels a block of frames
+    is decided one by one."""
+    if in_c and dist.KERNELS is None:
+        pytest.skip("the C extension's vector kernels are not built or not run here")
+    if not in_c:
+        monkeypatch.setattr(dist, "KERNELS", None)
+    frames = _frames(600, seed=len(name))
+    times = [33_000_000 * (i + 1) for i in range(len(frames))]
+    fields = [{"image": f} for f in frames]
+    one, block = FilterChain(FRAME_CHAINS[name]()), FilterChain(FRAME_CHAINS[name]())
+    expected = [one.decide(t, f) for t, f in zip(times, fields, strict=True)]
+    calls: list[int] = []
+
+    def counted(t: int, f: dict) -> tuple[bool, list]:
+        calls.append(t)
+        return FilterChain.decide(block, t, f)
+
+    monkeypatch.setattr(block, "decide", counted)
+    got: list = []
+    rng = np.random.default_rng(2)
+    i = 0
+    while i < len(times):
+        size = int(rng.integers(2, 70))
+        got.extend(block.decide_many(times[i:i + size], fields[i:i + size]))
+        i += size
+    _same(expected, got)
+    kept = sum(k for k, _ in expected)
+    assert 5 < kept < len(times) - 5
+    if in_c:
+        assert len(calls) <= 1  # only the first frame (nothing to compare with) one by one
+    else:
+        assert len(calls) == len(times)
 
 
 def test_unpickled_vectors_are_decided_in_blocks(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -12,6 +12,7 @@ import pytest
 
 from robolethe.filters import FilterChain, SimilarityFilter
 from robolethe.filters import distance as dist
+from robolethe.filters.base import Decision
 
 
 def _has_avx2() -> bool:
@@ -177,28 +178,61 @@ def test_state_mse_is_plain_double_arithmetic() -> None:
             assert kernel.small_mse(x, refs[:m]) == _plain_mse(x, refs[:m])
 
 
+def _spec(n: int, d_min: float, wait_ns: int | None = None) -> tuple:
+    """state_scan's spec for MSE similarity (and a frequency filter where wait_ns is given)."""
+    return (Decision, np.ndarray, "frequency" if wait_ns is not None else None, wait_ns or 0,
+            wait_ns / 1e6 if wait_ns is not None else None, "similarity", n, d_min, 0)
+
+
 @pytest.mark.skipif(dist.STATE_KERNELS is None, reason="the C extension is not built")
 @pytest.mark.parametrize("n", [1, 2, 3])
 def test_state_scan_keeps_as_one_by_one(n: int) -> None:
-    """mse_scan's scores and kept rows are those of scoring each row with small_mse against
-    the last n kept ones."""
+    """state_scan's scores and kept rows are those of scoring each row with small_mse against
+    the last n kept ones; its decisions are Decision tuples."""
     kernel = dist.STATE_KERNELS
     assert kernel is not None
     rng = np.random.default_rng(n)
     rows = np.cumsum(rng.normal(scale=0.05, size=(300, 7)), axis=0)
-    first = rows[:1]
-    scores, kept = kernel.mse_scan(rows[1:], first, n, 0.004)
-    refs, want_scores, want_kept = [first[0].tolist()], [], []
+    values = list(rows[1:])
+    times = list(range(1, len(values) + 1))
+    got = kernel.state_scan(times, values, [rows[0].tolist()], 0, _spec(n, 0.004))
+    assert got is not None
+    verdicts, kept = got
+    refs, want_kept = [rows[0].tolist()], []
     for i, row in enumerate(rows[1:].tolist()):
         score = kernel.small_mse(row, refs)
         assert score == _plain_mse(row, refs)
-        want_scores.append(score)
-        if 0.004 <= score:
+        keep, (d,) = verdicts[i]
+        assert type(d) is Decision
+        assert d == Decision("similarity", keep, score, 0.004)
+        assert keep == (0.004 <= score)
+        if keep:
             want_kept.append(i)
             refs = (refs + [row])[-n:]
-    assert scores == want_scores
     assert kept == want_kept
     assert 5 < len(kept) < 250
+
+
+@pytest.mark.skipif(dist.STATE_KERNELS is None, reason="the C extension is not built")
+def test_state_scan_frequency_first() -> None:
+    """With a frequency filter, a snapshot too soon after the last kept one has that one
+    decision (elapsed ms against δ_wait); one in time is then compared."""
+    kernel = dist.STATE_KERNELS
+    assert kernel is not None
+    values = [np.full(3, float(i)) for i in range(6)]
+    times = [100, 150, 250, 260, 400, 401]
+    got = kernel.state_scan(times, values, [[-1.0, -1.0, -1.0]], 0, _spec(1, 0.5, wait_ns=100))
+    assert got is not None
+    verdicts, kept = got
+    assert kept == [0, 2, 4]
+    assert verdicts[1] == (False, [Decision("frequency", False, 50 / 1e6, 100 / 1e6)])
+    assert verdicts[2][0] is True
+    assert verdicts[2][1] == [Decision("frequency", True, 150 / 1e6, 100 / 1e6),
+                              Decision("similarity", True, 4.0, 0.5)]
+    only = (Decision, np.ndarray, "frequency", 100, 1e-4, None, 1, None, 0)
+    freq_only = kernel.state_scan(times, None, None, 0, only)
+    assert freq_only is not None and freq_only[1] == [0, 2, 4]
+    assert all(len(row) == 1 for _, row in freq_only[0])
 
 
 @pytest.mark.skipif(dist.STATE_KERNELS is None, reason="the C extension is not built")
@@ -211,12 +245,99 @@ def test_state_kernels_refuse_bad_input() -> None:
         kernel.small_mse([1.0], [])
     with pytest.raises(TypeError):
         kernel.small_mse([1.0, "a"], [[1.0, 2.0]])
-    rows = np.zeros((4, 3))
-    with pytest.raises(ValueError, match="float64"):
-        kernel.mse_scan(rows, np.zeros((1, 2)), 2, 0.1)
-    with pytest.raises(ValueError, match="float64"):
-        kernel.mse_scan(rows.astype(np.float32), np.zeros((1, 3)), 2, 0.1)
-    with pytest.raises(ValueError, match="r <= n"):
-        kernel.mse_scan(rows, np.zeros((3, 3)), 2, 0.1)
+    rows = list(np.zeros((4, 3)))
+    times = [1, 2, 3, 4]
+    ref = [[0.0, 0.0, 0.0]]
     with pytest.raises(ValueError, match="n: 1 to"):
-        kernel.mse_scan(rows, np.zeros((1, 3)), 9, 0.1)
+        kernel.state_scan(times, rows, ref, 0, _spec(9, 0.1))
+    with pytest.raises(ValueError, match="1 to n"):
+        kernel.state_scan(times, rows, [], 0, _spec(2, 0.1))
+    with pytest.raises(ValueError, match="1 to n"):
+        kernel.state_scan(times, rows, ref * 3, 0, _spec(2, 0.1))
+    with pytest.raises(TypeError, match="tuple subclass"):
+        kernel.state_scan(times, rows, ref, 0, (dict,) + _spec(2, 0.1)[1:])
+    with pytest.raises(TypeError, match="MSE"):
+        kernel.state_scan(times, rows, ref, 0, _spec(2, 0.1)[:-1] + (2,))
+    # values it does not take: nothing judged (None), for the chain to decide one by one
+    others = {
+        "another length than the references": [np.zeros(2)] * 4,
+        "lengths that differ": [np.zeros(3), np.zeros(4)] * 2,
+        "integers": [np.zeros(3, dtype=np.int64)] * 4,
+        "dtypes that differ": [np.zeros(3), np.zeros(3, dtype=np.float32)] * 2,
+        "not contiguous": [np.zeros(6)[::2]] * 4,
+        "not 1-D": [np.zeros((1, 3))] * 4,
+        "a list": [[0.0, 0.0, 0.0]] * 4,
+        "big-endian": [np.zeros(3, dtype=">f8")] * 4,
+        "too long": [np.zeros(dist.STATE_KERNELS.MAX_SMALL + 1)] * 4,
+    }
+    for what, values in others.items():
+        assert kernel.state_scan(times, values, ref, 0, _spec(2, 0.1)) is None, what
+
+
+@needs_kernels
+@pytest.mark.parametrize("kind", ["mse", "mae", "cosine"])
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_frame_scan_scores_as_mean_distance(kind: str, n: int) -> None:
+    """frame_scan's scores are mean_distance's for each frame against the last n kept ones,
+    bit for bit (the same exact sums, then the same double operations), with a black frame
+    for cosine's zero-vector rule; a kept frame's ||x||^2 comes back for cosine."""
+    kernel = dist.STATE_KERNELS
+    assert kernel is not None
+    rng = np.random.default_rng(n)
+    frames = [rng.integers(0, 256, size=(12, 16, 3), dtype=np.uint8)]
+    for i in range(120):
+        f = frames[-1].copy()
+        if rng.random() < 0.4:  # a change in a few pixels of one row
+            f[rng.integers(0, 12), :rng.integers(1, 17), :] = rng.integers(0, 256, size=3)
+        frames.append(np.zeros_like(f) if i in (30, 31, 70) else f)
+    d_min = {"mse": 100.0, "mae": 1.0, "cosine": 0.004}[kind]
+    spec = (Decision, np.ndarray, None, 0, None, "similarity", n, d_min,
+            {"mse": 0, "mae": 1, "cosine": 2}[kind])
+    first = dist.Prepared.of({"image": frames[0]}, ("image",))
+    norms = [first.sq_norm] if kind == "cosine" else None
+    got = kernel.frame_scan(list(range(1, len(frames))), frames[1:], [first.parts[0]], norms,
+                            0, spec)
+    assert got is not None
+    verdicts, kept, kept_norms = got
+    refs, want = [first], []
+    for i, frame in enumerate(frames[1:]):
+        x = dist.Prepared.of({"image": frame}, ("image",))
+        score = dist.mean_distance(kind, x, refs)
+        assert verdicts[i] == (d_min <= score, [Decision("similarity", d_min <= score, score,
+                                                         d_min)])
+        if d_min <= score:
+            want.append(i)
+            if kind == "cosine":
+                assert kept_norms[len(want) - 1] == x.sq_norm
+            refs = (refs + [x])[-n:]
+    assert kept == want
+    assert 5 < len(kept) < 110
+
+
+@needs_kernels
+def test_frame_scan_takes_only_what_fits() -> None:
+    """Frames it cannot compare come back as None (nothing judged): another size, another
+    dtype, not contiguous, not an ndarray; a bad spec or reference count is an error."""
+    kernel = dist.STATE_KERNELS
+    assert kernel is not None
+    ref = [np.zeros(12, dtype=np.uint8)]
+    spec = (Decision, np.ndarray, None, 0, None, "similarity", 2, 1.0, 0)
+    ok = [np.ones(12, dtype=np.uint8)] * 3
+    assert kernel.frame_scan([1, 2, 3], ok, ref, None, 0, spec) is not None
+    for what, frames in {
+        "another size": [np.zeros(13, dtype=np.uint8)] * 3,
+        "16-bit": [np.zeros(12, dtype=np.uint16)] * 3,
+        "not contiguous": [np.zeros(24, dtype=np.uint8)[::2]] * 3,
+        "bytes": [bytes(12)] * 3,
+    }.items():
+        assert kernel.frame_scan([1, 2, 3], frames, ref, None, 0, spec) is None, what
+    assert kernel.frame_scan([1, 2, 3], ok, [np.zeros(12, dtype=np.int8)], None, 0,
+                             spec) is None
+    with pytest.raises(ValueError, match="1 to n"):
+        kernel.frame_scan([1, 2, 3], ok, ref * 3, None, 0, spec)
+    with pytest.raises(ValueError, match="one per time"):
+        kernel.frame_scan([1, 2], ok, ref, None, 0, spec)
+    with pytest.raises(TypeError, match="kind"):
+        kernel.frame_scan([1, 2, 3], ok, ref, None, 0, spec[:-1] + (3,))
+    with pytest.raises(ValueError, match="ref_sq_norms"):
+        kernel.frame_scan([1, 2, 3], ok, ref, [], 0, spec[:-1] + (2,))

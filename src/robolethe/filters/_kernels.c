@@ -17,24 +17,29 @@
  *       ||x - r||_1 for each r in refs.
  *   SIMD: whether the vector kernels run on this CPU (else a plain C loop, slower than
  *       OpenCV: callers use OpenCV then).
- *   MAX_REFS, MAX_SMALL: the most references and the longest vector small_mse and mse_scan
- *       take (their buffers are on the stack).
+ *   MAX_REFS, MAX_SMALL: the most references and the longest vector small_mse and
+ *       state_scan take (their buffers are on the stack).
  * x and every r: C-contiguous buffers of unsigned bytes ("B"), all of the same length.
  *
- * And Eq. 1's MSE for small float vectors (robot state), one definition for both ways of
- * deciding (robolethe.filters.batch), so their scores are the same bit for bit:
+ * And the online filters for robot state (robolethe.filters.batch), with one definition of
+ * Eq. 1's MSE for both ways of deciding, so their scores are the same bit for bit:
  *   small_mse(x, refs) -> float
  *       (1/m) * sum over the m refs of sum_i (x_i - r_i)^2, divided by len(x); x and each r
  *       sequences of floats, the sums left to right in double precision.
- *   mse_scan(rows, refs, n, d_min) -> (scores, kept)
- *       Eq. 1 for consecutive vectors (rows: a C-contiguous float64 buffer of shape (m, k))
- *       against the last n kept ones (refs: float64, shape (r, k), oldest first, 1 <= r <= n):
- *       a row is kept if d_min <= its score and then becomes the newest reference. Returns
- *       every row's score (a list of floats) and the indices of the kept rows.
+ *   state_scan(times, values, refs, last_ns, spec) -> (verdicts, kept) | None
+ *       A block of consecutive snapshots through a frequency filter (t - last kept >= wait)
+ *       and/or Eq. 1 with MSE against the last n kept vectors (refs: lists of floats, oldest
+ *       first, 1 <= len <= n), a kept snapshot updating both before the next is judged.
+ *       spec = (Decision, numpy.ndarray, fmech, wait_ns, wait_ms, smech, n, d_min), fmech or
+ *       smech None where the chain lacks that filter. Returns one (kept, [Decision, ...]) per
+ *       snapshot, as the chain records it, and the indices of the kept ones; None (nothing
+ *       judged) if a value is not a 1-D C-contiguous float64/float32 ndarray of the
+ *       references' length, for the caller to decide one by one.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <stdint.h>
+#include <math.h>
 #include <string.h>
 
 #if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
@@ -300,6 +305,11 @@ static double mean_sq(const double *x, const double *const *refs, Py_ssize_t m, 
 #define MAX_SMALL 64
 #define MAX_REFS 8
 
+/* The distance kinds of frame_scan's spec (state_scan: MSE only). */
+#define KIND_MSE 0
+#define KIND_MAE 1
+#define KIND_COSINE 2
+
 /* A sequence of k floats into out (k <= MAX_SMALL); -1 with an error if it is not one. */
 static Py_ssize_t read_floats(PyObject *obj, double *out, Py_ssize_t k, const char *what) {
     PyObject *seq = PySequence_Fast(obj, what);
@@ -349,74 +359,402 @@ static PyObject *small_mse(PyObject *self, PyObject *args) {
     return PyFloat_FromDouble(mean_sq(xv, rp, m, k));
 }
 
-static PyObject *mse_scan(PyObject *self, PyObject *args) {
-    PyObject *rows_obj, *refs_obj;
-    Py_ssize_t n;
-    double d_min;
-    if (!PyArg_ParseTuple(args, "OOnd", &rows_obj, &refs_obj, &n, &d_min)) return NULL;
-    if (n < 1 || n > MAX_REFS) {
-        PyErr_Format(PyExc_ValueError, "n: 1 to %d", MAX_REFS);
+/* One ledger decision: an instance of the Decision named tuple (a tuple subclass), filled as
+ * tuple.__new__ fills it. score is stolen; mech and threshold are borrowed. */
+static PyObject *decision(PyTypeObject *type, PyObject *mech, int kept, PyObject *score,
+                          PyObject *threshold) {
+    if (!score) return NULL;
+    PyObject *d = type->tp_alloc(type, 4);
+    if (!d) {
+        Py_DECREF(score);
         return NULL;
     }
-    Py_buffer rows, refs;
-    if (PyObject_GetBuffer(rows_obj, &rows, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_ND) < 0)
-        return NULL;
-    if (PyObject_GetBuffer(refs_obj, &refs, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_ND) < 0) {
-        PyBuffer_Release(&rows);
+    PyObject *flag = kept ? Py_True : Py_False;
+    Py_INCREF(mech);
+    Py_INCREF(flag);
+    Py_INCREF(threshold);
+    PyTuple_SET_ITEM(d, 0, mech);
+    PyTuple_SET_ITEM(d, 1, flag);
+    PyTuple_SET_ITEM(d, 2, score);
+    PyTuple_SET_ITEM(d, 3, threshold);
+    return d;
+}
+
+/* (kept, [first, second]) or (kept, [first]) where second is NULL; both stolen. */
+static PyObject *verdict(int kept, PyObject *first, PyObject *second) {
+    PyObject *row = PyList_New(second ? 2 : 1);
+    if (!row) {
+        Py_DECREF(first);
+        Py_XDECREF(second);
         return NULL;
     }
-    PyObject *result = NULL, *scores = NULL, *kept = NULL;
-    if (rows.ndim != 2 || refs.ndim != 2 || rows.itemsize != 8 || refs.itemsize != 8 ||
-        (rows.format && strcmp(rows.format, "d") != 0) ||
-        (refs.format && strcmp(refs.format, "d") != 0) || rows.shape[1] != refs.shape[1] ||
-        rows.shape[1] < 1 || refs.shape[0] < 1 || refs.shape[0] > n) {
-        PyErr_SetString(PyExc_ValueError,
-                        "rows (m, k) and refs (r, k): float64, C-contiguous, 1 <= r <= n");
-        goto done;
-    }
-    Py_ssize_t m = rows.shape[0], k = rows.shape[1];
-    const double *x = (const double *)rows.buf;
-    /* the references, oldest first: pointers into refs, then into rows as rows are kept */
-    const double *ring[MAX_REFS + 1];
-    Py_ssize_t have = refs.shape[0];
-    for (Py_ssize_t j = 0; j < have; j++) ring[j] = (const double *)refs.buf + j * k;
-    scores = PyList_New(m);
-    kept = PyList_New(0);
-    if (!scores || !kept) goto done;
+    PyList_SET_ITEM(row, 0, first);
+    if (second) PyList_SET_ITEM(row, 1, second);
+    PyObject *res = PyTuple_Pack(2, kept ? Py_True : Py_False, row);
+    Py_DECREF(row);
+    return res;
+}
+
+/* The block's vectors into rows (m * k doubles): 1 if every value is a 1-D ndarray of one
+ * native float dtype (float64 or float32) and one length k <= MAX_SMALL, C-contiguous; 0 if
+ * not (no error set: the caller decides one by one); -1 on an error. */
+static int read_rows(PyObject *values, PyObject *ndarray, double **rows, Py_ssize_t *k_out) {
+    Py_ssize_t m = PyList_GET_SIZE(values), k = -1;
+    char kind = 0;
+    double *out = NULL;
     for (Py_ssize_t i = 0; i < m; i++) {
-        const double *row = x + i * k;
-        double score = mean_sq(row, ring, have, k);
-        PyObject *v = PyFloat_FromDouble(score);
+        PyObject *v = PyList_GET_ITEM(values, i);
+        if ((PyObject *)Py_TYPE(v) != ndarray) goto unfit;
+        Py_buffer view;
+        if (PyObject_GetBuffer(v, &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+            PyErr_Clear();
+            goto unfit;
+        }
+        char f = view.format && view.format[1] == '\0' ? view.format[0] : 0;
+        int fits = view.ndim == 1 && (f == 'd' || f == 'f') && (kind == 0 || f == kind) &&
+                   view.shape[0] >= 1 && view.shape[0] <= MAX_SMALL &&
+                   (k < 0 || view.shape[0] == k);
+        if (fits && out == NULL) {
+            kind = f;
+            k = view.shape[0];
+            out = PyMem_Malloc((size_t)(m * k) * sizeof(double));
+            if (!out) {
+                PyBuffer_Release(&view);
+                PyErr_NoMemory();
+                return -1;
+            }
+        }
+        if (fits) {
+            double *row = out + i * k;
+            if (f == 'd') {
+                memcpy(row, view.buf, (size_t)k * sizeof(double));
+            } else {
+                const float *src = (const float *)view.buf;
+                for (Py_ssize_t j = 0; j < k; j++) row[j] = (double)src[j];
+            }
+        }
+        PyBuffer_Release(&view);
+        if (!fits) goto unfit;
+    }
+    *rows = out;
+    *k_out = k;
+    return 1;
+unfit:
+    PyMem_Free(out);
+    return 0;
+}
+
+static PyObject *state_scan(PyObject *self, PyObject *args) {
+    PyObject *times, *values, *refs_obj, *spec;
+    long long last_ns;
+    if (!PyArg_ParseTuple(args, "O!OOLO!", &PyList_Type, &times, &values, &refs_obj, &last_ns,
+                          &PyTuple_Type, &spec))
+        return NULL;
+    PyTypeObject *type;
+    PyObject *ndarray, *fmech, *wait_ms, *smech, *d_min_obj;
+    long long wait_ns;
+    Py_ssize_t n;
+    int kind;
+    if (!PyArg_ParseTuple(spec, "O!OOLOOnOi", &PyType_Type, &type, &ndarray, &fmech, &wait_ns,
+                          &wait_ms, &smech, &n, &d_min_obj, &kind))
+        return NULL;
+    int freq = fmech != Py_None, sim = smech != Py_None;
+    if (!PyType_IsSubtype(type, &PyTuple_Type) || (!freq && !sim) || kind != KIND_MSE) {
+        PyErr_SetString(PyExc_TypeError,
+                        "spec: a tuple subclass for decisions, a filter, and MSE (kind 0)");
+        return NULL;
+    }
+    double d_min = 0.0;
+    if (sim) {
+        d_min = PyFloat_AsDouble(d_min_obj);
+        if (d_min == -1.0 && PyErr_Occurred()) return NULL;
+        if (n < 1 || n > MAX_REFS) {
+            PyErr_Format(PyExc_ValueError, "n: 1 to %d", MAX_REFS);
+            return NULL;
+        }
+        if (!PyList_Check(values) || PyList_GET_SIZE(values) != PyList_GET_SIZE(times)) {
+            PyErr_SetString(PyExc_ValueError, "values: a list, one per time");
+            return NULL;
+        }
+    }
+    Py_ssize_t m = PyList_GET_SIZE(times), k = 0;
+    double *rows = NULL;
+    if (sim && m > 0) {
+        int got = read_rows(values, ndarray, &rows, &k);
+        if (got < 0) return NULL;
+        if (got == 0) Py_RETURN_NONE;
+    }
+    PyObject *result = NULL, *out = NULL, *kept = NULL;
+    double rv[MAX_REFS][MAX_SMALL];
+    const double *ring[MAX_REFS + 1];
+    Py_ssize_t have = 0;
+    if (sim) {
+        PyObject *seq = PySequence_Fast(refs_obj, "refs must be a sequence");
+        if (!seq) goto done;
+        have = PySequence_Fast_GET_SIZE(seq);
+        if (have < 1 || have > n) {
+            Py_DECREF(seq);
+            PyErr_SetString(PyExc_ValueError, "refs: 1 to n references");
+            goto done;
+        }
+        for (Py_ssize_t j = 0; j < have; j++) {
+            PyObject *r = PySequence_Fast_GET_ITEM(seq, j);
+            if (m > 0 && (!PyList_Check(r) || PyList_GET_SIZE(r) != k)) {
+                Py_DECREF(seq);  /* another length: one by one says what is wrong */
+                PyMem_Free(rows);
+                Py_RETURN_NONE;
+            }
+            if (m > 0 && read_floats(r, rv[j], k, "refs") < 0) {
+                Py_DECREF(seq);
+                goto done;
+            }
+            ring[j] = rv[j];
+        }
+        Py_DECREF(seq);
+    }
+    out = PyList_New(m);
+    kept = PyList_New(0);
+    if (!out || !kept) goto done;
+    for (Py_ssize_t i = 0; i < m; i++) {
+        long long t = PyLong_AsLongLong(PyList_GET_ITEM(times, i));
+        if (t == -1 && PyErr_Occurred()) goto done;
+        PyObject *df = NULL, *ds = NULL, *v;
+        if (freq) {
+            long long elapsed = t - last_ns;
+            int passed = elapsed >= wait_ns;
+            df = decision(type, fmech, passed, PyFloat_FromDouble((double)elapsed / 1e6), wait_ms);
+            if (!df) goto done;
+            if (!passed) {
+                v = verdict(0, df, NULL);
+                if (!v) goto done;
+                PyList_SET_ITEM(out, i, v);
+                continue;
+            }
+        }
+        int keep = 1;
+        if (sim) {
+            const double *row = rows + i * k;
+            double score = mean_sq(row, ring, have, k);
+            keep = d_min <= score;
+            ds = decision(type, smech, keep, PyFloat_FromDouble(score), d_min_obj);
+            if (!ds) {
+                Py_XDECREF(df);
+                goto done;
+            }
+            if (keep) {
+                if (have == n) {
+                    memmove(ring, ring + 1, (size_t)(n - 1) * sizeof(ring[0]));
+                    have--;
+                }
+                ring[have++] = row;
+            }
+        }
+        v = df ? verdict(keep, df, ds) : verdict(keep, ds, NULL);
         if (!v) goto done;
-        PyList_SET_ITEM(scores, i, v);
-        if (d_min <= score) {
+        PyList_SET_ITEM(out, i, v);
+        if (keep) {
             PyObject *idx = PyLong_FromSsize_t(i);
             if (!idx || PyList_Append(kept, idx) < 0) {
                 Py_XDECREF(idx);
                 goto done;
             }
             Py_DECREF(idx);
-            if (have == n) {
-                memmove(ring, ring + 1, (size_t)(n - 1) * sizeof(ring[0]));
-                have--;
-            }
-            ring[have++] = row;
+            last_ns = t;
         }
     }
-    result = PyTuple_Pack(2, scores, kept);
+    result = PyTuple_Pack(2, out, kept);
 done:
-    Py_XDECREF(scores);
+    Py_XDECREF(out);
     Py_XDECREF(kept);
-    PyBuffer_Release(&rows);
-    PyBuffer_Release(&refs);
+    PyMem_Free(rows);
+    return result;
+}
+
+/* Eq. 1's right side for an 8-bit frame from exact sums, as distance.mean_distance computes
+ * it from them: MSE and MAE the sum of the per-reference sums (as doubles, left to right)
+ * over m * size; cosine the mean of the clipped cosine distances, each from ||x - y||^2,
+ * ||x||^2 and ||y||^2 (distance._cosine), the same double operations in the same order. */
+static double frame_score(int kind, const uint64_t *sums, Py_ssize_t m, size_t size,
+                          uint64_t xx, const double *yy) {
+    double total = 0.0;
+    if (kind != KIND_COSINE) {
+        for (Py_ssize_t j = 0; j < m; j++) total += (double)sums[j];
+        return total / (double)((uint64_t)m * size);
+    }
+    double x2 = (double)xx;
+    for (Py_ssize_t j = 0; j < m; j++) {
+        double y2 = yy[j], c;
+        if (x2 == 0.0 || y2 == 0.0) {
+            c = x2 == y2 ? 0.0 : 1.0;
+        } else {
+            c = 1.0 - ((x2 + y2 - (double)sums[j]) / 2.0) / sqrt(x2 * y2);
+        }
+        c = c > 0.0 ? c : 0.0; /* max(0.0, c) */
+        c = c < 2.0 ? c : 2.0; /* min(2.0, c) */
+        total += c;
+    }
+    return total / (double)m;
+}
+
+static PyObject *frame_scan(PyObject *self, PyObject *args) {
+    PyObject *times, *values, *refs_obj, *norms_obj, *spec;
+    long long last_ns;
+    if (!PyArg_ParseTuple(args, "O!O!OOLO!", &PyList_Type, &times, &PyList_Type, &values,
+                          &refs_obj, &norms_obj, &last_ns, &PyTuple_Type, &spec))
+        return NULL;
+    PyTypeObject *type;
+    PyObject *ndarray, *fmech, *wait_ms, *smech, *d_min_obj;
+    long long wait_ns;
+    Py_ssize_t n;
+    int kind;
+    if (!PyArg_ParseTuple(spec, "O!OOLOOnOi", &PyType_Type, &type, &ndarray, &fmech, &wait_ns,
+                          &wait_ms, &smech, &n, &d_min_obj, &kind))
+        return NULL;
+    int freq = fmech != Py_None;
+    if (!PyType_IsSubtype(type, &PyTuple_Type) || smech == Py_None || kind < KIND_MSE ||
+        kind > KIND_COSINE) {
+        PyErr_SetString(PyExc_TypeError,
+                        "spec: a tuple subclass for decisions, a similarity filter and a kind");
+        return NULL;
+    }
+    double d_min = PyFloat_AsDouble(d_min_obj);
+    if (d_min == -1.0 && PyErr_Occurred()) return NULL;
+    if (n < 1 || n > MAX_REFS) {
+        PyErr_Format(PyExc_ValueError, "n: 1 to %d", MAX_REFS);
+        return NULL;
+    }
+    Py_ssize_t m = PyList_GET_SIZE(values);
+    if (PyList_GET_SIZE(times) != m) {
+        PyErr_SetString(PyExc_ValueError, "values: one per time");
+        return NULL;
+    }
+    PyObject *refs = PySequence_Fast(refs_obj, "refs must be a sequence");
+    if (!refs) return NULL;
+    Py_ssize_t have = PySequence_Fast_GET_SIZE(refs);
+    if (have < 1 || have > n) {
+        Py_DECREF(refs);
+        PyErr_SetString(PyExc_ValueError, "refs: 1 to n references");
+        return NULL;
+    }
+    double yy[MAX_REFS + 1];
+    if (kind == KIND_COSINE) {
+        if (read_floats(norms_obj, yy, have, "ref_sq_norms") < 0) {
+            Py_DECREF(refs);
+            return NULL;
+        }
+    }
+    /* every buffer stays held until the end: kept frames become references */
+    Py_buffer *views = PyMem_Calloc((size_t)(m + have), sizeof(Py_buffer));
+    Py_ssize_t held = 0;
+    PyObject *result = NULL, *out = NULL, *kept = NULL, *kept_norms = NULL;
+    int unfit = 0;
+    if (!views) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (Py_ssize_t j = 0; j < have + m && !unfit; j++) {
+        PyObject *v = j < have ? PySequence_Fast_GET_ITEM(refs, j) : PyList_GET_ITEM(values, j - have);
+        if ((PyObject *)Py_TYPE(v) != ndarray ||
+            PyObject_GetBuffer(v, &views[j], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+            PyErr_Clear();
+            unfit = 1;
+            break;
+        }
+        held++;
+        Py_buffer *b = &views[j];
+        unfit = b->itemsize != 1 || (b->format && strcmp(b->format, "B") != 0) ||
+                b->len != views[0].len || b->len < 1;
+    }
+    if (unfit) {
+        result = Py_None;
+        Py_INCREF(result);
+        goto done;
+    }
+    size_t size = (size_t)views[0].len;
+    const Py_ssize_t first = have; /* views: the references, then the frames */
+    const uint8_t *ring[MAX_REFS + 1];
+    for (Py_ssize_t j = 0; j < have; j++) ring[j] = (const uint8_t *)views[j].buf;
+    out = PyList_New(m);
+    kept = PyList_New(0);
+    kept_norms = PyList_New(0);
+    if (!out || !kept || !kept_norms) goto done;
+    for (Py_ssize_t i = 0; i < m; i++) {
+        long long t = PyLong_AsLongLong(PyList_GET_ITEM(times, i));
+        if (t == -1 && PyErr_Occurred()) goto done;
+        PyObject *df = NULL, *ds, *v;
+        if (freq) {
+            long long elapsed = t - last_ns;
+            int passed = elapsed >= wait_ns;
+            df = decision(type, fmech, passed, PyFloat_FromDouble((double)elapsed / 1e6), wait_ms);
+            if (!df) goto done;
+            if (!passed) {
+                v = verdict(0, df, NULL);
+                if (!v) goto done;
+                PyList_SET_ITEM(out, i, v);
+                continue;
+            }
+        }
+        const uint8_t *x = (const uint8_t *)views[first + i].buf;
+        uint64_t sums[MAX_REFS + 1], xx = 0;
+        /* The GIL is held on purpose: see the top of this file. */
+        if (kind == KIND_MAE) {
+            for (Py_ssize_t j = 0; j < have; j++) abs_one(x, ring[j], size, &sums[j]);
+        } else {
+            for (Py_ssize_t j = 0; j < have; j += 2) {
+                int two = j + 1 < have;
+                sq_pair(x, ring[j], two ? ring[j + 1] : NULL, size, &sums[j],
+                        two ? &sums[j + 1] : NULL, (j == 0 && kind == KIND_COSINE) ? &xx : NULL);
+            }
+        }
+        double score = frame_score(kind, sums, have, size, xx, yy);
+        int keep = d_min <= score;
+        ds = decision(type, smech, keep, PyFloat_FromDouble(score), d_min_obj);
+        if (!ds) {
+            Py_XDECREF(df);
+            goto done;
+        }
+        v = df ? verdict(keep, df, ds) : verdict(keep, ds, NULL);
+        if (!v) goto done;
+        PyList_SET_ITEM(out, i, v);
+        if (keep) {
+            PyObject *idx = PyLong_FromSsize_t(i);
+            PyObject *nx = PyFloat_FromDouble((double)xx);
+            int bad = !idx || !nx || PyList_Append(kept, idx) < 0 ||
+                      PyList_Append(kept_norms, nx) < 0;
+            Py_XDECREF(idx);
+            Py_XDECREF(nx);
+            if (bad) goto done;
+            if (have == n) {
+                memmove(ring, ring + 1, (size_t)(n - 1) * sizeof(ring[0]));
+                memmove(yy, yy + 1, (size_t)(n - 1) * sizeof(yy[0]));
+                have--;
+            }
+            yy[have] = (double)xx;
+            ring[have++] = x;
+            last_ns = t;
+        }
+    }
+    result = PyTuple_Pack(3, out, kept, kept_norms);
+done:
+    Py_XDECREF(out);
+    Py_XDECREF(kept);
+    Py_XDECREF(kept_norms);
+    for (Py_ssize_t j = 0; j < held; j++) PyBuffer_Release(&views[j]);
+    PyMem_Free(views);
+    Py_DECREF(refs);
     return result;
 }
 
 static PyMethodDef methods[] = {
     {"small_mse", small_mse, METH_VARARGS,
      "small_mse(x, refs) -> float: Eq. 1's MSE of a small float vector against references."},
-    {"mse_scan", mse_scan, METH_VARARGS,
-     "mse_scan(rows, refs, n, d_min) -> (scores, kept): Eq. 1 (MSE) for consecutive vectors."},
+    {"frame_scan", frame_scan, METH_VARARGS,
+     "frame_scan(times, values, refs, ref_sq_norms, last_ns, spec) -> (verdicts, kept, "
+     "kept_sq_norms) or None: a block of 8-bit frames through frequency and similarity "
+     "filters."},
+    {"state_scan", state_scan, METH_VARARGS,
+     "state_scan(times, values, refs, last_ns, spec) -> (verdicts, kept) or None: a block of "
+     "robot-state snapshots through frequency and MSE similarity filters."},
     {"sq_diffs_u8", sq_diffs_u8, METH_VARARGS,
      "sq_diffs_u8(x, refs, with_sq_norm) -> tuple: ||x - r||^2 per reference (then ||x||^2)."},
     {"abs_diffs_u8", abs_diffs_u8, METH_VARARGS,

@@ -53,6 +53,9 @@ Verdicts = list[tuple[bool, list[Decision]]]
 
 _new = tuple.__new__  # Decision(...) without the NamedTuple's Python-level __new__
 
+#: The distance kinds as the extension's scans number them.
+_KINDS = {"mse": 0, "mae": 1, "cosine": 2}
+
 
 class BlockDecider:
     """Decides blocks of snapshots for one entity's chain (its filters and their states).
@@ -66,6 +69,18 @@ class BlockDecider:
                  sim: tuple[SimilarityFilter, SimilarityState] | None) -> None:
         self.freq = freq
         self.sim = sim
+        #: The filters as ``_kernels.state_scan`` and ``frame_scan`` read them, where the
+        #: extension is built and holds the references (else ``None``: Python decides).
+        self._spec: tuple[Any, ...] | None = None
+        if dist.STATE_KERNELS is not None and (sim is None or sim[0].n <= dist.STATE_MAX_REFS):
+            self._spec = (Decision, np.ndarray,
+                          freq[0].mechanism if freq else None,
+                          freq[0].delta_wait_ns if freq else 0,
+                          freq[0].delta_wait_ms if freq else None,
+                          sim[0].mechanism if sim else None,
+                          sim[0].n if sim else 1,
+                          sim[0].d_min if sim else None,
+                          _KINDS[sim[0].distance] if sim else 0)
 
     @classmethod
     def for_chain(cls, pairs: Sequence[tuple[Any, Any]]) -> BlockDecider | None:
@@ -82,13 +97,12 @@ class BlockDecider:
             return None
         return cls(freq, sim)
 
-    def _matrix(self, fields: Sequence[dict[str, Any]]) -> np.ndarray | None:
-        """The compared vectors as a float64 matrix, one row per snapshot, or ``None`` if a
-        snapshot's compared fields are not one small float vector."""
+    def _values(self, fields: Sequence[dict[str, Any]]) -> list[Any] | None:
+        """The compared field's value of every snapshot, or ``None`` if the block does not
+        qualify: the filter compares several fields, the keys change within the block, or a
+        snapshot lacks the field."""
         assert self.sim is not None
         f, state = self.sim
-        if any(r.small is None for r in state.references):
-            return None
         first = fields[0]
         names = f._names(state, first)
         if len(names) != 1:
@@ -99,9 +113,14 @@ class BlockDecider:
                 return None
         name = names[0]
         try:
-            values = [snap[name] for snap in fields]
+            return [snap[name] for snap in fields]
         except KeyError:
             return None
+
+    @staticmethod
+    def _matrix(values: list[Any]) -> np.ndarray | None:
+        """The compared vectors as a float64 matrix, one row per snapshot, or ``None`` if
+        they are not small float vectors of one dtype and length."""
         v = values[0]
         nd = np.ndarray
         # exactly what Prepared.of compares as a small vector (the first decides the type;
@@ -123,18 +142,98 @@ class BlockDecider:
         """The verdicts for a block, updating the filters' states; ``None`` (nothing changed)
         if the block does not qualify, for the caller to decide it one by one. ``one`` is the
         chain's one-by-one decision, for a snapshot with nothing to compare with yet."""
-        rows: list[list[float]] = []
-        x: np.ndarray | None = None
-        sim = self.sim
-        # Table I's similarity rows (MSE against a few references, no frequency filter) in C
-        in_c = (dist.STATE_KERNELS is not None and self.freq is None and sim is not None
-                and sim[0].distance == "mse" and sim[0].n <= dist.STATE_MAX_REFS)
+        values: list[Any] | None = None
+        if self.sim is not None:
+            values = self._values(fields)
+            if values is None:
+                return None
+            v = values[0]
+            if type(v) is np.ndarray and v.dtype == dist._U8:  # a camera's 8-bit frames
+                if self._spec is None or dist.KERNELS is None:
+                    return None  # one by one (OpenCV, or the kernels for more references)
+                return self._in_c(times, fields, values, one)
+        if self._spec is not None and (self.sim is None or self.sim[0].distance == "mse"):
+            return self._in_c(times, fields, values, one)
+        return self._in_python(times, fields, values, one)
+
+    def _in_c(self, times: Sequence[int], fields: Sequence[dict[str, Any]],
+              values: list[Any] | None,
+              one: Callable[[int, dict[str, Any]], tuple[bool, list[Decision]]]
+              ) -> Verdicts | None:
+        """:meth:`decide` in one call to the extension: ``state_scan`` for small float
+        vectors (MSE, the code ``small_mse`` runs one by one), ``frame_scan`` for 8-bit
+        frames (the kernels ``mean_distance`` calls one by one). Python only turns the kept
+        snapshots into references."""
+        kernel = dist.STATE_KERNELS
+        assert kernel is not None and self._spec is not None
+        out: Verdicts = []
+        j = 0
+        while self._empty():  # nothing to compare with yet (the entity's first snapshot)
+            if j == len(times):
+                return out
+            out.append(one(times[j], fields[j]))
+            j += 1
+        freq, sim = self.freq, self.sim
+        last_ns = freq[1].last_kept_ns if freq is not None else 0
+        assert last_ns is not None
+        got: tuple[Any, ...] | None = None
+        frames = False
+        if sim is None:
+            got = kernel.state_scan(list(times[j:]), None, None, last_ns, self._spec)
+        else:
+            assert values is not None
+            references = sim[1].references
+            smalls = [r.small for r in references]
+            if None not in smalls:
+                got = kernel.state_scan(list(times[j:]), values[j:], smalls, last_ns,
+                                        self._spec)
+            elif all(len(r.parts) == 1 for r in references):
+                frames = True
+                norms = ([r.sq_norm for r in references] if sim[0].distance == "cosine"
+                         else None)
+                got = kernel.frame_scan(list(times[j:]), values[j:],
+                                        [r.parts[0] for r in references], norms, last_ns,
+                                        self._spec)
+        if got is None:  # a value of another type or size: the chain says what it is
+            if j == 0:
+                return None
+            return out + [one(t, f) for t, f in zip(times[j:], fields[j:], strict=True)]
+        out.extend(got[0])
+        kept: list[int] = got[1]
+        if freq is not None and kept:
+            freq[0].accept(freq[1], times[j + kept[-1]], fields[j + kept[-1]])
         if sim is not None:
-            x = self._matrix(fields)
+            assert values is not None
+            f, state = sim
+            if frames:
+                name = f._names(state, fields[j])
+                cosine = f.distance == "cosine"
+                for k, xx in zip(kept, got[2], strict=True):
+                    x = dist.Prepared.of(fields[j + k], name)
+                    if cosine:
+                        x._sq_norm = xx
+                    state.references.append(x)  # maxlen n
+            else:
+                for k in kept:
+                    v = values[j + k]
+                    state.references.append(dist.Prepared.small_vector(v, v.tolist()))
+            state.candidate = None
+        return out
+
+    def _in_python(self, times: Sequence[int], fields: Sequence[dict[str, Any]],
+                   values: list[Any] | None,
+                   one: Callable[[int, dict[str, Any]], tuple[bool, list[Decision]]]
+                   ) -> Verdicts | None:
+        """:meth:`decide` for small float vectors in one loop over Python floats (cosine and
+        MAE, or without the extension)."""
+        rows: list[list[float]] = []
+        if values is not None:
+            if self.sim is not None and any(r.small is None for r in self.sim[1].references):
+                return None
+            x = self._matrix(values)
             if x is None:
                 return None
-            if not in_c:
-                rows = x.tolist()
+            rows = x.tolist()
         out: Verdicts = []
         count = len(times)
         j = 0
@@ -142,10 +241,6 @@ class BlockDecider:
             if self._empty():
                 out.append(one(times[j], fields[j]))
                 j += 1
-                continue
-            if in_c:
-                assert x is not None
-                j = self._scan_mse(fields, x, j, out)
                 continue
             # rejected snapshots up to the next kept one (or the block's end), against the
             # references as they are now
@@ -155,34 +250,6 @@ class BlockDecider:
                 self._accept(times[j], fields[j], rows[j] if rows else None)
                 j += 1
         return out
-
-    def _scan_mse(self, fields: Sequence[dict[str, Any]], x: np.ndarray, j: int,
-                  out: Verdicts) -> int:
-        """The verdicts of every snapshot from ``j`` to the block's end for a chain of one MSE
-        similarity filter (at least one reference kept), in C: ``mse_scan`` (the code
-        ``small_mse`` runs one by one) returns every row's score and which are kept in one
-        call; Python only builds the decisions and the kept rows' references."""
-        kernel = dist.STATE_KERNELS
-        assert self.sim is not None and kernel is not None
-        f, state = self.sim
-        d_min, mech = f.d_min, f.mechanism
-        name = f._names(state, fields[j])[0]
-        references = state.references
-        refs = np.array([r.small for r in references], dtype=np.float64)
-        scores, kept = kernel.mse_scan(x[j:], refs, f.n, d_min)
-        append, small_vector = out.append, dist.Prepared.small_vector
-        start = 0
-        for k in kept:
-            for score in scores[start:k]:
-                append((False, [_new(Decision, (mech, False, score, d_min))]))
-            append((True, [_new(Decision, (mech, True, scores[k], d_min))]))
-            i = j + k
-            references.append(small_vector(fields[i][name], x[i].tolist()))  # maxlen n
-            start = k + 1
-        for score in scores[start:]:
-            append((False, [_new(Decision, (mech, False, score, d_min))]))
-        state.candidate = None
-        return len(x)
 
     def _scan(self, times: Sequence[int], rows: list[list[float]], j: int, out: Verdicts
               ) -> tuple[int, list[Decision]]:
