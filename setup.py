@@ -1,7 +1,8 @@
 """Build hook for the one C extension; the project's metadata lives in pyproject.toml.
 
 ``robolethe.filters._kernels`` (the camera's online distances in one pass, holding the GIL,
-and Eq. 1's MSE for robot-state vectors; docs/ARCHITECTURE.md §Equations) is optional: where
+Eq. 1's MSE for robot-state vectors, and whole blocks of snapshots through the frequency and
+similarity filters; docs/ARCHITECTURE.md §Equations) is optional: where
 it cannot be built (no C compiler), the install goes on and the filters use OpenCV and Python
 floats, with the same verdicts.
 """

@@ -341,3 +341,38 @@ def test_frame_scan_takes_only_what_fits() -> None:
         kernel.frame_scan([1, 2, 3], ok, ref, None, 0, spec[:-1] + (3,))
     with pytest.raises(ValueError, match="ref_sq_norms"):
         kernel.frame_scan([1, 2, 3], ok, ref, [], 0, spec[:-1] + (2,))
+
+
+@needs_kernels
+def test_the_scans_leave_no_references_behind() -> None:
+    """Every object the scans borrow (mechanism names, thresholds, frames, references) has
+    the reference count it had before, after verdicts, refusals (None) and errors."""
+    kernel = dist.STATE_KERNELS
+    assert kernel is not None
+    mech, wait_ms, d_min = "similarity-under-test", 0.1, 0.5
+    spec = (Decision, np.ndarray, "frequency", 100, wait_ms, mech, 2, d_min, 0)
+    vectors = [np.random.default_rng(i).normal(size=7) for i in range(64)]
+    times = list(range(0, 64 * 150, 150))
+    frames = [np.random.default_rng(i).integers(0, 256, 300, dtype=np.uint8) for i in range(64)]
+    ref = np.full(300, 3, dtype=np.uint8)
+    frame_spec = spec[:-2] + (500.0, 2)
+    watched = (mech, wait_ms, d_min, ref, frames[0], vectors[0], Decision)
+    before = [sys.getrefcount(o) for o in watched]
+    for _ in range(200):
+        verdicts = kernel.state_scan(times, vectors, [[0.0] * 7], -1000, spec)
+        assert verdicts is not None and len(verdicts[0]) == 64
+        verdicts = kernel.frame_scan(times, frames, [ref], [2700.0], -1000, frame_spec)
+        assert verdicts is not None and len(verdicts[0]) == 64
+        del verdicts
+        assert kernel.state_scan(times, vectors[:-1] + [np.zeros(3)], [[0.0] * 7], -1000,
+                                 spec) is None
+        assert kernel.frame_scan(times, frames[:-1] + [np.zeros(5, np.uint8)], [ref],
+                                 [2700.0], -1000, frame_spec) is None
+        with pytest.raises(ValueError):
+            kernel.frame_scan(times, frames, [ref] * 3, [1.0] * 3, -1000, frame_spec)
+        bad_times: list = times[:40] + ["late"] + times[41:]  # an error half-way through
+        with pytest.raises(TypeError):
+            kernel.frame_scan(bad_times, frames, [ref], [2700.0], -1000, frame_spec)
+        with pytest.raises(TypeError):
+            kernel.state_scan(bad_times, vectors, [[0.0] * 7], -1000, spec)
+    assert [sys.getrefcount(o) for o in watched] == before

@@ -1,39 +1,44 @@
-"""Deciding a block of snapshots at once: the online filters for robot state.
+"""Deciding a block of snapshots at once: the online filters for robot state and cameras.
 
 A robot commits its joints and pose a hundred times a second or more, and for a vector of
 3–20 floats the frequency and similarity filters (Eq. 1) spend nearly all their time in the
 interpreter, not in arithmetic: building a prepared snapshot, a decision per filter, the
 chain's bookkeeping; about 5 µs per snapshot one by one, which at 200 Hz is most of the online
-time of a whole episode (issue 15). :class:`BlockDecider` decides a block of such snapshots
-while giving every snapshot the verdicts, decisions and scores the one-by-one chain gives,
-bit for bit:
+time of a whole episode (issue 15). A camera's frame costs one pass over it and its
+references, plus the same bookkeeping. :class:`BlockDecider` decides a block of such
+snapshots while giving every snapshot the verdicts, decisions and scores the one-by-one chain
+gives, bit for bit:
 
-- MSE alone (Table I's similarity rows), where the C extension is built: one call to
-  ``_kernels.mse_scan`` scores every vector of the block against the last ``n`` kept ones,
-  a kept vector becoming the newest reference; it runs the code ``_kernels.small_mse`` runs
-  for one vector, which the one-by-one path calls. Python only builds the decisions (~1 µs a
-  snapshot).
-- Otherwise (a frequency filter too, MAE, cosine, or no extension), one loop over Python
+- Where the C extension is built, one call decides the whole block and builds its ledger
+  decisions: ``_kernels.state_scan`` for small float vectors with MSE (Table I's robot-state
+  rules; the code ``_kernels.small_mse`` runs for one vector, which the one-by-one path
+  calls; ~0.5 µs a snapshot), ``_kernels.frame_scan`` for 8-bit frames with MSE, MAE or
+  cosine where the vector kernels run (the exact sums ``mean_distance`` gets from the same
+  kernels one by one, then the same double operations; ~20 µs for a 320×240 RGB frame
+  against two references, against ~29 µs one by one). Python only turns the kept snapshots
+  into references.
+- Otherwise (MAE or cosine on a small vector, or no extension), one loop over Python
   floats: the block's vectors are read with one NumPy call (``tolist``), each snapshot costs
   its ``n`` distances, Eq. 1's mean and its decisions, through
   :func:`~robolethe.filters.distance.small_mean_distance`, which the one-by-one
-  :func:`~robolethe.filters.distance.mean_distance` runs too (1.6–2.9 µs).
+  :func:`~robolethe.filters.distance.mean_distance` runs too (1.6–2.9 µs). Frames without
+  the vector kernels are decided one by one (OpenCV).
 - The chain stays sequential in meaning: whether x_j is kept depends on what was kept before
   it, so a kept snapshot updates the filters' states before the next is scored.
 - Each snapshot gets the decisions the chain records: a snapshot the frequency filter rejects
   has that one decision (the similarity filter did not run); one it lets through has both.
-- Both hold the GIL throughout (no NumPy call per snapshot, which would release and win back
-  the GIL from the busy background writer; see :mod:`robolethe.filters.distance`).
+- All hold the GIL throughout (no NumPy or OpenCV call per snapshot, which would release and
+  win back the GIL from the busy background writer; see :mod:`robolethe.filters.distance`).
 
 A first version scored the rest of the block with NumPy in rounds, one per kept snapshot; a
 round cost ~80 µs of array calls, and joints keep 3–14 % of their snapshots, so it ran at
 4–12 µs per snapshot, no faster than one by one.
 
 Only chains of at most one :class:`~robolethe.filters.frequency.FrequencyFilter` and one
-:class:`~robolethe.filters.similarity.SimilarityFilter` whose compared fields form one small
-float vector (at most :data:`~robolethe.filters.distance.SMALL` values) qualify;
-:meth:`BlockDecider.for_chain` returns ``None`` for any other, and the block falls back to the
-one-by-one chain if a snapshot does not fit (a field of another shape or type).
+:class:`~robolethe.filters.similarity.SimilarityFilter` comparing one field qualify;
+:meth:`BlockDecider.for_chain` returns ``None`` for any other, and a block falls back to the
+one-by-one chain where a snapshot does not fit (a field of another shape or type, several
+compared fields, a frame that is not C-contiguous).
 """
 
 from __future__ import annotations

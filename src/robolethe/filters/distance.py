@@ -61,9 +61,11 @@ except ImportError:  # not built: OpenCV does the work
     _built = None  # type: ignore[assignment]
 #: The one-pass 8-bit kernels, where they are built and the CPU runs their vector code.
 KERNELS = _built if _built is not None and _built.SIMD else None
-#: Eq. 1's MSE for small float vectors in C (``small_mse``, ``mse_scan``), where built: one
-#: definition for deciding one by one and by blocks. Without it both use :func:`math.dist`.
-#: (It takes vectors of up to ``MAX_SMALL`` ≥ :data:`SMALL` values: tests/test_kernels.py.)
+#: The extension wherever it is built: Eq. 1's MSE for small float vectors (``small_mse``,
+#: ``state_scan``: one definition for deciding one by one and by blocks; without it both use
+#: :func:`math.dist`; vectors of up to ``MAX_SMALL`` ≥ :data:`SMALL` values,
+#: tests/test_kernels.py), and the block decider's ``frame_scan`` (used where :data:`KERNELS`
+#: is, with the same exact sums).
 STATE_KERNELS = _built
 #: At most this many references go through STATE_KERNELS (its fixed-size buffers).
 STATE_MAX_REFS = _built.MAX_REFS if _built is not None else 0
@@ -279,7 +281,7 @@ def small_mean_distance(kind: str, xs: list[float], refs: Sequence[list[float]],
     given the same way (with their ‖y‖², read for cosine only): the same operations in the
     same order, so the same float, for the block decider (:mod:`robolethe.filters.batch`).
     MSE goes through :data:`STATE_KERNELS` where it is built (plain sums in C, the block
-    decider's ``mse_scan`` runs the same code)."""
+    decider's ``state_scan`` runs the same code)."""
     if kind == "mse" and STATE_KERNELS is not None and len(refs) <= STATE_MAX_REFS:
         return STATE_KERNELS.small_mse(xs, refs)
     ds = small_distances(kind, xs, refs)
