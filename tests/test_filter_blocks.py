@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import pickle
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -47,6 +48,31 @@ def _same(a: list[tuple[bool, list]], b: list[tuple[bool, list]]) -> None:
         assert [d.score for d in da] == [d.score for d in db]
 
 
+def _in_random_blocks(chain: FilterChain, times: list[int], fields: list[dict[str, Any]],
+                      smallest: int) -> list[tuple[bool, list[Decision]]]:
+    """The chain's verdicts, decided in consecutive blocks of random sizes (smallest to 69)."""
+    got: list[tuple[bool, list[Decision]]] = []
+    rng = np.random.default_rng(smallest)
+    i = 0
+    while i < len(times):
+        size = int(rng.integers(smallest, 70))
+        got.extend(chain.decide_many(times[i:i + size], fields[i:i + size]))
+        i += size
+    return got
+
+
+def _count_one_by_one(chain: FilterChain, monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """The times the chain decides one by one from now on (its ``decide``), in a list."""
+    calls: list[int] = []
+
+    def counted(t: int, f: dict) -> tuple[bool, list]:
+        calls.append(t)
+        return FilterChain.decide(chain, t, f)
+
+    monkeypatch.setattr(chain, "decide", counted)
+    return calls
+
+
 CHAINS = {
     "frequency": lambda: [FrequencyFilter(30)],
     "mse n=1": lambda: [SimilarityFilter(0.003, n=1)],
@@ -78,14 +104,7 @@ def test_blocks_decide_as_one_by_one(name: str, dtype: type, in_c: bool,
     one, block = FilterChain(CHAINS[name]()), FilterChain(CHAINS[name]())
     assert block.decides_blocks
     expected = [one.decide(t, f) for t, f in zip(times, fields, strict=True)]
-    got: list = []
-    rng = np.random.default_rng(1)
-    i = 0
-    while i < len(times):
-        size = int(rng.integers(1, 70))
-        got.extend(block.decide_many(times[i:i + size], fields[i:i + size]))
-        i += size
-    _same(expected, got)
+    _same(expected, _in_random_blocks(block, times, fields, smallest=1))
     kept = sum(k for k, _ in expected)
     assert 1 < kept < len(times)  # both verdicts occur
 
@@ -136,21 +155,8 @@ def test_frame_blocks_decide_as_one_by_one(name: str, in_c: bool,
     fields = [{"image": f} for f in frames]
     one, block = FilterChain(FRAME_CHAINS[name]()), FilterChain(FRAME_CHAINS[name]())
     expected = [one.decide(t, f) for t, f in zip(times, fields, strict=True)]
-    calls: list[int] = []
-
-    def counted(t: int, f: dict) -> tuple[bool, list]:
-        calls.append(t)
-        return FilterChain.decide(block, t, f)
-
-    monkeypatch.setattr(block, "decide", counted)
-    got: list = []
-    rng = np.random.default_rng(2)
-    i = 0
-    while i < len(times):
-        size = int(rng.integers(2, 70))
-        got.extend(block.decide_many(times[i:i + size], fields[i:i + size]))
-        i += size
-    _same(expected, got)
+    calls = _count_one_by_one(block, monkeypatch)
+    _same(expected, _in_random_blocks(block, times, fields, smallest=2))
     kept = sum(k for k, _ in expected)
     assert 5 < kept < len(times) - 5
     if in_c:
@@ -168,13 +174,7 @@ def test_unpickled_vectors_are_decided_in_blocks(monkeypatch: pytest.MonkeyPatch
     one = FilterChain([SimilarityFilter(0.003, n=2)])
     block = FilterChain([SimilarityFilter(0.003, n=2)])
     expected = [one.decide(t, f) for t, f in zip(times, fields, strict=True)]
-    calls: list[int] = []
-
-    def counted(t: int, f: dict) -> tuple[bool, list]:
-        calls.append(t)
-        return FilterChain.decide(block, t, f)
-
-    monkeypatch.setattr(block, "decide", counted)
+    calls = _count_one_by_one(block, monkeypatch)
     got = block.decide_many(times, fields)
     _same(expected, got)
     assert len(calls) <= 1  # only the first snapshot (nothing to compare with) one by one

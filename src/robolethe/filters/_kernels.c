@@ -395,6 +395,48 @@ static PyObject *verdict(int kept, PyObject *first, PyObject *second) {
     return res;
 }
 
+/* The scans' spec, (Decision, numpy.ndarray, fmech, wait_ns, wait_ms, smech, n, d_min, kind),
+ * its objects borrowed from the tuple. */
+struct scan_spec {
+    PyTypeObject *type;
+    PyObject *ndarray, *fmech, *wait_ms, *smech, *d_min;
+    long long wait_ns;
+    Py_ssize_t n;
+    int kind;
+};
+
+static int parse_spec(PyObject *spec, struct scan_spec *sp) {
+    return PyArg_ParseTuple(spec, "O!OOLOOnOi", &PyType_Type, &sp->type, &sp->ndarray,
+                            &sp->fmech, &sp->wait_ns, &sp->wait_ms, &sp->smech, &sp->n,
+                            &sp->d_min, &sp->kind) ? 0 : -1;
+}
+
+/* The frequency filter's decision for a snapshot elapsed ns after the last kept one (in
+ * integer ns: exactly wait_ns apart passes): 1 if it passes (the decision in *df, for the
+ * snapshot's verdict), 0 if not (its verdict, (False, [decision]), set as out[i]), -1 on an
+ * error. */
+static int frequency_step(const struct scan_spec *sp, long long elapsed, PyObject *out,
+                          Py_ssize_t i, PyObject **df) {
+    int passed = elapsed >= sp->wait_ns;
+    *df = decision(sp->type, sp->fmech, passed, PyFloat_FromDouble((double)elapsed / 1e6),
+                   sp->wait_ms);
+    if (!*df) return -1;
+    if (passed) return 1;
+    PyObject *v = verdict(0, *df, NULL);
+    *df = NULL;
+    if (!v) return -1;
+    PyList_SET_ITEM(out, i, v);
+    return 0;
+}
+
+/* Append i to the list of kept indices; -1 on an error. */
+static int append_index(PyObject *kept, Py_ssize_t i) {
+    PyObject *idx = PyLong_FromSsize_t(i);
+    int bad = !idx || PyList_Append(kept, idx) < 0;
+    Py_XDECREF(idx);
+    return bad ? -1 : 0;
+}
+
 /* The block's vectors into rows (m * k doubles): 1 if every value is a 1-D ndarray of one
  * native float dtype (float64 or float32) and one length k <= MAX_SMALL, C-contiguous; 0 if
  * not (no error set: the caller decides one by one); -1 on an error. */
@@ -410,7 +452,7 @@ static int read_rows(PyObject *values, PyObject *ndarray, double **rows, Py_ssiz
             PyErr_Clear();
             goto unfit;
         }
-        char f = view.format && view.format[1] == '\0' ? view.format[0] : 0;
+        char f = view.format && view.format[0] && view.format[1] == '\0' ? view.format[0] : 0;
         int fits = view.ndim == 1 && (f == 'd' || f == 'f') && (kind == 0 || f == kind) &&
                    view.shape[0] >= 1 && view.shape[0] <= MAX_SMALL &&
                    (k < 0 || view.shape[0] == k);
@@ -450,23 +492,18 @@ static PyObject *state_scan(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "O!OOLO!", &PyList_Type, &times, &values, &refs_obj, &last_ns,
                           &PyTuple_Type, &spec))
         return NULL;
-    PyTypeObject *type;
-    PyObject *ndarray, *fmech, *wait_ms, *smech, *d_min_obj;
-    long long wait_ns;
-    Py_ssize_t n;
-    int kind;
-    if (!PyArg_ParseTuple(spec, "O!OOLOOnOi", &PyType_Type, &type, &ndarray, &fmech, &wait_ns,
-                          &wait_ms, &smech, &n, &d_min_obj, &kind))
-        return NULL;
-    int freq = fmech != Py_None, sim = smech != Py_None;
-    if (!PyType_IsSubtype(type, &PyTuple_Type) || (!freq && !sim) || kind != KIND_MSE) {
+    struct scan_spec sp;
+    if (parse_spec(spec, &sp) < 0) return NULL;
+    Py_ssize_t n = sp.n;
+    int freq = sp.fmech != Py_None, sim = sp.smech != Py_None;
+    if (!PyType_IsSubtype(sp.type, &PyTuple_Type) || (!freq && !sim) || sp.kind != KIND_MSE) {
         PyErr_SetString(PyExc_TypeError,
                         "spec: a tuple subclass for decisions, a filter, and MSE (kind 0)");
         return NULL;
     }
     double d_min = 0.0;
     if (sim) {
-        d_min = PyFloat_AsDouble(d_min_obj);
+        d_min = PyFloat_AsDouble(sp.d_min);
         if (d_min == -1.0 && PyErr_Occurred()) return NULL;
         if (n < 1 || n > MAX_REFS) {
             PyErr_Format(PyExc_ValueError, "n: 1 to %d", MAX_REFS);
@@ -480,7 +517,7 @@ static PyObject *state_scan(PyObject *self, PyObject *args) {
     Py_ssize_t m = PyList_GET_SIZE(times), k = 0;
     double *rows = NULL;
     if (sim && m > 0) {
-        int got = read_rows(values, ndarray, &rows, &k);
+        int got = read_rows(values, sp.ndarray, &rows, &k);
         if (got < 0) return NULL;
         if (got == 0) Py_RETURN_NONE;
     }
@@ -520,23 +557,16 @@ static PyObject *state_scan(PyObject *self, PyObject *args) {
         if (t == -1 && PyErr_Occurred()) goto done;
         PyObject *df = NULL, *ds = NULL, *v;
         if (freq) {
-            long long elapsed = t - last_ns;
-            int passed = elapsed >= wait_ns;
-            df = decision(type, fmech, passed, PyFloat_FromDouble((double)elapsed / 1e6), wait_ms);
-            if (!df) goto done;
-            if (!passed) {
-                v = verdict(0, df, NULL);
-                if (!v) goto done;
-                PyList_SET_ITEM(out, i, v);
-                continue;
-            }
+            int passed = frequency_step(&sp, t - last_ns, out, i, &df);
+            if (passed < 0) goto done;
+            if (!passed) continue;
         }
         int keep = 1;
         if (sim) {
             const double *row = rows + i * k;
             double score = mean_sq(row, ring, have, k);
             keep = d_min <= score;
-            ds = decision(type, smech, keep, PyFloat_FromDouble(score), d_min_obj);
+            ds = decision(sp.type, sp.smech, keep, PyFloat_FromDouble(score), sp.d_min);
             if (!ds) {
                 Py_XDECREF(df);
                 goto done;
@@ -553,12 +583,7 @@ static PyObject *state_scan(PyObject *self, PyObject *args) {
         if (!v) goto done;
         PyList_SET_ITEM(out, i, v);
         if (keep) {
-            PyObject *idx = PyLong_FromSsize_t(i);
-            if (!idx || PyList_Append(kept, idx) < 0) {
-                Py_XDECREF(idx);
-                goto done;
-            }
-            Py_DECREF(idx);
+            if (append_index(kept, i) < 0) goto done;
             last_ns = t;
         }
     }
@@ -602,22 +627,17 @@ static PyObject *frame_scan(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "O!O!OOLO!", &PyList_Type, &times, &PyList_Type, &values,
                           &refs_obj, &norms_obj, &last_ns, &PyTuple_Type, &spec))
         return NULL;
-    PyTypeObject *type;
-    PyObject *ndarray, *fmech, *wait_ms, *smech, *d_min_obj;
-    long long wait_ns;
-    Py_ssize_t n;
-    int kind;
-    if (!PyArg_ParseTuple(spec, "O!OOLOOnOi", &PyType_Type, &type, &ndarray, &fmech, &wait_ns,
-                          &wait_ms, &smech, &n, &d_min_obj, &kind))
-        return NULL;
-    int freq = fmech != Py_None;
-    if (!PyType_IsSubtype(type, &PyTuple_Type) || smech == Py_None || kind < KIND_MSE ||
-        kind > KIND_COSINE) {
+    struct scan_spec sp;
+    if (parse_spec(spec, &sp) < 0) return NULL;
+    Py_ssize_t n = sp.n;
+    int freq = sp.fmech != Py_None;
+    if (!PyType_IsSubtype(sp.type, &PyTuple_Type) || sp.smech == Py_None || sp.kind < KIND_MSE ||
+        sp.kind > KIND_COSINE) {
         PyErr_SetString(PyExc_TypeError,
                         "spec: a tuple subclass for decisions, a similarity filter and a kind");
         return NULL;
     }
-    double d_min = PyFloat_AsDouble(d_min_obj);
+    double d_min = PyFloat_AsDouble(sp.d_min);
     if (d_min == -1.0 && PyErr_Occurred()) return NULL;
     if (n < 1 || n > MAX_REFS) {
         PyErr_Format(PyExc_ValueError, "n: 1 to %d", MAX_REFS);
@@ -637,7 +657,7 @@ static PyObject *frame_scan(PyObject *self, PyObject *args) {
         return NULL;
     }
     double yy[MAX_REFS + 1];
-    if (kind == KIND_COSINE) {
+    if (sp.kind == KIND_COSINE) {
         if (read_floats(norms_obj, yy, have, "ref_sq_norms") < 0) {
             Py_DECREF(refs);
             return NULL;
@@ -653,8 +673,9 @@ static PyObject *frame_scan(PyObject *self, PyObject *args) {
         goto done;
     }
     for (Py_ssize_t j = 0; j < have + m && !unfit; j++) {
-        PyObject *v = j < have ? PySequence_Fast_GET_ITEM(refs, j) : PyList_GET_ITEM(values, j - have);
-        if ((PyObject *)Py_TYPE(v) != ndarray ||
+        PyObject *v =
+            j < have ? PySequence_Fast_GET_ITEM(refs, j) : PyList_GET_ITEM(values, j - have);
+        if ((PyObject *)Py_TYPE(v) != sp.ndarray ||
             PyObject_GetBuffer(v, &views[j], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
             PyErr_Clear();
             unfit = 1;
@@ -683,32 +704,26 @@ static PyObject *frame_scan(PyObject *self, PyObject *args) {
         if (t == -1 && PyErr_Occurred()) goto done;
         PyObject *df = NULL, *ds, *v;
         if (freq) {
-            long long elapsed = t - last_ns;
-            int passed = elapsed >= wait_ns;
-            df = decision(type, fmech, passed, PyFloat_FromDouble((double)elapsed / 1e6), wait_ms);
-            if (!df) goto done;
-            if (!passed) {
-                v = verdict(0, df, NULL);
-                if (!v) goto done;
-                PyList_SET_ITEM(out, i, v);
-                continue;
-            }
+            int passed = frequency_step(&sp, t - last_ns, out, i, &df);
+            if (passed < 0) goto done;
+            if (!passed) continue;
         }
         const uint8_t *x = (const uint8_t *)views[first + i].buf;
         uint64_t sums[MAX_REFS + 1], xx = 0;
         /* The GIL is held on purpose: see the top of this file. */
-        if (kind == KIND_MAE) {
+        if (sp.kind == KIND_MAE) {
             for (Py_ssize_t j = 0; j < have; j++) abs_one(x, ring[j], size, &sums[j]);
         } else {
             for (Py_ssize_t j = 0; j < have; j += 2) {
                 int two = j + 1 < have;
                 sq_pair(x, ring[j], two ? ring[j + 1] : NULL, size, &sums[j],
-                        two ? &sums[j + 1] : NULL, (j == 0 && kind == KIND_COSINE) ? &xx : NULL);
+                        two ? &sums[j + 1] : NULL,
+                        (j == 0 && sp.kind == KIND_COSINE) ? &xx : NULL);
             }
         }
-        double score = frame_score(kind, sums, have, size, xx, yy);
+        double score = frame_score(sp.kind, sums, have, size, xx, yy);
         int keep = d_min <= score;
-        ds = decision(type, smech, keep, PyFloat_FromDouble(score), d_min_obj);
+        ds = decision(sp.type, sp.smech, keep, PyFloat_FromDouble(score), sp.d_min);
         if (!ds) {
             Py_XDECREF(df);
             goto done;
@@ -717,11 +732,8 @@ static PyObject *frame_scan(PyObject *self, PyObject *args) {
         if (!v) goto done;
         PyList_SET_ITEM(out, i, v);
         if (keep) {
-            PyObject *idx = PyLong_FromSsize_t(i);
             PyObject *nx = PyFloat_FromDouble((double)xx);
-            int bad = !idx || !nx || PyList_Append(kept, idx) < 0 ||
-                      PyList_Append(kept_norms, nx) < 0;
-            Py_XDECREF(idx);
+            int bad = !nx || append_index(kept, i) < 0 || PyList_Append(kept_norms, nx) < 0;
             Py_XDECREF(nx);
             if (bad) goto done;
             if (have == n) {
