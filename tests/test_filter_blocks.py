@@ -245,3 +245,19 @@ def test_deciding_on_arrival_keeps_what_deciding_on_leaving_keeps(
     late = kept(tmp_path / "leaving.ltm")
     assert early == late
     assert any(not k for *_, k, _ in early[1])  # something was forgotten
+
+
+def test_more_references_than_the_extension_holds_are_decided_as_one_by_one(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """n above the extension's MAX_REFS: vectors go through the Python loop, frames one by
+    one, with the same verdicts either way."""
+    n = dist.STATE_MAX_REFS + 1 if dist.STATE_KERNELS is not None else 9
+    vectors = [{"q": v} for v in _walk(400, 5, seed=4)]
+    frames = [{"image": f} for f in _frames(300, seed=4)]
+    for stream, d_min in ((vectors, 0.003), (frames, 300.0)):
+        times = [10_000_000 * (i + 1) for i in range(len(stream))]
+        one = FilterChain([SimilarityFilter(d_min, n=n)])
+        block = FilterChain([SimilarityFilter(d_min, n=n)])
+        expected = [one.decide(t, f) for t, f in zip(times, stream, strict=True)]
+        _same(expected, _in_random_blocks(block, times, stream, smallest=2))
+        assert 5 < sum(k for k, _ in expected) < len(times) - 5
