@@ -156,19 +156,19 @@ class BlockDecider:
             if type(v) is np.ndarray and v.dtype == dist._U8:  # a camera's 8-bit frames
                 if self._spec is None or dist.KERNELS is None:
                     return None  # one by one (OpenCV, or the kernels for more references)
-                return self._in_c(times, fields, values, one)
+                return self._in_c(times, fields, values, one, frames=True)
         if self._spec is not None and (self.sim is None or self.sim[0].distance == "mse"):
-            return self._in_c(times, fields, values, one)
+            return self._in_c(times, fields, values, one, frames=False)
         return self._in_python(times, fields, values, one)
 
     def _in_c(self, times: Sequence[int], fields: Sequence[dict[str, Any]],
               values: list[Any] | None,
-              one: Callable[[int, dict[str, Any]], tuple[bool, list[Decision]]]
-              ) -> Verdicts | None:
+              one: Callable[[int, dict[str, Any]], tuple[bool, list[Decision]]],
+              frames: bool) -> Verdicts | None:
         """:meth:`decide` in one call to the extension: ``state_scan`` for small float
         vectors (MSE, the code ``small_mse`` runs one by one), ``frame_scan`` for 8-bit
-        frames (the kernels ``mean_distance`` calls one by one). Python only turns the kept
-        snapshots into references."""
+        ``frames`` (the kernels ``mean_distance`` calls one by one). Python only turns the
+        kept snapshots into references."""
         kernel = dist.STATE_KERNELS
         assert kernel is not None and self._spec is not None
         out: Verdicts = []
@@ -182,23 +182,23 @@ class BlockDecider:
         last_ns = freq[1].last_kept_ns if freq is not None else 0
         assert last_ns is not None
         got: tuple[Any, ...] | None = None
-        frames = False
         if sim is None:
             got = kernel.state_scan(list(times[j:]), None, None, last_ns, self._spec)
         else:
             assert values is not None
             references = sim[1].references
-            smalls = [r.small for r in references]
-            if None not in smalls:
-                got = kernel.state_scan(list(times[j:]), values[j:], smalls, last_ns,
-                                        self._spec)
-            elif all(len(r.parts) == 1 for r in references):
-                frames = True
-                norms = ([r.sq_norm for r in references] if sim[0].distance == "cosine"
-                         else None)
-                got = kernel.frame_scan(list(times[j:]), values[j:],
-                                        [r.parts[0] for r in references], norms, last_ns,
-                                        self._spec)
+            if frames:
+                if all(len(r.parts) == 1 for r in references):
+                    norms = ([r.sq_norm for r in references] if sim[0].distance == "cosine"
+                             else None)
+                    got = kernel.frame_scan(list(times[j:]), values[j:],
+                                            [r.parts[0] for r in references], norms, last_ns,
+                                            self._spec)
+            else:
+                smalls = [r.small for r in references]
+                if None not in smalls:
+                    got = kernel.state_scan(list(times[j:]), values[j:], smalls, last_ns,
+                                            self._spec)
         if got is None:  # a value of another type or size: the chain says what it is
             if j == 0:
                 return None
