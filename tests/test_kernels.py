@@ -205,6 +205,8 @@ def test_state_scan_keeps_as_one_by_one(n: int) -> None:
         keep, (d,) = verdicts[i]
         assert type(d) is Decision
         assert d == Decision("similarity", keep, score, 0.004)
+        # made as tuple.__new__ makes it: it hashes as the equal decision built in Python
+        assert hash(d) == hash(Decision("similarity", keep, score, 0.004))
         assert keep == (0.004 <= score)
         if keep:
             want_kept.append(i)

@@ -359,24 +359,21 @@ static PyObject *small_mse(PyObject *self, PyObject *args) {
     return PyFloat_FromDouble(mean_sq(xv, rp, m, k));
 }
 
-/* One ledger decision: an instance of the Decision named tuple (a tuple subclass), filled as
- * tuple.__new__ fills it. score is stolen; mech and threshold are borrowed. */
+/* One ledger decision: an instance of the Decision named tuple, made as tuple.__new__(Decision,
+ * items) makes it (through tuple's own tp_new, which fills whatever a tuple subclass needs on
+ * this Python version, e.g. the hash cache of 3.14's tuples). score is stolen; mech and
+ * threshold are borrowed. */
 static PyObject *decision(PyTypeObject *type, PyObject *mech, int kept, PyObject *score,
                           PyObject *threshold) {
     if (!score) return NULL;
-    PyObject *d = type->tp_alloc(type, 4);
-    if (!d) {
-        Py_DECREF(score);
-        return NULL;
-    }
-    PyObject *flag = kept ? Py_True : Py_False;
-    Py_INCREF(mech);
-    Py_INCREF(flag);
-    Py_INCREF(threshold);
-    PyTuple_SET_ITEM(d, 0, mech);
-    PyTuple_SET_ITEM(d, 1, flag);
-    PyTuple_SET_ITEM(d, 2, score);
-    PyTuple_SET_ITEM(d, 3, threshold);
+    PyObject *items = PyTuple_Pack(4, mech, kept ? Py_True : Py_False, score, threshold);
+    Py_DECREF(score);
+    if (!items) return NULL;
+    PyObject *args = PyTuple_Pack(1, items);
+    Py_DECREF(items);
+    if (!args) return NULL;
+    PyObject *d = PyTuple_Type.tp_new(type, args, NULL);
+    Py_DECREF(args);
     return d;
 }
 
