@@ -12,7 +12,7 @@ gives, bit for bit:
 - Where the C extension is built, one call decides the whole block and builds its ledger
   decisions: ``_kernels.state_scan`` for small float vectors with MSE (Table I's robot-state
   rules; the code ``_kernels.small_mse`` runs for one vector, which the one-by-one path
-  calls; ~0.5 µs a snapshot), ``_kernels.frame_scan`` for 8-bit frames with MSE, MAE or
+  calls; ~0.6 µs a snapshot), ``_kernels.frame_scan`` for 8-bit frames with MSE, MAE or
   cosine where the vector kernels run (the exact sums ``mean_distance`` gets from the same
   kernels one by one, then the same double operations; ~20 µs for a 320×240 RGB frame
   against two references, against ~29 µs one by one). Python only turns the kept snapshots
