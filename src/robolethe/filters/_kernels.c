@@ -173,6 +173,21 @@ static void sq_pair(const uint8_t *x, const uint8_t *r0, const uint8_t *r1, size
     sq_scalar(x, r0, r1, n, o0, o1, xx);
 }
 
+/* ||x - r_j||^2 for the k references, two per pass over x, and ||x||^2 in the first pass
+ * where xx is not NULL (alone if there are no references). */
+static void sq_all(const uint8_t *x, const uint8_t *const *refs, Py_ssize_t k, size_t n,
+                   uint64_t *out, uint64_t *xx) {
+    for (Py_ssize_t j = 0; j < k; j += 2) {
+        int two = j + 1 < k;
+        sq_pair(x, refs[j], two ? refs[j + 1] : NULL, n, &out[j], two ? &out[j + 1] : NULL,
+                j == 0 ? xx : NULL);
+    }
+    if (k == 0 && xx) {
+        uint64_t unused;
+        sq_pair(x, x, NULL, n, &unused, NULL, xx);
+    }
+}
+
 static void abs_one(const uint8_t *x, const uint8_t *r, size_t n, uint64_t *out) {
 #ifdef ROBOLETHE_X86
     if (simd) {
@@ -254,19 +269,11 @@ static PyObject *sq_diffs_u8(PyObject *self, PyObject *args) {
     Py_ssize_t k = get_frames(x, refs, views, MAX_FRAMES);
     if (k < 0) return NULL;
     uint64_t out[MAX_FRAMES + 1], xx = 0;
-    const uint8_t *xp = (const uint8_t *)views[0].buf;
-    size_t n = (size_t)views[0].len;
+    const uint8_t *rp[MAX_FRAMES];
+    for (Py_ssize_t j = 0; j < k; j++) rp[j] = (const uint8_t *)views[j + 1].buf;
     /* The GIL is held on purpose: see the top of this file. */
-    for (Py_ssize_t j = 0; j < k; j += 2) {
-        int two = j + 1 < k;
-        sq_pair(xp, (const uint8_t *)views[j + 1].buf,
-                two ? (const uint8_t *)views[j + 2].buf : NULL, n, &out[j],
-                two ? &out[j + 1] : NULL, (j == 0 && with_norm) ? &xx : NULL);
-    }
-    if (k == 0 && with_norm) {
-        uint64_t unused;
-        sq_pair(xp, xp, NULL, n, &unused, NULL, &xx);
-    }
+    sq_all((const uint8_t *)views[0].buf, rp, k, (size_t)views[0].len, out,
+           with_norm ? &xx : NULL);
     for (Py_ssize_t i = 0; i <= k; i++) PyBuffer_Release(&views[i]);
     if (with_norm) out[k++] = xx;
     return as_tuple(out, k);
@@ -711,12 +718,7 @@ static PyObject *frame_scan(PyObject *self, PyObject *args) {
         if (sp.kind == KIND_MAE) {
             for (Py_ssize_t j = 0; j < have; j++) abs_one(x, ring[j], size, &sums[j]);
         } else {
-            for (Py_ssize_t j = 0; j < have; j += 2) {
-                int two = j + 1 < have;
-                sq_pair(x, ring[j], two ? ring[j + 1] : NULL, size, &sums[j],
-                        two ? &sums[j + 1] : NULL,
-                        (j == 0 && sp.kind == KIND_COSINE) ? &xx : NULL);
-            }
+            sq_all(x, ring, have, size, sums, sp.kind == KIND_COSINE ? &xx : NULL);
         }
         double score = frame_score(sp.kind, sums, have, size, xx, yy);
         int keep = d_min <= score;
