@@ -9,8 +9,8 @@ in a fresh folder holding a fresh copy of the same files (an LTM, a bag, an epis
 folder, empty, junk and non-UTF-8 files, an empty folder), and must:
 
 * end with exit status 0 or 2 (1 where a command documents it: ``query`` finding nothing,
-  ``check`` finding problems); a failure says so in its last stderr line (``error: ...``, or
-  click's ``Error: ...`` for a usage error);
+  ``check`` finding problems); a failure says so in one stderr line (``error: ...``),
+  which a usage error follows with ``usage: robolethe CMD --help``;
 * let no exception but ``SystemExit`` escape, and print no traceback;
 * leave every file it was given byte-identical (a failed run: every file in the folder;
   ``sleep``, which forgets in its LTM on purpose, only when it fails).
@@ -357,7 +357,11 @@ def run_fuzzed(template: Path, path: tuple[str, ...], argv: list[str],
         if isinstance(COMMANDS.get(tuple(argv)), click.Group) or not argv:
             assert lines and lines[0].startswith("Usage:"), shown  # a group alone: its help
         else:
-            assert lines and lines[-1].startswith(("error: ", "Error: ")), shown
+            # one `error:` line, then at most the line saying where the usage is explained
+            if lines and lines[-1].startswith("usage: "):
+                lines = lines[:-1]
+            assert lines and lines[-1].startswith("error: "), shown
+            assert not any(line.startswith(("Usage:", "Error:", "Try ")) for line in lines), shown
     if result.exit_code != 0:
         changed = [n for n in before if after.get(n) != before[n]]
     elif path in CHANGES_INPUT:

@@ -193,7 +193,8 @@ def test_bad_every_and_sleep_every_are_refused(episode: Path, tmp_path: Path, op
     result = invoke("evaluate", episode, "--policy", "table1-4", option, value, "-o", out)
     assert result.exit_code == 2, result.output
     lines = [line for line in stderr_of(result).split("\n") if line.strip()]
-    assert lines[-1].startswith("Error: ") and option in lines[-1], lines
+    assert lines[0].startswith("error: ") and option in lines[0], lines
+    assert lines[1:] == ["usage: robolethe evaluate --help"] or lines[1:] == [], lines
     assert not out.exists()
 
 

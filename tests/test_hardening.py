@@ -37,19 +37,21 @@ def run(*args: str | Path, cwd: Path | None = None) -> subprocess.CompletedProce
 
 def assert_error(proc: subprocess.CompletedProcess[str], *needles: str,
                  usage: bool = False) -> str:
-    """Exit status 2, no traceback, and the error in one line (click's last line for a usage
-    error); returns that line."""
+    """Exit status 2, no traceback, and the error in one ``error:`` line (for a usage error
+    followed by a ``usage: robolethe CMD --help`` line); returns the error line."""
     shown = f"exit {proc.returncode}\nstdout: {proc.stdout}\nstderr: {proc.stderr}"
     assert proc.returncode == 2, shown
     assert "Traceback" not in proc.stdout + proc.stderr, shown
     lines = [line for line in proc.stderr.split("\n") if line.strip()]
     if usage:
-        assert lines and lines[-1].startswith("Error: "), shown
-    else:
-        assert len(lines) == 1 and lines[0].startswith("error: "), shown
+        # a usage error: its line, then where the usage is explained
+        assert len(lines) == 2 and lines[1].startswith("usage: robolethe")
+        assert lines[1].endswith(" --help"), shown
+        lines = lines[:1]
+    assert len(lines) == 1 and lines[0].startswith("error: "), shown
     for needle in needles:
-        assert needle in lines[-1], shown
-    return lines[-1]
+        assert needle in lines[0], shown
+    return lines[0]
 
 
 def digest(*paths: Path) -> dict[str, str]:
@@ -357,9 +359,9 @@ def test_train_encoder_refuses_to_write_over_an_input(episode: Path, ltm: Path) 
     assert_error(_train(ltm, "-o", ltm, "--entity", "Vision/ImageRGB/head_camera/rgb"),
                  "would replace the input")
     assert_error(_train(ltm, "-o", ltm, "--overwrite"), "would replace the input")
-    assert_error(_train(episode, "-o", raw, "--overwrite"), "would replace the input")
+    assert_error(_train(episode, "-o", raw, "--overwrite"), "inside the input folder")
     assert_error(_train(episode, ltm, "-o", f"{raw}-wal", "--overwrite"),
-                 "would replace the input")
+                 "inside the input folder")
     assert digest(episode, ltm) == before
 
 

@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import errno
+import functools
 import importlib
-from typing import Any
+import os
+import sqlite3
+from collections.abc import Callable
+from typing import IO, Any
 
 import click
 
-from robolethe.cli_util import fail
+from robolethe.cli_util import describe_error, fail, refuse_outputs_over_inputs
+from robolethe.errors import RoboletheError
 
 
 class RoboletheGroup(click.Group):
@@ -27,9 +32,9 @@ class RoboletheGroup(click.Group):
         try:
             return super().invoke(ctx)
         except click.UsageError as err:
-            # click quotes the offending argument as given: a newline in it would split the
-            # one `Error:` line a script reads (`robolethe info nope $'\n'`)
             raise _one_line(err) from None
+        except click.ClickException as err:
+            raise _OneLineError(err.format_message()) from None
         except OSError as err:
             if err.errno == errno.EPIPE:  # stdout closed early (`| head`): click handles it
                 raise
@@ -37,16 +42,77 @@ class RoboletheGroup(click.Group):
         except MemoryError as err:
             fail(f"not enough memory{': ' + str(err) if str(err) else ''}; "
                  "ask for less (smaller sizes or fewer frames)")
+        except RoboletheError as err:
+            fail(err)
+        except sqlite3.Error as err:
+            # The store names the file in its own errors; this is the last resort for one
+            # that escaped it.
+            files = _named_files(ctx)
+            where = f"{', '.join(files)}: " if files else ""
+            fail(f"{where}SQLite: {describe_error(err)} (the file may be damaged: "
+                 f"robolethe check {files[0] if files else 'FILE'})")
+
+
+class _OneLineError(click.ClickException):
+    """A click error shown as one ``error: ...`` line on stderr (exit status 2)."""
+
+    exit_code = 2
+
+    def show(self, file: IO[Any] | None = None) -> None:
+        click.echo(f"error: {self.format_message()}", err=True, file=file)
+
+
+class _OneLineUsageError(click.UsageError):
+    """A usage error shown as one ``error: ...`` line, then where the usage is explained.
+
+    click's own form (``Usage: …``, ``Try …``, a blank line, ``Error: …``) is four lines
+    that a script cannot tell from other output; every command's errors look alike instead.
+    """
+
+    def show(self, file: IO[Any] | None = None) -> None:
+        click.echo(f"error: {self.format_message()}", err=True, file=file)
+        if self.ctx is not None:
+            click.echo(f"usage: {self.ctx.command_path} --help", err=True, file=file)
 
 
 def _one_line(err: click.UsageError) -> click.UsageError:
-    """The same usage error with control characters of its message shown escaped."""
+    """The usage error as :class:`_OneLineUsageError`, control characters shown escaped (a
+    newline in an argument click quotes would split the one line a script reads)."""
+    if isinstance(err, _OneLineUsageError):
+        return err
     text = err.format_message()
     clean = "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
-    return err if clean == text else click.UsageError(clean, ctx=err.ctx)
+    return _OneLineUsageError(clean, ctx=err.ctx)
 
 
-@click.group(cls=RoboletheGroup, context_settings={"help_option_names": ["-h", "--help"]})
+def _named_files(ctx: click.Context) -> list[str]:
+    """The existing files among a command line's arguments (for an error that lost them)."""
+    args = [*getattr(ctx, "protected_args", []), *ctx.args]
+    return [a for a in args if isinstance(a, str) and not a.startswith("-")
+            and os.path.isfile(a)]
+
+
+def _guarded(callback: Callable[..., Any]) -> Callable[..., Any]:
+    """The command's callback, first refusing outputs that would destroy an input."""
+
+    @functools.wraps(callback)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        refuse_outputs_over_inputs(click.get_current_context())
+        return callback(*args, **kwargs)
+
+    return run
+
+
+def _guard_outputs(command: click.Command) -> None:
+    if isinstance(command, click.Group):
+        for sub in command.commands.values():
+            _guard_outputs(sub)
+    if command.callback is not None:
+        command.callback = _guarded(command.callback)
+
+
+@click.group("robolethe", cls=RoboletheGroup,
+             context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="robolethe")
 def cli() -> None:
     """robolethe: an episodic long-term memory for robots that forgets on purpose.
@@ -75,11 +141,12 @@ COMMAND_MODULES = [
 
 for _name in COMMAND_MODULES:
     for _command in importlib.import_module(_name).COMMANDS:
+        _guard_outputs(_command)
         cli.add_command(_command)
 
 
 def main() -> None:
-    cli()
+    cli(prog_name="robolethe")
 
 
 if __name__ == "__main__":

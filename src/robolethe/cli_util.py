@@ -17,7 +17,7 @@ from typing import Any, NoReturn
 import click
 
 __all__ = ["TIME", "TIME_MAX_NS", "FiniteFloat", "OutputPath", "TimeParam", "describe_error",
-           "fail", "human_bytes", "output_name_problem"]
+           "fail", "human_bytes", "output_name_problem", "refuse_outputs_over_inputs"]
 
 #: Exit status of a command that failed with an error (click uses 2 for usage errors too).
 ERROR_EXIT = 2
@@ -238,3 +238,44 @@ def describe_value(value: Any) -> str:
         return (f"{value.dtype.name}{list(value.shape)} min={value.min():.4g} "
                 f"max={value.max():.4g} mean={value.mean():.4g}")
     return repr(value)
+
+
+#: Options that name folders a command reads as data (episode folders): an output inside one
+#: is refused like one inside a positional input folder. Other folder options (a registry,
+#: a cache) are places where the command may write.
+_DATA_FOLDER_OPTIONS = frozenset({"episode", "train_eps", "test_eps"})
+
+
+def _values(value: Any) -> list[str]:
+    items = value if isinstance(value, (tuple, list)) else (value,)
+    return [os.fsdecode(v) for v in items if isinstance(v, (str, bytes, os.PathLike)) and v]
+
+
+def refuse_outputs_over_inputs(ctx: click.Context) -> None:
+    """End the command before any work if one of its outputs would destroy one of its inputs.
+
+    Outputs are the parameters of type :class:`OutputPath`. Inputs are every other parameter
+    whose value names an existing file or folder (a recording, an LTM, a policy or map
+    file, an encoder). An output that is an input by any name (symbolic link, hard link, an
+    SQLite companion such as ``-wal``), or lies inside an input folder given as an argument
+    or as an episode option, is refused with one ``error:`` line, whatever ``--overwrite``
+    says (:func:`robolethe.paths.overlap_problem`).
+    """
+    from robolethe.paths import overlap_problem
+
+    outputs: list[tuple[str, str]] = []
+    inputs: list[tuple[str, bool]] = []
+    for param in ctx.command.params:
+        name = param.name or ""
+        values = _values(ctx.params.get(name))
+        if isinstance(param.type, OutputPath):
+            outputs += [(v, name) for v in values]
+            continue
+        data_folder = isinstance(param, click.Argument) or name in _DATA_FOLDER_OPTIONS
+        inputs += [(v, data_folder) for v in values if os.path.lexists(v)]
+    for out, _ in outputs:
+        for src, data_folder in inputs:
+            problem = overlap_problem(out, src, inside=data_folder)
+            if problem:
+                fail(f"{problem}; write the output elsewhere (an output never replaces "
+                     "what the command reads, whatever --overwrite says)")

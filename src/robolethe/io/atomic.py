@@ -15,6 +15,7 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from robolethe import paths
 from robolethe.io.errors import BagError
 
 #: Prefix of the temporary folders: ``.robolethe-partial-<pid>-<random>``. A crash (kill -9)
@@ -36,6 +37,8 @@ def atomic_output(target: str | os.PathLike[str], overwrite: bool = False) -> It
     Args:
         target: the file or folder to produce.
         overwrite: replace an existing ``target`` (only once the new one is complete).
+            A ``target`` that is a symbolic link is followed: the file it names is
+            replaced and the link is kept.
 
     Yields:
         The path to write to (it does not exist yet).
@@ -43,7 +46,8 @@ def atomic_output(target: str | os.PathLike[str], overwrite: bool = False) -> It
     Raises:
         BagError: ``target`` exists and ``overwrite`` is off, or its folder is missing.
     """
-    target = Path(target)
+    # Through a symbolic link the file it points to is written, and the link stays.
+    target = paths.resolved(target) if Path(target).is_symlink() else Path(target)
     if target.exists() and not overwrite:
         raise BagError(f"{target} exists already; choose another name or remove it")
     parent = target.parent if str(target.parent) else Path(".")
@@ -112,15 +116,14 @@ def _alive(pid: int) -> bool:
 
 def refuse_overlap(output: str | os.PathLike[str],
                    inputs: Iterable[str | os.PathLike[str]]) -> None:
-    """Refuse an output that is one of the inputs, or a folder holding one: replacing it at
-    the end would destroy what is being read.
+    """Refuse an output that is one of the inputs (by any name: links, companions), or lies
+    inside or holds one: replacing it at the end would destroy what is being read
+    (:func:`robolethe.paths.refuse_overlap`).
 
     Raises:
         BagError: naming both paths.
     """
-    out = Path(output).resolve()
-    for item in inputs:
-        src = Path(item).resolve()
-        if src == out or out in src.parents:
-            raise BagError(f"the output {output} would replace the input {item}; "
-                           "write the output elsewhere")
+    try:
+        paths.refuse_overlap(output, inputs)
+    except paths.OverlapError as err:
+        raise BagError(str(err)) from None

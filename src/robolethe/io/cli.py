@@ -112,6 +112,9 @@ def ingest_cmd(bags: tuple[str, ...], ltm: str, policy: str, topic_map: str | No
     """
     from robolethe.io.ingest import ingest
 
+    if append and overwrite:
+        raise click.UsageError("--append and --overwrite contradict each other: --append "
+                               "adds to the existing LTM, --overwrite replaces it; give one")
     try:
         if dry_run:
             click.echo(_routes(bags[0], topic_map, unknown))

@@ -129,6 +129,8 @@ def ingest(bags: Sequence[str | os.PathLike[str]], ltm: str | os.PathLike[str],
     """
     target = Path(ltm)
     policy = Policy.load(policy)
+    if append and overwrite:
+        raise BagError("append and overwrite contradict each other: give one")
     if not bags:
         raise BagError("no bag given")
     refuse_overlap(target, bags)

@@ -10,6 +10,12 @@ a new main file), corrupt it. So every robolethe writer first takes an exclusive
   leaves a stale lock. A clean release deletes the ``-lock`` file; one a killed writer left
   is harmless and reused.
 - It is per open file: a second writer in the same process is refused as well.
+- It is taken on the resolved file: through a symbolic link, or through another mount of
+  the same folder (a bind mount), a writer meets the same ``-lock`` file and is refused.
+  A file with several hard links is refused to writers altogether (:func:`_refuse_hard_links`):
+  SQLite would keep one write-ahead log per name. Not covered: a bind mount of the LTM file
+  alone (not its folder), whose ``-lock`` and ``-wal`` then lie in two folders; and another
+  machine writing over a network file system.
 - Readers (:func:`~robolethe.store.open_ltm`) take no lock and stay concurrent.
 - A rollback journal (``<ltm>-journal``) exists only while a writer rewrites a file outside
   WAL mode (:meth:`~robolethe.store.SQLiteWriter.reclaim` changing the page size); one a
@@ -25,6 +31,7 @@ from __future__ import annotations
 import fcntl
 import os
 import sqlite3
+import stat
 from pathlib import Path
 
 from robolethe.errors import StoreError
@@ -39,8 +46,22 @@ class WriterLockHeld(StoreError):
 
 
 def lock_path(ltm: str | os.PathLike[str]) -> Path:
-    """The lock file of an LTM path."""
-    return Path(str(ltm) + SUFFIX)
+    """The lock file of an LTM path: beside the file the path resolves to (symbolic links
+    followed, as SQLite follows them to name its ``-wal``), so every name of the file that
+    goes through links or bind-mounted folders meets the same lock."""
+    return Path(os.path.realpath(os.fspath(ltm)) + SUFFIX)
+
+
+def _refuse_hard_links(ltm: Path) -> None:
+    try:
+        st = os.stat(ltm)
+    except OSError:
+        return
+    if stat.S_ISREG(st.st_mode) and st.st_nlink > 1:
+        raise StoreError(
+            f"{ltm} has {st.st_nlink} names (hard links); SQLite names its write-ahead log "
+            "after the name a writer opens, so writing through one name corrupts the file "
+            "for the others. Write to a copy (cp FILE NEW), or remove the other names")
 
 
 class WriterLock:
@@ -66,6 +87,7 @@ class WriterLock:
         folder = self.path.parent
         if not folder.is_dir():
             raise StoreError(f"{self.ltm}: folder {folder} does not exist")
+        _refuse_hard_links(self.ltm)
         while True:
             try:
                 fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
