@@ -24,7 +24,7 @@ import pytest
 from click.testing import CliRunner
 
 pytest.importorskip("starlette")
-from starlette.testclient import TestClient  # noqa: E402
+from starlette.testclient import TestClient as StarletteClient  # noqa: E402
 
 from robolethe import Memory, open_ltm  # noqa: E402
 from robolethe.cli import cli  # noqa: E402
@@ -33,6 +33,16 @@ from robolethe.policy import Policy  # noqa: E402
 from robolethe.sleep import sleep  # noqa: E402
 from robolethe.viewer import open_viewer  # noqa: E402
 from robolethe.viewer.app import create_app  # noqa: E402
+
+
+class TestClient(StarletteClient):
+    """Starlette's test client, addressing the viewer as a browser on this machine does
+    (``Host: 127.0.0.1``): the viewer refuses the client's default name, ``testserver``."""
+
+    def __init__(self, app: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("base_url", "http://127.0.0.1")
+        super().__init__(app, **kwargs)
+
 
 HEAD = "Vision/ImageRGB/head_camera/rgb"
 HAND = "Vision/ImageRGB/hand_camera/rgb"

@@ -3,7 +3,9 @@
 Every route reads; none writes. Times are integer nanoseconds in query strings
 (``t=12500000000``), entities their ID text (``entity=Vision/ImageRGB/head_camera/rgb``).
 A snapshot the memory neither holds nor has a ledger row for, an unknown entity or object:
-404 with ``{"error": "..."}``; a malformed parameter: 400.
+404 with ``{"error": "..."}``; a malformed parameter: 400. A request addressed to a name
+that is not the viewer's (its ``Host`` header, :mod:`.hosts`): 403 with one line of text, on
+every route; without the token of a remote viewer: 401.
 
 =====================  =====================================================================
 route                  answers
@@ -46,6 +48,7 @@ from robolethe.errors import RoboletheError
 from robolethe.store.reader import SQLiteReader
 from robolethe.viewer import images
 from robolethe.viewer.episode import EpisodeContext, pose_points
+from robolethe.viewer.hosts import LOOPBACK, HostCheck, HostPolicy
 from robolethe.viewer.index import OFFLINE, EntityIndex, LedgerEntry, MemoryIndex
 
 #: Array fields up to this many elements are sent as numbers; longer ones as a thinned plot.
@@ -516,8 +519,14 @@ class TokenGate:
         await self.app(scope, receive, send)
 
 
-def create_app(viewer: Viewer, token: str | None = None) -> Starlette:
-    """The ASGI app serving ``viewer``; with ``token``, every request must carry it."""
+def create_app(viewer: Viewer, token: str | None = None,
+               hosts: HostPolicy = LOOPBACK) -> Starlette:
+    """The ASGI app serving ``viewer``.
+
+    Every request (every route, the page and its assets) is answered only if its ``Host``
+    header is one of ``hosts`` (default: the loopback names; see :mod:`.hosts`), else 403;
+    with ``token``, it must also carry the token, else 401.
+    """
     routes = [
         Route("/", page),
         Route("/api/summary", summary),
@@ -532,7 +541,9 @@ def create_app(viewer: Viewer, token: str | None = None) -> Starlette:
         Route("/api/{rest:path}", _api_missing),
         Mount("/static", StaticFiles(packages=[("robolethe.viewer", "static")]), name="static"),
     ]
-    middleware = [Middleware(TokenGate, token=token)] if token else []
+    middleware = [Middleware(HostCheck, policy=hosts)]
+    if token:
+        middleware.append(Middleware(TokenGate, token=token))
     app = Starlette(routes=routes, middleware=middleware,
                     exception_handlers={HTTPException: _http_error, Exception: _server_error})
     app.state.viewer = viewer

@@ -34,7 +34,12 @@ DEFAULT_PORT = 8765
               help="TCP port; 0 picks a free one.")
 @click.option("--allow-remote", is_flag=True,
               help="Allow binding a non-loopback address; the page then asks for the token "
-                   "(sent in clear text: use a trusted network).")
+                   "(sent in clear text: use a trusted network), and requests addressed to "
+                   "the --host value, the --allow-host names and (bound to 0.0.0.0 or ::) "
+                   "any IP address are answered besides loopback ones.")
+@click.option("--allow-host", "allow_hosts", metavar="NAME", multiple=True,
+              help="A further host name (or IP address) the page is reached by, e.g. the "
+                   "robot's DNS name; repeatable. Needs --allow-remote and the token.")
 @click.option("--token-file", type=click.Path(dir_okay=False, exists=True),
               help="File holding the token (default: $ROBOLETHE_TOKEN): for --connect, and "
                    "what remote browsers must give.")
@@ -50,8 +55,9 @@ DEFAULT_PORT = 8765
               help="Also open the page in this machine's web browser.")
 @click.option("-q", "--quiet", is_flag=True, help="Print only the URL (no request log).")
 def view_cmd(memory: Path | None, name: str | None, episode: Path | None, host: str,
-             port: int, allow_remote: bool, token_file: str | None, registry: str | None,
-             policy: str | None, live: bool | None, open_browser: bool, quiet: bool) -> None:
+             port: int, allow_remote: bool, allow_hosts: tuple[str, ...], token_file: str | None,
+             registry: str | None, policy: str | None, live: bool | None, open_browser: bool,
+             quiet: bool) -> None:
     """Look into a memory in the browser: what was kept, what was forgotten, and why.
 
     Starts a local web app and prints its URL; Ctrl-C stops it. The memory is opened
@@ -60,20 +66,27 @@ def view_cmd(memory: Path | None, name: str | None, episode: Path | None, host: 
     cursor, each snapshot's fields and, for a forgotten one, the ledger's reason. On a
     simulated episode it answers "where did I last see X?" and draws the robot's kept poses.
 
+    It answers only requests addressed to its own names (the Host header), so that a web
+    page cannot read the memory through DNS rebinding: by default localhost, 127.x.y.z and
+    [::1], any port; others get 403 with no data. With --allow-remote (which needs the
+    token) also the --host value, each --allow-host NAME, and any IP address when bound to
+    0.0.0.0 or ::.
+
     Examples:
 
-        robolethe view data/episodes/ep1                # an episode folder (raw.ltm)
-
+    \b
+        robolethe view data/episodes/ep1             # an episode folder (raw.ltm)
         robolethe view robot.ltm --episode data/ep1 --port 8800
-
-        robolethe view --connect Vision                 # a memory being served
+        robolethe view --connect Vision              # a memory being served
+        robolethe view robot.ltm --host 0.0.0.0 --allow-remote    # needs the token
     """
     from robolethe.viewer.server import ViewerOptions, run_viewer
 
     if (memory is None) == (name is None):
         fail("give either an LTM file or episode folder, or --connect NAME (one of them)")
     options = ViewerOptions(memory=memory, connect=name, episode=episode, host=host,
-                            port=port, allow_remote=allow_remote, token_file=token_file,
+                            port=port, allow_remote=allow_remote, allow_hosts=allow_hosts,
+                            token_file=token_file,
                             registry=registry, live=live, quiet=quiet, policy=policy)
     try:
         prepared = options.prepare()

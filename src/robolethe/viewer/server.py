@@ -5,7 +5,9 @@ the memory is opened (read-only) and indexed, the episode read, the token checke
 socket bound, so a port in use or a damaged LTM is one clear error and never a half-started
 server. Binding follows ``robolethe serve``: loopback by default; any other address needs
 ``allow_remote`` and the server's token (:mod:`robolethe.server.auth`), which every request
-must then carry.
+must then carry. Every request must also be addressed to one of the viewer's names
+(:mod:`.hosts`): the loopback names, and only with the token also the bound address and the
+``allow_hosts``.
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ class ViewerOptions:
     live: bool | None = None
     quiet: bool = False
     policy: str | None = None
+    allow_hosts: tuple[str, ...] = ()
 
     def _ltm_path(self) -> tuple[Path, str | None]:
         """The LTM file to open, and the served memory's name if ``connect``."""
@@ -84,12 +87,23 @@ class ViewerOptions:
         """Open, index and bind.
 
         Raises:
-            RoboletheError: an unusable memory, episode or token, or a remote host without
-                ``allow_remote``.
+            RoboletheError: an unusable memory, episode or token, a remote host or
+                ``allow_hosts`` without ``allow_remote``, or an ``allow_hosts`` entry that is
+                not a host name or IP address.
             OSError: the address cannot be bound (``errno.EADDRINUSE``: the port is in use).
         """
+        from robolethe.viewer.hosts import LOOPBACK, HostPolicy
+
         token = None
-        if not _is_loopback(self.host):
+        if self.allow_hosts:
+            if not self.allow_remote:
+                raise ViewerError("--allow-host needs --allow-remote (and the token): a name "
+                                  "other than loopback could be a DNS rebinding page's")
+            try:
+                HostPolicy.remote(self.host, None, self.allow_hosts)
+            except ValueError as err:
+                raise ViewerError(f"--allow-host {err}") from None
+        if not _is_loopback(self.host) or self.allow_hosts:
             if not self.allow_remote:
                 raise ViewerError(f"--host {self.host} is not a loopback address: pass "
                                   "--allow-remote if you mean it (the page and its token "
@@ -110,6 +124,7 @@ class ViewerOptions:
         from robolethe.viewer.index import MemoryIndex
 
         reader = robolethe.open_ltm(path)
+        sock: socket.socket | None = None
         try:
             # index the memory (mostly SQLite, which lets go of the GIL) while this thread
             # imports the web stack and reads the episode: on two cores that hides most of
@@ -128,15 +143,19 @@ class ViewerOptions:
             title = f"{served} ({path.name})" if served else str(path)
             viewer = Viewer(reader, episode, live=live, title=title, policy=loaded,
                             index=index)
-            app = create_app(viewer, token=token)
             sock = _bind(self.host, self.port)
+            hosts = LOOPBACK if token is None else HostPolicy.remote(
+                self.host, sock.getsockname()[0], self.allow_hosts)
+            app = create_app(viewer, token=token, hosts=hosts)
         except BaseException:
+            if sock is not None:
+                sock.close()
             reader.close()
             raise
         host = f"[{self.host}]" if ":" in self.host and not self.host.startswith("[") else \
             self.host
         url = f"http://{host}:{sock.getsockname()[1]}/"
-        note = "give ?token=TOKEN once" if token else ""
+        note = f"give ?token=TOKEN once; answers Host {hosts.describe()}" if token else ""
         counts = viewer.index.summary()
         snaps = sum(e["stored"] + e["forgotten"] for e in counts["entities"])
         n = len(counts["entities"])
