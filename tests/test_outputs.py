@@ -109,6 +109,7 @@ WRITERS: dict[tuple[str, ...], list[str]] = {
     ("train-encoder",): ["train-encoder", "{in}", "-o", "{out}", "--overwrite"],
     ("serve",): ["serve", "--memory", "m", "--ltm", "{out}", "--policy", "{in}"],
     ("experiment",): ["experiment", "{in}", "--encoder", "{out}"],
+    ("evaluate",): ["evaluate", "{in}", "--policy", "none", "-o", "{out}"],
     ("demo",): ["demo", "--policy", "{in}", "-o", "{out}"],
 }
 
@@ -116,7 +117,6 @@ WRITERS: dict[tuple[str, ...], list[str]] = {
 #: could be one): why each is left out.
 NO_FILE_INPUT = {
     ("simulate",): "generates an episode from a seed; reads no file",
-    ("curves",): "covered through experiment's folder options (the same guard)",
 }
 
 
@@ -172,7 +172,8 @@ def test_no_writing_command_writes_over_an_input_by_any_name(key: tuple[str, ...
                 .replace("{fresh}", str(tmp_path / "fresh.ltm")) for a in WRITERS[key]]
         result = invoke(*argv)
         line = error_line(result)
-        assert "would replace" in line, (how, argv, line)
+        # an output folder named as a file is refused by its type before the guard
+        assert "would replace" in line or "is a file" in line, (how, argv, line)
         assert digest(data) == before, (how, argv)
         assert Path(names["a symbolic link"]).is_symlink()
 
