@@ -474,6 +474,9 @@ def evaluate_cmd(episode: str, policy: str, encoder_path: str | None, every: flo
 
     Only simulator episodes carry the object models the detector needs and the raw
     recording the answers are scored against; an LTM recorded elsewhere is refused.
+
+    The detector's answers on every raw frame are cached in EPISODE/cache/ (the one thing
+    written into an episode folder; safe to delete, it is computed again).
     """
     from robolethe.cli_util import output_name_problem
     from robolethe.eval.evaluate import check_recording, default_out, needs_encoder
