@@ -21,6 +21,12 @@ Sizes are a number of bytes or a text with a unit: decimal ``B kB KB MB GB TB`` 
 data's bytes: what the memory would store had it kept everything, estimated from what it
 was offered (uncompressed) and the compression its stored snapshots achieve.
 
+Every value must fit what the memory holds: sizes (``bytes``, ``bytes_per_hour``, ``floor``)
+at most 2**63 − 1 bytes (sizes are summed in signed 64-bit integers); durations at most
+2**63 ns, about 292 years (they become integer ns beside the snapshot times, which lie in
+[0, 2**63) ns); ``snapshots_per_hour`` from one snapshot in 2**63 ns to one per ns; a share
+at least 2**-63.
+
 This module only parses and checks; the online controller lives in
 :mod:`robolethe.filters.adaptive` and the offline eviction in :mod:`robolethe.evict` (see
 ``docs/ARCHITECTURE.md`` §Budgets).
@@ -35,6 +41,21 @@ from dataclasses import dataclass
 from typing import Any
 
 from robolethe.errors import PolicyError
+
+#: The longest duration a parameter may give, in ns: times are integer nanoseconds in
+#: [0, 2**63) (the store's signed 64-bit INTEGERs), and a duration is converted to integer ns
+#: and subtracted from or compared with such times (about 292 years).
+MAX_NS = 2**63 - 1
+#: The largest size in bytes: sizes are summed and compared in signed 64-bit integers.
+MAX_SIZE = 2**63 - 1
+#: Range of a ``snapshots_per_hour`` rate: from one snapshot in 2**63 ns (the whole span of
+#: snapshot times; less keeps nothing after the first) to one per nanosecond (an entity's
+#: times are distinct integer ns, so it is never offered more; more is no limit).
+MIN_SNAPSHOTS_PER_HOUR = 3600e9 / MAX_NS
+MAX_SNAPSHOTS_PER_HOUR = 3600e9
+#: The smallest share (of the raw bytes, of the snapshots offered): 2**-63, one snapshot in as
+#: many as an entity can hold (one per ns of [0, 2**63)).
+MIN_SHARE = 2.0**-63
 
 _SIZE_UNITS = {
     "b": 1, "kb": 1000, "mb": 1000**2, "gb": 1000**3, "tb": 1000**4,
@@ -57,11 +78,11 @@ KEYS = {
 
 
 def parse_size(value: Any, what: str) -> int:
-    """A byte count from ``1000``, ``"20 GB"`` or ``"500 MiB"``.
+    """A byte count from ``1000``, ``"20 GB"`` or ``"500 MiB"``, at most 2**63 − 1.
 
     Raises:
-        PolicyError: naming ``what``, for a negative, non-finite, unitless-fractional or
-            unknown-unit value.
+        PolicyError: naming ``what``, for a negative, non-finite, unitless-fractional,
+            unknown-unit or too large value.
     """
     number, unit = _quantity(value, what, "a size such as 500 MiB or 20 GB")
     factor = _SIZE_UNITS.get(unit.lower() if unit else "b")
@@ -69,54 +90,97 @@ def parse_size(value: Any, what: str) -> int:
         raise PolicyError(f"{what}: unknown size unit {unit!r} in {value!r} (use B, kB, MB, GB, "
                           "TB or KiB, MiB, GiB, TiB)")
     size = number * factor
+    if not size < 2.0**63:  # then int(round(size)) <= MAX_SIZE
+        raise PolicyError(f"{what}: must be at most 9.2e18 bytes (2**63 − 1, what a size "
+                          f"may hold), got {shown(value)}")
     if not size.is_integer() and factor == 1:
-        raise PolicyError(f"{what}: {value!r} is not a whole number of bytes")
+        raise PolicyError(f"{what}: {shown(value)} is not a whole number of bytes")
     return int(round(size))
 
 
 def parse_duration(value: Any, what: str) -> float:
-    """Seconds from ``90``, ``"90 s"``, ``"10 min"``, ``"2 h"`` or ``"1 d"``.
+    """Seconds from ``90``, ``"90 s"``, ``"10 min"``, ``"2 h"`` or ``"1 d"``, at most 2**63 ns
+    (about 292 years: a duration is converted to integer ns and set against snapshot times,
+    which lie in [0, 2**63) ns).
 
     Raises:
-        PolicyError: naming ``what``, for a negative, non-finite or unknown-unit value.
+        PolicyError: naming ``what``, for a negative, non-finite, unknown-unit or too long
+            value.
     """
     number, unit = _quantity(value, what, "a duration such as 30 s, 10 min or 2 h")
     factor = _TIME_UNITS.get(unit.lower() if unit else "s")
     if factor is None:
-        raise PolicyError(f"{what}: unknown time unit {unit!r} in {value!r} (use ms, s, min, h "
-                          "or d)")
-    return number * factor
+        raise PolicyError(f"{what}: unknown time unit {unit!r} in {shown(value)} (use ms, s, "
+                          "min, h or d)")
+    seconds = number * factor
+    if not seconds * 1e9 < 2.0**63:  # then round(seconds * 1e9) <= 2**63 − 1
+        raise PolicyError(f"{what}: must be at most 9.223e+09 s (2**63 ns, about 292 years), "
+                          f"got {shown(value)}")
+    return seconds
 
 
 def parse_percent(value: Any, what: str) -> float:
-    """A share in (0, 1] from ``"1%"`` or ``"0.25 %"``.
+    """A share in [2**-63, 1] from ``"1%"`` or ``"0.25 %"`` (a smaller share is less than one
+    snapshot in as many as an entity can hold).
 
     Raises:
         PolicyError: naming ``what``, for anything else.
     """
-    text = str(value).strip()
+    if not isinstance(value, str):
+        raise PolicyError(f"{what}: must be a percentage such as \"1%\", got {shown(value)}")
+    text = value.strip()
     number, unit = _quantity(text[:-1] if text.endswith("%") else text, what,
                              "a percentage such as 1%")
     if unit or not text.endswith("%") or not 0 < number <= 100:
-        raise PolicyError(f"{what}: must be a percentage in (0, 100], got {value!r}")
+        raise PolicyError(f"{what}: must be a percentage in (0, 100], got {shown(value)}")
+    if number / 100.0 < MIN_SHARE:
+        raise PolicyError(f"{what}: must be at least {MIN_SHARE * 100:.3g} % (2**-63), "
+                          f"got {shown(value)}")
     return number / 100.0
 
 
+def shown(value: object) -> str:
+    """``repr(value)`` for a message: short, one line (a huge integer by its digit count, a
+    long or nested value cut after 60 characters)."""
+    if isinstance(value, int) and value.bit_length() > 196:  # over 60 digits
+        return f"an integer of about {int(value.bit_length() * 0.30103) + 1} digits"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _quantity(value: Any, what: str, example: str) -> tuple[float, str]:
+    """A number and its unit (``""`` if none) from a number or a text; an integer too large
+    for a float counts as infinite (refused)."""
     if isinstance(value, bool):
         raise PolicyError(f"{what}: must be {example}, got {value!r}")
     if isinstance(value, (int, float)):
-        number, unit = float(value), ""
+        number, unit = _as_float(value), ""
     elif isinstance(value, str):
         m = _QUANTITY.match(value)
         if m is None:
-            raise PolicyError(f"{what}: must be {example}, got {value!r}")
+            raise PolicyError(f"{what}: must be {example}, got {shown(value)}")
         number, unit = float(m.group(1)), m.group(2)
     else:
-        raise PolicyError(f"{what}: must be {example}, got {value!r}")
+        raise PolicyError(f"{what}: must be {example}, got {shown(value)}")
     if not math.isfinite(number) or number < 0:
-        raise PolicyError(f"{what}: must be finite and not negative ({example}), got {value!r}")
+        raise PolicyError(f"{what}: must be finite and not negative ({example}), "
+                          f"got {shown(value)}")
     return number, unit
+
+
+def _as_float(value: int | float) -> float:
+    """``float(value)``, or infinity for an integer beyond the floats."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf
+
+
+def _number(value: Any, what: str, expected: str) -> float:
+    """A TOML number (not a boolean) as a float; one too large for a float is infinite."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise PolicyError(f"{what} must be {expected}, got {shown(value)}")
+    return _as_float(value)
 
 
 @dataclass(frozen=True)
@@ -152,15 +216,26 @@ class Budget:
             raise ValueError(f"a byte budget must be at least 1 byte, got {self.bytes}")
         if self.bytes is not None and self.bytes_share is not None:
             raise ValueError("give the byte budget in bytes or as a share, not both")
-        if self.bytes_share is not None and not 0 < self.bytes_share <= 1:
-            raise ValueError(f"a byte budget share must be in (0, 100 %], got {self.bytes_share}")
+        if self.bytes_share is not None and not MIN_SHARE <= self.bytes_share <= 1:
+            raise ValueError(f"a byte budget share must be in [2**-63, 100 %], got "
+                             f"{self.bytes_share:g}")
         if self.bytes_per_hour is not None and self.bytes_per_hour < 1:
             raise ValueError(f"bytes_per_hour must be at least 1, got {self.bytes_per_hour}")
-        if self.snapshots_per_hour is not None and not (
-                math.isfinite(self.snapshots_per_hour) and self.snapshots_per_hour > 0):
-            raise ValueError(f"snapshots_per_hour must be > 0, got {self.snapshots_per_hour}")
-        if not (math.isfinite(self.protect_recent_s) and self.protect_recent_s >= 0):
-            raise ValueError(f"protect_recent must be >= 0 s, got {self.protect_recent_s}")
+        for name in ("bytes", "bytes_per_hour", "floor_bytes"):
+            size = getattr(self, name)
+            if size is not None and size > MAX_SIZE:
+                raise ValueError(f"{name} must be at most 2**63 − 1 bytes, got {shown(size)}")
+        rate = self.snapshots_per_hour
+        if rate is not None and not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f"snapshots_per_hour must be > 0, got {rate}")
+        if rate is not None and not MIN_SNAPSHOTS_PER_HOUR <= rate <= MAX_SNAPSHOTS_PER_HOUR:
+            raise ValueError(f"snapshots_per_hour must be from {MIN_SNAPSHOTS_PER_HOUR:.3g} "
+                             f"(one snapshot in 2**63 ns) to {MAX_SNAPSHOTS_PER_HOUR:.3g} (one "
+                             f"per ns), got {rate:g}")
+        if not (math.isfinite(self.protect_recent_s) and self.protect_recent_s >= 0
+                and self.protect_recent_s * 1e9 < 2.0**63):
+            raise ValueError(f"protect_recent must be from 0 to 9.223e+09 s (2**63 ns), got "
+                             f"{self.protect_recent_s:g}")
         if self.floor_bytes is not None and self.floor_share is not None:
             raise ValueError("give a floor in bytes or as a share, not both")
         if self.floor_share is not None and not 0 <= self.floor_share <= 1:
@@ -225,10 +300,8 @@ class Budget:
         if "bytes_per_hour" in doc:
             kw["bytes_per_hour"] = parse_size(doc["bytes_per_hour"], f"{where}: `bytes_per_hour`")
         if "snapshots_per_hour" in doc:
-            v = doc["snapshots_per_hour"]
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise PolicyError(f"{where}: `snapshots_per_hour` must be a number, got {v!r}")
-            kw["snapshots_per_hour"] = float(v)
+            kw["snapshots_per_hour"] = _number(doc["snapshots_per_hour"],
+                                               f"{where}: `snapshots_per_hour`", "a number")
         if "protect_recent" in doc:
             kw["protect_recent_s"] = parse_duration(doc["protect_recent"],
                                                     f"{where}: `protect_recent`")
@@ -239,10 +312,7 @@ class Budget:
             else:
                 kw["floor_bytes"] = parse_size(v, f"{where}: `floor`")
         if "fill" in doc:
-            v = doc["fill"]
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise PolicyError(f"{where}: `fill` must be a number >= 1, got {v!r}")
-            kw["fill"] = float(v)
+            kw["fill"] = _number(doc["fill"], f"{where}: `fill`", "a number >= 1")
         try:
             return cls(**kw)
         except ValueError as err:

@@ -343,12 +343,22 @@ class Policy:
     def from_toml(cls, text: str, origin: str = "policy") -> Policy:
         """Parse and validate policy TOML.
 
+        Every numeric key is checked against what the implementation holds (durations fit
+        2**63 ns, counts and sizes 2**63 − 1, thresholds are finite; docs/ARCHITECTURE.md
+        §Policy keys and their limits), so a policy that loads runs.
+
         Raises:
-            PolicyError: naming ``origin`` and the offending key, for any invalid content.
+            PolicyError: naming ``origin`` and the offending key, for any invalid content
+                (one line: TOML nested too deeply for the parser included).
         """
         try:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as err:
+            raise PolicyError(f"{origin}: not valid TOML: {err}") from err
+        except RecursionError:  # tomllib recurses once per level of nested arrays and tables
+            raise PolicyError(f"{origin}: nested too deeply (arrays or inline tables within "
+                              "each other, more levels than the TOML parser can follow)") from None
+        except ValueError as err:  # an integer of more digits than int() converts (4300)
             raise PolicyError(f"{origin}: not valid TOML: {err}") from err
         unknown = set(doc) - {"name", "description", "rule", "paper_row", "budget"}
         if unknown:

@@ -56,7 +56,13 @@ from typing import Any
 
 import numpy as np
 
-from robolethe.filters.base import Decision, check_count, check_number
+from robolethe.budget import MAX_SIZE, MAX_SNAPSHOTS_PER_HOUR, MIN_SHARE, MIN_SNAPSHOTS_PER_HOUR
+from robolethe.filters.base import (
+    Decision,
+    check_count,
+    check_duration,
+    check_number,
+)
 from robolethe.filters.similarity import SimilarityFilter, SimilarityState
 
 #: Most novelties the window holds (a 100 Hz stream fills 3000 in 30 s); older ones drop out.
@@ -71,6 +77,10 @@ GAP_EXPONENT = 1.0
 MIN_GAP = 0.25
 #: Weight of the newest size report in b̂ (an exponential mean over reports, per snapshot).
 _SIZE_WEIGHT = 0.02
+#: Largest ``gap_exponent`` γ: the gap Δt / Δt_u stays below 4e22 (Δt < 2**63 ns; Δt_u >
+#: 1 ns / 4096, the window holding at most 4096 offers at least 1 ns apart), and
+#: (4e22)^10 ≈ 1e226 is still a float; γ = 1 by default.
+MAX_GAP_EXPONENT = 10.0
 
 
 @dataclass(slots=True)
@@ -127,15 +137,24 @@ class AdaptiveSimilarityFilter:
 
     Args:
         n, distance, fields: as for :class:`~robolethe.filters.similarity.SimilarityFilter`.
-        snapshots_per_hour: target kept snapshots per hour of data time.
-        bytes_per_hour: target stored bytes per hour of data time.
-        keep_share: target share (0–1] of the offered snapshots to keep.
-        window_s: seconds of data time whose novelties set the quantile (and ρ̂).
-        horizon_s: seconds over which a surplus or deficit is paid back (H).
+        snapshots_per_hour: target kept snapshots per hour of data time, in
+            [:data:`~robolethe.budget.MIN_SNAPSHOTS_PER_HOUR`,
+            :data:`~robolethe.budget.MAX_SNAPSHOTS_PER_HOUR`] (one in 2**63 ns to one per ns).
+        bytes_per_hour: target stored bytes per hour of data time (1 to 2**63 − 1).
+        keep_share: target share of the offered snapshots to keep, in
+            [:data:`~robolethe.budget.MIN_SHARE`, 1] (2**-63 to 1; the controller's spacing
+            1 / (share · offered rate) then stays finite).
+        window_s: seconds of data time whose novelties set the quantile (and ρ̂); a
+            duration from 1 ns to 2**63 ns (about 292 years: it is subtracted, in integer
+            ns, from snapshot times).
+        horizon_s: seconds over which a surplus or deficit is paid back (H); a duration
+            from 1 ns to 2**63 ns.
         every: recompute θ every this many decisions (at every one until the window holds
-            this many).
-        gap_exponent: γ ≥ 0 of the time-gap factor ``(Δt / Δt_u)^γ`` that multiplies the
-            novelty (module docstring); 0 is Eq. 1's novelty alone.
+            this many): an integer from 1 to :data:`WINDOW_CAPACITY` (the window never
+            holds more, so a larger interval would recompute at every decision).
+        gap_exponent: γ of the time-gap factor ``(Δt / Δt_u)^γ`` that multiplies the
+            novelty (module docstring), in [0, :data:`MAX_GAP_EXPONENT`]; 0 is Eq. 1's
+            novelty alone.
         min_gap: in [0, 1): nothing is kept less than ``min_gap · Δt_u`` after the last kept
             snapshot (a ceiling on bursts at 1 / min_gap times the target rate; 0: none).
 
@@ -165,27 +184,33 @@ class AdaptiveSimilarityFilter:
         object.__setattr__(self, "_eq1", eq1)
         object.__setattr__(self, "n", eq1.n)
         object.__setattr__(self, "fields", eq1.fields)
-        for key in ("snapshots_per_hour", "bytes_per_hour"):
-            value = getattr(self, key)
-            if value is not None:
-                object.__setattr__(self, key, check_number(value, key, minimum=0,
-                                                           exclusive=True))
+        if self.snapshots_per_hour is not None:
+            rate = check_number(self.snapshots_per_hour, "snapshots_per_hour", minimum=0,
+                                exclusive=True, maximum=MAX_SNAPSHOTS_PER_HOUR)
+            if rate < MIN_SNAPSHOTS_PER_HOUR:
+                raise ValueError(f"`snapshots_per_hour` must be at least "
+                                 f"{MIN_SNAPSHOTS_PER_HOUR:.3g} (one snapshot in 2**63 ns), "
+                                 f"got {rate:g}")
+            object.__setattr__(self, "snapshots_per_hour", rate)
+        if self.bytes_per_hour is not None:
+            object.__setattr__(self, "bytes_per_hour", check_number(
+                self.bytes_per_hour, "bytes_per_hour", minimum=1, maximum=MAX_SIZE))
         if self.keep_share is not None:
             share = check_number(self.keep_share, "keep_share", minimum=0, exclusive=True)
-            if share > 1:
-                raise ValueError(f"`keep_share` must be in (0, 1], got {self.keep_share!r}")
+            if not MIN_SHARE <= share <= 1:
+                raise ValueError(f"`keep_share` must be in [2**-63, 1], got {share:g}")
             object.__setattr__(self, "keep_share", share)
         if self.snapshots_per_hour is None and self.bytes_per_hour is None \
                 and self.keep_share is None:
             raise ValueError("an adaptive similarity threshold needs a target: "
                              "snapshots_per_hour, bytes_per_hour or keep_share")
         object.__setattr__(self, "window_s",
-                           check_number(self.window_s, "window_s", minimum=0, exclusive=True))
+                           check_duration(self.window_s, "window_s", positive=True))
         object.__setattr__(self, "horizon_s",
-                           check_number(self.horizon_s, "horizon_s", minimum=0, exclusive=True))
-        object.__setattr__(self, "every", check_count(self.every, "every"))
-        object.__setattr__(self, "gap_exponent",
-                           check_number(self.gap_exponent, "gap_exponent", minimum=0))
+                           check_duration(self.horizon_s, "horizon_s", positive=True))
+        object.__setattr__(self, "every", check_count(self.every, "every", WINDOW_CAPACITY))
+        object.__setattr__(self, "gap_exponent", check_number(
+            self.gap_exponent, "gap_exponent", minimum=0, maximum=MAX_GAP_EXPONENT))
         gap = check_number(self.min_gap, "min_gap", minimum=0)
         if gap >= 1:
             raise ValueError(f"`min_gap` must be in [0, 1), got {self.min_gap!r}")

@@ -13,6 +13,8 @@ import math
 import numbers
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
+from robolethe.budget import shown
+
 
 class Decision(NamedTuple):
     """The verdict of one mechanism on one snapshot (one forgetting-ledger row).
@@ -74,19 +76,30 @@ class SizeFeedback(Protocol):
 # Each raises ValueError naming the parameter in backticks, e.g. "`a_min` must be a finite
 # number, got nan"; the policy loader prefixes where the parameter came from.
 
+#: The most references Eq. 1 compares a snapshot with (its ``n``): the one-pass kernels
+#: compare an 8-bit frame with at most 64 references at once.
+MAX_REFERENCES = 64
+#: The largest count any other parameter may hold: a signed 64-bit integer, as SQLite and
+#: NumPy hold counts and indices.
+MAX_COUNT = 2**63 - 1
+#: Nanoseconds per unit of the durations parameters give.
+_NS_PER = {"s": 1e9, "ms": 1e6}
+
 
 def check_number(value: object, key: str, *, minimum: float | None = None,
-                 exclusive: bool = False) -> float:
-    """``value`` as a finite float, at least (or, with ``exclusive``, above) ``minimum``.
+                 exclusive: bool = False, maximum: float | None = None) -> float:
+    """``value`` as a finite float, at least (or, with ``exclusive``, above) ``minimum`` and at
+    most ``maximum``.
 
-    Booleans are refused: ``true`` is not a number in a policy.
+    Booleans are refused: ``true`` is not a number in a policy. An integer too large for a
+    float counts as infinite.
 
     Raises:
         ValueError: naming ``key``, if ``value`` is not a real number, is NaN or infinite, or
             is out of range.
     """
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise ValueError(f"`{key}` must be a number, got {value!r}")
+        raise ValueError(f"`{key}` must be a number, got {shown(value)}")
     try:
         number = float(value)
     except (OverflowError, ValueError):
@@ -94,19 +107,46 @@ def check_number(value: object, key: str, *, minimum: float | None = None,
     bound = "" if minimum is None else f" {'>' if exclusive else '>='} {minimum:g}"
     if (not math.isfinite(number) or minimum is not None
             and (number <= minimum if exclusive else number < minimum)):
-        raise ValueError(f"`{key}` must be a finite number{bound}, got {value!r}")
+        raise ValueError(f"`{key}` must be a finite number{bound}, got {shown(value)}")
+    if maximum is not None and number > maximum:
+        raise ValueError(f"`{key}` must be at most {maximum:g}, got {shown(value)}")
     return number
 
 
-def check_count(value: object, key: str) -> int:
-    """``value`` as an ``int`` of at least 1 (booleans and floats such as 2.0 are refused).
+def check_count(value: object, key: str, maximum: int = MAX_COUNT) -> int:
+    """``value`` as an ``int`` from 1 to ``maximum`` (booleans and floats such as 2.0 are
+    refused).
 
     Raises:
         ValueError: naming ``key`` otherwise.
     """
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-        raise ValueError(f"`{key}` must be an integer >= 1, got {value!r}")
-    return int(value)
+        raise ValueError(f"`{key}` must be an integer >= 1, got {shown(value)}")
+    count = int(value)
+    if count > maximum:
+        raise ValueError(f"`{key}` must be an integer from 1 to {maximum}, got {shown(value)}")
+    return count
+
+
+def check_duration(value: object, key: str, *, unit: str = "s", positive: bool = False) -> float:
+    """``value``, a duration in ``unit`` (``"s"`` or ``"ms"``), as a finite float whose
+    integer nanoseconds (``round(value × ns per unit)``, as the filters convert it) fit
+    :data:`~robolethe.budget.MAX_NS` (2**63 − 1, about 292 years: durations are set against
+    snapshot times, which lie in [0, 2**63) ns); with ``positive``, at least 1 ns (a shorter
+    one would round to 0), else at least 0.
+
+    Raises:
+        ValueError: naming ``key`` and the bound, for anything else.
+    """
+    per = _NS_PER[unit]
+    number = check_number(value, key, minimum=0, exclusive=positive)
+    if not number * per < 2.0**63:  # then round(number * per) <= 2**63 - 1
+        raise ValueError(f"`{key}` must be at most {2.0**63 / per:.4g} {unit} (2**63 ns, "
+                         f"about 292 years), got {shown(value)}")
+    if positive and round(number * per) < 1:
+        raise ValueError(f"`{key}` must be at least 1 ns ({1 / per:g} {unit}), "
+                         f"got {shown(value)}")
+    return number
 
 
 def check_names(value: object, key: str) -> tuple[str, ...] | None:
@@ -119,5 +159,5 @@ def check_names(value: object, key: str) -> tuple[str, ...] | None:
         return None
     if (not isinstance(value, (list, tuple)) or not value
             or not all(isinstance(name, str) and name for name in value)):
-        raise ValueError(f"`{key}` must be a non-empty list of field names, got {value!r}")
+        raise ValueError(f"`{key}` must be a non-empty list of field names, got {shown(value)}")
     return tuple(value)

@@ -13,7 +13,11 @@ to each snapshot's age at the end of that timeline.
 with t in minutes (b = 1 for t ≤ 1 min); ``actr`` base-level activation ``ln Σ_j t_j^−d``
 over the snapshot's creation and every recall (t_j in seconds since each use, d = 0.5).
 
-A snapshot is forgotten if its activation is below ``a_min``.
+A snapshot is forgotten if its activation is below ``a_min``. The exponential and Ebbinghaus
+activations are positive, so a negative ``a_min`` would forget nothing and is refused with
+them (``a_min = 0`` says "keep everything" on purpose); ACT-R's activation is a logarithm,
+negative where ``Σ t_j^−d < 1`` (a snapshot used once, more than a second ago), so any finite
+``a_min`` is meaningful there.
 """
 
 from __future__ import annotations
@@ -24,7 +28,11 @@ from typing import cast
 
 import numpy as np
 
-from robolethe.filters.base import check_number
+from robolethe.filters.base import check_duration, check_number
+
+#: Largest ACT-R decay exponent ``d``: with ages clamped to [1 ms, 2**63 ns], every
+#: ``t_j^−d`` then stays a finite, non-zero float (1e30 down to 1e-100); ACT-R uses ~0.5.
+MAX_ACTR_D = 10.0
 
 #: Decay mode → the activation functions it offers (the one table of them).
 MODES: dict[str, tuple[str, ...]] = {"normalized": ("exponential", "ebbinghaus"),
@@ -43,13 +51,18 @@ class DecayFilter:
 
     Args:
         a_min: minimum activation to be kept (finite; unitless, on the scale of the chosen
-            function: 1 to e for normalized exponential, 0 to 1 for Ebbinghaus, any real for
-            ACT-R).
+            function: 1 to e for normalized exponential, so the paper's 1.679 forgets the
+            oldest 51.8 % and anything up to 1 nothing; (0, 1] for age-mode exponential and
+            Ebbinghaus; any real for ACT-R). Negative values are refused except for ACT-R:
+            the other activations are positive, so a negative threshold forgets nothing and
+            is most likely a sign slip (``0`` keeps everything; so does no decay step).
         mode: ``"normalized"`` or ``"age"`` (see :data:`MODES`).
         function: ``"exponential"``, ``"ebbinghaus"`` or (age mode) ``"actr"``.
-        tau_s: time constant of the age-mode exponential, seconds (> 0); required there,
-            unused elsewhere.
-        d: ACT-R decay exponent (> 0, unitless).
+        tau_s: time constant of the age-mode exponential, seconds, from 1 ns to 2**63 ns
+            (about 292 years, the span of snapshot times; see
+            :func:`~robolethe.filters.base.check_duration`); required there, unused
+            elsewhere.
+        d: ACT-R decay exponent (unitless, in (0, :data:`MAX_ACTR_D`]).
 
     Raises:
         ValueError: naming the parameter, for any value out of type or range.
@@ -69,13 +82,20 @@ class DecayFilter:
         if not isinstance(self.function, str) or self.function not in MODES[self.mode]:
             raise ValueError(f"`function` {self.function!r} does not exist in {self.mode} mode; "
                              f"choose one of {', '.join(MODES[self.mode])}")
-        object.__setattr__(self, "a_min", check_number(self.a_min, "a_min"))
+        a_min = check_number(self.a_min, "a_min")
+        if a_min < 0 and self.function != "actr":
+            raise ValueError(f"`a_min` must be >= 0 with the {self.function} function, got "
+                             f"{a_min:g}: its activations are positive, so a negative "
+                             "threshold forgets nothing (use 0, or no decay step, to keep "
+                             "everything)")
+        object.__setattr__(self, "a_min", a_min)
         if self.tau_s is not None:
-            object.__setattr__(self, "tau_s", check_number(self.tau_s, "tau_s", minimum=0,
-                                                           exclusive=True))
+            object.__setattr__(self, "tau_s", check_duration(self.tau_s, "tau_s",
+                                                             positive=True))
         elif self.mode == "age" and self.function == "exponential":
             raise ValueError("age-mode exponential decay needs `tau_s` > 0 (seconds)")
-        object.__setattr__(self, "d", check_number(self.d, "d", minimum=0, exclusive=True))
+        object.__setattr__(self, "d", check_number(self.d, "d", minimum=0, exclusive=True,
+                                                   maximum=MAX_ACTR_D))
 
     def activation(self, times_ns: np.ndarray, now_ns: int | None = None,
                    uses: Mapping[int, Sequence[int]] | None = None) -> np.ndarray:

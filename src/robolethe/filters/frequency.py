@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from robolethe.filters.base import Decision, check_number
+from robolethe.filters.base import Decision, check_duration
 
 
 @dataclass
@@ -20,11 +20,14 @@ class FrequencyFilter:
     The paper prints ``δ_wait ≤ t(x_i) − t_now`` with the sides swapped; this is what it means.
 
     Args:
-        delta_wait_ms: minimum time between two kept snapshots of an entity, milliseconds
-            (finite, >= 0).
+        delta_wait_ms: minimum time between two kept snapshots of an entity, milliseconds:
+            a finite number from 0 to 9.223e12 (δ_wait is compared in integer ns with the
+            time between two snapshot times, which lie in [0, 2**63) ns, so it must fit
+            2**63 ns, about 292 years; a longer wait would keep nothing after the first
+            either).
 
     Raises:
-        ValueError: naming the parameter, if it is not a finite number >= 0.
+        ValueError: naming the parameter, if it is not a number in that range.
     """
 
     delta_wait_ms: float
@@ -36,7 +39,7 @@ class FrequencyFilter:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "delta_wait_ms",
-                           check_number(self.delta_wait_ms, "delta_wait_ms", minimum=0))
+                           check_duration(self.delta_wait_ms, "delta_wait_ms", unit="ms"))
         object.__setattr__(self, "_wait_ns", round(self.delta_wait_ms * 1e6))
 
     @property

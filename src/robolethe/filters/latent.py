@@ -27,7 +27,10 @@ class LatentFilter:
     Args:
         a_min_latent: minimum mean cosine distance to the references (finite, >= 0; cosine
             distance is unitless, 0 to 2).
-        n: how many of the last kept latents to compare against (integer >= 1).
+        n: how many of the last kept latents to compare against: an integer from 1 to
+            2**63 − 1 (:data:`~robolethe.filters.base.MAX_COUNT`; the references are the
+            kept latents themselves, so nothing is allocated per unit of ``n``, and a larger
+            ``n`` than the timeline holds compares with all of it).
         distance: ``"cosine"``, the only distance of Eq. 3 (accepted so that a policy may
             say so).
 

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from robolethe.filters.base import Decision, check_number
+from robolethe.filters.base import Decision, check_count, check_duration
 
 MECHANISM = "sightings"
 
@@ -72,9 +72,13 @@ class Sightings:
     Args:
         field: the text field with the names (comma-separated).
         min_interval_s: online, a frame the filters reject is kept if a name it carries has
-            no kept sighting this recent (seconds, > 0).
+            no kept sighting this recent (seconds, from 1 ns to 2**63 ns, about 292 years:
+            it is held in integer ns and compared with the time between snapshot times).
         protect: offline, how many of the newest stored frames of each name a budget never
-            evicts or demotes (≥ 1).
+            evicts or demotes (an integer from 1 to 2**63 − 1).
+
+    Raises:
+        ValueError: naming the parameter, for any value out of type or range.
         pose: a robot-state entity whose newest stored snapshot at or before each protected
             frame is protected too (``None``: none).
     """
@@ -87,11 +91,9 @@ class Sightings:
     def __post_init__(self) -> None:
         if not isinstance(self.field, str) or not self.field:
             raise ValueError(f"`field` must be a field name, got {self.field!r}")
-        object.__setattr__(self, "min_interval_s", check_number(
-            self.min_interval_s, "min_interval_s", minimum=0.0, exclusive=True))
-        if (isinstance(self.protect, bool) or not isinstance(self.protect, int)
-                or self.protect < 1):
-            raise ValueError(f"`protect` must be an integer ≥ 1, got {self.protect!r}")
+        object.__setattr__(self, "min_interval_s", check_duration(
+            self.min_interval_s, "min_interval_s", positive=True))
+        object.__setattr__(self, "protect", check_count(self.protect, "protect"))
         if self.pose is not None:
             from robolethe.ids import MemoryID
 

@@ -6,7 +6,13 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from robolethe.filters.base import Decision, check_count, check_names, check_number
+from robolethe.filters.base import (
+    MAX_REFERENCES,
+    Decision,
+    check_count,
+    check_names,
+    check_number,
+)
 from robolethe.filters.distance import DISTANCES, Prepared, mean_distance
 
 
@@ -32,7 +38,9 @@ class SimilarityFilter:
     Args:
         d_min: minimum mean dissimilarity to the references for x to be kept (finite, >= 0;
             in the fields' own units: squared for MSE, e.g. 8-bit intensity² for images).
-        n: how many of the last kept snapshots to compare against (integer >= 1).
+        n: how many of the last kept snapshots to compare against: an integer from 1 to
+            :data:`~robolethe.filters.base.MAX_REFERENCES` (64; the one-pass kernels
+            compare a frame with at most that many references at once).
         distance: ``"mse"``, ``"mae"`` or ``"cosine"`` (cosine distance = 1 − cos).
         fields: names of the compared fields, flattened to one vector; ``None`` compares
             every array and number field.
@@ -54,7 +62,7 @@ class SimilarityFilter:
             raise ValueError(f"unknown distance {self.distance!r} for `distance`; "
                              f"choose one of {', '.join(DISTANCES)}")
         object.__setattr__(self, "d_min", check_number(self.d_min, "d_min", minimum=0))
-        object.__setattr__(self, "n", check_count(self.n, "n"))
+        object.__setattr__(self, "n", check_count(self.n, "n", MAX_REFERENCES))
         object.__setattr__(self, "fields", check_names(self.fields, "fields"))
 
     def new_state(self) -> SimilarityState:

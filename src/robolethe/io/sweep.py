@@ -103,9 +103,15 @@ def _value(text: str) -> Any:
 def parse_param(text: str) -> Param:
     """``[MATCH:]MECHANISM.KEY=V1,V2,...`` (module docstring).
 
+    Each value is read as an integer (up to 18 digits), a float (``1e308``; longer integers
+    too), ``true``/``false`` or else text. What a value means depends on the rule it changes
+    (``decay.function=actr`` needs an age-mode decay), so :func:`apply_params` checks it, by
+    the filter's constructor and against the same bounds as a policy file, before a sweep
+    does any work: ``frequency.delta_wait_ms=1e308`` is refused there, naming the parameter.
+
     Raises:
         PolicyError: naming the parameter, for a malformed one, an unknown mechanism or key,
-            or a value the filter refuses.
+            or an empty or repeated value.
     """
     m = _PARAM.match(text.strip())
     if not m:
@@ -117,7 +123,8 @@ def parse_param(text: str) -> Param:
         raise PolicyError(f"--param {text!r}: cannot sweep {mech!r}; choose one of "
                           f"{', '.join(MECHANISMS)} (encoding and the latent filter need "
                           "`robolethe replay` per value)")
-    keys = [f.name for f in dataclasses.fields(cls) if f.name != "fields"]
+    # The constructor's parameters (not what it derives, such as the wait in ns).
+    keys = [f.name for f in dataclasses.fields(cls) if f.init and f.name != "fields"]
     if key not in keys:
         raise PolicyError(f"--param {text!r}: {mech} has no parameter {key!r} (it has "
                           f"{', '.join(keys)})")

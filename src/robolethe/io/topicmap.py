@@ -213,6 +213,11 @@ class TopicMap:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as err:
             raise MapError(f"{origin}: not valid TOML: {err}") from err
+        except RecursionError:  # tomllib recurses once per level of nested arrays and tables
+            raise MapError(f"{origin}: nested too deeply (arrays or inline tables within each "
+                           "other, more levels than the TOML parser can follow)") from None
+        except ValueError as err:  # an integer of more digits than int() converts (4300)
+            raise MapError(f"{origin}: not valid TOML: {err}") from err
         known = {"time", "unknown", "layout", "defaults", "exclude", "max_skew_s", "topic", "tf"}
         unknown = set(doc) - known
         if unknown:
