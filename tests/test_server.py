@@ -212,6 +212,31 @@ def test_authentication_refused_and_nothing_changes(served, registry):
     assert server.memory.entities() == []
 
 
+def test_a_browser_s_request_gets_no_http_answer(served):
+    """What a web page can send to the server's port (HTTP/1.1, as a DNS rebinding page
+    would: its own name in Host) is answered only with HTTP/2 framing the browser cannot read,
+    and reaches no handler; gRPC itself needs the token, which such a page does not have."""
+    import socket
+
+    server, client = served
+    client.commit(JOINTS, 1, {"q": 1.0})
+    port = int(server.address.rsplit(":", 1)[1])
+    requests = [b"GET / HTTP/1.1\r\nHost: evil.example.com\r\n\r\n",
+                (f"POST {wire.method_path('Latest')} HTTP/1.1\r\nHost: evil.example.com\r\n"
+                 "Content-Type: application/grpc-web+proto\r\nContent-Length: 0\r\n\r\n"
+                 ).encode()]
+    for request in requests:
+        with socket.create_connection(("127.0.0.1", port), timeout=30) as sock:
+            sock.sendall(request)
+            answer = b""
+            while chunk := sock.recv(65536):
+                answer += chunk
+        assert not answer.startswith(b"HTTP/"), answer[:100]
+        assert JOINTS.encode() not in answer
+    latest = client.latest(JOINTS)
+    assert latest is not None and latest.time_ns == 1
+
+
 def test_malformed_requests_are_refused_clearly(served):
     server, client = served
     metadata = (("authorization", f"Bearer {TOKEN}"),)

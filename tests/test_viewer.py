@@ -352,6 +352,14 @@ def test_the_viewer_never_writes(episode_ltm: Path, tmp_path: Path) -> None:
     assert digest(copy) == before
 
 
+def test_only_requests_addressed_to_a_loopback_name_are_answered(client: Any) -> None:
+    assert client.get("/api/summary", headers={"Host": "localhost:8765"}).status_code == 200
+    for host in ("testserver", "evil.example.com", "127.0.0.1.evil.example.com"):
+        refused = client.get("/api/summary", headers={"Host": host})
+        assert refused.status_code == 403 and "Host header" in refused.text, host
+        assert "entities" not in refused.text
+
+
 def test_a_token_guards_a_remote_viewer(episode_ltm: Path) -> None:
     viewer = open_viewer(episode_ltm)
     token = "t" * 32
@@ -599,6 +607,12 @@ def test_a_remote_viewer_is_bound_only_with_the_flag_and_the_token(
             assert c.get("/api/summary").status_code == 401
             assert c.get("/api/summary", headers={"Authorization": f"Bearer {token}"}
                          ).status_code == 200
+        # bound to every interface: any address names it, a DNS name only if given
+        auth = {"Authorization": f"Bearer {token}"}
+        for base, status in (("http://10.1.2.3:8765", 200), ("http://192.168.0.7", 200),
+                             ("http://evil.example.com", 403), ("http://testserver", 403)):
+            with TestClient(prepared.app, base_url=base) as c:
+                assert c.get("/api/summary", headers=auth).status_code == status, base
     finally:
         prepared.sock.close()
         prepared.reader.close()
