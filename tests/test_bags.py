@@ -467,7 +467,10 @@ def test_truncated_bag_leaves_existing_outputs_alone(episode_bag: Path, tmp_path
         ingest([episode_bag], ltm)
     with pytest.raises(BagError, match="no such bag"):
         ingest([tmp_path / "missing.mcap"], tmp_path / "y.ltm")
+    (tmp_path / "not-an-episode").mkdir()
     with pytest.raises(BagError, match="not an episode"):
+        export(tmp_path / "not-an-episode", tmp_path / "z.mcap")
+    with pytest.raises(BagError, match="inside the input folder"):
         export(tmp_path, tmp_path / "z.mcap")
     assert not (tmp_path / "y.ltm").exists() and not (tmp_path / "z.mcap").exists()
     assert no_leftovers(tmp_path)

@@ -91,7 +91,9 @@ def refused(result: Result) -> str:
     """A one-line `error:` and exit 2, no traceback."""
     assert isinstance(result.exception, SystemExit) and result.exit_code == 2, \
         (repr(result.exception), result.output)
-    assert result.output.strip().splitlines()[-1].lower().startswith("error: "), result.output
+    lines = [line for line in result.output.strip().splitlines()
+             if not line.startswith("usage: robolethe")]  # a usage error's hint line
+    assert lines[-1].startswith("error: "), result.output
     assert "Traceback" not in result.output
     return result.output
 

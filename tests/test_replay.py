@@ -139,7 +139,7 @@ def test_replay_reads_ros1_bags_and_ros2_folders(tmp_path: Path, name: str) -> N
     # the temporary LTM the bag was decoded into is gone
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(TEMP_PREFIX)]
     if bag.is_dir():  # a ROS 2 folder is only read: nothing is written into it
-        with pytest.raises(BagError, match="inside the bag folder"):
+        with pytest.raises(BagError, match="inside the input folder"):
             replay(bag, bag / "kept.ltm", "table1-6")
 
 

@@ -53,6 +53,9 @@ class RoboletheGroup(click.Group):
                  f"robolethe check {files[0] if files else 'FILE'})")
 
 
+_NO_ARGS_IS_HELP: type[Exception] | tuple[()] = getattr(click.exceptions, "NoArgsIsHelpError", ())
+
+
 class _OneLineError(click.ClickException):
     """A click error shown as one ``error: ...`` line on stderr (exit status 2)."""
 
@@ -78,8 +81,8 @@ class _OneLineUsageError(click.UsageError):
 def _one_line(err: click.UsageError) -> click.UsageError:
     """The usage error as :class:`_OneLineUsageError`, control characters shown escaped (a
     newline in an argument click quotes would split the one line a script reads)."""
-    if isinstance(err, _OneLineUsageError):
-        return err
+    if isinstance(err, (_OneLineUsageError, _NO_ARGS_IS_HELP)):
+        return err  # a group without its subcommand shows its help (click 8.2+)
     text = err.format_message()
     clean = "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
     return _OneLineUsageError(clean, ctx=err.ctx)
