@@ -84,15 +84,20 @@ def parse_size(value: Any, what: str) -> int:
         PolicyError: naming ``what``, for a negative, non-finite, unitless-fractional,
             unknown-unit or too large value.
     """
+    too_large = (f"{what}: must be at most {MAX_SIZE} bytes (2**63 − 1, what a size may "
+                 f"hold), got {shown(value)}")
+    if isinstance(value, int) and not isinstance(value, bool) and value > MAX_SIZE:
+        raise PolicyError(too_large)  # exact, not through a float (which 10**400 overflows)
     number, unit = _quantity(value, what, "a size such as 500 MiB or 20 GB")
+    if isinstance(value, int):
+        return value
     factor = _SIZE_UNITS.get(unit.lower() if unit else "b")
     if factor is None:
-        raise PolicyError(f"{what}: unknown size unit {unit!r} in {value!r} (use B, kB, MB, GB, "
-                          "TB or KiB, MiB, GiB, TiB)")
+        raise PolicyError(f"{what}: unknown size unit {unit!r} in {shown(value)} (use B, kB, "
+                          "MB, GB, TB or KiB, MiB, GiB, TiB)")
     size = number * factor
     if not size < 2.0**63:  # then int(round(size)) <= MAX_SIZE
-        raise PolicyError(f"{what}: must be at most 9.2e18 bytes (2**63 − 1, what a size "
-                          f"may hold), got {shown(value)}")
+        raise PolicyError(too_large)
     if not size.is_integer() and factor == 1:
         raise PolicyError(f"{what}: {shown(value)} is not a whole number of bytes")
     return int(round(size))
@@ -213,18 +218,19 @@ class Budget:
 
     def __post_init__(self) -> None:
         if self.bytes is not None and self.bytes < 1:
-            raise ValueError(f"a byte budget must be at least 1 byte, got {self.bytes}")
+            raise ValueError(f"bytes must be at least 1 byte, got {self.bytes}")
         if self.bytes is not None and self.bytes_share is not None:
-            raise ValueError("give the byte budget in bytes or as a share, not both")
+            raise ValueError("give bytes in bytes or as a share, not both")
         if self.bytes_share is not None and not MIN_SHARE <= self.bytes_share <= 1:
-            raise ValueError(f"a byte budget share must be in [2**-63, 100 %], got "
+            raise ValueError(f"bytes as a share must be in [2**-63, 100 %], got "
                              f"{self.bytes_share:g}")
         if self.bytes_per_hour is not None and self.bytes_per_hour < 1:
-            raise ValueError(f"bytes_per_hour must be at least 1, got {self.bytes_per_hour}")
-        for name in ("bytes", "bytes_per_hour", "floor_bytes"):
+            raise ValueError(f"bytes_per_hour must be at least 1 byte, got {self.bytes_per_hour}")
+        for key, name in (("bytes", "bytes"), ("bytes_per_hour", "bytes_per_hour"),
+                          ("floor", "floor_bytes")):
             size = getattr(self, name)
             if size is not None and size > MAX_SIZE:
-                raise ValueError(f"{name} must be at most 2**63 − 1 bytes, got {shown(size)}")
+                raise ValueError(f"{key} must be at most 2**63 − 1 bytes, got {shown(size)}")
         rate = self.snapshots_per_hour
         if rate is not None and not (math.isfinite(rate) and rate > 0):
             raise ValueError(f"snapshots_per_hour must be > 0, got {rate}")
@@ -237,9 +243,9 @@ class Budget:
             raise ValueError(f"protect_recent must be from 0 to 9.223e+09 s (2**63 ns), got "
                              f"{self.protect_recent_s:g}")
         if self.floor_bytes is not None and self.floor_share is not None:
-            raise ValueError("give a floor in bytes or as a share, not both")
+            raise ValueError("give floor in bytes or as a share, not both")
         if self.floor_share is not None and not 0 <= self.floor_share <= 1:
-            raise ValueError(f"a floor share must be in [0, 1], got {self.floor_share}")
+            raise ValueError(f"floor as a share must be in [0, 1], got {self.floor_share}")
         if isinstance(self.fill, bool) or not (math.isfinite(self.fill) and self.fill >= 1):
             raise ValueError(f"fill must be a number >= 1, got {self.fill!r}")
         if self.fill != 1 and self.bytes_share is None:
@@ -248,7 +254,7 @@ class Budget:
         if (self.floor_bytes is not None and self.bytes is not None
                 and self.floor_bytes > self.bytes):
             raise ValueError(f"the floor ({self.floor_bytes} bytes) is above the budget "
-                             f"({self.bytes} bytes)")
+                             f"({self.bytes} bytes): floor must be at most bytes")
 
     @property
     def has_rate(self) -> bool:

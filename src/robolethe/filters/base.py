@@ -92,12 +92,13 @@ def check_number(value: object, key: str, *, minimum: float | None = None,
     most ``maximum``.
 
     Booleans are refused: ``true`` is not a number in a policy. An integer too large for a
-    float counts as infinite.
+    float counts as infinite; an integer is compared with ``maximum`` exactly.
 
     Raises:
         ValueError: naming ``key``, if ``value`` is not a real number, is NaN or infinite, or
             is out of range.
     """
+    given = value  # as given: an int is compared exactly
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ValueError(f"`{key}` must be a number, got {shown(value)}")
     try:
@@ -108,7 +109,7 @@ def check_number(value: object, key: str, *, minimum: float | None = None,
     if (not math.isfinite(number) or minimum is not None
             and (number <= minimum if exclusive else number < minimum)):
         raise ValueError(f"`{key}` must be a finite number{bound}, got {shown(value)}")
-    if maximum is not None and number > maximum:
+    if maximum is not None and (given if isinstance(given, int) else number) > maximum:
         raise ValueError(f"`{key}` must be at most {maximum:g}, got {shown(value)}")
     return number
 

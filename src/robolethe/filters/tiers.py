@@ -41,9 +41,10 @@ class TierStep:
 
     Args:
         lossy_after: age from which a raw image is kept lossy (seconds, or text such as
-            ``"1 h"``); ``None``: never.
-        latent_after: age from which an image is kept only as its latent vector; ``None``:
-            never. Not younger than ``lossy_after``.
+            ``"1 h"``; from 0 to 2**63 ns, about 292 years, the span of snapshot times, as
+            :func:`~robolethe.budget.parse_duration` reads it); ``None``: never.
+        latent_after: age from which an image is kept only as its latent vector (as
+            ``lossy_after``); ``None``: never. Not younger than ``lossy_after``.
         codec: the lossy codec, ``"webp"`` or ``"jpeg"`` (JPEG has no alpha: RGBA fields
             stay lossless).
         quality: the lossy codec's quality, 1–100.
