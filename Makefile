@@ -5,15 +5,17 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint docs core-check bench clean
 
 # setup.py builds the C extension (src/robolethe/filters/_kernels.c): a change to either rebuilds.
 $(STAMP): pyproject.toml setup.py src/robolethe/filters/_kernels.c
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	# CPU build of PyTorch that lies on these machines' disk; never a bare `torch`.
+	# CPU build of PyTorch that lies on these machines' disk; never a bare `torch`. It comes
+	# first, so the encoder extra's range (torch>=2.13,<2.15) pulls nothing more.
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[dev,fleet,viewer]'
+	# every extra (encoder, sim, server, viewer, ros, fleet, plots) and the developers' tools
+	$(PY) -m pip install -q -e '.[all,dev]'
 	touch $(STAMP)
 
 # The viewer's browser tests drive Debian's chromium (Playwright's own browser download is
@@ -50,8 +52,19 @@ $(VISP_STAMP): $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/robolethe demo
 
-test: $(STAMP) $(CHROMIUM_STAMP) $(VISP_STAMP)
+# The suite in the developers' environment (every extra), after the core install's own check.
+test: $(STAMP) $(CHROMIUM_STAMP) $(VISP_STAMP) core-check
 	$(PY) -m pytest -q
+
+# The core install as a user gets it: the wheel (`python -m build`) in a fresh venv without
+# extras, its workflow test and the missing-extra errors there (.ci/core_wheel.sh; ~1 min).
+core-check: $(STAMP)
+	PYTHON=$(PY) bash .ci/core_wheel.sh
+
+# The API reference from the docstrings (mkdocs.yml; docs/api/); --strict: a broken
+# reference, link or page fails the build. Output in site/.
+docs: $(STAMP)
+	$(VENV)/bin/mkdocs build --strict --quiet
 
 # Rules and strictness are set in pyproject.toml ([tool.ruff], [tool.mypy]).
 # mypy runs even when ruff finds something, so one run lists every finding.
@@ -63,4 +76,4 @@ bench: $(STAMP)
 	$(PY) benchmarks/run.py $(BENCH)
 
 clean:
-	rm -rf $(VENV) data reports .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) data reports site .pytest_cache .mypy_cache .ruff_cache

@@ -2,7 +2,9 @@
 
 The public names below resolve on first use, so ``import robolethe`` (and ``robolethe
 --help``) costs nothing until a name is used: NumPy, OpenCV, PyTorch and gRPC load with the
-part of the library that needs them.
+part of the library that needs them. ``pip install robolethe`` installs the core; PyTorch,
+the simulator, gRPC, the viewer and the fleet store come with extras
+(:mod:`robolethe.extras`), and a name that needs a missing one says which to install.
 """
 
 from __future__ import annotations
@@ -48,7 +50,9 @@ __all__ = [
     "connect",
     "open_ltm",
 ]
-__version__ = "0.1.0"
+#: The one place the version is set (pyproject.toml reads it; CHANGELOG.md says how it moves:
+#: between releases it is the next release with ``.dev0``).
+__version__ = "0.2.0.dev0"
 
 #: Where each lazily resolved public name lives.
 _HOMES = {
@@ -59,6 +63,8 @@ _HOMES = {
     "Timeline": "robolethe.timeline",
     "connect": "robolethe.server",
 }
+#: The extra a lazily resolved public name needs beyond the core (gRPC for the client).
+_EXTRAS = {"connect": "server"}
 
 
 def open_ltm(path: str | os.PathLike[str]) -> SQLiteReader:
@@ -77,6 +83,10 @@ def __getattr__(name: str) -> Any:
     home = _HOMES.get(name)
     if home is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    if name in _EXTRAS:
+        from robolethe.extras import require
+
+        require(_EXTRAS[name], f"robolethe.{name}")
     value = getattr(importlib.import_module(home), name)
     globals()[name] = value  # resolve once
     return value

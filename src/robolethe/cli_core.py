@@ -563,12 +563,16 @@ def demo_cmd(out: str, policy: str | None, duration: float | None, synthetic: bo
     Writes OUT/report.md (the comparison, in words), OUT/budget/ and OUT/POLICY/ (the
     evaluation reports with plots).
     """
+    from robolethe.extras import policy_extras, require
     from robolethe.policy import Policy
 
     if policy is None:
         policy = "table1-6" if synthetic else "table1-16"  # no episode to sleep on
     try:
-        Policy.load(policy)  # a bad policy fails now, not after the episode is rendered
+        pol = Policy.load(policy)  # a bad policy fails now, not after the episode is rendered
+        # the extras too: matplotlib for the plots; pybullet and the encoder for an episode
+        require(["plots"] if synthetic else ["sim", *policy_extras(pol)],
+                "robolethe demo --synthetic" if synthetic else "robolethe demo")
         if synthetic:
             from robolethe.demo.online import run_online_demo
 

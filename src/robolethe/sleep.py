@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from robolethe import evict, tiers
+from robolethe import evict, extras, tiers
 from robolethe.errors import PolicyError, RoboletheError, StoreError
 from robolethe.filters.decay import DecayFilter
 from robolethe.filters.encoding import EncodingStep
@@ -155,6 +155,8 @@ def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, encoder: 
             ``encoder_storage`` is unknown.
         robolethe.evict.BudgetError: an absolute budget is smaller than the smallest
             snapshot it covers (nothing is forgotten).
+        robolethe.extras.MissingExtraError: the policy encodes images of an entity the LTM
+            holds and the ``encoder`` extra (PyTorch) is not installed (nothing is forgotten).
 
     Warns:
         robolethe.evict.BudgetWarning: a budget is not met (what is left is protected or
@@ -180,6 +182,10 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
                              "ledger", "reclaim"), 0.0)
     entities = store.entities()
     policy.warn_unmatched(entities, store.path)  # a misspelt match would do nothing silently
+    needs_encoder = any(policy.rule_for(e).offline.encoding is not None for e in entities
+                        if store.count(e))
+    if needs_encoder:  # PyTorch: before any step, so that the file stays as it was
+        extras.require("encoder", f"the encoding step of policy {policy.name!r}")
     if policy.has_budget:
         with warnings.catch_warnings():  # only the refusal matters here; the step warns
             warnings.simplefilter("ignore", evict.BudgetWarning)
@@ -187,8 +193,6 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
     if now_ns is None:
         newest = store.newest_times()
         now_ns = max(newest.values()) if newest else 0
-    needs_encoder = any(policy.rule_for(e).offline.encoding is not None for e in entities
-                        if store.count(e))
     choose = None
     if needs_encoder:
         choose = _Encoders(store, encoder, encoder_storage)

@@ -6,10 +6,10 @@ package, or opening an LTM with :func:`load_decoder` as its decoder, stays insta
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING, Any
 
 from robolethe.errors import StoreError
+from robolethe.extras import import_extra
 
 if TYPE_CHECKING:
     from robolethe.encoders.wae import (
@@ -43,11 +43,12 @@ def load_decoder(kind: str, weights: bytes) -> Decoder:
 
     Raises:
         StoreError: the LTM names an encoder kind this robolethe does not know.
+        robolethe.extras.MissingExtraError: the ``encoder`` extra (PyTorch) is not installed.
     """
     if kind not in KINDS:
         raise StoreError(f"the LTM stores an encoder of kind {kind!r}; this robolethe knows "
                          f"{', '.join(sorted(KINDS))}")
-    wae = importlib.import_module(KINDS[kind])
+    wae = import_extra(KINDS[kind], "encoder", "recalling images kept only as latents")
     return _StoreDecoder(wae.TrainedEncoder.from_bytes(weights))
 
 
@@ -72,5 +73,6 @@ class _StoreDecoder:
 
 def __getattr__(name: str) -> Any:
     if name in __all__:
-        return getattr(importlib.import_module("robolethe.encoders.wae"), name)
+        wae = import_extra("robolethe.encoders.wae", "encoder", f"robolethe.encoders.{name}")
+        return getattr(wae, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

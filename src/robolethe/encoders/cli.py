@@ -14,6 +14,7 @@ import click
 
 from robolethe.cli_util import FiniteFloat, OutputPath, fail
 from robolethe.errors import RoboletheError
+from robolethe.extras import require
 
 #: The :class:`~robolethe.encoders.wae.WAEConfig` defaults of the options below.
 WAE_DEFAULTS: dict[str, int | float] = {
@@ -88,6 +89,7 @@ def train_encoder_cmd(episodes: tuple[str, ...], output: Path, overwrite: bool, 
       robolethe train-encoder visp.ltm -o mono.model \\
           --entity Vision/ImageMono/camera/image_raw
     """
+    require("encoder", "robolethe train-encoder")
     from robolethe.io.atomic import refuse_overlap
     from robolethe.sim.layout import RAW_LTM
 

@@ -13,6 +13,7 @@ import click
 
 from robolethe.cli_util import FiniteFloat, OutputPath, fail
 from robolethe.errors import RoboletheError
+from robolethe.extras import check_policy_extras, require
 from robolethe.machine import describe
 from robolethe.sim.layout import EPISODE_JSON, GROUND_TRUTH, RAW_LTM, is_episode
 
@@ -179,6 +180,7 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
     method against uniform subsampling at the same bytes, parameters chosen on --train
     episodes and reported on --test episodes (the encoder is trained on --train only).
     """
+    require(["sim", "encoder"], "robolethe experiment")
     from robolethe.eval.experiment import (
         Config,
         Runner,
@@ -478,6 +480,7 @@ def evaluate_cmd(episode: str, policy: str, encoder_path: str | None, every: flo
     The detector's answers on every raw frame are cached in EPISODE/cache/ (the one thing
     written into an episode folder; safe to delete, it is computed again).
     """
+    require("sim", "robolethe evaluate")
     from robolethe.cli_util import output_name_problem
     from robolethe.eval.evaluate import check_recording, default_out, needs_encoder
     from robolethe.policy import Policy
@@ -486,6 +489,7 @@ def evaluate_cmd(episode: str, policy: str, encoder_path: str | None, every: flo
     try:
         folder = check_recording(episode)
         pol = Policy.load(policy)
+        check_policy_extras(pol, "robolethe evaluate")
         if needs_encoder(pol) and encoder_path is None:
             raise RoboletheError(f"policy {pol.name} encodes images at its sleeps: give a "
                                  "trained encoder with --encoder MODEL (`robolethe "

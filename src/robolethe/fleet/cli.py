@@ -9,6 +9,7 @@ import click
 
 from robolethe.cli_util import TIME, describe_value, fail, human_bytes
 from robolethe.errors import RoboletheError
+from robolethe.extras import require
 
 _ENDPOINT = click.option(
     "--endpoint", envvar="AWS_ENDPOINT_URL", metavar="URL",
@@ -49,6 +50,7 @@ def publish_cmd(ltm: str, uri: str, robot: str, endpoint: str | None, pose_entit
       robolethe publish robot.ltm --store s3://site/fleet --robot tiago-1 --endpoint \\
           http://127.0.0.1:9000
     """
+    require("fleet", "robolethe publish")
     from tqdm import tqdm
 
     from robolethe.fleet.publish import publish
@@ -99,6 +101,7 @@ def robots_cmd(uri: str, endpoint: str | None, as_json: bool) -> None:
     Example:
       robolethe fleet robots file:///srv/fleet
     """
+    require("fleet", "robolethe fleet")
     try:
         rows = sorted(_open(uri, endpoint).iter_rows(
             "robots", ["key", "source", "published_ns", "snapshots", "nbytes", "latents"]),
@@ -131,6 +134,7 @@ def info_cmd(uri: str, endpoint: str | None, as_json: bool) -> None:
     Example:
       robolethe fleet info file:///srv/fleet
     """
+    require("fleet", "robolethe fleet")
     try:
         stats = _open(uri, endpoint).stats()
     except RoboletheError as err:
@@ -165,6 +169,7 @@ def last_seen_cmd(uri: str, entity: str, before: int | None, robot: tuple[str, .
       robolethe fleet last-seen file:///srv/fleet Vision/ImageRGB/head_camera/rgb \\
           --before 120s --robot tiago-1 --robot tiago-2
     """
+    require("fleet", "robolethe fleet")
     from robolethe.fleet.query import last_seen
 
     try:
@@ -211,6 +216,7 @@ def query_cmd(uri: str, entity: str, before: int | None, at: int | None, after: 
           RobotState/Localization/tiago/global_pose --before 60s --robot tiago-1 \\
           --robot tiago-2
     """
+    require("fleet", "robolethe fleet")
     from robolethe.fleet.query import FleetSnapshot, FleetTimeline
 
     if sum(x is not None for x in (before, at, after, range_)) > 1:
@@ -278,6 +284,7 @@ def similar_cmd(uri: str, ref: str, k: int, robot: tuple[str, ...], endpoint: st
       robolethe fleet similar file:///srv/fleet \\
           tiago-1/Vision/ImageRGB/head_camera/rgb@1700000000000000000 -k 5
     """
+    require("fleet", "robolethe fleet")
     from robolethe.fleet.query import parse_snapshot_ref, similar
 
     try:
@@ -307,6 +314,7 @@ def compact_cmd(uri: str, endpoint: str | None, prune_unverified: bool) -> None:
     Example:
       robolethe fleet compact s3://site/fleet --endpoint http://127.0.0.1:9000
     """
+    require("fleet", "robolethe fleet")
     try:
         report = _open(uri, endpoint).compact(prune_unverified=prune_unverified)
     except RoboletheError as err:

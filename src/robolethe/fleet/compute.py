@@ -23,7 +23,7 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
 from robolethe.errors import RoboletheError
-from robolethe.fleet.errors import FleetError
+from robolethe.fleet.errors import FleetError, require_extra
 
 __all__ = ["check_address", "ray_session", "run_tasks", "sleep_many"]
 
@@ -64,11 +64,9 @@ def ray_session(address: str, *, num_cpus: int | None = None,
     Raises:
         FleetError: ray is not installed, or the cluster cannot be joined.
     """
-    try:
-        import ray
-    except ImportError as err:
-        raise FleetError(f"--ray needs the fleet extra ({err}): pip install "
-                         "'robolethe[fleet]'") from err
+    require_extra("--ray")
+    import ray
+
     check_address(address)
     if ray.is_initialized():
         yield

@@ -1,25 +1,32 @@
-"""The fleet layer's one error class, and the check that its extra is installed."""
+"""The fleet layer's error classes, and the check that its extra is installed."""
 
 from __future__ import annotations
 
 from robolethe.errors import RoboletheError
+from robolethe.extras import MissingExtraError, missing_extras
 
-__all__ = ["FleetError", "require_extra"]
+__all__ = ["FleetError", "FleetExtraError", "require_extra"]
 
 
 class FleetError(RoboletheError):
     """A fleet store, a publish or a Ray run failed (the cause is kept as ``__cause__``)."""
 
 
-def require_extra() -> None:
-    """Raise :class:`FleetError` naming the install command if the ``fleet`` extra is missing.
+class FleetExtraError(MissingExtraError, FleetError):
+    """The ``fleet`` extra (Lance, PyArrow, Ray, boto3) is not installed: both a
+    :class:`~robolethe.extras.MissingExtraError` and a :class:`FleetError`."""
+
+
+def require_extra(what: str = "the fleet store") -> None:
+    """Raise :class:`FleetExtraError` naming the install command if the ``fleet`` extra is
+    missing.
+
+    Args:
+        what: the feature that needs it, for the message.
 
     Raises:
-        FleetError: ``lance`` (pylance) or ``pyarrow`` cannot be imported.
+        FleetExtraError: ``lance`` (pylance), ``pyarrow``, ``ray`` or ``boto3`` cannot be
+            found.
     """
-    try:
-        import lance  # noqa: F401
-        import pyarrow  # noqa: F401
-    except ImportError as err:
-        raise FleetError(f"the fleet store needs the fleet extra ({err}): "
-                         "pip install 'robolethe[fleet]'") from err
+    if missing_extras(["fleet"]):
+        raise FleetExtraError("fleet", what)

@@ -82,9 +82,13 @@ def replay_cmd(recording: tuple[str, ...], policy: str, out: str, encoder: str |
       robolethe replay data/episodes/ep1 -p table1-16 --encoder wae.model -o ep1.t16.ltm
       robolethe replay run_0.bag run_1.bag -p table1-6 -o run.t6.ltm   # a split recording
     """
+    from robolethe.extras import check_policy_extras
     from robolethe.io.replay import replay
+    from robolethe.policy import Policy
 
     try:
+        if not no_sleep:  # the encoder's extra before any work, not at the sleep
+            check_policy_extras(Policy.load(policy), "robolethe replay")
         _check_json(json_path, [*recording, out])
         report = replay(list(recording), out, policy, encoder=encoder, overwrite=overwrite,
                         ledger=not no_ledger, fidelity=with_fidelity, topic_map=topic_map,
@@ -133,8 +137,10 @@ def sweep_cmd(recording: tuple[str, ...], params: tuple[str, ...], policy: str, 
       robolethe sweep ep1/ -p table1-6 --one-at-a-time \\
           --param Vision:similarity.d_min=25,100 --param decay.a_min=1.5,2
     """
+    from robolethe.extras import require
     from robolethe.io.sweep import sweep, write_outputs
 
+    require("plots", "robolethe sweep")  # sweep.png
     folder = Path(out) if out else Path("reports") / "sweep" / (
         Path(recording[0]).name.rstrip("/") or "recording")
     try:

@@ -12,7 +12,6 @@ gRPC is imported on first use of a name below, so that importing a part of this 
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -69,4 +68,6 @@ def __getattr__(name: str) -> Any:
     home = _HOMES.get(name)
     if home is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(home), name)
+    from robolethe.extras import import_extra
+
+    return getattr(import_extra(home, "server", f"robolethe.server.{name}"), name)

@@ -15,6 +15,7 @@ import click
 
 from robolethe.cli_util import FiniteFloat, OutputPath, fail
 from robolethe.errors import RoboletheError
+from robolethe.extras import require
 
 #: :data:`robolethe.server.memory_server.DEFAULT_HOST`.
 DEFAULT_HOST = "127.0.0.1"
@@ -67,6 +68,7 @@ def serve_cmd(name: str, ltm: str, policy: str, capacity: int, host: str, port: 
     and flushes working memory through the policy into the LTM. Started again on the same
     file, it continues that LTM.
     """
+    require("server", "robolethe serve")
     from robolethe import Memory
     from robolethe.policy import Policy
     from robolethe.server.auth import check_server_token, load_token
@@ -106,6 +108,7 @@ def serve_cmd(name: str, ltm: str, policy: str, capacity: int, host: str, port: 
 @click.option("--json", "as_json", is_flag=True, help="Print machine-readable JSON.")
 def names_cmd(registry: str | None, as_json: bool) -> None:
     """List the memory servers in the name registry (entries of dead servers are removed)."""
+    require("server", "robolethe names")
     from robolethe.server.registry import Registry
 
     try:

@@ -9,6 +9,7 @@ import click
 
 from robolethe.cli_util import OutputPath, fail
 from robolethe.errors import RoboletheError
+from robolethe.extras import require
 from robolethe.sim.layout import EPISODE_JSON, RAW_LTM
 
 #: What ``preview`` reads from ``episode.json`` for the sheet's title.
@@ -83,6 +84,7 @@ def simulate_cmd(duration: float, seed: int, n_objects: int, profile: str, out_d
     Example (a reference episode; about 10 minutes on 2 cores):
       robolethe simulate --duration 512 --seed 1 --objects 40 -o data/episodes/ep1
     """
+    require("sim", "robolethe simulate")
     from robolethe.sim.episode import simulate
 
     try:

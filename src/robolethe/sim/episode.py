@@ -131,9 +131,13 @@ def simulate(duration_s: float, seed: int, n_objects: int = MAX_OBJECTS,
     Raises:
         SimError: bad arguments (an unknown ``profile`` among them), a non-empty
             ``out_dir`` without ``force``, missing models.
+        robolethe.extras.MissingExtraError: the ``sim`` extra (pybullet, the robot models)
+            is not installed.
     """
+    from robolethe.extras import require
     from robolethe.memory import Memory
 
+    require("sim", "robolethe.sim.simulate")
     resolution = (int(resolution[0]), int(resolution[1]))
     _check_inputs(duration_s, seed, n_objects, resolution, workers, profile)
     out = Path(out_dir)

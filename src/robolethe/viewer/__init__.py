@@ -29,6 +29,9 @@ def open_viewer(ltm: Any, episode: Any = None, live: bool = False) -> Any:
     from pathlib import Path
 
     import robolethe
+    from robolethe.extras import require
+
+    require("viewer", "robolethe.viewer.open_viewer")
     from robolethe.viewer.app import Viewer
     from robolethe.viewer.episode import EpisodeContext
 
@@ -44,9 +47,10 @@ def open_viewer(ltm: Any, episode: Any = None, live: bool = False) -> Any:
 
 def __getattr__(name: str) -> Any:
     if name in ("Viewer", "create_app"):
-        from robolethe.viewer import app
+        from robolethe.extras import import_extra
 
-        return getattr(app, name)
+        return getattr(import_extra("robolethe.viewer.app", "viewer",
+                                    f"robolethe.viewer.{name}"), name)
     if name == "ViewerError":
         from robolethe.viewer.errors import ViewerError
 
