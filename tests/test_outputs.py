@@ -309,3 +309,21 @@ def test_usage_errors_are_one_error_line_in_a_real_process(make_args: Callable[[
     assert lines[0].startswith("error: ") and lines[1].startswith("usage: robolethe"), lines
     assert lines[1].endswith(" --help")
     assert not any(line.startswith(("Usage:", "Error:", "Try ")) for line in lines)
+
+
+# --- a topic map's one numeric key -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "-inf", "1e308", "1" + "0" * 400, "0", "-1",
+                                   "1e-12", "true", '"5"'])
+def test_a_topic_maps_skew_is_bounded_at_load(value: str) -> None:
+    from robolethe.io import MapError, TopicMap
+
+    with pytest.raises(MapError, match="max_skew_s"):
+        TopicMap.from_toml(f"max_skew_s = {value}\n", origin="m.toml")
+
+
+def test_a_topic_maps_skew_in_range_loads() -> None:
+    from robolethe.io import TopicMap
+
+    assert TopicMap.from_toml("max_skew_s = 0.05\n", origin="m.toml").max_skew_s == 0.05

@@ -63,6 +63,9 @@ TIME_SOURCES = ("auto", "header", "receive")
 LAYOUTS = ("full", "planar")
 UNKNOWN_POLICIES = ("skip", "raw")
 
+#: ``max_skew_s`` becomes integer nanoseconds, which lie below 2**63.
+MAX_SKEW_S = 2**63 / 1e9
+
 #: Topics no default map ingests: logging, parameters, and the map robolethe embeds in bags.
 DEFAULT_EXCLUDE = ("/rosout", "/rosout_agg", "/parameter_events", "/robolethe/*")
 
@@ -233,8 +236,9 @@ class TopicMap:
         exclude = _str_list(doc, "exclude", origin, DEFAULT_EXCLUDE)
         skew = doc.get("max_skew_s")
         if skew is not None and (isinstance(skew, bool) or not isinstance(skew, (int, float))
-                                 or skew <= 0):
-            raise MapError(f"{origin}: `max_skew_s` must be a positive number of seconds")
+                                 or not 1e-9 <= skew < MAX_SKEW_S):
+            raise MapError(f"{origin}: `max_skew_s` must be a number of seconds from 1e-9 "
+                           f"(1 ns) to below {MAX_SKEW_S:.4g} (2**63 ns)")
         topics = tuple(_parse_topic(t, f"{origin}, topic {i + 1}")
                        for i, t in enumerate(_tables(doc, "topic", origin)))
         if "tf" in doc:
