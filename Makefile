@@ -62,9 +62,10 @@ core-check: $(STAMP)
 	PYTHON=$(PY) bash .ci/core_wheel.sh
 
 # The API reference from the docstrings (mkdocs.yml; docs/api/); --strict: a broken
-# reference, link or page fails the build. Output in site/.
+# reference, link, docstring or page fails the build. Output in site/. (The variable
+# silences mkdocs-material's banner about its successor.)
 docs: $(STAMP)
-	$(VENV)/bin/mkdocs build --strict --quiet
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet
 
 # Rules and strictness are set in pyproject.toml ([tool.ruff], [tool.mypy]).
 # mypy runs even when ruff finds something, so one run lists every finding.

@@ -159,8 +159,12 @@ def sleep_many(ltms: Sequence[str], policy: Any, *, encoder: Any = None,
     Args:
         policy: preset name, TOML path or :class:`~robolethe.policy.Policy` (loaded here
             first, so a bad policy fails before any task starts; tasks get the object).
-        encoder, encoder_storage: as for :func:`~robolethe.sleep.sleep` (model files are
-            read by each task at their paths).
+        encoder: as for :func:`~robolethe.sleep.sleep` (model files are read by each task
+            at their paths).
+        now_ns: as for :func:`~robolethe.sleep.sleep`.
+        reclaim: as for :func:`~robolethe.sleep.sleep`.
+        progress: as for :func:`~robolethe.sleep.sleep`.
+        encoder_storage: as for :func:`~robolethe.sleep.sleep`.
         ray_address: ``None`` runs here, one after the other; else see the module docstring.
 
     Returns:

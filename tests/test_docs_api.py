@@ -1,0 +1,49 @@
+"""The API reference (mkdocs.yml, docs/api/): every public name of ``robolethe`` has its
+entry, and no entry is private. ``make docs`` builds it in strict mode (a broken reference
+fails); this test keeps the pages in step with ``robolethe.__all__`` without building."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import robolethe
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+def _entries() -> set[str]:
+    found = set()
+    for page in (DOCS / "api").glob("*.md"):
+        found |= set(re.findall(r"^::: ([\w.]+)$", page.read_text(encoding="utf-8"), re.M))
+    return found
+
+
+def test_every_public_name_has_an_entry_and_none_is_private() -> None:
+    entries = _entries()
+    for name in robolethe.__all__:
+        obj = getattr(robolethe, name)
+        module = obj.__module__
+        if module == "robolethe.server.client":  # connect, re-exported by the package
+            assert f"robolethe.server.client.{name}" in entries, name
+        elif name == "open_ltm":
+            assert "robolethe.open_ltm" in entries
+        else:
+            assert f"{module}.{obj.__qualname__}" in entries, name
+    for must in ("robolethe.sleep.sleep", "robolethe.server.client.RemoteMemory",
+                 "robolethe.fleet.store.FleetStore", "robolethe.fleet.query.FleetTimeline",
+                 "robolethe.extras"):
+        assert must in entries, must
+    assert not [e for e in entries if any(part.startswith("_") for part in e.split("."))]
+
+
+def test_the_recorder_page_says_it_is_not_there_yet() -> None:
+    text = (DOCS / "api" / "recorder.md").read_text(encoding="utf-8")
+    assert "does not exist yet" in text and "::: " not in text
+    assert not (Path(robolethe.__file__).parent / "ros").exists()
+
+
+def test_every_page_is_in_the_nav() -> None:
+    config = (DOCS.parent / "mkdocs.yml").read_text(encoding="utf-8")
+    pages = {str(p.relative_to(DOCS)) for p in DOCS.rglob("*.md")}
+    assert pages == set(re.findall(r":\s+([\w/]+\.md)$", config, re.M))
