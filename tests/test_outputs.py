@@ -111,6 +111,7 @@ WRITERS: dict[tuple[str, ...], list[str]] = {
     ("experiment",): ["experiment", "{in}", "--encoder", "{out}"],
     ("evaluate",): ["evaluate", "{in}", "--policy", "none", "-o", "{out}"],
     ("demo",): ["demo", "--policy", "{in}", "-o", "{out}"],
+    ("recover",): ["recover", "{in}", "-o", "{out}", "--overwrite"],
 }
 
 #: Writing commands whose inputs are not files on this machine (they have no output that

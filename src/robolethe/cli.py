@@ -23,10 +23,13 @@ class RoboletheGroup(click.Group):
 
     def make_context(self, info_name: str | None, args: list[str],
                      parent: click.Context | None = None, **extra: Any) -> click.Context:
+        given = list(args)
         try:
-            return super().make_context(info_name, args, parent, **extra)
+            ctx = super().make_context(info_name, args, parent, **extra)
         except click.UsageError as err:
             raise _one_line(err) from None
+        ctx.meta[_ARGV_KEY] = given
+        return ctx
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
@@ -52,6 +55,9 @@ class RoboletheGroup(click.Group):
             fail(f"{where}SQLite: {describe_error(err)} (the file may be damaged: "
                  f"robolethe check {files[0] if files else 'FILE'})")
 
+
+#: Where the group keeps the command line it was given (in ``ctx.meta``).
+_ARGV_KEY = "robolethe.argv"
 
 _NO_ARGS_IS_HELP: type[Exception] | tuple[()] = getattr(click.exceptions, "NoArgsIsHelpError", ())
 
@@ -90,7 +96,7 @@ def _one_line(err: click.UsageError) -> click.UsageError:
 
 def _named_files(ctx: click.Context) -> list[str]:
     """The existing files among a command line's arguments (for an error that lost them)."""
-    args = [*getattr(ctx, "protected_args", []), *ctx.args]
+    args = ctx.meta.get(_ARGV_KEY, [])
     return [a for a in args if isinstance(a, str) and not a.startswith("-")
             and os.path.isfile(a)]
 

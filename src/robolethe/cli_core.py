@@ -1,4 +1,4 @@
-"""Core CLI commands: info, query, policy, ledger, sleep, check, demo, tune.
+"""Core CLI commands: info, query, policy, ledger, sleep, check, recover, demo, tune.
 
 Each command imports the parts of the library it drives, so that building ``robolethe
 --help`` needs none of them (nor NumPy).
@@ -712,6 +712,10 @@ def _print_sleep(ltm: str, report: Any) -> None:
 def check_cmd(ltm: str, deep: bool, as_json: bool) -> None:
     """Check an LTM's integrity and consistency; changes nothing.
 
+    A damaged file (SQLite finds pages malformed, or stored values do not read back) is
+    reported with what is still readable of it, per entity, and the command that copies
+    that into a new LTM (`robolethe recover LTM -o NEW`).
+
     Exit code 0: healthy; 1: problems found (listed); 2: not an LTM or cannot be opened.
     """
     from robolethe.store.check import check_ltm
@@ -725,11 +729,64 @@ def check_cmd(ltm: str, deep: bool, as_json: bool) -> None:
     else:
         for item in report.checked:
             click.echo(f"checked: {item}")
-        click.echo(", ".join(f"{k} {v}" for k, v in report.stats.items()))
+        if report.stats:
+            click.echo(", ".join(f"{k} {v}" for k, v in report.stats.items()))
         for problem in report.problems:
             click.echo(f"PROBLEM: {problem}")
-        click.echo(f"{ltm}: {'healthy' if report.ok else f'{len(report.problems)} problem(s)'}")
+        for line in report.readable:
+            click.echo(f"readable: {line}")
+        if report.salvage:
+            click.echo(f"to salvage it: {report.salvage}")
+        click.echo(f"{ltm}: {'healthy' if report.ok else f'{len(report.problems)} problem(s)'}"
+                   + (" (damaged)" if report.damaged else ""))
     sys.exit(0 if report.ok else 1)
+
+
+@click.command("recover")
+@click.argument("damaged", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=OutputPath(dir_okay=False, suffix_room=8),
+              help="The new LTM to write (never DAMAGED itself).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing OUTPUT.")
+@click.option("--json", "as_json", is_flag=True, help="Print what was recovered as JSON.")
+def recover_cmd(damaged: str, output: str, overwrite: bool, as_json: bool) -> None:
+    """Copy what is still readable of a damaged LTM into a new, healthy LTM.
+
+    Reads DAMAGED table by table around its damaged pages (as `ros2 bag reindex` and
+    SQLite's .recover salvage what they can) and copies every snapshot that is whole (each
+    field's blob decodes; a field kept only as a latent with its encoder), the entity
+    contracts and counters, the ledger (hot rows and every packed chunk that decodes),
+    encoders, latents, uses, sleep marks and metadata, unchanged, into OUTPUT. Lost
+    snapshots count as forgotten offline, so OUTPUT passes `robolethe check`. DAMAGED is only
+    read; OUTPUT appears only when it is complete. Prints per entity what was recovered and
+    lost.
+
+    Exit status 0: OUTPUT written and healthy; 1: written, but check finds problems in it
+    (listed); 2: nothing written (DAMAGED is not an LTM, nothing of it is readable, or
+    OUTPUT cannot be written).
+
+    Example:
+      robolethe check robot.ltm || robolethe recover robot.ltm -o saved.ltm
+    """
+    from robolethe.store.recover import recover_ltm
+
+    try:
+        salvage = recover_ltm(damaged, output, overwrite=overwrite)
+    except RoboletheError as err:
+        fail(err)
+    if as_json:
+        click.echo(json.dumps(salvage.to_json(), indent=2))
+    else:
+        lost = salvage.lost_snapshots
+        click.echo(f"recovered {damaged} -> {output}: {salvage.snapshots} snapshots"
+                   + (f" ({lost} lost)" if lost else "")
+                   + f", {salvage.ledger_rows} ledger decisions")
+        for line in salvage.lines(verb="recovered"):
+            click.echo(f"  {line}")
+        for problem in salvage.output_problems:
+            click.echo(f"PROBLEM: {problem}")
+        click.echo(f"{output}: " + ("healthy" if not salvage.output_problems else
+                                    f"{len(salvage.output_problems)} problem(s) remain"))
+    sys.exit(1 if salvage.output_problems else 0)
 
 
 @click.command("tune")
@@ -810,5 +867,5 @@ def tune_cmd(recordings: tuple[str, ...], budget: str, output: str, name: str, n
                f"wrote {output}")
 
 
-COMMANDS = [info_cmd, query_cmd, policy_group, ledger_cmd, sleep_cmd, check_cmd, demo_cmd,
-            tune_cmd]
+COMMANDS = [info_cmd, query_cmd, policy_group, ledger_cmd, sleep_cmd, check_cmd, recover_cmd,
+            demo_cmd, tune_cmd]

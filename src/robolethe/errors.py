@@ -31,6 +31,23 @@ class NotAnLTMError(StoreError):
     """A file is not a robolethe long-term memory."""
 
 
+class DamagedLTMError(StoreError):
+    """An LTM file is damaged: SQLite finds it malformed, or a stored row or value cannot be
+    read back. The message names the file and how to see what is left of it (``robolethe
+    check FILE``) and to salvage that (``robolethe recover FILE -o NEW``).
+
+    Attributes:
+        path: the damaged file (``None`` where the raiser could not tell).
+        detail: what failed, without the file's name and the advice.
+    """
+
+    def __init__(self, message: str, *, path: str | None = None,
+                 detail: str | None = None) -> None:
+        super().__init__(message)
+        self.path = path
+        self.detail = message if detail is None else detail
+
+
 class UnknownEntityError(RoboletheError, KeyError):
     """A query names an entity the memory does not hold."""
 

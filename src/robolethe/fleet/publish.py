@@ -42,7 +42,7 @@ from robolethe.fleet.store import (
     snapshot_key,
 )
 from robolethe.ids import MemoryID
-from robolethe.store import codec
+from robolethe.store import codec, damage
 from robolethe.store.reader import SQLiteReader, open_ltm
 
 __all__ = ["PublishReport", "find_pose_entity", "publish"]
@@ -125,7 +125,7 @@ def publish(ltm: str | os.PathLike[str], store: FleetStore, robot: str, *,
     if batch_bytes < 1:
         raise FleetError(f"batch_bytes must be positive, got {batch_bytes}")
     report = PublishReport(robot, str(ltm), store.uri)
-    with open_ltm(ltm) as reader:
+    with open_ltm(ltm) as reader, damage.naming(ltm):
         pose_id = _pose_entity(reader, pose_entity)
         tick = time.perf_counter()
         held, twice = _held(store, robot)

@@ -21,6 +21,7 @@ Checks, cheapest first:
 
 from __future__ import annotations
 
+import shlex
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,17 +29,33 @@ from typing import Any
 
 import numpy as np
 
-from robolethe.errors import RoboletheError, StoreError
-from robolethe.store import codec, ledger_pack
+from robolethe.errors import DamagedLTMError, NotAnLTMError, RoboletheError, StoreError
+from robolethe.store import codec, damage, ledger_pack
 from robolethe.store.reader import SQLiteReader
 
 
 @dataclass
 class CheckReport:
+    """What :func:`check_ltm` found.
+
+    Attributes:
+        problems: one line per problem (none: healthy).
+        checked: the checks that ran, in order.
+        stats: counts (entities, snapshots, ledger rows, …).
+        damaged: the file's bytes are damaged (SQLite finds it malformed, or a stored value
+            does not read back), as opposed to an inconsistency between intact rows.
+        readable: for a damaged file, what is still readable of it (per entity, the ledger,
+            unreadable rowid ranges: :func:`~robolethe.store.recover.survey`).
+        salvage: for a damaged file, the command that copies what is readable into a new LTM.
+    """
+
     path: Path
     problems: list[str] = field(default_factory=list)
     checked: list[str] = field(default_factory=list)
     stats: dict[str, Any] = field(default_factory=dict)
+    damaged: bool = False
+    readable: list[str] = field(default_factory=list)
+    salvage: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -46,28 +63,65 @@ class CheckReport:
 
     def to_json(self) -> dict[str, Any]:
         return {"path": str(self.path), "ok": self.ok, "problems": self.problems,
-                "checked": self.checked, "stats": self.stats}
+                "checked": self.checked, "stats": self.stats, "damaged": self.damaged,
+                "readable": self.readable, "salvage": self.salvage}
 
 
 def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckReport:
     """Check an LTM; never modifies it (except as every reader does: a rollback journal that
     a killed rewrite left is rolled back first, :func:`~robolethe.store.lock.recover_journal`).
 
+    A damaged file is a report, not an error: its problems say what failed, ``damaged`` is
+    set, ``readable`` says what is left (read around the damage as ``robolethe recover``
+    would copy it) and ``salvage`` the command that copies it.
+
     Args:
         deep: also decode every stored blob.
         limit: report at most this many problems of one kind.
 
     Raises:
-        NotAnLTMError / StoreError: the file cannot be opened as an LTM at all.
+        NotAnLTMError / StoreError: the file cannot be opened as an LTM at all (not an SQLite
+            file, another program's database, missing).
     """
     report = CheckReport(Path(path))
+    try:
+        _check(report, path, deep, limit)
+    except (sqlite3.DatabaseError, UnicodeDecodeError, StoreError) as err:
+        if isinstance(err, NotAnLTMError) or not damage.is_damage(err):
+            raise
+        detail = err.detail if isinstance(err, DamagedLTMError) else str(err)
+        report.problems.append(f"damaged: {detail}")
+        report.damaged = True
+    if report.damaged:
+        _survey(report, deep)
+    return report
+
+
+def _survey(report: CheckReport, deep: bool) -> None:
+    """Fill in what of a damaged file is still readable and how to salvage it."""
+    from robolethe.store.recover import survey
+
+    try:
+        found = survey(report.path, decode=deep)
+    except RoboletheError as err:
+        detail = err.detail if isinstance(err, DamagedLTMError) else str(err)
+        report.readable = [f"nothing: {detail}"]
+        return
+    report.checked.append("what is still readable")
+    report.readable = found.lines()
+    name = shlex.quote(str(report.path))
+    report.salvage = f"robolethe recover {name} -o NEW.ltm"
+
+
+def _check(report: CheckReport, path: str | Path, deep: bool, limit: int) -> None:
     with SQLiteReader(path) as store:
         conn = store._conn()
         bad = store.integrity_check()
         report.checked.append("sqlite integrity")
         if bad:
             report.problems += [f"sqlite: {b}" for b in bad[:limit]]
-            return report  # the rest would read a damaged file
+            report.damaged = True
+            return  # the rest would read a damaged file
 
         def rows(sql: str, *params: Any) -> list[tuple[Any, ...]]:
             return conn.execute(sql, params).fetchall()
@@ -155,6 +209,7 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
                             raise RoboletheError(f"shape {shape} != {schema[fname].shape}")
                     except (RoboletheError, KeyError, ValueError, sqlite3.Error, Exception) as err:  # noqa: BLE001
                         report.problems.append(f"{name}@{t} field {fname!r}: {err}")
+                        report.damaged = True
             report.stats["blobs_decoded"] = n
             report.checked.append("every blob decodes")
             for enc in store.encoders():
@@ -164,7 +219,6 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
                     except RoboletheError as err:
                         report.problems.append(f"encoder {enc.hash[:12]}: {err}")
             report.checked.append("shared encoder files are there")
-    return report
 
 
 def _ledger_union(conn: Any, names: dict[int, str], report: CheckReport, limit: int) -> None:

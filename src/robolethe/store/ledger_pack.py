@@ -41,7 +41,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from robolethe.errors import StoreError
+from robolethe.errors import DamagedLTMError, StoreError
+from robolethe.store import damage
 from robolethe.store.columns import int_columns
 
 #: Rows per chunk: larger chunks compress a little better, and reading one snapshot's
@@ -59,8 +60,9 @@ Bools = NDArray[np.bool_]
 _INT_TYPES = ("u1", "i1", "u2", "i2", "u4", "i4", "i8")
 
 
-class LedgerChunkError(StoreError):
-    """A packed ledger chunk cannot be decoded (the file is damaged)."""
+class LedgerChunkError(DamagedLTMError):
+    """A packed ledger chunk cannot be decoded (the file is damaged; the readers raise it
+    as a :class:`DamagedLTMError` naming the file)."""
 
 
 @dataclass
@@ -417,7 +419,7 @@ def _hot(conn: sqlite3.Connection, where: str, params: tuple[Any, ...], values: 
         conn, f"SELECT rowid AS r, entity, t, {case} END AS m, kept FROM main.ledger {where}",
         ("r", "entity", "t", "m", "kept"), (*names, *params), null_as=-1)
     if code.size and code.min() < 0:  # a mechanism that is not text (a damaged row)
-        raise StoreError("a ledger row's mechanism is not text")
+        raise DamagedLTMError("a ledger row's mechanism is not text")
     out = LedgerColumns(rowid, entity, t, code.astype(np.intp), names, kept)
     if values:
         detail = "detail" if has_detail else "NULL"
@@ -505,7 +507,8 @@ def read_ledger(conn: sqlite3.Connection, entity: int | None = None, t: int | No
         values: also read score, threshold and detail (the viewer's timeline needs none).
 
     Raises:
-        LedgerChunkError: a chunk is damaged.
+        DamagedLTMError: the file is damaged (a chunk does not decode, SQLite finds a page
+            malformed), naming it.
         StoreError: the ledger cannot be read.
     """
     if t is not None and entity is None:
@@ -513,8 +516,15 @@ def read_ledger(conn: sqlite3.Connection, entity: int | None = None, t: int | No
     try:
         with one_read(conn):
             return _read(conn, entity, t, values)
-    except sqlite3.Error as err:
-        raise StoreError(f"cannot read the ledger: {err}") from err
+    except (sqlite3.Error, UnicodeDecodeError, DamagedLTMError) as err:
+        raise _error(conn, err) from err
+
+
+def _error(conn: sqlite3.Connection, err: BaseException) -> StoreError:
+    """A failed ledger read as the store's error: damage naming the file."""
+    if damage.is_damage(err):
+        return damage.damaged(damage.connection_path(conn), f"cannot read the ledger: {err}")
+    return StoreError(f"cannot read the ledger: {err}")
 
 
 def _read(conn: sqlite3.Connection, entity: int | None, t: int | None,
@@ -553,8 +563,8 @@ def newest(conn: sqlite3.Connection, entity: int, mechanism: str) -> LedgerColum
     try:
         with one_read(conn):
             best = _newest(conn, entity, mechanism)
-    except sqlite3.Error as err:
-        raise StoreError(f"cannot read the ledger: {err}") from err
+    except (sqlite3.Error, UnicodeDecodeError, DamagedLTMError) as err:
+        raise _error(conn, err) from err
     if not len(best):
         return best
     return best.take(np.array([int(np.argmax(best.rowid))]))

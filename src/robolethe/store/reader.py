@@ -16,18 +16,25 @@ import json
 import os
 import sqlite3
 import threading
+import zlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from robolethe.errors import InvalidIDError, NotAnLTMError, StoreError, UnknownEntityError
+from robolethe.errors import (
+    InvalidIDError,
+    NotAnLTMError,
+    StoreError,
+    UnknownEntityError,
+)
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.snapshot import FieldSpec, Snapshot
-from robolethe.store import codec, ledger_pack, schema
+from robolethe.store import codec, damage, ledger_pack, schema
 from robolethe.store.base import Decoder, DecoderFactory, EncoderRecord, EntityInfo, LedgerRow
 from robolethe.store.columns import int_columns
+from robolethe.store.damage import guarded
 from robolethe.store.lock import recover_journal
 from robolethe.timeline import nearest_of
 
@@ -43,8 +50,13 @@ class SQLiteReader:
         decoder: builds decoders for stored encoders, to recall images kept only as latents
             (without one, such a query raises :class:`StoreError`).
 
+    Every method that reads the file raises :class:`~robolethe.errors.DamagedLTMError`
+    (a :class:`StoreError`) naming the file when SQLite finds it malformed or a stored value
+    cannot be read back (:mod:`.damage`), instead of SQLite's own error.
+
     Raises:
         NotAnLTMError: the file is not a robolethe LTM (it is left untouched).
+        DamagedLTMError: the file is an LTM (or an SQLite file) too damaged to open.
         StoreError: the file is missing or cannot be opened.
     """
 
@@ -74,6 +86,7 @@ class SQLiteReader:
 
     # --- connections and format ----------------------------------------------------------
 
+    @guarded
     def _open_existing(self) -> None:
         if not self.path.exists():
             raise StoreError(f"{self.path}: no such LTM")
@@ -114,8 +127,10 @@ class SQLiteReader:
             version = conn.execute("SELECT value FROM meta WHERE key = 'version'").fetchone()
             present = {r[0] for r in conn.execute(
                 "SELECT name FROM sqlite_master WHERE type='table'")}
-        except sqlite3.DatabaseError as err:
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as err:
             self.close()
+            if damage.is_damage(err) and damage.has_sqlite_header(self.path):
+                raise damage.damaged(self.path, err) from err
             raise NotAnLTMError(f"{self.path} is not a robolethe LTM ({err})") from err
         if row is None or row[0] != schema.FORMAT:
             self.close()
@@ -126,8 +141,8 @@ class SQLiteReader:
             number = None
         if number is None:
             self.close()
-            raise NotAnLTMError(f"{self.path}: the LTM's format version is damaged "
-                                f"({version and version[0]!r})")
+            raise damage.damaged(self.path, "its format version is unreadable: "
+                                 f"{version and version[0]!r}")
         if number > schema.VERSION:
             self.close()
             raise NotAnLTMError(f"{self.path}: LTM format version {number} is newer than this "
@@ -140,6 +155,8 @@ class SQLiteReader:
                 self._compat(conn)
             except sqlite3.Error as err:
                 self.close()
+                if damage.is_damage(err):
+                    raise damage.damaged(self.path, err) from err
                 raise StoreError(f"{self.path}: cannot read format version {number}: "
                                  f"{err}") from err
 
@@ -153,15 +170,18 @@ class SQLiteReader:
     def _load_entities(self, conn: sqlite3.Connection) -> None:
         try:
             rows = conn.execute("SELECT id, name, schema FROM entities").fetchall()
-        except sqlite3.Error as err:
+        except (sqlite3.Error, UnicodeDecodeError) as err:
+            if damage.is_damage(err):
+                raise damage.damaged(self.path, f"the entity table cannot be read: {err}"
+                                     ) from err
             raise StoreError(f"{self.path}: cannot read the entity table: {err}") from err
         for row_id, name, text in rows:
             try:
                 eid = MemoryID.parse(name)
                 fields = {k: FieldSpec.from_json(v) for k, v in json.loads(text).items()}
             except (InvalidIDError, ValueError, TypeError, KeyError, AttributeError) as err:
-                raise StoreError(f"{self.path} is damaged: entity row {row_id} ({name!r}) has "
-                                 f"an unreadable name or schema: {err}") from err
+                raise damage.damaged(self.path, f"entity row {row_id} ({name!r}) has an "
+                                     f"unreadable name or schema: {err}") from err
             self._entity_rows[eid] = int(row_id)
             self._schemas[eid] = fields
 
@@ -188,6 +208,7 @@ class SQLiteReader:
 
     # --- entities ------------------------------------------------------------------------
 
+    @guarded
     def entities(self) -> list[MemoryID]:
         """Every entity the LTM knows, in ID order."""
         self._refresh_entities()
@@ -199,6 +220,7 @@ class SQLiteReader:
         if self._readonly:
             self._load_entities(self._conn())
 
+    @guarded
     def schema(self, entity: IDLike) -> dict[str, FieldSpec]:
         """The entity's fields and their fixed types (empty if unknown)."""
         eid = entity_id(entity)
@@ -206,12 +228,14 @@ class SQLiteReader:
             self._refresh_entities()
         return dict(self._schemas.get(eid, {}))
 
+    @guarded
     def has_entity(self, entity: IDLike) -> bool:
         eid = entity_id(entity)
         if eid not in self._entity_rows:
             self._refresh_entities()
         return eid in self._entity_rows
 
+    @guarded
     def _row(self, eid: MemoryID) -> int:
         row = self._entity_rows.get(eid)
         if row is None:
@@ -223,12 +247,14 @@ class SQLiteReader:
 
     # --- offline-pass records (read side) ------------------------------------------------
 
+    @guarded
     def encoders(self) -> list[EncoderRecord]:
         """The stored encoders, oldest first (without their weights)."""
         rows = self._conn().execute("SELECT id, hash, kind, config, source FROM encoders "
                                     "ORDER BY id")
         return [EncoderRecord(int(i), h, k, json.loads(c), src) for i, h, k, c, src in rows]
 
+    @guarded
     def encoder_weights(self, encoder_id: int) -> bytes:
         """The serialised weights of a stored encoder (read from its shared model file if
         the LTM only references it, and verified against the SHA-256 recorded then).
@@ -257,6 +283,7 @@ class SQLiteReader:
                              "changed)")
         return data
 
+    @guarded
     def latents(self, entity: IDLike) -> tuple[np.ndarray, np.ndarray, int | None]:
         """``(times, vectors, encoder id)`` of the entity's encoded snapshots, ascending;
         vectors as float32 whatever their stored dtype."""
@@ -270,12 +297,14 @@ class SQLiteReader:
         vecs = np.stack([codec.unpack_latent(r[1], r[3], r[4]) for r in rows])
         return times, vecs, int(rows[-1][2])
 
+    @guarded
     def sleep_marks(self, entity: IDLike) -> dict[str, int]:
         """Per offline step, the newest time already judged for this entity."""
         rows = self._conn().execute("SELECT step, judged_until FROM sleep_state WHERE entity = ?",
                                     (self._row(entity_id(entity)),))
         return {str(step): int(t) for step, t in rows}
 
+    @guarded
     def uses(self, entity: IDLike) -> dict[int, list[int]]:
         """Snapshot time → times it was recalled (ns)."""
         out: dict[int, list[int]] = {}
@@ -284,6 +313,7 @@ class SQLiteReader:
             out.setdefault(t, []).append(u)
         return out
 
+    @guarded
     def data_arrays(self, entity: IDLike, field: str,
                     times: Sequence[int] | None = None) -> Iterator[tuple[int, Any]]:
         """``(time, stored value)`` of one field, ascending, without building whole snapshots
@@ -295,7 +325,7 @@ class SQLiteReader:
         wanted = None if times is None else {int(t) for t in times}
         for t, c, data in self._conn().execute(sql, (self._row(eid), field)):
             if wanted is None or t in wanted:
-                yield t, codec.decode(spec, c, data)
+                yield t, self._decode(eid, t, {field: spec}, field, c, data)
 
     # --- queries (the Timeline) ----------------------------------------------------------
 
@@ -311,6 +341,7 @@ class SQLiteReader:
             return [Snapshot(eid, t, None) for _, t in rows]
         fields = self._schemas[eid]
         data: dict[int, dict[str, Any]] = {sid: {} for sid, _ in rows}
+        times = dict(rows)
         tiers: dict[int, dict[str, str]] = {}
         ids = [sid for sid, _ in rows]
         for start in range(0, len(ids), 500):
@@ -319,7 +350,7 @@ class SQLiteReader:
             for sid, name, c, blob in conn.execute(
                     f"SELECT snapshot, field, codec, data FROM blobs WHERE snapshot IN ({marks})",
                     chunk):
-                data[sid][name] = codec.decode(fields[name], c, blob)
+                data[sid][name] = self._decode(eid, times[sid], fields, name, c, blob)
                 if codec.tier_of(c) != "raw":
                     tiers.setdefault(sid, {})[name] = codec.tier_of(c)
         rebuilt = self._reconstruct(conn, eid, fields, data)
@@ -327,6 +358,18 @@ class SQLiteReader:
             tiers.setdefault(sid, {}).update(dict.fromkeys(names, "latent"))
         return [Snapshot(eid, t, data[sid], rebuilt.get(sid, frozenset()),
                          tiers=tiers.get(sid, {})) for sid, t in rows]
+
+    def _decode(self, eid: MemoryID, time_ns: int, fields: dict[str, FieldSpec], name: str,
+                c: str, value: Any) -> Any:
+        """One stored field decoded; a value that cannot be is damage of the file."""
+        spec = fields.get(name)
+        if spec is None:
+            raise damage.damaged(self.path, f"{eid}@{time_ns} holds a field {name!r} that its "
+                                 "entity does not have")
+        try:
+            return codec.decode(spec, c, value)
+        except (StoreError, ValueError, TypeError, zlib.error) as err:
+            raise damage.damaged(self.path, f"{eid}@{time_ns} field {name!r}: {err}") from err
 
     def _reconstruct(self, conn: sqlite3.Connection, eid: MemoryID,
                      fields: dict[str, FieldSpec],
@@ -342,8 +385,12 @@ class SQLiteReader:
         by_encoder: dict[tuple[int, str], list[tuple[int, np.ndarray]]] = {}
         for sid, name, enc, vec, dtype, scale in rows:
             if name not in data[sid]:
-                by_encoder.setdefault((enc, name), []).append(
-                    (sid, codec.unpack_latent(vec, dtype, scale)))
+                try:
+                    vector = codec.unpack_latent(vec, dtype, scale)
+                except (StoreError, ValueError, TypeError) as err:
+                    raise damage.damaged(self.path, f"the latent of {eid} snapshot row {sid} "
+                                         f"cannot be read: {err}") from err
+                by_encoder.setdefault((enc, name), []).append((sid, vector))
         for (enc, name), items in by_encoder.items():
             spec = fields[name]
             images = self._decoder(eid, enc).decode(np.stack([v for _, v in items]),
@@ -368,12 +415,13 @@ class SQLiteReader:
                              "and Memory pass one)")
         record = next((e for e in self.encoders() if e.id == encoder_id), None)
         if record is None:
-            raise StoreError(f"{self.path} is damaged: latents of {eid} name encoder "
-                             f"{encoder_id}, which is not stored")
+            raise damage.damaged(self.path, f"latents of {eid} name encoder {encoder_id}, "
+                                 "which is not stored")
         decoder = self._decoder_factory(record.kind, self.encoder_weights(encoder_id))
         self._decoders[encoder_id] = decoder
         return decoder
 
+    @guarded
     def count(self, entity: IDLike) -> int:
         """How many snapshots of the entity are stored."""
         row = self._row(entity_id(entity))
@@ -381,12 +429,14 @@ class SQLiteReader:
                                       (row,)).fetchone()[0]
         return n
 
+    @guarded
     def times(self, entity: IDLike) -> np.ndarray:
         """Every stored time of the entity, ascending, as int64 ns."""
         row = self._row(entity_id(entity))
         cur = self._conn().execute("SELECT t FROM snapshots WHERE entity = ? ORDER BY t", (row,))
         return np.fromiter((t for (t,) in cur), dtype=np.int64)
 
+    @guarded
     def sizes(self, entity: IDLike) -> tuple[np.ndarray, np.ndarray]:
         """``(times, stored bytes)`` of every stored snapshot of the entity, ascending (int64)."""
         row = self._row(entity_id(entity))
@@ -394,6 +444,7 @@ class SQLiteReader:
                                 ("t", "nbytes"), (row,))
         return t, nbytes
 
+    @guarded
     def latent_times(self, entity: IDLike) -> np.ndarray:
         """Times of the entity's snapshots that have a latent vector, ascending (int64), without
         reading the vectors."""
@@ -402,36 +453,43 @@ class SQLiteReader:
                            (self._row(entity_id(entity)),))
         return np.unique(t)
 
+    @guarded
     def latest(self, entity: IDLike, with_data: bool = True) -> Snapshot | None:
         """The newest stored snapshot, or ``None``."""
         got = self._snapshots(entity_id(entity), "", (), "DESC", 1, with_data)
         return got[0] if got else None
 
+    @guarded
     def at_or_before(self, entity: IDLike, time_ns: int, with_data: bool = True) -> Snapshot | None:
         """The newest stored snapshot at or before ``time_ns``."""
         got = self._snapshots(entity_id(entity), "AND t <= ?", (time_ns,), "DESC", 1, with_data)
         return got[0] if got else None
 
+    @guarded
     def at_or_after(self, entity: IDLike, time_ns: int, with_data: bool = True) -> Snapshot | None:
         """The oldest stored snapshot at or after ``time_ns``."""
         got = self._snapshots(entity_id(entity), "AND t >= ?", (time_ns,), "ASC", 1, with_data)
         return got[0] if got else None
 
+    @guarded
     def nearest(self, entity: IDLike, time_ns: int, with_data: bool = True) -> Snapshot | None:
         """The stored snapshot closest in time to ``time_ns`` (the earlier one on a tie)."""
         return nearest_of(self, entity, time_ns, with_data)
 
+    @guarded
     def range(self, entity: IDLike, start_ns: int, end_ns: int,
               with_data: bool = True) -> list[Snapshot]:
         """Snapshots with ``start_ns <= t <= end_ns``, ascending."""
         return self._snapshots(entity_id(entity), "AND t >= ? AND t <= ?", (start_ns, end_ns),
                                "ASC", None, with_data)
 
+    @guarded
     def iter_backward(self, entity: IDLike, with_data: bool = True,
                       before_ns: int | None = None, page: int = 32) -> Iterator[Snapshot]:
         """Lazily yield snapshots newest first (only those older than ``before_ns`` if given)."""
         yield from self._iter(entity_id(entity), with_data, before_ns, page, "DESC", "<")
 
+    @guarded
     def iter_forward(self, entity: IDLike, with_data: bool = True,
                      after_ns: int | None = None, page: int = 64) -> Iterator[Snapshot]:
         """Lazily yield snapshots oldest first (only those newer than ``after_ns`` if given)."""
@@ -451,6 +509,7 @@ class SQLiteReader:
                 return
             cursor = got[-1].time_ns
 
+    @guarded
     def newest_times(self) -> dict[MemoryID, int]:
         """The newest stored time per entity."""
         self._refresh_entities()
@@ -460,6 +519,7 @@ class SQLiteReader:
 
     # --- statistics and the ledger -------------------------------------------------------
 
+    @guarded
     def info(self, entity: IDLike) -> EntityInfo:
         """Counters, sizes and time span of one entity."""
         eid = entity_id(entity)
@@ -502,12 +562,14 @@ class SQLiteReader:
             field_tiers.setdefault(name, {})["latent"] = int(n)
         return per_tier, field_tiers, codecs
 
+    @guarded
     def field_codecs(self, entity: IDLike, field: str) -> list[tuple[int, str]]:
         """``(time, codec)`` of one field wherever it has a blob, ascending (no data read)."""
         return [(int(t), str(c)) for t, c in self._conn().execute(
             "SELECT s.t, b.codec FROM snapshots s JOIN blobs b ON b.snapshot = s.id WHERE "
             "s.entity = ? AND b.field = ? ORDER BY s.t", (self._row(entity_id(entity)), field))]
 
+    @guarded
     def stored_blobs(self, entity: IDLike, field: str, times: Sequence[int]
                      ) -> list[tuple[int, str, bytes]]:
         """``(time, codec, bytes)`` of one field at the given stored times that have a blob,
@@ -524,6 +586,7 @@ class SQLiteReader:
                 (row, field, *chunk)) if isinstance(d, bytes)]
         return out
 
+    @guarded
     def stored_blob(self, entity: IDLike, time_ns: int, field: str) -> tuple[str, bytes] | None:
         """``(codec, bytes)`` of one stored field as it lies in the file (``None``: no blob,
         e.g. kept only as a latent). Export writes compressed images from these unchanged."""
@@ -535,6 +598,7 @@ class SQLiteReader:
             return None
         return str(row[0]), bytes(row[1])
 
+    @guarded
     def ledger(self, entity: IDLike | None = None, time_ns: int | None = None
                ) -> Iterator[LedgerRow]:
         """Ledger rows in (entity, time) order, for one entity or all (packed and hot rows
@@ -567,6 +631,7 @@ class SQLiteReader:
         return self._conn().execute("SELECT 1 FROM main.sqlite_master WHERE type = 'table' "
                                     "AND name = 'ledger_packed'").fetchone() is not None
 
+    @guarded
     def ledger_columns(self, entity: IDLike | None = None, values: bool = True
                        ) -> ledger_pack.LedgerColumns:
         """The ledger (of one entity, or all) as NumPy columns in the order it was written.
@@ -582,11 +647,13 @@ class SQLiteReader:
         row = None if entity is None else self._row(entity_id(entity))
         return ledger_pack.read_ledger(self._conn(), row, values=values)
 
+    @guarded
     def ledger_at(self, entity: IDLike, time_ns: int) -> ledger_pack.LedgerColumns:
         """The ledger rows about one snapshot, in the order written."""
         return ledger_pack.read_ledger(self._conn(), self._row(entity_id(entity)),
                                        int(time_ns))
 
+    @guarded
     def newest_decision(self, entity: IDLike, mechanism: str) -> LedgerRow | None:
         """The entity's newest ledger row of ``mechanism`` (the latest snapshot time; of its
         rows the last written), without reading the whole ledger; ``None``: there is none."""
@@ -606,8 +673,14 @@ class SQLiteReader:
         return total
 
     def integrity_check(self) -> list[str]:
-        """SQLite's own integrity check; an empty list means healthy."""
-        rows = [str(r[0]) for r in self._conn().execute("PRAGMA integrity_check")]
+        """SQLite's own integrity check; an empty list means healthy (a file too damaged for
+        the check to run gives one line saying why)."""
+        try:
+            rows = [str(r[0]) for r in self._conn().execute("PRAGMA integrity_check")]
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as err:
+            if not damage.is_damage(err):
+                raise
+            return [f"the integrity check stops: {err}"]
         return [] if rows == ["ok"] else rows
 
 

@@ -34,7 +34,7 @@ import numpy as np
 from robolethe.errors import NotAnLTMError, SnapshotError, StoreError
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.snapshot import FieldSpec, spec_of
-from robolethe.store import codec, ledger_pack, schema
+from robolethe.store import codec, damage, ledger_pack, schema
 from robolethe.store.base import DecoderFactory, LedgerRow, PendingWrite
 from robolethe.store.lock import JOURNAL_SUFFIX, WriterLock, recover_journal
 from robolethe.store.reader import SOURCE_SHA256, SQLiteReader
@@ -204,6 +204,7 @@ class SQLiteWriter(SQLiteReader):
                          (text, self._entity_rows[eid]))
         return self._entity_rows[eid]
 
+    @damage.guarded
     def register(self, entity: IDLike) -> None:
         """Make an entity known before it has stored snapshots (its schema stays empty)."""
         eid = entity_id(entity)
@@ -215,6 +216,7 @@ class SQLiteWriter(SQLiteReader):
 
     # --- writing -------------------------------------------------------------------------
 
+    @damage.guarded
     def write(self, snapshots: Sequence[PendingWrite] = (),
               ledger: Iterable[LedgerRow] = (),
               offered: dict[MemoryID, tuple[int, int, int]] | None = None,
@@ -345,6 +347,7 @@ class SQLiteWriter(SQLiteReader):
 
     # --- offline forgetting --------------------------------------------------------------
 
+    @damage.guarded
     def delete(self, entity: IDLike, times: Iterable[int],
                ledger: Iterable[LedgerRow] = (), sleep_mark: tuple[str, int] | None = None) -> int:
         """Forget snapshots for good, with their ledger rows, in one transaction.
@@ -387,6 +390,7 @@ class SQLiteWriter(SQLiteReader):
                 raise StoreError(f"{self.path}: delete failed, nothing deleted: {err}") from err
         return n
 
+    @damage.guarded
     def reclaim(self) -> None:
         """Give the space of deleted data back to the file system (the file shrinks).
 
@@ -453,6 +457,7 @@ class SQLiteWriter(SQLiteReader):
                 conn.execute(f"PRAGMA max_page_count = {max(1, self._max_bytes // now)}")
         return True
 
+    @damage.guarded
     def pack_ledger(self, chunk_rows: int = ledger_pack.CHUNK_ROWS, keep_hot: int = 0
                     ) -> PackReport:
         """Pack hot ledger rows into compressed chunks (:mod:`.ledger_pack`), in one transaction.
@@ -561,6 +566,7 @@ class SQLiteWriter(SQLiteReader):
             report.chunks += 1
             report.packed_bytes += len(data)
 
+    @damage.guarded
     def checkpoint(self) -> None:
         """Move the write-ahead log into the main file and empty it."""
         with self._write_lock:
@@ -569,6 +575,7 @@ class SQLiteWriter(SQLiteReader):
             except sqlite3.Error as err:
                 raise StoreError(f"{self.path}: checkpoint failed: {err}") from err
 
+    @damage.guarded
     def add_encoder(self, kind: str, content_hash: str, config: dict[str, Any],
                     weights: bytes, source: str | os.PathLike[str] | None = None) -> int:
         """Store a trained encoder once (deduplicated by content hash); returns its id.
@@ -604,6 +611,7 @@ class SQLiteWriter(SQLiteReader):
             assert cur.lastrowid is not None
             return int(cur.lastrowid)
 
+    @damage.guarded
     def write_latents(self, entity: IDLike, field: str, encoder_id: int,
                       times: Sequence[int], vectors: np.ndarray, dtype: str = "float32") -> None:
         """Store (or replace) latent vectors of stored snapshots, in one transaction.
@@ -623,6 +631,7 @@ class SQLiteWriter(SQLiteReader):
                               for t, (vec, scale) in zip(times, packed, strict=True)])
             self._update_nbytes(conn, row)
 
+    @damage.guarded
     def demote(self, entity: IDLike, field: str,
                blobs: Sequence[tuple[int, tuple[str, bytes] | None]],
                ledger: Iterable[LedgerRow] = ()) -> int:
@@ -676,6 +685,7 @@ class SQLiteWriter(SQLiteReader):
                 raise StoreError(f"{self.path}: demotion failed, nothing changed: {err}") from err
         return n
 
+    @damage.guarded
     def drop_raw(self, entity: IDLike, field: str) -> int:
         """Delete the raw data of ``field`` wherever a latent of it is stored (keep_raw off).
 
@@ -703,6 +713,7 @@ class SQLiteWriter(SQLiteReader):
             "WHERE blobs.snapshot = snapshots.id), 0) + coalesce((SELECT length(vec) FROM "
             "latents WHERE latents.snapshot = snapshots.id), 0) WHERE entity = ?", (row,))
 
+    @damage.guarded
     def set_sleep_mark(self, entity: IDLike, step: str, judged_until: int) -> None:
         """Record that ``step`` has judged the entity up to ``judged_until`` (ns)."""
         conn = self._conn()
@@ -710,6 +721,7 @@ class SQLiteWriter(SQLiteReader):
             conn.execute("INSERT OR REPLACE INTO sleep_state VALUES (?, ?, ?)",
                          (self._row(entity_id(entity)), step, int(judged_until)))
 
+    @damage.guarded
     def record_uses(self, uses: Iterable[tuple[MemoryID, int, int]]) -> None:
         """Record recalls ``(entity, snapshot time, time of use)``, all in ns."""
         rows = [(self._row(e), t, u) for e, t, u in uses]
@@ -870,7 +882,9 @@ def _fold_wal(path: Path) -> None:
     try:
         try:
             row = conn.execute("SELECT value FROM meta WHERE key = 'format'").fetchone()
-        except sqlite3.DatabaseError as err:
+        except (sqlite3.DatabaseError, UnicodeDecodeError) as err:
+            if damage.is_damage(err) and damage.has_sqlite_header(path):
+                raise damage.damaged(path, err) from err
             raise NotAnLTMError(f"{path} is not a robolethe LTM ({err})") from err
         if row is None or row[0] != schema.FORMAT:
             raise NotAnLTMError(f"{path} is an SQLite file but not a robolethe LTM")
@@ -879,6 +893,9 @@ def _fold_wal(path: Path) -> None:
             raise StoreError(f"{path}: its write-ahead log cannot be folded in: a reader "
                              "or writer is busy with it; try again")
     except sqlite3.Error as err:
+        if damage.is_damage(err):
+            raise damage.damaged(path, f"its write-ahead log cannot be folded in: {err}"
+                                 ) from err
         raise StoreError(f"{path}: cannot recover its write-ahead log: {err}") from err
     finally:
         conn.close()
