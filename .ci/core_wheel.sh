@@ -27,7 +27,12 @@ echo "core-check: building the wheel"
 wheel=$(ls "$work"/dist/robolethe-*.whl)
 echo "core-check: built $(basename "$wheel")"
 kernels=0
-if "$PYTHON" -m zipfile -l "$wheel" | grep -q 'robolethe/filters/_kernels'; then kernels=1; fi
+# (not `zipfile -l | grep -q`: grep stops reading at the first match, and with pipefail the
+# listing's broken pipe would count as no extension)
+if "$PYTHON" -c 'import sys, zipfile
+names = zipfile.ZipFile(sys.argv[1]).namelist()
+sys.exit(0 if any(n.startswith("robolethe/filters/_kernels") for n in names) else 1)' "$wheel"
+then kernels=1; fi
 echo "core-check: C extension in the wheel: $([ $kernels = 1 ] && echo yes || echo 'no (pure path)')"
 
 # A plain venv of the interpreter itself (not of the dev venv), as `python3 -m venv` makes.

@@ -86,6 +86,10 @@ def blocked_run(blocked: list[str], *args: str, mode: str = "cli",
 def one_error_line(result: subprocess.CompletedProcess[str]) -> str:
     assert result.returncode == 2, (result.stdout, result.stderr)
     lines = result.stderr.strip().splitlines()
+    # a policy that encodes images says at load which extra its sleeps need (one warning
+    # line), before the command that would run them refuses
+    while len(lines) > 1 and lines[0].startswith("warning: ") and "extra" in lines[0]:
+        lines.pop(0)
     assert len(lines) == 1, result.stderr
     return lines[0]
 
@@ -192,6 +196,11 @@ def test_a_policy_that_encodes_says_which_extra_at_load_and_refuses_to_run(
     with pytest.warns(PolicyWarning, match=r"policy 'table1-16' encodes images .* 'encoder' "
                                            r"extra \(pip install 'robolethe\[encoder\]'\)"):
         extras.check_policy_extras(table16)
+    with pytest.warns(PolicyWarning, match=r"policy 'table1-16' encodes images .* 'encoder'"):
+        Policy.preset("table1-16")  # said when it is loaded
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Policy.preset("table1-6")  # nothing to encode: silent
     with pytest.raises(MissingExtraError, match=r"^robolethe sleep with policy 'table1-16'"):
         extras.check_policy_extras(table16, "robolethe sleep")
     extras.check_policy_extras(table6, "robolethe sleep")  # nothing to encode
@@ -262,10 +271,8 @@ def test_import_and_help_need_no_extra() -> None:
     ("encoder", ["replay", "{ltm}", "--policy", "table1-16", "-o", "{tmp}/r.ltm"],
      "robolethe replay with policy 'table1-16' (it encodes images) needs the 'encoder' "
      "extra: pip install 'robolethe[encoder]'"),
-    pytest.param("viewer", ["view", "{ltm}"],
-                 "robolethe view needs the 'viewer' extra: pip install 'robolethe[viewer]'",
-                 marks=pytest.mark.xfail(strict=True, reason="viewer/cli.py does not check "
-                                         "its extra yet")),
+    ("viewer", ["view", "{ltm}"],
+     "robolethe view needs the 'viewer' extra: pip install 'robolethe[viewer]'"),
 ])
 def test_a_command_whose_extra_is_missing_says_so_in_one_line(
         extra: str, args: list[str], expected: str, ltm: Path, tmp_path: Path) -> None:

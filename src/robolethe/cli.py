@@ -7,6 +7,7 @@ import functools
 import importlib
 import os
 import sqlite3
+import warnings
 from collections.abc import Callable
 from typing import IO, Any
 
@@ -33,7 +34,9 @@ class RoboletheGroup(click.Group):
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
-            return super().invoke(ctx)
+            with warnings.catch_warnings():
+                warnings.showwarning = _show_warning
+                return super().invoke(ctx)
         except click.UsageError as err:
             raise _one_line(err) from None
         except click.ClickException as err:
@@ -54,6 +57,14 @@ class RoboletheGroup(click.Group):
             where = f"{', '.join(files)}: " if files else ""
             fail(f"{where}SQLite: {describe_error(err)} (the file may be damaged: "
                  f"robolethe check {files[0] if files else 'FILE'})")
+
+
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: IO[str] | None = None, line: str | None = None) -> None:
+    """A warning while a command runs, as one ``warning: …`` line on stderr (Python's own
+    form adds the warning's class, source file and line, which say nothing to a user)."""
+    text = " ".join(str(message).split())
+    click.echo(f"warning: {text}", err=True, file=file)
 
 
 #: Where the group keeps the command line it was given (in ``ctx.meta``).

@@ -347,6 +347,9 @@ class Policy:
         2**63 ns, counts and sizes 2**63 − 1, thresholds are finite; docs/ARCHITECTURE.md
         §Policy keys and their limits), so a policy that loads runs.
 
+        A policy whose sleeps encode images while the ``encoder`` extra is missing loads
+        (its online filters work without it) with a :class:`PolicyWarning` naming the extra.
+
         Raises:
             PolicyError: naming ``origin`` and the offending key, for any invalid content
                 (one line: TOML nested too deeply for the parser included).
@@ -403,7 +406,11 @@ class Policy:
         rules = tuple(_parse_rule(r, where, head, target_for)
                       for r, where, head in zip(rules_doc, wheres, heads, strict=True))
         _check_rates(budget, rules, origin, followed)
-        return cls(name, str(doc.get("description", "")), rules, text, budget)
+        policy = cls(name, str(doc.get("description", "")), rules, text, budget)
+        from robolethe.extras import check_policy_extras
+
+        check_policy_extras(policy)  # a warning naming the extra its sleeps would need
+        return policy
 
     def describe(self) -> str:
         """One line per rule: what it does, in words (a first line for a top-level budget)."""

@@ -242,10 +242,7 @@ def test_extras_are_not_installed(module: str) -> None:
     (["simulate", "--duration", "1", "--seed", "1", "--objects", "2", "-o", "{tmp}/ep"],
      "sim"),
     (["serve", "--memory", "m", "--ltm", "{ltm}"], "server"),
-    # viewer/cli.py is to call require("viewer", "robolethe view") first; until it does,
-    # `view` ends in a traceback (strict: this fails once it is wired; drop the mark then)
-    pytest.param(["view", "{ltm}"], "viewer", marks=pytest.mark.xfail(
-        strict=True, reason="viewer/cli.py does not check its extra yet")),
+    (["view", "{ltm}"], "viewer"),
     (["names"], "server"),
     (["sweep", "{ltm}", "--param", "similarity.d_min=5,10", "-o", "{tmp}/sweep"], "plots"),
     (["fleet", "robots", "file://{tmp}/fleet"], "fleet"),

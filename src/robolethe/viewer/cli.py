@@ -13,6 +13,7 @@ import click
 
 from robolethe.cli_util import fail
 from robolethe.errors import RoboletheError
+from robolethe.extras import require
 
 #: The viewer's default address (loopback only).
 DEFAULT_HOST = "127.0.0.1"
@@ -80,10 +81,14 @@ def view_cmd(memory: Path | None, name: str | None, episode: Path | None, host: 
         robolethe view --connect Vision              # a memory being served
         robolethe view robot.ltm --host 0.0.0.0 --allow-remote    # needs the token
     """
-    from robolethe.viewer.server import ViewerOptions, run_viewer
-
     if (memory is None) == (name is None):
         fail("give either an LTM file or episode folder, or --connect NAME (one of them)")
+    try:
+        require(["viewer", "server"] if name is not None else "viewer", "robolethe view")
+    except RoboletheError as err:
+        fail(err)
+    from robolethe.viewer.server import ViewerOptions, run_viewer
+
     options = ViewerOptions(memory=memory, connect=name, episode=episode, host=host,
                             port=port, allow_remote=allow_remote, allow_hosts=allow_hosts,
                             token_file=token_file,
