@@ -20,6 +20,7 @@ nav:
       - Recorder: api/recorder.md
       - Errors and extras: api/errors.md
   - Architecture: ARCHITECTURE.md
+  - Results: results.md
 theme:
   name: material
   features:
