@@ -18,7 +18,8 @@ from robolethe import Memory, NotAnLTMError, open_ltm
 from robolethe.cli import cli
 from robolethe.errors import DamagedLTMError
 from robolethe.store.check import check_ltm
-from robolethe.store.recover import recover_ltm, survey
+from robolethe.store.recover import recover_ltm
+from robolethe.store.salvage import survey
 from robolethe.testing.synthetic import synthetic_frames
 
 IMAGE = "Vision/RGB/cam/rgb"

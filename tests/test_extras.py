@@ -184,26 +184,26 @@ def test_require_and_import_extra(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_a_policy_that_encodes_says_which_extra_at_load_and_refuses_to_run(
         monkeypatch: pytest.MonkeyPatch) -> None:
     table16, table6 = Policy.preset("table1-16"), Policy.preset("table1-6")
-    assert extras.policy_extras(table16) == ["encoder"]
-    assert extras.policy_extras(table6) == []
-    assert extras.policy_extras(Policy.preset("budget-1pct")) == []
+    assert table16.extras == ["encoder"]
+    assert table6.extras == []
+    assert Policy.preset("budget-1pct").extras == []
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        extras.check_policy_extras(table16)  # installed here: silent
+        table16.check_extras()  # installed here: silent
     monkeypatch.setitem(EXTRAS, "encoder", ("robolethe_no_such_torch",))
     from robolethe.policy import PolicyWarning
 
     with pytest.warns(PolicyWarning, match=r"policy 'table1-16' encodes images .* 'encoder' "
                                            r"extra \(pip install 'robolethe\[encoder\]'\)"):
-        extras.check_policy_extras(table16)
+        table16.check_extras()
     with pytest.warns(PolicyWarning, match=r"policy 'table1-16' encodes images .* 'encoder'"):
         Policy.preset("table1-16")  # said when it is loaded
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Policy.preset("table1-6")  # nothing to encode: silent
     with pytest.raises(MissingExtraError, match=r"^robolethe sleep with policy 'table1-16'"):
-        extras.check_policy_extras(table16, "robolethe sleep")
-    extras.check_policy_extras(table6, "robolethe sleep")  # nothing to encode
+        table16.check_extras("robolethe sleep")
+    table6.check_extras("robolethe sleep")  # nothing to encode
 
 
 def test_sleep_refuses_an_encoding_step_without_torch_before_any_step(

@@ -528,7 +528,10 @@ def test_cli_errors_are_one_line(s3, memories, tmp_path):
     for args, message in cases:
         result = _run(args, endpoint)
         assert result.exit_code == 2, (args, result.output)
-        last = result.output.strip().splitlines()[-1]
+        lines = result.output.strip().splitlines()
+        if lines[-1].startswith("usage: "):  # a usage error says where the usage is explained
+            lines.pop()
+        last = lines[-1]
         assert last.lower().startswith("error") and message in last, (args, last)
     assert not _stored(memories[0]) == {}  # the LTM is intact
 

@@ -563,7 +563,7 @@ def demo_cmd(out: str, policy: str | None, duration: float | None, synthetic: bo
     Writes OUT/report.md (the comparison, in words), OUT/budget/ and OUT/POLICY/ (the
     evaluation reports with plots).
     """
-    from robolethe.extras import policy_extras, require
+    from robolethe.extras import require
     from robolethe.policy import Policy
 
     if policy is None:
@@ -571,7 +571,7 @@ def demo_cmd(out: str, policy: str | None, duration: float | None, synthetic: bo
     try:
         pol = Policy.load(policy)  # a bad policy fails now, not after the episode is rendered
         # the extras too: matplotlib for the plots; pybullet and the encoder for an episode
-        require(["plots"] if synthetic else ["sim", *policy_extras(pol)],
+        require(["plots"] if synthetic else ["sim", *pol.extras],
                 "robolethe demo --synthetic" if synthetic else "robolethe demo")
         if synthetic:
             from robolethe.demo.online import run_online_demo

@@ -35,25 +35,19 @@ from __future__ import annotations
 import importlib
 import importlib.metadata
 import importlib.util
-import warnings
 from collections.abc import Iterable, Sequence
 from types import ModuleType
-from typing import TYPE_CHECKING
 
 from robolethe.errors import RoboletheError
-
-if TYPE_CHECKING:
-    from robolethe.policy import Policy
 
 __all__ = [
     "EXTRAS",
     "MissingExtraError",
-    "check_policy_extras",
+    "describe_extras",
     "import_extra",
     "install_hint",
     "is_installed",
     "missing_extras",
-    "policy_extras",
     "require",
 ]
 
@@ -83,10 +77,11 @@ class MissingExtraError(RoboletheError):
     def __init__(self, extras: str | Sequence[str], what: str) -> None:
         self.extras = (extras,) if isinstance(extras, str) else tuple(extras)
         self.what = what
-        super().__init__(f"{what} needs {_naming(self.extras)}: {install_hint(self.extras)}")
+        super().__init__(f"{what} needs {describe_extras(self.extras)}: "
+                         f"{install_hint(self.extras)}")
 
 
-def _naming(extras: Sequence[str]) -> str:
+def describe_extras(extras: Sequence[str]) -> str:
     quoted = [f"'{e}'" for e in extras]
     if len(quoted) == 1:
         return f"the {quoted[0]} extra"
@@ -168,35 +163,3 @@ def import_extra(module: str, extra: str, what: str) -> ModuleType:
             raise MissingExtraError(extra, what) from err
         raise
 
-
-def policy_extras(policy: Policy) -> list[str]:
-    """The extras the offline steps of ``policy`` need: ``["encoder"]`` where a rule encodes
-    images (``[rule.offline.encoding]``; storage tiers that keep latents only need one too),
-    else none. Online filters, decay, the latent filter on raw vectors, storage tiers without
-    latents and budgets are core."""
-    if any(rule.offline.encoding is not None for rule in policy.rules):
-        return ["encoder"]
-    return []
-
-
-def check_policy_extras(policy: Policy, what: str | None = None) -> None:
-    """Say which extras the offline steps of ``policy`` need that are not installed.
-
-    Args:
-        what: ``None`` (loading the policy): warn, with a
-            :class:`~robolethe.policy.PolicyWarning`, since online filtering works without
-            them; else the feature about to run them (``"robolethe sleep"``): raise.
-
-    Raises:
-        MissingExtraError: with ``what``, an extra is missing.
-    """
-    missing = missing_extras(policy_extras(policy))
-    if not missing:
-        return
-    if what is not None:
-        raise MissingExtraError(missing, f"{what} with policy {policy.name!r} (it encodes images)")
-    from robolethe.policy import PolicyWarning
-
-    warnings.warn(f"policy {policy.name!r} encodes images at its sleeps, which needs "
-                  f"{_naming(missing)} ({install_hint(missing)}); its online filters work "
-                  "without it", PolicyWarning, stacklevel=3)

@@ -312,6 +312,44 @@ class Policy:
 
     # --- loading -------------------------------------------------------------------------
 
+    @property
+    def extras(self) -> list[str]:
+        """The extras this policy's offline steps need: ``["encoder"]`` where a rule encodes
+        images (``[rule.offline.encoding]``; storage tiers that keep latents only need one
+        too), else none. Online filters, decay, the latent filter on raw vectors, storage
+        tiers without latents and budgets are core."""
+        if any(rule.offline.encoding is not None for rule in self.rules):
+            return ["encoder"]
+        return []
+
+    def check_extras(self, what: str | None = None) -> None:
+        """Say which of :attr:`extras` are not installed.
+
+        Args:
+            what: ``None`` (loading the policy): warn with a :class:`PolicyWarning`, since
+                online filtering works without them; else the feature about to run the
+                offline steps (``"robolethe sleep"``): raise.
+
+        Raises:
+            MissingExtraError: with ``what``, an extra is missing.
+        """
+        from robolethe.extras import (
+            MissingExtraError,
+            describe_extras,
+            install_hint,
+            missing_extras,
+        )
+
+        missing = missing_extras(self.extras)
+        if not missing:
+            return
+        if what is not None:
+            raise MissingExtraError(missing, f"{what} with policy {self.name!r} (it encodes "
+                                    "images)")
+        warnings.warn(f"policy {self.name!r} encodes images at its sleeps, which needs "
+                      f"{describe_extras(missing)} ({install_hint(missing)}); its online "
+                      "filters work without it", PolicyWarning, stacklevel=4)
+
     @classmethod
     def load(cls, name_or_path: str | Path | Policy) -> Policy:
         """A preset by name, or a TOML file by path."""
@@ -407,9 +445,7 @@ class Policy:
                       for r, where, head in zip(rules_doc, wheres, heads, strict=True))
         _check_rates(budget, rules, origin, followed)
         policy = cls(name, str(doc.get("description", "")), rules, text, budget)
-        from robolethe.extras import check_policy_extras
-
-        check_policy_extras(policy)  # a warning naming the extra its sleeps would need
+        policy.check_extras()  # a warning naming the extra its sleeps would need
         return policy
 
     def describe(self) -> str:

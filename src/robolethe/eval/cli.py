@@ -13,7 +13,7 @@ import click
 
 from robolethe.cli_util import FiniteFloat, OutputPath, fail
 from robolethe.errors import RoboletheError
-from robolethe.extras import check_policy_extras, require
+from robolethe.extras import require
 from robolethe.machine import describe
 from robolethe.sim.layout import EPISODE_JSON, GROUND_TRUTH, RAW_LTM, is_episode
 
@@ -489,7 +489,7 @@ def evaluate_cmd(episode: str, policy: str, encoder_path: str | None, every: flo
     try:
         folder = check_recording(episode)
         pol = Policy.load(policy)
-        check_policy_extras(pol, "robolethe evaluate")
+        pol.check_extras("robolethe evaluate")
         if needs_encoder(pol) and encoder_path is None:
             raise RoboletheError(f"policy {pol.name} encodes images at its sleeps: give a "
                                  "trained encoder with --encoder MODEL (`robolethe "

@@ -82,13 +82,12 @@ def replay_cmd(recording: tuple[str, ...], policy: str, out: str, encoder: str |
       robolethe replay data/episodes/ep1 -p table1-16 --encoder wae.model -o ep1.t16.ltm
       robolethe replay run_0.bag run_1.bag -p table1-6 -o run.t6.ltm   # a split recording
     """
-    from robolethe.extras import check_policy_extras
     from robolethe.io.replay import replay
     from robolethe.policy import Policy
 
     try:
         if not no_sleep:  # the encoder's extra before any work, not at the sleep
-            check_policy_extras(Policy.load(policy), "robolethe replay")
+            Policy.load(policy).check_extras("robolethe replay")
         _check_json(json_path, [*recording, out])
         report = replay(list(recording), out, policy, encoder=encoder, overwrite=overwrite,
                         ledger=not no_ledger, fidelity=with_fidelity, topic_map=topic_map,

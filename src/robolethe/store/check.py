@@ -45,7 +45,7 @@ class CheckReport:
         damaged: the file's bytes are damaged (SQLite finds it malformed, or a stored value
             does not read back), as opposed to an inconsistency between intact rows.
         readable: for a damaged file, what is still readable of it (per entity, the ledger,
-            unreadable rowid ranges: :func:`~robolethe.store.recover.survey`).
+            unreadable rowid ranges: :func:`~robolethe.store.salvage.survey`).
         salvage: for a damaged file, the command that copies what is readable into a new LTM.
     """
 
@@ -99,7 +99,7 @@ def check_ltm(path: str | Path, deep: bool = False, limit: int = 20) -> CheckRep
 
 def _survey(report: CheckReport, deep: bool) -> None:
     """Fill in what of a damaged file is still readable and how to salvage it."""
-    from robolethe.store.recover import survey
+    from robolethe.store.salvage import survey
 
     try:
         found = survey(report.path, decode=deep)
