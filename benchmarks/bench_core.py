@@ -151,7 +151,7 @@ def _episode_stream() -> tuple[str, float, Any]:
     chosen = os.environ.get("ROBOLETHE_BENCH_EPISODE")
     episode = Path(chosen) if chosen else ROOT / "data" / "t512"
     if (episode / "raw.ltm").is_file():
-        from robolethe.sim.episode import iter_episode, load_episode_meta
+        from robolethe.episode import iter_episode, load_episode_meta
 
         duration = float(load_episode_meta(episode)["duration_s"])
 
@@ -220,7 +220,7 @@ def _raw_copy(tmp: Path) -> tuple[str, float, Path]:
     path = tmp / "raw.ltm"
     episode = _episode_dir()
     if episode is not None:
-        from robolethe.sim.episode import load_episode_meta
+        from robolethe.episode import load_episode_meta
 
         if not path.exists():
             copy_ltm(episode / "raw.ltm", path)
@@ -255,9 +255,9 @@ def bench_offline_stages(tmp: Path, raw: Path, model_path: Path
     and the encoding step's seconds over the sample by the per-frame path and the
     pipelined one."""
     from robolethe.encoders.wae import TrainedEncoder
-    from robolethe.filters.latent import LatentFilter, standardise
     from robolethe.machine import usable_cores
-    from robolethe.sleep import ENCODE_BATCH, NETWORK_BATCH
+    from robolethe.offline.latent import LatentFilter, standardise
+    from robolethe.offline.sleep import ENCODE_BATCH, NETWORK_BATCH
     from robolethe.store import LedgerRow, SQLiteWriter, bulk, codec, copy_ltm, open_ltm
 
     model = TrainedEncoder.load(model_path)
@@ -521,7 +521,7 @@ def part_backward(tmp: Path) -> bool:
     _, _, raw = _raw_copy(tmp)
     row16 = tmp / "sleep-table1-16.ltm"
     if not row16.exists():
-        from robolethe.sleep import sleep
+        from robolethe.offline.sleep import sleep
         from robolethe.store import copy_ltm
 
         _, model_path = _encoder_model(tmp)

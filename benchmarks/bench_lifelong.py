@@ -26,8 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from robolethe import Memory, Policy, open_ltm  # noqa: E402
+from robolethe.offline.sleep import sleep  # noqa: E402
 from robolethe.policies import preset_text  # noqa: E402
-from robolethe.sleep import sleep  # noqa: E402
 from robolethe.testing.synthetic import StreamConfig, generate  # noqa: E402
 
 CHUNK_S = 600.0

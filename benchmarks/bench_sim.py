@@ -75,7 +75,7 @@ def episode_run(duration: float, seed: int, out: Path | None) -> Path:
 
 
 def report(episodes: list[Path]) -> None:
-    from robolethe.sim.layout import EPISODE_JSON, GROUND_TRUTH, RAW_LTM
+    from robolethe.episode import EPISODE_JSON, GROUND_TRUTH, RAW_LTM
 
     print(f"{'episode':<24} {'seed':>4} {'dur s':>6} {'frames':>6} {'wall s':>7} "
           f"{'render+rec s':>12} {'ms/frame':>8} {'raw.ltm MB':>10} {'gt MB':>6} "

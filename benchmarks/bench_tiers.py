@@ -128,7 +128,7 @@ def latent_decisions(frames_ltm: Path, model_path: Path) -> dict[str, Any]:
     """Eq. 3 on float32 latents of every episode frame against float16 and int8 copies."""
     from robolethe import open_ltm
     from robolethe.encoders.wae import TrainedEncoder
-    from robolethe.filters.latent import LatentFilter
+    from robolethe.offline.latent import LatentFilter
 
     model = TrainedEncoder.load(model_path)
     with open_ltm(frames_ltm) as store:
@@ -328,8 +328,8 @@ def small_memory(episode: Path, model_path: Path, policy: Any,
                  ) -> list[dict[str, Any]]:
     """A 40 s episode through ``policy`` and sleep, with each way of storing the encoder."""
     from robolethe import Memory, open_ltm
-    from robolethe.sim import iter_episode
-    from robolethe.sleep import sleep
+    from robolethe.episode import iter_episode
+    from robolethe.offline.sleep import sleep
 
     with open_ltm(episode / "raw.ltm") as raw:
         raw_bytes = {str(e): raw.info(e).stored_nbytes for e in raw.entities()}

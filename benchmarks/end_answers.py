@@ -26,10 +26,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
+from robolethe.episode import load_ground_truth  # noqa: E402
 from robolethe.eval import curves as C  # noqa: E402
 from robolethe.eval import queries as Q  # noqa: E402
 from robolethe.eval.end_failures import EndDiagnosis, diagnose, summary_lines  # noqa: E402
-from robolethe.sim.episode import load_ground_truth  # noqa: E402
 
 
 def cap_lifetimes(folder: Path, raw: Q.RawEpisode, share: float, fill: float, out: Path,

@@ -47,12 +47,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
+from robolethe.episode import load_ground_truth  # noqa: E402
 from robolethe.eval import curves as C  # noqa: E402
 from robolethe.eval import queries as Q  # noqa: E402
 from robolethe.eval.end_failures import CATEGORIES, diagnose  # noqa: E402
 from robolethe.eval.evaluate import Evaluation, run_evaluation  # noqa: E402
 from robolethe.policy import Policy  # noqa: E402
-from robolethe.sim.episode import load_ground_truth  # noqa: E402
 
 #: Caps of the curve: 0.25, 0.5, 1, 2, 5 % of the raw bytes.
 DEFAULT_CAPS = (0.0025, 0.005, 0.01, 0.02, 0.05)

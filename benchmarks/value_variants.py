@@ -1,7 +1,7 @@
 """Eviction-value variants for ``budget fill=4`` (issue 12, question B): chosen on training
 episodes, then measured on held-out ones.
 
-Each variant changes one term of :mod:`robolethe.filters.value` for the duration of its
+Each variant changes one term of :mod:`robolethe.offline.value` for the duration of its
 runs (patched here, so the variants run from one checkout side by side):
 
 - ``base``: the value as shipped. Since 2026-12-15 it holds the two changes this script
@@ -43,12 +43,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from robolethe import evict  # noqa: E402
+from robolethe.episode import load_ground_truth  # noqa: E402
 from robolethe.eval import curves as C  # noqa: E402
 from robolethe.eval import queries as Q  # noqa: E402
 from robolethe.eval.end_failures import diagnose  # noqa: E402
-from robolethe.filters import value as V  # noqa: E402
-from robolethe.sim.episode import load_ground_truth  # noqa: E402
+from robolethe.offline import evict  # noqa: E402
+from robolethe.offline import value as V  # noqa: E402
 
 
 def _thumbnail_colour(image: np.ndarray) -> np.ndarray:

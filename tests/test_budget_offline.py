@@ -1,5 +1,5 @@
 """Budgeted forgetting offline: ``sleep`` evicts the least valuable snapshots until the memory
-fits its budgets (robolethe.evict, robolethe.filters.value)."""
+fits its budgets (robolethe.offline.evict, robolethe.offline.value)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from robolethe import Memory, Policy, open_ltm
-from robolethe.evict import BudgetError, BudgetWarning, Delete
-from robolethe.filters.value import EPSILON, EntityValues, age_weights, thumbnail
-from robolethe.sleep import sleep
+from robolethe.offline.evict import BudgetError, BudgetWarning, Delete
+from robolethe.offline.sleep import sleep
+from robolethe.offline.value import EPSILON, EntityValues, age_weights, thumbnail
 from robolethe.store import SQLiteWriter
 from robolethe.store.check import check_ltm
 from robolethe.testing.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate
@@ -138,7 +138,7 @@ def test_rule_budgets_and_the_global_budget_both_hold(ltm):
 def _estimate(path) -> int:
     """The raw bytes' estimate, summed over the entities: from the size sample (offered ×
     mean sampled bytes) where it holds enough, else offered × mean stored bytes."""
-    from robolethe.evict import MIN_SAMPLED
+    from robolethe.offline.evict import MIN_SAMPLED
 
     total = 0
     with open_ltm(path) as m:
@@ -456,7 +456,7 @@ def test_a_failure_mid_pass_leaves_each_entity_whole(ltm, monkeypatch):
 
 
 def test_a_demotion_step_goes_before_deletion(tmp_path):
-    from robolethe.evict import evict_to_budget
+    from robolethe.offline.evict import evict_to_budget
 
     class HalveOnce:
         """A stand-in demotion: saves 90 % of a snapshot's bytes, keeps it (records only)."""

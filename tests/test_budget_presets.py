@@ -12,8 +12,8 @@ from click.testing import CliRunner
 from robolethe import Memory, Policy, open_ltm
 from robolethe.cli import cli
 from robolethe.filters.adaptive import AdaptiveSimilarityFilter
+from robolethe.offline.sleep import sleep
 from robolethe.policies import preset_description, preset_names
-from robolethe.sleep import sleep
 from robolethe.testing.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate
 
 PRESETS = {"budget-1pct": 0.01, "budget-0.1pct": 0.001}

@@ -6,7 +6,7 @@ from click.testing import CliRunner
 
 from robolethe import Memory, RoboletheError
 from robolethe.cli import cli
-from robolethe.sleep import sleep
+from robolethe.offline.sleep import sleep
 from robolethe.store.check import check_ltm
 from robolethe.testing.synthetic import StreamConfig, generate
 

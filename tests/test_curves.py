@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from robolethe import Memory
+from robolethe.episode import POSE_ID, VISION_ID
 from robolethe.eval import curves as C
 from robolethe.eval import queries as Q
 from robolethe.eval.curves_report import markdown, write_curves_report
 from robolethe.eval.detector import ObjectModel
-from robolethe.eval.localization import POSE_ID, VISION_ID
 from robolethe.eval.rows import ROWS, policy_for
 
 S = 1_000_000_000
@@ -109,7 +109,7 @@ def test_row_settings_sweep_the_grid_and_walk_the_diagonal() -> None:
 def test_staged_rows_equal_the_full_replay(episodes: list[Path], detector: Q.FrameDetector,
                                            number: int, params: dict[str, float]) -> None:
     raw = Q.load_raw(episodes[0])
-    from robolethe.sim import iter_episode
+    from robolethe.episode import iter_episode
 
     stream = list(iter_episode(episodes[0]))
     cache: dict[str, Any] = {}

@@ -30,7 +30,7 @@ def test_every_public_name_has_an_entry_and_none_is_private() -> None:
             assert "robolethe.open_ltm" in entries
         else:
             assert f"{module}.{obj.__qualname__}" in entries, name
-    for must in ("robolethe.sleep.sleep", "robolethe.server.client.RemoteMemory",
+    for must in ("robolethe.offline.sleep.sleep", "robolethe.server.client.RemoteMemory",
                  "robolethe.fleet.store.FleetStore", "robolethe.fleet.query.FleetTimeline",
                  "robolethe.extras"):
         assert must in entries, must

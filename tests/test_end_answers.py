@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from robolethe.episode import POSE_ID, VISION_ID
 from robolethe.eval import queries as Q
 from robolethe.eval.end_failures import CATEGORIES, diagnose, summary_lines
-from robolethe.eval.localization import POSE_ID, VISION_ID
 
 S = 1_000_000_000
 N = 20  # frames, one per second; the robot drives 0.2 m per frame along x

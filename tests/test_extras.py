@@ -208,7 +208,7 @@ def test_a_policy_that_encodes_says_which_extra_at_load_and_refuses_to_run(
 
 def test_sleep_refuses_an_encoding_step_without_torch_before_any_step(
         ltm: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from robolethe.sleep import sleep
+    from robolethe.offline.sleep import sleep
 
     copy = tmp_path / "m.ltm"
     shutil.copy(ltm, copy)
@@ -226,7 +226,7 @@ def test_sleep_refuses_an_encoding_step_without_torch_before_any_step(
 def test_import_and_help_need_no_extra() -> None:
     code = ("import sys, robolethe\n"
             "from robolethe import Memory, Policy, Timeline, open_ltm, MemoryID\n"
-            "import robolethe.cli, robolethe.sleep, robolethe.io, robolethe.extras\n"
+            "import robolethe.cli, robolethe.offline.sleep, robolethe.io, robolethe.extras\n"
             f"heavy = {EVERY_EXTRA!r}\n"
             "loaded = sorted(m for m in heavy if m in sys.modules)\n"
             "assert not loaded, loaded\n"

@@ -18,8 +18,8 @@ from robolethe import Memory, open_ltm
 from robolethe.cli import cli
 from robolethe.filters.distance import reference_distance
 from robolethe.io import BagError
-from robolethe.io.fidelity import fidelity
-from robolethe.io.replay import replay
+from robolethe.judge.fidelity import fidelity
+from robolethe.judge.replay import replay
 from test_replay import CAMERA, make_robot_bag
 
 T0 = 1_765_000_000_000_000_000

@@ -103,7 +103,7 @@ def test_bad_frequency_parameter():
 
 def test_one_zero_vector_rule_for_every_cosine_distance():
     from robolethe.filters.distance import cosine_distance
-    from robolethe.filters.latent import LatentFilter
+    from robolethe.offline.latent import LatentFilter
 
     assert cosine_distance(0.0, 0.0, 0.0) == 0.0  # zero to zero: the same
     assert cosine_distance(0.0, 0.0, 4.0) == 1.0 == cosine_distance(0.0, 4.0, 0.0)

@@ -273,7 +273,7 @@ def test_forgetting_propagates_and_its_bytes_leave_the_object_store(s3, memories
     assert any(probe in body for body in _objects(client, "forget/")), \
         "the probe must be found before forgetting, or its absence proves nothing"
 
-    from robolethe.sleep import sleep
+    from robolethe.offline.sleep import sleep
 
     policy = tmp_path / "p.toml"
     policy.write_text(DECAY_ENCODE)
@@ -339,7 +339,7 @@ def test_last_seen_answers_per_robot_with_a_robot_filter(s3, memories):
 def test_similar_finds_the_nearest_latents_across_robots_with_pose(s3, memories, tmp_path,
                                                                    encoder_file):
     from robolethe.encoders.wae import TrainedEncoder
-    from robolethe.sleep import sleep
+    from robolethe.offline.sleep import sleep
 
     endpoint, _ = s3
     store = _store(endpoint, "knn")
@@ -380,7 +380,7 @@ def test_similar_finds_the_nearest_latents_across_robots_with_pose(s3, memories,
 
 def test_an_image_kept_only_as_a_latent_is_reconstructed_from_the_fleet(s3, memories,
                                                                         tmp_path, encoder_file):
-    from robolethe.sleep import sleep
+    from robolethe.offline.sleep import sleep
 
     endpoint, client = s3
     ltm = Path(shutil.copy(memories[0], tmp_path / "raw-off.ltm"))

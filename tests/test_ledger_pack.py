@@ -26,8 +26,8 @@ from robolethe import Memory, open_ltm
 from robolethe.cli import cli
 from robolethe.errors import StoreError
 from robolethe.ids import entity_id
+from robolethe.offline.sleep import sleep
 from robolethe.policy import Policy
-from robolethe.sleep import sleep
 from robolethe.store import LedgerRow, SQLiteWriter, ledger_pack, schema
 from robolethe.store.check import check_ltm
 from robolethe.testing import synthetic

@@ -5,13 +5,10 @@ from click.testing import CliRunner
 
 from robolethe import Policy, PolicyError
 from robolethe.cli import cli
-from robolethe.filters import (
-    DecayFilter,
-    EncodingStep,
-    FrequencyFilter,
-    LatentFilter,
-    SimilarityFilter,
-)
+from robolethe.filters import FrequencyFilter, SimilarityFilter
+from robolethe.offline.decay import DecayFilter
+from robolethe.offline.encoding import EncodingStep
+from robolethe.offline.latent import LatentFilter
 from robolethe.policies import preset_names
 from robolethe.policy import OfflineSteps
 

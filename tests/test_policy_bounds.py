@@ -35,16 +35,18 @@ from robolethe.budget import (
     Budget,
 )
 from robolethe.cli import cli
-from robolethe.evict import BudgetError
-from robolethe.filters import DecayFilter, FrequencyFilter, LatentFilter, SimilarityFilter
+from robolethe.filters import FrequencyFilter, SimilarityFilter
 from robolethe.filters.adaptive import WINDOW_CAPACITY, AdaptiveSimilarityFilter
 from robolethe.filters.base import MAX_COUNT, MAX_REFERENCES
 from robolethe.filters.sightings import Sightings
-from robolethe.filters.tiers import TierStep
 from robolethe.io.errors import MapError
-from robolethe.io.sweep import parse_param
 from robolethe.io.topicmap import TopicMap
-from robolethe.sleep import sleep
+from robolethe.judge.sweep import parse_param
+from robolethe.offline.decay import DecayFilter
+from robolethe.offline.evict import BudgetError
+from robolethe.offline.latent import LatentFilter
+from robolethe.offline.sleep import sleep
+from robolethe.offline.tiers import TierStep
 
 CAMERA = "Vision/ImageRGB/cam/rgb"
 JOINTS = "RobotState/Joints/arm/q"

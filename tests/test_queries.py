@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from robolethe import Memory, Policy, open_ltm
+from robolethe.episode import POSE_ID, VISION_ID
 from robolethe.eval import queries as Q
 from robolethe.eval.detector import ObjectModel
-from robolethe.eval.localization import POSE_ID, VISION_ID, last_seen
+from robolethe.eval.localization import last_seen
 
 S = 1_000_000_000  # ns per second
 JOINTS = "RobotState/Proprioception/robot/joints"

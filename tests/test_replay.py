@@ -22,7 +22,7 @@ from robolethe.io import BagError, BagWriter, ingest
 from robolethe.io import convert as C
 from robolethe.io import types as T
 from robolethe.io.atomic import TEMP_PREFIX
-from robolethe.io.replay import replay
+from robolethe.judge.replay import replay
 
 T0 = 1_765_000_000_000_000_000
 CAMERA = "Vision/ImageMono/camera/image_raw"
@@ -269,7 +269,7 @@ def test_a_recording_without_snapshots_is_refused(tmp_path: Path) -> None:
 def test_replay_encodes_with_the_given_encoder_then_with_the_one_it_stored(
         raw_ltm: Path, tmp_path: Path) -> None:
     from robolethe.encoders.wae import WAEConfig, train_wae
-    from robolethe.sleep import SleepError
+    from robolethe.offline.sleep import SleepError
 
     rng = np.random.default_rng(0)
     model = train_wae(rng.integers(0, 256, (6, 32, 32, 1), np.uint8),  # grey, as the camera
@@ -292,7 +292,7 @@ def test_replay_encodes_with_the_given_encoder_then_with_the_one_it_stored(
 
 
 def test_a_recording_split_into_bags_is_replayed_as_one(bag: Path, tmp_path: Path) -> None:
-    from robolethe.io.sweep import sweep
+    from robolethe.judge.sweep import sweep
 
     parts = [make_robot_bag(tmp_path / "run_0.bag", 1.5),
              make_robot_bag(tmp_path / "run_1.bag", 1.5, start_s=1.5)]

@@ -18,9 +18,9 @@ from robolethe import open_ltm
 from robolethe.io import BagWriter
 from robolethe.io import convert as C
 from robolethe.io import types as T
-from robolethe.io.fidelity import fidelity
-from robolethe.io.replay import replay
-from robolethe.io.sweep import sweep
+from robolethe.judge.fidelity import fidelity
+from robolethe.judge.replay import replay
+from robolethe.judge.sweep import sweep
 
 CUBE = Path("/usr/share/visp-images-data/ViSP-images/mbt/cube")
 CAMERA = "Vision/ImageMono/camera/image_raw"

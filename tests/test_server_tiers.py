@@ -21,11 +21,11 @@ from robolethe import (
     UnknownEntityError,
     open_ltm,
 )
+from robolethe.offline.sleep import sleep
 from robolethe.policy import Policy
 from robolethe.server import MemoryServer, RemoteError, connect, wire
 from robolethe.server.auth import TokenInterceptor
 from robolethe.server.service import MemoryService, SubscriptionHub
-from robolethe.sleep import sleep
 from robolethe.snapshot import FieldSpec
 from robolethe.store.base import EntityInfo
 from robolethe.store.writer import copy_ltm

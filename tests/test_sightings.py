@@ -1,6 +1,6 @@
 """Sightings: the names a robot's perception gave its frames keep the newest view of each,
 online (a frame naming something not kept recently passes the filters' veto) and from the
-budget (robolethe.filters.sightings, robolethe.evict.sighting_guards)."""
+budget (robolethe.filters.sightings, robolethe.offline.evict.sighting_guards)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from robolethe import Memory, Policy, PolicyError, open_ltm
-from robolethe.evict import sighting_guards
 from robolethe.filters.sightings import (
     Sightings,
     format_labels,
@@ -16,7 +15,8 @@ from robolethe.filters.sightings import (
     newest_sightings,
     poses_before,
 )
-from robolethe.sleep import sleep
+from robolethe.offline.evict import sighting_guards
+from robolethe.offline.sleep import sleep
 
 CAM = "Vision/ImageRGB/head_camera/rgb"
 POSE = "RobotState/Localization/tiago/global_pose"

@@ -5,9 +5,9 @@ import pytest
 
 from robolethe import Memory, Policy, open_ltm
 from robolethe.encoders.wae import TrainedEncoder, WAEConfig
-from robolethe.filters.decay import DecayFilter, ebbinghaus
-from robolethe.filters.latent import LatentFilter
-from robolethe.sleep import SleepError, sleep
+from robolethe.offline.decay import DecayFilter, ebbinghaus
+from robolethe.offline.latent import LatentFilter
+from robolethe.offline.sleep import SleepError, sleep
 from robolethe.testing.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate
 
 POSE = "RobotState/Localization/robot/pose"

@@ -19,13 +19,14 @@ import numpy as np
 import pytest
 
 from robolethe import Memory, Policy, open_ltm
-from robolethe import sleep as sleep_module
 from robolethe.encoders.wae import EncoderError, TrainedEncoder, WAEConfig
+from robolethe.episode import POSE_ID, VISION_ID
 from robolethe.errors import StoreError
-from robolethe.eval.localization import POSE_ID, VISION_ID, DetectionCache, SearchStats, last_seen
+from robolethe.eval.localization import DetectionCache, SearchStats, last_seen
 from robolethe.filters.distance import cosine_distance, cosine_distances
-from robolethe.filters.latent import LatentFilter
-from robolethe.sleep import sleep
+from robolethe.offline import sleep as sleep_module
+from robolethe.offline.latent import LatentFilter
+from robolethe.offline.sleep import sleep
 from robolethe.store import bulk
 from robolethe.testing.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate
 

@@ -221,7 +221,7 @@ def test_max_bytes_below_the_file_is_refused(tmp_path: Path) -> None:
 
 
 def test_sleep_refuses_to_turn_a_file_into_an_ltm(tmp_path: Path) -> None:
-    from robolethe.sleep import sleep
+    from robolethe.offline.sleep import sleep
 
     empty = tmp_path / "empty.ltm"
     empty.touch()

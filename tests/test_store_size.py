@@ -19,8 +19,8 @@ from typing import Any
 import pytest
 
 from robolethe import Memory, open_ltm
+from robolethe.offline.sleep import sleep
 from robolethe.policy import Policy
-from robolethe.sleep import sleep
 from robolethe.store import SQLiteWriter, copy_ltm, remove_ltm
 from robolethe.store.check import check_ltm
 from robolethe.store.writer import PAGE_SIZE, SMALL_PAGES, page_size_for

@@ -18,8 +18,8 @@ from robolethe.errors import PolicyError
 from robolethe.filters.frequency import FrequencyFilter
 from robolethe.filters.similarity import SimilarityFilter
 from robolethe.io import ingest
-from robolethe.io.replay import replay
-from robolethe.io.sweep import apply_params, parse_param, sweep
+from robolethe.judge.replay import replay
+from robolethe.judge.sweep import apply_params, parse_param, sweep
 from robolethe.policy import Policy
 from test_replay import CAMERA, make_robot_bag
 

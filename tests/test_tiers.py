@@ -14,8 +14,8 @@ from click.testing import CliRunner
 from robolethe import Memory, open_ltm
 from robolethe.cli import cli
 from robolethe.errors import PolicyError, StoreError
+from robolethe.offline.sleep import sleep
 from robolethe.policy import Policy
-from robolethe.sleep import sleep
 from robolethe.snapshot import FieldSpec
 from robolethe.store import SQLiteWriter, codec
 from robolethe.store.check import check_ltm
@@ -89,7 +89,7 @@ def test_compressed_pixels_are_stored_as_their_bytes_and_cannot_drift() -> None:
 
 @pytest.mark.parametrize("dtype", ["float16", "int8"])
 def test_compact_latents_keep_vectors_and_eq3_decisions(dtype: str) -> None:
-    from robolethe.filters.latent import LatentFilter
+    from robolethe.offline.latent import LatentFilter
 
     rng = np.random.default_rng(2)
     walk = np.cumsum(rng.normal(size=(400, 32)).astype(np.float32), axis=0)
@@ -407,7 +407,7 @@ def test_sleep_command_stores_a_referenced_encoder(tmp_path: Path) -> None:
 def test_a_share_budget_counts_the_raw_data_as_recorded_not_as_demoted(tmp_path: Path) -> None:
     """Demoting frames to a lossy tier shrinks the stored bytes; a budget of "x %" of the
     raw data must still mean x % of what was recorded (its target must not fall with it)."""
-    from robolethe.evict import budgets
+    from robolethe.offline.evict import budgets
 
     path = tmp_path / "m.ltm"
     _record(path, 30)

@@ -14,8 +14,8 @@ from robolethe import Memory, Policy, open_ltm
 from robolethe.cli import cli
 from robolethe.errors import RoboletheError
 from robolethe.filters import SimilarityFilter
+from robolethe.judge.tune import tune, write_policy
 from robolethe.testing.synthetic import IMAGE_ID, JOINTS_ID, StreamConfig, generate
-from robolethe.tune import tune, write_policy
 
 STREAM = StreamConfig(duration_s=120, width=64, height=48, seed=5)
 

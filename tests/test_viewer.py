@@ -29,8 +29,8 @@ from starlette.testclient import TestClient as StarletteClient  # noqa: E402
 from robolethe import Memory, open_ltm  # noqa: E402
 from robolethe.cli import cli  # noqa: E402
 from robolethe.encoders.wae import TrainedEncoder, WAEConfig  # noqa: E402
+from robolethe.offline.sleep import sleep  # noqa: E402
 from robolethe.policy import Policy  # noqa: E402
-from robolethe.sleep import sleep  # noqa: E402
 from robolethe.viewer import open_viewer  # noqa: E402
 from robolethe.viewer.app import create_app  # noqa: E402
 

@@ -73,10 +73,9 @@ def open_ltm(path: str | os.PathLike[str]) -> SQLiteReader:
     Raises:
         StoreError: no such file; NotAnLTMError: the file is not an LTM.
     """
-    from robolethe.encoders import load_decoder
-    from robolethe.store import open_ltm as open_store
+    from robolethe.recall import open_ltm as open_recalling
 
-    return open_store(path, decoder=load_decoder)
+    return open_recalling(path)
 
 
 def __getattr__(name: str) -> Any:

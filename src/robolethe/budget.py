@@ -28,7 +28,7 @@ at most 2**63 − 1 bytes (sizes are summed in signed 64-bit integers); duration
 at least 2**-63.
 
 This module only parses and checks; the online controller lives in
-:mod:`robolethe.filters.adaptive` and the offline eviction in :mod:`robolethe.evict` (see
+:mod:`robolethe.filters.adaptive` and the offline eviction in :mod:`robolethe.offline.evict` (see
 ``docs/ARCHITECTURE.md`` §Budgets).
 """
 

@@ -152,7 +152,7 @@ COMMAND_MODULES = [
     "robolethe.eval.cli",
     "robolethe.fleet.cli",
     "robolethe.io.cli",
-    "robolethe.io.recording_cli",
+    "robolethe.judge.cli",
     "robolethe.server.cli",
     "robolethe.sim.cli",
     "robolethe.viewer.cli",

@@ -139,7 +139,7 @@ def info_cmd(ltm: str, policy_name: str | None, as_json: bool) -> None:
     entity with an adaptive similarity filter (d_min = "auto") the threshold in force: the
     newest similarity decision's threshold in the ledger.
     """
-    from robolethe import open_ltm
+    from robolethe.recall import open_ltm
 
     budget_view: dict[str, Any] | None = None
     try:
@@ -197,8 +197,8 @@ def _budget_view(store: Any, policy_name: str) -> dict[str, Any]:
     """
     import warnings
 
-    from robolethe.evict import budgets
     from robolethe.filters.adaptive import AdaptiveSimilarityFilter
+    from robolethe.offline.evict import budgets
     from robolethe.policy import Policy
 
     policy = Policy.load(policy_name)
@@ -336,7 +336,7 @@ def query_cmd(ltm: str, entity: str, before_: tuple[int, bool] | None,
       robolethe query robot.ltm RobotState/Localization/tf/base_link_in_map \\
           --range 2023-11-14T22:13:20Z 2023-11-14T22:13:25Z
     """
-    from robolethe import open_ltm
+    from robolethe.recall import open_ltm
 
     try:
         mid = _parse_id(entity, "ENTITY")
@@ -489,7 +489,7 @@ def ledger_cmd(ltm: str, entity: str | None, at_: tuple[int, bool] | None, forgo
       robolethe ledger robot.ltm --entity Vision --forgotten --limit 1000
       robolethe ledger robot.ltm --entity Vision/ImageRGB/head_camera/rgb --at +12.5s
     """
-    from robolethe import open_ltm
+    from robolethe.recall import open_ltm
 
     mid = None
     try:
@@ -625,15 +625,15 @@ def sleep_cmd(ltms: tuple[str, ...], policy: str, encoders: tuple[str, ...], enc
     """
     import warnings
 
+    from robolethe.offline.sleep import sleep
     from robolethe.policy import PolicyWarning
-    from robolethe.sleep import sleep
 
     encoder: str | list[str] | None = (encoders[0] if len(encoders) == 1
                                        else list(encoders) if encoders else None)
     if len(encoders) > 1 and ray_address is not None:
         fail("several --encoder are not available with --ray")
     if len(ltms) > 1:
-        from robolethe import open_ltm
+        from robolethe.recall import open_ltm
 
         try:  # every file is an LTM before the first is changed
             for path in ltms:
@@ -817,8 +817,8 @@ def tune_cmd(recordings: tuple[str, ...], budget: str, output: str, name: str, n
     import tempfile
     import warnings
 
+    from robolethe.judge.tune import TuneWarning, tune, write_policy
     from robolethe.policy import Policy
-    from robolethe.tune import TuneWarning, tune, write_policy
 
     out = Path(output)
     if out.exists() and not overwrite:

@@ -73,7 +73,7 @@ say; offline, a budget never evicts the newest ``protect`` frames of each name (
     pose = "RobotState/Localization/tiago/global_pose"
 
 Each table's keys are the parameters of its mechanism's class (e.g. ``[rule.offline.decay]``
-→ :class:`~robolethe.filters.decay.DecayFilter`), which holds their defaults and ranges; a
+→ :class:`~robolethe.offline.decay.DecayFilter`), which holds their defaults and ranges; a
 policy is parsed into those objects when it loads, so a bad value (NaN, a string, a negative
 count) is refused then, naming the file, the rule and the key.
 
@@ -92,19 +92,15 @@ from typing import Any, TypeVar
 
 from robolethe.budget import Budget, format_size
 from robolethe.errors import InvalidIDError, PolicyError
-from robolethe.filters import (
-    DecayFilter,
-    EncodingStep,
-    FilterChain,
-    FrequencyFilter,
-    LatentFilter,
-    SimilarityFilter,
-)
+from robolethe.filters import FilterChain, FrequencyFilter, SimilarityFilter
 from robolethe.filters.adaptive import AdaptiveSimilarityFilter
 from robolethe.filters.base import OnlineFilter
 from robolethe.filters.sightings import Sightings
-from robolethe.filters.tiers import TierStep
 from robolethe.ids import IDLike, MemoryID, entity_id
+from robolethe.offline.decay import DecayFilter
+from robolethe.offline.encoding import EncodingStep
+from robolethe.offline.latent import LatentFilter
+from robolethe.offline.tiers import TierStep
 from robolethe.policies import preset_names, preset_text
 
 #: Online filters by policy key; each class's constructor parameters are its TOML keys.
@@ -129,7 +125,7 @@ class OfflineSteps:
         latent: the latent filter (Eq. 3).
         keep_raw: keep raw images once encoded (``False``: drop them; recall decodes the
             latent instead).
-        tiers: storage tiers by age (raw → lossy → latent only; :mod:`robolethe.filters.tiers`),
+        tiers: storage tiers by age (raw → lossy → latent only; :mod:`robolethe.offline.tiers`),
             after the latent filter, before the budget.
     """
 

@@ -124,7 +124,7 @@ def test_the_package_is_the_installed_one() -> None:
 
 def test_commit_sleep_query_ledger(memory_ltm: Path, policy_file: Path,
                                    tmp_path: Path) -> None:
-    from robolethe.sleep import sleep
+    from robolethe.offline.sleep import sleep
 
     ltm = tmp_path / "robot.ltm"
     shutil.copy(memory_ltm, ltm)

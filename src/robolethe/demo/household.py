@@ -26,10 +26,10 @@ from pathlib import Path
 
 import click
 
-from robolethe import Policy
+from robolethe.episode import is_episode
 from robolethe.eval.evaluate import Evaluation
 from robolethe.eval.queries import QueryResult
-from robolethe.sim.layout import is_episode
+from robolethe.policy import Policy
 
 __all__ = ["DEMO_BUDGET", "DEMO_FILL", "DEMO_SLEEP_S", "run_household_demo"]
 

@@ -14,7 +14,9 @@ from typing import TYPE_CHECKING
 import click
 from tqdm import tqdm
 
-from robolethe import Memory, Policy, open_ltm
+from robolethe.memory import Memory
+from robolethe.policy import Policy
+from robolethe.recall import open_ltm
 from robolethe.store import remove_ltm
 from robolethe.testing.synthetic import IMAGE_ID, StreamConfig, generate, stream_times
 

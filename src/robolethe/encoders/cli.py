@@ -13,6 +13,7 @@ from pathlib import Path
 import click
 
 from robolethe.cli_util import FiniteFloat, OutputPath, fail
+from robolethe.episode import VISION_ID
 from robolethe.errors import RoboletheError
 from robolethe.extras import require
 
@@ -23,7 +24,7 @@ WAE_DEFAULTS: dict[str, int | float] = {
 }
 #: :data:`robolethe.encoders.episodes.IMAGE_ENTITY` and ``IMAGE_FIELD``: the simulator's
 #: camera, named in --help; the default --entity is found in the episodes, not assumed.
-IMAGE_ENTITY = "Vision/ImageRGB/head_camera/rgb"
+IMAGE_ENTITY = VISION_ID
 IMAGE_FIELD = "image"
 #: The largest --image-size: far above the cameras' frames, and a network that still fits.
 MAX_IMAGE_SIZE = 1024
@@ -90,15 +91,15 @@ def train_encoder_cmd(episodes: tuple[str, ...], output: Path, overwrite: bool, 
           --entity Vision/ImageMono/camera/image_raw
     """
     require("encoder", "robolethe train-encoder")
-    from robolethe.io.atomic import refuse_overlap
-    from robolethe.sim.layout import RAW_LTM
+    from robolethe.episode import RAW_LTM
+    from robolethe.paths import OverlapError, refuse_overlap
 
     # Checked before PyTorch loads: the model may replace neither an input LTM (a file, or an
     # episode folder's raw.ltm) nor its SQLite log, and an existing model only on request.
     reads = [Path(e) for e in episodes] + [Path(e) / RAW_LTM for e in episodes]
     try:
         refuse_overlap(output, [*reads, *(f"{p}{s}" for p in reads for s in ("-wal", "-shm"))])
-    except RoboletheError as err:
+    except OverlapError as err:
         fail(err)
     if not output.parent.is_dir():
         fail(f"output folder {output.parent} does not exist")

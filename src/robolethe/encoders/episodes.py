@@ -26,8 +26,8 @@ from robolethe.encoders.wae import (
     resize_batch,
     train_wae,
 )
+from robolethe.episode import RAW_LTM, VISION_ID
 from robolethe.errors import RoboletheError
-from robolethe.sim.layout import RAW_LTM
 
 __all__ = [
     "IMAGE_ENTITY",
@@ -43,7 +43,7 @@ __all__ = [
 #: The simulator's head camera entity, and the field holding the image (what a bag's image
 #: topics and the simulator both call it). Not assumed: :func:`find_image_entity` finds the
 #: entity of a recording.
-IMAGE_ENTITY = "Vision/ImageRGB/head_camera/rgb"
+IMAGE_ENTITY = VISION_ID
 IMAGE_FIELD = "image"
 
 

@@ -12,15 +12,14 @@ from typing import Any
 import click
 
 from robolethe.cli_util import FiniteFloat, OutputPath, fail
+from robolethe.episode import is_episode
 from robolethe.errors import RoboletheError
 from robolethe.extras import require
 from robolethe.machine import describe
-from robolethe.sim.layout import EPISODE_JSON, GROUND_TRUTH, RAW_LTM, is_episode
 
 #: Table I has rows 1 to 16.
 N_ROWS = 16
 #: What ``detector-check`` reads from an episode's ground truth.
-_GROUND_TRUTH_KEYS = ("object_names", "frame_times_ns", "visible_pixels")
 
 REFERENCE = [(Path("data/episodes/ep1"), 1), (Path("data/episodes/ep2"), 2),
              (Path("data/episodes/ep3"), 3)]
@@ -78,45 +77,11 @@ def ensure_encoder(episodes: Sequence[Path], path: Path, steps: int | None,
     return model, dict(model.train_info)
 
 
-def check_episode(directory: Path, ground_truth: bool = False) -> None:
-    """Refuse a folder that is not a whole episode ``robolethe simulate`` wrote.
+def _check_episode(directory: Path, ground_truth: bool = False) -> None:
+    """:func:`robolethe.eval.experiment.check_episode`, imported when a command runs."""
+    from robolethe.eval.experiment import check_episode
 
-    Reads only ``episode.json``, the raw LTM's header and (with ``ground_truth``) the
-    names in ``ground_truth.npz``, so that a bad folder fails before any long work.
-
-    Raises:
-        RoboletheError: naming the folder and what is missing or malformed.
-    """
-    import zipfile
-
-    from robolethe.eval.experiment import load_episode
-
-    hint = "make one with `robolethe simulate`"
-    if not (directory / RAW_LTM).is_file():
-        raise RoboletheError(f"{directory} is not an episode folder (no {RAW_LTM}); {hint}")
-    if not (directory / EPISODE_JSON).is_file():
-        raise RoboletheError(f"{directory} is not a finished episode (no {EPISODE_JSON}); "
-                             f"{hint}")
-    try:
-        load_episode(directory)
-    except RoboletheError as err:
-        raise RoboletheError(f"{directory} is not a usable episode: {err}") from err
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
-        # UnicodeDecodeError and json's errors are ValueErrors; a missing key a KeyError
-        raise RoboletheError(f"{directory}: {EPISODE_JSON} is not one `robolethe simulate` "
-                             f"writes ({type(err).__name__}: {err})") from err
-    if ground_truth:
-        import numpy as np
-
-        path = directory / GROUND_TRUTH
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                missing = [k for k in _GROUND_TRUTH_KEYS if k not in data.files]
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-            raise RoboletheError(f"{directory}: cannot read {GROUND_TRUTH} "
-                                 f"({type(err).__name__}: {err})") from err
-        if missing:
-            raise RoboletheError(f"{directory}: {GROUND_TRUTH} lacks {', '.join(missing)}")
+    check_episode(directory, ground_truth)
 
 
 @click.command("experiment")
@@ -211,7 +176,7 @@ def experiment_cmd(episodes: tuple[str, ...], out: str, quick: bool, rows: str,
         elif episodes:
             dirs = [Path(e) for e in episodes]
             for d in dirs:
-                check_episode(d)
+                _check_episode(d)
             names = [d.name for d in dirs]
             if len(set(names)) < len(names):
                 raise RoboletheError("two episodes have the same folder name; each one's "
@@ -280,7 +245,7 @@ def _curves(train: list[Path], test: list[Path], out_dir: Path, encoder_file: Pa
     from robolethe.eval.rows import GRIDS
 
     for d in test:
-        check_episode(d)
+        _check_episode(d)
     names = [d.name for d in (*train, *test)]
     if len(set(names)) < len(names):
         raise RoboletheError("an episode is given twice (or two share a folder name)")
@@ -415,7 +380,7 @@ def detector_check_cmd(episode: str, every: int, as_json: bool) -> None:
     from robolethe.eval.validate import validate_detector
 
     try:
-        check_episode(Path(episode), ground_truth=True)
+        _check_episode(Path(episode), ground_truth=True)
         v = validate_detector(Path(episode), every=every).to_json()
     except RoboletheError as err:
         fail(err)

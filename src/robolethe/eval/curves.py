@@ -544,8 +544,8 @@ def row_lifetimes(raw: Q.RawEpisode, stream: Stream, number: int, params: Mappin
 
 
 def _detector_for(directory: Path) -> Q.FrameDetector:
+    from robolethe.episode import EPISODE_JSON
     from robolethe.eval.detector import ObjectModel
-    from robolethe.sim.layout import EPISODE_JSON
 
     meta = json.loads((directory / EPISODE_JSON).read_text())
     return Q.FrameDetector.colour_pairs([ObjectModel.from_json(o) for o in meta["objects"]])
@@ -671,7 +671,7 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
 
     stream: list[tuple[str, Any]] = []
     if any(s.kind in ("row", "policy", "budget") for s in runnable):
-        from robolethe.sim import iter_episode
+        from robolethe.episode import iter_episode
 
         start = time.perf_counter()
         stream = list(iter_episode(folder, with_data=True))

@@ -40,10 +40,10 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
+from robolethe.episode import EPISODE_JSON, RAW_LTM
 from robolethe.errors import RoboletheError
 from robolethe.eval import queries as Q
 from robolethe.policy import Policy
-from robolethe.sim.layout import EPISODE_JSON, RAW_LTM
 
 __all__ = [
     "DEFAULT_EVERY_S",
@@ -89,7 +89,7 @@ def check_recording(path: str | os.PathLike[str]) -> Path:
     Raises:
         RoboletheError: one line naming the path, what is wrong and why only episodes do.
     """
-    from robolethe.eval.cli import check_episode
+    from robolethe.eval.experiment import check_episode
 
     folder = Path(path)
     if not folder.exists():

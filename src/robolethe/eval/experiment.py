@@ -34,15 +34,16 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from robolethe import open_ltm
+from robolethe.episode import EPISODE_JSON, GROUND_TRUTH, RAW_LTM
+from robolethe.errors import RoboletheError
 from robolethe.eval.detector import ColourPairDetector, ObjectModel
 from robolethe.eval.localization import DetectionCache, Score, Sighting, last_seen, score
 from robolethe.eval.rows import GRIDS, OFFLINE, ONLINE, ROWS, Row, policy_for
 from robolethe.ids import MemoryID
 from robolethe.memory import Memory
+from robolethe.offline.sleep import sleep
 from robolethe.policy import Policy
-from robolethe.sim.layout import EPISODE_JSON, RAW_LTM
-from robolethe.sleep import sleep
+from robolethe.recall import open_ltm
 from robolethe.snapshot import Snapshot
 from robolethe.store import SQLiteWriter, copy_ltm, remove_ltm
 
@@ -103,11 +104,54 @@ def load_episode(directory: Path) -> Episode:
                    {e: i.stored_nbytes for e, i in infos.items()})
 
 
+#: What the evaluation reads of an episode's ground truth.
+_GROUND_TRUTH_KEYS = ("object_names", "frame_times_ns", "visible_pixels")
+
+
+def check_episode(directory: Path, ground_truth: bool = False) -> None:
+    """Refuse a folder that is not a whole episode ``robolethe simulate`` wrote.
+
+    Reads only ``episode.json``, the raw LTM's header and (with ``ground_truth``) the
+    names in ``ground_truth.npz``, so that a bad folder fails before any long work.
+
+    Raises:
+        RoboletheError: naming the folder and what is missing or malformed.
+    """
+    import zipfile
+
+    hint = "make one with `robolethe simulate`"
+    if not (directory / RAW_LTM).is_file():
+        raise RoboletheError(f"{directory} is not an episode folder (no {RAW_LTM}); {hint}")
+    if not (directory / EPISODE_JSON).is_file():
+        raise RoboletheError(f"{directory} is not a finished episode (no {EPISODE_JSON}); "
+                             f"{hint}")
+    try:
+        load_episode(directory)
+    except RoboletheError as err:
+        raise RoboletheError(f"{directory} is not a usable episode: {err}") from err
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        # UnicodeDecodeError and json's errors are ValueErrors; a missing key a KeyError
+        raise RoboletheError(f"{directory}: {EPISODE_JSON} is not one `robolethe simulate` "
+                             f"writes ({type(err).__name__}: {err})") from err
+    if ground_truth:
+        import numpy as np
+
+        path = directory / GROUND_TRUTH
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                missing = [k for k in _GROUND_TRUTH_KEYS if k not in data.files]
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            raise RoboletheError(f"{directory}: cannot read {GROUND_TRUTH} "
+                                 f"({type(err).__name__}: {err})") from err
+        if missing:
+            raise RoboletheError(f"{directory}: {GROUND_TRUTH} lacks {', '.join(missing)}")
+
+
 def _load_stream(ep: Episode) -> None:
     """Decode the whole raw episode into RAM once; every replay then starts from memory."""
     if ep.stream:
         return
-    from robolethe.sim import iter_episode
+    from robolethe.episode import iter_episode
 
     ep.stream = [(str(eid), snap) for eid, snap in iter_episode(ep.dir, with_data=True)]
 

@@ -18,11 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from robolethe.episode import POSE_ID, VISION_ID
 from robolethe.timeline import Timeline
-
-VISION_ID = "Vision/ImageRGB/head_camera/rgb"
-POSE_ID = "RobotState/Localization/tiago/global_pose"
-
 
 Detect = Callable[[np.ndarray], Iterable[str]]
 

@@ -56,11 +56,10 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from robolethe.episode import POSE_ID, RAW_LTM, VISION_ID
 from robolethe.eval.detector import FrameDetections, FrameDetector
-from robolethe.eval.localization import POSE_ID, VISION_ID
 from robolethe.memory import Memory
 from robolethe.policy import Policy
-from robolethe.sim.layout import RAW_LTM
 from robolethe.snapshot import Snapshot
 from robolethe.store import remove_ltm
 from robolethe.store.codec import tier_of
@@ -285,7 +284,7 @@ def load_raw(episode_dir: str | os.PathLike[str], vision_id: str = VISION_ID,
         episode_dir: a folder holding ``raw.ltm`` (an episode of ``robolethe simulate``).
         pose_field: the pose entity's field; its first two values are x and y (m).
     """
-    from robolethe import open_ltm
+    from robolethe.recall import open_ltm
 
     folder = Path(episode_dir)
     with open_ltm(folder / RAW_LTM) as ltm:
@@ -333,7 +332,7 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
     :func:`~robolethe.eval.experiment.replay_stream` does) to a fresh
     :class:`~robolethe.Memory`. If the policy has offline steps, at every episode time
     ``T = start + k · sleep_every_s`` (before the first snapshot after ``T``) and once at the
-    end the memory is flushed and :func:`~robolethe.sleep.sleep` runs on its open writer
+    end the memory is flushed and :func:`~robolethe.offline.sleep.sleep` runs on its open writer
     (``now_ns = T``, no vacuum); what that sleep deleted (the entity's stored times before
     minus after) dies at ``T``.
 
@@ -367,7 +366,7 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
         ValueError: a bad ``sleep_every_s``, no stream and no episode folder, a policy that
             drops raw images without a ``detector``, a sightings rule without ``sightings``.
     """
-    from robolethe.sleep import sleep
+    from robolethe.offline.sleep import sleep
 
     if not (sleep_every_s > 0 and math.isfinite(sleep_every_s)):
         raise ValueError(f"sleep_every_s must be a positive number, got {sleep_every_s!r}")
@@ -399,7 +398,7 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
     if stream is None:
         if raw.path is None:
             raise ValueError("the episode has no folder to read its snapshots from; pass stream=")
-        from robolethe.sim import iter_episode
+        from robolethe.episode import iter_episode
 
         stream = iter_episode(raw.path, with_data=True)
     if named is not None:
@@ -627,7 +626,7 @@ def detect_frames(raw: RawEpisode, detector: FrameDetector, *, image_field: str 
     it is used only if its frame times and the raw vision entity's byte count match the
     episode's (a re-rendered episode misses), and it is written atomically.
     """
-    from robolethe import open_ltm
+    from robolethe.recall import open_ltm
 
     times = raw.times[raw.vision_id]
     fingerprint = np.array([times.size, raw.nbytes[raw.vision_id]], np.int64)

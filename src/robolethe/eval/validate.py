@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from robolethe import open_ltm
+from robolethe.episode import VISION_ID
 from robolethe.eval.detector import ColourPairDetector
-from robolethe.eval.localization import VISION_ID
+from robolethe.recall import open_ltm
 
 #: Size bins (visible pixels of the object in the frame).
 BINS = (1, 10, 30, 100, 300, 1000, 10**9)
@@ -49,8 +49,8 @@ def validate_detector(episode_dir: Path, detector: ColourPairDetector | None = N
     A detection counts as a false positive if the object is not visible at all in the
     segmentation; recall is per size bin of visible pixels.
     """
+    from robolethe.episode import load_ground_truth
     from robolethe.eval.experiment import load_episode
-    from robolethe.sim import load_ground_truth
 
     ep = load_episode(episode_dir)
     det = detector or ColourPairDetector(ep.models)

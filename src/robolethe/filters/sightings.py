@@ -18,10 +18,11 @@ uses them twice:
   ``min_interval_s`` in ms); every filter's state then takes it as kept (an adaptive
   threshold counts it against its rate). A reopened memory primes from its newest stored
   frames only, so a name not among them counts as never kept (its next frame is kept).
-- **Offline** (:func:`newest_sightings`, used by :func:`robolethe.evict.evict_to_budget`): the
-  newest ``protect`` stored frames of each name are never evicted or demoted by a budget, and
-  with ``pose`` naming a robot-state entity, neither is the newest pose stored at or before
-  each of them (what answers "where was the robot then").
+- **Offline** (:func:`newest_sightings`, used by
+  :func:`robolethe.offline.evict.evict_to_budget`): the newest ``protect`` stored frames
+  of each name are never evicted or demoted by a budget, and with ``pose`` naming a
+  robot-state entity, neither is the newest pose stored at or before each of them (what
+  answers "where was the robot then").
 
 The protected frames are few (``protect`` per name ever seen: 40 objects, 40 frames), so a
 budget still decides the rest; they are counted in its bytes. The names come from the robot;

@@ -145,7 +145,7 @@ def run_tasks(fn: Callable[..., T], calls: Sequence[tuple[Any, ...]], *,
 
 def _sleep_one(ltm: str, policy: Any, encoder: Any, now_ns: int | None, reclaim: bool,
                progress: bool, encoder_storage: str = "embed") -> Any:
-    from robolethe.sleep import sleep
+    from robolethe.offline.sleep import sleep
 
     return sleep(ltm, policy, encoder=encoder, now_ns=now_ns, reclaim=reclaim,
                  progress=progress, encoder_storage=encoder_storage)
@@ -154,21 +154,21 @@ def _sleep_one(ltm: str, policy: Any, encoder: Any, now_ns: int | None, reclaim:
 def sleep_many(ltms: Sequence[str], policy: Any, *, encoder: Any = None,
                now_ns: int | None = None, reclaim: bool = True, progress: bool = True,
                ray_address: str | None = None, encoder_storage: str = "embed") -> list[Any]:
-    """:func:`robolethe.sleep.sleep` on each LTM: in turn here, or as Ray tasks.
+    """:func:`robolethe.offline.sleep.sleep` on each LTM: in turn here, or as Ray tasks.
 
     Args:
         policy: preset name, TOML path or :class:`~robolethe.policy.Policy` (loaded here
             first, so a bad policy fails before any task starts; tasks get the object).
-        encoder: as for :func:`~robolethe.sleep.sleep` (model files are read by each task
+        encoder: as for :func:`~robolethe.offline.sleep.sleep` (model files are read by each task
             at their paths).
-        now_ns: as for :func:`~robolethe.sleep.sleep`.
-        reclaim: as for :func:`~robolethe.sleep.sleep`.
-        progress: as for :func:`~robolethe.sleep.sleep`.
-        encoder_storage: as for :func:`~robolethe.sleep.sleep`.
+        now_ns: as for :func:`~robolethe.offline.sleep.sleep`.
+        reclaim: as for :func:`~robolethe.offline.sleep.sleep`.
+        progress: as for :func:`~robolethe.offline.sleep.sleep`.
+        encoder_storage: as for :func:`~robolethe.offline.sleep.sleep`.
         ray_address: ``None`` runs here, one after the other; else see the module docstring.
 
     Returns:
-        One :class:`~robolethe.sleep.SleepReport` per LTM, in the order given.
+        One :class:`~robolethe.offline.sleep.SleepReport` per LTM, in the order given.
     """
     from robolethe.policy import Policy
 

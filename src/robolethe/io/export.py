@@ -49,7 +49,7 @@ import numpy as np
 from rosbags.interfaces import Connection
 from tqdm import tqdm
 
-from robolethe import open_ltm
+from robolethe.episode import EPISODE_JSON, RAW_LTM
 from robolethe.errors import RoboletheError
 from robolethe.ids import MemoryID
 from robolethe.io import convert as C
@@ -59,7 +59,7 @@ from robolethe.io.errors import BagError
 from robolethe.io.meta import read_topic_meta
 from robolethe.io.topicmap import EMBEDDED_MAP_TOPIC, FramePair, TopicMap, TopicRule
 from robolethe.io.writer import BagWriter
-from robolethe.sim.layout import EPISODE_JSON, RAW_LTM
+from robolethe.recall import open_ltm
 from robolethe.snapshot import FieldSpec, Snapshot
 from robolethe.store import SQLiteReader
 

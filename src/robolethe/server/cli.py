@@ -69,7 +69,7 @@ def serve_cmd(name: str, ltm: str, policy: str, capacity: int, host: str, port: 
     file, it continues that LTM.
     """
     require("server", "robolethe serve")
-    from robolethe import Memory
+    from robolethe.memory import Memory
     from robolethe.policy import Policy
     from robolethe.server.auth import check_server_token, load_token
     from robolethe.server.memory_server import MemoryServer

@@ -11,7 +11,7 @@ and joint positions at 100 Hz) plus the simulator's ground truth (docs/ARCHITECT
     >>> replay_stream(iter_episode(ep), Path("ep1-table1-2.ltm"), Policy.load("table1-2"))
 
 The simulator (pybullet, the scene, the planner) is imported on first use of a name below,
-so that importing a part of this package (``robolethe.sim.cli``, ``robolethe.sim.layout``)
+so that importing a part of this package (``robolethe.sim.cli``, ``robolethe.episode``)
 stays cheap.
 """
 
@@ -21,16 +21,15 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from robolethe.sim.episode import (
-        DEFAULT_RESOLUTION,
+    from robolethe.episode import (
         JOINTS_ID,
         POSE_ID,
         VISION_ID,
         iter_episode,
         load_episode_meta,
         load_ground_truth,
-        simulate,
     )
+    from robolethe.sim.episode import DEFAULT_RESOLUTION, simulate
     from robolethe.sim.errors import SimError
     from robolethe.sim.preview import write_contact_sheet
     from robolethe.sim.tasks import TaskRequest
@@ -38,12 +37,12 @@ if TYPE_CHECKING:
 #: Each public name and the module that defines it.
 _HOMES = {
     "DEFAULT_RESOLUTION": "robolethe.sim.episode",
-    "JOINTS_ID": "robolethe.sim.episode",
-    "POSE_ID": "robolethe.sim.episode",
-    "VISION_ID": "robolethe.sim.episode",
-    "iter_episode": "robolethe.sim.episode",
-    "load_episode_meta": "robolethe.sim.episode",
-    "load_ground_truth": "robolethe.sim.episode",
+    "JOINTS_ID": "robolethe.episode",
+    "POSE_ID": "robolethe.episode",
+    "VISION_ID": "robolethe.episode",
+    "iter_episode": "robolethe.episode",
+    "load_episode_meta": "robolethe.episode",
+    "load_ground_truth": "robolethe.episode",
     "simulate": "robolethe.sim.episode",
     "SimError": "robolethe.sim.errors",
     "write_contact_sheet": "robolethe.sim.preview",

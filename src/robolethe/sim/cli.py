@@ -8,9 +8,9 @@ from pathlib import Path
 import click
 
 from robolethe.cli_util import OutputPath, fail
+from robolethe.episode import EPISODE_JSON, RAW_LTM
 from robolethe.errors import RoboletheError
 from robolethe.extras import require
-from robolethe.sim.layout import EPISODE_JSON, RAW_LTM
 
 #: What ``preview`` reads from ``episode.json`` for the sheet's title.
 _PREVIEW_KEYS = ("seed", "duration_s", "n_objects", "resolution")

@@ -1,14 +1,5 @@
-"""Generate and load raw household episodes.
-
-An episode directory holds::
-
-    raw.ltm             the LTM recorded with policy "none": Vision and RobotState memories
-    ground_truth.npz    object poses and per-frame visibility from the simulator (never in
-                        the memory)
-    episode.json        seed, duration, profile, objects, rates, joint names, camera
-                        intrinsics, the task list, objects moved by others (relocations),
-                        generator version and generation time
-    contact_sheet.png   sampled head-camera frames with their times
+"""Generate raw household episodes (the folder's files and how to read them:
+:mod:`robolethe.episode`).
 
 Generation runs in three passes: plan the tasks (random choices from the seed), sample the
 kinematics at the state and frame times, then render the frames in worker processes while
@@ -17,7 +8,6 @@ the main process commits state and frames to the memory in time order.
 
 from __future__ import annotations
 
-import heapq
 import json
 import multiprocessing
 import os
@@ -30,6 +20,15 @@ from typing import Any
 
 import numpy as np
 
+from robolethe.episode import (
+    CONTACT_SHEET,
+    EPISODE_JSON,
+    GROUND_TRUTH,
+    JOINTS_ID,
+    POSE_ID,
+    RAW_LTM,
+    VISION_ID,
+)
 from robolethe.sim.errors import SimError
 from robolethe.sim.kinematics import (
     FRAME_HZ,
@@ -42,7 +41,6 @@ from robolethe.sim.kinematics import (
     Kinematics,
     run_kinematics,
 )
-from robolethe.sim.layout import CONTACT_SHEET, EPISODE_JSON, GROUND_TRUTH, RAW_LTM
 from robolethe.sim.render import Camera, FrameRenderer, init_worker, pack_frames, render_chunk
 from robolethe.sim.robot import JOINT_NAMES, Person, Tiago
 from robolethe.sim.scene import build_scene, object_catalogue, room_layout
@@ -50,9 +48,6 @@ from robolethe.sim.tasks import Plan, TaskRequest, check_profile, plan_episode
 
 GENERATOR_VERSION = "1.0"
 
-VISION_ID = "Vision/ImageRGB/head_camera/rgb"
-POSE_ID = "RobotState/Localization/tiago/global_pose"
-JOINTS_ID = "RobotState/Proprioception/tiago/joints"
 
 
 #: 320×240 is the default: at 2 m a cup is about 13 px wide, enough for a colour detector,
@@ -351,73 +346,3 @@ def _episode_json(duration_s: float, seed: int, specs: list[Any], plan: Plan, ki
         },
         "raw_ltm_bytes": (out / RAW_LTM).stat().st_size,
     }
-
-
-# --- reading episodes ---------------------------------------------------------------------
-
-
-def load_episode_meta(episode_dir: str | Path) -> dict[str, Any]:
-    """The episode's ``episode.json``.
-
-    Raises:
-        SimError: if the directory holds no episode.
-    """
-    path = Path(episode_dir) / EPISODE_JSON
-    if not path.is_file():
-        raise SimError(f"{episode_dir} holds no episode (no {EPISODE_JSON}); generate one "
-                       "with `robolethe simulate`")
-    meta: dict[str, Any] = json.loads(path.read_text())
-    return meta
-
-
-def load_ground_truth(episode_dir: str | Path) -> dict[str, np.ndarray]:
-    """The episode's ground truth, as arrays.
-
-    Keys: ``object_names`` [N], ``frame_times_ns`` [F], ``object_poses`` [F, N, 7],
-    ``holder`` [F, N] (0 resting, 1 robot, 2 person, 3 moving), ``visible_pixels`` [F, N],
-    ``bbox`` [F, N, 4] (x0, y0, x1, y1; -1 if not visible), ``camera_poses`` [F, 7],
-    ``robot_pose`` [F, 3], ``intrinsics`` [3, 3], ``event_times_ns`` / ``event_object`` /
-    ``event_holder`` [E] (each change of an object's holder).
-
-    Raises:
-        SimError: if the file is missing.
-    """
-    path = Path(episode_dir) / GROUND_TRUTH
-    if not path.is_file():
-        raise SimError(f"{episode_dir} has no {GROUND_TRUTH}")
-    with np.load(path, allow_pickle=False) as data:
-        return {key: data[key] for key in data.files}
-
-
-def iter_episode(episode_dir: str | Path, with_data: bool = True
-                 ) -> Iterator[tuple[str, Any]]:
-    """Every snapshot of a raw episode, in time order across entities.
-
-    Snapshots at the same time come in entity-ID order (robot state before the frame).
-
-    Args:
-        episode_dir: the episode directory.
-        with_data: load the fields (``False``: times only, much faster).
-
-    Yields:
-        (entity ID text, :class:`~robolethe.Snapshot`).
-
-    Raises:
-        SimError: if the directory holds no raw LTM.
-    """
-    from robolethe.store import open_ltm
-
-    path = Path(episode_dir) / RAW_LTM
-    if not path.is_file():
-        raise SimError(f"{episode_dir} has no {RAW_LTM}")
-    with open_ltm(path) as ltm:
-        ids = sorted(str(e) for e in ltm.entities())
-        streams = [_tagged(ltm.iter_forward(eid, with_data), order, eid)
-                   for order, eid in enumerate(ids)]
-        for _, _, eid, snap in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
-            yield eid, snap
-
-
-def _tagged(snaps: Iterator[Any], order: int, eid: str) -> Iterator[tuple[int, int, str, Any]]:
-    for snap in snaps:
-        yield snap.time_ns, order, eid, snap

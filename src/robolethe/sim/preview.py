@@ -72,8 +72,7 @@ def write_contact_sheet(episode_dir: str | Path, n_frames: int = 24, columns: in
         SimError: if the directory holds no episode or the PNG cannot be written.
     """
 
-    from robolethe.sim.episode import VISION_ID, load_episode_meta
-    from robolethe.sim.layout import CONTACT_SHEET, RAW_LTM
+    from robolethe.episode import CONTACT_SHEET, RAW_LTM, VISION_ID, load_episode_meta
     from robolethe.store import open_ltm
 
     if n_frames < 1 or columns < 1:
@@ -187,7 +186,7 @@ def write_ltm_contact_sheet(ltm_path: str | Path, n_frames: int = 24, columns: i
     """
     import cv2
 
-    from robolethe import open_ltm  # with the decoder: images kept as latents are shown
+    from robolethe.recall import open_ltm  # with the decoder: images kept as latents are shown
 
     if n_frames < 1 or columns < 1:
         raise SimError("n_frames and columns must be at least 1")

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from robolethe.episode import EpisodeError
 from robolethe.sim.errors import SimError
 
 NS = 1_000_000_000
@@ -228,7 +229,7 @@ def episode_last_sightings(episode_dir: str | Path, before_s: float | None = Non
     Raises:
         SimError: no ground truth in the directory.
     """
-    from robolethe.sim.episode import load_ground_truth
+    from robolethe.episode import load_ground_truth
 
     gt = load_ground_truth(episode_dir)
     before_ns = None if before_s is None else round(before_s * NS)
@@ -251,7 +252,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         for episode in args.episodes:
             found = episode_last_sightings(episode, args.before, args.min_pixels, args.max_gap)
-            from robolethe.sim.episode import load_ground_truth
+            from robolethe.episode import load_ground_truth
 
             gt = load_ground_truth(episode)
             end = len(gt["frame_times_ns"]) if args.before is None else int(np.searchsorted(
@@ -268,7 +269,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for s in found:
                     print(f"  {s.name:24s} {s.frames:5d} frames {s.seconds:7.3f} s"
                           + ("" if s.last_ns is None else f"  ends at {s.last_ns / NS:8.3f} s"))
-    except SimError as err:
+    except (SimError, EpisodeError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     return 0

@@ -159,7 +159,7 @@ def raw_vectors(reader: SQLiteReader, entity: IDLike) -> tuple[np.ndarray, np.nd
     into one float64 row per snapshot, fields in schema order (no numeric field: empty).
 
     The latent filter's "latents" of an entity without an image encoder, and the budget's
-    redundancy features of robot state (``robolethe.evict``), read per column in bulk.
+    redundancy features of robot state (``robolethe.offline.evict``), read per column in bulk.
     """
     eid = entity_id(entity)
     schema = reader.schema(eid)

@@ -3,7 +3,7 @@
 :class:`SQLiteWriter` is a :class:`~robolethe.store.reader.SQLiteReader` plus the write path
 (consolidated snapshots with their ledger rows and counters, PNG encoding on a thread pool)
 and the offline pass's bookkeeping (deletions, encoders, latents, sleep marks, uses).
-:class:`~robolethe.Memory` and :func:`~robolethe.sleep.sleep` write through it.
+:class:`~robolethe.Memory` and :func:`~robolethe.offline.sleep.sleep` write through it.
 
 Writes are serialised by a lock and happen in transactions, so a reader never sees half a
 batch and a crash never leaves half a batch. Opening takes the file's writer lock

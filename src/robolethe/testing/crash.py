@@ -78,8 +78,8 @@ def consolidate_worker(ltm: Path, seed: int, flush_every: int = 40) -> None:
 
 def sleep_worker(ltm: Path, encoder: Path) -> None:
     """Sleep ``ltm`` with :data:`SLEEP_POLICY`, printing ``START`` and ``DONE``."""
+    from robolethe.offline.sleep import sleep
     from robolethe.policy import Policy
-    from robolethe.sleep import sleep
 
     print("START", flush=True)
     sleep(ltm, Policy.from_toml(SLEEP_POLICY), encoder=encoder, progress=False)

@@ -17,10 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robolethe.episode import VISION_ID
+
 __all__ = ["IMAGE_ID", "JOINTS_ID", "StreamConfig", "generate", "stream_times",
            "synthetic_frames", "synthetic_room"]
 
-IMAGE_ID = "Vision/ImageRGB/head_camera/rgb"
+#: The camera entity (the simulator's head camera ID).
+IMAGE_ID = VISION_ID
 JOINTS_ID = "RobotState/Proprioception/robot/joints"
 
 #: Frame rate :func:`synthetic_frames` samples its camera at.

@@ -28,15 +28,15 @@ def open_viewer(ltm: Any, episode: Any = None, live: bool = False) -> Any:
     """
     from pathlib import Path
 
-    import robolethe
     from robolethe.extras import require
+    from robolethe.recall import open_ltm
 
     require("viewer", "robolethe.viewer.open_viewer")
     from robolethe.viewer.app import Viewer
     from robolethe.viewer.episode import EpisodeContext
 
     path = Path(ltm)
-    reader = robolethe.open_ltm(path)
+    reader = open_ltm(path)
     try:
         ctx = EpisodeContext.find(path, Path(episode) if episode is not None else None)
         return Viewer(reader, ctx, live=live)

@@ -44,6 +44,7 @@ from starlette.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from robolethe.cli_util import TIME_MAX_NS
+from robolethe.episode import POSE_ID
 from robolethe.errors import RoboletheError
 from robolethe.store.reader import SQLiteReader
 from robolethe.viewer import images
@@ -239,7 +240,7 @@ def summary(request: Request) -> Response:
     out["title"] = viewer.title
     out["live"] = viewer.live
     out["episode"] = viewer.episode.describe() if viewer.episode is not None else None
-    out["has_map"] = "RobotState/Localization/tiago/global_pose" in viewer.index.entities
+    out["has_map"] = POSE_ID in viewer.index.entities
     if viewer.policy is not None:
         out["policy"] = viewer.policy.name
         out["budget"] = _budgets(viewer, out)
@@ -269,7 +270,7 @@ def _budgets(viewer: Viewer, summary: dict[str, Any]) -> dict[str, Any] | None:
         target = whole.bytes
     elif whole is not None and whole.bytes_share is not None:
         estimated = True
-        from robolethe.evict import raw_bytes_of
+        from robolethe.offline.evict import raw_bytes_of
 
         # as sleep estimates them; an entity with nothing stored adds nothing here
         target = whole.bytes_share * sum(

@@ -28,12 +28,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from robolethe.episode import POSE_ID, VISION_ID
 from robolethe.store.reader import SQLiteReader
 from robolethe.viewer.errors import ViewerError
 from robolethe.viewer.index import MemoryIndex
 
-VISION_ID = "Vision/ImageRGB/head_camera/rgb"
-POSE_ID = "RobotState/Localization/tiago/global_pose"
 #: Ground truth counts an object as seen in a frame from this many visible pixels on (the
 #: detector's recall is measured above 10 pixels, ``robolethe detector-check``).
 VISIBLE_PIXELS = 10

@@ -120,10 +120,10 @@ class ViewerOptions:
         # an LTM's own folder is its episode if it is one; only --episode must be one
         episode_dir = self.episode
 
-        import robolethe
+        from robolethe.recall import open_ltm
         from robolethe.viewer.index import MemoryIndex
 
-        reader = robolethe.open_ltm(path)
+        reader = open_ltm(path)
         sock: socket.socket | None = None
         try:
             # index the memory (mostly SQLite, which lets go of the GIL) while this thread

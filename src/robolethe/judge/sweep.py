@@ -24,7 +24,7 @@ How it is fast: the recording is decoded once (a bag once, through ingest with p
 :class:`~robolethe.filters.FilterChain` per grid point, the chain a :class:`~robolethe.Memory`
 would run. The bytes are the stored bytes of the kept snapshots (a memory with the policy
 stores each snapshot as the recording's LTM did). Decay is applied to each grid point's kept
-timeline with the same :class:`~robolethe.filters.decay.DecayFilter` ``sleep`` runs (for a
+timeline with the same :class:`~robolethe.offline.decay.DecayFilter` ``sleep`` runs (for a
 first sleep, as ``replay`` does). So the figures equal a ``replay`` per value, except for what
 cannot be predicted without running it: the encoding and latent steps, storage tiers and
 byte budgets (``sleep`` evictions) are not applied, and ``d_min = "auto"`` follows stored
@@ -50,12 +50,12 @@ from tqdm import tqdm
 
 from robolethe.errors import PolicyError, SnapshotError
 from robolethe.filters.adaptive import AdaptiveSimilarityFilter
-from robolethe.filters.decay import DecayFilter
 from robolethe.filters.frequency import FrequencyFilter
 from robolethe.filters.similarity import SimilarityFilter
 from robolethe.ids import MemoryID
 from robolethe.io.errors import BagError
-from robolethe.io.recording import RecordingLike, open_recording, recording_name, recording_paths
+from robolethe.judge.recording import RecordingLike, open_recording, recording_name, recording_paths
+from robolethe.offline.decay import DecayFilter
 from robolethe.policy import OfflineSteps, Policy, Rule
 from robolethe.store import SQLiteReader, open_ltm
 

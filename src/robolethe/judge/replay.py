@@ -10,7 +10,7 @@ the policy's online stage and, if the policy has offline steps or a byte budget,
 The code paths are the robot's own: a bag is committed by :func:`robolethe.io.ingest` (its
 topic map, its out-of-order handling); an LTM's stored snapshots are committed in time order
 to a :class:`~robolethe.Memory` with the policy; the offline pass is
-:func:`robolethe.sleep.sleep`. So the output's ledger says why each snapshot is gone, and
+:func:`robolethe.offline.sleep.sleep`. So the output's ledger says why each snapshot is gone, and
 ``robolethe info`` / ``export`` / ``evaluate`` read it like any LTM.
 
 The input is only read. The output is written under a temporary name and renamed when the
@@ -34,7 +34,7 @@ from tqdm import tqdm
 from robolethe.errors import SnapshotError
 from robolethe.io.atomic import atomic_output, refuse_overlap
 from robolethe.io.errors import BagError
-from robolethe.io.recording import (
+from robolethe.judge.recording import (
     RecordingLike,
     describe_recordings,
     in_time_order,
@@ -46,8 +46,8 @@ from robolethe.policy import Policy
 from robolethe.store import SQLiteReader, exclusive, open_ltm
 
 if TYPE_CHECKING:
-    from robolethe.io.fidelity import FidelityReport
-    from robolethe.sleep import SleepReport
+    from robolethe.judge.fidelity import FidelityReport
+    from robolethe.offline.sleep import SleepReport
 
 __all__ = ["EntityReplay", "ReplayReport", "replay"]
 
@@ -60,7 +60,7 @@ class EntityReplay:
         entity: the entity (text).
         recorded: snapshots the recording holds (for a bag read directly: those offered).
         recorded_bytes: their stored bytes (``exact`` False: estimated, see
-            :func:`robolethe.evict.raw_bytes_of`).
+            :func:`robolethe.offline.evict.raw_bytes_of`).
         offered: snapshots offered to the online filters.
         kept_online: of those, kept by the online filters.
         stored: snapshots the output holds after the sleep.
@@ -204,11 +204,11 @@ def replay(source: RecordingLike, out: str | os.PathLike[str],
         overwrite: replace an existing ``out``.
         ledger: record every forgetting decision in ``out``.
         fidelity: also measure how well ``out`` stands in for the recording
-            (:func:`robolethe.io.fidelity.fidelity`); a bag is then decoded once, into a
+            (:func:`robolethe.judge.fidelity.fidelity`); a bag is then decoded once, into a
             temporary LTM, and replayed from it.
         topic_map: the topic map for a bag.
         offline: run the policy's offline pass (``False``: the online stage only; the
-            output can be slept later with :func:`robolethe.sleep.sleep`).
+            output can be slept later with :func:`robolethe.offline.sleep.sleep`).
         progress: show progress bars.
 
     Returns:
@@ -256,7 +256,7 @@ def replay(source: RecordingLike, out: str | os.PathLike[str],
                     _sleep(tmp, pol, model, report, progress)
                 _fill_stored(tmp, report)
                 if fidelity:
-                    from robolethe.io.fidelity import fidelity as measure
+                    from robolethe.judge.fidelity import fidelity as measure
 
                     t0 = time.perf_counter()
                     report.fidelity = measure(rec.ltm, tmp, progress=progress)
@@ -288,8 +288,8 @@ def _naming(tmp: Path, target: Path) -> Iterator[None]:
 def _replay_bag(bags: list[Path], tmp: Path, policy: Policy, report: ReplayReport, ledger: bool,
                 topic_map: str | Path | None, progress: bool) -> None:
     """A bag straight through ingest with the policy (the robot's own path)."""
-    from robolethe.evict import raw_bytes_of
     from robolethe.io.ingest import ingest
+    from robolethe.offline.evict import raw_bytes_of
 
     start = time.perf_counter()
     done = ingest(bags, tmp, policy=policy, topic_map=topic_map, ledger=ledger,
@@ -390,7 +390,7 @@ def _stored_encoder(store: SQLiteReader) -> Any:
 
 def _sleep(tmp: Path, policy: Policy, encoder: Any, report: ReplayReport,
            progress: bool) -> None:
-    from robolethe.sleep import sleep
+    from robolethe.offline.sleep import sleep
 
     start = time.perf_counter()
     report.sleep = sleep(tmp, policy, encoder=encoder, progress=progress)

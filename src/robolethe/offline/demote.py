@@ -1,6 +1,6 @@
 """Sleep's tiers step: move stored image fields down the storage tiers by age.
 
-The policy side (which ages, which codec) is :class:`robolethe.filters.tiers.TierStep`; this
+The policy side (which ages, which codec) is :class:`robolethe.offline.tiers.TierStep`; this
 module reads the stored blobs, re-encodes them (on a thread pool: OpenCV releases the GIL)
 and writes each batch with :meth:`~robolethe.store.SQLiteWriter.demote`, one transaction
 with its ledger rows. A field never moves up a tier, and a demotion that would not save
@@ -16,9 +16,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from robolethe.filters.tiers import TierStep
 from robolethe.ids import MemoryID
 from robolethe.machine import usable_cores
+from robolethe.offline.tiers import TierStep
 from robolethe.snapshot import FieldSpec
 from robolethe.store import LedgerRow, SQLiteWriter
 from robolethe.store import codec as C
@@ -163,7 +163,7 @@ ESTIMATE_SAMPLE = 8
 
 
 class BudgetDemotion:
-    """The budget's first eviction step (an :class:`robolethe.evict.Eviction`): before the
+    """The budget's first eviction step (an :class:`robolethe.offline.evict.Eviction`): before the
     budget forgets a snapshot, it keeps its image lossy, by its rule's tiers step (codec and
     quality; whatever the age). Snapshots without such an image pass on to deletion.
 

@@ -6,23 +6,23 @@ Run on an LTM while the robot is idle::
 
 Per entity, in the policy's order:
 
-1. Time-based decay (:mod:`robolethe.filters.decay`) forgets old snapshots.
+1. Time-based decay (:mod:`robolethe.offline.decay`) forgets old snapshots.
 2. Encoding: the remaining images are encoded by the Deep Episodic Memory autoencoder and the
    latent vectors stored beside them (the encoder's weights are stored in the LTM once, by
    content hash).
 3. The latent filter (Eq. 3) forgets snapshots whose latent is too close to the last kept.
    Entities without an image encoder use their standardised raw vectors as latents.
 4. ``keep_raw = false`` drops the raw images of kept snapshots; recall decodes the latent.
-5. Storage tiers (:mod:`robolethe.filters.tiers`): images older than ``lossy_after`` are
+5. Storage tiers (:mod:`robolethe.offline.tiers`): images older than ``lossy_after`` are
    re-encoded lossy (WebP or JPEG), older than ``latent_after`` kept as latents only, raw
    PNGs rewritten as lossless WebP; each demotion a ledger row (mechanism ``"tier"``). Under
    a budget, a rule with tiers demotes before it deletes: the budget's first step keeps the
-   least valuable images lossy (:class:`robolethe.tiers.BudgetDemotion`), then forgets.
+   least valuable images lossy (:class:`robolethe.offline.demote.BudgetDemotion`), then forgets.
 
 Then, across entities, if the policy has budgets (:mod:`robolethe.budget`):
 
-6. Budgeted eviction (:mod:`robolethe.evict`): the least valuable snapshots per byte
-   (:mod:`robolethe.filters.value`) are forgotten until the whole memory and every rule's
+6. Budgeted eviction (:mod:`robolethe.offline.evict`): the least valuable snapshots per byte
+   (:mod:`robolethe.offline.value`) are forgotten until the whole memory and every rule's
    entities fit their budgets, never the newest ``protect_recent`` nor below a floor. It
    comes after ``keep_raw`` so that it counts the bytes that really stay, and it re-judges
    every stored snapshot each sleep (budgets bind the whole memory, not a new stretch).
@@ -51,13 +51,14 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from robolethe import evict, extras, tiers
+from robolethe import extras
 from robolethe.errors import PolicyError, RoboletheError, StoreError
-from robolethe.filters.decay import DecayFilter
-from robolethe.filters.encoding import EncodingStep
-from robolethe.filters.latent import LatentFilter, standardise
 from robolethe.ids import MemoryID
 from robolethe.machine import usable_cores
+from robolethe.offline import demote, evict
+from robolethe.offline.decay import DecayFilter
+from robolethe.offline.encoding import EncodingStep
+from robolethe.offline.latent import LatentFilter, standardise
 from robolethe.policy import Policy
 from robolethe.store import LedgerRow, SQLiteWriter, bulk
 
@@ -153,13 +154,13 @@ def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, encoder: 
     Raises:
         SleepError: the policy needs an encoder and none is given or stored, or
             ``encoder_storage`` is unknown.
-        robolethe.evict.BudgetError: an absolute budget is smaller than the smallest
+        robolethe.offline.evict.BudgetError: an absolute budget is smaller than the smallest
             snapshot it covers (nothing is forgotten).
         robolethe.extras.MissingExtraError: the policy encodes images of an entity the LTM
             holds and the ``encoder`` extra (PyTorch) is not installed (nothing is forgotten).
 
     Warns:
-        robolethe.evict.BudgetWarning: a budget is not met (what is left is protected or
+        robolethe.offline.evict.BudgetWarning: a budget is not met (what is left is protected or
             at a floor), covers no entity, or is a share too small for one snapshot yet.
     """
     pol = Policy.load(policy)
@@ -239,7 +240,7 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
             if guarded is None:  # the newest sightings stay lossless (filters/sightings.py)
                 guarded = evict.sighting_guards(store, policy)
             keep = frozenset(guarded[eid].tolist()) if eid in guarded else frozenset()
-            info.tiers, info.tier_bytes_saved = tiers.demote(store, eid, offline.tiers, now_ns,
+            info.tiers, info.tier_bytes_saved = demote.demote(store, eid, offline.tiers, now_ns,
                                                              progress, keep)
             seconds["tiers"] += time.perf_counter() - start
         info.after = store.count(eid)
@@ -251,7 +252,7 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
         # With storage tiers, the budget keeps an image lossy before it forgets it.
         tier_steps = {e: t for e in store.entities()
                       if (t := policy.rule_for(e).offline.tiers) is not None}
-        steps: tuple[Any, ...] = ((tiers.BudgetDemotion(store, tier_steps), evict.Delete())
+        steps: tuple[Any, ...] = ((demote.BudgetDemotion(store, tier_steps), evict.Delete())
                                   if tier_steps else (evict.Delete(),))
         done = evict.evict_to_budget(store, policy, steps=steps, progress=progress,
                                      strict=False)

@@ -1,6 +1,6 @@
 """Budgeted forgetting, offline: evict the least valuable snapshots until the memory fits.
 
-The last forgetting step of :func:`robolethe.sleep.sleep` (after decay, encoding, the latent
+The last forgetting step of :func:`robolethe.offline.sleep.sleep` (after decay, encoding, the latent
 filter and ``keep_raw``, so it measures the bytes that will really stay; before the file is
 vacuumed). A policy's budgets (:mod:`robolethe.budget`) are promises about stored bytes:
 
@@ -38,7 +38,7 @@ stored frames of each name its perception gave, and the pose before each:
 a share of the budget's target). Several budgets over one entity: the longest protection and
 the highest floor hold.
 
-Order. Each candidate's value (:mod:`robolethe.filters.value`: redundancy × age weight × use
+Order. Each candidate's value (:mod:`robolethe.offline.value`: redundancy × age weight × use
 weight, redundancy normalised per entity) is divided by the bytes its eviction saves,
 counted in units of its entity's mean snapshot (at the pass start): the lowest value per
 byte goes first. Within an entity that prefers, at equal value, the snapshot that frees
@@ -92,14 +92,14 @@ from tqdm import tqdm
 from robolethe.budget import Budget, format_size
 from robolethe.errors import RoboletheError
 from robolethe.filters.sightings import newest_sightings, poses_before
-from robolethe.filters.value import (
+from robolethe.ids import MemoryID, entity_id
+from robolethe.offline.value import (
     EPSILON,
     GAP_EXPONENT,
     EntityValues,
     raw_feature,
     thumbnail,
 )
-from robolethe.ids import MemoryID, entity_id
 from robolethe.policy import Policy
 from robolethe.store import LedgerRow, SQLiteWriter, bulk
 from robolethe.store.reader import SQLiteReader
@@ -129,7 +129,7 @@ class Candidate:
     Attributes:
         entity, time_ns: which snapshot.
         nbytes: its stored bytes now (lower after a demotion).
-        value: its value when last computed (:mod:`robolethe.filters.value`).
+        value: its value when last computed (:mod:`robolethe.offline.value`).
         stage: how many eviction steps it has had.
     """
 

@@ -82,7 +82,7 @@ def replay_cmd(recording: tuple[str, ...], policy: str, out: str, encoder: str |
       robolethe replay data/episodes/ep1 -p table1-16 --encoder wae.model -o ep1.t16.ltm
       robolethe replay run_0.bag run_1.bag -p table1-6 -o run.t6.ltm   # a split recording
     """
-    from robolethe.io.replay import replay
+    from robolethe.judge.replay import replay
     from robolethe.policy import Policy
 
     try:
@@ -137,7 +137,7 @@ def sweep_cmd(recording: tuple[str, ...], params: tuple[str, ...], policy: str, 
           --param Vision:similarity.d_min=25,100 --param decay.a_min=1.5,2
     """
     from robolethe.extras import require
-    from robolethe.io.sweep import sweep, write_outputs
+    from robolethe.judge.sweep import sweep, write_outputs
 
     require("plots", "robolethe sweep")  # sweep.png
     folder = Path(out) if out else Path("reports") / "sweep" / (
@@ -186,7 +186,7 @@ def fidelity_cmd(original: str, kept: str, entities: tuple[str, ...], json_path:
       robolethe fidelity run.mcap run.t6.ltm
       robolethe fidelity raw.ltm kept.ltm --entity RobotState --json fidelity.json
     """
-    from robolethe.io.fidelity import fidelity
+    from robolethe.judge.fidelity import fidelity
 
     try:
         _check_json(json_path, [original, kept])

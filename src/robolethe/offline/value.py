@@ -1,4 +1,4 @@
-"""The value of a stored snapshot, for budgeted forgetting (:mod:`robolethe.evict`).
+"""The value of a stored snapshot, for budgeted forgetting (:mod:`robolethe.offline.evict`).
 
 Per entity, over its stored timeline, with ``x⁻`` and ``x⁺`` the nearest snapshots before
 and after ``x`` that are still kept::
@@ -15,7 +15,7 @@ and after ``x`` that are still kept::
   raw data: for an image entity, each image field as a 16×12 grey thumbnail scaled to [0, 1]
   (OpenCV, area interpolation; computed once per snapshot and sleep); for any other entity,
   its numeric fields as one vector, standardised per dimension over the entity's timeline
-  (:func:`robolethe.filters.latent.standardise`), at most :data:`MAX_DIMS` evenly spaced
+  (:func:`robolethe.offline.latent.standardise`), at most :data:`MAX_DIMS` evenly spaced
   dimensions of it.
 - Redundancy against the *newer* kept neighbour: x is redundant when a later kept snapshot
   repeats it, so of a run of similar views the newest stays, the one that answers "where
@@ -55,7 +55,7 @@ and after ``x`` that are still kept::
   (:meth:`~robolethe.store.SQLiteWriter.record_uses`) adds one. Recency is the age weight's.
 
 The greedy eviction orders snapshots by value per byte saved, in units of the entity's mean
-snapshot (see :mod:`robolethe.evict`).
+snapshot (see :mod:`robolethe.offline.evict`).
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ import cv2
 import numpy as np
 
 from robolethe.filters.distance import cosine_distance
-from robolethe.filters.latent import standardise
+from robolethe.offline.latent import standardise
 
 #: Added to every normalised redundancy, so that exact duplicates still rank by age and use.
 EPSILON = 1e-3

@@ -41,7 +41,7 @@ from tqdm import tqdm
 from robolethe.filters.distance import Prepared, distance
 from robolethe.geometry import wrap_angle
 from robolethe.io.errors import BagError
-from robolethe.io.recording import open_recording
+from robolethe.judge.recording import open_recording
 from robolethe.snapshot import FieldSpec, Snapshot
 from robolethe.store import SQLiteReader, open_ltm
 

@@ -14,7 +14,7 @@ For each entity:
    share of their raw bytes: ``"1%"``); every entity is given the same share of its own raw
    bytes, ``B_e = B · raw_e / raw``, so that no entity starves another. The raw bytes are the
    stored bytes of a recording made with policy ``none`` (for a recording that forgot, the
-   estimate :func:`robolethe.evict.raw_bytes_of`: from its size sample, else offered × mean
+   estimate :func:`robolethe.offline.evict.raw_bytes_of`: from its size sample, else offered × mean
    stored bytes per snapshot).
 2. Its threshold. Each recording's stored snapshots of the entity are replayed, in time order,
    through the library's similarity filter (:class:`~robolethe.filters.similarity.
@@ -176,7 +176,7 @@ def tune(recordings: Sequence[str | Path], budget: str, n: int = 2, distance: st
         RoboletheError: no recordings, one that is not an LTM or episode folder, a bad budget,
             recordings holding no snapshot.
     """
-    from robolethe.evict import raw_bytes_of
+    from robolethe.offline.evict import raw_bytes_of
     from robolethe.store.reader import open_ltm
 
     if not recordings:
