@@ -11,6 +11,19 @@ exclude_docs: |
   *.py
 nav:
   - Home: index.md
+  - Guide:
+      - Using it from Python: guide/python.md
+      - The command line: guide/commands.md
+      - Real recordings: guide/real_bags.md
+      - On the robot: guide/on_the_robot.md
+      - Policies: guide/policies.md
+      - Budgets: guide/budgets.md
+      - Storage tiers: guide/tiers.md
+      - Sightings: guide/sightings.md
+      - Viewer: guide/viewer.md
+      - Fleet: guide/fleet.md
+      - Reliability: guide/reliability.md
+      - Simulated episodes: guide/simulator.md
   - API reference:
       - Memory and queries: api/memory.md
       - Policies: api/policy.md
@@ -20,7 +33,26 @@ nav:
       - Recorder: api/recorder.md
       - Errors and extras: api/errors.md
   - Architecture: ARCHITECTURE.md
+  - Internals: internals.md
   - Results: results.md
+  - Decisions:
+      - Index: decisions/README.md
+      - 001 PNG online, WebP at sleep: decisions/001_png_online_webp_at_sleep.md
+      - 002 Reading the equations: decisions/002_reading_the_papers_equations.md
+      - 003 Online filters in C: decisions/003_online_filters_in_c.md
+      - 004 Verdicts on arrival: decisions/004_verdicts_on_arrival.md
+      - 005 The offline pipeline: decisions/005_offline_pass_pipeline.md
+      - 006 Robot-state thresholds: decisions/006_robot_state_thresholds.md
+      - 007 Consolidation batches: decisions/007_consolidation_batching_and_priority.md
+      - 008 The eviction value: decisions/008_eviction_value.md
+      - 009 A cap per entity: decisions/009_one_cap_per_entity.md
+      - 010 Share or cap: decisions/010_share_versus_cap.md
+      - 011 Lossless WebP tiers: decisions/011_tiers_lossless_webp_only.md
+      - 012 The packed ledger: decisions/012_packed_ledger.md
+      - 013 Small pages: decisions/013_small_pages_at_reclaim.md
+      - 014 Sightings: decisions/014_sightings_from_the_robot.md
+      - 015 Queries over time: decisions/015_judging_by_queries_over_time.md
+      - 016 The fleet: decisions/016_fleet_on_lance_and_ray.md
 theme:
   name: material
   features:
