@@ -46,7 +46,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from tqdm import tqdm
@@ -59,7 +59,7 @@ from robolethe.offline import demote, evict
 from robolethe.offline.decay import DecayFilter
 from robolethe.offline.encoding import EncodingStep
 from robolethe.offline.latent import LatentFilter, standardise
-from robolethe.policy import Policy
+from robolethe.policy import OfflineSteps, Policy
 from robolethe.store import LedgerRow, SQLiteWriter, bulk
 
 #: Frames read, decoded and resized together (one task for the decoding threads).
@@ -199,50 +199,21 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
         choose = _Encoders(store, encoder, encoder_storage)
         report.encoder_hash = choose.models[0][0].content_hash
 
-    guarded: dict[MemoryID, np.ndarray] | None = None
+    guards = _SightingGuards(store, policy)
     for eid in tqdm(entities, desc="sleep", unit="entity", disable=not progress):
-        rule = policy.rule_for(eid)
         info = EntitySleep(eid, store.count(eid))
         report.entities.append(info)
-        offline = rule.offline
+        offline = policy.rule_for(eid).offline
         if not info.before or not offline.has_steps:
             info.after = info.before
             continue
-        marks = store.sleep_marks(eid)
-
-        if offline.decay is not None:
-            start = time.perf_counter()
-            info.forgotten["decay"] = _decay(store, eid, offline.decay, marks, now_ns)
-            seconds["decay"] += time.perf_counter() - start
-
-        encoded_field = None
-        if offline.encoding is not None and choose is not None:
-            start = time.perf_counter()
-            dtype = offline.tiers.latent_dtype if offline.tiers is not None else "float32"
-            encoded_field, info.encoded = _encode(store, eid, offline.encoding, choose,
-                                                  progress, dtype)
-            seconds["encoding"] += time.perf_counter() - start
-
-        if offline.latent is not None:
-            start = time.perf_counter()
-            # Latents stored by an earlier sleep count too: the step continues from them.
-            encoded = encoded_field is not None or store.latents(eid)[2] is not None
-            info.forgotten["latent"] = _latent(store, eid, offline.latent, marks, encoded)
-            seconds["latent"] += time.perf_counter() - start
-
-        if not offline.keep_raw and encoded_field is not None:
-            start = time.perf_counter()
-            info.raw_dropped = store.drop_raw(eid, encoded_field)
-            seconds["keep_raw"] += time.perf_counter() - start
-
-        if offline.tiers is not None:
-            start = time.perf_counter()
-            if guarded is None:  # the newest sightings stay lossless (filters/sightings.py)
-                guarded = evict.sighting_guards(store, policy)
-            keep = frozenset(guarded[eid].tolist()) if eid in guarded else frozenset()
-            info.tiers, info.tier_bytes_saved = demote.demote(store, eid, offline.tiers, now_ns,
-                                                             progress, keep)
-            seconds["tiers"] += time.perf_counter() - start
+        p = EntityPass(store, eid, offline, store.sleep_marks(eid), now_ns, progress, info,
+                       choose, guards)
+        for step in ENTITY_STEPS:
+            if step.applies(p):
+                start = time.perf_counter()
+                step.run(p)
+                seconds[step.name] += time.perf_counter() - start
         info.after = store.count(eid)
 
     if policy.has_budget:
@@ -281,6 +252,138 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
     report.seconds = seconds
     report.bytes_after = store.file_size()
     return report
+
+
+# --- the per-entity steps ---------------------------------------------------------------------
+
+
+@dataclass
+class EntityPass:
+    """What the per-entity steps of one sleep share about the entity being judged.
+
+    Attributes:
+        encoded_field: the image field the encoding step encoded in this sleep (``None``:
+            none); the latent filter and ``keep_raw`` read it.
+    """
+
+    store: SQLiteWriter
+    eid: MemoryID
+    offline: OfflineSteps
+    marks: dict[str, int]
+    now_ns: int
+    progress: bool
+    info: EntitySleep
+    encoders: _Encoders | None
+    guards: _SightingGuards
+    encoded_field: str | None = None
+
+
+class Step(Protocol):
+    """One per-entity step of the offline pass.
+
+    ``name`` is its key in :attr:`SleepReport.seconds` and, for the steps that forget, the
+    ledger mechanism of its verdicts; :meth:`applies` says whether the entity's rule has it.
+    """
+
+    name: str
+
+    def applies(self, p: EntityPass) -> bool: ...
+
+    def run(self, p: EntityPass) -> None: ...
+
+
+class DecayStep:
+    """Eq. 2: forget snapshots whose activation fell below ``a_min`` (:mod:`.decay`)."""
+
+    name = "decay"
+
+    def applies(self, p: EntityPass) -> bool:
+        return p.offline.decay is not None
+
+    def run(self, p: EntityPass) -> None:
+        assert p.offline.decay is not None
+        p.info.forgotten["decay"] = _decay(p.store, p.eid, p.offline.decay, p.marks, p.now_ns)
+
+
+class EncodeStep:
+    """Encode the remaining images with the Deep Episodic Memory autoencoder (:mod:`.encoding`);
+    latents in the tiers' dtype where the rule has tiers."""
+
+    name = "encoding"
+
+    def applies(self, p: EntityPass) -> bool:
+        return p.offline.encoding is not None and p.encoders is not None
+
+    def run(self, p: EntityPass) -> None:
+        assert p.offline.encoding is not None and p.encoders is not None
+        dtype = p.offline.tiers.latent_dtype if p.offline.tiers is not None else "float32"
+        p.encoded_field, p.info.encoded = _encode(p.store, p.eid, p.offline.encoding,
+                                                  p.encoders, p.progress, dtype)
+
+
+class LatentStep:
+    """Eq. 3: forget snapshots whose latent is too close to the last kept (:mod:`.latent`);
+    latents stored by an earlier sleep count too: the step continues from them."""
+
+    name = "latent"
+
+    def applies(self, p: EntityPass) -> bool:
+        return p.offline.latent is not None
+
+    def run(self, p: EntityPass) -> None:
+        assert p.offline.latent is not None
+        encoded = p.encoded_field is not None or p.store.latents(p.eid)[2] is not None
+        p.info.forgotten["latent"] = _latent(p.store, p.eid, p.offline.latent, p.marks,
+                                             encoded)
+
+
+class DropRawStep:
+    """``keep_raw = false``: drop the raw images this sleep encoded (recall decodes them)."""
+
+    name = "keep_raw"
+
+    def applies(self, p: EntityPass) -> bool:
+        return not p.offline.keep_raw and p.encoded_field is not None
+
+    def run(self, p: EntityPass) -> None:
+        assert p.encoded_field is not None
+        p.info.raw_dropped = p.store.drop_raw(p.eid, p.encoded_field)
+
+
+class DemoteStep:
+    """Storage tiers (:mod:`.tiers`, :mod:`.demote`): older images lossy or latent only; the
+    newest sightings stay lossless (:mod:`robolethe.filters.sightings`)."""
+
+    name = "tiers"
+
+    def applies(self, p: EntityPass) -> bool:
+        return p.offline.tiers is not None
+
+    def run(self, p: EntityPass) -> None:
+        assert p.offline.tiers is not None
+        guarded = p.guards()
+        keep = frozenset(guarded[p.eid].tolist()) if p.eid in guarded else frozenset()
+        p.info.tiers, p.info.tier_bytes_saved = demote.demote(
+            p.store, p.eid, p.offline.tiers, p.now_ns, p.progress, keep)
+
+
+#: The per-entity steps, in the order they run.
+ENTITY_STEPS: tuple[Step, ...] = (DecayStep(), EncodeStep(), LatentStep(), DropRawStep(),
+                                  DemoteStep())
+
+
+class _SightingGuards:
+    """The newest sightings' times per entity (what the tiers step keeps lossless),
+    computed once per sleep when a step first asks."""
+
+    def __init__(self, store: SQLiteWriter, policy: Policy) -> None:
+        self.store, self.policy = store, policy
+        self._guards: dict[MemoryID, np.ndarray] | None = None
+
+    def __call__(self) -> dict[MemoryID, np.ndarray]:
+        if self._guards is None:
+            self._guards = evict.sighting_guards(self.store, self.policy)
+        return self._guards
 
 
 def _encoder(store: SQLiteWriter, encoder: Any, storage: str = "embed") -> tuple[Any, int]:
