@@ -443,68 +443,112 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
         BudgetError: (``strict``) an absolute budget is smaller than the smallest snapshot it
             covers; nothing is evicted.
     """
-    result = BudgetPass()
-    start = time.perf_counter()
-    groups = budgets(store, policy, strict)
-    result.budgets = groups
-    over = [g for g in groups if g.active and g.target_bytes is not None
-            and g.bytes_before > g.target_bytes]
-    if not over:
-        result.seconds = {"plan": time.perf_counter() - start}
+    return _BudgetEviction(store, policy, steps, progress).run(strict)
+
+
+class _BudgetEviction:
+    """One budget pass: :meth:`plan` loads every candidate's value, :meth:`evict` takes the
+    least valuable per byte saved until a set of budgets is met, :meth:`refresh` lowers the
+    shares' targets to their estimate over what is kept, :meth:`write` commits the choices
+    with their ledger rows."""
+
+    def __init__(self, store: SQLiteWriter, policy: Policy, steps: Sequence[Eviction],
+                 progress: bool) -> None:
+        self.store, self.policy, self.steps, self.progress = store, policy, steps, progress
+        self.result = BudgetPass()
+        self.groups: list[BudgetOutcome] = []
+        self.ents: list[_Entity] = []
+        self.bytes_now: list[int] = []
+        self.targets: list[int | None] = []
+        self.cutoff: float | None = None
+        self.group_cut: list[float | None] = []
+
+    def run(self, strict: bool) -> BudgetPass:
+        result = self.result
+        start = time.perf_counter()
+        groups = self.groups = budgets(self.store, self.policy, strict)
+        result.budgets = groups
+        over = [g for g in groups if g.active and g.target_bytes is not None
+                and g.bytes_before > g.target_bytes]
+        if not over:
+            result.seconds = {"plan": time.perf_counter() - start}
+            return result
+        self.plan(over)
+        loaded = time.perf_counter()
+        # Rule budgets first (disjoint; what they evict is forced), then the whole memory's
+        # over what is left: evicting for both at once would take joint states for the whole
+        # memory that the camera's own budget was about to free anyway. Rounds until the
+        # shares' estimates stand still (one or two).
+        rules = {k for k, g in enumerate(groups) if g.name != WHOLE}
+        for _ in range(MAX_ROUNDS):
+            self.evict(rules)
+            self.evict(set(range(len(groups))) - rules)
+            if not self.refresh():
+                break
+        planned = time.perf_counter()
+        self.write()
+        result.seconds = {"load": loaded - start, "plan": planned - loaded,
+                          "write": time.perf_counter() - planned}
         return result
 
-    # Every entity under a budget that is over gets candidates; the protection and floor of
-    # each entity come from every budget covering it.
-    index = {id(g): k for k, g in enumerate(groups)}
-    cover: dict[MemoryID, list[int]] = {}
-    for g in groups:
-        for e in g.entities:
-            cover.setdefault(e, []).append(index[id(g)])
-    wanted = sorted({e for g in over for e in g.entities})
-    guarded = sighting_guards(store, policy)
-    ents: list[_Entity] = []
-    for eid in tqdm(wanted, desc="budget", unit="entity", disable=not progress, leave=False):
-        times, nbytes = store.sizes(eid)
-        if times.size == 0:
-            continue
-        ent = _Entity(eid, times, nbytes, cover[eid])
-        protect_s = max(groups[k].budget.protect_recent_s for k in ent.groups)
-        protect_ns = int(round(protect_s * 1e9))
-        ent.floor = max(groups[k].budget.floor_for(groups[k].target_bytes) for k in ent.groups)
-        protected = times >= times[-1] - protect_ns
-        if eid in guarded:
-            protected |= np.isin(times, guarded[eid])
-        for k in ent.groups:
-            groups[k].protected_bytes += int(nbytes[protected].sum())
-        candidate = ~protected & (nbytes > 0)
-        ent.candidate = candidate.tolist()
-        if candidate.any():
-            ent.load(_values(store, eid, times))
-        ent.chosen = [[] for _ in steps]
-        ents.append(ent)
-    loaded = time.perf_counter()
+    # --- plan ------------------------------------------------------------------------------
 
-    bytes_now = [g.bytes_before for g in groups]
-    targets = [g.target_bytes if g.active else None for g in groups]
-    cutoff: float | None = None
-    group_cut: list[float | None] = [None] * len(groups)
-    n_steps = len(steps)
+    def plan(self, over: list[BudgetOutcome]) -> None:
+        """Every entity under a budget that is over gets candidates; the protection and
+        floor of each entity come from every budget covering it."""
+        groups, store = self.groups, self.store
+        index = {id(g): k for k, g in enumerate(groups)}
+        cover: dict[MemoryID, list[int]] = {}
+        for g in groups:
+            for e in g.entities:
+                cover.setdefault(e, []).append(index[id(g)])
+        wanted = sorted({e for g in over for e in g.entities})
+        guarded = sighting_guards(store, self.policy)
+        for eid in tqdm(wanted, desc="budget", unit="entity", disable=not self.progress,
+                        leave=False):
+            times, nbytes = store.sizes(eid)
+            if times.size == 0:
+                continue
+            ent = _Entity(eid, times, nbytes, cover[eid])
+            protect_s = max(groups[k].budget.protect_recent_s for k in ent.groups)
+            protect_ns = int(round(protect_s * 1e9))
+            ent.floor = max(groups[k].budget.floor_for(groups[k].target_bytes)
+                            for k in ent.groups)
+            protected = times >= times[-1] - protect_ns
+            if eid in guarded:
+                protected |= np.isin(times, guarded[eid])
+            for k in ent.groups:
+                groups[k].protected_bytes += int(nbytes[protected].sum())
+            candidate = ~protected & (nbytes > 0)
+            ent.candidate = candidate.tolist()
+            if candidate.any():
+                ent.load(_values(store, eid, times))
+            ent.chosen = [[] for _ in self.steps]
+            self.ents.append(ent)
+        self.bytes_now = [g.bytes_before for g in groups]
+        self.targets = [g.target_bytes if g.active else None for g in groups]
+        self.group_cut = [None] * len(groups)
+        for ent in self.ents:
+            for i in range(len(ent.times)):
+                if ent.candidate[i]:
+                    self._stage_in(ent, i)
 
-    def is_over(k: int) -> bool:
-        t = targets[k]
-        return t is not None and bytes_now[k] > t
+    def _is_over(self, k: int) -> bool:
+        t = self.targets[k]
+        return t is not None and self.bytes_now[k] > t
 
-    def push(heap: list[tuple[float, int, int, int, int]], k: int, i: int) -> None:
+    def _push(self, heap: list[tuple[float, int, int, int, int]], k: int, i: int) -> None:
         """Push candidate ``i`` of entity ``k`` keyed by its value per byte saved (in units
         of the entity's mean snapshot); ties: the older first."""
-        ent = ents[k]
+        ent = self.ents[k]
         saving = ent.saving[i]
         if saving > 0:
             heapq.heappush(heap, (ent.value(i) * ent.unit / saving, ent.times[i], k, i,
                                   ent.version[i]))
 
-    def stage_in(ent: _Entity, i: int) -> None:
+    def _stage_in(self, ent: _Entity, i: int) -> None:
         """Ask the candidate's next step what it would save (once per step, not per push)."""
+        steps, n_steps = self.steps, len(self.steps)
         stage = ent.stage[i]
         ent.saving[i] = (steps[stage].evict(ent.candidate_of(i, ent.value(i)))
                          if stage < n_steps else 0)
@@ -514,36 +558,34 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
             stage = ent.stage[i] = stage + 1
             ent.saving[i] = steps[stage].evict(ent.candidate_of(i, ent.value(i)))
 
-    for ent in ents:
-        for i in range(len(ent.times)):
-            if ent.candidate[i]:
-                stage_in(ent, i)
+    # --- evict -----------------------------------------------------------------------------
 
-    def run(phase: set[int]) -> None:
+    def evict(self, phase: set[int]) -> None:
         """Evict for the budgets in ``phase`` until they are met (or nothing is left)."""
-        nonlocal cutoff
-        n_over = sum(is_over(k) for k in phase)
+        groups, ents, bytes_now, group_cut = self.groups, self.ents, self.bytes_now, \
+            self.group_cut
+        n_over = sum(self._is_over(k) for k in phase)
         heap: list[tuple[float, int, int, int, int]] = []
         for k, ent in enumerate(ents):
-            if any(gk in phase and is_over(gk) for gk in ent.groups):
+            if any(gk in phase and self._is_over(gk) for gk in ent.groups):
                 for i in range(len(ent.times)):
                     if ent.candidate[i] and ent.alive[i] and ent.saving[i] > 0:
-                        heap.append((ent.value(i) * ent.unit / ent.saving[i], ent.times[i], k,
-                                     i, ent.version[i]))
+                        heap.append((ent.value(i) * ent.unit / ent.saving[i], ent.times[i],
+                                     k, i, ent.version[i]))
         heapq.heapify(heap)
         while n_over and heap:
             _, _, k, i, ver = heapq.heappop(heap)
             ent = ents[k]
             if ver != ent.version[i] or not ent.alive[i]:
                 continue  # stale: its value changed since
-            binding = [gk for gk in ent.groups if gk in phase and is_over(gk)]
+            binding = [gk for gk in ent.groups if gk in phase and self._is_over(gk)]
             if not binding:
                 continue  # its budgets are met; bytes only fall, so they stay met
             saving = ent.saving[i]
             if ent.bytes - saving < ent.floor:
                 continue  # the floor only gets closer
             stage = ent.stage[i]
-            step = steps[stage]
+            step = self.steps[stage]
             value = ent.value(i)
             ent.chosen[stage].append((ent.candidate_of(i, value), value))
             ent.bytes -= saving
@@ -554,30 +596,31 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
                     groups[gk].evicted += 1
                 cut = group_cut[gk]
                 group_cut[gk] = value if cut is None else max(cut, value)
-            n_over -= sum(not is_over(gk) for gk in binding)
-            cutoff = value if cutoff is None else max(cutoff, value)
+            n_over -= sum(not self._is_over(gk) for gk in binding)
+            self.cutoff = value if self.cutoff is None else max(self.cutoff, value)
             if step.removes:
                 _remove(ent, i)
                 for j in (ent.prev[i], ent.next[i]):
                     if j >= 0 and ent.candidate[j]:
                         ent.version[j] += 1
-                        push(heap, k, j)
+                        self._push(heap, k, j)
             else:
                 ent.nbytes[i] -= saving
                 ent.stage[i] += 1
                 ent.version[i] += 1
-                stage_in(ent, i)
-                push(heap, k, i)
+                self._stage_in(ent, i)
+                self._push(heap, k, i)
 
-    by_id = {ent.eid: ent for ent in ents}
+    # --- refresh ---------------------------------------------------------------------------
 
-    def refresh() -> bool:
+    def refresh(self) -> bool:
         """Lower each share's target to its estimate over what is kept now; whether any
         fell. The estimate follows the kept snapshots' mean bytes, so a pass that stopped
         at the first estimate would leave the next sleep a lower target with nothing new."""
+        by_id = {ent.eid: ent for ent in self.ents}
         changed = False
-        for k, g in enumerate(groups):
-            t, share = targets[k], g.budget.bytes_share
+        for k, g in enumerate(self.groups):
+            t, share = self.targets[k], g.budget.bytes_share
             if t is None or share is None:
                 continue
             raw = 0
@@ -591,53 +634,43 @@ def evict_to_budget(store: SQLiteWriter, policy: Policy,
                     n_off, ent.count, round(ent.bytes * g.recorded_ratio.get(e, 1.0)), n_bytes)
             new = int(share * raw)
             if new < t:
-                targets[k] = g.target_bytes = new
+                self.targets[k] = g.target_bytes = new
                 g.raw_bytes_estimate = raw
                 changed = True
         return changed
 
-    # Rule budgets first (disjoint; what they evict is forced), then the whole memory's over
-    # what is left: evicting for both at once would take joint states for the whole memory
-    # that the camera's own budget was about to free anyway. Rounds until the shares'
-    # estimates stand still (one or two).
-    rules = {k for k, g in enumerate(groups) if g.name != WHOLE}
-    for _ in range(MAX_ROUNDS):
-        run(rules)
-        run(set(range(len(groups))) - rules)
-        if not refresh():
-            break
-    planned = time.perf_counter()
+    # --- write -----------------------------------------------------------------------------
 
-    # Write: per entity, per step, one transaction with its ledger rows.
-    for ent in ents:
-        total = 0
-        for step, chosen in zip(steps, ent.chosen, strict=True):
-            if not chosen:
-                continue
-            rows = [LedgerRow(ent.eid, c.time_ns, step.mechanism, v, cutoff, False)
-                    for c, v in sorted(chosen, key=lambda cv: cv[0].time_ns)]
-            n = step.commit(store, ent.eid, [c for c, _ in chosen], rows)
-            if step.removes:
-                total += n
-        if total:
-            result.evicted[ent.eid] = total
-    result.cutoff_value = cutoff
-    for k, g in enumerate(groups):
-        g.bytes_after = bytes_now[k]
-        g.cutoff_value = group_cut[k]
-        if g.target_bytes is not None and g.warning is None:
-            g.met = g.bytes_after <= g.target_bytes
-            if not g.met and g.entities:
-                g.warning = (f"budget of {g.name!r} ({g.budget.describe()}) not met: "
-                             f"{format_size(g.bytes_after)} stored, target "
-                             f"{format_size(g.target_bytes)}; what is left is protected "
-                             f"({format_size(g.protected_bytes)} within protect_recent "
-                             f"{_protect_text(g.budget)} or kept for sightings) or held by "
-                             "floors")
-                warnings.warn(g.warning, BudgetWarning, stacklevel=2)
-    result.seconds = {"load": loaded - start, "plan": planned - loaded,
-                      "write": time.perf_counter() - planned}
-    return result
+    def write(self) -> None:
+        """Per entity, per step, one transaction with its ledger rows; then each budget's
+        outcome (a warning where one is not met)."""
+        result, cutoff = self.result, self.cutoff
+        for ent in self.ents:
+            total = 0
+            for step, chosen in zip(self.steps, ent.chosen, strict=True):
+                if not chosen:
+                    continue
+                rows = [LedgerRow(ent.eid, c.time_ns, step.mechanism, v, cutoff, False)
+                        for c, v in sorted(chosen, key=lambda cv: cv[0].time_ns)]
+                n = step.commit(self.store, ent.eid, [c for c, _ in chosen], rows)
+                if step.removes:
+                    total += n
+            if total:
+                result.evicted[ent.eid] = total
+        result.cutoff_value = cutoff
+        for k, g in enumerate(self.groups):
+            g.bytes_after = self.bytes_now[k]
+            g.cutoff_value = self.group_cut[k]
+            if g.target_bytes is not None and g.warning is None:
+                g.met = g.bytes_after <= g.target_bytes
+                if not g.met and g.entities:
+                    g.warning = (f"budget of {g.name!r} ({g.budget.describe()}) not met: "
+                                 f"{format_size(g.bytes_after)} stored, target "
+                                 f"{format_size(g.target_bytes)}; what is left is protected "
+                                 f"({format_size(g.protected_bytes)} within protect_recent "
+                                 f"{_protect_text(g.budget)} or kept for sightings) or held "
+                                 "by floors")
+                    warnings.warn(g.warning, BudgetWarning, stacklevel=4)
 
 
 def sighting_guards(store: SQLiteReader, policy: Policy) -> dict[MemoryID, np.ndarray]:
