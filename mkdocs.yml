@@ -53,6 +53,7 @@ nav:
       - 014 Sightings: decisions/014_sightings_from_the_robot.md
       - 015 Queries over time: decisions/015_judging_by_queries_over_time.md
       - 016 The fleet: decisions/016_fleet_on_lance_and_ray.md
+      - 017 Gap and burst ceiling: decisions/017_online_budget_gap_and_burst_ceiling.md
 theme:
   name: material
   features:

@@ -3,9 +3,9 @@
  * Eq. 1 compares every frame a camera commits with the last n kept ones. OpenCV's cv2.norm
  * reads the new frame once per reference and releases the GIL on every call; in the
  * pipeline a busy background writer then holds the GIL when the norm returns, and the
- * commit waits for it (issue 15, docs/ARCHITECTURE.md §Online filters). These kernels read
- * the frame once for up to two references at a time (AVX2 where the CPU has it) and hold
- * the GIL throughout: ~20 µs for a 320×240 RGB frame against two references.
+ * commit waits for it (docs/internals.md, "Online filters"; the timings:
+ * docs/decisions/003_online_filters_in_c.md). These kernels read the frame once for up to
+ * two references at a time (AVX2 where the CPU has it) and hold the GIL throughout.
  *
  * Results are exact integers (sums of squared or absolute differences of bytes, summed in
  * 32-bit lanes for at most STEPS vectors, then in 64 bits), so the same on every machine.

@@ -25,9 +25,9 @@ time-gap factor, and a snapshot too soon after the last kept one is never kept::
 
 so a long hole makes even a "similar" view worth keeping, and a burst (a rest, where every
 novelty is ~0 and θ_t falls to its floor, then motion) is capped at 1/min_gap × the target
-rate instead of spending a minute's budget in a second and starving the entity afterwards
-(measured: the pose kept 75 states in 1 s of a 60 s episode and none after). Defaults γ = 1,
-min_gap = 0.25, chosen on the training episodes c40, c40b, ev60 (budget-1pct, `evaluate`).
+rate instead of spending a minute's budget in a second and starving the entity afterwards.
+Defaults γ = 1, min_gap = 0.25 (why and how they were chosen:
+docs/decisions/017_online_budget_gap_and_burst_ceiling.md).
 
 The quantile Q is the fast, feed-forward part: it tracks the distribution of novelties, so a
 new room (novelties shift up) is kept densely until its novelties fill the window, and a dull
@@ -71,9 +71,9 @@ WINDOW_CAPACITY = 4096
 _MAX_CORRECTION = 4.0
 #: The smallest cut-off while a target holds.
 _TINY = 1e-12
-#: Default γ of the time-gap factor (Δt / Δt_u)^γ (chosen on the training episodes).
+#: Default γ of the time-gap factor (Δt / Δt_u)^γ.
 GAP_EXPONENT = 1.0
-#: Default share of Δt_u under which nothing is kept (a burst ceiling; training episodes).
+#: Default share of Δt_u under which nothing is kept (a burst ceiling).
 MIN_GAP = 0.25
 #: Weight of the newest size report in b̂ (an exponential mean over reports, per snapshot).
 _SIZE_WEIGHT = 0.02

@@ -3,36 +3,29 @@
 A robot commits its joints and pose a hundred times a second or more, and for a vector of
 3–20 floats the frequency and similarity filters (Eq. 1) spend nearly all their time in the
 interpreter, not in arithmetic: building a prepared snapshot, a decision per filter, the
-chain's bookkeeping; about 5 µs per snapshot one by one, which at 200 Hz is most of the online
-time of a whole episode (issue 15). A camera's frame costs one pass over it and its
+chain's bookkeeping. A camera's frame costs one pass over it and its
 references, plus the same bookkeeping. :class:`BlockDecider` decides a block of such
 snapshots while giving every snapshot the verdicts, decisions and scores the one-by-one chain
-gives, bit for bit:
+gives, bit for bit (why, and the timings: docs/decisions/003_online_filters_in_c.md):
 
 - Where the C extension is built, one call decides the whole block and builds its ledger
   decisions: ``_kernels.state_scan`` for small float vectors with MSE (Table I's robot-state
   rules; the code ``_kernels.small_mse`` runs for one vector, which the one-by-one path
-  calls; ~0.6 µs a snapshot), ``_kernels.frame_scan`` for 8-bit frames with MSE, MAE or
-  cosine where the vector kernels run (the exact sums ``mean_distance`` gets from the same
-  kernels one by one, then the same double operations; ~20 µs for a 320×240 RGB frame
-  against two references, against ~29 µs one by one). Python only turns the kept snapshots
-  into references.
+  calls), ``_kernels.frame_scan`` for 8-bit frames with MSE, MAE or cosine where the vector
+  kernels run (the exact sums ``mean_distance`` gets from the same kernels one by one, then
+  the same double operations). Python only turns the kept snapshots into references.
 - Otherwise (MAE or cosine on a small vector, or no extension), one loop over Python
   floats: the block's vectors are read with one NumPy call (``tolist``), each snapshot costs
   its ``n`` distances, Eq. 1's mean and its decisions, through
   :func:`~robolethe.filters.distance.small_mean_distance`, which the one-by-one
-  :func:`~robolethe.filters.distance.mean_distance` runs too (1.6–2.9 µs). Frames without
-  the vector kernels are decided one by one (OpenCV).
+  :func:`~robolethe.filters.distance.mean_distance` runs too. Frames without the vector
+  kernels are decided one by one (OpenCV).
 - The chain stays sequential in meaning: whether x_j is kept depends on what was kept before
   it, so a kept snapshot updates the filters' states before the next is scored.
 - Each snapshot gets the decisions the chain records: a snapshot the frequency filter rejects
   has that one decision (the similarity filter did not run); one it lets through has both.
 - All hold the GIL throughout (no NumPy or OpenCV call per snapshot, which would release and
   win back the GIL from the busy background writer; see :mod:`robolethe.filters.distance`).
-
-A first version scored the rest of the block with NumPy in rounds, one per kept snapshot; a
-round cost ~80 µs of array calls, and joints keep 3–14 % of their snapshots, so it ran at
-4–12 µs per snapshot, no faster than one by one.
 
 Only chains of at most one :class:`~robolethe.filters.frequency.FrequencyFilter` and one
 :class:`~robolethe.filters.similarity.SimilarityFilter` comparing one field qualify;

@@ -1,20 +1,20 @@
 """Dissimilarity measures D for the similarity filters: MSE, MAE and cosine distance.
 
 All three read each array once with OpenCV's SIMD ``cv2.norm`` on flat views, so a 320×240
-RGB frame against two references costs about one copy of them (docs/ARCHITECTURE.md §Yardsticks);
-a naive float conversion costs 20–40× more. An 8-bit frame (a camera's) goes through
+RGB frame against two references costs about one copy of them (docs/internals.md,
+"Yardsticks"), not a float conversion of each. An 8-bit frame (a camera's) goes through
 :mod:`robolethe.filters._kernels` where it is built (a C extension; AVX2): the frame is read
-once for two references at a time, exact integer sums come back, and the GIL stays held (in
-the pipeline, each ``cv2.norm`` gave the GIL away to the busy writer and waited to win it
-back; issue 15). Without it (no C compiler at install, or no AVX2), OpenCV does the same
-work. Small float vectors (a pose, a joint vector: at most
+once for two references at a time, exact integer sums come back, and the GIL stays held
+(``cv2.norm`` gives the GIL away to the busy writer on every call and waits to win it back;
+docs/decisions/003_online_filters_in_c.md). Without it (no C compiler at install, or no
+AVX2), OpenCV does the same work. Small float vectors (a pose, a joint vector: at most
 :data:`SMALL` values in all) are compared as plain doubles instead (MSE in the same extension
-where it is built, :data:`STATE_KERNELS`; else Python floats): ``cv2.norm`` releases
-the GIL on every call, and winning it back from a busy consolidation thread costs up to the
+where it is built, :data:`STATE_KERNELS`; else Python floats): ``cv2.norm`` releases the GIL
+on every call, and winning it back from a busy consolidation thread costs up to the
 interpreter's switch interval (5 ms), far more than the arithmetic on 3–20 numbers. Cosine
 distance reuses squared norms: ``x·y = (‖x‖² + ‖y‖² − ‖x − y‖²) / 2``, and a reference's ‖y‖²
-is computed once, when it is
-kept. Fields are compared as one flattened vector in their own scale (images 0–255).
+is computed once, when it is kept. Fields are compared as one flattened vector in their own
+scale (images 0–255).
 """
 
 from __future__ import annotations
