@@ -1,79 +1,46 @@
 """Budgeted forgetting, offline: evict the least valuable snapshots until the memory fits.
 
-The last forgetting step of :func:`robolethe.offline.sleep.sleep` (after decay, encoding, the latent
-filter and ``keep_raw``, so it measures the bytes that will really stay; before the file is
-vacuumed). A policy's budgets (:mod:`robolethe.budget`) are promises about stored bytes:
+The last forgetting step of :func:`robolethe.offline.sleep.sleep` (after decay, encoding, the
+latent filter and ``keep_raw``, so it counts the bytes that will stay; before the vacuum).
+Budgets (:mod:`robolethe.budget`) bound stored bytes, the snapshots' stored data with latents
+(:meth:`~robolethe.store.SQLiteReader.sizes`): the top-level ``[budget]`` over every entity,
+a ``[rule.budget]`` over the entities whose most specific rule with a budget is that rule
+(:meth:`~robolethe.policy.Policy.budget_for`). Rule budgets are met first (their entities are
+disjoint), then the whole memory's over what is left: meeting both at once would take joint
+states that the camera's own budget was about to free.
 
-- the top-level ``[budget]`` covers every entity of the LTM;
-- a ``[rule.budget]`` covers the entities whose most specific rule *with a budget* is that
-  rule (:meth:`~robolethe.policy.Policy.budget_for`), together.
+- Targets: ``bytes`` as given; a share (``bytes = "1%"``) of the raw bytes, per entity
+  ``offered × mean sampled bytes`` from the size sample (``EntityInfo.sampled``) once it
+  holds :data:`MIN_SAMPLED` snapshots, else ``offered × mean stored bytes`` (uncompressed
+  offered bytes for an entity with nothing stored), re-estimated over what is kept until it
+  stands still (at most :data:`MAX_ROUNDS` rounds), so the next sleep with nothing new
+  evicts nothing. The report has both estimates (``raw_bytes_first``,
+  ``raw_bytes_estimate``).
+- Never evicted: a snapshot within ``protect_recent`` of its entity's newest (the newest
+  always), one a ``[rule.sightings]`` protects (:mod:`robolethe.filters.sightings`), anything
+  that would take an entity below its ``floor``. Several budgets over one entity: the longest
+  protection and the highest floor hold.
+- Order: lowest value (:mod:`robolethe.offline.value`) per byte saved first, the bytes in
+  units of the entity's mean snapshot at the pass start, so entities compare by their own
+  change; ties to the older. A heap with lazy deletion (an eviction revalues only its two
+  neighbours): O(n log n).
+- Stop: as soon as every budget is met (so at most one snapshot past what a budget needs).
+  An unmeetable budget is reported (``met: false``) with a :class:`BudgetWarning`; an
+  absolute budget below the smallest snapshot it covers is a :class:`BudgetError` before
+  anything is forgotten; a share below one snapshot, or a rule budget covering no entity, is
+  a warning and evicts nothing.
+- Writes: every eviction is planned in memory, then written one transaction per entity and
+  :class:`Eviction` step with its ledger rows (mechanism ``budget``, score = the value,
+  threshold = the pass's cut-off): a kill leaves each entity untouched or done. Kept
+  snapshots get no row (every sleep re-judges every stored snapshot) and no sleep mark.
+- Steps, in ``steps`` order: :class:`Delete` forgets; with a tiers step
+  :class:`robolethe.offline.demote.BudgetDemotion` first keeps the image lossy. A step with
+  ``removes = False`` lowers the candidate's bytes and pushes it again, keyed by its value
+  over what the next step would save.
 
-A snapshot under both must satisfy both. The pass first meets each rule budget (the rules'
-entities are disjoint; what they must evict is forced), then the whole memory's over what
-is left, which may take more from any entity. Evicting for both at once would over-evict:
-joint states taken for the whole memory that the camera's own budget was about to free.
-
-"Stored bytes" are the snapshots' stored (compressed) data, latents included
-(:meth:`~robolethe.store.SQLiteReader.sizes`); the file also holds the ledger and SQLite's
-own pages.
-
-Targets. ``bytes``: that many. ``bytes = "1%"`` (a share): that share of the raw data's bytes,
-what the memory would hold had it kept everything it was offered. Per entity it is estimated
-from the size sample (``EntityInfo.sampled``: every 16th snapshot offered, kept or not,
-encoded as consolidation stores it; ``offered × mean sampled bytes``) once that holds
-:data:`MIN_SAMPLED` snapshots. The kept snapshots alone are a biased sample: novel frames
-compress worse than the ones the filters drop (on a 512 s episode the kept frames' PNGs were
-14 % above the recording's mean, and a 1 % share kept 1.14 %). Without a sample (an LTM of
-format 3 or older, a young memory) it is ``offered × mean stored bytes per stored snapshot``
-(an entity with nothing stored counts its uncompressed offered bytes); that mean moves as
-snapshots go (bigger ones go first at equal value), so the pass re-estimates over what it
-kept and goes on until the target stands still (a round or two): the next sleep, with
-nothing new, finds the same target and evicts nothing. Both estimates are in the sleep
-report (``raw_bytes_first``, ``raw_bytes_estimate``).
-
-Hard constraints. A snapshot within ``protect_recent`` of its entity's newest (the newest
-itself always) is never evicted, nor one a rule's ``[rule.sightings]`` protects (the newest
-stored frames of each name its perception gave, and the pose before each:
-:mod:`robolethe.filters.sightings`); no eviction takes an entity below its ``floor`` (bytes, or
-a share of the budget's target). Several budgets over one entity: the longest protection and
-the highest floor hold.
-
-Order. Each candidate's value (:mod:`robolethe.offline.value`: redundancy × age weight × use
-weight, redundancy normalised per entity) is divided by the bytes its eviction saves,
-counted in units of its entity's mean snapshot (at the pass start): the lowest value per
-byte goes first. Within an entity that prefers, at equal value, the snapshot that frees
-more (a badly compressing frame; later, one not yet demoted); across entities it is one
-bar of value for all, so every entity keeps what is more novel than the cut-off, relative
-to its own change. Not plain value per byte: that makes one camera frame worth a hundred
-joint states, and on the generated stream at 1 % a global budget then kept 1 frame and 449
-joint states (relative units: 5 frames and 71 joint states, the views that differ). Ties go
-to the older snapshot. A heap keyed that way with lazy deletion: after an eviction only the
-two neighbours' values change; they are pushed again and their stale entries skipped.
-O(n log n) for n candidates.
-
-The pass stops as soon as every budget is met, so it never frees more than the last
-snapshot's bytes beyond what a budget needs (less, where another budget binds). A budget it
-cannot meet (everything left is protected or at a floor) is reported (``met: false``) and
-warned about (:class:`BudgetWarning`); an absolute budget smaller than the smallest snapshot
-it covers is a :class:`BudgetError` before anything is forgotten (it could only be met by
-an empty memory); a share that young a memory cannot reach (less than one snapshot) and a
-rule budget that covers no entity are warnings and evict nothing.
-
-Transactions. The pass plans every eviction first (in memory), then writes them entity by
-entity, each entity's evictions with their ledger rows in one transaction (one per
-:class:`Eviction` step): a kill leaves every entity either untouched or done, and the next
-sleep plans again from what is stored. Ledger rows: mechanism ``budget``, score = the
-snapshot's value when it was evicted, threshold = the pass's cut-off (the largest value it
-evicted). Kept snapshots get no row (every sleep re-judges every stored snapshot, so a row
-each would grow the ledger by the whole memory per sleep); the report has each budget's
-cut-off, and no sleep mark is set (nothing relies on one).
-
-Steps. An :class:`Eviction` step says what evicting a candidate saves and then does it.
-:class:`Delete` (forget it) is the only one now; a later ``Demote`` (lower its stored
-fidelity: drop the raw image but keep the latent, a coarser PNG ...) goes before it in
-``steps``: a popped candidate gets the first step it has not had; a step that keeps the
-snapshot (``removes = False``) lowers its bytes and pushes it again, keyed by its value over
-what the next step would save.
+Why these choices, and what they were measured against: docs/decisions/008_eviction_value.md
+and docs/decisions/010_share_versus_cap.md; the formula in full: docs/internals.md,
+"Budgets".
 """
 
 from __future__ import annotations

@@ -13,9 +13,9 @@ larger than the lossless one stays lossless). ``latent_after`` needs the rule's 
 score = bytes saved, threshold = the age limit in s, detail = ``"image raw→lossy webp q80"``).
 
 The step also sets how latents and still-raw images are stored: ``latent_dtype`` (float32,
-float16, or int8 with a per-vector scale) and ``raw_codec`` (``"webp-lossless"``, which
-measured smaller than PNG on rendered and on real frames, or ``"png"``: leave raw PNGs as
-consolidation wrote them).
+float16, or int8 with a per-vector scale) and ``raw_codec`` (``"webp-lossless"``, smaller
+than PNG, or ``"png"``: leave raw PNGs as consolidation wrote them). Why lossless WebP and
+float16 in the presets: docs/decisions/011_tiers_lossless_webp_only.md.
 """
 
 from __future__ import annotations

@@ -20,12 +20,8 @@ and after ``x`` that are still kept::
 - Redundancy against the *newer* kept neighbour: x is redundant when a later kept snapshot
   repeats it, so of a run of similar views the newest stays, the one that answers "where
   did I last see it?"; the last view before a change stays too, since what follows it
-  differs. (Until 2026-12-15 it was ``min(D(x⁻, x), D(x, x⁺))``, redundant as soon as either
-  neighbour repeats x, which let either end of a run go. Measured with ``budget fill=4``,
-  the change chosen on the training episodes ep1–ep3 with the age weight below: end-of-episode
-  answers at a 1 % cap 84 of 120 instead of 77, where-last-seen 74.9 % instead of 71.8 %; on
-  the held-out s41-23 15 of 23 instead of 10 and 79.3 % instead of 71.9 %, on g42 25 of 40
-  instead of 24 and 61.5 % instead of 60.2 %; ``benchmarks/value_variants.py``.)
+  differs (why not both neighbours, and what it answers:
+  docs/decisions/008_eviction_value.md).
 - ``m`` normalises: the entity's mean distance between consecutive stored snapshots when
   the pass begins (1 where every distance is 0), so ``redundancy − ε`` is x's change to its
   newer neighbour over the entity's mean change: 1 is "as much change as this entity's
@@ -33,24 +29,21 @@ and after ``x`` that are still kept::
   budget compare.
   ``m`` is fixed for the pass: values after evictions keep its scale. Not the median: a
   robot rests about as often as it moves, so the median falls on the sensor-noise floor and
-  motion rates 10³–10⁴ times "typical", by a factor that depends on each sensor's noise
-  (measured on the generated stream: joints up to 8000× their median, the camera up to
-  400×), which makes entities incomparable.
+  motion rates many times "typical", by a factor that depends on each sensor's noise, which
+  makes entities incomparable.
 - ``ε`` = :data:`EPSILON`: exact duplicates (distance 0) still order by age and use.
 - ``gap_weight``: the hole in time that evicting x opens, over the entity's mean spacing
   ``Δ̄`` of stored snapshots when the pass begins, to the power γ = :data:`GAP_EXPONENT`
   (as the online budget filter's time-gap factor, :mod:`robolethe.filters.adaptive`). Without
   it the pass thins the quiet stretches to nothing and keeps the transitions (where every
-  frame differs from the next): measured on the training episodes c40, c40b, ev60, a capacity
-  budget at 5 % then answered fewer where-last-seen queries than the same budget spent
-  online at a fixed rate.
+  frame differs from the next).
 - ``age_weight`` is ACT-R's power-law recency (the decay half of its base-level activation,
   t^−d with d = :data:`AGE_DECAY`), with ages measured from the newest stored snapshot and
   shifted by one mean spacing Δ̄ so the newest is finite; normalised so the oldest weighs 1
   (``T`` = t_last − t_first, the stored span): the newest of n evenly spaced snapshots
   weighs about √n. A power law keeps the recent past much denser than the far past over a
-  long life, where the paper's normalised exponential (Eq. 2, the weight until 2026-12-15)
-  weighed the newest only e times the oldest whatever the span.
+  long life; the paper's normalised exponential (Eq. 2) weighs the newest only e times the
+  oldest whatever the span.
 - ``use_weight`` is the frequency half of ACT-R's base-level activation: each recorded recall
   (:meth:`~robolethe.store.SQLiteWriter.record_uses`) adds one. Recency is the age weight's.
 
