@@ -315,7 +315,7 @@ class ConvEncoder(nn.Module):
             c_in = c_out
         self.features = nn.Sequential(*layers)
         self.to_latent = nn.Linear(c_in * config.feature_side**2, config.latent_dim)
-        # oneDNN's CPU convolutions run faster channels-last (about 8 % here), and frames
+        # oneDNN's CPU convolutions run faster channels-last, and frames
         # arrive as N×H×W×3 anyway; init happened above, so weights are the same either way.
         # Module.to accepts memory_format (documented), but its typed overloads omit it.
         self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
@@ -511,7 +511,7 @@ def resize_batch(frames: np.ndarray | Sequence[np.ndarray], size: int,
             return out
         # One call on the frames stacked into a tall image: area cells never straddle two
         # frames (frame k starts at input row k·h = output row k·size exactly), so this equals
-        # resizing each frame on its own, and cv2 parallelises it; about 1.8× faster.
+        # resizing each frame on its own, and cv2 parallelises it.
         # (One channel goes as a 2-D image: OpenCV has no H×W×1 shape.)
         tall = (n * h, w, c) if c > 1 else (n * h, w)
         cv2.resize(frames.reshape(tall), (size, n * size),

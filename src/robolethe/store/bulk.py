@@ -1,21 +1,20 @@
 """Bulk reads for the offline pass: many stored images decoded in parallel, in batches.
 
 :meth:`~robolethe.store.reader.SQLiteReader.data_arrays` decodes one blob after another on
-the calling thread; for the encoding step of ``sleep`` over a 512 s episode (15,360 PNGs)
-that decoding is a third of the work, and the network waits for it. :func:`decoded_batches`
+the calling thread, and in the encoding step of ``sleep`` the network would wait for that
+decoding. :func:`decoded_batches`
 reads a batch of blobs with one cursor, decodes them on a thread pool (the decoders and
 OpenCV's ``resize`` release the GIL, so the threads really run at once), applies a per-frame
 ``prepare`` step there too (the encoder's resize to its input size), and reads and decodes
 the next batch while the caller works on this one. Results and their order are those of
-``data_arrays``. PNGs are decoded by imagecodecs (libpng and zlib built for speed) where it
-is installed: 0.26 ms against OpenCV's 0.62 ms of CPU for a 320×240 frame here, the same
-pixels; a frame it cannot decode, or decodes to another shape or dtype than the field's,
-goes through the store's codec (which names a damaged image).
+``data_arrays``. PNGs are decoded by imagecodecs (libpng and zlib built for speed, less CPU
+than OpenCV's decoder for the same pixels) where it is installed; a frame it cannot decode,
+or decodes to another shape or dtype than the field's, goes through the store's codec (which
+names a damaged image). Why, and the times: docs/decisions/005_offline_pass_pipeline.md.
 
 :func:`raw_vectors` reads an entity's numeric fields (a pose, a joint vector) as one float64
 matrix: a whole column of raw arrays is one ``bytes.join`` and one ``np.frombuffer``, not one
-decode per snapshot (51,200 joint vectors of a 512 s episode: 0.16 s of CPU against 0.33 s;
-the rest is SQLite's).
+decode per snapshot.
 """
 
 from __future__ import annotations

@@ -6,15 +6,17 @@ Images (uint8/uint16, HxW[xC] with C in 1, 3, 4) are stored as images:
 codec              tier    what it is
 =================  ======  =======================================================
 ``png``            raw     true PNG (RGB order), OpenCV zlib level 1, "up" filter:
-                           what consolidation writes (0.6–3 ms per 320×240 frame)
-``webp-lossless``  raw     lossless WebP, 8-bit only: 2.8× smaller than ``png`` on
-                           rendered frames, 1.5× on real ones, but 3–13× slower to
-                           encode, so ``sleep`` writes it (the tiers step), not the
-                           robot's consolidation thread
+                           what consolidation writes
+``webp-lossless``  raw     lossless WebP, 8-bit only: smaller than ``png`` but much
+                           slower to encode, so ``sleep`` writes it (the tiers step),
+                           not the robot's consolidation thread
 ``webp``           lossy   lossy WebP at a quality (1–100), 8-bit
 ``jpeg``           lossy   baseline JPEG at a quality (1–100), 8-bit grey or RGB;
                            also what a JPEG ``CompressedImage`` arrived as
 =================  ======  =======================================================
+
+Why PNG online and lossless WebP only at sleep, with the sizes and times measured:
+docs/decisions/001_png_online_webp_at_sleep.md.
 
 A field kept only as a latent vector has no blob at all (tier ``latent``); one forgotten has
 no snapshot. Other arrays are their raw C-order bytes, zlib-compressed when large; dtype and
@@ -50,8 +52,8 @@ CODEC_TIERS: dict[str, str] = {
     **dict.fromkeys((*LOSSLESS_IMAGE_CODECS, "zlib", "raw", *_SCALAR_CODECS), "raw"),
     **dict.fromkeys(LOSSY_CODECS, "lossy"),
 }
-#: Lossless image codec a sleep's tiers step rewrites raw 8-bit images to (the smaller one
-#: measured: ``benchmarks/bench_tiers.py``); 16-bit images stay PNG.
+#: Lossless image codec a sleep's tiers step rewrites raw 8-bit images to (the smaller of
+#: the two); 16-bit images stay PNG.
 RAW_IMAGE_CODEC = "webp-lossless"
 DEFAULT_QUALITY = 80
 
@@ -182,10 +184,8 @@ def encode_image(spec: FieldSpec, value: np.ndarray, codec: str,
         img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR if img.shape[2] == 3 else cv2.COLOR_RGBA2BGRA)
     if codec == "png":
         if not _PNG_PARAMS:
-            # zlib level 1 on the row-above differences. zlib's run-length strategy was tried
-            # (2026-12-22): smaller and faster on the synthetic stream and on ViSP's grey
-            # frames, but on the simulator's rendered frames 9.9 KiB and 0.87 ms to decode
-            # against 7.6 KiB and 0.39 ms, so the default matching stays.
+            # zlib level 1 on the row-above differences, the default matching strategy
+            # (not run-length: docs/decisions/001_png_online_webp_at_sleep.md).
             _PNG_PARAMS[:] = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER,
                               cv2.IMWRITE_PNG_FILTER_UP]
         ext, params = ".png", _PNG_PARAMS

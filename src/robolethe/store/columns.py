@@ -1,10 +1,10 @@
 """Integer columns of many rows read from SQLite as NumPy arrays, without a Python tuple per row.
 
-``cursor.fetchall()`` builds one tuple and one ``int`` per value: for the 200,000 ledger rows
-of a 512 s episode that is most of half a second. :func:`int_columns` asks SQLite for each
-column as one comma-separated text (``group_concat``) and parses it in C
-(``np.fromstring(..., sep=",")``), about four times faster. Only for integer columns; a NULL
-reads as ``null_as`` (``group_concat`` would skip it and misalign the columns).
+``cursor.fetchall()`` builds one tuple and one ``int`` per value, which is most of the time
+of reading a whole ledger. :func:`int_columns` asks SQLite for each column as one
+comma-separated text (``group_concat``) and parses it in C (``np.fromstring(..., sep=",")``;
+the times: docs/decisions/012_packed_ledger.md). Only for integer columns; a NULL reads as
+``null_as`` (``group_concat`` would skip it and misalign the columns).
 """
 
 from __future__ import annotations

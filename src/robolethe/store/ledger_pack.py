@@ -1,7 +1,8 @@
 """Packed ledger chunks: old forgetting decisions at a few bytes each, read as if never packed.
 
-The ledger has a row per decision: every offered snapshot gets at least one, about 60 bytes
-each as an SQLite row with its ``(entity, t)`` index, most of a small memory's file. Since
+The ledger has a row per decision: every offered snapshot gets at least one, each an SQLite
+row with its ``(entity, t)`` index, most of a small memory's file
+(docs/decisions/012_packed_ledger.md). Since
 format version 3 the writer packs old rows (:meth:`SQLiteWriter.pack_ledger`, at the end of
 every ``robolethe sleep``) into ``ledger_packed`` chunks: up to :data:`CHUNK_ROWS` rows of one
 entity, consecutive in write order, stored as columns and compressed with zlib:
@@ -46,7 +47,7 @@ from robolethe.store import damage
 from robolethe.store.columns import int_columns
 
 #: Rows per chunk: larger chunks compress a little better, and reading one snapshot's
-#: decisions decodes a whole chunk (about 0.1 ms at this size).
+#: decisions decodes a whole chunk.
 CHUNK_ROWS = 4096
 #: Marks a chunk's body (after decompression) and its layout version.
 MAGIC = b"RLL1"
