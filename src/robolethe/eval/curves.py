@@ -1,9 +1,10 @@
-"""Accuracy–storage curves and a held-out protocol (issue 13).
+"""Accuracy–storage curves and a held-out protocol.
 
 The paper's end-of-episode task cannot tell content-based forgetting from uniform
 subsampling, and "the most aggressive setting that stays 100 % correct" chosen on the episode
 it is reported on is an oracle. This module measures every method with the queries over time
-of :mod:`robolethe.eval.queries` and chooses parameters on training episodes only.
+of :mod:`robolethe.eval.queries` and chooses parameters on training episodes only
+(docs/decisions/015_judging_by_queries_over_time.md).
 
 **Settings** (:class:`Setting`) are grouped in *families*, one curve each:
 
@@ -118,15 +119,12 @@ SIZE: Final[str] = "share_snapshots"
 #: Byte budgets of the budget families (shares of the episode's raw bytes): 0.25 % to 20 %.
 BUDGET_SHARES: Final[tuple[float, ...]] = (0.0025, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 #: Fill factors C of the budget families: online keeps C × the budget's share; the report
-#: picks one on the training episodes. Measured on the short episodes c40, c40b, ev60 at
-#: 0.5-5 %, sleeping every 2 s, area under where-last-seen at the most bytes held relative to
-#: uniform's: C = 2: 1.10 / 1.16 / 1.24, 4: 1.17 / 1.10 / 1.16, 8: 1.14 / 1.05 / 1.12. (C = 1
-#: is the plain rate: the memory grows as uniform's.)
+#: picks one on the training episodes (C = 1 would be the plain rate: the memory grows as
+#: uniform's; docs/decisions/009_one_cap_per_entity.md).
 BUDGET_FILLS: Final[tuple[float, ...]] = (2.0, 4.0)
 #: Episode seconds between the trimming sleeps of a budget setting. Between two sleeps the
-#: memory holds its cap plus what the online stage kept since the last one; at 10 s (fill 4,
-#: on c40, c40b, ev60) it held up to 1.4-2.4x its cap and, compared at that peak, was within
-#: 4-10 % of uniform's area; at 2 s it held up to ~1.3x and was 12-19 % above.
+#: memory holds its cap plus what the online stage kept since the last one, so the longer
+#: the interval, the higher its peak (docs/decisions/009_one_cap_per_entity.md).
 BUDGET_SLEEP_S: Final[float] = 2.0
 
 
@@ -298,9 +296,8 @@ def fill_policy(caps: Mapping[str, int], online_share: float, rates_hz: Mapping[
 
     One cap per entity, not one for the whole memory: under a single cap the eviction weighs
     a joint state against a camera frame in units of each one's mean snapshot, so it thins
-    the robot state as readily as the images while that frees almost no bytes (measured on a
-    512 s episode at a 5 % cap: 0.07 % of the poses kept, 4.7 % of the frames, and answers
-    placed metres off for want of a pose near the frame).
+    the robot state as readily as the images while that frees almost no bytes, and answers
+    land far off for want of a pose near the frame (docs/decisions/009_one_cap_per_entity.md).
 
     Raises:
         ValueError: a cap below one byte, a share outside (0, 1], no entity, an entity

@@ -1,6 +1,6 @@
 """One policy on one recorded episode, beside uniform and reservoir sampling at its bytes.
 
-``robolethe evaluate EPISODE --policy P`` (issue 13) is what a user runs to judge a policy:
+``robolethe evaluate EPISODE --policy P`` is what a user runs to judge a policy:
 
 1. the raw episode is read (:func:`~robolethe.eval.queries.load_raw`) and the pixel
    detector of its objects runs on every raw frame (cached in the episode folder);

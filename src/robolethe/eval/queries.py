@@ -3,7 +3,8 @@
 The paper's task (Section IV) asks once, at the end of an episode, where each object was
 last seen. A robot asks its memory at any time, and uniform subsampling at the same kept
 share passes that one end-of-episode question as well as content-based forgetting does
-(issue 13). This module asks many questions over the whole episode instead.
+(docs/decisions/015_judging_by_queries_over_time.md). This module asks many questions over
+the whole episode instead.
 
 **Lifetimes.** A method's effect on an episode is described per entity by the raw episode's
 snapshot times, whether each snapshot was ever stored, and when it was deleted (``died``,

@@ -11,11 +11,11 @@ from dataclasses import dataclass
 
 from robolethe.policy import Policy
 
-#: Robot state is compared in its own units where a row uses online similarity (README).
+#: Robot state is compared in its own units where a row uses online similarity
+#: (docs/decisions/006_robot_state_thresholds.md).
 STATE_D_MIN = 0.003
-#: ... and has its own latent threshold: its "latent" is the standardised raw vector, where
-#: the camera's 0.1 would forget ~99.6 % of the poses (errors up to 1.5 m); 0.0005 keeps the
-#: pose within about 0.3 m of the truth at any time on the simulated episodes.
+#: ... and has its own latent threshold: its "latent" is the standardised raw vector, on
+#: which the camera's 0.1 would forget nearly every pose.
 STATE_A_MIN_LATENT = 0.0005
 
 #: The mechanisms, their parameter and the paper's sweep grid, least aggressive first.
