@@ -40,8 +40,8 @@ class EntityState:
             depend on nothing but the entity's snapshots in order (no filter learns from
             stored sizes, which arrive from the writer at their own pace), this gives the same
             verdicts: the chain decides every snapshot, oldest first, either way. It is
-            cheaper: the commit's data is still in the CPU's cache (a 320×240 frame leaves a
-            100-snapshot WM after ~23 MB of newer frames); issue 15.
+            cheaper: the commit's data is still in the CPU's cache, where on leaving a
+            100-snapshot WM it is not (docs/decisions/004_verdicts_on_arrival.md).
     """
 
     id: MemoryID

@@ -1,7 +1,7 @@
 """The simulated household: episodes of a TIAGo robot doing chores among 40 objects.
 
 A raw episode is an LTM recorded with policy ``none`` (head-camera RGB at 30 Hz, global pose
-and joint positions at 100 Hz) plus the simulator's ground truth (docs/ARCHITECTURE.md §Simulator).
+and joint positions at 100 Hz) plus the simulator's ground truth (docs/internals.md, "Simulator").
 
     >>> from pathlib import Path
     >>> from robolethe import Policy

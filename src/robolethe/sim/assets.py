@@ -2,9 +2,9 @@
 
 The URDFs in ``example-robot-data`` name their meshes ``package://example-robot-data/...``
 and carry high-polygon visual meshes (TIAGo's about 100k triangles). pybullet's TinyRenderer
-transforms every triangle of every body for every frame, so at 320×240 the robot alone cost
-about 19 ms a frame, more than the whole room. :func:`prepare_models` therefore writes, into
-a working folder, a copy of each URDF that
+transforms every triangle of every body for every frame, so at full detail the robot alone
+costs more per frame than the whole room (benchmarks/RESULTS.md, "Simulator").
+:func:`prepare_models` therefore writes, into a working folder, a copy of each URDF that
 
 * points at absolute mesh paths (pybullet does not resolve ``package://``),
 * uses visual meshes simplified by vertex clustering (:func:`cluster_decimate`),

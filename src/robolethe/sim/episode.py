@@ -51,7 +51,8 @@ GENERATOR_VERSION = "1.0"
 
 
 #: 320×240 is the default: at 2 m a cup is about 13 px wide, enough for a colour detector,
-#: and TinyRenderer draws it in about 30 ms on one core (a 512 s episode in ~5 min on 2).
+#: and TinyRenderer draws it on one core in tens of milliseconds (benchmarks/RESULTS.md,
+#: "Simulator").
 DEFAULT_RESOLUTION = (320, 240)
 MAX_OBJECTS = 40
 #: Frames per task sent to a render worker (amortises the inter-process copy).
