@@ -188,7 +188,7 @@ def _summary(ev_budget: Evaluation, ev_paper: Evaluation, duration_s: float,
               f"{_pct(peak.where.accuracy)}.", "",
               _paper_text(ev_paper), "",
               "One demo episode proves little: `robolethe experiment --curves` measures every "
-              "method at every budget on held-out episodes (README, Results)."]
+              "method at every budget on held-out episodes (docs/results.md)."]
     return lines
 
 
