@@ -556,7 +556,7 @@ def demo_cmd(out: str, policy: str | None, duration: float | None, synthetic: bo
 
     Renders a short household episode (reused on reruns) and records it twice: through a
     budget (the memory may hold 2 % of the recording's bytes; it forgets by value at a sleep
-    every 10 s) and through the paper's row --policy (default table1-16; a small Deep
+    every 2 s) and through the paper's row --policy (default table1-16; a small Deep
     Episodic Memory autoencoder is trained for its latent filter). Every 2 s of the episode
     the robot is asked where it last saw each object, from what its memory holds then;
     uniform subsampling and reservoir sampling at the same bytes are asked the same.

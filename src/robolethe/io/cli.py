@@ -58,7 +58,7 @@ def _routes(bag_path: str, topic_map: str | None, unknown: str | None) -> str:
         entities = {t: d.entity for t, d in stream.decoders.items()}
         types = {c.topic: c.msgtype for c in bag.connections}
         lines = [f"# {bag.name}: map from {tmap.origin}, every topic of the bag listed; edit "
-                 "and use with --map (README: Topic maps)"]
+                 "and use with --map (docs/guide/real_bags.md: Topic maps)"]
         for topic, st in sorted(stream.stats.items()):
             entity = entities.get(topic)
             target = st.note and f"not ingested: {st.note}" or (
