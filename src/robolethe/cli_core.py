@@ -26,6 +26,7 @@ from robolethe.errors import RoboletheError
 
 if TYPE_CHECKING:
     from robolethe.ids import MemoryID
+    from robolethe.offline.sleep import EncoderStorage
     from robolethe.snapshot import Snapshot
 
 #: The longest episode the demos run (the simulator's limit too): a day.
@@ -609,7 +610,8 @@ def demo_cmd(out: str, policy: str | None, duration: float | None, synthetic: bo
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON (a list for "
                                                        "several LTMs).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars.")
-def sleep_cmd(ltms: tuple[str, ...], policy: str, encoders: tuple[str, ...], encoder_storage: str,
+def sleep_cmd(ltms: tuple[str, ...], policy: str, encoders: tuple[str, ...],
+              encoder_storage: EncoderStorage,
               now: int | None, no_reclaim: bool, ray_address: str | None, as_json: bool,
               quiet: bool) -> None:
     """Offline forgetting while the robot is idle: decay, encoding, latent filter, tiers.

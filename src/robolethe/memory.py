@@ -26,7 +26,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -37,14 +37,17 @@ from robolethe.policy import Policy
 from robolethe.snapshot import Snapshot, check_time, normalise_fields, spec_of
 from robolethe.store import LedgerRow, PendingWrite, SQLiteWriter
 from robolethe.store.schema import SAMPLE_EVERY
-from robolethe.store.writer import lower_thread_priority, thread_niceness
+from robolethe.store.writer import Synchronous, lower_thread_priority, thread_niceness
 from robolethe.timeline import nearest_of
 from robolethe.working import EntityState
 
-_OUT_OF_ORDER = ("raise", "drop")
+#: What a commit older than the entity's newest does: raise OutOfOrderError, or be dropped.
+OutOfOrder = Literal["raise", "drop"]
+_OUT_OF_ORDER = get_args(OutOfOrder)
 #: How long the writer lets snapshots gather after the first one arrives, in seconds, so it
 #: writes them in one transaction: waking up for every offered snapshot costs the committing
-#: thread the GIL, and the online filters with it (issue 15). ``flush()`` cuts it short.
+#: thread the GIL, and the online filters with it (docs/decisions/007). ``flush()`` cuts it
+#: short.
 _LINGER_S = 0.02
 
 #: Snapshots decided at once by a chain that can (:mod:`robolethe.filters.batch`: frequency and
@@ -93,11 +96,11 @@ class Memory:
             by the encoding of earlier frames. 0 keeps the committing thread's priority.
     """
 
-    def __init__(self, path: str | Path, policy: str | Path | Policy = "none",
+    def __init__(self, path: str | Path, policy: str | Path | Policy = "none", *,
                  capacity: int = 100, capacities: Mapping[str, int] | None = None,
                  ledger: bool = True, background: bool = True,
-                 on_out_of_order: str = "raise", max_pending: int = 1024,
-                 synchronous: str = "NORMAL", max_bytes: int | None = None,
+                 on_out_of_order: OutOfOrder = "raise", max_pending: int = 1024,
+                 synchronous: Synchronous = "NORMAL", max_bytes: int | None = None,
                  background_niceness: int = BACKGROUND_NICENESS) -> None:
         if on_out_of_order not in _OUT_OF_ORDER:
             raise ValueError(f"on_out_of_order must be one of {_OUT_OF_ORDER}")
@@ -131,7 +134,7 @@ class Memory:
         self._hurry = threading.Event()  # set by flush(): write what is queued now
         #: Wall seconds spent in the online filters (the "online time added" of Table I).
         #: Wall time, as the paper measured: reading a thread's CPU clock is a system call
-        #: that costs more than a filter on some machines (50 µs in our sandbox).
+        #: that can cost more than a filter (docs/decisions/003).
         self.filter_seconds = 0.0
         #: The clock :attr:`filter_seconds` is read with (``time.thread_time`` gives the CPU
         #: time of the committing threads instead, without the waits for a core).
@@ -368,9 +371,8 @@ class Memory:
             offer.state.pending.pop(offer.time_ns, None)
 
     def _write(self, batch: list[_Offer]) -> None:
-        kept = [PendingWrite(o.state.id, o.time_ns, o.fields) for o in batch
+        kept = [PendingWrite(o.state.id, o.time_ns, o.fields, o.sampled) for o in batch
                 if o.kept and o.fields is not None]
-        sample_kept = [o.sampled for o in batch if o.kept and o.fields is not None]
         # The size sample's forgotten snapshots: encoded as they would be stored, not stored.
         dropped = [PendingWrite(o.state.id, o.time_ns, o.fields) for o in batch
                    if o.sampled and not o.kept and o.fields is not None]
@@ -399,7 +401,7 @@ class Memory:
                 rows.extend([LedgerRow(eid, t, d.mechanism, d.score, d.threshold, d.kept)
                              for d in o.decisions])
         sizes = self.store.write(kept, rows, {k: (v[0], v[1], v[2]) for k, v in counts.items()},
-                                 sampled, sample_kept)
+                                 sampled)
         for o in batch:
             if o.kept:
                 with o.state.lock:

@@ -20,10 +20,13 @@ import re
 import socket
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from robolethe.errors import RoboletheError
 from robolethe.fleet.errors import FleetError, require_extra
+
+if TYPE_CHECKING:
+    from robolethe.offline.sleep import EncoderStorage
 
 __all__ = ["check_address", "ray_session", "run_tasks", "sleep_many"]
 
@@ -144,7 +147,7 @@ def run_tasks(fn: Callable[..., T], calls: Sequence[tuple[Any, ...]], *,
 
 
 def _sleep_one(ltm: str, policy: Any, encoder: Any, now_ns: int | None, reclaim: bool,
-               progress: bool, encoder_storage: str = "embed") -> Any:
+               progress: bool, encoder_storage: EncoderStorage = "embed") -> Any:
     from robolethe.offline.sleep import sleep
 
     return sleep(ltm, policy, encoder=encoder, now_ns=now_ns, reclaim=reclaim,
@@ -153,7 +156,8 @@ def _sleep_one(ltm: str, policy: Any, encoder: Any, now_ns: int | None, reclaim:
 
 def sleep_many(ltms: Sequence[str], policy: Any, *, encoder: Any = None,
                now_ns: int | None = None, reclaim: bool = True, progress: bool = True,
-               ray_address: str | None = None, encoder_storage: str = "embed") -> list[Any]:
+               ray_address: str | None = None, encoder_storage: EncoderStorage = "embed"
+               ) -> list[Any]:
     """:func:`robolethe.offline.sleep.sleep` on each LTM: in turn here, or as Ray tasks.
 
     Args:

@@ -18,6 +18,7 @@ from robolethe.io.errors import BagError
 
 if TYPE_CHECKING:
     from robolethe.io.ingest import IngestReport
+    from robolethe.memory import OutOfOrder
 
 _MAP_HELP = ("Topic map TOML (topics → entities), or 'default'. Without it: the map robolethe "
              "embedded in the bag when it wrote it, else the default map.")
@@ -91,7 +92,7 @@ def _routes(bag_path: str, topic_map: str | None, unknown: str | None) -> str:
               help="Progress bar (default: when stderr is a terminal).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def ingest_cmd(bags: tuple[str, ...], ltm: str, policy: str, topic_map: str | None,
-               unknown: str | None, on_out_of_order: str, append: bool, overwrite: bool,
+               unknown: str | None, on_out_of_order: OutOfOrder, append: bool, overwrite: bool,
                no_ledger: bool, dry_run: bool, progress: bool | None, as_json: bool) -> None:
     """Put ROS bags through a forgetting policy into an LTM.
 
@@ -203,7 +204,7 @@ def export_cmd(source: str, out: str, entities: tuple[str, ...], joint_names: st
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar (default: when stderr is a terminal).")
 def filter_cmd(source: str, out: str, policy: str, topics: tuple[str, ...],
-               topic_map: str | None, unknown: str | None, on_out_of_order: str,
+               topic_map: str | None, unknown: str | None, on_out_of_order: OutOfOrder,
                no_ledger: bool, storage: str | None, overwrite: bool,
                progress: bool | None) -> None:
     """Filter a bag by content with a forgetting policy, streaming.

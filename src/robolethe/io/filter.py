@@ -27,7 +27,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
@@ -42,6 +42,9 @@ from robolethe.io.topicmap import TopicMap
 from robolethe.io.writer import BagWriter, format_of
 from robolethe.policy import Policy
 from robolethe.snapshot import FieldSpec, normalise_fields, spec_of
+
+if TYPE_CHECKING:
+    from robolethe.memory import OutOfOrder
 
 LEDGER_SUFFIX = ".ledger.csv"
 LEDGER_COLUMNS = ("topic", "receive_ns", "entity", "time_ns", "mechanism", "score", "threshold",
@@ -116,8 +119,9 @@ class FilterReport:
 def filter_bag(source: str | os.PathLike[str], out: str | os.PathLike[str],
                policy: str | Path | Policy, *, topics: Sequence[str] | None = None,
                topic_map: TopicMap | str | Path | None = None, unknown: str | None = None,
-               on_out_of_order: str = "drop", ledger: bool = True, storage: str | None = None,
-               overwrite: bool = False, progress: bool = False) -> FilterReport:
+               on_out_of_order: OutOfOrder = "drop", ledger: bool = True,
+               storage: str | None = None, overwrite: bool = False, progress: bool = False
+               ) -> FilterReport:
     """Copy a bag, leaving out the messages the policy's online filters forget.
 
     Args:
@@ -203,7 +207,7 @@ def _judged_topics(bag: BagReader, stream: SnapshotStream,
 
 
 def _run(bag: BagReader, stream: SnapshotStream, judged: set[str], policy: Policy, out: Path,
-         storage: str, overwrite: bool, on_out_of_order: str, ledger: io.TextIOBase | None,
+         storage: str, overwrite: bool, on_out_of_order: OutOfOrder, ledger: io.TextIOBase | None,
          report: FilterReport, progress: bool) -> None:
     rows = csv.writer(ledger) if ledger is not None else None
     if rows is not None:
@@ -235,7 +239,7 @@ def _run(bag: BagReader, stream: SnapshotStream, judged: set[str], policy: Polic
 
 def _judge(stream: SnapshotStream, conn: Any, receive_ns: int, data: bytes, policy: Policy,
            chains: dict[str, FilterChain], schemas: dict[str, dict[str, FieldSpec | None]],
-           newest: dict[str, int], on_out_of_order: str, counts: TopicCounts,
+           newest: dict[str, int], on_out_of_order: OutOfOrder, counts: TopicCounts,
            report: FilterReport, rows: Any) -> bool:
     """Whether to keep one message of a judged topic (and its ledger rows)."""
     try:

@@ -32,7 +32,7 @@ from robolethe.io.meta import write_topic_meta
 from robolethe.io.reader import BagReader
 from robolethe.io.stream import SnapshotStream, TopicStats, resolve_map
 from robolethe.io.topicmap import TopicMap
-from robolethe.memory import Memory
+from robolethe.memory import Memory, OutOfOrder
 from robolethe.policy import Policy, PolicyWarning
 from robolethe.store import copy_ltm, exclusive, open_ltm
 from robolethe.store.codec import with_original
@@ -97,8 +97,8 @@ class IngestReport:
 
 def ingest(bags: Sequence[str | os.PathLike[str]], ltm: str | os.PathLike[str],
            policy: str | Path | Policy = "none", topic_map: TopicMap | str | Path | None = None,
-           *, unknown: str | None = None, on_out_of_order: str = "drop", append: bool = False,
-           overwrite: bool = False, ledger: bool = True, capacity: int = 0,
+           *, unknown: str | None = None, on_out_of_order: OutOfOrder = "drop",
+           append: bool = False, overwrite: bool = False, ledger: bool = True, capacity: int = 0,
            progress: bool = False) -> IngestReport:
     """Read bags, map their topics to entities, and commit every message through ``policy``.
 
@@ -152,7 +152,7 @@ def ingest(bags: Sequence[str | os.PathLike[str]], ltm: str | os.PathLike[str],
 
 def _ingest(readers: list[BagReader], target: Path, policy: Policy,
             topic_map: TopicMap | str | Path | None, report: IngestReport, *,
-            unknown: str | None, on_out_of_order: str, append: bool, ledger: bool,
+            unknown: str | None, on_out_of_order: OutOfOrder, append: bool, ledger: bool,
             capacity: int, progress: bool) -> None:
     with atomic_output(target, overwrite=True) as tmp:
         if append and target.exists():
@@ -191,7 +191,7 @@ def _ingest(readers: list[BagReader], target: Path, policy: Policy,
 
 
 def _ingest_bag(mem: Memory, stream: SnapshotStream, report: IngestReport,
-                newest: dict[str, int], on_out_of_order: str, progress: bool) -> None:
+                newest: dict[str, int], on_out_of_order: OutOfOrder, progress: bool) -> None:
     bag = stream.bag
     total = sum(max(0, c.msgcount) for c in stream.selected)
     with tqdm(total=total or None, unit="msg", unit_scale=True, disable=not progress,

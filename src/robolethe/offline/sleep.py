@@ -44,9 +44,10 @@ import functools
 import math
 import time
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol, TypeAlias, get_args
 
 import numpy as np
 from tqdm import tqdm
@@ -62,6 +63,9 @@ from robolethe.offline.latent import LatentFilter, standardise
 from robolethe.policy import OfflineSteps, Policy
 from robolethe.store import LedgerRow, SQLiteWriter, bulk
 
+if TYPE_CHECKING:
+    from robolethe.encoders.wae import TrainedEncoder
+
 #: Frames read, decoded and resized together (one task for the decoding threads).
 ENCODE_BATCH = 256
 #: Frames the network encodes at once: its activations stay in cache (32 frames need a third
@@ -71,7 +75,10 @@ NETWORK_BATCH = 32
 #: keeps what it encoded, and the writer's per-write bookkeeping stays rare.
 LATENT_WRITE_EVERY = 4096
 #: How ``sleep`` stores a given encoder in the LTM (see :func:`sleep`).
-ENCODER_STORAGE = ("embed", "float16", "reference")
+EncoderStorage = Literal["embed", "float16", "reference"]
+#: An encoder as ``sleep`` takes it: the model, or the path of its file.
+EncoderLike: TypeAlias = "TrainedEncoder | str | Path"
+ENCODER_STORAGE = get_args(EncoderStorage)
 
 
 class SleepError(RoboletheError):
@@ -131,9 +138,11 @@ class SleepReport:
         }
 
 
-def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, encoder: Any = None,
-          now_ns: int | None = None, reclaim: bool = True, progress: bool = True,
-          encoder_storage: str = "embed") -> SleepReport:
+def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, *,
+          encoder: EncoderLike | Sequence[EncoderLike] | None = None,
+          now_ns: int | None = None,
+          reclaim: bool = True, progress: bool = True,
+          encoder_storage: EncoderStorage = "embed") -> SleepReport:
     """Run the offline pass of ``policy`` over an LTM.
 
     Args:

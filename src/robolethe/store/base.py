@@ -23,9 +23,8 @@ class LedgerRow(NamedTuple):
     the bytes saved, its threshold the age (s) that triggered it, and ``detail`` says what it
     did (``"image raw→lossy webp q80"``).
 
-    A NamedTuple (immutable as before): the consolidation thread builds one per decision, and
-    a frozen dataclass costs three times as much to build, time the committing thread may
-    spend waiting for the GIL (issue 15).
+    A NamedTuple (immutable): the consolidation thread builds one per decision, and a frozen
+    dataclass costs several times as much to build (docs/decisions/007).
     """
 
     entity: MemoryID
@@ -132,11 +131,18 @@ class EncoderRecord:
 
 @dataclass
 class PendingWrite:
-    """A snapshot the online filters kept, on its way to disk."""
+    """A snapshot the online filters kept, on its way to disk.
+
+    Attributes:
+        sampled: it is in the entity's size sample too
+            (:data:`~robolethe.store.schema.SAMPLE_EVERY`): its stored bytes are added to the
+            sample's in the same transaction.
+    """
 
     entity: MemoryID
     time_ns: int
     fields: dict[str, Any]
+    sampled: bool = False
 
 
 class Decoder(Protocol):

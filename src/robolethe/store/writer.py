@@ -27,7 +27,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -39,16 +39,15 @@ from robolethe.store.base import DecoderFactory, LedgerRow, PendingWrite
 from robolethe.store.lock import JOURNAL_SUFFIX, WriterLock, recover_journal
 from robolethe.store.reader import SOURCE_SHA256, SQLiteReader
 
-_SYNCHRONOUS = ("OFF", "NORMAL", "FULL", "EXTRA")
+#: SQLite's ``PRAGMA synchronous`` levels a writer accepts (any case).
+Synchronous = Literal["OFF", "NORMAL", "FULL", "EXTRA"]
+_SYNCHRONOUS = get_args(Synchronous)
 #: Hot ledger rows :meth:`SQLiteWriter.pack_ledger` reads at a time (rounded to chunks).
 _PACK_BATCH_ROWS = 65536
 #: Page sizes :meth:`SQLiteWriter.reclaim` gives smaller files: ``(limit, page size)``, a
-#: file whose pages in use hold fewer bytes than ``limit`` gets that page size (measured by
-#: ``benchmarks/bench_tiers.py``: every table and index takes at least a page, and a 3–6 KB
-#: image whole pages: a 40 s memory took 1.5x its 512-byte-page size at 4096-byte pages, a
-#: 4 MB one 7 % more than at 1024). Writing a 3 KB image costs SQLite about 4x the time in
-#: 512-byte pages and 2.5x in 1024-byte ones (0.13 and 0.08 ms, not 0.03), which only a
-#: small memory can ignore.
+#: file whose pages in use hold fewer bytes than ``limit`` gets that page size (every table
+#: and index takes at least a page; small pages cost write time, which only a small memory
+#: can ignore: docs/decisions/013).
 SMALL_PAGES: tuple[tuple[int, int], ...] = ((1 << 20, 512), (16 << 20, 1024))
 #: SQLite's default page, for every larger file.
 PAGE_SIZE = 4096
@@ -220,8 +219,7 @@ class SQLiteWriter(SQLiteReader):
     def write(self, snapshots: Sequence[PendingWrite] = (),
               ledger: Iterable[LedgerRow] = (),
               offered: dict[MemoryID, tuple[int, int, int]] | None = None,
-              sampled: dict[MemoryID, tuple[int, int]] | None = None,
-              sample_kept: Sequence[bool] | None = None) -> list[int]:
+              sampled: dict[MemoryID, tuple[int, int]] | None = None) -> list[int]:
         """Store kept snapshots, ledger rows and offered/kept counters in one transaction.
 
         Args:
@@ -229,9 +227,8 @@ class SQLiteWriter(SQLiteReader):
             ledger: decisions to record.
             offered: per entity ``(offered, kept, offered uncompressed bytes)`` increments.
             sampled: per entity ``(snapshots, their encoded bytes)`` increments of the size
-                sample (:data:`~robolethe.store.schema.SAMPLE_EVERY`) for snapshots not stored.
-            sample_kept: per snapshot of ``snapshots``, whether it is in the size sample too
-                (its stored bytes are added to its entity's, in the same transaction).
+                sample (:data:`~robolethe.store.schema.SAMPLE_EVERY`) for snapshots not stored;
+                a stored snapshot in the sample says so itself (``PendingWrite.sampled``).
 
         Returns:
             The stored bytes of each snapshot, in the order given.
@@ -249,12 +246,11 @@ class SQLiteWriter(SQLiteReader):
             rows_before = dict(self._entity_rows)
             stored: list[int] = []
             samples = {e: list(v) for e, v in (sampled or {}).items()}
-            flags = iter(sample_kept) if sample_kept is not None else None
             try:
                 with self._transaction(conn):
                     for snap, blobs, nbytes in self._encode(snapshots):
                         stored.append(nbytes)
-                        if flags is not None and next(flags):
+                        if snap.sampled:
                             acc = samples.setdefault(snap.entity, [0, 0])
                             acc[0] += 1
                             acc[1] += nbytes
