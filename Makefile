@@ -70,7 +70,7 @@ docs: $(STAMP)
 # Rules and strictness are set in pyproject.toml ([tool.ruff], [tool.mypy]).
 # mypy runs even when ruff finds something, so one run lists every finding.
 lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks; ruff_status=$$?; \
+	$(VENV)/bin/ruff check src tests benchmarks experiments; ruff_status=$$?; \
 	$(VENV)/bin/mypy src && exit $$ruff_status
 
 bench: $(STAMP)

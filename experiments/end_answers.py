@@ -8,10 +8,10 @@ the counts per category and every failure.
 
 Run (one at a time on a shared machine; a replay takes 30-90 s on a 512 s episode)::
 
-    nice -n 19 .venv/bin/python benchmarks/end_answers.py data/episodes/ep1 \\
+    nice -n 19 .venv/bin/python experiments/end_answers.py data/episodes/ep1 \\
         data/episodes/ep2 data/episodes/ep3 -o reports/endanswers
 
-Reuses ``OUT/share_vs_cap-EPISODE-cap.npz`` (written by ``benchmarks/share_vs_cap.py``) when
+Reuses ``OUT/share_vs_cap-EPISODE-cap.npz`` (written by ``experiments/share_vs_cap.py``) when
 it is there and ``--share`` is 1 %; writes ``OUT/end_answers-EPISODE-METHOD.json``.
 """
 

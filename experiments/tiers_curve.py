@@ -20,7 +20,7 @@ Tiers variants are written ``CODEC:QUALITY:LOSSY_AFTER_S`` (``webp:75:10``; ``LO
 
 Run (one at a time on a shared machine; a 512 s episode takes 30-120 s per run)::
 
-    nice -n 19 .venv/bin/python benchmarks/tiers_curve.py data/episodes/ep1 \\
+    nice -n 19 .venv/bin/python experiments/tiers_curve.py data/episodes/ep1 \\
         --tiers webp:90:never --tiers webp:90:10 -o reports/tiers_curve
 
 Each run is saved as ``OUT/runs/EPISODE--VARIANT--CAP.json`` and reused by a later call (so a

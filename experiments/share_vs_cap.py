@@ -18,7 +18,7 @@ Variants (``--variants``, comma-separated):
 
 Run (one at a time on a shared machine; each replay takes 30-90 s on a 512 s episode)::
 
-    nice -n 19 .venv/bin/python benchmarks/share_vs_cap.py data/episodes/ep1 \\
+    nice -n 19 .venv/bin/python experiments/share_vs_cap.py data/episodes/ep1 \\
         data/episodes/ep2 data/episodes/ep3 -o reports/endanswers
 
 Writes ``OUT/share_vs_cap-EPISODE-VARIANT.json`` (per query time: queries, correct, bytes

@@ -20,7 +20,7 @@ every 10 s, the end-of-episode answers and their failure categories
 
 Run (one at a time on a shared machine)::
 
-    nice -n 19 .venv/bin/python benchmarks/value_variants.py data/episodes/ep1 \\
+    nice -n 19 .venv/bin/python experiments/value_variants.py data/episodes/ep1 \\
         --variants base,newer --shares 0.005,0.01,0.02,0.05 -o reports/endanswers
 
 Writes ``OUT/value-EPISODE-VARIANT-SHARE.json`` and prints a table.
