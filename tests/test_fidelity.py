@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from helpers import CAMERA, Built
 from robolethe import Memory, open_ltm
 from robolethe.cli import cli
 from robolethe.filters.distance import reference_distance
 from robolethe.io import BagError
 from robolethe.judge.fidelity import fidelity
 from robolethe.judge.replay import replay
-from test_replay import CAMERA, make_robot_bag
 
 T0 = 1_765_000_000_000_000_000
 IMG = "Vision/ImageMono/cam/image"
@@ -122,8 +122,8 @@ def _kept_is_an_ltm(path: Path) -> bool:
         return store.count(IMG) == 3
 
 
-def test_replay_with_fidelity_on_a_bag(tmp_path: Path) -> None:
-    bag = make_robot_bag(tmp_path / "robot.mcap")
+def test_replay_with_fidelity_on_a_bag(robot_bag: Built, tmp_path: Path) -> None:
+    bag = robot_bag(tmp_path / "robot.mcap")
     report = replay(bag, tmp_path / "kept.ltm", "table1-6", fidelity=True)
     assert report.fidelity is not None
     cam = report.fidelity.entity(CAMERA)
@@ -181,8 +181,9 @@ def test_raw_messages_get_only_the_stand_in_age(tmp_path: Path) -> None:
     assert e.standin["age"].max == pytest.approx(0.2)  # 1, 2 answered by 0; 4, 5 by 3
 
 
-def test_kept_frames_stored_lossy_are_measured_against_the_recording(tmp_path: Path) -> None:
-    bag = make_robot_bag(tmp_path / "robot.mcap")
+def test_kept_frames_stored_lossy_are_measured_against_the_recording(robot_bag: Built,
+                                                                   tmp_path: Path) -> None:
+    bag = robot_bag(tmp_path / "robot.mcap")
     policy = tmp_path / "lossy.toml"
     policy.write_text('name = "lossy"\n[[rule]]\nmatch = "Vision"\n'
                       "[rule.online.similarity]\nd_min = 50\nn = 1\n"
@@ -198,10 +199,10 @@ def test_kept_frames_stored_lossy_are_measured_against_the_recording(tmp_path: P
     assert "kept lossy/latent MSE" in report.fidelity.summary()
 
 
-def test_fidelity_of_what_filter_wrote(tmp_path: Path) -> None:
+def test_fidelity_of_what_filter_wrote(robot_bag: Built, tmp_path: Path) -> None:
     from robolethe.io import filter_bag
 
-    bag = make_robot_bag(tmp_path / "robot.mcap")
+    bag = robot_bag(tmp_path / "robot.mcap")
     done = filter_bag(bag, tmp_path / "small.mcap", "table1-6")
     report = fidelity(bag, tmp_path / "small.mcap")
     cam = report.entity(CAMERA)

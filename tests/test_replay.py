@@ -1,9 +1,9 @@
 """`robolethe replay`: any recording (bag, LTM, episode) through a policy into a new LTM.
 
-The bag is generated here, deterministically, the way a robot records one: a mono camera
-panning over a textured wall with sensor noise (30 Hz), a planar robot pose (PoseStamped,
-20 Hz) that drives, stops and turns, and joint states (50 Hz). Its helpers are shared by
-test_sweep.py and test_fidelity.py.
+The bag is generated deterministically, the way a robot records one (helpers.make_robot_bag:
+a mono camera panning over a textured wall with sensor noise at 30 Hz, a planar robot pose
+that drives, stops and turns at 20 Hz, joint states at 50 Hz); test_sweep.py and
+test_fidelity.py replay the same bag.
 """
 
 from __future__ import annotations
@@ -16,67 +16,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from helpers import CAMERA, POSE_TOPIC, T0, Built, make_robot_bag
 from robolethe import Memory, open_ltm
 from robolethe.cli import cli
 from robolethe.io import BagError, BagWriter, ingest
-from robolethe.io import convert as C
-from robolethe.io import types as T
 from robolethe.io.atomic import TEMP_PREFIX
 from robolethe.judge.replay import replay
-
-T0 = 1_765_000_000_000_000_000
-CAMERA = "Vision/ImageMono/camera/image_raw"
-POSE_TOPIC = "/robot_pose"
-JOINT_NAMES = ["pan", "tilt", "lift"]
-
-
-def robot_pose(t_s: float) -> tuple[float, float, float]:
-    """Drive 1 s, stand 1 s, turn on the spot 1 s (x, y, yaw)."""
-    if t_s < 1.0:
-        return 0.5 * t_s, 0.1 * t_s, 0.0
-    if t_s < 2.0:
-        return 0.5, 0.1, 0.0
-    return 0.5, 0.1, 1.2 * (t_s - 2.0)
-
-
-def camera_frame(t_s: float, rng: np.random.Generator, wall: np.ndarray) -> np.ndarray:
-    """A 120×160 view of the wall: pans while the robot drives and turns, still between."""
-    x, _, yaw = robot_pose(t_s)
-    offset = int(round(200 * x + 150 * yaw))
-    view = wall[20:140, offset:offset + 160].astype(np.int16)
-    noise = rng.integers(-3, 4, view.shape, dtype=np.int16)  # sensor noise on every frame
-    return np.clip(view + noise, 0, 255).astype(np.uint8)
-
-
-def make_robot_bag(path: Path, seconds: float = 3.0, start_s: float = 0.0) -> Path:
-    """The bag of the module docstring (MCAP, ROS 1 .bag or a ROS 2 folder by ``path``),
-    its ``seconds`` from ``start_s`` on (a split recording is several such parts)."""
-    rng = np.random.default_rng(18)
-    wall = (rng.integers(0, 256, (40, 120), dtype=np.uint8))
-    wall = np.kron(wall, np.ones((4, 4), dtype=np.uint8))  # blocks of 4 px: texture
-    with BagWriter(path) as w:
-        s = w.typestore
-        cam = w.add_topic("/camera/image_raw", T.IMAGE)
-        pose = w.add_topic(POSE_TOPIC, T.POSE_STAMPED)
-        joints = w.add_topic("/joint_states", T.JOINT_STATE)
-        events = sorted((i * 1e9 / hz, kind) for kind, hz in (("cam", 30), ("pose", 20),
-                                                              ("joints", 50))
-                        for i in range(round(start_s * hz), round((start_s + seconds) * hz)))
-        for offset_ns, kind in events:
-            t = T0 + int(offset_ns)
-            t_s = offset_ns / 1e9
-            if kind == "cam":
-                w.write_msg(cam, t, C.image_msg(s, t, "camera", camera_frame(t_s, rng, wall)))
-            elif kind == "pose":
-                x, y, yaw = robot_pose(t_s)
-                w.write_msg(pose, t, C.pose_stamped_msg(s, t, "map",
-                                                        {"pose": np.array([x, y, yaw])}))
-            else:
-                q = np.array([0.3 * np.sin(t_s), 0.1, 0.2 if t_s < 1.5 else 0.25])
-                w.write_msg(joints, t, s.types[T.JOINT_STATE](
-                    header=C.header(s, t, ""), name=JOINT_NAMES, position=q,
-                    velocity=np.zeros(3), effort=np.zeros(0)))
-    return path
 
 
 def pose_entity(ltm: Path) -> str:
@@ -97,15 +42,14 @@ def stored_times(ltm: Path) -> dict[str, list[int]]:
 
 
 @pytest.fixture(scope="module")
-def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return make_robot_bag(tmp_path_factory.mktemp("bag") / "robot.mcap")
+def bag(robot_bag: Built, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return robot_bag(tmp_path_factory.mktemp("bag") / "robot.mcap")
 
 
 @pytest.fixture(scope="module")
-def raw_ltm(bag: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("raw") / "raw.ltm"
-    ingest([bag], out, policy="none")
-    return out
+def raw_ltm(robot_raw_ltm: Built, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The bag ingested with policy none."""
+    return robot_raw_ltm(tmp_path_factory.mktemp("raw") / "raw.ltm")
 
 
 def test_replay_of_a_bag_equals_ingest_with_the_policy_and_leaves_the_bag_alone(

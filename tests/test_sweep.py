@@ -12,28 +12,26 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
+from helpers import CAMERA, Built, make_robot_bag
 from robolethe import open_ltm
 from robolethe.cli import cli
 from robolethe.errors import PolicyError
 from robolethe.filters.frequency import FrequencyFilter
 from robolethe.filters.similarity import SimilarityFilter
-from robolethe.io import ingest
 from robolethe.judge.replay import replay
 from robolethe.judge.sweep import apply_params, parse_param, sweep
 from robolethe.policy import Policy
-from test_replay import CAMERA, make_robot_bag
 
 
 @pytest.fixture(scope="module")
-def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return make_robot_bag(tmp_path_factory.mktemp("bag") / "robot.mcap")
+def bag(robot_bag: Built, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return robot_bag(tmp_path_factory.mktemp("bag") / "robot.mcap")
 
 
 @pytest.fixture(scope="module")
-def raw_ltm(bag: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("raw") / "raw.ltm"
-    ingest([bag], out, policy="none")
-    return out
+def raw_ltm(robot_raw_ltm: Built, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The bag ingested with policy none."""
+    return robot_raw_ltm(tmp_path_factory.mktemp("raw") / "raw.ltm")
 
 
 def _kept(ltm: Path) -> dict[str, tuple[int, int]]:

@@ -1,0 +1,308 @@
+"""Helpers shared by the test files: the builders of their test data, and :class:`Built`.
+
+Test files import it as ``helpers`` (``from helpers import make_robot_bag``): pyproject.toml's
+``pythonpath = ["tests"]`` puts this folder on ``sys.path``. tests/conftest.py turns the
+builders that several files use into session-scoped fixtures (``tiny_episode``,
+``robot_bag``, ``robot_raw_ltm``, ``viewer_memory``, ``tiny_encoder``, ``small_encoder``),
+so the suite builds each of them once.
+
+Heavy imports (torch, the offline pass) stay inside the functions that need them: importing
+this module costs what the core costs.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable, Hashable
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from robolethe import Memory, open_ltm
+from robolethe.episode import POSE_ID, VISION_ID
+from robolethe.eval.detector import ObjectModel
+
+S = 1_000_000_000  # ns per second
+
+
+# --- built once, handed out as copies --------------------------------------------------------
+
+
+class Built:
+    """Test data built once (per key) into a folder of its own and handed out as copies.
+
+    ``Built(root, build, name)(dest, *key)`` builds ``build(root/<n>/name, *key)`` the
+    first time a key is asked for, then copies what it built to ``dest`` (a file with its
+    sidecars, or a folder) and returns the copy's path (``build`` may return a path inside
+    the folder it built: the same path inside ``dest`` is returned). Each caller gets files
+    of its own, as when it built them itself: tests may write into them (detection caches,
+    sleeps) without another file seeing it.
+    """
+
+    def __init__(self, root: Path, build: Callable[..., Path], name: str) -> None:
+        self.root, self.build, self.name = root, build, name
+        self.masters: dict[tuple[Hashable, ...], tuple[Path, Path]] = {}
+
+    def __call__(self, dest: Path, *key: Hashable) -> Path:
+        if key not in self.masters:
+            made = self.root / str(len(self.masters)) / self.name
+            made.parent.mkdir(parents=True)
+            self.masters[key] = (made, Path(self.build(made, *key)))
+        made, result = self.masters[key]
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        if made.is_dir():
+            shutil.copytree(made, dest)
+        else:
+            for part in made.parent.glob(f"{made.name}*"):  # an LTM's -wal/-shm, if any
+                shutil.copy2(part, dest.with_name(dest.name + part.name[len(made.name):]))
+        return dest / result.relative_to(made) if result != made else dest
+
+
+# --- a tiny raw episode (eval.queries, eval.curves) ------------------------------------------
+
+JOINTS = "RobotState/Proprioception/robot/joints"
+MODELS = [ObjectModel("cup", (230, 23, 23), (23, 23, 230)),
+          ObjectModel("box", (23, 200, 23), (242, 242, 242)),
+          ObjectModel("toy", (23, 23, 230), (230, 230, 23))]
+
+
+def write_episode(folder: Path, seed: int = 0, duration_s: float = 8.0) -> Path:
+    """A tiny raw episode (``folder/raw.ltm``, no ground truth): a 10 Hz camera (64×48, a
+    noisy grey room with :data:`MODELS` drawn as two-tone blocks), 20 Hz pose, 10 Hz joints.
+
+    Each object is in view during its own windows (the robot looks around), shifted by
+    ``0.4 * seed`` s for objects 0 and 2; the robot drives along x at 0.5 m/s (at
+    ``y = 1 + 0.1 * seed``), so where it saw an object tells when. ``seed`` also seeds the
+    noise.
+    """
+    folder.mkdir(parents=True)
+    rng = np.random.default_rng(seed)
+    d = 0.4 * seed
+    windows = {0: [(0.0, 2.0), (5.0 + d, 5.6 + d)], 1: [(1.0, 3.5)],
+               2: [(3.0 + d, 4.0 + d), (6.5, 8.0)]}
+    with Memory(folder / "raw.ltm", ledger=False) as mem:
+        for i in range(round(duration_s * 20)):
+            t = i * S // 20
+            ts = t / S
+            mem.commit(POSE_ID, t, {"pose": np.array([0.5 * ts, 1.0 + 0.1 * seed, 0.0])})
+            if i % 2 == 0:
+                mem.commit(JOINTS, t, {"q": np.array([np.sin(ts), np.cos(ts), 0.1 * ts])})
+                img = np.full((48, 64, 3), (140, 130, 120), np.uint8)
+                img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+                for k, ws in windows.items():
+                    if any(a <= ts < b for a, b in ws):
+                        m, x = MODELS[k], 4 + 20 * k + int(ts) % 3
+                        cv2.rectangle(img, (x, 22), (x + 10, 36), m.primary_rgb, -1)
+                        cv2.rectangle(img, (x, 18), (x + 10, 21), m.secondary_rgb, -1)
+                mem.commit(VISION_ID, t, {"image": img})
+    return folder
+
+
+def write_frames_episode(folder: Path, frames: np.ndarray,
+                         entity: str = "Vision/ImageRGB/head_camera/rgb",
+                         field: str = "image") -> Path:
+    """An episode folder with a raw.ltm that keeps every one of ``frames``, at 30 Hz."""
+    folder.mkdir(parents=True)
+    step = 33_333_333  # 30 Hz in ns
+    with Memory(folder / "raw.ltm", policy="none", ledger=False) as mem:
+        for i, f in enumerate(frames):
+            mem.commit(entity, 10**18 + i * step, {field: f})
+    return folder
+
+
+# --- the robot bag (replay, sweep, fidelity) -------------------------------------------------
+#
+# Generated deterministically, the way a robot records one: a mono camera panning over a
+# textured wall with sensor noise (30 Hz), a planar robot pose (PoseStamped, 20 Hz) that
+# drives, stops and turns, and joint states (50 Hz).
+
+T0 = 1_765_000_000_000_000_000
+CAMERA = "Vision/ImageMono/camera/image_raw"
+POSE_TOPIC = "/robot_pose"
+JOINT_NAMES = ["pan", "tilt", "lift"]
+
+
+def robot_pose(t_s: float) -> tuple[float, float, float]:
+    """Drive 1 s, stand 1 s, turn on the spot 1 s (x, y, yaw)."""
+    if t_s < 1.0:
+        return 0.5 * t_s, 0.1 * t_s, 0.0
+    if t_s < 2.0:
+        return 0.5, 0.1, 0.0
+    return 0.5, 0.1, 1.2 * (t_s - 2.0)
+
+
+def camera_frame(t_s: float, rng: np.random.Generator, wall: np.ndarray) -> np.ndarray:
+    """A 120×160 view of the wall: pans while the robot drives and turns, still between."""
+    x, _, yaw = robot_pose(t_s)
+    offset = int(round(200 * x + 150 * yaw))
+    view = wall[20:140, offset:offset + 160].astype(np.int16)
+    noise = rng.integers(-3, 4, view.shape, dtype=np.int16)  # sensor noise on every frame
+    return np.clip(view + noise, 0, 255).astype(np.uint8)
+
+
+def make_robot_bag(path: Path, seconds: float = 3.0, start_s: float = 0.0) -> Path:
+    """The robot bag described above (MCAP, ROS 1 .bag or a ROS 2 folder by ``path``), its
+    ``seconds`` from ``start_s`` on (a split recording is several such parts)."""
+    from robolethe.io import BagWriter
+    from robolethe.io import convert as C
+    from robolethe.io import types as T
+
+    rng = np.random.default_rng(18)
+    wall = (rng.integers(0, 256, (40, 120), dtype=np.uint8))
+    wall = np.kron(wall, np.ones((4, 4), dtype=np.uint8))  # blocks of 4 px: texture
+    with BagWriter(path) as w:
+        s = w.typestore
+        cam = w.add_topic("/camera/image_raw", T.IMAGE)
+        pose = w.add_topic(POSE_TOPIC, T.POSE_STAMPED)
+        joints = w.add_topic("/joint_states", T.JOINT_STATE)
+        events = sorted((i * 1e9 / hz, kind) for kind, hz in (("cam", 30), ("pose", 20),
+                                                              ("joints", 50))
+                        for i in range(round(start_s * hz), round((start_s + seconds) * hz)))
+        for offset_ns, kind in events:
+            t = T0 + int(offset_ns)
+            t_s = offset_ns / 1e9
+            if kind == "cam":
+                w.write_msg(cam, t, C.image_msg(s, t, "camera", camera_frame(t_s, rng, wall)))
+            elif kind == "pose":
+                x, y, yaw = robot_pose(t_s)
+                w.write_msg(pose, t, C.pose_stamped_msg(s, t, "map",
+                                                        {"pose": np.array([x, y, yaw])}))
+            else:
+                q = np.array([0.3 * np.sin(t_s), 0.1, 0.2 if t_s < 1.5 else 0.25])
+                w.write_msg(joints, t, s.types[T.JOINT_STATE](
+                    header=C.header(s, t, ""), name=JOINT_NAMES, position=q,
+                    velocity=np.zeros(3), effort=np.zeros(0)))
+    return path
+
+
+def ingest_raw(bag: Path, out: Path) -> Path:
+    """``bag`` ingested with policy none (everything kept) into ``out``."""
+    from robolethe.io import ingest
+
+    ingest([bag], out, policy="none")
+    return out
+
+
+# --- the viewer's memory (viewer API and browser tests) --------------------------------------
+#
+# A head camera that sees coloured two-tone objects (so the episode's "where did I last see
+# X?" has answers), a hand camera kept only as latents, robot poses, online forgetting
+# (frequency, similarity) and two sleeps (decay, encoding).
+
+HEAD = "Vision/ImageRGB/head_camera/rgb"
+HAND = "Vision/ImageRGB/hand_camera/rgb"
+POSE = "RobotState/Localization/tiago/global_pose"
+OBJECTS = [("red_cup", (230, 23, 23), (23, 23, 230)),
+           ("red_box", (230, 23, 23), (242, 242, 242)),
+           ("blue_toy", (23, 23, 230), (230, 230, 23))]
+FRAME_NS = 100_000_000  # 10 Hz
+N_FRAMES = 60
+
+ONLINE = """
+name = "viewer-test"
+[[rule]]
+match = "Vision/ImageRGB/head_camera"
+[rule.online.frequency]
+delta_wait_ms = 150
+[rule.online.similarity]
+distance = "mse"
+d_min = 2.0
+n = 1
+[[rule]]
+match = "RobotState"
+[rule.online.frequency]
+delta_wait_ms = 150
+"""
+OFFLINE = """
+name = "viewer-test-sleep"
+[[rule]]
+match = "Vision/ImageRGB/hand_camera"
+[rule.offline]
+keep_raw = false
+[rule.offline.encoding]
+encoder = "wae"
+[[rule]]
+match = "RobotState"
+[rule.offline.decay]
+mode = "normalized"
+function = "exponential"
+a_min = 1.3
+"""
+
+
+def objects_in(i: int) -> list[tuple[str, int, int]]:
+    """Which objects frame ``i`` shows, and where."""
+    out = []
+    if i < 30:
+        out.append(("red_cup", 20, 40))
+    if i >= 25:
+        out.append(("blue_toy", 100, 60))
+    if i == 10:
+        out.append(("red_box", 60, 40))
+    return out
+
+
+def head_frame(i: int) -> np.ndarray:
+    img = np.full((120, 160, 3), (140, 130, 120), np.uint8)
+    colours = {name: (p, s) for name, p, s in OBJECTS}
+    for name, x, y in objects_in(i):
+        p, s = colours[name]
+        cv2.rectangle(img, (x, y), (x + 14, y + 20), p, -1)
+        cv2.rectangle(img, (x, y - 5), (x + 14, y - 1), s, -1)
+    x = 4 * ((i // 6) % 30)  # the view changes every 0.6 s: similar frames in between
+    cv2.rectangle(img, (x, 100), (x + 8, 108), (250, 250, 250), -1)
+    return img
+
+
+def pose(i: int) -> np.ndarray:
+    return np.array([0.1 * i - 3.0, 0.05 * i - 1.0, 0.01 * i])
+
+
+def build_episode(root: Path, encoder: Any) -> Path:
+    """An episode-like folder (episode.json with objects, ground truth) and a forgetful LTM
+    of it (``root/forgetful.ltm``, returned), recorded in two sessions with a sleep after
+    each; ``encoder`` (a TrainedEncoder) encodes the hand camera."""
+    from robolethe.offline.sleep import sleep
+    from robolethe.policy import Policy
+
+    root.mkdir(parents=True, exist_ok=True)
+    meta = {"seed": 5, "duration_s": N_FRAMES * FRAME_NS / 1e9, "profile": "test",
+            "room": {"x_m": [-4.0, 4.0], "y_m": [-3.0, 3.0]},
+            "places": {"table": {"kind": "table", "stations": [[-2.0, 0.5, 0.0]]}},
+            "objects": [{"name": n, "primary_rgb": list(p), "secondary_rgb": list(s)}
+                        for n, p, s in OBJECTS]}
+    (root / "episode.json").write_text(json.dumps(meta))
+    names = [n for n, _, _ in OBJECTS]
+    visible = np.zeros((N_FRAMES, len(names)), np.int32)
+    for i in range(N_FRAMES):
+        for name, _, _ in objects_in(i):
+            visible[i, names.index(name)] = 300
+    poses = np.stack([pose(i) for i in range(N_FRAMES)])
+    object_poses = np.zeros((N_FRAMES, len(names), 7))
+    object_poses[:, :, 0] = np.arange(len(names))
+    np.savez(root / "ground_truth.npz", frame_times_ns=np.arange(N_FRAMES) * FRAME_NS,
+             visible_pixels=visible, robot_pose=poses, object_poses=object_poses,
+             object_names=np.array(names))
+    ltm = root / "forgetful.ltm"
+    policy = Policy.from_toml(ONLINE)
+    rng = np.random.default_rng(4)
+    for lo, hi in ((0, N_FRAMES // 2), (N_FRAMES // 2, N_FRAMES)):
+        with Memory(ltm, policy=policy, capacity=4) as mem:
+            for i in range(lo, hi):
+                t = i * FRAME_NS
+                mem.commit(HEAD, t, {"image": head_frame(i)})
+                mem.commit(POSE, t, {"pose": pose(i)})
+                if i % 5 == 0:
+                    mem.commit(HAND, t, {"image": rng.integers(0, 255, (32, 32, 3), np.uint8)})
+        sleep(ltm, Policy.from_toml(OFFLINE), encoder=encoder, progress=False)
+    return ltm
+
+
+def expected_counts(ltm: Path) -> dict[str, tuple[int, int]]:
+    """(stored, forgotten) per entity, straight from the reader and its ledger."""
+    with open_ltm(ltm) as r:
+        return {str(e): (r.count(e), len({row.time_ns for row in r.ledger(e) if not row.kept}))
+                for e in r.entities()}
