@@ -30,7 +30,7 @@ FLOORS: list[list[str]] = [
     ["memory", "recall"],
     ["offline"],
     ["io", "sim", "server"],
-    ["judge", "fleet", "testing"],
+    ["judge", "fleet", "testing", "ros"],
     ["eval"],
     ["viewer", "demo"],
     # the command line, and the package's own facade (robolethe/__init__.py: lazy names)
