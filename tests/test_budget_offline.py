@@ -367,15 +367,13 @@ def test_thumbnails_are_small_grey_and_normalised():
 # --- encoded entities, keep_raw off -------------------------------------------------------
 
 
-def test_with_latents_and_keep_raw_off_the_budget_counts_what_stays(tmp_path):
-    from robolethe.encoders.wae import TrainedEncoder, WAEConfig
-
+def test_with_latents_and_keep_raw_off_the_budget_counts_what_stays(tmp_path, small_encoder):
     path = tmp_path / "m.ltm"
     with Memory(path, ledger=False) as mem:
         for e, t, f in generate(StreamConfig(duration_s=4, width=64, height=48, seed=5)):
             if e == IMAGE_ID:
                 mem.commit(e, t, f)
-    enc = TrainedEncoder.untrained(WAEConfig(image_size=32, latent_dim=16, base_channels=8))
+    enc = small_encoder  # untrained, 32 px, 16-d
     budget = 6000
     policy = _policy(f"bytes = {budget}",
                      '[[rule]]\nmatch = "Vision"\n[rule.offline]\nkeep_raw = false\n'

@@ -7,55 +7,24 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import pytest
 
-from robolethe import Memory
+from helpers import JOINTS, MODELS, Built
 from robolethe.episode import POSE_ID, VISION_ID
 from robolethe.eval import curves as C
 from robolethe.eval import queries as Q
 from robolethe.eval.curves_report import markdown, write_curves_report
-from robolethe.eval.detector import ObjectModel
 from robolethe.eval.rows import ROWS, policy_for
 
 S = 1_000_000_000
-JOINTS = "RobotState/Proprioception/robot/joints"
-MODELS = [ObjectModel("cup", (230, 23, 23), (23, 23, 230)),
-          ObjectModel("box", (23, 200, 23), (242, 242, 242)),
-          ObjectModel("toy", (23, 23, 230), (230, 230, 23))]
-
-
-def write_episode(folder: Path, seed: int = 0, duration_s: float = 8.0) -> Path:
-    """A tiny raw episode (as tests/test_queries.py makes them): 10 Hz camera, 20 Hz pose,
-    10 Hz joints; each object in view during its own windows, shifted by the seed."""
-    folder.mkdir(parents=True)
-    rng = np.random.default_rng(seed)
-    d = 0.4 * seed
-    windows = {0: [(0.0, 2.0), (5.0 + d, 5.6 + d)], 1: [(1.0, 3.5)],
-               2: [(3.0 + d, 4.0 + d), (6.5, 8.0)]}
-    with Memory(folder / "raw.ltm", ledger=False) as mem:
-        for i in range(round(duration_s * 20)):
-            t = i * S // 20
-            ts = t / S
-            mem.commit(POSE_ID, t, {"pose": np.array([0.5 * ts, 1.0 + 0.1 * seed, 0.0])})
-            if i % 2 == 0:
-                mem.commit(JOINTS, t, {"q": np.array([np.sin(ts), np.cos(ts), 0.1 * ts])})
-                img = np.full((48, 64, 3), (140, 130, 120), np.uint8)
-                img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
-                for k, ws in windows.items():
-                    if any(a <= ts < b for a, b in ws):
-                        m, x = MODELS[k], 4 + 20 * k + int(ts) % 3
-                        cv2.rectangle(img, (x, 22), (x + 10, 36), m.primary_rgb, -1)
-                        cv2.rectangle(img, (x, 18), (x + 10, 21), m.secondary_rgb, -1)
-                mem.commit(VISION_ID, t, {"image": img})
-    return folder
 
 
 @pytest.fixture(scope="module")
-def episodes(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+def episodes(tiny_episode: Built, tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """helpers.write_episode's tiny raw episodes of seeds 0 and 1."""
     root = tmp_path_factory.mktemp("curves")
-    return [write_episode(root / f"ep{seed}", seed) for seed in (0, 1)]
+    return [tiny_episode(root / f"ep{seed}", seed) for seed in (0, 1)]
 
 
 @pytest.fixture(scope="module")
@@ -135,10 +104,10 @@ def test_staged_rows_equal_the_full_replay(episodes: list[Path], detector: Q.Fra
                                            stream=stream, sleep_every_s=2.5))
 
 
-def test_the_caching_encoder_encodes_each_frame_once() -> None:
-    from robolethe.encoders.wae import TrainedEncoder, WAEConfig
+def test_the_caching_encoder_encodes_each_frame_once(tiny_encoder: Any) -> None:
+    from robolethe.encoders.wae import TrainedEncoder
 
-    base = TrainedEncoder.untrained(WAEConfig(image_size=16, latent_dim=8, base_channels=8))
+    base = tiny_encoder  # untrained, 16 px, 8-d
     model = C.caching_encoder(base)
     assert isinstance(model, TrainedEncoder) and model.content_hash == base.content_hash
     rng = np.random.default_rng(0)

@@ -98,12 +98,9 @@ def memories(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def encoder_file(tmp_path_factory):
-    from robolethe.encoders.wae import TrainedEncoder, WAEConfig
-
+def encoder_file(tmp_path_factory, tiny_encoder):
     path = tmp_path_factory.mktemp("enc") / "tiny.model"
-    enc = TrainedEncoder.untrained(WAEConfig(image_size=16, latent_dim=8, base_channels=8))
-    path.write_bytes(enc.to_bytes())
+    path.write_bytes(tiny_encoder.to_bytes())  # untrained, 16 px, 8-d
     return path
 
 
@@ -189,6 +186,7 @@ def test_a_retry_after_a_crash_mid_publish_duplicates_nothing(s3, memories, monk
     assert _published(store, "r1") == _stored(memories[1])
 
 
+@pytest.mark.slow
 def test_robots_publish_while_the_store_compacts(s3, memories):
     import threading
 
@@ -423,6 +421,7 @@ def test_robots_publishing_their_first_time_at_once_lose_nothing(s3, memories):
 # --- Ray ----------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_sleep_on_ray_gives_the_local_result(ray_local, memories, tmp_path, encoder_file):
     policy = tmp_path / "p.toml"
     policy.write_text(DECAY_ENCODE)
@@ -442,6 +441,7 @@ def test_sleep_on_ray_gives_the_local_result(ray_local, memories, tmp_path, enco
     assert sum(e.forgotten.get("decay", 0) for r in there for e in r.entities) > 0
 
 
+@pytest.mark.slow  # quick itself, but it starts the local Ray cluster (the slow Ray tests share it)
 def test_a_failing_ray_task_raises_its_own_error(ray_local, memories, tmp_path):
     from robolethe.errors import StoreError
 
@@ -470,6 +470,7 @@ def _run(args: list[str], endpoint: str):
     return result
 
 
+@pytest.mark.slow
 def test_cli_publish_and_fleet_queries(s3, memories, tmp_path, encoder_file):
     endpoint, _ = s3
     uri = f"s3://{BUCKET}/cli"
@@ -569,6 +570,7 @@ def _results(folder: Path) -> dict:
     return _without_timings(json.loads((folder / "results.json").read_text()))
 
 
+@pytest.mark.slow
 def test_evaluate_on_ray_gives_the_local_result(ray_local, episodes, tmp_path):
     local = CliRunner().invoke(cli, ["evaluate", str(episodes[0]), "-p", "table1-6", "--every",
                                      "0.5", "-o", str(tmp_path / "local"), "-q"])
@@ -581,6 +583,7 @@ def test_evaluate_on_ray_gives_the_local_result(ray_local, episodes, tmp_path):
     assert (tmp_path / "ray" / "report.md").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_experiment_on_ray_gives_the_local_result(ray_local, episodes, tmp_path):
     common = [*map(str, episodes), "--rows", "4", "--encoder-steps", "1", "-q"]
     local = CliRunner().invoke(cli, ["experiment", *common, "-o", str(tmp_path / "j"), "-j",

@@ -5,61 +5,24 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
-import cv2
 import numpy as np
 import pytest
 
-from robolethe import Memory, Policy, open_ltm
+from helpers import JOINTS, MODELS, Built
+from robolethe import Policy, open_ltm
 from robolethe.episode import POSE_ID, VISION_ID
 from robolethe.eval import queries as Q
-from robolethe.eval.detector import ObjectModel
 from robolethe.eval.localization import last_seen
 
 S = 1_000_000_000  # ns per second
-JOINTS = "RobotState/Proprioception/robot/joints"
-
-MODELS = [ObjectModel("cup", (230, 23, 23), (23, 23, 230)),
-          ObjectModel("box", (23, 200, 23), (242, 242, 242)),
-          ObjectModel("toy", (23, 23, 230), (230, 230, 23))]
-
-
-def _frame(visible: list[int], shift: int, rng: np.random.Generator) -> np.ndarray:
-    """A 64×48 grey room with the visible objects drawn as two-tone blocks."""
-    img = np.full((48, 64, 3), (140, 130, 120), np.uint8)
-    img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
-    for k in visible:
-        m = MODELS[k]
-        x = 4 + 20 * k + shift
-        cv2.rectangle(img, (x, 22), (x + 10, 36), m.primary_rgb, -1)
-        cv2.rectangle(img, (x, 18), (x + 10, 21), m.secondary_rgb, -1)
-    return img
-
-
-def write_episode(folder: Path, duration_s: float = 8.0, seed: int = 0) -> Path:
-    """A tiny raw episode: 10 Hz camera, 20 Hz pose, 10 Hz joints.
-
-    Each object is in view during its own windows (the robot looks around), and the robot
-    drives along x at 0.5 m/s, so where it saw an object tells when.
-    """
-    folder.mkdir(parents=True)
-    rng = np.random.default_rng(seed)
-    windows = {0: [(0.0, 2.0), (5.0, 5.6)], 1: [(1.0, 3.5)], 2: [(3.0, 4.0), (6.5, 8.0)]}
-    with Memory(folder / "raw.ltm", ledger=False) as mem:
-        for i in range(round(duration_s * 20)):
-            t = i * S // 20
-            ts = t / S
-            mem.commit(POSE_ID, t, {"pose": np.array([0.5 * ts, 1.0, 0.0])})
-            if i % 2 == 0:
-                mem.commit(JOINTS, t, {"q": np.array([np.sin(ts), np.cos(ts), 0.1 * ts])})
-                visible = [k for k, ws in windows.items() if any(a <= ts < b for a, b in ws)]
-                mem.commit(VISION_ID, t, {"image": _frame(visible, int(ts) % 3, rng)})
-    return folder
 
 
 @pytest.fixture(scope="module")
-def episode(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_episode(tmp_path_factory.mktemp("q") / "ep")
+def episode(tiny_episode: Built, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """helpers.write_episode's tiny raw episode (seed 0)."""
+    return tiny_episode(tmp_path_factory.mktemp("q") / "ep", 0)
 
 
 @pytest.fixture(scope="module")
@@ -212,9 +175,8 @@ def _red_cup_detector(seen: list[tuple[int, ...]]) -> Q.FrameDetector:
     return Q.FrameDetector(detect, ("cup",), "fake-red")
 
 
-def test_reconstructed_frames_are_detected_on_the_reconstruction(episode: Path) -> None:
-    from robolethe.encoders.wae import TrainedEncoder, WAEConfig
-
+def test_reconstructed_frames_are_detected_on_the_reconstruction(episode: Path,
+                                                                  tiny_encoder: Any) -> None:
     raw = Q.load_raw(episode)
     seen: list[tuple[int, ...]] = []
     # Raw frames are noisy grey with coloured blocks; an untrained decoder's output is not
@@ -229,7 +191,7 @@ keep_raw = false
 [rule.offline.encoding]
 encoder = "wae"
 """)
-    enc = TrainedEncoder.untrained(WAEConfig(image_size=16, latent_dim=8, base_channels=8))
+    enc = tiny_encoder  # untrained, 16 px, 8-d
     with pytest.raises(ValueError, match="detector"):
         Q.policy_lifetimes(raw, policy, encoder=enc)
     lifetimes = Q.policy_lifetimes(raw, policy, encoder=enc, detector=det, sleep_every_s=4.0)

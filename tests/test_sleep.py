@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from robolethe import Memory, Policy, open_ltm
-from robolethe.encoders.wae import TrainedEncoder, WAEConfig
 from robolethe.offline.decay import DecayFilter, ebbinghaus
 from robolethe.offline.latent import LatentFilter
 from robolethe.offline.sleep import SleepError, sleep
@@ -75,12 +74,12 @@ def test_every_kept_latent_satisfies_eq3_and_every_forgotten_fails():
         assert 0 < kept.sum() < len(z)
 
 
-def test_sleep_with_encoder_latent_filter_and_keep_raw_off(tmp_path):
+def test_sleep_with_encoder_latent_filter_and_keep_raw_off(tmp_path, small_encoder):
     path = tmp_path / "m.ltm"
     with Memory(path, ledger=False) as mem:
         for e, t, f in generate(StreamConfig(duration_s=6, seed=2)):
             mem.commit(e, t, f)
-    enc = TrainedEncoder.untrained(WAEConfig(image_size=32, latent_dim=16, base_channels=8))
+    enc = small_encoder  # untrained, 32 px, 16-d
     policy = Policy.from_toml("""
 name = "enc"
 [[rule]]

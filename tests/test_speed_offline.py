@@ -67,8 +67,9 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def encoder() -> TrainedEncoder:
-    return TrainedEncoder.untrained(WAEConfig(image_size=32, latent_dim=16, base_channels=8))
+def encoder(small_encoder: TrainedEncoder) -> TrainedEncoder:
+    """Untrained, 32 px, 16-d (conftest.py)."""
+    return small_encoder
 
 
 def _reference_judge(self: LatentFilter, latents: np.ndarray,

@@ -1,8 +1,8 @@
 """The memory viewer's JSON API (through Starlette's test client) and `robolethe view`.
 
-The memory is built here: a head camera that sees coloured two-tone objects (so the
-episode's "where did I last see X?" has answers), a hand camera kept only as latents, robot
-poses, online forgetting (frequency, similarity) and two sleeps (decay, encoding).
+The memory is helpers.build_episode's: a head camera that sees coloured two-tone objects (so
+the episode's "where did I last see X?" has answers), a hand camera kept only as latents,
+robot poses, online forgetting (frequency, similarity) and two sleeps (decay, encoding).
 """
 
 from __future__ import annotations
@@ -26,10 +26,20 @@ from click.testing import CliRunner
 pytest.importorskip("starlette")
 from starlette.testclient import TestClient as StarletteClient  # noqa: E402
 
+from helpers import (  # noqa: E402
+    FRAME_NS,
+    HAND,
+    HEAD,
+    N_FRAMES,
+    OBJECTS,
+    POSE,
+    Built,
+    expected_counts,
+    head_frame,
+    pose,
+)
 from robolethe import Memory, open_ltm  # noqa: E402
 from robolethe.cli import cli  # noqa: E402
-from robolethe.encoders.wae import TrainedEncoder, WAEConfig  # noqa: E402
-from robolethe.offline.sleep import sleep  # noqa: E402
 from robolethe.policy import Policy  # noqa: E402
 from robolethe.viewer import open_viewer  # noqa: E402
 from robolethe.viewer.app import create_app  # noqa: E402
@@ -44,115 +54,9 @@ class TestClient(StarletteClient):
         super().__init__(app, **kwargs)
 
 
-HEAD = "Vision/ImageRGB/head_camera/rgb"
-HAND = "Vision/ImageRGB/hand_camera/rgb"
-POSE = "RobotState/Localization/tiago/global_pose"
-OBJECTS = [("red_cup", (230, 23, 23), (23, 23, 230)),
-           ("red_box", (230, 23, 23), (242, 242, 242)),
-           ("blue_toy", (23, 23, 230), (230, 230, 23))]
-FRAME_NS = 100_000_000  # 10 Hz
-N_FRAMES = 60
-
-ONLINE = """
-name = "viewer-test"
-[[rule]]
-match = "Vision/ImageRGB/head_camera"
-[rule.online.frequency]
-delta_wait_ms = 150
-[rule.online.similarity]
-distance = "mse"
-d_min = 2.0
-n = 1
-[[rule]]
-match = "RobotState"
-[rule.online.frequency]
-delta_wait_ms = 150
-"""
-OFFLINE = """
-name = "viewer-test-sleep"
-[[rule]]
-match = "Vision/ImageRGB/hand_camera"
-[rule.offline]
-keep_raw = false
-[rule.offline.encoding]
-encoder = "wae"
-[[rule]]
-match = "RobotState"
-[rule.offline.decay]
-mode = "normalized"
-function = "exponential"
-a_min = 1.3
-"""
-
-
-def objects_in(i: int) -> list[tuple[str, int, int]]:
-    """Which objects frame ``i`` shows, and where."""
-    out = []
-    if i < 30:
-        out.append(("red_cup", 20, 40))
-    if i >= 25:
-        out.append(("blue_toy", 100, 60))
-    if i == 10:
-        out.append(("red_box", 60, 40))
-    return out
-
-
-def head_frame(i: int) -> np.ndarray:
-    img = np.full((120, 160, 3), (140, 130, 120), np.uint8)
-    colours = {name: (p, s) for name, p, s in OBJECTS}
-    for name, x, y in objects_in(i):
-        p, s = colours[name]
-        cv2.rectangle(img, (x, y), (x + 14, y + 20), p, -1)
-        cv2.rectangle(img, (x, y - 5), (x + 14, y - 1), s, -1)
-    x = 4 * ((i // 6) % 30)  # the view changes every 0.6 s: similar frames in between
-    cv2.rectangle(img, (x, 100), (x + 8, 108), (250, 250, 250), -1)
-    return img
-
-
-def pose(i: int) -> np.ndarray:
-    return np.array([0.1 * i - 3.0, 0.05 * i - 1.0, 0.01 * i])
-
-
-def build_episode(root: Path) -> Path:
-    """An episode-like folder (episode.json with objects, ground truth) and a forgetful LTM
-    of it, recorded in two sessions with a sleep after each."""
-    root.mkdir(parents=True, exist_ok=True)
-    meta = {"seed": 5, "duration_s": N_FRAMES * FRAME_NS / 1e9, "profile": "test",
-            "room": {"x_m": [-4.0, 4.0], "y_m": [-3.0, 3.0]},
-            "places": {"table": {"kind": "table", "stations": [[-2.0, 0.5, 0.0]]}},
-            "objects": [{"name": n, "primary_rgb": list(p), "secondary_rgb": list(s)}
-                        for n, p, s in OBJECTS]}
-    (root / "episode.json").write_text(json.dumps(meta))
-    names = [n for n, _, _ in OBJECTS]
-    visible = np.zeros((N_FRAMES, len(names)), np.int32)
-    for i in range(N_FRAMES):
-        for name, _, _ in objects_in(i):
-            visible[i, names.index(name)] = 300
-    poses = np.stack([pose(i) for i in range(N_FRAMES)])
-    object_poses = np.zeros((N_FRAMES, len(names), 7))
-    object_poses[:, :, 0] = np.arange(len(names))
-    np.savez(root / "ground_truth.npz", frame_times_ns=np.arange(N_FRAMES) * FRAME_NS,
-             visible_pixels=visible, robot_pose=poses, object_poses=object_poses,
-             object_names=np.array(names))
-    ltm = root / "forgetful.ltm"
-    encoder = TrainedEncoder.untrained(WAEConfig(image_size=32, latent_dim=16, base_channels=8))
-    policy = Policy.from_toml(ONLINE)
-    rng = np.random.default_rng(4)
-    for lo, hi in ((0, N_FRAMES // 2), (N_FRAMES // 2, N_FRAMES)):
-        with Memory(ltm, policy=policy, capacity=4) as mem:
-            for i in range(lo, hi):
-                t = i * FRAME_NS
-                mem.commit(HEAD, t, {"image": head_frame(i)})
-                mem.commit(POSE, t, {"pose": pose(i)})
-                if i % 5 == 0:
-                    mem.commit(HAND, t, {"image": rng.integers(0, 255, (32, 32, 3), np.uint8)})
-        sleep(ltm, Policy.from_toml(OFFLINE), encoder=encoder, progress=False)
-    return ltm
-
-
 @pytest.fixture(scope="module")
-def episode_ltm(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return build_episode(tmp_path_factory.mktemp("viewer") / "ep")
+def episode_ltm(viewer_memory: Built, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return viewer_memory(tmp_path_factory.mktemp("viewer") / "ep")
 
 
 @pytest.fixture(scope="module")
@@ -161,13 +65,6 @@ def client(episode_ltm: Path) -> Any:
     with TestClient(create_app(viewer)) as c:
         yield c
     viewer.reader.close()
-
-
-def expected_counts(ltm: Path) -> dict[str, tuple[int, int]]:
-    """(stored, forgotten) per entity, straight from the reader and its ledger."""
-    with open_ltm(ltm) as r:
-        return {str(e): (r.count(e), len({row.time_ns for row in r.ledger(e) if not row.kept}))
-                for e in r.entities()}
 
 
 def digest(path: Path) -> str:

@@ -22,10 +22,10 @@ import pytest
 pytest.importorskip("starlette")
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
+from helpers import HEAD, Built, expected_counts  # noqa: E402
 from robolethe import open_ltm  # noqa: E402
 from robolethe.viewer import open_viewer  # noqa: E402
 from robolethe.viewer.app import create_app  # noqa: E402
-from test_viewer import HEAD, build_episode, expected_counts  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -44,10 +44,11 @@ def _chromium() -> str:
 
 
 @pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path]]:
+def served(viewer_memory: Built, tmp_path_factory: pytest.TempPathFactory
+           ) -> Iterator[tuple[str, Path]]:
     import uvicorn
 
-    ltm = build_episode(tmp_path_factory.mktemp("viewer-browser") / "ep")
+    ltm = viewer_memory(tmp_path_factory.mktemp("viewer-browser") / "ep")
     viewer = open_viewer(ltm)
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.bind(("127.0.0.1", 0))

@@ -10,6 +10,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+from helpers import write_frames_episode
 from robolethe.encoders.wae import (
     EncoderError,
     TrainedEncoder,
@@ -285,24 +286,11 @@ def test_psnr() -> None:
 # --- CLI ------------------------------------------------------------------------------------
 
 
-def write_episode(folder: Path, frames: np.ndarray, entity: str = "Vision/ImageRGB/head_camera/rgb",
-                  field: str = "image") -> Path:
-    """An episode folder with a raw.ltm that keeps every frame, at 30 Hz."""
-    from robolethe import Memory
-
-    folder.mkdir(parents=True)
-    step = 33_333_333  # 30 Hz in ns
-    with Memory(folder / "raw.ltm", policy="none", ledger=False) as mem:
-        for i, f in enumerate(frames):
-            mem.commit(entity, 10**18 + i * step, {field: f})
-    return folder
-
-
 def test_cli_trains_on_episodes(tmp_path: Path, frames: np.ndarray) -> None:
     from robolethe.cli import cli
 
-    ep1 = write_episode(tmp_path / "ep1", frames[:40])
-    ep2 = write_episode(tmp_path / "ep2", frames[40:70])
+    ep1 = write_frames_episode(tmp_path / "ep1", frames[:40])
+    ep2 = write_frames_episode(tmp_path / "ep2", frames[40:70])
     out = tmp_path / "wae.model"
     args = ["train-encoder", str(ep1), str(ep2 / "raw.ltm"), "-o", str(out), "--steps", "3",
             "--max-frames", "30", "--image-size", "16", "--latent-dim", "4", "--seed", "2",
@@ -338,7 +326,7 @@ def test_cli_reports_bad_input(tmp_path: Path, frames: np.ndarray) -> None:
     assert "does not exist" in refused(str(tmp_path / "nope"))
     (tmp_path / "empty").mkdir()
     assert "raw.ltm" in refused(str(tmp_path / "empty"))
-    other = write_episode(tmp_path / "other", frames[:3], entity="Vision/ImageRGB/hand/rgb")
+    other = write_frames_episode(tmp_path / "other", frames[:3], entity="Vision/ImageRGB/hand/rgb")
     # A named entity the episode lacks is refused, naming the image entities it has.
     text = refused(str(other), "--entity", "Vision/ImageRGB/head_camera/rgb")
     assert "no image entity Vision/ImageRGB/head_camera/rgb" in text
