@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint docs core-check bench clean
+.PHONY: demo test test-fast lint docs core-check bench clean
 
 # setup.py builds the C extension (src/robolethe/filters/_kernels.c): a change to either rebuilds.
 $(STAMP): pyproject.toml setup.py src/robolethe/filters/_kernels.c
@@ -55,6 +55,11 @@ demo: $(STAMP)
 # The suite in the developers' environment (every extra), after the core install's own check.
 test: $(STAMP) $(CHROMIUM_STAMP) $(VISP_STAMP) core-check
 	$(PY) -m pytest -q
+
+# The suite without the tests marked slow (the slow marker: pyproject.toml), for a quick
+# check while working; CI may do the same. `make test` still runs everything.
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow"
 
 # The core install as a user gets it: the wheel (`python -m build`) in a fresh venv without
 # extras, its workflow test and the missing-extra errors there (.ci/core_wheel.sh; ~1 min).

@@ -88,7 +88,12 @@ def _shown_lines(result: Result) -> list[str]:
             and not line.startswith("libpng")]
 
 
-@pytest.mark.parametrize("name", list(COMMANDS))
+#: commands whose run over every damaged copy is among the suite's slowest
+SLOW_COMMANDS = {"ingest --append"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_COMMANDS
+                                  else n for n in COMMANDS])
 def test_no_command_ends_in_a_traceback_on_a_damaged_ltm(good: tuple[Path, Path],
                                                          name: str) -> None:
     path, bag = good

@@ -4,11 +4,13 @@ import random
 import threading
 
 import numpy as np
+import pytest
 
 from robolethe import Memory
 from robolethe.testing.crash import crash_trial
 
 
+@pytest.mark.slow
 def test_killed_consolidation_keeps_every_acknowledged_snapshot(tmp_path):
     rng = random.Random(7)
     for _ in range(3):

@@ -108,6 +108,7 @@ def test_the_robot_drives_and_its_pose_is_recorded(episode: Path) -> None:
     assert np.all(np.abs(poses[:, 2]) <= np.pi)
 
 
+@pytest.mark.slow
 def test_a_carried_object_moves_with_the_hand() -> None:
     """Plan a fetch (kinematics only, no rendering) and follow the object."""
     import pybullet as pb

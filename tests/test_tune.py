@@ -39,6 +39,7 @@ def raw(tmp_path_factory):
     return folder
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("budget", ["1%", "0.5%", "200 kB"])
 def test_the_written_policy_loads_and_its_replay_meets_the_budget(raw, tmp_path, budget):
     out = tmp_path / "tuned.toml"
@@ -76,6 +77,7 @@ def test_the_toml_says_where_each_number_came_from(raw):
     assert sum(e.budget_bytes for e in result.entities) == pytest.approx(result.budget_bytes)
 
 
+@pytest.mark.slow
 def test_two_recordings_share_one_threshold_per_entity(raw, tmp_path):
     other = tmp_path / "copy.ltm"
     shutil.copy(raw / "raw.ltm", other)
@@ -117,6 +119,7 @@ def test_bad_recordings_and_an_existing_output_are_refused(raw, tmp_path):
     assert out.read_text() == "mine"
 
 
+@pytest.mark.slow
 def test_a_bag_is_read_with_policy_none_and_tuned_like_its_ltm(raw, tmp_path):
     pytest.importorskip("rosbags")
     from robolethe.io import export
