@@ -125,6 +125,10 @@ GUARDS: dict[tuple[str, ...], list[dict[str, st.SearchStrategy[Any]]]] = {
     ("serve",): [{"token_file": st.sampled_from(BAD_TOKENS)}],
     # a valid memory starts the web viewer, which runs until Ctrl-C
     ("view",): [{"memory": st.sampled_from(BAD_PATHS)}],
+    # a recorder without a valid --duration records until Ctrl-C
+    ("record",): [{"duration": st.sampled_from([d for d in BAD_DURATIONS if d != "86401"])}],
+    # a valid LTM is published over DDS at its recorded pace (with --loop: until Ctrl-C)
+    ("play",): [{"ltm": st.sampled_from(BAD_PATHS)}],
 }
 
 

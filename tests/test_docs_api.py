@@ -37,10 +37,11 @@ def test_every_public_name_has_an_entry_and_none_is_private() -> None:
     assert not [e for e in entries if any(part.startswith("_") for part in e.split("."))]
 
 
-def test_the_recorder_page_says_it_is_not_there_yet() -> None:
+def test_the_recorder_page_shows_the_recorder_and_the_player() -> None:
     text = (DOCS / "api" / "recorder.md").read_text(encoding="utf-8")
-    assert "does not exist yet" in text and "::: " not in text
-    assert not (Path(robolethe.__file__).parent / "ros").exists()
+    for name in ("robolethe.ros.recorder.Recorder", "robolethe.ros.player.play"):
+        assert f"::: {name}" in text, name
+    assert (Path(robolethe.__file__).parent / "ros" / "recorder.py").is_file()
 
 
 def test_every_page_is_in_the_nav() -> None:

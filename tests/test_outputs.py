@@ -112,6 +112,8 @@ WRITERS: dict[tuple[str, ...], list[str]] = {
     ("evaluate",): ["evaluate", "{in}", "--policy", "none", "-o", "{out}"],
     ("demo",): ["demo", "--policy", "{in}", "-o", "{out}"],
     ("recover",): ["recover", "{in}", "-o", "{out}", "--overwrite"],
+    ("record",): ["record", "-o", "{out}", "--map", "{in}", "--duration", "1s", "--discover",
+                  "0"],
 }
 
 #: Writing commands whose inputs are not files on this machine (they have no output that

@@ -153,6 +153,7 @@ COMMAND_MODULES = [
     "robolethe.fleet.cli",
     "robolethe.io.cli",
     "robolethe.judge.cli",
+    "robolethe.ros.cli",
     "robolethe.server.cli",
     "robolethe.sim.cli",
     "robolethe.viewer.cli",

@@ -185,11 +185,30 @@ def export(source: str | os.PathLike[str], out: str | os.PathLike[str], *,
         BagError: the source or output is unusable; no output is left behind then.
     """
     refuse_overlap(out, [source])
+    report = ExportReport(Path(out))
+    start = time.perf_counter()
+    with BagWriter(out, storage=storage, overwrite=overwrite) as writer:
+        write_into(writer, source, report, entities=entities, joint_names=joint_names, tf=tf,
+                   progress=progress)
+        report.messages, report.bytes = writer.messages, writer.bytes
+    report.seconds = time.perf_counter() - start
+    return report
+
+
+def write_into(writer: Any, source: str | os.PathLike[str], report: ExportReport, *,
+               entities: Sequence[str] | None = None, joint_names: Sequence[str] | None = None,
+               tf: bool = True, progress: bool = False) -> None:
+    """Write every stored snapshot of an LTM (or episode folder) as messages into
+    ``writer``: a :class:`~robolethe.io.writer.BagWriter`, or anything with its
+    ``typestore``, ``path``, ``add_topic``, ``add_defined``, ``write`` and ``write_msg``
+    (``robolethe play`` publishes through one). Messages come in time order across topics.
+
+    Raises:
+        BagError: the source is unusable or holds nothing to write.
+    """
     ltm_path, info = resolve_source(source)
     names = list(joint_names) if joint_names is not None else episode_joint_names(info)
     camera_frame = episode_camera_frame(info)
-    report = ExportReport(Path(out))
-    start = time.perf_counter()
     try:
         store = open_ltm(ltm_path)
     except RoboletheError as err:
@@ -218,11 +237,7 @@ def export(source: str | os.PathLike[str], out: str | os.PathLike[str], *,
                               if report.skipped else ""))
         total = sum(store.count(p.entity) for p in plans)
         first = min(store.info(p.entity).first_ns or 0 for p in plans)
-        with BagWriter(out, storage=storage, overwrite=overwrite) as writer:
-            _write(writer, store, plans, first, total, report, progress)
-            report.messages, report.bytes = writer.messages, writer.bytes
-    report.seconds = time.perf_counter() - start
-    return report
+        _write(writer, store, plans, first, total, report, progress)
 
 
 class _NoPlan(Exception):
@@ -347,7 +362,7 @@ def _snapshots(store: SQLiteReader, plan: _Plan) -> Iterator[tuple[int, int, _Pl
         yield snap.time_ns, i, plan, snap
 
 
-def _write(writer: BagWriter, store: SQLiteReader, plans: list[_Plan], first_ns: int,
+def _write(writer: Any, store: SQLiteReader, plans: list[_Plan], first_ns: int,
            total: int, report: ExportReport, progress: bool) -> None:
     conns: dict[tuple[str, str], Connection] = {}
 
