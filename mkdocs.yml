@@ -54,6 +54,7 @@ nav:
       - 015 Queries over time: decisions/015_judging_by_queries_over_time.md
       - 016 The fleet: decisions/016_fleet_on_lance_and_ray.md
       - 017 Gap and burst ceiling: decisions/017_online_budget_gap_and_burst_ceiling.md
+      - 018 DDS buffers for frames: decisions/018_dds_buffers_for_camera_frames.md
 theme:
   name: material
   features:

@@ -189,7 +189,8 @@ def _dry_run(topic_map: str | None, domain: int | None, discover_s: float) -> No
         elif (route := tmap.route(topic, msgtype)) is None:
             target = "not recorded (unsupported type, excluded or not in the map)"
         else:
-            target = str(route.entity) if getattr(route, "entity", None) else "an entity"
+            target = (str(route.entity) if route.entity is not None
+                      else "an image entity (named from its first frame)")
         lines.append(f"#   {topic} [{msgtype}] → {target}")
     full = tmap.explicit([(t, T.normalize_type(m), None) for t, m in sorted(seen.items())])
     click.echo("\n".join(lines) + "\n\n" + full.to_toml())

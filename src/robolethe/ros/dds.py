@@ -461,6 +461,11 @@ def writer_qos(reliable: bool = True, transient_local: bool = False, depth: int 
 # ------------------------------------------------------------------------------ participants
 
 
+#: The socket buffers :func:`loopback_config` asks for (Cyclone DDS's own default is far
+#: smaller; large samples need room for a burst of fragments).
+SOCKET_BUFFER = "4MB"
+
+
 def loopback_config(domain_id: int | None = None, *, max_participants: int = 32) -> str:
     """A ``CYCLONEDDS_URI`` (the XML itself) that keeps DDS on this machine.
 
@@ -470,6 +475,12 @@ def loopback_config(domain_id: int | None = None, *, max_participants: int = 32)
     ports of indices ``0 … max_participants - 1`` on 127.0.0.1. ``max_participants`` counts
     processes on one domain (a process's participants share its index). ``domain_id``
     limits the configuration to that domain; by default it applies to any.
+
+    Camera frames are large samples: the socket buffers ask for :data:`SOCKET_BUFFER` (the
+    kernel caps them at ``net.core.rmem_max``/``wmem_max``) and messages are up to 64 kB,
+    so a frame travels in few fragments and a burst of them fits the receive buffer (with
+    the defaults, a reliable 1280×720 stream at 30 Hz lost half its frames in the writer's
+    keep-last history while fragments were resent; docs/decisions/018).
 
     Every process of the graph needs it: ``CYCLONEDDS_URI="$(python -c 'from
     robolethe.ros.dds import loopback_config; print(loopback_config())')"``, or set it in
@@ -484,12 +495,17 @@ def loopback_config(domain_id: int | None = None, *, max_participants: int = 32)
         "<General>"
         '<Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces>'
         "<AllowMulticast>false</AllowMulticast>"
+        "<MaxMessageSize>65500B</MaxMessageSize>"
         "</General>"
         "<Discovery>"
         "<ParticipantIndex>auto</ParticipantIndex>"
         f"<MaxAutoParticipantIndex>{max_participants - 1}</MaxAutoParticipantIndex>"
         '<Peers><Peer address="127.0.0.1"/></Peers>'
         "</Discovery>"
+        "<Internal>"
+        f'<SocketReceiveBufferSize max="{SOCKET_BUFFER}"/>'
+        f'<SocketSendBufferSize max="{SOCKET_BUFFER}"/>'
+        "</Internal>"
         "</Domain>"
         "</CycloneDDS>"
     )

@@ -38,6 +38,7 @@ from rosbags.interfaces import (
     MessageDefinitionFormat,
 )
 
+from robolethe.budget import format_size
 from robolethe.errors import RoboletheError
 from robolethe.io import types as T
 from robolethe.io.convert import FrameTracker, Skip
@@ -49,8 +50,6 @@ from robolethe.policy import Policy
 
 __all__ = ["IdleDetector", "LiveGraph", "RecordError", "RecordReport", "Recorder"]
 
-#: Samples taken from one reader at a time.
-TAKE_BATCH = 256
 #: How often the graph is searched again for topics that appeared after the start (s).
 REDISCOVER_S = 2.0
 #: Topics whose publishers keep their last messages for late subscribers (transient local).
@@ -158,7 +157,11 @@ class RecordReport:
     Attributes:
         topics: per topic, what its messages became (as ``ingest`` reports them).
         received: messages taken from DDS per topic.
-        lost: messages DDS reports lost per topic (best-effort gaps, a full reader history).
+        lost: messages DDS reports lost per topic (best-effort samples that did not arrive).
+        overflows: takes that found a reader's history full: messages may have been
+            overwritten in it before they were taken (the recorder fell behind), which DDS
+            does not count as lost. What a reliable writer's own keep-last history overwrote
+            before it was delivered is not seen by the reader at all (docs/decisions/018).
         sleeps: offline passes run, with why (``"schedule"``, ``"idle"``, ``"end"``).
         seconds: wall seconds recorded.
     """
@@ -168,6 +171,7 @@ class RecordReport:
     topics: dict[str, TopicStats] = field(default_factory=dict)
     received: dict[str, int] = field(default_factory=dict)
     lost: dict[str, int] = field(default_factory=dict)
+    overflows: dict[str, int] = field(default_factory=dict)
     sleeps: list[str] = field(default_factory=list)
     seconds: float = 0.0
     kept: int = 0
@@ -177,7 +181,7 @@ class RecordReport:
     def summary(self) -> str:
         lines = [f"recorded {sum(self.received.values())} messages into {self.ltm} "
                  f"in {self.seconds:.1f} s (policy {self.policy}): kept {self.kept} of "
-                 f"{self.offered} snapshots, {self.stored_bytes} bytes stored, "
+                 f"{self.offered} snapshots, {format_size(self.stored_bytes)} on disk, "
                  f"{len(self.sleeps)} sleeps"]
         for topic in sorted(set(self.topics) | set(self.received)):
             st = self.topics.get(topic)
@@ -186,7 +190,10 @@ class RecordReport:
             what = (f"→ {st.entity}: {st.snapshots} snapshots" if st is not None and st.entity
                     else f"not recorded: {st.note}" if st is not None and st.note
                     else "not recorded")
-            lines.append(f"  {topic}: {got} messages{f', {lost} lost' if lost else ''} {what}")
+            losses = (f", {lost} lost (DDS)" if lost else "") + (
+                f", history full {self.overflows[topic]}× (messages may be lost)"
+                if self.overflows.get(topic) else "")
+            lines.append(f"  {topic}: {got} messages{losses} {what}")
         return "\n".join(lines)
 
 
@@ -246,7 +253,6 @@ class Recorder:
         self._seen: set[str] = set()
         self._tracker = FrameTracker(self.map.frames, self.map.layout)
         self._next_id = 1
-        self._lost_base: dict[str, int] = {}
         self._started = 0.0
 
     @property
@@ -387,9 +393,11 @@ class Recorder:
         from robolethe.ros import dds
 
         for reader, conn, stream in self._readers:
-            samples = dds.take_cdr(reader, TAKE_BATCH)
+            samples = dds.take_cdr(reader, self.depth)
             if not samples:
                 continue
+            if len(samples) >= self.depth:
+                self.report.overflows[conn.topic] = self.report.overflows.get(conn.topic, 0) + 1
             n += self._commit(samples, conn, stream)
             self._count_lost(reader, conn.topic)
         return n
