@@ -201,3 +201,52 @@ def test_play_publishes_what_the_ltm_holds_in_order(domain: int, tmp_path: Path)
         assert snap.fields is not None
         image = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.width)
         np.testing.assert_array_equal(image, snap.fields["image"].reshape(image.shape))
+
+
+def test_dry_run_prints_the_live_graph_as_a_map(domain: int, tmp_path: Path) -> None:
+    proc = publisher(tmp_path / "robot.mcap", "--frames", "5", "--rate", "0", "--wait", "6",
+                     "--linger", "0")
+    result = CliRunner().invoke(cli, ["record", "-o", str(tmp_path / "x.ltm"), "--dry-run",
+                                      "--discover", "3"])
+    proc.kill()
+    proc.communicate()
+    assert result.exit_code == 0 and result.exception is None, result.output
+    assert "/odom [nav_msgs/msg/Odometry] → RobotState/Odometry/ros/odom" in result.output
+    assert "/camera/image_raw [sensor_msgs/msg/Image] → an image entity" in result.output
+    assert 'topic = "/joint_states"' in result.output  # the map itself, to edit
+    assert not (tmp_path / "x.ltm").exists()  # nothing recorded
+
+
+def test_serve_answers_queries_while_recording(domain: int, tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    import robolethe
+
+    token = "live-test-token-0123456789"
+    registry = tmp_path / "registry"
+    monkeypatch.setenv("ROBOLETHE_TOKEN", token)
+    monkeypatch.setenv("ROBOLETHE_REGISTRY", str(registry))
+    proc = publisher(tmp_path / "robot.mcap", "--frames", "90", "--rate", "0.3", "--wait", "3")
+    ltm = tmp_path / "served.ltm"
+    rec = subprocess.Popen([sys.executable, "-m", "robolethe.cli", "record", "-o", str(ltm),
+                            "-p", POLICY, "--reliable", "--discover", "2", "--serve", "Robot",
+                            "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           env=dict(os.environ))
+    try:
+        client = robolethe.connect("Robot", registry=registry, token=token, wait=20)
+        deadline = time.monotonic() + 20
+        seen: list[str] = []
+        while time.monotonic() < deadline and not any(e.startswith("RobotState/Odometry")
+                                                      for e in seen):
+            seen = [str(e) for e in client.entities()]
+            time.sleep(0.2)
+        assert "RobotState/Odometry/ros/odom" in seen, seen
+        latest = client.latest("RobotState/Odometry/ros/odom")
+        assert latest is not None and latest.time_ns > 0
+        client.close()
+    finally:
+        rec.send_signal(signal.SIGINT)
+        out, err = rec.communicate(timeout=60)
+        proc.kill()
+        proc.communicate()
+    assert rec.returncode == 0, err
+    assert "serving Robot at" in err and "recorded" in out
