@@ -250,3 +250,21 @@ def test_serve_answers_queries_while_recording(domain: int, tmp_path: Path,
         proc.communicate()
     assert rec.returncode == 0, err
     assert "serving Robot at" in err and "recorded" in out
+
+
+def test_a_topic_whose_type_differs_from_the_map_is_one_warning_not_a_crash(
+        domain: int, tmp_path: Path) -> None:
+    topic_map = tmp_path / "map.toml"
+    topic_map.write_text('[[topic]]\ntopic = "/odom"\ntype = "geometry_msgs/msg/PoseStamped"\n')
+    proc = publisher(tmp_path / "robot.mcap", "--frames", "10", "--rate", "0", "--wait", "5",
+                     "--linger", "1")
+    result = CliRunner().invoke(cli, ["record", "-o", str(tmp_path / "m.ltm"), "--map",
+                                      str(topic_map), "--discover", "3", "--duration", "4s",
+                                      "-q"])
+    proc.kill()
+    proc.communicate()
+    assert result.exit_code == 0 and result.exception is None, result.output
+    warned = [line for line in result.output.splitlines() if line.startswith("warning:")]
+    assert any("/odom" in line and "PoseStamped" in line and "nav_msgs/msg/Odometry" in line
+               for line in warned), result.output
+    assert "Traceback" not in result.output

@@ -42,13 +42,14 @@ from robolethe.budget import format_size
 from robolethe.errors import RoboletheError
 from robolethe.io import types as T
 from robolethe.io.convert import FrameTracker, Skip
-from robolethe.io.errors import BagError
+from robolethe.io.errors import BagError, MapError
 from robolethe.io.stream import SnapshotStream, TopicStats
 from robolethe.io.topicmap import TopicMap
 from robolethe.memory import Memory
 from robolethe.policy import Policy
 
-__all__ = ["IdleDetector", "LiveGraph", "RecordError", "RecordReport", "Recorder"]
+__all__ = ["IdleDetector", "LiveGraph", "RecordError", "RecordReport", "RecordWarning",
+           "Recorder"]
 
 #: How often the graph is searched again for topics that appeared after the start (s).
 REDISCOVER_S = 2.0
@@ -59,7 +60,11 @@ STILL_TOLERANCE = 1e-4
 
 
 class RecordError(RoboletheError):
-    """The recorder cannot start or go on (no DDS, a bad topic list, a type mismatch)."""
+    """The recorder cannot start or go on (a bad setting)."""
+
+
+class RecordWarning(UserWarning):
+    """Something of the graph is not recorded: a topic whose type differs from the map's."""
 
 
 class LiveGraph:
@@ -318,7 +323,15 @@ class Recorder:
                 continue
             self._seen.add(topic)
             msgtype = T.normalize_type(msgtype)
-            if not self._wanted(topic, msgtype):
+            try:
+                wanted = self._wanted(topic, msgtype)
+            except MapError as err:  # the map names the topic with another type
+                text = str(err).replace("the bag records it", "the graph offers it")
+                self.report.topics[topic] = TopicStats(topic, msgtype,
+                                                       note=text)
+                warnings.warn(f"{text}; the topic is not recorded", RecordWarning, stacklevel=2)
+                continue
+            if not wanted:
                 self.report.topics.setdefault(topic, TopicStats(topic, msgtype, note=(
                     "not asked for (--topics)" if self.only is not None and topic not in self.only
                     else "not routed by the topic map (unsupported type or excluded)")))
