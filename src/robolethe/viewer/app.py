@@ -309,7 +309,7 @@ def pick(request: Request) -> Response:
 def snapshot(request: Request) -> Response:
     viewer = _viewer(request)
     entity = _entity(viewer, request)
-    t = _time(request)
+    t = entity.exact(_time(request))
     return JSONResponse(describe_snapshot(viewer, entity, t))
 
 
@@ -391,7 +391,7 @@ def _json_num(x: float) -> float | None:
 def image(request: Request) -> Response:
     viewer = _viewer(request)
     entity = _entity(viewer, request)
-    t = _time(request)
+    t = entity.exact(_time(request))
     field = request.query_params.get("field") or entity.image_field
     spec = entity.schema.get(field or "")
     if field is None or spec is None or not spec.is_pixels:

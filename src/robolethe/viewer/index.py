@@ -93,6 +93,11 @@ class SleepRun:
                 "forgotten": self.forgotten, "kept": self.kept}
 
 
+#: The most a time below 2**63 ns moves when it passes through a JavaScript number (float64:
+#: 53 bits of mantissa, so 2**10 ns between neighbours at the top of the range).
+JS_ROUNDING_NS = 1024
+
+
 @dataclass
 class EntityIndex:
     """One entity: what is stored and what the ledger says was forgotten.
@@ -131,6 +136,20 @@ class EntityIndex:
     def image_field(self) -> str | None:
         """The field the page shows as a picture (the first that holds pixels)."""
         return next((name for name, spec in self.schema.items() if spec.is_pixels), None)
+
+    def exact(self, t: int) -> int:
+        """The stored or forgotten snapshot time nearest ``t`` if one lies within what a
+        JavaScript number (float64) rounds ``t`` by, else ``t``: a time the page sends back
+        has been through one, which holds epoch nanoseconds (≈ 1.7·10¹⁸) only to a multiple
+        of 256 ns; below 2**53 ns (104 days) it is exact and so is the lookup."""
+        tolerance_ns = min(JS_ROUNDING_NS, int(math.ulp(float(t)))) if abs(t) > 2**53 else 0
+        best, gap = t, tolerance_ns + 1
+        for times in (self.stored_t, self.forgot_t):
+            i = int(np.searchsorted(times, t))
+            for j in (i - 1, i):
+                if 0 <= j < times.size and abs(int(times[j]) - t) < gap:
+                    best, gap = int(times[j]), abs(int(times[j]) - t)
+        return best
 
     def is_stored(self, t: int) -> bool:
         i = int(np.searchsorted(self.stored_t, t))

@@ -42,7 +42,15 @@ function h(tag, attrs, ...kids) {
   for (const k of kids) if (k !== null && k !== undefined) e.append(k);
   return e;
 }
-function secs(ns) { return (Number(ns) / 1e9).toFixed(3) + " s"; }
+// Times on a recording's own clock (a simulator's episode starts at 0) are shown as seconds;
+// epoch times (a real robot's, ~1.7e18 ns) relative to the memory's first snapshot, since
+// a JavaScript number holds them only to 256 ns and "1765000000.000 s" says nothing.
+const EPOCH_NS = 1e15;
+function secs(ns) {
+  const start = state.summary ? Number(state.summary.start_ns) : 0;
+  if (start > EPOCH_NS) return "+" + ((Number(ns) - start) / 1e9).toFixed(3) + " s";
+  return (Number(ns) / 1e9).toFixed(3) + " s";
+}
 function bytes(n) {
   const u = ["B", "KB", "MB", "GB"]; let i = 0;
   while (Math.abs(n) >= 1024 && i < u.length - 1) { n /= 1024; i++; }
