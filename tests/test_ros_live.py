@@ -264,7 +264,10 @@ def test_a_topic_whose_type_differs_from_the_map_is_one_warning_not_a_crash(
     proc.kill()
     proc.communicate()
     assert result.exit_code == 0 and result.exception is None, result.output
-    warned = [line for line in result.output.splitlines() if line.startswith("warning:")]
-    assert any("/odom" in line and "PoseStamped" in line and "nav_msgs/msg/Odometry" in line
-               for line in warned), result.output
+    # one line names the topic and both types: the summary's, and the warning printed as the
+    # topic is seen (unless Python's warnings are turned off, e.g. pytest -W ignore)
+    said = [line for line in result.output.splitlines()
+            if "/odom" in line and "PoseStamped" in line and "nav_msgs/msg/Odometry" in line]
+    assert said and all(line.startswith(("warning:", "  /odom: 0 messages not recorded"))
+                        for line in said), result.output
     assert "Traceback" not in result.output

@@ -32,7 +32,7 @@ show the object to the detector and were evicted later (by a sleep): the evictio
 saved those answers, the online stage could not have been overruled for the others.
 
 :func:`diagnose` works on any lifetimes (:mod:`robolethe.eval.queries`), so it explains a
-policy, uniform subsampling or reservoir sampling alike; ``benchmarks/end_answers.py`` runs
+policy, uniform subsampling or reservoir sampling alike; ``experiments/end_answers.py`` runs
 it on episodes and prints :func:`summary_lines`.
 """
 
