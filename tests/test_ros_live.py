@@ -109,6 +109,7 @@ def test_the_recorder_keeps_what_replaying_the_same_messages_as_a_bag_keeps(
                     np.testing.assert_array_equal(sa.fields[name], value)
 
 
+@pytest.mark.slow
 def test_idle_robot_sleeps_and_the_summary_counts_it(domain: int, tmp_path: Path) -> None:
     proc = publisher(tmp_path / "robot.mcap", "--frames", "60", "--rate", "6", "--wait", "3")
     rec = record_while(tmp_path / "idle.ltm", proc, idle_after_s=0.5)
@@ -133,6 +134,7 @@ def test_idle_detector_is_data_time_and_fires_once_per_still_period() -> None:
     assert idle.idle()
 
 
+@pytest.mark.slow
 def test_sigint_mid_stream_flushes_and_loses_nothing_taken(domain: int, tmp_path: Path) -> None:
     # 90 frames at 30 Hz of message time, played at 0.2x: about 15 s of publishing
     proc = publisher(tmp_path / "robot.mcap", "--frames", "90", "--rate", "0.2", "--wait", "3")
@@ -217,6 +219,7 @@ def test_dry_run_prints_the_live_graph_as_a_map(domain: int, tmp_path: Path) -> 
     assert not (tmp_path / "x.ltm").exists()  # nothing recorded
 
 
+@pytest.mark.slow
 def test_serve_answers_queries_while_recording(domain: int, tmp_path: Path,
                                                monkeypatch: pytest.MonkeyPatch) -> None:
     import robolethe
