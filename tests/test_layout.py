@@ -20,7 +20,7 @@ SRC = ROOT / "src" / "robolethe"
 #: policy loader, the offline pass (sleep, eviction, demotion) reads policies.
 FLOORS: list[list[str]] = [
     ["errors", "paths", "geometry", "machine", "policies"],
-    ["ids", "budget", "cli_util", "extras"],
+    ["ids", "budget", "cli_util", "extras", "outputs"],
     ["snapshot"],
     ["timeline"],
     ["filters"],

@@ -1,117 +1,28 @@
-"""All-or-nothing outputs: write under a temporary name beside the target, rename at the end.
-
-Every file or folder robolethe's bag commands produce goes through :func:`atomic_output`, so
-an interrupted or failed run never leaves a half-written bag, LTM or ledger under the name a
-user (or a script waiting for it) expects.
-"""
+"""The bag commands' outputs: :mod:`robolethe.outputs` and :mod:`robolethe.paths` with
+their errors as :class:`~robolethe.io.errors.BagError`."""
 
 from __future__ import annotations
 
-import logging
 import os
-import shutil
-import tempfile
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from robolethe import paths
+from robolethe import outputs, paths
 from robolethe.io.errors import BagError
+from robolethe.outputs import TEMP_PREFIX, clean_leftovers
 
-#: Prefix of the temporary folders: ``.robolethe-partial-<pid>-<random>``. A crash (kill -9)
-#: can leave one behind; the next run in that folder removes those of dead processes.
-TEMP_PREFIX = ".robolethe-partial-"
-
-log = logging.getLogger("robolethe")
-
+__all__ = ["TEMP_PREFIX", "atomic_output", "clean_leftovers", "refuse_overlap"]
 
 @contextmanager
 def atomic_output(target: str | os.PathLike[str], overwrite: bool = False) -> Iterator[Path]:
-    """Yield a path to write ``target``'s content to; move it into place on success.
-
-    The yielded path lies in a fresh hidden folder in ``target``'s folder (same file system,
-    so the final rename is atomic) and has ``target``'s own name, because ROS 2 bag writers
-    derive inner file names from it. On any exception the temporary folder is deleted and
-    ``target`` is left as it was.
-
-    Args:
-        target: the file or folder to produce.
-        overwrite: replace an existing ``target`` (only once the new one is complete).
-            A ``target`` that is a symbolic link is followed: the file it names is
-            replaced and the link is kept.
-
-    Yields:
-        The path to write to (it does not exist yet).
+    """:func:`robolethe.outputs.atomic_output` for the bag commands.
 
     Raises:
         BagError: ``target`` exists and ``overwrite`` is off, or its folder is missing.
     """
-    # Through a symbolic link the file it points to is written, and the link stays.
-    target = paths.resolved(target) if Path(target).is_symlink() else Path(target)
-    if target.exists() and not overwrite:
-        raise BagError(f"{target} exists already; choose another name or remove it")
-    parent = target.parent if str(target.parent) else Path(".")
-    if not parent.is_dir():
-        raise BagError(f"cannot write {target}: folder {parent} does not exist")
-    wal = Path(str(target) + "-wal")
-    if wal.exists() and wal.stat().st_size > 0:
-        # Replacing the main file would leave this log to be replayed onto the new one.
-        raise BagError(f"cannot replace {target}: an SQLite write-ahead log ({wal.name}) lies "
-                       "beside it (a writer has it open, or was killed)")
-    clean_leftovers(parent)
-    try:
-        tmpdir = Path(tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{os.getpid()}-", dir=parent))
-    except OSError as err:
-        raise BagError(f"cannot write {target}: {err.strerror or err}") from err
-    try:
-        tmp = tmpdir / target.name
+    with outputs.atomic_output(target, overwrite, error=BagError) as tmp:
         yield tmp
-        if not tmp.exists():
-            raise BagError(f"internal error: nothing was written for {target}")
-        if target.exists():
-            old = tmpdir / (target.name + ".old")
-            os.replace(target, old)
-        os.replace(tmp, target)
-    finally:
-        shutil.rmtree(tmpdir, ignore_errors=True)
-
-
-def clean_leftovers(folder: Path) -> list[Path]:
-    """Remove the temporary folders that killed runs left in ``folder``; returns them.
-
-    A folder whose process still runs is left alone; one of an unknown process (an older
-    name without a pid) is reported, not removed.
-    """
-    removed: list[Path] = []
-    try:
-        entries = [p for p in folder.iterdir() if p.name.startswith(TEMP_PREFIX) and p.is_dir()]
-    except OSError:
-        return removed
-    for path in entries:
-        pid_text = path.name[len(TEMP_PREFIX):].split("-", 1)[0]
-        if not pid_text.isdigit():
-            log.warning("%s is left from an interrupted robolethe run; it is safe to delete", path)
-            continue
-        if _alive(int(pid_text)):
-            continue
-        shutil.rmtree(path, ignore_errors=True)
-        if not path.exists():
-            removed.append(path)
-            log.warning("removed %s, left by an interrupted robolethe run (pid %s)", path,
-                        pid_text)
-    return removed
-
-
-def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def refuse_overlap(output: str | os.PathLike[str],

@@ -18,6 +18,7 @@ from typing import Any
 
 from robolethe.io import types as T
 from robolethe.io.export import ExportReport, write_into
+from robolethe.ros import dds
 
 __all__ = ["CLOCK_TOPIC", "DDSSink", "PlayReport", "play"]
 
@@ -66,8 +67,6 @@ class DDSSink:
         self._clock = self._writer(CLOCK_TOPIC, CLOCK_TYPE, False) if clock else None
 
     def _writer(self, topic: str, msgtype: str, latching: bool) -> _Topic:
-        from robolethe.ros import dds
-
         for known in self._topics:
             if known.topic == topic and known.msgtype == msgtype:
                 return known
@@ -95,8 +94,6 @@ class DDSSink:
         self.write(conn, time_ns, self.typestore.serialize_cdr(msg, conn.msgtype))
 
     def write(self, conn: _Topic, time_ns: int, data: bytes | memoryview) -> None:
-        from robolethe.ros import dds
-
         if self._stop.is_set():
             raise PlayStopped
         self._pace(time_ns)
@@ -166,8 +163,6 @@ def play(source: str | Path, *, rate: float = 1.0, loop: bool = False, clock: bo
     from robolethe.extras import require
 
     require("ros", "robolethe play")
-    from robolethe.ros import dds
-
     if not rate >= 0:
         raise ValueError(f"rate must not be negative, got {rate!r}")
     stop = stop or threading.Event()

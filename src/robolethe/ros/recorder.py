@@ -21,7 +21,6 @@ opens.
 
 from __future__ import annotations
 
-import contextlib
 import threading
 import time
 import warnings
@@ -47,6 +46,7 @@ from robolethe.io.stream import SnapshotStream, TopicStats
 from robolethe.io.topicmap import TopicMap
 from robolethe.memory import Memory
 from robolethe.policy import Policy
+from robolethe.ros import dds
 
 __all__ = ["IdleDetector", "LiveGraph", "RecordError", "RecordReport", "RecordWarning",
            "Recorder"]
@@ -277,8 +277,6 @@ class Recorder:
     def open(self) -> None:
         """Open the memory (taking the LTM's writer lock), join the DDS domain and subscribe
         to the topics the graph offers now (waiting ``discover_s`` for them)."""
-        from robolethe.ros import dds
-
         self.memory = Memory(self.path, self.policy, capacity=self.capacity)
         try:
             self._participant = dds.participant(self.domain)
@@ -315,8 +313,6 @@ class Recorder:
         return self.map.route(topic, msgtype) is not None
 
     def _subscribe_new(self, offered: Iterable[tuple[str, str]]) -> None:
-        from robolethe.ros import dds
-
         fresh = []
         for topic, msgtype in offered:
             if topic in self._seen:
@@ -369,8 +365,6 @@ class Recorder:
         """
         if self.memory is None:
             self.open()
-        from robolethe.ros import dds
-
         end = None if duration_s is None else time.monotonic() + duration_s
         next_sleep = (None if self.sleep_every_s is None
                       else time.monotonic() + self.sleep_every_s)
@@ -403,8 +397,6 @@ class Recorder:
         """Take what every reader holds and commit it; the number of messages taken."""
         assert self.memory is not None
         n = 0
-        from robolethe.ros import dds
-
         for reader, conn, stream in self._readers:
             samples = dds.take_cdr(reader, self.depth)
             if not samples:
@@ -443,9 +435,7 @@ class Recorder:
         return got
 
     def _count_lost(self, reader: Any, topic: str) -> None:
-        with contextlib.suppress(Exception):  # a binding without the status call: none counted
-            status = reader.get_sample_lost_status()
-            self.report.lost[topic] = int(status.total_count)
+        self.report.lost[topic] = int(reader.get_sample_lost_status().total_count)
 
     def sleep(self, why: str = "request") -> None:
         """Run the policy's offline pass now (working memory flushed first)."""

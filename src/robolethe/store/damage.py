@@ -20,7 +20,7 @@ import shlex
 import sqlite3
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, TypeVar, cast
+from typing import Any, NoReturn, TypeVar, cast
 
 from robolethe.errors import DamagedLTMError, NotAnLTMError, StoreError
 
@@ -96,6 +96,19 @@ def translate(path: str | os.PathLike[str], err: BaseException) -> BaseException
     return damaged(path, err)
 
 
+#: What a read of a damaged file can raise (see :func:`is_damage`).
+_READ_ERRORS = (sqlite3.DatabaseError, UnicodeDecodeError, StoreError)
+
+
+def _reraise(path: str | os.PathLike[str], err: BaseException) -> NoReturn:
+    """Raise ``err`` as :func:`translate` has it: as itself, or as the damage naming
+    ``path`` chained to it."""
+    new = translate(path, err)
+    if new is err:
+        raise err
+    raise new from err
+
+
 def guarded(method: F) -> F:
     """Decorate a method of an object with a ``path``: an error of a damaged file that
     leaves it (also from a generator method, while it is iterated) is raised as a
@@ -105,22 +118,16 @@ def guarded(method: F) -> F:
         def gen(self: Any, *args: Any, **kwargs: Any) -> Iterator[Any]:
             try:
                 yield from method(self, *args, **kwargs)
-            except (sqlite3.DatabaseError, UnicodeDecodeError, StoreError) as err:
-                new = translate(self.path, err)
-                if new is err:
-                    raise
-                raise new from err
+            except _READ_ERRORS as err:
+                _reraise(self.path, err)
         return cast(F, gen)
 
     @functools.wraps(method)
     def call(self: Any, *args: Any, **kwargs: Any) -> Any:
         try:
             return method(self, *args, **kwargs)
-        except (sqlite3.DatabaseError, UnicodeDecodeError, StoreError) as err:
-            new = translate(self.path, err)
-            if new is err:
-                raise
-            raise new from err
+        except _READ_ERRORS as err:
+            _reraise(self.path, err)
     return cast(F, call)
 
 
@@ -130,11 +137,8 @@ def naming(path: str | os.PathLike[str]) -> Iterator[None]:
     connection itself) is raised as a :class:`DamagedLTMError` naming ``path``."""
     try:
         yield
-    except (sqlite3.DatabaseError, UnicodeDecodeError, StoreError) as err:
-        new = translate(path, err)
-        if new is err:
-            raise
-        raise new from err
+    except _READ_ERRORS as err:
+        _reraise(path, err)
 
 
 def connection_path(conn: sqlite3.Connection) -> str:

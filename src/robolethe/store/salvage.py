@@ -65,9 +65,6 @@ _MIN = -(2**63)
 _MAX = 2**63 - 1
 #: Meta key of the record a recovered file keeps of its recovery (JSON).
 RECOVERED_KEY = "robolethe.recovered"
-#: Temporary folders of an unfinished recovery: the prefix the bag tools use too, so the next
-#: atomic write in that folder removes one a killed run left.
-TEMP_PREFIX = ".robolethe-partial-"
 #: Rows copied per transaction.
 _BATCH = 512
 #: Unreadable ranges kept per table (the count of rowids in them is kept whole).
@@ -1083,5 +1080,5 @@ def survey(path: str | os.PathLike[str], decode: bool = False) -> Salvage:
     return salvage
 
 
-__all__ = ["RECOVERED_KEY", "TEMP_PREFIX", "EntitySalvage", "Salvage", "SalvageCopy",
+__all__ = ["RECOVERED_KEY", "EntitySalvage", "Salvage", "SalvageCopy",
            "TableSalvage", "open_source", "read_format", "survey"]
