@@ -29,6 +29,7 @@ FLOORS: list[list[str]] = [
     ["working", "encoders"],
     ["memory", "recall"],
     ["offline"],
+    ["feed"],
     ["io", "sim", "server"],
     ["judge", "fleet", "testing", "ros"],
     ["eval"],

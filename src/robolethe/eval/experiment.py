@@ -39,6 +39,7 @@ from robolethe.errors import RoboletheError
 from robolethe.eval.detector import ColourPairDetector, ObjectModel
 from robolethe.eval.localization import DetectionCache, Score, Sighting, last_seen, score
 from robolethe.eval.rows import GRIDS, OFFLINE, ONLINE, ROWS, Row, policy_for
+from robolethe.feed import feed
 from robolethe.ids import MemoryID
 from robolethe.memory import Memory
 from robolethe.offline.sleep import sleep
@@ -315,8 +316,7 @@ def replay_stream(stream: Iterable[tuple[str, Snapshot]], path: Path, policy: Po
     """Commit a loaded episode into a fresh LTM through ``policy``; returns filter seconds."""
     remove_ltm(path)
     with Memory(path, policy=policy, capacity=capacity) as mem:
-        for eid, snap in stream:
-            mem.commit(eid, snap.time_ns, snap.fields)  # type: ignore[arg-type]
+        feed(mem, ((eid, snap.time_ns, snap.fields or {}) for eid, snap in stream))
         return mem.filter_seconds
 
 

@@ -59,6 +59,7 @@ from tqdm import tqdm
 
 from robolethe.episode import POSE_ID, RAW_LTM, VISION_ID
 from robolethe.eval.detector import FrameDetections, FrameDetector
+from robolethe.feed import SleepSchedule, feed
 from robolethe.memory import Memory
 from robolethe.policy import Policy
 from robolethe.snapshot import Snapshot
@@ -414,10 +415,8 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
     n_frames = raw.times[raw.vision_id].size
     since = np.full(n_frames, NEVER, np.int64)
     rebuilt_found = np.zeros((n_frames, len(detector.objects) if detector else 0), bool)
-    sleeps: list[int] = []
-    offline_s = 0.0
-    step_ns = round(sleep_every_s * _NS_PER_S)
-    next_ns = raw.start_ns + step_ns
+    schedule = (SleepSchedule.every(sleep_every_s, start_ns=raw.start_ns, until_ns=raw.end_ns)
+                if offline else None)
 
     with tempfile.TemporaryDirectory(prefix="robolethe-queries-") as tmp:
         path = Path(ltm_path) if ltm_path is not None else Path(tmp) / "method.ltm"
@@ -429,7 +428,6 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
                 return {str(e): store.times(e) for e in store.entities()}
 
             def sleep_at(t_ns: int) -> float:
-                mem.flush()
                 before = stored_times()
                 report = sleep(store, pol, encoder=encoder, now_ns=t_ns, reclaim=False,
                                progress=False)
@@ -441,48 +439,19 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
                     if gone.size:
                         deaths[eid].append((gone, t_ns))
                 if rebuilds and detector is not None and store.has_entity(raw.vision_id):
-                    latent_times = store.latents(raw.vision_id)[0]
-                    kept_now = after.get(raw.vision_id, latent_times[:0])
-                    raw_frames = raw.times[raw.vision_id]
-                    if demotes:  # every kept frame not stored raw (no data read for this)
-                        stored_raw = {t for t, c in store.field_codecs(raw.vision_id, image_field)
-                                      if tier_of(c) == "raw"}
-                        candidates = np.array([t for t in kept_now.tolist()
-                                               if t not in stored_raw], np.int64)
-                    else:
-                        candidates = np.intersect1d(latent_times, kept_now)
-                    for t in candidates:
-                        i = int(np.searchsorted(raw_frames, t))
-                        if since[i] != NEVER:
-                            continue
-                        snap = store.at_or_before(raw.vision_id, int(t), with_data=True)
-                        if snap is None or snap.time_ns != t:
-                            raise ValueError(f"{raw.vision_id}@{int(t)}: kept but unreadable")
-                        if snap.fidelity(image_field) != "raw":
-                            since[i] = t_ns
-                            rebuilt_found[i] = detector.row(snap[image_field])
-                sleeps.append(t_ns)
+                    _detect_rebuilt(store, raw, after, t_ns, detector, image_field, demotes,
+                                    since, rebuilt_found)
                 return report.total_seconds
 
-            for eid, snap in tqdm(stream, total=raw.n_snapshots, desc=f"replay {pol.name}",
-                                  unit="snap", disable=not progress):
-                while offline and snap.time_ns > next_ns:
-                    offline_s += sleep_at(next_ns)
-                    next_ns += step_ns
-                mem.commit(eid, snap.time_ns, snap.fields or {})
-            # A stream that ends early (only what an online stage kept) still sleeps at every
-            # periodic time of the episode.
-            while offline and next_ns < raw.end_ns:
-                offline_s += sleep_at(next_ns)
-                next_ns += step_ns
-            if offline:
-                offline_s += sleep_at(raw.end_ns)
-            mem.flush()
+            fed = feed(mem, ((eid, snap.time_ns, snap.fields or {}) for eid, snap in stream),
+                       schedule=schedule, sleep=sleep_at, progress=progress,
+                       total=raw.n_snapshots, desc=f"replay {pol.name}")
             final = stored_times()
             nbytes = {e: store.info(e).stored_nbytes for e in final}
             online_s = mem.filter_seconds
         if ltm_path is None:
             remove_ltm(path)
+    sleeps, offline_s = fed.sleeps, fed.sleep_seconds
 
     entities = {e: _lifetime_from_sets(t, final.get(e, t[:0]), deaths[e], e)
                 for e, t in raw.times.items()}
@@ -494,6 +463,33 @@ def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
         params["sleep_every_s"] = sleep_every_s
     return Lifetimes(pol.name, params, entities, {e: nbytes.get(e, 0) for e in raw.times}, True,
                      online_s, offline_s, tuple(sleeps), rebuilt)
+
+
+def _detect_rebuilt(store: Any, raw: RawEpisode, after: dict[str, Times], t_ns: int,
+                    detector: FrameDetector, image_field: str, demotes: bool,
+                    since: NDArray[np.int64], rebuilt_found: Mask) -> None:
+    """Detect the vision frames a sleep at ``t_ns`` left stored below raw (latent only, or
+    lossy), once each: ``since`` gets ``t_ns`` and ``rebuilt_found`` what the detector
+    finds in what is stored."""
+    latent_times = store.latents(raw.vision_id)[0]
+    kept_now = after.get(raw.vision_id, latent_times[:0])
+    raw_frames = raw.times[raw.vision_id]
+    if demotes:  # every kept frame not stored raw (no data read for this)
+        stored_raw = {t for t, c in store.field_codecs(raw.vision_id, image_field)
+                      if tier_of(c) == "raw"}
+        candidates = np.array([t for t in kept_now.tolist() if t not in stored_raw], np.int64)
+    else:
+        candidates = np.intersect1d(latent_times, kept_now)
+    for t in candidates:
+        i = int(np.searchsorted(raw_frames, t))
+        if since[i] != NEVER:
+            continue
+        snap = store.at_or_before(raw.vision_id, int(t), with_data=True)
+        if snap is None or snap.time_ns != t:
+            raise ValueError(f"{raw.vision_id}@{int(t)}: kept but unreadable")
+        if snap.fidelity(image_field) != "raw":
+            since[i] = t_ns
+            rebuilt_found[i] = detector.row(snap[image_field])
 
 
 def _with_labels(stream: Iterable[tuple[str, Snapshot]], vision_id: str,

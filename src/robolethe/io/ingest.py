@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +24,7 @@ from typing import Any
 from tqdm import tqdm
 
 from robolethe.errors import OutOfOrderError, SnapshotError
+from robolethe.feed import Item, feed, refusal_reason
 from robolethe.io import types as T
 from robolethe.io.atomic import atomic_output, refuse_overlap
 from robolethe.io.convert import FrameTracker, Skip
@@ -194,33 +195,45 @@ def _ingest_bag(mem: Memory, stream: SnapshotStream, report: IngestReport,
                 newest: dict[str, int], on_out_of_order: OutOfOrder, progress: bool) -> None:
     bag = stream.bag
     total = sum(max(0, c.msgcount) for c in stream.selected)
-    with tqdm(total=total or None, unit="msg", unit_scale=True, disable=not progress,
-              desc=Path(bag.paths[0]).name, leave=False) as bar:
+    topic = ""  # the topic of the snapshot being committed, for errors and counts
+    refused = False
+
+    def items(bar: tqdm[Any]) -> Iterator[Item]:
+        nonlocal topic, refused
         for conn, receive_ns, data in bag.messages(stream.selected):
             report.messages += 1
             report.bytes += len(data)
             bar.update()
             try:
-                items = stream.convert(conn, receive_ns, data)
+                converted = stream.convert(conn, receive_ns, data)
             except Skip:
                 continue
             if conn.msgtype == T.COMPRESSED_IMAGE:
-                _keep_compressed(bag, conn, data, items)
-            for item in items:
+                _keep_compressed(bag, conn, data, converted)
+            topic = conn.topic
+            for item in converted:
                 key = str(item.entity)
                 if key in newest and item.time_ns <= newest[key]:
                     report.out_of_order[key] = report.out_of_order.get(key, 0) + 1
-                try:
-                    mem.commit(item.entity, item.time_ns, item.fields)
-                except OutOfOrderError as err:
-                    raise OutOfOrderError(f"{bag.name}, topic {conn.topic}: {err} (pass "
-                                          "on_out_of_order='drop' to drop such messages)") from err
-                except SnapshotError as err:
-                    # The memory rejected it before storing anything: count it and go on.
-                    stream.stats[conn.topic].skipped[_reason(err)] += 1
-                    stream.stats[conn.topic].snapshots -= 1
-                    continue
-                newest[key] = max(newest.get(key, item.time_ns), item.time_ns)
+                refused = False
+                yield item.entity, item.time_ns, item.fields
+                if not refused:
+                    newest[key] = max(newest.get(key, item.time_ns), item.time_ns)
+
+    def count_refused(item: Item, err: SnapshotError) -> None:
+        # The memory rejected it before storing anything: count it and go on.
+        nonlocal refused
+        refused = True
+        stream.stats[topic].skipped[refusal_reason(err)] += 1
+        stream.stats[topic].snapshots -= 1
+
+    with tqdm(total=total or None, unit="msg", unit_scale=True, disable=not progress,
+              desc=Path(bag.paths[0]).name, leave=False) as bar:
+        try:
+            feed(mem, items(bar), on_refused="count", refused=count_refused)
+        except OutOfOrderError as err:
+            raise OutOfOrderError(f"{bag.name}, topic {topic}: {err} (pass "
+                                  "on_out_of_order='drop' to drop such messages)") from err
     for topic, st in stream.stats.items():
         known = report.topics.get(topic)
         if known is None:
@@ -242,8 +255,3 @@ def _keep_compressed(bag: Any, conn: Any, data: bytes, items: list[Any]) -> None
         if image is not None:
             item.fields["image"] = with_original(image, bytes(msg.data))
 
-
-def _reason(err: SnapshotError) -> str:
-    """A snapshot error without its snapshot time, so equal reasons count together."""
-    text = str(err)
-    return text.split(": ", 1)[1] if ": " in text else text

@@ -29,9 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from tqdm import tqdm
-
-from robolethe.errors import SnapshotError
+from robolethe.feed import Item, feed
 from robolethe.io.atomic import atomic_output, refuse_overlap
 from robolethe.io.errors import BagError
 from robolethe.judge.recording import (
@@ -342,20 +340,16 @@ def _replay_ltm(store: SQLiteReader, tmp: Path, policy: Policy, report: ReplayRe
         raise BagError(f"{report.source} holds no snapshot to replay")
     # capacity 0: each snapshot is judged when committed, so RAM stays flat (decisions do
     # not depend on the capacity).
-    with Memory(tmp, policy=policy, capacity=0, ledger=ledger) as mem, \
-            tqdm(total=total, unit="snap", unit_scale=True, disable=not progress,
-                 desc="replay", leave=False) as bar:
+    def items() -> Iterator[Item]:
         for snap in in_time_order(store):
-            bar.update()
-            e = per[str(snap.id)]
             if snap.reconstructed:
-                e.reconstructed += 1
-            try:
-                mem.commit(snap.id, snap.time_ns, snap.fields or {})
-            except SnapshotError as err:
-                text = str(err)
-                e.skipped[text.split(": ", 1)[1] if ": " in text else text] += 1
-        mem.flush()
+                per[str(snap.id)].reconstructed += 1
+            yield snap.id, snap.time_ns, snap.fields or {}
+
+    with Memory(tmp, policy=policy, capacity=0, ledger=ledger) as mem:
+        fed = feed(mem, items(), on_refused="count", progress=progress, total=total)
+        for (entity, why), n in fed.refused.items():
+            per[entity].skipped[why] += n
         for eid in mem.store.entities():
             info = mem.store.info(eid)
             got = per.setdefault(str(eid), EntityReplay(str(eid)))
