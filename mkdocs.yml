@@ -15,6 +15,7 @@ nav:
       - Using it from Python: guide/python.md
       - The command line: guide/commands.md
       - Real recordings: guide/real_bags.md
+      - Streams and their fields: guide/streams.md
       - On the robot: guide/on_the_robot.md
       - Policies: guide/policies.md
       - Budgets: guide/budgets.md
