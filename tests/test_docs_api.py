@@ -48,3 +48,22 @@ def test_every_page_is_in_the_nav() -> None:
     config = (DOCS.parent / "mkdocs.yml").read_text(encoding="utf-8")
     pages = {str(p.relative_to(DOCS)) for p in DOCS.rglob("*.md")}
     assert pages == set(re.findall(r":\s+([\w/]+\.md)$", config, re.M))
+
+
+def test_every_documented_module_says_what_it_exports() -> None:
+    """A module with documented names marks its public names with ``__all__``, and each
+    documented name is in it: anything else in the module is internal."""
+    import importlib
+
+    for entry in sorted(_entries()):
+        module_name, _, name = entry.rpartition(".")
+        if module_name == "robolethe":  # the package's own lazy names (robolethe.__all__)
+            continue
+        try:
+            importlib.import_module(entry)
+            continue  # the entry is a module itself (robolethe.ros.dds)
+        except ImportError:
+            module = importlib.import_module(module_name)
+        exported = getattr(module, "__all__", None)
+        assert exported is not None, f"{module_name} documents {name} but has no __all__"
+        assert name in exported, f"{entry} is documented but not in {module_name}.__all__"

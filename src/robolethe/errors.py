@@ -2,6 +2,18 @@
 
 from __future__ import annotations
 
+__all__ = [
+    "DamagedLTMError",
+    "InvalidIDError",
+    "NotAnLTMError",
+    "OutOfOrderError",
+    "PolicyError",
+    "RoboletheError",
+    "SnapshotError",
+    "StoreError",
+    "UnknownEntityError",
+]
+
 
 class RoboletheError(Exception):
     """Base class of every error robolethe raises on purpose."""

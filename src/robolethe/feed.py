@@ -22,13 +22,16 @@ import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from tqdm import tqdm
 
 from robolethe.errors import OutOfOrderError, SnapshotError
 from robolethe.ids import IDLike
 from robolethe.memory import Memory
+
+if TYPE_CHECKING:
+    from robolethe.offline.sleep import Encoders
 
 __all__ = ["FeedReport", "Item", "SleepSchedule", "feed", "refusal_reason"]
 
@@ -105,7 +108,7 @@ def refusal_reason(err: SnapshotError) -> str:
     return text.split(": ", 1)[1] if ": " in text else text
 
 
-def default_sleeper(mem: Memory, encoder: Any = None) -> Callable[[int], float]:
+def default_sleeper(mem: Memory, encoder: Encoders = None) -> Callable[[int], float]:
     """The policy's offline pass on the memory's open writer at ``now`` (no vacuum): returns
     its seconds."""
     from robolethe.offline.sleep import sleep
@@ -118,7 +121,7 @@ def default_sleeper(mem: Memory, encoder: Any = None) -> Callable[[int], float]:
 
 
 def feed(mem: Memory, stream: Iterable[Item], *, schedule: SleepSchedule | None = None,
-         sleep: Callable[[int], float] | None = None, encoder: Any = None,
+         sleep: Callable[[int], float] | None = None, encoder: Encoders = None,
          on_refused: Literal["raise", "count"] = "raise",
          refused: Callable[[Item, SnapshotError], None] | None = None,
          progress: bool = False, total: int | None = None, desc: str = "replay") -> FeedReport:

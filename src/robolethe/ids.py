@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 from robolethe.errors import InvalidIDError
 
+__all__ = ["IDLike", "LEVELS", "MemoryID", "entity_id"]
+
 #: Characters allowed in one level's name. Kept narrow so that the text form needs no escaping
 #: and maps one to one onto ROS-style names and file names.
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_.\-]+")

@@ -41,6 +41,8 @@ from robolethe.store.writer import Synchronous, lower_thread_priority, thread_ni
 from robolethe.timeline import nearest_of
 from robolethe.working import EntityState
 
+__all__ = ["Memory", "OutOfOrder"]
+
 #: What a commit older than the entity's newest does: raise OutOfOrderError, or be dropped.
 OutOfOrder = Literal["raise", "drop"]
 _OUT_OF_ORDER = get_args(OutOfOrder)

@@ -103,6 +103,8 @@ from robolethe.offline.latent import LatentFilter
 from robolethe.offline.tiers import TierStep
 from robolethe.policies import preset_names, preset_text
 
+__all__ = ["OfflineSteps", "Policy", "PolicyWarning", "Rule"]
+
 #: Online filters by policy key; each class's constructor parameters are its TOML keys.
 _ONLINE: dict[str, Callable[..., OnlineFilter]] = {
     "frequency": FrequencyFilter,

@@ -18,6 +18,8 @@ import numpy as np
 from robolethe.errors import SnapshotError
 from robolethe.ids import MemoryID
 
+__all__ = ["FieldSpec", "Snapshot"]
+
 FIELD_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 #: Array dtypes a field may have (lossless round trip through the store).

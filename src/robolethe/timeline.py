@@ -14,6 +14,8 @@ from typing import Protocol, TypeVar, runtime_checkable
 from robolethe.ids import IDLike, MemoryID
 from robolethe.snapshot import Snapshot
 
+__all__ = ["Timeline"]
+
 #: A snapshot type (a fleet's snapshots carry their robot).
 _S = TypeVar("_S", bound=Snapshot)
 

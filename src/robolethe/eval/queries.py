@@ -51,7 +51,7 @@ import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Final, TypeVar
+from typing import TYPE_CHECKING, Any, Final, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -65,6 +65,9 @@ from robolethe.policy import Policy
 from robolethe.snapshot import Snapshot
 from robolethe.store import remove_ltm
 from robolethe.store.codec import tier_of
+
+if TYPE_CHECKING:
+    from robolethe.offline.sleep import Encoders
 
 __all__ = [
     "AGE_EDGES_S",
@@ -322,7 +325,7 @@ def _lifetime_from_sets(raw: Times, final: Times, deaths: Sequence[tuple[Times, 
 
 
 def policy_lifetimes(raw: RawEpisode, policy: str | Path | Policy, *,
-                     sleep_every_s: float = 60.0, encoder: Any = None, capacity: int = 100,
+                     sleep_every_s: float = 60.0, encoder: Encoders = None, capacity: int = 100,
                      stream: Iterable[tuple[str, Snapshot]] | None = None,
                      ltm_path: str | os.PathLike[str] | None = None,
                      detector: FrameDetector | None = None, image_field: str = "image",

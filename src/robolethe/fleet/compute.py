@@ -26,7 +26,7 @@ from robolethe.errors import RoboletheError
 from robolethe.fleet.errors import FleetError, require_extra
 
 if TYPE_CHECKING:
-    from robolethe.offline.sleep import EncoderStorage
+    from robolethe.offline.sleep import Encoders, EncoderStorage
 
 __all__ = ["check_address", "ray_session", "run_tasks", "sleep_many"]
 
@@ -154,7 +154,7 @@ def _sleep_one(ltm: str, policy: Any, encoder: Any, now_ns: int | None, reclaim:
                  progress=progress, encoder_storage=encoder_storage)
 
 
-def sleep_many(ltms: Sequence[str], policy: Any, *, encoder: Any = None,
+def sleep_many(ltms: Sequence[str], policy: Any, *, encoder: Encoders = None,
                now_ns: int | None = None, reclaim: bool = True, progress: bool = True,
                ray_address: str | None = None, encoder_storage: EncoderStorage = "embed"
                ) -> list[Any]:

@@ -86,10 +86,11 @@ def replay_cmd(recording: tuple[str, ...], policy: str, out: str, encoder: str |
     from robolethe.policy import Policy
 
     try:
+        loaded = Policy.load(policy)  # once, here: replay and its sleep use this one
         if not no_sleep:  # the encoder's extra before any work, not at the sleep
-            Policy.load(policy).check_extras("robolethe replay")
+            loaded.check_extras("robolethe replay")
         _check_json(json_path, [*recording, out])
-        report = replay(list(recording), out, policy, encoder=encoder, overwrite=overwrite,
+        report = replay(list(recording), out, loaded, encoder=encoder, overwrite=overwrite,
                         ledger=not no_ledger, fidelity=with_fidelity, topic_map=topic_map,
                         offline=not no_sleep, progress=not quiet)
         if json_path:

@@ -45,7 +45,7 @@ from robolethe.store import SQLiteReader, exclusive, open_ltm
 
 if TYPE_CHECKING:
     from robolethe.judge.fidelity import FidelityReport
-    from robolethe.offline.sleep import SleepReport
+    from robolethe.offline.sleep import Encoders, SleepReport
 
 __all__ = ["EntityReplay", "ReplayReport", "replay"]
 
@@ -186,7 +186,7 @@ def _table(head: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def replay(source: RecordingLike, out: str | os.PathLike[str],
-           policy: str | Path | Policy, *, encoder: Any = None, overwrite: bool = False,
+           policy: str | Path | Policy, *, encoder: Encoders = None, overwrite: bool = False,
            ledger: bool = True, fidelity: bool = False, topic_map: str | Path | None = None,
            offline: bool = True, progress: bool = False) -> ReplayReport:
     """Put a recording through ``policy`` (online stage, then a sleep if it has offline work)

@@ -66,6 +66,9 @@ from robolethe.store import LedgerRow, SQLiteWriter, bulk
 if TYPE_CHECKING:
     from robolethe.encoders.wae import TrainedEncoder
 
+__all__ = ["EncoderLike", "EncoderStorage", "Encoders", "EntitySleep", "SleepError", "SleepReport",
+           "Step", "sleep"]
+
 #: Frames read, decoded and resized together (one task for the decoding threads).
 ENCODE_BATCH = 256
 #: Frames the network encodes at once: its activations stay in cache (32 frames need a third
@@ -78,6 +81,8 @@ LATENT_WRITE_EVERY = 4096
 EncoderStorage = Literal["embed", "float16", "reference"]
 #: An encoder as ``sleep`` takes it: the model, or the path of its file.
 EncoderLike: TypeAlias = "TrainedEncoder | str | Path"
+#: What an ``encoder=`` argument takes: one encoder, one per image kind, or none.
+Encoders: TypeAlias = "EncoderLike | Sequence[EncoderLike] | None"
 ENCODER_STORAGE = get_args(EncoderStorage)
 
 
@@ -139,7 +144,7 @@ class SleepReport:
 
 
 def sleep(ltm: str | Path | SQLiteWriter, policy: str | Path | Policy, *,
-          encoder: EncoderLike | Sequence[EncoderLike] | None = None,
+          encoder: Encoders = None,
           now_ns: int | None = None,
           reclaim: bool = True, progress: bool = True,
           encoder_storage: EncoderStorage = "embed") -> SleepReport:

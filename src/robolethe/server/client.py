@@ -58,6 +58,8 @@ from robolethe.server.registry import Registry
 from robolethe.snapshot import Snapshot, check_time, normalise_fields
 from robolethe.store.base import EntityInfo
 
+__all__ = ["RemoteMemory", "Subscription", "connect"]
+
 _INT64_MAX = 2**63 - 1
 _INT64_MIN = -(2**63)
 

@@ -38,6 +38,8 @@ from robolethe.store.damage import guarded
 from robolethe.store.lock import recover_journal
 from robolethe.timeline import nearest_of
 
+__all__ = ["SQLiteReader", "open_ltm"]
+
 #: Config key of a referenced encoder: the SHA-256 of its shared model file's bytes.
 SOURCE_SHA256 = "source_sha256"
 
