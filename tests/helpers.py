@@ -306,3 +306,51 @@ def expected_counts(ltm: Path) -> dict[str, tuple[int, int]]:
     with open_ltm(ltm) as r:
         return {str(e): (r.count(e), len({row.time_ns for row in r.ledger(e) if not row.kept}))
                 for e in r.entities()}
+
+
+# --- a real robot's memory: epoch times (the viewer on real recordings) ---------------------
+#
+# Times ≈ 1.77·10¹⁸ ns with odd nanoseconds (no float64 holds them), a camera whose frames
+# name what they show (sightings), a frequency + similarity policy so that frames are
+# forgotten, and a planar pose: what a bag of a real robot ingests into.
+
+EPOCH_T0 = 1_765_432_109_876_543_211
+EPOCH_CAMERA = "Vision/ImageRGB/cam/rgb"
+EPOCH_POSE = "RobotState/Localization/robot/pose"
+EPOCH_POLICY = """
+name = "epoch-test"
+[[rule]]
+match = "Vision"
+[rule.online.frequency]
+delta_wait_ms = 150
+[rule.online.similarity]
+distance = "mse"
+d_min = 2.0
+n = 1
+[rule.sightings]
+min_interval_s = 1.0
+pose = "RobotState/Localization/robot/pose"
+"""
+
+
+def epoch_labels(i: int) -> str:
+    """What frame ``i`` of the epoch memory shows: a cup for 2 s, then a plate."""
+    return "cup" if i < 20 else "plate" if i >= 30 else ""
+
+
+def build_epoch_memory(path: Path, frames: int = 40) -> Path:
+    """The epoch memory: ``frames`` camera frames at 10 Hz from :data:`EPOCH_T0` (the view
+    changes every 0.4 s), the pose at 20 Hz (driving along x at 0.5 m/s)."""
+    from robolethe.policy import Policy
+
+    rng = np.random.default_rng(7)
+    with Memory(path, policy=Policy.from_toml(EPOCH_POLICY), capacity=2) as mem:
+        for i in range(2 * frames):
+            t = EPOCH_T0 + i * 50_000_000
+            mem.commit(EPOCH_POSE, t, {"pose": np.array([0.025 * i, 1.0, 0.0])})
+            if i % 2 == 0:
+                k = i // 2
+                img = np.full((48, 64, 3), 40 * ((k // 4) % 6), np.uint8)
+                img[:, :, 2] = rng.integers(0, 3, (48, 64), dtype=np.uint8)
+                mem.commit(EPOCH_CAMERA, t, {"image": img, "labels": epoch_labels(k)})
+    return path

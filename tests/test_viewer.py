@@ -54,6 +54,14 @@ class TestClient(StarletteClient):
         super().__init__(app, **kwargs)
 
 
+def ns(text: Any) -> int | None:
+    """A time of the API's answers (decimal text, never a JSON number) as an int."""
+    if text is None:
+        return None
+    assert isinstance(text, str), f"a time in JSON must be text, got {text!r}"
+    return int(text)
+
+
 @pytest.fixture(scope="module")
 def episode_ltm(viewer_memory: Built, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return viewer_memory(tmp_path_factory.mktemp("viewer") / "ep")
@@ -84,7 +92,8 @@ def test_summary_counts_match_the_ledger(client: Any, episode_ltm: Path) -> None
     assert by_id[HAND]["latent_only"] == by_id[HAND]["stored"] > 0
     assert [r["number"] for r in got["sleep_runs"]] == [1, 2]
     # the second sleep ran after the first session's snapshots had been offered
-    assert got["sleep_runs"][1]["after_ns"] >= (N_FRAMES - 1) * FRAME_NS
+    assert ns(got["sleep_runs"][1]["after_ns"]) >= (N_FRAMES - 1) * FRAME_NS
+    assert got["clock"] == "relative" and ns(got["start_ns"]) == 0
     assert got["episode"]["objects"] == [n for n, _, _ in OBJECTS]
 
 
@@ -112,7 +121,7 @@ def test_a_forgotten_snapshot_says_why_and_what_stands_in(client: Any,
         stand_in = r.at_or_before(HEAD, gone.time_ns, with_data=False)
     picked = client.get("/api/pick", params={"entity": HEAD, "t": gone.time_ns + 1,
                                               "kind": "forgotten"}).json()
-    assert picked["t"] == gone.time_ns
+    assert ns(picked["t"]) == gone.time_ns
     s = client.get("/api/snapshot", params={"entity": HEAD, "t": gone.time_ns}).json()
     assert s["state"] == "forgotten"
     why = s["forgotten"]
@@ -121,7 +130,7 @@ def test_a_forgotten_snapshot_says_why_and_what_stands_in(client: Any,
     assert why["threshold"] == pytest.approx(gone.threshold)
     assert "d_min = 2" in why["reason"] and "forgotten" in why["reason"]
     assert why["decided"].startswith("online")
-    assert stand_in is not None and why["stand_in"] == stand_in.time_ns
+    assert stand_in is not None and ns(why["stand_in"]) == stand_in.time_ns
     # decay: decided in a sleep run
     with open_ltm(episode_ltm) as r:
         decayed = next(row for row in r.ledger(POSE) if row.mechanism == "decay"
@@ -180,11 +189,11 @@ def test_strip_and_as_of(client: Any, episode_ltm: Path) -> None:
         t = int(times[len(times) // 2]) + 1
         newest = r.at_or_before(HEAD, t, with_data=False)
     f = client.get("/api/frames", params={"entity": HEAD, "t": t, "n": 6}).json()
-    got = [x["t"] for x in f["frames"]]
+    got = [ns(x["t"]) for x in f["frames"]]
     assert len(got) == 6 and got == sorted(got) and newest is not None
     assert newest.time_ns in got and sum(x <= t for x in got) == 3
     a = client.get("/api/asof", params={"t": t}).json()
-    assert a["entities"][HEAD]["t"] == newest.time_ns
+    assert ns(a["entities"][HEAD]["t"]) == newest.time_ns
     assert a["entities"][HEAD]["stored_up_to_t"] == int(np.searchsorted(times, t, "right"))
 
 
@@ -192,11 +201,12 @@ def test_where_did_i_last_see(client: Any) -> None:
     end = (N_FRAMES - 1) * FRAME_NS
     blue = client.get("/api/where", params={"object": "blue_toy", "t": end}).json()
     assert blue["complete"] and blue["time_ns"] is not None
-    assert blue["ground_truth"]["time_ns"] == end
+    assert ns(blue["ground_truth"]["time_ns"]) == end
     cup = client.get("/api/where", params={"object": "red_cup", "t": end}).json()
-    assert cup["time_ns"] is not None and cup["time_ns"] <= 29 * FRAME_NS
-    assert cup["ground_truth"]["time_ns"] == 29 * FRAME_NS
-    assert cup["position"] == pytest.approx(list(pose(cup["time_ns"] // FRAME_NS)[:2]))
+    cup_t = ns(cup["time_ns"])
+    assert cup_t is not None and cup_t <= 29 * FRAME_NS
+    assert ns(cup["ground_truth"]["time_ns"]) == 29 * FRAME_NS
+    assert cup["position"] == pytest.approx(list(pose(cup_t // FRAME_NS)[:2]))
     assert "error_m" in cup and cup["compared_with"] == "ground_truth"
     # as of a time before the box appeared, it was never seen
     box = client.get("/api/where", params={"object": "red_box", "t": 5 * FRAME_NS}).json()
@@ -427,7 +437,7 @@ n = 2
     pose_budget = s["budget"]["entities"][POSE]
     assert pose_budget["bytes_per_hour"] == 50_000_000
     stored = next(e for e in s["entities"] if e["id"] == POSE)
-    span_h = (stored["last_ns"] - stored["first_ns"]) / 3.6e12
+    span_h = (ns(stored["last_ns"]) - ns(stored["first_ns"])) / 3.6e12
     assert pose_budget["kept_bytes_per_hour"] == pytest.approx(stored["stored_bytes"] / span_h)
     assert HEAD not in s["budget"]["entities"]
     bad = run_cli(["view", str(episode_ltm), "--policy", "no-such-policy"])
@@ -458,7 +468,7 @@ def test_where_agrees_with_the_localization_task_on_a_rendered_episode(
             for m in models:
                 a = c.get("/api/where", params={"object": m.name}).json()
                 sighting = want[m.name]
-                assert a["time_ns"] == (sighting.time_ns if sighting else None), m.name
+                assert ns(a["time_ns"]) == (sighting.time_ns if sighting else None), m.name
                 if sighting is not None:
                     found += 1
                     assert a["position"] == pytest.approx(list(sighting.position))
@@ -557,8 +567,8 @@ def test_bytes_held_over_time_count_what_a_sleep_deleted_until_it_ran(client: An
     assert then[-1] == now[-1]  # at the end, what it held is what it holds
     assert all(t >= n for t, n in zip(then, now, strict=True))
     # just before the first sleep ran, the snapshots it was going to delete were still held
-    first_sleep = s["sleep_runs"][0]["after_ns"]
-    ends = np.linspace(s["start_ns"], s["end_ns"], 60)[1:]
+    first_sleep = ns(s["sleep_runs"][0]["after_ns"])
+    ends = np.linspace(ns(s["start_ns"]), ns(s["end_ns"]), 60)[1:]
     i = int(np.flatnonzero(ends < first_sleep)[-1])
     assert then[i] > now[i]
 

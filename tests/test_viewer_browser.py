@@ -2,11 +2,14 @@
 
 The app runs in a uvicorn thread on a free loopback port. Checked: the timeline's rows show
 the memory's counts, clicking a forgotten snapshot shows its ledger reason, the strip loads
-thumbnails, and a screenshot of the page is not blank.
+thumbnails, and a screenshot of the page is not blank; on a memory with epoch times (a real
+robot's), the axis is wall-clock time and clicking a thumbnail or a forgotten snapshot opens
+exactly that snapshot (every time the page sends back is one the server gave it).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import socket
@@ -22,7 +25,13 @@ import pytest
 pytest.importorskip("starlette")
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from helpers import HEAD, Built, expected_counts  # noqa: E402
+from helpers import (  # noqa: E402
+    EPOCH_CAMERA,
+    HEAD,
+    Built,
+    build_epoch_memory,
+    expected_counts,
+)
 from robolethe import open_ltm  # noqa: E402
 from robolethe.viewer import open_viewer  # noqa: E402
 from robolethe.viewer.app import create_app  # noqa: E402
@@ -43,12 +52,11 @@ def _chromium() -> str:
                 "sudo apt-get install chromium")
 
 
-@pytest.fixture(scope="module")
-def served(viewer_memory: Built, tmp_path_factory: pytest.TempPathFactory
-           ) -> Iterator[tuple[str, Path]]:
+@contextlib.contextmanager
+def serving(ltm: Path) -> Iterator[str]:
+    """The viewer of ``ltm`` in a uvicorn thread on a free loopback port; yields its URL."""
     import uvicorn
 
-    ltm = viewer_memory(tmp_path_factory.mktemp("viewer-browser") / "ep")
     viewer = open_viewer(ltm)
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.bind(("127.0.0.1", 0))
@@ -61,26 +69,56 @@ def served(viewer_memory: Built, tmp_path_factory: pytest.TempPathFactory
     while not server.started:
         assert time.monotonic() < deadline, "the viewer did not start"
         time.sleep(0.05)
-    yield f"http://127.0.0.1:{port}/", ltm
-    server.should_exit = True
-    thread.join(timeout=10)
-    sock.close()
-    viewer.reader.close()
+    try:
+        yield f"http://127.0.0.1:{port}/"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
+        sock.close()
+        viewer.reader.close()
 
 
 @pytest.fixture(scope="module")
-def page(served: tuple[str, Path]) -> Iterator[Any]:
+def browser() -> Iterator[Any]:
+    """Headless chromium, one per test file (Playwright's sync API runs one at a time)."""
     executable = _chromium()
     with playwright_sync.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=executable, args=ARGS, headless=True)
-        pg = browser.new_page(viewport={"width": 1400, "height": 900})
-        errors: list[str] = []
-        pg.on("pageerror", lambda exc: errors.append(str(exc)))
-        pg.goto(served[0])
-        pg.wait_for_selector("body[data-ready='1']", timeout=30_000)
-        pg.errors = errors
+        launched = p.chromium.launch(executable_path=executable, args=ARGS, headless=True)
+        yield launched
+        launched.close()
+
+
+@contextlib.contextmanager
+def browsing(browser: Any, url: str) -> Iterator[Any]:
+    """A page of ``browser`` on ``url``, loaded; ``page.errors`` collects the page's uncaught
+    errors and ``page.requests`` every URL it asked for."""
+    pg = browser.new_page(viewport={"width": 1400, "height": 900})
+    errors: list[str] = []
+    requests: list[str] = []
+    pg.on("pageerror", lambda exc: errors.append(str(exc)))
+    pg.on("request", lambda req: requests.append(req.url))
+    pg.goto(url)
+    pg.wait_for_selector("body[data-ready='1']", timeout=30_000)
+    pg.errors = errors
+    pg.requests = requests
+    try:
         yield pg
-        browser.close()
+    finally:
+        pg.close()
+
+
+@pytest.fixture(scope="module")
+def served(viewer_memory: Built, tmp_path_factory: pytest.TempPathFactory
+           ) -> Iterator[tuple[str, Path]]:
+    ltm = viewer_memory(tmp_path_factory.mktemp("viewer-browser") / "ep")
+    with serving(ltm) as url:
+        yield url, ltm
+
+
+@pytest.fixture(scope="module")
+def page(browser: Any, served: tuple[str, Path]) -> Iterator[Any]:
+    with browsing(browser, served[0]) as pg:
+        yield pg
 
 
 def test_the_timeline_shows_the_memory_counts(page: Any, served: tuple[str, Path]) -> None:
@@ -104,9 +142,8 @@ def test_clicking_a_forgotten_snapshot_shows_why(page: Any, served: tuple[str, P
              for i in range(page.locator(".entity-row").count())]
     row = names.index(HEAD)
     # zoom onto the snapshot so that a click lands on it, then click its forgotten band
-    page.evaluate("""([t]) => { const v = window.viewer;
-        v.state.view = [t - 2e8, t + 2e8]; v.setCursor(t); }""", [gone.time_ns])
-    x = page.evaluate("([t]) => window.viewer.xOf(t)", [gone.time_ns])
+    page.evaluate("([t]) => window.viewer.zoomTo(t, 2e8)", [str(gone.time_ns)])
+    x = page.evaluate("([t]) => window.viewer.xOf(t)", [str(gone.time_ns)])
     y = page.evaluate(f"window.viewer.rowTop({row}) + window.viewer.ROW_H * 0.75")
     page.locator("#tl").click(position={"x": x, "y": y})
     why = page.locator("#detail .why")
@@ -153,7 +190,7 @@ def test_where_did_i_last_see_and_stepping_with_the_keys(page: Any,
     import httpx
 
     end = page.evaluate("window.viewer.state.summary.end_ns")
-    page.evaluate("([t]) => window.viewer.setCursor(t)", [end])
+    page.evaluate("([t]) => window.viewer.setCursor(t)", [end])  # the summary's text
     page.select_option("#where-object", "red_cup")
     page.click("#where-go")
     answer = page.locator("#answer")
@@ -161,7 +198,7 @@ def test_where_did_i_last_see_and_stepping_with_the_keys(page: Any,
     want = httpx.get(served[0] + "api/where", params={"object": "red_cup", "t": end}).json()
     text = answer.inner_text()
     assert "Where did I last see red_cup?" in text
-    assert f"{want['time_ns'] / 1e9:.3f} s" in text and "Ground truth" in text
+    assert f"{int(want['time_ns']) / 1e9:.3f} s" in text and "Ground truth" in text
     assert page.evaluate("window.viewer.state.answer.time_ns") == want["time_ns"]
     # open that frame, then step to the next kept one with the arrow key
     answer.locator(".link").first.click()
@@ -172,4 +209,96 @@ def test_where_did_i_last_see_and_stepping_with_the_keys(page: Any,
     page.keyboard.press("ArrowRight")
     page.wait_for_function(f"document.querySelector('#detail .id').textContent"
                            f".endsWith('@{following}')")
+    assert page.errors == []
+
+
+# --- a memory with epoch times ----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def epoch(browser: Any, tmp_path_factory: pytest.TempPathFactory
+          ) -> Iterator[tuple[Any, Path]]:
+    ltm = build_epoch_memory(tmp_path_factory.mktemp("viewer-epoch") / "epoch.ltm")
+    with serving(ltm) as url, browsing(browser, url) as pg:
+        yield pg, ltm
+
+
+def _asked_times(page: Any, route: str) -> list[int]:
+    """The ``t`` of every request the page made to ``/api/<route>``."""
+    from urllib.parse import parse_qs, urlparse
+
+    out = []
+    for url in page.requests:
+        parts = urlparse(url)
+        if parts.path.endswith("/api/" + route):
+            out += [int(t) for t in parse_qs(parts.query).get("t", [])]
+    return out
+
+
+def test_an_epoch_memory_has_a_wall_clock_axis(epoch: tuple[Any, Path]) -> None:
+    page, _ = epoch
+    # 2025-12-11 05:48:29.876543211 UTC: the totals and the window say the date and UTC
+    assert "2025-12-11 05:48:29.876" in page.locator("#totals").inner_text()
+    assert "UTC" in page.locator("#window").inner_text()
+    assert page.evaluate("window.viewer.secs('1765432109876543211')") == "05:48:29.876"
+    assert page.evaluate("window.viewer.fullTime('1765432109876543211')") == \
+        "2025-12-11 05:48:29.876543211 UTC (+0.000 s)"
+    # what the as-of box reads back is exact (BigInt), relative or a UTC time
+    assert page.evaluate("String(window.viewer.parseTime('+1.5'))") == \
+        str(1_765_432_109_876_543_211 + 1_500_000_000)
+    assert page.evaluate("String(window.viewer.parseTime('2025-12-11T05:48:30.000000001Z'))") \
+        == "1765432110000000001"
+    assert page.errors == []
+
+
+def test_clicking_a_thumbnail_of_an_epoch_memory_opens_that_frame(epoch: tuple[Any, Path]
+                                                                  ) -> None:
+    page, ltm = epoch
+    with open_ltm(ltm) as r:
+        stored = {int(t) for t in r.times(EPOCH_CAMERA)}
+    page.wait_for_function("document.querySelectorAll('#strip figure').length > 1")
+    fig = page.locator("#strip figure").nth(1)
+    t = fig.get_attribute("data-t")
+    assert t is not None and int(t) in stored
+    fig.click()
+    page.wait_for_function(f"document.querySelector('#detail .id') && document.querySelector("
+                           f"'#detail .id').textContent.endsWith('@{t}')")
+    assert page.locator("#detail .state").inner_text() == "stored"
+    img = page.locator("#detail img.full").first
+    img.wait_for()
+    page.wait_for_function("[...document.querySelectorAll('#detail img.full')]"
+                           ".every(i => i.complete && i.naturalWidth > 0)", timeout=15_000)
+    assert page.locator("#strip img").count() > 1
+    page.wait_for_function("[...document.querySelectorAll('#strip img')]"
+                           ".every(i => i.complete && i.naturalWidth > 0)", timeout=15_000)
+    for asked in _asked_times(page, "image") + _asked_times(page, "snapshot"):
+        assert asked in stored, asked  # never a rounded time
+    assert page.errors == []
+
+
+def test_clicking_a_forgotten_snapshot_of_an_epoch_memory_shows_it(epoch: tuple[Any, Path]
+                                                                   ) -> None:
+    page, ltm = epoch
+    with open_ltm(ltm) as r:
+        stored = {int(t) for t in r.times(EPOCH_CAMERA)}
+        gone = [row for row in r.ledger(EPOCH_CAMERA) if not row.kept]
+    target = gone[len(gone) // 2]
+    names = [page.locator(".entity-row").nth(i).get_attribute("data-entity")
+             for i in range(page.locator(".entity-row").count())]
+    row = names.index(EPOCH_CAMERA)
+    page.evaluate("([t]) => window.viewer.zoomTo(t, 3e7)", [str(target.time_ns)])
+    x = page.evaluate("([t]) => window.viewer.xOf(t)", [str(target.time_ns)])
+    y = page.evaluate(f"window.viewer.rowTop({row}) + window.viewer.ROW_H * 0.75")
+    page.locator("#tl").click(position={"x": x, "y": y})
+    why = page.locator("#detail .why")
+    why.wait_for(timeout=10_000)
+    assert page.locator("#detail .id").inner_text() == f"{EPOCH_CAMERA}@{target.time_ns}"
+    assert why.get_attribute("data-mechanism") == target.mechanism
+    assert "stands in for it" in why.inner_text()
+    page.wait_for_function("(() => { const i = document.querySelector('#detail img.stand-in-"
+                           "image'); return i && i.complete && i.naturalWidth > 0; })()",
+                           timeout=15_000)
+    known = stored | {row.time_ns for row in gone}
+    for asked in _asked_times(page, "image") + _asked_times(page, "snapshot"):
+        assert asked in known, asked
     assert page.errors == []

@@ -1,6 +1,7 @@
-"""The viewer on a recording with real epoch timestamps (≈ 1.7·10¹⁸ ns): every time the page
-sends back has been through a JavaScript number (float64, 256 ns apart up there), and the
-snapshot and image routes still find the stored snapshot."""
+"""The viewer on a recording with real epoch timestamps (≈ 1.7·10¹⁸ ns, odd nanoseconds):
+every time leaves the server as decimal text, so the page can send back exactly the time it
+was given (a JSON number is a float64 in the browser, 256 ns apart up there), and the clock
+is wall-clock time."""
 
 from __future__ import annotations
 
@@ -13,51 +14,77 @@ import pytest
 pytest.importorskip("starlette")
 from starlette.testclient import TestClient  # noqa: E402
 
-from robolethe import Memory  # noqa: E402
+from helpers import EPOCH_CAMERA, EPOCH_T0, build_epoch_memory  # noqa: E402
+from robolethe import Memory, open_ltm  # noqa: E402
 from robolethe.viewer import open_viewer  # noqa: E402
 from robolethe.viewer.app import create_app  # noqa: E402
-from robolethe.viewer.index import JS_ROUNDING_NS  # noqa: E402
 
 IMG = "Vision/ImageRGB/cam/rgb"
-T0 = 1_765_432_109_876_543_211  # odd nanoseconds: no float64 holds it exactly
 
 
-def as_javascript(t: int) -> int:
-    """What JSON.parse and back makes of an integer: the nearest float64."""
-    return int(float(t))
+def serve(path: Path) -> Any:
+    viewer = open_viewer(path)
+    return viewer, TestClient(create_app(viewer), base_url="http://127.0.0.1")
 
 
 @pytest.fixture()
-def client(tmp_path: Path) -> Any:
+def close_together(tmp_path: Path) -> Any:
+    """Frames 1 ns to 100 ns apart at epoch times: a float64 holds none of them, and any
+    rounding would make several of them one."""
     path = tmp_path / "epoch.ltm"
     rng = np.random.default_rng(0)
-    with Memory(path, policy="table1-1") as mem:
-        for i in range(30):
-            mem.commit(IMG, T0 + i * 33_333_333, {"image": rng.integers(0, 255, (24, 32, 3),
-                                                                          dtype=np.uint8)})
-    viewer = open_viewer(path)
-    with TestClient(create_app(viewer), base_url="http://127.0.0.1") as c:
+    with Memory(path, policy="none") as mem:
+        for i, gap in enumerate([0, 1, 2, 3, 100, 33_333_333]):
+            mem.commit(IMG, EPOCH_T0 + gap, {"image": rng.integers(0, 255, (24, 32, 3),
+                                                                    dtype=np.uint8) + i})
+    viewer, client = serve(path)
+    with client as c:
         yield c
     viewer.reader.close()
 
 
-def test_times_that_went_through_javascript_find_their_snapshots(client: Any) -> None:
-    summary = client.get("/api/summary").json()
-    start = as_javascript(summary["start_ns"])
-    assert start != summary["start_ns"]  # the rounding is real here
-    frames = client.get("/api/frames", params={"entity": IMG, "t": start, "n": 40}).json()
-    assert frames["frames"]
-    for frame in frames["frames"]:
-        t = as_javascript(frame["t"])
-        assert abs(t - frame["t"]) <= JS_ROUNDING_NS
-        thumb = client.get("/api/image", params={"entity": IMG, "t": t, "size": "thumb"})
-        assert thumb.status_code == 200, thumb.text
-        snap = client.get("/api/snapshot", params={"entity": IMG, "t": t})
-        assert snap.status_code == 200, snap.text
-        assert snap.json()["t"] == frame["t"]  # the stored snapshot itself, exact
+def test_every_time_is_text_and_names_its_own_snapshot(close_together: Any) -> None:
+    c = close_together
+    summary = c.get("/api/summary").json()
+    assert summary["start_ns"] == str(EPOCH_T0) and summary["clock"] == "wall"
+    frames = c.get("/api/frames", params={"entity": IMG, "t": summary["start_ns"],
+                                          "n": 12}).json()["frames"]
+    times = [f["t"] for f in frames]
+    assert all(isinstance(t, str) for t in times)
+    assert [int(t) - EPOCH_T0 for t in times] == [0, 1, 2, 3, 100, 33_333_333]
+    assert len({float(t) for t in times}) < len(times)  # as JSON numbers some would collide
+    images = set()
+    for t in times:
+        snap = c.get("/api/snapshot", params={"entity": IMG, "t": t}).json()
+        assert snap["t"] == t and snap["id"] == f"{IMG}@{t}"
+        img = c.get("/api/image", params={"entity": IMG, "t": t})
+        assert img.status_code == 200
+        images.add(img.content)
+    assert len(images) == len(times)  # each time its own frame
 
 
-def test_a_time_far_from_any_snapshot_is_still_not_found(client: Any) -> None:
-    far = T0 + 5 * 33_333_333 + 10_000_000  # 10 ms after a frame: no snapshot there
-    assert client.get("/api/snapshot", params={"entity": IMG, "t": far}).status_code == 404
-    assert client.get("/api/image", params={"entity": IMG, "t": far}).status_code == 404
+def test_a_rounded_time_names_no_snapshot(close_together: Any) -> None:
+    """The server no longer guesses: a time that went through a float64 is another time."""
+    rounded = int(float(EPOCH_T0 + 100))
+    assert rounded != EPOCH_T0 + 100
+    assert close_together.get("/api/snapshot", params={"entity": IMG, "t": rounded}
+                              ).status_code == 404
+
+
+def test_an_epoch_memory_speaks_wall_clock_time(tmp_path: Path) -> None:
+    path = build_epoch_memory(tmp_path / "epoch.ltm")
+    with open_ltm(path) as r:
+        gone = next(row for row in r.ledger(EPOCH_CAMERA) if not row.kept
+                    and row.mechanism == "frequency")
+    viewer, client = serve(path)
+    try:
+        with client as c:
+            s = c.get("/api/snapshot", params={"entity": EPOCH_CAMERA,
+                                               "t": str(gone.time_ns)}).json()
+            assert s["state"] == "forgotten" and s["t"] == str(gone.time_ns)
+            assert "2025-12-11 05:48:" in s["forgotten"]["decided"]  # UTC, not 1765432109 s
+            assert int(s["forgotten"]["stand_in"]) < gone.time_ns
+            runs = c.get("/api/summary").json()["sleep_runs"]
+            assert runs == []
+    finally:
+        viewer.reader.close()

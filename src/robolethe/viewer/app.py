@@ -1,7 +1,10 @@
 """The viewer's ASGI app (Starlette): the page, its assets and a small JSON API.
 
-Every route reads; none writes. Times are integer nanoseconds in query strings
-(``t=12500000000``), entities their ID text (``entity=Vision/ImageRGB/head_camera/rgb``).
+Every route reads; none writes. Times are integer nanoseconds, in query strings
+(``t=12500000000``) and in every answer, where they are decimal text (``"t":
+"1765432109876543211"``): a JSON number is a float64 in the browser, too coarse for epoch
+nanoseconds, so the page keeps times as text or BigInt and sends back what it was given.
+Entities are their ID text (``entity=Vision/ImageRGB/head_camera/rgb``).
 A snapshot the memory neither holds nor has a ledger row for, an unknown entity or object:
 404 with ``{"error": "..."}``; a malformed parameter: 400. A request addressed to a name
 that is not the viewer's (its ``Host`` header, :mod:`.hosts`): 403 with one line of text, on
@@ -50,7 +53,7 @@ from robolethe.store.reader import SQLiteReader
 from robolethe.viewer import images
 from robolethe.viewer.episode import EpisodeContext, pose_points
 from robolethe.viewer.hosts import LOOPBACK, HostCheck, HostPolicy
-from robolethe.viewer.index import OFFLINE, EntityIndex, LedgerEntry, MemoryIndex
+from robolethe.viewer.index import OFFLINE, EntityIndex, LedgerEntry, MemoryIndex, ns
 
 #: Array fields up to this many elements are sent as numbers; longer ones as a thinned plot.
 MAX_NUMBERS = 64
@@ -216,13 +219,13 @@ def reason(row: LedgerEntry) -> str:
 
 def _decided(row: LedgerEntry, t: int, viewer: Viewer) -> str:
     if not row.offline:
-        return ("online, as the snapshot left working memory (at about its own time, t = "
-                f"{t / 1e9:.3f} s, plus the working memory's length)")
+        return ("online, as the snapshot left working memory (at about its own time, "
+                f"{viewer.index.when(t)}, plus the working memory's length)")
     run = next((r for r in viewer.index.sleep_runs if r.number == row.sleep_run), None)
     if run is None:
         return "offline, by robolethe sleep"
     after = ("before anything was offered" if run.after_ns is None
-             else f"after snapshots up to t = {run.after_ns / 1e9:.3f} s had been offered")
+             else f"after snapshots up to {viewer.index.when(run.after_ns)} had been offered")
     return f"offline, in sleep run {run.number} ({after})"
 
 
@@ -258,7 +261,8 @@ def _budgets(viewer: Viewer, summary: dict[str, Any]) -> dict[str, Any] | None:
         b = policy.budget_for(e["id"])
         if b is None:
             continue
-        span_h = ((e["last_ns"] or 0) - (e["first_ns"] or 0)) / 3.6e12
+        stored_t = viewer.index.entity(e["id"]).stored_t
+        span_h = (int(stored_t[-1]) - int(stored_t[0])) / 3.6e12 if stored_t.size else 0.0
         per_entity[e["id"]] = {
             "describe": b.describe(),
             "bytes_per_hour": b.bytes_per_hour,
@@ -303,14 +307,13 @@ def pick(request: Request) -> Response:
     got = entity.nearest_event(t, kind)
     if got is None:
         raise HTTPException(404, f"{entity.id} has no {kind} snapshot")
-    return JSONResponse({"entity": str(entity.id), "t": got, "kind": kind})
+    return JSONResponse({"entity": str(entity.id), "t": ns(got), "kind": kind})
 
 
 def snapshot(request: Request) -> Response:
     viewer = _viewer(request)
     entity = _entity(viewer, request)
-    t = entity.exact(_time(request))
-    return JSONResponse(describe_snapshot(viewer, entity, t))
+    return JSONResponse(describe_snapshot(viewer, entity, _time(request)))
 
 
 def describe_snapshot(viewer: Viewer, entity: EntityIndex, t: int) -> dict[str, Any]:
@@ -326,10 +329,10 @@ def describe_snapshot(viewer: Viewer, entity: EntityIndex, t: int) -> dict[str, 
         raise HTTPException(404, f"{name}@{t}: no such snapshot, neither stored nor in the "
                                  "ledger")
     out: dict[str, Any] = {
-        "entity": name, "t": t, "id": f"{name}@{t}", "state": "stored" if stored else
+        "entity": name, "t": ns(t), "id": f"{name}@{t}", "state": "stored" if stored else
         "forgotten", "ledger": [{**r.to_json(), "reason": reason(r)} for r in rows],
-        "previous": entity.stored_at_or_before(t - 1) if t > 0 else None,
-        "next": entity.stored_after(t), "has_latent": entity.has_latent(t)}
+        "previous": ns(entity.stored_at_or_before(t - 1)) if t > 0 else None,
+        "next": ns(entity.stored_after(t)), "has_latent": entity.has_latent(t)}
     if stored:
         snap = viewer.reader.at_or_before(name, t)
         if snap is None or snap.time_ns != t:
@@ -343,11 +346,11 @@ def describe_snapshot(viewer: Viewer, entity: EntityIndex, t: int) -> dict[str, 
     stand_in = entity.stored_at_or_before(t)
     out["forgotten"] = {
         **gone.to_json(), "reason": reason(gone), "decided": _decided(gone, t, viewer),
-        "stand_in": stand_in,
+        "stand_in": ns(stand_in),
         "stand_in_note": ("what an at-or-before query for this time returns now"
                           if stand_in is not None else
                           "nothing older is kept: an at-or-before query returns nothing"),
-        "next_kept": entity.stored_after(t)}
+        "next_kept": ns(entity.stored_after(t))}
     return out
 
 
@@ -391,7 +394,7 @@ def _json_num(x: float) -> float | None:
 def image(request: Request) -> Response:
     viewer = _viewer(request)
     entity = _entity(viewer, request)
-    t = entity.exact(_time(request))
+    t = _time(request)
     field = request.query_params.get("field") or entity.image_field
     spec = entity.schema.get(field or "")
     if field is None or spec is None or not spec.is_pixels:
@@ -428,8 +431,8 @@ def frames(request: Request) -> Response:
     t = _time(request)
     n = _int(request, "n", 12, 1, MAX_FRAMES)
     times = entity.neighbours(t, before=(n + 1) // 2, after=n // 2)
-    return JSONResponse({"entity": str(entity.id), "t": t, "image_field": entity.image_field,
-                         "frames": [{"t": x, "latent_only": entity.is_rebuilt(x)}
+    return JSONResponse({"entity": str(entity.id), "t": ns(t), "image_field": entity.image_field,
+                         "frames": [{"t": ns(x), "latent_only": entity.is_rebuilt(x)}
                                     for x in times]})
 
 
@@ -439,10 +442,10 @@ def as_of(request: Request) -> Response:
     out = {}
     for name, e in viewer.index.entities.items():
         got = e.stored_at_or_before(t)
-        out[name] = {"t": got, "age_s": None if got is None else (t - got) / 1e9,
+        out[name] = {"t": ns(got), "age_s": None if got is None else (t - got) / 1e9,
                      "stored_up_to_t": int(np.searchsorted(e.stored_t, t, side="right")),
                      "forgotten_up_to_t": int(np.searchsorted(e.forgot_t, t, side="right"))}
-    return JSONResponse({"t": t, "entities": out})
+    return JSONResponse({"t": ns(t), "entities": out})
 
 
 def where(request: Request) -> Response:

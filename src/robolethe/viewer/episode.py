@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from robolethe.episode import POSE_ID, VISION_ID
 from robolethe.store.reader import SQLiteReader
 from robolethe.viewer.errors import ViewerError
-from robolethe.viewer.index import MemoryIndex
+from robolethe.viewer.index import MemoryIndex, ns
 
 #: Ground truth counts an object as seen in a frame from this many visible pixels on (the
 #: detector's recall is measured above 10 pixels, ``robolethe detector-check``).
@@ -173,10 +173,11 @@ class EpisodeContext:
         rebuilt = np.isin(times, vision.rebuilt_t) | np.isin(times, vision.lossy_t)
         found_t, searched, complete, from_cache = self._search(
             reader, name, times, rebuilt)
-        answer: dict[str, Any] = {"object": name, "as_of_ns": as_of_ns,
+        answer: dict[str, Any] = {"object": name, "as_of_ns": ns(as_of_ns),
                                   "frames_kept_before": int(times.size),
                                   "frames_detected": searched, "from_cache": from_cache,
-                                  "complete": complete, "time_ns": found_t, "position": None,
+                                  "complete": complete, "time_ns": ns(found_t),
+                                  "position": None,
                                   "reconstructed": False}
         if found_t is not None:
             pos = robot_position(reader, found_t) if POSE_ID in index.entities else None
@@ -239,7 +240,7 @@ class EpisodeContext:
         if not hits.size:
             return {"time_ns": None, "position": None}
         t = int(self._cache.times[hits[-1]])
-        return {"time_ns": t, "position": self._robot_at(t)}
+        return {"time_ns": ns(t), "position": self._robot_at(t)}
 
     def _truth(self, name: str, as_of_ns: int) -> dict[str, Any] | None:
         gt = self.ground_truth
@@ -253,7 +254,7 @@ class EpisodeContext:
                                "object_position": None if obj is None else obj.tolist()}
         if seen.size:
             i = int(seen[-1])
-            out["time_ns"] = int(gt["frame_times_ns"][i])
+            out["time_ns"] = ns(int(gt["frame_times_ns"][i]))
             out["position"] = gt["robot_pose"][i, :2].tolist()
         return out
 
@@ -331,7 +332,7 @@ def pose_points(reader: SQLiteReader, index: MemoryIndex) -> dict[str, Any] | No
     t_arr = np.array(times, np.int64)
     xy_arr = np.stack(xy)
     step = max(1, t_arr.size // MAP_POINTS)
-    return {"entity": POSE_ID, "times": t_arr[::step].tolist(),
+    return {"entity": POSE_ID, "times": [ns(t) for t in t_arr[::step].tolist()],
             "xy": np.round(xy_arr[::step], 3).tolist(), "total": int(t_arr.size)}
 
 

@@ -88,14 +88,21 @@ class SleepRun:
     last_rowid: int = 0
 
     def to_json(self) -> dict[str, Any]:
-        return {"number": self.number, "after_ns": self.after_ns,
-                "judged_from_ns": self.judged_from_ns, "judged_to_ns": self.judged_to_ns,
+        return {"number": self.number, "after_ns": ns(self.after_ns),
+                "judged_from_ns": ns(self.judged_from_ns), "judged_to_ns": ns(self.judged_to_ns),
                 "forgotten": self.forgotten, "kept": self.kept}
 
 
-#: The most a time below 2**63 ns moves when it passes through a JavaScript number (float64:
-#: 53 bits of mantissa, so 2**10 ns between neighbours at the top of the range).
-JS_ROUNDING_NS = 1024
+#: Times from this on (1973-03-03) are taken as Unix epoch time, shown as wall-clock time;
+#: earlier ones are a recording's own clock (a simulated episode starts at 0).
+EPOCH_FROM_NS = 10**17
+
+
+def ns(t: int | None) -> str | None:
+    """A time as the page receives it: integer nanoseconds as decimal text. A JSON number is
+    a float64 in the browser, which holds epoch nanoseconds (≈ 1.7·10¹⁸) only to a multiple
+    of 256 ns; the page keeps times as text or BigInt and sends them back as they came."""
+    return None if t is None else str(int(t))
 
 
 @dataclass
@@ -136,20 +143,6 @@ class EntityIndex:
     def image_field(self) -> str | None:
         """The field the page shows as a picture (the first that holds pixels)."""
         return next((name for name, spec in self.schema.items() if spec.is_pixels), None)
-
-    def exact(self, t: int) -> int:
-        """The stored or forgotten snapshot time nearest ``t`` if one lies within what a
-        JavaScript number (float64) rounds ``t`` by, else ``t``: a time the page sends back
-        has been through one, which holds epoch nanoseconds (≈ 1.7·10¹⁸) only to a multiple
-        of 256 ns; below 2**53 ns (104 days) it is exact and so is the lookup."""
-        tolerance_ns = min(JS_ROUNDING_NS, int(math.ulp(float(t)))) if abs(t) > 2**53 else 0
-        best, gap = t, tolerance_ns + 1
-        for times in (self.stored_t, self.forgot_t):
-            i = int(np.searchsorted(times, t))
-            for j in (i - 1, i):
-                if 0 <= j < times.size and abs(int(times[j]) - t) < gap:
-                    best, gap = int(times[j]), abs(int(times[j]) - t)
-        return best
 
     def is_stored(self, t: int) -> bool:
         i = int(np.searchsorted(self.stored_t, t))
@@ -351,7 +344,24 @@ class MemoryIndex:
         start, end = min(lo), max(hi)
         return start, max(end, start + 1)
 
+    def clock(self) -> str:
+        """``"wall"``: the memory's times are Unix epoch time (a real recording's), shown as
+        UTC dates and times; ``"relative"``: its own clock (a simulated episode's, from 0),
+        shown as seconds."""
+        return "wall" if self.span()[0] >= EPOCH_FROM_NS else "relative"
+
+    def when(self, t: int) -> str:
+        """A time in words, as the page shows it: a UTC date and time to the millisecond for
+        wall-clock memories (:meth:`clock`), seconds for the others."""
+        if self.clock() == "relative":
+            return f"{t / 1e9:.3f} s"
+        from datetime import UTC, datetime
+
+        stamp = datetime.fromtimestamp(t // 1_000_000_000, UTC).strftime("%Y-%m-%d %H:%M:%S")
+        return f"{stamp}.{t % 1_000_000_000 // 1_000_000:03d} UTC"
+
     def summary(self) -> dict[str, Any]:
+        """Entities, counts and the time span; times as :func:`ns` text."""
         start, end = self.span()
         entities = []
         for name, e in self.entities.items():
@@ -371,11 +381,12 @@ class MemoryIndex:
                                           - int(e.forgot_t.size)),
                 "encoded": int(e.latent_t.size), "latent_only": int(e.rebuilt_t.size),
                 "lossy": int(e.lossy_t.size), "sleep_marks": e.sleep_marks,
-                "first_ns": int(e.stored_t[0]) if e.stored_t.size else None,
-                "last_ns": int(e.stored_t[-1]) if e.stored_t.size else None,
+                "first_ns": ns(int(e.stored_t[0])) if e.stored_t.size else None,
+                "last_ns": ns(int(e.stored_t[-1])) if e.stored_t.size else None,
             })
         return {"path": str(self.path), "file_bytes": self.reader.file_size(),
-                "start_ns": start, "end_ns": end, "mechanisms": list(self.mechanisms),
+                "start_ns": ns(start), "end_ns": ns(end), "clock": self.clock(),
+                "mechanisms": list(self.mechanisms),
                 "offline_mechanisms": sorted(OFFLINE), "entities": entities,
                 "sleep_runs": [r.to_json() for r in self.sleep_runs]}
 
@@ -387,7 +398,7 @@ class MemoryIndex:
         since the file keeps no sizes of deleted snapshots. Online-forgotten snapshots were
         never stored, so neither counts them."""
         edges = np.linspace(start_ns, end_ns, bins + 1)
-        out: dict[str, Any] = {"start_ns": start_ns, "end_ns": end_ns, "bins": bins,
+        out: dict[str, Any] = {"start_ns": ns(start_ns), "end_ns": ns(end_ns), "bins": bins,
                                "entities": {}}
         total_bytes = np.zeros(bins, np.int64)
         history = np.zeros(bins, np.int64)
@@ -580,4 +591,5 @@ def _sleep_runs(ledger: _Ledger, mech: NDArray[np.int16], mechanisms: tuple[str,
     return runs
 
 
-__all__ = ["MECHANISMS", "OFFLINE", "EntityIndex", "LedgerEntry", "MemoryIndex", "SleepRun"]
+__all__ = ["EPOCH_FROM_NS", "MECHANISMS", "OFFLINE", "EntityIndex", "LedgerEntry", "MemoryIndex",
+           "SleepRun", "ns"]

@@ -42,14 +42,72 @@ function h(tag, attrs, ...kids) {
   for (const k of kids) if (k !== null && k !== undefined) e.append(k);
   return e;
 }
-// Times on a recording's own clock (a simulator's episode starts at 0) are shown as seconds;
-// epoch times (a real robot's, ~1.7e18 ns) relative to the memory's first snapshot, since
-// a JavaScript number holds them only to 256 ns and "1765000000.000 s" says nothing.
-const EPOCH_NS = 1e15;
-function secs(ns) {
-  const start = state.summary ? Number(state.summary.start_ns) : 0;
-  if (start > EPOCH_NS) return "+" + ((Number(ns) - start) / 1e9).toFixed(3) + " s";
-  return (Number(ns) / 1e9).toFixed(3) + " s";
+// --- time ---------------------------------------------------------------------------------
+// Every time is integer nanoseconds, carried as the server's decimal text or as a BigInt and
+// sent back as it came: a Number (float64) holds epoch nanoseconds (≈ 1.7e18) only to 256 ns.
+// Only drawing uses Numbers, as offsets from the memory's first time (exact for 104 days),
+// and an offset turned back into a time (a click) is only ever a question, never an identity.
+const NS = 1000000000n;
+let ORIGIN = 0n;     // summary.start_ns
+let WALL = false;    // summary.clock === "wall": epoch times, shown as UTC dates and times
+function big(t) {
+  if (typeof t === "bigint") return t;
+  if (typeof t === "number") return BigInt(Math.round(t));
+  return BigInt(String(t));
+}
+const off = (t) => Number(big(t) - ORIGIN);                  // ns after the origin, to draw
+function timeAt(offset) {                                    // an offset as a time (text)
+  const t = ORIGIN + BigInt(Math.round(offset));
+  return (t < 0n ? 0n : t).toString();
+}
+function decimal(ns, digits) {                               // BigInt ns as seconds, rounded
+  const neg = ns < 0n;
+  let a = neg ? -ns : ns;
+  if (digits < 9) a += 5n * 10n ** BigInt(8 - digits);
+  const frac = (a % NS).toString().padStart(9, "0").slice(0, digits);
+  return (neg ? "-" : "") + (a / NS).toString() + (digits ? "." + frac : "");
+}
+function utc(t) { return new Date(Number(big(t) / NS) * 1000).toISOString(); }  // whole seconds
+// A time as the page shows it: the UTC time of day (ms) for wall-clock memories, else seconds.
+function secs(t) {
+  if (!WALL) return decimal(big(t), 3) + " s";
+  const ms = ((big(t) % NS) / 1000000n).toString().padStart(3, "0");
+  return utc(t).slice(11, 19) + "." + ms;
+}
+// ...to the nanosecond, with the date (wall clock) and the time since the memory's start.
+function fullTime(t) {
+  if (!WALL) return decimal(big(t), 9).replace(/0{1,6}$/, "") + " s";
+  const frac = (big(t) % NS).toString().padStart(9, "0");
+  return utc(t).slice(0, 10) + " " + utc(t).slice(11, 19) + "." + frac + " UTC (+" +
+    decimal(big(t) - ORIGIN, 3) + " s)";
+}
+function span(a, b) { return decimal(big(b) - big(a), 3) + " s"; }   // b − a, seconds
+// What the "as of" box accepts: seconds on the memory's clock (wall-clock memories: seconds
+// after its start), +seconds after its start, or an ISO 8601 date and time (UTC without an
+// offset), as an exact time (BigInt).
+function parseTime(text) {
+  const s = String(text).trim().replace(/\s*s$/, "");
+  const dec = (d) => {
+    const m = /^(\d+)(?:\.(\d*))?$/.exec(d);
+    if (!m) return null;
+    return BigInt(m[1]) * NS + BigInt((m[2] || "").slice(0, 9).padEnd(9, "0"));
+  };
+  const relative = s.startsWith("+");
+  const v = dec(relative ? s.slice(1) : s);
+  if (v !== null) return relative || WALL ? ORIGIN + v : v;
+  const m = /^(\d{4}-\d\d-\d\d)[T ](\d\d:\d\d(?::\d\d)?)(?:\.(\d+))?(Z|[+-]\d\d:?\d\d)?$/.exec(s);
+  if (m) {
+    const ms = Date.parse(m[1] + "T" + m[2] + (m[4] || "Z"));
+    if (Number.isFinite(ms) && ms >= 0) {
+      return BigInt(ms) * 1000000n + BigInt((m[3] || "").slice(0, 9).padEnd(9, "0"));
+    }
+  }
+  throw new Error(WALL ? "as of t: give seconds after the start (12.5) or a UTC time "
+    + "(2025-12-06T05:46:40.5Z)" : "as of t: give seconds, e.g. 12.5");
+}
+function asOfText(t) {
+  if (!WALL) return decimal(big(t), 3);
+  return utc(t).slice(0, 19) + "." + (big(t) % NS).toString().padStart(9, "0").slice(0, 3) + "Z";
 }
 function bytes(n) {
   const u = ["B", "KB", "MB", "GB"]; let i = 0;
@@ -79,16 +137,19 @@ function canvasGeom() {
   const hgt = TOP_H + n * ROW_H + AXIS_H;
   return { c, w, hgt, n };
 }
-function xOf(t) {
+// state.view: the window shown, as offsets (ns, Numbers) from ORIGIN
+function xAt(offset) {
   const { w } = canvasGeom();
   const [a, b] = state.view;
-  return ((Number(t) - a) / (b - a)) * w;
+  return ((offset - a) / (b - a)) * w;
 }
-function tOf(x) {
+const xOf = (t) => xAt(off(t));
+function offsetAt(x) {
   const { w } = canvasGeom();
   const [a, b] = state.view;
-  return Math.round(a + (x / w) * (b - a));
+  return a + (x / w) * (b - a);
 }
+const tOf = (x) => timeAt(offsetAt(x));   // the time under pixel x (text)
 
 function layoutRows() {
   const labels = el("labels");
@@ -144,7 +205,7 @@ function fetchBins() {
   const { w } = canvasGeom();
   const bins = Math.max(50, Math.min(4000, Math.floor(w / 2)));
   const [a, b] = state.view;
-  return api("timeline", { start: Math.max(0, Math.floor(a)), end: Math.ceil(b), bins })
+  return api("timeline", { start: timeAt(Math.floor(a)), end: timeAt(Math.ceil(b)), bins })
     .then((data) => { if (seq === state.fetchSeq) { state.bins = data; draw(); } })
     .catch(showError);
 }
@@ -167,8 +228,8 @@ function draw() {
   g.fillStyle = "#fff"; g.fillRect(0, 0, w, hgt);
   const data = state.bins;
   if (data && data.start_ns !== undefined) {
-    const a = data.start_ns, b = data.end_ns, n = data.bins;
-    const bx = (i) => xOf(a + ((b - a) * i) / n);
+    const a = off(data.start_ns), b = off(data.end_ns), n = data.bins;
+    const bx = (i) => xAt(a + ((b - a) * i) / n);
     // bytes held (all entities), scaled to the band
     const held = data.bytes_held, then = data.bytes_held_then || held;
     const budget = state.summary.budget && state.summary.budget.target_bytes;
@@ -252,14 +313,20 @@ function draw() {
   const [a, b] = state.view;
   const yAxis = hgt - AXIS_H;
   g.strokeStyle = "#9aa3ad"; g.beginPath(); g.moveTo(0, yAxis + 0.5); g.lineTo(w, yAxis + 0.5); g.stroke();
-  const span = (b - a) / 1e9;
-  const steps = [1e-3, 2e-3, 5e-3, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 30, 60, 120, 300, 600, 1800, 3600, 7200, 21600, 86400];
-  const step = steps.find((s) => span / s <= Math.max(2, w / 90)) || 86400;
+  const seconds = (b - a) / 1e9;
+  const steps = [1e-3, 2e-3, 5e-3, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 30, 60, 120, 300, 600, 1800, 3600, 7200, 21600, 43200, 86400, 172800, 604800];
+  const room = WALL ? 120 : 90;  // pixels a label needs
+  const step = steps.find((x) => seconds / x <= Math.max(2, w / room)) || 604800;
+  const stepNs = BigInt(Math.round(step * 1e9));
   g.fillStyle = "#4b5563"; g.font = "11px sans-serif";
-  for (let s = Math.ceil(a / 1e9 / step) * step; s <= b / 1e9; s += step) {
-    const x = xOf(s * 1e9);
+  // ticks at whole multiples of the step on the memory's clock (wall: UTC seconds, minutes...)
+  const lo = ORIGIN + BigInt(Math.ceil(a)), hi = ORIGIN + BigInt(Math.floor(b));
+  let t = lo < 0n ? (lo / stepNs) * stepNs : ((lo + stepNs - 1n) / stepNs) * stepNs;
+  for (; t <= hi; t += stepNs) {
+    if (WALL && t < 0n) continue;
+    const x = xOf(t);
     g.fillRect(x, yAxis, 1, 5);
-    g.fillText(step < 1 ? s.toFixed(3) + " s" : s.toFixed(0) + " s", x + 2, yAxis + 15);
+    g.fillText(axisLabel(t, step), x + 2, yAxis + 15);
   }
   // answer markers
   if (state.answer) {
@@ -291,13 +358,28 @@ function draw() {
     }
   }
   const [va, vb] = state.view;
-  el("window").textContent = `showing ${secs(va)} – ${secs(vb)}`;
+  const [ta, tb] = [timeAt(va), timeAt(vb)];
+  el("window").textContent = WALL ? `showing ${utc(ta).slice(0, 10)} ${secs(ta)} – ` +
+    `${utc(tb).slice(0, 10) === utc(ta).slice(0, 10) ? "" : utc(tb).slice(0, 10) + " "}${secs(tb)} UTC`
+    : `showing ${secs(ta)} – ${secs(tb)}`;
+}
+
+// A tick's label: UTC time of day (the date where a tick is a whole day) on a wall clock, seconds
+// on a recording's own clock.
+function axisLabel(t, step) {
+  if (!WALL) return step < 1 ? decimal(t, 3) + " s" : decimal(t, 0) + " s";
+  const iso = utc(t);
+  if (step >= 86400) return iso.slice(0, 10);
+  if (step >= 60) return iso.slice(11, 16);
+  if (step >= 1) return iso.slice(11, 19);
+  return iso.slice(14, 19) + "." + ((t % NS) / 1000000n).toString().padStart(3, "0");
 }
 
 // --- interaction --------------------------------------------------------------------------
 
+// a window (offsets) kept within the memory's span and at least 1 ms wide
 function clampView(a, b) {
-  const [lo, hi] = [state.summary.start_ns, state.summary.end_ns];
+  const [lo, hi] = [off(state.summary.start_ns), off(state.summary.end_ns)];
   const pad = (hi - lo) * 0.02;
   const minSpan = 1e6;  // 1 ms
   let span = Math.max(minSpan, Math.min(b - a, hi - lo + 2 * pad));
@@ -310,7 +392,7 @@ function setupTimeline() {
   c.addEventListener("wheel", (ev) => {
     ev.preventDefault();
     const rect = c.getBoundingClientRect();
-    const t = tOf(ev.clientX - rect.left);
+    const t = offsetAt(ev.clientX - rect.left);
     const k = Math.exp(ev.deltaY * 0.0015);
     const [a, b] = state.view;
     state.view = clampView(t - (t - a) * k, t + (b - t) * k);
@@ -346,7 +428,7 @@ function setupTimeline() {
       if (t !== null && t !== undefined) { ev.preventDefault(); setCursor(t); select(sel.entity, t, "kept"); }
     } else if (ev.key === "+" || ev.key === "-") {
       const [a, b] = state.view;
-      const t = state.cursor !== null ? state.cursor : (a + b) / 2;
+      const t = state.cursor !== null ? off(state.cursor) : (a + b) / 2;
       const k = ev.key === "+" ? 0.5 : 2;
       state.view = clampView(t - (t - a) * k, t + (b - t) * k);
       refetchSoon();
@@ -356,7 +438,14 @@ function setupTimeline() {
 }
 
 function resetZoom() {
-  state.view = clampView(state.summary.start_ns, state.summary.end_ns);
+  state.view = clampView(off(state.summary.start_ns), off(state.summary.end_ns));
+  refetchSoon();
+}
+
+// show halfSpanNs either side of time t (text or BigInt), the cursor at t
+function zoomTo(t, halfSpanNs) {
+  state.view = clampView(off(t) - halfSpanNs, off(t) + halfSpanNs);
+  setCursor(t);
   refetchSoon();
 }
 
@@ -373,8 +462,9 @@ function clickAt(ev) {
 }
 
 function setCursor(t) {
-  state.cursor = Math.max(0, Math.round(t));
-  el("asof").value = (state.cursor / 1e9).toFixed(3);
+  const at = big(t);
+  state.cursor = (at < 0n ? 0n : at).toString();
+  el("asof").value = asOfText(state.cursor);
   draw();
   loadStrip();
   drawMap();
@@ -391,10 +481,10 @@ function loadStrip() {
     if (seq !== stripSeq) return;
     const strip = el("strip");
     strip.innerHTML = "";
-    const current = data.frames.filter((f) => f.t <= state.cursor).pop();
+    const current = data.frames.filter((f) => big(f.t) <= big(state.cursor)).pop();
     for (const f of data.frames) {
       const fig = h("figure", {
-        class: current && f.t === current.t ? "current" : "", "data-t": String(f.t),
+        class: current && f.t === current.t ? "current" : "", "data-t": f.t,
         title: f.latent_only ? "recalled from its latent (the raw image was dropped)" : "kept frame",
         onclick: () => { select(entity, f.t, "kept"); },
       },
@@ -470,7 +560,7 @@ function showSnapshot(s) {
   const box = el("detail");
   box.innerHTML = "";
   box.append(h("h2", {}, "Snapshot ", h("span", { class: "state " + s.state }, s.state)),
-    h("div", { class: "id" }, s.id), h("div", { class: "muted" }, "t = " + secs(s.t)));
+    h("div", { class: "id" }, s.id), h("div", { class: "muted when" }, "t = " + fullTime(s.t)));
   if (s.forgotten) {
     const f = s.forgotten;
     const why = h("div", { class: "why", "data-mechanism": f.mechanism },
@@ -481,7 +571,7 @@ function showSnapshot(s) {
     if (f.stand_in !== null) {
       why.append(h("div", {}, "stands in for it: ",
         h("span", { class: "link stand-in", onclick: () => select(s.entity, f.stand_in, "kept") },
-          secs(f.stand_in)), ` (${((s.t - f.stand_in) / 1e9).toFixed(3)} s older; ${f.stand_in_note})`));
+          secs(f.stand_in)), ` (${span(f.stand_in, s.t)} older; ${f.stand_in_note})`));
       const ent = state.summary.entities.find((e) => e.id === s.entity);
       if (ent && ent.image_field) why.append(h("img", { class: "full stand-in-image", alt: "stand-in", src: imageUrl(s.entity, f.stand_in, { field: ent.image_field }) }));
     } else {
@@ -509,15 +599,9 @@ function showSnapshot(s) {
 
 // --- as of t, where did I last see --------------------------------------------------------
 
-function parseSeconds(text) {
-  const v = Number(String(text).trim().replace(/s$/, ""));
-  if (!Number.isFinite(v) || v < 0) throw new Error("as of t: give seconds, e.g. 12.5");
-  return Math.round(v * 1e9);
-}
-
 function asOf() {
   let t;
-  try { t = parseSeconds(el("asof").value); } catch (e) { showError(e); return; }
+  try { t = parseTime(el("asof").value); } catch (e) { showError(e); return; }
   setCursor(t);
   api("asof", { t }).then((data) => {
     const box = el("asof-result");
@@ -583,14 +667,15 @@ function drawMap() {
     g.font = "10px sans-serif"; g.fillText(p.name, px(p.x) + 4, py(p.y) - 3);
   }
   const times = (m.poses && m.poses.times) || [];
-  const [a, b] = [state.summary.start_ns, state.summary.end_ns];
+  const [a, b] = [off(state.summary.start_ns), off(state.summary.end_ns)];
   pts.forEach((p, i) => {
-    const f = (times[i] - a) / (b - a || 1);
+    const f = (off(times[i]) - a) / (b - a || 1);
     g.fillStyle = `hsl(${220 - 200 * f}, 70%, 45%)`;
     g.fillRect(px(p[0]) - 1, py(p[1]) - 1, 2, 2);
   });
   if (state.cursor !== null && times.length) {
-    let i = -1; for (let k = 0; k < times.length; k++) { if (times[k] <= state.cursor) i = k; else break; }
+    const cursor = big(state.cursor);
+    let i = -1; for (let k = 0; k < times.length; k++) { if (big(times[k]) <= cursor) i = k; else break; }
     if (i >= 0) {
       g.strokeStyle = COLOURS.cursor; g.lineWidth = 2;
       g.beginPath(); g.arc(px(pts[i][0]), py(pts[i][1]), 6, 0, 2 * Math.PI); g.stroke(); g.lineWidth = 1;
@@ -630,7 +715,9 @@ function showTotals() {
   const s = state.summary;
   const stored = s.entities.reduce((n, e) => n + e.stored, 0);
   const forgotten = s.entities.reduce((n, e) => n + e.forgotten, 0);
-  el("totals").textContent = `${s.entities.length} entities · ${stored} kept · ${forgotten} forgotten · ${bytes(s.file_bytes)} on disk · ${secs(s.start_ns)} – ${secs(s.end_ns)}`;
+  const when = WALL ? `${utc(s.start_ns).slice(0, 10)} ${secs(s.start_ns)} – ${secs(s.end_ns)} UTC (${span(s.start_ns, s.end_ns)})`
+    : `${secs(s.start_ns)} – ${secs(s.end_ns)}`;
+  el("totals").textContent = `${s.entities.length} entities · ${stored} kept · ${forgotten} forgotten · ${bytes(s.file_bytes)} on disk · ${when}`;
   el("totals").dataset.kept = String(stored);
   el("totals").dataset.forgotten = String(forgotten);
 }
@@ -638,6 +725,9 @@ function showTotals() {
 async function start() {
   const s = await api("summary");
   state.summary = s;
+  ORIGIN = big(s.start_ns);
+  WALL = s.clock === "wall";
+  el("asof").placeholder = WALL ? "+seconds or UTC" : "seconds";
   if (s.budget) ROW_H = 80;  // room for the budget line under each label
   el("title").textContent = s.title + (s.live ? " (live)" : "") + (s.policy ? " · policy " + s.policy : "");
   showTotals();
@@ -647,7 +737,7 @@ async function start() {
   state.visionEntity = vision ? vision.id : null;
   el("strip-entity").textContent = vision ? vision.id : "(no image entity)";
   layoutRows(); legend(); showSleeps();
-  state.view = clampView(s.start_ns, s.end_ns);
+  state.view = clampView(off(s.start_ns), off(s.end_ns));
   setupTimeline();
   el("zoom-reset").addEventListener("click", resetZoom);
   el("asof-go").addEventListener("click", asOf);
@@ -671,18 +761,20 @@ async function start() {
 function followLive() {
   api("summary").then((s) => {
     const old = state.summary;
-    const following = state.view[1] >= old.end_ns;
+    const following = state.view[1] >= off(old.end_ns);
     state.summary = s;
     layoutRows(); legend(); showTotals();
-    if (following && s.end_ns > old.end_ns) {
+    const grew = off(s.end_ns) - off(old.end_ns);
+    if (following && grew > 0) {
       // the whole memory stays the whole memory; a zoomed window slides with the newest
-      state.view = state.view[0] <= old.start_ns ? clampView(s.start_ns, s.end_ns)
-        : clampView(state.view[0] + (s.end_ns - old.end_ns), state.view[1] + (s.end_ns - old.end_ns));
+      state.view = state.view[0] <= off(old.start_ns) ? clampView(off(s.start_ns), off(s.end_ns))
+        : clampView(state.view[0] + grew, state.view[1] + grew);
     }
     refetchSoon();
   }).catch(showError);
 }
 
-window.viewer = { state, xOf, tOf, select, setCursor, rowTop: (i) => TOP_H + i * ROW_H,
-  get ROW_H() { return ROW_H; }, TOP_H };
+// for tests and the console: times in and out as text (or BigInt), never Numbers
+window.viewer = { state, xOf, tOf, select, setCursor, zoomTo, secs, fullTime, parseTime,
+  rowTop: (i) => TOP_H + i * ROW_H, get ROW_H() { return ROW_H; }, TOP_H };
 start().catch(showError);
