@@ -74,7 +74,17 @@ KEYS = {
     "floor": "per-entity minimum: bytes, or a share (0-1) of the rule's bytes",
     "fill": "with a share budget (\"1%\"): the online stage keeps this many times the share "
             "(default 1) and sleep evicts the least valuable down to the budget",
+    "coverage": "a trace of every stretch of the past: each span of length max(s0, coverage "
+                "× age) keeps at least one snapshot (0.1 means a tenth of its age; false: "
+                "off); s0 is the shortest span that fits half of the entity's budget",
 }
+
+#: The most of an entity's part of its budget the coverage trace may take (the rest goes to
+#: the value): the shortest span ``s0`` of :attr:`Budget.coverage` is chosen so that one
+#: snapshot per span fits in this share.
+COVERAGE_SHARE = 0.5
+#: The largest ``coverage`` ratio (a span ten times its age: one span holds the whole past).
+MAX_COVERAGE = 10.0
 
 
 def parse_size(value: Any, what: str) -> int:
@@ -200,6 +210,10 @@ class Budget:
         protect_recent_s: seconds of the newest data (per entity) never evicted.
         floor_bytes: per-entity minimum kept under eviction, in bytes ...
         floor_share: ... or as a share of ``bytes`` (at most one of the two is set).
+        coverage: the coverage trace's ratio ``r`` (``None``: off): sleep never evicts the
+            last snapshot of a span of an entity's past, spans taken from the entity's
+            newest snapshot back, each of length ``max(s0, r × age at its start)``
+            (:func:`coverage_edges`), so the far past is coarser and never empty.
         fill: with ``bytes_share``, the online stage keeps ``fill × bytes_share`` of the
             snapshots offered (adaptive similarity with ``d_min = "auto"``), so that a sleep
             has more to choose from than it may keep (``fill = 4``: keep 4 %, then evict by
@@ -215,6 +229,7 @@ class Budget:
     floor_bytes: int | None = None
     floor_share: float | None = None
     fill: float = 1.0
+    coverage: float | None = None
 
     def __post_init__(self) -> None:
         if self.bytes is not None and self.bytes < 1:
@@ -248,6 +263,11 @@ class Budget:
             raise ValueError(f"floor as a share must be in [0, 1], got {self.floor_share}")
         if isinstance(self.fill, bool) or not (math.isfinite(self.fill) and self.fill >= 1):
             raise ValueError(f"fill must be a number >= 1, got {self.fill!r}")
+        cov = self.coverage
+        if cov is not None and (isinstance(cov, bool) or not (math.isfinite(cov)
+                                                               and 0 < cov <= MAX_COVERAGE)):
+            raise ValueError(f"coverage must be a number in (0, {MAX_COVERAGE:g}] or false, "
+                             f"got {cov!r}")
         if self.fill != 1 and self.bytes_share is None:
             raise ValueError("fill needs a byte budget given as a share (bytes = \"1%\"): it "
                              "multiplies that share for the online stage")
@@ -319,6 +339,9 @@ class Budget:
                 kw["floor_bytes"] = parse_size(v, f"{where}: `floor`")
         if "fill" in doc:
             kw["fill"] = _number(doc["fill"], f"{where}: `fill`", "a number >= 1")
+        if "coverage" in doc and doc["coverage"] is not False:
+            kw["coverage"] = _number(doc["coverage"], f"{where}: `coverage`",
+                                     f"a number in (0, {MAX_COVERAGE:g}] or false")
         try:
             return cls(**kw)
         except ValueError as err:
@@ -345,6 +368,9 @@ class Budget:
             parts.append(f"no entity below {self.floor_share:.0%} of the budget")
         if self.protect_recent_s:
             parts.append(f"the newest {self.protect_recent_s:g} s never forgotten")
+        if self.coverage is not None:
+            parts.append(f"a trace of every stretch of the past kept (one snapshot per span "
+                         f"of {self.coverage:g} × its age, at least s0)")
         return "; ".join(parts) if parts else "no budget"
 
 
@@ -355,3 +381,46 @@ def format_size(n: float) -> str:
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
         n /= 1000
     return f"{n:.3g} TB"
+
+
+def coverage_edges(max_age_ns: int, ratio: float, cap: int) -> list[int] | None:
+    """The coverage spans of an entity's past, as ages (ns) of their edges.
+
+    Spans run back from age 0: ``e_0 = 0``, ``e_{k+1} = e_k + max(s0, ratio · e_k)``, until
+    they cover ``max_age_ns``; ``s0`` (the shortest span) is the least, to 1 ns, for which
+    there are at most ``cap`` spans. So the recent past has spans of ``s0`` for the first
+    ``s0 / ratio``, and older spans grow geometrically: about ``1/ratio + ln(ratio · A /
+    s0) / ln(1 + ratio)`` spans over an age ``A``.
+
+    Returns:
+        The edges ``[e_0, …, e_n]`` (``e_n > max_age_ns``), or ``None`` when ``cap < 2`` or
+        the past is a single instant (nothing to cover beyond the newest snapshot).
+    """
+    if cap < 2 or max_age_ns <= 0:
+        return None
+
+    def spans(s0: float) -> int:
+        e, n = 0.0, 0
+        while e <= max_age_ns:
+            e += max(s0, ratio * e)
+            n += 1
+            if n > cap:
+                break
+        return n
+
+    lo, hi = 1.0, float(max_age_ns) + 1.0  # spans(hi) == 1
+    if spans(lo) <= cap:
+        hi = lo
+    for _ in range(64):
+        if hi - lo <= max(1.0, lo * 1e-6):
+            break
+        mid = math.sqrt(lo * hi)
+        if spans(mid) <= cap:
+            hi = mid
+        else:
+            lo = mid
+    edges, e = [0], 0.0
+    while e <= max_age_ns:
+        e += max(hi, ratio * e)
+        edges.append(int(math.ceil(e)))
+    return edges

@@ -18,8 +18,10 @@ states that the camera's own budget was about to free.
   ``raw_bytes_estimate``).
 - Never evicted: a snapshot within ``protect_recent`` of its entity's newest (the newest
   always), one a ``[rule.sightings]`` protects (:mod:`robolethe.filters.sightings`), anything
-  that would take an entity below its ``floor``. Several budgets over one entity: the longest
-  protection and the highest floor hold.
+  that would take an entity below its ``floor``, and with ``coverage`` the last kept snapshot
+  of a span of the entity's past (:func:`robolethe.budget.coverage_edges`; ledger mechanism
+  ``coverage`` where the value alone would have evicted it). Several budgets over one
+  entity: the longest protection and the highest floor hold.
 - Order: lowest value (:mod:`robolethe.offline.value`) per byte saved first, the bytes in
   units of the entity's mean snapshot at the pass start, so entities compare by their own
   change; ties to the older. A heap with lazy deletion (an eviction revalues only its two
@@ -56,7 +58,7 @@ from typing import Any, Protocol
 import numpy as np
 from tqdm import tqdm
 
-from robolethe.budget import Budget, format_size
+from robolethe.budget import COVERAGE_SHARE, Budget, coverage_edges, format_size
 from robolethe.errors import RoboletheError
 from robolethe.filters.sightings import newest_sightings, poses_before
 from robolethe.ids import MemoryID, entity_id
@@ -72,6 +74,9 @@ from robolethe.store import LedgerRow, SQLiteWriter, bulk
 from robolethe.store.reader import SQLiteReader
 
 MECHANISM = "budget"
+#: The ledger's mechanism for a snapshot the coverage trace kept that the value alone would
+#: have evicted (kept = true, score = its value, threshold = the pass's cut-off).
+COVERAGE = "coverage"
 #: The name of the top-level budget in reports.
 WHOLE = "whole memory"
 #: At most this many rounds of evicting and re-estimating a share's raw bytes.
@@ -208,16 +213,19 @@ class BudgetOutcome:
 
 @dataclass
 class BudgetPass:
-    """What one eviction pass did."""
+    """What one eviction pass did (``covered``: per entity, snapshots the coverage trace kept
+    that the value alone would have evicted)."""
 
     budgets: list[BudgetOutcome] = field(default_factory=list)
     evicted: dict[MemoryID, int] = field(default_factory=dict)
     cutoff_value: float | None = None
     seconds: dict[str, float] = field(default_factory=dict)
+    covered: dict[MemoryID, int] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return {"cutoff_value": self.cutoff_value,
                 "evicted": sum(self.evicted.values()),
+                "covered": sum(self.covered.values()),
                 "seconds": self.seconds,
                 "budgets": [b.to_json() for b in self.budgets]}
 
@@ -367,6 +375,11 @@ class _Entity:
         self.spacing = 1.0  # Δ̄ of the gap weight, ns
         self.d_next: list[float | None] = []  # distance to the next kept snapshot
         self.chosen: list[list[tuple[Candidate, float]]] = []  # per step
+        #: The coverage trace: per snapshot its span (``None``: no coverage), snapshots
+        #: still kept per span, and those coverage kept that the value would have evicted.
+        self.span: list[int] | None = None
+        self.span_alive: list[int] = []
+        self.held: dict[int, float] = {}
 
     def load(self, values: EntityValues) -> None:
         self.values = values
@@ -488,6 +501,7 @@ class _BudgetEviction:
                 groups[k].protected_bytes += int(nbytes[protected].sum())
             candidate = ~protected & (nbytes > 0)
             ent.candidate = candidate.tolist()
+            self._cover(ent, times)
             if candidate.any():
                 ent.load(_values(store, eid, times))
             ent.chosen = [[] for _ in self.steps]
@@ -499,6 +513,29 @@ class _BudgetEviction:
             for i in range(len(ent.times)):
                 if ent.candidate[i]:
                     self._stage_in(ent, i)
+
+    def _cover(self, ent: _Entity, times: np.ndarray) -> None:
+        """The entity's coverage spans (:func:`robolethe.budget.coverage_edges`), from the
+        first budget over it with ``coverage`` (rule budgets before the whole memory's),
+        sized so that one snapshot per span takes at most
+        :data:`~robolethe.budget.COVERAGE_SHARE` of the entity's part of that budget's
+        target (its part: the target times its share of the budget's bytes now)."""
+        order = sorted(ent.groups, key=lambda k: self.groups[k].name == WHOLE)
+        for k in order:
+            g = self.groups[k]
+            ratio = g.budget.coverage
+            if ratio is None or g.target_bytes is None or g.bytes_before <= 0:
+                continue
+            part = g.target_bytes * ent.bytes / g.bytes_before
+            cap = int(COVERAGE_SHARE * part / ent.unit) if ent.unit > 0 else 0
+            edges = coverage_edges(int(times[-1] - times[0]), ratio, cap)
+            if edges is None:
+                return
+            ages = times[-1] - times
+            span = np.searchsorted(np.asarray(edges, np.int64), ages, side="right") - 1
+            ent.span = span.tolist()
+            ent.span_alive = np.bincount(span, minlength=len(edges)).tolist()
+            return
 
     def _is_over(self, k: int) -> bool:
         t = self.targets[k]
@@ -554,6 +591,9 @@ class _BudgetEviction:
             stage = ent.stage[i]
             step = self.steps[stage]
             value = ent.value(i)
+            if step.removes and ent.span is not None and ent.span_alive[ent.span[i]] <= 1:
+                ent.held[i] = value  # the last of its span: the coverage trace keeps it
+                continue
             ent.chosen[stage].append((ent.candidate_of(i, value), value))
             ent.bytes -= saving
             for gk in ent.groups:
@@ -567,6 +607,8 @@ class _BudgetEviction:
             self.cutoff = value if self.cutoff is None else max(self.cutoff, value)
             if step.removes:
                 _remove(ent, i)
+                if ent.span is not None:
+                    ent.span_alive[ent.span[i]] -= 1
                 for j in (ent.prev[i], ent.next[i]):
                     if j >= 0 and ent.candidate[j]:
                         ent.version[j] += 1
@@ -624,6 +666,12 @@ class _BudgetEviction:
                     total += n
             if total:
                 result.evicted[ent.eid] = total
+            held = [i for i in ent.held if ent.alive[i]]
+            if held:
+                self.store.write(ledger=[LedgerRow(ent.eid, ent.times[i], COVERAGE,
+                                                   ent.held[i], cutoff, True)
+                                         for i in sorted(held)])
+                result.covered[ent.eid] = len(held)
         result.cutoff_value = cutoff
         for k, g in enumerate(self.groups):
             g.bytes_after = self.bytes_now[k]

@@ -124,6 +124,9 @@ class SleepReport:
     budget_cutoff: float | None = None
     #: The budget step's seconds: loading values, planning, writing.
     budget_seconds: dict[str, float] = field(default_factory=dict)
+    #: Per entity, snapshots the budget's coverage trace kept that the value alone would
+    #: have evicted (ledger mechanism ``coverage``).
+    covered: dict[str, int] = field(default_factory=dict)
 
     @property
     def total_seconds(self) -> float:
@@ -139,6 +142,7 @@ class SleepReport:
                           "raw_dropped": e.raw_dropped, "tiers": e.tiers,
                           "tier_bytes_saved": e.tier_bytes_saved} for e in self.entities],
             "budget": {"cutoff_value": self.budget_cutoff, "seconds": self.budget_seconds,
+                       "covered": self.covered,
                        "budgets": [b.to_json() for b in self.budget]},
         }
 
@@ -243,6 +247,7 @@ def _sleep(store: SQLiteWriter, policy: Policy, encoder: Any, now_ns: int | None
                                      strict=False)
         report.budget, report.budget_cutoff = done.budgets, done.cutoff_value
         report.budget_seconds = done.seconds
+        report.covered = {str(e): n for e, n in done.covered.items()}
         for info in report.entities:
             n = done.evicted.get(info.id, 0)
             if n:
