@@ -99,7 +99,8 @@ TEXT = st.text(st.characters(exclude_characters="\x00", exclude_categories=["Cs"
 #: Commands whose successful run changes a file given as input, on purpose.
 CHANGES_INPUT = {("sleep",)}
 #: Exit status 1 is a documented result (not an error) of these.
-EXIT_1 = {("query",): "no snapshot matches", ("check",): "problems found"}
+EXIT_1 = {("query",): "no snapshot matches", ("check",): "problems found",
+          ("last-seen",): "no kept frame names it"}
 
 #: Parameters drawn only from values that fail validation, so that no long job starts: for
 #: each command, alternatives (one is chosen per run), each naming parameters that are then

@@ -1,4 +1,5 @@
-"""Core CLI commands: info, query, policy, ledger, sleep, check, recover, demo, tune.
+"""Core CLI commands: info, query, last-seen, policy, ledger, sleep, check, recover, demo,
+tune.
 
 Each command imports the parts of the library it drives, so that building ``robolethe
 --help`` needs none of them (nor NumPy).
@@ -403,6 +404,80 @@ def query_cmd(ltm: str, entity: str, before_: tuple[int, bool] | None,
             click.echo(f"    {name}: {describe_value(value)}{note}")
     if range_ is not None and total > len(found):
         click.echo(f"... {total - len(found)} more (raise --limit)", err=True)
+
+
+@click.command("last-seen")
+@click.argument("ltm", type=click.Path(dir_okay=False))
+@click.argument("name")
+@click.option("--at", "at_", type=WHEN, help="As of TIME (default: the LTM's newest snapshot).")
+@click.option("--camera", "cameras", multiple=True, metavar="ENTITY",
+              help="Search this camera entity (repeatable; default: every camera whose frames "
+                   "carry names).")
+@click.option("--field", default="labels", show_default=True,
+              help="The text field with the names (a [rule.sightings] table's field).")
+@click.option("--pose", metavar="ENTITY", help="The robot-state entity giving where the robot "
+              "was (default: the LTM's pose in the map, else its first Localization or "
+              "Odometry entity).")
+@click.option("--json", "as_json", is_flag=True, help="Print the answer as JSON.")
+def last_seen_cmd(ltm: str, name: str, at_: tuple[int, bool] | None, cameras: tuple[str, ...],
+                  field: str, pose: str | None, as_json: bool) -> None:
+    """Where did the robot last see NAME? The newest kept camera frame whose names (what
+    the robot's perception named in it, e.g. ingested from a detections topic through
+    [rule.sightings]) include NAME, at or before --at, and where the robot was then.
+
+    Exit status 1: no kept frame names NAME (the names the LTM's frames carry are listed).
+    TIME is as for query: integer ns, a number with a unit, +TIME after the LTM's first
+    snapshot, or an ISO 8601 UTC time.
+
+    \b
+    Example:
+      robolethe last-seen robot.ltm cup --at 2025-12-11T05:48:31Z
+    """
+    from robolethe.recall import last_seen, open_ltm, seen_names
+
+    try:
+        with open_ltm(ltm) as store:
+            at = _resolve(at_, _start_ns(store) if at_ is not None and at_[1] else 0)
+            ids = [_parse_id(c, "--camera").entity_id() for c in cameras] or None
+            pose_id = _parse_id(pose, "--pose").entity_id() if pose is not None else "auto"
+            for eid in [*(ids or ()), *([pose_id] if pose is not None else [])]:
+                if not store.has_entity(eid):
+                    raise RoboletheError(f"{ltm} holds no entity {eid}")
+            got = last_seen(store, name, at, cameras=ids, field=field, pose=pose_id)
+            known = seen_names(store, at, cameras=ids, field=field) if got is None else {}
+    except RoboletheError as err:
+        fail(err)
+    when = "" if at is None else f" at or before {_when(at)}"
+    if got is None:
+        names = ", ".join(list(known)[:20]) + (" ..." if len(known) > 20 else "")
+        click.echo(f"{name}: no kept frame{when} names it; "
+                   + (f"the frames name: {names}" if known else
+                      f"no frame{when} carries names in field {field!r}"), err=True)
+        sys.exit(1)
+    if as_json:
+        click.echo(json.dumps(got.to_json()))
+        return
+    click.echo(f"{name}: last seen in {got.frame.snapshot_id} ({_when(got.time_ns)})")
+    click.echo(f"    names: {', '.join(sorted(got.names))}")
+    if got.pose is None:
+        click.echo("    robot: unknown (no robot-state entity gives its pose)")
+        return
+    lag = (got.time_ns - got.pose.time_ns) / 1e9
+    at_pose = ("at an unknown place" if got.position is None else
+               "at (" + ", ".join(f"{v:.3f}" for v in got.position) + ") m")
+    click.echo(f"    robot: {at_pose}, {got.pose.snapshot_id} ("
+               + (f"{lag:.3f} s before the frame)" if lag >= 0 else
+                  f"{-lag:.3f} s after the frame: no older pose is kept)"))
+
+
+def _when(t: int) -> str:
+    """A snapshot time for people: UTC for epoch times (a real recording's), else seconds."""
+    if t < 10**17:  # before 1973: a recording's own clock (a simulated episode's, from 0)
+        return f"t = {t / 1e9:.3f} s"
+    from datetime import UTC, datetime
+
+    stamp = datetime.fromtimestamp(t // 1_000_000_000, UTC).strftime("%Y-%m-%d %H:%M:%S")
+    return f"{stamp}.{t % 1_000_000_000:09d} UTC"
 
 
 @click.group("policy")
@@ -869,5 +944,5 @@ def tune_cmd(recordings: tuple[str, ...], budget: str, output: str, name: str, n
                f"wrote {output}")
 
 
-COMMANDS = [info_cmd, query_cmd, policy_group, ledger_cmd, sleep_cmd, check_cmd, recover_cmd,
-            demo_cmd, tune_cmd]
+COMMANDS = [info_cmd, query_cmd, last_seen_cmd, policy_group, ledger_cmd, sleep_cmd, check_cmd,
+            recover_cmd, demo_cmd, tune_cmd]
