@@ -91,6 +91,9 @@ def assert_same_snapshots(a: Path, b: Path, entities: list[str]) -> None:
             assert set(x.fields) == set(y.fields)
             for name, value in x.fields.items():
                 other = y.fields[name]
+                if not isinstance(value, np.ndarray):  # a number, a string (`ros`): as it was
+                    assert other == value, (entity, name)
+                    continue
                 assert other.dtype == value.dtype and other.shape == value.shape
                 if value.dtype.kind == "f":
                     # [x, y, yaw] goes through a quaternion: equal to rounding
@@ -222,6 +225,7 @@ def make_sensor_bag(path: Path, n: int = 12) -> Path:
             ("odom", "/mobile_base/odom", T.ODOMETRY),
             ("tf", "/tf", T.TF_MESSAGE),
             ("int", "/battery_level", "std_msgs/msg/Int32"),
+            ("led", "/led", "std_msgs/msg/ColorRGBA"),
         ]}
         for i in range(n):
             t = T0 + i * 50_000_000
@@ -252,6 +256,8 @@ def make_sensor_bag(path: Path, n: int = 12) -> Path:
             w.write_msg(conns["tf"], t + 1, _tf(s, t + 1, "odom", "base_link",
                                                 (0.1 * i, 0.0, 0.2), 0.0))
             w.write_msg(conns["int"], t, s.types["std_msgs/msg/Int32"](data=100 - i))
+            w.write_msg(conns["led"], t, s.types["std_msgs/msg/ColorRGBA"](
+                r=0.1 * i, g=0.5, b=1.0, a=1.0))
     return path
 
 
@@ -269,7 +275,9 @@ def test_every_supported_type_ingests_from_ros1_and_ros2(tmp_path: Path, name: s
         "Vision/ImageRGB/xtion_rgb/image_raw", "Vision/ImageMono/xtion_ir/image",
         "Vision/ImageDepth/xtion_depth/image_raw", "Vision/ImageRGB/wrist/image",
         "RobotState/Proprioception/ros/joint_states", "RobotState/Localization/ros/amcl_pose",
-        "RobotState/Odometry/mobile_base/odom", "RobotState/Localization/tf/base_link_in_map"}
+        "RobotState/Odometry/mobile_base/odom", "RobotState/Localization/tf/base_link_in_map",
+        "RobotState/TF/map/odom", "RobotState/TF/odom/base_link",
+        "Signal/Int32/ros/battery_level"}
     rng = np.random.default_rng(3)
     rgb = rng.integers(0, 256, (16, 20, 3), dtype=np.uint8)
     np.testing.assert_array_equal(first["Vision/ImageRGB/xtion_rgb/image_raw"]["image"], rgb)
@@ -277,15 +285,16 @@ def test_every_supported_type_ingests_from_ros1_and_ros2(tmp_path: Path, name: s
     np.testing.assert_array_equal(first["Vision/ImageMono/xtion_ir/image"]["image"], rgb[:, :, 0])
     assert entities["Vision/ImageDepth/xtion_depth/image_raw"]["image"].dtype == "<u2"
     joints = snapshots(tmp_path / "s.ltm", "RobotState/Proprioception/ros/joint_states")
-    assert set(joints[0].fields) == {"positions", "velocities"}  # efforts were empty
+    assert set(joints[0].fields) == {"positions", "velocities", "ros"}  # efforts were empty
     np.testing.assert_allclose(joints[3]["positions"], [0.3, -0.6, 1.0])  # reordered a, b, c
     np.testing.assert_allclose(joints[3]["velocities"], [2.0, 1.0, 3.0])
     assert set(entities["RobotState/Odometry/mobile_base/odom"]) == {
-        "position", "orientation", "linear", "angular"}
+        "position", "orientation", "linear", "angular", "ros"}
     # map→odom (1, 0, 0) rotated 90°, then odom→base_link (1.1, 0, 0.2): (1, 1.1, 0.2)
     np.testing.assert_allclose(tf_last["position"], [1.0, 1.1, 0.2], atol=1e-12)
     np.testing.assert_allclose(C.yaw_of(*tf_last["orientation"]), np.pi / 2)
-    assert "unsupported type std_msgs/msg/Int32" in report.topics["/battery_level"].note
+    assert first["Signal/Int32/ros/battery_level"]["data"] == 100
+    assert "unsupported type std_msgs/msg/ColorRGBA" in report.topics["/led"].note
     assert all(st.skipped == {} for st in report.topics.values())
 
 
@@ -297,7 +306,8 @@ def test_ingested_bag_exports_to_its_topics_and_ingests_back_the_same(tmp_path: 
         "/xtion/rgb/image_raw": T.IMAGE, "/xtion/ir/image": T.IMAGE,
         "/xtion/depth/image_raw": T.IMAGE, "/wrist/image/compressed": T.COMPRESSED_IMAGE,
         "/joint_states": T.JOINT_STATE, "/amcl_pose": T.POSE_COV_STAMPED,
-        "/mobile_base/odom": T.ODOMETRY, "/tf": T.TF_MESSAGE}
+        "/mobile_base/odom": T.ODOMETRY, "/tf": T.TF_MESSAGE,
+        "/battery_level": "std_msgs/msg/Int32"}
     checked = {"/xtion/rgb/image_raw": 0, "/joint_states": 0}
     with BagReader(tmp_path / "a.mcap") as b:
         for conn, _, data in b.messages():
@@ -310,7 +320,7 @@ def test_ingested_bag_exports_to_its_topics_and_ingests_back_the_same(tmp_path: 
     ingest([tmp_path / "a.mcap"], tmp_path / "b.ltm")
     with open_ltm(tmp_path / "a.ltm") as store:
         entities = [str(e) for e in store.entities()]
-    assert len(entities) == 8
+    assert len(entities) == 11  # 8 topics, the frame pair and the tree's two edges
     assert_same_snapshots(tmp_path / "a.ltm", tmp_path / "b.ltm", entities)
 
 
@@ -318,11 +328,11 @@ def test_unknown_types_stored_raw_export_byte_identical(tmp_path: Path) -> None:
     bag = make_sensor_bag(tmp_path / "s.mcap", n=5)
     ingest([bag], tmp_path / "s.ltm", unknown="raw")
     with open_ltm(tmp_path / "s.ltm") as store:
-        assert store.count("Raw/Int32/ros/battery_level") == 5
+        assert store.count("Raw/ColorRGBA/ros/led") == 5
     export(tmp_path / "s.ltm", tmp_path / "back.mcap", entities=["Raw"])
     with BagReader(bag) as a, BagReader(tmp_path / "back.mcap") as b:
-        want = [(t, d) for c, t, d in a.messages() if c.topic == "/battery_level"]
-        got = [(t, d) for c, t, d in b.messages() if c.topic == "/battery_level"]
+        want = [(t, d) for c, t, d in a.messages() if c.topic == "/led"]
+        got = [(t, d) for c, t, d in b.messages() if c.topic == "/led"]
     assert got == want
 
 
@@ -430,9 +440,10 @@ def _damage(src: Path, dst: Path, how: str) -> Path:
     if how == "truncated":
         data = data[: len(data) * 2 // 3]
     else:
-        # 4 KB of garbage in the middle: more than one image, so record headers and lengths
-        # are hit (flipped pixels alone cannot be detected: ROS 1 bags have no checksums).
-        mid = len(data) // 2
+        # 4 KB of garbage a third in: more than one image, so record headers and lengths
+        # are hit (flipped pixels alone cannot be detected: ROS 1 bags have no checksums),
+        # and in a compressed MCAP the chunks (its second half is the index and summary).
+        mid = len(data) // 3
         data[mid:mid + 4096] = b"\xff" * 4096
     dst.write_bytes(bytes(data))
     return dst
@@ -498,7 +509,7 @@ child = "base_footprint"
     assert route is not None and route.layout == "planar" and route.time == "receive"
     assert str(route.entity) == "RobotState/Localization/cam/left"
     assert tmap.route("/debug/x", T.IMAGE) is None
-    assert tmap.route("/x", "std_msgs/Int32").raw  # ROS 1 spelling is normalised
+    assert tmap.route("/x", "std_msgs/ColorRGBA").raw  # ROS 1 spelling is normalised
     for bad, why in [("tme = 'auto'", "unknown keys"), ("time = 'later'", "must be one of"),
                      ("[[topic]]\nentity = 'A/B/C/d'", "missing `topic`"),
                      ("[[topic]]\ntopic = '/a'\nentity = 'A/B'", "entity"),

@@ -28,7 +28,8 @@ CASTLE = VISP / "mbt-depth" / "Castle-simu"
 T0 = 1_700_000_000_000_000_000
 MONO = "Vision/ImageMono/camera/image_raw"
 DEPTH = "Vision/ImageDepth/camera/depth"
-IMU = "sensor_msgs/msg/Imu"
+IMU = "sensor_msgs/msg/MagneticField"  # a type robolethe does not read (the topic: /imu/data)
+RAW_IMU = "Raw/MagneticField/imu/data"
 
 needs_visp = pytest.mark.skipif(
     not (CASTLE / "Images").is_dir(),
@@ -50,15 +51,12 @@ def castle_frames(n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
 
 
 def imu_msg(store: Any, t: int, i: int) -> Any:
-    """A sensor_msgs/Imu (a type robolethe does not understand: stored raw or skipped)."""
+    """A sensor_msgs/MagneticField of the IMU (a type robolethe does not understand: stored
+    raw or skipped)."""
     vec = store.types["geometry_msgs/msg/Vector3"]
-    quat = store.types["geometry_msgs/msg/Quaternion"]
     return store.types[IMU](
-        header=C.header(store, t, "imu_link"), orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0),
-        orientation_covariance=np.zeros(9), angular_velocity=vec(x=0.01 * i, y=0.0, z=-0.5),
-        angular_velocity_covariance=np.zeros(9),
-        linear_acceleration=vec(x=0.0, y=0.1 * i, z=9.81),
-        linear_acceleration_covariance=np.zeros(9))
+        header=C.header(store, t, "imu_link"), magnetic_field=vec(x=0.01 * i, y=0.1 * i, z=-0.5),
+        magnetic_field_covariance=np.zeros(9))
 
 
 def write_camera_bag(path: Path, grey: list[np.ndarray], depth: list[np.ndarray] | None = None,
@@ -143,8 +141,8 @@ def test_train_encoder_finds_the_entity_or_lists_the_candidates(castle_ltm: Path
     assert model.train_info["entity"] == MONO
     # A named entity that is not an image is refused with the image entities listed.
     text = refused(runner.invoke(cli, ["train-encoder", str(castle_ltm), "-o", str(out),
-                                       "--entity", "Raw/Imu/imu/data", "--overwrite", *TRAIN]))
-    assert "no image entity Raw/Imu/imu/data" in text and MONO in text
+                                       "--entity", RAW_IMU, "--overwrite", *TRAIN]))
+    assert "no image entity Raw/MagneticField/imu/data" in text and MONO in text
 
 
 @needs_visp
@@ -271,7 +269,7 @@ def test_unknown_types_ingest_and_filter_raw_from_every_bag_kind(tmp_path: Path,
     ok(runner.invoke(cli, ["ingest", str(bag), "-o", str(ltm), "--unknown", "raw",
                            "--no-progress"]))
     with open_ltm(ltm) as store:
-        assert store.count("Raw/Imu/imu/data") == 20
+        assert store.count(RAW_IMU) == 20
     # The raw CDR bytes export as the same messages (ROS 1 bytes were converted to CDR).
     export(ltm, tmp_path / "back.mcap", entities=["Raw"])
     with BagReader(bag) as a, BagReader(tmp_path / "back.mcap") as b:
@@ -282,8 +280,8 @@ def test_unknown_types_ingest_and_filter_raw_from_every_bag_kind(tmp_path: Path,
     for (_, x), (_, y) in zip(want, got, strict=True):
         assert x.header.stamp.nanosec == y.header.stamp.nanosec
         assert x.header.frame_id == y.header.frame_id == "imu_link"
-        assert (x.angular_velocity.x, x.linear_acceleration.y) == \
-            (y.angular_velocity.x, y.linear_acceleration.y)
+        assert (x.magnetic_field.x, x.magnetic_field.y) == \
+            (y.magnetic_field.x, y.magnetic_field.y)
     assert "seq" not in schema  # a ROS 2 schema, not ROS 1's Header
     # filter judges the unknown topic by time (frequency) and copies kept messages' bytes.
     policy = tmp_path / "f.toml"
@@ -416,7 +414,7 @@ def test_detector_check_and_preview_on_a_bag_recording(small_ltm: Path, tmp_path
     assert str(out) in result.output
     sheet = cv2.imread(str(out))
     assert sheet is not None and sheet.shape[1] == 6 * 16  # six columns of 16-pixel frames
-    text = refused(runner.invoke(cli, ["preview", str(small_ltm), "--entity", "Raw/Imu/imu/data"]))
+    text = refused(runner.invoke(cli, ["preview", str(small_ltm), "--entity", RAW_IMU]))
     assert "no image entity" in text and MONO in text
 
 
@@ -475,8 +473,8 @@ def test_append_of_the_same_bag_reports_every_dropped_duplicate(tmp_path: Path) 
     bag = write_camera_bag(tmp_path / "b.bag", [np.full((8, 8), i, np.uint8) for i in range(4)])
     ingest([bag], tmp_path / "a.ltm", unknown="raw")
     report = ingest([bag], tmp_path / "a.ltm", unknown="raw", append=True)
-    assert report.out_of_order == {MONO: 4, "Raw/Imu/imu/data": 20}
-    assert report.stored == {MONO: 4, "Raw/Imu/imu/data": 20}
+    assert report.out_of_order == {MONO: 4, RAW_IMU: 20}
+    assert report.stored == {MONO: 4, RAW_IMU: 20}
     assert "dropped 4 snapshots not newer" in report.summary()
 
 
@@ -516,7 +514,7 @@ def test_dry_run_prints_a_map_that_ingests_the_same(tmp_path: Path) -> None:
 
     tmap = TopicMap.from_toml(text)
     assert {r.topic: str(r.entity) for r in tmap.topics} == {
-        "/camera/image_raw": MONO, "/camera/depth": DEPTH, "/imu/data": "Raw/Imu/imu/data"}
+        "/camera/image_raw": MONO, "/camera/depth": DEPTH, "/imu/data": RAW_IMU}
     edited = tmp_path / "map.toml"
     edited.write_text(text.replace(f'entity = "{DEPTH}"',
                                    'entity = "Vision/ImageDepth/castle/depth"'))
@@ -524,7 +522,7 @@ def test_dry_run_prints_a_map_that_ingests_the_same(tmp_path: Path) -> None:
                            str(edited), "--unknown", "raw", "--no-progress"]))
     with open_ltm(tmp_path / "m.ltm") as store:
         assert sorted(map(str, store.entities())) == [
-            "Raw/Imu/imu/data", "Vision/ImageDepth/castle/depth", MONO]
+            RAW_IMU, "Vision/ImageDepth/castle/depth", MONO]
 
 
 def test_quiet_experiment_demo_policy_and_serve_help(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -202,9 +202,10 @@ def test_a_recording_without_snapshots_is_refused(tmp_path: Path) -> None:
     with pytest.raises(BagError, match="no snapshot to replay"):
         replay(tmp_path / "empty.ltm", tmp_path / "out.ltm", "table1-6")
     with BagWriter(tmp_path / "battery.mcap") as w:
-        conn = w.add_topic("/battery_level", "std_msgs/msg/Int32")
+        conn = w.add_topic("/battery_level", "std_msgs/msg/ColorRGBA")  # a type not read
         for i in range(3):
-            w.write_msg(conn, T0 + i, w.typestore.types["std_msgs/msg/Int32"](data=90 - i))
+            w.write_msg(conn, T0 + i, w.typestore.types["std_msgs/msg/ColorRGBA"](
+                r=0.1 * i, g=0.0, b=0.0, a=1.0))
     with pytest.raises(BagError, match="/battery_level: unsupported type"):
         replay(tmp_path / "battery.mcap", tmp_path / "out.ltm", "table1-6")
     assert not (tmp_path / "out.ltm").exists()

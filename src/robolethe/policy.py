@@ -95,6 +95,7 @@ from robolethe.errors import InvalidIDError, PolicyError
 from robolethe.filters import FilterChain, FrequencyFilter, SimilarityFilter
 from robolethe.filters.adaptive import AdaptiveSimilarityFilter
 from robolethe.filters.base import OnlineFilter
+from robolethe.filters.scan import ScanSimilarityFilter
 from robolethe.filters.sightings import Sightings
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.offline.decay import DecayFilter
@@ -109,6 +110,7 @@ __all__ = ["OfflineSteps", "Policy", "PolicyWarning", "Rule"]
 _ONLINE: dict[str, Callable[..., OnlineFilter]] = {
     "frequency": FrequencyFilter,
     "similarity": SimilarityFilter,
+    "scan": ScanSimilarityFilter,  # laser scans, invalid beams handled (filters/scan.py)
 }
 #: Offline steps by policy key, in the order ``sleep`` runs them (see :class:`OfflineSteps`).
 _OFFLINE_STEPS = ("decay", "encoding", "latent", "tiers")
@@ -461,6 +463,9 @@ class Policy:
                     parts.append(f"similarity {f.distance} d_min={f.d_min:g} n={f.n} on {fields}")
                 elif isinstance(f, AdaptiveSimilarityFilter):
                     parts.append(_describe_auto(f))
+                elif isinstance(f, ScanSimilarityFilter):
+                    parts.append(f"scan {f.distance} d_min={f.d_min:g} n={f.n} on {f.field} "
+                                 "(invalid beams as range_max)")
             parts += r.offline.describe()
             if r.sightings is not None:
                 parts.append(r.sightings.describe())

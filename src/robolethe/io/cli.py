@@ -62,8 +62,14 @@ def _routes(bag_path: str, topic_map: str | None, unknown: str | None) -> str:
                  "and use with --map (docs/guide/real_bags.md: Topic maps)"]
         for topic, st in sorted(stream.stats.items()):
             entity = entities.get(topic)
-            target = st.note and f"not ingested: {st.note}" or (
-                str(entity) if entity else "an image entity (its first message did not decode)")
+            if st.note:
+                target = f"not ingested: {st.note}"
+            elif entity is not None:
+                target = str(entity)
+            elif st.entity:  # TF: the tree's edges and the map's frame pairs
+                target = st.entity
+            else:
+                target = "an image entity (its first message did not decode)"
             lines.append(f"#   {topic} [{st.msgtype}] → {target}")
         full = tmap.explicit([(t, types[t], entities.get(t)) for t in sorted(types)])
         return "\n".join(lines) + "\n\n" + full.to_toml()

@@ -32,14 +32,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-from robolethe.geometry import quaternion_of_yaw
+from robolethe.geometry import IDENTITY, Transform, compose, invert, quaternion_of_yaw
 from robolethe.ids import MemoryID
+from robolethe.io import sensors
 from robolethe.io import types as T
-from robolethe.io.topicmap import FramePair, Route, default_entity
+from robolethe.io.sensors import Skip
+from robolethe.io.topicmap import FramePair, Route, default_entity, tf_entity
 
-
-class Skip(Exception):
-    """This message cannot become a snapshot of its entity; the reason says why."""
+__all__ = ["FrameTracker", "Skip", "TfEdges", "TopicDecoder"]
 
 
 def stamp_ns(msg: Any) -> int:
@@ -208,6 +208,8 @@ class TopicDecoder:
     _names: list[str] | None = field(default=None, init=False, repr=False)
     _index: np.ndarray | None = field(default=None, init=False, repr=False)
     _joint_fields: tuple[str, ...] = field(default=(), init=False, repr=False)
+    # CameraInfo: the fields of the last calibration kept (kept on change).
+    _last: dict[str, Any] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.entity = self.route.entity
@@ -217,8 +219,8 @@ class TopicDecoder:
 
     def time(self, msg: Any, receive_ns: int) -> int:
         """The snapshot time of a message, by the route's ``time`` setting (ns)."""
-        if self.route.raw:
-            return receive_ns
+        if self.route.raw or getattr(msg, "header", None) is None:
+            return receive_ns  # no header (std_msgs scalars): the log time
         return choose_time(self.route.time, stamp_ns(msg), receive_ns, self.max_skew_ns)
 
     def fields(self, msg: Any) -> dict[str, Any]:
@@ -242,6 +244,19 @@ class TopicDecoder:
             return {"image": image}
         if msgtype == T.JOINT_STATE:
             return self._joints(msg)
+        decode = sensors.DECODERS.get(msgtype)
+        if decode is not None:
+            frame = getattr(getattr(msg, "header", None), "frame_id", None)
+            if frame is not None:
+                self.meta.setdefault("frame_id", str(frame))
+            decoded = decode(msg, self.meta)
+            if msgtype == T.CAMERA_INFO:
+                # kept on change: one snapshot per distinct calibration
+                if self._last is not None and sensors.same_calibration(self._last, decoded):
+                    raise Skip("same calibration as the last kept one (CameraInfo is kept on "
+                               "change)")
+                self._last = decoded
+            return decoded
         if msgtype in (T.POSE_STAMPED, T.POSE_COV_STAMPED, T.ODOMETRY):
             pose = msg.pose if msgtype == T.POSE_STAMPED else msg.pose.pose
             p, q = pose.position, pose.orientation
@@ -320,11 +335,61 @@ class TopicDecoder:
         self._joint_fields = present
 
 
+def transform_of(tr: Any) -> Transform:
+    """A geometry_msgs/TransformStamped's transform as ``(translation, rotation xyzw)``."""
+    t, r = tr.transform.translation, tr.transform.rotation
+    return ((float(t.x), float(t.y), float(t.z)),
+            (float(r.x), float(r.y), float(r.z), float(r.w)))
+
+
+def is_static_topic(topic: str) -> bool:
+    """Whether a TF topic carries static transforms (``/tf_static``, ``/ns/tf_static``)."""
+    return topic.rstrip("/").endswith("tf_static")
+
+
+class TfEdges:
+    """The TF tree as entities: every transform of a TFMessage becomes a snapshot of its
+    parent → child pair (``RobotState/TF/<parent>/<child>``, or ``RobotState/TFStatic/…`` on
+    ``/tf_static``, where a transform is kept once and again only when it changes).
+
+    Attributes:
+        meta: per entity, what export needs (exact frame names, topic, static or not).
+    """
+
+    def __init__(self) -> None:
+        self.meta: dict[MemoryID, dict[str, Any]] = {}
+        self._static: dict[MemoryID, Transform] = {}
+
+    def update(self, msg: Any, topic: str) -> list[tuple[MemoryID, Any, dict[str, Any]]]:
+        """``(entity, transform message, fields)`` of each transform to keep of one TFMessage.
+
+        A static transform equal to the one kept before makes nothing.
+        """
+        static = is_static_topic(topic)
+        out = []
+        for tr in msg.transforms:
+            parent = str(tr.header.frame_id)
+            child = str(tr.child_frame_id)
+            eid = tf_entity(parent, child, static)
+            value = transform_of(tr)
+            if static:
+                if self._static.get(eid) == value:
+                    continue
+                self._static[eid] = value
+            if eid not in self.meta:
+                self.meta[eid] = {"topic": topic, "msgtype": T.TF_MESSAGE, "tree": True,
+                                  "parent": parent, "child": child, "static": static}
+            out.append((eid, tr, {"translation": np.array(value[0], np.float64),
+                                  "rotation": np.array(value[1], np.float64)}))
+        return out
+
+
 class FrameTracker:
     """Composes TF transforms into the poses of named frame pairs.
 
     Each edge of the TF tree keeps its newest transform; a frame pair's pose is recomposed
-    whenever a message updates an edge on the path between its two frames.
+    whenever a message updates an edge on the path between its two frames. The quaternion
+    products are transforms3d's (:mod:`robolethe.geometry`).
 
     Args:
         pairs: the frame pairs of the map.
@@ -335,9 +400,8 @@ class FrameTracker:
         self.pairs = list(pairs)
         self.layouts = {p.entity: p.layout or layout for p in self.pairs}
         self.topics = {t for p in self.pairs for t in p.topics}
-        # child frame -> (parent frame, translation, rotation xyzw)
-        self._edges: dict[str, tuple[str, tuple[float, float, float],
-                                     tuple[float, float, float, float]]] = {}
+        # child frame -> (parent frame, parent → child transform)
+        self._edges: dict[str, tuple[str, Transform]] = {}
 
     def update(self, msg: Any, topic: str) -> list[tuple[FramePair, int, dict[str, Any]]]:
         """Feed one TFMessage; return ``(pair, header stamp ns, fields)`` for updated pairs."""
@@ -345,9 +409,7 @@ class FrameTracker:
         for tr in msg.transforms:
             child = str(tr.child_frame_id).strip("/")
             parent = str(tr.header.frame_id).strip("/")
-            t, r = tr.transform.translation, tr.transform.rotation
-            self._edges[child] = (parent, (float(t.x), float(t.y), float(t.z)),
-                                  (float(r.x), float(r.y), float(r.z), float(r.w)))
+            self._edges[child] = (parent, transform_of(tr))
             changed[child] = max(changed.get(child, 0), stamp_ns(tr))
         out = []
         for pair in self.pairs:
@@ -359,68 +421,32 @@ class FrameTracker:
             on_path = [c for c in up_child[0] + up_parent[0] if c in changed]
             if not on_path or up_child[1] != up_parent[1]:
                 continue
-            pos, quat = _compose_inverse(up_parent[2], up_child[2])
+            pos, quat = compose(invert(up_parent[2]), up_child[2])
             stamp = max(changed[c] for c in on_path)
             out.append((pair, stamp, pose_fields(pos, quat, self.layouts[pair.entity])))
         return out
 
-    def _chain(self, frame: str) -> tuple[list[str], str, tuple[Any, Any]] | None:
-        """Frames walked up from ``frame``, the root reached, and root→frame transform."""
+    def _chain(self, frame: str) -> tuple[list[str], str, Transform] | None:
+        """Frames walked up from ``frame``, the root reached, and root → frame transform."""
         walked: list[str] = []
-        pos, quat = (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)
+        acc = IDENTITY
         current = frame
         while current in self._edges:
             if len(walked) > 256 or current in walked:
                 return None  # a cycle: not a tree
             walked.append(current)
-            parent, t, r = self._edges[current]
-            # parent→current followed by current→frame
-            pos, quat = _compose((t, r), (pos, quat))
+            parent, edge = self._edges[current]
+            acc = compose(edge, acc)  # parent → current, then current → frame
             current = parent
-        return walked, current, (pos, quat)
-
-
-def _qmul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
-
-
-def _rotate(q: tuple[float, ...], v: tuple[float, ...]) -> tuple[float, float, float]:
-    x, y, z, _ = _qmul(_qmul(q, (v[0], v[1], v[2], 0.0)), (-q[0], -q[1], -q[2], q[3]))
-    return x, y, z
-
-
-def _compose(a: tuple[Any, Any], b: tuple[Any, Any]) -> tuple[Any, Any]:
-    """Transform ``a`` followed by ``b`` (both (translation, quaternion))."""
-    (ta, qa), (tb, qb) = a, b
-    rt = _rotate(qa, tb)
-    return (ta[0] + rt[0], ta[1] + rt[1], ta[2] + rt[2]), _qmul(qa, qb)
-
-
-def _compose_inverse(a: tuple[Any, Any], b: tuple[Any, Any]) -> tuple[Any, Any]:
-    """``inverse(a)`` followed by ``b``: the pose of b's frame in a's frame."""
-    ta, qa = a
-    qi = (-qa[0], -qa[1], -qa[2], qa[3])
-    ti = _rotate(qi, (-ta[0], -ta[1], -ta[2]))
-    return _compose((ti, qi), b)
+        return walked, current, acc
 
 
 # --- building messages (export) -------------------------------------------------------------
 
 
-def header(store: Any, time_ns: int, frame_id: str) -> Any:
+def header(store: Any, time_ns: int, frame_id: str, seq: int = 0) -> Any:
     """A std_msgs/Header for ``store`` (ROS 1 headers also carry ``seq``)."""
-    types = store.types
-    stamp = types["builtin_interfaces/msg/Time"](sec=time_ns // 1_000_000_000,
-                                                 nanosec=time_ns % 1_000_000_000)
-    fields = types["std_msgs/msg/Header"].__dataclass_fields__
-    if "seq" in fields:
-        return types["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=frame_id)
-    return types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
+    return sensors.header(store, time_ns, frame_id, seq)
 
 
 def image_msg(store: Any, time_ns: int, frame_id: str, image: np.ndarray,

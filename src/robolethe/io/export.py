@@ -28,6 +28,17 @@ CompressedImage topic is written back with the bytes it was ingested as. The bag
 the topic map that ingests it back into the same entities and fields, as a std_msgs/String
 on ``/robolethe/map``.
 
+The other stream types (LaserScan, PointCloud2, CameraInfo, Imu, NavSatFix, vision_msgs
+detections, DiagnosticArray, std_msgs scalars: docs/guide/streams.md) go back to their topic
+and type from their fields. Each message gets its header stamp, frame, sequence number and log
+time as recorded (the snapshot's ``ros`` field; without one, the snapshot time and the
+topic's frame, and sequence numbers 1, 2, … per topic). The TF tree ingest kept
+(``RobotState/TF/…``, ``RobotState/TFStatic/…``) is written as ``tf2_msgs/TFMessage`` on
+``/tf`` and ``/tf_static`` (latched), each message with the transforms it held; a frame pair
+composed from that tree is then not written to ``/tf`` again. A CameraInfo topic is written
+beside its camera's images (same provider or same frame): one message per exported image,
+with the image's stamp and log time, of the calibration in force then.
+
 An episode folder (``raw.ltm`` + ``episode.json``, as the simulator writes them) exports
 the same way; this is how an episode is opened in Foxglove or ``ros2 bag``.
 """
@@ -35,12 +46,13 @@ the same way; this is how an episode is opened in Foxglove or ``ros2 bag``.
 from __future__ import annotations
 
 import base64
+import bisect
 import heapq
 import json
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, cast
 
@@ -53,10 +65,12 @@ from robolethe.episode import EPISODE_JSON, RAW_LTM
 from robolethe.errors import RoboletheError
 from robolethe.ids import MemoryID
 from robolethe.io import convert as C
+from robolethe.io import sensors
 from robolethe.io import types as T
 from robolethe.io.atomic import refuse_overlap
 from robolethe.io.errors import BagError
 from robolethe.io.meta import read_topic_meta
+from robolethe.io.stream import ROS_FIELD, ros_info
 from robolethe.io.topicmap import EMBEDDED_MAP_TOPIC, FramePair, TopicMap, TopicRule
 from robolethe.io.writer import BagWriter
 from robolethe.recall import open_ltm
@@ -117,6 +131,13 @@ class _Plan:
     extra: list[tuple[str, str, Callable[[Any, Snapshot], Any]]] = field(default_factory=list)
     #: An image topic's TF frame (its stored JPEG/PNG/WebP bytes are written unchanged).
     frame: str | None = None
+    #: The topic's recorded frame (the header's ``frame_id`` unless ``ros`` says otherwise).
+    head_frame: str = ""
+    #: ``"tree"``: a TF tree edge (grouped into TFMessages); ``"info"``: a CameraInfo topic.
+    kind: str = ""
+    meta: dict[str, Any] = field(default_factory=dict)
+    #: For an image plan: the CameraInfo plans written beside each of its messages.
+    infos: list[_Plan] = field(default_factory=list)
 
 
 def resolve_source(source: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]]:
@@ -224,18 +245,25 @@ def write_into(writer: Any, source: str | os.PathLike[str], report: ExportReport
             if store.count(eid) == 0:
                 report.skipped[str(eid)] = "no stored snapshot"
                 continue
+            schema = store.schema(eid)
             try:
-                plan = _plan(eid, store.schema(eid), topic_meta.get(str(eid)), names, tf,
+                plan = _plan(eid, schema, topic_meta.get(str(eid)), names, tf,
                              used_topics, camera_frame)
             except _NoPlan as why:
                 report.skipped[str(eid)] = str(why)
                 continue
+            if ROS_FIELD not in schema:  # ingested back without one, as it is here
+                plan.meta = {**plan.meta, "ros": False}
+                if isinstance(plan.rule, TopicRule):
+                    plan.rule = replace(plan.rule, ros=False)
             plans.append(plan)
+        plans = _pair_up(plans, report)
         if not plans:
             raise BagError(f"{source}: nothing to export"
                            + (f" ({'; '.join(f'{k}: {v}' for k, v in report.skipped.items())})"
                               if report.skipped else ""))
-        total = sum(store.count(p.entity) for p in plans)
+        written = [p for p in plans if p.kind != "beside"]
+        total = sum(store.count(p.entity) for p in written)
         first = min(store.info(p.entity).first_ns or 0 for p in plans)
         _write(writer, store, plans, first, total, report, progress)
 
@@ -271,6 +299,24 @@ def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | No
         raw_type = cast(str, msgtype)
         return _Plan(eid, topic, raw_type, lambda s, snap: None,
                      TopicRule(topic, eid, raw_type), raw=meta)
+    if msgtype == T.TF_MESSAGE and meta.get("tree"):
+        topic = meta.get("topic") or ("/tf_static" if meta.get("static") else "/tf")
+        used.add(topic)
+        return _Plan(eid, topic, T.TF_MESSAGE, lambda s, snap: None, None, kind="tree",
+                     meta=meta, head_frame=str(meta["parent"]))
+    if msgtype in sensors.DECODERS:
+        topic = meta.get("topic")
+        if topic in used:
+            topic = None
+        topic = topic or _topic_of(eid, used)
+        used.add(topic)
+        sensor_type: str = msgtype
+        return _Plan(eid, topic, sensor_type,
+                     lambda s, snap: sensors.build(s, sensor_type, C.header(s, snap.time_ns, ""),
+                                                   _data(snap), meta),
+                     TopicRule(topic, eid, sensor_type, ros=ROS_FIELD in schema),
+                     kind="info" if msgtype == T.CAMERA_INFO else "", meta=meta,
+                     head_frame=str(meta.get("frame_id", "")))
     if msgtype == T.TF_MESSAGE:
         parent, child = meta["parent"], meta["child"]
         used.add("/tf")  # no second TF source from a planar pose
@@ -357,14 +403,56 @@ def _compressed_msg(store: Any, time_ns: int, frame: str, image: np.ndarray) -> 
                                            format="png", data=png.reshape(-1))
 
 
+def _pair_up(plans: list[_Plan], report: ExportReport) -> list[_Plan]:
+    """Tie CameraInfo topics to their images and frame pairs to the TF tree.
+
+    A CameraInfo plan goes beside every image plan of the same camera (same provider
+    segment, or same frame); a frame pair composed from a TF tree that is exported too is
+    not written (the tree is), though its rule stays in the embedded map.
+    """
+    images = [p for p in plans if p.msgtype in (T.IMAGE, T.COMPRESSED_IMAGE)]
+    for info in (p for p in plans if p.kind == "info"):
+        cams = [p for p in images if p.entity.provider_segment == info.entity.provider_segment]
+        cams = cams or [p for p in images if info.head_frame and p.frame == info.head_frame]
+        for cam in cams:
+            cam.infos.append(info)
+        if cams:
+            info.kind = "beside"
+    if any(p.kind == "tree" for p in plans):
+        for p in plans:
+            if isinstance(p.rule, FramePair) and p.kind == "":
+                p.kind = "composed"
+                p.rule = replace(p.rule, topics=("/tf", "/tf_static"))
+                report.skipped[str(p.entity)] = ("composed from the TF tree, which is written "
+                                                 "whole on /tf and /tf_static")
+    return plans
+
+
 def _snapshots(store: SQLiteReader, plan: _Plan) -> Iterator[tuple[int, int, _Plan, Snapshot]]:
+    """An entity's snapshots by log time (as recorded, else the snapshot time)."""
     for i, snap in enumerate(store.iter_forward(plan.entity, with_data=True, page=32)):
-        yield snap.time_ns, i, plan, snap
+        log = ros_info(_data(snap)).get("log", snap.time_ns)
+        yield int(log), i, plan, snap
+
+
+class _Calibrations:
+    """A CameraInfo entity's kept calibrations; the one in force at a time."""
+
+    def __init__(self, store: SQLiteReader, plan: _Plan) -> None:
+        self.plan = plan
+        self.snaps = list(store.iter_forward(plan.entity, with_data=True, page=32))
+        self.times = [s.time_ns for s in self.snaps]
+
+    def at(self, time_ns: int) -> Snapshot:
+        i = bisect.bisect_right(self.times, time_ns) - 1
+        return self.snaps[max(i, 0)]
 
 
 def _write(writer: Any, store: SQLiteReader, plans: list[_Plan], first_ns: int,
            total: int, report: ExportReport, progress: bool) -> None:
     conns: dict[tuple[str, str], Connection] = {}
+    counts: dict[tuple[str, str], int] = {}
+    sequenced = isinstance(writer, BagWriter)
 
     def conn_for(topic: str, msgtype: str, raw: dict[str, Any] | None = None) -> Connection:
         key = (topic, msgtype)
@@ -372,46 +460,128 @@ def _write(writer: Any, store: SQLiteReader, plans: list[_Plan], first_ns: int,
             if raw is not None:
                 conns[key] = writer.add_defined(topic, msgtype, raw["msgdef"], raw["rihs01"])
             else:
-                conns[key] = writer.add_topic(topic, msgtype)
+                latched = msgtype == T.TF_MESSAGE and C.is_static_topic(topic)
+                conns[key] = writer.add_topic(topic, msgtype, latching=latched)
         return conns[key]
 
+    def emit(topic: str, msgtype: str, log_ns: int, message: Any, seq: int | None) -> None:
+        """Write one message; ``seq`` as recorded (None: 1, 2, … per topic)."""
+        key = (topic, msgtype)
+        counts[key] = counts.get(key, 0) + 1
+        number = counts[key] if seq is None else seq
+        head = getattr(message, "header", None)
+        if head is not None and hasattr(head, "seq"):
+            head.seq = number & 0xFFFFFFFF
+        conn = conn_for(topic, msgtype)
+        if sequenced:
+            writer.write_msg(conn, log_ns, message, sequence=number)
+        else:
+            writer.write_msg(conn, log_ns, message)
+
+    def restamp(message: Any, plan: _Plan, snap: Snapshot, info: dict[str, Any]) -> None:
+        """The recorded header stamp and frame on a built message."""
+        head = getattr(message, "header", None)
+        if head is None:
+            return
+        frame = info.get("frame", plan.head_frame or str(head.frame_id))
+        message.header = C.header(writer.typestore, int(info.get("stamp", snap.time_ns)),
+                                  str(frame))
+
+    calibrations = {id(p): _Calibrations(store, p) for p in plans if p.kind == "beside"}
     tmap = TopicMap(topics=tuple(r for p in plans if isinstance(p.rule, TopicRule)
-                                 for r in _with_reconstructed(p.rule)),
+                                 for r in _with_reconstructed(p.rule)) + _tree_rules(plans),
                     frames=tuple(p.rule for p in plans if isinstance(p.rule, FramePair)),
                     defaults=False, time="header", origin="embedded")
     map_conn = writer.add_topic(EMBEDDED_MAP_TOPIC, T.STRING, latching=True)
     writer.write_msg(map_conn, first_ns, C.string_msg(writer.typestore, tmap.to_toml()))
-    streams = [_snapshots(store, p) for p in plans]
+    streams = [_snapshots(store, p) for p in plans if p.kind not in ("beside", "composed")]
+    # TF tree edges waiting to be written as one TFMessage: topic -> (log ns, seq, transforms)
+    pending: dict[str, tuple[int, int | None, list[Any]]] = {}
+
+    def flush(before: int | None, only: str | None = None) -> None:
+        """Write the pending TFMessages logged before ``before`` (None: all; or of one topic)."""
+        for topic in [t for t, (log, _, _) in pending.items()
+                      if (before is None or log < before) and (only is None or t == only)]:
+            log, seq, transforms = pending.pop(topic)
+            emit(topic, T.TF_MESSAGE, log,
+                 writer.typestore.types[T.TF_MESSAGE](transforms=transforms), seq)
+
     with tqdm(total=total, unit="msg", unit_scale=True, disable=not progress,
               desc=writer.path.name, leave=False) as bar:
-        for time_ns, _, plan, snap in heapq.merge(*streams, key=lambda x: (x[0], x[1])):
+        for log_ns, _, plan, snap in heapq.merge(*streams, key=lambda x: (x[0], x[1])):
             bar.update()
+            flush(log_ns)
+            info = ros_info(_data(snap))
+            seq = info.get("seq")
             if plan.raw is not None:
                 conn = conn_for(plan.topic, plan.msgtype, plan.raw)
-                writer.write(conn, time_ns, base64.b64decode(snap["raw"]))
-            else:
-                topic, msgtype = plan.topic, plan.msgtype
-                stored = _stored_image(store, plan, snap)
-                if snap.reconstructed:
-                    topic = plan.topic.rstrip("/") + "/reconstructed"
-                    report.reconstructed += 1
-                elif stored is not None and plan.msgtype == T.IMAGE:
-                    # A lossy frame of an Image topic: its compressed bytes, image_transport's
-                    # way (CompressedImage on <topic>/compressed), not decoded and re-encoded.
-                    topic, msgtype = plan.topic.rstrip("/") + "/compressed", T.COMPRESSED_IMAGE
-                    report.compressed += 1
-                conn = conn_for(topic, msgtype)
-                if stored is not None and not snap.reconstructed:
-                    message = _stored_msg(writer.typestore, snap.time_ns, plan.frame or "", stored)
+                writer.write(conn, log_ns, base64.b64decode(snap["raw"]))
+                _count(report, plan.topic, plan.entity, plan.msgtype)
+                continue
+            if plan.kind == "tree":
+                tr = _transform_msg(writer.typestore, plan, snap, info)
+                group = pending.get(plan.topic)
+                if group is not None and group[0] == log_ns:
+                    group[2].append(tr)
                 else:
-                    message = plan.build(writer.typestore, snap)
-                writer.write_msg(conn, time_ns, message)
-                for extra_topic, extra_type, build in plan.extra:
-                    writer.write_msg(conn_for(extra_topic, extra_type), time_ns,
-                                     build(writer.typestore, snap))
-                    _count(report, extra_topic, plan.entity, extra_type)
-            _count(report, topic if plan.raw is None else plan.topic, plan.entity,
-                   plan.msgtype if plan.raw is not None else msgtype)
+                    flush(None, plan.topic)
+                    pending[plan.topic] = (log_ns, seq, [tr])
+                _count(report, plan.topic, plan.entity, T.TF_MESSAGE)
+                continue
+            topic, msgtype = plan.topic, plan.msgtype
+            stored = _stored_image(store, plan, snap)
+            if snap.reconstructed:
+                topic = plan.topic.rstrip("/") + "/reconstructed"
+                report.reconstructed += 1
+            elif stored is not None and plan.msgtype == T.IMAGE:
+                # A lossy frame of an Image topic: its compressed bytes, image_transport's
+                # way (CompressedImage on <topic>/compressed), not decoded and re-encoded.
+                topic, msgtype = plan.topic.rstrip("/") + "/compressed", T.COMPRESSED_IMAGE
+                report.compressed += 1
+            if stored is not None and not snap.reconstructed:
+                message = _stored_msg(writer.typestore, snap.time_ns, plan.frame or "", stored)
+            else:
+                message = plan.build(writer.typestore, snap)
+            restamp(message, plan, snap, info)
+            emit(topic, msgtype, log_ns, message, seq)
+            _count(report, topic, plan.entity, msgtype)
+            for extra_topic, extra_type, build in plan.extra:
+                emit(extra_topic, extra_type, log_ns, build(writer.typestore, snap), seq)
+                _count(report, extra_topic, plan.entity, extra_type)
+            for beside in plan.infos:
+                calib = calibrations[id(beside)].at(snap.time_ns)
+                cam_info = beside.build(writer.typestore, calib)
+                cam_info.header = C.header(writer.typestore,
+                                           int(info.get("stamp", snap.time_ns)),
+                                           beside.head_frame or str(message.header.frame_id))
+                emit(beside.topic, beside.msgtype, log_ns, cam_info, seq)
+                _count(report, beside.topic, beside.entity, beside.msgtype)
+        flush(None)
+
+
+def _transform_msg(store: Any, plan: _Plan, snap: Snapshot, info: dict[str, Any]) -> Any:
+    """The geometry_msgs/TransformStamped of a TF tree edge's snapshot."""
+    types = store.types
+    fields = _data(snap)
+    t = [float(v) for v in np.asarray(fields["translation"]).reshape(-1)]
+    r = [float(v) for v in np.asarray(fields["rotation"]).reshape(-1)]
+    head = C.header(store, int(info.get("stamp", snap.time_ns)),
+                    str(info.get("frame", plan.meta["parent"])), int(info.get("seq", 0)))
+    return types["geometry_msgs/msg/TransformStamped"](
+        header=head, child_frame_id=str(plan.meta["child"]),
+        transform=types["geometry_msgs/msg/Transform"](
+            translation=types["geometry_msgs/msg/Vector3"](x=t[0], y=t[1], z=t[2]),
+            rotation=types["geometry_msgs/msg/Quaternion"](x=r[0], y=r[1], z=r[2], w=r[3])))
+
+
+def _tree_rules(plans: list[_Plan]) -> tuple[TopicRule, ...]:
+    """Embedded-map rules for the TF topics the tree is written on (the tree names its
+    entities by frame; ``ros`` as the edges had it)."""
+    out: dict[str, TopicRule] = {}
+    for p in plans:
+        if p.kind == "tree" and p.topic not in out:
+            out[p.topic] = TopicRule(p.topic, None, T.TF_MESSAGE, ros=p.meta.get("ros", True))
+    return tuple(out.values())
 
 
 def _stored_image(store: SQLiteReader, plan: _Plan, snap: Snapshot) -> tuple[str, bytes] | None:
@@ -439,11 +609,10 @@ def _stored_msg(typestore: Any, time_ns: int, frame: str, blob: tuple[str, bytes
 def _with_reconstructed(rule: TopicRule) -> list[TopicRule]:
     """A topic's rule and the rules of its ``…/reconstructed`` (and for an Image topic
     ``…/compressed``) twins, feeding the same entity."""
-    twin = TopicRule(rule.topic.rstrip("/") + "/reconstructed", rule.entity, rule.msgtype,
-                     rule.time, rule.layout, rule.joints)
+    twin = replace(rule, topic=rule.topic.rstrip("/") + "/reconstructed")
     if rule.msgtype == T.IMAGE:  # its lossy frames, on <topic>/compressed
-        lossy = TopicRule(rule.topic.rstrip("/") + "/compressed", rule.entity,
-                          T.COMPRESSED_IMAGE, rule.time, rule.layout, rule.joints)
+        lossy = replace(rule, topic=rule.topic.rstrip("/") + "/compressed",
+                        msgtype=T.COMPRESSED_IMAGE)
         return [rule, twin, lossy]
     return [rule, twin] if rule.msgtype == T.COMPRESSED_IMAGE else [rule]
 

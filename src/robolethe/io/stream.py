@@ -4,10 +4,17 @@
 snapshots (by the topic map), and converts one message at a time. Ingest commits what it
 yields; filter judges it with the policy's online filters and copies the message's bytes.
 Both therefore see exactly the same snapshots for the same bag and map.
+
+Every snapshot made from a message (not a frame pair composed from TF, not a raw one) also
+carries the string field ``ros`` (:data:`ROS_FIELD`): what the message carried besides its
+data — log time, header stamp, sequence number, frame — where it differs from the snapshot
+time and the topic's metadata, so that export writes it back as recorded
+(docs/guide/streams.md).
 """
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,9 +24,58 @@ from rosbags.interfaces import Connection
 
 from robolethe.ids import MemoryID
 from robolethe.io import types as T
-from robolethe.io.convert import FrameTracker, Skip, TopicDecoder, choose_time
+from robolethe.io.convert import (
+    FrameTracker,
+    Skip,
+    TfEdges,
+    TopicDecoder,
+    choose_time,
+    is_static_topic,
+    stamp_ns,
+)
 from robolethe.io.reader import BagReader
 from robolethe.io.topicmap import EMBEDDED_MAP_TOPIC, TopicMap
+
+#: The string field of what a message carried besides its data (docs/guide/streams.md).
+ROS_FIELD = "ros"
+
+
+def ros_text(time_ns: int, receive_ns: int, msg: Any, meta_frame: str | None,
+             seq: int = 0) -> str:
+    """The ``ros`` field of a snapshot at ``time_ns`` made from ``msg`` (a message, or a
+    TransformStamped of a TFMessage), received at ``receive_ns``.
+
+    Keys only where they say something: ``log`` (receive time, ns) and ``stamp`` (header
+    stamp, ns) where they differ from the snapshot time, ``seq`` where not 0 (ROS 1
+    ``header.seq``, else ``seq``), ``frame`` where it differs from ``meta_frame``.
+    """
+    out: dict[str, Any] = {}
+    if receive_ns != time_ns:
+        out["log"] = int(receive_ns)
+    head = getattr(msg, "header", None)
+    if head is not None:
+        stamp = stamp_ns(msg)
+        if stamp != time_ns:
+            out["stamp"] = stamp
+        seq = int(getattr(head, "seq", 0) or seq)
+        frame = str(head.frame_id)
+        if meta_frame is not None and frame != meta_frame:
+            out["frame"] = frame
+    if seq:
+        out["seq"] = int(seq)
+    return json.dumps(out, separators=(",", ":"))
+
+
+def ros_info(fields: dict[str, Any]) -> dict[str, Any]:
+    """The parsed ``ros`` field of a snapshot's fields (empty without one)."""
+    text = fields.get(ROS_FIELD)
+    if not isinstance(text, str):
+        return {}
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        return {}
+    return doc if isinstance(doc, dict) else {}
 
 
 class Item(NamedTuple):
@@ -90,6 +146,11 @@ class SnapshotStream:
         self._by_conn: dict[int, TopicDecoder | None] = {}
         self.selected: list[Connection] = []
         self._tf_made: set[MemoryID] = set()
+        #: The TF tree's edges (``/tf``, ``/tf_static``: one entity per frame pair).
+        self.edges = TfEdges()
+        # TF connections: (composes the map's frame pairs, route of the tree or None)
+        self._tf: dict[int, tuple[bool, Any]] = {}
+        self._tree_made: set[MemoryID] = set()
         tf_topics = self.map.tf_topics() if with_tf else set()
         for conn in bag.connections:
             msgtype = T.normalize_type(conn.msgtype)
@@ -97,11 +158,21 @@ class SnapshotStream:
             if conn.topic == EMBEDDED_MAP_TOPIC:
                 stats.note = "robolethe's embedded topic map"
                 continue
-            if conn.topic in tf_topics and msgtype == T.TF_MESSAGE:
+            if msgtype == T.TF_MESSAGE:
+                pairs = conn.topic in tf_topics
+                tree = self.map.route(conn.topic, msgtype) if with_tf else None
+                if not pairs and tree is None:
+                    stats.note = ("passed through whole" if not with_tf
+                                  else self._why_not(conn.topic, msgtype))
+                    continue
                 self._by_conn[conn.id] = None
+                self._tf[conn.id] = (pairs, tree)
                 self.selected.append(conn)
-                stats.entity = ", ".join(str(p.entity) for p in self.map.frames
-                                         if conn.topic in p.topics)
+                names = [str(p.entity) for p in self.map.frames if conn.topic in p.topics]
+                if tree is not None:
+                    core = "TFStatic" if is_static_topic(conn.topic) else "TF"
+                    names.insert(0, f"the TF tree (RobotState/{core}/<parent>/<child>)")
+                stats.entity = ", ".join(names)
                 continue
             route = self.map.route(conn.topic, msgtype)
             if route is None:
@@ -127,8 +198,6 @@ class SnapshotStream:
             return "excluded by the map"
         if rule is None and not self.map.defaults:
             return "not in the map (defaults = false)"
-        if msgtype == T.TF_MESSAGE:
-            return "TF: not a topic of any frame pair in the map"
         if msgtype not in T.SUPPORTED:
             return (f"unsupported type {msgtype} (skipped; `unknown = \"raw\"` in the map or "
                     "--unknown raw stores it raw)")
@@ -153,12 +222,24 @@ class SnapshotStream:
         try:
             if decoder is None:
                 msg = self.bag.deserialize(data, conn)
-                items = [Item(pair.entity,
-                              choose_time(self.map.time, stamp, receive_ns,
-                                          self.max_skew_ns), fields)
-                         for pair, stamp, fields in self.tracker.update(msg, conn.topic)]
+                pairs, tree = self._tf[conn.id]
+                items = []
+                if pairs:
+                    items = [Item(pair.entity,
+                                  choose_time(self.map.time, stamp, receive_ns,
+                                              self.max_skew_ns), fields)
+                             for pair, stamp, fields in self.tracker.update(msg, conn.topic)]
+                    self._tf_made.update(item.entity for item in items)
+                if tree is not None:
+                    for eid, tr, fields in self.edges.update(msg, conn.topic):
+                        time_ns = choose_time(tree.time, stamp_ns(tr), receive_ns,
+                                              self.max_skew_ns)
+                        if tree.ros:
+                            fields[ROS_FIELD] = ros_text(time_ns, receive_ns, tr,
+                                                         self.edges.meta[eid]["parent"])
+                        items.append(Item(eid, time_ns, fields))
+                        self._tree_made.add(eid)
                 stats.snapshots += len(items)
-                self._tf_made.update(item.entity for item in items)
                 return items
             if decoder.route.raw:
                 fields = decoder.fields(self.bag.to_cdr(data, conn))
@@ -167,6 +248,12 @@ class SnapshotStream:
                 msg = self.bag.deserialize(data, conn)
                 fields = decoder.fields(msg)
                 time_ns = decoder.time(msg, receive_ns)
+                head = getattr(msg, "header", None)
+                if head is not None:
+                    decoder.meta.setdefault("frame_id", str(head.frame_id))
+                if decoder.route.ros:
+                    fields[ROS_FIELD] = ros_text(time_ns, receive_ns, msg,
+                                                 decoder.meta.get("frame_id"))
         except Skip as why:
             stats.skipped[str(why)] += 1
             raise
@@ -182,6 +269,8 @@ class SnapshotStream:
         for topic, decoder in self.decoders.items():
             if decoder.entity is not None and self.stats[topic].snapshots:
                 out.setdefault(str(decoder.entity), dict(decoder.meta))
+        for eid in self._tree_made:
+            out.setdefault(str(eid), dict(self.edges.meta[eid]))
         for pair in self.map.frames:
             if pair.entity in self._tf_made:
                 out.setdefault(str(pair.entity), {

@@ -20,6 +20,7 @@ default rules (unless ``defaults = false``), so a user can start without writing
     [[topic]]
     topic = "/joint_states"
     joints = ["arm_1_joint", "arm_2_joint"]   # keep these joints, in this order
+    ros = false            # no `ros` field (log time, stamp, seq, frame) in its snapshots
 
     [[tf]]
     parent = "map"
@@ -38,10 +39,20 @@ Image, CompressedImage         ``Vision/ImageRGB|ImageMono|ImageDepth/…`` by t
 JointState                     ``RobotState/Proprioception/…``
 PoseStamped, PoseWith…Stamped  ``RobotState/Localization/…``
 Odometry                       ``RobotState/Odometry/…``
-TF                             the frame pair ``map`` → ``base_link``, as
+Imu                            ``RobotState/Imu/…``
+LaserScan, PointCloud2,        ``Sensor/LaserScan|PointCloud|CameraInfo|GNSS|
+CameraInfo, NavSatFix,         Diagnostics/…``
+DiagnosticArray
+Detection2DArray, …3DArray     ``Perception/Detections2D|Detections3D/…``
+std_msgs scalars (Float64, …)  ``Signal/<Type>/…``
+TF (``/tf``, ``/tf_static``)   the tree: ``RobotState/TF/<parent>/<child>`` per
+                               transform (``TFStatic`` on ``/tf_static``), and the
+                               frame pair ``map`` → ``base_link``, as
                                ``RobotState/Localization/tf/base_link_in_map``
 unknown (``unknown = "raw"``)  ``Raw/<Type>/…``
 =============================  ================================================
+
+The fields of each type: docs/guide/streams.md.
 """
 
 from __future__ import annotations
@@ -79,6 +90,15 @@ _CORE_BY_TYPE = {
     T.POSE_STAMPED: ("RobotState", "Localization"),
     T.POSE_COV_STAMPED: ("RobotState", "Localization"),
     T.ODOMETRY: ("RobotState", "Odometry"),
+    T.IMU: ("RobotState", "Imu"),
+    T.LASER_SCAN: ("Sensor", "LaserScan"),
+    T.POINT_CLOUD2: ("Sensor", "PointCloud"),
+    T.CAMERA_INFO: ("Sensor", "CameraInfo"),
+    T.NAV_SAT_FIX: ("Sensor", "GNSS"),
+    T.DIAGNOSTIC_ARRAY: ("Sensor", "Diagnostics"),
+    T.DETECTION2D_ARRAY: ("Perception", "Detections2D"),
+    T.DETECTION3D_ARRAY: ("Perception", "Detections3D"),
+    **{t: ("Signal", t.split("/")[-1]) for t in T.STD_SCALARS},
 }
 
 
@@ -94,6 +114,9 @@ class TopicRule:
         layout: ``"full"`` or ``"planar"`` for poses; ``None`` takes the map's setting.
         joints: for JointState, the joints to keep, in this order.
         skip: ignore the topic.
+        ros: give each snapshot the ``ros`` field (log time, stamp, sequence number, frame:
+            docs/guide/streams.md); export's embedded map turns it off for entities that had
+            none, so a bag ingests back into the very snapshots it was written from.
     """
 
     topic: str
@@ -103,6 +126,7 @@ class TopicRule:
     layout: str | None = None
     joints: tuple[str, ...] | None = None
     skip: bool = False
+    ros: bool = True
 
     def matches(self, topic: str) -> bool:
         return self.topic == topic or fnmatch.fnmatchcase(topic, self.topic)
@@ -121,6 +145,8 @@ class TopicRule:
             lines.append("joints = [" + ", ".join(_q(j) for j in self.joints) + "]")
         if self.skip:
             lines.append("skip = true")
+        if not self.ros:
+            lines.append("ros = false")
         return "\n".join(lines)
 
 
@@ -158,6 +184,7 @@ class Route:
     layout: str
     joints: tuple[str, ...] | None
     raw: bool = False
+    ros: bool = True
 
 
 @dataclass(frozen=True)
@@ -285,12 +312,11 @@ class TopicMap:
             ``unknown = "raw"`` (with ``"skip"`` it stays skipped).
         """
         named = {r.topic for r in self.topics}
-        tf = self.tf_topics()
         added: list[TopicRule] = []
         for topic, msgtype, entity in topics:
             msgtype = T.normalize_type(msgtype)
-            if topic in named or (topic in tf and msgtype == T.TF_MESSAGE):
-                continue
+            if topic in named or msgtype == T.TF_MESSAGE:
+                continue  # the tree names its entities by frame (and frame pairs by [[tf]])
             pattern = next((r for r in self.topics if r.matches(topic)), None)
             if pattern is None and (not self.defaults or self.excluded(topic)):
                 continue
@@ -302,7 +328,8 @@ class TopicMap:
                                    else entity, msgtype,
                                    pattern.time if pattern else None,
                                    pattern.layout if pattern else None,
-                                   pattern.joints if pattern else None))
+                                   pattern.joints if pattern else None,
+                                   ros=pattern.ros if pattern else True))
             named.add(topic)
         exact = [r for r in self.topics if not _is_pattern(r.topic)]
         patterns = [r for r in self.topics if _is_pattern(r.topic)]
@@ -349,10 +376,12 @@ class TopicMap:
         if not supported and self.unknown != "raw":
             return None
         entity = rule.entity
-        if entity is None and msgtype not in (T.IMAGE, T.COMPRESSED_IMAGE):
+        if msgtype == T.TF_MESSAGE:
+            entity = None  # one entity per transform's frame pair (tf_entity)
+        elif entity is None and msgtype not in (T.IMAGE, T.COMPRESSED_IMAGE):
             entity = default_entity(topic, msgtype)
         return Route(topic, msgtype, entity, rule.time or self.time, rule.layout or self.layout,
-                     rule.joints, raw=not supported)
+                     rule.joints, raw=not supported, ros=rule.ros)
 
 
 def topic_names(topic: str, msgtype: str = "") -> tuple[str, str]:
@@ -390,6 +419,18 @@ def default_entity(topic: str, msgtype: str, image_kind: str | None = None) -> M
         return MemoryID(memory, core, provider, name)
     type_name = _BAD_CHARS.sub("_", msgtype.split("/")[-1]) or "Unknown"
     return MemoryID("Raw", type_name, provider, name)
+
+
+def frame_name(frame: str) -> str:
+    """A TF frame's name as one level of a memory ID (``/`` and other characters → ``_``)."""
+    return _BAD_CHARS.sub("_", frame.strip("/")) or "_"
+
+
+def tf_entity(parent: str, child: str, static: bool = False) -> MemoryID:
+    """The entity of a TF tree edge: ``RobotState/TF/<parent>/<child>`` (``TFStatic`` for a
+    transform of ``/tf_static``)."""
+    return MemoryID("RobotState", "TFStatic" if static else "TF", frame_name(parent),
+                    frame_name(child))
 
 
 # --- parsing helpers -------------------------------------------------------------------------
@@ -451,7 +492,7 @@ def _entity(doc: dict[str, Any], where: str, required: bool) -> MemoryID | None:
 
 
 def _parse_topic(doc: dict[str, Any], where: str) -> TopicRule:
-    allowed = {"topic", "entity", "type", "time", "layout", "joints", "skip"}
+    allowed = {"topic", "entity", "type", "time", "layout", "joints", "skip", "ros"}
     unknown = set(doc) - allowed
     if unknown:
         raise MapError(f"{where}: unknown keys {sorted(unknown)} (allowed: "
@@ -466,6 +507,9 @@ def _parse_topic(doc: dict[str, Any], where: str) -> TopicRule:
     skip = doc.get("skip", False)
     if not isinstance(skip, bool):
         raise MapError(f"{where}: `skip` must be true or false")
+    ros = doc.get("ros", True)
+    if not isinstance(ros, bool):
+        raise MapError(f"{where}: `ros` must be true or false")
     joints = doc.get("joints")
     if joints is not None:
         joints = _str_list(doc, "joints", where, None)
@@ -473,7 +517,7 @@ def _parse_topic(doc: dict[str, Any], where: str) -> TopicRule:
             raise MapError(f"{where}: `joints` names a joint twice")
     return TopicRule(topic, _entity(doc, where, required=False), msgtype,
                      _choice(doc, "time", TIME_SOURCES, None, where),
-                     _choice(doc, "layout", LAYOUTS, None, where), joints, skip)
+                     _choice(doc, "layout", LAYOUTS, None, where), joints, skip, ros)
 
 
 def _parse_tf(doc: dict[str, Any], where: str) -> FramePair:

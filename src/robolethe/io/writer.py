@@ -11,13 +11,21 @@ The format follows the output name:
 ==============  ===========================================================================
 
 Everything is written under a temporary name beside ``OUT`` (see :mod:`robolethe.io.atomic`)
-and renamed when the writer closes without error.
+and renamed when the writer closes without error. MCAP output has zstd-compressed chunks, each
+message's sequence number (:meth:`BagWriter.write`'s ``sequence``; ``ros2 bag record`` writes
+the publisher's) and, in the rosbag2 metadata MCAP embeds, the file's real name (``OUT.mcap``
+for a single file, ``NAME/NAME.mcap`` for a bag folder).
 """
 
 from __future__ import annotations
 
 import os
+import shutil
+import struct
+import tempfile
+import zlib
 from contextlib import AbstractContextManager
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +33,14 @@ from rosbags.interfaces import Connection, ConnectionExtRosbag1, ConnectionExtRo
 from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+from rosbags.rosbag2.storage_mcap import (
+    McapWriter,
+    write_record,
+    write_uint16,
+    write_uint32,
+    write_uint64,
+)
 
 from robolethe.io import types as T
 from robolethe.io.atomic import atomic_output
@@ -32,6 +48,47 @@ from robolethe.io.errors import BagError
 
 FORMATS = ("ros1", "mcap", "db3", "ros2")
 STORAGES = ("mcap", "sqlite3")
+
+
+class _SequencedMcap(McapWriter):
+    """rosbags' MCAP storage, writing each message's sequence number and each chunk's CRC-32
+    of its uncompressed records (rosbags writes 0 for both: no sequence, no check)."""
+
+    def close_chunk(self) -> None:
+        crc = zlib.crc32(self.chunk.bio.getbuffer())
+        super().close_chunk()
+        # The chunk index rosbags just kept holds the chunk's offset (after its start and end
+        # times); the CRC lies after the record's opcode, length, times and size.
+        (start,) = struct.unpack_from("<Q", self.chunks[-1].getbuffer(), 16)
+        end = self.bio.tell()
+        self.bio.seek(start + 1 + 8 + 24)
+        self.bio.write(struct.pack("<I", crc))
+        self.bio.seek(end)
+
+    #: The sequence number of the next message written (set by :meth:`BagWriter.write`).
+    sequence = 0
+
+    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
+        # rosbags' McapWriter.write (0.11), with the sequence field filled in
+        self.message_start_time = min(timestamp, self.message_start_time)
+        self.message_end_time = max(timestamp, self.message_end_time)
+        self.channel_stats[connection.id] += 1
+        self.chunk.message_start_time = min(timestamp, self.chunk.message_start_time)
+        self.chunk.message_end_time = max(timestamp, self.chunk.message_end_time)
+        self.chunk.msgs[connection.id].append((timestamp, self.chunk.bio.tell()))
+        rec = BytesIO()
+        write_uint16(rec, connection.id)
+        write_uint32(rec, self.sequence & 0xFFFFFFFF)
+        write_uint64(rec, timestamp)
+        write_uint64(rec, timestamp)
+        rec.write(data)
+        write_record(self.chunk.bio, 0x05, rec)
+        if self.chunk.bio.tell() > 2**20:
+            self.close_chunk()
+
+
+class _Writer2(Writer2):
+    STORAGE_PLUGINS = {**Writer2.STORAGE_PLUGINS, StoragePlugin.MCAP: _SequencedMcap}
 
 
 def format_of(path: str | os.PathLike[str]) -> str:
@@ -67,8 +124,10 @@ class BagWriter(AbstractContextManager["BagWriter"]):
         self._atomic: AbstractContextManager[Path] | None = None
         self._tmp: Path | None = None
         self._inner: Path | None = None
+        self._scratch: Path | None = None
         self._writer: Writer1 | Writer2 | None = None
         self._by_topic: dict[tuple[str, str, str], Connection] = {}
+        self._counts: dict[int, int] = {}
 
     # --- lifecycle -----------------------------------------------------------------------
 
@@ -80,15 +139,28 @@ class BagWriter(AbstractContextManager["BagWriter"]):
                 self._writer = Writer1(self._tmp)
             else:
                 plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3
-                # A single-file output is the storage file of a bag folder written beside it.
-                target = self._tmp if self.format == "ros2" else self._tmp.parent / "bag"
-                self._inner = None if self.format == "ros2" else target
-                self._writer = Writer2(target, version=9, storage_plugin=plugin)
+                # The storage file of a bag folder written in a scratch folder beside OUT,
+                # named so that the metadata holds the real file name: OUT.mcap, or
+                # NAME/NAME.mcap (the folder's files are moved into place at the end).
+                self._scratch = Path(tempfile.mkdtemp(prefix=self._tmp.name + ".",
+                                                      dir=self._tmp.parent))
+                stem = self.path.stem if self.format != "ros2" else self.path.name
+                self._inner = self._scratch / (stem or "bag")
+                writer = _Writer2(self._inner, version=9, storage_plugin=plugin)
+                if plugin == StoragePlugin.MCAP:
+                    writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+                self._writer = writer
             self._writer.open()
         except Exception as err:
+            self._drop_scratch()
             self._atomic.__exit__(type(err), err, err.__traceback__)
             raise BagError(f"cannot create bag {self.path}: {err}") from err
         return self
+
+    def _drop_scratch(self) -> None:
+        if self._scratch is not None:
+            shutil.rmtree(self._scratch, ignore_errors=True)
+            self._scratch = None
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         assert self._atomic is not None and self._tmp is not None
@@ -98,7 +170,10 @@ class BagWriter(AbstractContextManager["BagWriter"]):
                     self._open_writer().close()
                     if self._inner is not None:
                         suffix = ".mcap" if self.storage == "mcap" else ".db3"
-                        os.replace(self._inner / f"bag{suffix}", self._tmp)
+                        if self.format == "ros2":
+                            os.replace(self._inner, self._tmp)
+                        else:
+                            os.replace(self._inner / f"{self._inner.name}{suffix}", self._tmp)
                 except Exception as err:
                     exc_type, exc, tb = type(err), err, err.__traceback__
                     raise BagError(f"cannot finish bag {self.path}: {err}") from err
@@ -108,6 +183,7 @@ class BagWriter(AbstractContextManager["BagWriter"]):
                 except Exception:  # noqa: BLE001 - the first error is the one to report
                     pass
         finally:
+            self._drop_scratch()
             self._atomic.__exit__(exc_type, exc, tb)
 
     def _open_writer(self) -> Writer1 | Writer2:
@@ -197,19 +273,32 @@ class BagWriter(AbstractContextManager["BagWriter"]):
 
     # --- writing -------------------------------------------------------------------------
 
-    def write(self, conn: Connection, time_ns: int, data: bytes | memoryview) -> None:
-        """Write serialized bytes as they are (receive time ``time_ns``, ns)."""
-        self._open_writer().write(conn, int(time_ns), data)
+    def write(self, conn: Connection, time_ns: int, data: bytes | memoryview,
+              sequence: int | None = None) -> None:
+        """Write serialized bytes as they are (log time ``time_ns``, ns).
+
+        Args:
+            sequence: the MCAP message's sequence number; ``None`` numbers the connection's
+                messages 1, 2, … (ROS 1 bags and SQLite3 storage have no such field).
+        """
+        count = self._counts.get(conn.id, 0) + 1
+        self._counts[conn.id] = count
+        writer = self._open_writer()
+        storage = getattr(writer, "storage", None)
+        if isinstance(storage, _SequencedMcap):
+            storage.sequence = count if sequence is None else int(sequence)
+        writer.write(conn, int(time_ns), data)
         self.messages += 1
         self.bytes += len(data)
 
-    def write_msg(self, conn: Connection, time_ns: int, msg: Any) -> None:
+    def write_msg(self, conn: Connection, time_ns: int, msg: Any,
+                  sequence: int | None = None) -> None:
         """Serialize a message object for this format and write it."""
         if self.ros1:
             data = self.typestore.serialize_ros1(msg, conn.msgtype)
         else:
             data = self.typestore.serialize_cdr(msg, conn.msgtype)
-        self.write(conn, time_ns, data)
+        self.write(conn, time_ns, data, sequence)
 
 
 def _latched_qos() -> Any:
