@@ -291,6 +291,43 @@ def test_where_last_seen_by_hand() -> None:
     assert reference.correct == reference.queries == 5 and not reference.errors_m.any()
 
 
+def test_the_history_view_asks_the_final_memory_about_the_past() -> None:
+    seconds = [float(t) for t in range(1, 11)]
+    raw = _by_hand({VISION_ID: seconds, POSE_ID: seconds})
+    frames, poses = raw.times[VISION_ID], raw.times[POSE_ID]
+    found = np.zeros((10, 2), bool)
+    found[[1, 4], 0] = True  # "a" at 2 s and 5 s
+    found[6, 1] = True       # "b" at 7 s
+    detections = Q.FrameDetections(frames, ("a", "b"), found)
+    # Live, the 2 s frame answers "a" at t = 4 until a sleep at 6 s deletes it; the 5 s and
+    # 7 s frames are kept to the end. Every pose is kept.
+    vision = _life(frames, [t in (2, 5, 7) for t in range(1, 11)], {1: 6.0})
+    lifetimes = Q.Lifetimes("hand", {}, {VISION_ID: vision,
+                                         POSE_ID: _life(poses, [True] * 10)}, {}, True)
+    history = Q.history_lifetimes(lifetimes)
+    h = history.entities[VISION_ID]
+    assert h.stored.tolist() == vision.kept.tolist()
+    assert bool(np.all(h.died == Q.NEVER))
+    assert history.params["view"] == "history"
+    both = Q.evaluate(lifetimes, raw, detections, every_s=3.0, tolerance_m=0.5, history=True)
+    # t = 4: a (raw 2 s). Live: the 2 s frame is still there (correct). History: it is gone
+    # at the end, and no kept frame at or before 4 s shows a: not found.
+    assert both.where.outcomes.tolist() == [0, 0, 0, 0, 0]
+    assert both.history is not None
+    assert both.history.where.outcomes.tolist() == [2, 0, 0, 0, 0]
+    assert both.to_json()["history"]["where_last_seen"]["correct"] == 4
+    # A memory that never deletes answers its past as it answered live.
+    forever = Q.uniform_lifetimes(raw, 0.5)
+    live_u = Q.evaluate(forever, raw, detections, every_s=3.0, history=True)
+    assert live_u.history is not None
+    assert live_u.history.where.outcomes.tolist() == live_u.where.outcomes.tolist()
+    # A reconstruction at the end is a reconstruction at every past time.
+    lifetimes.rebuilt = Q.Rebuilt(np.where(frames == 5 * S, 9 * S, Q.NEVER).astype(np.int64),
+                                  np.zeros((10, 2), bool), ("a", "b"))
+    past = Q.history_lifetimes(lifetimes).rebuilt
+    assert past is not None and int(past.since[4]) < int(frames[0])
+
+
 def test_scene_and_pose_by_hand() -> None:
     seconds = [float(t) for t in range(1, 7)]
     raw = _by_hand({VISION_ID: seconds, POSE_ID: seconds})

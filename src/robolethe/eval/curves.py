@@ -177,9 +177,14 @@ METRICS: Final[dict[str, Metric]] = {m.key: m for m in (
     Metric("scene_precision", "scene-at-t precision", True, lambda r: r.scene.precision),
     Metric("pose_median_m", "pose-at-t median error (m)", False, lambda r: r.pose.median_m),
     Metric("pose_p95_m", "pose-at-t 95th-percentile error (m)", False, lambda r: r.pose.p95_m),
+    Metric("history_where", "history: where-last-seen at every past time, final memory", True,
+           lambda r: r.history.where.accuracy if r.history else float("nan")),
+    Metric("history_pose_p95_m", "history: pose-at-t 95th-percentile error (m)", False,
+           lambda r: r.history.pose.p95_m if r.history else float("nan")),
 )}
 #: The metrics condensed into an area relative to uniform's.
-AUC_METRICS: Final[tuple[str, ...]] = ("where", "end", "scene_f1", "pose_p95_m")
+AUC_METRICS: Final[tuple[str, ...]] = ("where", "end", "scene_f1", "pose_p95_m",
+                                       "history_where")
 
 
 def metrics_of(result: Q.QueryResult) -> dict[str, float]:
@@ -706,7 +711,7 @@ def run_episode(episode: str | os.PathLike[str], settings: Sequence[Setting], *,
         life_s, life_cpu = time.perf_counter() - start, time.process_time() - cpu
         start = time.perf_counter()
         result = Q.evaluate(life, raw, detections, every_s=every_s, tolerance_m=tolerance_m,
-                            episode=name)
+                            episode=name, history=True)
         eval_s = time.perf_counter() - start
         uniform = None
         uniform_s = 0.0

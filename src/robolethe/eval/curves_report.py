@@ -13,11 +13,12 @@ import numpy as np
 from robolethe.eval.curves import AUC_METRICS, CURVE_ROWS, METRICS
 
 #: The metrics plotted, one row of panels each.
-PLOTTED = ("where", "end", "scene_f1", "pose_p95_m")
+PLOTTED = ("where", "history_where", "end", "scene_f1", "pose_p95_m")
 
 _SHORT = {"where": "where-last-seen", "end": "end task", "scene_f1": "scene F1",
           "scene_recall": "scene recall", "scene_precision": "scene precision",
-          "pose_median_m": "pose median", "pose_p95_m": "pose p95"}
+          "pose_median_m": "pose median", "pose_p95_m": "pose p95",
+          "history_where": "history where-last-seen", "history_pose_p95_m": "history pose p95"}
 
 
 def _pct(x: float | None, digits: int = 2) -> str:

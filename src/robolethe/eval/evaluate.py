@@ -35,7 +35,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, Final, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -234,22 +234,35 @@ class Measure:
                 "reservoir_draws_beaten": self.draws_beaten}
 
 
+View = Literal["live", "history"]
+
+
 def _end_accuracy(r: Q.QueryResult) -> float:
     """Where-last-seen at the last query time (the episode's end): the paper's task."""
     pq = r.where.per_query
     return float(pq[-1, 1] / pq[-1, 0]) if pq.size and pq[-1, 0] else math.nan
 
 
-#: The measures compared, with their direction.
-_MEASURES: Final[tuple[tuple[str, str, bool, Callable[[Q.QueryResult], float]], ...]] = (
-    ("where", "where-last-seen accuracy (all query times)", True, lambda r: r.where.accuracy),
-    ("where_end", "where-last-seen at the end (the paper's task)", True, _end_accuracy),
-    ("scene_precision", "scene-at-t precision", True, lambda r: r.scene.precision),
-    ("scene_recall", "scene-at-t recall", True, lambda r: r.scene.recall),
-    ("pose_median_m", "pose-at-t median error (m)", False, lambda r: r.pose.median_m),
-    ("pose_p95_m", "pose-at-t 95th-percentile error (m)", False, lambda r: r.pose.p95_m),
+#: The measures compared, with their direction. Each is read from the live view (the memory
+#: as it was at each query time) or the history view (the final memory asked about every past
+#: query time, :func:`~robolethe.eval.queries.history_lifetimes`).
+_MEASURES: Final[tuple[tuple[str, str, bool, Callable[[Q.QueryResult], float], View], ...]] = (
+    ("where", "where-last-seen accuracy (all query times)", True, lambda r: r.where.accuracy,
+     "live"),
+    ("where_end", "where-last-seen at the end (the paper's task)", True, _end_accuracy, "live"),
+    ("scene_precision", "scene-at-t precision", True, lambda r: r.scene.precision, "live"),
+    ("scene_recall", "scene-at-t recall", True, lambda r: r.scene.recall, "live"),
+    ("pose_median_m", "pose-at-t median error (m)", False, lambda r: r.pose.median_m, "live"),
+    ("pose_p95_m", "pose-at-t 95th-percentile error (m)", False, lambda r: r.pose.p95_m,
+     "live"),
     ("pose_missing", "pose-at-t queries without a pose", False,
-     lambda r: float(r.pose.missing)),
+     lambda r: float(r.pose.missing), "live"),
+    ("history_where", "history: where-last-seen at every past time, from the final memory",
+     True, lambda r: r.where.accuracy, "history"),
+    ("history_scene_recall", "history: scene-at-t recall", True, lambda r: r.scene.recall,
+     "history"),
+    ("history_pose_p95_m", "history: pose-at-t 95th-percentile error (m)", False,
+     lambda r: r.pose.p95_m, "history"),
 )
 
 
@@ -265,9 +278,11 @@ class Evaluation:
         raw: the raw episode.
         detections: the detector's findings on every raw frame.
         lifetimes: the policy's (kept, deleted at a sleep, never stored).
-        result: the policy's queries.
+        result: the policy's queries (the live view: the memory as it was at each time).
         uniform: uniform subsampling at the policy's byte share per entity.
         reservoirs: reservoir sampling at the same shares, one per seed ``0 .. n − 1``.
+            Each result carries its history view (``.history``: the final memory asked
+            about every past time).
         failures: the policy's where-last-seen queries that were not correct.
         settings: what was asked (every_s, sleep_every_s, tolerance_m, capacity, draws).
         timings: wall seconds per stage.
@@ -311,9 +326,18 @@ class Evaluation:
 
     def measures(self) -> list[Measure]:
         """Every compared number, policy against uniform and the reservoir draws."""
-        return [Measure(key, label, higher, f(self.result), f(self.uniform),
-                        tuple(f(r) for r in self.reservoirs))
-                for key, label, higher, f in _MEASURES]
+        out = []
+        for key, label, higher, f, view in _MEASURES:
+            policy, uniform, draws = self.result, self.uniform, list(self.reservoirs)
+            if view == "history":
+                if policy.history is None or uniform.history is None or any(
+                        r.history is None for r in draws):
+                    continue
+                policy, uniform = policy.history, uniform.history
+                draws = [r.history for r in draws if r.history is not None]
+            out.append(Measure(key, label, higher, f(policy), f(uniform),
+                               tuple(f(r) for r in draws)))
+        return out
 
     def paired(self, other: Q.QueryResult) -> dict[str, int]:
         """Where-last-seen query by query: correct for the policy only, for ``other`` only,
@@ -531,17 +555,19 @@ def run_evaluation(episode: str | os.PathLike[str], policy: str | os.PathLike[st
 
     start = time.perf_counter()
     result = Q.evaluate(life, raw, detections, every_s=every_s, tolerance_m=tolerance_m,
-                        episode=folder.name)
+                        episode=folder.name, history=True)
     timings["queries_s"] = time.perf_counter() - start
 
     start = time.perf_counter()
     shares = byte_shares(result)
     uniform = Q.evaluate(Q.uniform_lifetimes(raw, shares), raw, detections, every_s=every_s,
-                         tolerance_m=tolerance_m, episode=folder.name)
+                         tolerance_m=tolerance_m, episode=folder.name, history=True)
     reservoirs = [Q.evaluate(Q.reservoir_lifetimes(raw, shares, seed=seed), raw, detections,
-                             every_s=every_s, tolerance_m=tolerance_m, episode=folder.name)
+                             every_s=every_s, tolerance_m=tolerance_m, episode=folder.name,
+                             history=True)
                   for seed in range(reservoir_draws)]
     timings["baselines_s"] = time.perf_counter() - start
+
     failures = _failures(raw, detections, result, life)
     timings["total_s"] = time.perf_counter() - t0
     settings = {"every_s": every_s, "sleep_every_s": sleep_every_s if pol.has_offline else None,
@@ -585,12 +611,19 @@ def verdict_lines(ev: Evaluation) -> list[str]:
                  "scene_precision": "its frames held at the query times showed no object",
                  "where": "no object had been seen at any query time",
                  "where_end": "no object had been seen by the end",
-                 "pose_p95_m": "it held no pose at any query time"}
+                 "pose_p95_m": "it held no pose at any query time",
+                 "history_where": "no object had been seen at any query time",
+                 "history_pose_p95_m": "it kept no pose"}
     lines = []
     for key, what in (("where", "where-last-seen"), ("where_end", "the end-of-episode task"),
                       ("scene_recall", "scene-at-t recall"),
                       ("scene_precision", "scene-at-t precision"),
-                      ("pose_p95_m", "pose-at-t (95th-percentile error)")):
+                      ("pose_p95_m", "pose-at-t (95th-percentile error)"),
+                      ("history_where", "history (the final memory asked about every past "
+                                        "time): where-last-seen"),
+                      ("history_pose_p95_m", "history: pose-at-t (95th-percentile error)")):
+        if key not in by_key:
+            continue
         m = by_key[key]
         if not math.isfinite(m.policy):
             lines.append(f"{what}: not defined for the policy on this recording "

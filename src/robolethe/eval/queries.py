@@ -85,6 +85,7 @@ __all__ = [
     "WhereStats",
     "detect_frames",
     "evaluate",
+    "history_lifetimes",
     "load_raw",
     "peak_alive_nbytes",
     "policy_lifetimes",
@@ -564,6 +565,28 @@ def uniform_lifetimes(raw: RawEpisode, share: float | Mapping[str, float],
     return Lifetimes(method, params, entities, _estimated_bytes(raw, entities), False)
 
 
+def history_lifetimes(lifetimes: Lifetimes) -> Lifetimes:
+    """The memory as it is at the end, asked about its own past (the history view).
+
+    Each snapshot kept at the end counts from its own time on and never dies; a snapshot
+    deleted at any sleep, or never stored, is not there at all. So :func:`evaluate` on the
+    result asks the final memory "where did I last see X at or before t", "what did I see at
+    t", "where was I at t" for every past query time ``t``. A frame kept only as a
+    reconstruction is a reconstruction at every ``t`` (that is what the end holds).
+    """
+    entities = {e: EntityLifetime(life.times, life.kept, np.full(life.times.shape, NEVER,
+                                                                  np.int64))
+                for e, life in lifetimes.entities.items()}
+    rebuilt = lifetimes.rebuilt
+    if rebuilt is not None:
+        since = np.where(rebuilt.since != NEVER, np.iinfo(np.int64).min, NEVER)
+        rebuilt = Rebuilt(since.astype(np.int64), rebuilt.found, rebuilt.objects)
+    params = {**lifetimes.params, "view": "history"}
+    return Lifetimes(lifetimes.method, params, entities, dict(lifetimes.final_nbytes),
+                     lifetimes.bytes_exact, lifetimes.online_s, lifetimes.offline_s,
+                     lifetimes.sleeps_ns, rebuilt)
+
+
 def _reservoir(times: Times, size: int, rng: np.random.Generator) -> EntityLifetime:
     """Vitter's algorithm R over one entity, with replacements dated."""
     n = times.size
@@ -919,6 +942,8 @@ class QueryResult:
     alive_share_bytes: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0),
                                                    repr=False)
     peak_over_end: float = float("nan")
+    #: The history view of the same memory (:func:`history_lifetimes`), where asked for.
+    history: QueryResult | None = field(default=None, repr=False)
 
     @property
     def mean_alive_share_bytes(self) -> float:
@@ -955,12 +980,13 @@ class QueryResult:
                 "peak_over_end": self.peak_over_end,
                 "where_last_seen": self.where.to_json(), "scene_at_t": self.scene.to_json(),
                 "pose_at_t": self.pose.to_json(),
-                "online_s": self.online_s, "offline_s": self.offline_s}
+                "online_s": self.online_s, "offline_s": self.offline_s,
+                "history": None if self.history is None else self.history.to_json()}
 
 
 def evaluate(lifetimes: Lifetimes, raw: RawEpisode, detections: FrameDetections, *,
              every_s: float = 10.0, tolerance_m: float = 0.5,
-             episode: str | None = None) -> QueryResult:
+             episode: str | None = None, history: bool = False) -> QueryResult:
     """Ask the three queries at every :func:`query_times` of the memory ``lifetimes`` leaves.
 
     * where-last-seen: at each time ``t``, for every object detected in a raw frame at or
@@ -981,7 +1007,15 @@ def evaluate(lifetimes: Lifetimes, raw: RawEpisode, detections: FrameDetections,
         every_s: seconds between query times.
         tolerance_m: where-last-seen's tolerance (m).
         episode: a name for the result (default: the episode folder's).
+        history: also ask the memory as it is at the end about every past query time (the
+            same three queries on :func:`history_lifetimes`), in ``result.history``.
     """
+    if history:
+        result = evaluate(lifetimes, raw, detections, every_s=every_s,
+                          tolerance_m=tolerance_m, episode=episode)
+        result.history = evaluate(history_lifetimes(lifetimes), raw, detections,
+                                  every_s=every_s, tolerance_m=tolerance_m, episode=episode)
+        return result
     vid, pid = raw.vision_id, raw.pose_id
     frames = raw.times[vid]
     if not np.array_equal(detections.times, frames):
