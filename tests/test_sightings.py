@@ -183,7 +183,7 @@ def _raw_stub():
 
 def test_sightings_preset_describes_itself():
     pol = Policy.preset("sightings-budget-1pct")
-    assert pol.rule_for(CAM).sightings == Sightings(pose=POSE)
+    assert pol.rule_for(CAM).sightings == Sightings(pose=POSE, detections="auto")
     assert "sightings in 'labels'" in pol.describe()
     assert pol.rule_for(POSE).sightings is None
 

@@ -26,7 +26,10 @@ uses them twice:
 
 The protected frames are few (``protect`` per name ever seen: 40 objects, 40 frames), so a
 budget still decides the rest; they are counted in its bytes. The names come from the robot;
-the memory never runs a detector itself.
+the memory never runs a detector itself. With ``detections``, ``ingest`` takes them from the
+bag's detections topic, joined to the frames by stamp within ``tolerance_s``
+(:mod:`robolethe.io.detections`); :func:`robolethe.recall.last_seen` answers "where did I
+last see X?" from them.
 """
 
 from __future__ import annotations
@@ -77,17 +80,25 @@ class Sightings:
             it is held in integer ns and compared with the time between snapshot times).
         protect: offline, how many of the newest stored frames of each name a budget never
             evicts or demotes (an integer from 1 to 2**63 − 1).
+        pose: a robot-state entity whose newest stored snapshot at or before each protected
+            frame is protected too (``None``: none).
+        detections: where a bag's camera frames get their names (``None``: they carry them,
+            as a robot commits them): ``"auto"`` (every Detection2DArray / Detection3DArray
+            topic and every String topic ``…/labels``), or a topic name or a list of them;
+            ``ingest`` writes them into ``field`` (:mod:`robolethe.io.detections`).
+        tolerance_s: a frame takes the names of the detection stamped nearest its time
+            within this many seconds (0: the same stamp only).
 
     Raises:
         ValueError: naming the parameter, for any value out of type or range.
-        pose: a robot-state entity whose newest stored snapshot at or before each protected
-            frame is protected too (``None``: none).
     """
 
     field: str = "labels"
     min_interval_s: float = 0.5
     protect: int = 1
     pose: str | None = None
+    detections: str | tuple[str, ...] | None = None
+    tolerance_s: float = 0.02
 
     def __post_init__(self) -> None:
         if not isinstance(self.field, str) or not self.field:
@@ -103,15 +114,36 @@ class Sightings:
             pid = MemoryID.parse(self.pose)
             if pid.entity is None or pid.time_ns is not None:
                 raise ValueError(f"`pose` must name one entity (no time), got {self.pose!r}")
+        object.__setattr__(self, "detections", _topics(self.detections))
+        object.__setattr__(self, "tolerance_s", check_duration(self.tolerance_s,
+                                                               "tolerance_s"))
 
     def new_state(self) -> SightingState:
         return SightingState(round(self.min_interval_s * 1e9), self.field)
 
     def describe(self) -> str:
         pose = f", and the pose before each in {self.pose}" if self.pose else ""
-        return (f"sightings in {self.field!r}: online a name unseen for "
+        source = ""
+        if self.detections is not None:
+            topics = ("every detections topic" if self.detections == "auto"
+                      else ", ".join(self.detections))
+            source = (f" (a bag's frames named from {topics}, matched within "
+                      f"{self.tolerance_s * 1e3:g} ms)")
+        return (f"sightings in {self.field!r}{source}: online a name unseen for "
                 f"{self.min_interval_s:g} s keeps its frame; offline the newest "
                 f"{self.protect} frame(s) of each name are protected from the budget{pose}")
+
+
+def _topics(value: object) -> str | tuple[str, ...] | None:
+    """``detections``: ``None``, ``"auto"``, a topic name or a non-empty list of them."""
+    if value is None or value == "auto":
+        return value
+    names = [value] if isinstance(value, str) else value
+    if (not isinstance(names, (list, tuple)) or not names
+            or not all(isinstance(t, str) and t.startswith("/") and len(t) > 1 for t in names)):
+        raise ValueError(f'`detections` must be "auto", a topic name ("/detections") or a '
+                         f"list of them, got {value!r}")
+    return tuple(names)
 
 
 @dataclass

@@ -28,6 +28,7 @@ from robolethe.feed import Item, feed, refusal_reason
 from robolethe.io import types as T
 from robolethe.io.atomic import atomic_output, refuse_overlap
 from robolethe.io.convert import FrameTracker, Skip
+from robolethe.io.detections import SightingsJoin
 from robolethe.io.errors import BagError
 from robolethe.io.meta import write_topic_meta
 from robolethe.io.reader import BagReader
@@ -175,9 +176,14 @@ def _ingest(readers: list[BagReader], target: Path, policy: Policy,
                     if tracker is None or tracker.pairs != list(tmap.frames):
                         tracker = FrameTracker(tmap.frames, tmap.layout)
                     stream = SnapshotStream(bag, tmap, tracker)
+                    # names for the camera frames from the bag's detections topics, if a
+                    # [rule.sightings] asks for them (read before the frames are committed)
+                    join = SightingsJoin.of_bag(bag, policy)
                     report.bags.append(bag.name)
                     report.maps.append(tmap.origin)
-                    _ingest_bag(mem, stream, report, newest, on_out_of_order, progress)
+                    _ingest_bag(mem, stream, report, newest, on_out_of_order, progress, join)
+                    if join is not None:
+                        report.warnings += join.report()
                     for entity, meta in stream.entity_meta().items():
                         metas.setdefault(entity, meta)
             mem.flush()
@@ -192,7 +198,8 @@ def _ingest(readers: list[BagReader], target: Path, policy: Policy,
 
 
 def _ingest_bag(mem: Memory, stream: SnapshotStream, report: IngestReport,
-                newest: dict[str, int], on_out_of_order: OutOfOrder, progress: bool) -> None:
+                newest: dict[str, int], on_out_of_order: OutOfOrder, progress: bool,
+                join: SightingsJoin | None = None) -> None:
     bag = stream.bag
     total = sum(max(0, c.msgcount) for c in stream.selected)
     topic = ""  # the topic of the snapshot being committed, for errors and counts
@@ -210,6 +217,8 @@ def _ingest_bag(mem: Memory, stream: SnapshotStream, report: IngestReport,
                 continue
             if conn.msgtype == T.COMPRESSED_IMAGE:
                 _keep_compressed(bag, conn, data, converted)
+            if join is not None:
+                join.name(conn.topic, converted)
             topic = conn.topic
             for item in converted:
                 key = str(item.entity)
