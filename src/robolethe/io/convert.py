@@ -360,14 +360,14 @@ class TfEdges:
         self.meta: dict[MemoryID, dict[str, Any]] = {}
         self._static: dict[MemoryID, Transform] = {}
 
-    def update(self, msg: Any, topic: str) -> list[tuple[MemoryID, Any, dict[str, Any]]]:
-        """``(entity, transform message, fields)`` of each transform to keep of one TFMessage.
-
-        A static transform equal to the one kept before makes nothing.
+    def update(self, msg: Any, topic: str) -> list[tuple[MemoryID, Any, dict[str, Any], int]]:
+        """``(entity, transform message, fields, position in the message)`` of each transform
+        to keep of one TFMessage. A static transform equal to the one kept before makes
+        nothing.
         """
         static = is_static_topic(topic)
         out = []
-        for tr in msg.transforms:
+        for index, tr in enumerate(msg.transforms):
             parent = str(tr.header.frame_id)
             child = str(tr.child_frame_id)
             eid = tf_entity(parent, child, static)
@@ -380,7 +380,7 @@ class TfEdges:
                 self.meta[eid] = {"topic": topic, "msgtype": T.TF_MESSAGE, "tree": True,
                                   "parent": parent, "child": child, "static": static}
             out.append((eid, tr, {"translation": np.array(value[0], np.float64),
-                                  "rotation": np.array(value[1], np.float64)}))
+                                  "rotation": np.array(value[1], np.float64)}, index))
         return out
 
 

@@ -311,8 +311,10 @@ def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | No
         topic = topic or _topic_of(eid, used)
         used.add(topic)
         sensor_type: str = msgtype
+        sensor_frame = str(meta.get("frame_id", ""))
         return _Plan(eid, topic, sensor_type,
-                     lambda s, snap: sensors.build(s, sensor_type, C.header(s, snap.time_ns, ""),
+                     lambda s, snap: sensors.build(s, sensor_type,
+                                                   _recorded_header(s, snap, sensor_frame),
                                                    _data(snap), meta),
                      TopicRule(topic, eid, sensor_type, ros=ROS_FIELD in schema),
                      kind="info" if msgtype == T.CAMERA_INFO else "", meta=meta,
@@ -382,6 +384,12 @@ def _plan(eid: MemoryID, schema: dict[str, FieldSpec], meta: dict[str, Any] | No
         return plan
     fields = ", ".join(f"{k}: {v.describe()}" for k, v in schema.items())
     raise _NoPlan(f"no standard message type fits its fields ({fields})")
+
+
+def _recorded_header(store: Any, snap: Snapshot, frame: str) -> Any:
+    """The header a snapshot's message was recorded with (stamp and frame from ``ros``)."""
+    info = ros_info(_data(snap))
+    return C.header(store, int(info.get("stamp", snap.time_ns)), str(info.get("frame", frame)))
 
 
 def _pose_cov_msg(store: Any, time_ns: int, frame: str, fields: dict[str, Any]) -> Any:
@@ -495,16 +503,18 @@ def _write(writer: Any, store: SQLiteReader, plans: list[_Plan], first_ns: int,
     map_conn = writer.add_topic(EMBEDDED_MAP_TOPIC, T.STRING, latching=True)
     writer.write_msg(map_conn, first_ns, C.string_msg(writer.typestore, tmap.to_toml()))
     streams = [_snapshots(store, p) for p in plans if p.kind not in ("beside", "composed")]
-    # TF tree edges waiting to be written as one TFMessage: topic -> (log ns, seq, transforms)
-    pending: dict[str, tuple[int, int | None, list[Any]]] = {}
+    # TF tree edges waiting to be written as one TFMessage:
+    # topic -> (log ns, seq, [(position in the message, transform)])
+    pending: dict[str, tuple[int, int | None, list[tuple[int, Any]]]] = {}
 
     def flush(before: int | None, only: str | None = None) -> None:
         """Write the pending TFMessages logged before ``before`` (None: all; or of one topic)."""
         for topic in [t for t, (log, _, _) in pending.items()
                       if (before is None or log < before) and (only is None or t == only)]:
             log, seq, transforms = pending.pop(topic)
+            ordered = [tr for _, tr in sorted(transforms, key=lambda x: x[0])]
             emit(topic, T.TF_MESSAGE, log,
-                 writer.typestore.types[T.TF_MESSAGE](transforms=transforms), seq)
+                 writer.typestore.types[T.TF_MESSAGE](transforms=ordered), seq)
 
     with tqdm(total=total, unit="msg", unit_scale=True, disable=not progress,
               desc=writer.path.name, leave=False) as bar:
@@ -512,14 +522,17 @@ def _write(writer: Any, store: SQLiteReader, plans: list[_Plan], first_ns: int,
             bar.update()
             flush(log_ns)
             info = ros_info(_data(snap))
-            seq = info.get("seq")
+            # As recorded: a snapshot from a bag (it has `ros`) without `seq` had 0; one
+            # that never was in a bag (a simulator's) is numbered 1, 2, … per topic.
+            seq = info.get("seq", 0 if ROS_FIELD in _data(snap) else None)
             if plan.raw is not None:
                 conn = conn_for(plan.topic, plan.msgtype, plan.raw)
                 writer.write(conn, log_ns, base64.b64decode(snap["raw"]))
                 _count(report, plan.topic, plan.entity, plan.msgtype)
                 continue
             if plan.kind == "tree":
-                tr = _transform_msg(writer.typestore, plan, snap, info)
+                tr = (int(info.get("index", 0)),
+                      _transform_msg(writer.typestore, plan, snap, info))
                 group = pending.get(plan.topic)
                 if group is not None and group[0] == log_ns:
                     group[2].append(tr)

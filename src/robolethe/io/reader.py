@@ -4,24 +4,77 @@ A thin layer over rosbags' ``AnyReader`` that turns every failure of the layer b
 missing file, a truncated chunk, a bad CRC, a zstd error) into one :class:`BagError` naming
 the bag, with the cause kept. Messages stream in time order as
 ``(connection, receive time ns, raw bytes)``; nothing is held beyond the chunk being read.
+
+rosbags reads an MCAP message's log time and data but drops its sequence number; the chunk
+reader below is rosbags' own (0.11) keeping it, so the bytes of a message of an indexed MCAP
+come as :class:`Sequenced` (``bytes`` with ``.sequence``) and ingest records the number as it
+was (the ``ros`` field, docs/guide/streams.md). Other bags' bytes are plain ``bytes``
+(:func:`sequence_of` gives 0).
 """
 
 from __future__ import annotations
 
 import os
 import re
-from collections.abc import Iterable, Iterator, Sequence
+import struct
+from collections.abc import Generator, Iterable, Iterator, Sequence
 from contextlib import AbstractContextManager
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection, ConnectionExtRosbag1
+from rosbags.rosbag2 import storage_mcap as _mcap
 from rosbags.typesys import Stores, get_typestore
 
 from robolethe.io import types as T
 from robolethe.io.errors import BagError
 from robolethe.io.topicmap import EMBEDDED_MAP_TOPIC
+
+
+class Sequenced(bytes):
+    """A message's bytes carrying the MCAP sequence number it was recorded with."""
+
+    sequence: int = 0
+
+
+def sequence_of(data: bytes | memoryview) -> int:
+    """The recorded MCAP sequence number of a message's bytes (0: none)."""
+    return int(getattr(data, "sequence", 0))
+
+
+def _msgsrc(chunk: Any, channel_map: dict[int, Connection], start: int, stop: int,
+            bio: Any) -> Generator[Any, None, None]:
+    """rosbags' ``storage_mcap.msgsrc`` (0.11), its messages' bytes :class:`Sequenced`."""
+    yield _mcap.Msg(chunk.message_start_time, 0, None, None)
+    bio.seek(chunk.chunk_start_offset + 9 + 24)
+    crc = _mcap.deserialize_uint32(_mcap.read_exact(bio, 4))[0]
+    bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
+    compressed = _mcap.read_exact(bio, chunk.compressed_size)
+    sub = BytesIO(_mcap.decompress(compressed, chunk.compression, chunk.uncompressed_size, crc))
+    messages = []
+    while sub.tell() < chunk.uncompressed_size:
+        op = ord(sub.read(1))
+        if op == 0x05:
+            rec = BytesIO(_mcap.read_sized(sub))
+            channel_id, sequence, log_time, _ = struct.unpack("<HIqq", rec.read(22))
+            if start <= log_time < stop and channel_id in channel_map:
+                data = Sequenced(rec.read())
+                data.sequence = sequence
+                messages.append(_mcap.Msg(log_time, chunk.chunk_start_offset,
+                                          channel_map[channel_id], data))
+        else:
+            _mcap.skip_sized(sub)
+    yield from sorted(messages, key=lambda x: x.timestamp)
+
+
+def _keep_sequences() -> None:
+    """Read MCAP chunks with :func:`_msgsrc` (where rosbags' reader is the one it copies)."""
+    if getattr(_mcap, "msgsrc", None) is not _msgsrc and all(
+            hasattr(_mcap, n) for n in ("Msg", "deserialize_uint32", "read_exact", "decompress",
+                                        "read_sized", "skip_sized")):
+        _mcap.msgsrc = _msgsrc
 
 
 def describe_kind(path: Path) -> str:
@@ -80,6 +133,7 @@ class BagReader(AbstractContextManager["BagReader"]):
         self._ros2_types: Any = None
 
     def __enter__(self) -> BagReader:
+        _keep_sequences()
         reader = AnyReader(self.paths, default_typestore=T.ros2_typestore())
         try:
             reader.open()

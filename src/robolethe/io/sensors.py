@@ -274,6 +274,8 @@ def detections_fields(msg: Any, meta: dict[str, Any]) -> dict[str, Any]:
             item["stamp"] = _stamp_ns(det.header)
         if str(det.header.frame_id) != frame:
             item["frame"] = str(det.header.frame_id)
+        if hasattr(det.header, "seq"):  # ROS 1
+            item["seq"] = int(det.header.seq)
         items.append(item)
         results: list[dict[str, Any]] = item["results"]
         if results:
@@ -309,7 +311,7 @@ def detections_msg(store: Any, head: Any, fields: dict[str, Any], msgtype: str,
             det_type = "vision_msgs/msg/Detection2D"
         dets.append(types[det_type](
             header=header(store, int(item.get("stamp", stamp)),
-                          str(item.get("frame", head.frame_id)), seq),
+                          str(item.get("frame", head.frame_id)), int(item.get("seq", seq))),
             results=results, bbox=bbox, id=str(item["id"])))
     return types[msgtype](header=head, detections=dets)
 

@@ -33,7 +33,7 @@ from robolethe.io.convert import (
     is_static_topic,
     stamp_ns,
 )
-from robolethe.io.reader import BagReader
+from robolethe.io.reader import BagReader, sequence_of
 from robolethe.io.topicmap import EMBEDDED_MAP_TOPIC, TopicMap
 
 #: The string field of what a message carried besides its data (docs/guide/streams.md).
@@ -41,13 +41,14 @@ ROS_FIELD = "ros"
 
 
 def ros_text(time_ns: int, receive_ns: int, msg: Any, meta_frame: str | None,
-             seq: int = 0) -> str:
+             seq: int = 0, index: int = 0) -> str:
     """The ``ros`` field of a snapshot at ``time_ns`` made from ``msg`` (a message, or a
     TransformStamped of a TFMessage), received at ``receive_ns``.
 
     Keys only where they say something: ``log`` (receive time, ns) and ``stamp`` (header
-    stamp, ns) where they differ from the snapshot time, ``seq`` where not 0 (ROS 1
-    ``header.seq``, else ``seq``), ``frame`` where it differs from ``meta_frame``.
+    stamp, ns) where they differ from the snapshot time, ``seq`` (ROS 1 ``header.seq``,
+    always; else the MCAP sequence ``seq`` where not 0), ``frame`` where it differs from
+    ``meta_frame``, ``index`` (a transform's position in its TFMessage) where not 0.
     """
     out: dict[str, Any] = {}
     if receive_ns != time_ns:
@@ -57,12 +58,15 @@ def ros_text(time_ns: int, receive_ns: int, msg: Any, meta_frame: str | None,
         stamp = stamp_ns(msg)
         if stamp != time_ns:
             out["stamp"] = stamp
-        seq = int(getattr(head, "seq", 0) or seq)
         frame = str(head.frame_id)
         if meta_frame is not None and frame != meta_frame:
             out["frame"] = frame
-    if seq:
+        if hasattr(head, "seq"):  # ROS 1: its header's number, 0 included
+            out["seq"] = int(head.seq)
+    if seq and "seq" not in out:
         out["seq"] = int(seq)
+    if index:
+        out["index"] = int(index)
     return json.dumps(out, separators=(",", ":"))
 
 
@@ -231,12 +235,13 @@ class SnapshotStream:
                              for pair, stamp, fields in self.tracker.update(msg, conn.topic)]
                     self._tf_made.update(item.entity for item in items)
                 if tree is not None:
-                    for eid, tr, fields in self.edges.update(msg, conn.topic):
+                    for eid, tr, fields, index in self.edges.update(msg, conn.topic):
                         time_ns = choose_time(tree.time, stamp_ns(tr), receive_ns,
                                               self.max_skew_ns)
                         if tree.ros:
                             fields[ROS_FIELD] = ros_text(time_ns, receive_ns, tr,
-                                                         self.edges.meta[eid]["parent"])
+                                                         self.edges.meta[eid]["parent"],
+                                                         sequence_of(data), index)
                         items.append(Item(eid, time_ns, fields))
                         self._tree_made.add(eid)
                 stats.snapshots += len(items)
@@ -253,7 +258,8 @@ class SnapshotStream:
                     decoder.meta.setdefault("frame_id", str(head.frame_id))
                 if decoder.route.ros:
                     fields[ROS_FIELD] = ros_text(time_ns, receive_ns, msg,
-                                                 decoder.meta.get("frame_id"))
+                                                 decoder.meta.get("frame_id"),
+                                                 sequence_of(data))
         except Skip as why:
             stats.skipped[str(why)] += 1
             raise

@@ -127,7 +127,6 @@ class BagWriter(AbstractContextManager["BagWriter"]):
         self._scratch: Path | None = None
         self._writer: Writer1 | Writer2 | None = None
         self._by_topic: dict[tuple[str, str, str], Connection] = {}
-        self._counts: dict[int, int] = {}
 
     # --- lifecycle -----------------------------------------------------------------------
 
@@ -278,15 +277,14 @@ class BagWriter(AbstractContextManager["BagWriter"]):
         """Write serialized bytes as they are (log time ``time_ns``, ns).
 
         Args:
-            sequence: the MCAP message's sequence number; ``None`` numbers the connection's
-                messages 1, 2, … (ROS 1 bags and SQLite3 storage have no such field).
+            sequence: the MCAP message's sequence number (``None``: 0, as rosbags writes;
+                export numbers each topic's messages as recorded or 1, 2, …). ROS 1 bags
+                and SQLite3 storage have no such field.
         """
-        count = self._counts.get(conn.id, 0) + 1
-        self._counts[conn.id] = count
         writer = self._open_writer()
         storage = getattr(writer, "storage", None)
         if isinstance(storage, _SequencedMcap):
-            storage.sequence = count if sequence is None else int(sequence)
+            storage.sequence = 0 if sequence is None else int(sequence)
         writer.write(conn, int(time_ns), data)
         self.messages += 1
         self.bytes += len(data)
