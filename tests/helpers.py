@@ -354,3 +354,120 @@ def build_epoch_memory(path: Path, frames: int = 40) -> Path:
                 img[:, :, 2] = rng.integers(0, 3, (48, 64), dtype=np.uint8)
                 mem.commit(EPOCH_CAMERA, t, {"image": img, "labels": epoch_labels(k)})
     return path
+
+
+# --- a robot's other streams (the viewer's rendering of each) --------------------------------
+#
+# One bag with every stream type docs/guide/streams.md lists that the viewer draws, at 5 Hz
+# for 2 s from EPOCH_T0: a camera, a laser scan (a room's walls: a box 4 m × 3 m around the
+# robot, three invalid beams), a point cloud (a wall of points 1.5 m ahead), its calibration,
+# IMU, GNSS, 2D detections, diagnostics, a std_msgs scalar and /tf.
+
+STREAMS_STEPS = 10
+STREAMS_PERIOD = 200_000_000
+SCAN = "Sensor/LaserScan/ros/scan"
+CLOUD = "Sensor/PointCloud/ros/points"
+CAMERA_INFO = "Sensor/CameraInfo/cam/camera_info"
+
+
+def wall_ranges(angles: np.ndarray) -> np.ndarray:
+    """Ranges from the centre of a 4 m × 3 m room (x ±2 m, y ±1.5 m) to its walls."""
+    with np.errstate(divide="ignore"):
+        to_x = np.where(np.cos(angles) != 0, 2.0 / np.abs(np.cos(angles)), np.inf)
+        to_y = np.where(np.sin(angles) != 0, 1.5 / np.abs(np.sin(angles)), np.inf)
+    return np.minimum(to_x, to_y)
+
+
+def build_streams_bag(path: Path) -> Path:
+    """The bag described above (MCAP)."""
+    import math
+
+    from robolethe.io import BagWriter
+    from robolethe.io import convert as C
+    from robolethe.io import types as T
+
+    rng = np.random.default_rng(11)
+    with BagWriter(path) as w:
+        s = w.typestore
+        ty = s.types
+        topics = {"/cam/image_raw": T.IMAGE, "/cam/camera_info": T.CAMERA_INFO,
+                  "/scan": T.LASER_SCAN, "/points": T.POINT_CLOUD2, "/imu": T.IMU,
+                  "/gps/fix": T.NAV_SAT_FIX, "/detections": T.DETECTION2D_ARRAY,
+                  "/diagnostics": T.DIAGNOSTIC_ARRAY, "/battery": "std_msgs/msg/Float64",
+                  "/tf": T.TF_MESSAGE}
+        conns = {t: w.add_topic(t, m) for t, m in topics.items()}
+        vec = ty["geometry_msgs/msg/Vector3"]
+        quat = ty["geometry_msgs/msg/Quaternion"]
+        angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+        for i in range(STREAMS_STEPS):
+            t = EPOCH_T0 + i * STREAMS_PERIOD
+
+            def head(frame: str, t: int = t) -> Any:
+                return C.header(s, t, frame)
+
+            w.write_msg(conns["/cam/image_raw"], t, C.image_msg(
+                s, t, "cam", np.full((24, 32, 3), 20 * i, np.uint8)))
+            info = {"height": 24, "width": 32, "distortion_model": "plumb_bob",
+                    "d": np.array([0.1, -0.05, 0.0, 0.0, 0.0]),
+                    "k": np.array([30.0, 0, 16, 0, 30.0, 12, 0, 0, 1]),
+                    "r": np.eye(3).reshape(-1), "p": np.array([30.0, 0, 16, 0, 0, 30.0, 12, 0,
+                                                               0, 0, 1, 0])}
+            names = ty[T.CAMERA_INFO].__dataclass_fields__
+            w.write_msg(conns["/cam/camera_info"], t, ty[T.CAMERA_INFO](
+                header=head("cam"), binning_x=0, binning_y=0,
+                roi=ty["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0,
+                                                           width=0, do_rectify=False),
+                **{(k if k in names else k.upper()): v for k, v in info.items()}))
+            ranges = wall_ranges(angles).astype(np.float32)
+            ranges[10], ranges[20], ranges[30] = np.inf, np.nan, 0.01
+            w.write_msg(conns["/scan"], t, ty[T.LASER_SCAN](
+                header=head("laser"), angle_min=-math.pi, angle_max=math.pi - 2 * math.pi / 360,
+                angle_increment=2 * math.pi / 360, time_increment=0.0, scan_time=0.2,
+                range_min=0.1, range_max=12.0, ranges=ranges,
+                intensities=np.linspace(0, 1, 360).astype(np.float32)))
+            pf = ty["sensor_msgs/msg/PointField"]
+            n = 200
+            pts = np.zeros(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+            pts["x"] = 1.5
+            pts["y"] = rng.uniform(-1, 1, n)
+            pts["z"] = rng.uniform(0, 1.5, n)
+            w.write_msg(conns["/points"], t, ty[T.POINT_CLOUD2](
+                header=head("laser"), height=1, width=n, is_bigendian=False, point_step=12,
+                row_step=12 * n, is_dense=True, data=pts.view(np.uint8).reshape(-1),
+                fields=[pf(name=c, offset=4 * k, datatype=7, count=1)
+                        for k, c in enumerate("xyz")]))
+            w.write_msg(conns["/imu"], t, ty[T.IMU](
+                header=head("imu"), orientation=quat(x=0.0, y=0.0, z=math.sin(0.25),
+                                                     w=math.cos(0.25)),
+                orientation_covariance=np.full(9, 0.0004),
+                angular_velocity=vec(x=0.0, y=0.0, z=0.1), angular_velocity_covariance=np.zeros(9),
+                linear_acceleration=vec(x=0.0, y=0.0, z=9.81),
+                linear_acceleration_covariance=np.zeros(9)))
+            w.write_msg(conns["/gps/fix"], t, ty[T.NAV_SAT_FIX](
+                header=head("gps"), status=ty["sensor_msgs/msg/NavSatStatus"](status=0, service=1),
+                latitude=48.137, longitude=11.575, altitude=520.0,
+                position_covariance=np.diag([4.0, 4.0, 9.0]).reshape(-1),
+                position_covariance_type=2))
+            hyp = ty["vision_msgs/msg/ObjectHypothesisWithPose"](
+                hypothesis=ty["vision_msgs/msg/ObjectHypothesis"](class_id="cup", score=0.9),
+                pose=ty["geometry_msgs/msg/PoseWithCovariance"](
+                    pose=ty["geometry_msgs/msg/Pose"](position=ty["geometry_msgs/msg/Point"](
+                        x=0.0, y=0.0, z=0.0), orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0)),
+                    covariance=np.zeros(36)))
+            w.write_msg(conns["/detections"], t, ty[T.DETECTION2D_ARRAY](
+                header=head("cam"), detections=[ty["vision_msgs/msg/Detection2D"](
+                    header=head("cam"), results=[hyp], id="cup1",
+                    bbox=ty["vision_msgs/msg/BoundingBox2D"](
+                        center=ty["vision_msgs/msg/Pose2D"](
+                            position=ty["vision_msgs/msg/Point2D"](x=10.0, y=12.0), theta=0.0),
+                        size_x=6.0, size_y=8.0))]))
+            w.write_msg(conns["/diagnostics"], t, ty[T.DIAGNOSTIC_ARRAY](
+                header=head(""), status=[ty["diagnostic_msgs/msg/DiagnosticStatus"](
+                    level=1 if i >= 5 else 0, name="battery", message="low" if i >= 5 else "ok",
+                    hardware_id="bms0", values=[ty["diagnostic_msgs/msg/KeyValue"](
+                        key="voltage", value=f"{24.0 - 0.2 * i:.1f}")])]))
+            w.write_msg(conns["/battery"], t, ty["std_msgs/msg/Float64"](data=24.0 - 0.2 * i))
+            w.write_msg(conns["/tf"], t, C.tf_msg(
+                s, t, "map", "base_link", {"position": np.array([0.1 * i, 0.0, 0.0]),
+                                           "orientation": np.array([0.0, 0.0, 0.0, 1.0])}))
+    return path

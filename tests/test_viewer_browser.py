@@ -4,7 +4,8 @@ The app runs in a uvicorn thread on a free loopback port. Checked: the timeline'
 the memory's counts, clicking a forgotten snapshot shows its ledger reason, the strip loads
 thumbnails, and a screenshot of the page is not blank; on a memory with epoch times (a real
 robot's), the axis is wall-clock time and clicking a thumbnail or a forgotten snapshot opens
-exactly that snapshot (every time the page sends back is one the server gave it).
+exactly that snapshot (every time the page sends back is one the server gave it); a bag's
+scan and cloud are drawn top-down and its calibration shown as numbers.
 """
 
 from __future__ import annotations
@@ -26,10 +27,14 @@ pytest.importorskip("starlette")
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
 from helpers import (  # noqa: E402
+    CAMERA_INFO,
+    CLOUD,
     EPOCH_CAMERA,
     HEAD,
+    SCAN,
     Built,
     build_epoch_memory,
+    build_streams_bag,
     expected_counts,
 )
 from robolethe import open_ltm  # noqa: E402
@@ -302,3 +307,60 @@ def test_clicking_a_forgotten_snapshot_of_an_epoch_memory_shows_it(epoch: tuple[
     for asked in _asked_times(page, "image") + _asked_times(page, "snapshot"):
         assert asked in known, asked
     assert page.errors == []
+
+
+# --- a bag's other streams -------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def streams(browser: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    from robolethe.io import ingest
+
+    folder = tmp_path_factory.mktemp("viewer-streams")
+    ingest([build_streams_bag(folder / "streams.mcap")], folder / "streams.ltm")
+    with serving(folder / "streams.ltm") as url, browsing(browser, url) as pg:
+        yield pg
+
+
+def _open_newest(page: Any, entity: str) -> None:
+    page.evaluate("""([e]) => { const s = window.viewer.state.summary.entities
+        .find((x) => x.id === e); return window.viewer.select(e, s.last_ns, "kept"); }""",
+                  [entity])
+    page.wait_for_function(f"document.querySelector('#detail .id') && document.querySelector("
+                           f"'#detail .id').textContent.startsWith('{entity}@')")
+
+
+def _drawn(page: Any, selector: str) -> int:
+    """Coloured pixels (not white, not the grey of rings and axes) in a canvas."""
+    from PIL import Image
+
+    shot = Image.open(__import__("io").BytesIO(page.locator(selector).screenshot()))
+    px = np.asarray(shot.convert("RGB")).astype(int)
+    spread = px.max(axis=-1) - px.min(axis=-1)
+    return int((spread > 60).sum())
+
+
+def test_a_scan_and_a_cloud_are_drawn_top_down(streams: Any) -> None:
+    _open_newest(streams, SCAN)
+    canvas = "#detail .view[data-kind='scan'] canvas"
+    streams.wait_for_selector(canvas)
+    assert _drawn(streams, canvas) > 500  # 357 beams of 3 × 3 px, coloured by intensity
+    assert "357 of 360 beams valid" in streams.locator("#detail .view").inner_text()
+    _open_newest(streams, CLOUD)
+    canvas = "#detail .view[data-kind='cloud'] canvas"
+    streams.wait_for_selector(canvas)
+    assert _drawn(streams, canvas) > 300 and "200 points" in streams.locator(
+        "#detail .view").inner_text()
+    assert streams.errors == []
+
+
+def test_a_calibration_and_detections_are_their_numbers(streams: Any) -> None:
+    _open_newest(streams, CAMERA_INFO)
+    text = streams.locator("#detail .view[data-kind='camera_info']").inner_text()
+    assert "30, 30 px" in text and "16, 12 px" in text and "plumb_bob" in text
+    assert streams.locator("#detail .view .matrix").count() == 3  # K, R, P
+    _open_newest(streams, "Perception/Detections2D/ros/detections")
+    assert "cup1" in streams.locator("#detail .view[data-kind='detections']").inner_text()
+    _open_newest(streams, "Sensor/Diagnostics/ros/diagnostics")
+    assert streams.locator("#detail .level-WARN").inner_text() == "WARN"
+    assert streams.errors == []

@@ -17,7 +17,9 @@ route                  answers
 ``/api/summary``       entities, counts, forgotten by mechanism, sleep runs, episode
 ``/api/timeline``      ``start``, ``end``, ``bins``: per bin stored / forgotten by mechanism
 ``/api/pick``          ``entity``, ``t``, ``kind`` (kept|forgotten): the nearest such snapshot
-``/api/snapshot``      ``entity``, ``t``: fields, fidelity, ledger rows, why it was forgotten
+``/api/snapshot``      ``entity``, ``t``: fields, fidelity, ledger rows, why it was forgotten;
+                       ``view``: a scan, cloud, calibration... as the page draws it
+                       (:mod:`.streams`)
 ``/api/image``         ``entity``, ``t``, ``field``, ``size`` (thumb|full), ``source``
                        (stored|latent): PNG / JPEG
 ``/api/frames``        ``entity``, ``t``, ``n``: stored frames around ``t`` (the strip)
@@ -50,7 +52,7 @@ from robolethe.cli_util import TIME_MAX_NS
 from robolethe.episode import POSE_ID
 from robolethe.errors import RoboletheError
 from robolethe.store.reader import SQLiteReader
-from robolethe.viewer import images
+from robolethe.viewer import images, streams
 from robolethe.viewer.episode import EpisodeContext, pose_points
 from robolethe.viewer.hosts import LOOPBACK, HostCheck, HostPolicy
 from robolethe.viewer.index import OFFLINE, EntityIndex, LedgerEntry, MemoryIndex, ns
@@ -99,6 +101,7 @@ class Viewer:
         self.recall = images.LatentRecall(reader)
         self._map: dict[str, Any] | None = None
         self._map_lock = threading.Lock()
+        self._topics: dict[str, dict[str, Any]] | None = None
         self._checked = 0.0
 
     def maybe_refresh(self) -> None:
@@ -114,6 +117,17 @@ class Viewer:
             self.recall.forget_cache()
             with self._map_lock:
                 self._map = None
+                self._topics = None
+
+    def topic_meta(self, entity: str) -> dict[str, Any]:
+        """What ingest recorded of the entity's topic (a cloud's point layout; empty for an
+        entity that did not come from a bag)."""
+        with self._map_lock:
+            if self._topics is None:
+                from robolethe.io.meta import read_topic_meta
+
+                self._topics = read_topic_meta(self.reader.path)
+            return self._topics.get(entity, {})
 
     def map_data(self) -> dict[str, Any]:
         with self._map_lock:
@@ -341,6 +355,7 @@ def describe_snapshot(viewer: Viewer, entity: EntityIndex, t: int) -> dict[str, 
         out["stored_bytes"] = entity.stored_bytes_at(t)
         out["fields"] = {k: _field(k, v, snap.fidelity(k), entity) for k, v in values.items()}
         out["fidelity"] = {k: snap.fidelity(k) for k in values}
+        out["view"] = streams.view_of(values, viewer.topic_meta(name))
         return out
     gone = next((r for r in rows if not r.kept), rows[-1])
     stand_in = entity.stored_at_or_before(t)

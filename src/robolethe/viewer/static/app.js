@@ -528,7 +528,8 @@ function fieldView(s, name, f) {
     h("span", { class: "fidelity " + f.fidelity }, f.fidelity));
   if (f.image) {
     const small = f.shape && f.shape.length >= 2 && f.shape[1] < 200;
-    const img = h("img", { class: "full" + (small ? " pixelated" : ""), alt: name, src: imageUrl(s.entity, s.t, { field: name }) });
+    const tiny = f.shape && f.shape.length >= 2 && Math.max(f.shape[0], f.shape[1]) <= 128;
+    const img = h("img", { class: "full" + (small ? " pixelated" : "") + (tiny ? " small" : ""), alt: name, src: imageUrl(s.entity, s.t, { field: name }) });
     box.append(h("div", {}, img));
     if (f.fidelity === "latent") box.append(h("div", { class: "muted" }, "reconstructed: only its latent vector is kept; the decoder made this image"));
     if (s.has_latent && f.fidelity !== "latent") {
@@ -550,7 +551,99 @@ function fieldView(s, name, f) {
     box.append(sparkline(f.plot), h("div", { class: "muted" },
       `every ${f.plot_step}th value; min ${fmt(f.stats && f.stats.min)}, max ${fmt(f.stats && f.stats.max)}, mean ${fmt(f.stats && f.stats.mean)}`));
   } else if ("value" in f) {
-    box.append(h("div", {}, String(f.value)));
+    box.append(h("div", { class: "value" }, String(f.value)));
+  }
+  return box;
+}
+
+// --- the other streams: a scan, a cloud, a calibration... (viewer/streams.py) ---------------
+
+const VIEW_TITLES = { scan: "Laser scan (top-down)", cloud: "Point cloud (top-down)",
+  camera_info: "Camera calibration", detections: "Detections", diagnostics: "Diagnostics" };
+
+function num(v, digits) {
+  if (v === null || v === undefined) return "–";
+  return typeof v === "number" ? String(+v.toFixed(digits === undefined ? 4 : digits)) : String(v);
+}
+function table(header, rows, cls) {
+  const t = h("table", { class: "view-table " + (cls || "") });
+  if (header) t.append(h("tr", {}, ...header.map((c) => h("th", {}, c))));
+  for (const r of rows) t.append(h("tr", {}, ...r.map((c) => c instanceof Node ? h("td", {}, c) : h("td", {}, num(c)))));
+  return t;
+}
+function niceStep(x) {
+  const p = 10 ** Math.floor(Math.log10(x));
+  return [1, 2, 5, 10].map((k) => k * p).find((s) => x / s <= 5);
+}
+// a top-down plot, x forward (up) and y left (left), as ROS frames are drawn; rings every
+// so many metres around the sensor
+function topDown(xs, ys, colourOf, reach) {
+  const S = 400, c = h("canvas", { class: "topdown", width: String(S), height: String(S) });
+  const g = c.getContext("2d");
+  const half = S / 2 - 8, sc = half / reach;
+  const px = (y) => S / 2 - y * sc, py = (x) => S / 2 - x * sc;
+  g.fillStyle = "#fff"; g.fillRect(0, 0, S, S);
+  const ring = niceStep(reach);
+  g.strokeStyle = "#e3e6ea"; g.fillStyle = "#9aa3ad"; g.font = "10px sans-serif";
+  for (let r = ring; r <= reach * 1.42; r += ring) {
+    g.beginPath(); g.arc(S / 2, S / 2, r * sc, 0, 2 * Math.PI); g.stroke();
+    g.fillText(num(r, 2) + " m", S / 2 + 2, S / 2 - r * sc - 2);
+  }
+  g.beginPath(); g.moveTo(S / 2, 0); g.lineTo(S / 2, S); g.moveTo(0, S / 2); g.lineTo(S, S / 2); g.stroke();
+  for (let i = 0; i < xs.length; i++) {
+    if (xs[i] === null || ys[i] === null) continue;
+    g.fillStyle = colourOf(i);
+    g.fillRect(px(ys[i]) - 1.5, py(xs[i]) - 1.5, 3, 3);
+  }
+  g.fillStyle = COLOURS.cursor;  // the sensor, facing +x
+  g.beginPath(); g.moveTo(S / 2, S / 2 - 8); g.lineTo(S / 2 - 5, S / 2 + 5); g.lineTo(S / 2 + 5, S / 2 + 5); g.fill();
+  g.fillStyle = "#4b5563"; g.fillText("x ↑  y ←", 6, S - 6);
+  return c;
+}
+function reachOf(xs, ys, fallback) {
+  let m = 0;
+  for (let i = 0; i < xs.length; i++) if (xs[i] !== null && ys[i] !== null) m = Math.max(m, Math.abs(xs[i]), Math.abs(ys[i]));
+  return m > 0 ? m * 1.05 : (fallback || 1);
+}
+
+function streamView(v) {
+  const box = h("div", { class: "view", "data-kind": v.kind });
+  if (v.kind === "scan") {
+    const col = v.intensity ? (i) => `hsl(${220 - 220 * v.intensity[i]}, 75%, 45%)` : () => COLOURS.kept;
+    box.append(topDown(v.x, v.y, col, reachOf(v.x, v.y, v.range_max)),
+      h("div", { class: "muted" }, `${v.valid} of ${v.beams} beams valid (finite, within ${num(v.range_min, 2)}–${num(v.range_max, 2)} m)` +
+        `, nearest ${num(v.nearest, 3)} m; angles ${num(v.angle_min * 180 / Math.PI, 1)}° to ${num(v.angle_max * 180 / Math.PI, 1)}°` +
+        (v.intensity ? "; colour: intensity, blue → red" : "") + (v.x.length < v.valid ? `; ${v.x.length} drawn` : "")));
+  } else if (v.kind === "cloud") {
+    const [z0, z1] = v.z_range || [0, 1];
+    const col = (i) => `hsl(${220 - 220 * ((v.z[i] - z0) / ((z1 - z0) || 1))}, 75%, 45%)`;
+    box.append(topDown(v.x, v.y, col, Math.max(v.extent || 0, reachOf(v.x, v.y, 1))),
+      h("div", { class: "muted" }, `${v.points} points` + (v.shown < v.points ? ` (${v.shown} drawn)` : "") +
+        (v.z_range ? `; colour: height ${num(z0, 2)} m (blue) to ${num(z1, 2)} m (red)` : "") +
+        (v.extent ? `; square of half-side ${num(v.extent, 2)} m (the occupancy summary's)` : "")));
+  } else if (v.kind === "camera_info") {
+    box.append(
+      table(null, [["image", `${v.width} × ${v.height} px`], ["fx, fy", `${num(v.fx, 3)}, ${num(v.fy, 3)} px`],
+        ["cx, cy", `${num(v.cx, 3)}, ${num(v.cy, 3)} px`],
+        ["field of view", `${num(v.fov_deg[0], 2)}° × ${num(v.fov_deg[1], 2)}°`],
+        ["distortion", `${v.distortion_model}: ${v.d.map((x) => num(x, 6)).join(", ") || "none"}`],
+        ["binning, ROI", `${v.binning.join(" × ")}; ${v.roi.join(", ")}`]], "pairs"),
+      h("div", { class: "muted" }, "K (intrinsics)"), table(null, v.k, "matrix"),
+      h("div", { class: "muted" }, "R (rectification)"), table(null, v.r, "matrix"),
+      h("div", { class: "muted" }, "P (projection)"), table(null, v.p, "matrix"));
+  } else if (v.kind === "table") {
+    box.append(table(null, v.rows.map(([k, vals]) => [k, vals.map((x) => num(x)).join(", ")]), "pairs"));
+  } else if (v.kind === "detections") {
+    box.append(table(["id", "class", "score", "box: " + v.box],
+      v.rows.map((r) => [r.id, r.class === null ? "–" : r.class, r.score,
+        r.bbox.map((x) => num(x, 2)).join(", ")])));
+    if (!v.rows.length) box.append(h("div", { class: "muted" }, "nothing detected"));
+  } else if (v.kind === "diagnostics") {
+    box.append(table(["level", "name", "message", "values"], v.rows.map((r) => [
+      h("span", { class: "level level-" + r.level }, r.level), r.name + (r.hardware_id ? ` (${r.hardware_id})` : ""),
+      r.message, r.values.map(([k, x]) => `${k} = ${x}`).join("; ")])));
+  } else if (v.kind === "note") {
+    box.append(h("div", { class: "muted" }, v.text));
   }
   return box;
 }
@@ -587,6 +680,7 @@ function showSnapshot(s) {
       box.append(h("div", { class: "ledger-row" }, h("span", { class: "swatch", style: `background:${colour(r.mechanism)}` }), r.reason));
     }
   }
+  if (s.view) box.append(h("h2", {}, VIEW_TITLES[s.view.kind] || s.view.title || "View"), streamView(s.view));
   if (s.fields) {
     box.append(h("h2", {}, "Fields"));
     for (const [name, f] of Object.entries(s.fields)) box.append(fieldView(s, name, f));
