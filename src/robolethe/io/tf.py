@@ -109,32 +109,41 @@ class TfTree:
         """``(parent, child, static)`` of every edge."""
         return [(e.parent, e.child, e.static) for e in self._edges.values()]
 
-    def _up(self, frame: str, time_ns: int | None) -> tuple[list[str], Transform]:
-        """Frames from ``frame`` up to its root (inclusive), and the root → frame transform.
+    def _ancestors(self, frame: str) -> list[str]:
+        """``frame`` and the frames above it up to its root.
 
         Raises:
-            TfError: an edge on the way has no transform at that time, or a cycle.
+            TfError: the parents form a cycle.
         """
         path = [frame]
+        while path[-1] in self._edges:
+            parent = self._edges[path[-1]].parent
+            if parent in path:
+                raise TfError(f"TF frames form a cycle through {parent!r}")
+            path.append(parent)
+        return path
+
+    def _down(self, path: list[str], time_ns: int | None) -> Transform:
+        """The transform from the last frame of ``path`` (an ancestor) to its first.
+
+        Raises:
+            TfError: an edge on the way has no transform at that time.
+        """
         acc = IDENTITY
-        current = frame
-        while current in self._edges:
-            edge = self._edges[current]
+        for frame in path[:-1]:
+            edge = self._edges[frame]
             value = edge.at(time_ns)
             if value is None:
                 raise TfError(f"TF edge {edge.parent} → {edge.child} has no transform kept at "
                               f"or before {time_ns} ns")
-            acc = compose(value, acc)
-            current = edge.parent
-            if current in path:
-                raise TfError(f"TF frames form a cycle through {current!r}")
-            path.append(current)
-        return path, acc
+            acc = compose(value, acc)  # parent → frame, then frame → the path's first
+        return acc
 
     def lookup(self, target: str, source: str, time_ns: int | None = None) -> Transform:
         """The pose of frame ``source`` in frame ``target`` at ``time_ns`` (``None``: the
         newest): ``(translation, rotation x y z w)``, mapping ``source`` points into
-        ``target`` (tf2's ``lookup_transform(target, source, time)``).
+        ``target`` (tf2's ``lookup_transform(target, source, time)``). Only the edges below
+        the two frames' nearest common ancestor are read.
 
         Raises:
             TfError: a frame is unknown, or the two are not connected at that time.
@@ -145,12 +154,14 @@ class TfTree:
             if frame not in known:
                 raise TfError(f"no TF frame {frame!r} in the kept tree (frames: "
                               f"{', '.join(sorted(known)) or 'none'})")
-        up_t, root_to_target = self._up(target, time_ns)
-        up_s, root_to_source = self._up(source, time_ns)
-        if up_t[-1] != up_s[-1]:
+        up_t, up_s = self._ancestors(target), self._ancestors(source)
+        common = next((f for f in up_t if f in set(up_s)), None)
+        if common is None:
             raise TfError(f"TF frames {target!r} and {source!r} are not connected (roots "
                           f"{up_t[-1]!r} and {up_s[-1]!r})")
-        return compose(invert(root_to_target), root_to_source)
+        to_target = self._down(up_t[:up_t.index(common) + 1], time_ns)
+        to_source = self._down(up_s[:up_s.index(common) + 1], time_ns)
+        return compose(invert(to_target), to_source)
 
     def pose_fields(self, target: str, source: str, time_ns: int | None = None
                     ) -> dict[str, Any]:
