@@ -56,6 +56,7 @@ nav:
       - 016 The fleet: decisions/016_fleet_on_lance_and_ray.md
       - 017 Gap and burst ceiling: decisions/017_online_budget_gap_and_burst_ceiling.md
       - 018 DDS buffers for frames: decisions/018_dds_buffers_for_camera_frames.md
+      - 019 Stream fields and ros: decisions/019_streams_fields_and_the_ros_field.md
 theme:
   name: material
   features:

@@ -252,3 +252,17 @@ def test_filter_judges_the_new_streams_and_passes_tf_through(multi: Path, tmp_pa
         assert after[topic] == before[topic] // 2, (topic, report.summary())
     # RobotState: that and MSE similarity d_min = 0.003: a slowly turning IMU, rarely
     assert 1 <= after["/imu/data"] < before["/imu/data"] // 2
+
+
+def test_append_onto_an_ltm_from_before_the_ros_field(multi: Path, tmp_path: Path) -> None:
+    from robolethe import Memory
+
+    old = tmp_path / "old.ltm"
+    with Memory(old, policy="none") as mem:  # as an older robolethe ingested it: no `ros`
+        mem.commit("Signal/Float64/ros/battery", 1_000, {"data": 25.0})
+    report = ingest([multi], old, append=True)
+    assert report.topics["/battery"].skipped == {}
+    with open_ltm(old) as store:
+        assert set(store.schema("Signal/Float64/ros/battery")) == {"data"}
+        assert store.count("Signal/Float64/ros/battery") == 21
+        assert "ros" in store.schema("Sensor/LaserScan/ros/scan")  # new entities get it

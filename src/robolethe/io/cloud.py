@@ -4,8 +4,9 @@ A cloud's point count changes from message to message, and a snapshot field's sh
 so the message's ``data`` travels in the string field ``points``: its point records
 byte-shuffled (byte *k* of every record together, so each of the message's point fields lies
 in its own run of bytes, the high bytes of floats next to each other) and zlib-compressed,
-as base64 text. Shuffling first makes zlib find the runs a float cloud has (3–4× smaller than
-zlib alone on a lidar cloud's x, y, z; the whole bytes come back exactly, padding included).
+as base64 text; the bytes come back exactly, padding included. On a 16-ring lidar sweep
+(28 800 points of 32 bytes, 0.92 MB) shuffling makes zlib's output a third smaller (259 kB
+against 392 kB) and faster; the text is 345 kB (decision 019).
 The layout (the message's ``fields``, ``point_step``, ``is_bigendian``) is the topic's
 metadata; width, height and ``is_dense`` are snapshot fields.
 

@@ -32,7 +32,7 @@ from robolethe.io.detections import SightingsJoin
 from robolethe.io.errors import BagError
 from robolethe.io.meta import write_topic_meta
 from robolethe.io.reader import BagReader
-from robolethe.io.stream import SnapshotStream, TopicStats, resolve_map
+from robolethe.io.stream import ROS_FIELD, SnapshotStream, TopicStats, resolve_map
 from robolethe.io.topicmap import TopicMap
 from robolethe.memory import Memory, OutOfOrder
 from robolethe.policy import Policy, PolicyWarning
@@ -168,6 +168,10 @@ def _ingest(readers: list[BagReader], target: Path, policy: Policy,
             # With --append, what the LTM holds already counts: a bag ingested twice has
             # every message dropped as not newer, and the report says so.
             newest = {str(e): t for e, t in mem.store.newest_times().items()}
+            # An entity the LTM holds without the `ros` field (ingested before it existed)
+            # keeps its fields: its new snapshots come without one too.
+            without_ros = {str(e) for e in mem.store.entities()
+                           if ROS_FIELD not in mem.store.schema(e)}
             for bag in readers:
                 with bag:
                     tmap = resolve_map(bag, topic_map)
@@ -181,7 +185,8 @@ def _ingest(readers: list[BagReader], target: Path, policy: Policy,
                     join = SightingsJoin.of_bag(bag, policy)
                     report.bags.append(bag.name)
                     report.maps.append(tmap.origin)
-                    _ingest_bag(mem, stream, report, newest, on_out_of_order, progress, join)
+                    _ingest_bag(mem, stream, report, newest, on_out_of_order, progress, join,
+                                without_ros)
                     if join is not None:
                         report.warnings += join.report()
                     for entity, meta in stream.entity_meta().items():
@@ -199,7 +204,8 @@ def _ingest(readers: list[BagReader], target: Path, policy: Policy,
 
 def _ingest_bag(mem: Memory, stream: SnapshotStream, report: IngestReport,
                 newest: dict[str, int], on_out_of_order: OutOfOrder, progress: bool,
-                join: SightingsJoin | None = None) -> None:
+                join: SightingsJoin | None = None,
+                without_ros: set[str] | frozenset[str] = frozenset()) -> None:
     bag = stream.bag
     total = sum(max(0, c.msgcount) for c in stream.selected)
     topic = ""  # the topic of the snapshot being committed, for errors and counts
@@ -222,6 +228,8 @@ def _ingest_bag(mem: Memory, stream: SnapshotStream, report: IngestReport,
             topic = conn.topic
             for item in converted:
                 key = str(item.entity)
+                if key in without_ros:
+                    item.fields.pop(ROS_FIELD, None)
                 if key in newest and item.time_ns <= newest[key]:
                     report.out_of_order[key] = report.out_of_order.get(key, 0) + 1
                 refused = False
