@@ -194,6 +194,29 @@ def test_the_command_on_the_real_bag(ltm: Path) -> None:
     assert "2025-12-11" in words.output and "UTC" in words.output
 
 
+def test_the_pose_from_the_kept_tf_tree(bag: Path, ltm: Path, tmp_path: Path) -> None:
+    """Asked for frames, the pose is composed from the kept TF tree at the frame's time; a
+    map without the default frame pair leaves only the tree, which is then used by itself."""
+    with open_ltm(ltm) as r:
+        mug = last_seen(r, "mug", tf=("map", "base_link"))
+        edges = r.range("RobotState/TF/map/base_link", 0, mug.time_ns, with_data=False)
+    assert mug.pose is None and mug.tf == ("map", "base_link")
+    assert mug.position == pytest.approx((robot_x(edges[-1].time_ns), 2.0, 0.0))
+    assert mug.to_json()["pose"]["tf"] == ["map", "base_link"]
+    tree_only = tmp_path / "tree.ltm"
+    topic_map = tmp_path / "map.toml"
+    topic_map.write_text("tf = []\n")
+    ingest([bag], tree_only, policy="sightings-budget-1pct", topic_map=topic_map)
+    with open_ltm(tree_only) as r:
+        assert not any(e.core_segment == "Localization" for e in r.entities())
+        got = last_seen(r, "mug")
+    assert got.tf == ("map", "base_link") and got.position[1] == pytest.approx(2.0)
+    out = CliRunner().invoke(cli, ["last-seen", str(tree_only), "mug"])
+    assert out.exit_code == 0 and "TF base_link in map at the frame's time" in out.output
+    bad = CliRunner().invoke(cli, ["last-seen", str(tree_only), "mug", "--tf", "map", "nope"])
+    assert bad.exit_code == 2 and "no TF frame 'nope'" in bad.output
+
+
 def test_a_labels_string_topic_is_matched_by_receive_time(frames: list[np.ndarray],
                                                          tmp_path: Path) -> None:
     """A std_msgs/String of names has no header: its receive time is matched, within the

@@ -417,10 +417,14 @@ def query_cmd(ltm: str, entity: str, before_: tuple[int, bool] | None,
               help="The text field with the names (a [rule.sightings] table's field).")
 @click.option("--pose", metavar="ENTITY", help="The robot-state entity giving where the robot "
               "was (default: the LTM's pose in the map, else its first Localization or "
-              "Odometry entity).")
+              "Odometry entity, else base_link in map from the kept TF tree).")
+@click.option("--tf", "tf", type=(str, str), metavar="TARGET SOURCE",
+              help="Where the robot was from the kept TF tree instead: frame SOURCE in frame "
+                   "TARGET at the frame's time (e.g. --tf map base_footprint).")
 @click.option("--json", "as_json", is_flag=True, help="Print the answer as JSON.")
 def last_seen_cmd(ltm: str, name: str, at_: tuple[int, bool] | None, cameras: tuple[str, ...],
-                  field: str, pose: str | None, as_json: bool) -> None:
+                  field: str, pose: str | None, tf: tuple[str, str] | None,
+                  as_json: bool) -> None:
     """Where did the robot last see NAME? The newest kept camera frame whose names (what
     the robot's perception named in it, e.g. ingested from a detections topic through
     [rule.sightings]) include NAME, at or before --at, and where the robot was then.
@@ -435,6 +439,8 @@ def last_seen_cmd(ltm: str, name: str, at_: tuple[int, bool] | None, cameras: tu
     """
     from robolethe.recall import last_seen, open_ltm, seen_names
 
+    if pose is not None and tf is not None:
+        fail("use one of --pose and --tf")
     try:
         with open_ltm(ltm) as store:
             at = _resolve(at_, _start_ns(store) if at_ is not None and at_[1] else 0)
@@ -443,7 +449,7 @@ def last_seen_cmd(ltm: str, name: str, at_: tuple[int, bool] | None, cameras: tu
             for eid in [*(ids or ()), *([pose_id] if pose is not None else [])]:
                 if not store.has_entity(eid):
                     raise RoboletheError(f"{ltm} holds no entity {eid}")
-            got = last_seen(store, name, at, cameras=ids, field=field, pose=pose_id)
+            got = last_seen(store, name, at, cameras=ids, field=field, pose=pose_id, tf=tf)
             known = seen_names(store, at, cameras=ids, field=field) if got is None else {}
     except RoboletheError as err:
         fail(err)
@@ -459,8 +465,12 @@ def last_seen_cmd(ltm: str, name: str, at_: tuple[int, bool] | None, cameras: tu
         return
     click.echo(f"{name}: last seen in {got.frame.snapshot_id} ({_when(got.time_ns)})")
     click.echo(f"    names: {', '.join(sorted(got.names))}")
+    if got.tf is not None and got.position is not None:
+        click.echo("    robot: at (" + ", ".join(f"{v:.3f}" for v in got.position) + ") m, "
+                   f"TF {got.tf[1]} in {got.tf[0]} at the frame's time")
+        return
     if got.pose is None:
-        click.echo("    robot: unknown (no robot-state entity gives its pose)")
+        click.echo("    robot: unknown (no robot-state entity or TF tree gives its pose)")
         return
     lag = (got.time_ns - got.pose.time_ns) / 1e9
     at_pose = ("at an unknown place" if got.position is None else

@@ -58,9 +58,12 @@ class LastSeen:
             fields if asked ``with_data``).
         names: every name that frame carries.
         pose: the robot's pose then: the pose entity's newest snapshot at or before the
-            frame, else its first after (``None``: no pose entity, or it holds nothing).
+            frame, else its first after (``None``: no pose entity, or it holds nothing, or
+            the pose came from the TF tree).
         position: the pose's position (x, y, z; m), ``z = 0`` for a planar pose.
         orientation: the pose's rotation quaternion (x, y, z, w).
+        tf: ``(target, source)`` if the pose is the TF tree's ``source`` frame in
+            ``target`` at the frame's time (each edge's newest kept transform then).
     """
 
     name: str
@@ -69,6 +72,7 @@ class LastSeen:
     pose: Snapshot | None = None
     position: tuple[float, float, float] | None = None
     orientation: tuple[float, float, float, float] | None = None
+    tf: tuple[str, str] | None = None
 
     @property
     def time_ns(self) -> int:
@@ -82,11 +86,13 @@ class LastSeen:
 
     def to_json(self) -> dict[str, Any]:
         """The answer as JSON-ready values (times as integer ns)."""
-        pose = None
+        pose: dict[str, Any] | None = None
+        where = {"position": list(self.position) if self.position else None,
+                 "orientation": list(self.orientation) if self.orientation else None}
         if self.pose is not None:
-            pose = {"entity": str(self.pose.id), "time_ns": self.pose.time_ns,
-                    "position": list(self.position) if self.position else None,
-                    "orientation": list(self.orientation) if self.orientation else None}
+            pose = {"entity": str(self.pose.id), "time_ns": self.pose.time_ns, **where}
+        elif self.tf is not None:
+            pose = {"tf": list(self.tf), "time_ns": self.time_ns, **where}
         return {"name": self.name, "time_ns": self.time_ns, "camera": str(self.camera),
                 "frame": str(self.frame.snapshot_id), "names": sorted(self.names),
                 "pose": pose}
@@ -95,7 +101,7 @@ class LastSeen:
 def last_seen(timeline: Timeline, name: str, at_ns: int | None = None, *,
               cameras: Sequence[IDLike] | None = None, field: str = "labels",
               pose: IDLike | Literal["auto"] | None = "auto",
-              with_data: bool = False) -> LastSeen | None:
+              tf: tuple[str, str] | None = None, with_data: bool = False) -> LastSeen | None:
     """The newest kept camera frame at or before ``at_ns`` whose names (the text field
     ``field``, comma-separated) include ``name``, and where the robot was then.
 
@@ -107,7 +113,12 @@ def last_seen(timeline: Timeline, name: str, at_ns: int | None = None, *,
             text field ``field``).
         field: the text field holding the names (a ``[rule.sightings]`` table's ``field``).
         pose: the robot-state entity to place the frame by, ``"auto"`` for
-            :func:`pose_entity`'s choice, or ``None`` for no pose.
+            :func:`pose_entity`'s choice (without one: the TF tree's ``base_link`` or
+            ``base_footprint`` in ``map`` or ``odom``, if the LTM keeps one), or ``None``
+            for no pose.
+        tf: ``(target, source)`` frames: the pose is ``source`` in ``target`` composed from
+            the LTM's kept TF tree at the frame's time (:class:`robolethe.io.tf.TfTree`;
+            needs a timeline with an LTM file), in place of ``pose``.
         with_data: return the frame (and the pose) with their fields.
 
     Returns:
@@ -115,6 +126,7 @@ def last_seen(timeline: Timeline, name: str, at_ns: int | None = None, *,
 
     Raises:
         UnknownEntityError: a camera or pose entity the memory does not hold.
+        TfError: ``tf`` names frames the kept tree does not connect at that time.
     """
     at = _END_NS if at_ns is None else int(at_ns)
     found: tuple[int, MemoryID, frozenset[str]] | None = None
@@ -131,9 +143,22 @@ def last_seen(timeline: Timeline, name: str, at_ns: int | None = None, *,
     frame = timeline.at_or_before(camera, t, with_data=with_data)
     if frame is None or frame.time_ns != t:  # forgotten while we looked
         return last_seen(timeline, name, at_ns, cameras=cameras, field=field, pose=pose,
-                         with_data=with_data)
-    pose_id = pose_entity(timeline) if pose == "auto" else (
-        None if pose is None else entity_id(pose))
+                         tf=tf, with_data=with_data)
+    pose_id = pose_entity(timeline) if pose == "auto" and tf is None else (
+        None if pose is None or pose == "auto" else entity_id(pose))
+    if pose_id is None and (tf is not None or pose == "auto"):
+        tree = _tf_tree(timeline, required=tf is not None)
+        frames = tf if tf is not None else _robot_frames(tree)
+        if tree is not None and frames is not None:
+            from robolethe.io.tf import TfError
+
+            try:
+                position, orientation = tree.lookup(frames[0], frames[1], t)
+            except TfError:
+                if tf is not None:
+                    raise
+            else:
+                return LastSeen(name, frame, names, None, position, orientation, frames)
     if pose_id is None:
         return LastSeen(name, frame, names)
     snap = timeline.at_or_before(pose_id, t, with_data=True)
@@ -175,6 +200,36 @@ def pose_entity(timeline: Timeline) -> MemoryID | None:
         if group:
             return group[0]
     return None
+
+
+def _tf_tree(timeline: Timeline, required: bool) -> Any:
+    """The TF tree the timeline's LTM file keeps (``None`` if it keeps none, unless
+    ``required``).
+
+    Raises:
+        RoboletheError: ``required`` and the timeline has no LTM file.
+    """
+    from robolethe.io.tf import TfTree, tree_entities
+
+    store = _store_of(timeline)
+    if store is None:
+        if required:
+            raise RoboletheError("a pose from the TF tree needs a memory with an LTM file")
+        return None
+    if not required and not tree_entities(store.entities()):
+        return None
+    return TfTree.from_ltm(store.path)
+
+
+def _robot_frames(tree: Any) -> tuple[str, str] | None:
+    """The robot's frame in the world's, as a tree usually names them: ``base_link`` (else
+    ``base_footprint``) in ``map`` (else ``odom``)."""
+    if tree is None:
+        return None
+    frames = tree.frames
+    target = next((f for f in ("map", "odom") if f in frames), None)
+    source = next((f for f in ("base_link", "base_footprint") if f in frames), None)
+    return (target, source) if target and source else None
 
 
 def _store_of(timeline: Timeline) -> SQLiteReader | None:
