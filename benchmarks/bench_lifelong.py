@@ -1,133 +1,234 @@
-"""Lifelong: ten hours of robot life under a budget of 1 % of the raw data, a sleep every hour.
+"""Lifelong: hours of robot life under a fixed byte budget, sleeping on a schedule.
 
-Run: ``.venv/bin/python benchmarks/bench_lifelong.py [HOURS]`` (default 10; ``2`` for a
-short run, fractions allowed). Each simulated hour is a fresh ten minutes of the generated
-stream (64×48 camera at 30 Hz, joints at 100 Hz, a new room per hour), replayed six times
-with shifted times, through the online filters of ``table1-6``; then the robot sleeps with
-``[budget] bytes = "1%"`` (``protect_recent = "10 s"``), which must bring the stored bytes
-under 1 % of the raw data's estimated bytes every time.
+Run: ``.venv/bin/python benchmarks/bench_lifelong.py [HOURS] [--budget-mb MB]
+[--sleep-min MIN] [--coverage R|off]`` (defaults: 8 h, 40 MB, a sleep every 10 min,
+coverage 0.1). Each simulated hour is a fresh ten minutes of the generated stream (64×48
+camera at 30 Hz, joints at 100 Hz, a new room per hour) replayed six times with shifted
+times, committed through ``table1-6``'s online filters by :func:`robolethe.feed.feed`
+(the one replay core), which sleeps every ``--sleep-min`` of robot time under
+``[budget] bytes = MB`` (``protect_recent = "10 s"``, ``coverage = R``).
 
-Prints per hour: commits/s while awake, the sleep's seconds (of them, the budget step's),
-stored bytes before and after the sleep against the budget, the file's size, and resident
-memory; then throughput and RSS of the last hours against the first (both should be flat).
-Saves a plot of stored bytes and the budget over time to ``reports/bench/lifelong.png``.
+Prints per hour: commits/s awake, the sleeps' seconds against the snapshots stored (the
+sleep's cost must follow what is stored, which the budget bounds, not the whole history),
+stored bytes after each sleep against the budget and the most held between two sleeps; then
+from the final memory: kept snapshots per hour of the history for each entity (no hour may
+be empty), and per age of the question (the last minute, the last hour, the first hour) the
+gap between a past time and the newest kept snapshot at or before it and the joint-state
+error there (the history view of "what was my state at t"). Saves
+``reports/bench/lifelong.png``.
 """
 
 from __future__ import annotations
 
+import argparse
+import math
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import psutil
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from robolethe import Memory, Policy, open_ltm  # noqa: E402
+from robolethe import Memory, Policy  # noqa: E402
+from robolethe.feed import SleepSchedule, feed  # noqa: E402
 from robolethe.offline.sleep import sleep  # noqa: E402
 from robolethe.policies import preset_text  # noqa: E402
-from robolethe.testing.synthetic import StreamConfig, generate  # noqa: E402
+from robolethe.testing.synthetic import JOINTS_ID, StreamConfig, generate  # noqa: E402
 
 CHUNK_S = 600.0
 HOUR_NS = 3600 * 10**9
+QUERY_EVERY_NS = 60 * 10**9
+#: Ages of a question about the past (s): the last minute, the last hour, the first hour.
+AGES = {"last minute": (0.0, 60.0), "last hour": (60.0, 3600.0)}
 
 
-def _policy() -> Policy:
-    text = preset_text("table1-6").replace('name = "table1-6"', 'name = "lifelong-1pct"')
-    text += '\n[budget]\nbytes = "1%"\nprotect_recent = "10 s"\n'
+def _policy(budget_mb: float, coverage: str) -> Policy:
+    text = preset_text("table1-6").replace('name = "table1-6"', 'name = "lifelong"')
+    text += f'\n[budget]\nbytes = "{budget_mb:g} MB"\nprotect_recent = "10 s"\n'
+    if coverage != "off":
+        text += f"coverage = {float(coverage)}\n"
     return Policy.from_toml(text, origin="bench_lifelong")
 
 
-def _stored(path: Path) -> tuple[int, int]:
-    with open_ltm(path) as ltm:
-        infos = [ltm.info(e) for e in ltm.entities()]
-    return sum(i.stored_nbytes for i in infos), sum(i.stored for i in infos)
+class Life:
+    """The generated stream, hour after hour, and what the raw memory would hold."""
+
+    def __init__(self, hours: float) -> None:
+        self.end_ns = int(hours * HOUR_NS)
+        self.times: dict[str, list[np.ndarray]] = {}
+        self.query_ns = np.arange(QUERY_EVERY_NS, self.end_ns + 1, QUERY_EVERY_NS)
+        self.joints_at = np.full((self.query_ns.size, 7), np.nan)
+        self.commits_per_hour: list[tuple[int, float]] = []
+
+    def items(self) -> Iterator[tuple[str, int, dict[str, Any]]]:
+        q = 0
+        hour = 0
+        while hour * HOUR_NS < self.end_ns:
+            start_ns = hour * HOUR_NS
+            span_ns = min(HOUR_NS, self.end_ns - start_ns)
+            base = list(generate(StreamConfig(duration_s=min(CHUNK_S, span_ns / 1e9),
+                                              width=64, height=48, seed=100 + hour)))
+            commits, t0 = 0, time.perf_counter()
+            per: dict[str, list[int]] = {}
+            for r in range(math.ceil(span_ns / (CHUNK_S * 1e9))):
+                offset = start_ns + int(r * CHUNK_S * 1e9)
+                for eid, t, fields in base:
+                    if t + offset - start_ns >= span_ns:
+                        break
+                    t_ns = t + offset
+                    while q < self.query_ns.size and self.query_ns[q] < t_ns:
+                        q += 1
+                    if eid == JOINTS_ID and q < self.query_ns.size:
+                        self.joints_at[q] = fields["positions"]  # newest at or before query q
+                    per.setdefault(eid, []).append(t_ns)
+                    commits += 1
+                    yield eid, t_ns, fields
+            for eid, ts in per.items():
+                self.times.setdefault(eid, []).append(np.asarray(ts, np.int64))
+            self.commits_per_hour.append((commits, time.perf_counter() - t0))
+            hour += 1
+
+    def raw_times(self, eid: str) -> np.ndarray:
+        return np.concatenate(self.times[eid])
 
 
 def main() -> None:
-    hours = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
-    policy = _policy()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("hours", nargs="?", type=float, default=8.0)
+    ap.add_argument("--budget-mb", type=float, default=40.0)
+    ap.add_argument("--sleep-min", type=float, default=10.0)
+    ap.add_argument("--coverage", default="0.1")
+    args = ap.parse_args()
+    policy = _policy(args.budget_mb, args.coverage)
+    budget = args.budget_mb * 1e6
     proc = psutil.Process()
-    rows: list[dict[str, float]] = []
+    life = Life(args.hours)
+    sleeps: list[dict[str, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "life.ltm"
-        hour = 0
-        t_end = int(hours * HOUR_NS)
-        while hour * HOUR_NS < t_end:
-            start_ns = hour * HOUR_NS
-            span_ns = min(HOUR_NS, t_end - start_ns)
-            base = list(generate(StreamConfig(duration_s=min(CHUNK_S, span_ns / 1e9),
-                                              width=64, height=48, seed=100 + hour)))
-            commits = 0
+        with Memory(path, policy=policy, ledger=False, capacity=0) as mem:
+            store = mem.store
+
+            def stored() -> tuple[int, int]:
+                infos = [store.info(e) for e in store.entities()]
+                return sum(i.stored_nbytes for i in infos), sum(i.stored for i in infos)
+
+            def do_sleep(now_ns: int) -> float:
+                before, n_before = stored()
+                report = sleep(store, policy, now_ns=now_ns, reclaim=False, progress=False)
+                after, n_after = stored()
+                sleeps.append({"t_h": now_ns / HOUR_NS, "before": before, "after": after,
+                               "n_before": n_before, "n_after": n_after,
+                               "seconds": report.total_seconds,
+                               "budget_s": report.seconds.get("budget", 0.0),
+                               "covered": sum(report.covered.values()),
+                               "rss": proc.memory_info().rss / 2**20})
+                return report.total_seconds
+
             t0 = time.perf_counter()
-            with Memory(path, policy=policy, ledger=False) as mem:
-                for r in range(int(round(span_ns / (CHUNK_S * 1e9))) or 1):
-                    offset = start_ns + int(r * CHUNK_S * 1e9)
-                    for eid, t, fields in base:
-                        if t + offset - start_ns >= span_ns:
-                            break
-                        mem.commit(eid, t + offset, fields)
-                        commits += 1
-            awake = time.perf_counter() - t0
-            del base
-            before, n_before = _stored(path)
-            report = sleep(path, policy, progress=False)
-            after, n_after = _stored(path)
-            [b] = report.budget
-            target = b.target_bytes or 0
-            rows.append({"hour": hour + span_ns / HOUR_NS, "rate": commits / awake,
-                         "sleep": report.total_seconds, "budget_s": report.seconds["budget"],
-                         "before": before, "after": after, "target": target,
-                         "raw": b.raw_bytes_estimate or 0, "file": report.bytes_after,
-                         "rss": proc.memory_info().rss / 2**20, "n_before": n_before,
-                         "n_after": n_after, "evicted": b.evicted})
-            row = rows[-1]
-            ok = "≤" if after <= target else ">"
-            split = "/".join(f"{report.budget_seconds.get(k, 0.0):.1f}"
-                             for k in ("load", "plan", "write"))
-            print(f"hour {row['hour']:5.2f}: {row['rate']:7.0f} commits/s awake; sleep "
-                  f"{row['sleep']:5.1f} s (budget {row['budget_s']:4.1f} s = {split} s "
-                  f"load/plan/write, evicted {b.evicted:6d}); stored {before / 1e6:7.2f} -> "
-                  f"{after / 1e6:6.3f} MB ({n_before} -> {n_after} snapshots) {ok} budget "
-                  f"{target / 1e6:6.3f} MB (1 % of {row['raw'] / 1e6:7.1f} MB raw); file "
-                  f"{row['file'] / 1e6:6.2f} MB; RSS {row['rss']:6.0f} MiB", flush=True)
-            hour += 1
-    within = all(r["after"] <= r["target"] for r in rows)
-    print(f"\nbudget met after every sleep: {within} ({len(rows)} sleeps)")
-    if len(rows) >= 4:
-        k = max(1, len(rows) // 3)
-        first, last = rows[:k], rows[-k:]
-        rate0 = sum(r["rate"] for r in first) / k
-        rate1 = sum(r["rate"] for r in last) / k
-        rss0 = max(r["rss"] for r in first)
-        rss1 = max(r["rss"] for r in last)
-        print(f"throughput last/first {k} h: {rate1 / rate0:.2f} ({rate0:.0f} -> {rate1:.0f} "
-              f"commits/s); RSS last/first: {rss1 / rss0:.2f} ({rss0:.0f} -> {rss1:.0f} MiB); "
-              f"budget step last/first: {rows[-1]['budget_s']:.1f} s / {rows[0]['budget_s']:.1f} s")
-    _plot(rows, ROOT / "reports" / "bench" / "lifelong.png")
+            fed = feed(mem, life.items(), schedule=SleepSchedule.every(
+                args.sleep_min * 60, start_ns=0, until_ns=life.end_ns), sleep=do_sleep)
+            wall = time.perf_counter() - t0
+            kept = {str(e): store.times(e) for e in store.entities()}
+            answers = [store.at_or_before(JOINTS_ID, int(t), with_data=True)
+                       for t in life.query_ns]
+    _report(args, life, sleeps, kept, answers, fed.committed, wall, budget)
 
 
-def _plot(rows: list[dict[str, float]], out: Path) -> None:
+def _report(args: argparse.Namespace, life: Life, sleeps: list[dict[str, float]],
+            kept: dict[str, np.ndarray], answers: list[Any], committed: int, wall: float,
+            budget: float) -> None:
+    n_hours = len(life.commits_per_hour)
+    for h in range(n_hours):
+        mine = [s for s in sleeps if h < s["t_h"] <= h + 1]
+        n, secs = life.commits_per_hour[h]
+        over = max((s["before"] for s in mine), default=0.0)
+        after = mine[-1]["after"] if mine else 0.0
+        print(f"hour {h + 1:3d}: {n / max(secs, 1e-9):8.0f} commits/s generated; "
+              f"{len(mine)} sleeps, {sum(s['seconds'] for s in mine):5.1f} s "
+              f"(mean {np.mean([s['seconds'] for s in mine]) if mine else 0:4.2f} s over "
+              f"{np.mean([s['n_before'] for s in mine]) if mine else 0:7.0f} stored "
+              f"snapshots); after the last {after / 1e6:6.2f} MB (held at most "
+              f"{over / 1e6:6.2f} MB between sleeps) of {budget / 1e6:g} MB; RSS "
+              f"{mine[-1]['rss'] if mine else 0:5.0f} MiB", flush=True)
+    met = all(s["after"] <= budget for s in sleeps)
+    fill = max(s["before"] - budget for s in sleeps) if sleeps else 0
+    print(f"\n{committed} snapshots in {wall:.0f} s; budget met after every sleep: {met} "
+          f"({len(sleeps)} sleeps); most above it between two sleeps: {fill / 1e6:.2f} MB "
+          "(the online fill of one interval)")
+    if len(sleeps) >= 6:
+        k = max(1, len(sleeps) // 3)
+        a, b = sleeps[:k], sleeps[-k:]
+        cost_a = float(np.mean([s["seconds"] for s in a]))
+        cost_b = float(np.mean([s["seconds"] for s in b]))
+        n_a = float(np.mean([s["n_before"] for s in a]))
+        n_b = float(np.mean([s["n_before"] for s in b]))
+        print(f"sleep cost last/first third: {cost_b / max(cost_a, 1e-9):.2f} ({cost_a:.2f} -> "
+              f"{cost_b:.2f} s) over stored snapshots {n_a:.0f} -> {n_b:.0f}; RSS last/first "
+              f"{b[-1]['rss'] / a[-1]['rss']:.2f}")
+    print("\nthe final memory, per hour of its history (kept snapshots per entity):")
+    empty = 0
+    for eid, times in sorted(kept.items()):
+        per_hour = np.bincount((times // HOUR_NS).astype(int), minlength=n_hours)[:n_hours]
+        empty += int((per_hour == 0).sum())
+        print(f"  {eid}: " + " ".join(str(int(c)) for c in per_hour))
+    print(f"hours without a trace of some entity: {empty}")
+    end = life.end_ns
+    ages = {**AGES, "first hour": ((end - HOUR_NS) / 1e9, end / 1e9)}
+    print("\nasked at the end about the past (every 60 s of its life): gap to the newest kept "
+          "snapshot at or before t, and the joint-state error there")
+    joints_kept = kept.get(JOINTS_ID, np.zeros(0, np.int64))
+    for name, (lo, hi) in ages.items():
+        age_s = (end - life.query_ns) / 1e9
+        sel = (age_s >= lo) & (age_s < hi) if name != "first hour" else \
+            (life.query_ns <= HOUR_NS)
+        idx = np.flatnonzero(sel)
+        if idx.size == 0:
+            continue
+        gaps, errs = [], []
+        for i in idx.tolist():
+            t = int(life.query_ns[i])
+            j = int(np.searchsorted(joints_kept, t, side="right")) - 1
+            gaps.append((t - joints_kept[j]) / 1e9 if j >= 0 else np.inf)
+            snap = answers[i]
+            raw = life.joints_at[i]
+            if snap is not None and np.isfinite(raw).all():
+                errs.append(float(np.linalg.norm(np.asarray(snap["positions"]) - raw)))
+        g = np.asarray(gaps)
+        e = np.asarray(errs) if errs else np.full(1, np.nan)
+        print(f"  {name:12s} ({idx.size:4d} times): gap median {np.median(g):8.1f} s, max "
+              f"{np.max(g):8.1f} s; joint error median {np.median(e):.3f}, p95 "
+              f"{np.percentile(e, 95):.3f} rad")
+    _plot(sleeps, budget, ROOT / "reports" / "bench" / "lifelong.png")
+
+
+def _plot(sleeps: list[dict[str, float]], budget: float, out: Path) -> None:
     from matplotlib.figure import Figure
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig = Figure(figsize=(8, 4.5), layout="constrained")
-    ax = fig.subplots()
-    # Within an hour the stored bytes grow from the last sleep's level to the next's "before".
+    fig = Figure(figsize=(9, 6), layout="constrained")
+    top, bottom = fig.subplots(2, 1, sharex=True)
     xs: list[float] = [0.0]
     ys: list[float] = [0.0]
-    for r in rows:
-        xs += [r["hour"], r["hour"]]
-        ys += [r["before"] / 1e6, r["after"] / 1e6]
-    ax.plot(xs, ys, color="tab:blue", label="stored bytes (awake, then after each sleep)")
-    ax.plot([r["hour"] for r in rows], [r["target"] / 1e6 for r in rows], "o--",
-            color="tab:red", label="budget: 1 % of the raw bytes")
-    ax.set_xlabel("robot time (h)")
-    ax.set_ylabel("MB")
-    ax.set_title("Lifelong memory under a 1 % budget (sleep every hour)")
-    ax.legend()
+    for s in sleeps:
+        xs += [s["t_h"], s["t_h"]]
+        ys += [s["before"] / 1e6, s["after"] / 1e6]
+    top.plot(xs, ys, color="tab:blue", label="stored bytes (awake, then after each sleep)")
+    top.axhline(budget / 1e6, color="tab:red", ls="--", label="the fixed budget")
+    top.set_ylabel("MB")
+    top.legend()
+    top.set_title("Lifelong memory under a fixed byte budget")
+    bottom.plot([s["t_h"] for s in sleeps], [s["seconds"] for s in sleeps], ".",
+                color="tab:green", label="sleep seconds")
+    bottom.set_xlabel("robot time (h)")
+    bottom.set_ylabel("s")
+    bottom.legend()
     fig.savefig(out, dpi=120)
     print(f"plot: {out}")
 

@@ -292,7 +292,7 @@ def fill_rates(raw: Q.RawEpisode) -> dict[str, float]:
 
 
 def fill_policy(caps: Mapping[str, int], online_share: float, rates_hz: Mapping[str, float],
-                name: str = "budget") -> Policy:
+                name: str = "budget", coverage: float | None = None) -> Policy:
     """A budget policy: entity ``e`` may store at most ``caps[e]`` bytes (the whole memory
     their sum); online, each entity keeps ``online_share`` of its snapshots by novelty (Eq. 1
     with ``d_min = "auto"``: MSE against the last two kept; the ``image`` field of a
@@ -303,6 +303,9 @@ def fill_policy(caps: Mapping[str, int], online_share: float, rates_hz: Mapping[
     a joint state against a camera frame in units of each one's mean snapshot, so it thins
     the robot state as readily as the images while that frees almost no bytes, and answers
     land far off for want of a pose near the frame (docs/decisions/009_one_cap_per_entity.md).
+
+    ``coverage``: each cap's coverage trace ratio (:attr:`robolethe.budget.Budget.coverage`;
+    ``None``: off).
 
     Raises:
         ValueError: a cap below one byte, a share outside (0, 1], no entity, an entity
@@ -320,12 +323,13 @@ def fill_policy(caps: Mapping[str, int], online_share: float, rates_hz: Mapping[
         if hz is None or not (hz > 0 and math.isfinite(hz)):
             raise ValueError(f"{eid}: a recording rate must be a positive number, got {hz!r}")
         compared = '\nfields = ["image"]' if eid.startswith("Vision") else ""
+        cover = f"\ncoverage = {coverage!r}" if coverage is not None else ""
         rules.append(f"""
 [[rule]]
 match = "{eid}"
 [rule.budget]
 bytes = {int(cap)}
-snapshots_per_hour = {online_share * hz * 3600.0:.6g}
+snapshots_per_hour = {online_share * hz * 3600.0:.6g}{cover}
 [rule.online.similarity]
 d_min = "auto"
 distance = "mse"
