@@ -309,6 +309,28 @@ def test_clicking_a_forgotten_snapshot_of_an_epoch_memory_shows_it(epoch: tuple[
     assert page.errors == []
 
 
+def test_where_did_i_last_see_on_an_epoch_memory_uses_its_names(epoch: tuple[Any, Path]
+                                                                 ) -> None:
+    from robolethe.recall import last_seen
+
+    page, ltm = epoch
+    with open_ltm(ltm) as r:
+        want = last_seen(r, "cup")
+    assert want is not None
+    page.evaluate("window.viewer.setCursor(window.viewer.state.summary.end_ns)")
+    page.select_option("#where-object", "cup")
+    page.click("#where-go")
+    answer = page.locator("#answer")
+    answer.wait_for(state="visible", timeout=15_000)
+    assert "Where did I last see cup?" in answer.inner_text()
+    assert page.evaluate("window.viewer.state.answer.time_ns") == str(want.time_ns)
+    answer.locator(".link").first.click()
+    page.wait_for_function(f"document.querySelector('#detail .id').textContent === "
+                           f"'{EPOCH_CAMERA}@{want.time_ns}'")
+    assert page.locator("#map-panel").is_visible()  # the robot's kept poses, top-down
+    assert page.errors == []
+
+
 # --- a bag's other streams -------------------------------------------------------------------
 
 

@@ -16,6 +16,7 @@ from starlette.testclient import TestClient  # noqa: E402
 
 from helpers import EPOCH_CAMERA, EPOCH_T0, build_epoch_memory  # noqa: E402
 from robolethe import Memory, open_ltm  # noqa: E402
+from robolethe.recall import last_seen  # noqa: E402
 from robolethe.viewer import open_viewer  # noqa: E402
 from robolethe.viewer.app import create_app  # noqa: E402
 
@@ -86,5 +87,34 @@ def test_an_epoch_memory_speaks_wall_clock_time(tmp_path: Path) -> None:
             assert int(s["forgotten"]["stand_in"]) < gone.time_ns
             runs = c.get("/api/summary").json()["sleep_runs"]
             assert runs == []
+    finally:
+        viewer.reader.close()
+
+
+def test_a_real_robot_s_memory_answers_where_did_i_last_see_from_its_names(tmp_path: Path
+                                                                         ) -> None:
+    """Not a simulated episode, but its frames carry names: the names are offered, the
+    answer is recall.last_seen's, and the map draws the robot's kept poses."""
+    path = build_epoch_memory(tmp_path / "epoch.ltm")
+    viewer, client = serve(path)
+    try:
+        with client as c:
+            s = c.get("/api/summary").json()
+            assert s["names"] == ["cup", "plate"] and s["has_map"] and s["episode"] is None
+            for name in ("cup", "plate", "fork"):
+                for at in (s["end_ns"], str(EPOCH_T0 + 1_000_000_000)):
+                    got = c.get("/api/where", params={"object": name, "t": at}).json()
+                    with open_ltm(path) as r:
+                        want = last_seen(r, name, int(at))
+                    assert got["source"] == "names" and got["as_of_ns"] == at
+                    if want is None:
+                        assert got["time_ns"] is None, (name, at)
+                        continue
+                    assert got["time_ns"] == str(want.time_ns) and got["camera"] == EPOCH_CAMERA
+                    assert got["position"] == pytest.approx(list(want.position[:2]))
+                    assert got["pose"]["time_ns"] == str(want.pose.time_ns)
+            m = c.get("/api/map").json()
+            assert m["poses"]["entity"] == "RobotState/Localization/robot/pose"
+            assert m["poses"]["total"] == 80 and m["poses"]["times"][0] == str(EPOCH_T0)
     finally:
         viewer.reader.close()

@@ -24,8 +24,9 @@ route                  answers
                        (stored|latent): PNG / JPEG
 ``/api/frames``        ``entity``, ``t``, ``n``: stored frames around ``t`` (the strip)
 ``/api/asof``          ``t``: each entity's newest stored snapshot at or before ``t``
-``/api/where``         ``object``, ``t``: where did I last see it (simulated episodes)
-``/api/map``           the robot's kept poses, room and places (episodes)
+``/api/where``         ``object``, ``t``: where did I last see it (a simulated episode's
+                       detector, else the names the frames carry: :func:`where_named`)
+``/api/map``           the robot's kept poses (room and places of an episode)
 =====================  =====================================================================
 """
 
@@ -49,11 +50,10 @@ from starlette.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from robolethe.cli_util import TIME_MAX_NS
-from robolethe.episode import POSE_ID
 from robolethe.errors import RoboletheError
 from robolethe.store.reader import SQLiteReader
 from robolethe.viewer import images, streams
-from robolethe.viewer.episode import EpisodeContext, pose_points
+from robolethe.viewer.episode import EpisodeContext, pose_points, robot_pose_entity
 from robolethe.viewer.hosts import LOOPBACK, HostCheck, HostPolicy
 from robolethe.viewer.index import OFFLINE, EntityIndex, LedgerEntry, MemoryIndex, ns
 
@@ -102,6 +102,7 @@ class Viewer:
         self._map: dict[str, Any] | None = None
         self._map_lock = threading.Lock()
         self._topics: dict[str, dict[str, Any]] | None = None
+        self._names: list[str] | None = None
         self._checked = 0.0
 
     def maybe_refresh(self) -> None:
@@ -118,6 +119,7 @@ class Viewer:
             with self._map_lock:
                 self._map = None
                 self._topics = None
+                self._names = None
 
     def topic_meta(self, entity: str) -> dict[str, Any]:
         """What ingest recorded of the entity's topic (a cloud's point layout; empty for an
@@ -128,6 +130,16 @@ class Viewer:
 
                 self._topics = read_topic_meta(self.reader.path)
             return self._topics.get(entity, {})
+
+    def names(self) -> list[str]:
+        """Every name the memory's kept camera frames carry (sightings), for "where did I
+        last see X?" on a memory that is not a simulated episode."""
+        with self._map_lock:
+            if self._names is None:
+                from robolethe.recall import seen_names
+
+                self._names = list(seen_names(self.reader))
+            return self._names
 
     def map_data(self) -> dict[str, Any]:
         with self._map_lock:
@@ -257,7 +269,8 @@ def summary(request: Request) -> Response:
     out["title"] = viewer.title
     out["live"] = viewer.live
     out["episode"] = viewer.episode.describe() if viewer.episode is not None else None
-    out["has_map"] = POSE_ID in viewer.index.entities
+    out["has_map"] = robot_pose_entity(viewer.reader, viewer.index) is not None
+    out["names"] = viewer.names() if viewer.episode is None else []
     if viewer.policy is not None:
         out["policy"] = viewer.policy.name
         out["budget"] = _budgets(viewer, out)
@@ -465,11 +478,14 @@ def as_of(request: Request) -> Response:
 
 def where(request: Request) -> Response:
     viewer = _viewer(request)
-    if viewer.episode is None:
-        raise HTTPException(404, "this memory is not from a simulated episode (open the "
-                                 "episode folder, or pass --episode DIR)")
     name = _param(request, "object")
     t = _time(request, "t", viewer.index.span()[1])
+    if viewer.episode is None:
+        if not viewer.names():
+            raise HTTPException(404, "this memory is not from a simulated episode (open the "
+                                     "episode folder, or pass --episode DIR) and its frames "
+                                     "carry no names (sightings)")
+        return JSONResponse(where_named(viewer, name, t))
     try:
         answer = viewer.episode.where(viewer.index, viewer.reader, name, t)
     except KeyError:
@@ -477,6 +493,27 @@ def where(request: Request) -> Response:
     except RoboletheError as err:
         raise HTTPException(404, str(err)) from None
     return JSONResponse(answer)
+
+
+def where_named(viewer: Viewer, name: str, as_of_ns: int) -> dict[str, Any]:
+    """Where did I last see ``name``? From the names the kept frames carry
+    (:func:`robolethe.recall.last_seen`): the frame, its camera and the robot's pose."""
+    from robolethe.recall import last_seen
+
+    got = last_seen(viewer.reader, name, as_of_ns)
+    out: dict[str, Any] = {"object": name, "as_of_ns": ns(as_of_ns), "source": "names",
+                           "known": name in viewer.names(), "time_ns": None, "camera": None,
+                           "names": [], "position": None, "pose": None}
+    if got is None:
+        return out
+    out.update(time_ns=ns(got.time_ns), camera=str(got.camera), names=sorted(got.names))
+    if got.position is not None:
+        out["position"] = list(got.position[:2])
+    if got.pose is not None:
+        out["pose"] = {"entity": str(got.pose.id), "time_ns": ns(got.pose.time_ns)}
+    elif got.tf is not None:
+        out["pose"] = {"tf": list(got.tf), "time_ns": ns(got.time_ns)}
+    return out
 
 
 def map_route(request: Request) -> Response:
@@ -569,4 +606,4 @@ def create_app(viewer: Viewer, token: str | None = None,
     return app
 
 
-__all__ = ["OFFLINE", "Viewer", "create_app", "describe_snapshot", "reason"]
+__all__ = ["OFFLINE", "Viewer", "create_app", "describe_snapshot", "reason", "where_named"]

@@ -313,27 +313,44 @@ def _load_ground_truth(path: Path, objects: list[str]) -> dict[str, NDArray[Any]
     return gt
 
 
+def robot_pose_entity(reader: SQLiteReader, index: MemoryIndex) -> str | None:
+    """The entity the map draws: the simulator's global pose, else the one
+    :func:`robolethe.recall.pose_entity` picks (a real robot's pose in the map), if it has a
+    planar ``pose`` or a ``position`` field."""
+    from robolethe.recall import pose_entity
+
+    if POSE_ID in index.entities:
+        return POSE_ID
+    picked = pose_entity(reader)
+    if picked is None or str(picked) not in index.entities:
+        return None
+    schema = index.entity(str(picked)).schema
+    return str(picked) if ("pose" in schema or "position" in schema) else None
+
+
 def pose_points(reader: SQLiteReader, index: MemoryIndex) -> dict[str, Any] | None:
     """The robot's kept (x, y) poses, thinned to :data:`MAP_POINTS`, or ``None`` without a
-    pose entity."""
-    if POSE_ID not in index.entities:
+    pose entity (:func:`robot_pose_entity`)."""
+    name = robot_pose_entity(reader, index)
+    if name is None:
         return None
-    entity = index.entity(POSE_ID)
-    spec = entity.schema.get("pose")
-    if spec is None or spec.kind != "array" or not spec.shape or spec.shape[-1] < 2:
+    entity = index.entity(name)
+    key = "pose" if "pose" in entity.schema else "position"
+    spec = entity.schema[key]
+    if spec.kind != "array" or not spec.shape or spec.shape[-1] < 2:
         return None
     times, xy = [], []
-    for t, value in reader.data_arrays(POSE_ID, "pose"):
+    for t, value in reader.data_arrays(name, key):
         arr = np.asarray(value, np.float64).ravel()
         times.append(t)
         xy.append(arr[:2])
     if not times:
-        return {"entity": POSE_ID, "times": [], "xy": [], "total": 0}
+        return {"entity": name, "times": [], "xy": [], "total": 0}
     t_arr = np.array(times, np.int64)
     xy_arr = np.stack(xy)
     step = max(1, t_arr.size // MAP_POINTS)
-    return {"entity": POSE_ID, "times": [ns(t) for t in t_arr[::step].tolist()],
+    return {"entity": name, "times": [ns(t) for t in t_arr[::step].tolist()],
             "xy": np.round(xy_arr[::step], 3).tolist(), "total": int(t_arr.size)}
 
 
-__all__ = ["POSE_ID", "VISION_ID", "EpisodeContext", "pose_points"]
+__all__ = ["POSE_ID", "VISION_ID", "EpisodeContext", "pose_points", "robot_pose_entity"]

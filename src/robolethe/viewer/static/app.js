@@ -718,6 +718,7 @@ function whereLastSeen() {
   el("where-go").disabled = true;
   api("where", { object, t }).then((a) => {
     state.answer = a;
+    if (a.source === "names") { showNamedAnswer(a, t); return; }
     const box = el("answer");
     box.innerHTML = "";
     box.className = "answer" + (a.correct === false || a.time_ns === null ? " wrong" : "");
@@ -733,6 +734,27 @@ function whereLastSeen() {
     box.hidden = false;
     draw(); drawMap();
   }).catch(showError).finally(() => { el("where-go").disabled = false; });
+}
+
+// the answer from the names the kept frames carry (a real robot's perception)
+function showNamedAnswer(a, t) {
+  const box = el("answer");
+  box.innerHTML = "";
+  box.className = "answer" + (a.time_ns === null ? " wrong" : "");
+  box.append(h("b", {}, `Where did I last see ${a.object}? (as of ${secs(t)})`));
+  if (a.time_ns === null) {
+    box.append(h("div", {}, "Not in any kept frame up to then."));
+  } else {
+    const pos = a.position ? `(${a.position[0].toFixed(2)}, ${a.position[1].toFixed(2)}) m` : "unknown";
+    const from = !a.pose ? "" : a.pose.tf ? ` (TF ${a.pose.tf[1]} in ${a.pose.tf[0]})`
+      : ` (${a.pose.entity} at ${secs(a.pose.time_ns)})`;
+    box.append(h("div", {}, "Last seen at ",
+      h("span", { class: "link", onclick: () => select(a.camera, a.time_ns, "kept") }, secs(a.time_ns)),
+      ` in ${a.camera}, robot at ${pos}${from}`),
+    h("div", { class: "muted" }, "the frame names: " + a.names.join(", ")));
+  }
+  box.hidden = false;
+  draw(); drawMap();
 }
 
 // --- the map ------------------------------------------------------------------------------
@@ -836,9 +858,11 @@ async function start() {
   el("zoom-reset").addEventListener("click", resetZoom);
   el("asof-go").addEventListener("click", asOf);
   el("asof").addEventListener("keydown", (ev) => { if (ev.key === "Enter") asOf(); });
-  if (s.episode && s.episode.objects.length) {
+  // where did I last see X: an episode's objects, or the names a real robot's frames carry
+  const askable = s.episode && s.episode.objects.length ? s.episode.objects : (s.names || []);
+  if (askable.length) {
     const sel = el("where-object");
-    for (const o of s.episode.objects) sel.append(h("option", { value: o }, o));
+    for (const o of askable) sel.append(h("option", { value: o }, o));
     el("where-box").hidden = false;
     el("where-go").addEventListener("click", whereLastSeen);
   }
