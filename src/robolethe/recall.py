@@ -23,7 +23,6 @@ from typing import Any, Literal
 import numpy as np
 
 from robolethe.errors import RoboletheError
-from robolethe.filters.sightings import labels_of
 from robolethe.ids import IDLike, MemoryID, entity_id
 from robolethe.snapshot import Snapshot
 from robolethe.store import SQLiteReader
@@ -289,6 +288,8 @@ def _names_backward(timeline: Timeline, camera: MemoryID, field: str, at_ns: int
 
 
 def _names(fields: dict[str, Any], field: str, camera: MemoryID) -> frozenset[str]:
+    from robolethe.filters.sightings import labels_of  # not at import: filters load OpenCV
+
     try:
         return labels_of(fields.get(field))
     except TypeError as err:
