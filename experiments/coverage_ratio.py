@@ -36,8 +36,9 @@ from robolethe.policy import Policy  # noqa: E402
 
 
 def with_coverage(preset: str, ratio: str) -> Policy:
-    """``preset`` with ``coverage = ratio`` in every budget table (``off``: removed)."""
-    text = re.sub(r"(?m)^coverage = .*\n", "", preset_text(preset))
+    """``preset`` with ``coverage = ratio`` in every budget table (``off``: removed), and no
+    ``age_decay`` of its own (the run's ``--age-decay`` holds)."""
+    text = re.sub(r"(?m)^(coverage|age_decay) = .*\n", "", preset_text(preset))
     if ratio != "off":
         text = re.sub(r"(?m)^(\[(?:rule\.)?budget\]\n)", rf"\1coverage = {float(ratio)}\n", text)
     name = f"{preset}-coverage-{ratio}"

@@ -105,7 +105,8 @@ def test_a_floor_above_the_budget_is_refused():
 def test_unknown_budget_keys_are_refused_naming_the_key(where):
     body = 'byte = "1 GB"'
     text = _policy(top=body) if where == "top" else _policy(vision=body)
-    with pytest.raises(PolicyError, match=r"budget: unknown keys \['byte'\] \(allowed: bytes,"):
+    with pytest.raises(PolicyError,
+                       match=r"budget: unknown keys \['byte'\] \(allowed: age_decay, bytes,"):
         Policy.from_toml(text)
 
 

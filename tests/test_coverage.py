@@ -110,3 +110,23 @@ def test_the_sleep_report_counts_what_coverage_kept(tmp_path: Path) -> None:
     report = sleep(tmp_path / "m.ltm", _policy("coverage = 0.1"), progress=False)
     assert report.covered[JOINTS] > 0
     assert report.to_json()["budget"]["covered"] == report.covered
+
+
+@pytest.mark.parametrize("bad", [-0.5, 11, float("nan"), True, "0"])
+def test_a_bad_age_decay_is_one_line_naming_the_key(bad: object) -> None:
+    with pytest.raises(PolicyError, match="age_decay"):
+        Budget.from_table({"bytes": "1%", "age_decay": bad}, "[budget]")
+
+
+def test_age_decay_zero_weighs_every_age_alike(tmp_path: Path) -> None:
+    """d = 0 keeps more of the far past than the default d = 0.5, at the same budget."""
+    items = _joints(2000, S // 10)
+    old_share = {}
+    for name, extra in (("default", ""), ("flat", "age_decay = 0")):
+        with Memory(tmp_path / f"{name}.ltm", policy=_policy(extra), capacity=0) as mem:
+            feed(mem, items, schedule=SleepSchedule.every(20.0, start_ns=0))
+        kept, _ = _kept_and_ledger(tmp_path / f"{name}.ltm")
+        old_share[name] = float(np.mean(kept < 100 * S))  # the first half of the 200 s
+    assert old_share["flat"] > old_share["default"]
+    assert "every age alike" in Budget.from_table({"bytes": "1%", "age_decay": 0},
+                                                  "b").describe()

@@ -74,6 +74,8 @@ KEYS = {
     "floor": "per-entity minimum: bytes, or a share (0-1) of the rule's bytes",
     "fill": "with a share budget (\"1%\"): the online stage keeps this many times the share "
             "(default 1) and sleep evicts the least valuable down to the budget",
+    "age_decay": "d of the eviction value's age weight ((T + Δ̄) / (age + Δ̄))^d: 0.5 "
+                 "(the default) prefers the recent past, 0 weighs every age alike",
     "coverage": "a trace of every stretch of the past: each span of length max(s0, coverage "
                 "× age) keeps at least one snapshot (0.1 means a tenth of its age; false: "
                 "off); s0 is the shortest span that fits half of the entity's budget",
@@ -210,6 +212,8 @@ class Budget:
         protect_recent_s: seconds of the newest data (per entity) never evicted.
         floor_bytes: per-entity minimum kept under eviction, in bytes ...
         floor_share: ... or as a share of ``bytes`` (at most one of the two is set).
+        age_decay: d of the eviction value's age weight
+            (:func:`robolethe.offline.value.age_weights`; ``None``: its default 0.5).
         coverage: the coverage trace's ratio ``r`` (``None``: off): sleep never evicts the
             last snapshot of a span of an entity's past, spans taken from the entity's
             newest snapshot back, each of length ``max(s0, r × age at its start)``
@@ -230,6 +234,7 @@ class Budget:
     floor_share: float | None = None
     fill: float = 1.0
     coverage: float | None = None
+    age_decay: float | None = None
 
     def __post_init__(self) -> None:
         if self.bytes is not None and self.bytes < 1:
@@ -263,6 +268,9 @@ class Budget:
             raise ValueError(f"floor as a share must be in [0, 1], got {self.floor_share}")
         if isinstance(self.fill, bool) or not (math.isfinite(self.fill) and self.fill >= 1):
             raise ValueError(f"fill must be a number >= 1, got {self.fill!r}")
+        d = self.age_decay
+        if d is not None and (isinstance(d, bool) or not (math.isfinite(d) and 0 <= d <= 10)):
+            raise ValueError(f"age_decay must be a number in [0, 10], got {d!r}")
         cov = self.coverage
         if cov is not None and (isinstance(cov, bool) or not (math.isfinite(cov)
                                                                and 0 < cov <= MAX_COVERAGE)):
@@ -339,6 +347,9 @@ class Budget:
                 kw["floor_bytes"] = parse_size(v, f"{where}: `floor`")
         if "fill" in doc:
             kw["fill"] = _number(doc["fill"], f"{where}: `fill`", "a number >= 1")
+        if "age_decay" in doc:
+            kw["age_decay"] = _number(doc["age_decay"], f"{where}: `age_decay`",
+                                      "a number in [0, 10]")
         if "coverage" in doc and doc["coverage"] is not False:
             kw["coverage"] = _number(doc["coverage"], f"{where}: `coverage`",
                                      f"a number in (0, {MAX_COVERAGE:g}] or false")
@@ -368,6 +379,10 @@ class Budget:
             parts.append(f"no entity below {self.floor_share:.0%} of the budget")
         if self.protect_recent_s:
             parts.append(f"the newest {self.protect_recent_s:g} s never forgotten")
+        if self.age_decay is not None:
+            parts.append("eviction weighs every age alike (age_decay = 0)"
+                         if self.age_decay == 0 else
+                         f"eviction weighs age by ((T + Δ̄) / (age + Δ̄))^{self.age_decay:g}")
         if self.coverage is not None:
             parts.append(f"a trace of every stretch of the past kept (one snapshot per span "
                          f"of {self.coverage:g} × its age, at least s0)")

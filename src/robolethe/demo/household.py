@@ -42,6 +42,11 @@ DEMO_FILL = 2.0
 DEMO_SLEEP_S = 2.0
 #: Seconds between query times.
 DEMO_EVERY_S = 2.0
+#: The budget's coverage trace ratio (robolethe.budget.Budget.coverage; None: off), as in the
+#: budget presets.
+DEMO_COVERAGE: float | None = 0.1
+#: The eviction value's age decay (robolethe.budget.Budget.age_decay), as in the presets.
+DEMO_AGE_DECAY: float | None = 0.0
 
 
 def run_household_demo(out: Path, policy_name: str = "table1-16", duration_s: float = 40.0,
@@ -78,7 +83,8 @@ def run_household_demo(out: Path, policy_name: str = "table1-16", duration_s: fl
     caps = share_caps(raw, DEMO_BUDGET)
     cap = sum(caps.values())
     budget = fill_policy(caps, min(1.0, DEMO_FILL * DEMO_BUDGET), fill_rates(raw),
-                         name=f"budget-{100 * DEMO_BUDGET:g}pct")
+                         name=f"budget-{100 * DEMO_BUDGET:g}pct", coverage=DEMO_COVERAGE,
+                         age_decay=DEMO_AGE_DECAY)
     click.echo(f"2/4 recording through a budget of {cap / 1e6:.2f} MB "
                f"({100 * DEMO_BUDGET:g} % of the {raw.total_nbytes / 1e6:.1f} MB recording), "
                "asking where each object was last seen every "
@@ -135,6 +141,12 @@ def _pct(x: float) -> str:
     return f"{100 * x:.1f} %" if math.isfinite(x) else "–"
 
 
+def _history(*results: QueryResult) -> str:
+    """Where-last-seen in the history view (mean over ``results``)."""
+    vals = [r.history.where.accuracy for r in results if r.history is not None]
+    return _pct(sum(vals) / len(vals)) if vals else "–"
+
+
 def _end(ev: Evaluation, which: str) -> str:
     """The paper's task (where-last-seen at the end) as 'correct / asked'."""
     r = {"policy": ev.result, "uniform": ev.uniform}.get(which)
@@ -155,21 +167,23 @@ def _summary(ev_budget: Evaluation, ev_paper: Evaluation, duration_s: float,
              f"Every {DEMO_EVERY_S:g} s the robot is asked where it last saw each object it "
              "had seen so far (correct: within 0.5 m of where the robot stood at the real "
              "last sighting), from what its memory holds at that moment.", "",
-             "| memory | kept snapshots | kept bytes | where-last-seen, all query times | "
-             "at the end (the paper's task) |",
-             "|---|---|---|---|---|"]
+             "| memory | kept snapshots | kept bytes | live: where-last-seen as it was at each "
+             "time | history: asked at the end about every past time | at the end (the "
+             "paper's task) |",
+             "|---|---|---|---|---|---|"]
     for ev, label in ((ev_budget, f"**{ev_budget.policy.name}** (budget)"),
                       (ev_paper, f"**{ev_paper.policy.name}** (the paper's row)")):
         r, u, rs = ev.result, ev.uniform, ev.reservoirs
         res_where = sum(x.where.accuracy for x in rs) / len(rs)
         lines += [f"| {label} | {_pct(r.share_snapshots)} | {_pct(r.share_bytes)} | "
-                  f"**{_pct(r.where.accuracy)}** | {_end(ev, 'policy')} |",
+                  f"**{_pct(r.where.accuracy)}** | **{_history(r)}** | {_end(ev, 'policy')} |",
                   f"| uniform subsampling at its bytes | {_pct(u.share_snapshots)} | "
-                  f"{_pct(u.share_bytes)} | {_pct(u.where.accuracy)} | {_end(ev, 'uniform')} |",
+                  f"{_pct(u.share_bytes)} | {_pct(u.where.accuracy)} | {_history(u)} | "
+                  f"{_end(ev, 'uniform')} |",
                   f"| reservoir sampling at its bytes ({len(rs)} draws) | "
                   f"{_pct(sum(x.share_snapshots for x in rs) / len(rs))} | "
                   f"{_pct(sum(x.share_bytes for x in rs) / len(rs))} | {_pct(res_where)} | "
-                  f"{_end(ev, 'reservoir')} |"]
+                  f"{_history(*rs)} | {_end(ev, 'reservoir')} |"]
     b = ev_budget.result
     u = ev_budget.uniform
     peak = _uniform_at_peak(ev_budget)
@@ -185,7 +199,13 @@ def _summary(ev_budget: Evaluation, ev_paper: Evaluation, duration_s: float,
               f"same bytes answered {_pct(u.where.accuracy)}. Between two sleeps the memory "
               f"held up to {b.peak_over_end:.2f}× its final size; given that most "
               f"({_pct(peak.share_bytes)} of the bytes), uniform subsampling answered "
-              f"{_pct(peak.where.accuracy)}.", "",
+              f"{_pct(peak.where.accuracy)}. Asked at the end about every past time (the "
+              f"history view: what the final memory still holds), it answered "
+              f"{_history(b)}, uniform {_history(u)} and reservoir sampling "
+              f"{_history(*ev_budget.reservoirs)}"
+              + (f"; its coverage trace (coverage = {DEMO_COVERAGE:g}) keeps a snapshot of "
+                 "every stretch of the past, coarser with age." if DEMO_COVERAGE else "."),
+              "",
               _paper_text(ev_paper), "",
               "One demo episode proves little: `robolethe experiment --curves` measures every "
               "method at every budget on held-out episodes (docs/results.md)."]

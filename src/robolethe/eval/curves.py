@@ -292,7 +292,8 @@ def fill_rates(raw: Q.RawEpisode) -> dict[str, float]:
 
 
 def fill_policy(caps: Mapping[str, int], online_share: float, rates_hz: Mapping[str, float],
-                name: str = "budget", coverage: float | None = None) -> Policy:
+                name: str = "budget", coverage: float | None = None,
+                age_decay: float | None = None) -> Policy:
     """A budget policy: entity ``e`` may store at most ``caps[e]`` bytes (the whole memory
     their sum); online, each entity keeps ``online_share`` of its snapshots by novelty (Eq. 1
     with ``d_min = "auto"``: MSE against the last two kept; the ``image`` field of a
@@ -304,8 +305,8 @@ def fill_policy(caps: Mapping[str, int], online_share: float, rates_hz: Mapping[
     the robot state as readily as the images while that frees almost no bytes, and answers
     land far off for want of a pose near the frame (docs/decisions/009_one_cap_per_entity.md).
 
-    ``coverage``: each cap's coverage trace ratio (:attr:`robolethe.budget.Budget.coverage`;
-    ``None``: off).
+    ``coverage``, ``age_decay``: each cap's coverage trace ratio and the eviction value's age
+    decay (:class:`robolethe.budget.Budget`; ``None``: off, and the default 0.5).
 
     Raises:
         ValueError: a cap below one byte, a share outside (0, 1], no entity, an entity
@@ -323,7 +324,8 @@ def fill_policy(caps: Mapping[str, int], online_share: float, rates_hz: Mapping[
         if hz is None or not (hz > 0 and math.isfinite(hz)):
             raise ValueError(f"{eid}: a recording rate must be a positive number, got {hz!r}")
         compared = '\nfields = ["image"]' if eid.startswith("Vision") else ""
-        cover = f"\ncoverage = {coverage!r}" if coverage is not None else ""
+        cover = (f"\ncoverage = {coverage!r}" if coverage is not None else "") + (
+            f"\nage_decay = {age_decay!r}" if age_decay is not None else "")
         rules.append(f"""
 [[rule]]
 match = "{eid}"

@@ -66,6 +66,7 @@ from robolethe.offline.value import (
     EPSILON,
     GAP_EXPONENT,
     EntityValues,
+    age_weights,
     raw_feature,
     thumbnail,
 )
@@ -503,7 +504,11 @@ class _BudgetEviction:
             ent.candidate = candidate.tolist()
             self._cover(ent, times)
             if candidate.any():
-                ent.load(_values(store, eid, times))
+                values = _values(store, eid, times)
+                decay = self._first(ent, "age_decay")
+                if decay is not None:
+                    values.age = age_weights(values.times, decay)
+                ent.load(values)
             ent.chosen = [[] for _ in self.steps]
             self.ents.append(ent)
         self.bytes_now = [g.bytes_before for g in groups]
@@ -513,6 +518,15 @@ class _BudgetEviction:
             for i in range(len(ent.times)):
                 if ent.candidate[i]:
                     self._stage_in(ent, i)
+
+    def _first(self, ent: _Entity, key: str) -> Any:
+        """``key`` of the first budget over the entity that sets it (rule budgets before the
+        whole memory's), or ``None``."""
+        for k in sorted(ent.groups, key=lambda k: self.groups[k].name == WHOLE):
+            v = getattr(self.groups[k].budget, key)
+            if v is not None:
+                return v
+        return None
 
     def _cover(self, ent: _Entity, times: np.ndarray) -> None:
         """The entity's coverage spans (:func:`robolethe.budget.coverage_edges`), from the

@@ -106,15 +106,17 @@ def raw_feature(vectors: np.ndarray) -> np.ndarray:
     return out
 
 
-def age_weights(times_ns: np.ndarray) -> np.ndarray:
+def age_weights(times_ns: np.ndarray, decay: float | None = None) -> np.ndarray:
     """``((T + Δ̄) / (t_last − t + Δ̄))^d`` per stored time (ascending): 1 for the oldest,
-    about √n for the newest of n evenly spaced ones; all 1 for a single instant."""
+    about √n for the newest of n evenly spaced ones (d = 0.5); all 1 for a single instant,
+    or for ``d = 0``. ``decay``: d (default :data:`AGE_DECAY`; a budget's ``age_decay``)."""
     t = np.asarray(times_ns, dtype=np.float64)
     if t.size < 2 or t[-1] <= t[0]:
         return np.ones(t.size)
     span = t[-1] - t[0]
     step = span / (t.size - 1)
-    out: np.ndarray = ((span + step) / (t[-1] - t + step)) ** AGE_DECAY
+    d = AGE_DECAY if decay is None else decay
+    out: np.ndarray = ((span + step) / (t[-1] - t + step)) ** d
     return out
 
 
