@@ -123,7 +123,7 @@ def test_every_extra_is_declared_with_the_packages_it_needs() -> None:
 
 def test_the_core_and_the_user_extras_carry_no_heavy_or_test_only_package() -> None:
     core = _names(PYPROJECT["project"]["dependencies"])
-    assert core == {"numpy", "opencv-python-headless", "click", "tqdm", "rosbags"}
+    assert core == {"numpy", "opencv-python-headless", "click", "tqdm", "rosbags", "transforms3d"}
     declared = PYPROJECT["project"]["optional-dependencies"]
     test_only = {"httpx", "moto", "pytest", "hypothesis", "playwright", "mcap"}
     for extra in EXTRAS:

@@ -278,7 +278,8 @@ def test_a_jpeg_stream_is_stored_and_exported_as_it_came(tmp_path: Path) -> None
         (eid,) = ltm.entities()
         info = ltm.info(eid)
         assert info.codecs["image"] == {"jpeg": 5} and info.lossy_fields == ["image"]
-        assert info.stored_nbytes == sum(len(b) for b in sent)
+        # the JPEGs as they came, and each message's `ros` field ("{}": stamped at log time)
+        assert info.stored_nbytes == sum(len(b) for b in sent) + 5 * len("{}")
         assert ltm.latest(eid).fidelity("image") == "lossy"  # type: ignore[union-attr]
     result = CliRunner().invoke(cli, ["info", str(tmp_path / "cam.ltm")])
     assert result.exception is None and "image (stored lossy): 5 lossy" in result.output

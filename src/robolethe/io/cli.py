@@ -104,9 +104,13 @@ def ingest_cmd(bags: tuple[str, ...], ltm: str, policy: str, topic_map: str | No
 
     BAGS are ROS 1 .bag files, ROS 2 bag folders (SQLite3 or MCAP storage) or .mcap/.db3
     files, read one after the other. Topics become memory entities by the topic map:
-    sensor_msgs/Image (rgb8, bgr8, mono8, 16UC1, …), CompressedImage, JointState,
-    PoseStamped, PoseWithCovarianceStamped, Odometry, and TF for the map's frame pairs.
-    Unsupported types are skipped (or stored raw with --unknown raw); the report says which.
+    sensor_msgs/Image (rgb8, bgr8, mono8, 16UC1, …), CompressedImage, CameraInfo (kept on
+    change), JointState, LaserScan, PointCloud2, Imu, NavSatFix, PoseStamped,
+    PoseWithCovarianceStamped, Odometry, vision_msgs Detection2DArray/3DArray,
+    DiagnosticArray, std_msgs scalars, and the TF tree (every transform of /tf and
+    /tf_static, one entity per frame pair) with the map's frame pairs composed from it
+    (fields: docs/guide/streams.md). Unsupported types are skipped (or stored raw with
+    --unknown raw); the report says which.
 
     The LTM is written under a temporary name and appears only when every bag was read:
     a truncated or corrupt bag leaves nothing behind.
@@ -168,11 +172,14 @@ def export_cmd(source: str, out: str, entities: tuple[str, ...], joint_names: st
     """Write the snapshots an LTM kept as a bag (Foxglove, ros2 bag, rosbags open it).
 
     SOURCE is an LTM file or an episode folder (raw.ltm + episode.json, as the simulator
-    writes them). Entities ingested from a bag go back to their topic and message type;
-    others are typed by their fields (images → sensor_msgs/Image, joint positions →
+    writes them). Entities ingested from a bag go back to their topic and message type,
+    with their header stamps, frames, sequence numbers and log times as recorded; the TF
+    tree as TFMessages on /tf and /tf_static, CameraInfo beside each of its camera's
+    images. Others are typed by their fields (images → sensor_msgs/Image, joint positions →
     JointState, [x, y, yaw] poses → PoseStamped + TF). Images decoded from a latent
-    (keep_raw = false) go to <topic>/reconstructed, apart from recorded ones. The bag
-    carries the topic map that ingests it back into the same entities (/robolethe/map).
+    (keep_raw = false) go to <topic>/reconstructed, apart from recorded ones. MCAP output
+    has zstd-compressed chunks. The bag carries the topic map that ingests it back into the
+    same entities (/robolethe/map).
 
     \b
     Examples:
@@ -215,8 +222,8 @@ def filter_cmd(source: str, out: str, policy: str, topics: tuple[str, ...],
                progress: bool | None) -> None:
     """Filter a bag by content with a forgetting policy, streaming.
 
-    Each message of a mapped topic (images, joint states, poses, odometry) is judged by the
-    policy's online filters exactly as ingest would; kept messages are copied byte for byte,
+    Each message of a mapped topic (images, joint states, poses, odometry, scans, clouds, …)
+    is judged by the policy's online filters exactly as ingest would; kept messages are copied byte for byte,
     forgotten ones left out. Other topics (and /tf) pass through untouched. Memory stays
     bounded, so bags larger than RAM are fine. OUT has IN's kind (.bag for a ROS 1 input).
     Every decision goes to OUT.ledger.csv

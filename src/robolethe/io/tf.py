@@ -69,7 +69,7 @@ class TfTree:
         """The tree an LTM holds (its ``RobotState/TF`` and ``RobotState/TFStatic`` entities;
         exact frame names from the topic metadata ingest recorded)."""
         from robolethe.io.meta import read_topic_meta
-        from robolethe.recall import open_ltm
+        from robolethe.store import open_ltm
 
         meta = read_topic_meta(Path(ltm))
         tree = cls()
