@@ -225,8 +225,8 @@ def filter_cmd(source: str, out: str, policy: str, topics: tuple[str, ...],
     Each message of a mapped topic (images, joint states, poses, odometry, scans, clouds, …)
     is judged by the policy's online filters exactly as ingest would; kept messages are
     copied byte for byte, forgotten ones left out. Other topics (and /tf) pass through
-    untouched. Memory stays bounded, so bags larger than RAM are fine. OUT has IN's kind (.bag for a ROS 1 input).
-    Every decision goes to OUT.ledger.csv
+    untouched. Memory stays bounded, so bags larger than RAM are fine. OUT has IN's kind
+    (.bag for a ROS 1 input). Every decision goes to OUT.ledger.csv
     (topic,receive_ns,entity,time_ns,mechanism,score,threshold,kept,note). OUT and the ledger
     appear only when complete.
 
