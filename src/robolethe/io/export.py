@@ -515,6 +515,7 @@ def _write(writer: Any, store: SQLiteReader, plans: list[_Plan], first_ns: int,
             ordered = [tr for _, tr in sorted(transforms, key=lambda x: x[0])]
             emit(topic, T.TF_MESSAGE, log,
                  writer.typestore.types[T.TF_MESSAGE](transforms=ordered), seq)
+            _count(report, topic, "the TF tree", T.TF_MESSAGE)
 
     with tqdm(total=total, unit="msg", unit_scale=True, disable=not progress,
               desc=writer.path.name, leave=False) as bar:
@@ -539,7 +540,6 @@ def _write(writer: Any, store: SQLiteReader, plans: list[_Plan], first_ns: int,
                 else:
                     flush(None, plan.topic)
                     pending[plan.topic] = (log_ns, seq, [tr])
-                _count(report, plan.topic, plan.entity, T.TF_MESSAGE)
                 continue
             topic, msgtype = plan.topic, plan.msgtype
             stored = _stored_image(store, plan, snap)
@@ -630,6 +630,6 @@ def _with_reconstructed(rule: TopicRule) -> list[TopicRule]:
     return [rule, twin] if rule.msgtype == T.COMPRESSED_IMAGE else [rule]
 
 
-def _count(report: ExportReport, topic: str, entity: MemoryID, msgtype: str) -> None:
+def _count(report: ExportReport, topic: str, entity: MemoryID | str, msgtype: str) -> None:
     e, t, n = report.topics.get(topic, (str(entity), msgtype, 0))
     report.topics[topic] = (e, t, n + 1)

@@ -155,6 +155,8 @@ class SnapshotStream:
         # TF connections: (composes the map's frame pairs, route of the tree or None)
         self._tf: dict[int, tuple[bool, Any]] = {}
         self._tree_made: set[MemoryID] = set()
+        # per TF topic, the tree's entities it fed (in order), for its stats
+        self._tf_names: dict[str, list[str]] = {}
         tf_topics = self.map.tf_topics() if with_tf else set()
         for conn in bag.connections:
             msgtype = T.normalize_type(conn.msgtype)
@@ -174,7 +176,9 @@ class SnapshotStream:
                 self.selected.append(conn)
                 names = [str(p.entity) for p in self.map.frames if conn.topic in p.topics]
                 if tree is not None:
+                    # what the dry run says; the edges' entities replace it as they come
                     core = "TFStatic" if is_static_topic(conn.topic) else "TF"
+                    self._tf_names[conn.topic] = []
                     names.insert(0, f"the TF tree (RobotState/{core}/<parent>/<child>)")
                 stats.entity = ", ".join(names)
                 continue
@@ -244,6 +248,12 @@ class SnapshotStream:
                                                          sequence_of(data), index)
                         items.append(Item(eid, time_ns, fields))
                         self._tree_made.add(eid)
+                        fed = self._tf_names[conn.topic]
+                        if str(eid) not in fed:
+                            fed.append(str(eid))
+                            stats.entity = ", ".join(
+                                fed + [str(p.entity) for p in self.map.frames
+                                       if pairs and conn.topic in p.topics])
                 stats.snapshots += len(items)
                 return items
             if decoder.route.raw:
