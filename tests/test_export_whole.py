@@ -405,3 +405,21 @@ def test_ros_field_says_what_the_message_carried(recording: dict[str, Any]) -> N
     assert battery.time_ns == T0 + PERIOD + LATENCY + 11  # no header: the log time
     assert json.loads(battery["ros"]) == {"seq": 1000}
     assert np.isinf(scan["ranges"][3]) and np.isnan(scan["ranges"][7])  # as recorded
+
+
+def test_filter_copies_kept_messages_with_their_sequence_numbers(recording: dict[str, Any]
+                                                                 ) -> None:
+    from mcap.reader import make_reader
+
+    from robolethe.io import filter_bag
+
+    rec = recording["mcap"]
+    out = rec["root"] / "filtered.mcap"
+    filter_bag(rec["bag"], out, "table1-6")
+    with open(rec["bag"], "rb") as f:
+        src = {(ch.topic, m.log_time): m.sequence for _, ch, m in make_reader(f).iter_messages()}
+    with open(out, "rb") as f:
+        got = {(ch.topic, m.log_time): m.sequence for _, ch, m in make_reader(f).iter_messages()}
+    assert got and all(src[key] == seq for key, seq in got.items())
+    assert {seq for key, seq in got.items() if key[0] == "/scan"} == {
+        1000 + 2 * i for i in range(0, STEPS, 2)}

@@ -36,7 +36,7 @@ from robolethe.filters import FilterChain
 from robolethe.io.atomic import atomic_output, refuse_overlap
 from robolethe.io.convert import Skip
 from robolethe.io.errors import BagError
-from robolethe.io.reader import BagReader
+from robolethe.io.reader import BagReader, sequence_of
 from robolethe.io.stream import SnapshotStream, resolve_map
 from robolethe.io.topicmap import TopicMap
 from robolethe.io.writer import BagWriter, format_of
@@ -232,7 +232,7 @@ def _run(bag: BagReader, stream: SnapshotStream, judged: set[str], policy: Polic
                     keep = _judge(stream, conn, receive_ns, data, policy, chains, schemas,
                                   newest, on_out_of_order, counts, report, rows)
                 if keep:
-                    writer.write(out_conns[conn.id], receive_ns, data)
+                    writer.write(out_conns[conn.id], receive_ns, data, sequence_of(data))
                     counts.written += 1
         report.messages_out, report.bytes_out = writer.messages, writer.bytes
 
