@@ -117,7 +117,7 @@ def last_seen(timeline: Timeline, name: str, at_ns: int | None = None, *,
             for no pose.
         tf: ``(target, source)`` frames: the pose is ``source`` in ``target`` composed from
             the LTM's kept TF tree at the frame's time (:class:`robolethe.io.tf.TfTree`;
-            needs a timeline with an LTM file), in place of ``pose``.
+            needs a timeline with an LTM file); ``pose`` is then not read.
         with_data: return the frame (and the pose) with their fields.
 
     Returns:
@@ -143,9 +143,13 @@ def last_seen(timeline: Timeline, name: str, at_ns: int | None = None, *,
     if frame is None or frame.time_ns != t:  # forgotten while we looked
         return last_seen(timeline, name, at_ns, cameras=cameras, field=field, pose=pose,
                          tf=tf, with_data=with_data)
-    pose_id = pose_entity(timeline) if pose == "auto" and tf is None else (
-        None if pose is None or pose == "auto" else entity_id(pose))
-    if pose_id is None and (tf is not None or pose == "auto"):
+    if tf is not None:
+        pose_id = None
+    elif pose == "auto":
+        pose_id = pose_entity(timeline)
+    else:
+        pose_id = None if pose is None else entity_id(pose)
+    if tf is not None or (pose == "auto" and pose_id is None):
         tree = _tf_tree(timeline, required=tf is not None)
         frames = tf if tf is not None else _robot_frames(tree)
         if tree is not None and frames is not None:

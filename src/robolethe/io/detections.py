@@ -39,6 +39,7 @@ from robolethe.filters.sightings import Sightings, format_labels, labels_of
 from robolethe.io import types as T
 from robolethe.io.convert import stamp_ns
 from robolethe.io.reader import BagReader
+from robolethe.io.sensors import detections_fields
 from robolethe.policy import Policy
 
 __all__ = ["DetectionTimes", "SightingsJoin", "detection_names", "is_detections"]
@@ -59,18 +60,12 @@ def is_detections(topic: str, msgtype: str) -> bool:
 
 
 def detection_names(msg: Any, msgtype: str) -> frozenset[str]:
-    """The names one message gives: each detection's top-scoring ``class_id`` (a detection
-    without hypotheses names nothing), or a String's comma-separated names."""
+    """The names one message gives: those of its detections entity's ``labels`` field (each
+    detection's top-scoring ``class_id``; :func:`robolethe.io.sensors.detections_fields`), or
+    a String's comma-separated names."""
     if T.normalize_type(msgtype) == T.STRING:
         return labels_of(str(msg.data))
-    names = set()
-    for det in msg.detections:
-        if len(det.results):
-            best = max(det.results, key=lambda r: float(r.hypothesis.score))
-            name = str(best.hypothesis.class_id).replace(",", " ").strip()
-            if name:
-                names.add(name)
-    return frozenset(names)
+    return labels_of(detections_fields(msg, {"msgtype": msgtype})["labels"])
 
 
 @dataclass
