@@ -1,9 +1,10 @@
 """Lifelong: hours of robot life under a fixed byte budget, sleeping on a schedule.
 
 Run: ``.venv/bin/python benchmarks/bench_lifelong.py [HOURS] [--budget-mb MB]
-[--sleep-min MIN] [--coverage R|off]`` (defaults: 8 h, 40 MB, a sleep every 10 min,
-coverage 0.1). Each simulated hour is a fresh ten minutes of the generated stream (64×48
-camera at 30 Hz, joints at 100 Hz, a new room per hour) replayed six times with shifted
+[--sleep-min MIN] [--coverage R|off] [--camera-hz HZ] [--joints-hz HZ]`` (defaults: 8 h,
+40 MB, a sleep every 10 min, coverage 0.1, camera 10 Hz, joints 20 Hz). Each simulated hour
+is a fresh ten minutes of the generated stream (64×48 camera, a new room per hour) replayed
+six times with shifted
 times, committed through ``table1-6``'s online filters by :func:`robolethe.feed.feed`
 (the one replay core), which sleeps every ``--sleep-min`` of robot time under
 ``[budget] bytes = MB`` (``protect_recent = "10 s"``, ``coverage = R``).
@@ -59,8 +60,9 @@ def _policy(budget_mb: float, coverage: str) -> Policy:
 class Life:
     """The generated stream, hour after hour, and what the raw memory would hold."""
 
-    def __init__(self, hours: float) -> None:
+    def __init__(self, hours: float, camera_hz: float, joints_hz: float) -> None:
         self.end_ns = int(hours * HOUR_NS)
+        self.camera_hz, self.joints_hz = camera_hz, joints_hz
         self.times: dict[str, list[np.ndarray]] = {}
         self.query_ns = np.arange(QUERY_EVERY_NS, self.end_ns + 1, QUERY_EVERY_NS)
         self.joints_at = np.full((self.query_ns.size, 7), np.nan)
@@ -73,7 +75,8 @@ class Life:
             start_ns = hour * HOUR_NS
             span_ns = min(HOUR_NS, self.end_ns - start_ns)
             base = list(generate(StreamConfig(duration_s=min(CHUNK_S, span_ns / 1e9),
-                                              width=64, height=48, seed=100 + hour)))
+                                              width=64, height=48, camera_hz=self.camera_hz,
+                                              joints_hz=self.joints_hz, seed=100 + hour)))
             commits, t0 = 0, time.perf_counter()
             per: dict[str, list[int]] = {}
             for r in range(math.ceil(span_ns / (CHUNK_S * 1e9))):
@@ -104,11 +107,13 @@ def main() -> None:
     ap.add_argument("--budget-mb", type=float, default=40.0)
     ap.add_argument("--sleep-min", type=float, default=10.0)
     ap.add_argument("--coverage", default="0.1")
+    ap.add_argument("--camera-hz", type=float, default=10.0)
+    ap.add_argument("--joints-hz", type=float, default=20.0)
     args = ap.parse_args()
     policy = _policy(args.budget_mb, args.coverage)
     budget = args.budget_mb * 1e6
     proc = psutil.Process()
-    life = Life(args.hours)
+    life = Life(args.hours, args.camera_hz, args.joints_hz)
     sleeps: list[dict[str, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "life.ltm"
