@@ -9,7 +9,8 @@ bare ``.mcap`` / ``.db3`` files::
     filter_bag("run.mcap", "small.mcap", policy="table1-6")   # bag → bag, streaming
 
 Topics become entities by a topic map (:mod:`robolethe.io.topicmap`); message layouts are
-in :mod:`robolethe.io.convert`.
+in :mod:`robolethe.io.convert` and :mod:`robolethe.io.sensors` (every type's fields:
+docs/guide/streams.md); the TF tree an LTM kept answers in :mod:`robolethe.io.tf`.
 
 rosbags and the converters are imported on first use of a name below, so that importing a
 part of this package (``robolethe.io.cli`` while ``robolethe --help`` is built) stays cheap.
