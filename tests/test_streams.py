@@ -221,7 +221,8 @@ def test_dry_run_says_where_tf_goes(multi: Path, tmp_path: Path) -> None:
     assert "/tf" not in {r.topic for r in tmap.topics}
 
 
-@pytest.mark.parametrize("preset", ["none", "table1-6", "budget-1pct"])
+@pytest.mark.parametrize("preset", ["none", "table1-6", "budget-1pct", "budget-0.1pct",
+                                    "tiers-budget-1pct", "sightings-budget-1pct"])
 def test_the_guide_quotes_what_the_default_policies_do(preset: str) -> None:
     text = DOC.read_text()
     policy = Policy.preset(preset)
