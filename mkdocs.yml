@@ -57,6 +57,8 @@ nav:
       - 017 Gap and burst ceiling: decisions/017_online_budget_gap_and_burst_ceiling.md
       - 018 DDS buffers for frames: decisions/018_dds_buffers_for_camera_frames.md
       - 019 Stream fields and ros: decisions/019_streams_fields_and_the_ros_field.md
+      - 020 Coverage and a flat age: decisions/020_coverage_and_flat_age_for_the_whole_life.md
+      - 021 Recorder memory and wakeups: decisions/021_recorder_memory_and_wakeups.md
 theme:
   name: material
   features:
