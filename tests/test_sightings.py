@@ -121,8 +121,9 @@ bytes = 400
 '''
 
 
-def test_a_budget_never_evicts_the_newest_sighting_of_a_name_nor_its_pose(tmp_path):
-    extra = f'[rule.sightings]\npose = "{POSE}"'
+@pytest.mark.parametrize("pose", [POSE, "auto"])
+def test_a_budget_never_evicts_the_newest_sighting_of_a_name_nor_its_pose(tmp_path, pose):
+    extra = f'[rule.sightings]\npose = "{pose}"'
     path = tmp_path / "s.ltm"
     _memory_with_sightings(path, Policy.from_toml(BUDGET.format(extra=extra)))
     with open_ltm(path) as ltm:
@@ -183,7 +184,7 @@ def _raw_stub():
 
 def test_sightings_preset_describes_itself():
     pol = Policy.preset("sightings-budget-1pct")
-    assert pol.rule_for(CAM).sightings == Sightings(pose=POSE, detections="auto")
+    assert pol.rule_for(CAM).sightings == Sightings(pose="auto", detections="auto")
     assert "sightings in 'labels'" in pol.describe()
     assert pol.rule_for(POSE).sightings is None
 

@@ -81,7 +81,8 @@ class Sightings:
         protect: offline, how many of the newest stored frames of each name a budget never
             evicts or demotes (an integer from 1 to 2**63 − 1).
         pose: a robot-state entity whose newest stored snapshot at or before each protected
-            frame is protected too (``None``: none).
+            frame is protected too (``None``: none; ``"auto"``: the one
+            :func:`robolethe.recall.pose_entity` picks in the LTM, as ``last-seen`` does).
         detections: where a bag's camera frames get their names (``None``: they carry them,
             as a robot commits them): ``"auto"`` (every Detection2DArray / Detection3DArray
             topic and every String topic ``…/labels``), or a topic name or a list of them;
@@ -106,7 +107,7 @@ class Sightings:
         object.__setattr__(self, "min_interval_s", check_duration(
             self.min_interval_s, "min_interval_s", positive=True))
         object.__setattr__(self, "protect", check_count(self.protect, "protect"))
-        if self.pose is not None:
+        if self.pose is not None and self.pose != "auto":
             from robolethe.ids import MemoryID
 
             if not isinstance(self.pose, str):
@@ -122,7 +123,9 @@ class Sightings:
         return SightingState(round(self.min_interval_s * 1e9), self.field)
 
     def describe(self) -> str:
-        pose = f", and the pose before each in {self.pose}" if self.pose else ""
+        pose = ("" if not self.pose else
+                ", and the pose before each (the LTM's pose entity, as last-seen picks it)"
+                if self.pose == "auto" else f", and the pose before each in {self.pose}")
         source = ""
         if self.detections is not None:
             topics = ("every detections topic" if self.detections == "auto"

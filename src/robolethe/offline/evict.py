@@ -704,8 +704,9 @@ class _BudgetEviction:
 
 def sighting_guards(store: SQLiteReader, policy: Policy) -> dict[MemoryID, np.ndarray]:
     """Per entity, the stored times its rule's sightings protect from the budget: the newest
-    ``protect`` frames of each name, and for a ``pose`` entity the newest pose at or before
-    each of them (:mod:`robolethe.filters.sightings`)."""
+    ``protect`` frames of each name, and for a ``pose`` entity (``"auto"``: the LTM's pose
+    entity, :func:`robolethe.recall.pose_entity`) the newest pose at or before each of them
+    (:mod:`robolethe.filters.sightings`)."""
     out: dict[MemoryID, list[np.ndarray]] = {}
     if not any(r.sightings is not None for r in policy.rules):
         return {}
@@ -722,8 +723,14 @@ def sighting_guards(store: SQLiteReader, policy: Policy) -> dict[MemoryID, np.nd
             labels[where[int(t)]] = value
         frames = times[newest_sightings(times, labels, sightings.protect)]
         out.setdefault(eid, []).append(frames)
-        if sightings.pose is not None and store.has_entity(sightings.pose):
-            pose = entity_id(sightings.pose)
+        pose_id = sightings.pose
+        if pose_id == "auto":
+            from robolethe.recall import pose_entity
+
+            found = pose_entity(store)
+            pose_id = str(found) if found is not None else None
+        if pose_id is not None and store.has_entity(pose_id):
+            pose = entity_id(pose_id)
             pt = store.times(pose)
             out.setdefault(pose, []).append(pt[poses_before(pt, frames)])
     return {e: np.unique(np.concatenate(parts)) for e, parts in out.items()}
