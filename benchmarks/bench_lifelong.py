@@ -67,6 +67,7 @@ class Life:
         self.query_ns = np.arange(QUERY_EVERY_NS, self.end_ns + 1, QUERY_EVERY_NS)
         self.joints_at = np.full((self.query_ns.size, 7), np.nan)
         self.commits_per_hour: list[tuple[int, float]] = []
+        self.joints: list[np.ndarray] = []  # every raw joint state, in time order
 
     def items(self) -> Iterator[tuple[str, int, dict[str, Any]]]:
         q = 0
@@ -87,8 +88,10 @@ class Life:
                     t_ns = t + offset
                     while q < self.query_ns.size and self.query_ns[q] < t_ns:
                         q += 1
-                    if eid == JOINTS_ID and q < self.query_ns.size:
-                        self.joints_at[q] = fields["positions"]  # newest at or before query q
+                    if eid == JOINTS_ID:
+                        self.joints.append(fields["positions"])
+                        if q < self.query_ns.size:  # the newest at or before query q
+                            self.joints_at[q] = fields["positions"]
                     per.setdefault(eid, []).append(t_ns)
                     commits += 1
                     yield eid, t_ns, fields
@@ -166,7 +169,8 @@ def _report(args: argparse.Namespace, life: Life, sleeps: list[dict[str, float]]
     fill = max(s["before"] - budget for s in sleeps) if sleeps else 0
     print(f"\n{committed} snapshots in {wall:.0f} s; budget met after every sleep: {met} "
           f"({len(sleeps)} sleeps); most above it between two sleeps: {fill / 1e6:.2f} MB "
-          "(the online fill of one interval)")
+          "(the online fill of one interval); kept by the coverage trace where the value "
+          f"alone would have evicted: {sum(int(s['covered']) for s in sleeps)} snapshot-sleeps")
     if len(sleeps) >= 6:
         k = max(1, len(sleeps) // 3)
         a, b = sleeps[:k], sleeps[-k:]
@@ -189,6 +193,10 @@ def _report(args: argparse.Namespace, life: Life, sleeps: list[dict[str, float]]
     print("\nasked at the end about the past (every 60 s of its life): gap to the newest kept "
           "snapshot at or before t, and the joint-state error there")
     joints_kept = kept.get(JOINTS_ID, np.zeros(0, np.int64))
+    raw_t = life.raw_times(JOINTS_ID)
+    raw_q = np.asarray(life.joints, np.float64)
+    # uniform subsampling of the raw joint states with as many as the memory kept
+    uniform = np.unique(np.round(np.linspace(0, raw_t.size - 1, joints_kept.size)).astype(int))
     for name, (lo, hi) in ages.items():
         age_s = (end - life.query_ns) / 1e9
         sel = (age_s >= lo) & (age_s < hi) if name != "first hour" else \
@@ -205,11 +213,19 @@ def _report(args: argparse.Namespace, life: Life, sleeps: list[dict[str, float]]
             raw = life.joints_at[i]
             if snap is not None and np.isfinite(raw).all():
                 errs.append(float(np.linalg.norm(np.asarray(snap["positions"]) - raw)))
+        u_err = []
+        for i in idx.tolist():
+            j = int(np.searchsorted(raw_t[uniform], int(life.query_ns[i]), side="right")) - 1
+            raw = life.joints_at[i]
+            if j >= 0 and np.isfinite(raw).all():
+                u_err.append(float(np.linalg.norm(raw_q[uniform[j]] - raw)))
         g = np.asarray(gaps)
         e = np.asarray(errs) if errs else np.full(1, np.nan)
+        u = np.asarray(u_err) if u_err else np.full(1, np.nan)
         print(f"  {name:12s} ({idx.size:4d} times): gap median {np.median(g):8.1f} s, max "
               f"{np.max(g):8.1f} s; joint error median {np.median(e):.3f}, p95 "
-              f"{np.percentile(e, 95):.3f} rad")
+              f"{np.percentile(e, 95):.3f} (uniform at the same count: {np.median(u):.3f}, "
+              f"{np.percentile(u, 95):.3f}) rad")
     _plot(sleeps, budget, ROOT / "reports" / "bench" / "lifelong.png")
 
 
