@@ -27,7 +27,12 @@ from robolethe.cli import cli  # noqa: E402
 from robolethe.io import ingest  # noqa: E402
 from robolethe.recall import open_ltm  # noqa: E402
 from robolethe.ros import dds  # noqa: E402
-from robolethe.ros.recorder import IdleDetector, Recorder  # noqa: E402
+from robolethe.ros.recorder import (  # noqa: E402
+    IdleDetector,
+    Recorder,
+    RecordError,
+    release_free_memory,
+)
 
 HERE = Path(__file__).resolve().parent
 PUBLISHER = HERE / "ros_publisher.py"
@@ -107,6 +112,15 @@ def test_the_recorder_keeps_what_replaying_the_same_messages_as_a_bag_keeps(
                 assert sa.fields is not None and sb.fields is not None
                 for name, value in sb.fields.items():
                     np.testing.assert_array_equal(sa.fields[name], value)
+            # the same decisions (scores and thresholds too) and the same stored bytes
+            assert list(a.ledger(eid)) == list(b.ledger(eid))
+            for t in a.times(eid).tolist():
+                for name in a.schema(eid):
+                    assert a.stored_blob(eid, t, name) == b.stored_blob(eid, t, name)
+        # the report's counts (the entities' counters) are info()'s
+        infos = [a.info(e) for e in a.entities()]
+        assert (report.offered, report.kept) == (sum(i.offered for i in infos),
+                                                 sum(i.kept_online for i in infos))
 
 
 @pytest.mark.slow
@@ -115,6 +129,14 @@ def test_idle_robot_sleeps_and_the_summary_counts_it(domain: int, tmp_path: Path
     rec = record_while(tmp_path / "idle.ltm", proc, idle_after_s=0.5)
     assert "idle" in rec.report.sleeps, rec.report.summary()
     assert "sleeps" in rec.report.summary()
+
+
+def test_free_memory_goes_back_to_the_system_and_the_period_is_checked(tmp_path: Path) -> None:
+    assert release_free_memory() is sys.platform.startswith("linux")  # glibc here
+    for bad in (0, -1.0):
+        with pytest.raises(RecordError, match="release_every_s"):
+            Recorder(tmp_path / "x.ltm", release_every_s=bad)
+    assert Recorder(tmp_path / "x.ltm", release_every_s=None).release_every_s is None
 
 
 def test_idle_detector_is_data_time_and_fires_once_per_still_period() -> None:

@@ -141,7 +141,9 @@ def record_cmd(ltm: str, policy: str, topic_map: str | None, topics: tuple[str, 
             if not recorder.subscribed and not quiet:
                 click.echo("warning: no topic of the graph is recorded yet (none seen, or "
                            "none routed by the map); waiting for publishers", err=True)
-            recorder.run(stop, limit, status=None if quiet else _status_line)
+            # the status line only where it is shown (not under systemd or a launch file)
+            shown = not quiet and sys.stderr.isatty()
+            recorder.run(stop, limit, status=_status_line if shown else None)
         except RoboletheError as err:
             recorder.close()
             fail(err)

@@ -73,6 +73,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "EMPTY_FIELD",
+    "DataWait",
     "TOPIC_PREFIX",
     "discover",
     "dds_topic",
@@ -568,6 +569,36 @@ def take_cdr(reader: Any, max_samples: int = 256) -> list[tuple[bytes, int]]:
     if isinstance(ret, int):
         raise core.DDSException(ret, "while taking samples")
     return [(bytes(data), int(info.source_timestamp)) for data, info in ret if info.valid_data]
+
+
+class DataWait:
+    """Waits until one of some readers holds a sample, without polling: a DDS WaitSet with a
+    ReadCondition (any sample state) on each reader. The wait blocks in Cyclone's C code,
+    with the GIL released.
+
+    Args:
+        participant: the participant the readers belong to.
+    """
+
+    def __init__(self, participant: Any) -> None:
+        core = _binding("cyclonedds.core")
+        self._core = core
+        self._waitset = core.WaitSet(participant)
+        self._mask = core.SampleState.Any | core.ViewState.Any | core.InstanceState.Any
+        self._conditions: list[Any] = []  # the conditions live as long as the wait
+
+    def add(self, reader: Any) -> None:
+        """Wake up for this reader's samples too."""
+        condition = self._core.ReadCondition(reader, self._mask)
+        self._waitset.attach(condition)
+        self._conditions.append(condition)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until a reader holds a sample (``True``) or ``timeout_s`` passes."""
+        if not self._conditions:
+            time.sleep(max(0.0, timeout_s))
+            return False
+        return int(self._waitset.wait(max(0, int(timeout_s * 1e9)))) > 0
 
 
 def write_cdr(writer: Any, data: bytes | bytearray | memoryview,

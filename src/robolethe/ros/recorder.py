@@ -21,6 +21,7 @@ opens.
 
 from __future__ import annotations
 
+import ctypes
 import threading
 import time
 import warnings
@@ -49,7 +50,7 @@ from robolethe.policy import Policy
 from robolethe.ros import dds
 
 __all__ = ["IdleDetector", "LiveGraph", "RecordError", "RecordReport", "RecordWarning",
-           "Recorder"]
+           "Recorder", "release_free_memory"]
 
 #: How often the graph is searched again for topics that appeared after the start (s).
 REDISCOVER_S = 2.0
@@ -57,6 +58,41 @@ REDISCOVER_S = 2.0
 LATCHED_TOPICS = frozenset({"/tf_static"})
 #: A robot-state value moves when any element changes by more than this (its units).
 STILL_TOLERANCE = 1e-4
+#: The longest the recording loop blocks waiting for a sample (s): how soon it notices a stop,
+#: a due sleep, a status line or a rediscovery when no message arrives.
+WAIT_S = 0.05
+#: How often the recording loop hands the C allocator's free memory back to the system (s;
+#: :func:`release_free_memory`).
+RELEASE_EVERY_S = 10.0
+
+
+_TRIM: Any = None
+
+
+def release_free_memory() -> bool:
+    """Give the pages the C allocator holds free back to the system (glibc's
+    ``malloc_trim(0)``); ``False`` where there is no such call (musl, macOS, Windows).
+
+    A recording frees megabytes of frames every second, in bursts when it falls behind (a
+    reader's history and the frames taken from it are alive at once). glibc keeps what a
+    burst freed for later use instead of returning it: a frame freed once raises its
+    threshold for mapping large blocks on their own (up to 32 MB), so the next frames come
+    from the heaps, where freed space is given back only from a heap's top. RSS then
+    climbs to the largest burst so far and stays there, and fragmentation adds to it
+    (docs/decisions/021). The call releases every free page of every arena.
+    """
+    global _TRIM
+    if _TRIM is None:
+        try:
+            fn = ctypes.CDLL(None).malloc_trim
+            fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
+            _TRIM = fn
+        except (OSError, AttributeError):
+            _TRIM = False
+    if _TRIM is False:
+        return False
+    _TRIM(0)  # ctypes releases the GIL for the call
+    return True
 
 
 class RecordError(RoboletheError):
@@ -99,7 +135,10 @@ class LiveGraph:
             BagError: the bytes do not decode as the topic's type.
         """
         try:
-            return self.typestore.deserialize_cdr(data, conn.msgtype)
+            # A memoryview: rosbags slices the 4-byte header off the payload, which copies a
+            # bytes object (2.7 MB for a 720p frame, 0.15 ms) but not a view. Its arrays
+            # (an image's pixels) are then views of the bytes DDS gave, with no copy at all.
+            return self.typestore.deserialize_cdr(memoryview(data), conn.msgtype)
         except Exception as err:  # noqa: BLE001 - any decoding failure is the message's
             raise BagError(f"topic {conn.topic}: a {conn.msgtype} message does not decode: "
                            f"{err}") from err
@@ -219,6 +258,8 @@ class Recorder:
         discover_s: how long to wait at the start for the graph's writers to be seen.
         depth: the readers' history depth (samples DDS keeps while a sleep runs).
         capacity: working-memory capacity per entity (snapshots held before consolidation).
+        release_every_s: hand the allocator's free memory back to the system this often
+            (:func:`release_free_memory`; ``None``: never, RSS then keeps the largest burst).
 
     Raises:
         RecordError: a bad setting.
@@ -230,7 +271,7 @@ class Recorder:
                  topics: Sequence[str] | None = None, domain: int | None = None,
                  sleep_every_s: float | None = None, idle_after_s: float | None = None,
                  reliable: bool = False, discover_s: float = 2.0, depth: int = 1000,
-                 capacity: int = 100) -> None:
+                 capacity: int = 100, release_every_s: float | None = RELEASE_EVERY_S) -> None:
         from robolethe.extras import require
 
         require("ros", "robolethe record")
@@ -251,9 +292,13 @@ class Recorder:
         self.discover_s = discover_s
         self.depth = depth
         self.capacity = capacity
+        if release_every_s is not None and not release_every_s > 0:
+            raise RecordError(f"release_every_s must be positive, got {release_every_s!r}")
+        self.release_every_s = release_every_s
         self.memory: Memory | None = None
         self.report = RecordReport(self.path, self.policy.name)
         self._participant: Any = None
+        self._wait: Any = None
         self._readers: list[tuple[Any, Connection, SnapshotStream]] = []
         self._seen: set[str] = set()
         self._tracker = FrameTracker(self.map.frames, self.map.layout)
@@ -280,6 +325,7 @@ class Recorder:
         self.memory = Memory(self.path, self.policy, capacity=self.capacity)
         try:
             self._participant = dds.participant(self.domain)
+            self._wait = dds.DataWait(self._participant)
             deadline = time.monotonic() + self.discover_s
             while True:
                 self._subscribe_new(dds.discover(self._participant, 0.2))
@@ -301,6 +347,7 @@ class Recorder:
             self.memory.close()
             self.memory = None
         self._readers = []
+        self._wait = None
         self._participant = None
 
     # --- subscribing -----------------------------------------------------------------------
@@ -350,6 +397,7 @@ class Recorder:
                                                             note=f"type not built: {err}")
                 continue
             self._readers.append((reader, conn, stream))
+            self._wait.add(reader)
             self.report.topics[conn.topic] = stream.stats[conn.topic]
             self.report.received.setdefault(conn.topic, 0)
 
@@ -370,6 +418,8 @@ class Recorder:
                       else time.monotonic() + self.sleep_every_s)
         next_discovery = time.monotonic() + REDISCOVER_S
         next_status = time.monotonic() + status_every_s
+        next_release = (None if self.release_every_s is None
+                        else time.monotonic() + self.release_every_s)
         while not stop.is_set():
             now = time.monotonic()
             if end is not None and now >= end:
@@ -387,8 +437,13 @@ class Recorder:
                 self._finish_report()
                 status(self.report)
                 next_status = now + status_every_s
+            if next_release is not None and now >= next_release:
+                release_free_memory()
+                next_release = now + (self.release_every_s or 0)
             if not took:
-                stop.wait(0.005)
+                # blocks until a reader holds a sample: no polling, and a message is taken
+                # as soon as DDS has delivered it
+                self._wait.wait(WAIT_S)
         self._drain()
         self._finish_report()
         return self.report
@@ -404,7 +459,6 @@ class Recorder:
             if len(samples) >= self.depth:
                 self.report.overflows[conn.topic] = self.report.overflows.get(conn.topic, 0) + 1
             n += self._commit(samples, conn, stream)
-            self._count_lost(reader, conn.topic)
         return n
 
     def _commit(self, samples: list[tuple[bytes, int]], conn: Connection,
@@ -434,8 +488,9 @@ class Recorder:
         self.report.received[conn.topic] = self.report.received.get(conn.topic, 0) + got
         return got
 
-    def _count_lost(self, reader: Any, topic: str) -> None:
-        self.report.lost[topic] = int(reader.get_sample_lost_status().total_count)
+    def _count_lost(self) -> None:
+        for reader, conn, _ in self._readers:
+            self.report.lost[conn.topic] = int(reader.get_sample_lost_status().total_count)
 
     def sleep(self, why: str = "request") -> None:
         """Run the policy's offline pass now (working memory flushed first)."""
@@ -447,16 +502,16 @@ class Recorder:
             warnings.simplefilter("ignore")  # budget notes: the report counts the sleeps
             sleep(self.memory.store, self.policy, progress=False, reclaim=False)
         self.report.sleeps.append(why)
+        if self.release_every_s is not None:
+            release_free_memory()  # what the offline pass decoded and encoded is free now
 
     def _finish_report(self) -> None:
         if self.memory is None:
             return
+        self._count_lost()
         store = self.memory.store
-        kept = offered = 0
-        for eid in store.entities():
-            info = store.info(eid)
-            kept += info.kept_online
-            offered += info.offered
-        self.report.kept, self.report.offered = kept, offered
+        # the entities' counters, not store.info(): that sums every stored blob, a cost that
+        # grows with the file, and the status line asks every second
+        self.report.offered, self.report.kept = store.online_counts()
         self.report.stored_bytes = store.file_size()
         self.report.seconds = time.monotonic() - self._started if self._started else 0.0

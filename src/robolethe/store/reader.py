@@ -665,6 +665,16 @@ class SQLiteReader:
             return LedgerRow(eid, t, mech, score, thr, bool(kept), detail)
         return None
 
+    @guarded
+    def online_counts(self) -> tuple[int, int]:
+        """``(offered, kept online)`` summed over every entity: the counters :meth:`info`
+        reads, without its sums over stored blobs (which read every blob and grow with the
+        file; a recorder's status line asks every second)."""
+        offered, kept = self._conn().execute(
+            "SELECT coalesce(sum(offered), 0), coalesce(sum(kept_online), 0) FROM entities"
+        ).fetchone()
+        return int(offered), int(kept)
+
     def file_size(self) -> int:
         """Bytes on disk: the database file plus its write-ahead log."""
         total = 0
