@@ -135,8 +135,9 @@ def test_option_defaults_spelled_out_in_light_cli_modules_match_the_library():
 
 
 def test_human_bytes():
-    assert [human_bytes(n) for n in (512, 3.5 * 1024, 2 * 1024**2, 5 * 1024**4)] == [
-        "512 B", "3.5 KB", "2.0 MB", "5120.0 GB"]
+    # one unit system everywhere: decimal, as policies write sizes (budget.format_size)
+    assert [human_bytes(n) for n in (512, 3500, 2_000_000, 1.81e6, 5e12, 7e15)] == [
+        "512 B", "3.5 kB", "2 MB", "1.81 MB", "5 TB", "7000 TB"]
 
 
 # Startup time is measured in benchmarks/bench_startup.py; here only what gets imported.

@@ -19,7 +19,7 @@ SRC = ROOT / "src" / "robolethe"
 #: spans floors, one of its modules: the offline mechanisms' parameters are read by the
 #: policy loader, the offline pass (sleep, eviction, demotion) reads policies.
 FLOORS: list[list[str]] = [
-    ["errors", "paths", "geometry", "machine", "policies"],
+    ["errors", "paths", "geometry", "machine", "policies", "units"],
     ["ids", "budget", "cli_util", "extras", "outputs"],
     ["snapshot"],
     ["timeline"],

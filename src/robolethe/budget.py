@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from robolethe.errors import PolicyError
+from robolethe.units import format_size
 
 #: The longest duration a parameter may give, in ns: times are integer nanoseconds in
 #: [0, 2**63) (the store's signed 64-bit INTEGERs), and a duration is converted to integer ns
@@ -389,13 +390,7 @@ class Budget:
         return "; ".join(parts) if parts else "no budget"
 
 
-def format_size(n: float) -> str:
-    """``1500000`` → ``"1.5 MB"`` (decimal units, as disks are sold)."""
-    for unit in ("B", "kB", "MB", "GB"):
-        if abs(n) < 1000:
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
-        n /= 1000
-    return f"{n:.3g} TB"
+
 
 
 def coverage_edges(max_age_ns: int, ratio: float, cap: int) -> list[int] | None:

@@ -16,6 +16,8 @@ from typing import Any, NoReturn
 
 import click
 
+from robolethe.units import format_size
+
 __all__ = ["TIME", "TIME_MAX_NS", "FiniteFloat", "OutputPath", "TimeParam", "describe_error",
            "fail", "human_bytes", "output_name_problem", "refuse_outputs_over_inputs"]
 
@@ -219,12 +221,9 @@ class OutputPath(click.Path):
 
 
 def human_bytes(n: float) -> str:
-    """A byte count for people: ``512 B``, ``3.4 KB``, ``1.2 GB`` (powers of 1024)."""
-    for unit in ("B", "KB", "MB"):
-        if abs(n) < 1024:
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024
-    return f"{n:.1f} GB"
+    """A byte count for people, in the units every command and policy uses:
+    :func:`robolethe.units.format_size` (``512 B``, ``3.5 kB``, ``1.2 GB``; powers of 1000)."""
+    return format_size(n)
 
 
 def describe_value(value: Any) -> str:
