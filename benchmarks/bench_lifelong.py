@@ -7,7 +7,8 @@ is a fresh ten minutes of the generated stream (64×48 camera, a new room per ho
 six times with shifted
 times, committed through ``table1-6``'s online filters by :func:`robolethe.feed.feed`
 (the one replay core), which sleeps every ``--sleep-min`` of robot time under
-``[budget] bytes = MB`` (``protect_recent = "10 s"``, ``coverage = R``).
+``[budget] bytes = MB`` (``protect_recent = "10 s"``, ``coverage = R``, ``age_decay = D``,
+default 0 as in the budget presets).
 
 Prints per hour: commits/s awake, the sleeps' seconds against the snapshots stored (the
 sleep's cost must follow what is stored, which the budget bounds, not the whole history),
@@ -49,9 +50,10 @@ QUERY_EVERY_NS = 60 * 10**9
 AGES = {"last minute": (0.0, 60.0), "last hour": (60.0, 3600.0)}
 
 
-def _policy(budget_mb: float, coverage: str) -> Policy:
+def _policy(budget_mb: float, coverage: str, age_decay: float) -> Policy:
     text = preset_text("table1-6").replace('name = "table1-6"', 'name = "lifelong"')
-    text += f'\n[budget]\nbytes = "{budget_mb:g} MB"\nprotect_recent = "10 s"\n'
+    text += (f'\n[budget]\nbytes = "{budget_mb:g} MB"\nprotect_recent = "10 s"\n'
+             f"age_decay = {age_decay}\n")
     if coverage != "off":
         text += f"coverage = {float(coverage)}\n"
     return Policy.from_toml(text, origin="bench_lifelong")
@@ -110,10 +112,12 @@ def main() -> None:
     ap.add_argument("--budget-mb", type=float, default=40.0)
     ap.add_argument("--sleep-min", type=float, default=10.0)
     ap.add_argument("--coverage", default="0.1")
+    ap.add_argument("--age-decay", type=float, default=0.0,
+                    help="d of the eviction value's age weight (the budget presets': 0)")
     ap.add_argument("--camera-hz", type=float, default=10.0)
     ap.add_argument("--joints-hz", type=float, default=20.0)
     args = ap.parse_args()
-    policy = _policy(args.budget_mb, args.coverage)
+    policy = _policy(args.budget_mb, args.coverage, args.age_decay)
     budget = args.budget_mb * 1e6
     proc = psutil.Process()
     life = Life(args.hours, args.camera_hz, args.joints_hz)
@@ -226,15 +230,25 @@ def _report(args: argparse.Namespace, life: Life, sleeps: list[dict[str, float]]
               f"{np.max(g):8.1f} s; joint error median {np.median(e):.3f}, p95 "
               f"{np.percentile(e, 95):.3f} (uniform at the same count: {np.median(u):.3f}, "
               f"{np.percentile(u, 95):.3f}) rad")
-    _plot(sleeps, budget, ROOT / "reports" / "bench" / "lifelong.png")
+    _plot(sleeps, budget, kept, n_hours, ROOT / "reports" / "bench" / "lifelong.png")
 
 
-def _plot(sleeps: list[dict[str, float]], budget: float, out: Path) -> None:
+def _plot(sleeps: list[dict[str, float]], budget: float, kept: dict[str, np.ndarray],
+          n_hours: int, out: Path) -> None:
     from matplotlib.figure import Figure
 
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig = Figure(figsize=(9, 6), layout="constrained")
-    top, bottom = fig.subplots(2, 1, sharex=True)
+    fig = Figure(figsize=(9, 8.5), layout="constrained")
+    top, bottom, hist = fig.subplots(3, 1, sharex=True)
+    width = 0.8 / max(1, len(kept))
+    for k, (eid, times) in enumerate(sorted(kept.items())):
+        per_hour = np.bincount((times // HOUR_NS).astype(int), minlength=n_hours)[:n_hours]
+        hist.bar(np.arange(n_hours) + 0.1 + (k + 0.5) * width, per_hour, width,
+                 label=eid.split("/")[-1])
+    hist.set_ylabel("kept at the end")
+    hist.set_title("the final memory: snapshots kept per hour of its history", fontsize=9)
+    hist.legend(fontsize=8)
+    hist.set_xlabel("robot time (h)")
     xs: list[float] = [0.0]
     ys: list[float] = [0.0]
     for s in sleeps:
@@ -247,7 +261,6 @@ def _plot(sleeps: list[dict[str, float]], budget: float, out: Path) -> None:
     top.set_title("Lifelong memory under a fixed byte budget")
     bottom.plot([s["t_h"] for s in sleeps], [s["seconds"] for s in sleeps], ".",
                 color="tab:green", label="sleep seconds")
-    bottom.set_xlabel("robot time (h)")
     bottom.set_ylabel("s")
     bottom.legend()
     fig.savefig(out, dpi=120)
