@@ -779,7 +779,7 @@ def _print_sleep(ltm: str, report: Any) -> None:
                        f"{e.tiers.get('latent', 0)} latent only, {e.tiers.get('recoded', 0)} "
                        f"recoded lossless; {human_bytes(e.tier_bytes_saved)} saved")
     if report.budget:
-        from robolethe.budget import format_size  # budgets speak decimal units, as policies
+        from robolethe.units import format_size  # budgets speak decimal units, as policies
 
     for b in report.budget:
         target = "no byte target" if b.target_bytes is None else format_size(b.target_bytes)

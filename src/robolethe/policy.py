@@ -90,7 +90,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
-from robolethe.budget import Budget, format_size
+from robolethe.budget import Budget
 from robolethe.errors import InvalidIDError, PolicyError
 from robolethe.filters import FilterChain, FrequencyFilter, SimilarityFilter
 from robolethe.filters.adaptive import AdaptiveSimilarityFilter
@@ -103,6 +103,7 @@ from robolethe.offline.encoding import EncodingStep
 from robolethe.offline.latent import LatentFilter
 from robolethe.offline.tiers import TierStep
 from robolethe.policies import preset_names, preset_text
+from robolethe.units import format_size
 
 __all__ = ["OfflineSteps", "Policy", "PolicyWarning", "Rule"]
 

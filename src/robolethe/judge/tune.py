@@ -45,10 +45,11 @@ from typing import Any
 
 import numpy as np
 
-from robolethe.budget import format_size, parse_percent, parse_size
+from robolethe.budget import parse_percent, parse_size
 from robolethe.errors import PolicyError, RoboletheError
 from robolethe.filters.similarity import SimilarityFilter
 from robolethe.ids import MemoryID
+from robolethe.units import format_size
 
 __all__ = ["EntityTune", "TuneResult", "TuneWarning", "tune", "write_policy"]
 

@@ -58,7 +58,7 @@ from typing import Any, Protocol
 import numpy as np
 from tqdm import tqdm
 
-from robolethe.budget import COVERAGE_SHARE, Budget, coverage_edges, format_size
+from robolethe.budget import COVERAGE_SHARE, Budget, coverage_edges
 from robolethe.errors import RoboletheError
 from robolethe.filters.sightings import newest_sightings, poses_before
 from robolethe.ids import MemoryID, entity_id
@@ -73,6 +73,7 @@ from robolethe.offline.value import (
 from robolethe.policy import Policy
 from robolethe.store import LedgerRow, SQLiteWriter, bulk
 from robolethe.store.reader import SQLiteReader
+from robolethe.units import format_size
 
 MECHANISM = "budget"
 #: The ledger's mechanism for a snapshot the coverage trace kept that the value alone would

@@ -38,7 +38,6 @@ from rosbags.interfaces import (
     MessageDefinitionFormat,
 )
 
-from robolethe.budget import format_size
 from robolethe.errors import RoboletheError
 from robolethe.io import types as T
 from robolethe.io.convert import FrameTracker, Skip
@@ -48,6 +47,7 @@ from robolethe.io.topicmap import TopicMap
 from robolethe.memory import Memory
 from robolethe.policy import Policy
 from robolethe.ros import dds
+from robolethe.units import format_size
 
 __all__ = ["IdleDetector", "LiveGraph", "RecordError", "RecordReport", "RecordWarning",
            "Recorder", "release_free_memory"]
