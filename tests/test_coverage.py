@@ -130,3 +130,20 @@ def test_age_decay_zero_weighs_every_age_alike(tmp_path: Path) -> None:
     assert old_share["flat"] > old_share["default"]
     assert "every age alike" in Budget.from_table({"bytes": "1%", "age_decay": 0},
                                                   "b").describe()
+
+
+def test_sleep_says_what_the_trace_kept(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from robolethe.cli import cli
+
+    toml = tmp_path / "p.toml"
+    toml.write_text('name = "joints-budget"\n[[rule]]\nmatch = "RobotState"\n[rule.budget]\n'
+                    'bytes = "4%"\ncoverage = 0.1\n')
+    with Memory(tmp_path / "m.ltm", policy="none", capacity=0) as mem:
+        feed(mem, _joints(1500, S // 10))
+    result = CliRunner().invoke(cli, ["sleep", str(tmp_path / "m.ltm"), "--policy", str(toml)])
+    assert result.exception is None, result.output
+    assert result.exit_code == 0
+    assert f"coverage {JOINTS}: kept " in result.output
+    assert "the value alone would have evicted" in result.output

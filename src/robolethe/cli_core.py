@@ -788,8 +788,9 @@ def _print_sleep(ltm: str, report: Any) -> None:
                    f"({format_size(b.bytes_evicted)})"
                    + ("" if b.warning is None else f"; {b.warning}"))
     for eid, n in sorted(report.covered.items()):
-        click.echo(f"coverage {eid}: kept {n} snapshots the value alone would have evicted "
-                   "(the last of their stretch of the past)")
+        click.echo(f"coverage {eid}: kept {n} snapshot{'s' if n != 1 else ''} the value "
+                   "alone would have evicted (the last of "
+                   f"{'their stretches' if n != 1 else 'its stretch'} of the past)")
     steps = ", ".join(f"{k} {v:.2f} s" for k, v in report.seconds.items() if v)
     click.echo(f"file {human_bytes(report.bytes_before)} -> {human_bytes(report.bytes_after)}; "
                f"{report.total_seconds:.2f} s ({steps or 'nothing to do'})")
