@@ -390,9 +390,6 @@ class Budget:
         return "; ".join(parts) if parts else "no budget"
 
 
-
-
-
 def coverage_edges(max_age_ns: int, ratio: float, cap: int) -> list[int] | None:
     """The coverage spans of an entity's past, as ages (ns) of their edges.
 

@@ -66,7 +66,6 @@ from robolethe.offline.value import (
     EPSILON,
     GAP_EXPONENT,
     EntityValues,
-    age_weights,
     raw_feature,
     thumbnail,
 )
@@ -505,11 +504,9 @@ class _BudgetEviction:
             ent.candidate = candidate.tolist()
             self._cover(ent, times)
             if candidate.any():
-                values = _values(store, eid, times)
-                decay = self._first(ent, "age_decay")
-                if decay is not None:
-                    values.age = age_weights(values.times, decay)
-                ent.load(values)
+                decay = next((g.budget.age_decay for g in self._budgets_of(ent)
+                              if g.budget.age_decay is not None), None)
+                ent.load(_values(store, eid, times, decay))
             ent.chosen = [[] for _ in self.steps]
             self.ents.append(ent)
         self.bytes_now = [g.bytes_before for g in groups]
@@ -520,14 +517,10 @@ class _BudgetEviction:
                 if ent.candidate[i]:
                     self._stage_in(ent, i)
 
-    def _first(self, ent: _Entity, key: str) -> Any:
-        """``key`` of the first budget over the entity that sets it (rule budgets before the
-        whole memory's), or ``None``."""
-        for k in sorted(ent.groups, key=lambda k: self.groups[k].name == WHOLE):
-            v = getattr(self.groups[k].budget, key)
-            if v is not None:
-                return v
-        return None
+    def _budgets_of(self, ent: _Entity) -> list[BudgetOutcome]:
+        """The budgets over the entity, its rule's before the whole memory's: the first that
+        sets ``age_decay`` or ``coverage`` gives it."""
+        return sorted((self.groups[k] for k in ent.groups), key=lambda g: g.name == WHOLE)
 
     def _cover(self, ent: _Entity, times: np.ndarray) -> None:
         """The entity's coverage spans (:func:`robolethe.budget.coverage_edges`), from the
@@ -535,9 +528,7 @@ class _BudgetEviction:
         sized so that one snapshot per span takes at most
         :data:`~robolethe.budget.COVERAGE_SHARE` of the entity's part of that budget's
         target (its part: the target times its share of the budget's bytes now)."""
-        order = sorted(ent.groups, key=lambda k: self.groups[k].name == WHOLE)
-        for k in order:
-            g = self.groups[k]
+        for g in self._budgets_of(ent):
             ratio = g.budget.coverage
             if ratio is None or g.target_bytes is None or g.bytes_before <= 0:
                 continue
@@ -681,12 +672,11 @@ class _BudgetEviction:
                     total += n
             if total:
                 result.evicted[ent.eid] = total
-            held = [i for i in ent.held if ent.alive[i]]
-            if held:
+            if ent.held:  # never evicted later: a span's count of kept snapshots only falls
                 self.store.write(ledger=[LedgerRow(ent.eid, ent.times[i], COVERAGE,
                                                    ent.held[i], cutoff, True)
-                                         for i in sorted(held)])
-                result.covered[ent.eid] = len(held)
+                                         for i in sorted(ent.held)])
+                result.covered[ent.eid] = len(ent.held)
         result.cutoff_value = cutoff
         for k, g in enumerate(self.groups):
             g.bytes_after = self.bytes_now[k]
@@ -724,14 +714,14 @@ def sighting_guards(store: SQLiteReader, policy: Policy) -> dict[MemoryID, np.nd
             labels[where[int(t)]] = value
         frames = times[newest_sightings(times, labels, sightings.protect)]
         out.setdefault(eid, []).append(frames)
-        pose_id = sightings.pose
-        if pose_id == "auto":
+        pose: MemoryID | None = None
+        if sightings.pose == "auto":
             from robolethe.recall import pose_entity
 
-            found = pose_entity(store)
-            pose_id = str(found) if found is not None else None
-        if pose_id is not None and store.has_entity(pose_id):
-            pose = entity_id(pose_id)
+            pose = pose_entity(store)
+        elif sightings.pose is not None and store.has_entity(sightings.pose):
+            pose = entity_id(sightings.pose)
+        if pose is not None:
             pt = store.times(pose)
             out.setdefault(pose, []).append(pt[poses_before(pt, frames)])
     return {e: np.unique(np.concatenate(parts)) for e, parts in out.items()}
@@ -766,13 +756,14 @@ _THUMBNAILS: weakref.WeakKeyDictionary[
     weakref.WeakKeyDictionary()
 
 
-def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray) -> EntityValues:
+def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray,
+            age_decay: float | None = None) -> EntityValues:
     """The entity's value terms: latents (cosine) where every stored snapshot has one,
     otherwise thumbnails of its images, otherwise its standardised raw vector (MSE)."""
     uses = store.uses(eid)
     lt, lv, _ = store.latents(eid)
     if lt.size == times.size and np.array_equal(lt, times):
-        return EntityValues(times, lv, "cosine", uses)
+        return EntityValues(times, lv, "cosine", uses, age_decay)
     schema = store.schema(eid)
     images = [n for n, s in schema.items() if s.is_image]
     row = {int(t): i for i, t in enumerate(times.tolist())}
@@ -798,8 +789,9 @@ def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray) -> EntityValu
         if parts:
             # A row left NaN (its raw image dropped, kept as a latent only, while other
             # snapshots are not encoded) is rated as typical by EntityValues.
-            return EntityValues(times, np.concatenate(parts, axis=1), "mse", uses)
-        return EntityValues(times, np.zeros((times.size, 0), np.float32), "mse", uses)
+            return EntityValues(times, np.concatenate(parts, axis=1), "mse", uses, age_decay)
+        return EntityValues(times, np.zeros((times.size, 0), np.float32), "mse", uses,
+                            age_decay)
     vt, vectors = bulk.raw_vectors(store, eid)
     feats = np.zeros((times.size, 0), np.float32)
     if vectors.size:
@@ -807,4 +799,4 @@ def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray) -> EntityValu
         feats = np.full((times.size, got.shape[1]), np.nan, np.float32)
         for t, v in zip(vt.tolist(), got, strict=True):
             feats[row[int(t)]] = v
-    return EntityValues(times, feats, "mse", uses)
+    return EntityValues(times, feats, "mse", uses, age_decay)

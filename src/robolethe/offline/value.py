@@ -134,10 +134,12 @@ class EntityValues:
             (``"mse"``).
         metric: ``"cosine"`` or ``"mse"``.
         uses: snapshot time → recall times (:meth:`~robolethe.store.SQLiteReader.uses`).
+        age_decay: d of the age weight (:func:`age_weights`; ``None``: :data:`AGE_DECAY`).
     """
 
     def __init__(self, times_ns: np.ndarray, features: np.ndarray, metric: str,
-                 uses: Mapping[int, Sequence[int]] | None = None) -> None:
+                 uses: Mapping[int, Sequence[int]] | None = None,
+                 age_decay: float | None = None) -> None:
         if metric not in ("cosine", "mse"):
             raise ValueError(f"metric must be 'cosine' or 'mse', got {metric!r}")
         self.times = np.asarray(times_ns, dtype=np.int64)
@@ -155,7 +157,7 @@ class EntityValues:
             feats = np.divide(feats, norms[:, None].astype(np.float32),
                               out=np.zeros_like(feats), where=nonzero[:, None])
         self.features = feats
-        self.age = age_weights(self.times)
+        self.age = age_weights(self.times, age_decay)
         self.use = use_weights(self.times, uses or {})
         n = int(self.times.size)
         span = int(self.times[-1] - self.times[0]) if n > 1 else 0
