@@ -154,14 +154,14 @@ def feed(mem: Memory, stream: Iterable[Item], *, schedule: SleepSchedule | None 
         report.sleep_seconds += run_sleep(now_ns)
         report.sleeps.append(now_ns)
 
-    next_ns = schedule.start_ns + schedule.every_ns if schedule is not None else None
+    next_ns = schedule.start_ns + schedule.every_ns if schedule is not None else 0
     newest: int | None = None
     with tqdm(total=total, unit="snap", unit_scale=True, disable=not progress, desc=desc,
               leave=False) as bar:
         for item in stream:
             entity, time_ns, fields = item
             bar.update()
-            if schedule is not None and next_ns is not None:
+            if schedule is not None:
                 while time_ns > next_ns:
                     sleep_at(next_ns)
                     next_ns += schedule.every_ns
@@ -178,7 +178,7 @@ def feed(mem: Memory, stream: Iterable[Item], *, schedule: SleepSchedule | None 
                 continue
             report.committed += 1
             newest = time_ns if newest is None else max(newest, time_ns)
-    if schedule is not None and next_ns is not None:
+    if schedule is not None:
         if schedule.until_ns is not None:
             while next_ns < schedule.until_ns:
                 sleep_at(next_ns)

@@ -348,8 +348,8 @@ def _replay_ltm(store: SQLiteReader, tmp: Path, policy: Policy, report: ReplayRe
 
     with Memory(tmp, policy=policy, capacity=0, ledger=ledger) as mem:
         fed = feed(mem, items(), on_refused="count", progress=progress, total=total)
-        for (entity, why), n in fed.refused.items():
-            per[entity].skipped[why] += n
+        for entity, reasons in fed.refused_by_entity().items():
+            per[entity].skipped.update(reasons)
         for eid in mem.store.entities():
             info = mem.store.info(eid)
             got = per.setdefault(str(eid), EntityReplay(str(eid)))
