@@ -201,17 +201,20 @@ OBJECTS = [("red_cup", (230, 23, 23), (23, 23, 230)),
 FRAME_NS = 100_000_000  # 10 Hz
 N_FRAMES = 60
 
-ONLINE = """
-name = "viewer-test"
-[[rule]]
-match = "Vision/ImageRGB/head_camera"
-[rule.online.frequency]
+#: A camera rule's online filters in the test policies: frequency, then similarity.
+_FREQUENCY_SIMILARITY = """[rule.online.frequency]
 delta_wait_ms = 150
 [rule.online.similarity]
 distance = "mse"
 d_min = 2.0
 n = 1
+"""
+
+ONLINE = f"""
+name = "viewer-test"
 [[rule]]
+match = "Vision/ImageRGB/head_camera"
+{_FREQUENCY_SIMILARITY}[[rule]]
 match = "RobotState"
 [rule.online.frequency]
 delta_wait_ms = 150
@@ -317,17 +320,11 @@ def expected_counts(ltm: Path) -> dict[str, tuple[int, int]]:
 EPOCH_T0 = 1_765_432_109_876_543_211
 EPOCH_CAMERA = "Vision/ImageRGB/cam/rgb"
 EPOCH_POSE = "RobotState/Localization/robot/pose"
-EPOCH_POLICY = """
+EPOCH_POLICY = f"""
 name = "epoch-test"
 [[rule]]
 match = "Vision"
-[rule.online.frequency]
-delta_wait_ms = 150
-[rule.online.similarity]
-distance = "mse"
-d_min = 2.0
-n = 1
-[rule.sightings]
+{_FREQUENCY_SIMILARITY}[rule.sightings]
 min_interval_s = 1.0
 pose = "RobotState/Localization/robot/pose"
 """

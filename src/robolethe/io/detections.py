@@ -155,7 +155,7 @@ class SightingsJoin:
         for conn, receive_ns, data in bag.messages(read):
             msg = bag.deserialize(data, conn)
             head = getattr(msg, "header", None)
-            stamp = stamp_ns(msg) if head is not None else 0
+            stamp = stamp_ns(msg)  # 0 without a header
             found[conn.id].append((stamp if stamp > 0 else receive_ns,
                                    detection_names(msg, conn.msgtype),
                                    str(head.frame_id).strip("/") if head is not None else ""))

@@ -436,11 +436,13 @@ def _pair_up(plans: list[_Plan], report: ExportReport) -> list[_Plan]:
     return plans
 
 
-def _snapshots(store: SQLiteReader, plan: _Plan) -> Iterator[tuple[int, int, _Plan, Snapshot]]:
-    """An entity's snapshots by log time (as recorded, else the snapshot time)."""
+def _snapshots(store: SQLiteReader, plan: _Plan
+               ) -> Iterator[tuple[int, int, _Plan, Snapshot, dict[str, Any]]]:
+    """An entity's snapshots by log time (as recorded, else the snapshot time), each with
+    its parsed ``ros`` field."""
     for i, snap in enumerate(store.iter_forward(plan.entity, with_data=True, page=32)):
-        log = ros_info(_data(snap)).get("log", snap.time_ns)
-        yield int(log), i, plan, snap
+        info = ros_info(_data(snap))
+        yield int(info.get("log", snap.time_ns)), i, plan, snap, info
 
 
 class _Calibrations:
@@ -519,10 +521,9 @@ def _write(writer: Any, store: SQLiteReader, plans: list[_Plan], first_ns: int,
 
     with tqdm(total=total, unit="msg", unit_scale=True, disable=not progress,
               desc=writer.path.name, leave=False) as bar:
-        for log_ns, _, plan, snap in heapq.merge(*streams, key=lambda x: (x[0], x[1])):
+        for log_ns, _, plan, snap, info in heapq.merge(*streams, key=lambda x: (x[0], x[1])):
             bar.update()
             flush(log_ns)
-            info = ros_info(_data(snap))
             # As recorded: a snapshot from a bag (it has `ros`) without `seq` had 0; one
             # that never was in a bag (a simulator's) is numbered 1, 2, … per topic.
             seq = info.get("seq", 0 if ROS_FIELD in _data(snap) else None)

@@ -239,13 +239,14 @@ class SnapshotStream:
                              for pair, stamp, fields in self.tracker.update(msg, conn.topic)]
                     self._tf_made.update(item.entity for item in items)
                 if tree is not None:
+                    sequence = sequence_of(data)
                     for eid, tr, fields, index in self.edges.update(msg, conn.topic):
                         time_ns = choose_time(tree.time, stamp_ns(tr), receive_ns,
                                               self.max_skew_ns)
                         if tree.ros:
                             fields[ROS_FIELD] = ros_text(time_ns, receive_ns, tr,
                                                          self.edges.meta[eid]["parent"],
-                                                         sequence_of(data), index)
+                                                         sequence, index)
                         items.append(Item(eid, time_ns, fields))
                         self._tree_made.add(eid)
                         fed = self._tf_names[conn.topic]

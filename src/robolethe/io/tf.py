@@ -74,9 +74,7 @@ class TfTree:
         meta = read_topic_meta(Path(ltm))
         tree = cls()
         with open_ltm(ltm) as store:
-            for eid in store.entities():
-                if eid.memory != "RobotState" or eid.core_segment not in ("TF", "TFStatic"):
-                    continue
+            for eid in tree_entities(store.entities()):
                 info = meta.get(str(eid), {})
                 parent = str(info.get("parent", eid.provider_segment))
                 child = str(info.get("child", eid.entity))
