@@ -84,14 +84,14 @@ def main(argv: list[str]) -> None:
     store = T.ros2_typestore()
     msgs = messages(store, args.frames)
     participant = dds.participant()
+    topics = sorted({(m[1], m[2]) for m in msgs})
     writers = {}
-    for topic, msgtype in sorted({(m[1], m[2]) for m in msgs}):
+    for topic, msgtype in topics:
         writers[topic] = dds.open_writer(participant, topic, msgtype,
                                          reliable=not args.best_effort, depth=len(msgs) + 10,
                                          typestore=store)
     with BagWriter(args.bag) as bag:
-        conns = {topic: bag.add_topic(topic, msgtype)
-                 for topic, msgtype in sorted({(m[1], m[2]) for m in msgs})}
+        conns = {topic: bag.add_topic(topic, msgtype) for topic, msgtype in topics}
         print("ready", flush=True)
         time.sleep(args.wait)
         start = time.monotonic()

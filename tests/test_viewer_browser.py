@@ -126,6 +126,21 @@ def page(browser: Any, served: tuple[str, Path]) -> Iterator[Any]:
         yield pg
 
 
+def _click_forgotten(page: Any, entity: str, t: int, span: str) -> Any:
+    """Zoom onto ``entity``'s snapshot at ``t`` (``span`` ns wide, a JS number) so that a
+    click lands on it, click its forgotten band and wait for the why; that locator."""
+    names = [page.locator(".entity-row").nth(i).get_attribute("data-entity")
+             for i in range(page.locator(".entity-row").count())]
+    row = names.index(entity)
+    page.evaluate(f"([t]) => window.viewer.zoomTo(t, {span})", [str(t)])
+    x = page.evaluate("([t]) => window.viewer.xOf(t)", [str(t)])
+    y = page.evaluate(f"window.viewer.rowTop({row}) + window.viewer.ROW_H * 0.75")
+    page.locator("#tl").click(position={"x": x, "y": y})
+    why = page.locator("#detail .why")
+    why.wait_for(timeout=10_000)
+    return why
+
+
 def test_the_timeline_shows_the_memory_counts(page: Any, served: tuple[str, Path]) -> None:
     want = expected_counts(served[1])
     rows = page.locator(".entity-row")
@@ -143,16 +158,7 @@ def test_clicking_a_forgotten_snapshot_shows_why(page: Any, served: tuple[str, P
     with open_ltm(served[1]) as r:
         gone = next(row for row in r.ledger(HEAD) if not row.kept
                     and row.mechanism == "similarity")
-    names = [page.locator(".entity-row").nth(i).get_attribute("data-entity")
-             for i in range(page.locator(".entity-row").count())]
-    row = names.index(HEAD)
-    # zoom onto the snapshot so that a click lands on it, then click its forgotten band
-    page.evaluate("([t]) => window.viewer.zoomTo(t, 2e8)", [str(gone.time_ns)])
-    x = page.evaluate("([t]) => window.viewer.xOf(t)", [str(gone.time_ns)])
-    y = page.evaluate(f"window.viewer.rowTop({row}) + window.viewer.ROW_H * 0.75")
-    page.locator("#tl").click(position={"x": x, "y": y})
-    why = page.locator("#detail .why")
-    why.wait_for(timeout=10_000)
+    why = _click_forgotten(page, HEAD, gone.time_ns, "2e8")
     assert why.get_attribute("data-mechanism") == "similarity"
     text = why.inner_text()
     assert "Forgotten by similarity" in text and "d_min = 2" in text
@@ -288,15 +294,7 @@ def test_clicking_a_forgotten_snapshot_of_an_epoch_memory_shows_it(epoch: tuple[
         stored = {int(t) for t in r.times(EPOCH_CAMERA)}
         gone = [row for row in r.ledger(EPOCH_CAMERA) if not row.kept]
     target = gone[len(gone) // 2]
-    names = [page.locator(".entity-row").nth(i).get_attribute("data-entity")
-             for i in range(page.locator(".entity-row").count())]
-    row = names.index(EPOCH_CAMERA)
-    page.evaluate("([t]) => window.viewer.zoomTo(t, 3e7)", [str(target.time_ns)])
-    x = page.evaluate("([t]) => window.viewer.xOf(t)", [str(target.time_ns)])
-    y = page.evaluate(f"window.viewer.rowTop({row}) + window.viewer.ROW_H * 0.75")
-    page.locator("#tl").click(position={"x": x, "y": y})
-    why = page.locator("#detail .why")
-    why.wait_for(timeout=10_000)
+    why = _click_forgotten(page, EPOCH_CAMERA, target.time_ns, "3e7")
     assert page.locator("#detail .id").inner_text() == f"{EPOCH_CAMERA}@{target.time_ns}"
     assert why.get_attribute("data-mechanism") == target.mechanism
     assert "stands in for it" in why.inner_text()

@@ -175,16 +175,9 @@ _BASE: dict[str, tuple[str, str, str]] = {
     "bool": ("bool", "bool", "bool"),
     "byte": ("byte", "uint8", "int8"),
     "char": ("uint8", "uint8", "uint8"),
-    "int8": ("int8", "int8", "int8"),
-    "uint8": ("uint8", "uint8", "uint8"),
-    "int16": ("int16", "int16", "int16"),
-    "uint16": ("uint16", "uint16", "uint16"),
-    "int32": ("int32", "int32", "int32"),
-    "uint32": ("uint32", "uint32", "uint32"),
-    "int64": ("int64", "int64", "int64"),
-    "uint64": ("uint64", "uint64", "uint64"),
-    "float32": ("float32", "float32", "float32"),
-    "float64": ("float64", "float64", "float64"),
+    # the numeric types: one name in all three
+    **{n: (n, n, n) for n in ("int8", "uint8", "int16", "uint16", "int32", "uint32",
+                              "int64", "uint64", "float32", "float64")},
 }
 
 _Convert = Callable[[Any], Any]
@@ -558,14 +551,18 @@ def open_writer(participant: Any, topic: str, msgtype: str, *, reliable: bool = 
     return _binding("cyclonedds.pub").DataWriter(participant, dds_t, qos=qos)
 
 
+def _any_state(core: Any) -> int:
+    """The mask of every sample, view and instance state: a take or a wait covers them all."""
+    return int(core.SampleState.Any | core.ViewState.Any | core.InstanceState.Any)
+
+
 def take_cdr(reader: Any, max_samples: int = 256) -> list[tuple[bytes, int]]:
     """Take up to ``max_samples`` samples from a reader as they came, CDR bytes (header
     included, the writer's padding too) and source timestamps (ns since the epoch), without
     building Python samples: ``typestore.deserialize_cdr`` reads them directly."""
     clayer = _binding("cyclonedds._clayer")
     core = _binding("cyclonedds.core")
-    mask = core.SampleState.Any | core.ViewState.Any | core.InstanceState.Any
-    ret = clayer.ddspy_take(reader._ref, mask, max_samples)
+    ret = clayer.ddspy_take(reader._ref, _any_state(core), max_samples)
     if isinstance(ret, int):
         raise core.DDSException(ret, "while taking samples")
     return [(bytes(data), int(info.source_timestamp)) for data, info in ret if info.valid_data]
@@ -584,7 +581,7 @@ class DataWait:
         core = _binding("cyclonedds.core")
         self._core = core
         self._waitset = core.WaitSet(participant)
-        self._mask = core.SampleState.Any | core.ViewState.Any | core.InstanceState.Any
+        self._mask = _any_state(core)
         self._conditions: list[Any] = []  # the conditions live as long as the wait
 
     def add(self, reader: Any) -> None:

@@ -169,11 +169,10 @@ def play(source: str | Path, *, rate: float = 1.0, loop: bool = False, clock: bo
     participant = dds.participant(domain)
     start = time.monotonic()
     loops = 0
-    sink: DDSSink | None = None
+    sink = DDSSink(participant, rate, clock, stop)
     report = ExportReport(Path(str(source)))
     stopped = False
     while True:
-        sink = DDSSink(participant, rate, clock, stop) if sink is None else sink
         sink._start_wall = None
         if loops == 0 and wait_for_subscribers_s > 0:
             _announce(sink, source, entities, report, stop, wait_for_subscribers_s)
