@@ -587,6 +587,15 @@ def history_lifetimes(lifetimes: Lifetimes) -> Lifetimes:
                      lifetimes.sleeps_ns, rebuilt)
 
 
+def _never_forgets(lifetimes: Lifetimes) -> bool:
+    """Whether no stored snapshot ever died and none became a reconstruction: then
+    :func:`history_lifetimes` holds what the live view held at every time."""
+    rebuilt = lifetimes.rebuilt
+    return (all(bool(np.all(life.died[life.stored] == NEVER))
+                for life in lifetimes.entities.values())
+            and (rebuilt is None or bool(np.all(rebuilt.since == NEVER))))
+
+
 def _reservoir(times: Times, size: int, rng: np.random.Generator) -> EntityLifetime:
     """Vitter's algorithm R over one entity, with replacements dated."""
     n = times.size
@@ -1013,8 +1022,12 @@ def evaluate(lifetimes: Lifetimes, raw: RawEpisode, detections: FrameDetections,
     if history:
         result = evaluate(lifetimes, raw, detections, every_s=every_s,
                           tolerance_m=tolerance_m, episode=episode)
-        result.history = evaluate(history_lifetimes(lifetimes), raw, detections,
-                                  every_s=every_s, tolerance_m=tolerance_m, episode=episode)
+        past = history_lifetimes(lifetimes)
+        if _never_forgets(lifetimes):  # its past is what it held live: the same answers
+            result.history = replace(result, params=dict(past.params))
+        else:
+            result.history = evaluate(past, raw, detections, every_s=every_s,
+                                      tolerance_m=tolerance_m, episode=episode)
         return result
     vid, pid = raw.vision_id, raw.pose_id
     frames = raw.times[vid]
