@@ -30,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from robolethe.eval.evaluate import Evaluation, run_evaluation  # noqa: E402
+from robolethe.eval.queries import QueryResult  # noqa: E402
 from robolethe.offline import evict, value  # noqa: E402
 from robolethe.policies import preset_text  # noqa: E402
 from robolethe.policy import Policy  # noqa: E402
@@ -47,7 +48,8 @@ def with_coverage(preset: str, ratio: str) -> Policy:
 
 
 def _row(ev: Evaluation) -> dict[str, Any]:
-    def hist(r: Any) -> Any:
+    def hist(r: QueryResult) -> QueryResult:
+        assert r.history is not None  # run_evaluation asks both views
         return r.history
 
     res = ev.reservoirs
