@@ -29,9 +29,10 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from robolethe import budget  # noqa: E402
 from robolethe.eval.evaluate import Evaluation, run_evaluation  # noqa: E402
 from robolethe.eval.queries import QueryResult  # noqa: E402
-from robolethe.offline import evict, value  # noqa: E402
+from robolethe.offline import value  # noqa: E402
 from robolethe.policies import preset_text  # noqa: E402
 from robolethe.policy import Policy  # noqa: E402
 
@@ -74,9 +75,9 @@ def main() -> None:
     ap.add_argument("--age-decay", default=str(value.AGE_DECAY),
                     help="d of the value's age weight, comma-separated (patched into "
                          "robolethe.offline.value for the run)")
-    ap.add_argument("--shares", default=str(evict.COVERAGE_SHARE),
+    ap.add_argument("--shares", default=str(budget.COVERAGE_SHARE),
                     help="the coverage trace's share of each entity's budget, comma-separated "
-                         "(patched into robolethe.offline.evict for the run)")
+                         "(patched into robolethe.budget for the run)")
     ap.add_argument("--every", type=float, default=10.0)
     ap.add_argument("--sleep-every", type=float, default=2.0)
     ap.add_argument("-o", "--out", type=Path, default=Path("reports/coverage"))
@@ -86,9 +87,9 @@ def main() -> None:
         rows: dict[str, Any] = {}
         runs = [(r, float(sh), float(d)) for d in args.age_decay.split(",")
                 for r in args.ratios.split(",")
-                for sh in (args.shares.split(",") if r != "off" else [evict.COVERAGE_SHARE])]
+                for sh in (args.shares.split(",") if r != "off" else [budget.COVERAGE_SHARE])]
         for ratio, share, decay in runs:
-            evict.COVERAGE_SHARE, value.AGE_DECAY = share, decay
+            budget.COVERAGE_SHARE, value.AGE_DECAY = share, decay
             key = (ratio if ratio == "off" else f"{ratio}@{share:g}") + f" d={decay:g}"
             start = time.perf_counter()
             ev = run_evaluation(ep, with_coverage(args.preset, ratio), every_s=args.every,

@@ -58,7 +58,8 @@ from typing import Any, Protocol
 import numpy as np
 from tqdm import tqdm
 
-from robolethe.budget import COVERAGE_SHARE, Budget, coverage_edges
+from robolethe import budget as budgets_module
+from robolethe.budget import Budget, coverage_edges
 from robolethe.errors import RoboletheError
 from robolethe.filters.sightings import newest_sightings, poses_before
 from robolethe.ids import MemoryID, entity_id
@@ -533,7 +534,8 @@ class _BudgetEviction:
             if ratio is None or g.target_bytes is None or g.bytes_before <= 0:
                 continue
             part = g.target_bytes * ent.bytes / g.bytes_before
-            cap = int(COVERAGE_SHARE * part / ent.unit) if ent.unit > 0 else 0
+            share = budgets_module.COVERAGE_SHARE  # read here: experiments vary it
+            cap = int(share * part / ent.unit) if ent.unit > 0 else 0
             edges = coverage_edges(int(times[-1] - times[0]), ratio, cap)
             if edges is None:
                 return
