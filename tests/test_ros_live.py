@@ -16,6 +16,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -63,6 +64,19 @@ def finish(proc: subprocess.Popen[str], timeout: float = 120) -> str:
     out, err = proc.communicate(timeout=timeout)
     assert proc.returncode == 0, err
     return out
+
+
+def kill(proc: subprocess.Popen[str]) -> None:
+    proc.kill()
+    proc.communicate()
+
+
+def record_process(ltm: Path, *args: str) -> subprocess.Popen[str]:
+    """``robolethe record -o LTM -p POLICY --reliable ARGS -q`` in a process of its own."""
+    return subprocess.Popen([sys.executable, "-m", "robolethe.cli", "record", "-o", str(ltm),
+                             "-p", POLICY, "--reliable", *args, "-q"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ))
 
 
 def kept_times(ltm: Path) -> dict[str, list[int]]:
@@ -161,15 +175,11 @@ def test_sigint_mid_stream_flushes_and_loses_nothing_taken(domain: int, tmp_path
     # 90 frames at 30 Hz of message time, played at 0.2x: about 15 s of publishing
     proc = publisher(tmp_path / "robot.mcap", "--frames", "90", "--rate", "0.2", "--wait", "3")
     ltm = tmp_path / "cut.ltm"
-    rec = subprocess.Popen([sys.executable, "-m", "robolethe.cli", "record", "-o", str(ltm),
-                            "-p", POLICY, "--reliable", "--discover", "3", "-q"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           env=dict(os.environ))
+    rec = record_process(ltm, "--discover", "3")
     time.sleep(9)  # mid-stream
     rec.send_signal(signal.SIGINT)
     out, err = rec.communicate(timeout=60)
-    proc.kill()
-    proc.communicate()
+    kill(proc)
     assert rec.returncode == 0, err
     assert "Traceback" not in err
     received = int(out.split("recorded ", 1)[1].split()[0])
@@ -208,7 +218,7 @@ def test_play_publishes_what_the_ltm_holds_in_order(domain: int, tmp_path: Path)
     worker = threading.Thread(
         target=lambda: got.append(play(ltm, rate=0, wait_for_subscribers_s=2.0)))
     worker.start()
-    frames = []
+    frames: list[bytes] = []
     deadline = time.monotonic() + 30
     with open_ltm(ltm) as kept:
         eid = next(e for e in kept.entities() if str(e).startswith("Vision"))
@@ -219,7 +229,7 @@ def test_play_publishes_what_the_ltm_holds_in_order(domain: int, tmp_path: Path)
     worker.join(30)
     assert len(frames) == len(want)
     for sample, snap in zip(frames, want, strict=True):
-        msg = store.deserialize_cdr(sample, T.IMAGE)
+        msg: Any = store.deserialize_cdr(sample, T.IMAGE)
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         assert stamp == snap.time_ns  # in order, the recorded times
         assert snap.fields is not None
@@ -232,8 +242,7 @@ def test_dry_run_prints_the_live_graph_as_a_map(domain: int, tmp_path: Path) -> 
                      "--linger", "0")
     result = CliRunner().invoke(cli, ["record", "-o", str(tmp_path / "x.ltm"), "--dry-run",
                                       "--discover", "3"])
-    proc.kill()
-    proc.communicate()
+    kill(proc)
     assert result.exit_code == 0 and result.exception is None, result.output
     assert "/odom [nav_msgs/msg/Odometry] → RobotState/Odometry/ros/odom" in result.output
     assert "/camera/image_raw [sensor_msgs/msg/Image] → an image entity" in result.output
@@ -252,10 +261,7 @@ def test_serve_answers_queries_while_recording(domain: int, tmp_path: Path,
     monkeypatch.setenv("ROBOLETHE_REGISTRY", str(registry))
     proc = publisher(tmp_path / "robot.mcap", "--frames", "90", "--rate", "0.3", "--wait", "3")
     ltm = tmp_path / "served.ltm"
-    rec = subprocess.Popen([sys.executable, "-m", "robolethe.cli", "record", "-o", str(ltm),
-                            "-p", POLICY, "--reliable", "--discover", "2", "--serve", "Robot",
-                            "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           env=dict(os.environ))
+    rec = record_process(ltm, "--discover", "2", "--serve", "Robot")
     try:
         client = robolethe.connect("Robot", registry=registry, token=token, wait=20)
         deadline = time.monotonic() + 20
@@ -271,8 +277,7 @@ def test_serve_answers_queries_while_recording(domain: int, tmp_path: Path,
     finally:
         rec.send_signal(signal.SIGINT)
         out, err = rec.communicate(timeout=60)
-        proc.kill()
-        proc.communicate()
+        kill(proc)
     assert rec.returncode == 0, err
     assert "serving Robot at" in err and "recorded" in out
 
@@ -286,8 +291,7 @@ def test_a_topic_whose_type_differs_from_the_map_is_one_warning_not_a_crash(
     result = CliRunner().invoke(cli, ["record", "-o", str(tmp_path / "m.ltm"), "--map",
                                       str(topic_map), "--discover", "3", "--duration", "4s",
                                       "-q"])
-    proc.kill()
-    proc.communicate()
+    kill(proc)
     assert result.exit_code == 0 and result.exception is None, result.output
     # one line names the topic and both types: the summary's, and the warning printed as the
     # topic is seen (unless Python's warnings are turned off, e.g. pytest -W ignore)
