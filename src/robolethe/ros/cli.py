@@ -53,10 +53,11 @@ def _status_line(report: Any) -> None:
     """One line on a terminal, rewritten each second; nothing when stderr is not one."""
     if not sys.stderr.isatty():
         return
-    rate = sum(report.received.values()) / max(report.seconds, 1e-9)
+    received = sum(report.received.values())
+    rate = received / max(report.seconds, 1e-9)
     lost = sum(report.lost.values())
     share = report.kept / report.offered if report.offered else 0.0
-    text = (f"\rrecord: {sum(report.received.values())} msgs ({rate:.0f}/s), kept "
+    text = (f"\rrecord: {received} msgs ({rate:.0f}/s), kept "
             f"{100 * share:.1f} % of {report.offered}, {human_bytes(report.stored_bytes)}, "
             f"{len(report.sleeps)} sleeps" + (f", {lost} LOST" if lost else ""))
     click.echo(text[:200].ljust(80), err=True, nl=False)

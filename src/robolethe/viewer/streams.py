@@ -87,12 +87,12 @@ def _scan(fields: dict[str, Any]) -> dict[str, Any]:
     angle_min, angle_max, step, _, scan_time, range_min, range_max = (
         float(v) for v in np.asarray(fields["params"], np.float64).reshape(-1)[:7])
     ranges = np.asarray(fields["ranges"], np.float64).reshape(-1)
-    valid = valid_ranges(ranges, range_min, range_max)
-    beams = np.flatnonzero(valid)[_thin(int(valid.sum()))]
+    valid = np.flatnonzero(valid_ranges(ranges, range_min, range_max))  # the valid beams
+    beams = valid[_thin(valid.size)]
     angles = angle_min + beams * step
     r = ranges[beams]
     out: dict[str, Any] = {
-        "kind": "scan", "beams": int(ranges.size), "valid": int(valid.sum()),
+        "kind": "scan", "beams": int(ranges.size), "valid": int(valid.size),
         "angle_min": angle_min, "angle_max": angle_max, "range_min": range_min,
         "range_max": range_max if math.isfinite(range_max) else None,
         "scan_time": scan_time, "x": _r(r * np.cos(angles), 3), "y": _r(r * np.sin(angles), 3),
