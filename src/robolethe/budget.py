@@ -80,6 +80,9 @@ KEYS = {
     "coverage": "a trace of every stretch of the past: each span of length max(s0, coverage "
                 "× age) keeps at least one snapshot (0.1 means a tenth of its age; false: "
                 "off); s0 is the shortest span that fits half of the entity's budget",
+    "last_seen": "for camera frames: evict by the answers to \"where did I last see this?\" "
+                 "a frame would change (its colours, placed by the robot's pose), places "
+                 "within this many metres counting as one (0.5; false: off)",
 }
 
 #: The most of an entity's part of its budget the coverage trace may take (the rest goes to
@@ -88,6 +91,8 @@ KEYS = {
 COVERAGE_SHARE = 0.5
 #: The largest ``coverage`` ratio (a span ten times its age: one span holds the whole past).
 MAX_COVERAGE = 10.0
+#: The largest ``last_seen`` place size (metres).
+MAX_LAST_SEEN_M = 1000.0
 
 
 def parse_size(value: Any, what: str) -> int:
@@ -219,6 +224,9 @@ class Budget:
             last snapshot of a span of an entity's past, spans taken from the entity's
             newest snapshot back, each of length ``max(s0, r × age at its start)``
             (:func:`coverage_edges`), so the far past is coarser and never empty.
+        last_seen_m: (``None``: off) image entities are evicted by
+            :mod:`robolethe.offline.lastseen`'s loss, the answers to "where did I last see
+            this?" a frame would change, with places this many metres apart.
         fill: with ``bytes_share``, the online stage keeps ``fill × bytes_share`` of the
             snapshots offered (adaptive similarity with ``d_min = "auto"``), so that a sleep
             has more to choose from than it may keep (``fill = 4``: keep 4 %, then evict by
@@ -236,6 +244,7 @@ class Budget:
     fill: float = 1.0
     coverage: float | None = None
     age_decay: float | None = None
+    last_seen_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.bytes is not None and self.bytes < 1:
@@ -277,6 +286,11 @@ class Budget:
                                                                and 0 < cov <= MAX_COVERAGE)):
             raise ValueError(f"coverage must be a number in (0, {MAX_COVERAGE:g}] or false, "
                              f"got {cov!r}")
+        ls = self.last_seen_m
+        if ls is not None and (isinstance(ls, bool) or not (math.isfinite(ls)
+                                                             and 0 < ls <= MAX_LAST_SEEN_M)):
+            raise ValueError(f"last_seen must be a distance in (0, {MAX_LAST_SEEN_M:g}] m or "
+                             f"false, got {ls!r}")
         if self.fill != 1 and self.bytes_share is None:
             raise ValueError("fill needs a byte budget given as a share (bytes = \"1%\"): it "
                              "multiplies that share for the online stage")
@@ -354,6 +368,9 @@ class Budget:
         if "coverage" in doc and doc["coverage"] is not False:
             kw["coverage"] = _number(doc["coverage"], f"{where}: `coverage`",
                                      f"a number in (0, {MAX_COVERAGE:g}] or false")
+        if "last_seen" in doc and doc["last_seen"] is not False:
+            kw["last_seen_m"] = _number(doc["last_seen"], f"{where}: `last_seen`",
+                                        f"metres in (0, {MAX_LAST_SEEN_M:g}] or false")
         try:
             return cls(**kw)
         except ValueError as err:
@@ -387,6 +404,9 @@ class Budget:
         if self.coverage is not None:
             parts.append(f"a trace of every stretch of the past kept (one snapshot per span "
                          f"of {self.coverage:g} × its age, at least s0)")
+        if self.last_seen_m is not None:
+            parts.append("camera frames evicted by what they last show (where did I last see "
+                         f"it?, places within {self.last_seen_m:g} m as one)")
         return "; ".join(parts) if parts else "no budget"
 
 

@@ -47,6 +47,9 @@ DEMO_EVERY_S = 2.0
 DEMO_COVERAGE: float | None = 0.1
 #: The eviction value's age decay (robolethe.budget.Budget.age_decay), as in the presets.
 DEMO_AGE_DECAY: float | None = 0.0
+#: The camera budget's place size for eviction by what a frame last shows
+#: (robolethe.budget.Budget.last_seen_m; None: off), as in the presets.
+DEMO_LAST_SEEN_M: float | None = 0.5
 
 
 def run_household_demo(out: Path, policy_name: str = "table1-16", duration_s: float = 40.0,
@@ -84,7 +87,7 @@ def run_household_demo(out: Path, policy_name: str = "table1-16", duration_s: fl
     cap = sum(caps.values())
     budget = fill_policy(caps, min(1.0, DEMO_FILL * DEMO_BUDGET), fill_rates(raw),
                          name=f"budget-{100 * DEMO_BUDGET:g}pct", coverage=DEMO_COVERAGE,
-                         age_decay=DEMO_AGE_DECAY)
+                         age_decay=DEMO_AGE_DECAY, last_seen=DEMO_LAST_SEEN_M)
     click.echo(f"2/4 recording through a budget of {cap / 1e6:.2f} MB "
                f"({100 * DEMO_BUDGET:g} % of the {raw.total_nbytes / 1e6:.1f} MB recording), "
                "asking where each object was last seen every "
@@ -192,8 +195,10 @@ def _summary(ev_budget: Evaluation, ev_paper: Evaluation, duration_s: float,
               f"{100 * DEMO_BUDGET:g} % of the recording's bytes. While recording it keeps "
               f"{DEMO_FILL:g}× that share, the snapshots most unlike the last ones kept "
               f"(novelty of Eq. 1 against a threshold that follows the budget); every "
-              f"{DEMO_SLEEP_S:g} s a sleep forgets the least valuable snapshots (redundant "
-              "with their kept neighbours, old, never recalled) until the memory fits. It "
+              f"{DEMO_SLEEP_S:g} s a sleep forgets the least valuable snapshots until the "
+              "memory fits: of the camera frames, those whose loss changes fewest answers to "
+              "\"where did I last see this?\" (their colours, placed by the robot's pose), "
+              "of the robot state the ones most like their kept neighbours. It "
               f"kept {_pct(b.share_snapshots)} of the snapshots and answered "
               f"{_pct(b.where.accuracy)} of the questions; keeping every n-th snapshot at the "
               f"same bytes answered {_pct(u.where.accuracy)}. Between two sleeps the memory "

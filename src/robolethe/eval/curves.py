@@ -293,7 +293,7 @@ def fill_rates(raw: Q.RawEpisode) -> dict[str, float]:
 
 def fill_policy(caps: Mapping[str, int], online_share: float, rates_hz: Mapping[str, float],
                 name: str = "budget", coverage: float | None = None,
-                age_decay: float | None = None) -> Policy:
+                age_decay: float | None = None, last_seen: float | None = None) -> Policy:
     """A budget policy: entity ``e`` may store at most ``caps[e]`` bytes (the whole memory
     their sum); online, each entity keeps ``online_share`` of its snapshots by novelty (Eq. 1
     with ``d_min = "auto"``: MSE against the last two kept; the ``image`` field of a
@@ -306,7 +306,9 @@ def fill_policy(caps: Mapping[str, int], online_share: float, rates_hz: Mapping[
     land far off for want of a pose near the frame (docs/decisions/009_one_cap_per_entity.md).
 
     ``coverage``, ``age_decay``: each cap's coverage trace ratio and the eviction value's age
-    decay (:class:`robolethe.budget.Budget`; ``None``: off, and the default 0.5).
+    decay (:class:`robolethe.budget.Budget`; ``None``: off, and the default 0.5);
+    ``last_seen``: a ``Vision`` cap's place size for eviction by what a frame last shows
+    (``None``: off).
 
     Raises:
         ValueError: a cap below one byte, a share outside (0, 1], no entity, an entity
@@ -325,7 +327,9 @@ def fill_policy(caps: Mapping[str, int], online_share: float, rates_hz: Mapping[
             raise ValueError(f"{eid}: a recording rate must be a positive number, got {hz!r}")
         compared = '\nfields = ["image"]' if eid.startswith("Vision") else ""
         cover = (f"\ncoverage = {coverage!r}" if coverage is not None else "") + (
-            f"\nage_decay = {age_decay!r}" if age_decay is not None else "")
+            f"\nage_decay = {age_decay!r}" if age_decay is not None else "") + (
+            f"\nlast_seen = {last_seen!r}" if last_seen is not None and eid.startswith("Vision")
+            else "")
         rules.append(f"""
 [[rule]]
 match = "{eid}"

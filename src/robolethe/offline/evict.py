@@ -63,6 +63,7 @@ from robolethe.budget import Budget, coverage_edges
 from robolethe.errors import RoboletheError
 from robolethe.filters.sightings import newest_sightings, poses_before
 from robolethe.ids import MemoryID, entity_id
+from robolethe.offline import lastseen
 from robolethe.offline.value import (
     EPSILON,
     GAP_EXPONENT,
@@ -382,6 +383,8 @@ class _Entity:
         self.span: list[int] | None = None
         self.span_alive: list[int] = []
         self.held: dict[int, float] = {}
+        #: With ``last_seen``: the loss terms that replace the value (offline/lastseen.py).
+        self.lastseen: lastseen.LastSeen | None = None
 
     def load(self, values: EntityValues) -> None:
         self.values = values
@@ -391,6 +394,14 @@ class _Entity:
         self.d_next = [*values.consecutive().tolist(), None]
 
     def value(self, i: int) -> float:
+        """:meth:`EntityValues.value` of snapshot ``i`` between its kept neighbours; with
+        ``last_seen``, the loss of :mod:`robolethe.offline.lastseen` with that value as the
+        tie."""
+        if self.lastseen is not None:
+            return self.lastseen.value(i, self.classic(i))
+        return self.classic(i)
+
+    def classic(self, i: int) -> float:
         """:meth:`EntityValues.value` of snapshot ``i`` between its kept neighbours."""
         p, n = self.prev[i], self.next[i]
         before = self.d_next[p] if p >= 0 else None
@@ -507,7 +518,15 @@ class _BudgetEviction:
             if candidate.any():
                 decay = next((g.budget.age_decay for g in self._budgets_of(ent)
                               if g.budget.age_decay is not None), None)
-                ent.load(_values(store, eid, times, decay))
+                place_m = next((g.budget.last_seen_m for g in self._budgets_of(ent)
+                                if g.budget.last_seen_m is not None), None)
+                colours = place_m is not None and self.policy.rule_for(eid).sightings is None
+                ent.load(_values(store, eid, times, decay, words=colours))
+                words = (_words(store, self.policy, eid, times) if place_m is not None
+                         else None)
+                if words is not None and place_m is not None:
+                    ent.lastseen = lastseen.LastSeen(times, words, _frame_xy(store, times),
+                                                     place_m, int(times[-1]))
             ent.chosen = [[] for _ in self.steps]
             self.ents.append(ent)
         self.bytes_now = [g.bytes_before for g in groups]
@@ -614,11 +633,14 @@ class _BudgetEviction:
             n_over -= sum(not self._is_over(gk) for gk in binding)
             self.cutoff = value if self.cutoff is None else max(self.cutoff, value)
             if step.removes:
+                touched = {ent.prev[i], ent.next[i]}
                 _remove(ent, i)
                 if ent.span is not None:
                     ent.span_alive[ent.span[i]] -= 1
-                for j in (ent.prev[i], ent.next[i]):
-                    if j >= 0 and ent.candidate[j]:
+                if ent.lastseen is not None:  # its words' neighbours answer for it now
+                    touched |= ent.lastseen.remove(i)
+                for j in sorted(touched):
+                    if j >= 0 and ent.candidate[j] and ent.alive[j]:
                         ent.version[j] += 1
                         self._push(heap, k, j)
             else:
@@ -756,12 +778,81 @@ def _remove(ent: _Entity, i: int) -> None:
 _THUMBNAILS: weakref.WeakKeyDictionary[
     SQLiteReader, dict[tuple[MemoryID, str], dict[int, np.ndarray]]] = \
     weakref.WeakKeyDictionary()
+#: The same for the frames' colour words (offline/lastseen.py), for ``last_seen`` budgets.
+_WORDS: weakref.WeakKeyDictionary[
+    SQLiteReader, dict[tuple[MemoryID, str], dict[int, np.ndarray]]] = \
+    weakref.WeakKeyDictionary()
+
+
+def _cached(cache: dict[tuple[MemoryID, str], dict[int, np.ndarray]], eid: MemoryID, name: str,
+            row: dict[int, int]) -> dict[int, np.ndarray]:
+    """The entity's entries for ``name``, those of snapshots forgotten since dropped."""
+    known = cache.setdefault((eid, name), {})
+    for gone in set(known) - row.keys():
+        del known[gone]
+    return known
+
+
+def _words(store: SQLiteReader, policy: Policy, eid: MemoryID,
+           times: np.ndarray) -> np.ndarray | None:
+    """The words of each stored frame (offline/lastseen.py): the names of the entity's
+    ``[rule.sightings]`` field where it has one, else the colour words over every image field
+    (``None``: neither). A frame whose image is gone (latent only) has no colour words."""
+    sightings = policy.rule_for(eid).sightings
+    if sightings is not None and sightings.field in store.schema(eid):
+        labels: list[Any] = [None] * times.size
+        where = {int(t): i for i, t in enumerate(times.tolist())}
+        for t, value in store.data_arrays(eid, sightings.field):
+            labels[where[int(t)]] = value
+        return lastseen.name_words(labels)
+    images = [n for n, s in store.schema(eid).items() if s.is_image]
+    if not images:
+        return None
+    row = {int(t): i for i, t in enumerate(times.tolist())}
+    out = np.zeros((times.size, lastseen.N_WORDS), bool)
+    cache = _WORDS.setdefault(store, {})
+    for name in images:
+        known = _cached(cache, eid, name, row)
+        missing = [t for t in row if t not in known]
+        if missing:
+            for t, img in store.data_arrays(eid, name, missing
+                                            if len(missing) < len(row) else None):
+                known[int(t)] = lastseen.colour_words(img)
+        for t, words in known.items():
+            out[row[t]] |= words
+    return out
+
+
+def _frame_xy(store: SQLiteReader, times: np.ndarray) -> np.ndarray | None:
+    """The robot's (x, y) at each frame time from the LTM's pose entity
+    (:func:`robolethe.recall.pose_entity`: its planar ``pose`` or its ``position``);
+    ``None`` without one."""
+    from robolethe.recall import pose_entity
+
+    pose = pose_entity(store)
+    if pose is None:
+        return None
+    schema = store.schema(pose)
+    name = "pose" if "pose" in schema else "position" if "position" in schema else None
+    if name is None:
+        return None
+    pt: list[int] = []
+    xy: list[tuple[float, float]] = []
+    for t, value in store.data_arrays(pose, name):
+        v = np.asarray(value, np.float64).ravel()
+        if v.size >= 2:
+            pt.append(int(t))
+            xy.append((float(v[0]), float(v[1])))
+    if not pt:
+        return None
+    return lastseen.positions_at(np.asarray(pt, np.int64), np.asarray(xy), times.tolist())
 
 
 def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray,
-            age_decay: float | None = None) -> EntityValues:
+            age_decay: float | None = None, words: bool = False) -> EntityValues:
     """The entity's value terms: latents (cosine) where every stored snapshot has one,
-    otherwise thumbnails of its images, otherwise its standardised raw vector (MSE)."""
+    otherwise thumbnails of its images, otherwise its standardised raw vector (MSE).
+    ``words``: also cache the colour words of the frames it decodes (for :func:`_words`)."""
     uses = store.uses(eid)
     lt, lv, _ = store.latents(eid)
     if lt.size == times.size and np.array_equal(lt, times):
@@ -772,16 +863,18 @@ def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray,
     if images:
         parts: list[np.ndarray] = []
         cache = _THUMBNAILS.setdefault(store, {})
+        word_cache = _WORDS.setdefault(store, {})
         for name in images:
             block: np.ndarray | None = None
-            known = cache.setdefault((eid, name), {})
-            for gone in set(known) - row.keys():  # forgotten since the last pass
-                del known[gone]
+            known = _cached(cache, eid, name, row)
+            known_words = _cached(word_cache, eid, name, row) if words else None
             missing = [t for t in row if t not in known]
             if missing:
                 for t, img in store.data_arrays(eid, name, missing
                                                 if len(missing) < len(row) else None):
                     known[int(t)] = thumbnail(img)
+                    if known_words is not None:
+                        known_words[int(t)] = lastseen.colour_words(img)
             for t, thumb in known.items():
                 if block is None:
                     block = np.full((times.size, thumb.size), np.nan, np.float32)
