@@ -59,6 +59,7 @@ nav:
       - 019 Stream fields and ros: decisions/019_streams_fields_and_the_ros_field.md
       - 020 Coverage and a flat age: decisions/020_coverage_and_flat_age_for_the_whole_life.md
       - 021 Recorder memory and wakeups: decisions/021_recorder_memory_and_wakeups.md
+      - 022 Evicting by what a frame last shows: decisions/022_evicting_by_what_a_frame_last_shows.md
 theme:
   name: material
   features:

@@ -49,11 +49,12 @@ def raw_bytes(tmp_path_factory) -> int:
 def test_budget_presets_load_with_a_share_and_adaptive_online_filters(name):
     policy = Policy.preset(name)
     assert policy.budget is not None and policy.budget.bytes_share == PRESETS[name]
-    for entity in (IMAGE_ID, JOINTS_ID):
+    for entity, fill in ((IMAGE_ID, 8), (JOINTS_ID, 4)):
         (online,) = policy.rule_for(entity).online
         assert isinstance(online, AdaptiveSimilarityFilter)
-        # fill = 4: the online stage keeps four times the share, sleep evicts down to it
-        assert online.keep_share == pytest.approx(4 * PRESETS[name])
+        # fill: the online stage keeps that many times the share, sleep evicts down to it
+        # (the cameras 8: their sleep chooses by what a frame last shows, decision 022)
+        assert online.keep_share == pytest.approx(fill * PRESETS[name])
         assert policy.budget_for(entity) is not None
     assert preset_description(name).startswith("Budget: at most")
 

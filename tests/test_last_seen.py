@@ -176,3 +176,27 @@ def test_sleep_keeps_the_last_view_of_each_thing_at_each_place(tmp_path: Path) -
     assert set(kept) & set(range(10)) and set(kept) & set(range(10, 20)) and 39 in kept
     evicted = {t for t, m, k in ledger if m == "budget" and not k}
     assert evicted == set(range(40)) - set(kept)  # the ledger names every eviction
+
+
+def test_the_pose_at_each_kept_frame_is_kept_with_it(tmp_path: Path) -> None:
+    pol = Policy.from_toml("""
+name = "camera-and-pose-budget"
+[[rule]]
+match = "Vision"
+[rule.budget]
+bytes = 20000
+last_seen = 0.5
+[[rule]]
+match = "RobotState"
+[rule.budget]
+bytes = 120
+""", origin="test")
+    _record(tmp_path / "m.ltm", pol)
+    sleep(tmp_path / "m.ltm", pol, progress=False)
+    with open_ltm(tmp_path / "m.ltm") as ltm:
+        frames, poses = ltm.times(CAMERA).tolist(), ltm.times(POSE).tolist()
+        pose_bytes = ltm.info(POSE).stored_nbytes
+    assert 3 <= len(frames) <= 4 and pose_bytes <= 120  # five poses of 24 bytes
+    # the pose at every kept frame (recorded together), though a run's first pose repeats
+    # the next one and the value alone would evict it first
+    assert set(frames) <= set(poses)

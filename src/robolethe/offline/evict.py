@@ -25,7 +25,10 @@ states that the camera's own budget was about to free.
 - Order: lowest value (:mod:`robolethe.offline.value`) per byte saved first, the bytes in
   units of the entity's mean snapshot at the pass start, so entities compare by their own
   change; ties to the older. A heap with lazy deletion (an eviction revalues only its two
-  neighbours): O(n log n).
+  neighbours): O(n log n). With ``last_seen`` an image entity's value is the loss of
+  :mod:`robolethe.offline.lastseen` (what forgetting a frame would change of the answers to
+  "where did I last see this?"), and an eviction also revalues the frame's neighbours in
+  each of its words.
 - Stop: as soon as every budget is met (so at most one snapshot past what a budget needs).
   An unmeetable budget is reported (``met: false``) with a :class:`BudgetWarning`; an
   absolute budget below the smallest snapshot it covers is a :class:`BudgetError` before
@@ -455,6 +458,8 @@ class _BudgetEviction:
         self.targets: list[int | None] = []
         self.cutoff: float | None = None
         self.group_cut: list[float | None] = []
+        #: The pose entity that places a ``last_seen`` entity's frames (None: none).
+        self.pose: MemoryID | None = None
 
     def run(self, strict: bool) -> BudgetPass:
         result = self.result
@@ -473,8 +478,14 @@ class _BudgetEviction:
         # memory that the camera's own budget was about to free anyway. Rounds until the
         # shares' estimates stand still (one or two).
         rules = {k for k, g in enumerate(groups) if g.name != WHOLE}
+        # The cameras evicted by what they last show go first: the pose at each frame they
+        # keep is what places its answers, so it is kept before the pose budget is met.
+        placed = {k for ent in self.ents if ent.lastseen is not None for k in ent.groups} & rules
         for _ in range(MAX_ROUNDS):
-            self.evict(rules)
+            if placed:
+                self.evict(placed)
+                self._guard_poses()
+            self.evict(rules - placed)
             self.evict(set(range(len(groups))) - rules)
             if not self.refresh():
                 break
@@ -525,8 +536,9 @@ class _BudgetEviction:
                 words = (_words(store, self.policy, eid, times) if place_m is not None
                          else None)
                 if words is not None and place_m is not None:
-                    ent.lastseen = lastseen.LastSeen(times, words, _frame_xy(store, times),
-                                                     place_m, int(times[-1]))
+                    pose, xy = _frame_xy(store, times)
+                    self.pose = pose if xy is not None else self.pose
+                    ent.lastseen = lastseen.LastSeen(times, words, xy, place_m, int(times[-1]))
             ent.chosen = [[] for _ in self.steps]
             self.ents.append(ent)
         self.bytes_now = [g.bytes_before for g in groups]
@@ -536,6 +548,25 @@ class _BudgetEviction:
             for i in range(len(ent.times)):
                 if ent.candidate[i]:
                     self._stage_in(ent, i)
+
+    def _guard_poses(self) -> None:
+        """Take the pose at or before each frame a ``last_seen`` entity still keeps out of
+        the candidates (:func:`robolethe.filters.sightings.poses_before`)."""
+        if self.pose is None:
+            return
+        pose = next((e for e in self.ents if e.eid == self.pose), None)
+        if pose is None:
+            return
+        frames = [t for ent in self.ents if ent.lastseen is not None
+                  for i, t in enumerate(ent.times) if ent.alive[i]]
+        if not frames:
+            return
+        keep = poses_before(np.asarray(pose.times, np.int64), np.asarray(frames, np.int64))
+        for j in np.flatnonzero(keep).tolist():
+            if pose.candidate[j] and pose.alive[j]:
+                pose.candidate[j] = False
+                for gk in pose.groups:
+                    self.groups[gk].protected_bytes += pose.nbytes[j]
 
     def _budgets_of(self, ent: _Entity) -> list[BudgetOutcome]:
         """The budgets over the entity, its rule's before the whole memory's: the first that
@@ -823,19 +854,20 @@ def _words(store: SQLiteReader, policy: Policy, eid: MemoryID,
     return out
 
 
-def _frame_xy(store: SQLiteReader, times: np.ndarray) -> np.ndarray | None:
-    """The robot's (x, y) at each frame time from the LTM's pose entity
-    (:func:`robolethe.recall.pose_entity`: its planar ``pose`` or its ``position``);
-    ``None`` without one."""
+def _frame_xy(store: SQLiteReader,
+              times: np.ndarray) -> tuple[MemoryID | None, np.ndarray | None]:
+    """The LTM's pose entity (:func:`robolethe.recall.pose_entity`) and the robot's (x, y)
+    at each frame time from it (its planar ``pose`` or its ``position``); ``None`` for the
+    positions without one."""
     from robolethe.recall import pose_entity
 
     pose = pose_entity(store)
     if pose is None:
-        return None
+        return None, None
     schema = store.schema(pose)
     name = "pose" if "pose" in schema else "position" if "position" in schema else None
     if name is None:
-        return None
+        return pose, None
     pt: list[int] = []
     xy: list[tuple[float, float]] = []
     for t, value in store.data_arrays(pose, name):
@@ -844,8 +876,9 @@ def _frame_xy(store: SQLiteReader, times: np.ndarray) -> np.ndarray | None:
             pt.append(int(t))
             xy.append((float(v[0]), float(v[1])))
     if not pt:
-        return None
-    return lastseen.positions_at(np.asarray(pt, np.int64), np.asarray(xy), times.tolist())
+        return pose, None
+    return pose, lastseen.positions_at(np.asarray(pt, np.int64), np.asarray(xy),
+                                       times.tolist())
 
 
 def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray,
