@@ -1,14 +1,15 @@
 """Lifelong: hours of robot life under a fixed byte budget, sleeping on a schedule.
 
 Run: ``.venv/bin/python benchmarks/bench_lifelong.py [HOURS] [--budget-mb MB]
-[--sleep-min MIN] [--coverage R|off] [--camera-hz HZ] [--joints-hz HZ]`` (defaults: 8 h,
-40 MB, a sleep every 10 min, coverage 0.1, camera 10 Hz, joints 20 Hz). Each simulated hour
+[--sleep-min MIN] [--coverage R|off] [--last-seen M|off] [--camera-hz HZ] [--joints-hz HZ]``
+(defaults: 8 h, 40 MB, a sleep every 10 min, coverage 0.1, last_seen 0.5, camera 10 Hz,
+joints 20 Hz). Each simulated hour
 is a fresh ten minutes of the generated stream (64×48 camera, a new room per hour) replayed
 six times with shifted
 times, committed through ``table1-6``'s online filters by :func:`robolethe.feed.feed`
 (the one replay core), which sleeps every ``--sleep-min`` of robot time under
 ``[budget] bytes = MB`` (``protect_recent = "10 s"``, ``coverage = R``, ``age_decay = D``,
-default 0 as in the budget presets).
+default 0, and ``last_seen = M``, as in the budget presets).
 
 Prints per hour: commits/s awake, the sleeps' seconds against the snapshots stored (the
 sleep's cost must follow what is stored, which the budget bounds, not the whole history),
@@ -50,12 +51,14 @@ QUERY_EVERY_NS = 60 * 10**9
 AGES = {"last minute": (0.0, 60.0), "last hour": (60.0, 3600.0)}
 
 
-def _policy(budget_mb: float, coverage: str, age_decay: float) -> Policy:
+def _policy(budget_mb: float, coverage: str, age_decay: float, last_seen: str) -> Policy:
     text = preset_text("table1-6").replace('name = "table1-6"', 'name = "lifelong"')
     text += (f'\n[budget]\nbytes = "{budget_mb:g} MB"\nprotect_recent = "10 s"\n'
              f"age_decay = {age_decay}\n")
     if coverage != "off":
         text += f"coverage = {float(coverage)}\n"
+    if last_seen != "off":
+        text += f"last_seen = {float(last_seen)}\n"
     return Policy.from_toml(text, origin="bench_lifelong")
 
 
@@ -114,10 +117,13 @@ def main() -> None:
     ap.add_argument("--coverage", default="0.1")
     ap.add_argument("--age-decay", type=float, default=0.0,
                     help="d of the eviction value's age weight (the budget presets': 0)")
+    ap.add_argument("--last-seen", default="0.5",
+                    help="the camera's place size (m) for eviction by what a frame last shows, "
+                         "or off")
     ap.add_argument("--camera-hz", type=float, default=10.0)
     ap.add_argument("--joints-hz", type=float, default=20.0)
     args = ap.parse_args()
-    policy = _policy(args.budget_mb, args.coverage, args.age_decay)
+    policy = _policy(args.budget_mb, args.coverage, args.age_decay, args.last_seen)
     budget = args.budget_mb * 1e6
     proc = psutil.Process()
     life = Life(args.hours, args.camera_hz, args.joints_hz)
