@@ -200,3 +200,17 @@ bytes = 120
     # the pose at every kept frame (recorded together), though a run's first pose repeats
     # the next one and the value alone would evict it first
     assert set(frames) <= set(poses)
+
+
+def test_policy_show_explains_last_seen() -> None:
+    from click.testing import CliRunner
+
+    from robolethe.cli import cli
+
+    result = CliRunner().invoke(cli, ["policy", "show", "budget-1pct"])
+    assert result.exception is None, result.output
+    assert result.exit_code == 0
+    assert "last_seen: a camera frame's value is instead" in result.output
+    assert "camera frames evicted by what they last show" in result.output
+    plain = CliRunner().invoke(cli, ["policy", "show", "table1-6"])
+    assert plain.exception is None and "last_seen:" not in plain.output

@@ -533,6 +533,10 @@ _SHARE_WORDS = (
     "a share is of the raw bytes: what policy none would store, estimated from a size sample "
     "(every 16th snapshot offered, kept or not, encoded) or, without one, as offered "
     "snapshots × mean stored bytes per stored snapshot")
+_LAST_SEEN_WORDS = (
+    "last_seen: a camera frame's value is instead the seconds of \"where did I last see "
+    "this?\" (its colour words, or its sightings names) whose answer would move farther "
+    "than the place size without it; the pose at each kept frame is kept with it")
 _AUTO_WORDS = (
     "d_min=auto: Eq. 1's threshold moves so the kept share (or rate) online follows the "
     "budget; sleep then makes the bytes exact")
@@ -548,6 +552,8 @@ def _budget_words(policy: Any) -> list[str]:
     lines = [_SLEEP_WORDS]
     if any(b is not None and b.bytes_share is not None for b in budgets):
         lines.append(_SHARE_WORDS)
+    if any(b is not None and b.last_seen_m is not None for b in budgets):
+        lines.append(_LAST_SEEN_WORDS)
     if any(isinstance(f, AdaptiveSimilarityFilter) for r in policy.rules for f in r.online):
         lines.append(_AUTO_WORDS)
     return lines
