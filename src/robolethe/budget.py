@@ -82,7 +82,8 @@ KEYS = {
                 "off); s0 is the shortest span that fits half of the entity's budget",
     "last_seen": "for camera frames: evict by the answers to \"where did I last see this?\" "
                  "a frame would change (its colours, placed by the robot's pose), places "
-                 "within this many metres counting as one (0.5; false: off)",
+                 "within this many metres counting as one (the presets: 0.5; false or no "
+                 "key: off)",
 }
 
 #: The most of an entity's part of its budget the coverage trace may take (the rest goes to
