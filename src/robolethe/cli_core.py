@@ -536,7 +536,8 @@ _SHARE_WORDS = (
 _LAST_SEEN_WORDS = (
     "last_seen: a camera frame's value is instead the seconds of \"where did I last see "
     "this?\" (its colour words, or its sightings names) whose answer would move farther "
-    "than the place size without it; the pose at each kept frame is kept with it")
+    "than the place size without it; in a rule's budget, the pose at each kept frame is kept "
+    "with it")
 _AUTO_WORDS = (
     "d_min=auto: Eq. 1's threshold moves so the kept share (or rate) online follows the "
     "budget; sleep then makes the bytes exact")

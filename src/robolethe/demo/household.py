@@ -196,10 +196,12 @@ def _summary(ev_budget: Evaluation, ev_paper: Evaluation, duration_s: float,
               f"{DEMO_FILL:g}× that share, the snapshots most unlike the last ones kept "
               f"(novelty of Eq. 1 against a threshold that follows the budget); every "
               f"{DEMO_SLEEP_S:g} s a sleep forgets the least valuable snapshots until the "
-              "memory fits: of the camera frames, those whose forgetting would change the fewest "
-              "answers to \"where did I last see this?\" (their colours, placed by the robot's "
-              "pose), "
-              "of the robot state the ones most like their kept neighbours. It "
+              + ("memory fits: of the camera frames, those whose forgetting would change the "
+                 "fewest answers to \"where did I last see this?\" (their colours, placed by "
+                 "the robot's pose), of the robot state the ones most like their kept "
+                 "neighbours. It " if DEMO_LAST_SEEN_M is not None else
+                 "memory fits (redundant with their kept neighbours, old, never recalled). It ")
+              +
               f"kept {_pct(b.share_snapshots)} of the snapshots and answered "
               f"{_pct(b.where.accuracy)} of the questions; keeping every n-th snapshot at the "
               f"same bytes answered {_pct(u.where.accuracy)}. Between two sleeps the memory "

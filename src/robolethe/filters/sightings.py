@@ -198,13 +198,20 @@ def newest_sightings(times: Sequence[int] | np.ndarray, labels: Sequence[Any],
     return mask
 
 
+def pose_index(pose_times: np.ndarray, frame_times: np.ndarray) -> np.ndarray:
+    """Per frame time, the index in ``pose_times`` (ascending, not empty) of the newest pose
+    at or before it (the first after, for a frame older than every pose)."""
+    j = np.searchsorted(pose_times, frame_times, side="right") - 1
+    out: np.ndarray = np.maximum(j, 0)
+    return out
+
+
 def poses_before(pose_times: np.ndarray, frame_times: np.ndarray) -> np.ndarray:
     """Boolean mask over ``pose_times`` (ascending): the newest at or before each of
     ``frame_times`` (the first after, for a frame older than every pose)."""
     mask = np.zeros(pose_times.size, bool)
     if pose_times.size == 0 or frame_times.size == 0:
         return mask
-    j = np.searchsorted(pose_times, frame_times, side="right") - 1
-    mask[np.maximum(j, 0)] = True
+    mask[pose_index(pose_times, frame_times)] = True
     return mask
 

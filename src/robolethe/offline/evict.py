@@ -460,6 +460,8 @@ class _BudgetEviction:
         self.group_cut: list[float | None] = []
         #: The pose entity that places a ``last_seen`` entity's frames (None: none).
         self.pose: MemoryID | None = None
+        #: Its stored times and (x, y), read once per pass (None: not read yet).
+        self._track: tuple[np.ndarray, np.ndarray] | None = None
 
     def run(self, strict: bool) -> BudgetPass:
         result = self.result
@@ -527,18 +529,18 @@ class _BudgetEviction:
             ent.candidate = candidate.tolist()
             self._cover(ent, times)
             if candidate.any():
-                decay = next((g.budget.age_decay for g in self._budgets_of(ent)
+                over_it = self._budgets_of(ent)
+                decay = next((g.budget.age_decay for g in over_it
                               if g.budget.age_decay is not None), None)
-                place_m = next((g.budget.last_seen_m for g in self._budgets_of(ent)
+                place_m = next((g.budget.last_seen_m for g in over_it
                                 if g.budget.last_seen_m is not None), None)
-                colours = place_m is not None and self.policy.rule_for(eid).sightings is None
-                ent.load(_values(store, eid, times, decay, words=colours))
-                words = (_words(store, self.policy, eid, times) if place_m is not None
-                         else None)
+                names = _names_field(store, self.policy, eid) if place_m is not None else None
+                ent.load(_values(store, eid, times, decay,
+                                 words=place_m is not None and names is None))
+                words = _words(store, eid, times, names) if place_m is not None else None
                 if words is not None and place_m is not None:
-                    pose, xy = _frame_xy(store, times)
-                    self.pose = pose if xy is not None else self.pose
-                    ent.lastseen = lastseen.LastSeen(times, words, xy, place_m, int(times[-1]))
+                    ent.lastseen = lastseen.LastSeen(times, words, self._frame_xy(times),
+                                                     place_m, int(times[-1]))
             ent.chosen = [[] for _ in self.steps]
             self.ents.append(ent)
         self.bytes_now = [g.bytes_before for g in groups]
@@ -548,6 +550,16 @@ class _BudgetEviction:
             for i in range(len(ent.times)):
                 if ent.candidate[i]:
                     self._stage_in(ent, i)
+
+    def _frame_xy(self, times: np.ndarray) -> np.ndarray | None:
+        """The robot's (x, y) at each frame time (:func:`robolethe.offline.lastseen.
+        positions_at`) from the LTM's pose entity, read once per pass; ``None`` without
+        one."""
+        if self._track is None:
+            self.pose, self._track = _pose_track(self.store)
+        if self.pose is None:
+            return None
+        return lastseen.positions_at(*self._track, times)
 
     def _guard_poses(self) -> None:
         """Take the pose at or before each frame a ``last_seen`` entity still keeps out of
@@ -670,8 +682,8 @@ class _BudgetEviction:
                     ent.span_alive[ent.span[i]] -= 1
                 if ent.lastseen is not None:  # its words' neighbours answer for it now
                     touched |= ent.lastseen.remove(i)
-                for j in sorted(touched):
-                    if j >= 0 and ent.candidate[j] and ent.alive[j]:
+                for j in touched:
+                    if j >= 0 and ent.candidate[j]:
                         ent.version[j] += 1
                         self._push(heap, k, j)
             else:
@@ -763,10 +775,7 @@ def sighting_guards(store: SQLiteReader, policy: Policy) -> dict[MemoryID, np.nd
         times = store.times(eid)
         if times.size == 0:
             continue
-        labels: list[str | None] = [None] * times.size
-        where = {int(t): i for i, t in enumerate(times.tolist())}
-        for t, value in store.data_arrays(eid, sightings.field):
-            labels[where[int(t)]] = value
+        labels = _labels(store, eid, sightings.field, times)
         frames = times[newest_sightings(times, labels, sightings.protect)]
         out.setdefault(eid, []).append(frames)
         pose: MemoryID | None = None
@@ -824,18 +833,36 @@ def _cached(cache: dict[tuple[MemoryID, str], dict[int, np.ndarray]], eid: Memor
     return known
 
 
-def _words(store: SQLiteReader, policy: Policy, eid: MemoryID,
-           times: np.ndarray) -> np.ndarray | None:
-    """The words of each stored frame (offline/lastseen.py): the names of the entity's
-    ``[rule.sightings]`` field where it has one, else the colour words over every image field
-    (``None``: neither). A frame whose image is gone (latent only) has no colour words."""
+def _labels(store: SQLiteReader, eid: MemoryID, field: str, times: np.ndarray) -> list[Any]:
+    """The text field ``field`` of each stored time (``None`` where a snapshot has none)."""
+    labels: list[Any] = [None] * times.size
+    where = {int(t): i for i, t in enumerate(times.tolist())}
+    for t, value in store.data_arrays(eid, field):
+        labels[where[int(t)]] = value
+    return labels
+
+
+def _names_field(store: SQLiteReader, policy: Policy, eid: MemoryID) -> str | None:
+    """The entity's ``[rule.sightings]`` field if it holds one: its names are its words."""
     sightings = policy.rule_for(eid).sightings
-    if sightings is not None and sightings.field in store.schema(eid):
-        labels: list[Any] = [None] * times.size
-        where = {int(t): i for i, t in enumerate(times.tolist())}
-        for t, value in store.data_arrays(eid, sightings.field):
-            labels[where[int(t)]] = value
-        return lastseen.name_words(labels)
+    return (sightings.field if sightings is not None and sightings.field in store.schema(eid)
+            else None)
+
+
+def _known_empty(known: dict[int, np.ndarray], read: list[int]) -> None:
+    """Frames read for their colour words that gave no image (kept as a latent only) have
+    none: known as such, so the next pass does not read them again."""
+    for t in read:
+        known.setdefault(t, np.zeros(lastseen.N_WORDS, bool))
+
+
+def _words(store: SQLiteReader, eid: MemoryID, times: np.ndarray,
+           names: str | None) -> np.ndarray | None:
+    """The words of each stored frame (offline/lastseen.py): the names the text field
+    ``names`` gives it (:func:`_names_field`), else the colour words over every image field,
+    decoded once per frame and cached (``None``: the entity has neither)."""
+    if names is not None:
+        return lastseen.name_words(_labels(store, eid, names, times))
     images = [n for n, s in store.schema(eid).items() if s.is_image]
     if not images:
         return None
@@ -849,25 +876,25 @@ def _words(store: SQLiteReader, policy: Policy, eid: MemoryID,
             for t, img in store.data_arrays(eid, name, missing
                                             if len(missing) < len(row) else None):
                 known[int(t)] = lastseen.colour_words(img)
+            _known_empty(known, missing)
         for t, words in known.items():
             out[row[t]] |= words
     return out
 
 
-def _frame_xy(store: SQLiteReader,
-              times: np.ndarray) -> tuple[MemoryID | None, np.ndarray | None]:
-    """The LTM's pose entity (:func:`robolethe.recall.pose_entity`) and the robot's (x, y)
-    at each frame time from it (its planar ``pose`` or its ``position``); ``None`` for the
-    positions without one."""
+def _pose_track(store: SQLiteReader) -> tuple[MemoryID | None, tuple[np.ndarray, np.ndarray]]:
+    """The LTM's pose entity (:func:`robolethe.recall.pose_entity`) and its stored times and
+    (x, y) (its planar ``pose`` or its ``position``); ``None`` without one that has either."""
     from robolethe.recall import pose_entity
 
+    empty = (np.zeros(0, np.int64), np.zeros((0, 2)))
     pose = pose_entity(store)
     if pose is None:
-        return None, None
+        return None, empty
     schema = store.schema(pose)
     name = "pose" if "pose" in schema else "position" if "position" in schema else None
     if name is None:
-        return pose, None
+        return None, empty
     pt: list[int] = []
     xy: list[tuple[float, float]] = []
     for t, value in store.data_arrays(pose, name):
@@ -876,9 +903,8 @@ def _frame_xy(store: SQLiteReader,
             pt.append(int(t))
             xy.append((float(v[0]), float(v[1])))
     if not pt:
-        return pose, None
-    return pose, lastseen.positions_at(np.asarray(pt, np.int64), np.asarray(xy),
-                                       times.tolist())
+        return None, empty
+    return pose, (np.asarray(pt, np.int64), np.asarray(xy))
 
 
 def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray,
@@ -906,8 +932,10 @@ def _values(store: SQLiteReader, eid: MemoryID, times: np.ndarray,
                 for t, img in store.data_arrays(eid, name, missing
                                                 if len(missing) < len(row) else None):
                     known[int(t)] = thumbnail(img)
-                    if known_words is not None:
+                    if known_words is not None:  # the same decoded frame, not read again
                         known_words[int(t)] = lastseen.colour_words(img)
+                if known_words is not None:
+                    _known_empty(known_words, missing)
             for t, thumb in known.items():
                 if block is None:
                     block = np.full((times.size, thumb.size), np.nan, np.float32)

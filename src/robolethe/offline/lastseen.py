@@ -237,11 +237,12 @@ def positions_at(pose_times: np.ndarray, pose_xy: np.ndarray,
                  frame_times: Iterable[int]) -> np.ndarray:
     """The robot's (x, y) at each frame time: the newest pose at or before, else the first
     after; NaN where there is no pose at all."""
+    from robolethe.filters.sightings import pose_index
+
     ft = np.fromiter(frame_times, np.int64)
     out = np.full((ft.size, 2), np.nan)
     pt = np.asarray(pose_times, np.int64)
     if pt.size == 0 or ft.size == 0:
         return out
-    j = np.maximum(np.searchsorted(pt, ft, side="right") - 1, 0)
-    out[:] = np.asarray(pose_xy, np.float64)[j]
+    out[:] = np.asarray(pose_xy, np.float64)[pose_index(pt, ft)]
     return out
