@@ -47,7 +47,8 @@ from robolethe.testing.synthetic import JOINTS_ID, StreamConfig, generate  # noq
 CHUNK_S = 600.0
 HOUR_NS = 3600 * 10**9
 QUERY_EVERY_NS = 60 * 10**9
-#: Ages of a question about the past (s): the last minute, the last hour, the first hour.
+#: Ages of a question about the past (s): the last minute, the last hour (the first hour,
+#: whose ages depend on the life's length, is added by _report).
 AGES = {"last minute": (0.0, 60.0), "last hour": (60.0, 3600.0)}
 
 
@@ -207,10 +208,10 @@ def _report(args: argparse.Namespace, life: Life, sleeps: list[dict[str, float]]
     raw_q = np.asarray(life.joints, np.float64)
     # uniform subsampling of the raw joint states with as many as the memory kept
     uniform = np.unique(np.round(np.linspace(0, raw_t.size - 1, joints_kept.size)).astype(int))
+    uniform_t = raw_t[uniform]
     for name, (lo, hi) in ages.items():
         age_s = (end - life.query_ns) / 1e9
-        sel = (age_s >= lo) & (age_s < hi) if name != "first hour" else \
-            (life.query_ns <= HOUR_NS)
+        sel = (age_s >= lo) & (age_s < hi)
         idx = np.flatnonzero(sel)
         if idx.size == 0:
             continue
@@ -225,7 +226,7 @@ def _report(args: argparse.Namespace, life: Life, sleeps: list[dict[str, float]]
                 errs.append(float(np.linalg.norm(np.asarray(snap["positions"]) - raw)))
         u_err = []
         for i in idx.tolist():
-            j = int(np.searchsorted(raw_t[uniform], int(life.query_ns[i]), side="right")) - 1
+            j = int(np.searchsorted(uniform_t, int(life.query_ns[i]), side="right")) - 1
             raw = life.joints_at[i]
             if j >= 0 and np.isfinite(raw).all():
                 u_err.append(float(np.linalg.norm(raw_q[uniform[j]] - raw)))

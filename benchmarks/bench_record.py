@@ -171,8 +171,6 @@ def parts(frames: int = 900) -> None:
     100 frames. Per frame: the take (copy out of the reader), the decode of a ``bytes``
     payload against a ``memoryview`` of it, and minor page faults with and without giving
     free memory back every 300 frames (every 10 s at 30 Hz)."""
-    import collections
-
     from robolethe.io import convert as C
     from robolethe.io import types as T
     from robolethe.ros import dds
@@ -421,7 +419,7 @@ def main() -> None:
     enc_kept, enc_sample = enc("kept"), enc("sample")
     sqlite_s = by_thread["consolidate"] - sum(v for k, v in spent.items()
                                               if k.startswith("encode") and k.endswith("here"))
-    fc = decode + convert + filters + (commit_s - filters)
+    fc = spent["_commit"]  # decode + conversion + filters + the rest of the commit
     rows = [
         ("DDS/transport", by_thread["dds"] + take,
          f"Cyclone's threads {by_thread['dds'] * pct:.1f} %, take {take * pct:.1f} %"),

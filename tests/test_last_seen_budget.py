@@ -1,4 +1,4 @@
-"""Eviction by what a frame last shows (``last_seen``): the colour words, the loss, the
+"""Eviction by what a frame last shows (``last_seen`` budgets): the colour words, the loss, the
 budget key, and a sleep that keeps the last view of each thing at each place."""
 
 from __future__ import annotations

@@ -101,18 +101,19 @@ def test_a_real_robot_s_memory_answers_where_did_i_last_see_from_its_names(tmp_p
         with client as c:
             s = c.get("/api/summary").json()
             assert s["names"] == ["cup", "plate"] and s["has_map"] and s["episode"] is None
-            for name in ("cup", "plate", "fork"):
-                for at in (s["end_ns"], str(EPOCH_T0 + 1_000_000_000)):
-                    got = c.get("/api/where", params={"object": name, "t": at}).json()
-                    with open_ltm(path) as r:
+            with open_ltm(path) as r:
+                for name in ("cup", "plate", "fork"):
+                    for at in (s["end_ns"], str(EPOCH_T0 + 1_000_000_000)):
+                        got = c.get("/api/where", params={"object": name, "t": at}).json()
                         want = last_seen(r, name, int(at))
-                    assert got["source"] == "names" and got["as_of_ns"] == at
-                    if want is None:
-                        assert got["time_ns"] is None, (name, at)
-                        continue
-                    assert got["time_ns"] == str(want.time_ns) and got["camera"] == EPOCH_CAMERA
-                    assert got["position"] == pytest.approx(list(want.position[:2]))
-                    assert got["pose"]["time_ns"] == str(want.pose.time_ns)
+                        assert got["source"] == "names" and got["as_of_ns"] == at
+                        if want is None:
+                            assert got["time_ns"] is None, (name, at)
+                            continue
+                        assert (got["time_ns"] == str(want.time_ns)
+                                and got["camera"] == EPOCH_CAMERA)
+                        assert got["position"] == pytest.approx(list(want.position[:2]))
+                        assert got["pose"]["time_ns"] == str(want.pose.time_ns)
             m = c.get("/api/map").json()
             assert m["poses"]["entity"] == "RobotState/Localization/robot/pose"
             assert m["poses"]["total"] == 80 and m["poses"]["times"][0] == str(EPOCH_T0)

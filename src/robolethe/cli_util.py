@@ -220,10 +220,9 @@ class OutputPath(click.Path):
         return converted
 
 
-def human_bytes(n: float) -> str:
-    """A byte count for people, in the units every command and policy uses:
-    :func:`robolethe.units.format_size` (``512 B``, ``3.5 kB``, ``1.2 GB``; powers of 1000)."""
-    return format_size(n)
+#: A byte count for people, in the units every command and policy uses: the one formatter,
+#: :func:`robolethe.units.format_size` (``512 B``, ``3.5 kB``, ``1.2 GB``; powers of 1000).
+human_bytes = format_size
 
 
 def describe_value(value: Any) -> str:

@@ -32,6 +32,7 @@ from robolethe.eval.evaluate import (
     verdict_lines,
 )
 from robolethe.machine import describe
+from robolethe.units import format_size
 
 __all__ = ["FILES", "markdown", "plot_accuracy", "plot_errors", "plot_timeline",
            "stdout_summary", "write_report"]
@@ -57,12 +58,6 @@ def _pct(x: float | None, digits: int = 2) -> str:
 
 def _m(x: float | None) -> str:
     return "–" if x is None or not math.isfinite(x) else f"{x:.3f} m"
-
-
-def _bytes(n: float) -> str:
-    from robolethe.cli_util import human_bytes
-
-    return human_bytes(n)
 
 
 # --- plots -----------------------------------------------------------------------------------
@@ -401,7 +396,7 @@ def markdown(ev: Evaluation, data: dict[str, Any], wall_s: float | None = None) 
               f"- **Episode** `{ep['dir']}`: seed {ep.get('seed', '?')}, profile "
               f"{ep.get('profile', '?')}, {ep['duration_s']:.1f} s, {ep['objects']} objects "
               f"({ep['objects_seen']} seen by the detector), {ep['raw_snapshots']} raw "
-              f"snapshots, {_bytes(ep['raw_bytes'])} stored.",
+              f"snapshots, {format_size(ep['raw_bytes'])} stored.",
               f"- **Policy** `{pol.name}` ({source}): {pol.description or '–'}",
               *[f"  - {d}" for d in data["policy"]["describe"]],
               f"- **Recording**: the raw episode was replayed in time order through the policy's "
@@ -453,10 +448,10 @@ def markdown(ev: Evaluation, data: dict[str, Any], wall_s: float | None = None) 
         lines.append(
             f"| `{short_entity(eid)}` | {nr} | {e['kept_snapshots']} "
             f"({_pct(e['kept_snapshots'] / nr if nr else math.nan, 1)}) | {e['never_stored']} | "
-            f"{e['deleted_at_a_sleep']} | {_bytes(e['kept_bytes'])} "
+            f"{e['deleted_at_a_sleep']} | {format_size(e['kept_bytes'])} "
             f"({_pct(e['kept_bytes'] / e['raw_bytes'] if e['raw_bytes'] else math.nan)}) | "
-            f"{e['uniform_kept_snapshots']} | {_bytes(e['uniform_kept_bytes'])} | "
-            f"{e['reservoir_kept_snapshots']} | {_bytes(e['reservoir_kept_bytes'])} |")
+            f"{e['uniform_kept_snapshots']} | {format_size(e['uniform_kept_bytes'])} | "
+            f"{e['reservoir_kept_snapshots']} | {format_size(e['reservoir_kept_bytes'])} |")
         for k, v in (("raw", nr), ("kept", e["kept_snapshots"]), ("never", e["never_stored"]),
                      ("deleted", e["deleted_at_a_sleep"]), ("kb", e["kept_bytes"]),
                      ("rb", e["raw_bytes"]), ("uk", e["uniform_kept_snapshots"]),
@@ -464,9 +459,9 @@ def markdown(ev: Evaluation, data: dict[str, Any], wall_s: float | None = None) 
                      ("rsb", e["reservoir_kept_bytes"])):
             tot[k] += v
     lines += [f"| **total** | {tot['raw']} | {tot['kept']} ({_pct(r.share_snapshots, 1)}) | "
-              f"{tot['never']} | {tot['deleted']} | {_bytes(tot['kb'])} "
-              f"({_pct(r.share_bytes)}) | {tot['uk']} | {_bytes(tot['ub'])} "
-              f"({_pct(u.share_bytes)}) | {tot['rk']} | {_bytes(tot['rsb'])} "
+              f"{tot['never']} | {tot['deleted']} | {format_size(tot['kb'])} "
+              f"({_pct(r.share_bytes)}) | {tot['uk']} | {format_size(tot['ub'])} "
+              f"({_pct(u.share_bytes)}) | {tot['rk']} | {format_size(tot['rsb'])} "
               f"({_pct(rs[0].share_bytes)}) |", "",
               f"Policy bytes are read from its memory"
               f"{'' if r.bytes_exact else ' (estimated)'}; reservoir columns are seed 0. "

@@ -82,7 +82,8 @@ class Sightings:
             evicts or demotes (an integer from 1 to 2**63 − 1).
         pose: a robot-state entity whose newest stored snapshot at or before each protected
             frame is protected too (``None``: none; ``"auto"``: the one
-            :func:`robolethe.recall.pose_entity` picks in the LTM, as ``last-seen`` does).
+            :func:`robolethe.recall.pose_entity` picks in the LTM; unlike ``last-seen``, no
+            fall-back to the TF tree).
         detections: where a bag's camera frames get their names (``None``: they carry them,
             as a robot commits them): ``"auto"`` (every Detection2DArray / Detection3DArray
             topic and every String topic ``…/labels``), or a topic name or a list of them;

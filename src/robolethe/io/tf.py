@@ -153,7 +153,8 @@ class TfTree:
                 raise TfError(f"no TF frame {frame!r} in the kept tree (frames: "
                               f"{', '.join(sorted(known)) or 'none'})")
         up_t, up_s = self._ancestors(target), self._ancestors(source)
-        common = next((f for f in up_t if f in set(up_s)), None)
+        source_side = set(up_s)
+        common = next((f for f in up_t if f in source_side), None)
         if common is None:
             raise TfError(f"TF frames {target!r} and {source!r} are not connected (roots "
                           f"{up_t[-1]!r} and {up_s[-1]!r})")

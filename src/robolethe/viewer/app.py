@@ -103,6 +103,9 @@ class Viewer:
         self._map_lock = threading.Lock()
         self._topics: dict[str, dict[str, Any]] | None = None
         self._names: list[str] | None = None
+        #: robot_pose_entity's answer, as a 1-tuple once asked (the index changes only on
+        #: refresh).
+        self._pose_entity: tuple[str | None] | None = None
         self._checked = 0.0
 
     def maybe_refresh(self) -> None:
@@ -120,6 +123,7 @@ class Viewer:
                 self._map = None
                 self._topics = None
                 self._names = None
+                self._pose_entity = None
 
     def topic_meta(self, entity: str) -> dict[str, Any]:
         """What ingest recorded of the entity's topic (a cloud's point layout; empty for an
@@ -140,6 +144,13 @@ class Viewer:
 
                 self._names = list(seen_names(self.reader))
             return self._names
+
+    def pose_entity(self) -> str | None:
+        """:func:`~robolethe.viewer.episode.robot_pose_entity`, once per index refresh."""
+        with self._map_lock:
+            if self._pose_entity is None:
+                self._pose_entity = (robot_pose_entity(self.reader, self.index),)
+            return self._pose_entity[0]
 
     def map_data(self) -> dict[str, Any]:
         with self._map_lock:
@@ -269,7 +280,7 @@ def summary(request: Request) -> Response:
     out["title"] = viewer.title
     out["live"] = viewer.live
     out["episode"] = viewer.episode.describe() if viewer.episode is not None else None
-    out["has_map"] = robot_pose_entity(viewer.reader, viewer.index) is not None
+    out["has_map"] = viewer.pose_entity() is not None
     out["names"] = viewer.names() if viewer.episode is None else []
     if viewer.policy is not None:
         out["policy"] = viewer.policy.name

@@ -336,8 +336,8 @@ def pose_points(reader: SQLiteReader, index: MemoryIndex) -> dict[str, Any] | No
         return None
     entity = index.entity(name)
     key = "pose" if "pose" in entity.schema else "position"
-    spec = entity.schema[key]
-    if spec.kind != "array" or not spec.shape or spec.shape[-1] < 2:
+    spec = entity.schema.get(key)  # the simulator's pose entity is taken on its name alone
+    if spec is None or spec.kind != "array" or not spec.shape or spec.shape[-1] < 2:
         return None
     times, xy = [], []
     for t, value in reader.data_arrays(name, key):
