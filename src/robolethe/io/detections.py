@@ -39,7 +39,7 @@ from robolethe.filters.sightings import Sightings, format_labels, labels_of
 from robolethe.io import types as T
 from robolethe.io.convert import stamp_ns
 from robolethe.io.reader import BagReader
-from robolethe.io.sensors import detections_fields
+from robolethe.io.sensors import top_class_ids
 from robolethe.policy import Policy
 
 __all__ = ["DetectionTimes", "SightingsJoin", "detection_names", "is_detections"]
@@ -61,11 +61,11 @@ def is_detections(topic: str, msgtype: str) -> bool:
 
 def detection_names(msg: Any, msgtype: str) -> frozenset[str]:
     """The names one message gives: those of its detections entity's ``labels`` field (each
-    detection's top-scoring ``class_id``; :func:`robolethe.io.sensors.detections_fields`), or
-    a String's comma-separated names."""
+    detection's top-scoring ``class_id``: :func:`robolethe.io.sensors.top_class_ids`), or a
+    String's comma-separated names."""
     if T.normalize_type(msgtype) == T.STRING:
         return labels_of(str(msg.data))
-    return labels_of(detections_fields(msg, {"msgtype": msgtype})["labels"])
+    return labels_of(",".join(top_class_ids(msg)))
 
 
 @dataclass

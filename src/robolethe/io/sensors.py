@@ -256,10 +256,17 @@ def _hypotheses(results: Any) -> list[dict[str, Any]]:
             for r in results]
 
 
+def top_class_ids(msg: Any) -> list[str]:
+    """Per detection of a Detection2DArray / 3DArray with hypotheses, the ``class_id`` of its
+    top-scoring one (the first of equal scores): the names its ``labels`` field joins."""
+    return [str(max(det.results, key=lambda r: float(r.hypothesis.score)).hypothesis.class_id)
+            for det in msg.detections if len(det.results)]
+
+
 def detections_fields(msg: Any, meta: dict[str, Any]) -> dict[str, Any]:
     three = T.normalize_type(meta["msgtype"]) == T.DETECTION3D_ARRAY
     stamp, frame = _stamp_ns(msg.header), str(msg.header.frame_id)
-    items, labels = [], []
+    items = []
     for det in msg.detections:
         b = det.bbox
         if three:
@@ -277,10 +284,8 @@ def detections_fields(msg: Any, meta: dict[str, Any]) -> dict[str, Any]:
         if hasattr(det.header, "seq"):  # ROS 1
             item["seq"] = int(det.header.seq)
         items.append(item)
-        results: list[dict[str, Any]] = item["results"]
-        if results:
-            labels.append(str(max(results, key=lambda r: float(r["score"]))["class_id"]))
-    return {"labels": ",".join(labels), "count": len(items), "detections": json.dumps(items)}
+    return {"labels": ",".join(top_class_ids(msg)), "count": len(items),
+            "detections": json.dumps(items)}
 
 
 def detections_msg(store: Any, head: Any, fields: dict[str, Any], msgtype: str,
