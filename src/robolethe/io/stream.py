@@ -156,7 +156,9 @@ class SnapshotStream:
         self._tf: dict[int, tuple[bool, Any]] = {}
         self._tree_made: set[MemoryID] = set()
         # per TF topic, the tree's entities it fed (in order), for its stats
-        self._tf_names: dict[str, list[str]] = {}
+        #: Per TF topic with a tree: the edge entities fed so far (in order) and the names of
+        #: the map's frame pairs on it, for the topic's entity line.
+        self._tf_names: dict[str, tuple[dict[MemoryID, None], list[str]]] = {}
         tf_topics = self.map.tf_topics() if with_tf else set()
         for conn in bag.connections:
             msgtype = T.normalize_type(conn.msgtype)
@@ -178,7 +180,7 @@ class SnapshotStream:
                 if tree is not None:
                     # what the dry run says; the edges' entities replace it as they come
                     core = "TFStatic" if is_static_topic(conn.topic) else "TF"
-                    self._tf_names[conn.topic] = []
+                    self._tf_names[conn.topic] = ({}, list(names))
                     names.insert(0, f"the TF tree (RobotState/{core}/<parent>/<child>)")
                 stats.entity = ", ".join(names)
                 continue
@@ -249,12 +251,10 @@ class SnapshotStream:
                                                          sequence, index)
                         items.append(Item(eid, time_ns, fields))
                         self._tree_made.add(eid)
-                        fed = self._tf_names[conn.topic]
-                        if str(eid) not in fed:
-                            fed.append(str(eid))
-                            stats.entity = ", ".join(
-                                fed + [str(p.entity) for p in self.map.frames
-                                       if pairs and conn.topic in p.topics])
+                        fed, pair_names = self._tf_names[conn.topic]
+                        if eid not in fed:
+                            fed[eid] = None
+                            stats.entity = ", ".join([*map(str, fed), *pair_names])
                 stats.snapshots += len(items)
                 return items
             if decoder.route.raw:
